@@ -1,0 +1,3 @@
+cmake_minimum_required(VERSION 3.24)
+project(wam_testbed LANGUAGES CXX)
+add_subdirectory(control)
