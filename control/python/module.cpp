@@ -1,3 +1,366 @@
+// Python binding of the controller core: thin, the same names as C++, sizes
+// and units in the docstrings. Arrays cross as numpy float64 (copied into
+// the core's fixed-capacity vectors: a call costs about a microsecond).
 #include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
+#include <nanobind/stl/string.h>
+#include <nanobind/stl/tuple.h>
+
+#include <cstring>
+#include <memory>
+#include <stdexcept>
+#include <vector>
+
+#include "wamctl/controller.hpp"
+#include "wamctl/rotations.hpp"
+#include "wamctl/sim_plant.hpp"
+
 namespace nb = nanobind;
-NB_MODULE(_wamctl, m) { m.doc() = "WAM controller core"; }
+using namespace nb::literals;
+using namespace wamctl;
+
+using Arr1 = nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using Arr2 = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+using Out = nb::ndarray<nb::numpy, double>;
+
+namespace {
+
+VecN to_vec(const Arr1& a, const char* name, int n = -1) {
+  if (a.shape(0) > kMaxDof) throw std::invalid_argument(std::string(name) + ": more than 7 entries");
+  if (n >= 0 && static_cast<int>(a.shape(0)) != n)
+    throw std::invalid_argument(std::string(name) + ": expected " + std::to_string(n) + " entries, got " +
+                                std::to_string(a.shape(0)));
+  VecN v(a.shape(0));
+  for (size_t i = 0; i < a.shape(0); ++i) v[i] = a(i);
+  return v;
+}
+
+Vec3 to_vec3(const Arr1& a, const char* name) {
+  if (a.shape(0) != 3) throw std::invalid_argument(std::string(name) + ": expected 3 entries");
+  return Vec3(a(0), a(1), a(2));
+}
+
+// A fresh numpy array owning a copy (returned as an object so that property
+// getters do not try to tie its lifetime to the C++ owner).
+template <class M>
+nb::object to_numpy(const M& m) {
+  const size_t r = m.rows(), c = m.cols();
+  auto* buf = new double[r * c];
+  for (size_t i = 0; i < r; ++i)
+    for (size_t j = 0; j < c; ++j) buf[i * c + j] = m(i, j);
+  nb::capsule owner(buf, [](void* p) noexcept { delete[] static_cast<double*>(p); });
+  if (c == 1) return nb::cast(Out(buf, {r}, owner), nb::rv_policy::move);
+  return nb::cast(Out(buf, {r, c}, owner), nb::rv_policy::move);
+}
+
+class CommandRefused : public std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+void check(const Status& s) {
+  if (!s.ok) throw CommandRefused(s.message);
+}
+
+// A run's log, owned by Python as numpy arrays.
+struct RunBuffers {
+  int capacity, n;
+  std::vector<double> t, q, qd, q_meas, qd_est, q_des, qd_des, qdd_des, tau, w_des, wd_des, tool;
+  std::vector<int32_t> mode;
+  std::vector<uint32_t> faults, block;
+  RunLog log;
+  RunBuffers(int cap, int n_) : capacity(cap), n(n_) {
+    for (auto* v : {&q, &qd, &q_meas, &qd_est, &q_des, &qd_des, &qdd_des, &tau}) v->assign(size_t(cap) * n, 0.0);
+    t.assign(cap, 0.0);
+    w_des.assign(size_t(cap) * 6, 0.0);
+    wd_des.assign(size_t(cap) * 6, 0.0);
+    tool.assign(size_t(cap) * 6, 0.0);
+    mode.assign(cap, 0);
+    faults.assign(cap, 0);
+    block.assign(cap, 0);
+    log = RunLog{cap, n, t.data(), q.data(), qd.data(), q_meas.data(), qd_est.data(), q_des.data(), qd_des.data(),
+                 qdd_des.data(), tau.data(), w_des.data(), wd_des.data(), tool.data(), mode.data(), faults.data(),
+                 block.data()};
+  }
+};
+
+template <class T>
+nb::ndarray<nb::numpy, T> vec_to_numpy(const std::vector<T>& v, int rows, int cols) {
+  auto* buf = new T[v.size() ? size_t(rows) * cols : 1];
+  std::memcpy(buf, v.data(), sizeof(T) * size_t(rows) * cols);
+  nb::capsule owner(buf, [](void* p) noexcept { delete[] static_cast<T*>(p); });
+  if (cols == 1) return nb::ndarray<nb::numpy, T>(buf, {size_t(rows)}, owner);
+  return nb::ndarray<nb::numpy, T>(buf, {size_t(rows), size_t(cols)}, owner);
+}
+
+nb::dict run_to_dict(const RunBuffers& b, int rows) {
+  nb::dict d;
+  d["t"] = vec_to_numpy(b.t, rows, 1);
+  d["q"] = vec_to_numpy(b.q, rows, b.n);
+  d["qd"] = vec_to_numpy(b.qd, rows, b.n);
+  d["q_meas"] = vec_to_numpy(b.q_meas, rows, b.n);
+  d["qd_est"] = vec_to_numpy(b.qd_est, rows, b.n);
+  d["q_des"] = vec_to_numpy(b.q_des, rows, b.n);
+  d["qd_des"] = vec_to_numpy(b.qd_des, rows, b.n);
+  d["qdd_des"] = vec_to_numpy(b.qdd_des, rows, b.n);
+  d["tau"] = vec_to_numpy(b.tau, rows, b.n);
+  d["w_des"] = vec_to_numpy(b.w_des, rows, 6);
+  d["wd_des"] = vec_to_numpy(b.wd_des, rows, 6);
+  d["tool"] = vec_to_numpy(b.tool, rows, 6);
+  d["mode"] = vec_to_numpy(b.mode, rows, 1);
+  d["faults"] = vec_to_numpy(b.faults, rows, 1);
+  d["block"] = vec_to_numpy(b.block, rows, 1);
+  return d;
+}
+
+}  // namespace
+
+NB_MODULE(_wamctl, m) {
+  m.doc() = "The compiled WAM controller core (control/): model, estimators, trajectories, controllers, sim plant.";
+  nb::exception<CommandRefused>(m, "CommandRefused", PyExc_ValueError);
+
+  m.attr("MAX_DOF") = kMaxDof;
+  m.attr("FAULT_BAD_MEASUREMENT") = uint32_t(kFaultBadMeasurement);
+  m.attr("FAULT_JOINT_LIMIT") = uint32_t(kFaultJointLimit);
+  m.attr("FAULT_VELOCITY") = uint32_t(kFaultVelocity);
+  m.attr("FAULT_TABLE") = uint32_t(kFaultTable);
+  m.attr("FAULT_TRAJECTORY") = uint32_t(kFaultTrajectory);
+  m.attr("WARN_VELOCITY") = uint32_t(kWarnVelocity);
+  m.attr("WARN_TORQUE_SATURATED") = uint32_t(kWarnTorqueSaturated);
+  m.attr("WARN_SINGULAR") = uint32_t(kWarnSingular);
+
+  nb::enum_<ControlLaw>(m, "ControlLaw")
+      .value("PID_TORQUE", ControlLaw::kPidTorque)
+      .value("COMPUTED_TORQUE", ControlLaw::kComputedTorque)
+      .value("IMPEDANCE", ControlLaw::kImpedance);
+  nb::enum_<Mode>(m, "Mode")
+      .value("JOINT", Mode::kJoint)
+      .value("CARTESIAN", Mode::kCartesian)
+      .value("IMPEDANCE", Mode::kImpedance)
+      .value("TORQUE", Mode::kTorque)
+      .value("HOLD", Mode::kHold)
+      .value("GRAVITY", Mode::kGravity);
+  nb::enum_<EstimatorKind>(m, "Estimator")
+      .value("BACKWARD_EULER", EstimatorKind::kBackwardEuler)
+      .value("MOVING_AVERAGE", EstimatorKind::kMovingAverage)
+      .value("EXPONENTIAL", EstimatorKind::kExponential)
+      .value("KALMAN", EstimatorKind::kKalman);
+
+  nb::class_<ArmModel>(m, "ArmModel", "Constant arm model built from the generated URDF (hand lumped into 'tool').")
+      .def_static("from_urdf_xml", &ArmModel::from_urdf_xml, "xml"_a)
+      .def_ro("dof", &ArmModel::dof)
+      .def_prop_ro("q_min", [](const ArmModel& a) { return to_numpy(a.q_min); })
+      .def_prop_ro("q_max", [](const ArmModel& a) { return to_numpy(a.q_max); })
+      .def_prop_ro("v_max", [](const ArmModel& a) { return to_numpy(a.v_max); })
+      .def_prop_ro("tau_max", [](const ArmModel& a) { return to_numpy(a.tau_max); });
+
+  nb::class_<ArmData>(m, "ArmData", "Workspace for the model's algorithms (one per thread).")
+      .def(nb::init<const ArmModel&>(), "model"_a);
+
+  m.def("gravity", [](const ArmModel& a, ArmData& d, const Arr1& q) {
+        VecN out(a.dof);
+        gravity(a, d, to_vec(q, "q", a.dof), out);
+        return to_numpy(out);
+      }, "model"_a, "data"_a, "q"_a, "G(q) (N·m): torques holding the arm against gravity.");
+  m.def("inverse_dynamics", [](const ArmModel& a, ArmData& d, const Arr1& q, const Arr1& v, const Arr1& acc) {
+        VecN out(a.dof);
+        inverse_dynamics(a, d, to_vec(q, "q", a.dof), to_vec(v, "v", a.dof), to_vec(acc, "a", a.dof), out);
+        return to_numpy(out);
+      }, "model"_a, "data"_a, "q"_a, "v"_a, "a"_a, "RNEA: M(q)a + C(q,v)v + G(q) (N·m).");
+  m.def("mass_matrix", [](const ArmModel& a, ArmData& d, const Arr1& q) {
+        MatN M;
+        mass_matrix(a, d, to_vec(q, "q", a.dof), M);
+        return to_numpy(M);
+      }, "model"_a, "data"_a, "q"_a, "Joint-space inertia M(q) (n×n, kg·m²).");
+  m.def("tool_kinematics", [](const ArmModel& a, ArmData& d, const Arr1& q) {
+        Vec3 p;
+        Mat3 R;
+        tool_kinematics(a, d, to_vec(q, "q", a.dof), p, R, true);
+        Mat6N J = d.J;
+        return nb::make_tuple(to_numpy(p), to_numpy(R), to_numpy(J));
+      }, "model"_a, "data"_a, "q"_a,
+      "Tool (frame N+1) position (m), rotation and 6×n Jacobian (eq. 2.12) in the base frame.");
+
+  nb::class_<EstimatorConfig>(m, "EstimatorConfig")
+      .def(nb::init<>())
+      .def_rw("kind", &EstimatorConfig::kind)
+      .def_rw("window", &EstimatorConfig::window)
+      .def_rw("alpha", &EstimatorConfig::alpha)
+      .def_rw("jerk_std", &EstimatorConfig::jerk_std)
+      .def_prop_rw("meas_std", [](const EstimatorConfig& c) { return to_numpy(c.meas_std); },
+                   [](EstimatorConfig& c, const Arr1& v) { c.meas_std = to_vec(v, "meas_std"); });
+
+  nb::class_<VelocityEstimator>(m, "VelocityEstimator", "Velocity from encoder positions (thesis §2.1.4).")
+      .def(nb::init<int, double, const EstimatorConfig&>(), "dof"_a, "dt"_a, "config"_a)
+      .def("reset", [](VelocityEstimator& e, const Arr1& q) { e.reset(to_vec(q, "q")); })
+      .def("update", [](VelocityEstimator& e, const Arr1& q) { return to_numpy(e.update(to_vec(q, "q"))); });
+
+  nb::class_<Trapezoid>(m, "Trapezoid", "The trapezoidal profile of App. A.2.")
+      .def(nb::init<double, double, double, double>(), "x0"_a, "xf"_a, "v_max"_a, "a_max"_a)
+      .def("at", [](const Trapezoid& tr, double t) {
+        const auto s = tr.at(t);
+        return nb::make_tuple(s.x, s.v, s.a);
+      }, "t"_a, "(position, velocity, acceleration) at time t")
+      .def_prop_ro("duration", &Trapezoid::duration)
+      .def_prop_ro("triangular", &Trapezoid::triangular)
+      .def_prop_ro("t1", &Trapezoid::t1)
+      .def_prop_ro("peak_velocity", &Trapezoid::peak_velocity);
+
+  nb::class_<JointTrajectory>(m, "JointTrajectory", "Synchronised joint trapezoids through via points.")
+      .def("__init__", [](JointTrajectory* self, const Arr1& q0, const Arr2& targets, const Arr1& v, const Arr1& a,
+                          bool blend) {
+        new (self) JointTrajectory();
+        const int n = q0.shape(0);
+        std::vector<VecN> tg;
+        for (size_t k = 0; k < targets.shape(0); ++k) {
+          VecN t(n);
+          for (int j = 0; j < n; ++j) t[j] = targets(k, j);
+          tg.push_back(t);
+        }
+        self->start(to_vec(q0, "q0"), tg.data(), int(tg.size()), to_vec(v, "v", n), to_vec(a, "a", n), blend);
+      }, "q0"_a, "targets"_a, "v_max"_a, "a_max"_a, "blend"_a = true)
+      .def("sample", [](const JointTrajectory& tr, double t) {
+        VecN q, qd, qdd;
+        tr.sample(t, q, qd, qdd);
+        return nb::make_tuple(to_numpy(q), to_numpy(qd), to_numpy(qdd));
+      })
+      .def_prop_ro("duration", &JointTrajectory::duration);
+
+  nb::class_<ControllerConfig>(m, "ControllerConfig")
+      .def(nb::init<>())
+      .def_rw("dt", &ControllerConfig::dt)
+      .def_rw("law", &ControllerConfig::law)
+#define VEC_FIELD(name)                                                                     \
+  .def_prop_rw(#name, [](const ControllerConfig& c) { return to_numpy(c.name); },           \
+               [](ControllerConfig& c, const Arr1& v) { c.name = to_vec(v, #name); })
+      VEC_FIELD(kp) VEC_FIELD(ki) VEC_FIELD(kd) VEC_FIELD(pid_limit) VEC_FIELD(integral_limit)
+      VEC_FIELD(kp_acc) VEC_FIELD(ki_acc) VEC_FIELD(kd_acc) VEC_FIELD(fc) VEC_FIELD(fv)
+#undef VEC_FIELD
+      .def_prop_rw("imp_kp", [](const ControllerConfig& c) { return to_numpy(c.imp_kp); },
+                   [](ControllerConfig& c, const Arr1& v) { for (int i = 0; i < 6; ++i) c.imp_kp[i] = v(i); })
+      .def_prop_rw("imp_kd", [](const ControllerConfig& c) { return to_numpy(c.imp_kd); },
+                   [](ControllerConfig& c, const Arr1& v) { for (int i = 0; i < 6; ++i) c.imp_kd[i] = v(i); })
+      .def_rw("imp_joint_damping", &ControllerConfig::imp_joint_damping)
+      .def_rw("gravity_comp", &ControllerConfig::gravity_comp)
+      .def_rw("friction_comp", &ControllerConfig::friction_comp)
+      .def_rw("coriolis_comp", &ControllerConfig::coriolis_comp)
+      .def_rw("inertia_ff", &ControllerConfig::inertia_ff)
+      .def_rw("friction_on_desired", &ControllerConfig::friction_on_desired)
+      .def_rw("friction_dead_zone", &ControllerConfig::friction_dead_zone)
+      .def_rw("friction_blend", &ControllerConfig::friction_blend)
+      .def_rw("estimator", &ControllerConfig::estimator)
+      .def_rw("dls_lambda", &ControllerConfig::dls_lambda)
+      .def_rw("dls_threshold", &ControllerConfig::dls_threshold)
+      .def_rw("clik_gain", &ControllerConfig::clik_gain)
+      .def_rw("vl1", &ControllerConfig::vl1)
+      .def_rw("vl2", &ControllerConfig::vl2)
+      .def_rw("joint_speed_factor", &ControllerConfig::joint_speed_factor)
+      .def_rw("limit_margin", &ControllerConfig::limit_margin)
+      .def_rw("table_guard", &ControllerConfig::table_guard)
+      .def_rw("table_z", &ControllerConfig::table_z)
+      .def_rw("table_margin", &ControllerConfig::table_margin);
+
+  nb::class_<Controller>(m, "Controller", "State in, torques out, one tick at a time (thesis ch. 2).")
+      .def(nb::init<const ArmModel&, const ControllerConfig&>(), "model"_a, "config"_a, nb::keep_alive<1, 2>())
+      .def("tick", [](Controller& c, const Arr1& q) { return to_numpy(c.tick(to_vec(q, "q", c.model().dof))); },
+           "q"_a, "One control tick: encoder positions (rad) -> joint torques (N·m).")
+      .def("reset", [](Controller& c, const Arr1& q) { c.reset(to_vec(q, "q", c.model().dof)); }, "q"_a)
+      .def("move_joints", [](Controller& c, const Arr2& targets, const Arr1& v, const Arr1& a, bool blend) {
+        const int n = c.model().dof;
+        if (targets.shape(1) != size_t(n)) throw CommandRefused("joint move: targets must be k × dof");
+        std::vector<VecN> tg;
+        for (size_t k = 0; k < targets.shape(0); ++k) {
+          VecN t(n);
+          for (int j = 0; j < n; ++j) t[j] = targets(k, j);
+          tg.push_back(t);
+        }
+        if (v.shape(0) != size_t(n) || a.shape(0) != size_t(n))
+          throw CommandRefused("joint move: v and a need one entry per joint");
+        check(c.move_joints(tg.data(), int(tg.size()), to_vec(v, "v"), to_vec(a, "a"), blend));
+      }, "targets"_a, "v_max"_a, "a_max"_a, "blend"_a = true,
+      "Trapezoidal joint move through the rows of `targets` (rad); v (rad/s), a (rad/s²) per joint.")
+      .def("move_cartesian", [](Controller& c, const Arr1& p, const Arr1& w, int axis, double vl, double al,
+                                double vr, double ar) {
+        check(c.move_cartesian(to_vec3(p, "position"), to_vec3(w, "axis_angle"), axis, vl, al, vr, ar));
+      }, "position"_a, "axis_angle"_a, "axis"_a, "v_lin"_a, "a_lin"_a, "v_rot"_a, "a_rot"_a,
+      "Straight-line Cartesian move (§2.3.3); axis 0/1/2 = controlled x/y/z, -1 = all (6+ joints).")
+      .def("move_impedance", [](Controller& c, const Arr1& p, const Arr1& w, double vl, double al, double vr,
+                                double ar) {
+        check(c.move_impedance(to_vec3(p, "position"), to_vec3(w, "axis_angle"), vl, al, vr, ar));
+      }, "position"_a, "axis_angle"_a, "v_lin"_a, "a_lin"_a, "v_rot"_a, "a_rot"_a)
+      .def("hold", [](Controller& c) { check(c.hold()); })
+      .def("gravity_mode", [](Controller& c) { check(c.gravity_mode()); })
+      .def("set_torque", [](Controller& c, const Arr1& t) { check(c.set_torque(to_vec(t, "tau"))); })
+      .def("set_law", [](Controller& c, ControlLaw law) { check(c.set_law(law)); })
+      .def("clear_faults", &Controller::clear_faults)
+      .def_prop_ro("mode", &Controller::mode)
+      .def_prop_ro("faults", &Controller::faults)
+      .def_prop_ro("trajectory_done", &Controller::trajectory_done)
+      .def_prop_ro("output", [](const Controller& c) {
+        const TickOutput& o = c.output();
+        nb::dict d;
+        d["block"] = o.block;
+        d["t"] = o.t;
+        d["mode"] = o.mode;
+        d["q"] = to_numpy(o.q);
+        d["qd"] = to_numpy(o.qd);
+        d["q_des"] = to_numpy(o.q_des);
+        d["qd_des"] = to_numpy(o.qd_des);
+        d["qdd_des"] = to_numpy(o.qdd_des);
+        d["tau"] = to_numpy(o.tau);
+        d["w_des"] = to_numpy(o.w_des);
+        d["wd_des"] = to_numpy(o.wd_des);
+        d["faults"] = o.faults;
+        d["warnings"] = o.warnings;
+        return d;
+      });
+
+  nb::class_<PlantConfig>(m, "PlantConfig")
+      .def(nb::init<>())
+      .def_rw("substeps", &PlantConfig::substeps)
+      .def_rw("friction", &PlantConfig::friction)
+      .def_rw("encoder_quantization", &PlantConfig::encoder_quantization)
+      .def_rw("torque_quantization", &PlantConfig::torque_quantization)
+      .def_rw("latency", &PlantConfig::latency);
+
+  nb::class_<SimPlant>(m, "SimPlant", "The MuJoCo arm under the controller, with a real WAM's disturbances.")
+      .def("__init__", [](SimPlant* self, uintptr_t model_address, uintptr_t data_address, int dof, const Arr2& j2mp,
+                          const Arr1& counts, const Arr1& ipnm, double puck_max, const PlantConfig& cfg,
+                          int tool_site) {
+        Transmission tr;
+        tr.j2mp = MatN(dof, dof);
+        for (int i = 0; i < dof; ++i)
+          for (int j = 0; j < dof; ++j) tr.j2mp(i, j) = j2mp(i, j);
+        tr.counts = to_vec(counts, "counts", dof);
+        tr.ipnm = to_vec(ipnm, "ipnm", dof);
+        tr.puck_max = puck_max;
+        new (self) SimPlant(reinterpret_cast<mjModel*>(model_address), reinterpret_cast<mjData*>(data_address), dof,
+                            tr, cfg, tool_site);
+      }, "model_address"_a, "data_address"_a, "dof"_a, "j2mp"_a, "counts"_a, "ipnm"_a, "puck_max"_a, "config"_a,
+      "tool_site"_a, "Borrow Python mujoco's MjModel/MjData by their `_address` (keep them alive).")
+      .def("set_config", &SimPlant::set_config)
+      .def_prop_ro("config", &SimPlant::config)
+      .def("measure", [](const SimPlant& p) {
+        VecN q;
+        p.measure(q);
+        return to_numpy(q);
+      })
+      .def("command", [](SimPlant& p, const Arr1& tau) { p.command(to_vec(tau, "tau", p.dof())); })
+      .def("step", &SimPlant::step)
+      .def("joint_resolution", [](const SimPlant& p) { return to_numpy(p.joint_resolution()); });
+
+  m.def("run", [](Controller& c, SimPlant& p, int ticks) {
+        if (ticks < 0) throw std::invalid_argument("ticks must be >= 0");
+        RunBuffers buf(ticks, p.dof());
+        int done;
+        {
+          nb::gil_scoped_release release;
+          done = run(c, p, ticks, &buf.log, 0);
+        }
+        return run_to_dict(buf, done);
+      }, "controller"_a, "plant"_a, "ticks"_a,
+      "Run `ticks` control ticks in C++ (measure, tick, command, physics); returns the full-rate log.");
+  m.def("run_nolog", [](Controller& c, SimPlant& p, int ticks) {
+        nb::gil_scoped_release release;
+        return run(c, p, ticks, nullptr, 0);
+      }, "controller"_a, "plant"_a, "ticks"_a);
+}

@@ -1,1 +1,459 @@
-// placeholder
+#include "wamctl/controller.hpp"
+
+#include <cmath>
+#include <stdexcept>
+#include <string>
+
+#include "wamctl/rotations.hpp"
+
+namespace wamctl {
+
+namespace {
+
+void check_size(const VecN& v, int n, const char* name) {
+  if (v.size() != n) throw std::invalid_argument(std::string("controller config: ") + name + " must have " +
+                                                 std::to_string(n) + " entries, got " + std::to_string(v.size()));
+  for (int i = 0; i < n; ++i)
+    if (!std::isfinite(v[i])) throw std::invalid_argument(std::string("controller config: ") + name + " is not finite");
+}
+
+void check_nonneg(const VecN& v, const char* name) {
+  for (int i = 0; i < v.size(); ++i)
+    if (v[i] < 0) throw std::invalid_argument(std::string("controller config: ") + name + " must be non-negative");
+}
+
+using Mat66 = Eigen::Matrix<double, 6, 6>;
+
+}  // namespace
+
+Controller::Controller(const ArmModel& model, const ControllerConfig& cfg)
+    : model_(model), data_(model), cfg_(cfg), n_(model.dof) {
+  if (!(cfg.dt > 0) || !std::isfinite(cfg.dt)) throw std::invalid_argument("controller config: dt must be positive");
+  const VecN zeros = VecN::Zero(n_);
+  auto fill = [&](VecN& v, const char* name, double dflt) {
+    if (v.size() == 0) v = VecN::Constant(n_, dflt);
+    check_size(v, n_, name);
+  };
+  fill(cfg_.kp, "kp", 0.0);
+  fill(cfg_.ki, "ki", 0.0);
+  fill(cfg_.kd, "kd", 0.0);
+  fill(cfg_.pid_limit, "pid_limit", 1e9);
+  fill(cfg_.integral_limit, "integral_limit", 1e9);
+  fill(cfg_.kp_acc, "kp_acc", 900.0);
+  fill(cfg_.ki_acc, "ki_acc", 0.0);
+  fill(cfg_.kd_acc, "kd_acc", 60.0);
+  fill(cfg_.fc, "fc", 0.0);
+  fill(cfg_.fv, "fv", 0.0);
+  for (auto* p : {&cfg_.kp, &cfg_.ki, &cfg_.kd, &cfg_.pid_limit, &cfg_.integral_limit, &cfg_.kp_acc, &cfg_.ki_acc,
+                  &cfg_.kd_acc, &cfg_.fc, &cfg_.fv})
+    check_nonneg(*p, "gains, limits and friction coefficients");
+  if (!(cfg_.friction_blend > cfg_.friction_dead_zone) || cfg_.friction_dead_zone < 0)
+    throw std::invalid_argument("controller config: need 0 <= friction_dead_zone < friction_blend");
+  if (!(cfg_.vl1 > 0 && cfg_.vl2 >= cfg_.vl1)) throw std::invalid_argument("controller config: need 0 < vl1 <= vl2");
+  if (cfg_.estimator.meas_std.size() == 0) cfg_.estimator.meas_std = VecN::Constant(n_, 1e-4);
+  est_ = VelocityEstimator(n_, cfg_.dt, cfg_.estimator);
+  law_cmd_ = cfg_.law;
+  q_hold_ = integral_ = tau_user_ = q_des_ = qd_des_ = qdd_des_ = qd_des_prev_ = zeros;
+  tmp_ = tmp2_ = tau_ff_ = e_ = ed_ = zeros;
+  M_ = MatN::Zero(n_, n_);
+  out_.q = out_.qd = out_.q_des = out_.qd_des = out_.qdd_des = out_.tau = zeros;
+}
+
+bool Controller::finite(const VecN& v) const { return v.allFinite(); }
+
+Status Controller::refuse(const char* why) {
+  // A refused command holds the arm where its reference is now.
+  if (primed_) enter_hold(q_des_);
+  return {false, why};
+}
+
+void Controller::enter_hold(const VecN& q) {
+  q_hold_ = q.cwiseMax(model_.q_min).cwiseMin(model_.q_max);
+  mode_ = Mode::kHold;
+  law_cmd_ = cfg_.law == ControlLaw::kImpedance ? ControlLaw::kPidTorque : cfg_.law;
+}
+
+void Controller::latch(uint32_t fault, const VecN& q) {
+  if (!(out_.faults & fault)) integral_.setZero();
+  out_.faults |= fault;
+  enter_hold(q);
+}
+
+void Controller::clear_faults() { out_.faults = 0; }
+
+void Controller::reset(const VecN& q) {
+  est_.reset(q);
+  q_des_ = q;
+  qd_des_.setZero();
+  qdd_des_.setZero();
+  qd_des_prev_.setZero();
+  integral_.setZero();
+  enter_hold(q);
+  primed_ = true;
+}
+
+bool Controller::trajectory_done() const {
+  switch (mode_) {
+    case Mode::kJoint: return t_ - t_move_ >= joint_traj_.duration();
+    case Mode::kCartesian:
+    case Mode::kImpedance: return t_ - t_move_ >= cart_path_.duration();
+    default: return true;
+  }
+}
+
+bool Controller::tool_above_table(const VecN& q) {
+  if (!cfg_.table_guard) return true;
+  tool_kinematics(model_, data_, q, p_, R_, false);
+  return p_.z() >= cfg_.table_z + cfg_.table_margin;
+}
+
+Status Controller::move_joints(const VecN* targets, int count, const VecN& v_max, const VecN& a_max, bool blend) {
+  if (!primed_) return {false, "no measured position yet: tick once (or reset) before commanding"};
+  if (count < 1 || count > kMaxViaPoints) return refuse("joint move: 1 to 16 targets");
+  if (v_max.size() != n_ || a_max.size() != n_) return refuse("joint move: v and a need one entry per joint");
+  if (out_.faults) return refuse("a fault is latched: clear_faults() first");
+  for (int j = 0; j < n_; ++j) {
+    if (!std::isfinite(v_max[j]) || !std::isfinite(a_max[j])) return refuse("joint move: v or a is not finite");
+    if (v_max[j] <= 0 || a_max[j] <= 0) return refuse("joint move: velocity and acceleration limits must be positive");
+    if (v_max[j] > model_.v_max[j]) return refuse("joint move: velocity above the joint's velocity limit");
+  }
+  for (int k = 0; k < count; ++k) {
+    if (targets[k].size() != n_) return refuse("joint move: a target has the wrong number of joints");
+    if (!finite(targets[k])) return refuse("joint move: target is NaN or infinite");
+    for (int j = 0; j < n_; ++j)
+      if (targets[k][j] < model_.q_min[j] || targets[k][j] > model_.q_max[j])
+        return refuse("joint move: target outside the joint limits");
+  }
+  // table guard: sample the planned path (straight in joint space per segment)
+  JointTrajectory traj;
+  traj.start(q_des_, targets, count, v_max, a_max, blend);
+  if (cfg_.table_guard) {
+    VecN q, qd, qdd;
+    const double T = traj.duration();
+    for (int i = 0; i <= 64; ++i) {
+      traj.sample(T * i / 64.0, q, qd, qdd);
+      if (!tool_above_table(q)) return refuse("joint move: the path takes the tool below the table plane");
+    }
+  }
+  joint_traj_ = traj;
+  t_move_ = t_;
+  mode_ = Mode::kJoint;
+  law_cmd_ = cfg_.law == ControlLaw::kImpedance ? ControlLaw::kPidTorque : cfg_.law;
+  return {};
+}
+
+Status Controller::move_cartesian(const Vec3& position, const Vec3& axis_angle, int axis, double v_lin, double a_lin,
+                                  double v_rot, double a_rot) {
+  if (!primed_) return {false, "no measured position yet: tick once (or reset) before commanding"};
+  if (out_.faults) return refuse("a fault is latched: clear_faults() first");
+  if (!position.allFinite() || !axis_angle.allFinite()) return refuse("Cartesian move: target is NaN or infinite");
+  for (double x : {v_lin, a_lin, v_rot, a_rot}) {
+    if (!std::isfinite(x)) return refuse("Cartesian move: v or a is not finite");
+    if (x <= 0) return refuse("Cartesian move: velocity and acceleration must be positive");
+  }
+  if (axis < -1 || axis > 2) return refuse("Cartesian move: position axis must be 0 (x), 1 (y), 2 (z) or -1 (all)");
+  if (axis == -1 && n_ < 6) return refuse("Cartesian move: an arm with fewer than 6 joints controls one position axis");
+  if (axis_angle.norm() > M_PI + 1e-9) return refuse("Cartesian move: axis-angle magnitude above pi");
+  tool_kinematics(model_, data_, q_des_, p_, R_, false);
+  Vec3 target = p_;
+  if (axis < 0) target = position; else target[axis] = position[axis];
+  if (cfg_.table_guard && target.z() < cfg_.table_z + cfg_.table_margin)
+    return refuse("Cartesian move: target below the table plane");
+  if (target.norm() > 1.2) return refuse("Cartesian move: target out of reach");
+  cart_path_.start(p_, Quat(R_), target, Quat(from_axis_angle(axis_angle)), v_lin, a_lin, v_rot, a_rot);
+  cart_axis_ = axis;
+  t_move_ = t_;
+  mode_ = Mode::kCartesian;
+  law_cmd_ = cfg_.law == ControlLaw::kImpedance ? ControlLaw::kPidTorque : cfg_.law;
+  return {};
+}
+
+Status Controller::move_impedance(const Vec3& position, const Vec3& axis_angle, double v_lin, double a_lin,
+                                  double v_rot, double a_rot) {
+  if (!primed_) return {false, "no measured position yet: tick once (or reset) before commanding"};
+  if (out_.faults) return refuse("a fault is latched: clear_faults() first");
+  if (!position.allFinite() || !axis_angle.allFinite()) return refuse("impedance move: target is NaN or infinite");
+  for (double x : {v_lin, a_lin, v_rot, a_rot})
+    if (!std::isfinite(x) || x <= 0) return refuse("impedance move: velocity and acceleration must be positive");
+  if (cfg_.table_guard && position.z() < cfg_.table_z + cfg_.table_margin)
+    return refuse("impedance move: target below the table plane");
+  if (position.norm() > 1.2) return refuse("impedance move: target out of reach");
+  tool_kinematics(model_, data_, out_.q, p_, R_, false);
+  cart_path_.start(p_, Quat(R_), position, Quat(from_axis_angle(axis_angle)), v_lin, a_lin, v_rot, a_rot);
+  q_des_ = out_.q;
+  t_move_ = t_;
+  mode_ = Mode::kImpedance;
+  law_cmd_ = ControlLaw::kImpedance;
+  return {};
+}
+
+Status Controller::hold() {
+  if (!primed_) return {false, "no measured position yet"};
+  enter_hold(out_.q);
+  return {};
+}
+
+Status Controller::gravity_mode() {
+  if (!primed_) return {false, "no measured position yet"};
+  if (out_.faults) return refuse("a fault is latched: clear_faults() first");
+  mode_ = Mode::kGravity;
+  return {};
+}
+
+Status Controller::set_torque(const VecN& tau) {
+  if (!primed_) return {false, "no measured position yet"};
+  if (tau.size() != n_ || !finite(tau)) return refuse("torque command: wrong size, NaN or infinite");
+  for (int j = 0; j < n_; ++j)
+    if (std::abs(tau[j]) > model_.tau_max[j]) return refuse("torque command: above the joint's torque limit");
+  if (out_.faults) return refuse("a fault is latched: clear_faults() first");
+  tau_user_ = tau;
+  mode_ = Mode::kTorque;
+  return {};
+}
+
+Status Controller::set_law(ControlLaw law) {
+  if (law != ControlLaw::kPidTorque && law != ControlLaw::kComputedTorque && law != ControlLaw::kImpedance)
+    return {false, "unknown control law"};
+  cfg_.law = law;
+  if (mode_ != Mode::kImpedance) law_cmd_ = law == ControlLaw::kImpedance ? ControlLaw::kPidTorque : law;
+  return {};
+}
+
+// Eq. 2.15 shaped as Fig. 2.2 / §2.1.3: zero in the dead zone, a linear blend
+// up to `blend`, then fc·sgn(v) + fv·v.
+void Controller::friction(const VecN& v, VecN& out) const {
+  const double dz = cfg_.friction_dead_zone, bl = cfg_.friction_blend;
+  for (int j = 0; j < n_; ++j) {
+    const double s = std::abs(v[j]);
+    const double full = cfg_.fc[j] + cfg_.fv[j] * std::max(s, bl);
+    double mag = 0;
+    if (s >= bl) mag = cfg_.fc[j] + cfg_.fv[j] * s;
+    else if (s > dz) mag = full * (s - dz) / (bl - dz);
+    out[j] = v[j] >= 0 ? mag : -mag;
+  }
+}
+
+// Cartesian reference (§2.3.3) with closed-loop inverse kinematics on the
+// desired joint path: ν = ν_d + K·e(pose_d, FK(q_des)), q̇_des = DLS(J_sel) ν_sel,
+// q_des += q̇_des Δt (eq. 2.29).
+void Controller::cartesian_reference(double t) {
+  Quat r_d;
+  cart_path_.sample(t, p_d_, r_d, v_d_, w_d_);
+  r_d_ = r_d;
+  tool_kinematics(model_, data_, q_des_, p_, R_, true);
+  Vec6 nu;
+  nu.head<3>() = v_d_ + cfg_.clik_gain * (p_d_ - p_);
+  nu.tail<3>() = w_d_ + cfg_.clik_gain * orientation_error(r_d, Quat(R_));
+  // rows: the selected position axis (or all three) and the three orientations
+  int rows[6];
+  int m = 0;
+  if (cart_axis_ < 0) { rows[m++] = 0; rows[m++] = 1; rows[m++] = 2; }
+  else rows[m++] = cart_axis_;
+  rows[m++] = 3; rows[m++] = 4; rows[m++] = 5;
+  Eigen::Matrix<double, 6, Eigen::Dynamic, 0, 6, kMaxDof> A(m, n_);
+  Vec6 b = Vec6::Zero();
+  for (int i = 0; i < m; ++i) { A.row(i) = data_.J.row(rows[i]); b[i] = nu[rows[i]]; }
+  Mat66 AAt = Mat66::Identity();
+  AAt.topLeftCorner(m, m).noalias() = A * A.transpose();
+  Eigen::LDLT<Mat66> ldlt(AAt);
+  double det = 1;
+  for (int i = 0; i < m; ++i) det *= ldlt.vectorD()[i];
+  const double w = std::sqrt(std::max(det, 0.0));
+  double lambda2 = 0;
+  if (w < cfg_.dls_threshold) {
+    const double f = 1.0 - w / cfg_.dls_threshold;
+    lambda2 = cfg_.dls_lambda * cfg_.dls_lambda * f * f;
+    out_.warnings |= kWarnSingular;
+  }
+  AAt.topLeftCorner(m, m).diagonal().array() += lambda2;
+  ldlt.compute(AAt);
+  const Vec6 y = ldlt.solve(b);
+  qd_des_.noalias() = A.transpose() * y.head(m);
+  q_des_ += qd_des_ * cfg_.dt;
+  q_des_ = q_des_.cwiseMax(model_.q_min).cwiseMin(model_.q_max);
+  // the thesis's 4-value wdes/wddes: selected position + orientation axis-angle
+  out_.w_des.head<3>() = p_d_;
+  out_.w_des.tail<3>() = axis_angle(r_d.toRotationMatrix());
+  out_.wd_des.head<3>() = v_d_;
+  out_.wd_des.tail<3>() = w_d_;
+}
+
+const VecN& Controller::tick(const VecN& q) {
+  out_.warnings = 0;
+  ++block_;
+  t_ += cfg_.dt;
+  const bool good = q.size() == n_ && finite(q);
+  if (!primed_) {
+    if (!good) {  // nothing to hold yet: no torque
+      out_.tau.setZero();
+      out_.faults |= kFaultBadMeasurement;
+      return out_.tau;
+    }
+    reset(q);
+  }
+  if (good) {
+    out_.q = q;
+    est_.update(q);
+  } else {
+    latch(kFaultBadMeasurement, q_des_);  // keep the last good measurement
+  }
+  const VecN& qm = out_.q;
+  const VecN& v = est_.velocity();
+  out_.qd = v;
+
+  // ---- safety checks on the measurement (before computing a command) ----
+  for (int j = 0; j < n_; ++j) {
+    if (qm[j] < model_.q_min[j] - cfg_.limit_margin || qm[j] > model_.q_max[j] + cfg_.limit_margin) {
+      latch(kFaultJointLimit, qm);
+      break;
+    }
+    if (std::abs(v[j]) > cfg_.joint_speed_factor * model_.v_max[j]) {
+      latch(kFaultVelocity, qm);
+      break;
+    }
+  }
+  tool_kinematics(model_, data_, qm, p_, R_, true);
+  double v_elbow = 0, v_tool = 0;
+  point_speeds(model_, data_, qm, v, v_elbow, v_tool);
+  const double vmax_pt = std::max(v_elbow, v_tool);
+  if (vmax_pt > cfg_.vl2) latch(kFaultVelocity, qm);
+  else if (vmax_pt > cfg_.vl1) out_.warnings |= kWarnVelocity;
+  if (cfg_.table_guard && p_.z() < cfg_.table_z + 0.5 * cfg_.table_margin && !(out_.faults & kFaultTable))
+    latch(kFaultTable, qm);
+
+  // ---- reference for this tick ----
+  const double tm = t_ - t_move_;
+  out_.w_des.setConstant(NAN);
+  out_.wd_des.setConstant(NAN);
+  switch (mode_) {
+    case Mode::kJoint:
+      joint_traj_.sample(tm, q_des_, qd_des_, qdd_des_);
+      break;
+    case Mode::kCartesian:
+      cartesian_reference(tm);
+      if (cfg_.table_guard) {
+        tool_kinematics(model_, data_, q_des_, p_, R_, false);
+        if (p_.z() < cfg_.table_z + cfg_.table_margin) latch(kFaultTrajectory, qm);
+      }
+      if (mode_ == Mode::kCartesian) qdd_des_ = (qd_des_ - qd_des_prev_) / cfg_.dt;
+      break;
+    case Mode::kImpedance: {
+      Quat r_d;
+      cart_path_.sample(tm, p_d_, r_d, v_d_, w_d_);
+      r_d_ = r_d;
+      out_.w_des.head<3>() = p_d_;
+      out_.w_des.tail<3>() = axis_angle(r_d.toRotationMatrix());
+      out_.wd_des.head<3>() = v_d_;
+      out_.wd_des.tail<3>() = w_d_;
+      q_des_ = qm;
+      qd_des_.setZero();
+      qdd_des_.setZero();
+      break;
+    }
+    case Mode::kHold:
+    case Mode::kGravity:
+    case Mode::kTorque:
+      q_des_ = mode_ == Mode::kHold ? q_hold_ : qm;
+      qd_des_.setZero();
+      qdd_des_.setZero();
+      break;
+  }
+  qd_des_prev_ = qd_des_;
+  if (mode_ == Mode::kHold) q_des_ = q_hold_;
+
+  // ---- disturbance rejection (feed-forward) ----
+  tau_ff_.setZero();
+  const bool use_rnea = law_cmd_ == ControlLaw::kComputedTorque && (mode_ == Mode::kJoint || mode_ == Mode::kCartesian ||
+                                                                      mode_ == Mode::kHold);
+  if (!use_rnea) {
+    if (cfg_.coriolis_comp) {
+      nonlinear_effects(model_, data_, qm, v, tau_ff_);
+      if (!cfg_.gravity_comp) tau_ff_ -= gravity(model_, data_, qm, tmp_);
+    } else if (cfg_.gravity_comp) {
+      gravity(model_, data_, qm, tau_ff_);
+    }
+  }
+  if (cfg_.inertia_ff && !use_rnea && (mode_ == Mode::kJoint || mode_ == Mode::kCartesian)) {
+    // RNEA(q, 0, q̈_des) - G(q) = M(q) q̈_des
+    tmp2_.setZero(n_);
+    inverse_dynamics(model_, data_, qm, tmp2_, qdd_des_, tmp_);
+    tau_ff_ += tmp_;
+    tau_ff_ -= gravity(model_, data_, qm, tmp2_);
+  }
+  if (cfg_.friction_comp) {
+    if (cfg_.friction_on_desired && (mode_ == Mode::kJoint || mode_ == Mode::kCartesian)) {
+      // On the noise-free desired velocity the dead zone (there for the noisy
+      // estimate, §2.1.3) is not needed: eq. 2.15 with a narrow smooth sign.
+      for (int j = 0; j < n_; ++j)
+        tmp_[j] = cfg_.fc[j] * std::tanh(qd_des_[j] / 0.01) + cfg_.fv[j] * qd_des_[j];
+    } else {
+      friction(v, tmp_);
+    }
+    tau_ff_ += tmp_;
+  }
+
+  // ---- control law ----
+  VecN& tau = out_.tau;
+  if (mode_ == Mode::kGravity) {
+    tau = tau_ff_;
+  } else if (mode_ == Mode::kTorque) {
+    tau = tau_ff_ + tau_user_;
+  } else if (law_cmd_ == ControlLaw::kImpedance && mode_ == Mode::kImpedance) {
+    // eq. 2.27: τ = Jᵀ (Kp e + Kd ė), e = pose error, ė = ν_d - J q̇
+    tool_kinematics(model_, data_, qm, p_, R_, true);
+    Vec6 e, ed;
+    e.head<3>() = p_d_ - p_;
+    e.tail<3>() = orientation_error(r_d_, Quat(R_));
+    Vec6 nu_d;
+    nu_d << v_d_, w_d_;
+    ed = nu_d - data_.J * v;
+    const Vec6 f = cfg_.imp_kp.cwiseProduct(e) + cfg_.imp_kd.cwiseProduct(ed);
+    tau.noalias() = data_.J.transpose() * f;
+    tau -= cfg_.imp_joint_damping * v;
+    tau += tau_ff_;
+  } else {
+    // eqs. 2.25, 2.26: e = q - q_des, ė = q̇ - q̇_des
+    e_ = qm - q_des_;
+    ed_ = v - qd_des_;
+    if (law_cmd_ == ControlLaw::kComputedTorque) {
+      // Fig. 2.5: q̈_cmd = q̈_des - (Kp e + Kd ė + Ki Σe Δt); τ = RNEA(q, q̇, q̈_cmd)
+      integral_ += cfg_.ki_acc.cwiseProduct(e_) * cfg_.dt;
+      tmp_ = qdd_des_ - cfg_.kp_acc.cwiseProduct(e_) - cfg_.kd_acc.cwiseProduct(ed_) - integral_;
+      tmp2_ = cfg_.coriolis_comp ? v : VecN::Zero(n_);
+      inverse_dynamics(model_, data_, qm, tmp2_, tmp_, tau);
+      if (!cfg_.gravity_comp) tau -= gravity(model_, data_, qm, tmp2_);
+      tau += tau_ff_;
+    } else {
+      // eq. 2.24 with conditional integration (anti-windup): the integrator
+      // only accumulates while the output is not saturated, and is clamped.
+      const VecN p_term = cfg_.kp.cwiseProduct(e_) + cfg_.kd.cwiseProduct(ed_);
+      for (int j = 0; j < n_; ++j) {
+        const double next = integral_[j] + cfg_.ki[j] * e_[j] * cfg_.dt;
+        const double lim = cfg_.integral_limit[j];
+        const double u = p_term[j] + next;
+        if (std::abs(u) < cfg_.pid_limit[j] || std::abs(next) < std::abs(integral_[j]))
+          integral_[j] = std::clamp(next, -lim, lim);
+        double pid = -(p_term[j] + integral_[j]);
+        pid = std::clamp(pid, -cfg_.pid_limit[j], cfg_.pid_limit[j]);
+        tau[j] = pid + tau_ff_[j];
+      }
+    }
+  }
+  // ---- torque saturation (per joint) ----
+  for (int j = 0; j < n_; ++j) {
+    const double lim = model_.tau_max[j];
+    if (std::abs(tau[j]) > lim) {
+      tau[j] = std::clamp(tau[j], -lim, lim);
+      out_.warnings |= kWarnTorqueSaturated;
+    }
+  }
+  out_.block = block_;
+  out_.t = t_;
+  out_.mode = mode_;
+  out_.q_des = q_des_;
+  out_.qd_des = qd_des_;
+  out_.qdd_des = qdd_des_;
+  return tau;
+}
+
+}  // namespace wamctl

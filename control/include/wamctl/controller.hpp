@@ -1,0 +1,175 @@
+// The WAM controller: state in, torques out, one tick at a time (thesis ch. 2).
+//
+// One Controller serves both hosts: in-process under the simulator (through
+// the Python binding) and inside `wamd`. Commands (joint move, Cartesian move,
+// hold, torque, ...) are validated when given, outside the tick; a tick does
+// no allocation, locking or I/O.
+//
+// Control laws (ControlLaw):
+//   kPidTorque       PID torque controller, eqs. 2.24–2.26, Fig. 2.6 (default,
+//                    the thesis's final controller), gains Table B.3
+//   kComputedTorque  PID acceleration controller, Fig. 2.5: PID gives q̈, times
+//                    M(q), plus the rigid-body terms (RNEA)
+//   kImpedance       τ = Jᵀ(Kp e + Kd ė), eq. 2.27, 6-D task space with a
+//                    quaternion orientation error
+// Disturbance rejection, each switchable: gravity G(q) (§2.1.2), friction
+// B(q̇) (eq. 2.15 shaped as Fig. 2.2: dead zone, linear blend), Coriolis and
+// centrifugal C(q, q̇)q̇.
+// Frames: base frame 0 (thesis App. B.1.1); tool = frame N+1, palm centre.
+#pragma once
+
+#include <cstdint>
+
+#include "wamctl/estimators.hpp"
+#include "wamctl/model.hpp"
+#include "wamctl/trajectory.hpp"
+
+namespace wamctl {
+
+enum class ControlLaw : int { kPidTorque = 0, kComputedTorque = 1, kImpedance = 2 };
+
+// Thesis B.4.1 ids 0 and 1; the others use the free ids.
+enum class Mode : int { kJoint = 0, kCartesian = 1, kImpedance = 2, kTorque = 3, kHold = 4, kGravity = 5 };
+
+// Latched faults (bit flags). Any fault puts the arm in hold.
+enum Fault : uint32_t {
+  kFaultNone = 0,
+  kFaultBadMeasurement = 1u << 0,  // NaN/inf encoder position
+  kFaultJointLimit = 1u << 1,      // measured position past a joint limit
+  kFaultVelocity = 1u << 2,        // VL2: elbow or tool speed, or joint speed
+  kFaultTable = 1u << 3,           // tool below the table plane (§4.1 "Object Avoidance")
+  kFaultTrajectory = 1u << 4,      // a desired pose left the safe set mid-move
+};
+// Warnings (not latched, recomputed each tick).
+enum Warning : uint32_t {
+  kWarnNone = 0,
+  kWarnVelocity = 1u << 0,         // VL1
+  kWarnTorqueSaturated = 1u << 1,  // a joint torque hit its limit
+  kWarnSingular = 1u << 2,         // damped least squares active
+};
+
+struct ControllerConfig {
+  double dt = 0.002;  // s (500 Hz, thesis §2.1)
+  ControlLaw law = ControlLaw::kPidTorque;
+  // joint PID (eq. 2.24), Table B.3; ki multiplies Σ e·Δt
+  VecN kp, ki, kd;
+  VecN pid_limit;       // |PID output| per joint, N·m
+  VecN integral_limit;  // |ki·Σe·Δt| per joint, N·m (anti-windup clamp)
+  // computed-torque gains (1/s², 1/s³, 1/s)
+  VecN kp_acc, ki_acc, kd_acc;
+  // impedance (eq. 2.27): translational N/m, N·s/m; rotational N·m/rad, N·m·s/rad
+  Vec6 imp_kp = (Vec6() << 2000, 2000, 2000, 60, 60, 60).finished();
+  Vec6 imp_kd = (Vec6() << 60, 60, 60, 2, 2, 2).finished();
+  double imp_joint_damping = 0.5;  // N·m·s/rad on every joint (null space of Jᵀ)
+  // disturbance rejection
+  bool gravity_comp = true;
+  bool friction_comp = false;  // the thesis omits it in the final controller (§2.3)
+  bool coriolis_comp = false;
+  // Inertial feed-forward for the PID torque law: add M(q) q̈_des (RNEA on the
+  // desired acceleration), the term the thesis's PID had to supply by error.
+  bool inertia_ff = false;
+  bool friction_on_desired = true;  // shape B(q̇_des) rather than the noisy estimate
+  VecN fc, fv;                // eq. 2.15 coefficients per joint
+  double friction_dead_zone = 0.1;  // rad/s (§2.1.3)
+  double friction_blend = 0.5;      // rad/s
+  EstimatorConfig estimator;
+  // Cartesian tracking (§2.3.3): damped least squares and closed-loop
+  // inverse kinematics on the desired joint path (removes the drift of
+  // eqs. 2.28–2.29's open-loop integration)
+  double dls_lambda = 0.02;      // damping at a singularity
+  double dls_threshold = 0.005;  // manipulability below which damping ramps in
+  double clik_gain = 50.0;       // 1/s
+  // safety
+  double vl1 = 1.5, vl2 = 2.0;     // m/s at the elbow and tool (safety module VL1/VL2)
+  double joint_speed_factor = 1.5; // fault when |q̇| > factor · v_max
+  double limit_margin = 0.05;      // rad past a joint limit before a fault
+  bool table_guard = true;
+  double table_z = -0.346;         // m, base frame
+  double table_margin = 0.02;      // m
+};
+
+struct Status {
+  bool ok = true;
+  const char* message = "";  // static text: valid forever
+};
+
+// What one tick produced: the thesis's feedback packet fields and more.
+struct TickOutput {
+  uint32_t block = 0;  // tick count from 1 (B.4.2)
+  double t = 0;
+  Mode mode = Mode::kHold;
+  VecN q, qd, q_des, qd_des, qdd_des, tau;
+  Vec6 w_des = Vec6::Constant(NAN), wd_des = Vec6::Constant(NAN);  // Cartesian only
+  uint32_t faults = 0, warnings = 0;
+};
+
+class Controller {
+ public:
+  // Throws std::invalid_argument naming the bad configuration field.
+  Controller(const ArmModel& model, const ControllerConfig& cfg);
+
+  // ---- commands (validated; a refused command puts the arm in hold) ----
+  // Joint move through `count` targets (1 = a single move), trapezoidal,
+  // synchronised; v_max, a_max per joint (rad/s, rad/s²).
+  Status move_joints(const VecN* targets, int count, const VecN& v_max, const VecN& a_max, bool blend = true);
+  // Cartesian straight line (§2.3.3): tool position target (m, base frame)
+  // and orientation target as axis-angle K·θ (B.4.1). `axis` 0/1/2 selects
+  // the controlled position coordinate (x/y/z) on an arm with fewer than six
+  // joints (the thesis's position mask); -1 = all three (needs ≥ 6 joints).
+  Status move_cartesian(const Vec3& position, const Vec3& axis_angle, int axis, double v_lin, double a_lin,
+                        double v_rot, double a_rot);
+  // Impedance control (eq. 2.27) along the same Cartesian path.
+  Status move_impedance(const Vec3& position, const Vec3& axis_angle, double v_lin, double a_lin, double v_rot,
+                        double a_rot);
+  Status hold();                       // hold the current position
+  Status gravity_mode();               // gravity (and friction) compensation only
+  Status set_torque(const VecN& tau);  // direct torque (plus gravity when enabled)
+  Status set_law(ControlLaw law);
+  void clear_faults();
+  // Re-initialise at a measured position (the estimator and hold target).
+  void reset(const VecN& q);
+
+  // ---- the control tick: encoder positions in, joint torques out ----
+  const VecN& tick(const VecN& q_measured);
+
+  const TickOutput& output() const { return out_; }
+  const ControllerConfig& config() const { return cfg_; }
+  ControllerConfig& mutable_config() { return cfg_; }
+  Mode mode() const { return mode_; }
+  uint32_t faults() const { return out_.faults; }
+  bool trajectory_done() const;
+  const ArmModel& model() const { return model_; }
+
+ private:
+  Status refuse(const char* why);
+  void enter_hold(const VecN& q);
+  void latch(uint32_t fault, const VecN& q);
+  bool finite(const VecN& v) const;
+  bool tool_above_table(const VecN& q);
+  void friction(const VecN& v, VecN& out) const;
+  void cartesian_reference(double t);
+
+  const ArmModel& model_;
+  ArmData data_;
+  ControllerConfig cfg_;
+  VelocityEstimator est_;
+  int n_;
+  Mode mode_ = Mode::kHold;
+  ControlLaw law_cmd_ = ControlLaw::kPidTorque;
+  bool primed_ = false;
+  double t_ = 0, t_move_ = 0;
+  uint32_t block_ = 0;
+  JointTrajectory joint_traj_;
+  CartesianPath cart_path_;
+  int cart_axis_ = -1;
+  VecN q_hold_, integral_, tau_user_;
+  VecN q_des_, qd_des_, qdd_des_, qd_des_prev_;
+  VecN tmp_, tmp2_, tau_ff_, e_, ed_;
+  MatN M_;
+  Vec3 p_, p_d_, v_d_, w_d_;
+  Mat3 R_;
+  Quat r_d_;
+  TickOutput out_;
+};
+
+}  // namespace wamctl

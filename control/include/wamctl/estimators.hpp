@@ -1,0 +1,55 @@
+// Joint velocity estimation from encoder positions (thesis §2.1.4).
+//
+//   kBackwardEuler   eq. 2.18: (q[k] - q[k-1]) / Δt, lags half a sample (Fig. 2.3)
+//   kMovingAverage   eq. 2.20: mean of the last n backward-Euler samples
+//   kExponential     eq. 2.23: α·q̇_be[k] + (1-α)·q̇_exp[k-1]
+//   kKalman          per joint, state (q, q̇, q̈) with white-noise jerk, measurement
+//                    q with the encoder's quantization noise (thesis future work §4.1)
+#pragma once
+
+#include <array>
+
+#include "wamctl/types.hpp"
+
+namespace wamctl {
+
+enum class EstimatorKind { kBackwardEuler = 0, kMovingAverage = 1, kExponential = 2, kKalman = 3 };
+
+struct EstimatorConfig {
+  EstimatorKind kind = EstimatorKind::kKalman;
+  int window = 4;               // moving average n (1..kMaxWindow)
+  double alpha = 0.6;           // EMA weight (0, 1] (Fig. 2.4 uses 0.6)
+  double jerk_std = 300.0;      // Kalman process noise, rad/s³
+  VecN meas_std;                // Kalman measurement noise per joint, rad (encoder step / √12)
+};
+
+inline constexpr int kMaxWindow = 64;
+
+class VelocityEstimator {
+ public:
+  VelocityEstimator() = default;
+  // Throws std::invalid_argument for a bad configuration.
+  VelocityEstimator(int dof, double dt, const EstimatorConfig& cfg);
+
+  void reset(const VecN& q);
+  // One sample; returns the velocity estimate (rad/s). No allocation.
+  const VecN& update(const VecN& q);
+  const VecN& velocity() const { return v_; }
+  const VecN& acceleration() const { return a_; }  // Kalman only; zero otherwise
+  const EstimatorConfig& config() const { return cfg_; }
+
+ private:
+  int dof_ = 0;
+  double dt_ = 0.002;
+  EstimatorConfig cfg_;
+  bool primed_ = false;
+  VecN q_prev_, v_, a_, sum_;
+  std::array<VecN, kMaxWindow> ring_{};
+  int ring_pos_ = 0, ring_fill_ = 0;
+  // Kalman: per-joint state and covariance (3x3), F and Q for Δt.
+  std::array<Eigen::Vector3d, kMaxDof> x_{};
+  std::array<Eigen::Matrix3d, kMaxDof> P_{};
+  Eigen::Matrix3d F_, Q_;
+};
+
+}  // namespace wamctl
