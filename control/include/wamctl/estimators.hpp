@@ -19,7 +19,7 @@ struct EstimatorConfig {
   EstimatorKind kind = EstimatorKind::kKalman;
   int window = 4;               // moving average n (1..kMaxWindow)
   double alpha = 0.6;           // EMA weight (0, 1] (Fig. 2.4 uses 0.6)
-  double jerk_std = 300.0;      // Kalman process noise, rad/s³
+  double jerk_std = 3000.0;     // Kalman process noise, rad/s³ (300 lags enough to destabilise Table B.3 gains in sim; 3000 tracks best)
   VecN meas_std;                // Kalman measurement noise per joint, rad (encoder step / √12)
 };
 

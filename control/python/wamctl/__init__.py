@@ -23,6 +23,22 @@ def _f2(x) -> np.ndarray:
     return a.reshape(1, -1) if a.ndim == 1 else a
 
 
+class ControllerConfig(_wamctl.ControllerConfig):
+    """Controller configuration (see controller.hpp); vector fields accept any array-like."""
+
+    def __setattr__(self, name, value):
+        if isinstance(value, (list, tuple)):
+            value = _f1(value)
+        super().__setattr__(name, value)
+
+
+class EstimatorConfig(_wamctl.EstimatorConfig):
+    def __setattr__(self, name, value):
+        if isinstance(value, (list, tuple)):
+            value = _f1(value)
+        super().__setattr__(name, value)
+
+
 class Controller(_wamctl.Controller):
     __doc__ = _wamctl.Controller.__doc__
 

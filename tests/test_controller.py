@@ -1,0 +1,359 @@
+"""The compiled controller, as specified by the thesis (ch. 2) and issue 3."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import wamctl
+from wam_env.description import load
+from wam_env.description.urdf import to_urdf
+from wam_env.sim import Disturbances, SimArm, SimConfig
+
+Q_BENT = np.array([0.0, 0.4, 0.0, 1.6])
+
+
+# ---------------------------------------------------------------- trapezoid (App. A.2)
+
+def test_trapezoid_has_a_constant_velocity_section_when_v_is_reached():
+    tr = wamctl.Trapezoid(0.0, 1.0, 0.5, 1.0)  # Fig. 2.10: v = 0.5 rad/s, a = 1 rad/s²
+    assert not tr.triangular
+    assert tr.t1 == pytest.approx(0.5)
+    assert tr.duration == pytest.approx(2 * 0.5 + (1.0 - 0.25) / 0.5)  # 2 t1 + t_mid
+    assert tr.at(1.0) == pytest.approx((0.125 + 0.5 * 0.5, 0.5, 0.0))
+    assert tr.at(tr.duration) == (1.0, 0.0, 0.0)
+
+
+def test_trapezoid_becomes_a_triangle_when_v_is_not_reached():
+    tr = wamctl.Trapezoid(0.0, 1.0, 1.0, 1.0)  # Fig. 2.11: reaches 1 rad/s exactly at the middle
+    assert tr.triangular
+    assert tr.t1 == pytest.approx(1.0)
+    assert tr.peak_velocity == pytest.approx(1.0)
+    assert tr.duration == pytest.approx(2.0)
+    tr2 = wamctl.Trapezoid(0.0, 0.5, 1.0, 1.0)
+    assert tr2.triangular and tr2.peak_velocity == pytest.approx(np.sqrt(0.5))
+
+
+def test_trapezoid_negative_moves_mirror_positive_ones():
+    up, down = wamctl.Trapezoid(0.3, 1.3, 0.5, 1.0), wamctl.Trapezoid(0.3, -0.7, 0.5, 1.0)
+    for t in np.linspace(0, up.duration, 37):
+        x_up, v_up, a_up = up.at(t)
+        x_dn, v_dn, a_dn = down.at(t)
+        assert x_dn - 0.3 == pytest.approx(-(x_up - 0.3))
+        assert (v_dn, a_dn) == pytest.approx((-v_up, -a_up))
+
+
+@pytest.mark.parametrize("v,a,dist", [(0.5, 1.0, 1.0), (1.0, 1.0, 1.0), (0.2, 3.0, -0.4), (2.0, 0.5, 0.01)])
+def test_trapezoid_is_continuous_and_respects_its_limits(v, a, dist):
+    tr = wamctl.Trapezoid(0.0, dist, v, a)
+    ts = np.linspace(0, tr.duration, 4001)
+    s = np.array([tr.at(t) for t in ts])
+    dt = ts[1] - ts[0]
+    assert np.max(np.abs(np.diff(s[:, 0]))) <= v * dt * 1.0001   # position continuous
+    assert np.max(np.abs(np.diff(s[:, 1]))) <= a * dt * 1.0001   # velocity continuous
+    assert np.max(np.abs(s[:, 1])) <= v + 1e-12
+    assert np.max(np.abs(s[:, 2])) <= a + 1e-12
+    assert s[-1, 0] == pytest.approx(dist) and s[-1, 1] == pytest.approx(0.0, abs=1e-12)
+    # the velocity integrates to the position
+    assert np.trapezoid(s[:, 1], ts) == pytest.approx(dist, rel=1e-4, abs=1e-9)
+
+
+def test_joint_trajectory_synchronises_joints_so_they_arrive_together():
+    q0 = np.zeros(4)
+    tgt = np.array([[1.0, -0.2, 0.5, 0.05]])
+    tr = wamctl.JointTrajectory(q0, tgt, np.full(4, 0.5), np.full(4, 1.0), False)
+    # joint 1 (the longest move) sets the time; the others scale with it
+    assert tr.duration == pytest.approx(wamctl.Trapezoid(0, 1, 0.5, 1).duration)
+    for t in np.linspace(0, tr.duration, 50):
+        q, qd, _ = tr.sample(t)
+        frac = q / tgt[0]
+        assert np.allclose(frac, frac[0])       # all joints at the same fraction of their move
+        assert np.all(np.abs(qd) <= 0.5 + 1e-12)
+    q, qd, _ = tr.sample(tr.duration)
+    assert np.allclose(q, tgt[0]) and np.allclose(qd, 0)
+
+
+def test_blended_via_points_do_not_stop_and_end_on_the_last_target():
+    q0 = np.zeros(4)
+    tgts = np.array([[0.5, 0, 0, 0], [1.0, 0.3, 0, 0]])
+    v, a = np.full(4, 0.5), np.full(4, 1.0)
+    stop = wamctl.JointTrajectory(q0, tgts, v, a, False)
+    blend = wamctl.JointTrajectory(q0, tgts, v, a, True)
+    assert blend.duration < stop.duration
+    speeds = [np.linalg.norm(blend.sample(t)[1]) for t in np.linspace(0.1, blend.duration - 0.1, 200)]
+    assert min(speeds) > 0.05                   # it never stops at the via point
+    assert np.allclose(blend.sample(blend.duration)[0], tgts[-1])
+    assert np.allclose(stop.sample(stop.duration)[0], tgts[-1])
+
+
+# ---------------------------------------------------------------- velocity estimation (§2.1.4)
+
+def _estimator(kind, **kw):
+    c = wamctl.EstimatorConfig()
+    c.kind = kind
+    for k, v in kw.items():
+        setattr(c, k, v)
+    return wamctl.VelocityEstimator(1, 0.002, c)
+
+
+def test_backward_euler_lags_the_true_velocity_by_half_a_sample():
+    """Fig. 2.3: under constant acceleration a, (q[k]-q[k-1])/Δt equals the
+    true velocity at t - Δt/2."""
+    est = _estimator(wamctl.Estimator.BACKWARD_EULER)
+    dt, a = 0.002, 3.0
+    est.reset(np.array([0.0]))
+    for k in range(1, 50):
+        t = k * dt
+        v = est.update(np.array([0.5 * a * t * t]))[0]
+    assert v == pytest.approx(a * (t - dt / 2), rel=1e-9)
+
+
+def test_exponential_moving_average_follows_eq_2_23():
+    est = _estimator(wamctl.Estimator.EXPONENTIAL, alpha=0.6)
+    est.reset(np.array([0.0]))
+    qs = np.cumsum(np.array([0.001, 0.003, -0.002, 0.004, 0.0]))
+    v_prev, q_prev = 0.0, 0.0
+    for q in qs:
+        be = (q - q_prev) / 0.002
+        v_expected = 0.6 * be + 0.4 * v_prev       # eq. 2.23
+        assert est.update(np.array([q]))[0] == pytest.approx(v_expected)
+        v_prev, q_prev = v_expected, q
+
+
+def test_exponential_weights_are_those_of_eq_2_21():
+    """The recursive form (2.23) weights the sample i steps back by α(1-α)^i (2.21)."""
+    alpha, n = 0.6, 15
+    est = _estimator(wamctl.Estimator.EXPONENTIAL, alpha=alpha)
+    est.reset(np.array([0.0]))
+    # one unit impulse of backward-Euler velocity, then nothing
+    q = 0.002
+    out = [est.update(np.array([q]))[0]]
+    for _ in range(n - 1):
+        out.append(est.update(np.array([q]))[0])
+    assert np.allclose(out, [alpha * (1 - alpha) ** i for i in range(n)])
+
+
+def test_simple_moving_average_is_the_mean_of_the_last_n_samples():
+    est = _estimator(wamctl.Estimator.MOVING_AVERAGE, window=3)
+    est.reset(np.array([0.0]))
+    be = np.array([1.0, 2.0, 6.0, 3.0, -3.0])
+    q = np.cumsum(be * 0.002)
+    got = [est.update(np.array([x]))[0] for x in q]
+    assert got == pytest.approx([1.0, 1.5, 3.0, 11 / 3, 2.0])
+
+
+def test_kalman_filter_beats_backward_euler_on_quantised_encoders():
+    dt, res = 0.002, 3.65e-5  # joint 1's encoder step through the 42:1 drive
+    t = np.arange(0, 2, dt)
+    q_true = 0.4 * np.sin(2 * t)
+    v_true = 0.8 * np.cos(2 * t)
+    q_meas = np.round(q_true / res) * res
+    errs = {}
+    for kind in (wamctl.Estimator.BACKWARD_EULER, wamctl.Estimator.KALMAN):
+        est = _estimator(kind, meas_std=np.array([res / np.sqrt(12)]), jerk_std=100.0)
+        est.reset(q_meas[:1])
+        v = np.array([est.update(q_meas[i:i + 1])[0] for i in range(1, len(t))])
+        errs[kind] = np.abs(v[100:] - v_true[1:][100:]).mean()
+    assert errs[wamctl.Estimator.KALMAN] < 0.5 * errs[wamctl.Estimator.BACKWARD_EULER]
+
+
+# ---------------------------------------------------------------- the controller on the simulated arm
+
+@pytest.fixture(scope="module")
+def model():
+    return wamctl.ArmModel.from_urdf_xml(to_urdf(load("wam4")))
+
+
+def test_pid_terms_follow_eqs_2_24_to_2_26(model):
+    """With gravity off and ki = 0 the first tick's torque is -(Kp e + Kd ė)."""
+    cfg = wamctl.ControllerConfig()
+    cfg.kp, cfg.kd, cfg.ki = [900, 2500, 600, 500], [10, 20, 10, 2.5], [0, 0, 0, 0]
+    cfg.gravity_comp = False
+    cfg.table_guard = False
+    cfg.estimator.kind = wamctl.Estimator.BACKWARD_EULER
+    c = wamctl.Controller(model, cfg)
+    q0 = Q_BENT.copy()
+    c.reset(q0)
+    c.tick(q0)
+    q1 = q0 + np.array([1e-3, -2e-3, 0.5e-3, 1e-3])
+    tau = c.tick(q1)
+    e = q1 - q0
+    ed = e / cfg.dt
+    assert tau == pytest.approx(-(np.array(cfg.kp) * e + np.array(cfg.kd) * ed))
+
+
+def test_pid_output_saturates_per_joint_and_the_integrator_does_not_wind_up(model):
+    cfg = wamctl.ControllerConfig()
+    cfg.kp, cfg.kd, cfg.ki = [900] * 4, [0] * 4, [1250] * 4
+    cfg.pid_limit = [25, 20, 15, 15]
+    cfg.integral_limit = [5, 5, 5, 5]
+    cfg.gravity_comp = False
+    cfg.table_guard = False
+    cfg.vl1 = cfg.vl2 = 1e6           # this test jumps the position on purpose
+    cfg.joint_speed_factor = 1e6
+    c = wamctl.Controller(model, cfg)
+    c.reset(Q_BENT)
+    q = Q_BENT + 0.2                  # a large, constant error
+    for _ in range(2000):
+        tau = c.tick(q)
+    assert np.abs(tau) == pytest.approx([25, 20, 15, 15])
+    # the integrator stopped at its clamp instead of growing for 4 s: once the
+    # error reverses, the output leaves saturation within a few ticks
+    for k in range(20):
+        tau = c.tick(Q_BENT - 0.01)
+    assert np.all(np.abs(tau) < [25, 20, 15, 15])
+
+
+def _arm(**kw) -> SimArm:
+    return SimArm(SimConfig(**kw), q0=Q_BENT)
+
+
+@pytest.mark.parametrize("law,kw", [("pid_torque", {}), ("pid_torque", {"inertia_ff": True, "friction_comp": True}),
+                                    ("computed_torque", {"friction_comp": True})])
+def test_each_controller_holds_and_moves_the_simulated_arm(law, kw):
+    arm = _arm(law=law, **kw)
+    arm.run(0.5)
+    assert np.abs(arm.plant.measure() - Q_BENT).max() < 0.01      # it holds against gravity
+    target = Q_BENT + np.array([0.6, -0.3, 0.4, -0.5])
+    arm.controller.move_joints(target, [0.4] * 4, [1.0] * 4)
+    log = arm.run(3.5)
+    assert log["faults"].max() == 0
+    assert np.abs(log["q"][-1] - target).max() < 0.01              # and arrives
+    assert np.abs(log["q"] - log["q_des"]).max() < 0.05            # tracking the trapezoid
+
+
+def test_impedance_control_brings_the_tool_to_the_cartesian_target():
+    arm = _arm()
+    arm.run(0.3)
+    p0, R0 = arm.tool_pose(arm.plant.measure())
+    from scipy.spatial.transform import Rotation
+    target = p0 + np.array([0.05, 0.0, -0.05])
+    arm.controller.move_impedance(target, Rotation.from_matrix(R0).as_rotvec(), 0.1, 0.2, 0.3, 0.5)
+    log = arm.run(3.0)
+    assert log["faults"].max() == 0
+    assert np.linalg.norm(log["tool"][-1, :3] - target) < 0.02
+
+
+def test_cartesian_move_follows_a_straight_line_in_the_selected_axis():
+    arm = _arm(inertia_ff=True, friction_comp=True)
+    q0 = np.array([0.0, -0.9, 0.0, 2.2])
+    arm.reset(q0)
+    arm.run(0.3)
+    p0, R0 = arm.tool_pose(arm.plant.measure())
+    from scipy.spatial.transform import Rotation
+    w0 = Rotation.from_matrix(R0).as_rotvec()
+    arm.controller.move_cartesian(p0 + [0.2, 0, 0], w0, 0, 0.2, 0.2, 0.5, 0.5)
+    log = arm.run(2.5)
+    assert log["faults"].max() == 0
+    assert log["tool"][-1, 0] == pytest.approx(p0[0] + 0.2, abs=1e-3)
+    R_end = Rotation.from_rotvec(log["tool"][-1, 3:]).as_matrix()
+    assert Rotation.from_matrix(R_end @ R0.T).magnitude() < 5e-3
+    cart = ~np.isnan(log["w_des"][:, 0])
+    assert cart.any() and np.all(log["mode"][cart] == wamctl.Mode.CARTESIAN.value)
+
+
+# ---------------------------------------------------------------- bad input and safety
+
+@pytest.mark.parametrize("target,v,a,why", [
+    ([np.nan, 0.4, 0, 1.6], [0.5] * 4, [1] * 4, "NaN"),
+    ([np.inf, 0.4, 0, 1.6], [0.5] * 4, [1] * 4, "NaN or infinite"),
+    ([3.0, 0.4, 0, 1.6], [0.5] * 4, [1] * 4, "joint limits"),
+    ([0.5, 0.4, 0, 1.6], [0.0, 0.5, 0.5, 0.5], [1] * 4, "positive"),
+    ([0.5, 0.4, 0, 1.6], [0.5] * 4, [-1, 1, 1, 1], "positive"),
+    ([0.5, 0.4, 0, 1.6], [0.5] * 4, [1, 1, 1], "one entry per joint"),
+])
+def test_malformed_joint_commands_are_refused_and_the_arm_holds(target, v, a, why):
+    arm = _arm()
+    arm.run(0.2)
+    with pytest.raises(wamctl.CommandRefused, match=why):
+        arm.controller.move_joints(np.array(target), v, a)
+    assert arm.controller.mode == wamctl.Mode.HOLD
+    log = arm.run(0.5)
+    assert np.abs(log["q"][-1] - Q_BENT).max() < 0.01
+
+
+def test_cartesian_commands_below_the_table_or_malformed_are_refused():
+    arm = _arm()
+    arm.run(0.1)
+    with pytest.raises(wamctl.CommandRefused, match="table"):
+        arm.controller.move_cartesian([0.5, 0, -1.0], [0, 0, 0], 2, 0.1, 0.1, 0.1, 0.1)
+    with pytest.raises(wamctl.CommandRefused, match="NaN"):
+        arm.controller.move_cartesian([np.nan, 0, 0.5], [0, 0, 0], 0, 0.1, 0.1, 0.1, 0.1)
+    with pytest.raises(wamctl.CommandRefused, match="positive"):
+        arm.controller.move_cartesian([0.5, 0, 0.5], [0, 0, 0], 0, 0.0, 0.1, 0.1, 0.1)
+    with pytest.raises(wamctl.CommandRefused, match="one position axis"):
+        arm.controller.move_cartesian([0.5, 0, 0.5], [0, 0, 0], -1, 0.1, 0.1, 0.1, 0.1)
+    assert arm.controller.mode == wamctl.Mode.HOLD
+
+
+def test_a_nan_encoder_reading_faults_and_holds(model):
+    cfg = wamctl.ControllerConfig()
+    cfg.kp, cfg.kd, cfg.ki = [900, 2500, 600, 500], [10, 20, 10, 2.5], [0] * 4
+    cfg.table_guard = False
+    c = wamctl.Controller(model, cfg)
+    c.reset(Q_BENT)
+    c.tick(Q_BENT)
+    tau = c.tick(np.array([np.nan, 0.4, 0, 1.6]))
+    assert c.faults & wamctl.FAULT_BAD_MEASUREMENT
+    assert c.mode == wamctl.Mode.HOLD
+    assert np.all(np.isfinite(tau))
+    with pytest.raises(wamctl.CommandRefused, match="fault is latched"):
+        c.move_joints(Q_BENT, [0.5] * 4, [1] * 4)
+    c.clear_faults()
+    c.move_joints(Q_BENT + 0.1, [0.5] * 4, [1] * 4)
+
+
+def test_overspeed_trips_the_vl2_velocity_fault(model):
+    cfg = wamctl.ControllerConfig()
+    cfg.table_guard = False
+    cfg.estimator.kind = wamctl.Estimator.BACKWARD_EULER
+    c = wamctl.Controller(model, cfg)
+    c.reset(Q_BENT)
+    c.tick(Q_BENT)
+    c.tick(Q_BENT + np.array([0.02, 0, 0, 0]))  # 10 rad/s on joint 1: metres per second at the tool
+    assert c.faults & wamctl.FAULT_VELOCITY and c.mode == wamctl.Mode.HOLD
+
+
+def test_torque_commands_above_the_limit_are_refused(model):
+    c = wamctl.Controller(model, wamctl.ControllerConfig())
+    c.reset(Q_BENT)
+    c.tick(Q_BENT)
+    with pytest.raises(wamctl.CommandRefused, match="torque limit"):
+        c.set_torque([100.0, 0, 0, 0])
+
+
+def test_disturbances_can_each_be_switched_off():
+    quiet = SimArm(SimConfig(disturbances=Disturbances.none()), q0=Q_BENT)
+    res = quiet.plant.joint_resolution()
+    assert res[0] == pytest.approx(2 * np.pi / 4096 / 42)      # one motor count through the 42:1 drive
+    q = quiet.plant.measure()
+    assert np.allclose(q, Q_BENT, atol=1e-12)                   # no quantisation
+    noisy = SimArm(SimConfig(), q0=Q_BENT + 1.234e-5)
+    qm = noisy.plant.measure()
+    assert np.abs(qm - (Q_BENT + 1.234e-5)).max() < 2 * res.max()
+    assert not np.allclose(qm, Q_BENT + 1.234e-5, atol=1e-9)    # quantised
+
+
+def test_bad_configuration_is_refused_with_a_clear_error(model):
+    cfg = wamctl.ControllerConfig()
+    cfg.kp = [1, 2, 3]
+    with pytest.raises(ValueError, match="kp must have 4 entries"):
+        wamctl.Controller(model, cfg)
+    with pytest.raises(ValueError, match="physics_hz"):
+        SimConfig(control_hz=500, physics_hz=1234)
+
+
+def test_the_control_tick_never_allocates(tmp_path):
+    exe = Path(wamctl.__file__).parent / "bin" / "wamctl-selftest"
+    if not exe.exists():  # editable installs keep the package source elsewhere
+        import sysconfig
+        exe = Path(sysconfig.get_paths()["purelib"]) / "wamctl" / "bin" / "wamctl-selftest"
+    urdf = tmp_path / "wam4.urdf"
+    urdf.write_text(to_urdf(load("wam4")))
+    out = subprocess.run([str(exe), str(urdf), "300"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "total allocations in ticks: 0" in out.stdout
+    assert out.stdout.count("allocations=0") == 48

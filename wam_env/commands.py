@@ -1,0 +1,90 @@
+"""`wam` subcommands of the core package: `demo`, `model`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="run the controller on the simulated WAM: the thesis's Section 2.5 moves",
+                       description="Run the compiled controller on the simulated 4-DOF WAM (MuJoCo, all "
+                                   "disturbances on): a joint move, a via-point blend and a Cartesian straight line; "
+                                   "prints tracking errors and saves a plot.")
+    p.add_argument("--out", type=Path, default=Path("out"), help="directory for the plot (default: out/)")
+    p.add_argument("--arm", default="wam4", choices=["wam4", "wam7"])
+    p.set_defaults(func=demo)
+    m = sub.add_parser("model", help="export the generated URDF / MJCF of the robot description",
+                       description="Write the URDF and MJCF generated from wam_env/description/wam.toml.")
+    m.add_argument("--arm", default="wam4", choices=["wam4", "wam7"])
+    m.add_argument("--out", type=Path, default=Path("out"))
+    m.set_defaults(func=export_model)
+
+
+def export_model(args: argparse.Namespace) -> int:
+    from .description import load
+    from .description.mjcf import to_mjcf
+    from .description.urdf import to_urdf
+    robot = load(args.arm)
+    args.out.mkdir(parents=True, exist_ok=True)
+    for name, text in ((f"{args.arm}.urdf", to_urdf(robot)), (f"{args.arm}_full.urdf", to_urdf(robot, hand="full")),
+                       (f"{args.arm}.xml", to_mjcf(robot))):
+        (args.out / name).write_text(text)
+        print(args.out / name)
+    return 0
+
+
+def demo(args: argparse.Namespace) -> int:
+    from scipy.spatial.transform import Rotation
+
+    from .sim import SimArm, SimConfig
+
+    arm = SimArm(SimConfig(arm=args.arm, inertia_ff=True, friction_comp=True, coriolis_comp=True))
+    q0 = np.zeros(arm.dof)
+    q0[1], q0[3] = 0.4, 1.6
+    arm.reset(q0)
+    logs = [arm.run(0.5)]
+    target = q0.copy()
+    target[0] += 1.0
+    arm.controller.move_joints(target, [0.5] + [1.0] * (arm.dof - 1), [1.0] * arm.dof)  # Fig. 2.10
+    logs.append(arm.run(3.0))
+    vias = np.array([target + d for d in ([0, -0.3, 0.3, -0.3] + [0] * (arm.dof - 4),
+                                          [-0.5, -0.5, 0.0, 0.3] + [0] * (arm.dof - 4))])
+    arm.controller.move_joints(vias, [0.6] * arm.dof, [1.0] * arm.dof, True)  # blended via points
+    logs.append(arm.run(3.5))
+    p, R = arm.tool_pose(arm.plant.measure())
+    axis = 0 if arm.dof < 6 else -1
+    arm.controller.move_cartesian(p + [0.15, 0, 0], Rotation.from_matrix(R).as_rotvec(), axis, 0.2, 0.2, 0.5, 0.5)
+    logs.append(arm.run(2.5))
+    log = {k: np.concatenate([l[k] for l in logs]) for k in logs[0]}
+    e = np.abs(log["q"] - log["q_des"])
+    summary = {"ticks": int(len(log["t"])), "sim_seconds": float(log["t"][-1]),
+               "pos_err_max_rad": float(e.max()), "pos_err_mean_rad": float(e.mean()),
+               "faults": int(log["faults"].max())}
+    args.out.mkdir(parents=True, exist_ok=True)
+    png = args.out / "demo_tracking.png"
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        fig, axes = plt.subplots(arm.dof, 2, figsize=(11, 2.2 * arm.dof), sharex=True)
+        for j in range(arm.dof):
+            axes[j, 0].plot(log["t"], log["q_des"][:, j], label="q_des")
+            axes[j, 0].plot(log["t"], log["q"][:, j], "--", label="q")
+            axes[j, 0].set_ylabel(f"joint {j + 1} (rad)")
+            axes[j, 1].plot(log["t"], log["qd_des"][:, j], label="qd_des")
+            axes[j, 1].plot(log["t"], log["qd_est"][:, j], lw=0.6, label="qd (estimated)")
+        axes[0, 0].legend(); axes[0, 1].legend()
+        axes[-1, 0].set_xlabel("t (s)"); axes[-1, 1].set_xlabel("t (s)")
+        fig.tight_layout()
+        fig.savefig(png, dpi=90)
+        summary["plot"] = str(png)
+    except ModuleNotFoundError:
+        summary["plot"] = None
+    print(f"controller on the simulated {args.arm}: {summary['ticks']} ticks at 500 Hz, "
+          f"max |q - q_des| = {summary['pos_err_max_rad']:.5f} rad, faults = {summary['faults']}")
+    print(json.dumps(summary))
+    return 0 if summary["faults"] == 0 else 1
