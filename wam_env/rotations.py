@@ -35,6 +35,9 @@ Z_FLIP = np.diag([1.0, 1.0, -1.0])
 # instead of dividing by sin θ (eq. 2.6); the series error at 1e-4 rad is
 # θ⁴·7/360 ≈ 2e-18, below double precision.
 _SMALL_ANGLE = 1e-4
+# sin θ below this is rounding noise of a rotation matrix (4 ulp of 1): at
+# θ = π the sign of K̂ is then a convention, not information in R.
+_PI_NOISE = 4.0 * np.finfo(float).eps
 
 
 def _as_matrix(R, name: str = "R") -> np.ndarray:
@@ -130,8 +133,9 @@ def axis_angle_from_matrix(R) -> tuple[np.ndarray, float]:
       (R + Rᵀ)/2 - cos θ·I = (1 - cos θ) K̂ K̂ᵀ (its largest column), signed so
       that K̂ · vee(R) ≥ 0 (i.e. θ ≥ 0).
     - θ = 0: the axis is undefined; (0, 0, 1) is returned.
-    - θ = π exactly: K̂ and -K̂ are the same rotation; the sign is chosen so
-      that the largest-magnitude component of K̂ is positive.
+    - θ = π (sin θ within rounding of 0, below 4 ulp): K̂ and -K̂ are the same
+      rotation and vee(R) is only rounding noise, so the sign is chosen
+      deterministically: the largest-magnitude component of K̂ is positive.
     """
     R = _as_matrix(R)
     w = vee(R)
@@ -146,7 +150,7 @@ def axis_angle_from_matrix(R) -> tuple[np.ndarray, float]:
     j = int(np.argmax(np.diag(B)))
     k = B[:, j] / math.sqrt(B[j, j] * (1.0 - c))  # component j is positive
     k /= np.linalg.norm(k)
-    if float(k @ w) < 0.0:
+    if s > _PI_NOISE and float(k @ w) < 0.0:
         k = -k
     return k, theta
 
