@@ -44,15 +44,29 @@ def cxx_vs_python_max_err(configs: np.ndarray) -> float | None:
     this function must be filled in (it raises until then rather than report
     a number nobody computed).
     """
-    try:
-        import wamctl
-    except ImportError:
-        return None
-    if not hasattr(wamctl, "ArmModel"):
-        return None
-    raise NotImplementedError(
-        "wamctl.ArmModel exists: implement the C++ vs Python comparison in "
-        "scripts/check_model.py:cxx_vs_python_max_err")
+    import pinocchio as pin
+
+    import wamctl
+    from wam_env.description import load
+    from wam_env.description.urdf import to_urdf
+
+    xml = to_urdf(load("wam4"))
+    cm = wamctl.ArmModel.from_urdf_xml(xml)
+    cd = wamctl.ArmData(cm)
+    pm = pin.buildModelFromXML(xml)
+    pd = pm.createData()
+    tool = pm.getFrameId("tool")
+    err = 0.0
+    for q in configs:
+        g_py = pin.computeGeneralizedGravity(pm, pd, q)
+        pin.computeJointJacobians(pm, pd, q)
+        pin.updateFramePlacements(pm, pd)
+        J_py = pin.getFrameJacobian(pm, pd, tool, pin.LOCAL_WORLD_ALIGNED)
+        p, R, J = wamctl.tool_kinematics(cm, cd, q)
+        err = max(err, np.abs(wamctl.gravity(cm, cd, q) - g_py).max(),
+                  np.abs(p - pd.oMf[tool].translation).max(), np.abs(R - pd.oMf[tool].rotation).max(),
+                  np.abs(J - J_py).max())
+    return float(err)
 
 
 def print_comparison(c: ArmComparison) -> None:
