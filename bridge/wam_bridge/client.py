@@ -1,0 +1,323 @@
+"""UDP client of the controller (``wamd``, or the thesis's xPC Target model):
+sends arm and hand commands (B.4.1, B.4.3) and receives *every* feedback
+packet (B.4.2) on its own thread.
+
+The thesis's MATLAB suite read feedback in the experiment loop itself and so
+kept only about one packet in five (§3.1.2: "about twenty percent", because
+each cycle took close to 10 ms on a single thread). Here a dedicated receive
+thread blocks on the socket and decodes each datagram into a bounded ring
+buffer; the experiment code drains the ring at its own pace. Losses are
+measured, not guessed: the block number counts ticks from 1, so every gap in
+it is a packet the network (or the kernel buffer) lost, and a packet that
+falls off the full ring is counted separately as overwritten (a consumer too
+slow for the ring's capacity).
+
+Security: datagrams from any address but the configured controller are
+dropped and counted; malformed datagrams are dropped and counted by the
+exception class that refused them.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterable
+
+from .errors import ProtocolError, TransportError
+from .udp_protocol import (ArmCommand, ArmFeedback, HandCommand, RichFeedback, block_delta,
+                           decode_feedback, encode_arm_command, encode_hand_command)
+
+log = logging.getLogger(__name__)
+
+Address = tuple[str, int]
+
+
+def parse_address(text: str, *, default_host: str = "127.0.0.1") -> Address:
+    """``HOST:PORT``, ``[IPv6]:PORT`` or ``:PORT`` -> (host, port)."""
+    text = text.strip()
+    if text.startswith("["):
+        host, sep, port = text[1:].partition("]:")
+        if not sep:
+            raise TransportError(f"address {text!r}: expected [IPv6]:PORT")
+    else:
+        host, sep, port = text.rpartition(":")
+        if not sep:
+            raise TransportError(f"address {text!r}: expected HOST:PORT")
+    host = host or default_host
+    try:
+        p = int(port)
+    except ValueError:
+        raise TransportError(f"address {text!r}: port {port!r} is not a number") from None
+    if not 0 <= p <= 65535:
+        raise TransportError(f"address {text!r}: port {p} outside 0..65535")
+    return host, p
+
+
+@dataclass
+class GapCounter:
+    """Counts received, missing and out-of-order packets from their block
+    numbers (1, 2, ... wrapping 2**32-1 -> 1).
+
+    ``expected`` spans the first to the newest block seen, so captured % =
+    100 * unique / expected. A packet older than the newest (reordered) fills
+    a gap counted earlier; an exact repeat of the newest is a duplicate.
+    """
+
+    first: int | None = None
+    newest: int | None = None
+    expected: int = 0
+    unique: int = 0
+    duplicates: int = 0
+    late: int = 0
+    gaps: int = 0  # number of separate gap events (a burst of losses counts once)
+
+    def add(self, block: int) -> None:
+        if self.newest is None:
+            self.first = self.newest = block
+            self.expected = self.unique = 1
+            return
+        d = block_delta(block, self.newest)
+        if d == 0:
+            self.duplicates += 1
+        elif d < (1 << 31):  # newer
+            if d > 1:
+                self.gaps += 1
+            self.expected += d
+            self.unique += 1
+            self.newest = block
+        else:  # older than the newest: reordered, fills a hole
+            self.late += 1
+            self.unique += 1
+
+    @property
+    def missing(self) -> int:
+        return max(self.expected - self.unique, 0)
+
+    @property
+    def captured_pct(self) -> float:
+        return 100.0 * self.unique / self.expected if self.expected else 0.0
+
+
+@dataclass
+class ClientStats:
+    """Receive-thread statistics (a snapshot; see ``WamUdpClient.stats``)."""
+
+    datagrams: int = 0
+    thesis: GapCounter = field(default_factory=GapCounter)
+    rich: GapCounter = field(default_factory=GapCounter)
+    overwritten: int = 0  # dropped off the full ring (consumer too slow)
+    foreign: int = 0  # from an address other than the controller
+    rejected: dict[str, int] = field(default_factory=dict)  # exception class -> count
+    commands_sent: int = 0
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(self.rejected.values())
+
+    def summary(self) -> str:
+        g = self.thesis
+        lines = [f"datagrams {self.datagrams}",
+                 f"thesis feedback: {g.unique} of {g.expected} captured ({g.captured_pct:.2f} %), "
+                 f"{g.missing} missing in {g.gaps} gaps, {g.late} late, {g.duplicates} duplicates"]
+        if self.rich.expected:
+            r = self.rich
+            lines.append(f"rich feedback: {r.unique} of {r.expected} captured ({r.captured_pct:.2f} %)")
+        lines.append(f"overwritten {self.overwritten}, foreign {self.foreign}, rejected {self.rejected_total} "
+                     f"{dict(self.rejected) if self.rejected else ''}".rstrip())
+        return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class Received:
+    """One feedback packet and when the receive thread got it."""
+
+    t_ns: int  # time.monotonic_ns() at receipt
+    packet: ArmFeedback | RichFeedback
+
+
+@dataclass
+class ClientConfig:
+    """Where the client listens and whom it talks to."""
+
+    controller: Address  # the controller's command port; feedback is accepted only from its host
+    bind: Address = ("127.0.0.1", 0)  # local address feedback arrives on; port 0 = ephemeral
+    ring_capacity: int = 65536  # feedback packets kept; ~65 s at 1 kHz
+    rcvbuf_bytes: int = 4 << 20  # kernel receive buffer asked for (the kernel may cap it)
+    accept_any_port: bool = True  # feedback may come from another port of the controller's host
+    # If set, feedback is accepted only from this exact address (host, port).
+    feedback_source: Address | None = None
+
+
+class WamUdpClient:
+    """Sends commands to the controller and captures every feedback packet.
+
+    >>> client = WamUdpClient(ClientConfig(controller=("127.0.0.1", 20001)))  # doctest: +SKIP
+    >>> with client:                                                         # doctest: +SKIP
+    ...     client.send_arm_command(ArmCommand.hold())
+    ...     for r in client.drain(): print(r.packet.block)
+
+    Thread-safety: ``send_*`` may be called from any thread; ``drain``/
+    ``latest``/``stats`` are safe against the receive thread.
+    """
+
+    def __init__(self, config: ClientConfig, *, on_packet: Callable[[Received], None] | None = None):
+        if config.ring_capacity < 1:
+            raise ValueError(f"ring_capacity must be >= 1, got {config.ring_capacity}")
+        self.config = config
+        self._on_packet = on_packet
+        family = socket.AF_INET6 if ":" in config.bind[0] else socket.AF_INET
+        self._sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, config.rcvbuf_bytes)
+            self._sock.bind(config.bind)
+        except OSError as e:
+            self._sock.close()
+            raise TransportError(f"UDP client: cannot bind {config.bind}: {e}") from e
+        self._sock.settimeout(0.1)  # lets the thread notice stop() promptly
+        self._ring: collections.deque[Received] = collections.deque()
+        self._lock = threading.Lock()
+        self._stats = ClientStats()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._arrived = threading.Condition(self._lock)
+        self._controller_ip = self._resolve(config.controller[0])
+
+    @staticmethod
+    def _resolve(host: str) -> str:
+        try:
+            return socket.getaddrinfo(host, None, type=socket.SOCK_DGRAM)[0][4][0]
+        except socket.gaierror as e:
+            raise TransportError(f"UDP client: cannot resolve controller host {host!r}: {e}") from e
+
+    # lifecycle --------------------------------------------------------------
+    @property
+    def local_address(self) -> Address:
+        return self._sock.getsockname()[:2]
+
+    def start(self) -> "WamUdpClient":
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._receive_loop, name="wam-udp-rx", daemon=True)
+            self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        self._sock.close()
+
+    def __enter__(self) -> "WamUdpClient":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # sending ----------------------------------------------------------------
+    def send_arm_command(self, cmd: ArmCommand) -> bytes:
+        """Send one arm command (104 bytes, Table B.4); returns the bytes sent."""
+        return self._send(encode_arm_command(cmd))
+
+    def send_hand_command(self, cmd: HandCommand | str) -> bytes:
+        """Send one hand command (32 bytes, Table B.6); returns the bytes sent."""
+        return self._send(encode_hand_command(cmd))
+
+    def _send(self, payload: bytes) -> bytes:
+        try:
+            self._sock.sendto(payload, self.config.controller)
+        except OSError as e:
+            raise TransportError(f"UDP client: send to {self.config.controller} failed: {e}") from e
+        with self._lock:
+            self._stats.commands_sent += 1
+        return payload
+
+    # receiving --------------------------------------------------------------
+    def _accept_source(self, addr) -> bool:
+        if self.config.feedback_source is not None:
+            return (addr[0], addr[1]) == tuple(self.config.feedback_source)
+        if addr[0] != self._controller_ip:
+            return False
+        return self.config.accept_any_port or addr[1] == self.config.controller[1]
+
+    def _receive_loop(self) -> None:
+        buf = bytearray(2048)
+        view = memoryview(buf)
+        sock = self._sock
+        while not self._stop.is_set():
+            try:
+                n, addr = sock.recvfrom_into(buf)
+            except socket.timeout:
+                continue
+            except OSError:
+                if self._stop.is_set():
+                    return
+                raise
+            t_ns = time.monotonic_ns()
+            if not self._accept_source(addr):
+                with self._lock:
+                    self._stats.datagrams += 1
+                    self._stats.foreign += 1
+                continue
+            try:
+                pkt = decode_feedback(bytes(view[:n]))
+            except ProtocolError as e:
+                with self._lock:
+                    self._stats.datagrams += 1
+                    name = type(e).__name__
+                    self._stats.rejected[name] = self._stats.rejected.get(name, 0) + 1
+                log.debug("dropped feedback datagram from %s: %s", addr, e)
+                continue
+            rec = Received(t_ns, pkt)
+            with self._lock:
+                s = self._stats
+                s.datagrams += 1
+                (s.thesis if isinstance(pkt, ArmFeedback) else s.rich).add(pkt.block)
+                if len(self._ring) >= self.config.ring_capacity:
+                    self._ring.popleft()
+                    s.overwritten += 1
+                self._ring.append(rec)
+                self._arrived.notify_all()
+            if self._on_packet is not None:
+                self._on_packet(rec)
+
+    def drain(self, max_items: int | None = None) -> list[Received]:
+        """Remove and return the buffered packets, oldest first."""
+        with self._lock:
+            if max_items is None or max_items >= len(self._ring):
+                out = list(self._ring)
+                self._ring.clear()
+            else:
+                out = [self._ring.popleft() for _ in range(max_items)]
+        return out
+
+    def latest(self) -> Received | None:
+        """The newest buffered packet, left in the ring."""
+        with self._lock:
+            return self._ring[-1] if self._ring else None
+
+    def wait_for(self, count: int, timeout: float) -> bool:
+        """Block until at least ``count`` packets have been received in total
+        (thesis + rich), or ``timeout`` seconds pass. Returns whether reached."""
+        deadline = time.monotonic() + timeout
+        with self._arrived:
+            while self._stats.thesis.unique + self._stats.rich.unique < count:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._arrived.wait(left)
+        return True
+
+    def stats(self) -> ClientStats:
+        """A consistent copy of the statistics."""
+        import copy
+        with self._lock:
+            return copy.deepcopy(self._stats)
+
+
+def iter_packets(records: Iterable[Received]) -> Iterable[ArmFeedback | RichFeedback]:
+    for r in records:
+        yield r.packet
