@@ -102,6 +102,8 @@ class Hand:
     params: dict[str, Any]
 
     def __getattr__(self, key: str) -> Any:  # numbers from the [hand] table
+        if key.startswith("__") or "params" not in self.__dict__:
+            raise AttributeError(key)  # copy/pickle probe before params exists
         try:
             return self.params[key]
         except KeyError:

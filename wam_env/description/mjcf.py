@@ -157,6 +157,17 @@ def equalities(robot: Robot, hand: str = "full") -> str:
     return "\n".join(out)
 
 
+def contacts(robot: Robot) -> str:
+    """Exclude the link pairs whose primitive envelopes overlap by construction
+    (the upper arm inside the shoulder housing when J2 pitches; the forearm
+    around the wrist links), which the real arm's shapes do not."""
+    pairs = [("link1", "link3"), ("link2", "link4")]
+    if robot.dof >= 7:
+        pairs += [("link4", "link6"), ("link4", "link7"), ("link5", "link7")]
+    rows = [f'<exclude body1="{a}" body2="{b}"/>' for a, b in pairs if a != b]
+    return "<contact>" + "".join(rows) + "</contact>"
+
+
 def to_mjcf(robot: Robot, *, timestep: float = 0.0005, hand: str = "full", base_pos=(0.0, 0.0, 0.0),
             worldbody_extra: str = "", asset_extra: str = "", name: str | None = None) -> str:
     """The whole MJCF document. ``timestep`` defaults to 2 kHz physics."""
@@ -171,6 +182,7 @@ def to_mjcf(robot: Robot, *, timestep: float = 0.0005, hand: str = "full", base_
 {worldbody_extra}
 {robot_body(robot, base_pos=base_pos, hand=hand)}
 </worldbody>
+{contacts(robot)}
 {actuators(robot, hand)}
 {equalities(robot, hand)}
 </mujoco>
