@@ -1,0 +1,37 @@
+"""BarrettHand BH8-262 over serial: supervisory and real-time drivers, and a
+pty emulator backed by a simulated hand (thesis §1.3, §2.6, App. B.4.3, B.5.3).
+
+* :class:`BarrettHand` — supervisory mode (HI, open/close, moves, properties,
+  ERR codes, timeouts, resynchronisation) and :meth:`BarrettHand.realtime`.
+* :class:`RealtimeSession` — the LOOP: velocity commands, position / velocity /
+  strain feedback at the hand's rate, samples for the recorder.
+* :class:`HandEmulator` — the hand on a pseudo-terminal (``wam hand-emulator``).
+* :func:`decode_hand_command_packet` — the thesis's 32-byte hand UDP packet.
+"""
+
+from .base import HandDriver
+from .emulator import EmulatorConfig, HandEmulator
+from .errors import (
+    EmulatorError, HandAbortedError, HandCommandError, HandCommandRefused, HandConnectionError, HandError,
+    HandNotInitializedError, HandOverTemperatureError, HandPacketError, HandPositionError, HandProtocolError,
+    HandStateError, HandTimeoutError,
+)
+from .firmware import FirmwareConfig, HandFirmware
+from .model import HandModel, KinematicHandConfig, KinematicHandModel, PlantState
+from .packet import decode_hand_command_packet, encode_hand_command_packet
+from .protocol import HandErrorFlag, LoopLayout, MotorLoopFlags, describe_error, parse_motors
+from .realtime import HandSample, RealtimeConfig, RealtimeSession
+from .supervisory import BarrettHand, Reply, SerialHandConfig
+from .transport import ByteTransport, SerialTransport
+from .units import HandUnits
+
+__all__ = [
+    "BarrettHand", "ByteTransport", "EmulatorConfig", "EmulatorError", "FirmwareConfig", "HandAbortedError",
+    "HandCommandError", "HandCommandRefused", "HandConnectionError", "HandDriver", "HandEmulator", "HandError",
+    "HandErrorFlag", "HandFirmware", "HandModel", "HandNotInitializedError", "HandOverTemperatureError",
+    "HandPacketError", "HandPositionError", "HandProtocolError", "HandSample", "HandStateError",
+    "HandTimeoutError", "HandUnits", "KinematicHandConfig", "KinematicHandModel", "LoopLayout",
+    "MotorLoopFlags", "PlantState", "RealtimeConfig", "RealtimeSession", "Reply", "SerialHandConfig",
+    "SerialTransport", "decode_hand_command_packet", "describe_error", "encode_hand_command_packet",
+    "parse_motors",
+]
