@@ -106,7 +106,7 @@ class FirmwareConfig:
     reset_duration_s: float = 0.5             # RESET reboot time before the banner
     accel_counts_per_s2: float = 200000.0     # trapezoid acceleration (chosen)
     position_gain_per_s: float = 30.0         # tracking gain of the trapezoid follower (chosen)
-    position_tolerance_counts: float = 5.0    # a move has arrived within this
+    position_tolerance_counts: float = 1.0    # a move has arrived within this
     settle_timeout_s: float = 1.0             # after the profile, give up waiting for the tolerance
     err_on_unreachable: bool = False          # a stalled position move answers ERR 16
     over_temperature_c: float = 65.0          # moving commands answer ERR 8192 above this
@@ -289,6 +289,9 @@ class HandFirmware:
         self._injected_error: int | None = None
         self.history: collections.deque[str] = collections.deque(maxlen=200)   # executed command lines
         self.loop_cycles = 0
+        # (simulated time, cycle, motor counts) of every feedback block sent: the
+        # hand's own record, which tests compare with what the driver decoded.
+        self.loop_log: collections.deque[tuple[float, int, tuple[float, ...]]] = collections.deque(maxlen=10000)
 
     def _defaults(self, m: int) -> dict[str, int]:
         return {k: (s.spread if m == SPREAD - 1 else s.finger) for k, s in MOTOR_PROPERTIES.items()}
@@ -705,6 +708,7 @@ class HandFirmware:
             self._ctrl[m - 1] = _Realtime()
         self.mode = "loop"
         self.loop_cycles = 0
+        self.loop_log.clear()
         self._emit(LOOP_ACK, "rt")
 
     def _leave_loop(self) -> None:
@@ -778,6 +782,7 @@ class HandFirmware:
                 delta_position=int(round(delta)), breakaway=int(round(brk)) if brk is not None else 0,
                 analog=self.config.analog_input)
         self._last_fb_counts = list(st.counts)
+        self.loop_log.append((self.time, self.loop_cycles - 1, tuple(st.counts)))
         return LoopFeedback(fbs, temperature=int(round(self.temperature_c)))
 
     # ------------------------------------------------------- control outputs
@@ -796,7 +801,7 @@ class HandFirmware:
 
     def _time_constant(self, c: _Controller) -> float:
         base = getattr(self.model, "config", None)
-        tau = getattr(base, "velocity_time_constant_s", 0.01)
+        tau = getattr(base, "velocity_time_constant_s", 0.003)
         if isinstance(c, _Realtime) and c.gain:
             return tau * self.config.rt_nominal_gain / c.gain
         return tau

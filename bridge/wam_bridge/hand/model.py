@@ -90,7 +90,7 @@ class KinematicHandConfig:
     outer_obstacle_rad: tuple[float | None, float | None, float | None] = (None, None, None)
     contact_compliance_counts: float = 200.0         # motor counts from touch to full torque (chosen)
     breakaway_torque: float = 0.5                    # clutch slip torque, fraction of full (GI breakAwayTorque 0.5)
-    velocity_time_constant_s: float = 0.01           # velocity loop lag (chosen)
+    velocity_time_constant_s: float = 0.003          # velocity loop lag (chosen: a small, fast motor)
     strain_offset: float = 20.0                      # raw gauge value with no load (chosen)
     strain_full_scale: float = 200.0                 # raw gauge rise at full motor torque (chosen)
     initial_counts: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
