@@ -9,9 +9,11 @@ from wam_bridge.hand import (
     BarrettHand, EmulatorConfig, FirmwareConfig, HandEmulator, KinematicHandConfig, SerialHandConfig,
 )
 
+# Timeouts long enough that a loaded, shared machine does not trip them where
+# an answer is expected; tests that expect a timeout shorten the one they need.
 FAST = SerialHandConfig(
-    move_timeout_s=5.0, init_timeout_s=5.0, query_timeout_s=0.5, per_byte_timeout_s=0.01,
-    resync_timeout_s=0.25, quiet_s=0.03, baud_settle_s=0.05, reset_timeout_s=3.0)
+    move_timeout_s=10.0, init_timeout_s=10.0, query_timeout_s=2.0, per_byte_timeout_s=0.01,
+    resync_timeout_s=1.0, resync_attempts=2, quiet_s=0.03, baud_settle_s=0.05, reset_timeout_s=5.0)
 
 
 def make_emulator(*, time_scale: float = 20.0, initialized: bool = False, model: KinematicHandConfig | None = None,

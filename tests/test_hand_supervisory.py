@@ -64,16 +64,13 @@ def test_reply_framing_on_the_wire_is_echo_lines_and_prompt(emulator):
         assert read_until(port, PROMPT) == b"1FG\n\r=> "
 
 
-def test_ctrl_c_aborts_a_move_with_err_16384(emulator):
-    emulator.config = dataclasses.replace(emulator.config, time_scale=1.0)
-    with emulator.lock:
-        emulator.firmware.initialized = [True] * 4
-    with raw_port(emulator) as port:
+def test_ctrl_c_aborts_a_move_with_err_16384():
+    with make_emulator(time_scale=1.0, initialized=True) as emu, raw_port(emu) as port:
         port.write(b"GC\r")
         assert port.read(2) == b"GC"                          # echo at once; the move is running
         port.write(b"\x03")
         assert read_until(port, PROMPT) == b"\n\rERR 16384\n\r=> "
-    assert 0 < state(emulator).counts[0] < 17000              # stopped part way
+        assert 0 < state(emu).counts[0] < 17000               # stopped part way
 
 
 def test_connect_synchronises_and_reads_the_hand(hand, emulator):
@@ -282,15 +279,17 @@ def test_bad_input_is_refused_before_anything_is_sent(ready, emulator):
 
 # ---------------------------------------------------------------- timeouts
 
-def test_a_hand_that_never_answers_times_out_clearly(hand, emulator):
+def test_a_hand_that_never_answers_times_out_clearly(emulator):
+    hand = connect(emulator, dataclasses.replace(FAST, query_timeout_s=0.3))
     emulator.set_mute(True)
     with pytest.raises(HandTimeoutError, match="gave no echo for '1234FGET P'") as e:
         hand.positions()
     assert e.value.command == "1234FGET P" and e.value.timeout > 0
-    with pytest.raises(HandTimeoutError, match="did not return to its prompt after 4 attempts"):
+    with pytest.raises(HandTimeoutError, match="did not return to its prompt after 2 attempts"):
         hand.positions()                                  # first resynchronises: still nothing
     emulator.set_mute(False)
     assert list(hand.positions()) == [0, 0, 0, 0]         # back once the hand answers
+    hand.disconnect()
 
 
 def test_a_move_past_its_timeout_is_aborted_with_ctrl_c():

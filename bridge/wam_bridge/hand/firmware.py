@@ -106,7 +106,7 @@ class FirmwareConfig:
     reset_duration_s: float = 0.5             # RESET reboot time before the banner
     accel_counts_per_s2: float = 200000.0     # trapezoid acceleration (chosen)
     position_gain_per_s: float = 30.0         # tracking gain of the trapezoid follower (chosen)
-    position_tolerance_counts: float = 1.0    # a move has arrived within this
+    position_tolerance_counts: float = 0.5    # a move has arrived within this (so P reads the target)
     settle_timeout_s: float = 1.0             # after the profile, give up waiting for the tolerance
     err_on_unreachable: bool = False          # a stalled position move answers ERR 16
     over_temperature_c: float = 65.0          # moving commands answer ERR 8192 above this

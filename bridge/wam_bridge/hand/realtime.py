@@ -175,7 +175,6 @@ class RealtimeSession:
         self.error: BaseException | None = None
         self.cycles = 0
         self.dropped = 0
-        self._started_at = 0.0
         self._last_t: float | None = None
         self._first_t = 0.0
 
@@ -213,10 +212,9 @@ class RealtimeSession:
             if ack != LOOP_ACK:
                 if not ack:
                     hand._timed_out(text, timeout, echo, what="'*' acknowledgement")
-                self._raise_loop_reply(text, ack)
+                self._raise_loop_reply(text, ack, timeout)
             hand._realtime = self
             self._running = True
-            self._started_at = cfg.clock()
             self._thread = threading.Thread(target=self._run, name=f"bhand-rt-{hand.port}", daemon=True)
             self._thread.start()
         return self
@@ -231,6 +229,16 @@ class RealtimeSession:
                 raise HandStateError(f"real-time thread did not stop within {timeout} s")
         if self.error is not None:
             raise self.error
+
+    @property
+    def finishing(self) -> bool:
+        """Stopping or failed, with the thread still leaving the loop."""
+        return self._running and (self.error is not None or self._stop.is_set())
+
+    def join(self, timeout: float | None = None) -> None:
+        """Wait for the loop thread to end (after :meth:`stop` or a fault)."""
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout)
 
     def __enter__(self) -> "RealtimeSession":
         return self
@@ -325,8 +333,9 @@ class RealtimeSession:
                 return self._samples.get(timeout=0.05)
             except queue.Empty:
                 pass
+            if self.error is not None and self._samples.empty():
+                raise self.error          # at once, while the thread still cleans up
             if not self._running and self._samples.empty():
-                self._raise_if_failed()
                 raise HandStateError("the real-time session has stopped")
             if deadline is not None and time.monotonic() >= deadline:
                 raise HandTimeoutError(f"no real-time sample within {timeout} s", timeout=timeout)
@@ -357,10 +366,10 @@ class RealtimeSession:
         if self.error is not None:
             raise self.error
 
-    def _raise_loop_reply(self, text: str, first: bytes) -> None:
+    def _raise_loop_reply(self, text: str, first: bytes, timeout: float) -> None:
         """The hand answered without ``*``: read to the prompt and raise the ERR."""
         hand = self.hand
-        rest = hand.transport.read_until(PROMPT, hand.config.query_timeout_s)
+        rest = hand.transport.read_until(PROMPT, timeout)
         raw = first + rest
         code = 0
         for line in raw.split(LINE_SEPARATOR):
@@ -387,7 +396,8 @@ class RealtimeSession:
                 f"no real-time feedback from the BarrettHand on {self.hand.port} within {cfg.cycle_timeout_s} s "
                 f"(cycle {self.cycles})", command="LOOP", timeout=cfg.cycle_timeout_s)
         if block[:1] != LOOP_ACK:
-            self._raise_loop_reply(f"real-time block {frame!r}", block)
+            # An ERR ends the loop at once; anything else is garbage on the line.
+            self._raise_loop_reply(f"real-time block {frame!r}", block, cfg.cycle_timeout_s)
         if len(block) < size:
             raise HandProtocolError(
                 f"short real-time block: {len(block)} of {size} bytes in {cfg.cycle_timeout_s} s "

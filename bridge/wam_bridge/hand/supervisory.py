@@ -172,7 +172,11 @@ class BarrettHand(HandDriver):
     def _check_idle(self) -> None:
         if not self._transport.is_open:
             raise HandStateError(f"the hand's port {self.port} is closed")
-        if self._realtime is not None and self._realtime.running:
+        rt = self._realtime
+        if rt is not None and rt.finishing:
+            # A stopped or failed loop is still leaving LOOP (Ctrl-C, prompt): let it finish.
+            rt.join(self.config.query_timeout_s + rt.config.cycle_timeout_s + 1.0)
+        if rt is not None and rt.running:
             raise HandStateError("a real-time session is running; stop it before supervisory commands")
 
     # -------------------------------------------------------- resynchronise
