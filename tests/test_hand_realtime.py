@@ -201,3 +201,16 @@ def test_garbage_in_the_loop_ends_it_and_the_driver_recovers(hand, emulator):
             rt.get(timeout=2.0)
     assert hand.positions().shape == (4,)
     assert emulator.firmware.mode == "idle"
+
+
+def test_a_failing_callback_ends_the_loop_with_its_error(hand):
+    def callback(sample):
+        if sample.cycle == 3:
+            raise RuntimeError("recorder full")
+    rt = hand.realtime(RealtimeConfig(motors="G"), on_sample=callback)
+    with pytest.raises(RuntimeError, match="recorder full"):
+        while True:
+            rt.get(timeout=2.0)
+    with pytest.raises(RuntimeError, match="recorder full"):
+        rt.stop()
+    assert hand.positions().shape == (4,)          # the loop was left cleanly

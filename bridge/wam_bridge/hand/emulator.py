@@ -56,7 +56,7 @@ class EmulatorConfig:
     link: str | None = None             # also make this symlink to the pty
     seed: int = 0                       # garbage bytes are reproducible
     firmware: FirmwareConfig = field(default_factory=FirmwareConfig)
-    model: KinematicHandConfig = field(default_factory=KinematicHandConfig)
+    model: KinematicHandConfig = field(default_factory=KinematicHandConfig.from_description)
 
     def __post_init__(self) -> None:
         if not self.time_scale > 0:

@@ -333,6 +333,14 @@ class HandFirmware:
             self._reboot()
         if not self.busy:
             return
+        if all(isinstance(c, (_Hold, _Realtime)) for c in self._ctrl):
+            # Setpoints are constant over dt (idle, or the loop between blocks):
+            # one call, and the model sub-steps on its own.
+            st = self.model.state()
+            self.model.step(dt, [self._velocity_setpoint(m, c, dt, st) for m, c in enumerate(self._ctrl)],
+                            [self._torque_limit(m, c) for m, c in enumerate(self._ctrl)],
+                            [self._time_constant(c) for c in self._ctrl])
+            return
         step = 0.002
         n = max(1, int(math.ceil(dt / step)))
         h = dt / n

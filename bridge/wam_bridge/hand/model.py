@@ -34,7 +34,6 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Sequence
 
-import numpy as np
 
 from .errors import EmulatorError
 from .protocol import SPREAD

@@ -43,8 +43,7 @@ from .errors import (
 )
 from .packet import decode_hand_command_packet
 from .protocol import (
-    ALL_MOTORS, BANNER_TEXT, BAUD_RATES, BLOCKING_COMMANDS, CR, CTRL_C, DEFAULT_BAUD, FINGERS,
-    GLOBAL_COMMANDS, KNOWN_ERROR_BITS, LINE_SEPARATOR, PROMPT, HandErrorFlag, MotorSpec,
+    ALL_MOTORS, BANNER_TEXT, BAUD_RATES, BLOCKING_COMMANDS, CR, CTRL_C, DEFAULT_BAUD, KNOWN_ERROR_BITS, LINE_SEPARATOR, PROMPT, HandErrorFlag, MotorSpec,
     describe_error, motor_prefix, parse_err_line, parse_motors, split_command,
 )
 from .transport import ByteTransport, SerialTransport
@@ -73,7 +72,7 @@ class SerialHandConfig:
     reset_timeout_s: float = 15.0         # RESET: reboot and banner
     query_retries: int = 1                # FGET/PGET are sent again after a garbled reply
     sync_on_connect: bool = True          # Ctrl-C + prompt when the port is opened (as BHD)
-    units: HandUnits = field(default_factory=HandUnits)
+    units: HandUnits = field(default_factory=HandUnits.from_description)  # ranges from the robot description
 
     def __post_init__(self) -> None:
         if self.baudrate not in BAUD_RATES:
@@ -231,9 +230,8 @@ class BarrettHand(HandDriver):
         if parsed is not None:
             if parsed.name == "LOOP":
                 raise HandCommandRefused("LOOP switches the line to binary blocks; use BarrettHand.realtime()")
-            if parsed.name == "RESET" and not parsed.prefix:
-                self.reset()
-                return Reply(text, (), 0.0)
+            if parsed.name == "RESET" and not parsed.prefix and not parsed.args:
+                return self.reset()
             if parsed.name == "PSET" and not parsed.prefix and parsed.args[:1] == ("BAUD",):
                 if len(parsed.args) != 2 or not parsed.args[1].isdigit():
                     raise HandCommandRefused(f"{text!r}: PSET BAUD takes one value, the baud rate / 100")
