@@ -19,7 +19,9 @@ FAST = SerialHandConfig(
 def make_emulator(*, time_scale: float = 20.0, initialized: bool = False, model: KinematicHandConfig | None = None,
                   **firmware) -> HandEmulator:
     """An emulator whose moves run ``time_scale`` times faster than real time."""
-    fw = FirmwareConfig(initialized=initialized, reset_duration_s=0.2, **firmware)
+    # The reboot after RESET lasts 0.3 s of wall time whatever the time scale, so the
+    # driver has switched back to 9600 baud before the banner, as with a real hand.
+    fw = FirmwareConfig(initialized=initialized, reset_duration_s=0.3 * time_scale, **firmware)
     return HandEmulator(EmulatorConfig(time_scale=time_scale, firmware=fw,
                                        model=model or KinematicHandConfig.from_description()))
 
