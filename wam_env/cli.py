@@ -12,6 +12,7 @@ COMMAND_MODULES = [
     "wam_env.commands",
     "wam_gad.cli",
     "wam_bridge.cli",
+    "wam_bridge.hand.cli",
 ]
 
 
