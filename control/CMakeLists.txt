@@ -57,3 +57,8 @@ add_executable(wamctl-selftest tools/selftest.cpp)
 target_link_libraries(wamctl-selftest PRIVATE wamctl_core)
 set_target_properties(wamctl-selftest PROPERTIES INSTALL_RPATH "$ORIGIN/../../cmeel.prefix/lib;$ORIGIN/../../mujoco")
 install(TARGETS wamctl-selftest RUNTIME DESTINATION wamctl/bin)
+
+add_executable(wamctl-bench tools/bench.cpp)
+target_link_libraries(wamctl-bench PRIVATE wamctl_core)
+set_target_properties(wamctl-bench PROPERTIES INSTALL_RPATH "$ORIGIN/../../cmeel.prefix/lib;$ORIGIN/../../mujoco")
+install(TARGETS wamctl-bench RUNTIME DESTINATION wamctl/bin)

@@ -312,9 +312,8 @@ const VecN& Controller::tick(const VecN& q) {
       break;
     }
   }
-  tool_kinematics(model_, data_, qm, p_, R_, true);
   double v_elbow = 0, v_tool = 0;
-  point_speeds(model_, data_, qm, v, v_elbow, v_tool);
+  point_speeds(model_, data_, qm, v, p_, v_elbow, v_tool);
   const double vmax_pt = std::max(v_elbow, v_tool);
   if (vmax_pt > cfg_.vl2) latch(kFaultVelocity, qm);
   else if (vmax_pt > cfg_.vl1) out_.warnings |= kWarnVelocity;
@@ -331,10 +330,9 @@ const VecN& Controller::tick(const VecN& q) {
       break;
     case Mode::kCartesian:
       cartesian_reference(tm);
-      if (cfg_.table_guard) {
-        tool_kinematics(model_, data_, q_des_, p_, R_, false);
-        if (p_.z() < cfg_.table_z + cfg_.table_margin) latch(kFaultTrajectory, qm);
-      }
+      // p_ is FK(q_des) of this tick, before the integration step: one tick
+      // (a few mm at most) behind, well inside the table margin
+      if (cfg_.table_guard && p_.z() < cfg_.table_z + cfg_.table_margin) latch(kFaultTrajectory, qm);
       if (mode_ == Mode::kCartesian) qdd_des_ = (qd_des_ - qd_des_prev_) / cfg_.dt;
       break;
     case Mode::kImpedance: {
@@ -362,23 +360,22 @@ const VecN& Controller::tick(const VecN& q) {
   if (mode_ == Mode::kHold) q_des_ = q_hold_;
 
   // ---- disturbance rejection (feed-forward) ----
-  tau_ff_.setZero();
+  // One RNEA gives every model term at once: RNEA(q, v, a) = M a + C v + G,
+  // with v = q̇ when Coriolis compensation is on (else 0) and a = q̈_des when
+  // the inertial feed-forward is on (else 0); gravity is removed when off.
   const bool use_rnea = law_cmd_ == ControlLaw::kComputedTorque && (mode_ == Mode::kJoint || mode_ == Mode::kCartesian ||
                                                                       mode_ == Mode::kHold);
+  tau_ff_.setZero();
   if (!use_rnea) {
-    if (cfg_.coriolis_comp) {
-      nonlinear_effects(model_, data_, qm, v, tau_ff_);
+    const bool ff = cfg_.inertia_ff && (mode_ == Mode::kJoint || mode_ == Mode::kCartesian);
+    if (cfg_.coriolis_comp || ff) {
+      if (cfg_.coriolis_comp) tmp2_ = v; else tmp2_.setZero(n_);
+      if (ff) tmp_ = qdd_des_; else tmp_.setZero(n_);
+      inverse_dynamics(model_, data_, qm, tmp2_, tmp_, tau_ff_);
       if (!cfg_.gravity_comp) tau_ff_ -= gravity(model_, data_, qm, tmp_);
     } else if (cfg_.gravity_comp) {
       gravity(model_, data_, qm, tau_ff_);
     }
-  }
-  if (cfg_.inertia_ff && !use_rnea && (mode_ == Mode::kJoint || mode_ == Mode::kCartesian)) {
-    // RNEA(q, 0, q̈_des) - G(q) = M(q) q̈_des
-    tmp2_.setZero(n_);
-    inverse_dynamics(model_, data_, qm, tmp2_, qdd_des_, tmp_);
-    tau_ff_ += tmp_;
-    tau_ff_ -= gravity(model_, data_, qm, tmp2_);
   }
   if (cfg_.friction_comp) {
     if (cfg_.friction_on_desired && (mode_ == Mode::kJoint || mode_ == Mode::kCartesian)) {

@@ -72,12 +72,14 @@ void tool_kinematics(const ArmModel& m, ArmData& d, const VecN& q, Vec3& p, Mat3
   }
 }
 
-void point_speeds(const ArmModel& m, ArmData& d, const VecN& /*q*/, const VecN& v, double& elbow, double& tool) {
-  d.J_elbow.setZero();
+void point_speeds(const ArmModel& m, ArmData& d, const VecN& q, const VecN& v, Vec3& tool_position, double& elbow,
+                  double& tool) {
+  pinocchio::forwardKinematics(m.pin, d.pin, q, v);
+  const auto& oMt = pinocchio::updateFramePlacement(m.pin, d.pin, m.tool_frame);
+  tool_position = oMt.translation();
   pinocchio::updateFramePlacement(m.pin, d.pin, m.elbow_frame);
-  pinocchio::getFrameJacobian(m.pin, d.pin, m.elbow_frame, pinocchio::LOCAL_WORLD_ALIGNED, d.J_elbow);
-  elbow = (d.J_elbow.topRows<3>() * v).norm();
-  tool = (d.J.topRows<3>() * v).norm();
+  elbow = pinocchio::getFrameVelocity(m.pin, d.pin, m.elbow_frame, pinocchio::LOCAL_WORLD_ALIGNED).linear().norm();
+  tool = pinocchio::getFrameVelocity(m.pin, d.pin, m.tool_frame, pinocchio::LOCAL_WORLD_ALIGNED).linear().norm();
 }
 
 }  // namespace wamctl

@@ -53,9 +53,10 @@ void mass_matrix(const ArmModel& m, ArmData& d, const VecN& q, MatN& out);
 // the z axes of frames 0..n-1 (eq. 2.12), i.e. Pinocchio's LOCAL_WORLD_ALIGNED.
 void tool_kinematics(const ArmModel& m, ArmData& d, const VecN& q, Vec3& p, Mat3& R, bool jacobian = true);
 
-// Linear speeds (m/s) of the elbow and the tool for velocity v, for the
-// safety module's VL1/VL2 check. Requires tool_kinematics(q, jacobian) first
-// for the same q.
-void point_speeds(const ArmModel& m, ArmData& d, const VecN& q, const VecN& v, double& elbow, double& tool);
+// Tool position (m) and the linear speeds (m/s) of the elbow and the tool at
+// (q, v), for the safety module's VL1/VL2 check: one forward pass with
+// velocities, no Jacobians.
+void point_speeds(const ArmModel& m, ArmData& d, const VecN& q, const VecN& v, Vec3& tool_position, double& elbow,
+                  double& tool);
 
 }  // namespace wamctl
