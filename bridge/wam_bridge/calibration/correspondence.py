@@ -291,6 +291,16 @@ def label_captures(captures: list[Capture] | tuple[Capture, ...], design: Calibr
     label_to_marker = np.full(n, -1, dtype=int)
     if higher:
         moved = [i for i, c in enumerate(captures) if not same_arm(c) and matches[i] is not None]
+        if not moved and any(not same_arm(c) for c in captures):
+            # joint-2 configurations exist, but the link-1 markers matched in none
+            if any(not usable_triples(ref.points[list(sub)], opts)
+                   for sub in itertools.combinations(range(n), len(link1))):
+                raise DegenerateCalibrationError(
+                    f"the link-1 markers are collinear (no triangle among them higher than "
+                    f"{opts.min_triangle_height_m * 1e3:.0f} mm): their rigid correspondence and the rotation "
+                    f"about their line are undetermined; place them off one line")
+            raise CorrespondenceError("the link-1 markers could not be matched in any capture where joints 2-3 "
+                                      "moved: at least three of them must be visible there")
         if not moved:
             raise DegenerateCalibrationError(
                 "no capture moves joints 2-3 away from the reference configuration: nothing tells the "
