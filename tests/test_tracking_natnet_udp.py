@@ -119,6 +119,20 @@ def test_multicast_on_loopback(emulator_factory):
         assert emu.unicast_clients and client.stats.malformed == 0
 
 
+def test_multicast_listening_without_serverinfo_when_the_version_is_configured(emulator_factory, caplog):
+    """A multicast client told the stream version listens passively even if
+    the command port does not answer (a server it cannot reach by unicast)."""
+    port = free_udp_port()
+    emulator_factory(version="3.1", multicast=True, data_port=port)
+    dead = free_udp_port()
+    cfg = NatNetClientConfig(server_address="127.0.0.1", command_port=dead, multicast=True, data_port=port,
+                             version="3.1", connect_timeout_s=0.3, request_model_definitions=False)
+    with NatNetClient(cfg) as client:
+        assert client.server_info is None and client.version == NatNetVersion(3, 1)
+        assert client.wait_for_frame(timeout=2.0).rigid_body(3) is not None
+    assert "listening with configured NatNet 3.1" in caplog.text
+
+
 def test_noise_occlusion_and_dropped_frames(emulator_factory):
     emu = emulator_factory(version="4.1", multicast=False, marker_noise_m=0.0005, marker_dropout=0.3,
                            frame_drop=0.3)
@@ -243,7 +257,7 @@ def test_frame_updated_flag(scripted):
     srv, client = scripted
     assert client.snapshot().frame is None and not client.snapshot().frame_updated
     srv.send(srv.frame(1))
-    client.wait_for_frame(timeout=2.0)
+    client.wait_for_frame(after=0, timeout=2.0)
     s1, s2 = client.snapshot(), client.snapshot()
     assert (s1.frame.frame_number, s1.frame_updated) == (1, True)
     assert (s2.frame.frame_number, s2.frame_updated) == (1, False)  # same data, flagged stale (§3.4.2)
@@ -267,7 +281,7 @@ def test_malformed_packets_are_counted_and_the_thread_keeps_decoding(scripted):
         srv.send(bytes(fixed))
     wait_until(lambda: client.stats.malformed >= len(bad), 3.0, "malformed packets to be counted")
     srv.send(good)
-    assert client.wait_for_frame(timeout=2.0).frame_number == 10
+    assert client.wait_for_frame(after=9, timeout=2.0).frame_number == 10
     st = client.stats
     assert st.malformed == len(bad) and st.frames == 1 and st.last_error
 
@@ -275,7 +289,7 @@ def test_malformed_packets_are_counted_and_the_thread_keeps_decoding(scripted):
 def test_unknown_rigid_body_ids_are_reported(scripted):
     srv, client = scripted
     srv.send(srv.frame(5, rb_ids=(1, 99)))
-    client.wait_for_frame(timeout=2.0)
+    client.wait_for_frame(after=4, timeout=2.0)
     assert client.stats.unknown_rigid_body_ids == {99}
     with pytest.raises(UnknownRigidBodyError, match=r"rigid body 99 is not in the server's model definitions; "
                                                     r"known: 1 \('cup'\)"):

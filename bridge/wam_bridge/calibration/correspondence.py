@@ -18,11 +18,15 @@ each frame", which needs small steps and every marker visible. Here:
    constellation; the labels that consistently drop out are the link-3
    markers. Without such configurations (no joint-2 arc) that is impossible
    and so is the calibration's z, and the error says so.
-3. **Model-based relabelling** (:func:`relabel_with_model`). After a first
+3. **Arc screening** (:func:`screen_arcs`). Within a sweep each moving
+   marker draws a circle; observations off the best circle through three of
+   them (RANSAC) are dropped, e.g. a stray reflection taken for a hidden
+   link-3 marker.
+4. **Model-based relabelling** (:func:`relabel_with_model`). After a first
    fit, every marker's position is predicted in every configuration and the
    observations are reassigned by optimal assignment within a gate; this
    recovers configurations left ambiguous by step 2 (e.g. a stray point next
-   to the lone link-3 marker).
+   to the lone link-3 marker, or two of three link-3 markers).
 """
 
 from __future__ import annotations

@@ -150,17 +150,17 @@ class NatNetClient:
         self._cmd.bind((c.local_address, 0))
         try:
             info = self._handshake()
+            if info is not None:
+                self._server_info = info
+                if c.version is None:
+                    check_version(info.natnet_version)
+                    self._version = info.natnet_version
+            if c.multicast:
+                self._open_multicast(info)
         except BaseException:
             self._cmd.close()
             self._cmd = None
             raise
-        if info is not None:
-            self._server_info = info
-            if c.version is None:
-                check_version(info.natnet_version)
-                self._version = info.natnet_version
-        if c.multicast:
-            self._open_multicast(info)
         self._stop.clear()
         self._thread = threading.Thread(target=self._receive_loop, name="natnet-rx", daemon=True)
         self._thread.start()

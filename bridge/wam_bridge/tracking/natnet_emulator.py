@@ -23,6 +23,18 @@ emulator then does what the camera system does:
 
 Request parsing here is a few lines of :mod:`struct`, separate from the
 client's decoder.
+
+Hooking a simulation (the scene is called from the emulator's thread, so it
+should read a snapshot of the simulation state, not step it)::
+
+    def scene(t):
+        with sim_lock:
+            T = body_pose_in_base(data, "cup")          # 4x4 from MuJoCo xpos/xmat
+        return Scene([SceneRigidBody(1, "cup", T, CUP_MARKERS)], robot_marker_positions())
+
+    cfg = EmulatorConfig(command_port=0, multicast=False, T_camera_base=T_cb, marker_noise_m=3e-4)
+    with NatNetEmulator(scene, cfg) as emu:
+        ...  # NatNetClient(NatNetClientConfig(command_port=emu.command_address[1], multicast=False))
 """
 
 from __future__ import annotations

@@ -81,6 +81,12 @@ class TrackingPipeline:
         self._last_track: dict[int, int] = {}
         self._last_pose: dict[int, np.ndarray] = {}
 
+    @classmethod
+    def from_calibration(cls, calibration, correlation_gate_m: float = DEFAULT_GATE_M) -> "TrackingPipeline":
+        """From a saved :class:`wam_bridge.calibration.Calibration` (its
+        ``Tcamwam`` and the camera convention it was made with)."""
+        return cls(calibration.Tcamwam, calibration.camera_convention, correlation_gate_m)
+
     def raw_markers(self, frame: Frame) -> np.ndarray:
         """All marker positions of a frame in the base frame: the labelled
         markers that are not occluded (3.0+ streams list unlabelled ones there
