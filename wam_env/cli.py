@@ -13,6 +13,7 @@ COMMAND_MODULES = [
     "wam_gad.cli",
     "wam_bridge.cli",
     "wam_bridge.hand.cli",
+    "wam_bridge.tracking.cli",
 ]
 
 
