@@ -103,17 +103,32 @@ int run(Controller& ctl, SimPlant& plant, int ticks, RunLog* log, int offset) {
   VecN q(n);
   int k = 0;
   for (; k < ticks; ++k) {
-    plant.measure(q);
-    const VecN& tau = ctl.tick(q);
-    plant.command(tau);
-    const bool ok = plant.step();
-    if (log && offset + k < log->capacity) {
-      const int r = offset + k;
-      const TickOutput& o = ctl.output();
+    // the true state is logged at the instant the encoders are read, so that
+    // q, q_meas and q_des of a row belong to the same tick (as the thesis's
+    // feedback packet pairs q[k] with qdes[k])
+    const int r = offset + k;
+    const bool rec = log && r < log->capacity;
+    if (rec) {
       log->t[r] = d->time;
       for (int j = 0; j < n; ++j) {
         log->q[r * n + j] = d->qpos[m->jnt_qposadr[j]];
         log->qd[r * n + j] = d->qvel[m->jnt_dofadr[j]];
+      }
+      const int s = plant.tool_site();
+      Mat3 R;
+      for (int a = 0; a < 3; ++a) {
+        log->tool[r * 6 + a] = d->site_xpos[3 * s + a];
+        for (int b = 0; b < 3; ++b) R(a, b) = d->site_xmat[9 * s + 3 * a + b];
+      }
+      const Vec3 w = axis_angle(R);
+      for (int a = 0; a < 3; ++a) log->tool[r * 6 + 3 + a] = w[a];
+    }
+    plant.measure(q);
+    const VecN& tau = ctl.tick(q);
+    plant.command(tau);
+    if (rec) {
+      const TickOutput& o = ctl.output();
+      for (int j = 0; j < n; ++j) {
         log->q_meas[r * n + j] = q[j];
         log->qd_est[r * n + j] = o.qd[j];
         log->q_des[r * n + j] = o.q_des[j];
@@ -125,18 +140,11 @@ int run(Controller& ctl, SimPlant& plant, int ticks, RunLog* log, int offset) {
         log->w_des[r * 6 + i] = o.w_des[i];
         log->wd_des[r * 6 + i] = o.wd_des[i];
       }
-      const int s = plant.tool_site();
-      Mat3 R;
-      for (int a = 0; a < 3; ++a) {
-        log->tool[r * 6 + a] = d->site_xpos[3 * s + a];
-        for (int b = 0; b < 3; ++b) R(a, b) = d->site_xmat[9 * s + 3 * a + b];
-      }
-      const Vec3 w = axis_angle(R);
-      for (int a = 0; a < 3; ++a) log->tool[r * 6 + 3 + a] = w[a];
       log->mode[r] = static_cast<int32_t>(o.mode);
       log->faults[r] = o.faults;
       log->block[r] = o.block;
     }
+    const bool ok = plant.step();
     if (!ok) return k + 1;
   }
   return k;
