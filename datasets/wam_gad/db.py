@@ -1,0 +1,406 @@
+"""The database: where it is, opening it safely, and the queries researchers ask.
+
+Where: an embedded SQLite file needs no server and is the default, at
+``<user data dir>/wam-testbed/gad.sqlite`` (platformdirs); the environment
+variable ``WAM_GAD_URL`` or an explicit URL/path overrides it. A shared lab
+database is PostgreSQL by URL, ``postgresql://user@host/db`` (driven by
+psycopg 3). Both go through the same SQLAlchemy layer and schema.
+
+SQLite is opened in WAL mode (a reader — the CLI, Rerun replay — never
+blocks the recorder), with ``synchronous=FULL`` (a commit survives power
+loss, not only a killed process; commits happen about once a second, so the
+fsync costs nothing measurable), foreign keys on, and write transactions
+taken with ``BEGIN IMMEDIATE`` so two writers queue on the busy timeout
+instead of failing on a lock upgrade.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import sqlalchemy as sa
+
+from . import schema as S
+from . import store
+from .errors import (CorruptDatabaseError, DatabaseBusyError, DatabaseError, DatabaseUnavailableError,
+                     ExperimentNotFoundError, GADError, NotAGraspDatabaseError, StorageFullError)
+from .migrations import ensure_schema
+from .records import (ControllerTicks, EnvSteps, HandSamples, Outcome, Source, TrackingFrames)
+from .store import ExperimentRecord
+
+ENV_VAR = "WAM_GAD_URL"
+APP_NAME = "wam-testbed"
+DEFAULT_FILENAME = "gad.sqlite"
+
+
+def default_path() -> Path:
+    """``<user data dir>/wam-testbed/gad.sqlite``."""
+    import platformdirs
+
+    return platformdirs.user_data_path(APP_NAME) / DEFAULT_FILENAME
+
+
+def resolve_url(url: str | os.PathLike | None = None) -> str:
+    """A SQLAlchemy URL from an explicit URL or path, else ``$WAM_GAD_URL``,
+    else the default SQLite file. Plain paths mean SQLite files;
+    ``postgresql://`` URLs are pinned to the psycopg 3 driver."""
+    if url is None:
+        url = os.environ.get(ENV_VAR) or default_path()
+    if isinstance(url, os.PathLike) or "://" not in str(url):
+        return "sqlite:///" + str(Path(url).expanduser().absolute())
+    url = str(url)
+    for prefix in ("postgresql://", "postgres://"):
+        if url.startswith(prefix):
+            return "postgresql+psycopg://" + url[len(prefix):]
+    return url
+
+
+def _message(orig: BaseException) -> str:
+    return str(orig).strip().splitlines()[0] if str(orig).strip() else type(orig).__name__
+
+
+def translate(e: BaseException, url: str) -> GADError:
+    """Map a driver error onto the package's error tree."""
+    orig = getattr(e, "orig", None) or e
+    msg = _message(orig)
+    low = msg.lower()
+    sqlstate = getattr(orig, "sqlstate", None)
+    if ("database or disk is full" in low or sqlstate == "53100" or "no space left" in low
+            or getattr(orig, "errno", None) == errno.ENOSPC):
+        return StorageFullError(f"storage full, transaction rolled back ({msg})", url=url)
+    if "file is not a database" in low or "malformed" in low:
+        return CorruptDatabaseError(f"corrupt database file ({msg})", url=url)
+    if "database is locked" in low or "database table is locked" in low:
+        return DatabaseBusyError(f"database busy: another process holds the write lock ({msg})", url=url)
+    if "unable to open database file" in low:
+        return DatabaseUnavailableError(f"cannot open the database file ({msg})", url=url)
+    if isinstance(e, sa.exc.OperationalError) and (sqlstate is None or sqlstate.startswith("08")):
+        return DatabaseUnavailableError(f"cannot reach the database ({msg})", url=url)
+    return DatabaseError(f"{type(orig).__name__}: {msg}", url=url)
+
+
+@contextlib.contextmanager
+def translate_errors(url: str) -> Iterator[None]:
+    try:
+        yield
+    except GADError:
+        raise
+    except (sa.exc.DBAPIError, sa.exc.ArgumentError, sa.exc.NoSuchModuleError) as e:
+        raise translate(e, url) from e
+    except OSError as e:
+        if e.errno == errno.ENOSPC:
+            raise StorageFullError(f"storage full ({e})", url=url) from e
+        raise
+
+
+@dataclass(frozen=True)
+class ExperimentFilter:
+    """Which experiments to list or export; every field left None matches all.
+    ``since``/``until`` bound ``created_at`` (UTC; ``until`` exclusive)."""
+
+    experiment_type: str | None = None
+    source: Source | str | None = None
+    outcome: Outcome | str | None = None
+    object: str | None = None
+    policy: str | None = None
+    env_id: str | None = None
+    since: datetime | None = None
+    until: datetime | None = None
+    ids: Sequence[int] | None = None
+    limit: int | None = None
+    newest_first: bool = False
+
+    def where(self) -> list[sa.ColumnElement[bool]]:
+        c = S.experiment.c
+        w: list[sa.ColumnElement[bool]] = []
+        if self.experiment_type is not None:
+            w.append(c.experiment_type == self.experiment_type)
+        if self.source is not None:
+            w.append(c.source == Source.parse(self.source).value)
+        if self.outcome is not None:
+            w.append(c.outcome == Outcome.parse(self.outcome).value)
+        for name in ("object", "policy", "env_id"):
+            if getattr(self, name) is not None:
+                w.append(c[name] == getattr(self, name))
+        if self.since is not None:
+            w.append(c.created_at >= _utc(self.since))
+        if self.until is not None:
+            w.append(c.created_at < _utc(self.until))
+        if self.ids is not None:
+            w.append(c.id.in_(list(self.ids)))
+        return w
+
+
+def _utc(dt: datetime) -> datetime:
+    return dt.replace(tzinfo=timezone.utc) if dt.tzinfo is None else dt.astimezone(timezone.utc)
+
+
+@dataclass(frozen=True, eq=False)
+class Episode:
+    """One stored experiment with all its samples."""
+
+    record: ExperimentRecord
+    ticks: ControllerTicks | None
+    tracking: TrackingFrames
+    hand: HandSamples
+    steps: EnvSteps
+    initial_observation: Any
+
+    @property
+    def id(self) -> int:
+        return self.record.id
+
+    @property
+    def info(self):
+        return self.record.info
+
+
+class Database:
+    """A grasp database at ``url`` (see :func:`resolve_url`).
+
+    Opening creates the schema in an empty database and upgrades an older
+    one (``migrate=False`` refuses instead); a newer schema, a corrupt file,
+    a file that is some other database, an unreachable server each raise
+    their :class:`~wam_gad.errors.DatabaseError` subclass.
+    ``sqlite_pragmas`` are extra ``PRAGMA name=value`` set on every SQLite
+    connection (the tests use ``max_page_count`` to emulate a full disk).
+    """
+
+    def __init__(self, url: str | os.PathLike | None = None, *, create: bool = True, migrate: bool = True,
+                 busy_timeout_s: float = 30.0, sqlite_pragmas: dict[str, Any] | None = None):
+        self.url = resolve_url(url)
+        try:
+            parsed = sa.engine.make_url(self.url)
+        except sa.exc.ArgumentError as e:
+            raise DatabaseUnavailableError(f"not a database URL: {url!r} ({e})") from e
+        self.display_url = parsed.render_as_string(hide_password=True)
+        self.dialect = parsed.get_backend_name()
+        with translate_errors(self.display_url):
+            if self.dialect == "sqlite":
+                self.path = Path(parsed.database) if parsed.database else None
+                if self.path is not None:
+                    if not self.path.exists():
+                        if not create:
+                            raise NotAGraspDatabaseError("no database file", url=self.display_url)
+                        self.path.parent.mkdir(parents=True, exist_ok=True)
+                    elif self.path.is_dir():
+                        raise DatabaseUnavailableError("path is a directory", url=self.display_url)
+                self.engine = _sqlite_engine(self.url, busy_timeout_s, sqlite_pragmas or {})
+            else:
+                self.path = None
+                self.engine = sa.create_engine(self.url, pool_pre_ping=True)
+            try:
+                self.version = ensure_schema(self.engine, url=self.display_url, create=create, migrate=migrate)
+            except BaseException:
+                self.engine.dispose()
+                raise
+
+    # ------------------------------------------------------------------ plumbing
+    def __repr__(self) -> str:
+        return f"Database({self.display_url!r}, schema v{self.version})"
+
+    def __enter__(self) -> Database:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.engine.dispose()
+
+    @contextlib.contextmanager
+    def reading(self) -> Iterator[sa.Connection]:
+        """A connection in a read transaction (one consistent snapshot)."""
+        with translate_errors(self.display_url), self.engine.connect() as conn, conn.begin():
+            yield conn
+
+    @contextlib.contextmanager
+    def writing(self) -> Iterator[sa.Connection]:
+        """A connection in a write transaction: committed on exit, rolled
+        back entirely if anything inside raises."""
+        with translate_errors(self.display_url):
+            with self.engine.connect().execution_options(gad_write=True) as conn, conn.begin():
+                yield conn
+
+    # ------------------------------------------------------------------ queries
+    def experiments(self, flt: ExperimentFilter | None = None, **kw: Any) -> list[ExperimentRecord]:
+        """Experiments matching ``flt`` (or the same fields as keywords),
+        oldest first unless ``newest_first``."""
+        flt = flt or ExperimentFilter(**kw)
+        c = S.experiment.c
+        stmt = sa.select(S.experiment).where(*flt.where())
+        stmt = stmt.order_by(c.created_at.desc(), c.id.desc()) if flt.newest_first else stmt.order_by(c.created_at, c.id)
+        if flt.limit is not None:
+            stmt = stmt.limit(flt.limit)
+        with self.reading() as conn:
+            return [store.record_from_row(r) for r in conn.execute(stmt).mappings()]
+
+    def _resolve_id(self, conn: sa.Connection, experiment: int | str) -> int:
+        c = S.experiment.c
+        if isinstance(experiment, str) and not experiment.isdigit():
+            found = conn.execute(sa.select(c.id).where(c.uuid == experiment)).scalar()
+        else:
+            try:
+                eid = int(experiment)
+            except (TypeError, ValueError):
+                raise ExperimentNotFoundError(experiment, url=self.display_url) from None
+            found = conn.execute(sa.select(c.id).where(c.id == eid)).scalar()
+        if found is None:
+            raise ExperimentNotFoundError(experiment, url=self.display_url)
+        return int(found)
+
+    def experiment(self, experiment: int | str) -> ExperimentRecord:
+        """One experiment by id (or uuid), with its calibration."""
+        with self.reading() as conn:
+            eid = self._resolve_id(conn, experiment)
+            row = conn.execute(sa.select(S.experiment).where(S.experiment.c.id == eid)).mappings().one()
+            cal = store.load_calibration(conn, row["calibration_id"]) if row["calibration_id"] else None
+            return store.record_from_row(row, cal)
+
+    def load_episode(self, experiment: int | str) -> Episode:
+        """Everything stored for one experiment, read in one snapshot."""
+        with self.reading() as conn:
+            eid = self._resolve_id(conn, experiment)
+            row = conn.execute(sa.select(S.experiment).where(S.experiment.c.id == eid)).mappings().one()
+            cal = store.load_calibration(conn, row["calibration_id"]) if row["calibration_id"] else None
+            rec = store.record_from_row(row, cal)
+            n = rec.info.dof or _stored_dof(conn, eid)
+            ticks = store.load_ticks(conn, eid, n) if n else None
+            from . import codec
+
+            return Episode(record=rec, ticks=ticks, tracking=store.load_tracking(conn, eid),
+                           hand=store.load_hand(conn, eid), steps=store.load_steps(conn, eid),
+                           initial_observation=codec.decode(row["initial_observation"]))
+
+    def ticks(self, experiment: int | str, start: int = 0, stop: int | None = None) -> ControllerTicks:
+        """Controller ticks ``start:stop`` of one experiment."""
+        with self.reading() as conn:
+            eid = self._resolve_id(conn, experiment)
+            dof = conn.execute(sa.select(S.experiment.c.dof).where(S.experiment.c.id == eid)).scalar()
+            n = dof or _stored_dof(conn, eid) or 1
+            return store.load_ticks(conn, eid, n, (start, stop if stop is not None else 2 ** 62))
+
+    def delete(self, experiments: Sequence[int | str]) -> int:
+        """Delete experiments (ids or uuids) and all their samples, in one
+        transaction; unknown ids raise before anything is deleted."""
+        with self.writing() as conn:
+            ids = [self._resolve_id(conn, e) for e in experiments]
+            return store.delete_experiments(conn, ids)
+
+    def successful_grasps(self, object: str, **kw: Any) -> list[ExperimentRecord]:
+        """All successful grasps of ``object`` (index experiment(object, outcome))."""
+        return self.experiments(ExperimentFilter(object=object, outcome=Outcome.SUCCESS, **kw))
+
+    def finger_velocity_vs_arm_pose(self, flt: ExperimentFilter | None = None) -> dict[str, np.ndarray]:
+        """Every hand sample of the matching experiments next to the arm pose
+        at that time — the thesis's example query (§3.4.1: "search for finger
+        velocity data and relate it to how the arm was positioned").
+
+        The arm pose is the last controller tick at or before the hand
+        sample, found by a correlated subquery on index
+        ``controller_tick(experiment_id, t)``. Returns arrays
+        ``experiment_id`` (m,), ``t`` (m,), ``finger_velocity`` (m, 4),
+        ``finger_position`` (m, 4), ``q`` (m, 7) (NaN past the arm's dof).
+        """
+        flt = flt or ExperimentFilter()
+        h, c, e = S.hand_sample.c, S.controller_tick.alias("ct"), S.experiment.c
+        last_tick = (sa.select(c.c.i).where(c.c.experiment_id == h.experiment_id, c.c.t <= h.t)
+                     .order_by(c.c.t.desc()).limit(1).correlate(S.hand_sample).scalar_subquery())
+        ct = S.controller_tick.alias("pose")
+        qcols = [ct.c[x] for x in S.joint_columns("q")]
+        stmt = (sa.select(h.experiment_id, h.t, *[h[f"v{j}"] for j in range(1, 5)],
+                          *[h[f"p{j}"] for j in range(1, 5)], *qcols)
+                .select_from(S.hand_sample.join(S.experiment, e.id == h.experiment_id)
+                             .join(ct, sa.and_(ct.c.experiment_id == h.experiment_id, ct.c.i == last_tick)))
+                .where(*flt.where()).order_by(h.experiment_id, h.i))
+        with self.reading() as conn:
+            rows = conn.execute(stmt).all()
+        A = np.array(rows, dtype=np.float64).reshape(len(rows), 2 + 4 + 4 + 7)
+        return {"experiment_id": A[:, 0].astype(np.int64), "t": A[:, 1], "finger_velocity": A[:, 2:6],
+                "finger_position": A[:, 6:10], "q": A[:, 10:17]}
+
+    def sql(self, query: str, params: dict[str, Any] | None = None) -> tuple[list[str], list[tuple]]:
+        """Run one read-only SQL query (SQLite ``query_only``; PostgreSQL a
+        READ ONLY transaction); returns (column names, rows)."""
+        with translate_errors(self.display_url), self.engine.connect() as conn:
+            # the pragma goes straight to the driver: through SQLAlchemy it
+            # would open the transaction before we could begin it ourselves
+            raw = conn.connection.driver_connection
+            if self.dialect == "sqlite":
+                raw.execute("PRAGMA query_only = ON")
+            try:
+                with conn.begin():
+                    if self.dialect == "postgresql":
+                        conn.exec_driver_sql("SET TRANSACTION READ ONLY")
+                    res = conn.execute(sa.text(query), params or {})
+                    cols = list(res.keys())
+                    rows = [tuple(r) for r in res.all()] if res.returns_rows else []
+            finally:
+                if self.dialect == "sqlite":
+                    raw.execute("PRAGMA query_only = OFF")
+        return cols, rows
+
+    def counts(self) -> dict[str, int]:
+        """Row counts of every table (for `wam db info`)."""
+        with self.reading() as conn:
+            return {name: int(conn.execute(sa.select(sa.func.count()).select_from(t)).scalar_one())
+                    for name, t in S.metadata.tables.items()}
+
+    # ------------------------------------------------------------------ writing
+    def recorder(self, **kw: Any):
+        """A :class:`~wam_gad.recorder.Recorder` writing to this database."""
+        from .recorder import Recorder
+
+        return Recorder(self, **kw)
+
+    def insert_episode(self, ep: Episode) -> int:
+        """Insert a whole episode (import) in one transaction; returns the new id."""
+        from .recorder import write_episode
+
+        return write_episode(self, ep)
+
+
+def _stored_dof(conn: sa.Connection, eid: int) -> int | None:
+    """The number of joints of stored ticks when the experiment has no dof:
+    the highest q column that is not NULL in its first tick."""
+    c = S.controller_tick.c
+    row = conn.execute(sa.select(*[c[x] for x in S.joint_columns("q")])
+                       .where(c.experiment_id == eid).order_by(c.i).limit(1)).first()
+    if row is None:
+        return None
+    filled = [j for j, v in enumerate(row) if v is not None]
+    return (max(filled) + 1) if filled else None
+
+
+def _sqlite_engine(url: str, busy_timeout_s: float, pragmas: dict[str, Any]) -> sa.Engine:
+    # check_same_thread=False: the pool hands a connection to one thread at
+    # a time, and the recorder's flusher thread is not the one that opened it.
+    engine = sa.create_engine(url, connect_args={"timeout": busy_timeout_s, "check_same_thread": False})
+
+    @sa.event.listens_for(engine, "connect")
+    def _connect(dbapi_conn, _record) -> None:
+        # SQLAlchemy's documented pysqlite recipe: the driver's own implicit
+        # BEGIN handling is switched off and we emit BEGIN ourselves (below).
+        dbapi_conn.isolation_level = None
+        cur = dbapi_conn.cursor()
+        cur.execute(f"PRAGMA busy_timeout = {int(busy_timeout_s * 1000)}")
+        cur.execute("PRAGMA foreign_keys = ON")
+        cur.execute("PRAGMA journal_mode = WAL")
+        cur.execute("PRAGMA synchronous = FULL")
+        for k, v in pragmas.items():
+            cur.execute(f"PRAGMA {k} = {int(v) if isinstance(v, (int, bool)) else v}")
+        cur.close()
+
+    @sa.event.listens_for(engine, "begin")
+    def _begin(conn: sa.Connection) -> None:
+        conn.exec_driver_sql("BEGIN IMMEDIATE" if conn.get_execution_options().get("gad_write") else "BEGIN")
+
+    return engine

@@ -1,0 +1,359 @@
+"""Rows in and out: the record batches of :mod:`wam_gad.records` to and from
+the tables of :mod:`wam_gad.schema`, inside a caller's transaction.
+
+Controller ticks take the fast path (they are 98 % of the rows): on SQLite
+one DB-API ``executemany`` of plain tuples, skipping SQLAlchemy's per-row
+parameter processing (4x faster, measured); on PostgreSQL a binary ``COPY``
+through psycopg 3 (2-3x faster than ``executemany``). Everything else
+goes through SQLAlchemy Core inserts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from typing import Any
+
+import numpy as np
+import sqlalchemy as sa
+
+from . import codec
+from . import schema as S
+from .errors import RecordError
+from .records import (CARTESIAN_WIDTH, Calibration, ControllerTicks, EnvSteps, ExperimentInfo,
+                      HandSamples, Outcome, Source, TrackableTrack, TrackingFrames)
+
+_F8 = np.dtype("<f8")
+
+
+def _raw(a: np.ndarray) -> bytes:
+    return np.ascontiguousarray(a, dtype=_F8).tobytes()
+
+
+def _unraw(b: bytes | memoryview, shape: tuple[int, ...]) -> np.ndarray:
+    return np.frombuffer(bytes(b), dtype=_F8).reshape(shape).copy()
+
+
+def as_utc(dt: datetime | None) -> datetime | None:
+    """SQLite returns naive datetimes; everything we store is UTC."""
+    if dt is None:
+        return None
+    return dt.replace(tzinfo=timezone.utc) if dt.tzinfo is None else dt.astimezone(timezone.utc)
+
+
+# --------------------------------------------------------------------------- experiment
+
+def insert_calibration(conn: sa.Connection, cal: Calibration, created_at: datetime) -> int:
+    """Insert ``cal`` unless a calibration with its uuid exists; return its id."""
+    found = conn.execute(sa.select(S.calibration.c.id).where(S.calibration.c.uuid == cal.uuid)).scalar()
+    if found is not None:
+        return int(found)
+    row = dict(uuid=cal.uuid, created_at=cal.created_at or created_at,
+               t_cam_base=codec.encode_array(cal.T_cam_base), err_mean=cal.err_mean, err_max=cal.err_max,
+               residual=codec.encode_array(cal.residual), q=codec.encode_array(cal.q),
+               p_cam=codec.encode_array(cal.p_cam), tracked_markers=codec.encode_array(cal.tracked_markers),
+               marker3=codec.encode_array(cal.marker3), marker_failures=cal.marker_failures,
+               procedure=codec.json_safe(cal.procedure, "Calibration.procedure"))
+    return int(conn.execute(S.calibration.insert().returning(S.calibration.c.id), row).scalar_one())
+
+
+def load_calibration(conn: sa.Connection, cal_id: int) -> Calibration:
+    r = conn.execute(sa.select(S.calibration).where(S.calibration.c.id == cal_id)).mappings().one()
+    return Calibration(T_cam_base=codec.decode_array(r["t_cam_base"]), err_mean=r["err_mean"],
+                       err_max=r["err_max"], residual=codec.decode_array(r["residual"]),
+                       q=codec.decode_array(r["q"]), p_cam=codec.decode_array(r["p_cam"]),
+                       tracked_markers=codec.decode_array(r["tracked_markers"]),
+                       marker3=codec.decode_array(r["marker3"]), marker_failures=r["marker_failures"],
+                       procedure=dict(r["procedure"]), uuid=r["uuid"], created_at=as_utc(r["created_at"]))
+
+
+def experiment_row(info: ExperimentInfo) -> dict[str, Any]:
+    """The experiment table's columns for ``info`` (JSON fields checked)."""
+    return dict(
+        uuid=info.uuid, created_at=info.created_at, experiment_type=info.experiment_type,
+        description=info.description, source=info.source.value, robot=info.robot, dof=info.dof,
+        with_hand=info.with_hand, robot_config=codec.json_safe(info.robot_config, "robot_config"),
+        controller=info.controller, gains=codec.json_safe(info.gains, "gains"),
+        control_rate_hz=info.control_rate_hz, env_id=info.env_id, env_module=info.env_module,
+        env_kwargs=codec.json_safe(info.env_kwargs, "env_kwargs"), seed=info.seed,
+        reset_options=None if info.reset_options is None else codec.json_safe(info.reset_options, "reset_options"),
+        policy=info.policy, object=info.object, handedness=info.handedness,
+        extra=codec.json_safe(info.extra, "extra"), replay_of=info.replay_of,
+        outcome=Outcome.INCOMPLETE.value)
+
+
+def insert_experiment(conn: sa.Connection, info: ExperimentInfo) -> int:
+    if info.created_at is None:
+        raise RecordError("ExperimentInfo.created_at must be set before insertion")
+    row = experiment_row(info)
+    if info.calibration is not None:
+        row["calibration_id"] = insert_calibration(conn, info.calibration, info.created_at)
+    return int(conn.execute(S.experiment.insert().returning(S.experiment.c.id), row).scalar_one())
+
+
+@dataclass(frozen=True)
+class ExperimentRecord:
+    """An experiment row: its metadata, outcome and stored sample counts."""
+
+    id: int
+    info: ExperimentInfo
+    outcome: Outcome
+    ended_at: datetime | None
+    last_flush_at: datetime | None
+    n_ticks: int
+    n_tracking: int
+    n_hand: int
+    n_steps: int
+    calibration_id: int | None = None
+
+    @property
+    def uuid(self) -> str:
+        return self.info.uuid
+
+    @property
+    def created_at(self) -> datetime:
+        return self.info.created_at
+
+    def summary(self) -> dict[str, Any]:
+        """A JSON-ready dict for listings."""
+        i = self.info
+        return {"id": self.id, "uuid": i.uuid, "created_at": i.created_at.isoformat(),
+                "ended_at": self.ended_at.isoformat() if self.ended_at else None,
+                "type": i.experiment_type, "source": i.source.value, "outcome": self.outcome.value,
+                "robot": i.robot, "object": i.object, "policy": i.policy, "env_id": i.env_id,
+                "n_ticks": self.n_ticks, "n_tracking": self.n_tracking, "n_hand": self.n_hand,
+                "n_steps": self.n_steps, "description": i.description}
+
+
+def record_from_row(r: sa.RowMapping, calibration: Calibration | None = None) -> ExperimentRecord:
+    info = ExperimentInfo(
+        experiment_type=r["experiment_type"], description=r["description"], source=Source(r["source"]),
+        robot=r["robot"], dof=r["dof"], with_hand=r["with_hand"], robot_config=dict(r["robot_config"]),
+        controller=r["controller"], gains=dict(r["gains"]), control_rate_hz=r["control_rate_hz"],
+        env_id=r["env_id"], env_module=r["env_module"], env_kwargs=dict(r["env_kwargs"]), seed=r["seed"],
+        reset_options=None if r["reset_options"] is None else dict(r["reset_options"]),
+        policy=r["policy"], object=r["object"], handedness=r["handedness"], calibration=calibration,
+        extra=dict(r["extra"]), replay_of=r["replay_of"], uuid=r["uuid"], created_at=as_utc(r["created_at"]))
+    return ExperimentRecord(id=int(r["id"]), info=info, outcome=Outcome(r["outcome"]),
+                            ended_at=as_utc(r["ended_at"]), last_flush_at=as_utc(r["last_flush_at"]),
+                            n_ticks=int(r["n_ticks"]), n_tracking=int(r["n_tracking"]),
+                            n_hand=int(r["n_hand"]), n_steps=int(r["n_steps"]),
+                            calibration_id=r["calibration_id"])
+
+
+# --------------------------------------------------------------------------- controller ticks
+
+_PG_TYPES = {"experiment_id": "int8", "i": "int8", "t": "float8", "block": "int8", "mode": "int4"}
+
+
+def insert_ticks(conn: sa.Connection, eid: int, i0: int, tk: ControllerTicks) -> None:
+    """Insert k ticks as rows i0 .. i0+k-1 of experiment ``eid``."""
+    if not len(tk):
+        return
+    n = tk.n_joints
+    cols = ["experiment_id", "i", "t", "block", "mode", *S.tick_value_columns(n)]
+    values = np.concatenate([tk.q, tk.qd, tk.qdes, tk.qddes, tk.tau, tk.wdes, tk.wddes], axis=1).tolist()
+    rows = [(eid, i0 + j, t, b, m, *v) for j, (t, b, m, v)
+            in enumerate(zip(tk.t.tolist(), tk.block.tolist(), tk.mode.tolist(), values))]
+    dialect = conn.dialect.name
+    if dialect == "sqlite":
+        conn.exec_driver_sql(f"INSERT INTO controller_tick ({', '.join(cols)}) "
+                             f"VALUES ({', '.join('?' * len(cols))})", rows)
+    elif dialect == "postgresql" and conn.dialect.driver == "psycopg":
+        raw = conn.connection.driver_connection
+        with raw.cursor() as cur:
+            with cur.copy(f"COPY controller_tick ({', '.join(cols)}) FROM STDIN (FORMAT BINARY)") as cp:
+                cp.set_types([_PG_TYPES.get(c, "float8") for c in cols])
+                for row in rows:
+                    cp.write_row(row)
+    else:  # any other SQLAlchemy backend: correct, just slower
+        conn.execute(S.controller_tick.insert(), [dict(zip(cols, r)) for r in rows])
+
+
+def load_ticks(conn: sa.Connection, eid: int, n: int, i_range: tuple[int, int] | None = None) -> ControllerTicks:
+    """Ticks of experiment ``eid`` (an n-joint arm), in order; NULL -> NaN."""
+    names = ["t", "block", "mode", *S.tick_value_columns(n)]
+    # Straight through the DB-API cursor: building SQLAlchemy Row objects and
+    # converting them costs 3x the query itself at 10^5 rows (measured).
+    ph = "?" if conn.dialect.paramstyle == "qmark" else "%s"
+    sql = f"SELECT {', '.join(names)} FROM controller_tick WHERE experiment_id = {ph}"
+    params: list[int] = [eid]
+    if i_range is not None:
+        sql += f" AND i >= {ph} AND i < {ph}"
+        params += [int(i_range[0]), int(i_range[1])]
+    cur = conn.connection.driver_connection.cursor()
+    try:
+        cur.execute(sql + " ORDER BY i", params)
+        rows = cur.fetchall()
+    finally:
+        cur.close()
+    if not rows:
+        return ControllerTicks.empty(n)
+    A = np.array(rows, dtype=np.float64)
+    out: dict[str, np.ndarray] = {"t": A[:, 0], "block": A[:, 1].astype(np.int64), "mode": A[:, 2].astype(np.int64)}
+    col = 3
+    for v in S.JOINT_VECTORS:
+        out[v] = A[:, col:col + n]
+        col += n
+    for v in S.CARTESIAN_VECTORS:
+        out[v] = A[:, col:col + CARTESIAN_WIDTH]
+        col += CARTESIAN_WIDTH
+    return ControllerTicks(**out)
+
+
+# --------------------------------------------------------------------------- tracking
+
+@dataclass
+class TrackableCache:
+    """Trackable ids of one experiment by name, and their marker bases."""
+
+    ids: dict[str, int] = field(default_factory=dict)
+    bases: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def _trackable_id(conn: sa.Connection, eid: int, tr: TrackableTrack, cache: TrackableCache) -> int:
+    if tr.name in cache.ids:
+        if not np.array_equal(cache.bases[tr.name], tr.marker_base):
+            raise RecordError(f"trackable {tr.name!r}: marker_base changed within the experiment")
+        return cache.ids[tr.name]
+    tid = int(conn.execute(S.trackable.insert().returning(S.trackable.c.id),
+                           dict(experiment_id=eid, name=tr.name, n_markers=tr.n_markers,
+                                marker_base=_raw(tr.marker_base))).scalar_one())
+    cache.ids[tr.name], cache.bases[tr.name] = tid, tr.marker_base
+    return tid
+
+
+def insert_tracking(conn: sa.Connection, eid: int, i0: int, fr: TrackingFrames, cache: TrackableCache) -> None:
+    if not len(fr):
+        return
+    conn.execute(S.tracking_frame.insert(), [
+        dict(experiment_id=eid, i=i0 + j, t=t, frame_updated=u, n_raw=m.shape[0], raw_markers=_raw(m))
+        for j, (t, u, m) in enumerate(zip(fr.t.tolist(), fr.frame_updated.tolist(), fr.raw_markers))])
+    rows = []
+    for tr in fr.trackables:
+        tid = _trackable_id(conn, eid, tr, cache)
+        for j in range(len(fr)):
+            err = tr.marker_error[j]
+            rows.append(dict(
+                experiment_id=eid, frame_i=i0 + j, trackable_id=tid, tracked=bool(tr.tracked[j]),
+                x=float(tr.position[j, 0]), y=float(tr.position[j, 1]), z=float(tr.position[j, 2]),
+                qw=float(tr.quaternion[j, 0]), qx=float(tr.quaternion[j, 1]),
+                qy=float(tr.quaternion[j, 2]), qz=float(tr.quaternion[j, 3]),
+                mean_error=float(np.mean(err)) if err.size and np.isfinite(err).all() else None,
+                marker_actual=_raw(tr.marker_actual[j]), marker_expected=_raw(tr.marker_expected[j]),
+                marker_error=_raw(err)))
+    if rows:
+        conn.execute(S.trackable_sample.insert(), rows)
+
+
+def load_trackable_cache(conn: sa.Connection, eid: int) -> TrackableCache:
+    cache = TrackableCache()
+    for r in conn.execute(sa.select(S.trackable).where(S.trackable.c.experiment_id == eid)).mappings():
+        cache.ids[r["name"]] = int(r["id"])
+        cache.bases[r["name"]] = _unraw(r["marker_base"], (r["n_markers"], 3))
+    return cache
+
+
+def load_tracking(conn: sa.Connection, eid: int) -> TrackingFrames:
+    """All tracking frames of ``eid`` as one batch. A trackable absent from
+    some frames gets tracked=False and NaN values there."""
+    tf = S.tracking_frame.c
+    frames = conn.execute(sa.select(tf.i, tf.t, tf.frame_updated, tf.n_raw, tf.raw_markers)
+                          .where(tf.experiment_id == eid).order_by(tf.i)).all()
+    # (positional access: Row.t is SQLAlchemy's tuple accessor, not our column)
+    f = len(frames)
+    index = {int(r[0]): j for j, r in enumerate(frames)}
+    raw = tuple(_unraw(r[4], (r[3], 3)) for r in frames)
+    tracks = []
+    ts = S.trackable_sample.c
+    tb = S.trackable.c
+    for tr in conn.execute(sa.select(S.trackable).where(tb.experiment_id == eid).order_by(tb.id)).mappings():
+        k = tr["n_markers"]
+        tracked = np.zeros(f, bool)
+        pos = np.full((f, 3), np.nan)
+        quat = np.full((f, 4), np.nan)
+        ma = np.full((f, k, 3), np.nan)
+        me = np.full((f, k, 3), np.nan)
+        err = np.full((f, k), np.nan)
+        for s in conn.execute(sa.select(S.trackable_sample).where(ts.trackable_id == tr["id"])
+                              .order_by(ts.frame_i)).mappings():
+            j = index[int(s["frame_i"])]
+            tracked[j] = s["tracked"]
+            pos[j] = (s["x"], s["y"], s["z"])
+            quat[j] = (s["qw"], s["qx"], s["qy"], s["qz"])
+            ma[j] = _unraw(s["marker_actual"], (k, 3))
+            me[j] = _unraw(s["marker_expected"], (k, 3))
+            err[j] = _unraw(s["marker_error"], (k,))
+        tracks.append(TrackableTrack(name=tr["name"], marker_base=_unraw(tr["marker_base"], (k, 3)),
+                                     tracked=tracked, position=pos, quaternion=quat, marker_actual=ma,
+                                     marker_expected=me, marker_error=err))
+    return TrackingFrames(t=np.array([r[1] for r in frames], dtype=np.float64),
+                          frame_updated=np.array([bool(r[2]) for r in frames], dtype=bool),
+                          raw_markers=raw, trackables=tuple(tracks))
+
+
+# --------------------------------------------------------------------------- hand, env steps
+
+def insert_hand(conn: sa.Connection, eid: int, i0: int, h: HandSamples) -> None:
+    if not len(h):
+        return
+    vals = np.concatenate([h.position, h.velocity, h.strain], axis=1).tolist()
+    conn.execute(S.hand_sample.insert(), [
+        dict(experiment_id=eid, i=i0 + j, t=t, command=cmd, **dict(zip(S.HAND_COLUMNS, v)))
+        for j, (t, v, cmd) in enumerate(zip(h.t.tolist(), vals, h.command))])
+
+
+def load_hand(conn: sa.Connection, eid: int) -> HandSamples:
+    c = S.hand_sample.c
+    rows = conn.execute(sa.select(c.t, *[c[x] for x in S.HAND_COLUMNS], c.command)
+                        .where(c.experiment_id == eid).order_by(c.i)).all()
+    if not rows:
+        return HandSamples(t=np.zeros(0), position=np.zeros((0, 4)), velocity=np.zeros((0, 4)),
+                           strain=np.zeros((0, 3)), command=())
+    A = np.array([r[:-1] for r in rows], dtype=np.float64)
+    return HandSamples(t=A[:, 0], position=A[:, 1:5], velocity=A[:, 5:9], strain=A[:, 9:12],
+                       command=tuple(r[-1] for r in rows))
+
+
+def insert_steps(conn: sa.Connection, eid: int, i0: int, s: EnvSteps) -> None:
+    if not len(s):
+        return
+    conn.execute(S.env_step.insert(), [
+        dict(experiment_id=eid, i=i0 + j, t=t, action=codec.encode(a), reward=r, terminated=te,
+             truncated=tr, observation=codec.encode(o))
+        for j, (t, a, r, te, tr, o) in enumerate(zip(s.t.tolist(), s.action, s.reward.tolist(),
+                                                     s.terminated.tolist(), s.truncated.tolist(),
+                                                     s.observation))])
+
+
+def load_steps(conn: sa.Connection, eid: int) -> EnvSteps:
+    c = S.env_step.c
+    rows = conn.execute(sa.select(c.t, c.action, c.reward, c.terminated, c.truncated, c.observation)
+                        .where(c.experiment_id == eid).order_by(c.i)).all()
+    return EnvSteps(t=np.array([r[0] for r in rows], dtype=np.float64),
+                    action=tuple(codec.decode(r[1]) for r in rows),
+                    reward=np.array([r[2] for r in rows], dtype=np.float64),
+                    terminated=np.array([bool(r[3]) for r in rows], dtype=bool),
+                    truncated=np.array([bool(r[4]) for r in rows], dtype=bool),
+                    observation=tuple(codec.decode(r[5]) for r in rows))
+
+
+def update_experiment(conn: sa.Connection, eid: int, **values: Any) -> None:
+    conn.execute(S.experiment.update().where(S.experiment.c.id == eid).values(**values))
+
+
+def delete_experiments(conn: sa.Connection, ids: Iterable[int]) -> int:
+    """Delete experiments and (by cascade) all their samples; calibrations
+    that no experiment uses any more go too."""
+    ids = list(ids)
+    if not ids:
+        return 0
+    # Explicit child deletes: the cascade would do it, but on SQLite a large
+    # cascade runs row by row through the foreign-key machinery.
+    for t in (S.trackable_sample, S.tracking_frame, S.trackable, S.controller_tick, S.hand_sample, S.env_step):
+        conn.execute(t.delete().where(t.c.experiment_id.in_(ids)))
+    n = conn.execute(S.experiment.delete().where(S.experiment.c.id.in_(ids))).rowcount
+    used = sa.select(S.experiment.c.calibration_id).where(S.experiment.c.calibration_id.is_not(None))
+    conn.execute(S.calibration.delete().where(S.calibration.c.id.not_in(used)))
+    return int(n)
