@@ -306,6 +306,43 @@ def _flush_open_recorders() -> None:
                 pass
 
 
+class DatabaseSink:
+    """An :class:`~wam_gad.records.EpisodeSink` that records each episode it
+    is given as a new experiment, through a fresh :class:`Recorder`."""
+
+    def __init__(self, db: Database, *, flush_interval: float = 0.5, background: bool = True,
+                 on_flush: Callable[[FlushReport], None] | None = None):
+        self.db = db
+        self._kw = dict(flush_interval=flush_interval, background=background, on_flush=on_flush)
+        self.recorder: Recorder | None = None
+        self.experiment_ids: list[int] = []
+
+    @property
+    def experiment_id(self) -> int | None:
+        """Id of the episode being (or last) recorded."""
+        return self.experiment_ids[-1] if self.experiment_ids else None
+
+    def begin(self, info: ExperimentInfo) -> None:
+        if self.recorder is not None and self.recorder.recording:
+            raise RecorderError("DatabaseSink.begin: the previous episode was not ended")
+        self.recorder = Recorder(self.db, **self._kw)
+        self.experiment_ids.append(self.recorder.begin(info))
+
+    def set_initial_observation(self, observation: Any) -> None:
+        self._current().set_initial_observation(observation)
+
+    def write(self, record: Record) -> None:
+        self._current().write(record)
+
+    def end(self, outcome: Outcome) -> None:
+        self._current().end(outcome)
+
+    def _current(self) -> Recorder:
+        if self.recorder is None:
+            raise RecorderError("DatabaseSink: no episode begun")
+        return self.recorder
+
+
 def write_episode(db: Database, ep: Episode) -> int:
     """Insert a complete stored episode in one transaction (import path);
     a uuid already present is refused."""

@@ -109,12 +109,16 @@ def cartesian_axis(mode: int) -> int | None:
 # --------------------------------------------------------------------------- helpers
 
 def _array(name: str, value: Any, dtype: Any, ndim: int, *, record: str) -> np.ndarray:
+    """A read-only copy: a record owns its data, so a producer that reuses
+    its buffers for the next step (a C++ core, a UDP receiver) cannot change
+    what was already handed over."""
     try:
-        a = np.ascontiguousarray(value, dtype=dtype)
+        a = np.array(value, dtype=dtype, copy=True, order="C")
     except (TypeError, ValueError) as e:
         raise RecordError(f"{record}.{name}: cannot convert to {np.dtype(dtype).name} array: {e}") from None
     if a.ndim != ndim:
         raise RecordError(f"{record}.{name}: expected a {ndim}-D array, got shape {a.shape}")
+    a.flags.writeable = False
     return a
 
 
@@ -122,6 +126,19 @@ def _check_rows(record: str, k: int, **arrays: np.ndarray) -> None:
     for name, a in arrays.items():
         if a.shape[0] != k:
             raise RecordError(f"{record}.{name}: has {a.shape[0]} rows, expected {k} (one per sample)")
+
+
+def _own(v: Any) -> Any:
+    """A private copy of an action/observation value (arrays copied)."""
+    if isinstance(v, np.ndarray):
+        return v.copy()
+    if isinstance(v, Mapping):
+        return {k: _own(x) for k, x in v.items()}
+    if isinstance(v, tuple):
+        return tuple(_own(x) for x in v)
+    if isinstance(v, list):
+        return [_own(x) for x in v]
+    return v
 
 
 def _set(obj: Any, **values: Any) -> None:
@@ -528,7 +545,7 @@ class EnvSteps:
         term = _array("terminated", self.terminated, np.bool_, 1, record=r)
         trunc = _array("truncated", self.truncated, np.bool_, 1, record=r)
         _check_rows(r, s, reward=reward, terminated=term, truncated=trunc)
-        action, obs = tuple(self.action), tuple(self.observation)
+        action, obs = tuple(_own(a) for a in self.action), tuple(_own(o) for o in self.observation)
         if len(action) != s or len(obs) != s:
             raise RecordError(f"{r}: {len(action)} actions and {len(obs)} observations for {s} steps")
         _set(self, t=t, reward=reward, terminated=term, truncated=trunc, action=action, observation=obs)
