@@ -1,1 +1,50 @@
-"""The Grasp Acquisition Database (thesis §3.4): every episode, sim or real, as a queryable, replayable record."""
+"""The Grasp Acquisition Database (thesis §3.4): every episode, sim or real, as a queryable, replayable record.
+
+Modules:
+
+* :mod:`wam_gad.records` — the episode record stream (typed numpy batches)
+* :mod:`wam_gad.db` — :class:`Database`: SQLite by default, PostgreSQL by URL
+* :mod:`wam_gad.recorder` — :class:`Recorder`: incremental, crash-safe writes
+* :mod:`wam_gad.gym_wrapper` — :class:`RecordEpisodes` for Gymnasium envs
+* :mod:`wam_gad.lerobot` — export/import as a LeRobot v3 dataset
+* :mod:`wam_gad.replay` — recorded commands, re-simulation, trajectory distance
+* :mod:`wam_gad.rerun_log` — Rerun visualisation, live and from the database
+* :mod:`wam_gad.cli` — ``wam db ...``
+
+The Gymnasium wrappers are imported on first use, so the recorder and the
+database work without Gymnasium (the real-robot path).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .db import Database, Episode, ExperimentFilter, default_path, resolve_url
+from .errors import (CorruptDatabaseError, DatabaseBusyError, DatabaseError, DatabaseUnavailableError,
+                     ExperimentNotFoundError, ExportError, GADError, NotAGraspDatabaseError, RecordError,
+                     RecorderError, ReplayError, SchemaVersionError, StorageFullError)
+from .recorder import DatabaseSink, FlushReport, Recorder
+from .records import (Calibration, ControllerTicks, ControlMode, EnvSteps, EpisodeSink, ExperimentInfo,
+                      HandSamples, Outcome, Source, TrackableTrack, TrackingFrames)
+from .store import ExperimentRecord
+
+_LAZY = {"RecordEpisodes": "gym_wrapper", "StreamEpisodes": "gym_wrapper", "RerunLogger": "rerun_log"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module 'wam_gad' has no attribute {name!r}")
+
+
+__all__ = [
+    "Database", "Episode", "ExperimentFilter", "ExperimentRecord", "default_path", "resolve_url",
+    "Recorder", "DatabaseSink", "FlushReport", "RecordEpisodes", "StreamEpisodes", "RerunLogger",
+    "Calibration", "ControllerTicks", "ControlMode", "EnvSteps", "EpisodeSink", "ExperimentInfo",
+    "HandSamples", "Outcome", "Source", "TrackableTrack", "TrackingFrames",
+    "GADError", "RecordError", "RecorderError", "DatabaseError", "ExperimentNotFoundError",
+    "CorruptDatabaseError", "NotAGraspDatabaseError", "SchemaVersionError", "StorageFullError",
+    "DatabaseBusyError", "DatabaseUnavailableError", "ExportError", "ReplayError",
+]

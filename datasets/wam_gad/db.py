@@ -153,6 +153,7 @@ class Episode:
     hand: HandSamples
     steps: EnvSteps
     initial_observation: Any
+    replay_of_uuid: str | None = None  #: set by importers; the stored id is resolved on insert
 
     @property
     def id(self) -> int:

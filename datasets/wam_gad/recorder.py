@@ -356,7 +356,12 @@ def write_episode(db: Database, ep: Episode) -> int:
         if existing is not None:
             raise DatabaseError(f"experiment uuid {info.uuid} is already in the database (id {existing})",
                                 url=db.display_url)
-        eid = store.insert_experiment(conn, info.with_updates(replay_of=None))
+        # ids differ between databases: lineage travels as the replayed experiment's uuid
+        replay_of = None
+        if ep.replay_of_uuid is not None:
+            replay_of = conn.execute(sa.select(S.experiment.c.id)
+                                     .where(S.experiment.c.uuid == ep.replay_of_uuid)).scalar()
+        eid = store.insert_experiment(conn, info.with_updates(replay_of=replay_of))
         if ep.ticks is not None:
             store.insert_ticks(conn, eid, 0, ep.ticks)
         store.insert_tracking(conn, eid, 0, ep.tracking, store.TrackableCache())

@@ -506,6 +506,13 @@ class HandSamples:
         return self.t.shape[0]
 
     @classmethod
+    def concat(cls, batches: Sequence[HandSamples]) -> HandSamples:
+        return cls(t=np.concatenate([b.t for b in batches]), position=np.concatenate([b.position for b in batches]),
+                   velocity=np.concatenate([b.velocity for b in batches]),
+                   strain=np.concatenate([b.strain for b in batches]),
+                   command=tuple(c for b in batches for c in b.command))
+
+    @classmethod
     def from_mapping(cls, d: Mapping[str, Any]) -> HandSamples:
         """From ``info["hand"]``: ``{"t", "position", "velocity"?, "strain"?,
         "command"?}``; missing velocity/strain become NaN, commands None."""
@@ -552,6 +559,14 @@ class EnvSteps:
 
     def __len__(self) -> int:
         return self.t.shape[0]
+
+    @classmethod
+    def concat(cls, batches: Sequence[EnvSteps]) -> EnvSteps:
+        return cls(t=np.concatenate([b.t for b in batches]), action=tuple(a for b in batches for a in b.action),
+                   reward=np.concatenate([b.reward for b in batches]),
+                   terminated=np.concatenate([b.terminated for b in batches]),
+                   truncated=np.concatenate([b.truncated for b in batches]),
+                   observation=tuple(o for b in batches for o in b.observation))
 
     @classmethod
     def single(cls, t: float, action: Any, reward: float, terminated: bool, truncated: bool,

@@ -1,0 +1,326 @@
+"""``wam db ...``: list, show, query, export, import, delete, replay the grasp database.
+
+The database is ``--db URL|PATH``, else ``$WAM_GAD_URL``, else the SQLite
+file in the user data directory (see :func:`wam_gad.db.resolve_url`).
+Reading commands never create or upgrade a database; ``wam db migrate``
+upgrades an older schema explicitly (recording from Python upgrades it too).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from datetime import datetime, timezone
+from typing import Any
+
+from .errors import GADError
+
+
+def _when(s: str) -> datetime:
+    try:
+        dt = datetime.fromisoformat(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an ISO date/time: {s!r} (e.g. 2026-03-01 or 2026-03-01T14:00)")
+    return dt.replace(tzinfo=timezone.utc) if dt.tzinfo is None else dt
+
+
+def _filters(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("filters")
+    g.add_argument("--type", dest="experiment_type", help="experiment type")
+    g.add_argument("--source", choices=["sim", "real"])
+    g.add_argument("--outcome", choices=["success", "failure", "aborted", "incomplete"])
+    g.add_argument("--object", help="grasped object")
+    g.add_argument("--policy", help="policy name")
+    g.add_argument("--env", dest="env_id", help="environment id")
+    g.add_argument("--since", type=_when, help="created at or after (UTC unless an offset is given)")
+    g.add_argument("--until", type=_when, help="created before")
+
+
+def _filter_of(a: argparse.Namespace, **kw: Any):
+    from .db import ExperimentFilter
+
+    return ExperimentFilter(experiment_type=a.experiment_type, source=a.source, outcome=a.outcome, object=a.object,
+                            policy=a.policy, env_id=a.env_id, since=a.since, until=a.until, **kw)
+
+
+def _open(a: argparse.Namespace, *, create: bool = False, migrate: bool = False):
+    from .db import Database
+
+    return Database(a.db, create=create, migrate=migrate)
+
+
+def _table(rows: list[dict[str, Any]], cols: list[str], out=None) -> None:
+    out = out or sys.stdout
+    text = [[("" if r.get(c) is None else str(r.get(c))) for c in cols] for r in rows]
+    widths = [max([len(c)] + [len(t[i]) for t in text]) for i, c in enumerate(cols)]
+    print("  ".join(c.ljust(w) for c, w in zip(cols, widths)), file=out)
+    for t in text:
+        print("  ".join(v.ljust(w) for v, w in zip(t, widths)), file=out)
+
+
+# --------------------------------------------------------------------------- commands
+
+def cmd_list(a: argparse.Namespace) -> int:
+    with _open(a) as db:
+        recs = db.experiments(_filter_of(a, limit=a.limit, newest_first=a.newest))
+    rows = [r.summary() for r in recs]
+    if a.json:
+        print(json.dumps(rows, indent=2))
+    elif rows:
+        for r in rows:
+            r["created_at"] = r["created_at"][:19].replace("T", " ")
+        _table(rows, ["id", "created_at", "type", "source", "outcome", "robot", "object", "policy", "env_id",
+                      "n_ticks", "n_steps", "description"])
+    else:
+        print("no matching experiments")
+    return 0
+
+
+def cmd_show(a: argparse.Namespace) -> int:
+    import numpy as np
+
+    with _open(a) as db:
+        rec = db.experiment(a.id)
+        ticks = db.ticks(rec.id, 0, 1) if rec.n_ticks else None
+        last = db.ticks(rec.id, rec.n_ticks - 1, rec.n_ticks) if rec.n_ticks else None
+    i = rec.info
+    d: dict[str, Any] = {**rec.summary(), "last_flush_at": rec.last_flush_at.isoformat() if rec.last_flush_at else None,
+                         "dof": i.dof, "with_hand": i.with_hand, "controller": i.controller, "gains": i.gains,
+                         "control_rate_hz": i.control_rate_hz, "env_module": i.env_module, "env_kwargs": i.env_kwargs,
+                         "seed": i.seed, "reset_options": i.reset_options, "handedness": i.handedness,
+                         "robot_config": i.robot_config, "extra": i.extra, "replay_of": i.replay_of}
+    if i.calibration is not None:
+        c = i.calibration
+        d["calibration"] = {"uuid": c.uuid, "err_mean": c.err_mean, "err_max": c.err_max,
+                            "T_cam_base": c.T_cam_base.tolist(), "n_configurations": int(c.q.shape[0]),
+                            "marker_failures": c.marker_failures}
+    if ticks is not None and len(ticks):
+        d["ticks"] = {"t_first": float(ticks.t[0]), "t_last": float(last.t[-1]),
+                      "duration_s": float(last.t[-1] - ticks.t[0]), "q_first": np.round(ticks.q[0], 6).tolist(),
+                      "q_last": np.round(last.q[-1], 6).tolist()}
+    if a.json:
+        print(json.dumps(d, indent=2, default=str))
+    else:
+        for k, v in d.items():
+            print(f"{k:>16}: {json.dumps(v, default=str) if isinstance(v, (dict, list)) else v}")
+    return 0
+
+
+def _selection(a: argparse.Namespace, db) -> list[int]:
+    if a.ids:
+        return [db.experiment(e).id for e in a.ids]
+    recs = db.experiments(_filter_of(a))
+    return [r.id for r in recs]
+
+
+def cmd_export(a: argparse.Namespace) -> int:
+    from .lerobot import export_lerobot
+
+    if not a.ids and not a.all and not any(getattr(a, k) for k in ("experiment_type", "source", "outcome", "object",
+                                                                    "policy", "env_id", "since", "until")):
+        print("wam db export: give experiment ids, filters or --all", file=sys.stderr)
+        return 2
+    with _open(a) as db:
+        ids = _selection(a, db)
+        rep = export_lerobot(db, ids, a.out, overwrite=a.overwrite, progress=not a.quiet)
+    print(f"exported {rep.episodes} episodes, {rep.frames} frames at {rep.fps} Hz to {rep.root} (LeRobot v3.0)")
+    return 0
+
+
+def cmd_import(a: argparse.Namespace) -> int:
+    from .lerobot import import_lerobot
+
+    with _open(a, create=True, migrate=True) as db:
+        ids = import_lerobot(db, a.path, skip_existing=a.skip_existing, progress=not a.quiet)
+    print(f"imported {len(ids)} episodes: ids {ids}")
+    return 0
+
+
+def cmd_delete(a: argparse.Namespace) -> int:
+    with _open(a) as db:
+        recs = [db.experiment(e) for e in a.ids]
+        if not a.yes:
+            print("would delete: " + ", ".join(f"{r.id} ({r.info.experiment_type}, {r.n_ticks} ticks)" for r in recs))
+            print("pass --yes to delete")
+            return 1
+        n = db.delete([r.id for r in recs])
+    print(f"deleted {n} experiments")
+    return 0
+
+
+def cmd_query(a: argparse.Namespace) -> int:
+    import numpy as np
+
+    with _open(a) as db:
+        if a.what == "sql":
+            if not a.sql:
+                print("wam db query sql: give the query with --sql", file=sys.stderr)
+                return 2
+            cols, rows = db.sql(a.sql)
+        elif a.what == "grasps":
+            if not a.object:
+                print("wam db query grasps: give --object", file=sys.stderr)
+                return 2
+            recs = db.successful_grasps(a.object)
+            cols = ["id", "created_at", "policy", "env_id", "n_ticks", "description"]
+            rows = [tuple(r.summary()[c] for c in cols) for r in recs]
+        else:  # finger-vs-arm
+            res = db.finger_velocity_vs_arm_pose(_filter_of(a))
+            cols = ["experiment_id", "t", *[f"finger_v{j}" for j in range(1, 5)], *[f"q{j}" for j in range(1, 8)]]
+            A = np.column_stack([res["t"], res["finger_velocity"], res["q"]]).tolist()
+            rows = [(int(e), *[None if x != x else x for x in r]) for e, r in zip(res["experiment_id"], A)]
+    if a.format == "json":
+        print(json.dumps([dict(zip(cols, r)) for r in rows], indent=2, default=str))
+    elif a.format == "csv":
+        w = csv.writer(sys.stdout)
+        w.writerow(cols)
+        w.writerows(rows)
+    else:
+        _table([dict(zip(cols, r)) for r in rows], cols)
+    return 0
+
+
+def cmd_replay(a: argparse.Namespace) -> int:
+    from .rerun_log import replay_from_database
+
+    with _open(a) as db:
+        if not (a.save or a.spawn or a.serve):
+            a.spawn = True
+        logger = replay_from_database(db, a.id, save=a.save, spawn=a.spawn, serve=a.serve, web_port=a.web_port,
+                                      grpc_port=a.grpc_port)
+    if a.save:
+        print(f"saved {logger.paths[0]}")
+    elif a.serve:
+        print(f"serving on {logger.served_url}; Ctrl-C to stop")
+        try:
+            import time
+
+            while True:
+                time.sleep(3600)
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+def cmd_resim(a: argparse.Namespace) -> int:
+    from .replay import replay
+
+    with _open(a) as db:
+        res = replay(a.id, db, record=a.record)
+    d = {"experiment_id": res.experiment_id, "steps_run": res.steps_run, "steps_recorded": res.steps_recorded,
+         "ended_early": res.ended_early, "replay_experiment_id": res.replay_experiment_id,
+         "distance": res.distance.as_dict() if res.distance else None}
+    if a.json:
+        print(json.dumps(d, indent=2))
+    else:
+        print(f"replayed experiment {res.experiment_id}: {res.steps_run}/{res.steps_recorded} steps"
+              + (" (episode ended early)" if res.ended_early else ""))
+        if res.distance:
+            print(f"joint-position error vs recorded: RMS {res.distance.rms:.3e} rad, max {res.distance.max:.3e} rad "
+                  f"over {res.distance.n_aligned} ticks ({res.distance.span_s:.3f} s)")
+        if res.replay_experiment_id:
+            print(f"recorded as experiment {res.replay_experiment_id}")
+    return 0
+
+
+def cmd_info(a: argparse.Namespace) -> int:
+    with _open(a) as db:
+        counts = db.counts()
+        print(f"database: {db.display_url}\nschema version: {db.version}")
+        for k, v in counts.items():
+            print(f"{k:>20}: {v}")
+    return 0
+
+
+def cmd_migrate(a: argparse.Namespace) -> int:
+    from .db import Database
+
+    with Database(a.db, create=False, migrate=True) as db:
+        print(f"{db.display_url}: schema version {db.version}")
+    return 0
+
+
+def _guard(func):
+    def run(a: argparse.Namespace) -> int:
+        try:
+            return func(a)
+        except GADError as e:
+            print(f"wam db {a.db_command}: error: {e}", file=sys.stderr)
+            return 1
+    return run
+
+
+def add_commands(subparsers) -> None:
+    """Add ``db`` and its subcommands to the ``wam`` parser."""
+    p = subparsers.add_parser("db", help="the grasp acquisition database (list, show, export, replay ...)",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--db", metavar="URL", default=None,
+                   help="database URL (postgresql://...) or SQLite path; default $WAM_GAD_URL or "
+                        "<user data dir>/wam-testbed/gad.sqlite")
+    sub = p.add_subparsers(dest="db_command", metavar="COMMAND")
+    sub.required = True
+
+    s = sub.add_parser("list", help="list experiments (filtered)")
+    _filters(s)
+    s.add_argument("--limit", type=int)
+    s.add_argument("--newest", action="store_true", help="newest first")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=_guard(cmd_list))
+
+    s = sub.add_parser("show", help="show one experiment")
+    s.add_argument("id", help="experiment id or uuid")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=_guard(cmd_show))
+
+    s = sub.add_parser("export", help="export experiments as a LeRobot v3.0 dataset")
+    s.add_argument("ids", nargs="*", help="experiment ids or uuids (or use filters / --all)")
+    _filters(s)
+    s.add_argument("--all", action="store_true", help="export every experiment")
+    s.add_argument("--out", required=True, help="output directory")
+    s.add_argument("--format", choices=["lerobot"], default="lerobot")
+    s.add_argument("--overwrite", action="store_true")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=_guard(cmd_export))
+
+    s = sub.add_parser("import", help="import a dataset written by `wam db export`")
+    s.add_argument("path")
+    s.add_argument("--skip-existing", action="store_true", help="skip experiments whose uuid is present")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=_guard(cmd_import))
+
+    s = sub.add_parser("delete", help="delete experiments and all their samples")
+    s.add_argument("ids", nargs="+")
+    s.add_argument("--yes", action="store_true", help="really delete")
+    s.set_defaults(func=_guard(cmd_delete))
+
+    s = sub.add_parser("query", help="run a read-only SQL query or a named query")
+    s.add_argument("what", choices=["sql", "grasps", "finger-vs-arm"],
+                   help="sql: --sql QUERY; grasps: successful grasps of --object; "
+                        "finger-vs-arm: finger velocities against arm pose (§3.4.1)")
+    s.add_argument("--sql", help="the SQL (read-only)")
+    _filters(s)
+    s.add_argument("--format", choices=["table", "csv", "json"], default="table")
+    s.set_defaults(func=_guard(cmd_query))
+
+    s = sub.add_parser("replay", help="show a stored experiment in Rerun")
+    s.add_argument("id")
+    s.add_argument("--save", metavar="OUT.rrd", help="write an .rrd file instead of spawning a viewer")
+    s.add_argument("--spawn", action="store_true", help="spawn a native viewer (default)")
+    s.add_argument("--serve", action="store_true", help="serve over gRPC with a web viewer")
+    s.add_argument("--web-port", type=int)
+    s.add_argument("--grpc-port", type=int)
+    s.set_defaults(func=_guard(cmd_replay))
+
+    s = sub.add_parser("resim", help="re-simulate an experiment with its recorded actions and report the error")
+    s.add_argument("id")
+    s.add_argument("--record", action="store_true", help="record the replay as a new experiment")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=_guard(cmd_resim))
+
+    s = sub.add_parser("info", help="database URL, schema version and table sizes")
+    s.set_defaults(func=_guard(cmd_info))
+
+    s = sub.add_parser("migrate", help="upgrade an older database schema")
+    s.set_defaults(func=_guard(cmd_migrate))

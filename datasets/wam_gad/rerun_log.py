@@ -1,0 +1,498 @@
+"""Rerun visualisation of the record stream, live or from the database.
+
+:class:`RerunLogger` is an :class:`~wam_gad.records.EpisodeSink` — the same
+stream the database recorder consumes — so it shows an episode while it
+runs (``RecordEpisodes(env, db, rerun=RerunLogger.spawn())``) and replays a
+stored one (:func:`log_episode`, ``wam db replay <id>``). One Rerun
+recording per episode, its recording id the experiment uuid.
+
+What is logged (entity paths):
+
+=======================================  =====================================================
+``/robot/<urdf name>/...``               the robot from its URDF (``wam_env.description.urdf
+                                         .to_urdf(load(arm), hand="full")``), static
+``/robot/joint_transforms/<joint>``      per-joint Transform3D from q (arm, at
+                                         ``transform_rate_hz``) and from the hand samples
+``/robot/tool_frame``                    axes of the tool frame (frame n+1, the palm)
+``/world/objects/<name>``                trackable pose (Transform3D, base -> object frame)
+``/world/objects/<name>/markers_*``      m_b (object frame), m_a and m_e (base frame)
+``/world/markers/raw``                   raw markers of each tracking frame
+``/plots/position/joint<j>``             q vs qdes            (Figs. 2.10, 2.11)
+``/plots/velocity/joint<j>``             qd vs qddes          (Figs. 2.10, 2.11)
+``/plots/torque/joint<j>``               tau
+``/plots/cartesian/w<c>``                w vs wdes            (Fig. 2.12; Cartesian ticks only)
+``/plots/cartesian_velocity/w<c>``       wd vs wddes
+``/plots/hand/*``, ``/plots/env/*``      finger positions/velocities/strain; reward
+``/experiment``, ``/events``             metadata text, episode events
+=======================================  =====================================================
+
+The actual Cartesian vector w is not in the feedback packet (B.4.2 carries
+only wdes/wddes); it is computed here from q by the D-H forward kinematics
+of the robot description (eq. 2.2): the tool position along the axis the
+mode selects (B.4.1 position mask) and the axis-angle K̂θ of the tool
+orientation, both in base coordinates; wd is [ṗ_axis, θ̇, 0, 0] by finite
+differences, matching wddes's layout (B.4.1).
+
+Timelines: ``time`` (controller/episode seconds, a duration) everywhere and
+``tick`` (block number) on controller data.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from .records import (ControllerTicks, ControlMode, EnvSteps, ExperimentInfo, HandSamples, Outcome, Record,
+                      TrackingFrames, cartesian_axis, control_mode)
+
+APPLICATION_ID = "wam_gad"
+_AXIS = "xyz"
+
+
+# --------------------------------------------------------------------------- kinematics
+
+class _Kinematics:
+    """D-H forward kinematics of the tool frame, vectorised over ticks
+    (eq. 2.2: T_{k-1}^k = Rz(q_k) Tz(d_k) Tx(a_k) Rx(alpha_k))."""
+
+    def __init__(self, dh: np.ndarray):
+        from wam_env.description.geometry import dh_constant
+
+        self.C = [dh_constant(a, d, al) for a, d, al in dh[:-1]]
+        a, d, al = dh[-1]
+        self.C_tool = dh_constant(a, d, al)
+
+    def tool(self, q: np.ndarray) -> np.ndarray:
+        k = q.shape[0]
+        T = np.broadcast_to(np.eye(4), (k, 4, 4)).copy()
+        for j, C in enumerate(self.C):
+            c, s = np.cos(q[:, j]), np.sin(q[:, j])
+            Rz = np.zeros((k, 4, 4))
+            Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1] = c, -s, s, c
+            Rz[:, 2, 2] = Rz[:, 3, 3] = 1.0
+            T = T @ Rz @ C
+        return T @ self.C_tool
+
+
+def rotvec_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Axis-angle K̂θ (k, 3) of rotation matrices R (k, 3, 3), θ in [0, π].
+
+    Through the unit quaternion by Shepperd's method (numerically safe for
+    every angle, including θ near π), vectorised; written here rather than
+    taken from scipy.spatial.transform because importing scipy.spatial
+    costs ~0.8 s, too much for a live logger's first step."""
+    R = np.asarray(R, np.float64)
+    tr = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2]
+    diag = np.stack([R[:, 0, 0], R[:, 1, 1], R[:, 2, 2], tr], axis=1)
+    best = diag.argmax(axis=1)
+    q = np.empty((R.shape[0], 4))  # x, y, z, w
+    for i in range(3):  # a diagonal element is largest
+        m = best == i
+        if m.any():
+            j, k = (i + 1) % 3, (i + 2) % 3
+            Rm = R[m]
+            r = np.sqrt(np.maximum(1.0 + 2.0 * Rm[:, i, i] - tr[m], 0.0))
+            q[m, i] = r / 2
+            q[m, j] = (Rm[:, j, i] + Rm[:, i, j]) / (2 * r)
+            q[m, k] = (Rm[:, k, i] + Rm[:, i, k]) / (2 * r)
+            q[m, 3] = (Rm[:, k, j] - Rm[:, j, k]) / (2 * r)
+    m = best == 3  # the trace is largest
+    if m.any():
+        Rm = R[m]
+        r = np.sqrt(np.maximum(1.0 + tr[m], 0.0))
+        q[m, 3] = r / 2
+        q[m, 0] = (Rm[:, 2, 1] - Rm[:, 1, 2]) / (2 * r)
+        q[m, 1] = (Rm[:, 0, 2] - Rm[:, 2, 0]) / (2 * r)
+        q[m, 2] = (Rm[:, 1, 0] - Rm[:, 0, 1]) / (2 * r)
+    q[q[:, 3] < 0] *= -1.0  # w >= 0: the angle in [0, π]
+    v, w = q[:, :3], q[:, 3]
+    n = np.linalg.norm(v, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(n > 1e-12, 2.0 * np.arctan2(n, w) / n, 2.0 / w)
+    return v * scale[:, None]
+
+
+def cartesian_w(T_tool: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """The thesis's 4-vector w for each tick: tool position along ``axis``
+    (0/1/2) and axis-angle K̂θ of the tool orientation (B.4.1)."""
+    p = T_tool[np.arange(len(axis)), axis, 3]
+    return np.column_stack([p, rotvec_from_matrix(T_tool[:, :3, :3])])
+
+
+# --------------------------------------------------------------------------- blueprint
+
+def default_blueprint(n_joints: int = 4, *, robot_root: str = "/robot") -> rrb.Blueprint:
+    """3-D scene on the left; on the right one tab per thesis figure, one
+    time-series view per joint (q vs qdes, qd vs qddes, tau) and per
+    Cartesian component (w vs wdes)."""
+    joints = range(1, n_joints + 1)
+
+    def grid(kind: str, title: str, names: list[str]) -> rrb.Grid:
+        return rrb.Grid(*[rrb.TimeSeriesView(origin=f"/plots/{kind}/{nm}", name=f"{title} {nm}") for nm in names],
+                        name=title)
+
+    jn = [f"joint{j}" for j in joints]
+    wn = [f"w{c}" for c in range(1, 5)]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="/", contents=["/robot/**", "/world/**"], name="robot and objects",
+                              spatial_information=rrb.SpatialInformation(target_frame="base", show_axes=True)),
+            rrb.Tabs(
+                grid("position", "q vs qdes", jn),
+                grid("velocity", "qd vs qddes", jn),
+                grid("torque", "tau", jn),
+                grid("cartesian", "w vs wdes", wn),
+                grid("cartesian_velocity", "wd vs wddes", wn),
+                rrb.Vertical(rrb.TimeSeriesView(origin="/plots/hand", name="hand"),
+                             rrb.TimeSeriesView(origin="/plots/env", name="env"),
+                             rrb.TextDocumentView(origin="/experiment", name="experiment"), name="hand, env"),
+            ),
+            column_shares=[2, 3],
+        ),
+        rrb.TimePanel(timeline="time"),
+    )
+
+
+# --------------------------------------------------------------------------- logger
+
+class RerunLogger:
+    """Log episodes to Rerun. Build one with :meth:`spawn` (a local viewer),
+    :meth:`save` (an ``.rrd`` file per episode), :meth:`serve` (a gRPC server
+    plus web viewer) or ``RerunLogger(sink=callable)`` for any other set-up
+    (``sink(recording, blueprint)`` attaches each new recording).
+
+    ``transform_rate_hz`` bounds the rate of the 3-D robot transforms (the
+    plots keep every tick). Batches are sent to Rerun at most every
+    ``batch_s`` seconds of wall time (and at the episode end): one columnar
+    send per entity for many environment steps keeps the logger's cost well
+    below the simulation's.
+    """
+
+    def __init__(self, sink=None, *, application_id: str = APPLICATION_ID, transform_rate_hz: float = 50.0,
+                 batch_s: float = 0.1):
+        self._sink = sink
+        self.batch_s = float(batch_s)
+        self._pending: list[Record] = []
+        self._last_send = 0.0
+        self.application_id = application_id
+        self.transform_rate_hz = float(transform_rate_hz)
+        self.recording: rr.RecordingStream | None = None
+        self.paths: list[Path] = []
+        self._tmp = tempfile.TemporaryDirectory(prefix="gad-rerun-")
+        self._episode = 0
+        self.served_url: str | None = None
+
+    # ---------------------------------------------------------------- sinks
+    @classmethod
+    def spawn(cls, *, port: int = 9876, **kw: Any) -> RerunLogger:
+        """Spawn (or reuse) a native viewer on ``port``."""
+        def attach(rec: rr.RecordingStream, bp: rrb.Blueprint) -> None:
+            rec.spawn(port=port, default_blueprint=bp)
+        return cls(attach, **kw)
+
+    @classmethod
+    def save(cls, path: str | os.PathLike, **kw: Any) -> RerunLogger:
+        """Save each episode to an ``.rrd``: ``path`` for the first; later
+        ones to ``<stem>-2.rrd``, ... (or ``path`` formatted with
+        ``{episode}`` / ``{uuid}`` if it contains them)."""
+        path = Path(path)
+        logger: RerunLogger
+
+        def attach(rec: rr.RecordingStream, bp: rrb.Blueprint) -> None:
+            k, uuid = logger._episode, logger._uuid
+            if "{" in str(path):
+                p = Path(str(path).format(episode=k, uuid=uuid))
+            else:
+                p = path if k == 1 else path.with_name(f"{path.stem}-{k}{path.suffix}")
+            p.parent.mkdir(parents=True, exist_ok=True)
+            rec.save(p, default_blueprint=bp)
+            logger.paths.append(p)
+
+        logger = cls(attach, **kw)
+        return logger
+
+    @classmethod
+    def serve(cls, *, grpc_port: int | None = None, web_port: int | None = None, open_browser: bool = False,
+              web_viewer: bool = True, **kw: Any) -> RerunLogger:
+        """Serve the episodes over gRPC (the first recording starts the
+        server, later ones connect to it) and, with ``web_viewer``, host a
+        web viewer connected to it."""
+        logger: RerunLogger
+
+        def attach(rec: rr.RecordingStream, bp: rrb.Blueprint) -> None:
+            if logger.served_url is None:
+                logger.served_url = rec.serve_grpc(grpc_port=grpc_port, default_blueprint=bp)
+                if web_viewer:
+                    rr.serve_web_viewer(web_port=web_port, open_browser=open_browser, connect_to=logger.served_url)
+            else:
+                rec.connect_grpc(logger.served_url, default_blueprint=bp)
+
+        logger = cls(attach, **kw)
+        return logger
+
+    # ---------------------------------------------------------------- EpisodeSink
+    def begin(self, info: ExperimentInfo) -> None:
+        self._episode += 1
+        self._uuid = info.uuid
+        self.info = info
+        self._n = info.dof
+        self._tick_count = 0
+        self._stride = max(1, int(round((info.control_rate_hz or 1000.0) / self.transform_rate_hz)))
+        self._last_w: tuple[float, np.ndarray] | None = None
+        self._seen_trackables: set[str] = set()
+        rec = rr.RecordingStream(self.application_id, recording_id=info.uuid)
+        self.recording = rec
+        self._robot = self._load_robot(info)
+        bp = default_blueprint(info.dof or (self._robot[0].dof if self._robot else 4))
+        if self._sink is not None:
+            self._sink(rec, bp)
+        self._log_static(info)
+
+    def set_initial_observation(self, observation: Any) -> None:
+        pass  # the state is in the ticks; the observation is env-specific
+
+    def write(self, record: Record) -> None:
+        self._pending.append(record)
+        now = time.monotonic()
+        if now - self._last_send >= self.batch_s:
+            self._send()
+            self._last_send = now
+
+    def _send(self) -> None:
+        pending, self._pending = self._pending, []
+        by_type: dict[type, list] = {}
+        for r in pending:
+            by_type.setdefault(type(r), []).append(r)
+        for tk in _runs(by_type.get(ControllerTicks, []), lambda b: b.n_joints):
+            self._ticks(ControllerTicks.concat(tk))
+        for fr in by_type.get(TrackingFrames, []):
+            self._tracking(fr)
+        if by_type.get(HandSamples):
+            self._hand(HandSamples.concat(by_type[HandSamples]))
+        if by_type.get(EnvSteps):
+            self._steps(EnvSteps.concat(by_type[EnvSteps]))
+
+    def end(self, outcome: Outcome) -> None:
+        rec = self.recording
+        if rec is None:
+            return
+        self._send()
+        rec.log("events", rr.TextLog(f"episode ended: {Outcome.parse(outcome).value}"))
+        rec.flush()
+        rec.disconnect()
+        self.recording = None
+
+    def close(self) -> None:
+        if self.recording is not None:
+            self.end(Outcome.INCOMPLETE)
+        self._tmp.cleanup()
+
+    # ---------------------------------------------------------------- static
+    def _load_robot(self, info: ExperimentInfo):
+        if info.robot is None:
+            return None
+        try:
+            from rerun.urdf import UrdfTree
+            from wam_env.description import load
+            from wam_env.description.urdf import to_urdf
+
+            robot = load(info.robot, with_hand=True if info.with_hand is None else bool(info.with_hand))
+            path = Path(self._tmp.name) / f"{info.robot}-{self._episode}.urdf"
+            path.write_text(to_urdf(robot, hand="full"))
+            tree = UrdfTree.from_file_path(path, entity_path_prefix="robot")
+            return robot, tree, _Kinematics(robot.dh)
+        except Exception as e:  # an unknown arm still gets its plots
+            warnings.warn(f"robot {info.robot!r}: no 3-D model ({e})", stacklevel=3)
+            return None
+
+    def _log_static(self, info: ExperimentInfo) -> None:
+        rec = self.recording
+        rec.log("world", rr.CoordinateFrame("base"), static=True)
+        if self._robot is not None:
+            robot, tree, _ = self._robot
+            tree.log_urdf_to_recording(rec)
+            rec.log("robot/tool_frame", rr.CoordinateFrame("tool"), rr.TransformAxes3D(0.1), static=True)
+        n = info.dof or (self._robot[0].dof if self._robot else 0)
+        for j in range(1, n + 1):
+            rec.log(f"plots/position/joint{j}", rr.SeriesLines(names=[f"q{j}", f"qdes{j}"]), static=True)
+            rec.log(f"plots/velocity/joint{j}", rr.SeriesLines(names=[f"qd{j}", f"qddes{j}"]), static=True)
+            rec.log(f"plots/torque/joint{j}", rr.SeriesLines(names=[f"tau{j}"]), static=True)
+        for c in range(1, 5):
+            rec.log(f"plots/cartesian/w{c}", rr.SeriesLines(names=[f"w{c}", f"wdes{c}"]), static=True)
+            rec.log(f"plots/cartesian_velocity/w{c}", rr.SeriesLines(names=[f"wd{c}", f"wddes{c}"]), static=True)
+        lines = [f"# experiment {info.uuid}", "", f"* type: {info.experiment_type}",
+                 f"* description: {info.description}", f"* source: {info.source.value}",
+                 f"* robot: {info.robot} ({info.dof} DOF), controller: {info.controller}",
+                 f"* object: {info.object}, policy: {info.policy}", f"* env: {info.env_id} seed {info.seed}",
+                 f"* created: {info.created_at}"]
+        rec.log("experiment", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)
+
+    # ---------------------------------------------------------------- streams
+    def _ticks(self, tk: ControllerTicks) -> None:
+        k = len(tk)
+        if not k:
+            return
+        rec, n = self.recording, tk.n_joints
+        if self._n is None:
+            self._n = n
+        times = [rr.TimeColumn("time", duration=tk.t), rr.TimeColumn("tick", sequence=tk.block)]
+
+        def scalars(path: str, *series: np.ndarray) -> None:
+            X = np.column_stack(series)
+            rec.send_columns(path, indexes=times,
+                             columns=rr.Scalars.columns(scalars=X.reshape(-1)).partition(np.full(k, X.shape[1])))
+
+        for j in range(n):
+            scalars(f"plots/position/joint{j + 1}", tk.q[:, j], tk.qdes[:, j])
+            scalars(f"plots/velocity/joint{j + 1}", tk.qd[:, j], tk.qddes[:, j])
+            scalars(f"plots/torque/joint{j + 1}", tk.tau[:, j])
+        if self._robot is None:
+            self._tick_count += k
+            return
+        robot, tree, kin = self._robot
+        # Cartesian w vs wdes on the ticks in Cartesian mode
+        cart = np.array([control_mode(m) == ControlMode.CARTESIAN for m in tk.mode])
+        if cart.any():
+            idx = np.flatnonzero(cart)
+            axis = np.array([cartesian_axis(m) for m in tk.mode[idx]])
+            w = cartesian_w(kin.tool(tk.q[idx]), axis)
+            theta = np.linalg.norm(w[:, 1:], axis=1)
+            t = tk.t[idx]
+            if len(idx) > 1:
+                wd_p, wd_th = np.gradient(w[:, 0], t), np.gradient(theta, t)
+            else:
+                wd_p = wd_th = np.zeros(1)
+                if self._last_w is not None and t[0] > self._last_w[0]:
+                    dt = t[0] - self._last_w[0]
+                    wd_p = (w[:, 0] - self._last_w[1][0]) / dt
+                    wd_th = (theta - np.linalg.norm(self._last_w[1][1:])) / dt
+            self._last_w = (float(t[-1]), w[-1])
+            wd = np.column_stack([wd_p, wd_th, np.zeros(len(idx)), np.zeros(len(idx))])
+            ct = [rr.TimeColumn("time", duration=t), rr.TimeColumn("tick", sequence=tk.block[idx])]
+            for c in range(4):
+                for kind, act, des in (("cartesian", w, tk.wdes), ("cartesian_velocity", wd, tk.wddes)):
+                    X = np.column_stack([act[:, c], des[idx, c]])
+                    rec.send_columns(f"plots/{kind}/w{c + 1}", indexes=ct,
+                                     columns=rr.Scalars.columns(scalars=X.reshape(-1)).partition(np.full(len(idx), 2)))
+        # per-link transforms, downsampled for the 3-D view
+        sel = np.flatnonzero((np.arange(k) + self._tick_count) % self._stride == 0)
+        self._tick_count += k
+        if not len(sel):
+            return
+        st = [rr.TimeColumn("time", duration=tk.t[sel]), rr.TimeColumn("tick", sequence=tk.block[sel])]
+        for j in range(n):
+            joint = tree.get_joint_by_name(f"j{j + 1}")
+            if joint is not None:
+                rec.send_columns(f"robot/joint_transforms/j{j + 1}", indexes=st,
+                                 columns=joint.compute_transform_columns(tk.q[sel, j], clamp=False))
+
+    def _tracking(self, fr: TrackingFrames) -> None:
+        rec = self.recording
+        for j in range(len(fr)):
+            rec.set_time("time", duration=float(fr.t[j]))
+            rec.log("world/markers/raw", rr.Points3D(fr.raw_markers[j], radii=0.004, colors=[200, 200, 200]),
+                    rr.CoordinateFrame("base"))
+            for tr in fr.trackables:
+                name = tr.name
+                if name not in self._seen_trackables:
+                    self._seen_trackables.add(name)
+                    rec.log(f"world/objects/{name}/markers_base", rr.Points3D(tr.marker_base, radii=0.005,
+                            colors=[255, 160, 0]), rr.CoordinateFrame(f"object:{name}"), static=True)
+                q = tr.quaternion[j]
+                if tr.tracked[j] and np.isfinite(q).all():
+                    rec.log(f"world/objects/{name}", rr.Transform3D(
+                        translation=tr.position[j], quaternion=rr.Quaternion(xyzw=[q[1], q[2], q[3], q[0]]),
+                        parent_frame="base", child_frame=f"object:{name}"), rr.TransformAxes3D(0.05))
+                rec.log(f"world/objects/{name}/markers_actual", rr.Points3D(tr.marker_actual[j], radii=0.003,
+                        colors=[0, 200, 0]), rr.CoordinateFrame("base"))
+                rec.log(f"world/objects/{name}/markers_expected", rr.Points3D(tr.marker_expected[j], radii=0.003,
+                        colors=[200, 0, 200]), rr.CoordinateFrame("base"))
+                if np.isfinite(tr.marker_error[j]).all() and tr.marker_error[j].size:
+                    rec.log(f"plots/tracking/{name}/mean_marker_error", rr.Scalars(float(np.mean(tr.marker_error[j]))))
+        rec.reset_time()
+
+    def _hand(self, h: HandSamples) -> None:
+        k = len(h)
+        if not k:
+            return
+        rec = self.recording
+        times = [rr.TimeColumn("time", duration=h.t)]
+        for path, X in (("plots/hand/position", h.position), ("plots/hand/velocity", h.velocity),
+                        ("plots/hand/strain", h.strain)):
+            rec.send_columns(path, indexes=times,
+                             columns=rr.Scalars.columns(scalars=X.reshape(-1)).partition(np.full(k, X.shape[1])))
+        for t, cmd in zip(h.t, h.command):
+            if cmd is not None:
+                rec.set_time("time", duration=float(t))
+                rec.log("events", rr.TextLog(f"hand command {cmd!r}"))
+                rec.reset_time()
+        if self._robot is None:
+            return
+        _, tree, _ = self._robot
+        drive = {"f1_inner": h.position[:, 0], "f2_inner": h.position[:, 1], "f3_inner": h.position[:, 2],
+                 "f1_spread": h.position[:, 3]}
+        for joint in tree.joints():
+            m = joint.mimic
+            if joint.name in drive:
+                values = drive[joint.name]
+            elif m is not None and m.joint in drive:
+                values = m.multiplier * drive[m.joint] + m.offset
+            else:
+                continue
+            if np.isfinite(values).all():
+                rec.send_columns(f"robot/joint_transforms/{joint.name}", indexes=times,
+                                 columns=joint.compute_transform_columns(values, clamp=False))
+
+    def _steps(self, s: EnvSteps) -> None:
+        k = len(s)
+        if not k:
+            return
+        self.recording.send_columns("plots/env/reward", indexes=[rr.TimeColumn("time", duration=s.t)],
+                                    columns=rr.Scalars.columns(scalars=s.reward))
+
+
+def _runs(batches: list, key) -> list[list]:
+    """Consecutive batches with the same key (ticks of one arm concatenate)."""
+    out: list[list] = []
+    for b in batches:
+        if out and key(out[-1][-1]) == key(b):
+            out[-1].append(b)
+        else:
+            out.append([b])
+    return out
+
+
+def log_episode(episode, logger: RerunLogger) -> None:
+    """Log a stored :class:`~wam_gad.db.Episode` through ``logger`` (the
+    database replay path: the same code as live logging)."""
+    logger.begin(episode.info)
+    if episode.ticks is not None:
+        logger.write(episode.ticks)
+    logger.write(episode.tracking)
+    logger.write(episode.hand)
+    logger.write(episode.steps)
+    logger.end(episode.record.outcome)
+
+
+def replay_from_database(db, experiment_id: int | str, *, save: str | os.PathLike | None = None,
+                         spawn: bool = False, serve: bool = False, web_port: int | None = None,
+                         grpc_port: int | None = None) -> RerunLogger:
+    """``wam db replay``: load an experiment and log it to Rerun."""
+    if save is not None:
+        logger = RerunLogger.save(save)
+    elif serve:
+        logger = RerunLogger.serve(grpc_port=grpc_port, web_port=web_port)
+    elif spawn:
+        logger = RerunLogger.spawn()
+    else:
+        raise ValueError("choose one of save=, spawn=True, serve=True")
+    log_episode(db.load_episode(experiment_id), logger)
+    return logger
