@@ -242,7 +242,9 @@ class Database:
         if flt.limit is not None:
             stmt = stmt.limit(flt.limit)
         with self.reading() as conn:
-            return [store.record_from_row(r) for r in conn.execute(stmt).mappings()]
+            rows = list(conn.execute(stmt).mappings())
+            cals = {cid: store.load_calibration(conn, cid) for cid in {r["calibration_id"] for r in rows} if cid}
+            return [store.record_from_row(r, cals.get(r["calibration_id"])) for r in rows]
 
     def _resolve_id(self, conn: sa.Connection, experiment: int | str) -> int:
         c = S.experiment.c

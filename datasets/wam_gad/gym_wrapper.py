@@ -219,19 +219,21 @@ class RecordEpisodes(StreamEpisodes):
     :class:`~wam_gad.rerun_log.RerunLogger`) also shows it live.
 
     ``experiment_id`` is the id of the episode being (or last) recorded,
-    ``experiment_ids`` all of them.
+    ``experiment_ids`` all of them; ``on_flush`` receives a
+    :class:`~wam_gad.recorder.FlushReport` after every commit.
     """
 
     def __init__(self, env: gym.Env, db: Any = None, *, experiment_type: str = "sim", description: str = "",
                  source: str | Source | None = None, policy: str | None = None, object: str | None = None,
                  info: Mapping[str, Any] | None = None, outcome_fn: OutcomeFn = default_outcome,
-                 flush_interval: float = 0.5, auto_seed: bool = True, rerun: EpisodeSink | None = None):
+                 flush_interval: float = 0.5, auto_seed: bool = True, rerun: EpisodeSink | None = None,
+                 on_flush: Callable[[Any], None] | None = None):
         from .db import Database
         from .recorder import DatabaseSink
 
         self._own_db = not isinstance(db, Database)
         self.db = Database(db) if self._own_db else db
-        self.database_sink = DatabaseSink(self.db, flush_interval=flush_interval)
+        self.database_sink = DatabaseSink(self.db, flush_interval=flush_interval, on_flush=on_flush)
         sinks: list[EpisodeSink] = [self.database_sink] + ([rerun] if rerun is not None else [])
         overrides = {"experiment_type": experiment_type, "description": description or None,
                      "source": source, "policy": policy, "object": object, **(info or {})}

@@ -39,9 +39,15 @@ class EmbeddedPostgres:
     """Start a PostgreSQL server in ``root`` (a new temporary directory if
     None) on a free port of 127.0.0.1; :attr:`url` is its ``postgresql://``
     URL for database ``postgres``. Raises :class:`DatabaseUnavailableError`
-    with the server log if it does not come up."""
+    with the server log if it does not come up.
 
-    def __init__(self, root: str | os.PathLike | None = None, *, start_timeout_s: float = 60.0):
+    ``durable=False`` runs the server with ``fsync=off`` (tests: the data is
+    thrown away, and only client crashes are exercised); benchmarks keep the
+    default, durable configuration."""
+
+    def __init__(self, root: str | os.PathLike | None = None, *, start_timeout_s: float = 60.0,
+                 durable: bool = True):
+        self.durable = durable
         try:
             import warnings
 
@@ -89,14 +95,16 @@ class EmbeddedPostgres:
             pw = pwd.getpwnam(RUN_AS_USER)
             os.chown(self.root, pw.pw_uid, pw.pw_gid)
         if not (self.data / "PG_VERSION").exists():
+            # --no-sync: initdb's final fsync of a fresh cluster costs seconds
+            # and protects nothing a throw-away server needs
             r = self._run("initdb", "-D", str(self.data), "-U", "postgres", "--auth=trust",
-                          "--encoding=UTF8", "--no-instructions", timeout=120)
+                          "--encoding=UTF8", "--no-instructions", "--no-sync", timeout=120)
             if r.returncode != 0:
                 raise DatabaseUnavailableError(f"initdb failed in {self.data}:\n{r.stdout}\n{r.stderr}")
         last = ""
         for _attempt in range(3):  # a port picked free can be taken before the server binds it
             self.port = _free_port()
-            opts = f"-h 127.0.0.1 -p {self.port} -k {self.root}"
+            opts = f"-h 127.0.0.1 -p {self.port} -k {self.root}" + ("" if self.durable else " -c fsync=off")
             r = self._run("pg_ctl", "-D", str(self.data), "-l", str(self.log), "-o", opts, "-w",
                           "-t", str(int(self.start_timeout_s)), "start", timeout=self.start_timeout_s + 10)
             if r.returncode == 0:
@@ -108,7 +116,9 @@ class EmbeddedPostgres:
 
     def stop(self) -> None:
         if self._started:
-            self._run("pg_ctl", "-D", str(self.data), "-m", "fast", "-w", "stop", timeout=60)
+            # the data is about to be deleted: no shutdown checkpoint needed
+            mode = "immediate" if self._own_root else "fast"
+            self._run("pg_ctl", "-D", str(self.data), "-m", mode, "-w", "stop", timeout=60)
             self._started = False
         if self._own_root:
             shutil.rmtree(self.root, ignore_errors=True)
