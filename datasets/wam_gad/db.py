@@ -82,9 +82,26 @@ def translate(e: BaseException, url: str) -> GADError:
         return DatabaseBusyError(f"database busy: another process holds the write lock ({msg})", url=url)
     if "unable to open database file" in low:
         return DatabaseUnavailableError(f"cannot open the database file ({msg})", url=url)
-    if isinstance(e, sa.exc.OperationalError) and (sqlstate is None or sqlstate.startswith("08")):
+    operational = isinstance(e, sa.exc.OperationalError) or type(orig).__name__ == "OperationalError"
+    if operational and (sqlstate is None or sqlstate.startswith("08")):
         return DatabaseUnavailableError(f"cannot reach the database ({msg})", url=url)
     return DatabaseError(f"{type(orig).__name__}: {msg}", url=url)
+
+
+def _driver_errors() -> tuple[type[BaseException], ...]:
+    import sqlite3
+
+    errors: list[type[BaseException]] = [sqlite3.Error]
+    try:
+        import psycopg
+
+        errors.append(psycopg.Error)
+    except ImportError:  # pragma: no cover - psycopg is a dependency
+        pass
+    return tuple(errors)
+
+
+_DRIVER_ERRORS = _driver_errors()
 
 
 @contextlib.contextmanager
@@ -94,6 +111,8 @@ def translate_errors(url: str) -> Iterator[None]:
     except GADError:
         raise
     except (sa.exc.DBAPIError, sa.exc.ArgumentError, sa.exc.NoSuchModuleError) as e:
+        raise translate(e, url) from e
+    except _DRIVER_ERRORS as e:  # raised by the fast paths that use the DB-API cursor directly
         raise translate(e, url) from e
     except OSError as e:
         if e.errno == errno.ENOSPC:

@@ -1,0 +1,112 @@
+"""`wam db ...` (issue 5, item 4): list/filter, show, query, export, import,
+delete, resim, through the project's one `wam` entry point."""
+
+from __future__ import annotations
+
+import json
+from datetime import datetime, timedelta, timezone
+
+import pytest
+import sqlalchemy as sa
+
+import wam_gad
+from gad_support import record_episodes, url  # noqa: F401  (fixture)
+from wam_env.cli import main as wam
+from wam_gad import schema as S
+
+
+def run(capsys, *args: str) -> tuple[int, str, str]:
+    rc = wam(["db", *args])
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+@pytest.fixture
+def lab(url):
+    """Five experiments: 3 sim (2 policies), 1 real, 1 on another object; one succeeds."""
+    with wam_gad.Database(url) as db:
+        record_episodes(db, 2, experiment_type="grasp", policy="p1")
+        record_episodes(db, 1, experiment_type="grasp", policy="p2", make_kwargs={"goal_tolerance": 100.0})
+        record_episodes(db, 1, experiment_type="calibration", source="real", policy="p1")
+        record_episodes(db, 1, experiment_type="grasp", object="cup")
+        with db.writing() as conn:  # back-date experiment 1 for the date filters
+            conn.execute(S.experiment.update().where(S.experiment.c.id == 1)
+                         .values(created_at=datetime(2025, 1, 2, tzinfo=timezone.utc)))
+    return url
+
+
+def ids_of(out: str) -> list[int]:
+    return [r["id"] for r in json.loads(out)]
+
+
+def test_list_filters(lab, capsys):
+    assert ids_of(run(capsys, "--db", lab, "list", "--json")[1]) == [1, 2, 3, 4, 5]
+    assert ids_of(run(capsys, "--db", lab, "list", "--json", "--policy", "p1")[1]) == [1, 2, 4]
+    assert ids_of(run(capsys, "--db", lab, "list", "--json", "--source", "real")[1]) == [4]
+    assert ids_of(run(capsys, "--db", lab, "list", "--json", "--type", "grasp", "--object", "mug")[1]) == [1, 2, 3]
+    assert ids_of(run(capsys, "--db", lab, "list", "--json", "--outcome", "success")[1]) == [3]
+    assert ids_of(run(capsys, "--db", lab, "list", "--json", "--until", "2025-06-01")[1]) == [1]
+    today = (datetime.now(timezone.utc) - timedelta(days=1)).date().isoformat()
+    assert ids_of(run(capsys, "--db", lab, "list", "--json", "--since", today, "--newest", "--limit", "2")[1]) == [5, 4]
+    rc, out, _ = run(capsys, "--db", lab, "list", "--object", "cup")
+    assert rc == 0 and out.splitlines()[0].split()[:3] == ["id", "created_at", "type"] and " cup " in out
+    assert run(capsys, "--db", lab, "list", "--object", "nothing")[1].strip() == "no matching experiments"
+    with pytest.raises(SystemExit) as e:
+        run(capsys, "--db", lab, "list", "--since", "yesterday")
+    assert e.value.code == 2 and "not an ISO date/time: 'yesterday'" in capsys.readouterr().err
+
+
+def test_show_query_and_delete(lab, capsys):
+    rc, out, _ = run(capsys, "--db", lab, "show", "3", "--json")
+    d = json.loads(out)
+    assert rc == 0 and (d["id"], d["outcome"], d["policy"], d["dof"], d["n_ticks"]) == (3, "success", "p2", 4, 10)
+    assert d["gains"]["kp"] == [400.0] * 4 and d["ticks"]["t_first"] == pytest.approx(0.001)
+    rc, out, _ = run(capsys, "--db", lab, "query", "grasps", "--object", "mug", "--format", "json")
+    assert [r["id"] for r in json.loads(out)] == [3]
+    rc, out, _ = run(capsys, "--db", lab, "query", "finger-vs-arm", "--policy", "p2", "--format", "csv")
+    lines = out.strip().splitlines()
+    assert lines[0].startswith("experiment_id,t,finger_v1") and len(lines) == 1 + 1  # one hand sample (1 step)
+    rc, out, _ = run(capsys, "--db", lab, "query", "sql", "--sql", "SELECT COUNT(*) AS n FROM controller_tick",
+                     "--format", "json")
+    assert json.loads(out) == [{"n": 4 * 400 + 10}]
+    rc, out, _ = run(capsys, "--db", lab, "delete", "2")
+    assert rc == 1 and "pass --yes" in out
+    rc, out, _ = run(capsys, "--db", lab, "delete", "2", "4", "--yes")
+    assert rc == 0 and "deleted 2" in out
+    with wam_gad.Database(lab) as db:
+        assert [r.id for r in db.experiments()] == [1, 3, 5]
+        with db.reading() as conn:  # the samples went with them
+            n = conn.execute(sa.select(sa.func.count()).select_from(S.controller_tick)
+                             .where(S.controller_tick.c.experiment_id.in_([2, 4]))).scalar()
+        assert n == 0
+
+
+def test_export_import_and_resim(lab, tmp_path, capsys):
+    rc, out, _ = run(capsys, "--db", lab, "export", "--policy", "p1", "--type", "grasp", "--out",
+                     str(tmp_path / "ds"), "--quiet")
+    assert rc == 0 and "exported 2 episodes, 800 frames at 1000 Hz" in out
+    rc, _, err = run(capsys, "--db", lab, "export", "--out", str(tmp_path / "x"))
+    assert rc == 2 and "give experiment ids, filters or --all" in err
+    other = str(tmp_path / "other.sqlite")
+    rc, out, _ = run(capsys, "--db", other, "import", str(tmp_path / "ds"), "--quiet")
+    assert rc == 0 and "imported 2 episodes" in out
+    rc, out, _ = run(capsys, "--db", other, "import", str(tmp_path / "ds"), "--quiet")
+    assert rc == 1  # the uuids are there already
+    rc, out, _ = run(capsys, "--db", other, "resim", "1", "--json")
+    d = json.loads(out)
+    assert rc == 0 and d["steps_run"] == 40 and d["distance"]["max"] == 0.0
+    rc, out, _ = run(capsys, "--db", other, "info")
+    assert "schema version: 2" in out and "controller_tick: 800" in out
+
+
+def test_every_subcommand_has_help(capsys):
+    for cmd in ("list", "show", "export", "import", "delete", "query", "replay", "resim", "info", "migrate"):
+        with pytest.raises(SystemExit) as e:
+            wam(["db", cmd, "--help"])
+        assert e.value.code == 0
+        assert "usage: wam db" in capsys.readouterr().out
+
+
+def test_reading_commands_do_not_create_a_database(tmp_path, capsys):
+    rc, _, err = run(capsys, "--db", str(tmp_path / "typo.sqlite"), "list")
+    assert rc == 1 and "no database file" in err and not (tmp_path / "typo.sqlite").exists()
