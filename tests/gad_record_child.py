@@ -23,7 +23,8 @@ def report(r) -> None:
 
 def main() -> None:
     env = wam_gad.RecordEpisodes(
-        gym.make(gad_testenv.ENV_ID, step_sleep_s=0.002, goal_tolerance=-1.0, max_episode_steps=10 ** 7), db=sys.argv[1],
+        gym.make(gad_testenv.ENV_ID, step_sleep_s=0.002, goal_tolerance=-1.0, max_episode_steps=10 ** 7),
+        db=sys.argv[1],
         experiment_type="kill-test", flush_interval=0.2, on_flush=report)
     env.reset()
     while True:

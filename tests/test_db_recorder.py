@@ -69,7 +69,8 @@ def test_every_value_written_is_read_back(url):
         rec.write(EnvSteps(t=[0.1, 0.2], action=(np.ones(7), np.zeros(7, np.float32)), reward=[-1.0, 0.5],
                            terminated=[False, True], truncated=[False, False], observation=(obs, obs)))
         report = rec.end(Outcome.SUCCESS)
-        assert (report.n_ticks, report.n_tracking, report.n_hand, report.n_steps, report.final) == (500, 50, 12, 2, True)
+        assert (report.n_ticks, report.n_tracking, report.n_hand, report.n_steps) == (500, 50, 12, 2)
+        assert report.final
 
         ep = db.load_episode(eid)
     assert ep.record.outcome is Outcome.SUCCESS and ep.record.ended_at is not None

@@ -22,7 +22,8 @@ def _when(s: str) -> datetime:
     try:
         dt = datetime.fromisoformat(s)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"not an ISO date/time: {s!r} (e.g. 2026-03-01 or 2026-03-01T14:00)")
+        raise argparse.ArgumentTypeError(
+            f"not an ISO date/time: {s!r} (e.g. 2026-03-01 or 2026-03-01T14:00)") from None
     return dt.replace(tzinfo=timezone.utc) if dt.tzinfo is None else dt
 
 

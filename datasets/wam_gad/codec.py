@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import struct
 from collections.abc import Mapping
 from typing import Any
@@ -33,13 +34,49 @@ _NPY = b"\x93NUMPY"
 
 
 def _npy(a: np.ndarray) -> bytes:
-    buf = io.BytesIO()
-    np.save(buf, a, allow_pickle=False)
-    return buf.getvalue()
+    """``np.save`` bytes (format 1.0). Simple dtypes get the header written
+    here — np.save's own header formatting is ~20 us, which at 100 steps/s
+    times two values per step was a tenth of the recorder's budget."""
+    a = np.asarray(a)
+    if a.dtype.hasobject or a.dtype.names is not None or a.dtype.subdtype is not None:
+        buf = io.BytesIO()
+        np.save(buf, a, allow_pickle=False)
+        return buf.getvalue()
+    fortran = bool(a.flags.f_contiguous and not a.flags.c_contiguous)
+    header = "{'descr': %r, 'fortran_order': %r, 'shape': %r, }" % (a.dtype.str, fortran, a.shape)
+    pad = 64 - (10 + len(header) + 1) % 64
+    header = (header + " " * (pad % 64) + "\n").encode("latin1")
+    if len(header) > 65535:  # pragma: no cover - only absurd shapes
+        buf = io.BytesIO()
+        np.save(buf, a, allow_pickle=False)
+        return buf.getvalue()
+    data = a.tobytes(order="F" if fortran else "C")
+    return b"\x93NUMPY\x01\x00" + struct.pack("<H", len(header)) + header + data
+
+
+_HEADER = re.compile(r"\{'descr': '([^']+)', 'fortran_order': (True|False), 'shape': \(([0-9, ]*)\), \}")
 
 
 def _from_npy(b: bytes) -> np.ndarray:
-    return np.load(io.BytesIO(b), allow_pickle=False)
+    if b[6:8] == b"\x01\x00":  # format 1.0 with a simple dtype: parse the header here (numpy: ~25 us)
+        (hlen,) = struct.unpack_from("<H", b, 8)
+        m = _HEADER.match(b[10:10 + hlen].decode("latin1"))
+        if m is not None:
+            dtype = np.dtype(m.group(1))
+            shape = tuple(int(x) for x in m.group(3).replace(" ", "").split(",") if x)
+            if not dtype.hasobject:
+                a = np.frombuffer(b, dtype=dtype, offset=10 + hlen, count=int(np.prod(shape)) if shape else 1)
+                return a.reshape(shape, order="F" if m.group(2) == "True" else "C").copy()
+    f = io.BytesIO(b)
+    version = np.lib.format.read_magic(f)
+    if version == (1, 0):
+        shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+    else:
+        shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+    if dtype.hasobject:
+        raise RecordError("stored array has an object dtype (pickle), refused")
+    a = np.frombuffer(b, dtype=dtype, offset=f.tell(), count=int(np.prod(shape)) if shape else 1)
+    return (a.reshape(shape, order="F" if fortran else "C")).copy()
 
 
 def encode(value: Any) -> bytes:

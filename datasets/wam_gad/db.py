@@ -257,7 +257,8 @@ class Database:
         flt = flt or ExperimentFilter(**kw)
         c = S.experiment.c
         stmt = sa.select(S.experiment).where(*flt.where())
-        stmt = stmt.order_by(c.created_at.desc(), c.id.desc()) if flt.newest_first else stmt.order_by(c.created_at, c.id)
+        order = (c.created_at.desc(), c.id.desc()) if flt.newest_first else (c.created_at, c.id)
+        stmt = stmt.order_by(*order)
         if flt.limit is not None:
             stmt = stmt.limit(flt.limit)
         with self.reading() as conn:

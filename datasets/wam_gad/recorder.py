@@ -250,16 +250,21 @@ class Recorder:
                 if batch.empty() and outcome is None:
                     return self._report(now)
                 with self.db.writing() as conn:
-                    for tk in batch.ticks:
+                    # one bulk insert for all buffered ticks: a 1 kHz producer hands
+                    # over ~10-tick batches, and per-statement overhead would dominate
+                    if batch.ticks:
+                        tk = ControllerTicks.concat(batch.ticks) if len(batch.ticks) > 1 else batch.ticks[0]
                         store.insert_ticks(conn, eid, n["ticks"], tk)
                         n["ticks"] += len(tk)
-                    for fr in batch.tracking:
-                        store.insert_tracking(conn, eid, n["tracking"], fr, self._trackables)
-                        n["tracking"] += len(fr)
-                    for h in batch.hand:
+                    if batch.tracking:
+                        n["tracking"] += store.insert_tracking(conn, eid, n["tracking"], batch.tracking,
+                                                               self._trackables)
+                    if batch.hand:
+                        h = HandSamples.concat(batch.hand)
                         store.insert_hand(conn, eid, n["hand"], h)
                         n["hand"] += len(h)
-                    for s in batch.steps:
+                    if batch.steps:
+                        s = EnvSteps.concat(batch.steps)
                         store.insert_steps(conn, eid, n["steps"], s)
                         n["steps"] += len(s)
                     values: dict[str, Any] = dict(n_ticks=n["ticks"], n_tracking=n["tracking"],

@@ -1,11 +1,11 @@
 """Rows in and out: the record batches of :mod:`wam_gad.records` to and from
 the tables of :mod:`wam_gad.schema`, inside a caller's transaction.
 
-Controller ticks take the fast path (they are 98 % of the rows): on SQLite
-one DB-API ``executemany`` of plain tuples, skipping SQLAlchemy's per-row
-parameter processing (4x faster, measured); on PostgreSQL a binary ``COPY``
-through psycopg 3 (2-3x faster than ``executemany``). Everything else
-goes through SQLAlchemy Core inserts.
+Sample rows take a fast path (:func:`bulk_insert`): on SQLite one DB-API
+``executemany`` of plain tuples, skipping SQLAlchemy's per-row parameter
+processing (4x faster, measured); on PostgreSQL a binary ``COPY`` through
+psycopg 3 (2-3x faster than ``executemany``). Metadata rows (experiments,
+calibrations, trackables) go through SQLAlchemy Core.
 """
 
 from __future__ import annotations
@@ -142,10 +142,40 @@ def record_from_row(r: sa.RowMapping, calibration: Calibration | None = None) ->
                             calibration_id=r["calibration_id"])
 
 
+# --------------------------------------------------------------------------- bulk insert
+
+def _pg_type(col: sa.Column) -> str:
+    t = col.type
+    for cls, name in ((sa.Boolean, "bool"), (sa.BigInteger, "int8"), (sa.Integer, "int4"), (sa.Double, "float8"),
+                      (sa.LargeBinary, "bytea"), (sa.String, "text")):
+        if isinstance(t, cls):
+            return name
+    raise TypeError(f"no COPY type for {col}")  # pragma: no cover - schema uses only these
+
+
+def bulk_insert(conn: sa.Connection, table: sa.Table, cols: list[str], rows: list[tuple]) -> None:
+    """Insert plain tuples into ``table``: on SQLite one DB-API
+    ``executemany`` (SQLAlchemy's per-row parameter processing costs 4x the
+    insert itself, measured), on PostgreSQL a binary ``COPY`` (2-3x faster
+    than ``executemany``), on anything else SQLAlchemy Core."""
+    if not rows:
+        return
+    dialect = conn.dialect.name
+    if dialect == "sqlite":
+        conn.exec_driver_sql(f"INSERT INTO {table.name} ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
+                             rows)
+    elif dialect == "postgresql" and conn.dialect.driver == "psycopg":
+        raw = conn.connection.driver_connection
+        with raw.cursor() as cur:
+            with cur.copy(f"COPY {table.name} ({', '.join(cols)}) FROM STDIN (FORMAT BINARY)") as cp:
+                cp.set_types([_pg_type(table.c[c]) for c in cols])
+                for row in rows:
+                    cp.write_row(row)
+    else:
+        conn.execute(table.insert(), [dict(zip(cols, r)) for r in rows])
+
+
 # --------------------------------------------------------------------------- controller ticks
-
-_PG_TYPES = {"experiment_id": "int8", "i": "int8", "t": "float8", "block": "int8", "mode": "int4"}
-
 
 def insert_ticks(conn: sa.Connection, eid: int, i0: int, tk: ControllerTicks) -> None:
     """Insert k ticks as rows i0 .. i0+k-1 of experiment ``eid``."""
@@ -156,19 +186,7 @@ def insert_ticks(conn: sa.Connection, eid: int, i0: int, tk: ControllerTicks) ->
     values = np.concatenate([tk.q, tk.qd, tk.qdes, tk.qddes, tk.tau, tk.wdes, tk.wddes], axis=1).tolist()
     rows = [(eid, i0 + j, t, b, m, *v) for j, (t, b, m, v)
             in enumerate(zip(tk.t.tolist(), tk.block.tolist(), tk.mode.tolist(), values))]
-    dialect = conn.dialect.name
-    if dialect == "sqlite":
-        conn.exec_driver_sql(f"INSERT INTO controller_tick ({', '.join(cols)}) "
-                             f"VALUES ({', '.join('?' * len(cols))})", rows)
-    elif dialect == "postgresql" and conn.dialect.driver == "psycopg":
-        raw = conn.connection.driver_connection
-        with raw.cursor() as cur:
-            with cur.copy(f"COPY controller_tick ({', '.join(cols)}) FROM STDIN (FORMAT BINARY)") as cp:
-                cp.set_types([_PG_TYPES.get(c, "float8") for c in cols])
-                for row in rows:
-                    cp.write_row(row)
-    else:  # any other SQLAlchemy backend: correct, just slower
-        conn.execute(S.controller_tick.insert(), [dict(zip(cols, r)) for r in rows])
+    bulk_insert(conn, S.controller_tick, cols, rows)
 
 
 def load_ticks(conn: sa.Connection, eid: int, n: int, i_range: tuple[int, int] | None = None) -> ControllerTicks:
@@ -224,27 +242,30 @@ def _trackable_id(conn: sa.Connection, eid: int, tr: TrackableTrack, cache: Trac
     return tid
 
 
-def insert_tracking(conn: sa.Connection, eid: int, i0: int, fr: TrackingFrames, cache: TrackableCache) -> None:
-    if not len(fr):
-        return
-    conn.execute(S.tracking_frame.insert(), [
-        dict(experiment_id=eid, i=i0 + j, t=t, frame_updated=u, n_raw=m.shape[0], raw_markers=_raw(m))
-        for j, (t, u, m) in enumerate(zip(fr.t.tolist(), fr.frame_updated.tolist(), fr.raw_markers))])
-    rows = []
-    for tr in fr.trackables:
-        tid = _trackable_id(conn, eid, tr, cache)
-        for j in range(len(fr)):
-            err = tr.marker_error[j]
-            rows.append(dict(
-                experiment_id=eid, frame_i=i0 + j, trackable_id=tid, tracked=bool(tr.tracked[j]),
-                x=float(tr.position[j, 0]), y=float(tr.position[j, 1]), z=float(tr.position[j, 2]),
-                qw=float(tr.quaternion[j, 0]), qx=float(tr.quaternion[j, 1]),
-                qy=float(tr.quaternion[j, 2]), qz=float(tr.quaternion[j, 3]),
-                mean_error=float(np.mean(err)) if err.size and np.isfinite(err).all() else None,
-                marker_actual=_raw(tr.marker_actual[j]), marker_expected=_raw(tr.marker_expected[j]),
-                marker_error=_raw(err)))
-    if rows:
-        conn.execute(S.trackable_sample.insert(), rows)
+def insert_tracking(conn: sa.Connection, eid: int, i0: int, batches: TrackingFrames | list[TrackingFrames],
+                    cache: TrackableCache) -> int:
+    """Insert tracking batches as frames i0, i0+1, ...; one statement per
+    table for all of them. Returns the number of frames."""
+    batches = [batches] if isinstance(batches, TrackingFrames) else batches
+    frames, samples = [], []
+    i = i0
+    for fr in batches:
+        for j, (t, u, m) in enumerate(zip(fr.t.tolist(), fr.frame_updated.tolist(), fr.raw_markers)):
+            frames.append((eid, i + j, t, u, m.shape[0], _raw(m)))
+        for tr in fr.trackables:
+            tid = _trackable_id(conn, eid, tr, cache)
+            pos, quat = tr.position.tolist(), tr.quaternion.tolist()
+            for j in range(len(fr)):
+                err = tr.marker_error[j]
+                mean = float(np.mean(err)) if err.size and np.isfinite(err).all() else None
+                samples.append((eid, i + j, tid, bool(tr.tracked[j]), *pos[j], *quat[j], mean,
+                                _raw(tr.marker_actual[j]), _raw(tr.marker_expected[j]), _raw(err)))
+        i += len(fr)
+    bulk_insert(conn, S.tracking_frame, ["experiment_id", "i", "t", "frame_updated", "n_raw", "raw_markers"], frames)
+    bulk_insert(conn, S.trackable_sample, ["experiment_id", "frame_i", "trackable_id", "tracked", "x", "y", "z", "qw",
+                                           "qx", "qy", "qz", "mean_error", "marker_actual", "marker_expected",
+                                           "marker_error"], samples)
+    return i - i0
 
 
 def load_trackable_cache(conn: sa.Connection, eid: int) -> TrackableCache:
@@ -299,9 +320,8 @@ def insert_hand(conn: sa.Connection, eid: int, i0: int, h: HandSamples) -> None:
     if not len(h):
         return
     vals = np.concatenate([h.position, h.velocity, h.strain], axis=1).tolist()
-    conn.execute(S.hand_sample.insert(), [
-        dict(experiment_id=eid, i=i0 + j, t=t, command=cmd, **dict(zip(S.HAND_COLUMNS, v)))
-        for j, (t, v, cmd) in enumerate(zip(h.t.tolist(), vals, h.command))])
+    bulk_insert(conn, S.hand_sample, ["experiment_id", "i", "t", *S.HAND_COLUMNS, "command"],
+                [(eid, i0 + j, t, *v, cmd) for j, (t, v, cmd) in enumerate(zip(h.t.tolist(), vals, h.command))])
 
 
 def load_hand(conn: sa.Connection, eid: int) -> HandSamples:
@@ -319,12 +339,12 @@ def load_hand(conn: sa.Connection, eid: int) -> HandSamples:
 def insert_steps(conn: sa.Connection, eid: int, i0: int, s: EnvSteps) -> None:
     if not len(s):
         return
-    conn.execute(S.env_step.insert(), [
-        dict(experiment_id=eid, i=i0 + j, t=t, action=codec.encode(a), reward=r, terminated=te,
-             truncated=tr, observation=codec.encode(o))
-        for j, (t, a, r, te, tr, o) in enumerate(zip(s.t.tolist(), s.action, s.reward.tolist(),
-                                                     s.terminated.tolist(), s.truncated.tolist(),
-                                                     s.observation))])
+    bulk_insert(conn, S.env_step, ["experiment_id", "i", "t", "action", "reward", "terminated", "truncated",
+                                   "observation"],
+                [(eid, i0 + j, t, codec.encode(a), r, te, tr, codec.encode(o))
+                 for j, (t, a, r, te, tr, o) in enumerate(zip(s.t.tolist(), s.action, s.reward.tolist(),
+                                                              s.terminated.tolist(), s.truncated.tolist(),
+                                                              s.observation))])
 
 
 def load_steps(conn: sa.Connection, eid: int) -> EnvSteps:
