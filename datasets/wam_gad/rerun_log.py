@@ -177,8 +177,13 @@ class RerunLogger:
     """
 
     def __init__(self, sink=None, *, application_id: str = APPLICATION_ID, transform_rate_hz: float = 50.0,
-                 batch_s: float = 0.1):
+                 batch_s: float = 0.1, keep_alive: bool = False, flush_timeout_s: float = 10.0):
         self._sink = sink
+        self.flush_timeout_s = float(flush_timeout_s)
+        # serve mode: a recording that is disconnected (or collected) shuts its
+        # gRPC server down, so ended recordings are kept until close()
+        self._keep_alive = keep_alive
+        self._kept: list[rr.RecordingStream] = []
         self.batch_s = float(batch_s)
         self._pending: list[Record] = []
         self._last_send = 0.0
@@ -193,9 +198,16 @@ class RerunLogger:
     # ---------------------------------------------------------------- sinks
     @classmethod
     def spawn(cls, *, port: int = 9876, **kw: Any) -> RerunLogger:
-        """Spawn (or reuse) a native viewer on ``port``."""
+        """Spawn (or reuse) a native viewer on ``port``. The ``rerun``
+        executable is looked up in PATH, then next to this Python (a venv
+        that is not activated still finds the viewer its rerun-sdk ships)."""
+        import shutil
+        import sys
+
+        exe = shutil.which("rerun") or shutil.which("rerun", path=str(Path(sys.executable).parent))
+
         def attach(rec: rr.RecordingStream, bp: rrb.Blueprint) -> None:
-            rec.spawn(port=port, default_blueprint=bp)
+            rr.spawn(port=port, default_blueprint=bp, recording=rec, executable_path=exe)
         return cls(attach, **kw)
 
     @classmethod
@@ -235,7 +247,7 @@ class RerunLogger:
             else:
                 rec.connect_grpc(logger.served_url, default_blueprint=bp)
 
-        logger = cls(attach, **kw)
+        logger = cls(attach, keep_alive=True, **kw)
         return logger
 
     # ---------------------------------------------------------------- EpisodeSink
@@ -286,13 +298,21 @@ class RerunLogger:
             return
         self._send()
         rec.log("events", rr.TextLog(f"episode ended: {Outcome.parse(outcome).value}"))
-        rec.flush()
-        rec.disconnect()
+        # bounded: a viewer that died (no display, closed window) must not hang the episode end
+        rec.flush(timeout_sec=self.flush_timeout_s)
+        if self._keep_alive:
+            self._kept.append(rec)
+        else:
+            rec.disconnect()
         self.recording = None
 
     def close(self) -> None:
+        """End an open episode (``incomplete``) and shut down every sink."""
         if self.recording is not None:
             self.end(Outcome.INCOMPLETE)
+        for rec in self._kept:
+            rec.disconnect()
+        self._kept.clear()
         self._tmp.cleanup()
 
     # ---------------------------------------------------------------- static
