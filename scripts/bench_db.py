@@ -25,6 +25,7 @@ Run: .venv/bin/python scripts/bench_db.py   (last line: one JSON object)
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 import tempfile
 import time
@@ -163,7 +164,9 @@ def layouts(tmp: Path, k: int = 100_000) -> dict[str, float]:
 def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench-db-") as d:
         tmp = Path(d)
-        print("Grasp Acquisition Database benchmark (7-DOF ticks, 10 per env step; see the docstring)\n")
+        load = os.getloadavg()[0]
+        print("Grasp Acquisition Database benchmark (7-DOF ticks, 10 per env step; see the docstring)")
+        print(f"machine: {os.cpu_count()} cores, load average {load:.1f} at start (shared machines vary 2-3x)\n")
         sqlite_rate = sustained_insert(str(tmp / "insert.sqlite"))
         sqlite_load = episode_load(str(tmp / "load.sqlite"))
         with EmbeddedPostgres(tmp / "pg") as pg:  # durable: fsync on, as a lab server runs

@@ -338,9 +338,19 @@ class ControllerTicks:
 
     @classmethod
     def concat(cls, batches: Sequence[ControllerTicks], n: int | None = None) -> ControllerTicks:
+        """One batch of several (of one arm); validated batches need no
+        second validation, so the fresh arrays are adopted as they are."""
         if not batches:
             return cls.empty(n or 1)
-        return cls(**{k: np.concatenate([getattr(b, k) for b in batches]) for k in TICK_KEYS})
+        joints = {b.n_joints for b in batches}
+        if len(joints) > 1:
+            raise RecordError(f"ControllerTicks.concat: batches of {sorted(joints)} joints")
+        out = object.__new__(cls)
+        for k in TICK_KEYS:
+            a = np.concatenate([getattr(b, k) for b in batches])
+            a.flags.writeable = False
+            object.__setattr__(out, k, a)
+        return out
 
     def __getitem__(self, s: slice) -> ControllerTicks:
         return ControllerTicks(**{k: getattr(self, k)[s] for k in TICK_KEYS})

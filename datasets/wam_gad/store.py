@@ -10,6 +10,7 @@ calibrations, trackables) go through SQLAlchemy Core.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -29,6 +30,12 @@ _F8 = np.dtype("<f8")
 
 def _raw(a: np.ndarray) -> bytes:
     return np.ascontiguousarray(a, dtype=_F8).tobytes()
+
+
+def _rows(a: np.ndarray) -> list[bytes]:
+    """Each row (first axis) of ``a`` as raw little-endian float64 bytes."""
+    a = np.ascontiguousarray(a, dtype=_F8).reshape(a.shape[0], -1)
+    return [r.tobytes() for r in a]
 
 
 def _unraw(b: bytes | memoryview, shape: tuple[int, ...]) -> np.ndarray:
@@ -183,9 +190,11 @@ def insert_ticks(conn: sa.Connection, eid: int, i0: int, tk: ControllerTicks) ->
         return
     n = tk.n_joints
     cols = ["experiment_id", "i", "t", "block", "mode", *S.tick_value_columns(n)]
-    values = np.concatenate([tk.q, tk.qd, tk.qdes, tk.qddes, tk.tau, tk.wdes, tk.wddes], axis=1).tolist()
-    rows = [(eid, i0 + j, t, b, m, *v) for j, (t, b, m, v)
-            in enumerate(zip(tk.t.tolist(), tk.block.tolist(), tk.mode.tolist(), values))]
+    k = len(tk)
+    values = np.concatenate([tk.q, tk.qd, tk.qdes, tk.qddes, tk.tau, tk.wdes, tk.wddes], axis=1)
+    # tuples built by zip in C: a third of the cost of a Python-level comprehension
+    rows = list(zip(itertools.repeat(eid, k), range(i0, i0 + k), tk.t.tolist(), tk.block.tolist(),
+                    tk.mode.tolist(), *values.T.tolist()))
     bulk_insert(conn, S.controller_tick, cols, rows)
 
 
@@ -247,20 +256,40 @@ def insert_tracking(conn: sa.Connection, eid: int, i0: int, batches: TrackingFra
     """Insert tracking batches as frames i0, i0+1, ...; one statement per
     table for all of them. Returns the number of frames."""
     batches = [batches] if isinstance(batches, TrackingFrames) else batches
-    frames, samples = [], []
+    frames: list[tuple] = []
+    samples: list[tuple] = []
     i = i0
+    # Consecutive batches with the same trackables are handled as one, so that
+    # a 100 Hz stream of one-frame batches costs vectorised work, not per-batch work.
+    groups: list[list[TrackingFrames]] = []
     for fr in batches:
-        for j, (t, u, m) in enumerate(zip(fr.t.tolist(), fr.frame_updated.tolist(), fr.raw_markers)):
-            frames.append((eid, i + j, t, u, m.shape[0], _raw(m)))
-        for tr in fr.trackables:
-            tid = _trackable_id(conn, eid, tr, cache)
-            pos, quat = tr.position.tolist(), tr.quaternion.tolist()
-            for j in range(len(fr)):
-                err = tr.marker_error[j]
-                mean = float(np.mean(err)) if err.size and np.isfinite(err).all() else None
-                samples.append((eid, i + j, tid, bool(tr.tracked[j]), *pos[j], *quat[j], mean,
-                                _raw(tr.marker_actual[j]), _raw(tr.marker_expected[j]), _raw(err)))
-        i += len(fr)
+        names = tuple(tr.name for tr in fr.trackables)
+        if groups and tuple(tr.name for tr in groups[-1][-1].trackables) == names:
+            groups[-1].append(fr)
+        else:
+            groups.append([fr])
+    for group in groups:
+        f = sum(len(fr) for fr in group)
+        idx = range(i, i + f)
+        raw = [m for fr in group for m in fr.raw_markers]
+        frames.extend(zip(itertools.repeat(eid, f), idx, np.concatenate([fr.t for fr in group]).tolist(),
+                          np.concatenate([fr.frame_updated for fr in group]).tolist(),
+                          [m.shape[0] for m in raw], [_raw(m) for m in raw]))
+        for k, tr0 in enumerate(group[0].trackables):
+            trs = [fr.trackables[k] for fr in group]
+            for tr in trs:
+                tid = _trackable_id(conn, eid, tr, cache)
+            cat = {a: np.concatenate([getattr(tr, a) for tr in trs]) for a in
+                   ("tracked", "position", "quaternion", "marker_actual", "marker_expected", "marker_error")}
+            err = cat["marker_error"]
+            ok = np.isfinite(err).all(axis=1) & (err.shape[1] > 0)
+            mean = np.where(ok, err.mean(axis=1) if err.shape[1] else 0.0, np.nan).tolist()
+            samples.extend(zip(itertools.repeat(eid, f), idx, itertools.repeat(tid, f), cat["tracked"].tolist(),
+                               *cat["position"].T.tolist(), *cat["quaternion"].T.tolist(),
+                               [None if m != m else m for m in mean],
+                               _rows(cat["marker_actual"]), _rows(cat["marker_expected"]), _rows(err)))
+            del tr0
+        i += f
     bulk_insert(conn, S.tracking_frame, ["experiment_id", "i", "t", "frame_updated", "n_raw", "raw_markers"], frames)
     bulk_insert(conn, S.trackable_sample, ["experiment_id", "frame_i", "trackable_id", "tracked", "x", "y", "z", "qw",
                                            "qx", "qy", "qz", "mean_error", "marker_actual", "marker_expected",
