@@ -111,7 +111,6 @@ class Recorder:
         self._trackables = store.TrackableCache()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._buffered = dict(ticks=0, tracking=0, hand=0, steps=0)
 
     # ------------------------------------------------------------------ lifecycle
     def begin(self, info: ExperimentInfo) -> int:
@@ -155,18 +154,14 @@ class Recorder:
                     raise RecordError(f"ControllerTicks: {record.n_joints} joints, but experiment "
                                       f"{self.experiment_id} has {self._dof}")
                 self._pending.ticks.append(record)
-                self._buffered["ticks"] += len(record)
             elif isinstance(record, TrackingFrames):
                 self._pending.tracking.append(record)
-                self._buffered["tracking"] += len(record)
             elif isinstance(record, HandSamples):
                 self._pending.hand.append(record)
-                self._buffered["hand"] += len(record)
             elif isinstance(record, EnvSteps):
                 for a in record.action + record.observation:
                     codec.encode(a)  # refuse unstorable actions/observations at the caller
                 self._pending.steps.append(record)
-                self._buffered["steps"] += len(record)
             else:
                 raise RecordError(f"Recorder.write: not a record batch: {type(record).__name__}")
 

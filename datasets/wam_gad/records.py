@@ -34,7 +34,6 @@ Every batch validates itself on construction and raises
 from __future__ import annotations
 
 import enum
-import math
 import uuid as uuid_mod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
@@ -605,6 +604,3 @@ class EpisodeSink(Protocol):
 def utc_now() -> datetime:
     return datetime.now(timezone.utc)
 
-
-def is_finite_number(x: Any) -> bool:
-    return isinstance(x, (int, float)) and math.isfinite(x)

@@ -275,9 +275,9 @@ def insert_tracking(conn: sa.Connection, eid: int, i0: int, batches: TrackingFra
         frames.extend(zip(itertools.repeat(eid, f), idx, np.concatenate([fr.t for fr in group]).tolist(),
                           np.concatenate([fr.frame_updated for fr in group]).tolist(),
                           [m.shape[0] for m in raw], [_raw(m) for m in raw]))
-        for k, tr0 in enumerate(group[0].trackables):
+        for k in range(len(group[0].trackables)):
             trs = [fr.trackables[k] for fr in group]
-            for tr in trs:
+            for tr in trs:  # every batch's marker base must match the stored one
                 tid = _trackable_id(conn, eid, tr, cache)
             cat = {a: np.concatenate([getattr(tr, a) for tr in trs]) for a in
                    ("tracked", "position", "quaternion", "marker_actual", "marker_expected", "marker_error")}
@@ -288,7 +288,6 @@ def insert_tracking(conn: sa.Connection, eid: int, i0: int, batches: TrackingFra
                                *cat["position"].T.tolist(), *cat["quaternion"].T.tolist(),
                                [None if m != m else m for m in mean],
                                _rows(cat["marker_actual"]), _rows(cat["marker_expected"]), _rows(err)))
-            del tr0
         i += f
     bulk_insert(conn, S.tracking_frame, ["experiment_id", "i", "t", "frame_updated", "n_raw", "raw_markers"], frames)
     bulk_insert(conn, S.trackable_sample, ["experiment_id", "frame_i", "trackable_id", "tracked", "x", "y", "z", "qw",
