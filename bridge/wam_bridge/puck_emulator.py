@@ -1,0 +1,610 @@
+"""An emulator of the WAM's pucks and safety module on any python-can bus,
+backed by the MuJoCo arm stepping in real time.
+
+It is the hardware's stand-in, not a mock of the host: it speaks the Barrett
+puck protocol (``can_protocol``) over a real transport (the cannelloni UDP
+tunnel here; SocketCAN or python-can's ``virtual`` bus work the same), so the
+host code under test (``puck_host.PuckHost``, and later ``wamd``) is the code
+that will drive the real arm.
+
+What it emulates
+================
+- **Nodes.** Motor pucks 1..DOF (4 for ``wam4``, 7 for ``wam7``) and the
+  safety module, node 10 (thesis B.2.2). Each answers property GET/SET by
+  the id table of its firmware (``property_table``; ``motor_vers`` and
+  ``safety_vers`` are configurable so a test can present unexpected
+  firmware, whose ids then differ as on real pucks).
+- **Power-on and wake-up.** Motor pucks start in RESET (STAT 0, the monitor
+  firmware, which knows only the common ids and LOCK/SAVE/LOAD); SET STAT=2
+  (directly or to group 0) wakes one: it is silent for ``wake_time_s`` (its
+  transceiver re-starts) and then answers as a motor puck with STAT 2 (LB
+  Puck::wake). The safety module starts awake (the thesis sets its VL1/VL2
+  before waking the motors).
+- **Groups.** Awake motor pucks belong to GRPA/GRPB/GRPC = 0/1/4 (pucks 1-4)
+  or 0/2/4 (5-7) (OWD); monitor-firmware pucks answer group 0 and their own
+  id; the safety module answers only its own id (LB: group 0 is "every
+  motor puck but not the safety puck").
+- **Positions.** A GET P (to group 4 or to a puck) is answered on group 3
+  with the packed 22-bit motor count: floor(j2pp · q + offset), where q is
+  the simulated joint angle. Pucks count from 0 at power-on (incremental
+  encoders); SET P redefines the count (LB definePosition), and
+  ``zeroed=True`` starts as if that had been done (safety ZERO = 1).
+- **Torques.** Packed torque frames to groups 1 and 2 (``TORQ | 0x80``, four
+  14-bit slots) set each puck's command from its PIDX slot. A puck applies
+  its command clamped to +-MT, and only while it is awake, in MODE 2
+  (TORQUE) and the safety module is ACTIVE (motor power on). Joint torque =
+  j2mp^T (puck torque / IPNM), applied to the MuJoCo arm (zero-order hold).
+- **Safety module.** MODE 0 E-STOP / 1 IDLE / 2 ACTIVE. Software may lower
+  the mode but not raise it (LB): the pendant buttons (``pendant_idle``,
+  ``pendant_activate``, ``pendant_estop``) do that, and activation puts the
+  awake motor pucks in MODE 2 (LB: "after Shift-activate they are in
+  MODE=2"). While ACTIVE it supervises, and a fault sets MODE 0, cuts motor
+  power (every puck MODE 0, torque 0) and latches the PEN field until
+  Shift-idle:
+
+  - velocity: the Cartesian speed of the elbow (J4 axis, 0.55 m from the
+    shoulder) and of the 4-DOF endpoint (0.35 m beyond the elbow on wam4, the
+    wrist centre on wam7; OWD) above VL2 (m/s x 4096) faults, above VL1
+    warns; 0 disables. IFAULT = n ignores the next n velocity faults. The
+    speed is the physics' (J(q) qdot), not differenced from position
+    replies, so redefining P does not look like a velocity here (it does on
+    the real module, which is why hosts send IFAULT first).
+  - torque: a puck's applied torque above TL2 (puck units) faults, above TL1
+    warns.
+  - heartbeat: no position request for ``heartbeat_timeout_s`` (default
+    0.1 s = 50 cycles at 500 Hz, OWD's give-up count) faults. The real
+    module watches the position traffic rate (LB manual); there is no
+    separate heartbeat message.
+
+  PEN (32-bit): bits 0-14 five one-hot 3-bit fields VELOCITY, TORQUE,
+  VOLTAGE, HEARTBEAT, OTHER (bit0 SAFE, bit1 WARN, bit2 FAULT); bit 24 idle
+  light, bit 25 activate light, bits 27:26 buttons = 11 (none pressed). The
+  7-segment code (bits 16-23) is not emulated (0).
+
+Not emulated: bus voltage (always SAFE), joint encoders (3-byte replies
+only), the hand and F/T pucks, EEPROM SAVE/LOAD persistence beyond the
+session, pucks dropping off the bus after an E-stop (LB re-enumerates after
+one; here the pucks keep answering with MODE 0).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .can_protocol import (HOST, SAFETY_MODULE, STATUS_READY, STATUS_RESET, Frame, Group, PropertyGet,
+                           PropertySet, PuckMode, PuckTransmission, SafetyMode, decode_packed_torques,
+                           decode_property, encode_packed_position, encode_set, position_mod22, reply_id,
+                           torque_group_slot)
+from .errors import ProtocolError
+from .property_table import ROLE_SAFETY, ROLE_TATER, PropertyTable, PuckKind, table_for
+
+log = logging.getLogger(__name__)
+
+# PEN fields (barrett_protocol.md §7)
+PEN_FIELDS = ("VELOCITY", "TORQUE", "VOLTAGE", "HEARTBEAT", "OTHER")
+SAFE, WARN, FAULT = 1, 2, 4
+PEN_IDLE_LIGHT = 1 << 24
+PEN_ACTIVE_LIGHT = 1 << 25
+PEN_NO_BUTTON = 0b11 << 26
+
+
+def pen_field(pen: int, name: str) -> int:
+    """The 3-bit state (SAFE 1, WARN 2, FAULT 4) of one PEN field."""
+    k = PEN_FIELDS.index(name)
+    return (pen >> (3 * k)) & 0b111
+
+
+@dataclass
+class EmulatorConfig:
+    """The emulated arm. Times are wall-clock seconds."""
+
+    arm: str = "wam4"
+    motor_vers: int = 162  # chosen: a current Puck 2 firmware (>= 61, MT = 43 as the thesis's arm)
+    safety_vers: int = 162
+    monitor_vers: int = 6  # VERS the bootloader reports while in RESET
+    wake_time_s: float = 0.3  # silent after SET STAT=2; LB waits 1.0 s, OWD 1.2 s
+    heartbeat_timeout_s: float = 0.1  # 50 cycles at 500 Hz (OWD)
+    initial_q: Sequence[float] | None = None  # default: the description's home
+    zeroed: bool = False  # start with ZERO = 1 and P = floor(j2pp q) (as if zeroed earlier)
+    start_awake: bool = False  # motor pucks start READY instead of RESET
+    auto_activate: bool = False  # press Shift+Activate at the first position request after wake-up
+    # The arm is held still (as resting on its stops at home, or supported by
+    # the operator) until motor power first comes on; False lets it fall.
+    held_until_active: bool = False
+    timestep: float = 0.0005  # physics step (2 kHz, the description's default)
+    max_catch_up_s: float = 0.05  # physics never runs more than this behind in one go (then slows)
+    poll_s: float = 0.001  # receive timeout: physics advances at least this often
+    # EEPROM defaults (LB SafetyModule reloads VL/TL from EEPROM; OWD writes MT and TL):
+    mt_default: int = 4860  # OWD MT for J1-J3
+    vl1_mps: float = 1.8  # warning; LB default 0.9 x fault
+    vl2_mps: float = 2.0  # fault; the description's controller.safety.vl2
+    tl1: int = 3402  # OWD 0.7 x TL2
+    tl2: int = 4860  # OWD TL2
+    record: Callable[[str], None] | None = None  # optional event log hook
+
+
+@dataclass
+class _Puck:
+    node: int
+    awake_table: PropertyTable
+    monitor_table: PropertyTable
+    props: dict[str, int]
+    stat: int
+    wake_at: float | None = None
+    torque_cmd: int = 0
+    is_safety: bool = False
+
+    @property
+    def table(self) -> PropertyTable:
+        return self.awake_table if self.stat == STATUS_READY else self.monitor_table
+
+    def groups(self) -> set[int]:
+        if self.is_safety:
+            return set()
+        if self.stat != STATUS_READY:
+            return {Group.ALL_MOTORS}
+        return {self.props.get("GRPA", 0), self.props.get("GRPB", 0), self.props.get("GRPC", 0)}
+
+
+@dataclass(frozen=True)
+class EmulatorSnapshot:
+    """A consistent copy of the emulated hardware's state."""
+
+    sim_time: float
+    q: np.ndarray
+    qd: np.ndarray
+    joint_torque: np.ndarray  # applied to the arm [N·m]
+    puck_torque: np.ndarray  # applied, after the MT clamp and power [puck units]
+    commanded_puck_torque: np.ndarray  # last packed-torque slots received
+    safety_mode: SafetyMode
+    pen: int
+    puck_stat: dict[int, int]
+    puck_mode: dict[int, int]
+    elbow_speed: float
+    endpoint_speed: float
+    position_requests: int
+    frames_rx: int
+    frames_tx: int
+    malformed: int
+    lag_s: float  # physics time lost to catch-up limits
+    events: tuple[str, ...] = ()
+
+    def fault(self, name: str) -> bool:
+        return bool(pen_field(self.pen, name) & FAULT)
+
+    def warning(self, name: str) -> bool:
+        return bool(pen_field(self.pen, name) & WARN)
+
+
+class PuckEmulator:
+    """The WAM's pucks and safety module on ``bus`` (see module docstring).
+
+    Run it in a thread with ``start()``/``stop()`` (or as a context manager),
+    or in the foreground with ``run()``. The pendant is the ``pendant_*``
+    methods; ``snapshot()`` reads the hardware state for tests.
+    """
+
+    def __init__(self, bus, config: EmulatorConfig | None = None, *, clock: Callable[[], float] = time.monotonic):
+        import mujoco
+
+        from wam_env.description import load
+        from wam_env.description.mjcf import to_mjcf
+
+        self.bus = bus
+        self.config = cfg = config or EmulatorConfig()
+        self.robot = load(cfg.arm)
+        self.dof = self.robot.dof
+        self.tx = PuckTransmission.from_description(self.robot.transmission)
+        self.model = mujoco.MjModel.from_xml_string(to_mjcf(self.robot, timestep=cfg.timestep))
+        # The emulated arm is alone, so contacts can only be self-contacts,
+        # and the description's collision envelopes overlap at home (link3 in
+        # link1 by 3 cm, the hand on link2) where the real arm rests on its
+        # rubber stops. Contacts off; joint limits stay on.
+        self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+        self.data = mujoco.MjData(self.model)
+        self._mj = mujoco
+        q0 = np.asarray(cfg.initial_q if cfg.initial_q is not None else self.robot.home, dtype=float)
+        if q0.shape != (self.dof,):
+            raise ValueError(f"initial_q must have {self.dof} entries, got {q0.shape}")
+        self._qadr = np.array([self.model.joint(f"j{i}").qposadr[0] for i in range(1, self.dof + 1)])
+        self._vadr = np.array([self.model.joint(f"j{i}").dofadr[0] for i in range(1, self.dof + 1)])
+        self.data.qpos[self._qadr] = q0
+        mujoco.mj_forward(self.model, self.data)
+        self._elbow_body = self.model.body("link3").id
+        self._end_body = self.model.body("link4").id
+        self._frame4 = self.model.site("frame4").id
+        # 4-DOF endpoint beyond frame 4 along its z: hand base 0.35 m (wam4, OWD), wrist centre d5 (wam7)
+        self._end_offset = 0.35 if self.dof == 4 else self.robot.links[4].d
+        self._jacp = np.zeros((3, self.model.nv))
+
+        self._clock = clock
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._t0: float | None = None
+        self._steps = 0
+        self._lag_steps = 0
+        self._joint_torque = np.zeros(self.dof)
+        self._applied_units = np.zeros(self.dof)
+        self._events: list[str] = []
+        self._position_requests = 0
+        self._last_position_request: float | None = None
+        self._frames_rx = self._frames_tx = self._malformed = 0
+        self._elbow_speed = self._end_speed = 0.0
+        self._pen_state = {name: SAFE for name in PEN_FIELDS}
+        self._latched = {name: False for name in PEN_FIELDS}
+
+        motor = table_for(PuckKind.MOTOR, cfg.motor_vers)
+        safety = table_for(PuckKind.SAFETY, cfg.safety_vers)
+        monitor = table_for(PuckKind.MONITOR, cfg.monitor_vers)
+        self.pucks: dict[int, _Puck] = {}
+        counts0 = self.tx.joint_to_counts(q0)
+        self._offset = np.zeros(self.dof) if cfg.zeroed else -counts0  # P = counts + offset
+        for n in range(1, self.dof + 1):
+            group, pidx = torque_group_slot(n)
+            props = {
+                "VERS": cfg.motor_vers, "ROLE": ROLE_TATER, "SN": 1000 + n, "ID": n, "ERROR": 0, "ADDR": 0,
+                "VALUE": 0, "MODE": PuckMode.IDLE, "TEMP": 30, "PTEMP": 30, "VBUS": 48,
+                "GRPA": Group.ALL_MOTORS, "GRPB": group, "GRPC": Group.WAM, "PIDX": pidx,
+                "CTS": int(self.tx.cts[n - 1]), "IPNM": int(self.tx.ipnm[n - 1]),
+                "MT": cfg.mt_default, "TORQ": 0, "POLES": 12 if n <= 4 else 6, "ZERO": 0,
+            }
+            self.pucks[n] = _Puck(n, motor, monitor, props,
+                                  STATUS_READY if cfg.start_awake else STATUS_RESET)
+        self.pucks[SAFETY_MODULE] = _Puck(SAFETY_MODULE, safety, monitor, {
+            "VERS": cfg.safety_vers, "ROLE": ROLE_SAFETY, "SN": 2000, "ID": SAFETY_MODULE, "ERROR": 0,
+            "ADDR": 0, "VALUE": 0, "MODE": SafetyMode.IDLE, "ZERO": 1 if cfg.zeroed else 0,
+            "VL1": round(cfg.vl1_mps * 4096), "VL2": round(cfg.vl2_mps * 4096), "TL1": cfg.tl1, "TL2": cfg.tl2,
+            "IFAULT": 0, "VBUS": 48, "TEMP": 30,
+        }, STATUS_READY, is_safety=True)
+        self._monitor_vers = cfg.monitor_vers
+        self._armed_auto_activate = cfg.auto_activate
+        self._held = cfg.held_until_active
+
+    # ------------------------------------------------------------------
+    # Running
+
+    def start(self) -> "PuckEmulator":
+        if self._thread is None:
+            self._stop.clear()
+            self._thread = threading.Thread(target=self.run, name="puck-emulator", daemon=True)
+            self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+
+    def __enter__(self) -> "PuckEmulator":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Serve the bus until ``stop()`` (or for ``duration_s``)."""
+        end = None if duration_s is None else self._clock() + duration_s
+        with self._lock:
+            if self._t0 is None:
+                self._t0 = self._clock()
+        while not self._stop.is_set():
+            msg = self.bus.recv(timeout=self.config.poll_s)
+            now = self._clock()
+            with self._lock:
+                self._advance(now)
+                if msg is not None:
+                    self._on_message(msg, now)
+                self._supervise(now)
+            if end is not None and now >= end:
+                break
+
+    # ------------------------------------------------------------------
+    # Pendant
+
+    def pendant_idle(self) -> None:
+        """Shift+Idle: E-STOP -> IDLE, clears latched faults."""
+        with self._lock:
+            s = self.pucks[SAFETY_MODULE]
+            if s.props["MODE"] == SafetyMode.ESTOP:
+                self._latched = {name: False for name in PEN_FIELDS}
+                self._pen_state = {name: SAFE for name in PEN_FIELDS}
+            self._set_safety_mode(SafetyMode.IDLE, "pendant Shift+Idle")
+
+    def pendant_activate(self) -> None:
+        """Shift+Activate: IDLE -> ACTIVE, motor power on, awake pucks MODE 2."""
+        with self._lock:
+            if self.pucks[SAFETY_MODULE].props["MODE"] != SafetyMode.IDLE:
+                self._event("pendant Shift+Activate ignored: safety module not IDLE")
+                return
+            self._set_safety_mode(SafetyMode.ACTIVE, "pendant Shift+Activate")
+            self._held = False
+            for p in self._motor_pucks():
+                if p.stat == STATUS_READY:
+                    p.props["MODE"] = PuckMode.TORQUE
+            self._last_position_request = self._clock()  # the heartbeat watch starts now
+
+    def pendant_estop(self) -> None:
+        with self._lock:
+            self._fault("OTHER", "pendant E-stop")
+
+    # ------------------------------------------------------------------
+    # State
+
+    def snapshot(self) -> EmulatorSnapshot:
+        with self._lock:
+            s = self.pucks[SAFETY_MODULE]
+            return EmulatorSnapshot(
+                sim_time=float(self.data.time), q=self.data.qpos[self._qadr].copy(),
+                qd=self.data.qvel[self._vadr].copy(), joint_torque=self._joint_torque.copy(),
+                puck_torque=self._applied_units.copy(),
+                commanded_puck_torque=np.array([p.torque_cmd for p in self._motor_pucks()], dtype=float),
+                safety_mode=SafetyMode(s.props["MODE"]), pen=self._pen(),
+                puck_stat={n: p.stat for n, p in self.pucks.items()},
+                puck_mode={n: p.props.get("MODE", 0) for n, p in self.pucks.items()},
+                elbow_speed=self._elbow_speed, endpoint_speed=self._end_speed,
+                position_requests=self._position_requests, frames_rx=self._frames_rx,
+                frames_tx=self._frames_tx, malformed=self._malformed,
+                lag_s=self._lag_steps * self.config.timestep, events=tuple(self._events))
+
+    def _motor_pucks(self) -> list[_Puck]:
+        return [self.pucks[n] for n in range(1, self.dof + 1)]
+
+    def _event(self, text: str) -> None:
+        self._events.append(f"{self.data.time:9.4f} {text}")
+        log.info("puck emulator: %s", text)
+        if self.config.record is not None:
+            self.config.record(text)
+
+    # ------------------------------------------------------------------
+    # Physics
+
+    def _advance(self, now: float) -> None:
+        """Step the arm to wall-clock ``now`` under the present torques."""
+        dt = self.config.timestep
+        target = int((now - self._t0) / dt) - self._lag_steps
+        n = target - self._steps
+        limit = max(1, int(self.config.max_catch_up_s / dt))
+        if n > limit:  # we fell behind (a stalled host process): slow down rather than jump
+            self._lag_steps += n - limit
+            n = limit
+        if n <= 0:
+            return
+        self._apply_torques()
+        if self._held:
+            self.data.time += n * dt  # supported: the clock runs, the arm does not move
+        else:
+            self._mj.mj_step(self.model, self.data, nstep=n)
+        self._steps += n
+        self._wake_pucks(now)
+
+    def _powered(self, p: _Puck) -> bool:
+        return (self.pucks[SAFETY_MODULE].props["MODE"] == SafetyMode.ACTIVE and p.stat == STATUS_READY
+                and p.props.get("MODE") == PuckMode.TORQUE)
+
+    def _apply_torques(self) -> None:
+        units = np.zeros(self.dof)
+        for i, p in enumerate(self._motor_pucks()):
+            if self._powered(p):
+                mt = max(0, p.props.get("MT", 0))
+                units[i] = max(-mt, min(mt, p.torque_cmd))  # the puck clamps its command to MT
+        self._applied_units = units
+        self._joint_torque = self.tx.puck_to_joint_torque(units)
+        self.data.ctrl[:] = 0.0
+        self.data.ctrl[: self.dof] = self._joint_torque
+
+    def _wake_pucks(self, now: float) -> None:
+        for p in self._motor_pucks():
+            if p.wake_at is not None and now >= p.wake_at:
+                p.wake_at = None
+                p.stat = STATUS_READY
+                p.props["MODE"] = PuckMode.IDLE
+                self._event(f"puck {p.node} awake (VERS {p.props['VERS']})")
+
+    def _counts(self) -> np.ndarray:
+        return np.floor(self.tx.joint_to_counts(self.data.qpos[self._qadr]) + self._offset)
+
+    # ------------------------------------------------------------------
+    # CAN
+
+    def _send(self, frame: Frame) -> None:
+        self.bus.send(frame.to_message())
+        self._frames_tx += 1
+
+    def _on_message(self, msg, now: float) -> None:
+        self._frames_rx += 1
+        try:
+            frame = Frame.from_message(msg)
+            addr = frame.address
+        except ProtocolError:
+            self._malformed += 1
+            return
+        if addr.from_node != HOST:
+            return  # other nodes' traffic (their replies); the emulated nodes ignore it
+        if addr.is_group:
+            targets = [p for p in self.pucks.values() if addr.to in p.groups() and p.wake_at is None]
+        else:
+            p = self.pucks.get(addr.to)
+            targets = [p] if p is not None and p.wake_at is None else []
+        if not targets:
+            return
+        if addr.is_group and addr.to in (Group.TORQUE_LOWER, Group.TORQUE_UPPER) and len(frame.data) == 8:
+            self._on_packed_torques(addr.to, frame.data, targets)
+            return
+        try:
+            op = decode_property(frame.data)
+        except ProtocolError:
+            self._malformed += 1
+            return
+        for p in targets:
+            name = p.table.name(op.prop)
+            if name is None:
+                continue  # this firmware has no such property: no answer
+            if isinstance(op, PropertyGet):
+                self._on_get(p, name, addr.is_group and addr.to == Group.WAM, now)
+            else:
+                self._on_set(p, name, op.value, now)
+
+    def _on_packed_torques(self, group: int, data: bytes, targets: list[_Puck]) -> None:
+        try:
+            prop, slots = decode_packed_torques(data)
+        except ProtocolError:
+            self._malformed += 1
+            return
+        for p in targets:
+            if p.is_safety or p.stat != STATUS_READY or p.table.name(prop) != "TORQ":
+                continue
+            pidx = p.props.get("PIDX", 0)
+            if 1 <= pidx <= 4:
+                p.torque_cmd = slots[pidx - 1]
+                p.props["TORQ"] = p.torque_cmd
+        self._apply_torques()
+
+    def _on_get(self, p: _Puck, name: str, position_group: bool, now: float) -> None:
+        if name == "P" and not p.is_safety and p.stat == STATUS_READY:
+            if position_group:
+                self._position_requests += 1
+                self._last_position_request = now
+                if self._armed_auto_activate and all(q.stat == STATUS_READY for q in self._motor_pucks()):
+                    self._armed_auto_activate = False
+                    self.pendant_activate()
+            counts = int(self._counts()[p.node - 1])
+            self._send(Frame(reply_id(p.node, Group.POSITION_REPLY), encode_packed_position(position_mod22(counts))))
+            return
+        value = self._value(p, name)
+        wide = p.table.wide(name) or not -(1 << 15) <= value < (1 << 15)
+        try:
+            data = encode_set(p.table.id(name), value, width=32 if wide else 16)
+        except ProtocolError:
+            data = encode_set(p.table.id(name), value & 0xFFFFFFFF, width=32)
+        self._send(Frame(reply_id(p.node, Group.PROPERTY_REPLY), data))
+
+    def _value(self, p: _Puck, name: str) -> int:
+        if p.stat != STATUS_READY:  # the monitor firmware
+            return {"VERS": self._monitor_vers, "STAT": STATUS_RESET}.get(name, p.props.get(name, 0))
+        if name == "STAT":
+            return p.stat
+        if p.is_safety and name == "PEN":
+            return self._pen()
+        if not p.is_safety and name == "P":
+            return int(self._counts()[p.node - 1])
+        return int(p.props.get(name, 0))
+
+    def _on_set(self, p: _Puck, name: str, value: int, now: float) -> None:
+        if name in ("VERS", "ROLE", "SN", "PEN"):
+            return  # read-only here
+        if name == "STAT":
+            if value == STATUS_READY and p.stat == STATUS_RESET and not p.is_safety:
+                p.wake_at = now + self.config.wake_time_s  # silent while its firmware starts
+                self._event(f"puck {p.node} waking")
+            elif value == STATUS_RESET and p.stat == STATUS_READY and not p.is_safety:
+                p.stat, p.torque_cmd = STATUS_RESET, 0
+                self._event(f"puck {p.node} reset")
+            return
+        if p.is_safety:
+            if name == "MODE":
+                self._software_safety_mode(value)
+                return
+            p.props[name] = value
+            return
+        if p.stat != STATUS_READY:
+            p.props[name] = value  # the monitor keeps LOCK/SAVE/LOAD etc.
+            return
+        if name == "P":
+            i = p.node - 1
+            self._offset[i] = value - self.tx.joint_to_counts(self.data.qpos[self._qadr])[i]
+            return
+        if name == "TORQ":
+            p.torque_cmd = value
+        if name == "MT":
+            value = max(0, min(8191, value))
+        p.props[name] = value
+        if name in ("MODE", "MT", "TORQ"):
+            self._apply_torques()
+
+    # ------------------------------------------------------------------
+    # Safety module
+
+    def _software_safety_mode(self, value: int) -> None:
+        cur = self.pucks[SAFETY_MODULE].props["MODE"]
+        try:
+            mode = SafetyMode(value)
+        except ValueError:
+            return
+        if mode >= cur:
+            self._event(f"software request safety MODE {mode.name} ignored (pendant only)")
+            return
+        if mode == SafetyMode.ESTOP:
+            self._fault("OTHER", "software E-stop")
+        else:
+            self._set_safety_mode(mode, "software request")
+
+    def _set_safety_mode(self, mode: SafetyMode, why: str) -> None:
+        s = self.pucks[SAFETY_MODULE]
+        if s.props["MODE"] != mode:
+            self._event(f"safety MODE {SafetyMode(s.props['MODE']).name} -> {mode.name} ({why})")
+        s.props["MODE"] = int(mode)
+        if mode != SafetyMode.ACTIVE:
+            for p in self._motor_pucks():
+                p.props["MODE"] = PuckMode.IDLE
+                p.torque_cmd = 0
+        self._apply_torques()
+
+    def _fault(self, name: str, why: str) -> None:
+        self._latched[name] = True
+        self._pen_state[name] = FAULT
+        self._set_safety_mode(SafetyMode.ESTOP, f"{name} fault: {why}")
+
+    def _pen(self) -> int:
+        pen = 0
+        for k, name in enumerate(PEN_FIELDS):
+            pen |= self._pen_state[name] << (3 * k)
+        mode = self.pucks[SAFETY_MODULE].props["MODE"]
+        if mode == SafetyMode.IDLE:
+            pen |= PEN_IDLE_LIGHT
+        if mode == SafetyMode.ACTIVE:
+            pen |= PEN_ACTIVE_LIGHT
+        return pen | PEN_NO_BUTTON
+
+    def _point_speed(self, body: int, point: np.ndarray) -> float:
+        self._mj.mj_jac(self.model, self.data, self._jacp, None, point, body)
+        return float(np.linalg.norm(self._jacp @ self.data.qvel))
+
+    def _supervise(self, now: float) -> None:
+        s = self.pucks[SAFETY_MODULE].props
+        # speeds (kinematics are current after mj_step's forward pass)
+        elbow = self.data.xpos[self.model.body("link4").id].copy()
+        end = self.data.site_xpos[self._frame4] + self.data.site_xmat[self._frame4].reshape(3, 3)[:, 2] * self._end_offset
+        self._elbow_speed = self._point_speed(self._elbow_body, elbow)
+        self._end_speed = self._point_speed(self._end_body, end)
+        if s["MODE"] != SafetyMode.ACTIVE:
+            return
+        speed = max(self._elbow_speed, self._end_speed)
+        vl1, vl2 = s.get("VL1", 0) / 4096, s.get("VL2", 0) / 4096
+        if vl2 > 0 and speed > vl2:
+            if s.get("IFAULT", 0) > 0:
+                s["IFAULT"] -= 1
+            else:
+                self._fault("VELOCITY", f"{speed:.3f} m/s above VL2 {vl2:.3f} m/s")
+                return
+        if not self._latched["VELOCITY"]:
+            self._pen_state["VELOCITY"] = WARN if vl1 > 0 and speed > vl1 else SAFE
+        tl1, tl2 = s.get("TL1", 0), s.get("TL2", 0)
+        peak = float(np.max(np.abs(self._applied_units))) if self.dof else 0.0
+        if tl2 > 0 and peak > tl2:
+            self._fault("TORQUE", f"puck torque {peak:.0f} above TL2 {tl2}")
+            return
+        if not self._latched["TORQUE"]:
+            self._pen_state["TORQUE"] = WARN if tl1 > 0 and peak > tl1 else SAFE
+        last = self._last_position_request
+        if last is not None and now - last > self.config.heartbeat_timeout_s:
+            self._fault("HEARTBEAT", f"no position request for {1e3 * (now - last):.0f} ms "
+                                     f"(timeout {1e3 * self.config.heartbeat_timeout_s:.0f} ms)")
