@@ -217,7 +217,8 @@ class PuckEmulator:
         self._vadr = np.array([self.model.joint(f"j{i}").dofadr[0] for i in range(1, self.dof + 1)])
         self.data.qpos[self._qadr] = q0
         mujoco.mj_forward(self.model, self.data)
-        self._elbow_body = self.model.body("link3").id
+        self._elbow_body = self.model.body("link3").id  # the J4 axis point is fixed on link 3
+        self._elbow_point_body = self.model.body("link4").id  # whose origin is that point
         self._end_body = self.model.body("link4").id
         self._frame4 = self.model.site("frame4").id
         # 4-DOF endpoint beyond frame 4 along its z: hand base 0.35 m (wam4, OWD), wrist centre d5 (wam7)
@@ -581,7 +582,7 @@ class PuckEmulator:
     def _supervise(self, now: float) -> None:
         s = self.pucks[SAFETY_MODULE].props
         # speeds (kinematics are current after mj_step's forward pass)
-        elbow = self.data.xpos[self.model.body("link4").id].copy()
+        elbow = self.data.xpos[self._elbow_point_body].copy()
         end = self.data.site_xpos[self._frame4] + self.data.site_xmat[self._frame4].reshape(3, 3)[:, 2] * self._end_offset
         self._elbow_speed = self._point_speed(self._elbow_body, elbow)
         self._end_speed = self._point_speed(self._end_body, end)
