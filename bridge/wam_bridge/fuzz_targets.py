@@ -198,18 +198,6 @@ def run_random(name: str, n: int, seed: int = 0) -> int:
     return ok
 
 
-def _instrument(atheris) -> None:
-    """Coverage feedback for the parser modules only: re-import them under
-    atheris's import hook (instrumenting everything loaded, numpy included,
-    costs a minute per start). ``errors`` is not re-imported, so the
-    exception classes the targets catch stay the ones the parsers raise.
-    The targets look parsers up through the module objects at call time."""
-    import importlib
-    with atheris.instrument_imports(include=["wam_bridge"]):
-        for mod in (up, cp, cannelloni):
-            importlib.reload(mod)
-
-
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(prog="python -m wam_bridge.fuzz_targets",
@@ -236,7 +224,11 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:
         print("atheris is not installed; use --random N, or pip install atheris", file=sys.stderr)
         return 2
-    _instrument(atheris)
+    # Coverage feedback over everything imported (the parsers included). It
+    # takes about a minute to instrument numpy & co. at start-up; instrumenting
+    # only wam_bridge by re-importing it under atheris.instrument_imports()
+    # gave no coverage counters in atheris 3.0.
+    atheris.instrument_all()
     atheris.Setup([sys.argv[0], *rest], TARGETS[args.target])
     atheris.Fuzz()
     return 0
