@@ -19,11 +19,10 @@ import can
 import numpy as np
 import pytest
 
-from wam_bridge.can_protocol import (SAFETY_MODULE, Frame, SafetyMode, encode_set, host_to_group,
-                                     velocity_to_property)
+from wam_bridge.can_protocol import SAFETY_MODULE, Frame, SafetyMode, encode_set, host_to_group
 from wam_bridge.cannelloni import open_pair
 from wam_bridge.errors import FirmwareError, PuckTimeoutError
-from wam_bridge.puck_emulator import FAULT, SAFE, WARN, EmulatorConfig, PuckEmulator, pen_field
+from wam_bridge.puck_emulator import FAULT, SAFE, EmulatorConfig, PuckEmulator, pen_field
 from wam_bridge.puck_host import GravityModel, HostConfig, PuckHost, gravity_hold
 from wam_env.description import load
 

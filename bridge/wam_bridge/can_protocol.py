@@ -88,7 +88,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from .errors import CanFrameError, CanIdError, PacketSizeError, ProtocolError
+from .errors import CanFrameError, CanIdError, PacketSizeError
 from .property_table import PropertyTable
 
 # --------------------------------------------------------------------------

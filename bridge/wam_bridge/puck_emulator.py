@@ -70,16 +70,15 @@ one; here the pucks keep answering with MODE 0).
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
 
 from .can_protocol import (HOST, SAFETY_MODULE, STATUS_READY, STATUS_RESET, Frame, Group, PropertyGet,
-                           PropertySet, PuckMode, PuckTransmission, SafetyMode, decode_packed_torques,
+                           PuckMode, PuckTransmission, SafetyMode, decode_packed_torques,
                            decode_property, encode_packed_position, encode_set, position_mod22, reply_id,
                            torque_group_slot)
 from .errors import ProtocolError

@@ -32,7 +32,7 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
-from .can_protocol import (HOST, SAFETY_MODULE, STATUS_READY, Frame, Group, PropertySet, PuckTransmission,
+from .can_protocol import (SAFETY_MODULE, STATUS_READY, Frame, Group, PropertySet, PuckTransmission,
                            SafetyMode, Step, decode_id, decode_packed_position, decode_property, encode_get,
                            encode_set, host_to_group, host_to_node, reply_id, thesis_initialisation,
                            velocity_to_property, wake_sequence)
