@@ -48,7 +48,11 @@ def rig():
         cfg = dict(wake_time_s=0.05, heartbeat_timeout_s=1.0)
         cfg.update(emu or {})
         e = PuckEmulator(a, EmulatorConfig(**cfg)).start()
-        h = PuckHost(b, HostConfig(wake_time_s=0.15, arm=cfg.get("arm", "wam4"), **(host or {})))
+        # Reply timeouts are waits, not assertions: generous, so a loaded machine cannot fail a test.
+        hc = dict(wake_time_s=0.15, arm=cfg.get("arm", "wam4"), reply_timeout_s=0.5, position_timeout_s=0.5,
+                  enumerate_timeout_s=0.2)
+        hc.update(host or {})
+        h = PuckHost(b, HostConfig(**hc))
         made.append((e, a, b))
         return e, h
 

@@ -63,6 +63,7 @@ class HostConfig:
     safety_vers: tuple[int, int] = (61, 10**6)
     reply_timeout_s: float = 0.05  # LB waits 50 ms for a waking puck's STAT
     position_timeout_s: float = 0.05
+    enumerate_timeout_s: float = 0.05  # how long to collect STAT replies from nodes 1..31 (LB: 1 ms per id)
     wake_time_s: float = 1.0  # LB Puck::wake
     wake_gap_s: float = 0.01
     vl1_mps: float = 1.5  # description controller.safety.vl1
@@ -158,9 +159,10 @@ class PuckHost:
     # ------------------------------------------------------------------
     # Start-up
 
-    def enumerate(self, nodes: Iterable[int] = range(1, 32), timeout: float = 0.05) -> dict[int, PuckInfo]:
+    def enumerate(self, nodes: Iterable[int] = range(1, 32), timeout: float | None = None) -> dict[int, PuckInfo]:
         """GET STAT to every node; then VERS and ROLE of each responder."""
         nodes = list(nodes)
+        timeout = self.config.enumerate_timeout_s if timeout is None else timeout
         stat_id = self.common.id("STAT")
         for n in nodes:
             self.send(Frame(host_to_node(n), encode_get(stat_id)))
