@@ -40,7 +40,8 @@ add_library(wamctl_core STATIC
   src/estimators.cpp
   src/trajectory.cpp
   src/controller.cpp
-  src/sim_plant.cpp)
+  src/sim_plant.cpp
+  src/wire.cpp)
 target_include_directories(wamctl_core PUBLIC include)
 target_link_libraries(wamctl_core PUBLIC pinocchio::pinocchio_default pinocchio::pinocchio_parsers mujoco_wheel)
 target_compile_options(wamctl_core PRIVATE -Wall -Wextra -O2)
@@ -62,3 +63,10 @@ add_executable(wamctl-bench tools/bench.cpp)
 target_link_libraries(wamctl-bench PRIVATE wamctl_core)
 set_target_properties(wamctl-bench PROPERTIES INSTALL_RPATH "$ORIGIN/../../cmeel.prefix/lib;$ORIGIN/../../mujoco")
 install(TARGETS wamctl-bench RUNTIME DESTINATION wamctl/bin)
+
+# wamd: the real-time controller process (CAN to the pucks, UDP to clients).
+add_executable(wamd wamd/main.cpp wamd/can_bus.cpp wamd/pucks.cpp)
+target_link_libraries(wamd PRIVATE wamctl_core)
+target_compile_options(wamd PRIVATE -Wall -Wextra -O2)
+set_target_properties(wamd PROPERTIES INSTALL_RPATH "$ORIGIN/../../cmeel.prefix/lib;$ORIGIN/../../mujoco")
+install(TARGETS wamd RUNTIME DESTINATION wamctl/bin)

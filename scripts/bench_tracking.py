@@ -35,7 +35,7 @@ def make_arm(kind: str, estimator: str | None = None) -> SimArm:
     if kind == "thesis":
         cfg = SimConfig(estimator=estimator or "backward_euler")
     else:
-        cfg = SimConfig(estimator=estimator or "kalman", inertia_ff=True, friction_comp=True, coriolis_comp=True)
+        cfg = SimConfig(estimator=estimator or "moving_average", inertia_ff=True, friction_comp=True, coriolis_comp=True)
     return SimArm(cfg)
 
 

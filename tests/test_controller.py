@@ -313,7 +313,11 @@ def test_overspeed_trips_the_vl2_velocity_fault(model):
     c = wamctl.Controller(model, cfg)
     c.reset(Q_BENT)
     c.tick(Q_BENT)
-    c.tick(Q_BENT + np.array([0.02, 0, 0, 0]))  # 10 rad/s on joint 1: metres per second at the tool
+    q = Q_BENT.copy()
+    for k in range(cfg.speed_fault_ticks):
+        assert not c.faults                      # debounced: one fast sample is not yet a fault
+        q[0] += 0.02                             # 10 rad/s on joint 1: metres per second at the tool
+        c.tick(q)
     assert c.faults & wamctl.FAULT_VELOCITY and c.mode == wamctl.Mode.HOLD
 
 

@@ -44,7 +44,7 @@ class SimConfig:
     physics_hz: float = 2000.0    # MuJoCo steps per second (an integer multiple of control_hz)
     disturbances: Disturbances = field(default_factory=Disturbances)
     law: str = "pid_torque"       # pid_torque | computed_torque | impedance
-    estimator: str = "kalman"     # backward_euler | moving_average | exponential | kalman
+    estimator: str = "backward_euler"  # the thesis's (eq. 2.18); moving_average | exponential | kalman
     friction_comp: bool = False
     coriolis_comp: bool = False
     gravity_comp: bool = True

@@ -14,6 +14,8 @@
 #include "wamctl/controller.hpp"
 #include "wamctl/rotations.hpp"
 #include "wamctl/sim_plant.hpp"
+#include "wamctl/wire.hpp"
+#include <nanobind/stl/vector.h>
 
 namespace nb = nanobind;
 using namespace nb::literals;
@@ -254,6 +256,7 @@ NB_MODULE(_wamctl, m) {
       .def_rw("vl1", &ControllerConfig::vl1)
       .def_rw("vl2", &ControllerConfig::vl2)
       .def_rw("joint_speed_factor", &ControllerConfig::joint_speed_factor)
+      .def_rw("speed_fault_ticks", &ControllerConfig::speed_fault_ticks)
       .def_rw("limit_margin", &ControllerConfig::limit_margin)
       .def_rw("table_guard", &ControllerConfig::table_guard)
       .def_rw("table_z", &ControllerConfig::table_z)
@@ -359,6 +362,44 @@ NB_MODULE(_wamctl, m) {
         return run_to_dict(buf, done);
       }, "controller"_a, "plant"_a, "ticks"_a,
       "Run `ticks` control ticks in C++ (measure, tick, command, physics); returns the full-rate log.");
+  // wamd's C++ wire parsers, for tests and fuzzing (atheris) from Python.
+  m.def("wire_parse_arm_command", [](nb::bytes b) {
+        wire::ArmCommand c;
+        const auto e = wire::parse_arm_command(reinterpret_cast<const uint8_t*>(b.c_str()), b.size(), c);
+        if (e != wire::CommandError::kOk) throw std::invalid_argument(wire::to_string(e));
+        std::vector<double> pos(c.pos.begin(), c.pos.end()), acc(c.acc.begin(), c.acc.end()),
+            vel(c.vel.begin(), c.vel.end());
+        return nb::make_tuple(c.mode, c.mask, pos, acc, vel);
+      }, "data"_a, "Parse a 104-byte arm command as wamd does; ValueError naming the defect.");
+  m.def("wire_parse_hand_command", [](nb::bytes b) {
+        return wire::parse_hand_command(reinterpret_cast<const uint8_t*>(b.c_str()), b.size());
+      }, "data"_a, "Length of a valid 32-byte hand command, or -1.");
+  m.def("wire_decode_cannelloni", [](nb::bytes b) {
+        wire::CanFrame frames[wire::kCannelloniMaxFrames];
+        const int n = wire::decode_cannelloni(reinterpret_cast<const uint8_t*>(b.c_str()), b.size(), frames,
+                                              int(wire::kCannelloniMaxFrames));
+        if (n < 0) throw std::invalid_argument("malformed cannelloni datagram");
+        nb::list out;
+        for (int i = 0; i < n; ++i)
+          out.append(nb::make_tuple(frames[i].id, nb::bytes(reinterpret_cast<const char*>(frames[i].data.data()),
+                                                            frames[i].len)));
+        return out;
+      }, "data"_a, "Frames (id, data) of a cannelloni datagram as wamd decodes it; ValueError when malformed.");
+  m.def("wire_decode_can", [](uint32_t id, nb::bytes b) {
+        wire::CanFrame f;
+        f.id = id;
+        f.len = uint8_t(std::min<size_t>(b.size(), 8));
+        std::memcpy(f.data.data(), b.c_str(), f.len);
+        int prop = 0;
+        int32_t value = 0, counts = 0;
+        const bool is_prop = wire::decode_property(f, prop, value);
+        const bool is_pos = wire::decode_packed_position(f, counts);
+        return nb::make_tuple(is_prop, prop, value, is_pos, counts);
+      }, "can_id"_a, "data"_a, "Property-reply and packed-position decoding of one CAN frame as wamd does it.");
+  m.def("wire_encode_torques", [](int torq, std::vector<int32_t> v) {
+        const auto f = wire::encode_packed_torques(wire::host_to_group(1), torq, v.data(), int(std::min<size_t>(v.size(), 4)));
+        return nb::bytes(reinterpret_cast<const char*>(f.data.data()), f.len);
+      }, "torq_property"_a, "values"_a);
   m.def("run_nolog", [](Controller& c, SimPlant& p, int ticks) {
         nb::gil_scoped_release release;
         return run(c, p, ticks, nullptr, 0);

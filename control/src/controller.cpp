@@ -278,6 +278,13 @@ void Controller::cartesian_reference(double t) {
   out_.wd_des.tail<3>() = w_d_;
 }
 
+const VecN& Controller::tick_after_gap(const VecN& q) {
+  gap_ = true;
+  const VecN& tau = tick(q);
+  gap_ = false;
+  return tau;
+}
+
 const VecN& Controller::tick(const VecN& q) {
   out_.warnings = 0;
   ++block_;
@@ -293,7 +300,8 @@ const VecN& Controller::tick(const VecN& q) {
   }
   if (good) {
     out_.q = q;
-    est_.update(q);
+    if (gap_) est_.rebase(q);
+    else est_.update(q);
   } else {
     latch(kFaultBadMeasurement, q_des_);  // keep the last good measurement
   }
@@ -302,21 +310,23 @@ const VecN& Controller::tick(const VecN& q) {
   out_.qd = v;
 
   // ---- safety checks on the measurement (before computing a command) ----
+  bool over = false;
   for (int j = 0; j < n_; ++j) {
     if (qm[j] < model_.q_min[j] - cfg_.limit_margin || qm[j] > model_.q_max[j] + cfg_.limit_margin) {
       latch(kFaultJointLimit, qm);
       break;
     }
-    if (std::abs(v[j]) > cfg_.joint_speed_factor * model_.v_max[j]) {
-      latch(kFaultVelocity, qm);
-      break;
-    }
+    if (std::abs(v[j]) > cfg_.joint_speed_factor * model_.v_max[j]) over = true;
   }
   double v_elbow = 0, v_tool = 0;
   point_speeds(model_, data_, qm, v, p_, v_elbow, v_tool);
   const double vmax_pt = std::max(v_elbow, v_tool);
-  if (vmax_pt > cfg_.vl2) latch(kFaultVelocity, qm);
+  if (vmax_pt > cfg_.vl2) over = true;
   else if (vmax_pt > cfg_.vl1) out_.warnings |= kWarnVelocity;
+  // a speed fault needs `speed_fault_ticks` consecutive samples: one noisy
+  // encoder difference is not an arm moving too fast
+  over_speed_ = over ? over_speed_ + 1 : 0;
+  if (over_speed_ >= cfg_.speed_fault_ticks) latch(kFaultVelocity, qm);
   if (cfg_.table_guard && p_.z() < cfg_.table_z + 0.5 * cfg_.table_margin && !(out_.faults & kFaultTable))
     latch(kFaultTable, qm);
 
@@ -333,7 +343,10 @@ const VecN& Controller::tick(const VecN& q) {
       // p_ is FK(q_des) of this tick, before the integration step: one tick
       // (a few mm at most) behind, well inside the table margin
       if (cfg_.table_guard && p_.z() < cfg_.table_z + cfg_.table_margin) latch(kFaultTrajectory, qm);
-      if (mode_ == Mode::kCartesian) qdd_des_ = (qd_des_ - qd_des_prev_) / cfg_.dt;
+      // q̈_des of the Cartesian path: differenced q̇_des through a low-pass
+      // (τ ≈ 10 ticks), never across a gap, so the inertial feed-forward
+      // gets no derivative noise
+      if (mode_ == Mode::kCartesian && !gap_) qdd_des_ += 0.1 * ((qd_des_ - qd_des_prev_) / cfg_.dt - qdd_des_);
       break;
     case Mode::kImpedance: {
       Quat r_d;

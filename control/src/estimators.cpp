@@ -41,6 +41,14 @@ void VelocityEstimator::reset(const VecN& q) {
   primed_ = true;
 }
 
+const VecN& VelocityEstimator::rebase(const VecN& q) {
+  if (!primed_) return update(q);
+  q_prev_ = q;
+  if (cfg_.kind == EstimatorKind::kKalman)
+    for (int j = 0; j < dof_; ++j) x_[j][0] = q[j];
+  return v_;
+}
+
 const VecN& VelocityEstimator::update(const VecN& q) {
   if (!primed_) {
     reset(q);

@@ -82,6 +82,7 @@ struct ControllerConfig {
   // safety
   double vl1 = 1.5, vl2 = 2.0;     // m/s at the elbow and tool (safety module VL1/VL2)
   double joint_speed_factor = 1.5; // fault when |q̇| > factor · v_max
+  int speed_fault_ticks = 3;       // consecutive ticks over a speed limit before the fault (debounce)
   double limit_margin = 0.05;      // rad past a joint limit before a fault
   bool table_guard = true;
   double table_z = -0.346;         // m, base frame
@@ -131,6 +132,10 @@ class Controller {
 
   // ---- the control tick: encoder positions in, joint torques out ----
   const VecN& tick(const VecN& q_measured);
+  // A tick after a gap (the previous deadline was missed, or its encoder
+  // replies did not arrive): the estimator does not difference across it,
+  // which would read a late sample as a velocity spike.
+  const VecN& tick_after_gap(const VecN& q_measured);
 
   const TickOutput& output() const { return out_; }
   const ControllerConfig& config() const { return cfg_; }
@@ -166,6 +171,8 @@ class Controller {
   VecN q_des_, qd_des_, qdd_des_, qd_des_prev_;
   VecN tmp_, tmp2_, tau_ff_, e_, ed_;
   MatN M_;
+  bool gap_ = false;
+  int over_speed_ = 0;
   Vec3 p_, p_d_, v_d_, w_d_;
   Mat3 R_;
   Quat r_d_;

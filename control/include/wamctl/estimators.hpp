@@ -34,6 +34,10 @@ class VelocityEstimator {
   void reset(const VecN& q);
   // One sample; returns the velocity estimate (rad/s). No allocation.
   const VecN& update(const VecN& q);
+  // A sample after a gap of unknown length (a late or missed tick): take q
+  // as the new reference without differencing across the gap, keep the
+  // previous velocity estimate.
+  const VecN& rebase(const VecN& q);
   const VecN& velocity() const { return v_; }
   const VecN& acceleration() const { return a_; }  // Kalman only; zero otherwise
   const EstimatorConfig& config() const { return cfg_; }

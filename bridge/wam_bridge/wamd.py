@@ -1,0 +1,195 @@
+"""Start and stop `wamd`, the real-time controller process (thesis §3.1).
+
+`wamd` is a C++ executable installed with the package (control/wamd). This
+module writes what it needs from the robot description — the URDF, the
+gains of Table B.3, the transmission, home — into a config file, starts it,
+and reads its JSON statistics lines.
+
+>>> with Wamd(WamdConfig(can="cannelloni:127.0.0.1:20001:127.0.0.1:20000")) as d:  # doctest: +SKIP
+...     client = WamUdpClient(ClientConfig(controller=d.config.listen_address))
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sysconfig
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .errors import BridgeError
+
+
+class WamdError(BridgeError):
+    """wamd refused to start or exited with an error (its message is included)."""
+
+
+def wamd_path() -> Path:
+    """The installed wamd executable."""
+    import wamctl
+    for base in (Path(wamctl.__file__).parent, Path(sysconfig.get_paths()["purelib"]) / "wamctl"):
+        exe = base / "bin" / "wamd"
+        if exe.exists():
+            return exe
+    raise WamdError("wamd is not installed (pip install . builds it with the controller core)")
+
+
+def properties_csv() -> Path:
+    return Path(str(resources.files("wam_bridge").joinpath("data", "barrett_property_ids.csv")))
+
+
+@dataclass
+class WamdConfig:
+    """What wamd is told; every field maps to one `wamd --help` option."""
+
+    arm: str = "wam4"
+    can: str = "cannelloni:127.0.0.1:20001:127.0.0.1:20000"
+    rate_hz: float = 500.0
+    listen: str = "127.0.0.1:0"      # port 0 is not allowed by wamd: a free port is picked here
+    peers: str = "127.0.0.1"
+    feedback: str = ""               # default: the last command's sender
+    command_timeout_s: float = 0.0
+    can_timeout_ticks: int = 25
+    duration_s: float = 0.0
+    stats_every_s: float = 1.0
+    realtime: str = "try"
+    wait_active_s: float = 30.0
+    override_home: bool = False
+    override_firmware: bool = False
+    hand_port: str = ""
+    friction_comp: bool = False
+    inertia_ff: bool = True
+    estimator: str = "backward_euler"
+    extra: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def listen_address(self) -> tuple[str, int]:
+        host, port = self.listen.rsplit(":", 1)
+        return host, int(port)
+
+
+def _free_udp_port() -> int:
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def write_config(cfg: WamdConfig, directory: Path) -> Path:
+    """URDF + key = value config for `wamd --config`, from the description."""
+    from wam_env.description import load
+    from wam_env.description.urdf import to_urdf
+
+    robot = load(cfg.arm)
+    directory.mkdir(parents=True, exist_ok=True)
+    urdf = directory / f"{cfg.arm}.urdf"
+    urdf.write_text(to_urdf(robot))
+    g = robot.gains
+    csv = lambda v: ",".join(repr(float(x)) for x in np.ravel(v))  # noqa: E731
+    opts = {
+        "urdf": str(urdf), "properties": str(properties_csv()), "can": cfg.can, "rate": repr(cfg.rate_hz),
+        "listen": cfg.listen, "peers": cfg.peers, "command-timeout": repr(cfg.command_timeout_s),
+        "can-timeout-ticks": str(cfg.can_timeout_ticks), "duration": repr(cfg.duration_s),
+        "stats-every": repr(cfg.stats_every_s), "realtime": cfg.realtime, "wait-active": repr(cfg.wait_active_s),
+        "override-home": "1" if cfg.override_home else "0",
+        "override-firmware": "1" if cfg.override_firmware else "0",
+        "kp": csv(g.kp), "ki": csv(g.ki), "kd": csv(g.kd), "pid-limit": csv(g.pid_limit),
+        "integral-limit": csv(g.integral_limit),
+        "fc": csv([l.coulomb for l in robot.links]), "fv": csv([l.viscous for l in robot.links]),
+        "friction-comp": "1" if cfg.friction_comp else "0", "inertia-ff": "1" if cfg.inertia_ff else "0",
+        "vl1": repr(robot.safety["vl1"]), "vl2": repr(robot.safety["vl2"]),
+        "table-z": repr(robot.safety["table_z"]), "table-margin": repr(robot.safety["table_margin"]),
+        "home": csv(robot.home), "j2mp": csv(robot.transmission.j2mp), "estimator": cfg.estimator,
+    }
+    if cfg.feedback:
+        opts["feedback"] = cfg.feedback
+    if cfg.hand_port:
+        opts["hand-port"] = cfg.hand_port
+    opts.update(cfg.extra)
+    path = directory / "wamd.conf"
+    path.write_text("# written by wam_bridge.wamd from the robot description\n" +
+                    "".join(f"{k} = {v}\n" for k, v in opts.items()))
+    return path
+
+
+class Wamd:
+    """A running wamd process; a context manager that stops it (SIGTERM)."""
+
+    def __init__(self, config: WamdConfig | None = None, *, workdir: Path | None = None):
+        self.config = config or WamdConfig()
+        if self.config.listen.endswith(":0"):
+            self.config.listen = f"{self.config.listen.rsplit(':', 1)[0]}:{_free_udp_port()}"
+        self._tmp = tempfile.TemporaryDirectory(prefix="wamd-") if workdir is None else None
+        self.workdir = Path(self._tmp.name) if self._tmp else workdir
+        self.config_path = write_config(self.config, self.workdir)
+        self.proc: subprocess.Popen | None = None
+        self.stats: list[dict] = []
+        self.stderr_lines: list[str] = []
+        self._threads: list[threading.Thread] = []
+
+    def start(self) -> "Wamd":
+        self.proc = subprocess.Popen([str(wamd_path()), "--config", str(self.config_path)],
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1)
+        for stream, sink in ((self.proc.stdout, self._on_stdout), (self.proc.stderr, self.stderr_lines.append)):
+            t = threading.Thread(target=self._pump, args=(stream, sink), daemon=True)
+            t.start()
+            self._threads.append(t)
+        return self
+
+    @staticmethod
+    def _pump(stream, sink) -> None:
+        for line in stream:
+            sink(line.rstrip("\n"))
+
+    def _on_stdout(self, line: str) -> None:
+        try:
+            self.stats.append(json.loads(line))
+        except json.JSONDecodeError:
+            self.stderr_lines.append(line)
+
+    def wait_running(self, timeout: float = 30.0) -> None:
+        """Until wamd reports it is running its loop; WamdError if it exits first."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if any("running at" in l for l in self.stderr_lines):
+                return
+            if self.proc is not None and self.proc.poll() is not None:
+                time.sleep(0.1)
+                raise WamdError(f"wamd exited with {self.proc.returncode}: " + " | ".join(self.stderr_lines[-5:]))
+            time.sleep(0.02)
+        raise WamdError("wamd did not start its loop within %.0f s: %s" % (timeout, " | ".join(self.stderr_lines[-5:])))
+
+    def stop(self, timeout: float = 10.0) -> int:
+        if self.proc is None:
+            return 0
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        for t in self._threads:
+            t.join(timeout=2)
+        return self.proc.returncode
+
+    @property
+    def final_stats(self) -> dict | None:
+        for s in reversed(self.stats):
+            if s.get("wamd") == "exit":
+                return s
+        return self.stats[-1] if self.stats else None
+
+    def __enter__(self) -> "Wamd":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+        if self._tmp is not None:
+            self._tmp.cleanup()

@@ -1,0 +1,198 @@
+#include "wamctl/wire.hpp"
+
+#include <cmath>
+#include <cstring>
+
+namespace wamctl::wire {
+
+namespace {
+double get_f64(const uint8_t* p) {
+  double v;
+  std::memcpy(&v, p, 8);  // little-endian host (x86, ARM): the wire order
+  return v;
+}
+void put_f64(uint8_t* p, double v) { std::memcpy(p, &v, 8); }
+static_assert(sizeof(double) == 8);
+}  // namespace
+
+const char* to_string(CommandError e) {
+  switch (e) {
+    case CommandError::kOk: return "ok";
+    case CommandError::kWrongSize: return "wrong size";
+    case CommandError::kNotFinite: return "NaN or infinite value";
+    case CommandError::kBadId: return "id is not an integer 0..255 with bits 5-7 clear";
+    case CommandError::kUnknownMode: return "unknown control mode";
+    case CommandError::kBadMask: return "position mask missing (Cartesian) or set (other modes)";
+  }
+  return "?";
+}
+
+CommandError parse_arm_command(const uint8_t* data, size_t size, ArmCommand& out) {
+  if (size != kArmCommandSize) return CommandError::kWrongSize;
+  double v[13];
+  for (int i = 0; i < 13; ++i) {
+    v[i] = get_f64(data + 8 * i);
+    if (!std::isfinite(v[i])) return CommandError::kNotFinite;
+  }
+  if (v[0] < 0 || v[0] > 255 || v[0] != std::floor(v[0])) return CommandError::kBadId;
+  const int id = static_cast<int>(v[0]);
+  if (id & 0xE0) return CommandError::kBadId;
+  const int mode = id & 0x7, mask = (id >> 3) & 0x3;
+  if (mode == 7) return CommandError::kUnknownMode;
+  if ((mode == 1) != (mask != 0)) return CommandError::kBadMask;
+  out.mode = mode;
+  out.mask = mask;
+  for (int i = 0; i < 4; ++i) {
+    out.pos[i] = v[1 + i];
+    out.acc[i] = v[5 + i];
+    out.vel[i] = v[9 + i];
+  }
+  return CommandError::kOk;
+}
+
+void encode_arm_command(const ArmCommand& c, uint8_t out[kArmCommandSize]) {
+  put_f64(out, double(c.mode | (c.mask << 3)));
+  for (int i = 0; i < 4; ++i) {
+    put_f64(out + 8 * (1 + i), c.pos[i]);
+    put_f64(out + 8 * (5 + i), c.acc[i]);
+    put_f64(out + 8 * (9 + i), c.vel[i]);
+  }
+}
+
+void encode_arm_feedback(const ArmFeedback& f, uint8_t out[kArmFeedbackSize]) {
+  std::memcpy(out, &f.block, 4);
+  const std::array<double, 4>* fields[] = {&f.wdes, &f.wddes, &f.qdes, &f.qddes, &f.q, &f.qd, &f.tau};
+  uint8_t* p = out + 4;
+  for (const auto* a : fields)
+    for (double x : *a) {
+      put_f64(p, x);
+      p += 8;
+    }
+}
+
+int parse_hand_command(const uint8_t* data, size_t size) {
+  if (size != kHandCommandSize || data[31] != 13) return -1;
+  int len = 31;
+  while (len > 0 && (data[len - 1] == ' ' || data[len - 1] == 0)) --len;
+  if (len == 0) return -1;
+  for (int i = 0; i < len; ++i)
+    if (data[i] < 0x20 || data[i] > 0x7E) return -1;
+  return len;
+}
+
+CanFrame encode_get(uint32_t to_id, int property) {
+  CanFrame f;
+  f.id = to_id;
+  f.len = 1;
+  f.data[0] = uint8_t(property & 0x7F);
+  return f;
+}
+
+CanFrame encode_set(uint32_t to_id, int property, int32_t value, int width) {
+  CanFrame f;
+  f.id = to_id;
+  f.data[0] = uint8_t(0x80 | (property & 0x7F));
+  f.data[1] = 0;
+  const uint32_t u = static_cast<uint32_t>(value);
+  const int bytes = width == 16 ? 2 : 4;
+  for (int i = 0; i < bytes; ++i) f.data[2 + i] = uint8_t((u >> (8 * i)) & 0xFF);
+  f.len = uint8_t(2 + bytes);
+  return f;
+}
+
+bool decode_property(const CanFrame& f, int& property, int32_t& value) {
+  if ((f.len != 4 && f.len != 6) || !(f.data[0] & 0x80) || f.data[1] != 0) return false;
+  property = f.data[0] & 0x7F;
+  const int bytes = f.len - 2;
+  uint32_t u = 0;
+  for (int i = 0; i < bytes; ++i) u |= uint32_t(f.data[2 + i]) << (8 * i);
+  if (bytes == 2) value = static_cast<int16_t>(u);  // sign-extended
+  else value = static_cast<int32_t>(u);
+  return true;
+}
+
+bool decode_packed_position(const CanFrame& f, int32_t& counts) {
+  if ((f.len != 3 && f.len != 6) || !(f.data[0] & 0x80)) return false;
+  uint32_t u = (uint32_t(f.data[0] & 0x3F) << 16) | (uint32_t(f.data[1]) << 8) | f.data[2];
+  if (u & 0x200000) u |= 0xFFC00000u;  // sign = bit 21
+  counts = static_cast<int32_t>(u);
+  return true;
+}
+
+CanFrame encode_packed_position(int /*property*/, int32_t counts) {
+  CanFrame f;
+  const uint32_t u = static_cast<uint32_t>(counts) & 0x3FFFFF;
+  f.len = 3;
+  f.data[0] = uint8_t(0x80 | ((u >> 16) & 0x3F));
+  f.data[1] = uint8_t((u >> 8) & 0xFF);
+  f.data[2] = uint8_t(u & 0xFF);
+  return f;
+}
+
+CanFrame encode_packed_torques(uint32_t to_id, int torq_property, const int32_t* values, int count) {
+  CanFrame f;
+  f.id = to_id;
+  f.len = 8;
+  f.data[0] = uint8_t(0x80 | (torq_property & 0x7F));
+  uint64_t bits = 0;
+  for (int i = 0; i < 4; ++i) {
+    int32_t v = i < count ? values[i] : 0;
+    if (v > 8191) v = 8191;
+    if (v < -8191) v = -8191;
+    bits |= uint64_t(static_cast<uint32_t>(v) & 0x3FFF) << (42 - 14 * i);
+  }
+  for (int b = 0; b < 7; ++b) f.data[1 + b] = uint8_t((bits >> (8 * (6 - b))) & 0xFF);
+  return f;
+}
+
+size_t encode_cannelloni(uint8_t seq, const CanFrame* frames, int count, uint8_t* out, size_t cap) {
+  if (count < 0 || count > 0xFFFF || cap < 5) return 0;
+  size_t n = 0;
+  out[n++] = 2;  // version
+  out[n++] = 0;  // DATA
+  out[n++] = seq;
+  out[n++] = uint8_t(count >> 8);
+  out[n++] = uint8_t(count & 0xFF);
+  for (int i = 0; i < count; ++i) {
+    const CanFrame& f = frames[i];
+    if (f.len > 8 || n + 5 + f.len > cap) return 0;
+    const uint32_t id = f.id & 0x7FF;
+    out[n++] = uint8_t(id >> 24);
+    out[n++] = uint8_t(id >> 16);
+    out[n++] = uint8_t(id >> 8);
+    out[n++] = uint8_t(id);
+    out[n++] = f.len;
+    std::memcpy(out + n, f.data.data(), f.len);
+    n += f.len;
+  }
+  return n;
+}
+
+int decode_cannelloni(const uint8_t* data, size_t size, CanFrame* frames, int max) {
+  if (size < 5 || data[0] != 2 || data[1] != 0) return -1;
+  const int count = (int(data[3]) << 8) | data[4];
+  size_t p = 5;
+  int got = 0;
+  for (int i = 0; i < count; ++i) {
+    if (p + 5 > size) return -1;
+    const uint32_t id = (uint32_t(data[p]) << 24) | (uint32_t(data[p + 1]) << 16) | (uint32_t(data[p + 2]) << 8) |
+                        data[p + 3];
+    const uint8_t len = data[p + 4];
+    p += 5;
+    if (len & 0x80) return -1;  // CAN FD: not on the WAM's bus
+    if (id & 0xE0000000u) return -1;  // extended, remote or error frames: not used by the pucks
+    if (id > 0x7FF || len > 8 || p + len > size) return -1;
+    if (got < max) {
+      frames[got].id = id;
+      frames[got].len = len;
+      frames[got].data.fill(0);
+      std::memcpy(frames[got].data.data(), data + p, len);
+      ++got;
+    }
+    p += len;
+  }
+  if (p != size) return -1;
+  return got;
+}
+
+}  // namespace wamctl::wire

@@ -1,0 +1,147 @@
+#include "can_bus.hpp"
+
+#include <arpa/inet.h>
+#include <fcntl.h>
+#include <linux/can.h>
+#include <linux/can/raw.h>
+#include <net/if.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <sys/ioctl.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstring>
+#include <stdexcept>
+#include <vector>
+
+namespace wamd {
+
+namespace {
+
+std::vector<std::string> split(const std::string& s, char sep) {
+  std::vector<std::string> out;
+  size_t a = 0;
+  for (size_t b; (b = s.find(sep, a)) != std::string::npos; a = b + 1) out.push_back(s.substr(a, b - a));
+  out.push_back(s.substr(a));
+  return out;
+}
+
+bool wait_readable(int fd, int timeout_us) {
+  pollfd p{fd, POLLIN, 0};
+  const int ms = timeout_us <= 0 ? 0 : (timeout_us + 999) / 1000;
+  return ::poll(&p, 1, ms) > 0 && (p.revents & POLLIN);
+}
+
+class SocketCan final : public CanBus {
+ public:
+  explicit SocketCan(const std::string& ifname) : name_(ifname) {
+    fd_ = ::socket(PF_CAN, SOCK_RAW | SOCK_NONBLOCK, CAN_RAW);
+    if (fd_ < 0)
+      throw std::runtime_error("SocketCAN: cannot open a CAN socket (" + std::string(std::strerror(errno)) +
+                               "); this kernel has no CAN support: use cannelloni:...");
+    ifreq ifr{};
+    std::strncpy(ifr.ifr_name, ifname.c_str(), IFNAMSIZ - 1);
+    if (::ioctl(fd_, SIOCGIFINDEX, &ifr) < 0) throw std::runtime_error("SocketCAN: no interface " + ifname);
+    sockaddr_can addr{};
+    addr.can_family = AF_CAN;
+    addr.can_ifindex = ifr.ifr_ifindex;
+    if (::bind(fd_, reinterpret_cast<sockaddr*>(&addr), sizeof addr) < 0)
+      throw std::runtime_error("SocketCAN: cannot bind " + ifname);
+  }
+  ~SocketCan() override { ::close(fd_); }
+  bool send(const CanFrame& f) override {
+    can_frame c{};
+    c.can_id = f.id;
+    c.can_dlc = f.len;
+    std::memcpy(c.data, f.data.data(), f.len);
+    return ::write(fd_, &c, sizeof c) == sizeof c;
+  }
+  bool recv(CanFrame& f, int timeout_us) override {
+    can_frame c{};
+    if (::read(fd_, &c, sizeof c) != sizeof c) {
+      if (!wait_readable(fd_, timeout_us) || ::read(fd_, &c, sizeof c) != sizeof c) return false;
+    }
+    if (c.can_id & (CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG)) return false;
+    f.id = c.can_id & CAN_SFF_MASK;
+    f.len = c.can_dlc > 8 ? 8 : c.can_dlc;
+    std::memcpy(f.data.data(), c.data, f.len);
+    return true;
+  }
+  std::string describe() const override { return "socketcan:" + name_; }
+
+ private:
+  int fd_ = -1;
+  std::string name_;
+};
+
+sockaddr_in address(const std::string& host, const std::string& port) {
+  sockaddr_in a{};
+  a.sin_family = AF_INET;
+  a.sin_port = htons(static_cast<uint16_t>(std::stoi(port)));
+  if (::inet_pton(AF_INET, host.c_str(), &a.sin_addr) != 1) throw std::runtime_error("bad IPv4 address " + host);
+  return a;
+}
+
+class Cannelloni final : public CanBus {
+ public:
+  Cannelloni(const sockaddr_in& local, const sockaddr_in& peer, std::string spec) : peer_(peer), spec_(std::move(spec)) {
+    fd_ = ::socket(AF_INET, SOCK_DGRAM | SOCK_NONBLOCK, 0);
+    if (fd_ < 0) throw std::runtime_error("cannelloni: cannot open a UDP socket");
+    if (::bind(fd_, reinterpret_cast<const sockaddr*>(&local), sizeof local) < 0)
+      throw std::runtime_error("cannelloni: cannot bind " + spec_ + ": " + std::strerror(errno));
+  }
+  ~Cannelloni() override { ::close(fd_); }
+  bool send(const CanFrame& f) override {
+    uint8_t buf[32];
+    const size_t n = wamctl::wire::encode_cannelloni(seq_++, &f, 1, buf, sizeof buf);
+    return n && ::sendto(fd_, buf, n, 0, reinterpret_cast<const sockaddr*>(&peer_), sizeof peer_) == ssize_t(n);
+  }
+  bool recv(CanFrame& f, int timeout_us) override {
+    if (pending_ < count_) {
+      f = frames_[pending_++];
+      return true;
+    }
+    for (int attempt = 0; attempt < 2; ++attempt) {
+      uint8_t buf[2048];
+      sockaddr_in from{};
+      socklen_t fl = sizeof from;
+      const ssize_t n = ::recvfrom(fd_, buf, sizeof buf, 0, reinterpret_cast<sockaddr*>(&from), &fl);
+      if (n < 0) {
+        if (attempt == 0 && wait_readable(fd_, timeout_us)) continue;
+        return false;
+      }
+      if (from.sin_addr.s_addr != peer_.sin_addr.s_addr || from.sin_port != peer_.sin_port) return false;
+      const int got = wamctl::wire::decode_cannelloni(buf, size_t(n), frames_, int(wamctl::wire::kCannelloniMaxFrames));
+      if (got <= 0) return false;
+      count_ = got;
+      pending_ = 1;
+      f = frames_[0];
+      return true;
+    }
+    return false;
+  }
+  std::string describe() const override { return spec_; }
+
+ private:
+  int fd_ = -1;
+  sockaddr_in peer_;
+  std::string spec_;
+  uint8_t seq_ = 0;
+  CanFrame frames_[wamctl::wire::kCannelloniMaxFrames];
+  int count_ = 0, pending_ = 0;
+};
+
+}  // namespace
+
+CanBus* open_can(const std::string& spec) {
+  const auto parts = split(spec, ':');
+  if (parts.size() == 2 && parts[0] == "socketcan") return new SocketCan(parts[1]);
+  if (parts.size() == 5 && parts[0] == "cannelloni")
+    return new Cannelloni(address(parts[1], parts[2]), address(parts[3], parts[4]), spec);
+  throw std::runtime_error("bad --can '" + spec +
+                           "': expected socketcan:IFACE or cannelloni:LOCAL_HOST:LOCAL_PORT:PEER_HOST:PEER_PORT");
+}
+
+}  // namespace wamd
