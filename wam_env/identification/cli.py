@@ -139,16 +139,19 @@ def _jsonable(obj):
     if isinstance(obj, (list, tuple)):
         return [_jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return obj.tolist()
+        return _jsonable(obj.tolist())
     if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
+        obj = obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None  # strict JSON has no NaN/inf
     return obj
 
 
 def _failed(args, name: str, e) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / f"partial_{name}.json"
-    path.write_text(json.dumps({"error": str(e), "type": type(e).__name__, "partial": _jsonable(e.partial)}))
+    path.write_text(json.dumps({"error": str(e), "type": type(e).__name__, "partial": _jsonable(e.partial)},
+                               allow_nan=False))
     print(f"wam identify {name}: stopped: {e}\n  measured data so far: {path}", file=sys.stderr)
     return 2
 

@@ -65,7 +65,7 @@ class FrictionSettings:
     """How the experiment runs (defaults: the benchmark's; tests shorten them)."""
 
     ramp_rate: float = 0.2           # N·m/s, break-away ramp
-    ramp_stop_speed: float = 0.15    # rad/s: the ramp ends once the joint slides this fast
+    ramp_stop_speed: float = 0.15    # rad/s: the ramp ends once the joint slides this fast (or at half the speed limit)
     speeds: tuple[float, ...] = (0.15, 0.3, 0.45, 0.6, 0.75, 0.9)  # fractions of the speed limit
     steady_window: float = 0.5       # s of constant velocity per data point
     steady_tol: float = 0.01         # relative velocity change allowed across the window
@@ -313,7 +313,7 @@ class _Experiment:
             tau = min(tau + self.s.ramp_rate * chunk * dt, self.tau_lim)
             log = ArmLog.concat(logs, self.g.dof)
             v = sign * velocity_of(log, self.j)
-            fast = fast + 1 if v[-1] > self.s.ramp_stop_speed else 0
+            fast = fast + 1 if v[-1] > min(self.s.ramp_stop_speed, 0.5 * self.vmax) else 0
             if fast >= 2 or self._room(log.q[-1, self.j], abs(v[-1]), sign) < 0:
                 break
             if log.t[-1] - log.t[0] > t_max + 2.0:

@@ -270,9 +270,9 @@ def plot_steps(sets: dict[str, tuple[list[StepMetrics], list[ArmLog]]], path: st
             ax = axes[0][joints.index(m.joint)]
             t = log.t - log.t[0]
             y0 = log.q[0, m.joint]
-            ax.plot(t, (log.q[:, m.joint] - y0) / m.amplitude,
-                    label=f"{name}: rise {m.rise_time:.3f} s, OS {100 * m.overshoot:.1f} %, "
-                          f"settle {m.settling_time:.2f} s")
+            label = (f"{name}: rise {m.rise_time:.3f} s, OS {100 * m.overshoot:.1f} %, "
+                     f"settle {m.settling_time:.2f} s") if m.stable else f"{name}: UNSTABLE (tripped)"
+            ax.plot(t, (log.q[:, m.joint] - y0) / m.amplitude, label=label)
     for j, ax in zip(joints, axes[0]):
         ax.axhspan(0.98, 1.02, color="gray", alpha=0.2)
         ax.set_title(f"joint {j + 1}")

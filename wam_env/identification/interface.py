@@ -331,8 +331,10 @@ class SafetyLimits:
     accel_limit: joint acceleration of positioning moves (rad/s²).
     joint_margin: targets and references stay this far inside the joint
         limits (rad); feedback inside half the margin, moving outward, trips.
-    trip_factor: a measured speed above trip_factor · speed_limit trips (the
-        tracking error of a reference at the limit stays well under 25 %).
+    trip_factor, trip_margin: a measured speed above max(trip_factor ·
+        speed_limit, speed_limit + trip_margin) trips (the tracking error of a
+        reference at the limit stays well under 25 %; the margin keeps a
+        break-away jerk of a very slow move from tripping).
     check_every: how often the feedback is checked (s).
     move_speed, move_accel: positioning moves between experiments (rad/s,
         rad/s²), capped by speed_limit and accel_limit. 0.3 rad/s: with the
@@ -345,6 +347,7 @@ class SafetyLimits:
     accel_limit: float = 2.0
     joint_margin: float = 0.1
     trip_factor: float = 1.25
+    trip_margin: float = 0.1
     check_every: float = 0.05
     move_speed: float = 0.3
     move_accel: float = 1.5
@@ -359,6 +362,8 @@ class SafetyLimits:
                 raise ValueError(f"{name} must be positive, got {x!r}")
         if not (np.isfinite(self.joint_margin) and self.joint_margin >= 0):
             raise ValueError(f"joint_margin must be non-negative, got {self.joint_margin!r}")
+        if not (np.isfinite(self.trip_margin) and self.trip_margin >= 0):
+            raise ValueError(f"trip_margin must be non-negative, got {self.trip_margin!r}")
         if not self.trip_factor >= 1.0:
             raise ValueError(f"trip_factor must be >= 1, got {self.trip_factor!r}")
 
@@ -380,6 +385,8 @@ class GuardedArm:
         n = arm.dof
         v = np.broadcast_to(np.asarray(self.limits.speed_limit, dtype=float), (n,)).copy()
         self.speed_limit = np.minimum(v, arm.velocity_limit)
+        self.trip_speed = np.maximum(self.limits.trip_factor * self.speed_limit,
+                                     self.speed_limit + self.limits.trip_margin)
         m = self.limits.joint_margin
         self.safe_lower = arm.lower + m
         self.safe_upper = arm.upper - m
@@ -457,11 +464,11 @@ class GuardedArm:
         if f:
             return f"controller fault ({describe_faults(f)})", f
         v = log.qd
-        over = np.abs(v) > self.limits.trip_factor * self.speed_limit
+        over = np.abs(v) > self.trip_speed
         if np.any(over):
             k, j = np.argwhere(over)[0]
-            return (f"joint {j + 1} measured speed {v[k, j]:.3f} rad/s above {self.limits.trip_factor} x the speed "
-                    f"limit {self.speed_limit[j]:.3f} rad/s", 0)
+            return (f"joint {j + 1} measured speed {v[k, j]:.3f} rad/s above the trip speed {self.trip_speed[j]:.3f} "
+                    f"rad/s (speed limit {self.speed_limit[j]:.3f})", 0)
         half = 0.5 * self.limits.joint_margin
         q = log.q[-1]
         out = ((q < self.arm.lower + half) & (v[-1] < -0.05)) | ((q > self.arm.upper - half) & (v[-1] > 0.05))
