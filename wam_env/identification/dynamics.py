@@ -151,7 +151,7 @@ class Prepared:
     tau: np.ndarray
 
 
-def prepare(log: ArmLog, *, cutoff_hz: float = 4.0, decimate: int = 10, trim: float = 1.0) -> Prepared:
+def prepare(log: ArmLog, *, cutoff_hz: float = 6.0, decimate: int = 10, trim: float = 1.0) -> Prepared:
     """Zero-phase 4th-order Butterworth low-pass (``cutoff_hz``) on the
     encoder positions and on the applied torques alike (the same filter on
     both sides keeps τ = Y θ's phase), q̇ and q̈ by central differences of
@@ -272,12 +272,16 @@ class DynamicModel:
             raise ResultFileError(f"{path}: field missing or malformed: {e}") from None
 
 
-def estimate(reg: RegressorModel, data: list[Prepared], *, min_speed: float = 0.05) -> DynamicModel:
+def estimate(reg: RegressorModel, data: list[Prepared], *, min_speed: float = 0.15) -> DynamicModel:
     """Weighted least squares for β over one or more prepared runs.
 
     A joint's row is left out where |q̇_j| < ``min_speed``: there the
-    friction is not eq. 2.15's sgn (stiction, and in MuJoCo the soft
-    frictionloss constraint's creep). Rows are weighted by each joint's
+    friction is not eq. 2.15's sgn (stiction on a real arm; in MuJoCo the
+    soft frictionloss constraint, under which joint 3 creeps at 0.12 rad/s
+    per N·m up to 0.14 rad/s before it slides). Measured on the simulated
+    arm: with 0.05 rad/s the held-out RMSE is ~0.015 N·m lower but joint 3's
+    f_c, f_v come out 0.85 and 1.1 (the creep slope folded in); with 0.15
+    they are 1.20 and 0.50, the plant's sliding friction. Rows are weighted by each joint's
     residual standard deviation of a first ordinary fit (two-step WLS), and
     the standard errors are those of the weighted fit.
     """
@@ -354,7 +358,7 @@ class ExcitationSettings:
     accel_limit: float = 3.0      # rad/s²
     point_speed_limit: float = 1.2  # m/s, elbow and tool (VL1 = 1.5)
     maxiter: int = 40
-    cutoff_hz: float = 4.0
+    cutoff_hz: float = 6.0          # Hz, the low-pass of positions and torques
 
 
 def excite(arm: ArmInterface, traj: FourierTrajectory, periods: float, *, limits: SafetyLimits | None = None,

@@ -296,20 +296,18 @@ class _Experiment:
     def ramp(self, sign: float) -> float:
         self.go(self.lo if sign > 0 else self.hi)
         dt = self.g.dt
-        state = {"k": 0}
         chunk = max(1, int(round(self.g.limits.check_every / dt)))
         logs: list[ArmLog] = []
         tau = 0.0
         t_max = self.tau_lim / self.s.ramp_rate
         fast = 0
         while True:
-            # the ramp is stepped at the monitor's rate (50 ms steps of
-            # ramp_rate·50 ms: 0.01 N·m at the default, below the puck's
-            # torque quantum through the transmission on joints 2-3)
+            # the ramp is stepped at the monitor's rate: 50 ms steps of
+            # ramp_rate·50 ms, 0.01 N·m at the default, finer than one puck
+            # torque unit at joint 1 (42 / 2472 = 0.017 N·m)
             self.g.set_torque(self._torque_vec(sign * tau))
             part = self.g.run(chunk * dt)
             logs.append(part)
-            state["k"] += len(part)
             tau = min(tau + self.s.ramp_rate * chunk * dt, self.tau_lim)
             log = ArmLog.concat(logs, self.g.dof)
             v = sign * velocity_of(log, self.j)

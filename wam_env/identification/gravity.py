@@ -17,7 +17,11 @@ What the procedure adds to the thesis's description:
   arrived. Each configuration is approached twice, from below (every joint
   from q - δ) and from above (q + δ); the friction reaction takes opposite
   signs on the two approaches, so their average holds G(q). Half the
-  difference is reported: it is the friction the averaging removed.
+  difference is reported: it is the friction the averaging removed. (On the
+  simulated arm it is small, ≤ 0.03 N·m after 1 s of hold and ≤ 0.002 N·m
+  after 3 s: MuJoCo's frictionloss is a soft constraint, so a joint held
+  against a net torque creeps and the PID's integrator walks the torque back
+  towards G(q). A real WAM's stiction keeps up to f_c ≈ 1 N·m.)
 - The holding torque is the controller's applied torque (its gravity model
   plus the PID's correction), averaged over a window after settling; the
   standard errors of C come from the residuals, σ²(AᵀA)⁻¹.
