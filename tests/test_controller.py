@@ -361,3 +361,11 @@ def test_the_control_tick_never_allocates(tmp_path):
     assert out.returncode == 0, out.stdout + out.stderr
     assert "total allocations in ticks: 0" in out.stdout
     assert out.stdout.count("allocations=0") == 48
+
+
+def test_hold_right_after_reset_holds_the_reset_position(model):
+    c = wamctl.Controller(model, wamctl.ControllerConfig())
+    c.reset(Q_BENT)
+    c.hold()
+    c.tick(Q_BENT)
+    assert c.output["q_des"] == pytest.approx(Q_BENT)

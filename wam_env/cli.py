@@ -10,6 +10,7 @@ import sys
 # (module, description) of every package that contributes subcommands.
 COMMAND_MODULES = [
     "wam_env.commands",
+    "wam_env.identification.cli",
     "wam_gad.cli",
     "wam_bridge.cli",
     "wam_bridge.hand.cli",

@@ -83,6 +83,7 @@ void Controller::clear_faults() { out_.faults = 0; }
 
 void Controller::reset(const VecN& q) {
   est_.reset(q);
+  out_.q = q;  // hold() before the next tick holds here, not at zero
   q_des_ = q;
   qd_des_.setZero();
   qdd_des_.setZero();
