@@ -1,0 +1,514 @@
+"""What every WAM environment shares: the scene, the compiled controller and
+plant, the action-to-command mapping, the simulated motion capture, the
+observation, rendering and the bad-input rules. The tasks
+(:mod:`wam_env.envs.reach`, :mod:`wam_env.envs.grasp`) add the goal, the
+reward and the episode end; their docstrings carry the tables.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+import wamctl
+
+from ..description import load
+from ..errors import InvalidAction, RenderUnavailable, ResetNeeded, TrackingError
+from ..ik import ArmIK
+from ..records import ControllerTicks, TrackingFrames
+from ..rotations import matrix_from_rotation_vector, rotation_vector_from_matrix
+from ..scene import OBJECTS, SceneConfig, SceneIndex, build_mjcf, table_z
+from ..sim import Disturbances, SimArm, SimConfig, controller_config
+from ..tracking import MarkerTracker, TrackerConfig
+from .config import WAMEnvConfig
+
+# The tool's commanded position is kept inside this box (base frame, m); z
+# from the table plane up.
+WORKSPACE_XY = ((0.20, 0.85), (-0.50, 0.50))
+WORKSPACE_Z_ABOVE_TABLE = (0.03, 0.60)
+READY_TOOL = np.array([0.50, 0.0, -0.10])  # tool position of the ready pose (above the table centre)
+RESET_TRACKING_ATTEMPTS = 1000
+HAND_CLOSED = 2.2                  # rad, finger inner-joint target at grasp action +1 (range 0..2.443)
+
+
+class WAMEnv(gym.Env):
+    """Base class; see :class:`wam_env.envs.reach.WAMReachEnv` and
+    :class:`wam_env.envs.grasp.WAMGraspEnv` for the task tables."""
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+    #: per-task defaults of the constructor arguments
+    defaults: dict[str, Any] = {}
+
+    def __init__(self, render_mode: str | None = None, **kwargs: Any):
+        self._kwargs = dict(kwargs)
+        self.cfg = cfg = WAMEnvConfig.from_kwargs(self.defaults, kwargs)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise gym.error.Error(f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                                  f"got {render_mode!r}")
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": int(round(cfg.policy_hz))}
+        self.robot = load(cfg.arm)
+        self.n = self.robot.dof
+        self.table_z = table_z(self.robot)
+        self.scene = SceneConfig(objects=cfg.objects)
+        xml = build_mjcf(self.robot, self.scene, timestep=1.0 / cfg.physics_hz)
+        preset = dict(estimator="kalman", inertia_ff=True, friction_comp=True, coriolis_comp=True) \
+            if cfg.controller == "full" else dict(estimator="backward_euler")
+        self.sim_config = SimConfig(arm=cfg.arm, control_hz=cfg.control_hz, physics_hz=cfg.physics_hz,
+                                    disturbances=Disturbances() if cfg.disturbances else Disturbances.none(), **preset)
+        self.arm = SimArm(self.sim_config, mjcf=xml)
+        self.model, self.data = self.arm.model, self.arm.data
+        if abs(self.model.opt.timestep - 1.0 / cfg.physics_hz) > 1e-12:
+            raise RuntimeError("scene timestep does not match physics_hz")
+        self.index = SceneIndex.build(self.model, self.robot, cfg.objects)
+        self.ctrl_config = controller_config(self.robot, self.sim_config, self.arm.resolution)
+        # the table guard watches the scene's table (§4.1 "Object Avoidance")
+        self.ctrl_config.table_z = self.table_z
+        self.ik = ArmIK(self.arm.arm_model)
+        self.q_lower = np.asarray(self.arm.arm_model.q_min)
+        self.q_upper = np.asarray(self.arm.arm_model.q_max)
+        self.v_limit = np.asarray(self.arm.arm_model.v_max)
+        self.ready_q = self._ready_configuration()
+        self._hand_act = [self.index.hand_actuators[k] for k in ("f1", "f2", "f3", "spread")]
+        self._hand_qpos = [self.index.hand_qpos[k] for k in ("f1_inner", "f2_inner", "f3_inner", "f1_spread")]
+        self._hand_rate = np.array([cfg.finger_speed] * 3 + [cfg.spread_speed])
+        self._spread_max = float(self.model.actuator_ctrlrange[self.index.hand_actuators["spread"], 1])
+        self._closed = min(HAND_CLOSED, float(self.model.actuator_ctrlrange[self.index.hand_actuators["f1"], 1]))
+        self.hand_closed = self._closed  # rad of the finger target at grasp action +1
+        # nominal mass/inertia of every object, for the per-episode randomisation
+        self._mass0 = {o: float(self.model.body_mass[self.index.object_body[o]]) for o in cfg.objects}
+        self._inertia0 = {o: self.model.body_inertia[self.index.object_body[o]].copy() for o in cfg.objects}
+        self.tracker = MarkerTracker(
+            TrackerConfig(rate_hz=cfg.mocap_hz, marker_noise=cfg.marker_noise, marker_dropout=cfg.marker_dropout,
+                          frame_dropout=cfg.frame_dropout, calibration_error=cfg.calibration_error),
+            {o: self.index.object_markers[o] for o in cfg.objects})
+        # action space
+        if cfg.action_mode == "joint":
+            n_arm = self.n
+        else:
+            n_arm = 4 if self.n < 6 else 6
+        self.action_space = spaces.Box(-1.0, 1.0, (n_arm + 2,), np.float32)
+        n_obs = 2 * self.n + 13 + self._task_obs_size()
+        self.observation_space = spaces.Dict({
+            "observation": spaces.Box(-np.inf, np.inf, (n_obs,), np.float64),
+            "achieved_goal": spaces.Box(-np.inf, np.inf, (3,), np.float64),
+            "desired_goal": spaces.Box(-np.inf, np.inf, (3,), np.float64),
+        })
+        self._renderer = None
+        self._viewer = None
+        self._needs_reset = True
+        self._object: str | None = None
+        self._last_obs: dict[str, np.ndarray] | None = None
+
+    # ------------------------------------------------------------------
+    # pickling: an environment travels as its constructor arguments (the
+    # MuJoCo model and the compiled controller are rebuilt); reset it after.
+    def __getstate__(self) -> dict:
+        return {"kwargs": self._kwargs, "render_mode": self.render_mode}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(render_mode=state["render_mode"], **state["kwargs"])
+
+    # ------------------------------------------------------------------
+    # task hooks
+    def _task_obs_size(self) -> int:
+        return 0
+
+    def _reset_task(self, rng: np.random.Generator) -> None:
+        raise NotImplementedError
+
+    def _start_tracking(self, frames: TrackingFrames) -> None:
+        """The reset's first tracking frame (a task may set its goal from it)."""
+
+    def _task_observation(self, tool_p: np.ndarray, frames: TrackingFrames) -> np.ndarray:
+        return np.zeros(0)
+
+    def _goals(self, tool_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def _evaluate(self, obs: dict, info: dict) -> tuple[float, bool]:
+        """Fill ``info`` (is_success, reward terms, ground truth) and return
+        (reward, terminated)."""
+        raise NotImplementedError
+
+    def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
+        raise NotImplementedError
+
+    def compute_terminated(self, achieved_goal, desired_goal, info) -> bool:
+        return False
+
+    def compute_truncated(self, achieved_goal, desired_goal, info) -> bool:
+        return False
+
+    # ------------------------------------------------------------------
+    def _ready_configuration(self) -> np.ndarray:
+        """The ready pose: the tool above the table centre, approach straight
+        down (4-DOF: the position-approach IK; 7-DOF: the full pose with the
+        hand's x axis along base x)."""
+        q0 = np.zeros(self.n)
+        q0[1], q0[3] = 0.8, 2.2
+        if self.n < 6:
+            q, _ = self.ik.position_approach(q0, READY_TOOL, np.array([0.0, 0.0, -1.0]), iterations=200)
+        else:
+            R = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+            q, _, _ = self.ik.pose(q0, READY_TOOL, R, iterations=300)
+        return q
+
+    def _place_object(self, name: str, position: np.ndarray, yaw: float) -> None:
+        a = self.index.object_qpos[name]
+        self.data.qpos[a:a + 3] = position
+        self.data.qpos[a + 3:a + 7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+        v = self.index.object_qvel[name]
+        self.data.qvel[v:v + 6] = 0.0
+
+    def _activate_object(self, name: str | None, rng: np.random.Generator) -> None:
+        """Put ``name`` in play (gravity, collisions, randomised mass and
+        friction) and park every other object."""
+        from ..scene import parking_position  # local: only the reset needs it
+        for i, o in enumerate(self.cfg.objects):
+            b, g = self.index.object_body[o], self.index.object_geom[o]
+            active = o == name
+            self.model.body_gravcomp[b] = 0.0 if active else 1.0
+            self.model.geom_contype[g] = self.model.geom_conaffinity[g] = 1 if active else 0
+            if active:
+                spec = OBJECTS[o]
+                m = rng.uniform(*spec.mass_range)
+                self.model.body_mass[b] = m
+                self.model.body_inertia[b] = self._inertia0[o] * (m / self._mass0[o])
+                self.model.geom_friction[g, 0] = rng.uniform(*spec.friction_range)
+            else:
+                self._place_object(o, np.array(parking_position(self.robot, self.scene, i)), 0.0)
+        self._object = name
+
+    # ------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        cfg = self.cfg
+        # a fresh controller per episode: block count and clock start at 1 (B.4.2)
+        self.arm.controller = self.controller = wamctl.Controller(self.arm.arm_model, self.ctrl_config)
+        q0 = self.ready_q + rng.uniform(-cfg.start_noise, cfg.start_noise, self.n)
+        q0 = np.clip(q0, self.ik.lower, self.ik.upper)
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:self.n] = q0
+        self.data.ctrl[self._hand_act] = 0.0          # hand open, spread 0
+        self._hand_target = np.zeros(4)
+        self._finger_stalled = np.zeros(3, bool)
+        self._reset_task(rng)                          # objects and goal
+        mujoco.mj_forward(self.model, self.data)
+        self.arm.plant.command(np.zeros(self.n))       # flush the one-tick torque latency
+        self.arm.plant.command(np.zeros(self.n))
+        q_meas = self.arm.plant.measure()
+        self.controller.reset(q_meas)
+        self.tracker.start(rng)
+        self._q_ref = q_meas.copy()
+        self._q_meas, self._qd_est = q_meas, np.zeros(self.n)
+        self._time = 0.0
+        self._needs_reset = False
+        self._cart_axis: int | None = None
+        frames = self._track(np.array([0.0]), None)
+        self._start_tracking(frames)
+        obs = self._observe(frames)
+        info = {"is_success": False, "tracking": frames, "ground_truth": self._ground_truth()}
+        self._reset_info(info)
+        self._last_obs = obs
+        if self.render_mode == "human":
+            self.render()
+        return obs, info
+
+    def _reset_info(self, info: dict) -> None:
+        pass
+
+    # ------------------------------------------------------------------
+    def _check_action(self, action) -> np.ndarray:
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != self.action_space.shape:
+            raise InvalidAction(f"action must have shape {self.action_space.shape}, got {a.shape}")
+        bad = ~np.isfinite(a)
+        if bad.any():
+            raise InvalidAction(f"action has non-finite entries at index {np.flatnonzero(bad).tolist()}: {a.tolist()}")
+        return np.clip(a, -1.0, 1.0)
+
+    def _trapezoid_limits(self, delta: np.ndarray, v_cap: np.ndarray, a_cap: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per-joint (v, a) of a trapezoid covering ``delta`` in one step:
+        accelerate a third, cruise a third, decelerate a third (App. A.2),
+        within the joint's velocity limit and ``a_cap``."""
+        T = self.cfg.dt
+        d = np.abs(delta)
+        v = np.clip(1.5 * d / T, 1e-3, v_cap)
+        a = np.clip(4.5 * d / T ** 2, 1e-2, a_cap)
+        return v, a
+
+    def _command_arm(self, a: np.ndarray) -> str | None:
+        """Hand one step's arm command to the controller. Returns the
+        controller's refusal message, or None."""
+        cfg = self.cfg
+        try:
+            if cfg.action_mode == "joint":
+                target = np.clip(self._q_ref + a[:self.n] * cfg.max_joint_step, self.ik.lower, self.ik.upper)
+                v, acc = self._trapezoid_limits(target - self._q_ref, 0.95 * self.v_limit, cfg.max_joint_accel)
+                self.controller.move_joints(target, v, acc)
+                self._cart_axis = None
+            elif self.n < 6:
+                # 4-DOF: tool position (3) + J3, the arm's one remaining freedom (§2.3.3)
+                p_ref, _, _ = self.ik.fk(self._q_ref)
+                target = self._clip_workspace(p_ref + a[:3] * cfg.max_step)
+                j3 = float(np.clip(self._q_ref[2] + a[3] * cfg.max_rot_step, self.ik.lower[2], self.ik.upper[2]))
+                q, _ = self.ik.position_joint(self._q_ref, target, 2, j3)
+                v, acc = self._trapezoid_limits(q - self._q_ref, 0.95 * self.v_limit, cfg.max_joint_accel)
+                self.controller.move_joints(q, v, acc)
+                self._cart_axis = None
+            else:
+                # 6-D Cartesian straight line in the controller (§2.3.3 with all six rows)
+                p_ref, R_ref, _ = self.ik.fk(self._q_ref)
+                dp = self._clip_workspace(p_ref + a[:3] * cfg.max_step) - p_ref
+                dw = a[3:6] * cfg.max_rot_step
+                R_t = matrix_from_rotation_vector(dw) @ R_ref
+                T = cfg.dt
+                vl, al = max(1.5 * np.linalg.norm(dp) / T, 1e-3), max(4.5 * np.linalg.norm(dp) / T ** 2, 1e-2)
+                th = np.linalg.norm(dw)
+                vr, ar = max(1.5 * th / T, 1e-3), max(4.5 * th / T ** 2, 1e-2)
+                self.controller.move_cartesian(p_ref + dp, rotation_vector_from_matrix(R_t), -1, vl, al, vr, ar)
+                self._cart_axis = -1
+        except wamctl.CommandRefused as e:
+            return str(e)
+        return None
+
+    def _clip_workspace(self, p: np.ndarray) -> np.ndarray:
+        (x0, x1), (y0, y1) = WORKSPACE_XY
+        z0, z1 = WORKSPACE_Z_ABOVE_TABLE
+        return np.clip(p, [x0, y0, self.table_z + z0], [x1, y1, self.table_z + z1])
+
+    def step(self, action):
+        if self._needs_reset:
+            raise ResetNeeded("call reset() before step() (first use, or the simulation diverged)")
+        a = self._check_action(action)
+        cfg = self.cfg
+        cleared = 0
+        if cfg.auto_clear_faults and self.controller.faults:
+            cleared = int(self.controller.faults)
+            self.controller.clear_faults()
+        # hand: absolute targets (finger inner joints; spread), reached at the hand's speed
+        fingers = 0.5 * (a[-2] + 1.0) * self._closed
+        if fingers != self._hand_target[0]:
+            self._finger_stalled[:] = False       # a new command starts a new move
+        self._hand_target[:3] = fingers
+        self._hand_target[3] = 0.5 * (a[-1] + 1.0) * self._spread_max
+        refused = self._command_arm(a)
+        ticks, frames, diverged = self._run_step()
+        self._time += cfg.dt
+        info: dict[str, Any] = {"controller_ticks": ticks, "tracking": frames, "command_refused": refused,
+                                "faults": int(np.bitwise_or.reduce(ticks["faults_raw"])) if len(ticks["block"]) else 0,
+                                "faults_cleared": cleared, "diverged": diverged}
+        ticks_rec = ControllerTicks({k: v for k, v in ticks.items() if k != "faults_raw"})
+        info["controller_ticks"] = ticks_rec
+        if diverged:
+            warnings.warn(f"{type(self).__name__}: the MuJoCo simulation diverged at t = {self._time:.3f} s "
+                          "(bad qpos/qvel/qacc); the episode is truncated, call reset()", RuntimeWarning,
+                          stacklevel=2)
+            self._needs_reset = True
+            obs = self._last_obs
+        else:
+            obs = self._observe(frames)
+        info["ground_truth"] = self._ground_truth()
+        reward, terminated = self._evaluate(obs, info)
+        self._last_obs = obs
+        if self.render_mode == "human":
+            self.render()
+        return obs, reward, terminated, bool(diverged), info
+
+    # ------------------------------------------------------------------
+    def _run_step(self) -> tuple[dict, TrackingFrames, bool]:
+        """The step's control ticks (all in C++: measure, control, command,
+        physics), cut at the mocap frames so that the object's pose is taken
+        at 100 Hz."""
+        cfg = self.cfg
+        tpf = cfg.ticks_per_frame
+        F = cfg.ticks_per_step // tpf
+        ctl, plant = self.controller, self.arm.plant
+        logs = []
+        diverged = False
+        t = np.empty(F)
+        p = np.empty((F, 3))
+        quat = np.empty((F, 4))
+        name = self._object
+        qa = self.index.object_qpos[name] if name else 0
+        done = 0
+        ctrl = self.data.ctrl
+        hand_moving = bool(np.any(ctrl[self._hand_act] != self._hand_target))
+        if name is None and not hand_moving:
+            log = wamctl.run(ctl, plant, cfg.ticks_per_step)
+            logs.append(log)
+            diverged = len(log["t"]) < cfg.ticks_per_step
+            done = F if not diverged else len(log["t"]) // tpf
+            t[:] = self._time + (np.arange(F) + 1) / cfg.mocap_hz
+        else:
+            dt_f = 1.0 / cfg.mocap_hz
+            for f in range(F):
+                if hand_moving:
+                    self._hand_tick(dt_f)
+                log = wamctl.run(ctl, plant, tpf)
+                logs.append(log)
+                if len(log["t"]) < tpf:
+                    diverged = True
+                    break
+                t[f] = self._time + (f + 1) / cfg.mocap_hz
+                if name is not None:
+                    p[f] = self.data.qpos[qa:qa + 3]
+                    quat[f] = self.data.qpos[qa + 3:qa + 7]
+                done = f + 1
+        ticks = self._merge_logs(logs)
+        if len(ticks["block"]):
+            self._q_meas = ticks["q"][-1].copy()
+            self._qd_est = ticks["qd"][-1].copy()
+            self._q_ref = ticks["qdes"][-1].copy()
+        poses = None
+        if name is not None:
+            R = np.empty((done, 3, 3))
+            for f in range(done):
+                mujoco.mju_quat2Mat(R[f].reshape(9), quat[f])
+            poses = {name: (R, p[:done])}
+        frames = self._track(t[:done], poses)
+        return ticks, frames, diverged
+
+    def _hand_tick(self, dt: float) -> None:
+        """The hand's 100 Hz loop, as the BH8 firmware moves its motors
+        (§2.6): each set point ramps towards its target at the motor's
+        velocity; a closing finger whose set point runs ``finger_stall_lag``
+        ahead of the finger (blocked by the object) has stalled: its move
+        ends there and it holds, squeezing with at most kp·lag, until a new
+        target is commanded (the firmware ends a stalled move and holds)."""
+        ctrl = self.data.ctrl
+        cur = ctrl[self._hand_act]
+        step = np.clip(self._hand_target - cur, -self._hand_rate * dt, self._hand_rate * dt)
+        ahead = cur[:3] - self.data.qpos[self._hand_qpos[:3]]
+        self._finger_stalled |= (step[:3] > 0) & (ahead > self.cfg.finger_stall_lag)
+        step[:3][self._finger_stalled & (step[:3] > 0)] = 0.0
+        ctrl[self._hand_act] = cur + step
+
+    def _merge_logs(self, logs: list[dict]) -> dict[str, np.ndarray]:
+        cat = (lambda k: logs[0][k]) if len(logs) == 1 else (lambda k: np.concatenate([g[k] for g in logs]))
+        w, wd = cat("w_des"), cat("wd_des")
+        if self.n < 6:
+            # the thesis's 4 Cartesian values: the selected position axis + axis-angle (NaN outside Cartesian mode)
+            sel = [self._cart_axis if self._cart_axis is not None and self._cart_axis >= 0 else 0, 3, 4, 5]
+            w, wd = w[:, sel], wd[:, sel]
+            if self._cart_axis is None:
+                w = np.full_like(w, np.nan)
+                wd = np.full_like(wd, np.nan)
+        return {"t": cat("t"), "block": cat("block"), "mode": cat("mode"), "q": cat("q_meas"), "qd": cat("qd_est"),
+                "qdes": cat("q_des"), "qddes": cat("qd_des"), "wdes": w, "wddes": wd, "tau": cat("tau"),
+                "faults_raw": cat("faults")}
+
+    def _track(self, t: np.ndarray, poses: dict | None) -> TrackingFrames:
+        """Motion capture (§3.1.2) of the object in play; ``poses`` None: take
+        its current pose (the reset frame). Without an object, frames carry
+        no markers."""
+        F = len(t)
+        name = self._object
+        if name is None:
+            return TrackingFrames({"t": t, "frame_updated": np.ones(F, bool), "markers": np.zeros((F, 0, 3))})
+        if poses is None:
+            # the reset frame: an experiment starts once every trackable is
+            # tracked, so repeat the frame until the fit succeeds
+            a = self.index.object_qpos[name]
+            R = np.empty((1, 3, 3))
+            mujoco.mju_quat2Mat(R[0].reshape(9), self.data.qpos[a + 3:a + 7])
+            poses = {name: (R, self.data.qpos[a:a + 3][None].copy())}
+            for _ in range(RESET_TRACKING_ATTEMPTS):
+                fr = self.tracker.observe(t, poses, self.np_random)
+                if fr.tracked[name][-1]:
+                    break
+            else:
+                raise TrackingError(f"the {name} was not tracked in {RESET_TRACKING_ATTEMPTS} camera frames at reset"
+                                    f" (marker_dropout={self.cfg.marker_dropout}, frame_dropout="
+                                    f"{self.cfg.frame_dropout}): lower the dropout rates")
+        else:
+            fr = self.tracker.observe(t, poses, self.np_random)
+        return TrackingFrames({
+            "t": fr.t, "frame_updated": fr.frame_updated, "markers": fr.markers,
+            name: TrackingFrames({"position": fr.position[name], "quaternion": fr.quaternion[name],
+                                  "marker_error": fr.marker_error[name], "tracked": fr.tracked[name]})})
+
+    # ------------------------------------------------------------------
+    def _tool(self) -> tuple[np.ndarray, np.ndarray]:
+        """Tool pose from the encoders (what the controller computes)."""
+        p, R, _ = self.ik.fk(self._q_meas)
+        return p, R
+
+    def _hand_positions(self) -> np.ndarray:
+        return self.data.qpos[self._hand_qpos].copy()
+
+    def _observe(self, frames: TrackingFrames) -> dict[str, np.ndarray]:
+        p, R = self._tool()
+        base = np.concatenate([self._q_meas, self._qd_est, p, R[:, 0], R[:, 2], self._hand_positions()])
+        obs = np.concatenate([base, self._task_observation(p, frames)])
+        ag, dg = self._goals(p)
+        return {"observation": obs.astype(np.float64), "achieved_goal": ag.astype(np.float64),
+                "desired_goal": dg.astype(np.float64)}
+
+    def _ground_truth(self) -> dict[str, np.ndarray]:
+        d = self.data
+        s = self.index.tool_site
+        gt = {"q": d.qpos[:self.n].copy(), "qd": d.qvel[:self.n].copy(), "tool_position": d.site_xpos[s].copy(),
+              "time": float(self._time)}
+        if self._object is not None:
+            a = self.index.object_qpos[self._object]
+            gt["object_position"] = d.qpos[a:a + 3].copy()
+            gt["object_quaternion"] = d.qpos[[a + 4, a + 5, a + 6, a + 3]].copy()   # x, y, z, w
+        return gt
+
+    # ------------------------------------------------------------------
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array' or 'human' to make()")
+            return None
+        if self.render_mode == "rgb_array":
+            if self._renderer is None:
+                self._renderer = _offscreen_renderer(self.model, self.cfg.height, self.cfg.width)
+            self._renderer.update_scene(self.data, camera=self.cfg.camera)
+            return self._renderer.render()
+        if self._viewer is None:
+            self._viewer = _window_viewer(self.model, self.data)
+        if self._viewer.is_running():
+            self._viewer.sync()
+        return None
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
+
+
+_GL_HELP = ("rendering needs OpenGL: on a headless Linux machine set MUJOCO_GL=egl (Debian: apt-get install "
+            "libegl1 libegl-mesa0) or MUJOCO_GL=osmesa (apt-get install libosmesa6) before importing mujoco "
+            "or wam_env; 'human' rendering needs a display (DISPLAY) and GLFW")
+
+
+def _offscreen_renderer(model: mujoco.MjModel, height: int, width: int) -> "mujoco.Renderer":
+    try:
+        return mujoco.Renderer(model, height, width)
+    except Exception as e:  # GL context creation fails in many ways (ImportError, RuntimeError, OSError...)
+        import os
+        raise RenderUnavailable(f"offscreen rendering is not available (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}:"
+                                f" {type(e).__name__}: {e}); {_GL_HELP}") from e
+
+
+def _window_viewer(model: mujoco.MjModel, data: mujoco.MjData):
+    import os
+    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+        raise RenderUnavailable("render_mode='human' needs a display and none is set (DISPLAY is empty); use "
+                                f"render_mode='rgb_array' on a headless machine; {_GL_HELP}")
+    try:
+        import mujoco.viewer
+        return mujoco.viewer.launch_passive(model, data)
+    except Exception as e:
+        raise RenderUnavailable(f"could not open the MuJoCo viewer window ({type(e).__name__}: {e}); {_GL_HELP}") from e

@@ -1,0 +1,129 @@
+"""Constructor arguments of the WAM environments (the ``gym.make`` kwargs),
+validated in one place."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from ..errors import EnvConfigError
+from ..scene import OBJECTS
+
+ARMS = ("wam4", "wam7")
+ACTION_MODES = ("cartesian", "joint")
+REWARD_TYPES = ("sparse", "dense")
+CONTROLLERS = ("full", "thesis")
+
+
+def _ratio(a: float, b: float, what: str) -> int:
+    r = a / b
+    if abs(r - round(r)) > 1e-9 or round(r) < 1:
+        raise EnvConfigError(f"{what}: {a:g} Hz is not an integer multiple of {b:g} Hz")
+    return int(round(r))
+
+
+@dataclass(frozen=True)
+class WAMEnvConfig:
+    """Every environment argument. Units: Hz, m, rad, s."""
+
+    arm: str = "wam4"
+    action_mode: str = "cartesian"
+    reward_type: str = "sparse"
+    objects: tuple[str, ...] = ()
+    # rates: controller 500 Hz (thesis §2.1), physics an integer multiple of
+    # it, the policy an integer divisor of the 100 Hz mocap (§3.1.2)
+    control_hz: float = 500.0
+    physics_hz: float = 1000.0
+    policy_hz: float = 10.0
+    mocap_hz: float = 100.0
+    # simulated motion capture (wam_env.tracking)
+    marker_noise: float = 0.0003
+    marker_dropout: float = 0.02
+    frame_dropout: float = 0.0
+    calibration_error: tuple[float, float] = (0.001, 0.001)
+    # plant and controller
+    disturbances: bool = True          # friction, encoder/torque quantisation, latency (wam_env.sim.Disturbances)
+    controller: str = "full"           # "full": Kalman + inertial/friction/Coriolis feed-forward; "thesis": PID + gravity
+    # action scaling (per step)
+    max_step: float = 0.03             # m, tool position change at |a| = 1
+    max_rot_step: float = 0.15         # rad, J3 (4-DOF) / tool rotation (7-DOF) change at |a| = 1
+    max_joint_step: float = 0.1        # rad, joint change at |a| = 1 (action_mode="joint")
+    max_joint_accel: float = 40.0      # rad/s², cap of a step's trapezoid acceleration
+    # hand: the BarrettHand moves its motors at a set velocity (§2.6); the
+    # set points ramp toward the commanded targets at 100 Hz
+    finger_speed: float = 2.0          # rad/s of the inner joints (140° in about 1.2 s)
+    spread_speed: float = 1.5          # rad/s
+    finger_stall_lag: float = 0.15     # rad a closing finger's set point may lead the finger (squeeze ≤ kp·lag = the servo's 3 N·m)
+    # start state
+    start_noise: float = 0.05          # rad, uniform per joint around the ready pose
+    # episode ends
+    terminate_on_success: bool = False
+    auto_clear_faults: bool = True     # clear a latched controller fault at the next step
+    # rendering
+    width: int = 480
+    height: int = 480
+    camera: str = "overview"
+
+    def __post_init__(self) -> None:
+        if self.arm not in ARMS:
+            raise EnvConfigError(f"arm must be one of {ARMS}, got {self.arm!r}")
+        if self.action_mode not in ACTION_MODES:
+            raise EnvConfigError(f"action_mode must be one of {ACTION_MODES}, got {self.action_mode!r}")
+        if self.reward_type not in REWARD_TYPES:
+            raise EnvConfigError(f"reward_type must be one of {REWARD_TYPES}, got {self.reward_type!r}")
+        if self.controller not in CONTROLLERS:
+            raise EnvConfigError(f"controller must be one of {CONTROLLERS}, got {self.controller!r}")
+        objs = (self.objects,) if isinstance(self.objects, str) else tuple(self.objects)
+        object.__setattr__(self, "objects", objs)
+        for o in objs:
+            if o not in OBJECTS:
+                raise EnvConfigError(f"unknown object {o!r}; known objects: {sorted(OBJECTS)}")
+        if len(set(objs)) != len(objs):
+            raise EnvConfigError(f"an object is listed twice in objects={objs}")
+        for name in ("control_hz", "physics_hz", "policy_hz", "mocap_hz", "max_step", "max_rot_step",
+                     "max_joint_step", "max_joint_accel", "finger_speed", "spread_speed", "finger_stall_lag"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v > 0 and v < float("inf")):
+                raise EnvConfigError(f"{name} must be a positive number, got {v!r}")
+        self.substeps  # noqa: B018 - validate the rate ratios
+        self.ticks_per_step
+        self.ticks_per_frame
+        if self.ticks_per_step % self.ticks_per_frame:
+            raise EnvConfigError(f"policy_hz ({self.policy_hz:g}) must divide mocap_hz ({self.mocap_hz:g})")
+        for name in ("marker_noise", "start_noise"):
+            if getattr(self, name) < 0:
+                raise EnvConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("marker_dropout", "frame_dropout"):
+            p = getattr(self, name)
+            if not 0 <= p < 1:
+                raise EnvConfigError(f"{name} must be in [0, 1), got {p}")
+        if len(self.calibration_error) != 2 or min(self.calibration_error) < 0:
+            raise EnvConfigError(f"calibration_error must be (metres, radians) >= 0, got {self.calibration_error}")
+        object.__setattr__(self, "calibration_error", tuple(float(x) for x in self.calibration_error))
+        if not (16 <= int(self.width) <= 1280 and 16 <= int(self.height) <= 1024):
+            raise EnvConfigError(f"width/height must be within 16..1280 x 16..1024, got {self.width}x{self.height}")
+
+    @property
+    def substeps(self) -> int:
+        return _ratio(self.physics_hz, self.control_hz, "physics_hz / control_hz")
+
+    @property
+    def ticks_per_step(self) -> int:
+        return _ratio(self.control_hz, self.policy_hz, "control_hz / policy_hz")
+
+    @property
+    def ticks_per_frame(self) -> int:
+        return _ratio(self.control_hz, self.mocap_hz, "control_hz / mocap_hz")
+
+    @property
+    def dt(self) -> float:
+        """Seconds of simulated time per environment step."""
+        return 1.0 / self.policy_hz
+
+    @classmethod
+    def from_kwargs(cls, defaults: dict, kwargs: dict) -> "WAMEnvConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(kwargs) - names)
+        if unknown:
+            raise EnvConfigError(f"unknown environment argument(s) {unknown}; valid: {sorted(names)}")
+        return cls(**{**defaults, **kwargs})

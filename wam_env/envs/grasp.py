@@ -1,0 +1,210 @@
+"""WAMGrasp: grasp an object on the table and lift it."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import mujoco
+import numpy as np
+
+from ..records import TrackingFrames
+from ..scene import OBJECTS, lowest_point
+from .base import WAMEnv
+
+PLACE_AZIMUTH = (-0.45, 0.45)   # rad about the base z axis, 0 = straight ahead (+x)
+LIFT_HEIGHT = 0.10              # m above the table (the issue's success criterion)
+HOLD_TIME = 1.0                 # s the object must stay lifted
+DENSE_LIFT_WEIGHT = 10.0
+
+
+def _info_values(info, key: str, n: int | None) -> np.ndarray:
+    """``info[key]`` from one info dict or a batch (array/list of dicts, as
+    SB3's HER and check_env pass them)."""
+    if isinstance(info, Mapping):
+        return np.asarray(info[key], dtype=np.float64)
+    return np.array([i[key] for i in info], dtype=np.float64)
+
+
+class WAMGraspEnv(WAMEnv):
+    """Barrett WAM + BarrettHand on a table: grasp the object in front of the
+    arm and lift it 0.1 m, holding it for 1 s. The object's pose comes only
+    from the simulated motion capture (markers at 100 Hz, noise and dropouts,
+    rigid-body fit, camera-to-base transform; eqs. 3.14–3.18,
+    :mod:`wam_env.tracking`).
+
+    ## Action space
+
+    As :class:`wam_env.envs.reach.WAMReachEnv`: ``Box(-1, 1, (k,), float32)``
+
+    | action_mode / arm | k | entries | command per step |
+    |---|---|---|---|
+    | cartesian, wam4 | 6 | dx, dy, dz (× 0.03 m), dJ3 (× 0.15 rad), grasp, spread | DLS IK → ``move_joints`` trapezoid |
+    | cartesian, wam7 | 8 | dx, dy, dz, ωx, ωy, ωz (× 0.15 rad), grasp, spread | ``move_cartesian`` (6-D) |
+    | joint | n+2 | dq (× 0.1 rad), grasp, spread | ``move_joints`` |
+
+    grasp −1 open … +1 closed (absolute); spread −1 = 0 … +1 = π. NaN/inf →
+    :class:`wam_env.errors.InvalidAction`; out of range → clipped.
+
+    ## Observation space
+
+    ``observation`` (float64) = the reach task's 2n+13 entries (encoder joint
+    positions, velocity estimate, tool position, tool x and z axes, hand
+    joints) followed by
+
+    | entries | meaning |
+    |---|---|
+    | 3 | tracked object position (m, base frame; eq. 3.16) |
+    | 4 | tracked object orientation, quaternion x, y, z, w (w ≥ 0) |
+    | 3 | object position − tool position |
+    | 1 | 1.0 if the object was fitted in the step's last camera frame, else 0.0 (its pose is then held, §3.4.2) |
+    | 1 | age of the held pose (s) |
+
+    ``achieved_goal``: tracked object position; ``desired_goal``: the lift
+    target, 0.1 m above the object's tracked resting position.
+
+    ## Rewards (from the observation; ``compute_reward`` is vectorised)
+
+    * ``"sparse"`` (default): 0 when the tracked object is at or above the
+      lift target's height, else −1.
+    * ``"dense"``: −‖object − tool‖ − 10·max(0, target z − object z) +
+      1[lifted]; the tool distance is taken from ``info["tool_to_object"]``,
+      so HER relabelling of the dense reward needs ``copy_info_dict=True``.
+
+    ``info["reward_terms"]`` has the three dense terms.
+
+    ## Success (ground truth, ``info["is_success"]``)
+
+    The object's lowest point at least 0.1 m above the table, continuously
+    for 1 s (11 consecutive step ends at 10 Hz).
+
+    ## Starting state
+
+    Arm at the ready pose (tool 0.5 m ahead, 0.25 m above the table,
+    approach down) ± ``start_noise`` per joint, hand open. One object, drawn
+    uniformly from ``objects`` (default box, cylinder, sphere; the others are
+    parked out of the scene), upright on the table at a radius from the base
+    axis of 0.50–0.62 m (box), 0.45–0.57 m (cylinder), 0.51–0.62 m (sphere)
+    and an azimuth of −0.45..0.45 rad, yaw uniform in (−π, π]; mass and
+    friction uniform in the object's range (:mod:`wam_env.scene`: box 0.10–0.40
+    kg, cylinder 0.20–0.60 kg, sphere 0.05–0.25 kg; friction 0.6–1.2).
+
+    ## Episode end
+
+    * Termination: success (``terminate_on_success``, default True here), or
+      the object fell off the table.
+    * Truncation: 100 steps (10 s; ``max_episode_steps``), or the simulation
+      diverged (warning; reset before stepping again).
+
+    ## Arguments
+
+    As the reach task (:class:`wam_env.envs.config.WAMEnvConfig`), plus
+    ``objects`` (a name or a tuple of "box", "cylinder", "sphere").
+
+    ## Info
+
+    As the reach task, plus ``object`` (its name), ``lifted``, ``hold_time``,
+    ``tool_to_object``, ``object_fell``, ``tracking`` (the step's camera
+    frames of the object: :class:`wam_env.records.TrackingFrames`) and the
+    object's true pose, mass and friction in ``ground_truth``.
+
+    ## Version history
+
+    * v0: initial version.
+    """
+
+    defaults = {"objects": ("box", "cylinder", "sphere"), "terminate_on_success": True}
+
+    def _task_obs_size(self) -> int:
+        return 12
+
+    def _reset_task(self, rng: np.random.Generator) -> None:
+        if not self.cfg.objects:
+            from ..errors import EnvConfigError
+            raise EnvConfigError("the grasp task needs at least one object (objects=...)")
+        name = self.cfg.objects[int(rng.integers(len(self.cfg.objects)))]
+        self._activate_object(name, rng)
+        spec = OBJECTS[name]
+        r, phi = rng.uniform(*spec.place_radius), rng.uniform(*PLACE_AZIMUTH)
+        yaw = rng.uniform(-np.pi, np.pi)
+        self._place_object(name, np.array([r * np.cos(phi), r * np.sin(phi), self.table_z + spec.half_height]), yaw)
+        self._hold = 0.0
+        self._lifted_prev = False
+        self._last_fit_t = 0.0
+        self.goal = None
+
+    def _start_tracking(self, frames: TrackingFrames) -> None:
+        p0 = frames[self._object]["position"][-1]
+        self.goal = p0 + np.array([0.0, 0.0, LIFT_HEIGHT])
+
+    def _task_observation(self, tool_p: np.ndarray, frames: TrackingFrames) -> np.ndarray:
+        tr = frames[self._object]
+        p, q = tr["position"][-1], tr["quaternion"][-1]
+        tracked = tr["tracked"]
+        if tracked.any():
+            self._last_fit_t = float(frames["t"][np.flatnonzero(tracked)[-1]])
+        age = float(frames["t"][-1]) - self._last_fit_t
+        self._obj_p = p
+        return np.concatenate([p, q, p - tool_p, [1.0 if tracked[-1] else 0.0, age]])
+
+    def _goals(self, tool_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self._obj_p.copy(), self.goal.copy()
+
+    def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
+        ag, dg = np.asarray(achieved_goal, float), np.asarray(desired_goal, float)
+        shortfall = np.maximum(0.0, dg[..., 2] - ag[..., 2])
+        lifted = (shortfall <= 0.0).astype(np.float64)
+        if self.cfg.reward_type == "sparse":
+            r = lifted - 1.0
+        else:
+            n = None if ag.ndim == 1 else ag.shape[0]
+            try:
+                d = _info_values(info, "tool_to_object", n)
+            except (KeyError, TypeError) as e:
+                raise KeyError("the dense grasp reward needs info['tool_to_object'] (with SB3's HER, pass "
+                               "replay_buffer_kwargs=dict(copy_info_dict=True)), or use reward_type='sparse'") from e
+            r = -d - DENSE_LIFT_WEIGHT * shortfall + lifted
+        return float(r) if np.ndim(r) == 0 else r
+
+    def _evaluate(self, obs: dict, info: dict) -> tuple[float, bool]:
+        name = self._object
+        spec = OBJECTS[name]
+        gt = info["ground_truth"]
+        a = self.index.object_qpos[name]
+        R = np.empty(9)
+        mujoco.mju_quat2Mat(R, self.data.qpos[a + 3:a + 7])
+        low = lowest_point(spec, R.reshape(3, 3), self.data.qpos[a:a + 3])
+        lifted = low >= self.table_z + LIFT_HEIGHT
+        if lifted and self._lifted_prev:
+            self._hold += self.cfg.dt
+        elif not lifted:
+            self._hold = 0.0
+        self._lifted_prev = lifted
+        b, g = self.index.object_body[name], self.index.object_geom[name]
+        gt.update(object_mass=float(self.model.body_mass[b]), object_friction=float(self.model.geom_friction[g, 0]),
+                  object_lowest_point=low)
+        o = gt["object_position"]
+        (x0, x1), (y0, y1) = self._table_extent()
+        fell = bool(o[2] < self.table_z - 0.05 or not (x0 <= o[0] <= x1 and y0 <= o[1] <= y1))
+        obs_vec = obs["observation"]
+        tool_p = obs_vec[2 * self.n:2 * self.n + 3]
+        info["tool_to_object"] = float(np.linalg.norm(obs["achieved_goal"] - tool_p))
+        info.update(object=name, lifted=bool(lifted), hold_time=float(self._hold), object_fell=fell,
+                    is_success=bool(self._hold >= HOLD_TIME - 1e-9))
+        shortfall = max(0.0, float(obs["desired_goal"][2] - obs["achieved_goal"][2]))
+        info["reward_terms"] = {"tool_to_object": -info["tool_to_object"],
+                                "lift_shortfall": -DENSE_LIFT_WEIGHT * shortfall,
+                                "lifted": float(shortfall <= 0.0)}
+        reward = self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
+        terminated = fell or (self.cfg.terminate_on_success and info["is_success"])
+        return reward, bool(terminated)
+
+    def _table_extent(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        (hx, hy), (cx, cy) = self.scene.table_half, self.scene.table_center_xy
+        return (cx - hx, cx + hx), (cy - hy, cy + hy)
+
+    def _reset_info(self, info: dict) -> None:
+        name = self._object
+        b, g = self.index.object_body[name], self.index.object_geom[name]
+        info["object"] = name
+        info["ground_truth"].update(object_mass=float(self.model.body_mass[b]),
+                                    object_friction=float(self.model.geom_friction[g, 0]))

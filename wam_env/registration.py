@@ -1,0 +1,23 @@
+"""Gymnasium registration of the environments (done on ``import wam_env``).
+
+Entry points are strings, so registering imports neither MuJoCo nor the
+compiled controller; ``gym.make`` does, in the process that makes the
+environment (which is what ``AsyncVectorEnv`` and SB3's ``SubprocVecEnv``
+need).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+ENVS = {
+    # id: (entry point, max_episode_steps at the default 10 Hz)
+    "WAMReach-v0": ("wam_env.envs.reach:WAMReachEnv", 50),
+    "WAMGrasp-v0": ("wam_env.envs.grasp:WAMGraspEnv", 100),
+}
+
+
+def register_envs() -> None:
+    for env_id, (entry, steps) in ENVS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry, max_episode_steps=steps)

@@ -1,0 +1,285 @@
+"""The simulated test bed's MuJoCo scene: the WAM + BarrettHand of the robot
+description standing on a table, the objects to grasp (thesis §3.1.2 / Fig.
+3.2: the arm, the hand, objects on the table, overhead tracking cameras), with
+retro-reflective markers on each object for the simulated motion capture.
+
+Frames: the world frame IS the robot's base frame 0 (thesis App. B.1.1), so
+every position here is in base coordinates. The table top is the arm's
+mounting face (``robot.safety["table_z"]``, 0.346 m below the shoulder), so the
+controller's table guard (§4.1 "Object Avoidance") and the table agree.
+
+Objects (sizes fixed, mass and friction randomised per episode by the
+environments within the ranges below):
+
+=========  =============================================  ==========  ============  ===============
+name       shape (m)                                      mass (kg)   friction (-)  placed at (m)
+=========  =============================================  ==========  ============  ===============
+box        6 × 6 × 10 cm box standing on its square face  0.10–0.40   0.6–1.2       radius 0.50–0.62
+cylinder   Ø 6.6 cm × 20 cm, a 0.5 L water bottle         0.20–0.60   0.6–1.2       radius 0.45–0.57
+sphere     Ø 8 cm ball                                    0.05–0.25   0.6–1.2       radius 0.51–0.62
+=========  =============================================  ==========  ============  ===============
+
+Placement radii (from the base axis) are where the 4-DOF arm reaches the
+object's top with its approach within about 8° of vertical: with four
+joints the approach pitch is fixed by the tool position (§2.3.3).
+
+Each object carries four markers (three are enough for a rigid-body fit,
+§3.1.2; a fourth survives one dropout), placed asymmetrically so that no three
+are collinear and the fit is unique.
+
+Why the object bodies are appended after the robot instead of passed as
+``to_mjcf(worldbody_extra=...)``: the extra bodies go *before* the robot, and
+an object's free joint would then become joint 0; the C++ plant reads the arm
+as the model's first ``dof`` joints and actuators.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from .description import Robot
+from .description.mjcf import to_mjcf
+
+# Marker centres sit this far outside the surface (a 12.7 mm marker on a base).
+MARKER_OFFSET = 0.007
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """One graspable object: MuJoCo geom type and size (MuJoCo's half-size
+    convention), its resting half-height, the randomisation ranges, and its
+    markers (positions in the object's body frame, m)."""
+
+    name: str
+    geom: str                      # box | cylinder | sphere
+    size: tuple[float, ...]        # MuJoCo geom size (half extents / radius, half-height)
+    half_height: float             # body origin above the table when resting upright
+    mass_range: tuple[float, float]
+    friction_range: tuple[float, float]
+    rgba: str
+    markers: tuple[tuple[float, float, float], ...]
+    # placement: radius from the base axis (m) where the 4-DOF arm reaches
+    # the object's top with the approach within about 8° of vertical
+    place_radius: tuple[float, float] = (0.50, 0.62)
+
+    @property
+    def nominal_mass(self) -> float:
+        return float(np.mean(self.mass_range))
+
+    @property
+    def top(self) -> float:
+        """Height of the object's top above its body origin (upright)."""
+        return self.half_height
+
+    @property
+    def radius_xy(self) -> float:
+        """Radius of the object's footprint (for placement clearances)."""
+        if self.geom == "box":
+            return float(np.hypot(self.size[0], self.size[1]))
+        return float(self.size[0])
+
+
+def _box_markers(hx: float, hy: float, hz: float) -> tuple:
+    z = hz + MARKER_OFFSET
+    return ((0.6 * hx, 0.4 * hy, z), (-0.55 * hx, 0.5 * hy, z), (0.1 * hx, -0.6 * hy, z),
+            (hx + MARKER_OFFSET, -0.2 * hy, 0.3 * hz))
+
+
+def _cylinder_markers(r: float, hz: float) -> tuple:
+    # three on the cap (an asymmetric triangle), one on the side
+    z = hz + MARKER_OFFSET
+    return ((0.55 * r, 0.2 * r, z), (-0.4 * r, 0.5 * r, z), (-0.15 * r, -0.6 * r, z),
+            ((r + MARKER_OFFSET) * np.cos(0.7), (r + MARKER_OFFSET) * np.sin(0.7), 0.4 * hz))
+
+
+def _sphere_markers(r: float) -> tuple:
+    rr = r + MARKER_OFFSET
+    out = []
+    for polar, az in ((0.35, 0.3), (0.5, 2.3), (0.45, 4.1), (1.1, 5.5)):
+        out.append((rr * np.sin(polar) * np.cos(az), rr * np.sin(polar) * np.sin(az), rr * np.cos(polar)))
+    return tuple(out)
+
+
+OBJECTS: dict[str, ObjectSpec] = {
+    "box": ObjectSpec("box", "box", (0.03, 0.03, 0.05), 0.05, (0.10, 0.40), (0.6, 1.2), "0.80 0.35 0.20 1",
+                      _box_markers(0.03, 0.03, 0.05)),
+    "cylinder": ObjectSpec("cylinder", "cylinder", (0.033, 0.10), 0.10, (0.20, 0.60), (0.6, 1.2),
+                           "0.30 0.55 0.85 0.9", _cylinder_markers(0.033, 0.10), (0.45, 0.57)),
+    "sphere": ObjectSpec("sphere", "sphere", (0.04,), 0.04, (0.05, 0.25), (0.6, 1.2), "0.25 0.70 0.30 1",
+                         _sphere_markers(0.04), (0.51, 0.62)),
+}
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """What goes into the scene besides the robot."""
+
+    objects: tuple[str, ...] = ()
+    table_half: tuple[float, float] = (0.65, 0.60)   # m, half length (x) and width (y)
+    table_center_xy: tuple[float, float] = (0.35, 0.0)
+    table_thickness: float = 0.04
+    floor_below_table: float = 0.74                  # table top above the floor (m)
+    # MuJoCo solver settings for the whole scene (the description leaves them at MuJoCo's defaults)
+    solver_iterations: int = 50
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for o in self.objects:
+            if o not in OBJECTS:
+                raise ValueError(f"unknown object {o!r}; known objects: {sorted(OBJECTS)}")
+        if len(set(self.objects)) != len(self.objects):
+            raise ValueError(f"objects listed twice: {self.objects}")
+
+
+def table_z(robot: Robot) -> float:
+    """Table top in the base frame: the arm's mounting face (wam.toml safety.table_z)."""
+    return float(robot.safety["table_z"])
+
+
+def _static_world(robot: Robot, cfg: SceneConfig) -> str:
+    tz = table_z(robot)
+    hx, hy = cfg.table_half
+    cx, cy = cfg.table_center_xy
+    th = cfg.table_thickness / 2
+    floor_z = tz - cfg.floor_below_table
+    return f"""
+<light name="key" pos="0.6 -0.6 1.6" dir="-0.2 0.3 -1" diffuse="0.7 0.7 0.7" specular="0.2 0.2 0.2" castshadow="false"/>
+<light name="fill" pos="-0.5 0.8 1.2" dir="0.4 -0.4 -1" diffuse="0.35 0.35 0.35" castshadow="false"/>
+<geom name="floor" type="plane" pos="0 0 {floor_z}" size="3 3 0.05" material="floor_mat" contype="1" conaffinity="1"/>
+<geom name="table" type="box" pos="{cx} {cy} {tz - th}" size="{hx} {hy} {th}" material="table_mat" contype="1" conaffinity="1" friction="0.8 0.005 0.0001"/>
+{_camera("overview", (1.45, -1.0, 0.45), (0.42, 0.0, -0.22), 45)}
+{_camera("front", (1.5, 0.0, 0.10), (0.45, 0.0, -0.25), 40)}
+{_camera("side", (0.5, -1.5, -0.05), (0.5, 0.0, -0.25), 40)}
+{_camera("closeup", (0.85, -0.35, -0.10), (0.5, 0.1, -0.20), 50)}
+{_camera("top", (0.5, 0.0, 1.3), (0.5, 0.0, -0.35), 50)}
+"""
+
+
+def _camera(name: str, pos, target, fovy: float) -> str:
+    """A fixed camera at ``pos`` looking at ``target`` with the image's up
+    towards +z (MuJoCo cameras look along their -z axis)."""
+    pos, target = np.asarray(pos, float), np.asarray(target, float)
+    back = pos - target
+    back /= np.linalg.norm(back)
+    x = np.cross([0.0, 0.0, 1.0], back)
+    if np.linalg.norm(x) < 1e-9:  # looking straight down: image up along base +x
+        x = np.array([0.0, -1.0, 0.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(back, x)
+    v = " ".join(f"{c:.6f}" for c in (*x, *y))
+    return f'<camera name="{name}" pos="{pos[0]} {pos[1]} {pos[2]}" xyaxes="{v}" fovy="{fovy}"/>'
+
+
+ASSETS = """
+<texture name="grid" type="2d" builtin="checker" rgb1="0.32 0.34 0.36" rgb2="0.28 0.30 0.32" width="256" height="256"/>
+<material name="floor_mat" texture="grid" texrepeat="6 6" reflectance="0.05"/>
+<material name="table_mat" rgba="0.62 0.52 0.40 1"/>
+<material name="marker_mat" rgba="0.95 0.95 0.95 1" emission="0.4"/>
+"""
+
+
+def object_body(spec: ObjectSpec, pos=(0.0, 0.0, 0.0)) -> str:
+    """The ``<body>`` of one object with a free joint, its geom and its marker sites."""
+    size = " ".join(repr(float(s)) for s in spec.size)
+    # density from the nominal mass; the environment overrides mass and inertia per episode
+    # gravcomp="1": parked objects float (MuJoCo only applies gravity
+    # compensation at run time to models compiled with some); the environment
+    # sets it to 0 for the object in play.
+    rows = [f'<body name="{spec.name}" pos="{pos[0]} {pos[1]} {pos[2]}" gravcomp="1">',
+            f'<freejoint name="{spec.name}_free"/>',
+            f'<geom name="{spec.name}" type="{spec.geom}" size="{size}" rgba="{spec.rgba}" mass="{spec.nominal_mass}" '
+            f'condim="4" friction="0.9 0.01 0.0005" priority="1" contype="1" conaffinity="1"/>']
+    for k, m in enumerate(spec.markers):
+        rows.append(f'<site name="{spec.name}_marker{k}" pos="{m[0]:.6f} {m[1]:.6f} {m[2]:.6f}" size="0.0063" '
+                    f'material="marker_mat" group="1"/>')
+    rows.append("</body>")
+    return "\n".join(rows)
+
+
+def build_mjcf(robot: Robot, cfg: SceneConfig, *, timestep: float) -> str:
+    """The whole scene's MJCF: the description's robot (``to_mjcf``) on the
+    table, then one body per object (parked below the floor until an
+    environment places it)."""
+    xml = to_mjcf(robot, timestep=timestep, worldbody_extra=_static_world(robot, cfg), asset_extra=ASSETS,
+                  name=f"{robot.arm}_testbed")
+    bodies = [object_body(OBJECTS[o], parking_position(robot, cfg, i)) for i, o in enumerate(cfg.objects)]
+    if xml.count("</worldbody>") != 1:
+        raise RuntimeError("to_mjcf produced an unexpected document (expected one </worldbody>)")
+    xml = xml.replace("</worldbody>", "\n".join(bodies) + "\n</worldbody>")
+    # solver settings and a visual block for offscreen rendering of any size
+    xml = xml.replace("<compiler ", f'<size memory="4M"/>\n<visual><global offwidth="1280" offheight="1024"/>'
+                      f'<quality shadowsize="0"/></visual>\n<compiler ', 1)
+    xml = xml.replace('integrator="implicitfast"', f'integrator="implicitfast" iterations="{cfg.solver_iterations}"', 1)
+    return xml
+
+
+def parking_position(robot: Robot, cfg: SceneConfig, index: int) -> tuple[float, float, float]:
+    """Where an object not in play waits: below the floor, out of sight and
+    (with collisions off and gravity compensated) out of the physics."""
+    floor_z = table_z(robot) - cfg.floor_below_table
+    return (-1.5, -1.0 + 0.5 * index, floor_z - 1.0)
+
+
+@dataclass
+class SceneIndex:
+    """Ids into the compiled scene, looked up once."""
+
+    arm_joints: np.ndarray
+    hand_qpos: dict[str, int]        # f1_spread, f1_inner, ... -> qpos address
+    hand_actuators: dict[str, int]   # f1, f2, f3, spread -> actuator id
+    tool_site: int
+    object_body: dict[str, int]
+    object_geom: dict[str, int]
+    object_qpos: dict[str, int]      # free joint qpos address (7 values)
+    object_qvel: dict[str, int]      # free joint dof address (6 values)
+    object_markers: dict[str, np.ndarray]  # (k, 3) marker base positions in the body frame
+    table_geom: int
+
+    @classmethod
+    def build(cls, model: mujoco.MjModel, robot: Robot, objects: tuple[str, ...]) -> "SceneIndex":
+        n = robot.dof
+        names = [model.joint(j).name for j in range(n)]
+        if names != [f"j{i}" for i in range(1, n + 1)]:
+            raise RuntimeError(f"the arm's joints must come first in the scene, got {names}")
+        if [model.actuator(a).name for a in range(n)] != [f"m{i}" for i in range(1, n + 1)]:
+            raise RuntimeError("the arm's torque motors must be the scene's first actuators")
+        jid = lambda name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)  # noqa: E731
+        hand_q = {}
+        for name in ("f1_spread", "f2_spread", "f1_inner", "f2_inner", "f3_inner", "f1_outer", "f2_outer", "f3_outer"):
+            j = jid(name)
+            if j >= 0:
+                hand_q[name] = int(model.jnt_qposadr[j])
+        hand_a = {}
+        for name in ("f1", "f2", "f3", "spread"):
+            a = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, name)
+            if a >= 0:
+                hand_a[name] = a
+        ob, og, oq, ov, om = {}, {}, {}, {}, {}
+        for o in objects:
+            b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, o)
+            ob[o] = b
+            og[o] = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, o)
+            j = jid(f"{o}_free")
+            oq[o] = int(model.jnt_qposadr[j])
+            ov[o] = int(model.jnt_dofadr[j])
+            sites = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, f"{o}_marker{k}")
+                     for k in range(len(OBJECTS[o].markers))]
+            om[o] = np.array([model.site_pos[s] for s in sites])
+        return cls(np.arange(n), hand_q, hand_a, mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tool"),
+                   ob, og, oq, ov, om, mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "table"))
+
+
+def lowest_point(spec: ObjectSpec, R: np.ndarray, p: np.ndarray) -> float:
+    """z (base frame) of the object's lowest point at pose (R, p): what "the
+    object is 0.1 m above the table" measures."""
+    if spec.geom == "sphere":
+        return float(p[2] - spec.size[0])
+    if spec.geom == "cylinder":
+        r, h = spec.size
+        c = abs(R[2, 2])  # cosine of the axis' tilt
+        return float(p[2] - h * c - r * np.sqrt(max(0.0, 1.0 - c * c)))
+    half = np.asarray(spec.size)
+    return float(p[2] - np.abs(R[2]) @ half)

@@ -1,0 +1,210 @@
+"""A scripted grasp for ``WAMGrasp-v0``: approach above the tracked object,
+descend, close the hand, lift, hold.
+
+It sees only what a policy sees: the observation (encoder tool position,
+tracked object pose, hand joints) and the object's name from ``info``, which
+gives its geometry (the experimenter knows the objects' geometry, §3.3; the
+tracker gives only a pose). It works with the Cartesian action of either
+arm: its rotation entries keep the approach as close to straight down as
+the arm allows (4-DOF: J3 driven to 0, the planar arm; 7-DOF: the tool z
+axis turned to −z).
+
+>>> env = gym.make("WAMGrasp-v0", objects="box")
+>>> policy = ScriptedGrasp(env)
+>>> obs, info = env.reset(seed=0); policy.reset(info)
+>>> while True:
+...     obs, r, term, trunc, info = env.step(policy(obs, info))
+...     if term or trunc: break
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from .errors import EnvConfigError
+from .scene import OBJECTS
+
+
+@dataclass
+class ScriptParameters:
+    """Heights are of the tool point (the palm centre, 1 cm in front of the
+    palm surface) relative to the top of the object; times in seconds."""
+
+    approach_height: float = 0.10     # m above the object's top
+    grasp_height: dict | None = None  # per object, m relative to the top (default below)
+    position_tolerance: float = 0.008  # m: close enough to move to the next phase
+    align_tolerance: float = 0.002    # m, horizontal alignment required before closing
+    stall_steps: int = 3              # steps without progress that end the descent (the hand rests on the object)
+    close_time: float = 1.2           # s with the hand closing before lifting (at least)
+    lift: float = 0.16                # m to raise the object
+    lift_speed: float = 0.3           # fraction of the full action while lifting (gentle accelerations)
+    tilt_gain: float = 0.5            # m/s of inward motion per rad of outward approach tilt while lifting
+    max_approach_time: float = 4.0    # s: give up aligning and descend anyway
+    spread: dict | None = None        # per object, spread action (default below)
+
+    preshape: dict | None = None      # per object, grasp action while approaching (default below)
+    offset: dict | None = None        # per object, m along the hand's y axis (towards the thumb, finger 3)
+    squeeze: dict | None = None       # per object, see squeeze_margin
+    stall_rate: float = 0.1           # rad/s: fingers slower than this while closing rest on the object
+
+    def height(self, name: str) -> float:
+        # the palm's face is at the tool point: stop just above the top
+        table = {"box": 0.003, "cylinder": 0.003, "sphere": 0.003}
+        if self.grasp_height:
+            table.update(self.grasp_height)
+        return table[name]
+
+    def spread_action(self, name: str) -> float:
+        # box: fingers 1 and 2 side by side opposite the thumb (a two-sided
+        # squeeze); round objects: 60° spread, the three fingers 120° apart
+        table = {"box": -1.0, "cylinder": -1.0, "sphere": -1.0}
+        if self.spread:
+            table.update(self.spread)
+        return table[name]
+
+    def squeeze_margin(self, name: str) -> float | None:
+        """rad the finger target is set past the contact once the fingers
+        have stopped on the object (None: keep closing at full force). A
+        light squeeze for the bottle: a finger pushing hard slides its tip
+        along the curved side and squeezes the bottle out."""
+        table = {"box": None, "cylinder": 0.05, "sphere": None}
+        if self.squeeze:
+            table.update(self.squeeze)
+        return table[name]
+
+    def contact_depth(self, name: str) -> float:
+        # m below the tool point where the closing fingers meet the object
+        return {"box": 0.07, "cylinder": 0.085, "sphere": 0.04}[name]
+
+    def offset_y(self, name: str) -> float:
+        table = {"box": 0.0, "cylinder": 0.0, "sphere": 0.0}
+        if self.offset:
+            table.update(self.offset)
+        return table[name]
+
+    def shape(self, name: str) -> float:
+        # the open fingers reach 0.10 m below the palm: curl them a little
+        # for objects lower than that, so that the tips clear the table
+        table = {"box": -1.0, "cylinder": -1.0, "sphere": -0.55}
+        if self.preshape:
+            table.update(self.preshape)
+        return table[name]
+
+
+class ScriptedGrasp:
+    """Callable policy ``action = policy(obs, info)``; call ``reset(info)``
+    with the reset's info at the start of every episode."""
+
+    def __init__(self, env: gym.Env, params: ScriptParameters | None = None):
+        base = env.unwrapped
+        if base.cfg.action_mode != "cartesian":
+            raise EnvConfigError("the scripted grasp needs action_mode='cartesian'")
+        self.n = base.n
+        self.dt = base.cfg.dt
+        self.max_step = base.cfg.max_step
+        self.max_rot = base.cfg.max_rot_step
+        self._rotation = np.zeros(env.action_space.shape[0] - 5)
+        self.k = env.action_space.shape[0]
+        self.table_z = base.table_z
+        self.closed = base.hand_closed
+        self.p = params or ScriptParameters()
+        self.reset({})
+
+    def reset(self, info: dict) -> None:
+        self.phase = "approach"
+        self.t_phase = 0.0
+        self.name = info.get("object")
+        self.lift_z: float | None = None
+        self.grasp = 1.0
+
+    def _move(self, tool: np.ndarray, target: np.ndarray, grasp: float, speed: float = 1.0) -> np.ndarray:
+        a = np.zeros(self.k, dtype=np.float32)
+        a[:3] = np.clip((target - tool) / self.max_step, -speed, speed)
+        a[3:self.k - 2] = self._rotation
+        a[-2] = grasp
+        a[-1] = self.p.spread_action(self.name)
+        return a
+
+    def __call__(self, obs: dict, info: dict) -> np.ndarray:
+        if self.name is None:
+            self.name = info.get("object")
+            if self.name is None:
+                raise ValueError("ScriptedGrasp needs info['object'] (call reset(info) with the reset's info)")
+        o = obs["observation"]
+        n = self.n
+        tool = o[2 * n:2 * n + 3]
+        if n < 6:   # J3 towards 0: the planar arm, approach nearest vertical
+            self._rotation = np.clip(-o[2] / self.max_rot, -1.0, 1.0)
+        else:       # turn the approach (tool z) to -z, about the axis z × (-z_base)
+            z = o[2 * n + 6:2 * n + 9]
+            w = np.cross(z, [0.0, 0.0, -1.0])
+            s = np.linalg.norm(w)
+            ang = np.arctan2(s, -z[2])
+            self._rotation = np.clip((w / s * ang if s > 1e-9 else np.zeros(3)) / self.max_rot, -1.0, 1.0)
+        obj = o[2 * n + 13:2 * n + 16]
+        top = obj[2] + OBJECTS[self.name].top
+        # the hand's y axis (fingers 1, 2 at -y, the thumb at +y) from its x and z axes
+        approach = o[2 * n + 6:2 * n + 9]
+        hand_y = np.cross(approach, o[2 * n + 3:2 * n + 6])
+        # centre the fingers' contact depth, not the palm, on the object's
+        # axis: the approach is tilted a few degrees (§2.3.3)
+        depth = self.p.contact_depth(self.name)
+        centre = obj[:2] - self.p.offset_y(self.name) * hand_y[:2] - depth * approach[:2] / max(-approach[2], 0.5)
+        above = np.array([centre[0], centre[1], top + self.p.approach_height])
+        grasp_at = np.array([centre[0], centre[1], top + self.p.height(self.name)])
+        self.t_phase += self.dt
+        shape = self.p.shape(self.name)
+        if self.phase == "approach":
+            a = self._move(tool, above, shape)
+            if np.linalg.norm(tool - above) < self.p.position_tolerance or self.t_phase > self.p.max_approach_time:
+                self._next("descend")
+                self._best = np.inf
+                self._stalled = 0
+            return a
+        if self.phase == "descend":
+            a = self._move(tool, grasp_at, shape)
+            d = float(np.linalg.norm(tool - grasp_at))
+            d_xy = float(np.linalg.norm(tool[:2] - grasp_at[:2]))
+            self._stalled = self._stalled + 1 if d > self._best - 1e-3 else 0
+            self._best = min(self._best, d)
+            stalled = self._stalled >= self.p.stall_steps and d < 0.02
+            aligned = d_xy < self.p.align_tolerance
+            if ((d < self.p.position_tolerance or stalled) and aligned) or self.t_phase > self.p.max_approach_time:
+                self._next("close")
+                self._hold_at = tool.copy()
+                self._fingers_prev = o[2 * n + 9:2 * n + 12].copy()
+            return a
+        if self.phase == "close":
+            # close: the hand stops each finger on the object (the env's
+            # hand loop, like the BH8 firmware's stall stop); then set the
+            # squeeze (the env maps the grasp action -1..1 to 0..closed rad)
+            fingers = o[2 * n + 9:2 * n + 12]
+            margin = self.p.squeeze_margin(self.name)
+            if margin is not None and self.grasp == 1.0 and self.t_phase > 3 * self.dt:
+                if np.all(np.abs(fingers - self._fingers_prev) / self.dt < self.p.stall_rate):
+                    target = float(np.mean(fingers)) + margin
+                    self.grasp = float(np.clip(2.0 * target / self.closed - 1.0, -1.0, 1.0))
+            self._fingers_prev = fingers.copy()
+            a = self._move(tool, self._hold_at, self.grasp)
+            if self.t_phase >= self.p.close_time:
+                self._next("lift")
+                self.lift_z = self._hold_at[2] + self.p.lift
+                self._lift_xy = self._hold_at[:2].copy()
+            return a
+        # lift and hold: raise the hand, drawing it towards the base as it
+        # rises so that the approach stays near vertical (for the 4-DOF arm
+        # the approach pitch is set by the tool position, §2.3.3)
+        approach = o[2 * n + 6:2 * n + 9]
+        radial = np.array([tool[0], tool[1], 0.0])
+        radial /= max(np.linalg.norm(radial), 1e-6)
+        tilt = float(np.arctan2(approach @ radial, -approach[2]))
+        self._lift_xy = self._lift_xy - self.p.tilt_gain * tilt * radial[:2] * self.dt
+        target = np.array([self._lift_xy[0], self._lift_xy[1], self.lift_z])
+        return self._move(tool, target, self.grasp, self.p.lift_speed)
+
+    def _next(self, phase: str) -> None:
+        self.phase = phase
+        self.t_phase = 0.0
