@@ -312,7 +312,7 @@ class WAMEnv(gym.Env):
                           "(bad qpos/qvel/qacc); the episode is truncated, call reset()", RuntimeWarning,
                           stacklevel=2)
             self._needs_reset = True
-            obs = self._last_obs
+            obs = {k: v.copy() for k, v in self._last_obs.items()}
         else:
             obs = self._observe(frames)
         info["ground_truth"] = self._ground_truth()

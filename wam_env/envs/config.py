@@ -46,7 +46,7 @@ class WAMEnvConfig:
     controller: str = "full"           # "full": Kalman + inertial/friction/Coriolis feed-forward; "thesis": PID + gravity
     # action scaling (per step)
     max_step: float = 0.03             # m, tool position change at |a| = 1
-    max_rot_step: float = 0.15         # rad, J3 (4-DOF) / tool rotation (7-DOF) change at |a| = 1
+    max_rot_step: float = 0.10         # rad, J3 (4-DOF) / tool rotation (7-DOF) change at |a| = 1
     max_joint_step: float = 0.1        # rad, joint change at |a| = 1 (action_mode="joint")
     max_joint_accel: float = 40.0      # rad/s², cap of a step's trapezoid acceleration
     # hand: the BarrettHand moves its motors at a set velocity (§2.6); the

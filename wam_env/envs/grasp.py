@@ -38,8 +38,8 @@ class WAMGraspEnv(WAMEnv):
 
     | action_mode / arm | k | entries | command per step |
     |---|---|---|---|
-    | cartesian, wam4 | 6 | dx, dy, dz (× 0.03 m), dJ3 (× 0.15 rad), grasp, spread | DLS IK → ``move_joints`` trapezoid |
-    | cartesian, wam7 | 8 | dx, dy, dz, ωx, ωy, ωz (× 0.15 rad), grasp, spread | ``move_cartesian`` (6-D) |
+    | cartesian, wam4 | 6 | dx, dy, dz (× 0.03 m), dJ3 (× 0.1 rad), grasp, spread | DLS IK → ``move_joints`` trapezoid |
+    | cartesian, wam7 | 8 | dx, dy, dz, ωx, ωy, ωz (× 0.1 rad), grasp, spread | ``move_cartesian`` (6-D) |
     | joint | n+2 | dq (× 0.1 rad), grasp, spread | ``move_joints`` |
 
     grasp −1 open … +1 closed (absolute); spread −1 = 0 … +1 = π. NaN/inf →

@@ -101,7 +101,7 @@ class WAMReachEnv(WAMEnv):
     reward_type="sparse", control_hz=500, physics_hz=1000, policy_hz=10,
     mocap_hz=100, marker_noise=3e-4, marker_dropout=0.02, frame_dropout=0,
     calibration_error=(1e-3, 1e-3), disturbances=True, controller="full",
-    max_step=0.03, max_rot_step=0.15, max_joint_step=0.1, max_joint_accel=40,
+    max_step=0.03, max_rot_step=0.1, max_joint_step=0.1, max_joint_accel=40,
     start_noise=0.05, terminate_on_success=False, auto_clear_faults=True,
     width=480, height=480, camera="overview", render_mode=None)`` — see
     :class:`wam_env.envs.config.WAMEnvConfig`.

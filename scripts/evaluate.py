@@ -1,0 +1,116 @@
+"""Success rate of a saved policy, or of the scripted grasp, on a WAM environment.
+
+    .venv/bin/python scripts/evaluate.py --scripted --env WAMGrasp-v0 --objects box --episodes 100
+    .venv/bin/python scripts/evaluate.py --model runs/reach-sac-her/model.zip --env WAMReach-v0
+
+Episodes use seeds --seed, --seed+1, ...; an episode succeeds when
+``info["is_success"]`` holds at its last step (the simulator's ground truth:
+reach within 1 cm; grasp lifted 0.1 m above the table for 1 s). Prints one
+line per episode with --verbose, a summary table, then, last, one JSON line
+{"success_rate": x, "episodes": n, ...}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections import Counter
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+import wam_env  # noqa: F401  (registers the environments)
+from wam_env.scripted import ScriptedGrasp
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--env", default="WAMGrasp-v0")
+    src = ap.add_mutually_exclusive_group(required=True)
+    src.add_argument("--scripted", action="store_true", help="the scripted grasp (wam_env.scripted)")
+    src.add_argument("--model", help="a saved stable-baselines3 model (.zip)")
+    ap.add_argument("--algo", choices=["sac", "ppo"], default=None, help="model class (default: from the file)")
+    ap.add_argument("--objects", default=None, help="comma-separated object set for the grasp task")
+    ap.add_argument("--arm", default=None, choices=["wam4", "wam7"])
+    ap.add_argument("--env-kwargs", default="{}", help="JSON object of further gym.make kwargs")
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--verbose", action="store_true")
+    args = ap.parse_args(argv)
+
+    kwargs = json.loads(args.env_kwargs)
+    if args.objects:
+        kwargs["objects"] = tuple(o.strip() for o in args.objects.split(",") if o.strip())
+    if args.arm:
+        kwargs["arm"] = args.arm
+    env = gym.make(args.env, **kwargs)
+
+    if args.scripted:
+        policy = ScriptedGrasp(env)
+        act = policy
+        start_episode = policy.reset
+    else:
+        from stable_baselines3 import PPO, SAC
+        cls = {"sac": SAC, "ppo": PPO}.get(args.algo or "")
+        if cls is None:  # try both
+            for cls in (SAC, PPO):
+                try:
+                    model = cls.load(args.model, env=env, device="cpu")
+                    break
+                except Exception:  # noqa: BLE001 - wrong class for this file
+                    model = None
+            if model is None:
+                ap.error(f"could not load {args.model} as SAC or PPO")
+        else:
+            model = cls.load(args.model, env=env, device="cpu")
+        act = lambda obs, info: model.predict(obs, deterministic=True)[0]  # noqa: E731
+        start_episode = lambda info: None  # noqa: E731
+
+    results = []
+    t0 = time.monotonic()
+    for k in tqdm(range(args.episodes), desc="episodes", file=sys.stderr, mininterval=2.0):
+        obs, info = env.reset(seed=args.seed + k)
+        start_episode(info)
+        steps, ret = 0, 0.0
+        while True:
+            obs, r, term, trunc, info = env.step(act(obs, info))
+            steps += 1
+            ret += float(r)
+            if term or trunc:
+                break
+        rec = {"seed": args.seed + k, "success": bool(info.get("is_success", False)), "steps": steps, "return": ret,
+               "object": info.get("object"), "diverged": bool(info.get("diverged", False))}
+        results.append(rec)
+        if args.verbose:
+            print(json.dumps(rec))
+    wall = time.monotonic() - t0
+    env.close()
+
+    ok = [r["success"] for r in results]
+    by_obj: dict = {}
+    for name in sorted({r["object"] for r in results if r["object"]}):
+        sub = [r["success"] for r in results if r["object"] == name]
+        by_obj[name] = {"success_rate": float(np.mean(sub)), "episodes": len(sub)}
+    print(f"{'env':14s} {args.env}")
+    print(f"{'policy':14s} {'scripted' if args.scripted else args.model}")
+    print(f"{'episodes':14s} {len(results)}")
+    print(f"{'success rate':14s} {np.mean(ok):.3f}")
+    for name, v in by_obj.items():
+        print(f"{'  ' + name:14s} {v['success_rate']:.3f} of {v['episodes']}")
+    print(f"{'mean steps':14s} {np.mean([r['steps'] for r in results]):.1f}")
+    print(f"{'diverged':14s} {sum(r['diverged'] for r in results)}")
+    print(f"{'wall time':14s} {wall:.1f} s")
+    summary = {"success_rate": float(np.mean(ok)), "episodes": len(results), "env": args.env,
+               "policy": "scripted" if args.scripted else args.model, "env_kwargs": {k: v for k, v in kwargs.items()},
+               "by_object": by_obj, "failed_seeds": [r["seed"] for r in results if not r["success"]],
+               "mean_steps": float(np.mean([r["steps"] for r in results])), "wall_s": round(wall, 1),
+               "outcomes": dict(Counter("success" if r["success"] else "fail" for r in results))}
+    print(json.dumps(summary, default=list))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,159 @@
+"""Train a stable-baselines3 policy on a WAM environment.
+
+    .venv/bin/python scripts/train.py --env WAMReach-v0                 # SAC + HER (default for reach)
+    .venv/bin/python scripts/train.py --env WAMGrasp-v0 --algo sac --env-kwargs '{"reward_type": "dense"}'
+    .venv/bin/python scripts/train.py --env WAMGrasp-v0 --algo ppo --n-envs 2
+
+Writes into --out (default runs/<env>-<algo>-<seed>): checkpoints
+(``checkpoints/model_<steps>.zip``), the final ``model.zip`` (+ the HER replay
+buffer is not saved), ``progress.csv`` (SB3's logger), and ``evaluations.jsonl``:
+one line per evaluation with the timestep, the wall-clock seconds since the
+start, the success rate and the mean return over --eval-episodes
+deterministic episodes on a separate environment. Stops at --timesteps, at
+--max-minutes of wall time, or (with --stop-at) once the success rate
+reaches that value. The last line printed is one JSON object with the
+outcome (the time to the first evaluation at or above 0.9 included).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+import wam_env  # noqa: F401  (registers the environments)
+
+
+def evaluate_policy_success(model, env: gym.Env, episodes: int, seed: int) -> tuple[float, float]:
+    """Success rate (``info["is_success"]`` at the episode's last step, as
+    Gymnasium-Robotics and SB3 count it) and mean return."""
+    successes, returns = [], []
+    for k in range(episodes):
+        obs, info = env.reset(seed=seed + k)
+        done, ret = False, 0.0
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            obs, r, term, trunc, info = env.step(action)
+            ret += float(r)
+            done = term or trunc
+        successes.append(bool(info.get("is_success", False)))
+        returns.append(ret)
+    return float(np.mean(successes)), float(np.mean(returns))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--env", default="WAMReach-v0")
+    ap.add_argument("--algo", choices=["sac", "ppo"], default="sac")
+    ap.add_argument("--her", dest="her", action="store_true", default=None,
+                    help="SAC with a HER replay buffer (default: on for the reach task)")
+    ap.add_argument("--no-her", dest="her", action="store_false")
+    ap.add_argument("--env-kwargs", default="{}", help="JSON object of gym.make kwargs")
+    ap.add_argument("--timesteps", type=int, default=100_000)
+    ap.add_argument("--max-minutes", type=float, default=40.0, help="stop after this much wall time")
+    ap.add_argument("--n-envs", type=int, default=1, help="parallel environments (SubprocVecEnv when > 1)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--eval-every", type=int, default=2_000, help="environment steps between evaluations")
+    ap.add_argument("--eval-episodes", type=int, default=20)
+    ap.add_argument("--stop-at", type=float, default=None, help="stop once the success rate reaches this")
+    ap.add_argument("--checkpoint-every", type=int, default=10_000)
+    ap.add_argument("--learning-starts", type=int, default=1_000)
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args(argv)
+
+    import torch
+    from stable_baselines3 import PPO, SAC, HerReplayBuffer
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    torch.set_num_threads(1)  # two cores: one for the simulation, one for the learner
+    env_kwargs = json.loads(args.env_kwargs)
+    her = args.her if args.her is not None else (args.algo == "sac" and "Reach" in args.env)
+    if her and args.algo != "sac":
+        ap.error("HER needs an off-policy algorithm: use --algo sac")
+    out = args.out or Path("runs") / f"{args.env}-{args.algo}{'-her' if her else ''}-{args.seed}"
+    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps({**vars(args), "out": str(out), "her": her,
+                                                 "env_kwargs": env_kwargs}, indent=2))
+
+    vec_cls = SubprocVecEnv if args.n_envs > 1 else None
+    venv = make_vec_env(args.env, n_envs=args.n_envs, seed=args.seed, env_kwargs=env_kwargs, vec_env_cls=vec_cls)
+    eval_env = gym.make(args.env, **env_kwargs)
+
+    if args.algo == "sac":
+        # reach: rl-baselines3-zoo's FetchReach SAC+HER settings ([64, 64]);
+        # grasp: the larger networks of its pick-and-place settings
+        net = [64, 64] if "Reach" in args.env else [256, 256, 256]
+        kw = dict(learning_starts=args.learning_starts, batch_size=256, buffer_size=1_000_000, gamma=0.95,
+                  learning_rate=1e-3, tau=0.05, policy_kwargs=dict(net_arch=net))
+        if her:
+            kw.update(replay_buffer_class=HerReplayBuffer,
+                      replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future",
+                                                copy_info_dict=env_kwargs.get("reward_type") == "dense"
+                                                and "Grasp" in args.env))
+        model = SAC("MultiInputPolicy", venv, seed=args.seed, verbose=0, device="cpu", **kw)
+    else:
+        model = PPO("MultiInputPolicy", venv, seed=args.seed, verbose=0, device="cpu", n_steps=1024 // args.n_envs,
+                    batch_size=256, gae_lambda=0.95, gamma=0.98, ent_coef=0.0, learning_rate=3e-4)
+    model.set_logger(configure(str(out), ["csv"]))
+
+    start = time.monotonic()
+    log_path = out / "evaluations.jsonl"
+    log_path.write_text("")
+    state: dict = {"first_90": None, "best": 0.0, "last": None}
+
+    class Progress(BaseCallback):
+        """tqdm bar, periodic evaluation, wall-time and success stops."""
+
+        def _on_training_start(self) -> None:
+            self.bar = tqdm(total=args.timesteps, unit="step", desc=f"{args.algo} {args.env}", file=sys.stderr,
+                            mininterval=2.0)
+            self.next_eval = args.eval_every
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.num_timesteps - self.bar.n)
+            if self.num_timesteps >= self.next_eval:
+                self.next_eval += args.eval_every
+                sr, ret = evaluate_policy_success(self.model, eval_env, args.eval_episodes, seed=10_000)
+                wall = time.monotonic() - start
+                rec = {"timesteps": int(self.num_timesteps), "wall_s": round(wall, 1), "success_rate": sr,
+                       "mean_return": ret}
+                with log_path.open("a") as f:
+                    f.write(json.dumps(rec) + "\n")
+                state["last"] = rec
+                state["best"] = max(state["best"], sr)
+                if sr >= 0.9 and state["first_90"] is None:
+                    state["first_90"] = rec
+                self.bar.set_postfix(success=f"{sr:.2f}", wall=f"{wall / 60:.1f}min")
+                if args.stop_at is not None and sr >= args.stop_at:
+                    return False
+            if time.monotonic() - start > args.max_minutes * 60:
+                return False
+            return True
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+
+    ckpt = CheckpointCallback(save_freq=max(1, args.checkpoint_every // args.n_envs),
+                              save_path=str(out / "checkpoints"), name_prefix="model")
+    model.learn(total_timesteps=args.timesteps, callback=CallbackList([ckpt, Progress()]))
+    model.save(out / "model")
+    venv.close()
+    eval_env.close()
+    result = {"env": args.env, "algo": args.algo, "her": her, "timesteps": int(model.num_timesteps),
+              "wall_s": round(time.monotonic() - start, 1), "best_success_rate": state["best"],
+              "last_evaluation": state["last"], "first_at_or_above_0.9": state["first_90"], "model": str(out / "model.zip")}
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,180 @@
+"""What a step does underneath: the action becomes one controller command
+executed at 500 Hz for the step; the hand loop; bad actions; divergence."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import wamctl
+import wam_env  # noqa: F401
+from wam_env.errors import InvalidAction, ResetNeeded
+
+
+def _reach(**kw):
+    env = gym.make("WAMReach-v0", **kw)
+    obs, info = env.reset(seed=0)
+    return env, obs
+
+
+def test_a_cartesian_step_moves_the_tool_by_max_step_per_unit_action():
+    env, obs = _reach()
+    p0 = obs["achieved_goal"].copy()
+    a = np.array([1.0, 0.0, 0.0, 0.0, -1.0, -1.0])
+    obs, *_ = env.step(a)
+    obs, _, _, _, info = env.step(np.array([0.0, 0.0, 0.0, 0.0, -1.0, -1.0]))   # let the arm settle
+    d = obs["achieved_goal"] - p0
+    assert d[0] == pytest.approx(env.unwrapped.cfg.max_step, abs=0.003)
+    assert abs(d[1]) < 0.003 and abs(d[2]) < 0.003
+    # the controller ran the step as a joint trapezoid (4-DOF: no 3-D Cartesian mode)
+    ticks = info["controller_ticks"]
+    assert set(np.unique(ticks["mode"])) <= {wamctl.Mode.JOINT.value}
+    assert np.all(np.isnan(ticks["wdes"])) and ticks["wdes"].shape == (50, 4)
+
+
+def test_the_fourth_4dof_entry_turns_j3_and_keeps_the_tool_in_place():
+    env, obs = _reach()
+    obs, _, _, _, info = env.step(np.array([0.0, 0.0, 0.0, 0.0, -1.0, -1.0]))
+    p0, q3 = obs["achieved_goal"].copy(), obs["observation"][2]
+    q3_ref = info["controller_ticks"]["qdes"][-1, 2]
+    for _ in range(3):
+        obs, *_ = env.step(np.array([0.0, 0.0, 0.0, 1.0, -1.0, -1.0]))
+    obs, _, _, _, info = env.step(np.array([0.0, 0.0, 0.0, 0.0, -1.0, -1.0]))
+    step = env.unwrapped.cfg.max_rot_step
+    # the controller's reference turned J3 by exactly 3 steps; the arm follows (J3 has the most friction)
+    assert info["controller_ticks"]["qdes"][-1, 2] - q3_ref == pytest.approx(3 * step, abs=0.002)
+    assert obs["observation"][2] - q3 == pytest.approx(3 * step, abs=0.06)
+    assert np.linalg.norm(obs["achieved_goal"] - p0) < 0.006
+
+
+def test_the_7dof_arm_steps_through_the_controllers_6d_cartesian_mode():
+    env, obs = _reach(arm="wam7")
+    _, _, _, _, info = env.step(np.r_[0.5, 0.0, -0.5, 0.0, 0.0, 0.3, -1.0, -1.0])
+    ticks = info["controller_ticks"]
+    assert np.all(ticks["mode"] == wamctl.Mode.CARTESIAN.value)
+    assert ticks["wdes"].shape == (50, 6) and np.all(np.isfinite(ticks["wdes"]))
+
+
+def test_joint_mode_moves_each_joint_by_max_joint_step():
+    env, obs = _reach(action_mode="joint")
+    q0 = obs["observation"][:4].copy()
+    a = np.array([1.0, -1.0, 0.5, 0.0, -1.0, -1.0])
+    env.step(a)
+    obs, *_ = env.step(np.r_[np.zeros(4), -1.0, -1.0])
+    np.testing.assert_allclose(obs["observation"][:4] - q0, 0.1 * a[:4], atol=0.01)
+
+
+def test_out_of_range_actions_are_clipped_like_gymnasiums_clipaction():
+    a_big = np.array([5.0, -3.0, 2.0, 9.0, 4.0, -7.0])
+    runs = []
+    for a in (a_big, np.clip(a_big, -1, 1)):
+        env, _ = _reach()
+        runs.append(env.step(a))
+    np.testing.assert_array_equal(runs[0][0]["observation"], runs[1][0]["observation"])
+
+
+@pytest.mark.parametrize("bad,match", [(np.array([np.nan, 0, 0, 0, 0, 0]), r"non-finite entries at index \[0\]"),
+                                       (np.array([0, 0, np.inf, 0, -np.inf, 0]), r"index \[2, 4\]"),
+                                       (np.zeros(5), r"shape \(6,\)")])
+def test_nan_inf_or_misshapen_actions_raise_a_clear_error_and_change_nothing(bad, match):
+    env, obs = _reach()
+    t0 = env.unwrapped.data.time
+    with pytest.raises(InvalidAction, match=match):
+        env.step(bad)
+    assert env.unwrapped.data.time == t0                       # nothing was simulated
+    obs2, *_ = env.step(np.zeros(6))                            # and the episode goes on
+    assert np.all(np.isfinite(obs2["observation"]))
+
+
+def test_step_before_reset_is_refused():
+    env = gym.make("WAMReach-v0", disable_env_checker=True).unwrapped
+    with pytest.raises(ResetNeeded):
+        env.step(np.zeros(6))
+
+
+def test_a_diverging_simulation_truncates_with_a_warning_and_needs_a_reset():
+    env = gym.make("WAMGrasp-v0", objects="box")
+    obs, _ = env.reset(seed=0)
+    u = env.unwrapped
+    v = u.index.object_qvel["box"]
+    u.data.qfrc_applied[v + 2] = 1e16                           # a force no solver survives
+    with pytest.warns(RuntimeWarning, match="diverged"):
+        obs2, r, term, trunc, info = env.step(np.zeros(6))
+    assert trunc and info["diverged"]
+    assert len(info["controller_ticks"]["t"]) < 50              # the short log MuJoCo left
+    for k in obs2:
+        assert np.all(np.isfinite(obs2[k]))                     # the last valid observation
+    with pytest.raises(ResetNeeded):
+        env.step(np.zeros(6))
+    obs3, _ = env.reset(seed=1)                                 # a reset recovers a valid state
+    obs4, _, _, trunc4, info4 = env.step(np.zeros(6))
+    assert not trunc4 and not info4["diverged"]
+
+
+def test_a_refused_command_is_reported_and_the_arm_holds():
+    env, obs = _reach(action_mode="joint")
+    # drive J2 forward, the tool down towards the table: the controller's table guard refuses the path
+    refused = None
+    for _ in range(15):
+        obs, _, _, _, info = env.step(np.array([0.0, 1.0, 0.0, 0.0, -1.0, -1.0]))
+        refused = refused or info["command_refused"]
+    assert refused is not None and "table" in refused
+    tool_z = info["ground_truth"]["tool_position"][2]
+    assert tool_z > env.unwrapped.table_z + 0.015
+
+
+def test_the_hand_closes_at_its_speed_and_stops_each_finger_on_the_object():
+    env = gym.make("WAMGrasp-v0", objects="box")
+    obs, info = env.reset(seed=0)
+    u = env.unwrapped
+    a = np.zeros(6)
+    a[4] = 1.0
+    obs, *_ = env.step(a)
+    fingers = obs["observation"][17:20]
+    # 0.1 s at 2 rad/s: 0.2 rad, not the servo's jump
+    np.testing.assert_allclose(fingers, 0.2, atol=0.03)
+    for _ in range(15):
+        obs, *_ = env.step(a)
+    # no object: the fingers close until they meet each other (a stall, as on an object) and stop there
+    f = obs["observation"][17:20]
+    assert np.all(f > 1.5) and np.all(f < u.hand_closed)
+    assert np.all(u.data.ctrl[u._hand_act[:3]] - f <= u.cfg.finger_stall_lag + 0.03)
+    a[4] = -1.0
+    for _ in range(15):
+        obs, *_ = env.step(a)
+    np.testing.assert_allclose(obs["observation"][17:20], 0.0, atol=0.03)
+
+
+def test_controller_faults_are_reported_and_cleared_at_the_next_step():
+    env, obs = _reach()
+    u = env.unwrapped
+    # a bad encoder reading latches a fault (the plant's qpos made NaN would diverge MuJoCo; feed the
+    # controller directly instead)
+    u.controller.tick(np.full(4, np.nan))
+    assert u.controller.faults & wamctl.FAULT_BAD_MEASUREMENT
+    obs, _, _, _, info = env.step(np.zeros(6))
+    assert info["faults_cleared"] & wamctl.FAULT_BAD_MEASUREMENT
+    assert np.all(np.isfinite(obs["observation"]))
+
+
+def test_dense_and_sparse_rewards_follow_compute_reward_for_batches():
+    env = gym.make("WAMReach-v0", reward_type="dense").unwrapped
+    ag = np.array([[0.5, 0, 0], [0.5, 0, 0]])
+    dg = np.array([[0.5, 0, 0.005], [0.5, 0.3, 0.4]])
+    np.testing.assert_allclose(env.compute_reward(ag, dg, [{}, {}]), [-0.005, -0.5])
+    sparse = gym.make("WAMReach-v0").unwrapped
+    np.testing.assert_array_equal(sparse.compute_reward(ag, dg, [{}, {}]), [0.0, -1.0])
+    grasp = gym.make("WAMGrasp-v0", reward_type="dense", objects="box").unwrapped
+    ag = np.array([[0.5, 0, -0.2], [0.5, 0, -0.3]])
+    dg = np.array([[0.5, 0, -0.2], [0.5, 0, -0.2]])
+    r = grasp.compute_reward(ag, dg, np.array([{"tool_to_object": 0.0}, {"tool_to_object": 0.1}]))
+    np.testing.assert_allclose(r, [1.0, -0.1 - 10 * 0.1])
+    with pytest.raises(KeyError, match="copy_info_dict"):
+        grasp.compute_reward(ag, dg, [{}, {}])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sparse_grasp = gym.make("WAMGrasp-v0", objects="box").unwrapped
+        np.testing.assert_array_equal(sparse_grasp.compute_reward(ag, dg, [{}, {}]), [0.0, -1.0])
