@@ -23,7 +23,12 @@ $(VPY):
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install --upgrade pip
 
+# torch first, pinned to the CPU wheel this machine keeps on disk: left to
+# stable-baselines3's open range, pip would fetch a multi-GB CUDA build.
+TORCH := torch==2.13.0
+
 $(VENV)/.deps: pyproject.toml | $(VPY)
+	$(PIP) install $(TORCH)
 	$(PIP) install $(BUILD_REQS)
 	touch $@
 

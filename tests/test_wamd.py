@@ -120,6 +120,7 @@ class Rig:
         # 0.5 s here (wamd's default is 25 ticks = 50 ms) so only a real loss trips them.
         emu = emu or EmulatorConfig(auto_activate=True, held_until_active=True)
         emu.heartbeat_timeout_s = 0.5
+        emu.timestep = 0.001  # 1 kHz physics: half the CPU of the default, still twice the control rate
         self.emu = PuckEmulator(self.bus, emu).start()
         wamd_kw.setdefault("wait_active_s", 10.0)
         wamd_kw.setdefault("can_timeout_ticks", 250)
@@ -167,7 +168,8 @@ def test_a_joint_move_through_wamd_over_can_arrives(rig):
     c = rig.connect()
     target = HOME + np.array([0.5, 0.6, 0.3, -0.6])
     c.send_arm_command(up.ArmCommand.joint_move(target, [0.5] * 4, [1.0] * 4))
-    assert _wait(lambda: np.abs(np.array(rig.feedback().q) - target).max() < 0.01, 15.0)
+    assert _wait(lambda: np.abs(np.array(rig.feedback().q) - target).max() < 0.01, 20.0), \
+        (rig.feedback(), rig.wamd.stderr_lines[-3:], rig.emu.snapshot().events[-3:])
     fb = rig.feedback()
     assert fb.wdes is None                                  # joint mode: Cartesian fields NaN (B.4.2)
     assert np.abs(rig.emu.snapshot().q - target).max() < 0.01  # the emulated arm itself is there
