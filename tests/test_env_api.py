@@ -158,11 +158,17 @@ def test_controller_and_tracking_records_have_the_recorder_keys():
     np.testing.assert_array_equal(ticks["block"], np.arange(1, 51))           # a fresh block count per episode
     np.testing.assert_allclose(np.diff(ticks["t"]), 0.002)
     tr = info["tracking"]
-    assert set(tr) == {"t", "frame_updated", "markers", "cylinder"}
-    assert tr["markers"].shape == (10, 4, 3)                                  # 100 Hz, four markers
+    assert set(tr) == {"t", "frame_updated", "raw_markers", "trackables"}      # the recorder's contract (wam_gad)
+    assert tr["raw_markers"].shape == (10, 4, 3)                              # 100 Hz, four markers
     np.testing.assert_allclose(tr["t"], 0.01 * np.arange(1, 11))
-    assert set(tr["cylinder"]) == {"position", "quaternion", "marker_error", "tracked"}
-    assert tr["cylinder"]["quaternion"].shape == (10, 4)
+    cyl = tr["trackables"]["cylinder"]
+    assert set(cyl) == {"marker_base", "tracked", "position", "quaternion", "marker_actual", "marker_expected",
+                        "marker_error"}
+    assert cyl["quaternion"].shape == (10, 4) and cyl["marker_expected"].shape == (10, 4, 3)
+    seen = ~np.isnan(cyl["marker_error"])
+    assert seen.any() and np.nanmax(cyl["marker_error"]) < 0.01               # eq. 3.18: matched markers are close
+    from wam_gad.records import TrackingFrames as GadTracking
+    assert len(GadTracking.from_mapping(tr)) == 10                            # the database accepts it
     assert dict(ticks).keys() == ticks.keys()                                  # usable as a mapping
     assert pickle.loads(pickle.dumps(ticks)) == ticks
 

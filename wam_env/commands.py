@@ -10,7 +10,17 @@ import numpy as np
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="run the controller on the simulated WAM: the thesis's Section 2.5 moves",
+    g = sub.add_parser("demo", help="a scripted grasp episode in simulation, recorded to the database and to Rerun",
+                       description="Run one scripted grasp episode on WAMGrasp-v0 (the compiled controller under "
+                                   "MuJoCo, tracked object from simulated motion capture), record it to the grasp "
+                                   "database (embedded SQLite by default, or --db URL) and to a Rerun .rrd file.")
+    g.add_argument("--out", type=Path, default=Path("out"), help="directory for the .rrd (default: out/)")
+    g.add_argument("--db", default=None, help="database URL or path (default: WAM_GAD_URL or the embedded SQLite)")
+    g.add_argument("--object", default="box", choices=["box", "cylinder", "sphere"])
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--spawn", action="store_true", help="also show it live in a Rerun viewer")
+    g.set_defaults(func=grasp_demo)
+    p = sub.add_parser("tracking-demo", help="the thesis's Section 2.5 moves on the simulated WAM, with a plot",
                        description="Run the compiled controller on the simulated 4-DOF WAM (MuJoCo, all "
                                    "disturbances on): a joint move, a via-point blend and a Cartesian straight line; "
                                    "prints tracking errors and saves a plot.")
@@ -22,6 +32,44 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--arm", default="wam4", choices=["wam4", "wam7"])
     m.add_argument("--out", type=Path, default=Path("out"))
     m.set_defaults(func=export_model)
+
+
+def grasp_demo(args: argparse.Namespace) -> int:
+    """`make demo`: one scripted grasp, recorded to the database and to Rerun."""
+    import gymnasium as gym
+
+    import wam_env  # noqa: F401  (registers the environments)
+    from wam_gad import RecordEpisodes
+    from wam_gad.db import Database
+    from wam_gad.rerun_log import RerunLogger
+
+    from .scripted import ScriptedGrasp
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    db = Database(args.db)
+    rrd = args.out / f"demo_grasp_{args.object}_seed{args.seed}.rrd"
+    logger = RerunLogger.save(rrd)
+    env = gym.make("WAMGrasp-v0", objects=(args.object,))
+    policy = ScriptedGrasp(env)
+    env = RecordEpisodes(env, db, experiment_type="scripted-grasp", description="make demo: scripted grasp",
+                         policy="scripted", object=args.object, rerun=logger)
+    obs, info = env.reset(seed=args.seed)
+    policy.reset(info)
+    steps = 0
+    while True:
+        obs, reward, terminated, truncated, info = env.step(policy(obs, info))
+        steps += 1
+        if terminated or truncated:
+            break
+    experiment = getattr(env, "experiment_id", None)
+    env.close()
+    summary = {"success": bool(info.get("is_success", False)), "steps": steps, "object": args.object,
+               "experiment_id": experiment, "database": str(db.url) if hasattr(db, "url") else str(args.db),
+               "rrd": str(rrd)}
+    print(f"scripted grasp of the {args.object}: {'success' if summary['success'] else 'failure'} in {steps} steps; "
+          f"recorded as experiment {experiment} in {summary['database']}; Rerun: rerun {rrd}")
+    print(json.dumps(summary))
+    return 0
 
 
 def export_model(args: argparse.Namespace) -> int:

@@ -412,7 +412,8 @@ class WAMEnv(gym.Env):
         F = len(t)
         name = self._object
         if name is None:
-            return TrackingFrames({"t": t, "frame_updated": np.ones(F, bool), "markers": np.zeros((F, 0, 3))})
+            return TrackingFrames({"t": t, "frame_updated": np.ones(F, bool), "raw_markers": np.zeros((F, 0, 3)),
+                                   "trackables": TrackingFrames({})})
         if poses is None:
             # the reset frame: an experiment starts once every trackable is
             # tracked, so repeat the frame until the fit succeeds
@@ -431,9 +432,35 @@ class WAMEnv(gym.Env):
         else:
             fr = self.tracker.observe(t, poses, self.np_random)
         return TrackingFrames({
-            "t": fr.t, "frame_updated": fr.frame_updated, "markers": fr.markers,
-            name: TrackingFrames({"position": fr.position[name], "quaternion": fr.quaternion[name],
-                                  "marker_error": fr.marker_error[name], "tracked": fr.tracked[name]})})
+            "t": fr.t, "frame_updated": fr.frame_updated, "raw_markers": fr.markers,
+            "trackables": TrackingFrames({name: self._trackable_record(name, fr)})})
+
+    def _trackable_record(self, name: str, fr) -> TrackingFrames:
+        """One trackable as the Grasp Acquisition Database records it (§3.4.2,
+        B.3 trackables: mbase, mapos, mepos, merr, tpos, tqtr): marker base
+        positions m_b, expected markers m_e = H T_base^object m_b (eq. 3.17), the
+        raw markers matched to them (NaN when unmatched) and their distance
+        (eq. 3.18); quaternion (w, x, y, z) as the database stores it."""
+        mb = self.tracker.base[name]                                  # (k, 3) object frame
+        q_xyzw = fr.quaternion[name]
+        x, y, z, w = q_xyzw[:, 0], q_xyzw[:, 1], q_xyzw[:, 2], q_xyzw[:, 3]
+        R = np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+                      np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+                      np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
+        expected = np.einsum("fij,kj->fki", R, mb) + fr.position[name][:, None, :]
+        raw = fr.markers                                              # (F, m, 3), NaN where dropped
+        d = np.linalg.norm(expected[:, :, None, :] - raw[:, None, :, :], axis=-1)   # (F, k, m)
+        d = np.where(np.isnan(d), np.inf, d)
+        nearest = d.argmin(axis=2)
+        dist = np.take_along_axis(d, nearest[..., None], axis=2)[..., 0]
+        actual = np.take_along_axis(raw, nearest[..., None].repeat(3, -1), axis=1)
+        unmatched = dist > self.tracker.config.match_radius
+        actual = np.where(unmatched[..., None], np.nan, actual)
+        return TrackingFrames({
+            "marker_base": mb, "tracked": fr.tracked[name], "position": fr.position[name],
+            "quaternion": np.concatenate([q_xyzw[:, 3:], q_xyzw[:, :3]], axis=1),
+            "marker_actual": actual, "marker_expected": expected,
+            "marker_error": np.where(unmatched, np.nan, dist)})
 
     # ------------------------------------------------------------------
     def _tool(self) -> tuple[np.ndarray, np.ndarray]:

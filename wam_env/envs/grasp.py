@@ -133,12 +133,12 @@ class WAMGraspEnv(WAMEnv):
         self.goal = None
 
     def _start_tracking(self, frames: TrackingFrames) -> None:
-        p0 = frames[self._object]["position"][-1]
+        p0 = frames["trackables"][self._object]["position"][-1]
         self.goal = p0 + np.array([0.0, 0.0, LIFT_HEIGHT])
 
     def _task_observation(self, tool_p: np.ndarray, frames: TrackingFrames) -> np.ndarray:
-        tr = frames[self._object]
-        p, q = tr["position"][-1], tr["quaternion"][-1]
+        tr = frames["trackables"][self._object]
+        p, q = tr["position"][-1], tr["quaternion"][-1][[1, 2, 3, 0]]   # the record is (w, x, y, z); obs (x, y, z, w)
         tracked = tr["tracked"]
         if tracked.any():
             self._last_fit_t = float(frames["t"][np.flatnonzero(tracked)[-1]])
