@@ -112,7 +112,10 @@ bool decode_property(const CanFrame& f, int& property, int32_t& value) {
 }
 
 bool decode_packed_position(const CanFrame& f, int32_t& counts) {
-  if ((f.len != 3 && f.len != 6) || !(f.data[0] & 0x80)) return false;
+  // byte 0 is 10vvvvvv (bit 7 set: SET-style, bit 6 clear: 22-bit values);
+  // a 6-byte reply carries a second such value (the joint encoder)
+  if ((f.len != 3 && f.len != 6) || (f.data[0] & 0xC0) != 0x80) return false;
+  if (f.len == 6 && (f.data[3] & 0xC0) != 0x80) return false;
   uint32_t u = (uint32_t(f.data[0] & 0x3F) << 16) | (uint32_t(f.data[1]) << 8) | f.data[2];
   if (u & 0x200000) u |= 0xFFC00000u;  // sign = bit 21
   counts = static_cast<int32_t>(u);
