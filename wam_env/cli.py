@@ -13,6 +13,7 @@ COMMAND_MODULES = [
     "wam_env.identification.cli",
     "wam_gad.cli",
     "wam_bridge.cli",
+    "wam_bridge.wamd",
     "wam_bridge.hand.cli",
     "wam_bridge.tracking.cli",
 ]

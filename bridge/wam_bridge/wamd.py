@@ -193,3 +193,38 @@ class Wamd:
         self.stop()
         if self._tmp is not None:
             self._tmp.cleanup()
+
+
+def add_commands(subparsers) -> None:
+    """`wam wamd`: run wamd with its configuration written from the robot description."""
+    p = subparsers.add_parser(
+        "wamd", help="run the real-time controller process (wamd) configured from the robot description",
+        description="Write wamd's URDF and configuration from the robot description (Table B.3 gains, "
+                    "transmission, home, safety limits) and run it in the foreground. Every wamd option "
+                    "can be passed through with --set KEY=VALUE; `wam wamd --wamd-help` prints them.")
+    p.add_argument("--arm", choices=("wam4", "wam7"), default="wam4")
+    p.add_argument("--can", default=WamdConfig.can, help="socketcan:IFACE or cannelloni:LH:LP:PH:PP")
+    p.add_argument("--rate", type=float, default=500.0, help="control rate, Hz")
+    p.add_argument("--listen", default="127.0.0.1:5000", help="UDP command address")
+    p.add_argument("--peers", default="127.0.0.1", help="comma-separated addresses allowed to command")
+    p.add_argument("--duration", type=float, default=0.0, help="seconds to run (0 = until Ctrl-C)")
+    p.add_argument("--workdir", type=Path, default=Path("out/wamd"), help="where the URDF and config are written")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="any other wamd option")
+    p.add_argument("--wamd-help", action="store_true", help="print wamd's own option table and exit")
+    p.set_defaults(func=_run_cli)
+
+
+def _run_cli(args) -> int:
+    if args.wamd_help:
+        return subprocess.call([str(wamd_path()), "--help"])
+    extra = {}
+    for kv in args.set:
+        if "=" not in kv:
+            raise SystemExit(f"--set expects KEY=VALUE, got {kv!r}")
+        k, v = kv.split("=", 1)
+        extra[k.strip()] = v.strip()
+    cfg = WamdConfig(arm=args.arm, can=args.can, rate_hz=args.rate, listen=args.listen, peers=args.peers,
+                     duration_s=args.duration, extra=extra)
+    path = write_config(cfg, args.workdir)
+    print(f"wamd config: {path}", flush=True)
+    return subprocess.call([str(wamd_path()), "--config", str(path)])
