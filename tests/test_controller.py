@@ -369,3 +369,15 @@ def test_hold_right_after_reset_holds_the_reset_position(model):
     c.hold()
     c.tick(Q_BENT)
     assert c.output["q_des"] == pytest.approx(Q_BENT)
+
+
+@pytest.mark.parametrize("control_hz,physics_hz", [(500.0, 2000.0), (1000.0, 4000.0), (2000.0, 4000.0)])
+def test_the_controller_runs_at_500_hz_1_khz_and_more(control_hz, physics_hz):
+    arm = SimArm(SimConfig(control_hz=control_hz, physics_hz=physics_hz, inertia_ff=True), q0=Q_BENT)
+    target = Q_BENT + np.array([0.4, -0.2, 0.3, -0.3])
+    arm.controller.move_joints(target, [0.5] * 4, [1.0] * 4)
+    log = arm.run(2.5)
+    assert len(log["t"]) == int(2.5 * control_hz)
+    np.testing.assert_allclose(np.diff(log["t"][:10]), 1.0 / control_hz)    # one log row per control tick
+    assert log["faults"].max() == 0
+    assert np.abs(log["q"][-1] - target).max() < 2e-3
