@@ -11,6 +11,7 @@
 #include <new>
 #include <sstream>
 
+#include "read_file.hpp"
 #include "wamctl/controller.hpp"
 
 static std::atomic<long> g_allocs{0};
@@ -46,15 +47,8 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "usage: wamctl-selftest ROBOT.urdf [ticks]\n");
     return 2;
   }
-  std::ifstream f(argv[1]);
-  if (!f) {
-    std::fprintf(stderr, "cannot open %s\n", argv[1]);
-    return 2;
-  }
-  std::stringstream ss;
-  ss << f.rdbuf();
   const int ticks = argc > 2 ? std::atoi(argv[2]) : 2000;
-  const ArmModel model = ArmModel::from_urdf_xml(ss.str());
+  const ArmModel model = ArmModel::from_urdf_xml(tools::read_file_or_exit(argv[1]));
   const int n = model.dof;
   VecN q0 = VecN::Zero(n);
   q0[1] = 0.3;

@@ -27,7 +27,6 @@ trajectory (a second excitation) validates it: torque RMSE of the prediction.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +38,7 @@ from scipy.signal import butter, filtfilt
 
 from ..description import Robot
 from ..kinematics import Kinematics
+from .result_file import read_json, save_json
 from .errors import IdentificationError, InsufficientDataError, ResultFileError
 from .excitation import WAM4_EXCITATION_BOX, FourierTrajectory, design
 from .interface import ArmInterface, ArmLog, SafetyLimits, guard
@@ -243,21 +243,12 @@ class DynamicModel:
                 "meta": self.meta}
 
     def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.to_json(), indent=2) + "\n")
-        return path
+        return save_json(self.to_json(), path)
 
     @classmethod
     def load(cls, path: str | Path) -> "DynamicModel":
         path = Path(path)
-        try:
-            d = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise ResultFileError(f"{path}: cannot read dynamic parameters: {e}") from None
-        if d.get("format") != FORMAT or d.get("version") != FORMAT_VERSION:
-            raise ResultFileError(f"{path}: field 'format'/'version' is {d.get('format')!r}/{d.get('version')!r}, "
-                                  f"expected {FORMAT!r}/{FORMAT_VERSION}")
+        d = read_json(path, "dynamic parameters", format=FORMAT, version=FORMAT_VERSION)
         try:
             bp = d["base_parameters"]
             return cls(names=[p["name"] for p in bp], beta=np.array([p["value"] for p in bp], float),

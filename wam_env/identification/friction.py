@@ -34,7 +34,6 @@ compensation cancels it (on a real arm, load the identified gravity first).
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,6 +42,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from ..description import Robot
+from .result_file import read_json, save_json
 from .errors import IdentificationError, InsufficientDataError, ResultFileError
 from .interface import ArmInterface, ArmLog, GuardedArm, SafetyLimits, guard
 from .workspace import Workspace
@@ -157,21 +157,12 @@ class FrictionModel:
                 "joints": [j.__dict__ for j in self.joints], "meta": self.meta}
 
     def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.to_json(), indent=2) + "\n")
-        return path
+        return save_json(self.to_json(), path)
 
     @classmethod
     def load(cls, path: str | Path) -> "FrictionModel":
         path = Path(path)
-        try:
-            d = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise ResultFileError(f"{path}: cannot read a friction model: {e}") from None
-        if d.get("format") != FORMAT or d.get("version") != FORMAT_VERSION:
-            raise ResultFileError(f"{path}: field 'format'/'version' is {d.get('format')!r}/{d.get('version')!r}, "
-                                  f"expected {FORMAT!r}/{FORMAT_VERSION}")
+        d = read_json(path, "a friction model", format=FORMAT, version=FORMAT_VERSION)
         for key in ("fc", "fv", "friction_dead_zone", "friction_blend"):
             if key not in d:
                 raise ResultFileError(f"{path}: field '{key}' missing")

@@ -36,7 +36,6 @@ the URDF the C++ controller loads its gravity model from
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +45,7 @@ import numpy as np
 from .. import thesis
 from ..description import Robot
 from ..description.urdf import to_urdf
+from .result_file import read_json, save_json
 from .errors import IdentificationError, InsufficientDataError, ResultFileError
 from .interface import ArmInterface, SafetyLimits, guard
 from .workspace import Workspace
@@ -250,18 +250,12 @@ class GravityEstimate:
         }
 
     def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.to_json(), indent=2) + "\n")
-        return path
+        return save_json(self.to_json(), path)
 
     @classmethod
     def load(cls, path: str | Path) -> "GravityEstimate":
         path = Path(path)
-        try:
-            d = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise ResultFileError(f"{path}: cannot read a gravity result: {e}") from None
+        d = read_json(path, "a gravity result")
 
         def vec(key, sub=True):
             if key not in d:
