@@ -177,6 +177,30 @@ def test_a_joint_move_through_wamd_over_can_arrives(rig):
     assert stats["commands"]["accepted"] >= 2 and stats["controller_faults"] == 0 and stats["daemon_faults"] == 0
 
 
+def test_a_cartesian_move_through_wamd_arrives(rig):
+    c = rig.connect()
+    out = np.array([0.0, -0.9, 0.0, 2.2])                    # out of the folded pose, J1 = J3 = 0: far from singular
+    c.send_arm_command(up.ArmCommand.joint_move(out, [0.6] * 4, [1.0] * 4))
+    assert _wait(lambda: np.abs(np.array(rig.feedback().q) - out).max() < 0.01, 20.0), rig.wamd.stderr_lines[-3:]
+    time.sleep(0.5)
+    model = wamctl.ArmModel.from_urdf_xml((rig.wamd.workdir / "wam4.urdf").read_text())
+    data = wamctl.ArmData(model)
+
+    def tool():
+        return wamctl.tool_kinematics(model, data, np.array(rig.feedback().q))
+
+    p, R, _ = tool()
+    from scipy.spatial.transform import Rotation
+    w = Rotation.from_matrix(R).as_rotvec()
+    x_target = p[0] + 0.1
+    c.send_arm_command(up.ArmCommand.cartesian_move("x", x_target, w, v=0.1, omega=0.5, a=0.2, alpha=0.5))
+    assert _wait(lambda: rig.feedback().wdes is not None, 5.0), rig.wamd.stderr_lines[-3:]  # Cartesian fields
+    assert p[0] - 1e-3 <= rig.feedback().wdes[0] <= x_target + 1e-3   # the desired x runs from start to target
+    assert _wait(lambda: abs(tool()[0][0] - x_target) < 2e-3, 15.0), (tool()[0], x_target, rig.wamd.stderr_lines[-3:])
+    R_end = tool()[1]
+    assert Rotation.from_matrix(R_end @ R.T).magnitude() < 0.01         # orientation held
+
+
 def test_every_feedback_packet_is_captured_at_500_hz(rig):
     c = rig.connect()
     time.sleep(2.0)
