@@ -85,7 +85,10 @@ def main(argv: list[str] | None = None) -> int:
                                                  "env_kwargs": env_kwargs}, indent=2))
 
     vec_cls = SubprocVecEnv if args.n_envs > 1 else None
-    venv = make_vec_env(args.env, n_envs=args.n_envs, seed=args.seed, env_kwargs=env_kwargs, vec_env_cls=vec_cls)
+    # "wam_env:<id>": SubprocVecEnv workers are fresh interpreters; the module
+    # prefix makes gym.make import (and so register) wam_env there
+    env_id = args.env if ":" in args.env else f"wam_env:{args.env}"
+    venv = make_vec_env(env_id, n_envs=args.n_envs, seed=args.seed, env_kwargs=env_kwargs, vec_env_cls=vec_cls)
     eval_env = gym.make(args.env, **env_kwargs)
 
     if args.algo == "sac":

@@ -114,7 +114,7 @@ class ArmIK:
         return q, float(np.linalg.norm(position - p))
 
     def position_joint(self, q0: np.ndarray, position: np.ndarray, joint: int, value: float,
-                       iterations: int = 3) -> tuple[np.ndarray, float]:
+                       iterations: int = 2) -> tuple[np.ndarray, float]:
         """Joint target reaching ``position`` (primary task) with joint
         ``joint`` as close to ``value`` as the primary task allows (secondary,
         in its null space): on the 4-DOF arm, J3 (the upper arm's rotation,
@@ -129,14 +129,12 @@ class ArmIK:
             p, _, J = self.fk(q)
             e1 = position - p
             J1 = J[:3]
-            J1p = J1.T @ np.linalg.inv(J1 @ J1.T + cfg.damping * I3)
+            J1p = np.linalg.solve(J1 @ J1.T + cfg.damping * I3, J1).T   # Jᵀ(JJᵀ + λ²I)⁻¹
             dq1 = J1p @ e1
             N = In - J1p @ J1
             jn = e_j @ N                                      # the joint's row in the null space
             dq2 = jn * ((value - q[joint] - dq1[joint]) / (jn @ jn + cfg.secondary_damping))
             q = np.clip(q + dq1 + N @ dq2, self.lower, self.upper)
-            if np.linalg.norm(e1) < cfg.tolerance and abs(value - q[joint]) < 1e-6:
-                break
         p, _, _ = self.fk(q)
         return q, float(np.linalg.norm(position - p))
 

@@ -4,6 +4,12 @@ Entry points are strings, so registering imports neither MuJoCo nor the
 compiled controller; ``gym.make`` does, in the process that makes the
 environment (which is what ``AsyncVectorEnv`` and SB3's ``SubprocVecEnv``
 need).
+
+In a process that has not imported ``wam_env`` (SB3's ``SubprocVecEnv``
+workers start fresh interpreters with forkserver/spawn), use Gymnasium's
+module form of the id, ``gym.make("wam_env:WAMReach-v0")``: it imports
+``wam_env`` first. ``gym.make_vec(..., vectorization_mode="async")`` needs no
+prefix (its workers receive the registered entry point).
 """
 
 from __future__ import annotations

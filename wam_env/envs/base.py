@@ -75,6 +75,8 @@ class WAMEnv(gym.Env):
         self.v_limit = np.asarray(self.arm.arm_model.v_max)
         self.ready_q = self._ready_configuration()
         self._hand_act = [self.index.hand_actuators[k] for k in ("f1", "f2", "f3", "spread")]
+        if self._hand_act != list(range(self._hand_act[0], self._hand_act[0] + 4)):
+            raise RuntimeError("the hand's servos f1, f2, f3, spread must be consecutive actuators")
         self._hand_qpos = [self.index.hand_qpos[k] for k in ("f1_inner", "f2_inner", "f3_inner", "f1_spread")]
         self._hand_rate = np.array([cfg.finger_speed] * 3 + [cfg.spread_speed])
         self._spread_max = float(self.model.actuator_ctrlrange[self.index.hand_actuators["spread"], 1])
@@ -341,6 +343,8 @@ class WAMEnv(gym.Env):
         done = 0
         ctrl = self.data.ctrl
         hand_moving = bool(np.any(ctrl[self._hand_act] != self._hand_target))
+        if hand_moving and self._finger_stalled.all() and ctrl[self._hand_act[3]] == self._hand_target[3]:
+            hand_moving = False   # every finger rests on the object: nothing to ramp
         if name is None and not hand_moving:
             log = wamctl.run(ctl, plant, cfg.ticks_per_step)
             logs.append(log)
@@ -351,7 +355,7 @@ class WAMEnv(gym.Env):
             dt_f = 1.0 / cfg.mocap_hz
             for f in range(F):
                 if hand_moving:
-                    self._hand_tick(dt_f)
+                    hand_moving = self._hand_tick(dt_f)
                 log = wamctl.run(ctl, plant, tpf)
                 logs.append(log)
                 if len(log["t"]) < tpf:
@@ -376,20 +380,28 @@ class WAMEnv(gym.Env):
         frames = self._track(t[:done], poses)
         return ticks, frames, diverged
 
-    def _hand_tick(self, dt: float) -> None:
+    def _hand_tick(self, dt: float) -> bool:
         """The hand's 100 Hz loop, as the BH8 firmware moves its motors
         (§2.6): each set point ramps towards its target at the motor's
         velocity; a closing finger whose set point runs ``finger_stall_lag``
         ahead of the finger (blocked by the object) has stalled: its move
         ends there and it holds, squeezing with at most kp·lag, until a new
-        target is commanded (the firmware ends a stalled move and holds)."""
+        target is commanded (the firmware ends a stalled move and holds).
+        Returns whether a set point may still move (else the loop can rest
+        until the next command)."""
         ctrl = self.data.ctrl
-        cur = ctrl[self._hand_act]
+        a0 = self._hand_act[0]
+        cur = ctrl[a0:a0 + 4].copy()           # the hand's four servos are consecutive actuators
         step = np.clip(self._hand_target - cur, -self._hand_rate * dt, self._hand_rate * dt)
-        ahead = cur[:3] - self.data.qpos[self._hand_qpos[:3]]
-        self._finger_stalled |= (step[:3] > 0) & (ahead > self.cfg.finger_stall_lag)
-        step[:3][self._finger_stalled & (step[:3] > 0)] = 0.0
-        ctrl[self._hand_act] = cur + step
+        closing = step[:3] > 0
+        if closing.any():
+            ahead = cur[:3] - self.data.qpos[self._hand_qpos[:3]]
+            self._finger_stalled |= closing & (ahead > self.cfg.finger_stall_lag)
+            step[:3][self._finger_stalled & closing] = 0.0
+        if not step.any():
+            return False
+        ctrl[a0:a0 + 4] = cur + step
+        return True
 
     def _merge_logs(self, logs: list[dict]) -> dict[str, np.ndarray]:
         cat = (lambda k: logs[0][k]) if len(logs) == 1 else (lambda k: np.concatenate([g[k] for g in logs]))

@@ -1,0 +1,75 @@
+"""Fetch side of scripts/bench_env.py, run with the Fetch virtual environment's
+Python (Gymnasium-Robotics 1.4.2 needs mujoco < 3.12; ours is 4.0.1).
+
+    .venv-fetch/bin/python scripts/_fetch_bench_worker.py --seconds 5 --repeats 3
+
+Prints one JSON object: per environment id, the median over repeats of env
+steps per second, simulated seconds per wall second, and the share of
+``env.step`` wall time spent inside MuJoCo's stepping (``_mujoco_step``, the
+``mj_step(nstep=n_substeps)`` call, timed around the call).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import gymnasium as gym
+import gymnasium_robotics
+import mujoco
+import numpy as np
+
+
+def measure(env_id: str, seconds: float, seed: int) -> dict:
+    env = gym.make(env_id)
+    u = env.unwrapped
+    inside = [0.0]
+    orig = u._mujoco_step
+
+    def timed(*a, **k):
+        t = time.perf_counter()
+        r = orig(*a, **k)
+        inside[0] += time.perf_counter() - t
+        return r
+
+    u._mujoco_step = timed
+    env.action_space.seed(seed)
+    env.reset(seed=seed)
+    for _ in range(50):  # warm up
+        env.step(env.action_space.sample())
+    inside[0] = 0.0
+    actions = [env.action_space.sample() for _ in range(20000)]
+    steps, step_time = 0, 0.0
+    t_end = time.perf_counter() + seconds
+    while time.perf_counter() < t_end:
+        t = time.perf_counter()
+        _, _, term, trunc, _ = env.step(actions[steps % len(actions)])
+        step_time += time.perf_counter() - t
+        steps += 1
+        if term or trunc:
+            inside_before = inside[0]
+            env.reset()
+            inside[0] = inside_before  # a reset is not a step
+    env.close()
+    return {"steps_per_s": steps / step_time, "sim_s_per_wall_s": steps * u.dt / step_time,
+            "physics_share": inside[0] / step_time, "dt": u.dt, "n_substeps": u.n_substeps,
+            "timestep": float(u.model.opt.timestep)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    gym.register_envs(gymnasium_robotics)
+    out = {"versions": {"gymnasium_robotics": gymnasium_robotics.__version__, "mujoco": mujoco.__version__,
+                        "numpy": np.__version__}}
+    for env_id in ("FetchPickAndPlace-v4", "FetchReach-v4"):
+        runs = [measure(env_id, args.seconds, seed=r) for r in range(args.repeats)]
+        out[env_id] = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,71 @@
+"""The scripted grasp grasps and lifts (a few seeds here; the 100-seed
+figures come from scripts/evaluate.py --scripted), and a greedy Cartesian
+reach gets within the 1 cm success radius."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import wam_env  # noqa: F401
+from wam_env.errors import EnvConfigError
+from wam_env.scripted import ScriptedGrasp
+
+
+def _run(env, policy, seed: int):
+    obs, info = env.reset(seed=seed)
+    policy.reset(info)
+    lifted_at = None
+    for k in range(env.spec.max_episode_steps):
+        obs, r, term, trunc, info = env.step(policy(obs, info))
+        if info["lifted"] and lifted_at is None:
+            lifted_at = k
+        if term or trunc:
+            break
+    return info, r, term, lifted_at, k
+
+
+@pytest.mark.parametrize("obj", ["box", "cylinder"])
+def test_the_scripted_grasp_lifts_the_object_and_holds_it_for_a_second(obj):
+    env = gym.make("WAMGrasp-v0", objects=obj)
+    policy = ScriptedGrasp(env)
+    for seed in (0, 1):
+        info, r, term, lifted_at, k = _run(env, policy, seed)
+        assert info["is_success"] and term                       # terminate_on_success (default for grasp)
+        assert r == 0.0                                          # sparse: lifted
+        assert info["hold_time"] >= 1.0 - 1e-9
+        assert k - lifted_at >= 10                               # held 1 s = 10 steps at 10 Hz
+        assert info["ground_truth"]["object_lowest_point"] >= env.unwrapped.table_z + 0.1
+        assert policy.phase == "lift"
+
+
+def test_the_scripted_grasp_works_on_the_7dof_arm():
+    env = gym.make("WAMGrasp-v0", objects="box", arm="wam7")
+    info, *_ = _run(env, ScriptedGrasp(env), 0)
+    assert info["is_success"]
+
+
+def test_an_object_left_on_the_table_is_no_success():
+    env = gym.make("WAMGrasp-v0", objects="box", max_episode_steps=15)
+    obs, info = env.reset(seed=0)
+    for _ in range(15):
+        obs, r, term, trunc, info = env.step(np.zeros(6))
+    assert trunc and not term and not info["is_success"] and not info["lifted"] and r == -1.0
+
+
+def test_the_scripted_grasp_refuses_the_joint_action():
+    with pytest.raises(EnvConfigError, match="cartesian"):
+        ScriptedGrasp(gym.make("WAMGrasp-v0", action_mode="joint"))
+
+
+@pytest.mark.parametrize("arm", ["wam4", "wam7"])
+def test_a_greedy_cartesian_reach_succeeds_within_one_centimetre(arm):
+    env = gym.make("WAMReach-v0", arm=arm)
+    for seed in (0, 1):
+        obs, info = env.reset(seed=seed)
+        for _ in range(50):
+            a = np.zeros(env.action_space.shape)
+            a[:3] = np.clip((obs["desired_goal"] - obs["achieved_goal"]) / env.unwrapped.cfg.max_step, -1, 1)
+            obs, r, term, trunc, info = env.step(a)
+        assert info["is_success"] and r == 0.0 and info["distance"] <= 0.01
