@@ -113,8 +113,8 @@ class SegmentRecorder:
         return total, worst, steps
 
 
-def measure_ours(env_id: str, seconds: float, seed: int) -> dict:
-    env = gym.make(env_id)
+def measure_ours(env_id: str, seconds: float, seed: int, kwargs: dict | None = None) -> dict:
+    env = gym.make(env_id, **(kwargs or {}))
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
     for _ in range(30):  # warm up
@@ -176,20 +176,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=5.0, help="wall seconds of stepping per measurement")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--setup-fetch", action="store_true", help=f"create {FETCH_VENV.name} ({', '.join(FETCH_REQS)})")
+    ap.add_argument("--ours-kwargs", default="{}",
+                    help='JSON gym.make kwargs for our environments (default: their defaults), e.g. \'{"physics_hz": 2000}\'')
+    ap.add_argument("--no-fetch", action="store_true", help="measure ours only")
     args = ap.parse_args(argv)
+    ours_kwargs = json.loads(args.ours_kwargs)
     if args.setup_fetch:
         setup_fetch()
 
     ours = {}
     for env_id in ("WAMGrasp-v0", "WAMReach-v0"):
-        runs = [measure_ours(env_id, args.seconds, seed=r) for r in range(args.repeats)]
+        runs = [measure_ours(env_id, args.seconds, seed=r, kwargs=ours_kwargs) for r in range(args.repeats)]
         ours[env_id] = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
         ours[env_id]["diverged"] = int(sum(r["diverged"] for r in runs))
-    fetch = measure_fetch(args.seconds, args.repeats)
+    fetch = None if args.no_fetch else measure_fetch(args.seconds, args.repeats)
 
     rows = [("WAMGrasp-v0 (ours)", ours["WAMGrasp-v0"]), ("WAMReach-v0 (ours)", ours["WAMReach-v0"])]
     if fetch:
         rows += [(f"{k} (Fetch)", fetch[k]) for k in ("FetchPickAndPlace-v4", "FetchReach-v4")]
+    if ours_kwargs:
+        print(f"ours with {ours_kwargs}")
     print(f"{'environment':28s} {'steps/s':>9s} {'sim s/wall s':>13s} {'in mj_step':>11s}")
     for name, r in rows:
         print(f"{name:28s} {r['steps_per_s']:9.0f} {r['sim_s_per_wall_s']:13.1f} {100 * r['physics_share']:10.1f}%")
@@ -214,7 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps({"physics_share": pair("physics_share", "WAMGrasp-v0"),
                       "sim_s_per_wall_s": pair("sim_s_per_wall_s", "WAMGrasp-v0"),
                       "steps_per_s": pair("steps_per_s", "WAMGrasp-v0"),
-                      "fetch_runner": f"{FETCH_VENV.name} subprocess, mujoco==3.9.0" if fetch else None}))
+                      "fetch_runner": f"{FETCH_VENV.name} subprocess, mujoco==3.9.0" if fetch else None,
+                      "ours_kwargs": ours_kwargs}))
     return 0
 
 

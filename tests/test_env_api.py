@@ -74,7 +74,7 @@ def test_the_same_seed_gives_the_same_episode_and_another_seed_another():
     a = _episode("WAMGrasp-v0", 7, 8)
     b = _episode("WAMGrasp-v0", 7, 8)
     c = _episode("WAMGrasp-v0", 8, 8)
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=True):
         for k in ("observation", "achieved_goal", "desired_goal"):
             np.testing.assert_array_equal(x[0][k], y[0][k])
         assert x[-1]["tracking"] == y[-1]["tracking"]        # noise, dropouts: the same draws

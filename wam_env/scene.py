@@ -210,8 +210,8 @@ def build_mjcf(robot: Robot, cfg: SceneConfig, *, timestep: float) -> str:
         raise RuntimeError("to_mjcf produced an unexpected document (expected one </worldbody>)")
     xml = xml.replace("</worldbody>", "\n".join(bodies) + "\n</worldbody>")
     # solver settings and a visual block for offscreen rendering of any size
-    xml = xml.replace("<compiler ", f'<size memory="4M"/>\n<visual><global offwidth="1280" offheight="1024"/>'
-                      f'<quality shadowsize="0"/></visual>\n<compiler ', 1)
+    xml = xml.replace("<compiler ", '<size memory="4M"/>\n<visual><global offwidth="1280" offheight="1024"/>'
+                      '<quality shadowsize="0"/></visual>\n<compiler ', 1)
     # elliptic friction cones: the accurate friction model MuJoCo recommends
     # for grasping; with pyramidal cones, 1 kHz physics occasionally launched
     # an object pinched between the fingertips (about one step in a thousand

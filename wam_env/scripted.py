@@ -51,8 +51,10 @@ class ScriptParameters:
     stall_rate: float = 0.1           # rad/s: fingers slower than this while closing rest on the object
 
     def height(self, name: str) -> float:
-        # the palm's face is at the tool point: stop just above the top
-        table = {"box": 0.003, "cylinder": 0.003, "sphere": 0.003}
+        # the palm's face is at the tool point: stop just above the top; the
+        # ball is lower than the open fingers are long (0.10 m): stop higher so
+        # that the closing tips pass under its equator before the table
+        table = {"box": 0.003, "cylinder": 0.003, "sphere": 0.035}
         if self.grasp_height:
             table.update(self.grasp_height)
         return table[name]
@@ -77,7 +79,7 @@ class ScriptParameters:
 
     def contact_depth(self, name: str) -> float:
         # m below the tool point where the closing fingers meet the object
-        return {"box": 0.07, "cylinder": 0.085, "sphere": 0.04}[name]
+        return {"box": 0.07, "cylinder": 0.085, "sphere": 0.075}[name]
 
     def offset_y(self, name: str) -> float:
         table = {"box": 0.0, "cylinder": 0.0, "sphere": 0.0}
@@ -86,9 +88,8 @@ class ScriptParameters:
         return table[name]
 
     def shape(self, name: str) -> float:
-        # the open fingers reach 0.10 m below the palm: curl them a little
-        # for objects lower than that, so that the tips clear the table
-        table = {"box": -1.0, "cylinder": -1.0, "sphere": -0.55}
+        # fingers open flat while approaching
+        table = {"box": -1.0, "cylinder": -1.0, "sphere": -1.0}
         if self.preshape:
             table.update(self.preshape)
         return table[name]

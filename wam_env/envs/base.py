@@ -70,8 +70,6 @@ class WAMEnv(gym.Env):
         # the table guard watches the scene's table (§4.1 "Object Avoidance")
         self.ctrl_config.table_z = self.table_z
         self.ik = ArmIK(self.arm.arm_model)
-        self.q_lower = np.asarray(self.arm.arm_model.q_min)
-        self.q_upper = np.asarray(self.arm.arm_model.q_max)
         self.v_limit = np.asarray(self.arm.arm_model.v_max)
         self.ready_q = self._ready_configuration()
         self._hand_act = [self.index.hand_actuators[k] for k in ("f1", "f2", "f3", "spread")]

@@ -85,9 +85,7 @@ class WAMEnvConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0 and v < float("inf")):
                 raise EnvConfigError(f"{name} must be a positive number, got {v!r}")
-        self.substeps  # noqa: B018 - validate the rate ratios
-        self.ticks_per_step
-        self.ticks_per_frame
+        _ = (self.substeps, self.ticks_per_step, self.ticks_per_frame)   # each raises on a bad rate ratio
         if self.ticks_per_step % self.ticks_per_frame:
             raise EnvConfigError(f"policy_hz ({self.policy_hz:g}) must divide mocap_hz ({self.mocap_hz:g})")
         for name in ("marker_noise", "start_noise"):
