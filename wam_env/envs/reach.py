@@ -52,6 +52,10 @@ class WAMReachEnv(WAMEnv):
     * grasp: absolute finger target, −1 open (0 rad) … +1 closed (2.2 rad on
       the inner joints; the outer links follow by the BH8-280 coupling);
       spread: absolute, −1 = 0 … +1 = π (fingers 1 and 2 about the palm).
+      The hand's set points move towards the targets at ``finger_speed`` /
+      ``spread_speed`` in a 100 Hz loop, and a closing finger blocked by an
+      object stops there (the BH8 firmware's stall stop, §2.6), holding with
+      at most the servo's torque, until the next different target.
 
     ## Observation space
 
@@ -102,9 +106,13 @@ class WAMReachEnv(WAMEnv):
     mocap_hz=100, marker_noise=3e-4, marker_dropout=0.02, frame_dropout=0,
     calibration_error=(1e-3, 1e-3), disturbances=True, controller="full",
     max_step=0.03, max_rot_step=0.1, max_joint_step=0.1, max_joint_accel=40,
+    finger_speed=2.0, spread_speed=1.5, finger_stall_lag=0.15,
     start_noise=0.05, terminate_on_success=False, auto_clear_faults=True,
     width=480, height=480, camera="overview", render_mode=None)`` — see
-    :class:`wam_env.envs.config.WAMEnvConfig`.
+    :class:`wam_env.envs.config.WAMEnvConfig`. The physics runs at 1 kHz
+    with elliptic friction cones; under deliberately harsh random actions on
+    the grasp task about one step in 13 000 diverged (the episode is then
+    truncated); ``physics_hz=2000`` showed none, at half the speed.
 
     ## Info
 
