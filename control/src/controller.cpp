@@ -344,10 +344,10 @@ const VecN& Controller::tick(const VecN& q) {
       // p_ is FK(q_des) of this tick, before the integration step: one tick
       // (a few mm at most) behind, well inside the table margin
       if (cfg_.table_guard && p_.z() < cfg_.table_z + cfg_.table_margin) latch(kFaultTrajectory, qm);
-      // q̈_des of the Cartesian path: differenced q̇_des through a low-pass
-      // (τ ≈ 10 ticks), never across a gap, so the inertial feed-forward
-      // gets no derivative noise
-      if (mode_ == Mode::kCartesian && !gap_) qdd_des_ += 0.1 * ((qd_des_ - qd_des_prev_) / cfg_.dt - qdd_des_);
+      // q̈_des of the Cartesian path: differenced q̇_des, never across a gap
+      // (a low-pass here lagged the inertial feed-forward enough to stop the
+      // 7-DOF reach short of its goal)
+      if (mode_ == Mode::kCartesian && !gap_) qdd_des_ = (qd_des_ - qd_des_prev_) / cfg_.dt;
       break;
     case Mode::kImpedance: {
       Quat r_d;

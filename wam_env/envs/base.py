@@ -57,7 +57,7 @@ class WAMEnv(gym.Env):
         self.table_z = table_z(self.robot)
         self.scene = SceneConfig(objects=cfg.objects)
         xml = build_mjcf(self.robot, self.scene, timestep=1.0 / cfg.physics_hz)
-        preset = dict(estimator="kalman", inertia_ff=True, friction_comp=True, coriolis_comp=True) \
+        preset = dict(estimator="moving_average", inertia_ff=True, friction_comp=True, coriolis_comp=True) \
             if cfg.controller == "full" else dict(estimator="backward_euler")
         self.sim_config = SimConfig(arm=cfg.arm, control_hz=cfg.control_hz, physics_hz=cfg.physics_hz,
                                     disturbances=Disturbances() if cfg.disturbances else Disturbances.none(), **preset)

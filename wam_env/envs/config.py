@@ -43,7 +43,7 @@ class WAMEnvConfig:
     calibration_error: tuple[float, float] = (0.001, 0.001)
     # plant and controller
     disturbances: bool = True          # friction, encoder/torque quantisation, latency (wam_env.sim.Disturbances)
-    controller: str = "full"           # "full": Kalman + inertial/friction/Coriolis feed-forward; "thesis": PID + gravity
+    controller: str = "full"           # "full": moving-average velocity + inertial/friction/Coriolis feed-forward; "thesis": PID + gravity, backward Euler
     # action scaling (per step)
     max_step: float = 0.03             # m, tool position change at |a| = 1
     max_rot_step: float = 0.10         # rad, J3 (4-DOF) / tool rotation (7-DOF) change at |a| = 1

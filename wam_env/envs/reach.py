@@ -66,7 +66,7 @@ class WAMReachEnv(WAMEnv):
     | slice (wam4) | n entries | meaning |
     |---|---|---|
     | 0:n | n | joint positions from the motor encoders (rad) |
-    | n:2n | n | the controller's velocity estimate (rad/s; Kalman with controller="full") |
+    | n:2n | n | the controller's velocity estimate (rad/s; moving average with controller="full") |
     | 2n:2n+3 | 3 | tool position from the encoders' forward kinematics (m, base frame) |
     | 2n+3:2n+9 | 6 | tool x and z (approach) axes in the base frame |
     | 2n+9:2n+13 | 4 | hand: finger 1, 2, 3 inner joints, spread (rad) |
