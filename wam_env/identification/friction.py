@@ -42,7 +42,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from ..description import Robot
-from .result_file import read_json, save_json
+from .result_file import read_json, save_figure, save_json
 from .errors import IdentificationError, InsufficientDataError, ResultFileError
 from .interface import ArmInterface, ArmLog, GuardedArm, SafetyLimits, guard
 from .workspace import Workspace
@@ -499,11 +499,7 @@ def plot(datas: list[JointFrictionData], model: FrictionModel, path: str | Path)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 __all__ = ["WAM4_FRICTION_CONFIGS", "FrictionSettings", "JointFrictionData", "JointFriction", "FrictionModel",

@@ -28,6 +28,7 @@ import numpy as np
 
 from .. import thesis
 from ..description import Robot
+from .result_file import save_figure
 from .errors import ControllerFaultError, IdentificationError, SafetyTripError, UnsafeCommandError
 from .interface import ArmInterface, ArmLog, SafetyLimits, guard
 from .workspace import Workspace
@@ -281,11 +282,7 @@ def plot_steps(sets: dict[str, tuple[list[StepMetrics], list[ArmLog]]], path: st
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 __all__ = ["configuration_set", "max_inertia", "critically_damped_gains", "StepMetrics", "step_metrics",

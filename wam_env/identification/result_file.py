@@ -29,3 +29,14 @@ def read_json(path: str | Path, what: str, *, format: str | None = None, version
         raise ResultFileError(f"{path}: field 'format'/'version' is {d.get('format')!r}/{d.get('version')!r}, "
                               f"expected {format!r}/{version}")
     return d
+
+
+def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
+    """Write a matplotlib figure (creating its folder) and close it."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
