@@ -27,10 +27,9 @@ Each object carries four markers (three are enough for a rigid-body fit,
 §3.1.2; a fourth survives one dropout), placed asymmetrically so that no three
 are collinear and the fit is unique.
 
-Why the object bodies are appended after the robot instead of passed as
-``to_mjcf(worldbody_extra=...)``: the extra bodies go *before* the robot, and
-an object's free joint would then become joint 0; the C++ plant reads the arm
-as the model's first ``dof`` joints and actuators.
+The object bodies come after the robot: the C++ plant reads the arm as the
+model's first ``dof`` joints and actuators (``to_mjcf`` now also puts
+``worldbody_extra`` after the robot, and ``SimArm`` checks the order).
 """
 
 from __future__ import annotations

@@ -105,6 +105,11 @@ class SimArm:
         self.robot = load(cfg.arm, with_hand=cfg.with_hand)
         self.model = mujoco.MjModel.from_xml_string(mjcf or to_mjcf(self.robot, timestep=1.0 / cfg.physics_hz))
         self.data = mujoco.MjData(self.model)
+        # the plant drives joints and actuators 0..dof-1: the arm must come first
+        names = [mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(self.robot.dof)]
+        if names != [f"j{i + 1}" for i in range(self.robot.dof)]:
+            raise ValueError(f"the MJCF's first {self.robot.dof} joints must be the arm's j1..j{self.robot.dof}, "
+                             f"got {names}: put other bodies after the robot in the worldbody")
         self.arm_model = wamctl.ArmModel.from_urdf_xml(to_urdf(self.robot))
         self.arm_data = wamctl.ArmData(self.arm_model)
         tr = self.robot.transmission

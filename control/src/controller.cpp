@@ -83,7 +83,16 @@ void Controller::clear_faults() { out_.faults = 0; }
 
 void Controller::reset(const VecN& q) {
   est_.reset(q);
-  out_.q = q;  // hold() before the next tick holds here, not at zero
+  // a fresh start: the output reads the reset state, and the clock and
+  // block count restart (a seeded episode repeats exactly)
+  out_.q = out_.q_des = q;
+  out_.qd.setZero();
+  out_.qd_des.setZero();
+  out_.qdd_des.setZero();
+  out_.tau.setZero();
+  out_.block = 0;
+  block_ = 0;
+  t_ = t_move_ = 0;
   q_des_ = q;
   qd_des_.setZero();
   qdd_des_.setZero();
