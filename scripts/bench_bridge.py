@@ -23,11 +23,11 @@ from wam_bridge import udp_protocol as up
 from wam_bridge.can_transport import open_bus
 from wam_bridge.client import ClientConfig, WamUdpClient
 from wam_bridge.puck_emulator import EmulatorConfig, PuckEmulator
-from wam_bridge.wamd import Wamd, WamdConfig, _free_udp_port
+from wam_bridge.wamd import Wamd, WamdConfig, free_udp_port
 
 
 def run(rate: float, seconds: float) -> dict:
-    p_emu, p_wamd = _free_udp_port(), _free_udp_port()
+    p_emu, p_wamd = free_udp_port(), free_udp_port()
     bus = open_bus(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}")
     emu = PuckEmulator(bus, EmulatorConfig(auto_activate=True, held_until_active=True, heartbeat_timeout_s=0.5,
                                            timestep=0.001)).start()

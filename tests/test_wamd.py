@@ -20,7 +20,7 @@ from wam_bridge import udp_protocol as up
 from wam_bridge.can_transport import open_bus
 from wam_bridge.client import ClientConfig, WamUdpClient
 from wam_bridge.puck_emulator import EmulatorConfig, PuckEmulator
-from wam_bridge.wamd import Wamd, WamdConfig, WamdError, _free_udp_port, wamd_path
+from wam_bridge.wamd import Wamd, WamdConfig, WamdError, free_udp_port, wamd_path
 
 HOME = np.array([0.0, -2.0, 0.0, 3.13])
 
@@ -113,7 +113,7 @@ class Rig:
     """wamd + puck emulator over cannelloni on loopback + a UDP client."""
 
     def __init__(self, emu: EmulatorConfig | None = None, **wamd_kw):
-        p_emu, p_wamd = _free_udp_port(), _free_udp_port()
+        p_emu, p_wamd = free_udp_port(), free_udp_port()
         self.bus = open_bus(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}")
         # The emulator is Python physics sharing 2 cores with the suite: it may
         # stall for tens of ms. The CAN-lost fault and the heartbeat are given

@@ -74,7 +74,8 @@ class WamdConfig:
         return host, int(port)
 
 
-def _free_udp_port() -> int:
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that is free now (for a peer to bind next)."""
     import socket
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -124,7 +125,7 @@ class Wamd:
     def __init__(self, config: WamdConfig | None = None, *, workdir: Path | None = None):
         self.config = config or WamdConfig()
         if self.config.listen.endswith(":0"):
-            self.config.listen = f"{self.config.listen.rsplit(':', 1)[0]}:{_free_udp_port()}"
+            self.config.listen = f"{self.config.listen.rsplit(':', 1)[0]}:{free_udp_port()}"
         self._tmp = tempfile.TemporaryDirectory(prefix="wamd-") if workdir is None else None
         self.workdir = Path(self._tmp.name) if self._tmp else workdir
         self.config_path = write_config(self.config, self.workdir)

@@ -55,7 +55,6 @@ Controller::Controller(const ArmModel& model, const ControllerConfig& cfg)
   law_cmd_ = cfg_.law;
   q_hold_ = integral_ = tau_user_ = q_des_ = qd_des_ = qdd_des_ = qd_des_prev_ = zeros;
   tmp_ = tmp2_ = tau_ff_ = e_ = ed_ = zeros;
-  M_ = MatN::Zero(n_, n_);
   out_.q = out_.qd = out_.q_des = out_.qd_des = out_.qdd_des = out_.tau = zeros;
 }
 

@@ -33,10 +33,7 @@ ArmModel ArmModel::from_urdf_xml(const std::string& xml) {
   return m;
 }
 
-ArmData::ArmData(const ArmModel& model) : pin(model.pin), J(6, model.dof), J_elbow(6, model.dof) {
-  J.setZero();
-  J_elbow.setZero();
-}
+ArmData::ArmData(const ArmModel& model) : pin(model.pin), J(6, model.dof) { J.setZero(); }
 
 const VecN& gravity(const ArmModel& m, ArmData& d, const VecN& q, VecN& out) {
   out = pinocchio::computeGeneralizedGravity(m.pin, d.pin, q);

@@ -76,14 +76,6 @@ class SocketCan final : public CanBus {
   std::string name_;
 };
 
-sockaddr_in address(const std::string& host, const std::string& port) {
-  sockaddr_in a{};
-  a.sin_family = AF_INET;
-  a.sin_port = htons(static_cast<uint16_t>(std::stoi(port)));
-  if (::inet_pton(AF_INET, host.c_str(), &a.sin_addr) != 1) throw std::runtime_error("bad IPv4 address " + host);
-  return a;
-}
-
 class Cannelloni final : public CanBus {
  public:
   Cannelloni(const sockaddr_in& local, const sockaddr_in& peer, std::string spec) : peer_(peer), spec_(std::move(spec)) {
@@ -135,11 +127,23 @@ class Cannelloni final : public CanBus {
 
 }  // namespace
 
+sockaddr_in ipv4_address(const std::string& host, const std::string& port) {
+  sockaddr_in a{};
+  a.sin_family = AF_INET;
+  try {
+    a.sin_port = htons(static_cast<uint16_t>(std::stoi(port)));
+  } catch (const std::exception&) {
+    throw std::runtime_error("bad port '" + port + "'");
+  }
+  if (::inet_pton(AF_INET, host.c_str(), &a.sin_addr) != 1) throw std::runtime_error("bad IPv4 address " + host);
+  return a;
+}
+
 CanBus* open_can(const std::string& spec) {
   const auto parts = split(spec, ':');
   if (parts.size() == 2 && parts[0] == "socketcan") return new SocketCan(parts[1]);
   if (parts.size() == 5 && parts[0] == "cannelloni")
-    return new Cannelloni(address(parts[1], parts[2]), address(parts[3], parts[4]), spec);
+    return new Cannelloni(ipv4_address(parts[1], parts[2]), ipv4_address(parts[3], parts[4]), spec);
   throw std::runtime_error("bad --can '" + spec +
                            "': expected socketcan:IFACE or cannelloni:LOCAL_HOST:LOCAL_PORT:PEER_HOST:PEER_PORT");
 }

@@ -187,12 +187,11 @@ VecN vec(const std::string& s, int n, const char* name) {
 sockaddr_in parse_addr(const std::string& s, const char* what) {
   const auto c = s.rfind(':');
   if (c == std::string::npos) throw std::invalid_argument(std::string(what) + ": expected HOST:PORT, got " + s);
-  sockaddr_in a{};
-  a.sin_family = AF_INET;
-  a.sin_port = htons(uint16_t(std::stoi(s.substr(c + 1))));
-  if (inet_pton(AF_INET, s.substr(0, c).c_str(), &a.sin_addr) != 1)
-    throw std::invalid_argument(std::string(what) + ": bad IPv4 address in " + s);
-  return a;
+  try {
+    return wamd::ipv4_address(s.substr(0, c), s.substr(c + 1));
+  } catch (const std::runtime_error& e) {
+    throw std::invalid_argument(std::string(what) + ": " + e.what() + " in " + s);
+  }
 }
 
 timespec add_ns(timespec t, long ns) {
@@ -501,10 +500,10 @@ int main(int argc, char** argv) {
           continue;
         }
         if (len == ssize_t(w::kHandCommandSize)) {
-          if (w::parse_hand_command(pkt, size_t(len)) < 0 || hand_fd < 0) {
+          const int l = w::parse_hand_command(pkt, size_t(len));
+          if (l < 0 || hand_fd < 0) {
             ++cnt.drop_hand;
           } else {
-            const int l = w::parse_hand_command(pkt, size_t(len));
             pkt[l] = '\r';
             if (::write(hand_fd, pkt, size_t(l) + 1) == ssize_t(l) + 1) ++cnt.hand_forwarded;
           }

@@ -170,7 +170,6 @@ class Controller {
   VecN q_hold_, integral_, tau_user_;
   VecN q_des_, qd_des_, qdd_des_, qd_des_prev_;
   VecN tmp_, tmp2_, tau_ff_, e_, ed_;
-  MatN M_;
   bool gap_ = false;
   int over_speed_ = 0;
   Vec3 p_, p_d_, v_d_, w_d_;

@@ -33,7 +33,6 @@ struct ArmData {
   explicit ArmData(const ArmModel& model);
   pinocchio::Data pin;
   Mat6N J;        // 6×n tool Jacobian (thesis eq. 2.12 convention)
-  Mat6N J_elbow;  // 6×n elbow Jacobian
 };
 
 // G(q): the torques that hold the arm against gravity (eq. 2.1's G). -> data.pin.g
