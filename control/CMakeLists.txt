@@ -41,6 +41,8 @@ add_library(wamctl_core STATIC
   src/trajectory.cpp
   src/controller.cpp
   src/sim_plant.cpp
+  src/sim_step.cpp
+  src/mocap_sim.cpp
   src/wire.cpp)
 target_include_directories(wamctl_core PUBLIC include)
 target_link_libraries(wamctl_core PUBLIC pinocchio::pinocchio_default pinocchio::pinocchio_parsers mujoco_wheel)

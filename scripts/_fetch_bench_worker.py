@@ -5,8 +5,9 @@ Python (Gymnasium-Robotics 1.4.2 needs mujoco < 3.12; ours is 4.0.1).
 
 Prints one JSON object: per environment id, the median over repeats of env
 steps per second, simulated seconds per wall second, and the share of
-``env.step`` wall time spent inside MuJoCo's stepping (``_mujoco_step``, the
-``mj_step(nstep=n_substeps)`` call, timed around the call).
+``env.step`` wall time spent inside MuJoCo's stepping: MuJoCo's profiler
+(``data.timer[mjTIMER_STEP]``, as for ours), and timed around the
+``mj_step(nstep=n_substeps)`` call (``physics_share_around_call``) as a check.
 """
 
 from __future__ import annotations
@@ -39,13 +40,18 @@ def measure(env_id: str, seconds: float, seed: int) -> dict:
     for _ in range(50):  # warm up
         env.step(env.action_space.sample())
     inside[0] = 0.0
+    timer = u.data.timer[int(mujoco.mjtTimer.mjTIMER_STEP)]
+    physics, n_phys = 0.0, 0
     actions = [env.action_space.sample() for _ in range(20000)]
     steps, step_time = 0, 0.0
     t_end = time.perf_counter() + seconds
     while time.perf_counter() < t_end:
+        d0, n0 = timer.duration, timer.number
         t = time.perf_counter()
         _, _, term, trunc, _ = env.step(actions[steps % len(actions)])
         step_time += time.perf_counter() - t
+        physics += timer.duration - d0
+        n_phys += timer.number - n0
         steps += 1
         if term or trunc:
             inside_before = inside[0]
@@ -53,7 +59,8 @@ def measure(env_id: str, seconds: float, seed: int) -> dict:
             inside[0] = inside_before  # a reset is not a step
     env.close()
     return {"steps_per_s": steps / step_time, "sim_s_per_wall_s": steps * u.dt / step_time,
-            "physics_share": inside[0] / step_time, "dt": u.dt, "n_substeps": u.n_substeps,
+            "physics_share": physics / step_time, "physics_share_around_call": inside[0] / step_time,
+            "mj_step_us": physics / max(n_phys, 1) * 1e6, "dt": u.dt, "n_substeps": u.n_substeps,
             "timestep": float(u.model.opt.timestep)}
 
 
@@ -61,12 +68,13 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0, help="seed of the first repeat")
     args = ap.parse_args()
     gym.register_envs(gymnasium_robotics)
     out = {"versions": {"gymnasium_robotics": gymnasium_robotics.__version__, "mujoco": mujoco.__version__,
                         "numpy": np.__version__}}
     for env_id in ("FetchPickAndPlace-v4", "FetchReach-v4"):
-        runs = [measure(env_id, args.seconds, seed=r) for r in range(args.repeats)]
+        runs = [measure(env_id, args.seconds, seed=args.seed + r) for r in range(args.repeats)]
         out[env_id] = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
     print(json.dumps(out))
 

@@ -9,15 +9,15 @@ mocap-welded gripper, no controller), under uniformly random actions:
 
 * env steps per second and simulated seconds per wall second (only the time
   inside ``env.step``; resets excluded);
-* the share of that time spent inside MuJoCo's own stepping. Fetch: timed
-  around its ``mj_step(nstep=20)`` call. Ours: a step's ticks run in C++
-  (controller and physics interleaved), so the physics cannot be timed from
-  Python inside the step; instead every control segment is replayed open-loop
-  with ``mujoco.rollout`` from the same state, warm start and the very
-  torques and hand set points the plant applied, and that pure ``mj_step``
-  time is divided by the step time. The replay's final states are compared
-  with the originals (they match to round-off, so the replay is the same
-  physics).
+* the share of that time spent inside MuJoCo's own stepping, as MuJoCo's
+  profiler measures it (``data.timer[mjTIMER_STEP]``, the time inside every
+  ``mj_step``), for both: ours call ``mj_step`` from C++ in the middle of the
+  controller's ticks (``wamctl.run_frames``), where Python cannot time it,
+  and the same timer serves Fetch (whose figure timed around its
+  ``mj_step(nstep=20)`` call is printed beside it as a check).
+
+Ours and Fetch alternate, repeat by repeat, so that both see the same
+machine load (this machine is shared; compare the ratios).
 
 Fetch runs in its own virtual environment (``.venv-fetch``: Gymnasium-Robotics
 1.4.2 with mujoco 3.9.0, which it needs; ours is 4.0.1) through
@@ -38,117 +38,47 @@ from pathlib import Path
 
 import gymnasium as gym
 import mujoco
-import mujoco.rollout
 import numpy as np
 
-import wamctl
 import wam_env  # noqa: F401
-import wam_env.envs.base as env_base
 
 ROOT = Path(__file__).resolve().parent.parent
 FETCH_VENV = ROOT / ".venv-fetch"
 FETCH_REQS = ["gymnasium-robotics==1.4.2", "mujoco==3.9.0"]
-STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
-
-
-class SegmentRecorder:
-    """Wraps ``wamctl.run`` inside the environment module: times it and keeps,
-    per call, the start state, warm start, hand set points and the applied
-    torques, for the open-loop replay."""
-
-    def __init__(self, env):
-        self.u = env.unwrapped
-        self.segments: list[tuple] = []
-        self.run_time = 0.0
-        self.orig = wamctl.run
-
-    def __enter__(self):
-        m, d = self.u.model, self.u.data
-
-        def run(ctl, plant, ticks):
-            state = np.empty(mujoco.mj_stateSize(m, STATE))
-            mujoco.mj_getState(m, d, state, STATE)
-            warm = d.qacc_warmstart.copy()
-            ctrl = d.ctrl.copy()
-            t = time.perf_counter()
-            log = self.orig(ctl, plant, ticks)
-            self.run_time += time.perf_counter() - t
-            end = np.empty_like(state)
-            mujoco.mj_getState(m, d, end, STATE)
-            self.segments.append((state, warm, ctrl, log["tau"].copy(), end))
-            return log
-
-        env_base.wamctl.run = run
-        return self
-
-    def __exit__(self, *exc):
-        env_base.wamctl.run = self.orig
-
-    def replay(self) -> tuple[float, float, int]:
-        """(seconds of pure MuJoCo stepping, max |state difference|, physics
-        steps). Segments of equal length go through one ``rollout`` call (a
-        batch, one thread), so its Python overhead is spread thin."""
-        u = self.u
-        m = u.model
-        sub = u.cfg.substeps
-        n = u.n
-        d = mujoco.MjData(m)
-        groups: dict[int, list] = {}
-        for seg in self.segments:
-            if len(seg[3]):
-                groups.setdefault(len(seg[3]), []).append(seg)
-        total, worst, steps = 0.0, 0.0, 0
-        for ticks, segs in groups.items():
-            state = np.array([s[0] for s in segs])
-            warm = np.array([s[1] for s in segs])
-            control = np.repeat(np.array([s[2] for s in segs])[:, None], ticks * sub, axis=1)
-            control[:, :, :n] = np.repeat(np.array([s[3] for s in segs]), sub, axis=1)
-            end = np.array([s[4] for s in segs])
-            mujoco.rollout.rollout(m, d, state[:1], control[:1], initial_warmstart=warm[:1])  # warm-up
-            t = time.perf_counter()
-            out, _ = mujoco.rollout.rollout(m, d, state, control, initial_warmstart=warm)
-            total += time.perf_counter() - t
-            worst = max(worst, float(np.abs(out[:, -1] - end).max()))
-            steps += len(segs) * ticks * sub
-        return total, worst, steps
+STEP_TIMER = int(mujoco.mjtTimer.mjTIMER_STEP)
 
 
 def measure_ours(env_id: str, seconds: float, seed: int, kwargs: dict | None = None) -> dict:
     env = gym.make(env_id, **(kwargs or {}))
+    u = env.unwrapped
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
     for _ in range(30):  # warm up
         _, _, te, tr, _ = env.step(rng.uniform(-1, 1, env.action_space.shape))
         if te or tr:
             env.reset()
-    steps, step_time, diverged = 0, 0.0, 0
-    physics, worst, nphys = 0.0, 0.0, 0
-    dt = env.unwrapped.cfg.dt
+    steps, step_time, physics, n_phys, diverged = 0, 0.0, 0.0, 0, 0
+    dt = u.cfg.dt
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        with SegmentRecorder(env) as rec:
-            t_end = time.perf_counter() + seconds
-            while time.perf_counter() < t_end:
-                a = rng.uniform(-1, 1, env.action_space.shape)
-                t = time.perf_counter()
-                _, _, te, tr, info = env.step(a)
-                step_time += time.perf_counter() - t
-                steps += 1
-                diverged += bool(info["diverged"])
-                if te or tr:
-                    # replay before the reset: the next episode re-draws the
-                    # object's mass and friction in the model
-                    physics_e, worst_e, nphys_e = rec.replay()
-                    physics, worst, nphys = physics + physics_e, max(worst, worst_e), nphys + nphys_e
-                    rec.segments.clear()
-                    env.reset()
-    physics_e, worst_e, nphys_e = rec.replay()
-    physics, worst, nphys = physics + physics_e, max(worst, worst_e), nphys + nphys_e
+        t_end = time.perf_counter() + seconds
+        while time.perf_counter() < t_end:
+            a = rng.uniform(-1, 1, env.action_space.shape)
+            timer = u.data.timer[STEP_TIMER]
+            inside, n0 = timer.duration, timer.number
+            t = time.perf_counter()
+            _, _, te, tr, info = env.step(a)
+            step_time += time.perf_counter() - t
+            physics += timer.duration - inside
+            n_phys += timer.number - n0
+            steps += 1
+            diverged += bool(info["diverged"])
+            if te or tr:
+                env.reset()
     env.close()
     return {"steps_per_s": steps / step_time, "sim_s_per_wall_s": steps * dt / step_time,
-            "physics_share": physics / step_time, "controller_plus_physics_share": rec.run_time / step_time,
-            "replay_max_state_diff": worst, "mj_step_us": physics / max(nphys, 1) * 1e6, "diverged": diverged,
-            "steps": steps}
+            "physics_share": physics / step_time, "mj_step_us": physics / max(n_phys, 1) * 1e6,
+            "diverged": diverged, "steps": steps}
 
 
 def setup_fetch() -> None:
@@ -158,13 +88,13 @@ def setup_fetch() -> None:
                     *FETCH_REQS], check=True)
 
 
-def measure_fetch(seconds: float, repeats: int) -> dict | None:
+def measure_fetch(seconds: float, seed: int) -> dict | None:
     py = FETCH_VENV / "bin" / "python"
     if not py.exists():
         print(f"(no {FETCH_VENV.name}: run with --setup-fetch to create it; Fetch figures skipped)", file=sys.stderr)
         return None
     out = subprocess.run([str(py), str(ROOT / "scripts" / "_fetch_bench_worker.py"), "--seconds", str(seconds),
-                          "--repeats", str(repeats)], capture_output=True, text=True, timeout=600)
+                          "--repeats", "1", "--seed", str(seed)], capture_output=True, text=True, timeout=600)
     if out.returncode != 0:
         print(out.stderr, file=sys.stderr)
         return None
@@ -184,12 +114,24 @@ def main(argv: list[str] | None = None) -> int:
     if args.setup_fetch:
         setup_fetch()
 
+    runs: dict[str, list[dict]] = {"WAMGrasp-v0": [], "WAMReach-v0": []}
+    fetch_runs: list[dict] = []
+    for r in range(args.repeats):       # interleaved: every repeat measures all four under the same load
+        for env_id in runs:
+            runs[env_id].append(measure_ours(env_id, args.seconds, seed=r, kwargs=ours_kwargs))
+        if not args.no_fetch:
+            f = measure_fetch(args.seconds, seed=r)
+            if f is not None:
+                fetch_runs.append(f)
     ours = {}
-    for env_id in ("WAMGrasp-v0", "WAMReach-v0"):
-        runs = [measure_ours(env_id, args.seconds, seed=r, kwargs=ours_kwargs) for r in range(args.repeats)]
-        ours[env_id] = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
-        ours[env_id]["diverged"] = int(sum(r["diverged"] for r in runs))
-    fetch = None if args.no_fetch else measure_fetch(args.seconds, args.repeats)
+    for env_id, rs in runs.items():
+        ours[env_id] = {k: float(np.median([x[k] for x in rs])) for k in rs[0]}
+        ours[env_id]["diverged"] = int(sum(x["diverged"] for x in rs))
+    fetch = None
+    if fetch_runs:
+        fetch = {"versions": fetch_runs[0]["versions"]}
+        for k in ("FetchPickAndPlace-v4", "FetchReach-v4"):
+            fetch[k] = {m: float(np.median([x[k][m] for x in fetch_runs])) for m in fetch_runs[0][k]}
 
     rows = [("WAMGrasp-v0 (ours)", ours["WAMGrasp-v0"]), ("WAMReach-v0 (ours)", ours["WAMReach-v0"])]
     if fetch:
@@ -200,12 +142,12 @@ def main(argv: list[str] | None = None) -> int:
     for name, r in rows:
         print(f"{name:28s} {r['steps_per_s']:9.0f} {r['sim_s_per_wall_s']:13.1f} {100 * r['physics_share']:10.1f}%")
     g = ours["WAMGrasp-v0"]
-    print(f"\nours: controller + physics in C++ = {100 * g['controller_plus_physics_share']:.1f}% of a grasp step; "
-          f"mj_step {g['mj_step_us']:.1f} µs; replay matches the run to {g['replay_max_state_diff']:.1e}; "
-          f"{g['diverged']} diverged steps under random actions")
+    print(f"\nours: mj_step {g['mj_step_us']:.1f} µs (grasp scene); {g['diverged']} diverged steps under random actions")
     if fetch:
+        pp = fetch["FetchPickAndPlace-v4"]
         print(f"Fetch: {FETCH_VENV.name} (gymnasium-robotics {fetch['versions']['gymnasium_robotics']}, mujoco "
-              f"{fetch['versions']['mujoco']}) in a subprocess; time inside mj_step timed around the call")
+              f"{fetch['versions']['mujoco']}) in a subprocess; mj_step {pp['mj_step_us']:.1f} µs; its share timed "
+              f"around the mj_step call: {100 * pp['physics_share_around_call']:.1f}%")
     else:
         print("Fetch: not measured (see above)")
 

@@ -10,7 +10,10 @@ from scipy.spatial.transform import Rotation
 from wam_env.errors import TrackingError
 from wam_env.rotations import quat_left_to_right, quat_multiply, quat_from_matrix, transform_left_to_right
 from wam_env.scene import OBJECTS
-from wam_env.tracking import MarkerTracker, TrackerConfig, horn_fit
+import wamctl
+from wam_env.tracking import MarkerTracker, TrackerConfig
+
+from mocap_reference import ReferenceMarkerTracker, horn_fit, reference_record
 
 BOX = np.array(OBJECTS["box"].markers)
 
@@ -151,3 +154,53 @@ def test_every_object_in_the_scene_has_a_usable_marker_layout():
 def test_bad_tracker_settings_are_refused(kw):
     with pytest.raises(TrackingError):
         TrackerConfig(**kw)
+
+
+# ---------------------------------------------------------------- the C++ path is the numpy reference
+
+@pytest.mark.parametrize("kw", [
+    dict(marker_noise=0.0003, marker_dropout=0.02, frame_dropout=0.0, calibration_error=(0.001, 0.001)),
+    dict(marker_noise=0.001, marker_dropout=0.45, frame_dropout=0.2, calibration_error=(0.003, 0.002)),
+    dict(marker_noise=0.0, marker_dropout=0.0, frame_dropout=0.0, calibration_error=(0.0, 0.0)),
+])
+def test_the_compiled_tracker_gives_the_numpy_references_frames_from_the_same_draws(kw):
+    """wamctl.mocap_observe replaced the numpy arithmetic (tests/mocap_reference.py);
+    with the same generator state both draw the same noise and dropouts, so
+    every output agrees to round-off, across calls (held poses carry over)."""
+    cfg = TrackerConfig(**kw)
+    fast, ref = MarkerTracker(cfg, {"box": BOX}), ReferenceMarkerTracker(cfg, {"box": BOX})
+    fast.start(np.random.default_rng(3))
+    ref.start(np.random.default_rng(3))
+    np.testing.assert_array_equal(fast.T_base_camera, ref.T_base_camera)
+    g1, g2 = np.random.default_rng(8), np.random.default_rng(8)
+    rot, p = _poses(60, seed=13)
+    R = rot.as_matrix()
+    for chunk in np.array_split(np.arange(60), 6):        # six environment steps of ten frames
+        t = chunk * 0.01
+        a = fast.observe(t, {"box": (R[chunk], p[chunk])}, g1)
+        b = ref.observe(t, {"box": (R[chunk], p[chunk])}, g2)
+        np.testing.assert_array_equal(a.frame_updated, b["frame_updated"])
+        np.testing.assert_array_equal(a.tracked["box"], b["tracked"]["box"])
+        np.testing.assert_allclose(a.markers, b["markers"], atol=1e-12)
+        np.testing.assert_allclose(a.position["box"], b["position"]["box"], atol=1e-12)
+        np.testing.assert_allclose(a.quaternion["box"], b["quaternion"]["box"], atol=1e-12)
+        np.testing.assert_allclose(a.marker_error["box"], b["marker_error"]["box"], atol=1e-12)
+        rec = reference_record(BOX, b, "box", cfg.match_radius)
+        np.testing.assert_allclose(a.marker_expected["box"], rec["expected"], atol=1e-12)
+        np.testing.assert_allclose(a.marker_actual["box"], rec["actual"], atol=1e-12)
+        np.testing.assert_allclose(a.marker_match_error["box"], rec["dist"], atol=1e-12)
+
+
+def test_the_compiled_horn_fit_is_the_numpy_one():
+    rng = np.random.default_rng(0)
+    rot, p = _poses(30, seed=2)
+    for f in range(30):
+        seen = rot[f].apply(BOX) + p[f] + rng.normal(0, 0.001, BOX.shape)
+        w = np.ones(len(BOX))
+        w[f % len(BOX)] = 0.0 if f % 3 == 0 else 1.0
+        q, t = wamctl.horn_fit(BOX, seen, w)
+        q_ref, t_ref = horn_fit(BOX, seen[None], w[None])
+        np.testing.assert_allclose(q, q_ref[0], atol=1e-12)
+        np.testing.assert_allclose(t, t_ref[0], atol=1e-12)
+    with pytest.raises(ValueError, match="three"):
+        wamctl.horn_fit(BOX, BOX, np.array([1.0, 1.0, 0.0, 0.0]))

@@ -6,6 +6,7 @@
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/tuple.h>
 
+#include <cmath>
 #include <cstring>
 #include <memory>
 #include <stdexcept>
@@ -13,9 +14,14 @@
 
 #include "wamctl/controller.hpp"
 #include "wamctl/rotations.hpp"
+#include "wamctl/mocap_sim.hpp"
 #include "wamctl/sim_plant.hpp"
+#include "wamctl/sim_step.hpp"
 #include "wamctl/wire.hpp"
+#include <nanobind/stl/array.h>
+#include <nanobind/stl/optional.h>
 #include <nanobind/stl/vector.h>
+#include <optional>
 
 namespace nb = nanobind;
 using namespace nb::literals;
@@ -24,6 +30,8 @@ using namespace wamctl;
 using Arr1 = nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
 using Arr2 = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
 using Out = nb::ndarray<nb::numpy, double>;
+using ArrB = nb::ndarray<const bool, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using ArrA = nb::ndarray<const double, nb::c_contig, nb::device::cpu>;  // any shape, checked by size
 
 namespace {
 
@@ -114,6 +122,29 @@ nb::dict run_to_dict(const RunBuffers& b, int rows) {
   return d;
 }
 
+
+template <class T>
+nb::ndarray<nb::numpy, T> owned(std::vector<size_t> shape) {
+  size_t size = 1;
+  for (size_t s : shape) size *= s;
+  auto* buf = new T[size ? size : 1];
+  nb::capsule owner(buf, [](void* p) noexcept { delete[] static_cast<T*>(p); });
+  return nb::ndarray<nb::numpy, T>(buf, shape.size(), shape.data(), owner);
+}
+
+Mat3 mat3_of(const Arr2& T, const char* name) {
+  if (T.shape(0) != 4 || T.shape(1) != 4) throw std::invalid_argument(std::string(name) + ": expected a 4x4 transform");
+  Mat3 R;
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) R(i, j) = T(i, j);
+  return R;
+}
+
+void check_size(const ArrA& a, size_t n, const char* name) {
+  if (a.size() != n)
+    throw std::invalid_argument(std::string(name) + ": expected " + std::to_string(n) + " values, got " +
+                                std::to_string(a.size()));
+}
 }  // namespace
 
 NB_MODULE(_wamctl, m) {
@@ -121,6 +152,7 @@ NB_MODULE(_wamctl, m) {
   nb::exception<CommandRefused>(m, "CommandRefused", PyExc_ValueError);
 
   m.attr("MAX_DOF") = kMaxDof;
+  m.attr("MOCAP_MAX_MARKERS") = kMocapMaxMarkers;
   m.attr("FAULT_BAD_MEASUREMENT") = uint32_t(kFaultBadMeasurement);
   m.attr("FAULT_JOINT_LIMIT") = uint32_t(kFaultJointLimit);
   m.attr("FAULT_VELOCITY") = uint32_t(kFaultVelocity);
@@ -400,6 +432,138 @@ NB_MODULE(_wamctl, m) {
         const auto f = wire::encode_packed_torques(wire::host_to_group(1), torq, v.data(), int(std::min<size_t>(v.size(), 4)));
         return nb::bytes(reinterpret_cast<const char*>(f.data.data()), f.len);
       }, "torq_property"_a, "values"_a);
+  nb::class_<HandServo>(m, "HandServo",
+                         "The BarrettHand's set-point loop (§2.6) on MuJoCo's hand servos: four consecutive "
+                         "actuators f1 f2 f3 spread from `act0`; ramps at `rate` (rad/s); a closing finger whose set "
+                         "point runs `stall_lag` ahead of it has stalled and holds until a new target.")
+      .def("__init__", [](HandServo* h, int act0, std::array<int, 3> finger_qpos, std::array<double, 4> rate,
+                          double stall_lag) {
+        new (h) HandServo();
+        if (act0 < 0) throw std::invalid_argument("act0 must be >= 0");
+        for (double r : rate)
+          if (!(r > 0)) throw std::invalid_argument("rate: every servo speed must be > 0");
+        if (!(stall_lag > 0)) throw std::invalid_argument("stall_lag must be > 0");
+        h->act0 = act0;
+        h->finger_qpos = finger_qpos;
+        h->rate = rate;
+        h->stall_lag = stall_lag;
+      }, "act0"_a, "finger_qpos"_a, "rate"_a, "stall_lag"_a)
+      .def("command", [](HandServo& h, double fingers, double spread) {
+        if (!std::isfinite(fingers) || !std::isfinite(spread)) throw std::invalid_argument("hand targets must be finite");
+        if (fingers != h.target[0]) h.stalled = {false, false, false};  // a new command starts a new move
+        h.target = {fingers, fingers, fingers, spread};
+      }, "fingers"_a, "spread"_a, "Set the finger (all three) and spread targets (rad).")
+      .def("reset", [](HandServo& h) {
+        h.target = {0, 0, 0, 0};
+        h.stalled = {false, false, false};
+      })
+      .def_prop_ro("target", [](const HandServo& h) { return std::vector<double>(h.target.begin(), h.target.end()); })
+      .def_prop_ro("stalled", [](const HandServo& h) { return std::vector<bool>(h.stalled.begin(), h.stalled.end()); });
+
+  m.def("run_frames", [](Controller& c, SimPlant& p, int ticks_per_frame, int frames, double frame_dt,
+                         HandServo* hand, int object_qpos) {
+        if (ticks_per_frame < 1 || frames < 0) throw std::invalid_argument("ticks_per_frame must be >= 1, frames >= 0");
+        if (object_qpos >= 0 && object_qpos + 7 > p.model()->nq)
+          throw std::invalid_argument("object_qpos: not a free joint's qpos address in this model");
+        if (hand) {
+          const int nu = p.model()->nu;
+          if (hand->act0 + 4 > nu) throw std::invalid_argument("HandServo.act0: the model has too few actuators");
+          for (int a : hand->finger_qpos)
+            if (a < 0 || a >= p.model()->nq) throw std::invalid_argument("HandServo.finger_qpos out of range");
+        }
+        RunBuffers buf(ticks_per_frame * frames, p.dof());
+        auto poses = owned<double>({size_t(frames), 12});
+        int done, ticks;
+        {
+          nb::gil_scoped_release release;
+          done = run_frames(c, p, ticks_per_frame, frames, frame_dt, hand, object_qpos, &buf.log, poses.data(), &ticks);
+        }
+        nb::dict d = run_to_dict(buf, ticks);
+        d["frames"] = done;
+        d["object_pose"] = poses;
+        return d;
+      }, "controller"_a, "plant"_a, "ticks_per_frame"_a, "frames"_a, "frame_dt"_a, "hand"_a.none(), "object_qpos"_a,
+      "One environment step in C++: `frames` × `ticks_per_frame` control ticks, the hand servo advanced by "
+      "`frame_dt` before each frame, the object's pose (frames × 12: position, R row-major; rows past `frames` "
+      "unset) after each. Returns the run log plus 'frames' and 'object_pose'.");
+
+  nb::class_<MocapCamera>(m, "MocapCamera", "T_base^camera, true and calibrated (§3.2.3), and the eq. 3.18 match radius.")
+      .def("__init__", [](MocapCamera* c, const Arr2& T_true, const Arr2& T_est, double match_radius) {
+        new (c) MocapCamera();
+        c->R_true = mat3_of(T_true, "T_true");
+        c->R_est = mat3_of(T_est, "T_est");
+        for (int i = 0; i < 3; ++i) c->t_true[i] = T_true(i, 3), c->t_est[i] = T_est(i, 3);
+        if (!(match_radius > 0)) throw std::invalid_argument("match_radius must be > 0");
+        c->match_radius = match_radius;
+      }, "T_true"_a, "T_est"_a, "match_radius"_a);
+  nb::class_<MocapHeld>(m, "MocapHeld", "The pose a trackable holds between fits (§3.4.2).")
+      .def(nb::init<>())
+      .def_rw("valid", &MocapHeld::valid)
+      .def("set", [](MocapHeld& h, const Arr1& p, const Arr1& q) {
+        h.p = to_vec3(p, "position");
+        if (q.shape(0) != 4) throw std::invalid_argument("quaternion: expected 4 entries (x, y, z, w)");
+        h.q = Vec4(q(0), q(1), q(2), q(3));
+        h.valid = true;
+      }, "position"_a, "quaternion"_a)
+      .def_prop_ro("position", [](const MocapHeld& h) { return to_numpy(h.p); })
+      .def_prop_ro("quaternion", [](const MocapHeld& h) { return to_numpy(h.q); });
+  m.def("mocap_observe", [](const MocapCamera& cam, MocapHeld& held, const Arr2& base, const ArrA& pose,
+                            std::optional<ArrA> noise, std::optional<ArrA> u_marker, double marker_dropout,
+                            std::optional<ArrB> frame_ok) {
+        const int k = int(base.shape(0));
+        if (base.shape(1) != 3 || k < 3 || k > kMocapMaxMarkers)
+          throw std::invalid_argument("base: expected (k, 3) marker positions, 3 <= k <= " +
+                                      std::to_string(kMocapMaxMarkers));
+        if (pose.size() % 12) throw std::invalid_argument("pose: expected (F, 12) rows of position + R");
+        const int F = int(pose.size() / 12);
+        MocapInput in;
+        in.frames = F;
+        in.markers = k;
+        in.base = base.data();
+        in.pose = pose.data();
+        if (noise) check_size(*noise, size_t(F) * k * 3, "noise"), in.noise = noise->data();
+        if (u_marker) check_size(*u_marker, size_t(F) * k, "u_marker"), in.u_marker = u_marker->data();
+        in.marker_dropout = marker_dropout;
+        std::vector<uint8_t> ok;
+        if (frame_ok) {
+          if (int(frame_ok->shape(0)) != F) throw std::invalid_argument("frame_ok: expected one flag per frame");
+          ok.assign(frame_ok->data(), frame_ok->data() + F);
+          in.frame_ok = ok.data();
+        }
+        auto raw = owned<double>({size_t(F), size_t(k), 3}), pos = owned<double>({size_t(F), 3}),
+             quat = owned<double>({size_t(F), 4}), expected = owned<double>({size_t(F), size_t(k), 3}),
+             actual = owned<double>({size_t(F), size_t(k), 3}), dist = owned<double>({size_t(F), size_t(k)}),
+             fit_error = owned<double>({size_t(F), size_t(k)});
+        auto fit = owned<bool>({size_t(F)});
+        std::vector<uint8_t> fit8(static_cast<size_t>(F), 0);
+        MocapOutput out{raw.data(), fit8.data(), pos.data(), quat.data(), expected.data(), actual.data(), dist.data(),
+                        fit_error.data()};
+        mocap_observe(cam, in, held, out);
+        for (int f = 0; f < F; ++f) fit.data()[f] = fit8[f] != 0;
+        nb::dict d;
+        d["raw"] = raw;
+        d["fit"] = fit;
+        d["position"] = pos;
+        d["quaternion"] = quat;
+        d["expected"] = expected;
+        d["actual"] = actual;
+        d["dist"] = dist;
+        d["fit_error"] = fit_error;
+        return d;
+      }, "camera"_a, "held"_a, "base"_a, "pose"_a, "noise"_a.none(), "u_marker"_a.none(), "marker_dropout"_a,
+      "frame_ok"_a.none(),
+      "Simulated motion capture of one trackable over F frames (see mocap_sim.hpp): raw markers, fit flags, "
+      "held pose (x y z w), expected/actual markers and eq. 3.18 errors. Random draws come from the caller.");
+  m.def("horn_fit", [](const Arr2& base, const Arr2& seen, const Arr1& weight) {
+        const int k = int(base.shape(0));
+        if (base.shape(1) != 3 || seen.shape(0) != base.shape(0) || seen.shape(1) != 3 || int(weight.shape(0)) != k)
+          throw std::invalid_argument("horn_fit: base (k, 3), seen (k, 3), weight (k,)");
+        Vec4 q;
+        Vec3 p;
+        if (!horn_fit(base.data(), seen.data(), weight.data(), k, q, p))
+          throw std::invalid_argument("horn_fit: needs at least three weighted markers");
+        return nb::make_tuple(to_numpy(q), to_numpy(p));
+      }, "base"_a, "seen"_a, "weight"_a, "Rigid fit seen ≈ R base + p (Horn 1987); returns (q x y z w, p).");
   m.def("run_nolog", [](Controller& c, SimPlant& p, int ticks) {
         nb::gil_scoped_release release;
         return run(c, p, ticks, nullptr, 0);

@@ -76,7 +76,9 @@ class WAMEnv(gym.Env):
         if self._hand_act != list(range(self._hand_act[0], self._hand_act[0] + 4)):
             raise RuntimeError("the hand's servos f1, f2, f3, spread must be consecutive actuators")
         self._hand_qpos = [self.index.hand_qpos[k] for k in ("f1_inner", "f2_inner", "f3_inner", "f1_spread")]
-        self._hand_rate = np.array([cfg.finger_speed] * 3 + [cfg.spread_speed])
+        # the hand's set-point loop runs in C++ beside the control ticks (wamctl.run_frames)
+        self.hand_servo = wamctl.HandServo(self._hand_act[0], self._hand_qpos[:3],
+                                           [cfg.finger_speed] * 3 + [cfg.spread_speed], cfg.finger_stall_lag)
         self._spread_max = float(self.model.actuator_ctrlrange[self.index.hand_actuators["spread"], 1])
         self._closed = min(HAND_CLOSED, float(self.model.actuator_ctrlrange[self.index.hand_actuators["f1"], 1]))
         self.hand_closed = self._closed  # rad of the finger target at grasp action +1
@@ -197,8 +199,7 @@ class WAMEnv(gym.Env):
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:self.n] = q0
         self.data.ctrl[self._hand_act] = 0.0          # hand open, spread 0
-        self._hand_target = np.zeros(4)
-        self._finger_stalled = np.zeros(3, bool)
+        self.hand_servo.reset()
         self._reset_task(rng)                          # objects and goal
         mujoco.mj_forward(self.model, self.data)
         self.arm.plant.command(np.zeros(self.n))       # flush the one-tick torque latency
@@ -294,11 +295,7 @@ class WAMEnv(gym.Env):
             cleared = int(self.controller.faults)
             self.controller.clear_faults()
         # hand: absolute targets (finger inner joints; spread), reached at the hand's speed
-        fingers = 0.5 * (a[-2] + 1.0) * self._closed
-        if fingers != self._hand_target[0]:
-            self._finger_stalled[:] = False       # a new command starts a new move
-        self._hand_target[:3] = fingers
-        self._hand_target[3] = 0.5 * (a[-1] + 1.0) * self._spread_max
+        self.hand_servo.command(0.5 * (a[-2] + 1.0) * self._closed, 0.5 * (a[-1] + 1.0) * self._spread_max)
         refused = self._command_arm(a)
         ticks, frames, diverged = self._run_step()
         self._time += cfg.dt
@@ -324,85 +321,29 @@ class WAMEnv(gym.Env):
 
     # ------------------------------------------------------------------
     def _run_step(self) -> tuple[dict, TrackingFrames, bool]:
-        """The step's control ticks (all in C++: measure, control, command,
-        physics), cut at the mocap frames so that the object's pose is taken
-        at 100 Hz."""
+        """The step's control ticks, cut at the mocap frames so that the
+        object's pose is taken at 100 Hz, with the hand's set-point loop
+        between frames: one call into C++ (measure, control, command,
+        physics; wamctl.run_frames)."""
         cfg = self.cfg
         tpf = cfg.ticks_per_frame
         F = cfg.ticks_per_step // tpf
-        ctl, plant = self.controller, self.arm.plant
-        logs = []
-        diverged = False
-        t = np.empty(F)
-        p = np.empty((F, 3))
-        quat = np.empty((F, 4))
         name = self._object
-        qa = self.index.object_qpos[name] if name else 0
-        done = 0
-        ctrl = self.data.ctrl
-        hand_moving = bool(np.any(ctrl[self._hand_act] != self._hand_target))
-        if hand_moving and self._finger_stalled.all() and ctrl[self._hand_act[3]] == self._hand_target[3]:
-            hand_moving = False   # every finger rests on the object: nothing to ramp
-        if name is None and not hand_moving:
-            log = wamctl.run(ctl, plant, cfg.ticks_per_step)
-            logs.append(log)
-            diverged = len(log["t"]) < cfg.ticks_per_step
-            done = F if not diverged else len(log["t"]) // tpf
-            t[:] = self._time + (np.arange(F) + 1) / cfg.mocap_hz
-        else:
-            dt_f = 1.0 / cfg.mocap_hz
-            for f in range(F):
-                if hand_moving:
-                    hand_moving = self._hand_tick(dt_f)
-                log = wamctl.run(ctl, plant, tpf)
-                logs.append(log)
-                if len(log["t"]) < tpf:
-                    diverged = True
-                    break
-                t[f] = self._time + (f + 1) / cfg.mocap_hz
-                if name is not None:
-                    p[f] = self.data.qpos[qa:qa + 3]
-                    quat[f] = self.data.qpos[qa + 3:qa + 7]
-                done = f + 1
-        ticks = self._merge_logs(logs)
+        qa = self.index.object_qpos[name] if name else -1
+        run = wamctl.run_frames(self.controller, self.arm.plant, tpf, F, 1.0 / cfg.mocap_hz, self.hand_servo, qa)
+        done = run["frames"]
+        diverged = done < F
+        ticks = self._merge_logs(run)
         if len(ticks["block"]):
             self._q_meas = ticks["q"][-1].copy()
             self._qd_est = ticks["qd"][-1].copy()
             self._q_ref = ticks["qdes"][-1].copy()
-        poses = None
-        if name is not None:
-            R = np.empty((done, 3, 3))
-            for f in range(done):
-                mujoco.mju_quat2Mat(R[f].reshape(9), quat[f])
-            poses = {name: (R, p[:done])}
-        frames = self._track(t[:done], poses)
+        t = self._time + (np.arange(done) + 1) / cfg.mocap_hz
+        frames = self._track(t, {name: run["object_pose"][:done]} if name is not None else None)
         return ticks, frames, diverged
 
-    def _hand_tick(self, dt: float) -> bool:
-        """The hand's 100 Hz loop, as the BH8 firmware moves its motors
-        (§2.6): each set point ramps towards its target at the motor's
-        velocity; a closing finger whose set point runs ``finger_stall_lag``
-        ahead of the finger (blocked by the object) has stalled: its move
-        ends there and it holds, squeezing with at most kp·lag, until a new
-        target is commanded (the firmware ends a stalled move and holds).
-        Returns whether a set point may still move (else the loop can rest
-        until the next command)."""
-        ctrl = self.data.ctrl
-        a0 = self._hand_act[0]
-        cur = ctrl[a0:a0 + 4].copy()           # the hand's four servos are consecutive actuators
-        step = np.clip(self._hand_target - cur, -self._hand_rate * dt, self._hand_rate * dt)
-        closing = step[:3] > 0
-        if closing.any():
-            ahead = cur[:3] - self.data.qpos[self._hand_qpos[:3]]
-            self._finger_stalled |= closing & (ahead > self.cfg.finger_stall_lag)
-            step[:3][self._finger_stalled & closing] = 0.0
-        if not step.any():
-            return False
-        ctrl[a0:a0 + 4] = cur + step
-        return True
-
-    def _merge_logs(self, logs: list[dict]) -> dict[str, np.ndarray]:
-        cat = (lambda k: logs[0][k]) if len(logs) == 1 else (lambda k: np.concatenate([g[k] for g in logs]))
+    def _merge_logs(self, log: dict) -> dict[str, np.ndarray]:
+        cat = log.__getitem__
         w, wd = cat("w_des"), cat("wd_des")
         if self.n < 6:
             # the thesis's 4 Cartesian values: the selected position axis + axis-angle (NaN outside Cartesian mode)
@@ -428,9 +369,10 @@ class WAMEnv(gym.Env):
             # the reset frame: an experiment starts once every trackable is
             # tracked, so repeat the frame until the fit succeeds
             a = self.index.object_qpos[name]
-            R = np.empty((1, 3, 3))
-            mujoco.mju_quat2Mat(R[0].reshape(9), self.data.qpos[a + 3:a + 7])
-            poses = {name: (R, self.data.qpos[a:a + 3][None].copy())}
+            pose = np.empty((1, 12))
+            pose[0, :3] = self.data.qpos[a:a + 3]
+            mujoco.mju_quat2Mat(pose[0, 3:], self.data.qpos[a + 3:a + 7])
+            poses = {name: pose}
             for _ in range(RESET_TRACKING_ATTEMPTS):
                 fr = self.tracker.observe(t, poses, self.np_random)
                 if fr.tracked[name][-1]:
@@ -451,26 +393,12 @@ class WAMEnv(gym.Env):
         positions m_b, expected markers m_e = H T_base^object m_b (eq. 3.17), the
         raw markers matched to them (NaN when unmatched) and their distance
         (eq. 3.18); quaternion (w, x, y, z) as the database stores it."""
-        mb = self.tracker.base[name]                                  # (k, 3) object frame
         q_xyzw = fr.quaternion[name]
-        x, y, z, w = q_xyzw[:, 0], q_xyzw[:, 1], q_xyzw[:, 2], q_xyzw[:, 3]
-        R = np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-                      np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-                      np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
-        expected = np.einsum("fij,kj->fki", R, mb) + fr.position[name][:, None, :]
-        raw = fr.markers                                              # (F, m, 3), NaN where dropped
-        d = np.linalg.norm(expected[:, :, None, :] - raw[:, None, :, :], axis=-1)   # (F, k, m)
-        d = np.where(np.isnan(d), np.inf, d)
-        nearest = d.argmin(axis=2)
-        dist = np.take_along_axis(d, nearest[..., None], axis=2)[..., 0]
-        actual = np.take_along_axis(raw, nearest[..., None].repeat(3, -1), axis=1)
-        unmatched = dist > self.tracker.config.match_radius
-        actual = np.where(unmatched[..., None], np.nan, actual)
         return TrackingFrames({
-            "marker_base": mb, "tracked": fr.tracked[name], "position": fr.position[name],
-            "quaternion": np.concatenate([q_xyzw[:, 3:], q_xyzw[:, :3]], axis=1),
-            "marker_actual": actual, "marker_expected": expected,
-            "marker_error": np.where(unmatched, np.nan, dist)})
+            "marker_base": self.tracker.base[name], "tracked": fr.tracked[name], "position": fr.position[name],
+            "quaternion": q_xyzw[:, [3, 0, 1, 2]],
+            "marker_actual": fr.marker_actual[name], "marker_expected": fr.marker_expected[name],
+            "marker_error": fr.marker_match_error[name]})
 
     # ------------------------------------------------------------------
     def _tool(self) -> tuple[np.ndarray, np.ndarray]:
