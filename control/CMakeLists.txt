@@ -42,6 +42,7 @@ add_library(wamctl_core STATIC
   src/controller.cpp
   src/sim_plant.cpp
   src/sim_step.cpp
+  src/ik.cpp
   src/mocap_sim.cpp
   src/wire.cpp)
 target_include_directories(wamctl_core PUBLIC include)

@@ -316,3 +316,45 @@ def test_eq_3_11_is_the_z_flip_for_a_tracker_whose_quaternion_gives_R_transpose(
 def test_kinematics_default_arm_is_the_thesis_arm():
     assert Kinematics().robot.arm == "wam4" and Kinematics().n == 4
     assert Kinematics(load("wam7")).n == 7
+
+
+# ---------------------------------------------------------------- the environments' IK (wam_env.ik)
+
+def _position_joint_numpy(ik, q0, position, joint, value, iterations):
+    """The numpy form of ArmIK.position_joint (the reference of its C++ hot path):
+    DLS on the position rows of eq. 2.12, the joint's value in the null space."""
+    cfg = ik.config
+    q = np.clip(np.asarray(q0, dtype=float), ik.lower, ik.upper)
+    I3, In = np.eye(3), np.eye(ik.n)
+    for _ in range(iterations):
+        p, _, J = ik.fk(q)
+        J1 = J[:3]
+        J1p = np.linalg.solve(J1 @ J1.T + cfg.damping * I3, J1).T
+        dq1 = J1p @ (position - p)
+        N = In - J1p @ J1
+        jn = In[joint] @ N
+        dq2 = jn * ((value - q[joint] - dq1[joint]) / (jn @ jn + cfg.secondary_damping))
+        q = np.clip(q + dq1 + N @ dq2, ik.lower, ik.upper)
+    return q, float(np.linalg.norm(position - ik.fk(q)[0]))
+
+
+@pytest.mark.parametrize("iterations", [1, 2, 8])
+def test_position_joint_ik_is_its_numpy_reference_and_converges(iterations):
+    import wamctl
+    from wam_env.description.urdf import to_urdf
+    from wam_env.ik import ArmIK
+    ik = ArmIK(wamctl.ArmModel.from_urdf_xml(to_urdf(load("wam4"))))
+    rng = np.random.default_rng(iterations)
+    for _ in range(20):
+        q0 = rng.uniform(ik.lower, ik.upper)
+        target = ik.fk(np.clip(q0 + rng.normal(0, 0.05, 4), ik.lower, ik.upper))[0]
+        value = float(q0[2] + rng.normal(0, 0.05))
+        q, err = ik.position_joint(q0, target, 2, value, iterations=iterations)
+        q_ref, err_ref = _position_joint_numpy(ik, q0, target, 2, value, iterations)
+        np.testing.assert_allclose(q, q_ref, atol=1e-10)
+        assert err == pytest.approx(err_ref, abs=1e-10)
+        assert np.all(q >= ik.lower) and np.all(q <= ik.upper)
+    # from nearby, a few iterations reach the target
+    q0 = np.array([0.2, 0.6, 0.1, 1.8])
+    target = ik.fk(q0 + [0.03, -0.02, 0.0, 0.04])[0]
+    assert ik.position_joint(q0, target, 2, 0.1, iterations=8)[1] < 1e-5

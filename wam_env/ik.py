@@ -121,22 +121,14 @@ class ArmIK:
         ``joint=2``) is the one freedom left once the tool position is set.
         Returns (q, remaining position error in m)."""
         cfg = self.config
-        q = np.clip(np.asarray(q0, dtype=float), self.lower, self.upper)
-        I3 = np.eye(3)
-        In = np.eye(self.n)
-        e_j = In[joint]
-        for _ in range(iterations):
-            p, _, J = self.fk(q)
-            e1 = position - p
-            J1 = J[:3]
-            J1p = np.linalg.solve(J1 @ J1.T + cfg.damping * I3, J1).T   # Jᵀ(JJᵀ + λ²I)⁻¹
-            dq1 = J1p @ e1
-            N = In - J1p @ J1
-            jn = e_j @ N                                      # the joint's row in the null space
-            dq2 = jn * ((value - q[joint] - dq1[joint]) / (jn @ jn + cfg.secondary_damping))
-            q = np.clip(q + dq1 + N @ dq2, self.lower, self.upper)
-        p, _, _ = self.fk(q)
-        return q, float(np.linalg.norm(position - p))
+        # the iteration runs in C++ (wamctl.ik_position_joint, control/src/ik.cpp):
+        # it is on every Cartesian environment step; in numpy it cost more
+        # than the step's physics. tests/test_kinematics.py keeps the numpy
+        # form as its reference.
+        q, err = wamctl.ik_position_joint(self.model, self.data, np.asarray(q0, dtype=float),
+                                          np.asarray(position, dtype=float), joint, float(value), iterations,
+                                          cfg.damping, cfg.secondary_damping, self.lower, self.upper)
+        return q, float(err)
 
     def pose(self, q0: np.ndarray, position: np.ndarray, rotation: np.ndarray,
              iterations: int = 100) -> tuple[np.ndarray, float, float]:

@@ -14,6 +14,7 @@
 
 #include "wamctl/controller.hpp"
 #include "wamctl/rotations.hpp"
+#include "wamctl/ik.hpp"
 #include "wamctl/mocap_sim.hpp"
 #include "wamctl/sim_plant.hpp"
 #include "wamctl/sim_step.hpp"
@@ -213,6 +214,21 @@ NB_MODULE(_wamctl, m) {
         return nb::make_tuple(to_numpy(p), to_numpy(R), to_numpy(J));
       }, "model"_a, "data"_a, "q"_a,
       "Tool (frame N+1) position (m), rotation and 6×n Jacobian (eq. 2.12) in the base frame.");
+
+  m.def("ik_position_joint", [](const ArmModel& a, ArmData& d, const Arr1& q0, const Arr1& target, int joint,
+                                double value, int iterations, double damping, double secondary_damping,
+                                const Arr1& lower, const Arr1& upper) {
+        if (joint < 0 || joint >= a.dof) throw std::invalid_argument("joint out of range");
+        if (iterations < 0) throw std::invalid_argument("iterations must be >= 0");
+        IkConfig cfg{damping, secondary_damping};
+        VecN q;
+        const double err = ik_position_joint(a, d, to_vec(q0, "q0", a.dof), to_vec3(target, "target"), joint, value,
+                                             iterations, cfg, to_vec(lower, "lower", a.dof),
+                                             to_vec(upper, "upper", a.dof), q);
+        return nb::make_tuple(to_numpy(q), err);
+      }, "model"_a, "data"_a, "q0"_a, "target"_a, "joint"_a, "value"_a, "iterations"_a, "damping"_a,
+      "secondary_damping"_a, "lower"_a, "upper"_a,
+      "DLS IK (eq. 2.12): tool position first, joint `joint` to `value` in the null space; returns (q, error m).");
 
   nb::class_<EstimatorConfig>(m, "EstimatorConfig")
       .def(nb::init<>())

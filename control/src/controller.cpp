@@ -1,5 +1,6 @@
 #include "wamctl/controller.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <stdexcept>
 #include <string>
@@ -137,10 +138,20 @@ Status Controller::move_joints(const VecN* targets, int count, const VecN& v_max
   JointTrajectory traj;
   traj.start(q_des_, targets, count, v_max, a_max, blend);
   if (cfg_.table_guard) {
+    // one sample per 5 mrad of the largest joint's travel (the tool, at most
+    // about 1.2 m from the shoulder, moves < 6 mm between samples; the
+    // margin is 20 mm), at least the end points, at most 64 intervals
+    double travel = 0;
+    const VecN* from = &q_des_;
+    for (int k = 0; k < count; ++k) {
+      travel += (targets[k] - *from).cwiseAbs().maxCoeff();
+      from = &targets[k];
+    }
+    const int samples = std::clamp(int(std::ceil(travel / 0.005)), 1, 64);
     VecN q, qd, qdd;
     const double T = traj.duration();
-    for (int i = 0; i <= 64; ++i) {
-      traj.sample(T * i / 64.0, q, qd, qdd);
+    for (int i = 0; i <= samples; ++i) {
+      traj.sample(T * i / samples, q, qd, qdd);
       if (!tool_above_table(q)) return refuse("joint move: the path takes the tool below the table plane");
     }
   }

@@ -71,6 +71,12 @@ class WAMEnv(gym.Env):
         self.ctrl_config.table_z = self.table_z
         self.ik = ArmIK(self.arm.arm_model)
         self.v_limit = np.asarray(self.arm.arm_model.v_max)
+        self._v_cap = 0.95 * self.v_limit
+        self._j3_range = (float(self.ik.lower[2]), float(self.ik.upper[2])) if self.n > 2 else (0.0, 0.0)
+        (x0, x1), (y0, y1) = WORKSPACE_XY
+        z0, z1 = WORKSPACE_Z_ABOVE_TABLE
+        self._workspace_lo = np.array([x0, y0, self.table_z + z0])
+        self._workspace_hi = np.array([x1, y1, self.table_z + z1])
         self.ready_q = self._ready_configuration()
         self._hand_act = [self.index.hand_actuators[k] for k in ("f1", "f2", "f3", "spread")]
         if self._hand_act != list(range(self._hand_act[0], self._hand_act[0] + 4)):
@@ -230,10 +236,11 @@ class WAMEnv(gym.Env):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != self.action_space.shape:
             raise InvalidAction(f"action must have shape {self.action_space.shape}, got {a.shape}")
-        bad = ~np.isfinite(a)
-        if bad.any():
+        if not np.isfinite(a).all():
+            bad = ~np.isfinite(a)
             raise InvalidAction(f"action has non-finite entries at index {np.flatnonzero(bad).tolist()}: {a.tolist()}")
-        return np.clip(a, -1.0, 1.0)
+        # (np.minimum/np.maximum: np.clip's Python dispatch costs more than the rest of this check)
+        return np.minimum(np.maximum(a, -1.0), 1.0)
 
     def _trapezoid_limits(self, delta: np.ndarray, v_cap: np.ndarray, a_cap: float) -> tuple[np.ndarray, np.ndarray]:
         """Per-joint (v, a) of a trapezoid covering ``delta`` in one step:
@@ -241,8 +248,8 @@ class WAMEnv(gym.Env):
         within the joint's velocity limit and ``a_cap``."""
         T = self.cfg.dt
         d = np.abs(delta)
-        v = np.clip(1.5 * d / T, 1e-3, v_cap)
-        a = np.clip(4.5 * d / T ** 2, 1e-2, a_cap)
+        v = np.minimum(np.maximum(d * (1.5 / T), 1e-3), v_cap)
+        a = np.minimum(np.maximum(d * (4.5 / T ** 2), 1e-2), a_cap)
         return v, a
 
     def _command_arm(self, a: np.ndarray) -> str | None:
@@ -259,9 +266,9 @@ class WAMEnv(gym.Env):
                 # 4-DOF: tool position (3) + J3, the arm's one remaining freedom (§2.3.3)
                 p_ref, _, _ = self.ik.fk(self._q_ref)
                 target = self._clip_workspace(p_ref + a[:3] * cfg.max_step)
-                j3 = float(np.clip(self._q_ref[2] + a[3] * cfg.max_rot_step, self.ik.lower[2], self.ik.upper[2]))
+                j3 = min(max(float(self._q_ref[2] + a[3] * cfg.max_rot_step), self._j3_range[0]), self._j3_range[1])
                 q, _ = self.ik.position_joint(self._q_ref, target, 2, j3)
-                v, acc = self._trapezoid_limits(q - self._q_ref, 0.95 * self.v_limit, cfg.max_joint_accel)
+                v, acc = self._trapezoid_limits(q - self._q_ref, self._v_cap, cfg.max_joint_accel)
                 self.controller.move_joints(q, v, acc)
                 self._cart_axis = None
             else:
@@ -281,9 +288,7 @@ class WAMEnv(gym.Env):
         return None
 
     def _clip_workspace(self, p: np.ndarray) -> np.ndarray:
-        (x0, x1), (y0, y1) = WORKSPACE_XY
-        z0, z1 = WORKSPACE_Z_ABOVE_TABLE
-        return np.clip(p, [x0, y0, self.table_z + z0], [x1, y1, self.table_z + z1])
+        return np.minimum(np.maximum(p, self._workspace_lo), self._workspace_hi)
 
     def step(self, action):
         if self._needs_reset:
@@ -297,13 +302,12 @@ class WAMEnv(gym.Env):
         # hand: absolute targets (finger inner joints; spread), reached at the hand's speed
         self.hand_servo.command(0.5 * (a[-2] + 1.0) * self._closed, 0.5 * (a[-1] + 1.0) * self._spread_max)
         refused = self._command_arm(a)
-        ticks, frames, diverged = self._run_step()
+        ticks, faults, frames, diverged = self._run_step()
         self._time += cfg.dt
-        info: dict[str, Any] = {"controller_ticks": ticks, "tracking": frames, "command_refused": refused,
-                                "faults": int(np.bitwise_or.reduce(ticks["faults_raw"])) if len(ticks["block"]) else 0,
+        info: dict[str, Any] = {"controller_ticks": ControllerTicks(ticks), "tracking": frames,
+                                "command_refused": refused,
+                                "faults": int(np.bitwise_or.reduce(faults)) if len(faults) else 0,
                                 "faults_cleared": cleared, "diverged": diverged}
-        ticks_rec = ControllerTicks({k: v for k, v in ticks.items() if k != "faults_raw"})
-        info["controller_ticks"] = ticks_rec
         if diverged:
             warnings.warn(f"{type(self).__name__}: the MuJoCo simulation diverged at t = {self._time:.3f} s "
                           "(bad qpos/qvel/qacc); the episode is truncated, call reset()", RuntimeWarning,
@@ -320,7 +324,7 @@ class WAMEnv(gym.Env):
         return obs, reward, terminated, bool(diverged), info
 
     # ------------------------------------------------------------------
-    def _run_step(self) -> tuple[dict, TrackingFrames, bool]:
+    def _run_step(self) -> tuple[dict, np.ndarray, TrackingFrames, bool]:
         """The step's control ticks, cut at the mocap frames so that the
         object's pose is taken at 100 Hz, with the hand's set-point loop
         between frames: one call into C++ (measure, control, command,
@@ -340,21 +344,20 @@ class WAMEnv(gym.Env):
             self._q_ref = ticks["qdes"][-1].copy()
         t = self._time + (np.arange(done) + 1) / cfg.mocap_hz
         frames = self._track(t, {name: run["object_pose"][:done]} if name is not None else None)
-        return ticks, frames, diverged
+        return ticks, run["faults"], frames, diverged
 
     def _merge_logs(self, log: dict) -> dict[str, np.ndarray]:
-        cat = log.__getitem__
-        w, wd = cat("w_des"), cat("wd_des")
+        """The step's controller ticks under the thesis's feedback names (B.4.2)."""
+        w, wd = log["w_des"], log["wd_des"]
         if self.n < 6:
             # the thesis's 4 Cartesian values: the selected position axis + axis-angle (NaN outside Cartesian mode)
-            sel = [self._cart_axis if self._cart_axis is not None and self._cart_axis >= 0 else 0, 3, 4, 5]
-            w, wd = w[:, sel], wd[:, sel]
             if self._cart_axis is None:
-                w = np.full_like(w, np.nan)
-                wd = np.full_like(wd, np.nan)
-        return {"t": cat("t"), "block": cat("block"), "mode": cat("mode"), "q": cat("q_meas"), "qd": cat("qd_est"),
-                "qdes": cat("q_des"), "qddes": cat("qd_des"), "wdes": w, "wddes": wd, "tau": cat("tau"),
-                "faults_raw": cat("faults")}
+                w, wd = np.full((len(w), 4), np.nan), np.full((len(w), 4), np.nan)
+            else:
+                sel = [self._cart_axis if self._cart_axis >= 0 else 0, 3, 4, 5]
+                w, wd = w[:, sel], wd[:, sel]
+        return {"t": log["t"], "block": log["block"], "mode": log["mode"], "q": log["q_meas"], "qd": log["qd_est"],
+                "qdes": log["q_des"], "qddes": log["qd_des"], "wdes": w, "wddes": wd, "tau": log["tau"]}
 
     def _track(self, t: np.ndarray, poses: dict | None) -> TrackingFrames:
         """Motion capture (§3.1.2) of the object in play; ``poses`` None: take
