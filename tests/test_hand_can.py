@@ -4,6 +4,7 @@ real cannelloni UDP tunnel on loopback (ephemeral ports), read as the spec
 
 from __future__ import annotations
 
+import json
 import math
 import socket
 import time
@@ -408,3 +409,66 @@ def test_transmission_ranges_follow_the_ratios():
     assert u.to_rad(1, 199111) == pytest.approx(math.radians(140), abs=1e-5)
     assert u.to_rad(4, 35840) == pytest.approx(math.pi)
     assert u.outer_ratio == pytest.approx(1 / 3)
+
+
+# ---------------------------------------------------------------- command line
+
+def _cli(*argv: str) -> int:
+    from wam_bridge.hand.cli import main
+    return main(list(argv))
+
+
+def test_cli_drives_the_emulated_hand_over_cannelloni(tmp_path, capsys):
+    """``wam hand-can``: each run opens its own host end of the tunnel; the
+    emulator end is bound first and learns the host's address."""
+    from wam_bridge.cannelloni import CannelloniBus
+    emu_bus = CannelloniBus("127.0.0.1:0")
+    emu = CanHandEmulator(emu_bus, CanHandEmulatorConfig(wake_time_s=0.05, time_scale=4.0)).start()
+    port = emu_bus.local_address[1]
+    out = tmp_path / "hand.jsonl"
+    try:
+        bus = f"cannelloni:127.0.0.1:0:127.0.0.1:{port}"
+        base = ["hand-can", "--bus", bus, "--wake-time", "0.1", "--reply-timeout", "0.5"]
+        # One host end per emulator (it accepts one peer): one run does HI, then a stream.
+        assert _cli(*base, "init", "--yes") == 0
+        assert capsys.readouterr().out.split() == ["0", "0", "0", "0"]
+    finally:
+        emu.stop()
+        emu_bus.shutdown()
+    emu_bus = CannelloniBus("127.0.0.1:0")
+    emu = CanHandEmulator(emu_bus, CanHandEmulatorConfig(wake_time_s=0.05, time_scale=4.0, start_awake=True,
+                                                         initialized=True)).start()
+    try:
+        bus = f"cannelloni:127.0.0.1:0:127.0.0.1:{emu_bus.local_address[1]}"
+        base = ["hand-can", "--bus", bus, "--reply-timeout", "0.5"]
+        # Awake pucks: the earlier HI is trusted, so the stream may command velocities.
+        assert _cli(*base, "stream", "--samples", "50", "--velocity", "20000", "--motors", "G",
+                    "--out", str(out), "--quiet", "--yes") == 0
+    finally:
+        emu.stop()
+        emu_bus.shutdown()
+    lines = [json.loads(line) for line in out.read_text().splitlines()]
+    assert len(lines) == 50 and lines[-1]["motors"] == [1, 2, 3]
+    assert lines[-1]["position"][0] > lines[0]["position"][0]
+
+
+def test_cli_refuses_motion_without_yes_and_reports_a_silent_hand(capsys):
+    from wam_bridge.cannelloni import CannelloniBus
+    quiet = CannelloniBus("127.0.0.1:0")              # nobody answers here
+    try:
+        bus = f"cannelloni:127.0.0.1:0:127.0.0.1:{quiet.local_address[1]}"
+        assert _cli("hand-can", "--bus", bus, "close") == 1
+        assert _cli("hand-can", "--bus", bus, "--reply-timeout", "0.05", "info") == 2
+        err = capsys.readouterr().err
+        assert "refusing to move the hand (close) without --yes" in err
+        assert "no reply to GET STAT" in err and "11 (F1)" in err
+    finally:
+        quiet.shutdown()
+
+
+@pytest.mark.parametrize("action", ["info", "init", "open", "close", "torque-close", "torque-open", "move",
+                                    "velocity", "stop", "positions", "strain", "get", "set", "stream"])
+def test_every_hand_can_action_has_help(action, capsys):
+    with pytest.raises(SystemExit) as e:
+        _cli("hand-can", "--bus", "virtual:x", action, "--help")
+    assert e.value.code == 0 and "usage:" in capsys.readouterr().out

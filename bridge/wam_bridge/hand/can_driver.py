@@ -67,6 +67,9 @@ class CanHandConfig:
     stall_window_s: float = 0.1          # a velocity move has ended when no motor moved for this long
     stall_counts: int = 50               # ... by more than this many counts
     blocking_sets: bool = True           # each SET followed by GET STAT to the same puck (LB)
+    # Trust that HI ran since power-up when every puck was already awake at
+    # connect (a tool run after another); pucks found in RESET always need HI.
+    assume_initialized: bool = False
     transmission: BH280Transmission = BH280Transmission()
 
 
@@ -287,6 +290,9 @@ class CanBarrettHand(HandDriver):
                 self.transmission = replace(self.transmission, cts=cts[11])
                 self.units = self.transmission.units()
             self._check_groups()
+            self.initialized = cfg.assume_initialized and not asleep
+            if cfg.assume_initialized and asleep:
+                log.warning("hand pucks %s were in RESET: the hand needs HI (initialize()) before moving", asleep)
             return dict(self.pucks)
 
     def _check_groups(self) -> None:

@@ -1,4 +1,5 @@
-"""``wam hand ...`` and ``wam hand-emulator``: the BarrettHand from the command line.
+"""``wam hand ...`` and ``wam hand-emulator``: the BarrettHand from the command line
+(and, from :mod:`.can_cli`, ``wam hand-can ...`` / ``wam hand-can-emulator`` for the BH8-280 over CAN).
 
 Examples::
 
@@ -333,6 +334,9 @@ def add_commands(subparsers) -> None:
     e.add_argument("--initialized", action="store_true", help="start as if HI had already run")
     e.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     e.set_defaults(func=_emulator)
+
+    from .can_cli import add_can_commands   # the BH8-280 over CAN: hand-can, hand-can-emulator
+    add_can_commands(subparsers)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
