@@ -7,9 +7,16 @@ pty emulator backed by a simulated hand (thesis §1.3, §2.6, App. B.4.3, B.5.3)
   strain feedback at the hand's rate, samples for the recorder.
 * :class:`HandEmulator` — the hand on a pseudo-terminal (``wam hand-emulator``).
 * :func:`decode_hand_command_packet` — the thesis's 32-byte hand UDP packet.
+* :class:`CanBarrettHand` — the BH8-280 over CAN (pucks 11-14), with
+  :class:`CanRealtimeSession` and the emulated pucks :class:`CanHandEmulator`.
 """
 
 from .base import HandDriver
+from .bh280 import BH280Transmission, bh280_units
+from .can_driver import CanBarrettHand, CanHandConfig
+from .can_emulator import CanHandEmulator, CanHandEmulatorConfig
+from .can_errors import HandFirmwareError, HandPuckResetError, HandPuckRoleError, HandPuckTimeoutError
+from .can_realtime import CanHandSample, CanRealtimeConfig, CanRealtimeSession
 from .emulator import EmulatorConfig, HandEmulator
 from .errors import (
     EmulatorError, HandAbortedError, HandCommandError, HandCommandRefused, HandConnectionError, HandError,
@@ -26,6 +33,9 @@ from .transport import ByteTransport, SerialTransport
 from .units import HandUnits
 
 __all__ = [
+    "BH280Transmission", "CanBarrettHand", "CanHandConfig", "CanHandEmulator", "CanHandEmulatorConfig",
+    "CanHandSample", "CanRealtimeConfig", "CanRealtimeSession", "HandFirmwareError", "HandPuckResetError",
+    "HandPuckRoleError", "HandPuckTimeoutError", "bh280_units",
     "BarrettHand", "ByteTransport", "EmulatorConfig", "EmulatorError", "FirmwareConfig", "HandAbortedError",
     "HandCommandError", "HandCommandRefused", "HandConnectionError", "HandDriver", "HandEmulator", "HandError",
     "HandErrorFlag", "HandFirmware", "HandModel", "HandNotInitializedError", "HandOverTemperatureError",
