@@ -16,6 +16,7 @@ COMMAND_MODULES = [
     "wam_bridge.wamd",
     "wam_bridge.hand.cli",
     "wam_bridge.tracking.cli",
+    "wam_bridge.lab.cli",
 ]
 
 

@@ -168,14 +168,20 @@ class MarkerTracker:
         self._A_left = (Z_FLIP @ self.T_base_camera_true[:3, :3].T).T   # row vectors: x @ A = S R_bcᵀ x
         self._set_calibration(self.T_base_camera)
         self._last: dict[str, tuple[np.ndarray, np.ndarray] | None] = {n: None for n in self.names}
+        #: a saved calibration's T_base^camera: when set, every session uses it
+        #: as the estimate instead of drawing a calibration error
+        self.fixed_estimate: np.ndarray | None = None
 
     # ------------------------------------------------------------------
     def start(self, rng: np.random.Generator) -> None:
         """New session: calibrate (§3.2.3), i.e. draw this session's error of
-        the estimated T_base^camera, and forget the last poses."""
+        the estimated T_base^camera (or take ``fixed_estimate``, a saved
+        calibration), and forget the last poses."""
         et, er = self.config.calibration_error
         T = self.T_base_camera_true.copy()
-        if et > 0 or er > 0:
+        if self.fixed_estimate is not None:
+            T = np.array(self.fixed_estimate, dtype=float)
+        elif et > 0 or er > 0:
             dR = matrix_from_rotation_vector(rng.normal(0.0, er, 3)) if er > 0 else np.eye(3)
             T[:3, :3] = dR @ T[:3, :3]
             T[:3, 3] += rng.normal(0.0, et, 3) if et > 0 else 0.0

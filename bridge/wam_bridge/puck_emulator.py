@@ -61,6 +61,22 @@ What it emulates
   light, bit 25 activate light, bits 27:26 buttons = 11 (none pressed). The
   7-segment code (bits 16-23) is not emulated (0).
 
+Shared physics
+==============
+By default the emulator owns a MuJoCo model of the arm alone and steps it on
+its own thread. Given ``physics=`` (a :class:`SharedPhysics`, e.g. the
+emulated lab's whole scene in :mod:`wam_bridge.lab`), it drives the first
+``dof`` joints and actuators of that model instead: it steps it only through
+the owner's ``step_to`` (real time, the owner's catch-up rule), takes the owner's lock for every
+read and write, writes only the arm's actuators (the hand's stay the hand
+emulator's), and asks the owner to hold the arm still until motor power first
+comes on (``held_until_active``). Its own thread is still the one that
+advances the scene (``physics.step_to(now)`` where it would have stepped its
+own arm): the positions it answers are then always those of the physics up to
+the moment of the request, as on the standalone emulator — a separate physics
+thread, starved by the GIL, advanced in bursts that the controller's velocity
+estimate saw as speed spikes.
+
 Not emulated: bus voltage (always SAFE), joint encoders (3-byte replies
 only), the hand and F/T pucks, EEPROM SAVE/LOAD persistence beyond the
 session, pucks dropping off the bus after an E-stop (LB re-enumerates after
@@ -73,7 +89,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
@@ -98,6 +114,21 @@ def pen_field(pen: int, name: str) -> int:
     """The 3-bit state (SAFE 1, WARN 2, FAULT 4) of one PEN field."""
     k = PEN_FIELDS.index(name)
     return (pen >> (3 * k)) & 0b111
+
+
+class SharedPhysics(Protocol):
+    """A MuJoCo scene someone else steps (see "Shared physics" above). The
+    arm's joints j1..jN and torque motors m1..mN are its first joints and
+    actuators."""
+
+    model: "object"   # mujoco.MjModel
+    data: "object"    # mujoco.MjData
+    lock: "threading.RLock"
+    arm_held: bool    # True: the owner keeps the arm's joints still while it steps
+    lag_s: float      # simulated time lost to catch-up limits
+
+    def step_to(self, now: float) -> int:
+        """Advance the scene to wall-clock ``now`` (under its lock)."""
 
 
 @dataclass
@@ -190,7 +221,8 @@ class PuckEmulator:
     methods; ``snapshot()`` reads the hardware state for tests.
     """
 
-    def __init__(self, bus, config: EmulatorConfig | None = None, *, clock: Callable[[], float] = time.monotonic):
+    def __init__(self, bus, config: EmulatorConfig | None = None, *, clock: Callable[[], float] = time.monotonic,
+                 physics: SharedPhysics | None = None):
         import mujoco
 
         from wam_env.description import load
@@ -201,21 +233,37 @@ class PuckEmulator:
         self.robot = load(cfg.arm)
         self.dof = self.robot.dof
         self.tx = PuckTransmission.from_description(self.robot.transmission)
-        self.model = mujoco.MjModel.from_xml_string(to_mjcf(self.robot, timestep=cfg.timestep))
-        # The emulated arm is alone, so contacts can only be self-contacts,
-        # and the description's collision envelopes overlap at home (link3 in
-        # link1 by 3 cm, the hand on link2) where the real arm rests on its
-        # rubber stops. Contacts off; joint limits stay on.
-        self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
-        self.data = mujoco.MjData(self.model)
+        self._physics = physics
+        if physics is None:
+            self.model = mujoco.MjModel.from_xml_string(to_mjcf(self.robot, timestep=cfg.timestep))
+            # The emulated arm is alone, so contacts can only be self-contacts,
+            # and the description's collision envelopes overlap at home (link3 in
+            # link1 by 3 cm, the hand on link2) where the real arm rests on its
+            # rubber stops. Contacts off; joint limits stay on.
+            self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+            self.data = mujoco.MjData(self.model)
+        else:
+            self.model, self.data = physics.model, physics.data
+            names = [self.model.actuator(a).name for a in range(self.dof)]
+            if names != [f"m{i}" for i in range(1, self.dof + 1)]:
+                raise ValueError(f"shared physics: the arm's motors m1..m{self.dof} must be the first actuators, "
+                                 f"got {names}")
         self._mj = mujoco
-        q0 = np.asarray(cfg.initial_q if cfg.initial_q is not None else self.robot.home, dtype=float)
-        if q0.shape != (self.dof,):
-            raise ValueError(f"initial_q must have {self.dof} entries, got {q0.shape}")
         self._qadr = np.array([self.model.joint(f"j{i}").qposadr[0] for i in range(1, self.dof + 1)])
         self._vadr = np.array([self.model.joint(f"j{i}").dofadr[0] for i in range(1, self.dof + 1)])
-        self.data.qpos[self._qadr] = q0
-        mujoco.mj_forward(self.model, self.data)
+        if physics is None or cfg.initial_q is not None:
+            q0 = np.asarray(cfg.initial_q if cfg.initial_q is not None else self.robot.home, dtype=float)
+        else:
+            q0 = self.data.qpos[self._qadr].copy()   # the scene's owner placed the arm
+        if q0.shape != (self.dof,):
+            raise ValueError(f"initial_q must have {self.dof} entries, got {q0.shape}")
+        if physics is None:
+            self.data.qpos[self._qadr] = q0
+            mujoco.mj_forward(self.model, self.data)
+        else:
+            with physics.lock:
+                self.data.qpos[self._qadr] = q0
+                mujoco.mj_forward(self.model, self.data)
         self._elbow_body = self.model.body("link3").id  # the J4 axis point is fixed on link 3
         self._elbow_point_body = self.model.body("link4").id  # whose origin is that point
         self._end_body = self.model.body("link4").id
@@ -225,7 +273,7 @@ class PuckEmulator:
         self._jacp = np.zeros((3, self.model.nv))
 
         self._clock = clock
-        self._lock = threading.RLock()
+        self._lock = threading.RLock() if physics is None else physics.lock
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._t0: float | None = None
@@ -267,6 +315,8 @@ class PuckEmulator:
         self._monitor_vers = cfg.monitor_vers
         self._armed_auto_activate = cfg.auto_activate
         self._held = cfg.held_until_active
+        if physics is not None:
+            physics.arm_held = self._held
 
     # ------------------------------------------------------------------
     # Running
@@ -327,6 +377,8 @@ class PuckEmulator:
                 return
             self._set_safety_mode(SafetyMode.ACTIVE, "pendant Shift+Activate")
             self._held = False
+            if self._physics is not None:
+                self._physics.arm_held = False
             for p in self._motor_pucks():
                 if p.stat == STATUS_READY:
                     p.props["MODE"] = PuckMode.TORQUE
@@ -353,7 +405,8 @@ class PuckEmulator:
                 elbow_speed=self._elbow_speed, endpoint_speed=self._end_speed,
                 position_requests=self._position_requests, frames_rx=self._frames_rx,
                 frames_tx=self._frames_tx, malformed=self._malformed,
-                lag_s=self._lag_steps * self.config.timestep, events=tuple(self._events))
+                lag_s=self._lag_steps * self.config.timestep if self._physics is None else self._physics.lag_s,
+                events=tuple(self._events))
 
     def _motor_pucks(self) -> list[_Puck]:
         return [self.pucks[n] for n in range(1, self.dof + 1)]
@@ -368,7 +421,12 @@ class PuckEmulator:
     # Physics
 
     def _advance(self, now: float) -> None:
-        """Step the arm to wall-clock ``now`` under the present torques."""
+        """Step the arm to wall-clock ``now`` under the present torques
+        (shared physics: through its owner, which holds the arm if asked)."""
+        if self._physics is not None:
+            self._physics.step_to(now)
+            self._wake_pucks(now)
+            return
         dt = self.config.timestep
         target = int((now - self._t0) / dt) - self._lag_steps
         n = target - self._steps
@@ -398,8 +456,9 @@ class PuckEmulator:
                 units[i] = max(-mt, min(mt, p.torque_cmd))  # the puck clamps its command to MT
         self._applied_units = units
         self._joint_torque = self.tx.puck_to_joint_torque(units)
-        self.data.ctrl[:] = 0.0
-        self.data.ctrl[: self.dof] = self._joint_torque
+        if self._physics is None:
+            self.data.ctrl[:] = 0.0
+        self.data.ctrl[: self.dof] = self._joint_torque   # shared scene: the hand's actuators are not ours
 
     def _wake_pucks(self, now: float) -> None:
         for p in self._motor_pucks():

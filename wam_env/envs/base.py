@@ -87,6 +87,12 @@ class WAMEnv(gym.Env):
             TrackerConfig(rate_hz=cfg.mocap_hz, marker_noise=cfg.marker_noise, marker_dropout=cfg.marker_dropout,
                           frame_dropout=cfg.frame_dropout, calibration_error=cfg.calibration_error),
             {o: self.index.object_markers[o] for o in cfg.objects})
+        # hook: a saved calibration (calibration=<path>) is the T_base^camera estimate (wam_env.calibration_file)
+        self._loaded_calibration = self._calibration_record = None
+        if cfg.calibration:
+            from ..calibration_file import load_saved_calibration
+            self._loaded_calibration, self._calibration_record = load_saved_calibration(cfg.calibration)
+            self.tracker.fixed_estimate = self._loaded_calibration.Tcamwam
         # action space
         if cfg.action_mode == "joint":
             n_arm = self.n
@@ -216,6 +222,8 @@ class WAMEnv(gym.Env):
         obs = self._observe(frames)
         info = {"is_success": False, "tracking": frames, "ground_truth": self._ground_truth()}
         self._reset_info(info)
+        if self._calibration_record is not None:     # hook: the experiment records its calibration (wam_gad)
+            info["experiment"] = {"calibration": self._calibration_record}
         self._last_obs = obs
         if self.render_mode == "human":
             self.render()

@@ -41,6 +41,7 @@ class WAMEnvConfig:
     marker_dropout: float = 0.02
     frame_dropout: float = 0.0
     calibration_error: tuple[float, float] = (0.001, 0.001)
+    calibration: str | None = None     # a saved `wam calibrate` JSON: its T_base^camera is the estimate (replaces the drawn error)
     # plant and controller
     disturbances: bool = True          # friction, encoder/torque quantisation, latency (wam_env.sim.Disturbances)
     controller: str = "full"           # "full": moving-average velocity + inertial/friction/Coriolis feed-forward; "thesis": PID + gravity, backward Euler
@@ -98,6 +99,11 @@ class WAMEnvConfig:
         if len(self.calibration_error) != 2 or min(self.calibration_error) < 0:
             raise EnvConfigError(f"calibration_error must be (metres, radians) >= 0, got {self.calibration_error}")
         object.__setattr__(self, "calibration_error", tuple(float(x) for x in self.calibration_error))
+        if self.calibration is not None:
+            import os
+            if not isinstance(self.calibration, (str, os.PathLike)) or not str(self.calibration):
+                raise EnvConfigError(f"calibration must be the path of a saved calibration JSON, got {self.calibration!r}")
+            object.__setattr__(self, "calibration", str(self.calibration))
         if not (16 <= int(self.width) <= 1280 and 16 <= int(self.height) <= 1024):
             raise EnvConfigError(f"width/height must be within 16..1280 x 16..1024, got {self.width}x{self.height}")
 

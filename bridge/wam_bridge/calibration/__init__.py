@@ -13,5 +13,6 @@ from .record import Calibration
 from .solver import Solution, SolverOptions, solve
 from .sources import (CalibrationSource, NatNetCalibrationSource, SimulatedCalibrationSource, SimulatedRig,
                       default_marker_offsets, random_camera_pose, simulated_source)
+from .wamd_arm import ArmMoveConfig, WamdArmMover
 
 __all__ = [name for name in dir() if not name.startswith("_")]

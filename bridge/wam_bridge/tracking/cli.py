@@ -31,11 +31,12 @@ def _calibrate(args: argparse.Namespace) -> int:
                                simulated_source)
     from .frames import invert_transform
 
-    if not args.sim:
-        print("wam calibrate: only --sim is available from this command. Calibrating the real robot needs the "
-              "arm moved through wamd: build wam_bridge.calibration.NatNetCalibrationSource(client, move_arm) "
-              "with a NatNetClient and a move_arm callback and pass it to run_calibration().", file=sys.stderr)
+    if args.sim == bool(args.wamd):
+        print("wam calibrate: give exactly one of --sim (simulated captures) and --wamd HOST:PORT (the robot "
+              "through wamd, markers from NatNet --natnet HOST:PORT)", file=sys.stderr)
         return 2
+    if args.wamd:
+        return _calibrate_robot(args)
     chain = DHChain.load(args.arm)
     design = design_by_name(args.design, chain.dof)
     rng = np.random.default_rng(args.seed)
@@ -59,6 +60,48 @@ def _calibrate(args: argparse.Namespace) -> int:
     print(f"{'max residual (mm)':28s}{cal.errmax * 1e3:10.3f}{4.0:10.1f}")
     print(f"{'position error (mm)':28s}{pos_err * 1e3:10.3f}{'':>10s}   (vs the simulated truth)")
     print(f"{'rotation error (deg)':28s}{math.degrees(rot_err):10.4f}{'':>10s}")
+    print(f"{'1-sigma position (mm)':28s}{cal.std_position_m * 1e3:10.3f}{'':>10s}   (from the fit covariance)")
+    print(f"saved {path}")
+    return 0
+
+
+def _calibrate_robot(args: argparse.Namespace) -> int:
+    """§3.2.3 on the robot: wamd moves the arm along the design's arcs, the
+    NatNet client captures the markers on links 1 and 3."""
+    from ..calibration import (ArmMoveConfig, CalibrationError, DHChain, NatNetCalibrationSource, WamdArmMover,
+                               design_by_name, run_calibration)
+    from ..client import ClientConfig, WamUdpClient, parse_address
+    from ..errors import BridgeError
+    from ..udp_protocol import ArmCommand
+    from .errors import TrackingError
+    from .natnet import NatNetClient, NatNetClientConfig
+
+    chain = DHChain.load(args.arm)
+    design = design_by_name(args.design, chain.dof)
+    try:
+        nat_host, nat_port = parse_address(args.natnet)
+        with WamUdpClient(ClientConfig(controller=parse_address(args.wamd))) as client:
+            client.send_arm_command(ArmCommand.hold())
+            if not client.wait_for(1, args.timeout):
+                print(f"wam calibrate: no feedback from wamd at {args.wamd} within {args.timeout:g} s (is it running, "
+                      f"and this host one of its --peers?)", file=sys.stderr)
+                return 1
+            mover = WamdArmMover(client, ArmMoveConfig(speed=args.speed, accel=args.accel))
+            with NatNetClient(NatNetClientConfig(server_address=nat_host, command_port=nat_port,
+                                                 local_address=args.local, multicast=not args.unicast,
+                                                 connect_timeout_s=args.timeout)) as nat:
+                source = NatNetCalibrationSource(nat, mover, convention=args.convention, settle_s=args.settle,
+                                                 frames=args.frames)
+                cal = run_calibration(source, design, chain, progress=not args.quiet)
+            client.send_arm_command(ArmCommand.hold())
+    except (CalibrationError, BridgeError, TrackingError) as e:
+        print(f"wam calibrate: {type(e).__name__}: {e}", file=sys.stderr)
+        return 1
+    path = cal.save(args.out)
+    print(f"design {design.name}: {len(cal.q)} configurations through wamd {args.wamd}, NatNet {args.natnet}")
+    print(f"{'':28s}{'ours':>10s}{'thesis':>10s}")
+    print(f"{'mean residual (mm)':28s}{cal.errmean * 1e3:10.3f}{1.3:10.1f}")
+    print(f"{'max residual (mm)':28s}{cal.errmax * 1e3:10.3f}{4.0:10.1f}")
     print(f"{'1-sigma position (mm)':28s}{cal.std_position_m * 1e3:10.3f}{'':>10s}   (from the fit covariance)")
     print(f"saved {path}")
     return 0
@@ -152,6 +195,18 @@ def add_commands(subparsers) -> None:
                                           "(thesis §3.2.3, eqs. 3.4-3.9) and save the calibration as JSON.")
     p.add_argument("--sim", action="store_true", help="generate the captures from the D-H kinematics and a random "
                                                       "true camera pose instead of the robot")
+    p.add_argument("--wamd", default=None, metavar="HOST:PORT",
+                   help="the robot: move the arm along the arcs through wamd at this address (with --natnet)")
+    p.add_argument("--natnet", default="127.0.0.1:1510", metavar="HOST:PORT", help="NatNet server (with --wamd)")
+    p.add_argument("--unicast", action="store_true", help="NatNet unicast (default multicast, Motive's default)")
+    p.add_argument("--local", default="127.0.0.1", help="local interface for NatNet")
+    p.add_argument("--convention", default=CameraConvention.MOTIVE_Y_UP.value,
+                   choices=[c.value for c in CameraConvention], help="coordinates the NatNet server streams")
+    p.add_argument("--speed", type=float, default=1.0, help="rad/s of the calibration moves (with --wamd)")
+    p.add_argument("--accel", type=float, default=3.0, help="rad/s² of the calibration moves (with --wamd)")
+    p.add_argument("--settle", type=float, default=0.3, help="s to wait at each configuration before capturing")
+    p.add_argument("--frames", type=int, default=10, help="camera frames averaged per configuration")
+    p.add_argument("--timeout", type=float, default=5.0, help="s to wait for wamd's feedback and NatNet")
     p.add_argument("--out", required=True, help="calibration JSON to write")
     p.add_argument("--noise-mm", type=float, default=0.5, help="marker noise, σ per axis (mm; default 0.5)")
     p.add_argument("--seed", type=int, default=0, help="random seed of the camera pose and the noise")

@@ -1,0 +1,62 @@
+"""The arm half of the real calibration procedure (§3.2.3): move the WAM
+through ``wamd`` to each configuration of the design and return once it is
+there and still, so that :class:`~.sources.NatNetCalibrationSource` can read
+the markers.
+
+The moves are the thesis's joint-move packets (B.4.1: a synchronised
+trapezoid in wamd's controller); arrival is judged from the feedback packets
+(B.4.2) the UDP client captures.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import CalibrationSourceError
+
+
+@dataclass(frozen=True)
+class ArmMoveConfig:
+    """Speeds of the calibration moves and when a configuration counts as reached."""
+
+    speed: float = 1.0          # rad/s, max joint speed (the endpoint stays well below VL2 = 2 m/s)
+    accel: float = 3.0          # rad/s²
+    tolerance: float = 0.003    # rad, every joint within this of the target
+    still: float = 0.02         # rad/s, and every joint slower than this
+    timeout_s: float = 20.0     # per move
+
+
+class WamdArmMover:
+    """``mover(q)``: command a joint move to ``q`` through ``client`` (a
+    started :class:`~wam_bridge.client.WamUdpClient` talking to wamd) and
+    block until the feedback says the arm is there and still.
+    :class:`CalibrationSourceError` if it is not within the timeout (a refused
+    command — wamd logs why — or a stopped controller)."""
+
+    def __init__(self, client, config: ArmMoveConfig | None = None):
+        self.client = client
+        self.config = config or ArmMoveConfig()
+
+    def __call__(self, q: np.ndarray) -> None:
+        from ..udp_protocol import ArmCommand
+        c = self.config
+        q = np.asarray(q, dtype=float)
+        n = len(q)
+        self.client.send_arm_command(ArmCommand.joint_move(q, [c.speed] * n, [c.accel] * n))
+        deadline = time.monotonic() + c.timeout_s
+        last = None
+        while time.monotonic() < deadline:
+            r = self.client.latest()
+            if r is not None:
+                last = r.packet
+                if (np.abs(np.asarray(last.q[:n]) - q).max() < c.tolerance
+                        and np.abs(np.asarray(last.qd[:n])).max() < c.still):
+                    self.client.drain()
+                    return
+            time.sleep(0.01)
+        where = "no feedback" if last is None else f"at {np.round(last.q, 4).tolist()}"
+        raise CalibrationSourceError(f"the arm did not reach {np.round(q, 4).tolist()} within {c.timeout_s:g} s "
+                                     f"({where}); see wamd's log for a refused command")

@@ -1,0 +1,390 @@
+"""The emulated lab: the whole real test bed without hardware (thesis Fig. 3.1).
+
+ONE MuJoCo scene — the simulated environments' own (arm + BarrettHand +
+table + objects, :func:`wam_env.scene.build_mjcf`) — steps in real time
+(:class:`~.physics.ScenePhysics`, driven by the puck emulator's CAN thread;
+everyone else reads and writes it under its lock), and each device of the test bed answers
+for its part of it over its real protocol and transport:
+
+============  ==========================================  =====================================
+device        emulator                                    transport (what a client opens)
+============  ==========================================  =====================================
+WAM pucks     :class:`~wam_bridge.puck_emulator.PuckEmulator`  cannelloni CAN-over-UDP (``wamd --can``)
+              on the scene's arm joints and motors
+BarrettHand   :class:`~wam_bridge.hand.emulator.HandEmulator`  a pseudo-terminal (pyserial)
+              over :class:`~.hand_model.MujocoHandModel`
+OptiTrack     :class:`~wam_bridge.tracking.natnet_emulator.NatNetEmulator`  NatNet over UDP
+              streaming the object in play as a rigid
+              body, and the calibration markers on links
+              1 and 3 (§3.2.3) as loose markers
+============  ==========================================  =====================================
+
+The cameras look from a TRUE camera pose (``LabConfig.camera_origin`` /
+``camera_rotvec``: T_base^camera, right-handed) that nothing but the lab
+knows; a calibration (``wam calibrate --wamd ...``) has to recover it.
+
+The lab's "operator" puts objects on the table and takes them away
+(:meth:`EmulatedLab.place_object`, :meth:`EmulatedLab.operator`), which on the
+real test bed a person does: the real-robot environment asks for it through
+its ``operator`` hook (:mod:`wam_env.envs.real`).
+
+Deviation from the simulated environments' scene: contacts between the arm's
+links and the rest of the robot are excluded here, because the description's
+collision envelopes overlap at home (link 3 in link 1, the hand on link 2),
+where the real arm rests on its rubber stops and where ``wamd`` insists it
+starts (the puck emulator alone turns contacts off for the same reason).
+Arm–table, arm–object, hand–object and finger–finger contacts stay.
+
+>>> with EmulatedLab(LabConfig(objects=("box",), with_wamd=True)) as lab:   # doctest: +SKIP
+...     print(lab.addresses())
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..errors import BridgeError
+from .errors import LabError
+
+DEFAULT_CAMERA_ORIGIN = (0.5, 1.2, 1.4)          # as the simulated motion capture (wam_env.tracking.TrackerConfig)
+DEFAULT_CAMERA_ROTVEC = (1.2091995761561452,) * 3  # camera y up (Motive's Y-up), x along the table's -y
+
+
+@dataclass
+class LabConfig:
+    """Everything the emulated lab is. Addresses are loopback; port 0 =
+    ephemeral (tests); times in seconds."""
+
+    arm: str = "wam4"
+    objects: tuple[str, ...] = ("box",)
+    physics_hz: float = 1000.0
+    # the true camera pose T_base^camera (right-handed), the calibration's unknown
+    camera_origin: tuple[float, float, float] = DEFAULT_CAMERA_ORIGIN
+    camera_rotvec: tuple[float, float, float] = DEFAULT_CAMERA_ROTVEC
+    # NatNet
+    natnet_version: str = "4.1"
+    natnet_port: int = 0                     # command port (Motive: 1510)
+    natnet_multicast: bool = False           # unicast by default: no multicast routing needed on loopback
+    natnet_data_port: int = 1511
+    convention: str = "y_up"                 # Motive's default (right-handed, Y up)
+    mocap_hz: float = 100.0
+    marker_noise_m: float = 0.0003           # σ per axis (the simulated envs' default)
+    marker_dropout: float = 0.0
+    frame_drop: float = 0.0
+    arm_markers: bool = True                 # the calibration markers on links 1 and 3 (§3.2.3)
+    arm_marker_offsets: np.ndarray | None = None  # (M, 3) in the links' D-H frames; default: the calibration's
+    # CAN (cannelloni) ports of the emulator side and the wamd side; 0 = pick free ones
+    can_port: int = 0
+    wamd_can_port: int = 0
+    heartbeat_timeout_s: float = 0.5         # the safety module's position-traffic watch (a loaded 2-core box)
+    # the hand
+    hand_initialized: bool = True            # as if HI had run (HI takes seconds per motor)
+    hand_link: str | None = None             # also make this symlink to the pty
+    # wamd on the lab's CAN bus (the CLI's --wamd); its options
+    with_wamd: bool = False
+    wamd_listen: str = "127.0.0.1:0"
+    wamd_options: dict[str, Any] = field(default_factory=dict)
+    seed: int | None = None
+
+    def __post_init__(self) -> None:
+        from wam_env.scene import OBJECTS
+        self.objects = (self.objects,) if isinstance(self.objects, str) else tuple(self.objects)
+        for o in self.objects:
+            if o not in OBJECTS:
+                raise LabError(f"unknown object {o!r}; known objects: {sorted(OBJECTS)}")
+        if not self.physics_hz > 0 or not self.mocap_hz > 0:
+            raise LabError("physics_hz and mocap_hz must be positive")
+
+    def true_base_to_camera(self) -> np.ndarray:
+        """T_base^camera (4x4, right-handed camera frame): the truth."""
+        from scipy.spatial.transform import Rotation
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_rotvec(np.asarray(self.camera_rotvec, float)).as_matrix()
+        T[:3, 3] = self.camera_origin
+        return T
+
+
+def _exclude_arm_self_contacts(xml: str) -> str:
+    """Add <contact><exclude> for every arm link against every other robot body
+    (see the module docstring)."""
+    import mujoco
+    m = mujoco.MjModel.from_xml_string(xml)
+    base = m.body("base").id
+    robot = [b for b in range(m.nbody) if b == base or _has_ancestor(m, b, base)]
+    arm = {m.body(n).id for n in ["base"] + [f"link{i}" for i in range(1, 8)]
+           if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) >= 0}
+    pairs = sorted({tuple(sorted((a, b))) for a in arm for b in robot if a != b})
+    rows = [f'<exclude body1="{m.body(a).name}" body2="{m.body(b).name}"/>' for a, b in pairs]
+    return xml.replace("</mujoco>", "<contact>\n" + "\n".join(rows) + "\n</contact>\n</mujoco>", 1)
+
+
+def _has_ancestor(m, b: int, anc: int) -> bool:
+    while b > 0:
+        b = int(m.body_parentid[b])
+        if b == anc:
+            return True
+    return False
+
+
+class EmulatedLab:
+    """The emulated test bed (module docstring). A context manager; or
+    :meth:`start` / :meth:`stop`."""
+
+    def __init__(self, config: LabConfig | None = None):
+        import mujoco
+
+        from wam_env.description import load
+        from wam_env.scene import SceneConfig, SceneIndex, build_mjcf, parking_position
+
+        from ..calibration import default_marker_offsets, thesis_design
+
+        self.config = cfg = config or LabConfig()
+        self.robot = load(cfg.arm)
+        self.dof = self.robot.dof
+        self.scene_config = SceneConfig(objects=cfg.objects)
+        xml = _exclude_arm_self_contacts(build_mjcf(self.robot, self.scene_config, timestep=1.0 / cfg.physics_hz))
+        self.model = mujoco.MjModel.from_xml_string(xml)
+        self.data = mujoco.MjData(self.model)
+        self.index = SceneIndex.build(self.model, self.robot, cfg.objects)
+        self._parking = {o: np.array(parking_position(self.robot, self.scene_config, i))
+                         for i, o in enumerate(cfg.objects)}
+        self._mj = mujoco
+        self.data.qpos[:self.dof] = self.robot.home          # wamd starts only at home
+        for o in cfg.objects:
+            self._set_active(o, False)
+        mujoco.mj_forward(self.model, self.data)
+        self.T_base_camera = cfg.true_base_to_camera()
+        design = thesis_design(self.dof)
+        self.marker_links = design.marker_links
+        self.marker_offsets = (default_marker_offsets(design.marker_links) if cfg.arm_marker_offsets is None
+                               else np.asarray(cfg.arm_marker_offsets, float).reshape(-1, 3))
+        if len(self.marker_offsets) != len(self.marker_links):
+            raise LabError(f"arm_marker_offsets: {len(self.marker_offsets)} rows for markers on links "
+                           f"{self.marker_links}")
+        self._frame_sites = {k: self.model.site(f"frame{k}").id for k in set(self.marker_links)}
+        self._active: set[str] = set()
+        self._rng = np.random.default_rng(cfg.seed)
+        self.arm_markers_visible = cfg.arm_markers
+        self.physics = None
+        self.pucks = None
+        self.hand = None
+        self.natnet = None
+        self.wamd = None
+        self._bus = None
+        self._started = False
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> "EmulatedLab":
+        from ..can_transport import open_bus
+        from ..hand.emulator import EmulatorConfig as HandEmulatorConfig
+        from ..hand.emulator import HandEmulator
+        from ..hand.firmware import FirmwareConfig
+        from ..hand.units import HandUnits
+        from ..puck_emulator import EmulatorConfig as PuckConfig
+        from ..puck_emulator import PuckEmulator
+        from ..tracking.frames import invert_transform
+        from ..tracking.natnet_emulator import EmulatorConfig as NatNetConfig
+        from ..tracking.natnet_emulator import NatNetEmulator
+        from ..wamd import Wamd, WamdConfig, free_udp_port
+        from .hand_model import MujocoHandModel
+        from .physics import ScenePhysics
+
+        if self._started:
+            return self
+        cfg = self.config
+        try:
+            self.physics = ScenePhysics(self.model, self.data, self.dof)
+            p_emu = cfg.can_port or free_udp_port()
+            p_wamd = cfg.wamd_can_port or free_udp_port()
+            self.wamd_can = f"cannelloni:127.0.0.1:{p_wamd}:127.0.0.1:{p_emu}"
+            self._bus = open_bus(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}")
+            self.pucks = PuckEmulator(self._bus, PuckConfig(arm=cfg.arm, auto_activate=True, held_until_active=True,
+                                                            heartbeat_timeout_s=cfg.heartbeat_timeout_s),
+                                      physics=self.physics)
+            units = HandUnits.from_description(self.robot)
+            self.hand_model = MujocoHandModel(self.physics, units)
+            self.hand = HandEmulator(HandEmulatorConfig(firmware=FirmwareConfig(initialized=cfg.hand_initialized),
+                                                        link=cfg.hand_link), model=self.hand_model)
+            self.natnet = NatNetEmulator(self._scene, NatNetConfig(
+                version=cfg.natnet_version, rate_hz=cfg.mocap_hz, command_port=cfg.natnet_port,
+                data_port=cfg.natnet_data_port, multicast=cfg.natnet_multicast,
+                T_camera_base=invert_transform(self.T_base_camera), convention=cfg.convention,
+                marker_noise_m=cfg.marker_noise_m, marker_dropout=cfg.marker_dropout, frame_drop=cfg.frame_drop,
+                seed=cfg.seed, application_name="wam-emulated-lab"))
+            self.pucks.start()          # its CAN thread is the one that steps the scene
+            self.hand.start()
+            self.natnet.start()
+            if cfg.with_wamd:
+                opts = dict(wait_active_s=10.0, can_timeout_ticks=250, estimator="moving_average",
+                            friction_comp=True)
+                opts.update(cfg.wamd_options)
+                self.wamd = Wamd(WamdConfig(arm=cfg.arm, can=self.wamd_can, listen=cfg.wamd_listen, **opts)).start()
+                self.wamd.wait_running(40)
+        except BaseException:
+            self.stop()
+            raise
+        self._started = True
+        return self
+
+    def stop(self) -> None:
+        for part in ("wamd", "natnet", "hand", "pucks", "physics"):
+            obj = getattr(self, part)
+            if obj is not None:
+                try:
+                    obj.stop()
+                except Exception:  # stop everything even if one part fails to
+                    pass
+        if self._bus is not None:
+            self._bus.shutdown()
+            self._bus = None
+        self._started = False
+
+    def __enter__(self) -> "EmulatedLab":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def check(self) -> None:
+        """Raise if a part of the lab has failed (the physics diverged, the hand line died)."""
+        if self.physics is not None and self.physics.error is not None:
+            raise LabError(f"the lab's physics stopped: {self.physics.error}") from self.physics.error
+        if self.hand is not None and self.hand.error is not None:
+            raise LabError(f"the hand emulator stopped: {self.hand.error}") from self.hand.error
+
+    # ------------------------------------------------------------------ what a client needs
+    @property
+    def natnet_address(self) -> tuple[str, int]:
+        return self.natnet.command_address
+
+    @property
+    def hand_port(self) -> str:
+        return self.hand.port
+
+    def addresses(self) -> dict[str, Any]:
+        """Where each device answers: the CAN spec for ``wamd --can``, the hand's
+        serial device, the NatNet server, and wamd's command address if the
+        lab started it."""
+        host, port = self.natnet_address
+        out: dict[str, Any] = {"wamd_can": self.wamd_can, "hand_port": self.hand_port,
+                               "natnet": f"{host}:{port}",
+                               "natnet_mode": "multicast" if self.config.natnet_multicast else "unicast",
+                               "natnet_convention": self.config.convention, "objects": list(self.config.objects)}
+        if self.wamd is not None:
+            out["wamd"] = self.wamd.config.listen
+        return out
+
+    # ------------------------------------------------------------------ the operator
+    def _set_active(self, name: str, active: bool) -> None:
+        b, g = self.index.object_body[name], self.index.object_geom[name]
+        self.model.body_gravcomp[b] = 0.0 if active else 1.0
+        self.model.geom_contype[g] = self.model.geom_conaffinity[g] = 1 if active else 0
+        if not active:
+            a, v = self.index.object_qpos[name], self.index.object_qvel[name]
+            self.data.qpos[a:a + 3] = self._parking[name]
+            self.data.qpos[a + 3:a + 7] = (1.0, 0.0, 0.0, 0.0)
+            self.data.qvel[v:v + 6] = 0.0
+
+    def place_object(self, name: str, position, yaw: float = 0.0, *, mass: float | None = None,
+                     friction: float | None = None) -> None:
+        """Put ``name`` upright at ``position`` (base frame; z of its body
+        origin) turned by ``yaw`` about z; every other object is taken away."""
+        if name not in self.index.object_body:
+            raise LabError(f"the lab has no {name!r}; its objects: {list(self.config.objects)}")
+        p = np.asarray(position, dtype=float)
+        if p.shape != (3,) or not np.isfinite(p).all():
+            raise LabError(f"place_object: position must be 3 finite numbers, got {position!r}")
+        lock = self.physics.lock if self.physics is not None else threading.RLock()
+        with lock:
+            for o in self.config.objects:
+                if o != name:
+                    self._set_active(o, False)
+            self._active = {name}
+            b, g = self.index.object_body[name], self.index.object_geom[name]
+            if mass is not None:
+                self.model.body_inertia[b] *= mass / float(self.model.body_mass[b])
+                self.model.body_mass[b] = mass
+            if friction is not None:
+                self.model.geom_friction[g, 0] = friction
+            self._set_active(name, True)
+            a, v = self.index.object_qpos[name], self.index.object_qvel[name]
+            self.data.qpos[a:a + 3] = p
+            self.data.qpos[a + 3:a + 7] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+            self.data.qvel[v:v + 6] = 0.0
+            self._mj.mj_forward(self.model, self.data)
+
+    def clear_table(self) -> None:
+        """Take every object away."""
+        lock = self.physics.lock if self.physics is not None else threading.RLock()
+        with lock:
+            for o in self.config.objects:
+                self._set_active(o, False)
+            self._active = set()
+            self._mj.mj_forward(self.model, self.data)
+
+    def operator(self, name: str, rng: np.random.Generator) -> None:
+        """What the experimenter does at an episode's start: put ``name`` on
+        the table where the simulated grasp task would (radius, azimuth, yaw,
+        mass and friction drawn from ``rng`` by the same ranges,
+        :class:`wam_env.envs.grasp.WAMGraspEnv`). The real-robot environment's
+        ``operator`` hook."""
+        from wam_env.envs.grasp import PLACE_AZIMUTH
+        from wam_env.scene import OBJECTS, table_z
+        spec = OBJECTS[name]
+        mass, friction = rng.uniform(*spec.mass_range), rng.uniform(*spec.friction_range)
+        r, phi = rng.uniform(*spec.place_radius), rng.uniform(*PLACE_AZIMUTH)
+        yaw = rng.uniform(-np.pi, np.pi)
+        self.place_object(name, (r * math.cos(phi), r * math.sin(phi), table_z(self.robot) + spec.half_height), yaw,
+                          mass=mass, friction=friction)
+
+    # ------------------------------------------------------------------ truth (tests, never the env)
+    def object_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(position, rotation matrix) of ``name`` in the base frame."""
+        with self.physics.lock:
+            b = self.index.object_body[name]
+            return self.data.xpos[b].copy(), self.data.xmat[b].reshape(3, 3).copy()
+
+    def arm_q(self) -> np.ndarray:
+        with self.physics.lock:
+            return self.data.qpos[:self.dof].copy()
+
+    def arm_marker_positions(self) -> np.ndarray:
+        """The calibration markers in the base frame, now (M, 3)."""
+        with self.physics.lock:
+            return self._arm_markers()
+
+    def _arm_markers(self) -> np.ndarray:
+        d = self.data
+        out = np.empty((len(self.marker_links), 3))
+        for i, (k, s) in enumerate(zip(self.marker_links, self.marker_offsets)):
+            site = self._frame_sites[k]
+            out[i] = d.site_xpos[site] + d.site_xmat[site].reshape(3, 3) @ s
+        return out
+
+    # ------------------------------------------------------------------ the cameras' view
+    def _scene(self, t: float):
+        """The NatNet emulator's scene (called on its thread): the object in
+        play as a rigid body (its markers are the scene's marker sites) and
+        the arm's calibration markers, read under the physics lock."""
+        from ..tracking.natnet_emulator import Scene, SceneRigidBody
+        bodies = []
+        with self.physics.lock:
+            for i, o in enumerate(self.config.objects):
+                if o not in self._active:
+                    continue
+                b = self.index.object_body[o]
+                T = np.eye(4)
+                T[:3, :3] = self.data.xmat[b].reshape(3, 3)
+                T[:3, 3] = self.data.xpos[b]
+                bodies.append(SceneRigidBody(i + 1, o, T, self.index.object_markers[o]))
+            loose = self._arm_markers() if self.arm_markers_visible else np.zeros((0, 3))
+        return Scene(bodies, loose)
+
+
+__all__ = ["EmulatedLab", "LabConfig", "LabError", "BridgeError"]

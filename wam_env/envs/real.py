@@ -1,0 +1,563 @@
+"""``WAMGraspReal-v0``: the grasp task on the real test bed (or the emulated
+lab, :mod:`wam_bridge.lab`), through the real protocols (thesis Fig. 3.1).
+
+Why a separate id and not ``backend=`` on ``WAMGrasp-v0``: the two differ in
+what a Gymnasium user relies on — this one runs in wall-clock time, needs a
+lab (addresses, a saved calibration), has no ``ground_truth`` in ``info`` and
+cannot be vectorised or re-simulated — so it has its own registration, and
+``WAMGrasp-v0``'s behaviour is untouched. The spaces, the reward, the
+observation layout and the ``info`` records are the same (it subclasses
+:class:`~wam_env.envs.grasp.WAMGraspEnv`; the sim scene the base class builds
+is used only for the task's constants — the objects' marker layouts, the hand's
+ranges, the ready pose — and is never stepped).
+
+What one step does
+==================
+1. The arm: the same action-to-joint-trapezoid mapping as the simulation
+   (DLS IK, App. A.2 limits), checked first by a local copy of the controller
+   core (the same C++ checks ``wamd`` runs: joint limits, table plane,
+   velocity limits), then sent to ``wamd`` as the thesis's joint-move packet
+   (B.4.1); ``wamd``'s controller runs the trapezoid at 500 Hz (§3.1). A
+   refused command is not sent: the arm holds where the previous one ended,
+   and ``info["command_refused"]`` says why.
+2. The step lasts its wall-clock duration (0.1 s at 10 Hz, on absolute
+   deadlines) while the UDP client's receive thread captures every feedback
+   packet (B.4.2); they become ``info["controller_ticks"]`` with the sim's
+   keys (``t`` is (block − block at reset) / control rate; ``mode`` is the
+   mode of the command in force, the thesis packet carries none).
+3. The hand: the grasp and spread entries become supervisory moves (``GM``,
+   ``SM``; §2.6) sent by a worker thread through the serial driver; a move
+   blocks the line until the fingers reach the target or stall on the object
+   (the firmware's stall stop), so the observed hand joints are those last
+   read back (``FGET P``). ``info["hand"]`` has the step's samples.
+4. The object: every NatNet frame of the step, converted to the robot base
+   frame with the loaded calibration (eqs. 3.14–3.16) and checked against the
+   model's markers (eqs. 3.17–3.18) by
+   :class:`wam_bridge.tracking.observation.TrackingPipeline`, gives
+   ``info["tracking"]`` with the sim's contract (:mod:`wam_env.records`,
+   :mod:`wam_gad`). A step without a new frame repeats the last one with
+   ``frame_updated`` False (§3.4.2).
+
+No ground truth: ``info`` has no ``ground_truth`` key; success and the
+object falling are judged from the tracked pose (the lowest point of the
+tracked object ≥ 0.1 m above the table for 1 s).
+
+Episode start (``reset``): open the hand, move the arm to the ready pose
+(± ``start_noise``), ask the operator to put the object on the table
+(``operator(name, rng)``; the emulated lab's :meth:`EmulatedLab.operator
+<wam_bridge.lab.EmulatedLab.operator>` does, a real lab passes a function that
+prompts the experimenter; None: it is assumed in place), then wait until it
+is tracked.
+
+>>> env = gym.make("WAMGraspReal-v0", objects="box", calibration="calib.json",       # doctest: +SKIP
+...                backend=RealBackend(wamd="127.0.0.1:5000", hand_port="/dev/ttyUSB0",
+...                                    natnet="192.168.1.10:1510", natnet_multicast=True))
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from dataclasses import dataclass, fields
+from typing import Any, Callable
+
+import numpy as np
+
+from ..errors import EnvConfigError, TrackingError, WamEnvError
+from ..records import ControllerTicks, TrackingFrames
+from ..scene import OBJECTS, lowest_point
+from .grasp import HOLD_TIME, LIFT_HEIGHT, WAMGraspEnv
+
+
+class RealBackendError(WamEnvError, RuntimeError):
+    """A device of the real test bed (wamd, the hand, NatNet) is not reachable
+    or stopped answering; the message names which and where."""
+
+
+@dataclass(frozen=True)
+class RealBackend:
+    """Where the real test bed's devices are. Times in seconds."""
+
+    wamd: str = "127.0.0.1:5000"          # wamd's UDP command address (``wamd --listen``)
+    hand_port: str = "/dev/ttyUSB0"       # the BarrettHand's serial device
+    natnet: str = "127.0.0.1:1510"        # the NatNet server's command address (Motive: port 1510)
+    natnet_multicast: bool = True         # Motive's default; False: unicast
+    natnet_local: str = "127.0.0.1"       # local interface for NatNet
+    control_hz: float = 500.0             # wamd's rate (``wamd --rate``): the ticks' time base
+    connect_timeout_s: float = 5.0
+    move_timeout_s: float = 30.0          # the reset's move to the ready pose
+    ready_speed: float = 0.6              # rad/s, max joint speed of the reset move
+    ready_accel: float = 1.0              # rad/s²
+    settle_s: float = 0.5                 # after the operator placed the object
+    track_timeout_s: float = 5.0          # waiting for the object to be tracked at reset
+    hand_timeout_s: float = 20.0          # waiting for a reset's hand move
+    hand_initialize: bool = True          # HI at connection if the hand says it is not initialised
+
+    @classmethod
+    def parse(cls, value: "RealBackend | dict | None") -> "RealBackend":
+        if value is None:
+            return cls()
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, dict):
+            names = {f.name for f in fields(cls)}
+            unknown = sorted(set(value) - names)
+            if unknown:
+                raise EnvConfigError(f"backend: unknown field(s) {unknown}; valid: {sorted(names)}")
+            return cls(**value)
+        raise EnvConfigError(f"backend must be a RealBackend or a dict, got {type(value).__name__}")
+
+
+class _HandWorker:
+    """Owns the serial driver on a thread: supervisory moves block the line
+    until they end (§2.6), so they run here and the environment only posts
+    targets (the newest wins) and reads the last positions."""
+
+    def __init__(self, hand, units, poll_s: float = 0.05):
+        self.hand, self.units = hand, units
+        self._poll = poll_s
+        self._lock = threading.Lock()
+        self._target: tuple[int, ...] | None = None
+        self._sent: tuple[int, ...] | None = None
+        self._positions = np.zeros(4)
+        self._samples: list[tuple[float, np.ndarray, str | None]] = []
+        self._idle = threading.Event()
+        self._stop = threading.Event()
+        self.error: BaseException | None = None
+        self._read(None)
+        self._thread = threading.Thread(target=self._run, name="wam-real-hand", daemon=True)
+        self._thread.start()
+
+    def _read(self, command: str | None) -> None:
+        counts = self.hand.positions()
+        rad = self.units.positions_to_rad(counts)
+        with self._lock:
+            self._positions = rad
+            self._samples.append((time.monotonic(), rad, command))
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                with self._lock:
+                    target = self._target
+                if target is not None and target != self._sent:
+                    self._idle.clear()
+                    sent = self._sent or (-1, -1, -1, -1)
+                    cmds = []
+                    if target[:3] != sent[:3]:
+                        self.hand.move_to(target[0], motors="G")
+                        cmds.append(f"GM {target[0]}")
+                    if target[3] != sent[3]:
+                        self.hand.move_to(target[3], motors="S")
+                        cmds.append(f"SM {target[3]}")
+                    self._sent = target
+                    self._read("; ".join(cmds))
+                    continue
+                self._idle.set()
+                self._read(None)
+                self._stop.wait(self._poll)
+        except BaseException as e:  # reported by the environment's next call
+            self.error = e
+            self._idle.set()
+
+    def set_target(self, fingers_rad: float, spread_rad: float) -> None:
+        f = int(np.clip(self.units.to_counts(1, fingers_rad), 0, self.units.max_counts(1)))
+        s = int(np.clip(self.units.to_counts(4, spread_rad), 0, self.units.max_counts(4)))
+        with self._lock:
+            if (f, f, f, s) != self._target:
+                self._target = (f, f, f, s)
+                self._idle.clear()
+
+    def wait_idle(self, timeout: float) -> bool:
+        return self._idle.wait(timeout)
+
+    def positions(self) -> np.ndarray:
+        with self._lock:
+            return self._positions.copy()
+
+    def take_samples(self) -> list[tuple[float, np.ndarray, str | None]]:
+        with self._lock:
+            out, self._samples = self._samples, []
+        return out
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=20.0)
+
+
+class _WamdArm:
+    """Stands where the simulation's controller stands for ``_command_arm``:
+    a joint move is checked by a local controller core, then sent to wamd."""
+
+    def __init__(self, env: "WAMGraspRealEnv"):
+        self.env = env
+
+    def move_joints(self, q, v, a) -> None:
+        from wam_bridge.udp_protocol import ArmCommand
+        env = self.env
+        env._guard.reset(env._q_meas)            # the guard starts where the arm is
+        env._guard.move_joints(np.asarray(q, float), np.asarray(v, float), np.asarray(a, float))  # raises CommandRefused
+        env._client.send_arm_command(ArmCommand.joint_move(np.asarray(q, float), v, a))
+
+
+class WAMGraspRealEnv(WAMGraspEnv):
+    """The grasp task on the real test bed (module docstring). Arguments: those
+    of ``WAMGrasp-v0`` (``calibration`` is required: the saved
+    ``wam calibrate`` JSON), plus ``backend`` (:class:`RealBackend` or a
+    dict of its fields) and ``operator`` (called as ``operator(name, rng)``
+    at every reset to put the object on the table). Only ``arm="wam4"`` (the
+    thesis packets carry four joints) and ``action_mode`` "cartesian" or
+    "joint" (both joint moves on the 4-DOF arm)."""
+
+    metadata = {"render_modes": [], "render_fps": 10}
+
+    def __init__(self, render_mode: str | None = None, *, backend: RealBackend | dict | None = None,
+                 operator: Callable[[str, np.random.Generator], None] | None = None, **kwargs: Any):
+        if render_mode is not None:
+            raise EnvConfigError("WAMGraspReal-v0 does not render (watch the lab, or record with wam_gad/Rerun)")
+        if kwargs.get("arm", "wam4") != "wam4":
+            raise EnvConfigError("WAMGraspReal-v0 drives the 4-DOF arm (the thesis's UDP packets carry 4 joints)")
+        if not kwargs.get("calibration"):
+            raise EnvConfigError("WAMGraspReal-v0 needs calibration=<path of a saved `wam calibrate` JSON>: "
+                                 "the object's pose is converted to the base frame with it (eq. 3.16)")
+        self.backend = RealBackend.parse(backend)
+        self.operator = operator
+        super().__init__(render_mode=None, **kwargs)
+        self._client = self._hand = self._hand_worker = self._natnet = None
+        self._connect()
+
+    def __getstate__(self) -> dict:
+        raise TypeError("WAMGraspReal-v0 holds live connections to the lab and cannot be pickled")
+
+    # ------------------------------------------------------------------ connections
+    def _connect(self) -> None:
+        import wamctl
+        from wam_bridge.client import ClientConfig, WamUdpClient, parse_address
+        from wam_bridge.errors import BridgeError
+        from wam_bridge.tracking.observation import TrackingPipeline
+        from wam_bridge.udp_protocol import ArmCommand
+
+        b = self.backend
+        self.pipeline = TrackingPipeline.from_calibration(self._loaded_calibration)
+        self._guard = wamctl.Controller(self.arm.arm_model, self.ctrl_config)
+        self.controller = _WamdArm(self)
+        try:
+            addr = parse_address(b.wamd)
+            self._client = WamUdpClient(ClientConfig(controller=addr)).start()
+            self._client.send_arm_command(ArmCommand.hold())    # tells wamd where feedback goes
+            if not self._client.wait_for(1, b.connect_timeout_s):
+                raise RealBackendError(f"no feedback from wamd at {b.wamd} within {b.connect_timeout_s:g} s: is "
+                                       f"wamd running (`wam wamd`, or `wam lab-emulate --wamd`) and this host one of "
+                                       f"its --peers?")
+            self._connect_hand()
+            self._connect_natnet()
+        except BridgeError as e:
+            self.close()
+            raise RealBackendError(f"{type(e).__name__}: {e}") from e
+        except BaseException:
+            self.close()
+            raise
+
+    def _connect_hand(self) -> None:
+        from wam_bridge.hand.errors import HandError
+        from wam_bridge.hand.supervisory import BarrettHand, SerialHandConfig
+        b = self.backend
+        try:
+            self._hand = BarrettHand(b.hand_port, SerialHandConfig(query_timeout_s=b.connect_timeout_s))
+            if b.hand_initialize and not self._hand.is_initialized():
+                self._hand.initialize()
+            self._hand_worker = _HandWorker(self._hand, self._hand.units)
+        except HandError as e:
+            raise RealBackendError(f"the BarrettHand on {b.hand_port} does not answer: {type(e).__name__}: {e}") from e
+        except OSError as e:
+            raise RealBackendError(f"cannot open the BarrettHand's serial port {b.hand_port}: {e}") from e
+
+    def _connect_natnet(self) -> None:
+        from wam_bridge.client import parse_address
+        from wam_bridge.tracking.errors import TrackingError as NatNetError
+        from wam_bridge.tracking.natnet import NatNetClient, NatNetClientConfig
+        b = self.backend
+        host, port = parse_address(b.natnet)
+        self._frames: collections.deque = collections.deque(maxlen=10000)
+        self._frames_lock = threading.Lock()
+        try:
+            self._natnet = NatNetClient(NatNetClientConfig(server_address=host, command_port=port,
+                                                           local_address=b.natnet_local, multicast=b.natnet_multicast,
+                                                           connect_timeout_s=b.connect_timeout_s),
+                                        on_frame=self._on_frame).connect()
+        except NatNetError as e:
+            raise RealBackendError(f"no NatNet server at {b.natnet} ({'multicast' if b.natnet_multicast else 'unicast'})"
+                                   f": {e}") from e
+
+    def _on_frame(self, frame) -> None:
+        with self._frames_lock:
+            self._frames.append((time.monotonic(), frame))
+
+    def close(self):
+        from wam_bridge.udp_protocol import ArmCommand
+        if self._client is not None:
+            try:
+                self._client.send_arm_command(ArmCommand.hold())
+            except Exception:
+                pass
+            self._client.close()
+            self._client = None
+        if self._hand_worker is not None:
+            self._hand_worker.stop()
+            self._hand_worker = None
+        if self._hand is not None:
+            self._hand.disconnect()
+            self._hand = None
+        if self._natnet is not None:
+            self._natnet.close()
+            self._natnet = None
+        super().close()
+
+    def _check_devices(self) -> None:
+        if self._client is None:
+            raise RealBackendError("the environment is closed")
+        if self._hand_worker is not None and self._hand_worker.error is not None:
+            e = self._hand_worker.error
+            raise RealBackendError(f"the BarrettHand stopped answering: {type(e).__name__}: {e}") from e
+
+    # ------------------------------------------------------------------ feedback
+    def _drain_ticks(self, timeout: float = 1.0) -> list:
+        from wam_bridge.udp_protocol import ArmFeedback
+        recs = [r.packet for r in self._client.drain() if isinstance(r.packet, ArmFeedback)]
+        if not recs:
+            # nothing in a whole step: wamd or the network is gone
+            if not self._client.wait_for(self._client.stats().thesis.unique + 1, timeout):
+                raise RealBackendError(f"wamd at {self.backend.wamd} stopped sending feedback")
+            recs = [r.packet for r in self._client.drain() if isinstance(r.packet, ArmFeedback)]
+        return recs
+
+    def _ticks(self, packets: list) -> dict[str, np.ndarray]:
+        k = len(packets)
+        nan4 = (np.nan,) * 4
+        arr = lambda name: np.array([getattr(p, name) for p in packets], dtype=np.float64).reshape(k, 4)  # noqa: E731
+        block = np.array([p.block for p in packets], dtype=np.int64)
+        return {"t": (block - self._block0) / self.backend.control_hz, "block": block,
+                "mode": np.full(k, self._mode, dtype=np.int64),
+                "q": arr("q"), "qd": arr("qd"), "qdes": arr("qdes"), "qddes": arr("qddes"),
+                "wdes": np.array([p.wdes if p.wdes is not None else nan4 for p in packets], float).reshape(k, 4),
+                "wddes": np.array([p.wddes if p.wddes is not None else nan4 for p in packets], float).reshape(k, 4),
+                "tau": arr("tau")}
+
+    def _absorb(self, ticks: dict) -> None:
+        if len(ticks["block"]):
+            self._q_meas = ticks["q"][-1].copy()
+            self._qd_est = ticks["qd"][-1].copy()
+            self._q_ref = ticks["qdes"][-1].copy()
+
+    # ------------------------------------------------------------------ tracking
+    def _take_frames(self) -> list:
+        with self._frames_lock:
+            out = list(self._frames)
+            self._frames.clear()
+        return out
+
+    def _frames_record(self, frames: list) -> TrackingFrames:
+        """The step's camera frames as the sim's record (eqs. 3.14–3.18 by the pipeline)."""
+        name = self._object
+        models = self._natnet.model_definitions
+        if not frames:
+            if self._last_frames is None:
+                raise TrackingError("no camera frame yet")
+            last = self._last_frames
+            tr = {k: v[-1:] for k, v in last["trackables"][name].items() if k != "marker_base"}
+            tr["tracked"] = np.zeros(1, bool)
+            tr["marker_base"] = last["trackables"][name]["marker_base"]
+            return TrackingFrames({"t": np.array([self._now()]), "frame_updated": np.zeros(1, bool),
+                                   "raw_markers": last["raw_markers"][-1:],
+                                   "trackables": TrackingFrames({name: TrackingFrames(tr)})})
+        obs = [(t, self.pipeline.observe(f, models, only=[name])) for t, f in frames]
+        F = len(obs)
+        m = max([len(o.raw_markers) for _, o in obs] + [0])
+        raw = np.full((F, m, 3), np.nan)
+        k = len(self.tracker.base[name])
+        pos, quat = np.full((F, 3), np.nan), np.full((F, 4), np.nan)
+        tracked = np.zeros(F, bool)
+        me, ma, merr = np.full((F, k, 3), np.nan), np.full((F, k, 3), np.nan), np.full((F, k), np.nan)
+        mbase = self.tracker.base[name]
+        for i, (_, o) in enumerate(obs):
+            raw[i, :len(o.raw_markers)] = o.raw_markers
+            tob = o.trackables.get(name)
+            if tob is not None and tob.tracking_valid and len(tob.mbase) == k:
+                x, y, z, w = tob.tqtr
+                q = np.array([w, x, y, z]) * (1.0 if w >= 0 else -1.0)
+                self._held_pose = (tob.tpos.copy(), q)
+                tracked[i] = True
+                me[i], ma[i], merr[i] = tob.mepos, tob.mapos, tob.merr
+                mbase = tob.mbase
+            if self._held_pose is not None:          # not fitted: the last pose is held (§3.4.2)
+                pos[i], quat[i] = self._held_pose
+        t = np.array([t - self._t0 for t, _ in obs])
+        rec = TrackingFrames({"t": t, "frame_updated": np.ones(F, bool), "raw_markers": raw,
+                              "trackables": TrackingFrames({name: TrackingFrames({
+                                  "marker_base": mbase, "tracked": tracked, "position": pos, "quaternion": quat,
+                                  "marker_actual": ma, "marker_expected": me, "marker_error": merr})})})
+        self._last_frames = rec
+        return rec
+
+    def _now(self) -> float:
+        return time.monotonic() - self._t0
+
+    # ------------------------------------------------------------------ hand
+    def _hand_positions(self) -> np.ndarray:
+        return self._hand_worker.positions()
+
+    def _hand_record(self) -> dict | None:
+        s = self._hand_worker.take_samples()
+        if not s:
+            return None
+        h = len(s)
+        return {"t": np.array([t - self._t0 for t, _, _ in s]), "position": np.array([p for _, p, _ in s]),
+                "velocity": np.full((h, 4), np.nan), "strain": np.full((h, 3), np.nan),
+                "command": tuple(c for _, _, c in s)}
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        import gymnasium as gym
+        from wam_bridge.udp_protocol import ArmCommand
+        gym.Env.reset(self, seed=seed)
+        self._check_devices()
+        rng, cfg, b = self.np_random, self.cfg, self.backend
+        self._mode = self._joint_mode
+        # the hand opens (the last episode's object is let go)
+        self._hand_worker.set_target(0.0, 0.0)
+        if not self._hand_worker.wait_idle(b.hand_timeout_s):
+            raise RealBackendError(f"the hand did not open within {b.hand_timeout_s:g} s")
+        self._check_devices()
+        # the arm to the ready pose
+        packets = self._drain_ticks()
+        self._block0 = packets[-1].block
+        self._absorb(self._ticks(packets))
+        q0 = np.clip(self.ready_q + rng.uniform(-cfg.start_noise, cfg.start_noise, self.n), self.ik.lower, self.ik.upper)
+        self._guard.reset(self._q_meas)
+        v = np.full(self.n, b.ready_speed)
+        a = np.full(self.n, b.ready_accel)
+        try:
+            self._guard.move_joints(q0, v, a)
+        except Exception as e:
+            raise RealBackendError(f"the move to the ready pose {np.round(q0, 3).tolist()} is refused: {e}") from e
+        self._client.send_arm_command(ArmCommand.joint_move(q0, v, a))
+        deadline = time.monotonic() + b.move_timeout_s
+        while True:
+            ticks = self._ticks(self._drain_ticks())
+            self._absorb(ticks)
+            if np.abs(self._q_meas - q0).max() < 0.01 and np.abs(self._qd_est).max() < 0.05:
+                break
+            if time.monotonic() > deadline:
+                raise RealBackendError(f"the arm did not reach the ready pose within {b.move_timeout_s:g} s "
+                                       f"(at {np.round(self._q_meas, 3).tolist()}, target {np.round(q0, 3).tolist()})")
+            time.sleep(0.05)
+        # the object (the operator), then wait until the cameras track it
+        name = cfg.objects[int(rng.integers(len(cfg.objects)))]
+        self._object = name
+        if self.operator is not None:
+            self.operator(name, rng)
+        time.sleep(b.settle_s)
+        self._hold = 0.0
+        self._lifted_prev = False
+        self._last_fit_t = 0.0
+        self._held_pose = None
+        self._last_frames = None
+        self._take_frames()
+        self._hand_worker.take_samples()
+        packets = self._drain_ticks()
+        self._absorb(self._ticks(packets))
+        self._block0 = packets[-1].block
+        self._t0 = time.monotonic()
+        deadline = self._t0 + b.track_timeout_s
+        frames = None
+        while time.monotonic() < deadline:
+            time.sleep(0.02)
+            got = self._take_frames()
+            if got:
+                rec = self._frames_record(got)
+                if rec["trackables"][name]["tracked"].any():
+                    frames = rec
+                    break
+        if frames is None:
+            raise TrackingError(f"the {name} was not tracked within {b.track_timeout_s:g} s of being put on the table "
+                                f"(is its rigid body named {name!r} in Motive, and in view?)")
+        self._absorb(self._ticks(self._drain_ticks()))
+        self._time = 0.0
+        self._needs_reset = False
+        self._cart_axis = None
+        self._start_tracking(frames)
+        obs = self._observe(frames)
+        info = {"is_success": False, "tracking": frames, "object": name, "experiment": self._experiment_info()}
+        self._last_obs = obs
+        self._deadline = time.monotonic()
+        return obs, info
+
+    def _experiment_info(self) -> dict:
+        """What the database records about this experiment: it ran on the
+        real test bed, with this calibration (its calibration table)."""
+        return {"source": "real", "with_hand": True, "control_rate_hz": float(self.backend.control_hz),
+                "calibration": self._calibration_record}
+
+    @property
+    def _joint_mode(self) -> int:
+        import wamctl
+        return int(wamctl.Mode.JOINT.value)     # every command this environment sends is a joint move
+
+    # ------------------------------------------------------------------ step
+    def step(self, action):
+        from ..errors import ResetNeeded
+        if self._needs_reset:
+            raise ResetNeeded("call reset() before step()")
+        self._check_devices()
+        a = self._check_action(action)
+        cfg = self.cfg
+        self._hand_worker.set_target(0.5 * (a[-2] + 1.0) * self._closed, 0.5 * (a[-1] + 1.0) * self._spread_max)
+        refused = self._command_arm(a)
+        # the step's wall-clock duration, on absolute deadlines (a late step does not shorten the next)
+        self._deadline = max(self._deadline + cfg.dt, time.monotonic())
+        time.sleep(max(0.0, self._deadline - time.monotonic()))
+        ticks = self._ticks(self._drain_ticks())
+        self._absorb(ticks)
+        frames = self._frames_record(self._take_frames())
+        self._time += cfg.dt
+        info: dict[str, Any] = {"controller_ticks": ControllerTicks(ticks), "tracking": frames,
+                                "command_refused": refused, "faults": 0, "faults_cleared": 0, "diverged": False}
+        hand = self._hand_record()
+        if hand is not None:
+            info["hand"] = hand
+        obs = self._observe(frames)
+        reward, terminated = self._evaluate(obs, info)
+        self._last_obs = obs
+        return obs, reward, terminated, False, info
+
+    def _evaluate(self, obs: dict, info: dict) -> tuple[float, bool]:
+        """Success and the object falling, judged from the TRACKED pose (no
+        ground truth on the real test bed)."""
+        name = self._object
+        spec = OBJECTS[name]
+        tr = info["tracking"]["trackables"][name]
+        w, x, y, z = tr["quaternion"][-1]
+        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        p = tr["position"][-1]
+        low = lowest_point(spec, R, p)
+        lifted = low >= self.table_z + LIFT_HEIGHT
+        if lifted and self._lifted_prev:
+            self._hold += self.cfg.dt
+        elif not lifted:
+            self._hold = 0.0
+        self._lifted_prev = lifted
+        (x0, x1), (y0, y1) = self._table_extent()
+        fell = bool(p[2] < self.table_z - 0.05 or not (x0 <= p[0] <= x1 and y0 <= p[1] <= y1))
+        o = obs["observation"]
+        tool_p = o[2 * self.n:2 * self.n + 3]
+        info["tool_to_object"] = float(np.linalg.norm(obs["achieved_goal"] - tool_p))
+        info.update(object=name, lifted=bool(lifted), hold_time=float(self._hold), object_fell=fell,
+                    object_lowest_point_tracked=float(low), is_success=bool(self._hold >= HOLD_TIME - 1e-9))
+        shortfall = max(0.0, float(obs["desired_goal"][2] - obs["achieved_goal"][2]))
+        info["reward_terms"] = {"tool_to_object": -info["tool_to_object"],
+                                "lift_shortfall": -10.0 * shortfall, "lifted": float(shortfall <= 0.0)}
+        reward = self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
+        return reward, bool(fell or (self.cfg.terminate_on_success and info["is_success"]))
