@@ -22,8 +22,13 @@ from .errors import CalibrationSourceError
 class ArmMoveConfig:
     """Speeds of the calibration moves and when a configuration counts as reached."""
 
-    speed: float = 1.0          # rad/s, max joint speed (the endpoint stays well below VL2 = 2 m/s)
+    speed: float = 1.0          # rad/s, max joint speed
     accel: float = 3.0          # rad/s²
+    # the joints move together (a synchronised trapezoid), so a long move of
+    # several joints is slowed until Σ|q̇_i| · reach ≤ max_tool_speed: the
+    # elbow and the tool stay well below the safety module's VL2 (2 m/s)
+    max_tool_speed: float = 1.0  # m/s
+    reach: float = 1.0           # m, shoulder to tool of the stretched 4-DOF arm (upper bound)
     tolerance: float = 0.003    # rad, every joint within this of the target
     still: float = 0.02         # rad/s, and every joint slower than this
     timeout_s: float = 20.0     # per move
@@ -45,7 +50,13 @@ class WamdArmMover:
         c = self.config
         q = np.asarray(q, dtype=float)
         n = len(q)
-        self.client.send_arm_command(ArmCommand.joint_move(q, [c.speed] * n, [c.accel] * n))
+        speed = c.speed
+        now = self.client.latest()
+        if now is not None:
+            dq = np.abs(q - np.asarray(now.packet.q[:n]))
+            if dq.max() > 1e-9:
+                speed = min(speed, c.max_tool_speed / (c.reach * dq.sum() / dq.max()))
+        self.client.send_arm_command(ArmCommand.joint_move(q, [speed] * n, [c.accel] * n))
         deadline = time.monotonic() + c.timeout_s
         last = None
         while time.monotonic() < deadline:
