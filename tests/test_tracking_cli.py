@@ -40,9 +40,10 @@ def test_calibrate_sim_writes_a_loadable_calibration(tmp_path, capsys):
     assert np.allclose(cal.Tcamwam[3], [0, 0, 0, 1])
 
 
-def test_calibrate_without_sim_says_what_is_missing(tmp_path, capsys):
+def test_calibrate_without_sim_or_wamd_says_what_is_missing(tmp_path, capsys):
     assert run(["calibrate", "--out", str(tmp_path / "c.json")]) == 2
-    assert "NatNetCalibrationSource" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "--sim" in err and "--wamd HOST:PORT" in err
 
 
 def test_calibrate_degenerate_data_is_reported(tmp_path, capsys):
