@@ -1,7 +1,7 @@
 """Fuzz wamd's C++ packet parsers (through the binding) with atheris, and
 check each against the Python reference codec (differential fuzzing).
 
-    .venv/bin/python scripts/fuzz_wamd.py [--runs 1000000] [--target arm_command|cannelloni|hand|can]
+    .venv/bin/python scripts/fuzz_wamd.py [--runs 1000000] [--target arm_command|cannelloni|hand|can|param]
 
 Needs `pip install atheris` (not a dependency). Each target feeds bytes to
 the C++ parser wamd uses (control/src/wire.cpp) and to the Python one
@@ -86,7 +86,26 @@ def can(data: bytes) -> None:
         assert counts == py, frame.hex()
 
 
-TARGETS = {"arm_command": arm_command, "cannelloni": cannelloni, "hand": hand, "can": can}
+def param(data: bytes) -> None:
+    """The parameter request (packet 5): the C++ and Python parsers accept
+    exactly the same datagrams, and agree on every field."""
+    try:
+        kind, dof, seq, arg, kp, ki, kd = wamctl.wire_parse_param_request(data)
+        ok_c = True
+    except ValueError:
+        ok_c = False
+    try:
+        req = up.decode_param_request(data)
+        ok_p = True
+    except ProtocolError:
+        ok_p = False
+    assert ok_c == ok_p, data.hex()
+    if ok_c:
+        assert (kind, dof, seq, arg) == (int(req.kind), req.dof, req.seq, req.arg), data.hex()
+        assert (tuple(kp), tuple(ki), tuple(kd)) == (req.kp, req.ki, req.kd), data.hex()
+
+
+TARGETS = {"arm_command": arm_command, "cannelloni": cannelloni, "hand": hand, "can": can, "param": param}
 
 
 def main() -> None:

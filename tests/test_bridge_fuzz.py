@@ -21,7 +21,8 @@ NAMES = sorted(fuzz_targets.TARGETS)
 
 
 def test_every_parser_has_a_target_and_seeds():
-    assert set(NAMES) == {"arm_command", "arm_feedback", "hand_command", "rich_feedback", "feedback",
+    assert set(NAMES) == {"arm_command", "arm_feedback", "hand_command", "rich_feedback", "param_request",
+                          "param_reply", "feedback",
                           "property_frame", "packed_position", "packed_torques", "can_frame", "cannelloni_packet"}
     for name in NAMES:
         assert fuzz_targets.SEEDS[name]

@@ -360,7 +360,10 @@ def test_the_control_tick_never_allocates(tmp_path):
     out = subprocess.run([str(exe), str(urdf), "300"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "total allocations in ticks: 0" in out.stdout
-    assert out.stdout.count("allocations=0") == 48
+    # 3 laws x 4 estimators x 7 modes (hold, joint, Cartesian, Cartesian impedance, joint impedance,
+    # torque, gravity), then a streamed joint-impedance reference with run-time gain changes
+    assert out.stdout.count("allocations=0") == 3 * 4 * 7 + 1
+    assert "streamed joint impedance + set_gains ticks=300 allocations=0 refused=0" in out.stdout
 
 
 def test_hold_right_after_reset_holds_the_reset_position(model):

@@ -28,8 +28,9 @@ from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
 from .errors import ProtocolError, TransportError
-from .udp_protocol import (ArmCommand, ArmFeedback, HandCommand, RichFeedback, block_delta,
-                           decode_feedback, encode_arm_command, encode_hand_command)
+from .udp_protocol import (ArmCommand, ArmFeedback, HandCommand, ParamReply, ParamRequest, RichFeedback,
+                           block_delta, decode_feedback, encode_arm_command, encode_hand_command,
+                           encode_param_request)
 
 log = logging.getLogger(__name__)
 
@@ -113,6 +114,7 @@ class ClientStats:
     foreign: int = 0  # from an address other than the controller
     rejected: dict[str, int] = field(default_factory=dict)  # exception class -> count
     commands_sent: int = 0
+    param_replies: int = 0  # parameter replies (packet 6), kept apart from the feedback
 
     @property
     def rejected_total(self) -> int:
@@ -185,6 +187,8 @@ class WamUdpClient:
         self._thread: threading.Thread | None = None
         self._arrived = threading.Condition(self._lock)
         self._controller_ip = self._resolve(config.controller[0])
+        self._replies: dict[int, ParamReply] = {}  # seq -> the controller's answer (packet 6)
+        self._seq = 0
 
     @staticmethod
     def _resolve(host: str) -> str:
@@ -225,6 +229,28 @@ class WamUdpClient:
     def send_hand_command(self, cmd: HandCommand | str) -> bytes:
         """Send one hand command (32 bytes, Table B.6); returns the bytes sent."""
         return self._send(encode_hand_command(cmd))
+
+    def send_param_request(self, req: ParamRequest) -> bytes:
+        """Send one parameter request (184 bytes, packet 5); returns the bytes sent."""
+        return self._send(encode_param_request(req))
+
+    def next_seq(self) -> int:
+        """A fresh sequence number for a parameter request (1, 2, ...)."""
+        with self._lock:
+            self._seq = self._seq % 0xFFFFFFFF + 1
+            return self._seq
+
+    def wait_param_reply(self, seq: int, timeout: float) -> ParamReply | None:
+        """The controller's reply to request ``seq`` (removed from the
+        client), or None after ``timeout`` seconds."""
+        deadline = time.monotonic() + timeout
+        with self._arrived:
+            while seq not in self._replies:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._arrived.wait(left)
+            return self._replies.pop(seq)
 
     def _send(self, payload: bytes) -> bytes:
         try:
@@ -270,6 +296,15 @@ class WamUdpClient:
                     name = type(e).__name__
                     self._stats.rejected[name] = self._stats.rejected.get(name, 0) + 1
                 log.debug("dropped feedback datagram from %s: %s", addr, e)
+                continue
+            if isinstance(pkt, ParamReply):
+                with self._lock:
+                    self._stats.datagrams += 1
+                    self._stats.param_replies += 1
+                    if len(self._replies) > 1024:  # nobody is collecting: keep the newest
+                        self._replies.pop(next(iter(self._replies)))
+                    self._replies[pkt.seq] = pkt
+                    self._arrived.notify_all()
                 continue
             rec = Received(t_ns, pkt)
             with self._lock:

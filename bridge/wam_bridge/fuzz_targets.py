@@ -54,6 +54,16 @@ def _rich_feedback(data: bytes) -> None:
     assert up.decode_rich_feedback(up.encode_rich_feedback(fb)) == fb
 
 
+def _param_request(data: bytes) -> None:
+    req = up.decode_param_request(data)
+    assert up.decode_param_request(up.encode_param_request(req)) == req
+
+
+def _param_reply(data: bytes) -> None:
+    rep = up.decode_param_reply(data)
+    assert up.decode_param_reply(up.encode_param_reply(rep)) == rep
+
+
 def _feedback(data: bytes) -> None:
     up.decode_feedback(data)
 
@@ -116,6 +126,8 @@ _PARSERS: dict[str, Callable[[bytes], None]] = {
     "arm_feedback": _arm_feedback,
     "hand_command": _hand_command,
     "rich_feedback": _rich_feedback,
+    "param_request": _param_request,
+    "param_reply": _param_reply,
     "feedback": _feedback,
     "property_frame": _property_frame,
     "packed_position": _packed_position,
@@ -131,6 +143,10 @@ def _seeds() -> dict[str, list[bytes]]:
                         tau=(0, 12, 0, -5))
     rich = up.RichFeedback(block=2, dof=4, mode=up.ControlMode.JOINT, q=(0,) * 4, qd=(0,) * 4, tau=(0,) * 4,
                            qdes=(0,) * 4, qddes=(0,) * 4, hand_q=(0.1, 0.1, 0.1, 0))
+    reply = up.ParamReply(kind=up.ParamKind.SET_GAINS, seq=1, dof=4, accepted=True, block=10,
+                          kp=(900,) * 4, ki=(0,) * 4, kd=(10,) * 4)
+    refused = up.ParamReply(kind=up.ParamKind.SET_GAINS, seq=2, dof=4, accepted=False, block=11,
+                            kp=(900,) * 4, ki=(0,) * 4, kd=(10,) * 4, reason="gains: a gain is above its maximum")
     return {
         "arm_command": [up.encode_arm_command(up.ArmCommand.joint_move((0, -2, 0, 3.13), (1,) * 4, (1,) * 4)),
                         up.encode_arm_command(up.ArmCommand.cartesian_move("z", 0.4, (0, 3.1, 0), 0.1, 0.5, 1, 1)),
@@ -138,7 +154,12 @@ def _seeds() -> dict[str, list[bytes]]:
         "arm_feedback": [up.encode_arm_feedback(fb)],
         "hand_command": [up.encode_hand_command("GM 1000")],
         "rich_feedback": [up.encode_rich_feedback(rich)],
-        "feedback": [up.encode_arm_feedback(fb), up.encode_rich_feedback(rich)],
+        "param_request": [up.encode_param_request(up.ParamRequest.set_gains((900, 2500, 600, 500), (1250,) * 4,
+                                                                            (10, 20, 10, 2.5), seq=1)),
+                          up.encode_param_request(up.ParamRequest.rich_feedback(True, seq=2)),
+                          up.encode_param_request(up.ParamRequest.query_gains(seq=3))],
+        "param_reply": [up.encode_param_reply(reply), up.encode_param_reply(refused)],
+        "feedback": [up.encode_arm_feedback(fb), up.encode_rich_feedback(rich), up.encode_param_reply(reply)],
         "property_frame": [bytes([171, 0, 160, 15]), bytes([48]), cp.encode_set(48, -123456)],
         "packed_position": [cp.encode_packed_position(-36832), cp.encode_packed_position(5, -7)],
         "packed_torques": [cp.encode_packed_torques(42, [100, -200, 8191, -8191])],

@@ -119,6 +119,62 @@ All sizes are exact: a datagram of any other length is refused.
    520   32     float64[4]   hand joint angles F1, F2, F3 inner, spread [rad]
    ===== ====== ============ =================================================
 
+   Fault bits 13-15 (new in this revision, additive: packets without them
+   decode as before) carry the controller's own latched faults: 13 TABLE (tool
+   below the table plane), 14 TRAJECTORY (a desired pose left the safe set),
+   15 BAD_MEASUREMENT (NaN/inf encoder position). ``wamd`` sends this packet
+   every tick to a host that asked for it with a parameter packet of kind 3.
+
+5. Parameter request v1 (new), host -> controller, 184 bytes: run-time
+   controller parameters (the joint PID gains of eq. 2.24 for §2.4's gain
+   selection) and feedback options. Its own magic and size, beside the
+   thesis's packets. Every double must be finite and >= 0; gain slots at and
+   above ``dof`` must be 0.0; the controller refuses gains above its
+   configured maxima (a reply with status 1, nothing changed).
+
+   ===== ====== ============ =================================================
+   off   size   type         field
+   ===== ====== ============ =================================================
+   0     4      char[4]      magic "WAMP" (57 41 4D 50)
+   4     1      uint8        version = 1
+   5     1      uint8        kind: 1 set gains, 2 query gains, 3 rich feedback,
+                             4 clear faults
+   6     1      uint8        dof: kind 1 the arm's joints, 1..7; kinds 2-4: 0
+   7     1      uint8        reserved, must be 0
+   8     4      uint32 LE    seq: the host's request number, echoed in the reply
+   12    4      uint32 LE    arg: kind 3: 1 = send packet 4 every tick, 0 = stop;
+                             kinds 1, 2, 4: 0
+   16    56     float64[7]   kp [N·m/rad]        (kinds 2-4: all 0)
+   72    56     float64[7]   ki [N·m/(rad·s)], multiplies the sum of e·dt
+   128   56     float64[7]   kd [N·m·s/rad]
+   ===== ====== ============ =================================================
+
+6. Parameter reply v1 (new), controller -> the sender of packet 5, 232
+   bytes: one per accepted-for-parsing request (a malformed request is
+   dropped and counted, as a malformed command is). When ``status`` is 0 the
+   gains in it are in effect from tick ``block`` on. Kind 4 clears the
+   controller's latched faults and the command-timeout hold; it is refused
+   while the safety module is not ACTIVE or the CAN position traffic is lost
+   (those faults clear only when their cause has).
+
+   ===== ====== ============ =================================================
+   off   size   type         field
+   ===== ====== ============ =================================================
+   0     4      char[4]      magic "WAMA" (57 41 4D 41)
+   4     1      uint8        version = 1
+   5     1      uint8        kind: echoed, 1..4
+   6     1      uint8        dof: the arm's, 1..7
+   7     1      uint8        status: 0 accepted, 1 refused (reason says why)
+   8     4      uint32 LE    seq: echoed
+   12    4      uint32 LE    block: the first tick with the request in effect
+                             (the next tick's block number), >= 1
+   16    56     float64[7]   kp in effect after the request (slots >= dof 0)
+   72    56     float64[7]   ki
+   128   56     float64[7]   kd
+   184   48     char[48]     reason: printable ASCII, NUL-padded; empty (all
+                             NUL) when accepted
+   ===== ====== ============ =================================================
+
 Every decoder is strict and raises a ``ProtocolError`` subclass naming what
 was wrong; it never returns a packet it could not re-encode to the same bytes
 (except -0.0 ids and hand padding, which normalise).
@@ -142,6 +198,8 @@ __all__ = [
     "encode_arm_command", "decode_arm_command", "encode_arm_feedback", "decode_arm_feedback",
     "encode_hand_command", "decode_hand_command", "encode_rich_feedback", "decode_rich_feedback",
     "decode_feedback", "next_block", "block_delta", "command_id", "ProtocolError",
+    "PARAM_REQUEST_SIZE", "PARAM_REPLY_SIZE", "ParamKind", "ParamRequest", "ParamReply",
+    "encode_param_request", "decode_param_request", "encode_param_reply", "decode_param_reply",
 ]
 
 # --------------------------------------------------------------------------
@@ -210,9 +268,12 @@ class Fault(IntFlag):
     TORQUE_CLAMPED = 1 << 10  # warning: commanded torque clamped this tick
     VELOCITY_WARNING = 1 << 11  # warning: VL1 exceeded
     OVERRUN = 1 << 12  # this tick missed its deadline
+    TABLE = 1 << 13  # controller: tool below the table plane
+    TRAJECTORY = 1 << 14  # controller: a desired pose left the safe set mid-move
+    BAD_MEASUREMENT = 1 << 15  # controller: NaN/inf encoder position
 
 
-_FAULT_MASK = (1 << 13) - 1
+_FAULT_MASK = (1 << 16) - 1
 
 
 class RichFlags(IntFlag):
@@ -691,16 +752,233 @@ def decode_rich_feedback(data: bytes) -> RichFeedback:
                         commands_accepted=accepted, commands_rejected=rejected, **jd)
 
 
-def decode_feedback(data: bytes) -> ArmFeedback | RichFeedback:
-    """Either feedback packet, told apart by size and magic: 228 bytes is the
-    thesis's; anything starting with "WAMF" is rich."""
+def decode_feedback(data: bytes) -> ArmFeedback | RichFeedback | ParamReply:
+    """Any controller -> host packet, told apart by size and magic: 228 bytes
+    is the thesis's; "WAMF" is rich feedback, "WAMA" a parameter reply."""
     if isinstance(data, (bytes, bytearray, memoryview)):
         if len(data) == ARM_FEEDBACK_SIZE:
             return decode_arm_feedback(data)
         if len(data) >= 4 and bytes(data[:4]) == RICH_MAGIC:
             return decode_rich_feedback(data)
+        if len(data) >= 4 and bytes(data[:4]) == PARAM_REPLY_MAGIC:
+            return decode_param_reply(data)
         raise PacketSizeError(f"feedback: {len(data)} bytes is neither the thesis packet "
                               f"({ARM_FEEDBACK_SIZE}) nor rich feedback (magic {RICH_MAGIC!r}, "
-                              f"{RICH_FEEDBACK_SIZE} bytes)")
+                              f"{RICH_FEEDBACK_SIZE} bytes) nor a parameter reply (magic "
+                              f"{PARAM_REPLY_MAGIC!r}, {PARAM_REPLY_SIZE} bytes)")
     raise PacketSizeError(f"feedback: expected bytes, got {type(data).__name__}")
+
+
+# --------------------------------------------------------------------------
+# Parameter request and reply v1 (new)
+
+PARAM_REQUEST_MAGIC = b"WAMP"
+PARAM_REPLY_MAGIC = b"WAMA"
+PARAM_VERSION = 1
+_PARAM_HEADER = struct.Struct("<4sBBBBII")
+_GAINS = struct.Struct("<21d")
+_REASON_SIZE = 48
+PARAM_REQUEST_SIZE = _PARAM_HEADER.size + _GAINS.size  # 16 + 168 = 184
+PARAM_REPLY_SIZE = PARAM_REQUEST_SIZE + _REASON_SIZE  # 232
+assert (PARAM_REQUEST_SIZE, PARAM_REPLY_SIZE) == (184, 232)
+
+
+class ParamKind(IntEnum):
+    """What a parameter request asks for (packet 5)."""
+
+    SET_GAINS = 1
+    QUERY_GAINS = 2
+    RICH_FEEDBACK = 3
+    CLEAR_FAULTS = 4
+
+
+def _gains(P: str, name: str, values, dof: int) -> tuple[float, ...]:
+    vals = _vec(f"{P} {name}", values, dof)
+    _finite(P, name, vals)
+    for i, v in enumerate(vals):
+        if v < 0.0:
+            raise FieldValueError(f"{P}: {name}[{i}] = {v!r} must be >= 0")
+    return vals
+
+
+def _check_u32(P: str, name: str, val) -> None:
+    if not isinstance(val, int) or isinstance(val, bool) or not 0 <= val <= BLOCK_MAX:
+        raise FieldValueError(f"{P}: {name} {val!r} outside 0..{BLOCK_MAX}")
+
+
+@dataclass(frozen=True)
+class ParamRequest:
+    """A parameter request (packet 5). Use the class methods; the gains have
+    ``dof`` entries here (the wire pads them to 7 with zeros)."""
+
+    kind: ParamKind
+    seq: int = 0
+    dof: int = 0
+    arg: int = 0
+    kp: tuple[float, ...] = ()
+    ki: tuple[float, ...] = ()
+    kd: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        P = "parameter request"
+        try:
+            object.__setattr__(self, "kind", ParamKind(self.kind))
+        except ValueError:
+            raise FieldValueError(f"{P}: kind {self.kind!r} is not defined (1 set gains, 2 query gains, "
+                                  f"3 rich feedback, 4 clear faults)") from None
+        _check_u32(P, "seq", self.seq)
+        if self.kind is ParamKind.SET_GAINS:
+            if not isinstance(self.dof, int) or not 1 <= self.dof <= RICH_MAX_DOF:
+                raise FieldValueError(f"{P}: dof {self.dof!r} outside 1..{RICH_MAX_DOF}")
+            for name in ("kp", "ki", "kd"):
+                object.__setattr__(self, name, _gains(P, name, getattr(self, name), self.dof))
+            if self.arg != 0:
+                raise FieldValueError(f"{P}: arg {self.arg!r} must be 0 for kind SET_GAINS")
+        else:
+            if self.dof != 0 or any(len(tuple(getattr(self, n))) for n in ("kp", "ki", "kd")):
+                raise FieldValueError(f"{P}: kind {self.kind.name} carries no gains (dof 0, gains empty)")
+            for name in ("kp", "ki", "kd"):
+                object.__setattr__(self, name, ())
+            allowed = (0, 1) if self.kind is ParamKind.RICH_FEEDBACK else (0,)
+            if self.arg not in allowed:
+                raise FieldValueError(f"{P}: arg {self.arg!r} must be one of {allowed} for kind {self.kind.name}")
+
+    @classmethod
+    def set_gains(cls, kp, ki, kd, seq: int = 0) -> "ParamRequest":
+        """Kind 1: the joint PID gains (eq. 2.24), one entry per joint."""
+        kp = tuple(float(x) for x in kp)
+        return cls(ParamKind.SET_GAINS, seq=seq, dof=len(kp), kp=kp, ki=tuple(ki), kd=tuple(kd))
+
+    @classmethod
+    def query_gains(cls, seq: int = 0) -> "ParamRequest":
+        """Kind 2: ask for the gains in effect (the reply carries them)."""
+        return cls(ParamKind.QUERY_GAINS, seq=seq)
+
+    @classmethod
+    def rich_feedback(cls, on: bool = True, seq: int = 0) -> "ParamRequest":
+        """Kind 3: start (or stop) the rich feedback (packet 4) every tick."""
+        return cls(ParamKind.RICH_FEEDBACK, seq=seq, arg=1 if on else 0)
+
+    @classmethod
+    def clear_faults(cls, seq: int = 0) -> "ParamRequest":
+        """Kind 4: clear the latched faults (refused while their cause lasts)."""
+        return cls(ParamKind.CLEAR_FAULTS, seq=seq)
+
+
+def _gain_body(g: ParamRequest | "ParamReply") -> bytes:
+    return _GAINS.pack(*_pad7(g.kp), *_pad7(g.ki), *_pad7(g.kd))
+
+
+def encode_param_request(req: ParamRequest) -> bytes:
+    """184 bytes, packet 5."""
+    return _PARAM_HEADER.pack(PARAM_REQUEST_MAGIC, PARAM_VERSION, int(req.kind), req.dof, 0, req.seq,
+                              req.arg) + _gain_body(req)
+
+
+def _decode_param_header(P: str, data, magic: bytes, size: int):
+    if isinstance(data, (bytes, bytearray, memoryview)) and len(data) >= 5:
+        if bytes(data[:4]) != magic:
+            raise MagicError(f"{P}: starts with {bytes(data[:4])!r}, expected magic {magic!r}")
+        if data[4] != PARAM_VERSION:
+            raise VersionError(P, data[4], PARAM_VERSION)
+    _size(P, data, size)
+    return _PARAM_HEADER.unpack_from(data, 0)
+
+
+def _decode_gains(P: str, data, dof: int) -> dict[str, tuple[float, ...]]:
+    v = _GAINS.unpack_from(data, _PARAM_HEADER.size)
+    out = {}
+    for k, name in enumerate(("kp", "ki", "kd")):
+        arr = v[7 * k: 7 * k + 7]
+        _finite(P, name, arr)
+        if any(arr[dof:]):
+            raise FieldValueError(f"{P}: {name} slots {dof}..6 must be 0, got {arr[dof:]}")
+        out[name] = arr[:dof]
+    return out
+
+
+def decode_param_request(data: bytes) -> ParamRequest:
+    """Strict inverse of ``encode_param_request`` (MagicError, VersionError,
+    PacketSizeError, NonFiniteValueError, FieldValueError)."""
+    P = "parameter request"
+    _, _, kind, dof, reserved, seq, arg = _decode_param_header(P, data, PARAM_REQUEST_MAGIC, PARAM_REQUEST_SIZE)
+    if reserved != 0:
+        raise FieldValueError(f"{P}: reserved byte is {reserved}, must be 0")
+    if kind not in tuple(ParamKind):
+        raise FieldValueError(f"{P}: kind {kind} is not defined (1 set gains, 2 query gains, 3 rich feedback, "
+                              f"4 clear faults)")
+    if dof > RICH_MAX_DOF:
+        raise FieldValueError(f"{P}: dof {dof} outside 0..{RICH_MAX_DOF}")
+    g = _decode_gains(P, data, dof)
+    if kind != ParamKind.SET_GAINS and dof != 0:
+        raise FieldValueError(f"{P}: kind {ParamKind(kind).name} carries no gains: dof must be 0, got {dof}")
+    return ParamRequest(ParamKind(kind), seq=seq, dof=dof, arg=arg, **g)
+
+
+@dataclass(frozen=True)
+class ParamReply:
+    """The controller's answer to a parameter request (packet 6)."""
+
+    kind: ParamKind
+    seq: int
+    dof: int
+    accepted: bool
+    block: int
+    kp: tuple[float, ...]
+    ki: tuple[float, ...]
+    kd: tuple[float, ...]
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        P = "parameter reply"
+        try:
+            object.__setattr__(self, "kind", ParamKind(self.kind))
+        except ValueError:
+            raise FieldValueError(f"{P}: kind {self.kind!r} is not defined (1..4)") from None
+        if not isinstance(self.dof, int) or not 1 <= self.dof <= RICH_MAX_DOF:
+            raise FieldValueError(f"{P}: dof {self.dof!r} outside 1..{RICH_MAX_DOF}")
+        _check_u32(P, "seq", self.seq)
+        if not isinstance(self.block, int) or not 1 <= self.block <= BLOCK_MAX:
+            raise FieldValueError(f"{P}: block number {self.block!r} outside 1..{BLOCK_MAX}")
+        for name in ("kp", "ki", "kd"):
+            object.__setattr__(self, name, _gains(P, name, getattr(self, name), self.dof))
+        r = self.reason
+        if not isinstance(r, str) or len(r) > _REASON_SIZE or any(not 0x20 <= ord(ch) <= 0x7E for ch in r):
+            raise FieldValueError(f"{P}: reason must be at most {_REASON_SIZE} printable ASCII characters")
+        if self.accepted and r:
+            raise FieldValueError(f"{P}: an accepted request carries no reason")
+        if not self.accepted and not r:
+            raise FieldValueError(f"{P}: a refused request says why (reason is empty)")
+        object.__setattr__(self, "accepted", bool(self.accepted))
+
+    @property
+    def gains(self) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+        return self.kp, self.ki, self.kd
+
+
+def encode_param_reply(rep: ParamReply) -> bytes:
+    """232 bytes, packet 6."""
+    head = _PARAM_HEADER.pack(PARAM_REPLY_MAGIC, PARAM_VERSION, int(rep.kind), rep.dof,
+                              0 if rep.accepted else 1, rep.seq, rep.block)
+    return head + _gain_body(rep) + rep.reason.encode("ascii").ljust(_REASON_SIZE, b"\0")
+
+
+def decode_param_reply(data: bytes) -> ParamReply:
+    """Strict inverse of ``encode_param_reply``."""
+    P = "parameter reply"
+    _, _, kind, dof, status, seq, block = _decode_param_header(P, data, PARAM_REPLY_MAGIC, PARAM_REPLY_SIZE)
+    if status > 1:
+        raise FieldValueError(f"{P}: status {status} is not defined (0 accepted, 1 refused)")
+    if not 1 <= dof <= RICH_MAX_DOF:
+        raise FieldValueError(f"{P}: dof {dof} outside 1..{RICH_MAX_DOF}")
+    if block == 0:
+        raise FieldValueError(f"{P}: block number 0; block numbers count from 1")
+    g = _decode_gains(P, data, dof)
+    raw = bytes(data[PARAM_REQUEST_SIZE:])
+    text = raw.rstrip(b"\0")
+    if b"\0" in text:
+        raise FieldValueError(f"{P}: reason has a NUL before its end (NUL is padding only)")
+    if any(not 0x20 <= b <= 0x7E for b in text):
+        raise FieldValueError(f"{P}: reason is not printable ASCII")
+    return ParamReply(kind=kind, seq=seq, dof=dof, accepted=status == 0, block=block, reason=text.decode("ascii"), **g)
 

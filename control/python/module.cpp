@@ -140,7 +140,8 @@ NB_MODULE(_wamctl, m) {
       .value("IMPEDANCE", Mode::kImpedance)
       .value("TORQUE", Mode::kTorque)
       .value("HOLD", Mode::kHold)
-      .value("GRAVITY", Mode::kGravity);
+      .value("GRAVITY", Mode::kGravity)
+      .value("JOINT_IMPEDANCE", Mode::kJointImpedance);
   nb::enum_<EstimatorKind>(m, "Estimator")
       .value("BACKWARD_EULER", EstimatorKind::kBackwardEuler)
       .value("MOVING_AVERAGE", EstimatorKind::kMovingAverage)
@@ -236,6 +237,7 @@ NB_MODULE(_wamctl, m) {
                [](ControllerConfig& c, const Arr1& v) { c.name = to_vec(v, #name); })
       VEC_FIELD(kp) VEC_FIELD(ki) VEC_FIELD(kd) VEC_FIELD(pid_limit) VEC_FIELD(integral_limit)
       VEC_FIELD(kp_acc) VEC_FIELD(ki_acc) VEC_FIELD(kd_acc) VEC_FIELD(fc) VEC_FIELD(fv)
+      VEC_FIELD(kp_max) VEC_FIELD(ki_max) VEC_FIELD(kd_max)
 #undef VEC_FIELD
       .def_prop_rw("imp_kp", [](const ControllerConfig& c) { return to_numpy(c.imp_kp); },
                    [](ControllerConfig& c, const Arr1& v) { for (int i = 0; i < 6; ++i) c.imp_kp[i] = v(i); })
@@ -293,6 +295,19 @@ NB_MODULE(_wamctl, m) {
       .def("hold", [](Controller& c) { check(c.hold()); })
       .def("gravity_mode", [](Controller& c) { check(c.gravity_mode()); })
       .def("set_torque", [](Controller& c, const Arr1& t) { check(c.set_torque(to_vec(t, "tau"))); })
+      .def("set_joint_impedance", [](Controller& c, const Arr1& q0, const Arr1& K, const Arr1& D) {
+        const int n = c.model().dof;
+        check(c.set_joint_impedance(to_vec(q0, "q0", n), to_vec(K, "K", n), to_vec(D, "D", n)));
+      }, "q0"_a, "K"_a, "D"_a,
+      "Joint impedance (UDP mode 2): tau = G(q) + K (q0 - q) - D qdot; q0 rad, K N·m/rad, D N·m·s/rad.")
+      .def("set_gains", [](Controller& c, const Arr1& kp, const Arr1& ki, const Arr1& kd) {
+        const int n = c.model().dof;
+        check(c.set_gains(to_vec(kp, "kp", n), to_vec(ki, "ki", n), to_vec(kd, "kd", n)));
+      }, "kp"_a, "ki"_a, "kd"_a, "Joint PID gains (eq. 2.24) from the next tick; within kp_max/ki_max/kd_max.")
+      .def_prop_ro("gains", [](const Controller& c) {
+        const auto& g = c.config();
+        return nb::make_tuple(to_numpy(g.kp), to_numpy(g.ki), to_numpy(g.kd));
+      }, "The joint PID gains in effect (kp, ki, kd).")
       .def("set_law", [](Controller& c, ControlLaw law) { check(c.set_law(law)); })
       .def("clear_faults", &Controller::clear_faults)
       .def_prop_ro("mode", &Controller::mode)
@@ -371,6 +386,36 @@ NB_MODULE(_wamctl, m) {
             vel(c.vel.begin(), c.vel.end());
         return nb::make_tuple(c.mode, c.mask, pos, acc, vel);
       }, "data"_a, "Parse a 104-byte arm command as wamd does; ValueError naming the defect.");
+  m.def("wire_parse_param_request", [](nb::bytes b) {
+        wire::ParamRequest r;
+        const auto e = wire::parse_param_request(reinterpret_cast<const uint8_t*>(b.c_str()), b.size(), r);
+        if (e != wire::ParamError::kOk) throw std::invalid_argument(wire::to_string(e));
+        std::vector<double> kp(r.kp.begin(), r.kp.begin() + r.dof), ki(r.ki.begin(), r.ki.begin() + r.dof),
+            kd(r.kd.begin(), r.kd.begin() + r.dof);
+        return nb::make_tuple(r.kind, r.dof, r.seq, r.arg, kp, ki, kd);
+      }, "data"_a, "Parse a 184-byte parameter request as wamd does: (kind, dof, seq, arg, kp, ki, kd); "
+      "ValueError naming the defect.");
+  m.def("wire_encode_param_reply", [](int kind, uint32_t seq, bool accepted, uint32_t block, std::vector<double> kp,
+                                      std::vector<double> ki, std::vector<double> kd, const std::string& reason) {
+        wire::ParamReply r;
+        if (kp.size() < 1 || kp.size() > 7 || ki.size() != kp.size() || kd.size() != kp.size())
+          throw std::invalid_argument("gains: 1..7 entries each, the same count");
+        r.kind = kind;
+        r.dof = int(kp.size());
+        r.seq = seq;
+        r.accepted = accepted;
+        r.block = block;
+        for (size_t i = 0; i < kp.size(); ++i) {
+          r.kp[i] = kp[i];
+          r.ki[i] = ki[i];
+          r.kd[i] = kd[i];
+        }
+        r.reason = reason.c_str();
+        uint8_t out[wire::kParamReplySize];
+        wire::encode_param_reply(r, out);
+        return nb::bytes(reinterpret_cast<const char*>(out), sizeof out);
+      }, "kind"_a, "seq"_a, "accepted"_a, "block"_a, "kp"_a, "ki"_a, "kd"_a, "reason"_a,
+      "The 232-byte parameter reply wamd sends.");
   m.def("wire_parse_hand_command", [](nb::bytes b) {
         return wire::parse_hand_command(reinterpret_cast<const uint8_t*>(b.c_str()), b.size());
       }, "data"_a, "Length of a valid 32-byte hand command, or -1.");

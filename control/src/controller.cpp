@@ -42,11 +42,17 @@ Controller::Controller(const ArmModel& model, const ControllerConfig& cfg)
   fill(cfg_.kp_acc, "kp_acc", 900.0);
   fill(cfg_.ki_acc, "ki_acc", 0.0);
   fill(cfg_.kd_acc, "kd_acc", 60.0);
+  fill(cfg_.kp_max, "kp_max", 1e9);
+  fill(cfg_.ki_max, "ki_max", 1e9);
+  fill(cfg_.kd_max, "kd_max", 1e9);
   fill(cfg_.fc, "fc", 0.0);
   fill(cfg_.fv, "fv", 0.0);
   for (auto* p : {&cfg_.kp, &cfg_.ki, &cfg_.kd, &cfg_.pid_limit, &cfg_.integral_limit, &cfg_.kp_acc, &cfg_.ki_acc,
-                  &cfg_.kd_acc, &cfg_.fc, &cfg_.fv})
+                  &cfg_.kd_acc, &cfg_.fc, &cfg_.fv, &cfg_.kp_max, &cfg_.ki_max, &cfg_.kd_max})
     check_nonneg(*p, "gains, limits and friction coefficients");
+  for (int j = 0; j < n_; ++j)
+    if (cfg_.kp[j] > cfg_.kp_max[j] || cfg_.ki[j] > cfg_.ki_max[j] || cfg_.kd[j] > cfg_.kd_max[j])
+      throw std::invalid_argument("controller config: a gain is above its maximum (kp_max, ki_max, kd_max)");
   if (!(cfg_.friction_blend > cfg_.friction_dead_zone) || cfg_.friction_dead_zone < 0)
     throw std::invalid_argument("controller config: need 0 <= friction_dead_zone < friction_blend");
   if (!(cfg_.vl1 > 0 && cfg_.vl2 >= cfg_.vl1)) throw std::invalid_argument("controller config: need 0 < vl1 <= vl2");
@@ -55,6 +61,7 @@ Controller::Controller(const ArmModel& model, const ControllerConfig& cfg)
   law_cmd_ = cfg_.law;
   q_hold_ = integral_ = tau_user_ = q_des_ = qd_des_ = qdd_des_ = qd_des_prev_ = zeros;
   tmp_ = tmp2_ = tau_ff_ = e_ = ed_ = zeros;
+  imp_q0_ = imp_k_ = imp_d_ = zeros;
   out_.q = out_.qd = out_.q_des = out_.qd_des = out_.qdd_des = out_.tau = zeros;
 }
 
@@ -220,6 +227,44 @@ Status Controller::set_torque(const VecN& tau) {
   return {};
 }
 
+Status Controller::set_joint_impedance(const VecN& q0, const VecN& K, const VecN& D) {
+  if (!primed_) return {false, "no measured position yet"};
+  if (q0.size() != n_ || K.size() != n_ || D.size() != n_)
+    return refuse("joint impedance: q0, K and D need one entry per joint");
+  if (!finite(q0) || !finite(K) || !finite(D)) return refuse("joint impedance: q0, K or D is NaN or infinite");
+  if (out_.faults) return refuse("a fault is latched: clear_faults() first");
+  for (int j = 0; j < n_; ++j) {
+    if (K[j] < 0 || D[j] < 0) return refuse("joint impedance: stiffness and damping must be >= 0");
+    if (K[j] > cfg_.kp_max[j]) return refuse("joint impedance: stiffness above the configured maximum (kp_max)");
+    if (D[j] > cfg_.kd_max[j]) return refuse("joint impedance: damping above the configured maximum (kd_max)");
+    if (q0[j] < model_.q_min[j] || q0[j] > model_.q_max[j])
+      return refuse("joint impedance: q0 outside the joint limits");
+  }
+  if (!tool_above_table(q0)) return refuse("joint impedance: q0 puts the tool below the table plane");
+  imp_q0_ = q0;
+  imp_k_ = K;
+  imp_d_ = D;
+  mode_ = Mode::kJointImpedance;
+  return {};
+}
+
+Status Controller::set_gains(const VecN& kp, const VecN& ki, const VecN& kd) {
+  if (kp.size() != n_ || ki.size() != n_ || kd.size() != n_)
+    return {false, "gains: kp, ki and kd need one entry per joint"};
+  if (!finite(kp) || !finite(ki) || !finite(kd)) return {false, "gains: a gain is NaN or infinite"};
+  for (int j = 0; j < n_; ++j) {
+    if (kp[j] < 0 || ki[j] < 0 || kd[j] < 0) return {false, "gains: a gain is negative"};
+    if (kp[j] > cfg_.kp_max[j] || ki[j] > cfg_.ki_max[j] || kd[j] > cfg_.kd_max[j])
+      return {false, "gains: a gain is above its configured maximum"};
+  }
+  // a refused gain set leaves the arm as it was (unlike a refused motion
+  // command, it does not change what the arm is doing)
+  cfg_.kp = kp;
+  cfg_.ki = ki;
+  cfg_.kd = kd;
+  return {};
+}
+
 Status Controller::set_law(ControlLaw law) {
   if (law != ControlLaw::kPidTorque && law != ControlLaw::kComputedTorque && law != ControlLaw::kImpedance)
     return {false, "unknown control law"};
@@ -370,6 +415,11 @@ const VecN& Controller::tick(const VecN& q) {
       qdd_des_.setZero();
       break;
     }
+    case Mode::kJointImpedance:
+      q_des_ = imp_q0_;
+      qd_des_.setZero();
+      qdd_des_.setZero();
+      break;
     case Mode::kHold:
     case Mode::kGravity:
     case Mode::kTorque:
@@ -417,6 +467,10 @@ const VecN& Controller::tick(const VecN& q) {
     tau = tau_ff_;
   } else if (mode_ == Mode::kTorque) {
     tau = tau_ff_ + tau_user_;
+  } else if (mode_ == Mode::kJointImpedance) {
+    // UDP mode 2: τ = G(q) + K (q0 − q) − D q̇ (G and the other enabled
+    // feed-forward terms are in tau_ff_)
+    for (int j = 0; j < n_; ++j) tau[j] = tau_ff_[j] + imp_k_[j] * (imp_q0_[j] - qm[j]) - imp_d_[j] * v[j];
   } else if (law_cmd_ == ControlLaw::kImpedance && mode_ == Mode::kImpedance) {
     // eq. 2.27: τ = Jᵀ (Kp e + Kd ė), e = pose error, ė = ν_d - J q̇
     tool_kinematics(model_, data_, qm, p_, R_, true);

@@ -70,6 +70,134 @@ void encode_arm_feedback(const ArmFeedback& f, uint8_t out[kArmFeedbackSize]) {
     }
 }
 
+namespace {
+void put_u32(uint8_t* p, uint32_t v) { std::memcpy(p, &v, 4); }
+uint32_t get_u32(const uint8_t* p) {
+  uint32_t v;
+  std::memcpy(&v, p, 4);
+  return v;
+}
+template <size_t N>
+uint8_t* put_all(uint8_t* p, const std::array<double, N>& a) {
+  for (double x : a) {
+    put_f64(p, x);
+    p += 8;
+  }
+  return p;
+}
+}  // namespace
+
+void encode_rich_feedback(const RichFeedback& f, uint8_t out[kRichFeedbackSize]) {
+  std::memcpy(out, "WAMF", 4);
+  out[4] = 1;
+  out[5] = f.dof;
+  out[6] = f.mode;
+  out[7] = f.flags;
+  put_u32(out + 8, f.block);
+  put_u32(out + 12, f.faults);
+  std::memcpy(out + 16, &f.time_ns, 8);
+  put_u32(out + 24, f.period_ns);
+  put_u32(out + 28, f.compute_ns);
+  put_u32(out + 32, f.overruns);
+  put_u32(out + 36, f.accepted);
+  put_u32(out + 40, f.rejected);
+  put_u32(out + 44, 0);
+  uint8_t* p = out + 48;
+  for (const auto* a : {&f.xdes, &f.xddes, &f.x, &f.xd}) p = put_all(p, *a);
+  for (const auto* a : {&f.qdes, &f.qddes, &f.q, &f.qd, &f.tau}) p = put_all(p, *a);
+  put_all(p, f.hand);
+}
+
+const char* to_string(ParamError e) {
+  switch (e) {
+    case ParamError::kOk: return "ok";
+    case ParamError::kWrongSize: return "wrong size";
+    case ParamError::kBadMagic: return "bad magic";
+    case ParamError::kBadVersion: return "unsupported version";
+    case ParamError::kBadHeader: return "bad header (reserved, kind, dof or arg)";
+    case ParamError::kNotFinite: return "NaN or infinite value";
+    case ParamError::kNegative: return "negative gain";
+    case ParamError::kUnusedSlot: return "gain slot at or above dof is not 0";
+  }
+  return "?";
+}
+
+bool is_param_request(const uint8_t* data, size_t size) { return size >= 4 && std::memcmp(data, "WAMP", 4) == 0; }
+
+ParamError parse_param_request(const uint8_t* data, size_t size, ParamRequest& out) {
+  if (size >= 5) {
+    if (std::memcmp(data, "WAMP", 4) != 0) return ParamError::kBadMagic;
+    if (data[4] != 1) return ParamError::kBadVersion;
+  }
+  if (size != kParamRequestSize) return ParamError::kWrongSize;
+  const int kind = data[5], dof = data[6];
+  const uint32_t seq = get_u32(data + 8), arg = get_u32(data + 12);
+  if (data[7] != 0 || kind < 1 || kind > 4 || dof > 7) return ParamError::kBadHeader;
+  std::array<double, 7>* g[3] = {&out.kp, &out.ki, &out.kd};
+  // field order as the Python codec checks it: finite, then unused slots, then the header rules, then sign
+  std::array<std::array<double, 7>, 3> v;
+  for (int k = 0; k < 3; ++k)
+    for (int i = 0; i < 7; ++i) {
+      v[k][i] = get_f64(data + 16 + 56 * k + 8 * i);
+      if (!std::isfinite(v[k][i])) return ParamError::kNotFinite;
+    }
+  for (int k = 0; k < 3; ++k)
+    for (int i = dof; i < 7; ++i)
+      if (v[k][i] != 0) return ParamError::kUnusedSlot;
+  if (kind == 1) {
+    if (dof < 1 || arg != 0) return ParamError::kBadHeader;
+  } else {
+    if (dof != 0) return ParamError::kBadHeader;
+    if (arg > (kind == 3 ? 1u : 0u)) return ParamError::kBadHeader;
+  }
+  for (int k = 0; k < 3; ++k)
+    for (int i = 0; i < dof; ++i)
+      if (v[k][i] < 0) return ParamError::kNegative;
+  out.kind = kind;
+  out.dof = dof;
+  out.seq = seq;
+  out.arg = arg;
+  for (int k = 0; k < 3; ++k) *g[k] = v[k];
+  return ParamError::kOk;
+}
+
+void encode_param_request(const ParamRequest& r, uint8_t out[kParamRequestSize]) {
+  std::memcpy(out, "WAMP", 4);
+  out[4] = 1;
+  out[5] = uint8_t(r.kind);
+  out[6] = uint8_t(r.dof);
+  out[7] = 0;
+  put_u32(out + 8, r.seq);
+  put_u32(out + 12, r.arg);
+  uint8_t* p = out + 16;
+  for (const auto* a : {&r.kp, &r.ki, &r.kd}) p = put_all(p, *a);
+}
+
+void encode_param_reply(const ParamReply& r, uint8_t out[kParamReplySize]) {
+  std::memcpy(out, "WAMA", 4);
+  out[4] = 1;
+  out[5] = uint8_t(r.kind);
+  out[6] = uint8_t(r.dof);
+  out[7] = r.accepted ? 0 : 1;
+  put_u32(out + 8, r.seq);
+  put_u32(out + 12, r.block);
+  uint8_t* p = out + 16;
+  for (const auto* a : {&r.kp, &r.ki, &r.kd}) {
+    for (int i = 0; i < 7; ++i) {
+      put_f64(p, i < r.dof ? (*a)[i] : 0.0);
+      p += 8;
+    }
+  }
+  std::memset(p, 0, kParamReasonSize);
+  if (!r.accepted && r.reason) {
+    size_t n = 0;
+    for (; n < kParamReasonSize && r.reason[n]; ++n) {
+      const char ch = r.reason[n];
+      p[n] = uint8_t(ch >= 0x20 && ch <= 0x7E ? ch : '?');
+    }
+  }
+}
+
 int parse_hand_command(const uint8_t* data, size_t size) {
   if (size != kHandCommandSize || data[31] != 13) return -1;
   int len = 31;

@@ -5,6 +5,7 @@
 // number of ticks, counting heap allocations made inside `tick()` only.
 // Prints one line per case and exits non-zero if any tick allocated.
 #include <atomic>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
@@ -68,7 +69,7 @@ int main(int argc, char** argv) {
       cfg.fc = VecN::Constant(n, 0.5);
       cfg.fv = VecN::Constant(n, 0.5);
       cfg.table_guard = false;
-      for (int mode = 0; mode < 4; ++mode) {
+      for (int mode = 0; mode < 7; ++mode) {
         Controller c(model, cfg);
         c.tick(q0);
         Status s;
@@ -85,6 +86,12 @@ int main(int argc, char** argv) {
           s = c.move_impedance(Vec3(0.3, 0.1, 0.6), Vec3(0, 1.0, 0), 0.1, 0.2, 0.2, 0.4);
           name = "impedance";
         }
+        if (mode == 4) {
+          s = c.set_joint_impedance(target, VecN::Constant(n, 300), VecN::Constant(n, 5));
+          name = "joint-imp";
+        }
+        if (mode == 5) { s = c.set_torque(VecN::Constant(n, 0.5)); name = "torque"; }
+        if (mode == 6) { s = c.gravity_mode(); name = "gravity"; }
         const long allocs = count_ticks(c, q0, ticks);
         total += allocs;
         if (allocs) ++failures;
@@ -92,6 +99,37 @@ int main(int argc, char** argv) {
                     s.ok ? "" : " (command refused)");
       }
     }
+  }
+  // A streamed reference (UDP mode 2 every tick) and run-time gains: the
+  // command calls themselves must not allocate either (wamd makes them
+  // inside its loop).
+  {
+    ControllerConfig cfg;
+    cfg.kp = VecN::Constant(n, 500);
+    cfg.kd = VecN::Constant(n, 5);
+    cfg.ki = VecN::Constant(n, 100);
+    cfg.table_guard = true;
+    cfg.table_z = -5.0;
+    Controller c(model, cfg);
+    c.tick(q0);
+    VecN q = q0, q_ref = q0;
+    const VecN K = VecN::Constant(n, 300), D = VecN::Constant(n, 5), kp = VecN::Constant(n, 400),
+               ki = VecN::Constant(n, 50), kd = VecN::Constant(n, 4);
+    int refused = 0;
+    g_allocs = 0;
+    g_counting = true;
+    for (int k = 0; k < ticks; ++k) {
+      q_ref[0] = q0[0] + 0.2 * std::sin(0.002 * k);
+      if (!c.set_joint_impedance(q_ref, K, D).ok) ++refused;
+      if (k % 100 == 0 && !c.set_gains(kp, ki, kd).ok) ++refused;
+      const VecN& tau = c.tick(q);
+      q += 1e-6 * tau;
+    }
+    g_counting = false;
+    const long allocs = g_allocs.load();
+    total += allocs;
+    if (allocs || refused) ++failures;
+    std::printf("streamed joint impedance + set_gains ticks=%d allocations=%ld refused=%d\n", ticks, allocs, refused);
   }
   std::printf("total allocations in ticks: %ld\n", total);
   return failures ? 1 : 0;

@@ -3,7 +3,11 @@
 // It owns the CAN bus (SocketCAN, or cannelloni over UDP where the kernel has
 // no CAN), runs the compiled controller at a fixed rate on absolute deadlines,
 // and talks to experiment code over the thesis's UDP protocol (App. B.4):
-// commands in, one 228-byte feedback packet out per control tick.
+// commands in, one 228-byte feedback packet out per control tick, and on a
+// host's request the rich feedback (552 B, faults and timing) beside it.
+// Parameter requests ("WAMP") set the joint PID gains at run time within
+// configured maxima, start the rich feedback, or clear faults; each gets a
+// reply ("WAMA") saying whether it is in effect and from which tick.
 //
 // Each tick: GET P to group 4 -> wait for the replies -> controller.tick ->
 // packed torques to groups 1/2 -> UDP feedback -> drain UDP commands.
@@ -82,6 +86,9 @@ const Option kOptions[] = {
     {"kp", "", "joint PID gains (comma-separated, one per joint; Table B.3)"},
     {"ki", "", ""},
     {"kd", "", ""},
+    {"kp-max", "", "largest kp a parameter request may set, and largest joint-impedance stiffness [default: 4 x --kp]"},
+    {"ki-max", "", "largest ki a parameter request may set [default: 4 x --ki]"},
+    {"kd-max", "", "largest kd a parameter request may set, and largest joint-impedance damping [default: 4 x --kd]"},
     {"pid-limit", "", "per-joint PID output limit, N·m"},
     {"integral-limit", "", "per-joint integral clamp, N·m"},
     {"fc", "", "Coulomb friction for compensation, N·m"},
@@ -230,9 +237,47 @@ struct Counters {
   uint64_t ticks = 0, overruns = 0, can_misses = 0;
   uint64_t cmd_accepted = 0, cmd_refused = 0, feedback_sent = 0, hand_forwarded = 0;
   uint64_t drop_size = 0, drop_nonfinite = 0, drop_id = 0, drop_mode = 0, drop_mask = 0, drop_peer = 0, drop_hand = 0;
+  uint64_t drop_param = 0, param_accepted = 0, param_refused = 0, rich_sent = 0;
 };
 
 enum DaemonFault : uint32_t { kDfCanLost = 1u << 16, kDfEstop = 1u << 17, kDfCommandTimeout = 1u << 18 };
+
+// Fault bits of the rich feedback (udp_protocol.Fault).
+enum WireFault : uint32_t {
+  kWfVelocity = 1u << 1, kWfEstop = 1u << 4, kWfCanBus = 1u << 5, kWfCommandTimeout = 1u << 6,
+  kWfJointLimit = 1u << 9, kWfTorqueClamped = 1u << 10, kWfVelocityWarning = 1u << 11, kWfOverrun = 1u << 12,
+  kWfTable = 1u << 13, kWfTrajectory = 1u << 14, kWfBadMeasurement = 1u << 15,
+};
+
+uint32_t wire_faults(uint32_t controller, uint32_t warnings, uint32_t daemon, bool overrun) {
+  uint32_t f = 0;
+  if (controller & kFaultVelocity) f |= kWfVelocity;
+  if (controller & kFaultJointLimit) f |= kWfJointLimit;
+  if (controller & kFaultTable) f |= kWfTable;
+  if (controller & kFaultTrajectory) f |= kWfTrajectory;
+  if (controller & kFaultBadMeasurement) f |= kWfBadMeasurement;
+  if (warnings & kWarnTorqueSaturated) f |= kWfTorqueClamped;
+  if (warnings & kWarnVelocity) f |= kWfVelocityWarning;
+  if (daemon & kDfEstop) f |= kWfEstop;
+  if (daemon & kDfCanLost) f |= kWfCanBus;
+  if (daemon & kDfCommandTimeout) f |= kWfCommandTimeout;
+  if (overrun) f |= kWfOverrun;
+  return f;
+}
+
+// The wire's mode id (B.4.1 and the new ids) of the controller's mode.
+uint8_t wire_mode(Mode m) {
+  switch (m) {
+    case Mode::kJoint: return 0;
+    case Mode::kCartesian:
+    case Mode::kImpedance: return 1;  // Cartesian impedance is not commanded over UDP
+    case Mode::kJointImpedance: return 2;
+    case Mode::kTorque: return 3;
+    case Mode::kHold: return 4;
+    case Mode::kGravity: return 5;
+  }
+  return 4;
+}
 
 int open_hand(const std::string& path) {
   const int fd = ::open(path.c_str(), O_RDWR | O_NOCTTY | O_NONBLOCK);
@@ -284,6 +329,14 @@ int main(int argc, char** argv) {
     opt_vec("fc", cc.fc);
     opt_vec("fv", cc.fv);
     if (cc.kp.size() == 0) throw std::invalid_argument("--kp (and --ki, --kd) are required: the gains of Table B.3");
+    if (cc.ki.size() == 0) cc.ki = VecN::Zero(n);
+    if (cc.kd.size() == 0) cc.kd = VecN::Zero(n);
+    cc.kp_max = 4.0 * cc.kp;
+    cc.ki_max = 4.0 * cc.ki;
+    cc.kd_max = 4.0 * cc.kd;
+    opt_vec("kp-max", cc.kp_max);
+    opt_vec("ki-max", cc.ki_max);
+    opt_vec("kd-max", cc.kd_max);
     cc.friction_comp = opt["friction-comp"] == "1";
     cc.inertia_ff = opt["inertia-ff"] == "1";
     cc.vl1 = std::stod(opt["vl1"]);
@@ -376,6 +429,13 @@ int main(int argc, char** argv) {
 
     Controller ctl(model, cc);
     ctl.reset(q);
+    ArmData kin(model);  // for the rich feedback's tool pose
+    bool rich_on = false;
+    sockaddr_in rich_to{};
+    uint8_t rich[w::kRichFeedbackSize], reply[w::kParamReplySize];
+    w::RichFeedback rf;
+    bool overrun_now = false;
+    timespec prev_start{};
     Histogram jitter, compute;
     Counters cnt;
     uint32_t dfaults = 0;
@@ -401,6 +461,7 @@ int main(int argc, char** argv) {
           "\"can_misses\": %llu, \"commands\": {\"accepted\": %llu, \"refused\": %llu}, \"dropped\": {\"size\": %llu, "
           "\"nonfinite\": %llu, \"id\": %llu, \"mode\": %llu, \"mask\": %llu, \"peer\": %llu, \"hand\": %llu}, "
           "\"feedback_sent\": %llu, \"hand_forwarded\": %llu, \"controller_faults\": %u, \"daemon_faults\": %u, "
+          "\"params\": {\"accepted\": %llu, \"refused\": %llu, \"dropped\": %llu}, \"rich_sent\": %llu, "
           "\"can\": \"%s\"}\n",
           final ? "exit" : "stats", (unsigned long long)cnt.ticks, rate, rt_ok ? "true" : "false",
           jitter.percentile(0.5), jitter.percentile(0.99), jitter.max_us, compute.percentile(0.5),
@@ -410,7 +471,8 @@ int main(int argc, char** argv) {
           (unsigned long long)cnt.drop_nonfinite, (unsigned long long)cnt.drop_id, (unsigned long long)cnt.drop_mode,
           (unsigned long long)cnt.drop_mask, (unsigned long long)cnt.drop_peer, (unsigned long long)cnt.drop_hand,
           (unsigned long long)cnt.feedback_sent, (unsigned long long)cnt.hand_forwarded, ctl.faults(), dfaults,
-          bus->describe().c_str());
+          (unsigned long long)cnt.param_accepted, (unsigned long long)cnt.param_refused,
+          (unsigned long long)cnt.drop_param, (unsigned long long)cnt.rich_sent, bus->describe().c_str());
       std::fflush(stdout);
     };
     std::fprintf(stderr, "wamd: running at %.0f Hz on %s, listening on %s (motor firmware %d, safety %d)%s\n", rate,
@@ -424,6 +486,9 @@ int main(int argc, char** argv) {
       clock_gettime(CLOCK_MONOTONIC, &now);
       const long late = diff_ns(now, next);
       jitter.add(late / 1000);
+      const long measured_period = prev_start.tv_sec ? diff_ns(now, prev_start) : period_ns;
+      prev_start = now;
+      overrun_now = late > period_ns;
       if (late > period_ns) {
         ++cnt.overruns;
         gap = true;
@@ -489,6 +554,49 @@ int main(int argc, char** argv) {
         if (::sendto(udp, fb, sizeof fb, 0, reinterpret_cast<sockaddr*>(&feedback), sizeof feedback) == ssize_t(sizeof fb))
           ++cnt.feedback_sent;
       }
+      // rich feedback v1 (packet 4): faults, timing, tool pose, 7 joint slots
+      if (rich_on && complete) {
+        rf.dof = uint8_t(n);
+        rf.mode = wire_mode(o.mode);
+        const bool cart = (o.mode == Mode::kCartesian || o.mode == Mode::kImpedance) && !std::isnan(o.w_des[0]);
+        rf.flags = uint8_t((cart ? 1 : 0) | (host.safety_mode() == 2 ? 4 : 0) | (dfaults & kDfCommandTimeout ? 8 : 0));
+        rf.block = o.block;
+        rf.faults = wire_faults(o.faults, o.warnings, dfaults, overrun_now);
+        rf.time_ns = uint64_t(now.tv_sec) * 1000000000ull + uint64_t(now.tv_nsec);
+        rf.period_ns = uint32_t(std::clamp<long>(measured_period, 0, 0xFFFFFFFFL));
+        rf.overruns = uint32_t(cnt.overruns);
+        rf.accepted = uint32_t(cnt.cmd_accepted);
+        rf.rejected = uint32_t(cnt.cmd_refused + cnt.drop_size + cnt.drop_nonfinite + cnt.drop_id + cnt.drop_mode +
+                               cnt.drop_mask + cnt.drop_param);
+        Vec3 p;
+        Mat3 R;
+        tool_kinematics(model, kin, o.q, p, R, true);
+        const Vec3 aa = axis_angle(R);
+        const Vec6 twist = kin.J * o.qd;
+        for (int i = 0; i < 3; ++i) {
+          rf.x[i] = p[i];
+          rf.x[3 + i] = aa[i];
+        }
+        for (int i = 0; i < 6; ++i) {
+          rf.xd[i] = twist[i];
+          rf.xdes[i] = cart ? o.w_des[i] : 0.0;
+          rf.xddes[i] = cart ? o.wd_des[i] : 0.0;
+        }
+        for (int i = 0; i < 7; ++i) {
+          rf.qdes[i] = i < n ? o.q_des[i] : 0.0;
+          rf.qddes[i] = i < n ? o.qd_des[i] : 0.0;
+          rf.q[i] = i < n ? o.q[i] : 0.0;
+          rf.qd[i] = i < n ? o.qd[i] : 0.0;
+          rf.tau[i] = i < n ? o.tau[i] : 0.0;
+        }
+        timespec c2;
+        clock_gettime(CLOCK_MONOTONIC, &c2);
+        rf.compute_ns = uint32_t(std::clamp<long>(diff_ns(c2, now), 0, 0xFFFFFFFFL));
+        w::encode_rich_feedback(rf, rich);
+        if (::sendto(udp, rich, sizeof rich, 0, reinterpret_cast<sockaddr*>(&rich_to), sizeof rich_to) ==
+            ssize_t(sizeof rich))
+          ++cnt.rich_sent;
+      }
       // commands
       for (int k = 0; k < 16; ++k) {
         sockaddr_in from{};
@@ -506,6 +614,66 @@ int main(int argc, char** argv) {
           } else {
             pkt[l] = '\r';
             if (::write(hand_fd, pkt, size_t(l) + 1) == ssize_t(l) + 1) ++cnt.hand_forwarded;
+          }
+          continue;
+        }
+        if (w::is_param_request(pkt, size_t(len))) {
+          // parameter request (packet 5): malformed ones are dropped and
+          // counted; a well-formed one always gets a reply (packet 6)
+          w::ParamRequest pr;
+          const w::ParamError pe = w::parse_param_request(pkt, size_t(len), pr);
+          if (pe != w::ParamError::kOk) {
+            ++cnt.drop_param;
+            continue;
+          }
+          Status ps;
+          if (pr.kind == int(w::ParamKind::kSetGains)) {
+            if (pr.dof != n) {
+              ps = {false, "gains: dof does not match the arm"};
+            } else {
+              VecN kp(n), ki(n), kd(n);
+              for (int i = 0; i < n; ++i) {
+                kp[i] = pr.kp[i];
+                ki[i] = pr.ki[i];
+                kd[i] = pr.kd[i];
+              }
+              ps = ctl.set_gains(kp, ki, kd);
+            }
+          } else if (pr.kind == int(w::ParamKind::kRichFeedback)) {
+            rich_on = pr.arg == 1;
+            rich_to = from;
+          } else if (pr.kind == int(w::ParamKind::kClearFaults)) {
+            if (host.safety_mode() != 2) ps = {false, "the safety module is not ACTIVE"};
+            else if (can_miss_run > 0) ps = {false, "CAN position replies are missing"};
+            else {
+              ctl.clear_faults();
+              ctl.hold();  // restart from where the arm is
+              dfaults = 0;
+            }
+          }
+          if (!have_feedback) {
+            feedback = from;
+            have_feedback = true;
+          }
+          w::ParamReply rp;
+          rp.kind = pr.kind;
+          rp.dof = n;
+          rp.accepted = ps.ok;
+          rp.seq = pr.seq;
+          rp.block = ctl.output().block + 1 == 0 ? 1 : ctl.output().block + 1;
+          const auto& cfg = ctl.config();
+          for (int i = 0; i < n; ++i) {
+            rp.kp[i] = cfg.kp[i];
+            rp.ki[i] = cfg.ki[i];
+            rp.kd[i] = cfg.kd[i];
+          }
+          rp.reason = ps.ok ? "" : ps.message;
+          w::encode_param_reply(rp, reply);
+          ::sendto(udp, reply, sizeof reply, 0, reinterpret_cast<sockaddr*>(&from), sizeof from);
+          if (ps.ok) ++cnt.param_accepted;
+          else {
+            ++cnt.param_refused;
+            std::fprintf(stderr, "wamd: parameter request refused: %s\n", ps.message);
           }
           continue;
         }
@@ -554,6 +722,10 @@ int main(int argc, char** argv) {
                                    c.acc[1]);
             break;
           }
+          case 2:  // joint impedance: pos = q0, acc = K, vel = D (udp_protocol.py)
+            if (n > 4) { s = {false, "the thesis packet carries 4 joints"}; break; }
+            s = ctl.set_joint_impedance(p4, a4, v4);
+            break;
           case 3:
             s = ctl.set_torque(p4);
             break;
@@ -564,16 +736,21 @@ int main(int argc, char** argv) {
             s = ctl.gravity_mode();
             break;
           default:
-            s = {false, "mode 2 (joint impedance) is not supported by wamd yet"};
+            s = {false, "unknown mode"};
         }
-        if (s.ok) ++cnt.cmd_accepted;
+        if (s.ok) {
+          ++cnt.cmd_accepted;
+          dfaults &= ~uint32_t(kDfCommandTimeout);  // the stream is back
+        }
         else {
           ++cnt.cmd_refused;
           std::fprintf(stderr, "wamd: command refused: %s\n", s.message);
         }
       }
-      if (cmd_timeout > 0 && diff_ns(now, last_cmd) > long(cmd_timeout * 1e9) && !ctl.trajectory_done() &&
-          ctl.mode() != Mode::kHold) {
+      // a lost stream holds: a move still running, or a torque the host
+      // stopped refreshing (mode 3 is a stream: its last value is not a plan)
+      if (cmd_timeout > 0 && diff_ns(now, last_cmd) > long(cmd_timeout * 1e9) &&
+          (!ctl.trajectory_done() || ctl.mode() == Mode::kTorque) && ctl.mode() != Mode::kHold) {
         ctl.hold();
         dfaults |= kDfCommandTimeout;
         std::fprintf(stderr, "wamd: no command for %.2f s: holding\n", cmd_timeout);

@@ -1,9 +1,12 @@
 """`wam identify gravity|friction|dynamics|gains`: the identification
 procedures as commands (issue 8). Wire in with ``add_commands(subparsers)``.
 
-Every command runs against an arm chosen by ``--target``; today that is
-``sim`` (the simulated WAM in process, all disturbances on); a ``wamd``
-bridge adds its own target implementing ``ArmInterface``. Results go to
+Every command runs against an arm chosen by ``--arm`` (alias ``--target``):
+``sim``, the simulated WAM in process (all disturbances on), or ``wamd``,
+the arm behind a running wamd at ``--wamd-address`` (the real WAM, or the
+puck emulator), over the UDP protocol (:mod:`.wamd_arm`). ``--local-wamd``
+starts wamd and the puck emulator on this machine first, to try a procedure
+on the whole real path without hardware. Results go to
 ``--out`` as JSON (plus the adjusted URDF for gravity and PNG plots); when a
 procedure stops on a fault or safety trip, what it had measured is written
 to ``<out>/partial_<command>.json`` and the command exits with status 2.
@@ -14,19 +17,23 @@ Example::
     wam identify friction --joints 1,4
     wam identify dynamics --period 10 --periods 2
     wam identify gains --kp1 900 --steps
+    wam identify gravity --arm wamd --wamd-address 127.0.0.1:5000
+    wam identify gravity --arm wamd --local-wamd --configs 4
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import functools
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-TARGETS = ("sim",)
+TARGETS = ("sim", "wamd")
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -37,7 +44,13 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     isub.required = True
 
     def common(q: argparse.ArgumentParser) -> None:
-        q.add_argument("--target", choices=TARGETS, default="sim", help="the arm to run on (default: sim)")
+        q.add_argument("--arm", "--target", dest="target", choices=TARGETS, default="sim",
+                       help="the arm to run on: sim (in process) or wamd (over UDP) (default: sim)")
+        q.add_argument("--wamd-address", default="127.0.0.1:5000", metavar="HOST:PORT",
+                       help="wamd's UDP command address, with --arm wamd (default 127.0.0.1:5000)")
+        q.add_argument("--local-wamd", action="store_true",
+                       help="with --arm wamd: start wamd and the puck emulator (MuJoCo) on this machine, "
+                            "on loopback, and run there (no hardware)")
         q.add_argument("--out", type=Path, default=Path("out/identify"), help="directory for the results")
         q.add_argument("--speed-limit", type=float, default=1.0, help="joint speed limit, rad/s (default 1.0)")
         q.add_argument("--joint-margin", type=float, default=0.1,
@@ -55,7 +68,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--configs", type=int, default=12, help="number of configurations (>= 3, default 12)")
     g.add_argument("--settle", type=float, default=2.0, help="hold before recording, s (default 2)")
     g.add_argument("--window", type=float, default=1.0, help="recording window per hold, s (default 1)")
-    g.set_defaults(func=run_gravity)
+    g.set_defaults(func=_with_arm(run_gravity))
 
     f = isub.add_parser("friction", help="f_c and f_v per joint (eq. 2.15, Fig. 2.1)",
                         description="Break-away torque ramps and constant-torque runs to dynamic equilibrium in "
@@ -66,7 +79,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--speeds", default="0.15,0.3,0.45,0.6,0.75,0.9",
                    help="target equilibrium speeds as fractions of the speed limit")
     f.add_argument("--ramp-rate", type=float, default=0.2, help="break-away ramp, N·m/s (default 0.2)")
-    f.set_defaults(func=run_friction)
+    f.set_defaults(func=_with_arm(run_friction))
 
     d = isub.add_parser("dynamics", help="base dynamic parameters from an optimised excitation (§3.2.4)",
                         description="Design two finite-Fourier-series excitations (identification, validation), "
@@ -77,7 +90,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--periods", type=float, default=2.0, help="identification run length in periods (default 2)")
     d.add_argument("--harmonics", type=int, default=5, help="Fourier harmonics per joint (default 5)")
     d.add_argument("--maxiter", type=int, default=40, help="optimiser iterations (default 40)")
-    d.set_defaults(func=run_dynamics)
+    d.set_defaults(func=_with_arm(run_dynamics))
 
     k = isub.add_parser("gains", help="maximum-inertia critically damped gains (eqs. 2.32-2.33) and step responses",
                         description="Search the maximum joint inertias over a configuration set, compute the "
@@ -97,7 +110,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="measure step responses (default on)")
     k.add_argument("--amplitude", type=float, default=0.05, help="step size, rad (default 0.05)")
     k.add_argument("--step-accel", type=float, default=20.0, help="step acceleration, rad/s² (default 20)")
-    k.set_defaults(func=run_gains)
+    k.set_defaults(func=_with_arm(run_gains))
 
 
 # --------------------------------------------------------------------------
@@ -111,10 +124,44 @@ def _limits(args, accel: float | None = None):
     return SafetyLimits(**kw)
 
 
+def _with_arm(func):
+    """Run ``func(args)`` with a place (``args.resources``) for what the arm
+    needs closed afterwards: the UDP client, a local wamd and emulator."""
+    @functools.wraps(func)
+    def wrapper(args) -> int:
+        with contextlib.ExitStack() as stack:
+            args.resources = stack
+            return func(args)
+    return wrapper
+
+
+def _wamd_arm(args):
+    from wam_bridge.client import parse_address
+    from wam_bridge.errors import BridgeError
+    from .wamd_arm import WamdArmConfig, WamdArmInterface
+    stack = getattr(args, "resources", None) or contextlib.ExitStack()
+    try:
+        if args.local_wamd:
+            from wam_bridge.emulated_wamd import EmulatedWamd
+            print("starting wamd and the puck emulator on loopback ...", file=sys.stderr)
+            address = stack.enter_context(EmulatedWamd()).address
+        else:
+            address = parse_address(args.wamd_address)
+        return stack.enter_context(WamdArmInterface(WamdArmConfig(address=address)))
+    except BridgeError as e:
+        raise SystemExit(f"wam identify: cannot use wamd: {e}") from None
+
+
 def _arm(args):
     """The arm and the description of what it is meant to be (the model)."""
     from ..description import load
     robot = load("wam4")
+    if args.local_wamd and args.target != "wamd":
+        raise SystemExit("--local-wamd needs --arm wamd")
+    if args.target == "wamd":
+        if args.payload:
+            raise SystemExit("--payload is for the simulated arm only")
+        return _wamd_arm(args), robot
     if args.target != "sim":
         raise SystemExit(f"target {args.target!r} is not available")
     from ..description.mjcf import to_mjcf

@@ -51,8 +51,13 @@ class ResultFileError(IdentificationError):
     file and the field."""
 
 
-#: names of the controller's fault bits (control/include/wamctl/controller.hpp)
-FAULT_NAMES = {1: "bad measurement", 2: "joint limit", 4: "velocity", 8: "table", 16: "trajectory"}
+#: names of the controller's fault bits (control/include/wamctl/controller.hpp),
+#: then wamd's (bits 8+, mapped from the rich feedback by wamd_arm.FAULT_MAP)
+FAULT_NAMES = {1: "bad measurement", 2: "joint limit", 4: "velocity", 8: "table", 16: "trajectory",
+               1 << 8: "E-stop (safety module)", 1 << 9: "CAN position traffic lost",
+               1 << 10: "command stream lost (holding)", 1 << 11: "safety module heartbeat",
+               1 << 12: "safety module torque", 1 << 13: "bus voltage", 1 << 14: "puck firmware",
+               1 << 15: "not at home"}
 
 
 def describe_faults(faults: int) -> str:

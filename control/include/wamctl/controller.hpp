@@ -12,6 +12,9 @@
 //                    M(q), plus the rigid-body terms (RNEA)
 //   kImpedance       τ = Jᵀ(Kp e + Kd ė), eq. 2.27, 6-D task space with a
 //                    quaternion orientation error
+// Joint impedance (Mode::kJointImpedance, UDP mode 2) is a mode, not a law:
+//   τ = G(q) + K (q0 − q) − D q̇ (plus friction/Coriolis when enabled), per
+//   joint, about an equilibrium q0 that a host may stream every tick.
 // Disturbance rejection, each switchable: gravity G(q) (§2.1.2), friction
 // B(q̇) (eq. 2.15 shaped as Fig. 2.2: dead zone, linear blend), Coriolis and
 // centrifugal C(q, q̇)q̇.
@@ -29,7 +32,11 @@ namespace wamctl {
 enum class ControlLaw : int { kPidTorque = 0, kComputedTorque = 1, kImpedance = 2 };
 
 // Thesis B.4.1 ids 0 and 1; the others use the free ids.
-enum class Mode : int { kJoint = 0, kCartesian = 1, kImpedance = 2, kTorque = 3, kHold = 4, kGravity = 5 };
+// kImpedance is the Cartesian impedance of eq. 2.27; kJointImpedance is the
+// UDP protocol's mode 2 (wamd maps the enum to the wire's mode ids).
+enum class Mode : int {
+  kJoint = 0, kCartesian = 1, kImpedance = 2, kTorque = 3, kHold = 4, kGravity = 5, kJointImpedance = 6
+};
 
 // Latched faults (bit flags). Any fault puts the arm in hold.
 enum Fault : uint32_t {
@@ -55,6 +62,10 @@ struct ControllerConfig {
   VecN kp, ki, kd;
   VecN pid_limit;       // |PID output| per joint, N·m
   VecN integral_limit;  // |ki·Σe·Δt| per joint, N·m (anti-windup clamp)
+  // Upper bounds on gains a host may set at run time (set_gains) and on the
+  // joint-impedance stiffness (≤ kp_max) and damping (≤ kd_max). Default:
+  // unbounded (1e9); wamd configures them.
+  VecN kp_max, ki_max, kd_max;
   // computed-torque gains (1/s², 1/s³, 1/s)
   VecN kp_acc, ki_acc, kd_acc;
   // impedance (eq. 2.27): translational N/m, N·s/m; rotational N·m/rad, N·m·s/rad
@@ -125,6 +136,16 @@ class Controller {
   Status hold();                       // hold the current position
   Status gravity_mode();               // gravity (and friction) compensation only
   Status set_torque(const VecN& tau);  // direct torque (plus gravity when enabled)
+  // Joint impedance about q0 (rad) with stiffness K (N·m/rad) and damping D
+  // (N·m·s/rad) per joint: τ = G(q) + K (q0 − q) − D q̇. Refused unless q0 is
+  // inside the joint limits with the tool above the table, K and D finite,
+  // ≥ 0 and within kp_max / kd_max. Cheap enough to call every tick (a
+  // streamed reference): no allocation.
+  Status set_joint_impedance(const VecN& q0, const VecN& K, const VecN& D);
+  // Joint PID gains of eq. 2.24 (the PID torque law), in effect from the next
+  // tick. Refused unless finite, ≥ 0 and within kp_max/ki_max/kd_max; the
+  // integral term already accumulated (a torque) is kept.
+  Status set_gains(const VecN& kp, const VecN& ki, const VecN& kd);
   Status set_law(ControlLaw law);
   void clear_faults();
   // Re-initialise at a measured position (the estimator and hold target).
@@ -168,6 +189,7 @@ class Controller {
   CartesianPath cart_path_;
   int cart_axis_ = -1;
   VecN q_hold_, integral_, tau_user_;
+  VecN imp_q0_, imp_k_, imp_d_;  // joint impedance (Mode::kJointImpedance)
   VecN q_des_, qd_des_, qdd_des_, qd_des_prev_;
   VecN tmp_, tmp2_, tau_ff_, e_, ed_;
   bool gap_ = false;

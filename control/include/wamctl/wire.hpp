@@ -10,6 +10,12 @@
 //   arm feedback 228 B: uint32 block (from 1), 28 float64 = wdes[4], wddes[4],
 //                qdes[4], qddes[4], q[4], qd[4], tau[4]; w* NaN outside Cartesian.
 //   hand command  32 B: up to 31 printable ASCII, padding, CR (13).
+//   rich feedback v1 552 B, "WAMF" (controller -> host, on request).
+//   parameter request v1 184 B, "WAMP": kind 1 set gains / 2 query gains /
+//                3 rich feedback on-off / 4 clear faults; seq; arg; kp[7], ki[7], kd[7] finite, >= 0,
+//                slots >= dof zero. Reply v1 232 B, "WAMA": kind, dof, status,
+//                seq, block, gains in effect, 48 B NUL-padded ASCII reason.
+//   (tables: the udp_protocol.py module docstring, packets 4-6)
 // CAN (Barrett puck protocol, barrett_protocol.md §1-5): 11-bit ids
 //   0x400 group flag | from<<5 | to; GET = [id]; SET = [id|0x80, 0, value LE
 //   (2 or 4 bytes)]; position reply 3 B of 22-bit two's complement with
@@ -54,6 +60,54 @@ struct ArmFeedback {
   std::array<double, 4> wdes{}, wddes{}, qdes{}, qddes{}, q{}, qd{}, tau{};
 };
 void encode_arm_feedback(const ArmFeedback& f, uint8_t out[kArmFeedbackSize]);
+
+// ---- rich feedback v1 (packet 4)
+inline constexpr size_t kRichFeedbackSize = 552;
+struct RichFeedback {
+  uint8_t dof = 4, mode = 0, flags = 0;
+  uint32_t block = 1, faults = 0;
+  uint64_t time_ns = 0;
+  uint32_t period_ns = 0, compute_ns = 0, overruns = 0, accepted = 0, rejected = 0;
+  std::array<double, 6> xdes{}, xddes{}, x{}, xd{};
+  std::array<double, 7> qdes{}, qddes{}, q{}, qd{}, tau{};
+  std::array<double, 4> hand{};
+};
+void encode_rich_feedback(const RichFeedback& f, uint8_t out[kRichFeedbackSize]);
+
+// ---- parameter request / reply v1 (packets 5, 6)
+inline constexpr size_t kParamRequestSize = 184;
+inline constexpr size_t kParamReplySize = 232;
+inline constexpr size_t kParamReasonSize = 48;
+enum class ParamKind : int { kSetGains = 1, kQueryGains = 2, kRichFeedback = 3, kClearFaults = 4 };
+enum class ParamError : int {
+  kOk = 0,
+  kWrongSize,
+  kBadMagic,
+  kBadVersion,
+  kBadHeader,    // reserved byte, unknown kind, dof, or arg not allowed for the kind
+  kNotFinite,
+  kNegative,     // a gain below 0
+  kUnusedSlot,   // a gain slot at or above dof is not 0
+};
+const char* to_string(ParamError e);
+struct ParamRequest {
+  int kind = 0, dof = 0;
+  uint32_t seq = 0, arg = 0;
+  std::array<double, 7> kp{}, ki{}, kd{};
+};
+// True when `data` starts with the request's magic (to tell it from a
+// thesis packet of the same size: none is 184 bytes, but the check is cheap).
+bool is_param_request(const uint8_t* data, size_t size);
+ParamError parse_param_request(const uint8_t* data, size_t size, ParamRequest& out);
+void encode_param_request(const ParamRequest& r, uint8_t out[kParamRequestSize]);
+struct ParamReply {
+  int kind = 0, dof = 0;
+  bool accepted = false;
+  uint32_t seq = 0, block = 1;
+  std::array<double, 7> kp{}, ki{}, kd{};
+  const char* reason = "";  // truncated to 48 bytes
+};
+void encode_param_reply(const ParamReply& r, uint8_t out[kParamReplySize]);
 
 // Validates a hand command packet; returns the command length without
 // padding (the CR excluded), or -1 when malformed.

@@ -65,6 +65,15 @@ class Controller(_wamctl.Controller):
     def set_torque(self, tau):
         return super().set_torque(_f1(tau))
 
+    def set_joint_impedance(self, q0, K, D):
+        """Joint impedance (UDP mode 2): tau = G(q) + K (q0 - q) - D qdot about ``q0`` (rad),
+        stiffness ``K`` (N·m/rad) and damping ``D`` (N·m·s/rad) per joint."""
+        return super().set_joint_impedance(_f1(q0), _f1(K), _f1(D))
+
+    def set_gains(self, kp, ki, kd):
+        """Joint PID gains of eq. 2.24, in effect from the next tick (refused above kp_max/ki_max/kd_max)."""
+        return super().set_gains(_f1(kp), _f1(ki), _f1(kd))
+
 
 def gravity(model, data, q):
     """G(q) (N·m): the torques that hold the arm against gravity."""

@@ -1,0 +1,237 @@
+"""Joint impedance (UDP mode 2), run-time gains over UDP (packets 5/6) and the
+identification procedures on wamd + the puck emulator through
+``WamdArmInterface`` (issue 8 item 5, issue 6).
+
+The controller core is checked through the Python binding; everything else
+runs the whole real path on loopback: UDP -> wamd -> CAN (cannelloni) -> the
+puck emulator's MuJoCo arm.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+import wamctl
+from wam_bridge import udp_protocol as up
+from wam_bridge.emulated_wamd import EmulatedWamd
+from wam_env.description import load
+from wam_env.description.urdf import to_urdf
+from wam_env.identification import gains as gains_mod
+from wam_env.identification import gravity
+from wam_env.identification.errors import ControllerFaultError, UnsafeCommandError
+from wam_env.identification.interface import GuardedArm, SafetyLimits
+from wam_env.identification.wamd_arm import FAULT_MAP, WamdArmConfig, WamdArmInterface
+from wam_env.identification.workspace import Workspace
+from wam_env.sim import SimArm, SimConfig
+
+ROBOT = load("wam4")
+Q_OUT = np.array([0.0, -0.9, 0.0, 2.2])        # out of the folded home pose, far from the table
+FAST = SafetyLimits(speed_limit=1.0, move_speed=0.6, move_accel=2.0)
+
+
+@pytest.fixture(scope="module")
+def model():
+    return wamctl.ArmModel.from_urdf_xml(to_urdf(ROBOT))
+
+
+# ---------------------------------------------------------------- the controller core (binding)
+
+def _controller(model, **cfg_fields):
+    cfg = wamctl.ControllerConfig()
+    cfg.kp, cfg.ki, cfg.kd = ROBOT.gains.kp, ROBOT.gains.ki, ROBOT.gains.kd
+    for k, v in cfg_fields.items():
+        setattr(cfg, k, v)
+    c = wamctl.Controller(model, cfg)
+    c.reset(Q_OUT)
+    return c
+
+
+def test_joint_impedance_is_gravity_plus_a_spring_and_a_damper(model):
+    c = _controller(model)
+    q0 = Q_OUT + np.array([0.1, -0.05, 0.2, 0.1])
+    K, D = np.array([200.0, 400.0, 50.0, 30.0]), np.array([5.0, 8.0, 1.0, 0.5])
+    c.set_joint_impedance(q0, K, D)
+    data = wamctl.ArmData(model)
+    for _ in range(3):                                  # a still arm: the velocity estimate is 0
+        tau = c.tick(Q_OUT)
+    assert c.mode == wamctl.Mode.JOINT_IMPEDANCE
+    np.testing.assert_allclose(tau, wamctl.gravity(model, data, Q_OUT) + K * (q0 - Q_OUT), atol=1e-9)
+    np.testing.assert_allclose(c.output["q_des"], q0)
+    q1 = Q_OUT + 0.001                                  # moving: 0.001 rad in one tick = 0.5 rad/s
+    tau = c.tick(q1)
+    v = c.output["qd"]
+    assert v == pytest.approx(np.full(4, 0.5))
+    np.testing.assert_allclose(tau, wamctl.gravity(model, data, q1) + K * (q0 - q1) - D * v, atol=1e-9)
+
+
+@pytest.mark.parametrize("q0,K,D,why", [
+    (Q_OUT + [3.0, 0, 0, 0], [1.0] * 4, [1.0] * 4, "outside the joint limits"),
+    (Q_OUT, [-1.0, 1, 1, 1], [1.0] * 4, ">= 0"),
+    (Q_OUT, [1.0] * 4, [np.nan, 1, 1, 1], "NaN"),
+    (Q_OUT, [1e4, 1, 1, 1], [1.0] * 4, "stiffness above the configured maximum"),
+    (Q_OUT, [1.0] * 4, [1.0, 1, 1, 1e3], "damping above the configured maximum"),
+    ([0.0, 1.9, 0.0, 0.3], [1.0] * 4, [1.0] * 4, "below the table"),  # reaching down through the table
+])
+def test_an_unsafe_joint_impedance_is_refused_and_the_arm_holds(model, q0, K, D, why):
+    c = _controller(model, kp_max=4 * ROBOT.gains.kp, kd_max=4 * ROBOT.gains.kd)
+    c.tick(Q_OUT)
+    with pytest.raises(wamctl.CommandRefused, match=why):
+        c.set_joint_impedance(q0, K, D)
+    assert c.mode == wamctl.Mode.HOLD
+
+
+def test_gains_change_at_run_time_within_their_maxima(model):
+    c = _controller(model, kp_max=4 * ROBOT.gains.kp, ki_max=4 * ROBOT.gains.ki, kd_max=4 * ROBOT.gains.kd)
+    c.tick(Q_OUT)
+    c.move_joints(Q_OUT + 0.1, [0.5] * 4, [1.0] * 4)
+    c.set_gains(2 * ROBOT.gains.kp, ROBOT.gains.ki, 0.5 * ROBOT.gains.kd)
+    kp, ki, kd = c.gains
+    np.testing.assert_array_equal(kp, 2 * ROBOT.gains.kp)
+    np.testing.assert_array_equal(kd, 0.5 * ROBOT.gains.kd)
+    assert c.mode == wamctl.Mode.JOINT                 # the move goes on under the new gains
+    with pytest.raises(wamctl.CommandRefused, match="above its configured maximum"):
+        c.set_gains(5 * ROBOT.gains.kp, ROBOT.gains.ki, ROBOT.gains.kd)
+    with pytest.raises(wamctl.CommandRefused, match="negative"):
+        c.set_gains(ROBOT.gains.kp, -ROBOT.gains.ki, ROBOT.gains.kd)
+    np.testing.assert_array_equal(c.gains[0], 2 * ROBOT.gains.kp)   # a refused set changes nothing
+    assert c.mode == wamctl.Mode.JOINT
+
+
+def test_the_simulated_arm_settles_at_the_impedance_equilibrium():
+    arm = SimArm(SimConfig(), q0=Q_OUT)
+    q0 = Q_OUT + np.array([0.2, 0.15, -0.2, 0.2])
+    arm.controller.set_joint_impedance(q0, ROBOT.gains.kp, ROBOT.gains.kd)
+    log = arm.run(2.0)
+    assert np.all(log["faults"] == 0)
+    # friction (f_c up to 1.2 N·m) against the spring leaves at most f_c/K of error
+    fc = np.array([link.coulomb for link in ROBOT.links])
+    assert np.all(np.abs(log["q"][-1] - q0) <= fc / ROBOT.gains.kp + 2e-3)
+
+
+# ---------------------------------------------------------------- wamd + the puck emulator
+
+@pytest.fixture(scope="module")
+def rig():
+    with EmulatedWamd() as r:
+        yield r
+
+
+@pytest.fixture(scope="module")
+def arm(rig):
+    a = WamdArmInterface(WamdArmConfig(address=rig.address))
+    yield a
+    a.close()
+
+
+def test_wamd_streams_rich_feedback_on_request_and_reports_its_rate(arm):
+    assert arm.dt == pytest.approx(1 / 500)
+    log = arm.run(0.2)
+    assert len(log) == 100
+    np.testing.assert_allclose(np.diff(log.t), arm.dt)          # every tick, none missing
+    assert arm.client.stats().rich.missing == 0
+    assert np.all(log.faults == 0)
+
+
+def test_mode_2_through_wamd_settles_at_q0_with_the_commanded_stiffness(arm, model):
+    g = GuardedArm(arm, FAST)
+    g.move_and_settle(Q_OUT, settle=0.3)
+    K, D = np.array([300.0, 600.0, 150.0, 100.0]), np.array([4.0, 8.0, 2.0, 1.0])
+    q0 = Q_OUT + np.array([0.1, -0.1, 0.15, 0.1])
+    arm._commands([up.ArmCommand.impedance(q0, K, D)])
+    log = g.run(2.0)
+    data = wamctl.ArmData(model)
+    G = np.array([wamctl.gravity(model, data, q) for q in log.q])
+    # wamd's torque every tick is the mode-2 law on its own measurement
+    np.testing.assert_allclose(log.tau, G + K * (q0 - log.q) - D * log.qd, atol=1e-6)
+    np.testing.assert_allclose(log.q_des, np.broadcast_to(q0, log.q_des.shape))
+    fc = np.array([link.coulomb for link in ROBOT.links])
+    assert np.all(np.abs(log.q[-1] - q0) <= fc / K + 5e-3)     # at q0, up to friction against the spring
+    arm.hold()
+
+
+def test_gains_over_udp_are_confirmed_and_refused_above_the_maxima(arm):
+    kp, ki, kd = arm.gains()
+    np.testing.assert_array_equal(kp, ROBOT.gains.kp)
+    arm.set_gains(1.5 * kp, ki, 0.8 * kd)
+    np.testing.assert_array_equal(arm.gains()[0], 1.5 * kp)
+    with pytest.raises(UnsafeCommandError, match="above its configured maximum"):
+        arm.set_gains(5 * kp, ki, kd)                            # wamd's default maximum is 4 x Table B.3
+    np.testing.assert_array_equal(arm.gains()[0], 1.5 * kp)     # unchanged
+    with pytest.raises(UnsafeCommandError, match="must be >= 0"):
+        arm.set_gains(-kp, ki, kd)                               # refused before anything is sent
+    arm.set_gains(kp, ki, kd)
+
+
+def test_a_refused_command_raises_and_the_arm_holds(arm):
+    q = arm.measure()
+    with pytest.raises(UnsafeCommandError, match="refused"):
+        arm.move_joints(q + np.array([3.0, 0, 0, 0]), [0.5] * 4, [1.0] * 4)   # past joint 1's limit
+    log = arm.run(0.2)
+    assert np.abs(log.q[-1] - q).max() < 0.01
+
+
+def test_a_streamed_reference_tracks_through_wamd(arm):
+    g = GuardedArm(arm, FAST)
+    g.move_and_settle(Q_OUT, settle=0.3)
+    t = np.arange(750) * arm.dt                                 # 1.5 s, one row per tick
+    w = 2 * np.pi / 1.5
+    amp = np.array([0.15, 0.1, 0.15, 0.15])
+    q = Q_OUT + amp * np.sin(w * t)[:, None]
+    qd = amp * w * np.cos(w * t)[:, None]
+    qdd = -amp * w * w * np.sin(w * t)[:, None]
+    log = g.follow(q, qd, qdd)
+    assert len(log) >= 740 and np.all(log.faults == 0)
+    err = np.abs(log.q - log.q_des)
+    assert err.max() < 0.02, err.max(axis=0)                   # within 20 mrad on every joint at 0.6 rad/s
+
+
+def test_gravity_identification_through_wamd(arm):
+    ws = Workspace(ROBOT, limits=FAST)
+    configs = gravity.design_configurations(3, workspace=ws, rng=0)
+    samples = gravity.measure_holding_torques(arm, configs, limits=FAST, settle=0.6, window=0.3, speed=0.6,
+                                              workspace=ws)
+    est = gravity.estimate(samples, ROBOT)
+    # the emulator's arm is the description's: C1..C6 come back close to the model
+    rel = np.abs(est.C - est.C_model) / np.abs(est.C_model).max()
+    assert rel.max() < 0.05, (est.C, est.C_model)
+
+
+def test_a_gain_step_response_report_through_wamd(arm):
+    results, logs = gains_mod.step_report(arm, (ROBOT.gains.kp, ROBOT.gains.ki, ROBOT.gains.kd), joints=[0],
+                                          amplitude=0.05, duration=1.0,
+                                          limits=SafetyLimits(speed_limit=1.0, accel_limit=20.0, move_speed=0.6))
+    m = results[0]
+    assert m.stable and np.isfinite(m.rise_time) and m.rise_time > 0
+    assert abs(m.steady_state_error) < 0.005
+    assert len(logs[0]) == 500
+    np.testing.assert_array_equal(arm.gains()[0], ROBOT.gains.kp)   # the original gains are back
+
+
+def test_guarded_arm_stops_cleanly_on_a_pendant_estop():
+    with EmulatedWamd() as rig, WamdArmInterface(WamdArmConfig(address=rig.address)) as arm:
+        g = GuardedArm(arm, FAST)
+        g.move_joints(arm.measure() + np.array([0.3, 0, 0, 0]), [0.2] * 4, [1.0] * 4)
+        g.run(0.2)
+
+        def estop_after_a_while(log):
+            if len(log) > 50 and not estop_after_a_while.done:
+                rig.emulator.pendant_estop()
+                estop_after_a_while.done = True
+            return False
+        estop_after_a_while.done = False
+        with pytest.raises(ControllerFaultError, match="E-stop") as e:
+            g.run(3.0, until=estop_after_a_while)
+        assert len(e.value.partial) > 50                       # what was recorded is kept
+        assert e.value.faults & FAULT_MAP[up.Fault.ESTOP]
+        time.sleep(0.2)
+        assert np.all(rig.emulator.snapshot().commanded_puck_torque == 0)   # torque output stopped
+        with pytest.raises(ControllerFaultError, match="not ACTIVE"):
+            arm.clear_faults()                                  # nothing clears while the module is E-stopped
+        rig.emulator.pendant_idle()
+        rig.emulator.pendant_activate()
+        time.sleep(0.3)                                         # wamd polls the safety module every 50 ticks
+        arm.clear_faults()
+        assert arm.faults == 0
