@@ -72,6 +72,7 @@ def run(rate: float, seconds: float) -> dict:
             "jitter_us": s.get("jitter_us"), "compute_us": s.get("compute_us"), "overruns": s.get("overruns"),
             "ticks": s.get("ticks"), "overrun_pct": 100.0 * s.get("overruns", 0) / max(1, s.get("ticks", 1)),
             "can_misses": s.get("can_misses"), "realtime": s.get("realtime"),
+            "can_miss_pct": 100.0 * s.get("can_misses", 0) / max(1, s.get("ticks", 1)),
             "latency_ms_median": 1e3 * float(np.median(latencies)) if latencies else None,
             "latency_ms_max": 1e3 * float(np.max(latencies)) if latencies else None}
 
@@ -83,7 +84,7 @@ def main() -> None:
     res = {r: run(r, args.seconds) for r in (500.0, 1000.0)}
     print(f"{'':28s} {'500 Hz':>12s} {'1 kHz':>12s}")
     for key, label in (("capture_pct", "feedback captured (%)"), ("missing", "feedback missing"),
-                       ("overruns", "overruns"), ("overrun_pct", "overruns (%)"), ("can_misses", "CAN misses"),
+                       ("overruns", "overruns"), ("overrun_pct", "overruns (%)"), ("can_misses", "CAN misses"), ("can_miss_pct", "CAN misses (%)"),
                        ("latency_ms_median", "cmd->torque median (ms)"), ("latency_ms_max", "cmd->torque max (ms)")):
         a, b = res[500.0][key], res[1000.0][key]
         fmt = lambda v: "n/a" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v)  # noqa: E731
@@ -97,6 +98,7 @@ def main() -> None:
            "overrun_pct_1khz": res[1000.0]["overrun_pct"],
            "latency_ms_median_500hz": res[500.0]["latency_ms_median"],
            "latency_ms_median_1khz": res[1000.0]["latency_ms_median"],
+           "can_miss_pct_500hz": res[500.0]["can_miss_pct"], "can_miss_pct_1khz": res[1000.0]["can_miss_pct"],
            "seconds": args.seconds}
     print(json.dumps(out))
 

@@ -346,6 +346,11 @@ class WamUdpClient:
                 self._arrived.wait(left)
         return True
 
+    def received_count(self) -> int:
+        """Feedback packets received so far (thesis + rich), cheaply (for ``wait_for``)."""
+        with self._lock:
+            return self._stats.thesis.unique + self._stats.rich.unique
+
     def stats(self) -> ClientStats:
         """A consistent copy of the statistics."""
         import copy

@@ -8,6 +8,7 @@ against wamd before the lab, and for end-to-end tests::
         client = WamUdpClient(ClientConfig(controller=rig.address))
 
 Every socket is on 127.0.0.1 with ports picked free at start.
+
 """
 
 from __future__ import annotations
@@ -75,3 +76,4 @@ class EmulatedWamd:
     def __exit__(self, *exc) -> None:
         self.stop()
         self.wamd.__exit__()  # removes its temporary directory
+

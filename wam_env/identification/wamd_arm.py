@@ -15,9 +15,11 @@ What goes over the wire (``wam_bridge.udp_protocol``):
   feedback packet shows wamd took it (the first tick under it), and raises
   :class:`UnsafeCommandError` if wamd refused it.
 
-Time is wamd's: :meth:`run` returns the next ``seconds / dt`` control ticks
-of the arm's life after the last tick already returned (or after the last
-command took effect), one row per tick, timestamped by block number × dt.
+Time is wamd's: :meth:`run` returns the next ``seconds`` of the arm's life
+by wamd's clock, after the last tick already returned (or from the first
+tick under the last command), one row per control tick (a tick wamd skipped
+because the pucks' position replies were late has no row), timestamped by
+wamd's clock at the tick.
 The host does not advance anything; it waits for the ticks to happen.
 
 ``follow`` streams the reference as **joint-impedance packets (mode 2), one
@@ -98,7 +100,7 @@ class WamdArmInterface:
         self.client = WamUdpClient(ClientConfig(controller=tuple(config.address), bind=config.bind)).start()
         self._rich: list[RichFeedback] = []   # received, not yet returned (block order)
         self._latest: RichFeedback | None = None
-        self._cursor: int | None = None       # first block the next run() returns
+        self._cursor: int | None = None       # wamd time (ns) from which the next run() returns
         self._torque: np.ndarray | None = None
         self._sent = 0                        # arm commands sent by this interface
         try:
@@ -108,14 +110,17 @@ class WamdArmInterface:
                                   f"{self.robot.dof}")
             self._gains = tuple(np.array(g) for g in rep.gains)
             self._wait_ticks(lambda: len(self._rich) >= 20)
-            blocks = np.array([p.block for p in self._rich])
-            times = np.array([p.time_ns for p in self._rich], dtype=float)
-            # the rate wamd runs at, from its own clock (not configured twice)
-            self._dt = 1.0 / round(1e9 * (blocks[-1] - blocks[0]) / (times[-1] - times[0]))
+            # the rate wamd runs at, from its own measured loop periods (not
+            # configured twice), to the nearest 10 Hz (a period is measured
+            # with the jitter of the tick); blocks count only the ticks that ran
+            rate = 1e9 / float(np.median([p.period_ns for p in self._rich]))
+            self._dt = 1.0 / (10 * round(rate / 10))
+            self._tick_ns = int(round(self._dt * 1e9))
+            self._t0_ns = self._rich[0].time_ns
         except BaseException:
             self.client.close()
             raise
-        self._cursor = self._latest.block + 1
+        self._cursor = self._latest.time_ns + self._tick_ns // 2
         # wamd counts every arm command it took or refused; ours are the
         # ones counted from here on
         self._count0 = self._latest.commands_accepted + self._latest.commands_rejected
@@ -173,7 +178,7 @@ class WamdArmInterface:
             if time.monotonic() > deadline:
                 raise BridgeError(f"wamd at {self.config.address}: no feedback for "
                                   f"{self.config.tick_timeout_s + extra:.1f} s")
-            self.client.wait_for(self.client.stats().rich.unique + 1, 0.05)
+            self.client.wait_for(self.client.received_count() + 1, 0.05)
 
     def measure(self) -> np.ndarray:
         self._pump()
@@ -206,7 +211,7 @@ class WamdArmInterface:
         # the first packet counting them is the first tick under the commands
         first = next(p for p in self._rich if p.block > base.block and self._counted(p) >= want)
         refused = first.commands_rejected - base.commands_rejected
-        self._cursor = first.block
+        self._cursor = first.time_ns - self._tick_ns // 2
         if refused:
             raise UnsafeCommandError(f"wamd refused the command ({cmds[-1].mode.name}); its log says why")
 
@@ -254,7 +259,7 @@ class WamdArmInterface:
         self._gains = tuple(np.array(g) for g in rep.gains)
         if not rep.accepted:
             raise UnsafeCommandError(f"wamd refused the gains: {rep.reason}")
-        self._cursor = max(self._cursor, rep.block)
+        self._advance_to_block(rep.block)
 
     def gains(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         rep = self._param(ParamRequest.query_gains(seq=self.client.next_seq()))
@@ -265,8 +270,13 @@ class WamdArmInterface:
         rep = self._param(ParamRequest.clear_faults(seq=self.client.next_seq()))
         if not rep.accepted:
             raise ControllerFaultError(f"wamd cannot clear the faults: {rep.reason}", self.faults)
-        self._wait_ticks(lambda: self._latest.block >= rep.block)
-        self._cursor = max(self._cursor, rep.block)
+        self._advance_to_block(rep.block)
+
+    def _advance_to_block(self, block: int) -> None:
+        """The next run() starts no earlier than tick ``block``."""
+        self._wait_ticks(lambda: self._latest.block >= block)
+        first = next(p for p in self._rich + [self._latest] if p.block >= block)
+        self._cursor = max(self._cursor, first.time_ns - self._tick_ns // 2)
 
     # ---- running
     def _log(self, pkts: list[RichFeedback], q_des: np.ndarray | None = None) -> ArmLog:
@@ -274,16 +284,24 @@ class WamdArmInterface:
         if not pkts:
             return ArmLog.empty(n)
         col = lambda name: np.array([getattr(p, name) for p in pkts], dtype=float).reshape(-1, n)  # noqa: E731
-        return ArmLog(t=np.array([p.block for p in pkts], dtype=float) * self._dt, q=col("q"), qd=col("qd"),
+        t = (np.array([p.time_ns for p in pkts], dtype=np.int64) - self._t0_ns) * 1e-9
+        return ArmLog(t=t, q=col("q"), qd=col("qd"),
                       tau=col("tau"), q_des=col("qdes") if q_des is None else q_des, qd_des=col("qddes"),
                       faults=np.array([fault_bits(int(p.faults)) for p in pkts], dtype=np.uint32))
 
     def _take(self, first: int, count: int) -> list[RichFeedback]:
         """The packets of blocks first .. first+count-1 (those that arrived)."""
         last = first + count - 1
-        self._wait_ticks(lambda: self._latest.block >= last, extra=count * self._dt)
+        self._wait_ticks(lambda: self._latest.block >= last, extra=2 * count * self._dt)
         out = [p for p in self._rich if first <= p.block <= last]
         self._rich = [p for p in self._rich if p.block > last]
+        return out
+
+    def _take_time(self, start_ns: int, end_ns: int) -> list[RichFeedback]:
+        """The packets of the ticks in [start_ns, end_ns) of wamd's clock."""
+        self._wait_ticks(lambda: self._latest.time_ns >= end_ns, extra=(end_ns - start_ns) * 1e-9)
+        out = [p for p in self._rich if start_ns <= p.time_ns < end_ns]
+        self._rich = [p for p in self._rich if p.time_ns >= end_ns]
         return out
 
     def run(self, seconds: float) -> ArmLog:
@@ -296,8 +314,9 @@ class WamdArmInterface:
             # a torque is a stream (wamd's command timeout holds a stale
             # one): refresh it, so a long constant-torque run survives it
             self._send(ArmCommand.torque(self._torque))
-        pkts = self._take(self._cursor, ticks)
-        self._cursor += ticks
+        end = self._cursor + ticks * self._tick_ns
+        pkts = self._take_time(self._cursor, end)
+        self._cursor = end
         return self._log(pkts)
 
     def follow(self, q, qd, qdd) -> ArmLog:
@@ -318,7 +337,7 @@ class WamdArmInterface:
         # first row confirmed like any command; then one packet per tick,
         # paced by the feedback (each new tick: the row for the next one)
         self._commands([ArmCommand.impedance(q0[0], kp, kd)])
-        start = self._cursor
+        start = next(p.block for p in self._rich if p.time_ns >= self._cursor)
         sent_for = start
         faulted = False
         deadline = time.monotonic() + len(q) * self._dt + self.config.tick_timeout_s
@@ -335,14 +354,14 @@ class WamdArmInterface:
             elif time.monotonic() > deadline:
                 raise BridgeError(f"wamd at {self.config.address}: feedback stopped during a streamed reference")
             else:
-                self.client.wait_for(self.client.stats().rich.unique + 1, 0.01)
+                self.client.wait_for(self.client.received_count() + 1, 0.01)
         if faulted:
             pkts = [p for p in self._rich if p.block >= start]
             self._rich = [p for p in self._rich if p.block > (pkts[-1].block if pkts else start)]
-            self._cursor = (pkts[-1].block + 1) if pkts else start
         else:
             pkts = self._take(start, len(q))
-            self._cursor = start + len(q)
+        if pkts:
+            self._cursor = pkts[-1].time_ns + self._tick_ns // 2
         # the reference row each tick ran under: its equilibrium (qdes in the
         # feedback) is the row's q0 exactly, usually the row sent for it, an
         # earlier one when a packet came late
