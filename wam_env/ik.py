@@ -84,6 +84,10 @@ class ArmIK:
         """Tool position, rotation and 6×n Jacobian (eq. 2.12)."""
         return wamctl.tool_kinematics(self.model, self.data, q)
 
+    def tool_pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Tool position and rotation (forward kinematics without the Jacobian)."""
+        return wamctl.tool_pose(self.model, self.data, q)
+
     def position_approach(self, q0: np.ndarray, position: np.ndarray, approach: np.ndarray,
                           iterations: int = 3) -> tuple[np.ndarray, float]:
         """Joint target reaching ``position`` (primary) with the approach

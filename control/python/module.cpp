@@ -72,57 +72,63 @@ void check(const Status& s) {
   if (!s.ok) throw CommandRefused(s.message);
 }
 
-// A run's log, owned by Python as numpy arrays.
-struct RunBuffers {
-  int capacity, n;
-  std::vector<double> t, q, qd, q_meas, qd_est, q_des, qd_des, qdd_des, tau, w_des, wd_des, tool;
-  std::vector<int32_t> mode;
-  std::vector<uint32_t> faults, block;
-  RunLog log;
-  RunBuffers(int cap, int n_) : capacity(cap), n(n_) {
-    for (auto* v : {&q, &qd, &q_meas, &qd_est, &q_des, &qd_des, &qdd_des, &tau}) v->assign(size_t(cap) * n, 0.0);
-    t.assign(cap, 0.0);
-    w_des.assign(size_t(cap) * 6, 0.0);
-    wd_des.assign(size_t(cap) * 6, 0.0);
-    tool.assign(size_t(cap) * 6, 0.0);
-    mode.assign(cap, 0);
-    faults.assign(cap, 0);
-    block.assign(cap, 0);
-    log = RunLog{cap, n, t.data(), q.data(), qd.data(), q_meas.data(), qd_est.data(), q_des.data(), qd_des.data(),
-                 qdd_des.data(), tau.data(), w_des.data(), wd_des.data(), tool.data(), mode.data(), faults.data(),
-                 block.data()};
+// A run's log, written by the C++ run straight into buffers that numpy
+// then owns (no copy: a run's log is returned on every environment step).
+template <class T>
+struct Buffer {
+  T* data = nullptr;
+  std::vector<size_t> shape;
+  Buffer(size_t rows, size_t cols) : data(new T[rows * cols ? rows * cols : 1]()), shape{rows} {
+    if (cols != 1) shape.push_back(cols);
+  }
+  Buffer(const Buffer&) = delete;
+  ~Buffer() { delete[] data; }
+  // Hand the buffer to numpy, `rows` rows of it (the run may stop early).
+  nb::ndarray<nb::numpy, T> release(size_t rows) {
+    T* p = data;
+    data = nullptr;
+    nb::capsule owner(p, [](void* q) noexcept { delete[] static_cast<T*>(q); });
+    std::vector<size_t> sh = shape;
+    sh[0] = rows;
+    return nb::ndarray<nb::numpy, T>(p, sh.size(), sh.data(), owner);
   }
 };
 
-template <class T>
-nb::ndarray<nb::numpy, T> vec_to_numpy(const std::vector<T>& v, int rows, int cols) {
-  auto* buf = new T[v.size() ? size_t(rows) * cols : 1];
-  std::memcpy(buf, v.data(), sizeof(T) * size_t(rows) * cols);
-  nb::capsule owner(buf, [](void* p) noexcept { delete[] static_cast<T*>(p); });
-  if (cols == 1) return nb::ndarray<nb::numpy, T>(buf, {size_t(rows)}, owner);
-  return nb::ndarray<nb::numpy, T>(buf, {size_t(rows), size_t(cols)}, owner);
-}
+struct RunBuffers {
+  int capacity, n;
+  Buffer<double> t, q, qd, q_meas, qd_est, q_des, qd_des, qdd_des, tau, w_des, wd_des, tool;
+  Buffer<int32_t> mode;
+  Buffer<uint32_t> faults, block;
+  RunLog log;
+  RunBuffers(int cap, int n_)
+      : capacity(cap), n(n_), t(cap, 1), q(cap, n_), qd(cap, n_), q_meas(cap, n_), qd_est(cap, n_), q_des(cap, n_),
+        qd_des(cap, n_), qdd_des(cap, n_), tau(cap, n_), w_des(cap, 6), wd_des(cap, 6), tool(cap, 6), mode(cap, 1),
+        faults(cap, 1), block(cap, 1) {
+    log = RunLog{cap, n, t.data, q.data, qd.data, q_meas.data, qd_est.data, q_des.data, qd_des.data, qdd_des.data,
+                 tau.data, w_des.data, wd_des.data, tool.data, mode.data, faults.data, block.data};
+  }
+};
 
-nb::dict run_to_dict(const RunBuffers& b, int rows) {
+nb::dict run_to_dict(RunBuffers& b, int rows) {
+  const size_t r = size_t(rows);
   nb::dict d;
-  d["t"] = vec_to_numpy(b.t, rows, 1);
-  d["q"] = vec_to_numpy(b.q, rows, b.n);
-  d["qd"] = vec_to_numpy(b.qd, rows, b.n);
-  d["q_meas"] = vec_to_numpy(b.q_meas, rows, b.n);
-  d["qd_est"] = vec_to_numpy(b.qd_est, rows, b.n);
-  d["q_des"] = vec_to_numpy(b.q_des, rows, b.n);
-  d["qd_des"] = vec_to_numpy(b.qd_des, rows, b.n);
-  d["qdd_des"] = vec_to_numpy(b.qdd_des, rows, b.n);
-  d["tau"] = vec_to_numpy(b.tau, rows, b.n);
-  d["w_des"] = vec_to_numpy(b.w_des, rows, 6);
-  d["wd_des"] = vec_to_numpy(b.wd_des, rows, 6);
-  d["tool"] = vec_to_numpy(b.tool, rows, 6);
-  d["mode"] = vec_to_numpy(b.mode, rows, 1);
-  d["faults"] = vec_to_numpy(b.faults, rows, 1);
-  d["block"] = vec_to_numpy(b.block, rows, 1);
+  d["t"] = b.t.release(r);
+  d["q"] = b.q.release(r);
+  d["qd"] = b.qd.release(r);
+  d["q_meas"] = b.q_meas.release(r);
+  d["qd_est"] = b.qd_est.release(r);
+  d["q_des"] = b.q_des.release(r);
+  d["qd_des"] = b.qd_des.release(r);
+  d["qdd_des"] = b.qdd_des.release(r);
+  d["tau"] = b.tau.release(r);
+  d["w_des"] = b.w_des.release(r);
+  d["wd_des"] = b.wd_des.release(r);
+  d["tool"] = b.tool.release(r);
+  d["mode"] = b.mode.release(r);
+  d["faults"] = b.faults.release(r);
+  d["block"] = b.block.release(r);
   return d;
 }
-
 
 template <class T>
 nb::ndarray<nb::numpy, T> owned(std::vector<size_t> shape) {
@@ -216,6 +222,12 @@ NB_MODULE(_wamctl, m) {
       }, "model"_a, "data"_a, "q"_a,
       "Tool (frame N+1) position (m), rotation and 6×n Jacobian (eq. 2.12) in the base frame.");
 
+  m.def("tool_pose", [](const ArmModel& a, ArmData& d, const Arr1& q) {
+        Vec3 p;
+        Mat3 R;
+        tool_kinematics(a, d, to_vec(q, "q", a.dof), p, R, false);
+        return nb::make_tuple(to_numpy(p), to_numpy(R));
+      }, "model"_a, "data"_a, "q"_a, "Tool position (m) and rotation in the base frame, without the Jacobian.");
   m.def("ik_position_joint", [](const ArmModel& a, ArmData& d, const Arr1& q0, const Arr1& target, int joint,
                                 double value, int iterations, double damping, double secondary_damping,
                                 const Arr1& lower, const Arr1& upper) {

@@ -272,7 +272,7 @@ class WAMEnv(gym.Env):
                 self._cart_axis = None
             elif self.n < 6:
                 # 4-DOF: tool position (3) + J3, the arm's one remaining freedom (§2.3.3)
-                p_ref, _, _ = self.ik.fk(self._q_ref)
+                p_ref, _ = self.ik.tool_pose(self._q_ref)
                 target = self._clip_workspace(p_ref + a[:3] * cfg.max_step)
                 j3 = min(max(float(self._q_ref[2] + a[3] * cfg.max_rot_step), self._j3_range[0]), self._j3_range[1])
                 q, _ = self.ik.position_joint(self._q_ref, target, 2, j3)
@@ -281,7 +281,7 @@ class WAMEnv(gym.Env):
                 self._cart_axis = None
             else:
                 # 6-D Cartesian straight line in the controller (§2.3.3 with all six rows)
-                p_ref, R_ref, _ = self.ik.fk(self._q_ref)
+                p_ref, R_ref = self.ik.tool_pose(self._q_ref)
                 dp = self._clip_workspace(p_ref + a[:3] * cfg.max_step) - p_ref
                 dw = a[3:6] * cfg.max_rot_step
                 R_t = matrix_from_rotation_vector(dw) @ R_ref
@@ -414,19 +414,17 @@ class WAMEnv(gym.Env):
     # ------------------------------------------------------------------
     def _tool(self) -> tuple[np.ndarray, np.ndarray]:
         """Tool pose from the encoders (what the controller computes)."""
-        p, R, _ = self.ik.fk(self._q_meas)
-        return p, R
+        return self.ik.tool_pose(self._q_meas)
 
     def _hand_positions(self) -> np.ndarray:
         return self.data.qpos[self._hand_qpos].copy()
 
     def _observe(self, frames: TrackingFrames) -> dict[str, np.ndarray]:
         p, R = self._tool()
-        base = np.concatenate([self._q_meas, self._qd_est, p, R[:, 0], R[:, 2], self._hand_positions()])
-        obs = np.concatenate([base, self._task_observation(p, frames)])
-        ag, dg = self._goals(p)
-        return {"observation": obs.astype(np.float64), "achieved_goal": ag.astype(np.float64),
-                "desired_goal": dg.astype(np.float64)}
+        obs = np.concatenate([self._q_meas, self._qd_est, p, R[:, 0], R[:, 2], self.data.qpos[self._hand_qpos],
+                              self._task_observation(p, frames)])
+        ag, dg = self._goals(p)          # fresh float64 arrays (the tasks copy)
+        return {"observation": obs, "achieved_goal": ag, "desired_goal": dg}
 
     def _ground_truth(self) -> dict[str, np.ndarray]:
         d = self.data

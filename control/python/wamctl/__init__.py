@@ -85,6 +85,11 @@ def tool_kinematics(model, data, q):
     return _wamctl.tool_kinematics(model, data, _f1(q))
 
 
+def tool_pose(model, data, q):
+    """Tool (frame N+1) position (m) and rotation in the base frame (no Jacobian)."""
+    return _wamctl.tool_pose(model, data, _f1(q))
+
+
 def mass_matrix(model, data, q):
     return _wamctl.mass_matrix(model, data, _f1(q))
 
