@@ -50,6 +50,37 @@ def test_the_fourth_4dof_entry_turns_j3_and_keeps_the_tool_in_place():
     assert np.linalg.norm(obs["achieved_goal"] - p0) < 0.006
 
 
+def test_the_compiled_4dof_action_mapping_is_workspace_clip_ik_and_a_one_step_trapezoid():
+    """wamctl.command_position_joint (one C++ call per step) does what its
+    Python spelling does: clip the tool target to the workspace, solve
+    ArmIK.position_joint (2 iterations), a trapezoid covering the step."""
+    env, obs = _reach()
+    u = env.unwrapped
+    cfg = u.cfg
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        a = rng.uniform(-1, 1, 4)
+        q_ref = u._q_ref.copy()
+        p_ref, _ = u.ik.tool_pose(q_ref)
+        target = u._clip_workspace(p_ref + a[:3] * cfg.max_step)
+        j3 = float(np.clip(q_ref[2] + a[3] * cfg.max_rot_step, u.ik.lower[2], u.ik.upper[2]))
+        q, _ = u.ik.position_joint(q_ref, target, 2, j3)
+        v, acc = u._trapezoid_limits(q - q_ref, u._v_cap, cfg.max_joint_accel)
+        by_hand = wamctl.Controller(u.arm.arm_model, u.ctrl_config)
+        compiled = wamctl.Controller(u.arm.arm_model, u.ctrl_config)
+        for c in (by_hand, compiled):
+            c.reset(q_ref)
+        by_hand.move_joints(q, v, acc)
+        assert wamctl.command_position_joint(compiled, u.ik.model, u.ik.data, u._position_joint_action, q_ref,
+                                             a) is None
+        for _ in range(cfg.ticks_per_step + 5):
+            by_hand.tick(q_ref)
+            compiled.tick(q_ref)
+            np.testing.assert_allclose(compiled.output["q_des"], by_hand.output["q_des"], atol=1e-12)
+        np.testing.assert_allclose(compiled.output["q_des"], q, atol=1e-12)   # arrived at the IK's solution
+        env.step(np.r_[a, -1.0, -1.0])
+
+
 def test_the_7dof_arm_steps_through_the_controllers_6d_cartesian_mode():
     env, obs = _reach(arm="wam7")
     _, _, _, _, info = env.step(np.r_[0.5, 0.0, -0.5, 0.0, 0.0, 0.3, -1.0, -1.0])

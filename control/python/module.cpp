@@ -228,6 +228,40 @@ NB_MODULE(_wamctl, m) {
         tool_kinematics(a, d, to_vec(q, "q", a.dof), p, R, false);
         return nb::make_tuple(to_numpy(p), to_numpy(R));
       }, "model"_a, "data"_a, "q"_a, "Tool position (m) and rotation in the base frame, without the Jacobian.");
+  nb::class_<PositionJointAction>(m, "PositionJointAction",
+                                  "The 4-DOF Cartesian environment action: tool position + one joint, IK, trapezoid.")
+      .def("__init__", [](PositionJointAction* p, const Arr1& lo, const Arr1& hi, double max_step, double max_rot_step,
+                          int joint, int iterations, double damping, double secondary_damping, const Arr1& lower,
+                          const Arr1& upper, const Arr1& v_cap, double a_cap, double step_s) {
+        new (p) PositionJointAction();
+        p->workspace_lo = to_vec3(lo, "workspace_lo");
+        p->workspace_hi = to_vec3(hi, "workspace_hi");
+        p->lower = to_vec(lower, "lower");
+        p->upper = to_vec(upper, "upper");
+        p->v_cap = to_vec(v_cap, "v_cap", int(p->lower.size()));
+        if (p->upper.size() != p->lower.size()) throw std::invalid_argument("lower and upper differ in size");
+        if (joint < 0 || joint >= int(p->lower.size())) throw std::invalid_argument("joint out of range");
+        if (!(max_step >= 0) || !(max_rot_step >= 0) || !(a_cap > 0) || !(step_s > 0) || iterations < 0)
+          throw std::invalid_argument("PositionJointAction: steps >= 0, a_cap > 0, step_s > 0, iterations >= 0");
+        p->max_step = max_step;
+        p->max_rot_step = max_rot_step;
+        p->joint = joint;
+        p->iterations = iterations;
+        p->ik = IkConfig{damping, secondary_damping};
+        p->a_cap = a_cap;
+        p->step_s = step_s;
+      }, "workspace_lo"_a, "workspace_hi"_a, "max_step"_a, "max_rot_step"_a, "joint"_a, "iterations"_a, "damping"_a,
+      "secondary_damping"_a, "lower"_a, "upper"_a, "v_cap"_a, "a_cap"_a, "step_s"_a);
+  m.def("command_position_joint", [](Controller& c, const ArmModel& a, ArmData& d, const PositionJointAction& act,
+                                     const Arr1& q_ref, const Arr1& action) -> nb::object {
+        if (action.shape(0) < 4) throw std::invalid_argument("action: needs dx, dy, dz, djoint");
+        if (act.lower.size() != a.dof) throw std::invalid_argument("PositionJointAction is for another arm");
+        const double av[4] = {action(0), action(1), action(2), action(3)};
+        const Status s = command_position_joint(c, a, d, act, to_vec(q_ref, "q_ref", a.dof), av);
+        if (s.ok) return nb::none();
+        return nb::str(s.message);
+      }, "controller"_a, "model"_a, "data"_a, "action"_a, "q_ref"_a, "arm_action"_a,
+      "Map one 4-DOF Cartesian action to a joint trapezoid and command it; returns None or the refusal.");
   m.def("ik_position_joint", [](const ArmModel& a, ArmData& d, const Arr1& q0, const Arr1& target, int joint,
                                 double value, int iterations, double damping, double secondary_damping,
                                 const Arr1& lower, const Arr1& upper) {

@@ -72,11 +72,15 @@ class WAMEnv(gym.Env):
         self.ik = ArmIK(self.arm.arm_model)
         self.v_limit = np.asarray(self.arm.arm_model.v_max)
         self._v_cap = 0.95 * self.v_limit
-        self._j3_range = (float(self.ik.lower[2]), float(self.ik.upper[2])) if self.n > 2 else (0.0, 0.0)
         (x0, x1), (y0, y1) = WORKSPACE_XY
         z0, z1 = WORKSPACE_Z_ABOVE_TABLE
         self._workspace_lo = np.array([x0, y0, self.table_z + z0])
         self._workspace_hi = np.array([x1, y1, self.table_z + z1])
+        # the 4-DOF Cartesian action's mapping (position IK + J3, trapezoid) runs in C++: one call per step
+        self._position_joint_action = wamctl.PositionJointAction(
+            self._workspace_lo, self._workspace_hi, cfg.max_step, cfg.max_rot_step, 2, 2, self.ik.config.damping,
+            self.ik.config.secondary_damping, self.ik.lower, self.ik.upper, self._v_cap, cfg.max_joint_accel,
+            cfg.dt) if self.n < 6 else None
         self.ready_q = self._ready_configuration()
         self._hand_act = [self.index.hand_actuators[k] for k in ("f1", "f2", "f3", "spread")]
         if self._hand_act != list(range(self._hand_act[0], self._hand_act[0] + 4)):
@@ -271,14 +275,12 @@ class WAMEnv(gym.Env):
                 self.controller.move_joints(target, v, acc)
                 self._cart_axis = None
             elif self.n < 6:
-                # 4-DOF: tool position (3) + J3, the arm's one remaining freedom (§2.3.3)
-                p_ref, _ = self.ik.tool_pose(self._q_ref)
-                target = self._clip_workspace(p_ref + a[:3] * cfg.max_step)
-                j3 = min(max(float(self._q_ref[2] + a[3] * cfg.max_rot_step), self._j3_range[0]), self._j3_range[1])
-                q, _ = self.ik.position_joint(self._q_ref, target, 2, j3)
-                v, acc = self._trapezoid_limits(q - self._q_ref, self._v_cap, cfg.max_joint_accel)
-                self.controller.move_joints(q, v, acc)
+                # 4-DOF: tool position (3) + J3, the arm's one remaining freedom (§2.3.3):
+                # clip to the workspace, ArmIK.position_joint (2 iterations), a
+                # trapezoid covering the step (_trapezoid_limits), move_joints
                 self._cart_axis = None
+                return wamctl.command_position_joint(self.controller, self.ik.model, self.ik.data,
+                                                     self._position_joint_action, self._q_ref, a)
             else:
                 # 6-D Cartesian straight line in the controller (§2.3.3 with all six rows)
                 p_ref, R_ref = self.ik.tool_pose(self._q_ref)

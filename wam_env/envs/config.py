@@ -32,12 +32,12 @@ class WAMEnvConfig:
     objects: tuple[str, ...] = ()
     # rates: controller 500 Hz (thesis §2.1), physics an integer multiple of
     # it, the policy an integer divisor of the 100 Hz mocap (§3.1.2). Physics
-    # defaults to one 2 ms MuJoCo step per control tick (MuJoCo's default
-    # timestep, as Gymnasium-Robotics' Fetch): the scripted grasp succeeds as
-    # often as at 1 kHz (box 97 vs 99 %, cylinder 99 vs 98 %, sphere 100 %,
-    # 100 seeds) at half the cost; 1000 or 2000 for finer contact dynamics.
+    # at 1 kHz by default; physics_hz=500 (one 2 ms MuJoCo step per control
+    # tick, MuJoCo's default timestep, as Gymnasium-Robotics' Fetch) runs
+    # about 1.5x faster and the scripted grasp succeeds about as often (box
+    # 97 vs 99 %, cylinder 99 vs 98 %, sphere 100 %, 100 seeds each).
     control_hz: float = 500.0
-    physics_hz: float = 500.0
+    physics_hz: float = 1000.0
     policy_hz: float = 10.0
     mocap_hz: float = 100.0
     # simulated motion capture (wam_env.tracking)

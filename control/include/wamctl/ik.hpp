@@ -4,6 +4,7 @@
 // wam_env.ik explains the task-priority choice; this is its hot path.
 #pragma once
 
+#include "wamctl/controller.hpp"
 #include "wamctl/model.hpp"
 
 namespace wamctl {
@@ -19,5 +20,28 @@ struct IkConfig {
 // returns the remaining position error (m).
 double ik_position_joint(const ArmModel& m, ArmData& d, const VecN& q0, const Vec3& target, int joint, double value,
                          int iterations, const IkConfig& cfg, const VecN& lower, const VecN& upper, VecN& q);
+
+// The 4-DOF arm's Cartesian environment action (wam_env.envs.base): a tool
+// position change and a change of `joint` (J3, the freedom left once the
+// position is set, §2.3.3), solved by ik_position_joint and sent as one
+// synchronised joint trapezoid covering the step (App. A.2: a third
+// accelerating, a third cruising, a third decelerating).
+struct PositionJointAction {
+  Vec3 workspace_lo = Vec3::Constant(-1e9), workspace_hi = Vec3::Constant(1e9);  // m, the tool target is clipped
+  double max_step = 0.03;      // m per step at action 1
+  double max_rot_step = 0.1;   // rad of `joint` per step at action 1
+  int joint = 2;
+  int iterations = 2;
+  IkConfig ik;
+  VecN lower, upper;           // rad, the IK's joint range (limits less a margin)
+  VecN v_cap;                  // rad/s per joint
+  double a_cap = 40;           // rad/s²
+  double step_s = 0.1;         // s, the trapezoid's duration target
+};
+
+// a: the action's four arm entries (dx, dy, dz, djoint) in [-1, 1]. Commands
+// ctl.move_joints; returns its status (refusals carry the reason).
+Status command_position_joint(Controller& ctl, const ArmModel& m, ArmData& d, const PositionJointAction& act,
+                              const VecN& q_ref, const double a[4]);
 
 }  // namespace wamctl
