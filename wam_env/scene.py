@@ -128,6 +128,13 @@ class SceneConfig:
     # fingers at 2 ms physics steps (scripted box grasp 87 % -> 97 % at 500 Hz
     # physics, 30 and 100 seeds; MuJoCo recommends impratio > 1 for grasping)
     impratio: float = 10.0
+    # MuJoCo's sleeping (mjENBL_SLEEP): trees at rest (the parked objects,
+    # the object before the hand touches it) sleep and cost nothing until a
+    # contact, a velocity or a force wakes them; the actuated arm never
+    # sleeps. About 10-15 % off a grasp-scene step at unchanged scripted
+    # success. Code that teleports a body by writing qpos mid-episode must
+    # turn this off (the emulated lab does).
+    sleep: bool = True
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -222,6 +229,12 @@ def build_mjcf(robot: Robot, cfg: SceneConfig, *, timestep: float) -> str:
     # under random actions)
     xml = xml.replace('integrator="implicitfast"',
                       f'integrator="implicitfast" cone="elliptic" impratio="{cfg.impratio}" iterations="{cfg.solver_iterations}"', 1)
+    if cfg.sleep:
+        head, sep, tail = xml.partition("<option ")
+        option, close, rest = tail.partition("/>")
+        if not sep or not close:
+            raise RuntimeError("to_mjcf produced no self-closing <option/> to add the sleep flag to")
+        xml = head + sep + option + '><flag sleep="enable"/></option>' + rest
     return xml
 
 

@@ -146,7 +146,8 @@ class EmulatedLab:
         self.config = cfg = config or LabConfig()
         self.robot = load(cfg.arm)
         self.dof = self.robot.dof
-        self.scene_config = SceneConfig(objects=cfg.objects)
+        # no sleeping: the operator teleports objects (place_object), which a sleeping tree would ignore
+        self.scene_config = SceneConfig(objects=cfg.objects, sleep=False)
         xml = _exclude_arm_self_contacts(build_mjcf(self.robot, self.scene_config, timestep=1.0 / cfg.physics_hz))
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
