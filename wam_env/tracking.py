@@ -176,6 +176,30 @@ class MarkerTracker:
         world = np.matmul(R, self.base[name].T).transpose(0, 2, 1) + p[:, None, :]
         return (world - self._t_cb) @ self._A_left        # S R_bcᵀ (x - t): reverse z (§3.2.1)
 
+    def draw_frames(self, frames: int, rng: np.random.Generator) -> np.ndarray | None:
+        """Which of the next camera frames arrive (None: all of them)."""
+        p = self.config.frame_dropout
+        return rng.random(frames) >= p if p > 0 else None
+
+    def observe_trackable(self, name: str, pose: np.ndarray, rng: np.random.Generator,
+                          frame_ok: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """One trackable over F frames (``pose`` (F, 12): position, then R
+        row-major; ``frame_ok`` from :meth:`draw_frames`): the arrays of
+        ``wamctl.mocap_observe`` (raw, fit, position, quaternion x y z w and
+        w x y z, expected, actual, dist, fit_error). The environments' hot
+        path; :meth:`observe` is the general form."""
+        if name not in self.base:
+            raise TrackingError(f"{name!r} is not a trackable (known: {self.names})")
+        F = len(pose)
+        if pose.shape != (F, 12):
+            raise TrackingError(f"pose of {name!r}: expected (F, 12) rows of position + R, got {pose.shape}")
+        cfg = self.config
+        k = len(self.base[name])
+        noise = rng.normal(0.0, cfg.marker_noise, (F, k, 3)) if cfg.marker_noise > 0 else None
+        u = rng.random((F, k)) if cfg.marker_dropout > 0 else None
+        return wamctl.mocap_observe(self._camera, self._held[name], self.base[name], np.ascontiguousarray(pose),
+                                    noise, u, cfg.marker_dropout, frame_ok)
+
     def observe(self, t: np.ndarray, poses: dict[str, "tuple[np.ndarray, np.ndarray] | np.ndarray"],
                 rng: np.random.Generator) -> TrackedFrames:
         """Camera frames at times ``t`` (F,) of the trackables in view, at
@@ -184,24 +208,15 @@ class MarkerTracker:
         row-major (what ``wamctl.run_frames`` records). The frames' raw
         markers are those of the trackables in view, in the order of
         ``poses``."""
-        cfg = self.config
         F = len(t)
-        frame_ok = rng.random(F) >= cfg.frame_dropout if cfg.frame_dropout > 0 else None
+        frame_ok = self.draw_frames(F, rng)
         raw = []
         out_p, out_q, out_e, out_tr, out_me, out_ma, out_md = {}, {}, {}, {}, {}, {}, {}
         for name, pose in poses.items():
-            if name not in self.base:
-                raise TrackingError(f"{name!r} is not a trackable (known: {self.names})")
             if isinstance(pose, tuple):
                 R, p = pose
                 pose = np.concatenate([np.asarray(p, float).reshape(F, 3), np.asarray(R, float).reshape(F, 9)], axis=1)
-            elif pose.shape != (F, 12):
-                raise TrackingError(f"pose of {name!r}: expected ({F}, 12) rows of position + R, got {pose.shape}")
-            k = len(self.base[name])
-            noise = rng.normal(0.0, cfg.marker_noise, (F, k, 3)) if cfg.marker_noise > 0 else None
-            u = rng.random((F, k)) if cfg.marker_dropout > 0 else None
-            r = wamctl.mocap_observe(self._camera, self._held[name], self.base[name], np.ascontiguousarray(pose),
-                                     noise, u, cfg.marker_dropout, frame_ok)
+            r = self.observe_trackable(name, pose, rng, frame_ok)
             raw.append(r["raw"])
             out_p[name], out_q[name], out_e[name], out_tr[name] = r["position"], r["quaternion"], r["fit_error"], r["fit"]
             out_me[name], out_ma[name], out_md[name] = r["expected"], r["actual"], r["dist"]

@@ -647,7 +647,14 @@ NB_MODULE(_wamctl, m) {
                         fit_error.data()};
         mocap_observe(cam, in, held, out);
         for (int f = 0; f < F; ++f) fit.data()[f] = fit8[f] != 0;
+        auto wxyz = owned<double>({size_t(F), 4});  // the database's order (B.3 tqtr)
+        for (int f = 0; f < F; ++f) {
+          const double* q = quat.data() + 4 * f;
+          double* o = wxyz.data() + 4 * f;
+          o[0] = q[3], o[1] = q[0], o[2] = q[1], o[3] = q[2];
+        }
         nb::dict d;
+        d["quaternion_wxyz"] = wxyz;
         d["raw"] = raw;
         d["fit"] = fit;
         d["position"] = pos;

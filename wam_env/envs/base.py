@@ -353,7 +353,7 @@ class WAMEnv(gym.Env):
             self._qd_est = ticks["qd"][-1].copy()
             self._q_ref = ticks["qdes"][-1].copy()
         t = self._time + (np.arange(done) + 1) / cfg.mocap_hz
-        frames = self._track(t, {name: run["object_pose"][:done]} if name is not None else None)
+        frames = self._track(t, run["object_pose"][:done] if name is not None else None)
         return ticks, run["faults"], frames, diverged
 
     def _merge_logs(self, log: dict) -> dict[str, np.ndarray]:
@@ -369,49 +369,47 @@ class WAMEnv(gym.Env):
         return {"t": log["t"], "block": log["block"], "mode": log["mode"], "q": log["q_meas"], "qd": log["qd_est"],
                 "qdes": log["q_des"], "qddes": log["qd_des"], "wdes": w, "wddes": wd, "tau": log["tau"]}
 
-    def _track(self, t: np.ndarray, poses: dict | None) -> TrackingFrames:
-        """Motion capture (§3.1.2) of the object in play; ``poses`` None: take
-        its current pose (the reset frame). Without an object, frames carry
-        no markers."""
+    def _track(self, t: np.ndarray, pose: np.ndarray | None) -> TrackingFrames:
+        """Motion capture (§3.1.2) of the object in play at its true poses
+        ``pose`` (F, 12: position, R row-major); None: its current pose
+        (the reset frame). Without an object, frames carry no markers.
+
+        The record is the one the Grasp Acquisition Database stores (§3.4.2,
+        B.3 trackables: mbase, mapos, mepos, merr, tpos, tqtr): marker base
+        positions m_b, expected markers m_e = H T_base^object m_b (eq. 3.17),
+        the raw markers matched to them (NaN when unmatched) and their
+        distance (eq. 3.18); quaternion (w, x, y, z)."""
         F = len(t)
         name = self._object
         if name is None:
             return TrackingFrames({"t": t, "frame_updated": np.ones(F, bool), "raw_markers": np.zeros((F, 0, 3)),
                                    "trackables": TrackingFrames({})})
-        if poses is None:
+        tracker = self.tracker
+        if pose is None:
             # the reset frame: an experiment starts once every trackable is
             # tracked, so repeat the frame until the fit succeeds
             a = self.index.object_qpos[name]
             pose = np.empty((1, 12))
             pose[0, :3] = self.data.qpos[a:a + 3]
             mujoco.mju_quat2Mat(pose[0, 3:], self.data.qpos[a + 3:a + 7])
-            poses = {name: pose}
             for _ in range(RESET_TRACKING_ATTEMPTS):
-                fr = self.tracker.observe(t, poses, self.np_random)
-                if fr.tracked[name][-1]:
+                frame_ok = tracker.draw_frames(1, self.np_random)
+                r = tracker.observe_trackable(name, pose, self.np_random, frame_ok)
+                if r["fit"][-1]:
                     break
             else:
                 raise TrackingError(f"the {name} was not tracked in {RESET_TRACKING_ATTEMPTS} camera frames at reset"
                                     f" (marker_dropout={self.cfg.marker_dropout}, frame_dropout="
                                     f"{self.cfg.frame_dropout}): lower the dropout rates")
         else:
-            fr = self.tracker.observe(t, poses, self.np_random)
+            frame_ok = tracker.draw_frames(F, self.np_random)
+            r = tracker.observe_trackable(name, pose, self.np_random, frame_ok)
         return TrackingFrames({
-            "t": fr.t, "frame_updated": fr.frame_updated, "raw_markers": fr.markers,
-            "trackables": TrackingFrames({name: self._trackable_record(name, fr)})})
-
-    def _trackable_record(self, name: str, fr) -> TrackingFrames:
-        """One trackable as the Grasp Acquisition Database records it (§3.4.2,
-        B.3 trackables: mbase, mapos, mepos, merr, tpos, tqtr): marker base
-        positions m_b, expected markers m_e = H T_base^object m_b (eq. 3.17), the
-        raw markers matched to them (NaN when unmatched) and their distance
-        (eq. 3.18); quaternion (w, x, y, z) as the database stores it."""
-        q_xyzw = fr.quaternion[name]
-        return TrackingFrames({
-            "marker_base": self.tracker.base[name], "tracked": fr.tracked[name], "position": fr.position[name],
-            "quaternion": q_xyzw[:, [3, 0, 1, 2]],
-            "marker_actual": fr.marker_actual[name], "marker_expected": fr.marker_expected[name],
-            "marker_error": fr.marker_match_error[name]})
+            "t": t, "frame_updated": np.ones(F, bool) if frame_ok is None else frame_ok, "raw_markers": r["raw"],
+            "trackables": TrackingFrames({name: TrackingFrames({
+                "marker_base": tracker.base[name], "tracked": r["fit"], "position": r["position"],
+                "quaternion": r["quaternion_wxyz"], "marker_actual": r["actual"], "marker_expected": r["expected"],
+                "marker_error": r["dist"]})})})
 
     # ------------------------------------------------------------------
     def _tool(self) -> tuple[np.ndarray, np.ndarray]:
@@ -423,7 +421,7 @@ class WAMEnv(gym.Env):
 
     def _observe(self, frames: TrackingFrames) -> dict[str, np.ndarray]:
         p, R = self._tool()
-        obs = np.concatenate([self._q_meas, self._qd_est, p, R[:, 0], R[:, 2], self.data.qpos[self._hand_qpos],
+        obs = np.concatenate([self._q_meas, self._qd_est, p, R[:, 0], R[:, 2], self._hand_positions(),
                               self._task_observation(p, frames)])
         ag, dg = self._goals(p)          # fresh float64 arrays (the tasks copy)
         return {"observation": obs, "achieved_goal": ag, "desired_goal": dg}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from collections.abc import Mapping
 
 import mujoco
@@ -140,11 +142,14 @@ class WAMGraspEnv(WAMEnv):
         tr = frames["trackables"][self._object]
         p, q = tr["position"][-1], tr["quaternion"][-1][[1, 2, 3, 0]]   # the record is (w, x, y, z); obs (x, y, z, w)
         tracked = tr["tracked"]
-        if tracked.any():
-            self._last_fit_t = float(frames["t"][np.flatnonzero(tracked)[-1]])
-        age = float(frames["t"][-1]) - self._last_fit_t
+        t = frames["t"]
+        if tracked[-1]:
+            self._last_fit_t = float(t[-1])
+        elif tracked.any():
+            self._last_fit_t = float(t[np.flatnonzero(tracked)[-1]])
+        age = float(t[-1]) - self._last_fit_t
         self._obj_p = p
-        return np.concatenate([p, q, p - tool_p, [1.0 if tracked[-1] else 0.0, age]])
+        return np.concatenate([p, q, p - tool_p, (1.0 if tracked[-1] else 0.0, age)])
 
     def _goals(self, tool_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self._obj_p.copy(), self.goal.copy()
@@ -182,12 +187,12 @@ class WAMGraspEnv(WAMEnv):
         b, g = self.index.object_body[name], self.index.object_geom[name]
         gt.update(object_mass=float(self.model.body_mass[b]), object_friction=float(self.model.geom_friction[g, 0]),
                   object_lowest_point=low)
-        o = gt["object_position"]
+        ox, oy, oz = gt["object_position"].tolist()
         (x0, x1), (y0, y1) = self._table_extent()
-        fell = bool(o[2] < self.table_z - 0.05 or not (x0 <= o[0] <= x1 and y0 <= o[1] <= y1))
+        fell = bool(oz < self.table_z - 0.05 or not (x0 <= ox <= x1 and y0 <= oy <= y1))
         obs_vec = obs["observation"]
-        tool_p = obs_vec[2 * self.n:2 * self.n + 3]
-        info["tool_to_object"] = float(np.linalg.norm(obs["achieved_goal"] - tool_p))
+        d = obs["achieved_goal"] - obs_vec[2 * self.n:2 * self.n + 3]
+        info["tool_to_object"] = math.sqrt(float(d @ d))
         info.update(object=name, lifted=bool(lifted), hold_time=float(self._hold), object_fell=fell,
                     is_success=bool(self._hold >= HOLD_TIME - 1e-9))
         shortfall = max(0.0, float(obs["desired_goal"][2] - obs["achieved_goal"][2]))
