@@ -3,6 +3,7 @@
     .venv/bin/python scripts/train.py --env WAMReach-v0                 # SAC + HER (default for reach)
     .venv/bin/python scripts/train.py --env WAMGrasp-v0 --algo sac --env-kwargs '{"reward_type": "dense"}'
     .venv/bin/python scripts/train.py --env WAMGrasp-v0 --algo ppo --n-envs 2
+    .venv/bin/python scripts/train.py --env WAMGrasp-v0 --her --demos 100   # SAC + HER from scripted demonstrations
 
 Writes into --out (default runs/<env>-<algo>-<seed>): checkpoints
 (``checkpoints/model_<steps>.zip``), the final ``model.zip`` (+ the HER replay
@@ -64,6 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stop-at", type=float, default=None, help="stop once the success rate reaches this")
     ap.add_argument("--checkpoint-every", type=int, default=10_000)
     ap.add_argument("--learning-starts", type=int, default=1_000)
+    ap.add_argument("--demos", type=int, default=0,
+                    help="SAC: scripted-grasp episodes put into the replay buffer before learning (grasp task)")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
 
@@ -107,6 +110,14 @@ def main(argv: list[str] | None = None) -> int:
         model = PPO("MultiInputPolicy", venv, seed=args.seed, verbose=0, device="cpu", n_steps=1024 // args.n_envs,
                     batch_size=256, gae_lambda=0.95, gamma=0.98, ent_coef=0.0, learning_rate=3e-4)
     model.set_logger(configure(str(out), ["csv"]))
+    demo_stats = None
+    if args.demos:
+        if args.algo != "sac" or "Grasp" not in args.env:
+            ap.error("--demos needs --algo sac on a grasp task (the demonstrations are scripted grasps)")
+        from wam_env.demonstrations import add_scripted_demonstrations
+        demo_env = gym.make(args.env, **env_kwargs)
+        demo_stats = add_scripted_demonstrations(model, demo_env, args.demos)
+        demo_env.close()
 
     start = time.monotonic()
     log_path = out / "evaluations.jsonl"
@@ -153,7 +164,8 @@ def main(argv: list[str] | None = None) -> int:
     eval_env.close()
     result = {"env": args.env, "algo": args.algo, "her": her, "timesteps": int(model.num_timesteps),
               "wall_s": round(time.monotonic() - start, 1), "best_success_rate": state["best"],
-              "last_evaluation": state["last"], "first_at_or_above_0.9": state["first_90"], "model": str(out / "model.zip")}
+              "last_evaluation": state["last"], "first_at_or_above_0.9": state["first_90"], "model": str(out / "model.zip"),
+              "demonstrations": None if demo_stats is None else vars(demo_stats)}
     print(json.dumps(result))
     return 0
 

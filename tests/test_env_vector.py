@@ -68,3 +68,21 @@ def test_ppo_runs_on_the_grasp_task():
     model.learn(total_timesteps=128)
     assert model.num_timesteps >= 128
     env.close()
+
+
+def test_scripted_demonstrations_fill_a_her_replay_buffer_with_successful_episodes():
+    from stable_baselines3 import SAC, HerReplayBuffer
+
+    from wam_env.demonstrations import add_scripted_demonstrations
+    env = gym.make("WAMGrasp-v0", objects="box")
+    model = SAC("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer,
+                replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future"),
+                learning_starts=10, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0, device="cpu")
+    stats = add_scripted_demonstrations(model, gym.make("WAMGrasp-v0", objects="box"), 2, seed=0, progress=False)
+    assert stats.episodes == 2 and stats.successes == 2          # seeds 0 and 1 are scripted successes
+    assert model.replay_buffer.size() == stats.transitions > 20
+    # the last transition of a demonstration is the success (sparse reward 0, episode over)
+    last = (model.replay_buffer.pos - 1) % model.replay_buffer.buffer_size
+    assert model.replay_buffer.rewards[last, 0] == 0.0 and model.replay_buffer.dones[last, 0] == 1.0
+    model.learn(total_timesteps=50)   # HER samples from the demonstrations and the agent's own steps
+    assert model.num_timesteps >= 50
