@@ -110,9 +110,11 @@ class WAMReachEnv(WAMEnv):
     start_noise=0.05, terminate_on_success=False, auto_clear_faults=True,
     width=480, height=480, camera="overview", render_mode=None)`` — see
     :class:`wam_env.envs.config.WAMEnvConfig`. The physics runs at 1 kHz
-    with elliptic friction cones; under deliberately harsh random actions on
-    the grasp task about one step in 13 000 diverged (the episode is then
-    truncated); ``physics_hz=2000`` showed none, at half the speed.
+    with elliptic friction cones (impratio 10) and MuJoCo's sleeping for
+    bodies at rest; under deliberately harsh random actions on the grasp
+    task about one step in 10 000 diverged (the episode is then truncated);
+    ``physics_hz=2000`` showed none, at half the speed; ``physics_hz=500``
+    runs about 1.5x faster (the scripted grasp: box 97 % instead of 99 %).
 
     ## Info
 
