@@ -300,3 +300,23 @@ def test_wamd_refuses_to_start_away_from_home_unless_overridden():
         assert any("--override-home" in l for l in r.wamd.stderr_lines)
     finally:
         r.close()
+
+
+# ---------------------------------------------------------------- the controller's model from a file
+
+def test_wamd_takes_an_identified_gravity_model_and_names_an_unusable_one(tmp_path):
+    from wam_bridge.wamd import write_config
+    from wam_env import thesis
+    from wam_env.description import load
+    from wam_env.identification.gravity import adjusted_urdf
+    robot = load("wam4")
+    adjusted = tmp_path / "gravity_adjusted.urdf"
+    adjusted.write_text(adjusted_urdf(robot, 1.05 * thesis.gravity_coefficients(robot)))
+    conf = write_config(WamdConfig(urdf=str(adjusted)), tmp_path / "a")
+    assert f"urdf = {adjusted.resolve()}" in conf.read_text()
+    bad = tmp_path / "bad.urdf"
+    bad.write_text("<robot name='x'>")
+    with pytest.raises(WamdError, match="bad.urdf: not a usable robot URDF"):
+        write_config(WamdConfig(urdf=str(bad)), tmp_path / "b")
+    with pytest.raises(WamdError, match="missing.urdf"):
+        write_config(WamdConfig(urdf=str(tmp_path / "missing.urdf")), tmp_path / "c")

@@ -66,6 +66,9 @@ class WamdConfig:
     friction_comp: bool = False
     inertia_ff: bool = True
     estimator: str = "backward_euler"
+    # a URDF to use instead of the description's, e.g. the identification's
+    # gravity_adjusted.urdf (wam identify gravity): the controller's model
+    urdf: str = ""
     extra: dict[str, str] = field(default_factory=dict)
 
     @property
@@ -89,8 +92,18 @@ def write_config(cfg: WamdConfig, directory: Path) -> Path:
 
     robot = load(cfg.arm)
     directory.mkdir(parents=True, exist_ok=True)
-    urdf = directory / f"{cfg.arm}.urdf"
-    urdf.write_text(to_urdf(robot))
+    if cfg.urdf:
+        urdf = Path(cfg.urdf).resolve()
+        try:
+            import wamctl
+            model = wamctl.ArmModel.from_urdf_xml(urdf.read_text())
+        except (OSError, ValueError, RuntimeError) as e:
+            raise WamdError(f"--urdf {cfg.urdf}: not a usable robot URDF ({e})") from e
+        if model.dof != robot.dof:
+            raise WamdError(f"--urdf {cfg.urdf}: {model.dof} joints, but the {cfg.arm} arm has {robot.dof}")
+    else:
+        urdf = directory / f"{cfg.arm}.urdf"
+        urdf.write_text(to_urdf(robot))
     g = robot.gains
     csv = lambda v: ",".join(repr(float(x)) for x in np.ravel(v))  # noqa: E731
     opts = {
@@ -209,6 +222,8 @@ def add_commands(subparsers) -> None:
     p.add_argument("--listen", default="127.0.0.1:5000", help="UDP command address")
     p.add_argument("--peers", default="127.0.0.1", help="comma-separated addresses allowed to command")
     p.add_argument("--duration", type=float, default=0.0, help="seconds to run (0 = until Ctrl-C)")
+    p.add_argument("--urdf", default="", help="the controller's model instead of the description's, e.g. "
+                                              "gravity_adjusted.urdf from `wam identify gravity`")
     p.add_argument("--workdir", type=Path, default=Path("out/wamd"), help="where the URDF and config are written")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="any other wamd option")
     p.add_argument("--wamd-help", action="store_true", help="print wamd's own option table and exit")
@@ -225,7 +240,7 @@ def _run_cli(args) -> int:
         k, v = kv.split("=", 1)
         extra[k.strip()] = v.strip()
     cfg = WamdConfig(arm=args.arm, can=args.can, rate_hz=args.rate, listen=args.listen, peers=args.peers,
-                     duration_s=args.duration, extra=extra)
+                     duration_s=args.duration, urdf=args.urdf, extra=extra)
     path = write_config(cfg, args.workdir)
     print(f"wamd config: {path}", flush=True)
     return subprocess.call([str(wamd_path()), "--config", str(path)])

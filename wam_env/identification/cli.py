@@ -244,6 +244,8 @@ def run_gravity(args) -> int:
     urdf = args.out / "gravity_adjusted.urdf"
     urdf.write_text(gravity.adjusted_urdf(robot, est))
     print(urdf)
+    print(f"(the controller's gravity model: SimArmInterface.use_model_urdf(...) in process, "
+          f"`wam wamd --urdf {urdf}` on the arm)")
     return 0
 
 
