@@ -71,6 +71,9 @@ def test_the_compiled_4dof_action_mapping_is_workspace_clip_ik_and_a_one_step_tr
         for c in (by_hand, compiled):
             c.reset(q_ref)
         by_hand.move_joints(q, v, acc)
+        plan = wamctl.plan_position_joint(u.ik.model, u.ik.data, u._position_joint_action, q_ref, a)
+        for got, want in zip(plan, (q, v, acc)):            # what a real backend sends to wamd
+            np.testing.assert_allclose(got, want, atol=1e-12)
         assert wamctl.command_position_joint(compiled, u.ik.model, u.ik.data, u._position_joint_action, q_ref,
                                              a) is None
         for _ in range(cfg.ticks_per_step + 5):

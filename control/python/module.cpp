@@ -252,6 +252,16 @@ NB_MODULE(_wamctl, m) {
         p->step_s = step_s;
       }, "workspace_lo"_a, "workspace_hi"_a, "max_step"_a, "max_rot_step"_a, "joint"_a, "iterations"_a, "damping"_a,
       "secondary_damping"_a, "lower"_a, "upper"_a, "v_cap"_a, "a_cap"_a, "step_s"_a);
+  m.def("plan_position_joint", [](const ArmModel& a, ArmData& d, const PositionJointAction& act, const Arr1& q_ref,
+                                  const Arr1& action) {
+        if (action.shape(0) < 4) throw std::invalid_argument("action: needs dx, dy, dz, djoint");
+        if (act.lower.size() != a.dof) throw std::invalid_argument("PositionJointAction is for another arm");
+        const double av[4] = {action(0), action(1), action(2), action(3)};
+        VecN q, v, acc;
+        plan_position_joint(a, d, act, to_vec(q_ref, "q_ref", a.dof), av, q, v, acc);
+        return nb::make_tuple(to_numpy(q), to_numpy(v), to_numpy(acc));
+      }, "model"_a, "data"_a, "action"_a, "q_ref"_a, "arm_action"_a,
+      "The joint trapezoid (q, v, a) one 4-DOF Cartesian action maps to, without commanding it.");
   m.def("command_position_joint", [](Controller& c, const ArmModel& a, ArmData& d, const PositionJointAction& act,
                                      const Arr1& q_ref, const Arr1& action) -> nb::object {
         if (action.shape(0) < 4) throw std::invalid_argument("action: needs dx, dy, dz, djoint");

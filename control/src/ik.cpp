@@ -32,20 +32,25 @@ double ik_position_joint(const ArmModel& m, ArmData& d, const VecN& q0, const Ve
   return (target - p).norm();
 }
 
-Status command_position_joint(Controller& ctl, const ArmModel& m, ArmData& d, const PositionJointAction& act,
-                              const VecN& q_ref, const double a[4]) {
+void plan_position_joint(const ArmModel& m, ArmData& d, const PositionJointAction& act, const VecN& q_ref,
+                         const double a[4], VecN& q, VecN& v, VecN& acc) {
   Vec3 p;
   Mat3 R;
   tool_kinematics(m, d, q_ref, p, R, false);
   const Vec3 target = (p + act.max_step * Vec3(a[0], a[1], a[2])).cwiseMax(act.workspace_lo).cwiseMin(act.workspace_hi);
   const int j = act.joint;
   const double value = std::clamp(q_ref[j] + a[3] * act.max_rot_step, act.lower[j], act.upper[j]);
-  VecN q;
   ik_position_joint(m, d, q_ref, target, j, value, act.iterations, act.ik, act.lower, act.upper, q);
   const VecN dist = (q - q_ref).cwiseAbs();
   const double T = act.step_s;
-  const VecN v = (1.5 / T * dist).cwiseMax(1e-3).cwiseMin(act.v_cap);
-  const VecN acc = (4.5 / (T * T) * dist).cwiseMax(1e-2).cwiseMin(act.a_cap);
+  v = (1.5 / T * dist).cwiseMax(1e-3).cwiseMin(act.v_cap);
+  acc = (4.5 / (T * T) * dist).cwiseMax(1e-2).cwiseMin(act.a_cap);
+}
+
+Status command_position_joint(Controller& ctl, const ArmModel& m, ArmData& d, const PositionJointAction& act,
+                              const VecN& q_ref, const double a[4]) {
+  VecN q, v, acc;
+  plan_position_joint(m, d, act, q_ref, a, q, v, acc);
   return ctl.move_joints(&q, 1, v, acc, true);
 }
 

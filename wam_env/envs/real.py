@@ -504,6 +504,21 @@ class WAMGraspRealEnv(WAMGraspEnv):
         import wamctl
         return int(wamctl.Mode.JOINT.value)     # every command this environment sends is a joint move
 
+    def _command_arm(self, a: np.ndarray) -> str | None:
+        """As the simulation maps the action, but the joint move goes to wamd
+        (through :class:`_WamdArm`) instead of an in-process controller."""
+        import wamctl
+        if self.cfg.action_mode == "joint":
+            return super()._command_arm(a)
+        q, v, acc = wamctl.plan_position_joint(self.ik.model, self.ik.data, self._position_joint_action,
+                                               self._q_ref, a)
+        self._cart_axis = None
+        try:
+            self.controller.move_joints(q, v, acc)
+        except wamctl.CommandRefused as e:
+            return str(e)
+        return None
+
     # ------------------------------------------------------------------ step
     def step(self, action):
         from ..errors import ResetNeeded

@@ -39,8 +39,11 @@ struct PositionJointAction {
   double step_s = 0.1;         // s, the trapezoid's duration target
 };
 
-// a: the action's four arm entries (dx, dy, dz, djoint) in [-1, 1]. Commands
-// ctl.move_joints; returns its status (refusals carry the reason).
+// a: the action's four arm entries (dx, dy, dz, djoint) in [-1, 1]. The
+// joint target q and the trapezoid's per-joint limits v, acc.
+void plan_position_joint(const ArmModel& m, ArmData& d, const PositionJointAction& act, const VecN& q_ref,
+                         const double a[4], VecN& q, VecN& v, VecN& acc);
+// plan_position_joint, then ctl.move_joints; returns its status (refusals carry the reason).
 Status command_position_joint(Controller& ctl, const ArmModel& m, ArmData& d, const PositionJointAction& act,
                               const VecN& q_ref, const double a[4]);
 
