@@ -17,9 +17,9 @@ import wamctl
 from wam_bridge import can_protocol as cp
 from wam_bridge import cannelloni as cn
 from wam_bridge import udp_protocol as up
-from wam_bridge.can_transport import open_bus
 from wam_bridge.client import ClientConfig, WamUdpClient
-from wam_bridge.puck_emulator import EmulatorConfig, PuckEmulator
+from wam_bridge.emulated_wamd import puck_emulator_process
+from wam_bridge.puck_emulator import EmulatorConfig
 from wam_bridge.wamd import Wamd, WamdConfig, WamdError, free_udp_port, wamd_path
 
 HOME = np.array([0.0, -2.0, 0.0, 3.13])
@@ -114,14 +114,14 @@ class Rig:
 
     def __init__(self, emu: EmulatorConfig | None = None, **wamd_kw):
         p_emu, p_wamd = free_udp_port(), free_udp_port()
-        self.bus = open_bus(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}")
-        # The emulator is Python physics sharing 2 cores with the suite: it may
-        # stall for tens of ms. The CAN-lost fault and the heartbeat are given
-        # 0.5 s here (wamd's default is 25 ticks = 50 ms) so only a real loss trips them.
+        # The emulator is Python physics sharing 2 cores with the suite: it runs
+        # in a process of its own (no GIL shared with this one's threads), and
+        # the CAN-lost fault and the heartbeat are given 0.5 s here (wamd's
+        # default is 25 ticks = 50 ms) so only a real loss trips them.
         emu = emu or EmulatorConfig(auto_activate=True, held_until_active=True)
         emu.heartbeat_timeout_s = 0.5
         emu.timestep = 0.001  # 1 kHz physics: half the CPU of the default, still twice the control rate
-        self.emu = PuckEmulator(self.bus, emu).start()
+        self.emu = puck_emulator_process(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}", emu).start()
         wamd_kw.setdefault("wait_active_s", 10.0)
         wamd_kw.setdefault("can_timeout_ticks", 250)
 
@@ -144,7 +144,6 @@ class Rig:
             self.client.close()
         self.wamd.stop()
         self.emu.stop()
-        self.bus.shutdown()
         return self.wamd.final_stats
 
 

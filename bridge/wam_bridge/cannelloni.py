@@ -51,8 +51,11 @@ Example: the thesis's MT = 4000 to all motors (id 1024, B.2.2), sequence 7::
 
     02 00 07 00 01   00 00 04 00   04   AB 00 A0 0F
 
-We send one CAN frame per datagram (count = 1) so that a frame leaves as soon
-as it is sent (cannelloni itself batches by a timeout); we accept any count.
+``send`` puts one CAN frame in a datagram (count = 1) so that a frame leaves as
+soon as it is sent (cannelloni itself batches by a timeout); ``send_batch``
+puts several in one (the puck emulator's answer to a group request); we accept
+any count. Received frames carry the kernel's arrival time (SO_TIMESTAMPNS) as
+their ``timestamp``, like SocketCAN's.
 Decoding is stricter than cannelloni's: trailing bytes, a classic frame longer
 than 8 bytes, a standard id above 0x7FF or an invalid FD length are refused.
 A refused datagram is dropped and counted (``stats``); it never ends the bus.
@@ -64,6 +67,7 @@ import logging
 import select
 import socket
 import struct
+import sys
 import threading
 import time
 from collections import deque
@@ -89,6 +93,11 @@ CANFD_BRS = 0x01
 CANFD_ESI = 0x02
 FD_LENGTHS = frozenset([*range(9), 12, 16, 20, 24, 32, 48, 64])
 MAX_DATAGRAM = 65507
+# Kernel receive timestamps (Linux SO_TIMESTAMPNS; Python's socket module does
+# not name it): a frame's ``timestamp`` is when the datagram reached the
+# socket, not when a Python thread got round to reading it, as SocketCAN's are.
+SO_TIMESTAMPNS = 35 if sys.platform.startswith("linux") else None
+_TIMESPEC = struct.Struct("@qq")
 
 
 @dataclass(frozen=True)
@@ -247,6 +256,13 @@ class CannelloniBus(can.BusABC):
             self._sock.close()
             raise can.CanInitializationError(f"cannelloni: cannot bind {bind}: {e}") from e
         self._sock.setblocking(False)
+        self._kernel_ts = False
+        if SO_TIMESTAMPNS is not None:
+            try:
+                self._sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+                self._kernel_ts = True
+            except OSError:
+                pass
         self._pending: deque[can.Message] = deque()
         self._seq_tx = 0
         self._seq_rx: int | None = None
@@ -295,6 +311,30 @@ class CannelloniBus(can.BusABC):
         if self._own:
             self._pending.append(frame.to_message(time.time(), self.channel))
 
+    def send_batch(self, msgs: list[can.Message]) -> None:
+        """Send ``msgs`` in ONE datagram (cannelloni's format carries a count;
+        cannelloni itself batches the frames of a timeout window). The puck
+        emulator answers a group position request this way: the pucks' replies
+        leave together, as they follow each other within ~0.1 ms on the wire."""
+        if not msgs:
+            return
+        if self._peer is None:
+            raise can.CanOperationError("cannelloni: no peer yet (none configured, none heard from)")
+        try:
+            frames = [TunnelFrame.from_message(m) for m in msgs]
+            with self._tx_lock:
+                payload = encode_packet(frames, self._seq_tx)
+                self._seq_tx = (self._seq_tx + 1) & 0xFF
+                self._sock.sendto(payload, self._peer)
+                self.stats.datagrams_tx += 1
+        except CannelloniError as e:
+            raise can.CanOperationError(str(e)) from e
+        except OSError as e:
+            raise can.CanOperationError(f"cannelloni: send to {self._peer} failed: {e}") from e
+        if self._own:
+            now = time.time()
+            self._pending.extend(f.to_message(now, self.channel) for f in frames)
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if self._pending:
             return self._pending.popleft(), False
@@ -315,12 +355,22 @@ class CannelloniBus(can.BusABC):
     def _read_datagrams(self) -> None:
         while True:
             try:
-                data, addr = self._sock.recvfrom(MAX_DATAGRAM)
+                if self._kernel_ts:
+                    data, anc, _flags, addr = self._sock.recvmsg(MAX_DATAGRAM, socket.CMSG_SPACE(_TIMESPEC.size))
+                else:
+                    data, addr = self._sock.recvfrom(MAX_DATAGRAM)
+                    anc = ()
             except BlockingIOError:
                 return
             except OSError as e:
                 raise can.CanOperationError(f"cannelloni: receive failed: {e}") from e
-            now = time.time()
+            now = None
+            for level, kind, blob in anc:
+                if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(blob) >= _TIMESPEC.size:
+                    sec, nsec = _TIMESPEC.unpack_from(blob)
+                    now = sec + nsec * 1e-9
+            if now is None:
+                now = time.time()
             addr = addr[:2]
             if self._peer is not None and addr != self._peer:
                 self.stats.foreign += 1

@@ -9,15 +9,65 @@ against wamd before the lab, and for end-to-end tests::
 
 Every socket is on 127.0.0.1 with ports picked free at start.
 
+By default the emulator runs in a child process of its own
+(:mod:`wam_bridge.process_proxy`; ``EmulatedWamdConfig.emulator_process``),
+so no thread of the caller's process competes with it for the GIL while it
+answers wamd's position requests; ``rig.emulator`` is then a proxy with the
+emulator's methods (``snapshot()``, ``pendant_estop()``, ``reply_timing()``).
+With ``emulator_process=False`` it is a thread here (what a debugger wants).
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 from .can_transport import open_bus
+from .process_proxy import ProcessOptions, ProcessProxy
 from .puck_emulator import EmulatorConfig, PuckEmulator
 from .wamd import Wamd, WamdConfig, free_udp_port
+
+
+class PuckEmulatorServer:
+    """A puck emulator that opens its own bus at ``start()`` and shuts it at
+    ``stop()`` (what runs in the child process); every other attribute is the
+    emulator's."""
+
+    def __init__(self, can_spec: str, config: EmulatorConfig):
+        self.can_spec, self.config = can_spec, config
+        self.bus = None
+        self.emulator: PuckEmulator | None = None
+
+    def start(self) -> "PuckEmulatorServer":
+        self.bus = open_bus(self.can_spec)
+        self.emulator = PuckEmulator(self.bus, self.config).start()
+        return self
+
+    def stop(self) -> None:
+        try:
+            if self.emulator is not None:
+                self.emulator.stop()
+        finally:
+            if self.bus is not None:
+                self.bus.shutdown()
+                self.bus = None
+
+    def __getattr__(self, name: str):
+        emu = self.__dict__.get("emulator")
+        if emu is None:
+            raise AttributeError(name)
+        return getattr(emu, name)
+
+
+def _puck_server(can_spec: str, config: EmulatorConfig) -> PuckEmulatorServer:
+    return PuckEmulatorServer(can_spec, config)
+
+
+def puck_emulator_process(can_spec: str, config: EmulatorConfig,
+                          options: ProcessOptions | None = None) -> ProcessProxy:
+    """A :class:`ProcessProxy` of a :class:`PuckEmulatorServer` on ``can_spec``
+    (not yet started)."""
+    return ProcessProxy(functools.partial(_puck_server, can_spec, config), options, name="puck-emulator")
 
 
 @dataclass
@@ -33,6 +83,8 @@ class EmulatedWamdConfig:
         auto_activate=True, held_until_active=True, heartbeat_timeout_s=0.5, timestep=0.001))
     wamd: WamdConfig = field(default_factory=lambda: WamdConfig(wait_active_s=10.0, can_timeout_ticks=250))
     start_timeout_s: float = 40.0
+    emulator_process: bool = True          # the emulator in a child process (module docstring)
+    process: ProcessOptions = field(default_factory=ProcessOptions)
 
 
 class EmulatedWamd:
@@ -41,8 +93,13 @@ class EmulatedWamd:
     def __init__(self, config: EmulatedWamdConfig | None = None):
         self.config = config or EmulatedWamdConfig()
         p_emu, p_wamd = free_udp_port(), free_udp_port()
-        self.bus = open_bus(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}")
-        self.emulator = PuckEmulator(self.bus, self.config.emulator)
+        spec = f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}"
+        if self.config.emulator_process:
+            self.bus = None
+            self.emulator = puck_emulator_process(spec, self.config.emulator, self.config.process)
+        else:
+            self.bus = open_bus(spec)
+            self.emulator = PuckEmulator(self.bus, self.config.emulator)
         self.config.wamd.can = f"cannelloni:127.0.0.1:{p_wamd}:127.0.0.1:{p_emu}"
         self.wamd = Wamd(self.config.wamd)
 
@@ -67,7 +124,8 @@ class EmulatedWamd:
             self.wamd.stop()
         finally:
             self.emulator.stop()
-            self.bus.shutdown()
+            if self.bus is not None:
+                self.bus.shutdown()
         return self.wamd.final_stats
 
     def __enter__(self) -> "EmulatedWamd":

@@ -88,9 +88,11 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Callable, Protocol, Sequence
 
+import can
 import numpy as np
 
 from .can_protocol import (HOST, SAFETY_MODULE, STATUS_READY, STATUS_RESET, Frame, Group, PropertyGet,
@@ -108,6 +110,7 @@ SAFE, WARN, FAULT = 1, 2, 4
 PEN_IDLE_LIGHT = 1 << 24
 PEN_ACTIVE_LIGHT = 1 << 25
 PEN_NO_BUTTON = 0b11 << 26
+_POSITION_REQUEST_ID = 0x400 | (HOST << 5) | Group.WAM   # host -> group 4 (a GET there is the tick's request)
 
 
 def pen_field(pen: int, name: str) -> int:
@@ -158,6 +161,14 @@ class EmulatorConfig:
     tl1: int = 3402  # OWD 0.7 x TL2
     tl2: int = 4860  # OWD TL2
     record: Callable[[str], None] | None = None  # optional event log hook
+    # A group position request is answered before the physics is stepped, with
+    # the encoders sampled at the request's arrival (the state extrapolated by
+    # its velocity over the < 1 physics step it is behind), and all pucks'
+    # replies leave in one datagram where the bus can (cannelloni). False: the
+    # old order (step the physics to now, then answer each puck separately),
+    # kept for the latency benchmark (scripts/bench_puck_emulator.py).
+    reply_first: bool = True
+    timing_samples: int = 20000  # per-request reply timings kept (reply_timing())
 
 
 @dataclass
@@ -285,7 +296,16 @@ class PuckEmulator:
         self._position_requests = 0
         self._last_position_request: float | None = None
         self._frames_rx = self._frames_tx = self._malformed = 0
+        self._outbox: list | None = None     # replies collected while answering one request
+        self._sample: np.ndarray | None = None   # the encoders, sampled once per request
+        self._j2pp = self.tx.j2pp
+        self._reply_ids = [reply_id(n, Group.POSITION_REPLY) for n in range(1, self.dof + 1)]
+        self._send_batch = getattr(bus, "send_batch", None) if cfg.reply_first else None
+        # (arrival, read, replied, stepped, idle since) wall-clock seconds per group position request
+        self._timing: deque[tuple[float, float, float, float, float]] = deque(maxlen=max(1, cfg.timing_samples))
+        self._t_state: float | None = None   # wall-clock instant the arm's physics state stands for
         self._elbow_speed = self._end_speed = 0.0
+        self._speeds_known = False
         self._pen_state = {name: SAFE for name in PEN_FIELDS}
         self._latched = {name: False for name in PEN_FIELDS}
 
@@ -346,16 +366,86 @@ class PuckEmulator:
         with self._lock:
             if self._t0 is None:
                 self._t0 = self._clock()
+        reply_first = self.config.reply_first
+        idle_since = time.time()   # when this thread last went back to waiting on the bus
         while not self._stop.is_set():
             msg = self.bus.recv(timeout=self.config.poll_s)
             now = self._clock()
+            read = time.time()
             with self._lock:
-                self._advance(now)
-                if msg is not None:
-                    self._on_message(msg, now)
-                self._supervise(now)
+                if msg is not None and reply_first and self._is_position_request(msg):
+                    # an encoder is sampled when asked: answer from the state
+                    # as it is, then let the physics catch up
+                    arrival = self._arrival(msg, now, read)
+                    if not self._answer_position_request(msg, arrival):
+                        self._on_message(msg, arrival)
+                    replied = time.time()
+                    stepped = self._advance(now)
+                    self._timing.append((msg.timestamp, read, replied, time.time(), idle_since))
+                else:
+                    stepped = self._advance(now)
+                    if msg is not None:
+                        self._on_message(msg, now)
+                        if self._is_position_request(msg):
+                            t = time.time()
+                            self._timing.append((msg.timestamp, read, t, t, idle_since))
+                self._supervise(now, moved=stepped)
+            idle_since = time.time()
             if end is not None and now >= end:
                 break
+
+    def _answer_position_request(self, msg, now: float) -> bool:
+        """The tick's group position request, answered without the general
+        dispatch (a quarter of its Python time: one encoder sample, one
+        datagram). Only in the common case — every motor puck awake, in group
+        4, on firmware whose P is this id; False leaves anything else to
+        :meth:`_on_message`, which answers exactly the same way."""
+        prop = msg.data[0]
+        pucks = self._motor_pucks()
+        for p in pucks:
+            if (p.stat != STATUS_READY or p.wake_at is not None or p.awake_table.names.get(prop) != "P"
+                    or Group.WAM not in (p.props.get("GRPA"), p.props.get("GRPB"), p.props.get("GRPC"))):
+                return False
+        self._frames_rx += 1
+        self._position_requests += len(pucks)
+        self._last_position_request = now
+        if self._armed_auto_activate:
+            self._armed_auto_activate = False
+            self.pendant_activate()
+        counts = self._counts(now)
+        out = [can.Message(arbitration_id=self._reply_ids[i], is_extended_id=False, check=False,
+                           data=encode_packed_position(position_mod22(int(counts[i])))) for i in range(len(pucks))]
+        if self._send_batch is not None:
+            self._send_batch(out)
+        else:
+            for m in out:
+                self.bus.send(m)
+        self._frames_tx += len(out)
+        return True
+
+    @staticmethod
+    def _is_position_request(msg) -> bool:
+        """A GET to the position group (4) from the host: the per-tick request."""
+        aid = msg.arbitration_id
+        return (aid == _POSITION_REQUEST_ID and not msg.is_extended_id and len(msg.data) == 1
+                and not msg.data[0] & 0x80)
+
+    def _arrival(self, msg, now: float, read: float) -> float:
+        """The request's arrival on this emulator's clock: ``now`` less the
+        time it waited in the socket (the frame's kernel timestamp), so the
+        encoders are sampled at the instant wamd asked, not when this thread
+        got the interpreter back."""
+        waited = read - float(msg.timestamp or read)
+        return now - min(max(waited, 0.0), self.config.max_catch_up_s)
+
+    def reply_timing(self) -> np.ndarray:
+        """(N, 5) per group position request, wall-clock seconds: arrival at
+        the socket (kernel timestamp), read by this thread, last reply sent,
+        physics stepped, and when this thread had last gone back to waiting
+        on the bus (after arrival: it was busy with earlier work when the
+        request came). Latency = replied - arrival."""
+        with self._lock:
+            return np.array(self._timing, dtype=float).reshape(-1, 5)
 
     # ------------------------------------------------------------------
     # Pendant
@@ -420,13 +510,15 @@ class PuckEmulator:
     # ------------------------------------------------------------------
     # Physics
 
-    def _advance(self, now: float) -> None:
+    def _advance(self, now: float) -> bool:
         """Step the arm to wall-clock ``now`` under the present torques
-        (shared physics: through its owner, which holds the arm if asked)."""
+        (shared physics: through its owner, which holds the arm if asked).
+        True if the physics moved on."""
         if self._physics is not None:
-            self._physics.step_to(now)
+            n = self._physics.step_to(now)
+            self._t_state = self._physics.state_wall_time()
             self._wake_pucks(now)
-            return
+            return n > 0
         dt = self.config.timestep
         target = int((now - self._t0) / dt) - self._lag_steps
         n = target - self._steps
@@ -435,14 +527,16 @@ class PuckEmulator:
             self._lag_steps += n - limit
             n = limit
         if n <= 0:
-            return
+            return False
         self._apply_torques()
         if self._held:
             self.data.time += n * dt  # supported: the clock runs, the arm does not move
         else:
             self._mj.mj_step(self.model, self.data, nstep=n)
         self._steps += n
+        self._t_state = self._t0 + (self._steps + self._lag_steps) * dt
         self._wake_pucks(now)
+        return True
 
     def _powered(self, p: _Puck) -> bool:
         return (self.pucks[SAFETY_MODULE].props["MODE"] == SafetyMode.ACTIVE and p.stat == STATUS_READY
@@ -468,14 +562,25 @@ class PuckEmulator:
                 p.props["MODE"] = PuckMode.IDLE
                 self._event(f"puck {p.node} awake (VERS {p.props['VERS']})")
 
-    def _counts(self) -> np.ndarray:
-        return np.floor(self.tx.joint_to_counts(self.data.qpos[self._qadr]) + self._offset)
+    def _counts(self, now: float | None = None) -> np.ndarray:
+        """The motor encoders at wall-clock ``now``: the physics state moved on
+        by its velocity over the time since the instant it stands for (less
+        than a physics step, or a request's wait in the socket), so samples are
+        taken when asked rather than on the physics' step grid."""
+        q = self.data.qpos[self._qadr]
+        if now is not None and self._t_state is not None and not self._held:
+            ahead = min(max(now - self._t_state, 0.0), self.config.max_catch_up_s)
+            q = q + self.data.qvel[self._vadr] * ahead
+        return np.floor(self._j2pp @ q + self._offset)
 
     # ------------------------------------------------------------------
     # CAN
 
     def _send(self, frame: Frame) -> None:
-        self.bus.send(frame.to_message())
+        if self._outbox is not None:
+            self._outbox.append(frame.to_message())
+        else:
+            self.bus.send(frame.to_message())
         self._frames_tx += 1
 
     def _on_message(self, msg, now: float) -> None:
@@ -503,14 +608,25 @@ class PuckEmulator:
         except ProtocolError:
             self._malformed += 1
             return
-        for p in targets:
-            name = p.table.name(op.prop)
-            if name is None:
-                continue  # this firmware has no such property: no answer
-            if isinstance(op, PropertyGet):
-                self._on_get(p, name, addr.is_group and addr.to == Group.WAM, now)
-            else:
-                self._on_set(p, name, op.value, now)
+        batch = self._send_batch is not None and addr.is_group and isinstance(op, PropertyGet)
+        if batch:
+            self._outbox = []   # the pucks' answers to one group request leave together
+        self._sample = None     # every puck answering this request reads the same instant
+        try:
+            for p in targets:
+                name = p.table.name(op.prop)
+                if name is None:
+                    continue  # this firmware has no such property: no answer
+                if isinstance(op, PropertyGet):
+                    self._on_get(p, name, addr.is_group and addr.to == Group.WAM, now)
+                else:
+                    self._on_set(p, name, op.value, now)
+        finally:
+            self._sample = None
+            if batch:
+                out, self._outbox = self._outbox, None
+                if out:
+                    self._send_batch(out)
 
     def _on_packed_torques(self, group: int, data: bytes, targets: list[_Puck]) -> None:
         try:
@@ -535,10 +651,12 @@ class PuckEmulator:
                 if self._armed_auto_activate and all(q.stat == STATUS_READY for q in self._motor_pucks()):
                     self._armed_auto_activate = False
                     self.pendant_activate()
-            counts = int(self._counts()[p.node - 1])
+            if self._sample is None:
+                self._sample = self._counts(now)
+            counts = int(self._sample[p.node - 1])
             self._send(Frame(reply_id(p.node, Group.POSITION_REPLY), encode_packed_position(position_mod22(counts))))
             return
-        value = self._value(p, name)
+        value = self._value(p, name, now)
         wide = p.table.wide(name) or not -(1 << 15) <= value < (1 << 15)
         try:
             data = encode_set(p.table.id(name), value, width=32 if wide else 16)
@@ -546,7 +664,7 @@ class PuckEmulator:
             data = encode_set(p.table.id(name), value & 0xFFFFFFFF, width=32)
         self._send(Frame(reply_id(p.node, Group.PROPERTY_REPLY), data))
 
-    def _value(self, p: _Puck, name: str) -> int:
+    def _value(self, p: _Puck, name: str, now: float | None = None) -> int:
         if p.stat != STATUS_READY:  # the monitor firmware
             return {"VERS": self._monitor_vers, "STAT": STATUS_RESET}.get(name, p.props.get(name, 0))
         if name == "STAT":
@@ -554,7 +672,7 @@ class PuckEmulator:
         if p.is_safety and name == "PEN":
             return self._pen()
         if not p.is_safety and name == "P":
-            return int(self._counts()[p.node - 1])
+            return int(self._counts(now)[p.node - 1])
         return int(p.props.get(name, 0))
 
     def _on_set(self, p: _Puck, name: str, value: int, now: float) -> None:
@@ -637,13 +755,18 @@ class PuckEmulator:
         self._mj.mj_jac(self.model, self.data, self._jacp, None, point, body)
         return float(np.linalg.norm(self._jacp @ self.data.qvel))
 
-    def _supervise(self, now: float) -> None:
+    def _supervise(self, now: float, moved: bool = True) -> None:
+        """The safety module's checks. ``moved`` False: the physics has not
+        stepped since the last call, so the speeds are those computed then."""
         s = self.pucks[SAFETY_MODULE].props
-        # speeds (kinematics are current after mj_step's forward pass)
-        elbow = self.data.xpos[self._elbow_point_body].copy()
-        end = self.data.site_xpos[self._frame4] + self.data.site_xmat[self._frame4].reshape(3, 3)[:, 2] * self._end_offset
-        self._elbow_speed = self._point_speed(self._elbow_body, elbow)
-        self._end_speed = self._point_speed(self._end_body, end)
+        if moved or not self._speeds_known:
+            # speeds (kinematics are current after mj_step's forward pass)
+            elbow = self.data.xpos[self._elbow_point_body].copy()
+            end = (self.data.site_xpos[self._frame4]
+                   + self.data.site_xmat[self._frame4].reshape(3, 3)[:, 2] * self._end_offset)
+            self._elbow_speed = self._point_speed(self._elbow_body, elbow)
+            self._end_speed = self._point_speed(self._end_body, end)
+            self._speeds_known = True
         if s["MODE"] != SafetyMode.ACTIVE:
             return
         speed = max(self._elbow_speed, self._end_speed)

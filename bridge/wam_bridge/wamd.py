@@ -12,6 +12,7 @@ and reads its JSON statistics lines.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sysconfig
 import tempfile
@@ -67,6 +68,9 @@ class WamdConfig:
     inertia_ff: bool = True
     estimator: str = "backward_euler"
     extra: dict[str, str] = field(default_factory=dict)
+    # CPUs to pin the process to (None: any). Not a wamd option: set on the
+    # started process (sched_setaffinity), as one pins a daemon with taskset.
+    cpus: tuple[int, ...] | None = None
 
     @property
     def listen_address(self) -> tuple[str, int]:
@@ -137,6 +141,11 @@ class Wamd:
     def start(self) -> "Wamd":
         self.proc = subprocess.Popen([str(wamd_path()), "--config", str(self.config_path)],
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1)
+        if self.config.cpus:
+            try:
+                os.sched_setaffinity(self.proc.pid, set(self.config.cpus))
+            except OSError as e:   # a CPU outside this process's set: run unpinned, and say so
+                self.stderr_lines.append(f"wam_bridge: could not pin wamd to CPUs {self.config.cpus}: {e}")
         for stream, sink in ((self.proc.stdout, self._on_stdout), (self.proc.stderr, self.stderr_lines.append)):
             t = threading.Thread(target=self._pump, args=(stream, sink), daemon=True)
             t.start()

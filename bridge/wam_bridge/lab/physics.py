@@ -61,6 +61,14 @@ class ScenePhysics:
     def lag_s(self) -> float:
         return self._lag_steps * self._dt
 
+    def state_wall_time(self) -> float | None:
+        """The wall-clock instant (on this object's clock) the scene's state
+        stands for: steps are whole, so it trails the last ``step_to`` by
+        less than one step (plus any catch-up loss)."""
+        if self._t0 is None:
+            return None
+        return self._t0 + (self._steps + self._lag_steps) * self._dt
+
     @property
     def sim_time(self) -> float:
         with self.lock:
