@@ -14,12 +14,13 @@ import pytest
 
 from wam_bridge import udp_protocol as up
 from wam_bridge.client import ClientConfig, WamUdpClient, parse_address
-from wam_bridge.lab import EmulatedLab, LabConfig
+from wam_bridge.lab import EmulatedLabProcess, LabConfig
 
 
 @pytest.fixture(scope="module")
 def lab():
-    with EmulatedLab(LabConfig(objects=("box",), with_wamd=True, seed=0)) as lab:
+    # in a process of its own, as the lab's devices are (wam_bridge.lab.process)
+    with EmulatedLabProcess(LabConfig(objects=("box",), with_wamd=True, seed=0)) as lab:
         yield lab
 
 

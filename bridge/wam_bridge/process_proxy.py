@@ -280,6 +280,12 @@ class ProcessProxy(Remote):
             object.__setattr__(self, "_proc", None)
             object.__setattr__(self, "_conn", None)
 
+    def __copy__(self) -> "ProcessProxy":
+        return self   # a handle to one live process: copies share it (gymnasium deep-copies env specs)
+
+    def __deepcopy__(self, memo) -> "ProcessProxy":
+        return self
+
     def __enter__(self) -> "ProcessProxy":
         return self.start()
 

@@ -7,5 +7,6 @@ from .errors import LabError
 from .hand_model import MujocoHandModel
 from .lab import EmulatedLab, LabConfig
 from .physics import ScenePhysics
+from .process import EmulatedLabProcess
 
-__all__ = ["EmulatedLab", "LabConfig", "LabError", "MujocoHandModel", "ScenePhysics"]
+__all__ = ["EmulatedLab", "EmulatedLabProcess", "LabConfig", "LabError", "MujocoHandModel", "ScenePhysics"]

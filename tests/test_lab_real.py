@@ -1,0 +1,117 @@
+"""The real-robot path end to end against the emulated lab: ``wam calibrate``
+through wamd and NatNet, then ``WAMGraspReal-v0`` (wamd over cannelloni CAN,
+the BarrettHand on a pty, NatNet over UDP) with random actions, the scripted
+grasp, and an episode recorded into the Grasp Acquisition Database with the
+calibration it ran with.
+
+The lab runs in a process of its own (:class:`wam_bridge.lab.EmulatedLabProcess`),
+as the real lab's devices do not share the experiment's computer. Everything
+here runs in wall-clock time: one calibration and three short episodes."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import wam_env  # noqa: F401  (registers the environments)
+from wam_bridge.calibration import Calibration
+from wam_bridge.lab import EmulatedLabProcess, LabConfig
+
+
+@pytest.fixture(scope="module")
+def lab():
+    with EmulatedLabProcess(LabConfig(objects=("box",), with_wamd=True, seed=0)) as lab:
+        yield lab
+
+
+@pytest.fixture(scope="module")
+def calibration(lab, tmp_path_factory):
+    """`wam calibrate` against the lab: the thesis's design (§3.2.3) driven
+    through wamd, the markers read over NatNet; the saved JSON's path."""
+    a = lab.addresses()
+    out = tmp_path_factory.mktemp("cal") / "calibration.json"
+    run = subprocess.run([sys.executable, "-m", "wam_env.cli", "calibrate", "--wamd", a["wamd"], "--natnet", a["natnet"],
+                          "--unicast", "--frames", "5", "--settle", "0.2", "--out", str(out), "--quiet"],
+                         capture_output=True, text=True, timeout=240)
+    assert run.returncode == 0, (run.stdout[-500:], run.stderr[-2000:], lab.wamd.stderr_lines[-5:])
+    return out
+
+
+@pytest.fixture(scope="module")
+def env(lab, calibration):
+    a = lab.addresses()
+    env = gym.make("WAMGraspReal-v0", objects="box", calibration=str(calibration), operator=lab.operator,
+                   backend=dict(wamd=a["wamd"], hand_port=a["hand_port"], natnet=a["natnet"], natnet_multicast=False))
+    yield env
+    env.close()
+
+
+def test_wam_calibrate_through_wamd_and_natnet_recovers_the_labs_true_camera_pose(lab, calibration):
+    cal = Calibration.load(calibration)
+    truth = lab.T_base_camera
+    position_error = np.linalg.norm(cal.Tcamwam[:3, 3] - truth[:3, 3])
+    angle_error = Rotation.from_matrix(cal.Tcamwam[:3, :3].T @ truth[:3, :3]).magnitude()
+    print(f"calibration error: {1e3 * position_error:.2f} mm, {np.degrees(angle_error):.3f} deg")
+    # 0.3 mm marker noise (the lab's default) over the 18 configurations of the design
+    assert position_error < 0.003 and np.degrees(angle_error) < 0.2, (position_error, np.degrees(angle_error))
+    assert cal.errmean < 0.002 and cal.source.startswith("NatNet 127.0.0.1:")
+    assert not lab.pucks.snapshot().fault("VELOCITY")     # the long calibration moves stayed under VL2
+
+
+def test_random_actions_through_the_real_path_give_valid_observations_and_every_feedback_packet(env, lab):
+    obs, info = env.reset(seed=3)
+    assert env.observation_space.contains(obs)
+    assert info["experiment"]["source"] == "real" and "ground_truth" not in info
+    blocks = []
+    for _ in range(5):
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        assert env.observation_space.contains(obs) and np.isfinite(reward)
+        ticks = info["controller_ticks"]
+        assert len(ticks["block"]) > 0 and np.isfinite(ticks["q"]).all()
+        blocks.append(ticks["block"])
+    blocks = np.concatenate(blocks)
+    # wamd numbers its feedback by controller tick: the steps together hold every one, once
+    assert (np.diff(blocks) == 1).all(), np.unique(np.diff(blocks))
+    assert env.unwrapped._client.stats().thesis.missing == 0
+    assert not lab.pucks.snapshot().fault("VELOCITY")
+
+
+def test_the_scripted_grasp_lifts_the_box_through_the_real_path(env, lab):
+    from wam_env.scripted import ScriptedGrasp
+    policy = ScriptedGrasp(env.unwrapped)
+    obs, info = env.reset(seed=0)
+    policy.reset(info)
+    for _ in range(150):       # 15 s of wall-clock steps; the grasp takes about 6
+        obs, reward, terminated, truncated, info = env.step(policy(obs, info))
+        if info["is_success"] or terminated or truncated:
+            break
+    assert info["is_success"], (info.get("lifted"), info.get("hold_time"), info.get("object_fell"))
+    # judged from the tracked pose; the lab's truth agrees that the box is up
+    p, _ = lab.object_pose("box")
+    assert p[2] > env.unwrapped.table_z + 0.1
+
+
+@pytest.mark.filterwarnings("ignore:env kwarg operator")   # the operator hook is a live callable: not stored, rightly
+def test_an_episode_recorded_from_the_real_env_references_its_calibration(env, calibration, tmp_path):
+    import wam_gad
+    from wam_env.calibration_file import load_saved_calibration
+    from wam_gad.gym_wrapper import RecordEpisodes
+    _, record = load_saved_calibration(calibration)
+    db_path = tmp_path / "gad.sqlite"
+    rec = RecordEpisodes(env, db=str(db_path), experiment_type="grasp", policy="random")
+    rec.reset(seed=5)
+    for _ in range(3):
+        rec.step(env.action_space.sample())
+    eid = rec.experiment_id
+    rec.close()          # ends the episode (aborted: neither success nor a fall) and closes the env, the module's last use
+    with wam_gad.Database(str(db_path)) as db:
+        ep = db.load_episode(eid)
+    assert getattr(ep.info.source, "value", ep.info.source) == "real"
+    assert ep.info.calibration is not None and ep.info.calibration.uuid == record.uuid
+    assert np.allclose(ep.info.calibration.T_cam_base, Calibration.load(calibration).Tcamwam)
+    assert ep.ticks is not None and len(ep.ticks.block) > 0 and (np.diff(ep.ticks.block) == 1).all()
