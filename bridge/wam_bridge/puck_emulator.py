@@ -29,6 +29,16 @@ What it emulates
   the simulated joint angle. Pucks count from 0 at power-on (incremental
   encoders); SET P redefines the count (LB definePosition), and
   ``zeroed=True`` starts as if that had been done (safety ZERO = 1).
+  The tick's request (GET P to group 4) is answered FIRST and the physics
+  stepped after: an encoder is sampled when asked, so q is the physics
+  state moved on by its velocity to the request's kernel arrival time (the
+  state trails it by less than a physics step, or by the request's wait in
+  the socket), and the pucks' replies leave in one cannelloni datagram.
+  Before, the physics was stepped to "now" first and each reply sent
+  separately; under GIL contention that took several ms and wamd skipped
+  the tick (``scripts/bench_puck_emulator.py``; ``reply_timing()`` has the
+  per-request timings). For the same reason tests run the emulator in a
+  process of its own (:mod:`wam_bridge.process_proxy`).
 - **Torques.** Packed torque frames to groups 1 and 2 (``TORQ | 0x80``, four
   14-bit slots) set each puck's command from its PIDX slot. A puck applies
   its command clamped to +-MT, and only while it is awake, in MODE 2
