@@ -4,7 +4,7 @@ command-to-torque latency, at 500 Hz and at 1 kHz.
     .venv/bin/python scripts/bench_bridge.py [--seconds 30]
 
 Each rate runs wamd (real-time scheduling where permitted) against the puck
-emulator (MuJoCo arm, Python) over cannelloni on loopback, with a UDP client
+emulator (MuJoCo arm, Python, in a process of its own) over cannelloni on loopback, with a UDP client
 capturing every feedback packet. The thesis's MATLAB client kept about 20 %
 of the feedback (§3.1.2). Command-to-torque latency: time from sending a
 torque command (mode 3) to the emulator receiving the changed packed torque
@@ -20,17 +20,18 @@ import time
 import numpy as np
 
 from wam_bridge import udp_protocol as up
-from wam_bridge.can_transport import open_bus
+from wam_bridge.emulated_wamd import puck_emulator_process
 from wam_bridge.client import ClientConfig, WamUdpClient
-from wam_bridge.puck_emulator import EmulatorConfig, PuckEmulator
+from wam_bridge.puck_emulator import EmulatorConfig
 from wam_bridge.wamd import Wamd, WamdConfig, free_udp_port
 
 
 def run(rate: float, seconds: float) -> dict:
     p_emu, p_wamd = free_udp_port(), free_udp_port()
-    bus = open_bus(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}")
-    emu = PuckEmulator(bus, EmulatorConfig(auto_activate=True, held_until_active=True, heartbeat_timeout_s=0.5,
-                                           timestep=0.001)).start()
+    # the emulator in its own process, as the tests run it (wam_bridge.process_proxy)
+    emu = puck_emulator_process(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}",
+                                EmulatorConfig(auto_activate=True, held_until_active=True, heartbeat_timeout_s=0.5,
+                                               timestep=0.001)).start()
     cfg = WamdConfig(can=f"cannelloni:127.0.0.1:{p_wamd}:127.0.0.1:{p_emu}", rate_hz=rate, wait_active_s=15,
                      can_timeout_ticks=int(0.5 * rate))
     d = Wamd(cfg).start()
@@ -66,7 +67,6 @@ def run(rate: float, seconds: float) -> dict:
     finally:
         d.stop()
         emu.stop()
-        bus.shutdown()
     s = d.final_stats or {}
     return {"rate_hz": rate, "capture_pct": stats.captured_pct, "missing": stats.missing,
             "jitter_us": s.get("jitter_us"), "compute_us": s.get("compute_us"), "overruns": s.get("overruns"),
