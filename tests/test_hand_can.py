@@ -287,6 +287,19 @@ def test_realtime_velocity_loop_streams_positions_and_strain(ready):
     assert rec["kind"] == "hand_sample" and rec["joint_position"][0] is not None
 
 
+def test_a_late_cycle_is_missed_and_a_hand_gone_silent_ends_the_loop_naming_it(ready):
+    import dataclasses
+    with pytest.raises(HandPuckTimeoutError, match="13"):
+        with ready.hand.realtime(CanRealtimeConfig(mode="none", strain=False, cycle_timeout_s=0.02,
+                                                   max_missed_cycles=3)) as rt:
+            rt.get(timeout=2.0)                                      # the loop runs
+            ready.emu.config = dataclasses.replace(ready.emu.config, silent=frozenset({13}))
+            deadline = time.monotonic() + 5.0
+            while time.monotonic() < deadline:
+                rt.get(timeout=2.0)                                  # raises once 3 cycles in a row are missed
+    assert rt.missed >= 3
+
+
 def test_realtime_position_streaming_is_mode_3_then_set_p(ready):
     with ready.hand.realtime(mode="position", motors=(2,), strain=False) as rt:
         rt.set_position([60000])

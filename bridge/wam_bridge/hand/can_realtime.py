@@ -21,9 +21,11 @@ they line up with the arm's records, handed to ``on_sample`` and a queue::
             record(s.as_record())
 
 On stop the pucks get V = 0 and MODE IDLE (PID where HOLD ≠ 0). A cycle
-whose replies do not all arrive within ``cycle_timeout_s`` ends the session
-with a :class:`~wam_bridge.hand.can_errors.HandPuckTimeoutError`, re-raised
-by :meth:`CanRealtimeSession.get` and :meth:`CanRealtimeSession.stop`.
+whose replies do not all arrive within ``cycle_timeout_s`` is missed (no
+sample; counted in ``missed``, as wamd counts its CAN misses); after
+``max_missed_cycles`` missed in a row the session ends with a
+:class:`~wam_bridge.hand.can_errors.HandPuckTimeoutError`, re-raised by
+:meth:`CanRealtimeSession.get` and :meth:`CanRealtimeSession.stop`.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ import numpy as np
 from ..can_protocol import (Frame, Group, PuckMode, encode_get, encode_packed_torques, encode_set,
                             host_to_group, host_to_node)
 from .bh280 import HAND_GROUP, HAND_PUCK_IDS, puck_of
+from .can_errors import HandPuckTimeoutError
 from .errors import HandCommandRefused, HandError, HandStateError, HandTimeoutError
 from .protocol import SPREAD, MotorSpec, parse_motors
 from .realtime import HandSample
@@ -60,6 +63,7 @@ class CanRealtimeConfig:
     strain_every: int = 1                    # ... every n-th cycle
     rate_hz: float | None = None             # None: back to back, as fast as the bus answers
     cycle_timeout_s: float = 0.05            # all replies of a cycle within this
+    max_missed_cycles: int = 5               # consecutive late cycles that end the session (a hand gone)
     max_velocity_counts_per_s: float = 400000.0   # refuse faster commands (2 s for a full finger close at half)
     queue_size: int = 0                      # samples kept for get(); 0 = unbounded
     history: int = 256
@@ -75,6 +79,9 @@ class CanRealtimeConfig:
             raise HandCommandRefused(f"CanRealtimeConfig.rate_hz must be positive, got {self.rate_hz}")
         if not self.cycle_timeout_s > 0:
             raise HandCommandRefused("CanRealtimeConfig.cycle_timeout_s must be positive")
+        if isinstance(self.max_missed_cycles, bool) or not isinstance(self.max_missed_cycles, int) \
+                or self.max_missed_cycles < 1:
+            raise HandCommandRefused("CanRealtimeConfig.max_missed_cycles must be an integer >= 1")
         parse_motors(self.motors)
 
     @property
@@ -113,6 +120,7 @@ class CanRealtimeSession:
         self._error: BaseException | None = None
         self.cycles = 0
         self.dropped = 0
+        self.missed = 0          # cycles whose replies came too late (no sample)
         self._t_first: float | None = None
         self._t_last: float | None = None
         self._running = False
@@ -332,12 +340,21 @@ class CanRealtimeSession:
             from dataclasses import replace
             self.hand.config = replace(saved, reply_timeout_s=self.config.cycle_timeout_s)
             k = 0
+            missed_in_row = 0
             while not self._stop.is_set():
                 if period is not None:
                     delay = t0 + k * period - time.monotonic()
                     if delay > 0:
                         time.sleep(delay)
-                s = self._cycle(k, prev)
+                try:
+                    s = self._cycle(k, prev)
+                except HandPuckTimeoutError:
+                    self.missed += 1
+                    missed_in_row += 1
+                    if missed_in_row >= self.config.max_missed_cycles:
+                        raise
+                    continue
+                missed_in_row = 0
                 prev = s
                 k += 1
                 self.cycles = k
