@@ -15,6 +15,8 @@ import sys
 
 import gymnasium as gym
 import numpy as np
+
+import wamctl
 import pytest
 from scipy.spatial.transform import Rotation
 
@@ -73,6 +75,9 @@ def test_random_actions_through_the_real_path_give_valid_observations_and_every_
         assert env.observation_space.contains(obs) and np.isfinite(reward)
         ticks = info["controller_ticks"]
         assert len(ticks["block"]) > 0 and np.isfinite(ticks["q"]).all()
+        # wamd's own record of each tick: a joint move or the hold after it, no fault
+        assert set(np.unique(ticks["mode"])) <= {wamctl.Mode.JOINT.value, wamctl.Mode.HOLD.value}
+        assert info["faults"] == 0
         blocks.append(ticks["block"])
     blocks = np.concatenate(blocks)
     # wamd numbers its feedback by controller tick: the steps together hold every one, once

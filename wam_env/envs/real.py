@@ -186,6 +186,11 @@ class _HandWorker:
         self._thread.join(timeout=20.0)
 
 
+# wamd's active mode (udp_protocol.ControlMode) as the controller's own (wamctl.Mode),
+# the values the simulation's controller record carries
+_MODE_OF_WIRE = {0: 0, 1: 1, 2: 6, 3: 3, 4: 4, 5: 5, 6: 0}
+
+
 class _WamdArm:
     """Stands where the simulation's controller stands for ``_command_arm``:
     a joint move is checked by a local controller core, then sent to wamd."""
@@ -225,6 +230,8 @@ class WAMGraspRealEnv(WAMGraspEnv):
         self.operator = operator
         super().__init__(render_mode=None, **kwargs)
         self._client = self._hand = self._hand_worker = self._natnet = None
+        self._rich: dict = {}          # block -> wamd's rich feedback of that tick, until its thesis packet is read
+        self._step_faults = 0
         self._connect()
 
     def __getstate__(self) -> dict:
@@ -250,6 +257,14 @@ class WAMGraspRealEnv(WAMGraspEnv):
                 raise RealBackendError(f"no feedback from wamd at {b.wamd} within {b.connect_timeout_s:g} s: is "
                                        f"wamd running (`wam wamd`, or `wam lab-emulate --wamd`) and this host one of "
                                        f"its --peers?")
+            # the richer feedback beside the thesis's: the active mode and the faults of every tick
+            from wam_bridge.udp_protocol import ParamRequest
+            seq = self._client.next_seq()
+            self._client.send_param_request(ParamRequest.rich_feedback(True, seq=seq))
+            reply = self._client.wait_param_reply(seq, b.connect_timeout_s)
+            if reply is None or not reply.accepted:
+                raise RealBackendError(f"wamd at {b.wamd} did not start its rich feedback "
+                                       f"({'no reply' if reply is None else reply.reason}): an older wamd?")
             self._connect_hand()
             self._connect_natnet()
         except BridgeError as e:
@@ -323,22 +338,38 @@ class WAMGraspRealEnv(WAMGraspEnv):
 
     # ------------------------------------------------------------------ feedback
     def _drain_ticks(self, timeout: float = 1.0) -> list:
-        from wam_bridge.udp_protocol import ArmFeedback
-        recs = [r.packet for r in self._client.drain() if isinstance(r.packet, ArmFeedback)]
-        if not recs:
+        from wam_bridge.udp_protocol import ArmFeedback, RichFeedback
+        got = self._client.drain()
+        if not any(isinstance(r.packet, ArmFeedback) for r in got):
             # nothing in a whole step: wamd or the network is gone
             if not self._client.wait_for(self._client.stats().thesis.unique + 1, timeout):
                 raise RealBackendError(f"wamd at {self.backend.wamd} stopped sending feedback")
-            recs = [r.packet for r in self._client.drain() if isinstance(r.packet, ArmFeedback)]
-        return recs
+            got += self._client.drain()
+        for r in got:
+            if isinstance(r.packet, RichFeedback):
+                self._rich[r.packet.block] = r.packet
+        return [r.packet for r in got if isinstance(r.packet, ArmFeedback)]
 
     def _ticks(self, packets: list) -> dict[str, np.ndarray]:
+        """The thesis's feedback as the sim's controller record, with each
+        tick's active mode (as ``wamctl.Mode``) from the rich feedback of the
+        same block; its fault bits go to :attr:`_step_faults`."""
+        from ..identification.wamd_arm import fault_bits
         k = len(packets)
         nan4 = (np.nan,) * 4
         arr = lambda name: np.array([getattr(p, name) for p in packets], dtype=np.float64).reshape(k, 4)  # noqa: E731
         block = np.array([p.block for p in packets], dtype=np.int64)
+        mode = np.full(k, self._mode, dtype=np.int64)
+        faults = 0
+        for i, p in enumerate(packets):
+            rich = self._rich.pop(p.block, None)
+            if rich is not None:
+                mode[i] = _MODE_OF_WIRE.get(int(rich.mode), self._mode)
+                faults |= fault_bits(int(rich.faults))
+        self._rich = {b: r for b, r in self._rich.items() if b > int(block[-1])} if k else self._rich
+        self._step_faults |= faults
         return {"t": (block - self._block0) / self.backend.control_hz, "block": block,
-                "mode": np.full(k, self._mode, dtype=np.int64),
+                "mode": mode,
                 "q": arr("q"), "qd": arr("qd"), "qdes": arr("qdes"), "qddes": arr("qddes"),
                 "wdes": np.array([p.wdes if p.wdes is not None else nan4 for p in packets], float).reshape(k, 4),
                 "wddes": np.array([p.wddes if p.wddes is not None else nan4 for p in packets], float).reshape(k, 4),
@@ -532,12 +563,16 @@ class WAMGraspRealEnv(WAMGraspEnv):
         # the step's wall-clock duration, on absolute deadlines (a late step does not shorten the next)
         self._deadline = max(self._deadline + cfg.dt, time.monotonic())
         time.sleep(max(0.0, self._deadline - time.monotonic()))
+        self._step_faults = 0
         ticks = self._ticks(self._drain_ticks())
         self._absorb(ticks)
         frames = self._frames_record(self._take_frames())
         self._time += cfg.dt
+        # faults: wamd's, per tick from its rich feedback (the controller's bits 0-4 as in
+        # the simulation, wamd's and the safety module's from bit 8); wamd holds on a fault
         info: dict[str, Any] = {"controller_ticks": ControllerTicks(ticks), "tracking": frames,
-                                "command_refused": refused, "faults": 0, "faults_cleared": 0, "diverged": False}
+                                "command_refused": refused, "faults": int(self._step_faults), "faults_cleared": 0,
+                                "diverged": False}
         hand = self._hand_record()
         if hand is not None:
             info["hand"] = hand
