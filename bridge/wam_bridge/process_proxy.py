@@ -102,12 +102,15 @@ class ProcessOptions:
 _VALUE, _CALLABLE, _OBJECT = "value", "callable", "object"   # what an attribute read found
 
 
-def _serve(conn, factory: Callable[[], Any], options: ProcessOptions) -> None:
-    """The child: build the object, start it, answer requests until told to stop."""
+def schedule_as_emulator(options: ProcessOptions) -> bool:
+    """Run this process as emulated hardware: a short GIL switch interval,
+    SCHED_FIFO at ``options.realtime_priority`` where permitted (call before
+    any thread starts, so that all inherit it), the CPUs of ``options.cpus``.
+    Returns whether real-time scheduling took."""
     sys.setswitchinterval(options.switch_interval_s)
     realtime = False
     if options.realtime_priority is not None:
-        try:   # before any thread starts, so that all inherit it
+        try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(options.realtime_priority)))
             realtime = True
         except (OSError, AttributeError):
@@ -117,17 +120,27 @@ def _serve(conn, factory: Callable[[], Any], options: ProcessOptions) -> None:
             os.sched_setaffinity(0, set(options.cpus))
         except OSError:
             pass
+    return realtime
+
+
+def freeze_after_start() -> None:
+    """Everything built so far (modules, the MuJoCo model, tables) lives as
+    long as the process: out of the cyclic collector's sight, whose full
+    passes over it took ~25 ms (a burst of missed position requests)."""
+    gc.collect()
+    gc.freeze()
+
+
+def _serve(conn, factory: Callable[[], Any], options: ProcessOptions) -> None:
+    """The child: build the object, start it, answer requests until told to stop."""
+    realtime = schedule_as_emulator(options)
     try:
         obj = factory()
         obj.start()
     except BaseException as e:  # reported to the parent, which raises it
         conn.send(("error", f"{type(e).__name__}: {e}", traceback.format_exc()))
         return
-    # Everything built so far (modules, the MuJoCo model, tables) lives as
-    # long as the child: out of the cyclic collector's sight, whose full
-    # passes over it took ~25 ms (a burst of missed position requests).
-    gc.collect()
-    gc.freeze()
+    freeze_after_start()
     conn.send(("ok", {"realtime": realtime, "pid": os.getpid()}, None))
     try:
         while True:

@@ -18,15 +18,19 @@ def _run(args: argparse.Namespace) -> int:
                     marker_noise_m=args.noise_mm * 1e-3, arm_markers=not args.no_arm_markers,
                     hand_link=args.hand_link, with_wamd=args.wamd,
                     wamd_listen=args.wamd_listen, seed=args.seed)
+    from ..process_proxy import ProcessOptions, freeze_after_start, schedule_as_emulator
+    # as the tests' lab process: the emulated hardware answers on time under load
+    realtime = schedule_as_emulator(ProcessOptions())
     try:
         with EmulatedLab(cfg) as lab:
+            freeze_after_start()
             if args.place:
                 lab.operator(args.place, lab._rng)
             a = lab.addresses()
             if args.json:
                 print(json.dumps(a), flush=True)
             else:
-                print("emulated lab running (Ctrl-C stops)")
+                print(f"emulated lab running (Ctrl-C stops; {'SCHED_FIFO' if realtime else 'normal scheduling'})")
                 print(f"  CAN for wamd    : --can {a['wamd_can']}")
                 if "wamd" in a:
                     print(f"  wamd commands   : {a['wamd']}  (UDP, thesis B.4 packets)")

@@ -8,7 +8,8 @@ experiment's own computation — and with a busy caller it missed wamd's 1.2 ms
 reply window for whole bursts (``scripts/bench_puck_emulator.py``). Here the
 lab runs in a child (SCHED_FIFO below wamd where permitted, a short switch
 interval, the collector frozen), as the real lab's devices run on their own
-hardware. ``wam lab-emulate`` is a process of its own already.
+hardware. ``wam lab-emulate`` is a process of its own and schedules itself
+the same way (``process_proxy.schedule_as_emulator``).
 
 ``EmulatedLabProcess(config)`` is used as :class:`~.lab.EmulatedLab` is:
 attribute reads and method calls go to the child's lab (``lab.addresses()``,
