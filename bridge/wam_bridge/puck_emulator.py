@@ -110,6 +110,7 @@ from .can_protocol import (HOST, SAFETY_MODULE, STATUS_READY, STATUS_RESET, Fram
                            decode_property, encode_packed_position, encode_set, position_mod22, reply_id,
                            torque_group_slot)
 from .errors import ProtocolError
+from .service import BackgroundService
 from .property_table import ROLE_SAFETY, ROLE_TATER, PropertyTable, PuckKind, table_for
 
 log = logging.getLogger(__name__)
@@ -234,13 +235,15 @@ class EmulatorSnapshot:
         return bool(pen_field(self.pen, name) & WARN)
 
 
-class PuckEmulator:
+class PuckEmulator(BackgroundService):
     """The WAM's pucks and safety module on ``bus`` (see module docstring).
 
     Run it in a thread with ``start()``/``stop()`` (or as a context manager),
     or in the foreground with ``run()``. The pendant is the ``pendant_*``
     methods; ``snapshot()`` reads the hardware state for tests.
     """
+
+    _thread_name = "puck-emulator"
 
     def __init__(self, bus, config: EmulatorConfig | None = None, *, clock: Callable[[], float] = time.monotonic,
                  physics: SharedPhysics | None = None):
@@ -295,8 +298,7 @@ class PuckEmulator:
 
         self._clock = clock
         self._lock = threading.RLock() if physics is None else physics.lock
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._init_service()
         self._t0: float | None = None
         self._steps = 0
         self._lag_steps = 0
@@ -351,24 +353,9 @@ class PuckEmulator:
     # ------------------------------------------------------------------
     # Running
 
-    def start(self) -> "PuckEmulator":
-        if self._thread is None:
-            self._stop.clear()
-            self._thread = threading.Thread(target=self.run, name="puck-emulator", daemon=True)
-            self._thread.start()
-        return self
 
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
-
-    def __enter__(self) -> "PuckEmulator":
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
+    def _serve(self) -> None:
+        self.run()
 
     def run(self, duration_s: float | None = None) -> None:
         """Serve the bus until ``stop()`` (or for ``duration_s``)."""

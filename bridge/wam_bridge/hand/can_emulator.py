@@ -60,6 +60,7 @@ from ..can_protocol import (HOST, STATUS_READY, STATUS_RESET, Frame, Group, Prop
                             decode_packed_torques, decode_property, encode_packed_position, encode_set,
                             position_mod22, reply_id)
 from ..errors import ProtocolError
+from ..service import BackgroundService
 from ..property_table import ROLE_BHAND, PropertyTable, PuckKind, table_for
 from .bh280 import (ACCEL_ONE, CMD_CLOSE, CMD_HI, CMD_IC, CMD_IO, CMD_MOVE, CMD_NAMES, CMD_OPEN, CMD_TC, CMD_TO,
                     HAND_GROUPS, HAND_PUCK_IDS, SPREAD_PUCK, STRAIN_MAX, BH280Transmission)
@@ -225,9 +226,11 @@ class CanHandSnapshot:
     events: tuple[str, ...]
 
 
-class CanHandEmulator:
+class CanHandEmulator(BackgroundService):
     """The BH8-280's pucks on ``bus`` (see the module docstring). ``start()`` /
     ``stop()`` run it in a thread (or use it as a context manager)."""
+
+    _thread_name = "can-hand-emulator"
 
     def __init__(self, bus, config: CanHandEmulatorConfig | None = None, *,
                  clock: Callable[[], float] = time.monotonic) -> None:
@@ -238,8 +241,7 @@ class CanHandEmulator:
         self.units = self.model.units
         self._clock = clock
         self._lock = threading.RLock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._init_service()
         self._last_wall: float | None = None
         self.sim_time = 0.0
         self._events: list[str] = []
@@ -269,24 +271,9 @@ class CanHandEmulator:
                                        offset, offset / 3.0)
 
     # ------------------------------------------------------------------ running
-    def start(self) -> "CanHandEmulator":
-        if self._thread is None:
-            self._stop.clear()
-            self._thread = threading.Thread(target=self.run, name="can-hand-emulator", daemon=True)
-            self._thread.start()
-        return self
 
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
-
-    def __enter__(self) -> "CanHandEmulator":
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
+    def _serve(self) -> None:
+        self.run()
 
     def run(self) -> None:
         """Serve the bus until :meth:`stop`."""

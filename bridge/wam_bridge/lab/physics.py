@@ -24,10 +24,11 @@ from typing import Callable
 import mujoco
 import numpy as np
 
+from ..service import BackgroundService
 from .errors import LabError
 
 
-class ScenePhysics:
+class ScenePhysics(BackgroundService):
     """Owns ``model``/``data`` and steps them in real time (see module docstring).
 
     ``arm_held``: while True the arm's joints (the first ``arm_dof``) are put
@@ -35,6 +36,8 @@ class ScenePhysics:
     arm resting on its stops before motor power comes on (the puck emulator
     sets it). The rest of the scene (hand, objects) moves normally.
     """
+
+    _thread_name = "lab-physics"
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, arm_dof: int, *,
                  max_catch_up_s: float = 0.05, poll_s: float = 0.001,
@@ -50,8 +53,7 @@ class ScenePhysics:
         self._max_catch_up = max_catch_up_s
         self._poll = poll_s
         self._clock = clock
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._init_service()
         self._t0: float | None = None
         self._steps = 0
         self._lag_steps = 0
@@ -73,19 +75,6 @@ class ScenePhysics:
     def sim_time(self) -> float:
         with self.lock:
             return float(self.data.time)
-
-    def start(self) -> "ScenePhysics":
-        if self._thread is None:
-            self._stop.clear()
-            self._thread = threading.Thread(target=self._run, name="lab-physics", daemon=True)
-            self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
 
     def step_to(self, now: float) -> int:
         """Advance to wall-clock ``now``; returns the number of steps taken.
@@ -117,7 +106,7 @@ class ScenePhysics:
         self._steps += n
         return n
 
-    def _run(self) -> None:
+    def _serve(self) -> None:
         try:
             while not self._stop.is_set():
                 self.step_to(self._clock())
