@@ -18,6 +18,7 @@ need ``init``).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import signal
 import sys
@@ -200,7 +201,7 @@ def _emulator(args: argparse.Namespace) -> int:
 
 def add_can_commands(subparsers) -> None:
     """Add ``hand-can`` and ``hand-can-emulator``."""
-    from .cli import _parse_obstacle, _positive_int
+    from .cli import _parse_obstacle, _positive_int, add_action
 
     p = subparsers.add_parser(
         "hand-can", help="drive a BarrettHand BH8-280 over CAN (pucks 11-14)",
@@ -214,15 +215,8 @@ def add_can_commands(subparsers) -> None:
     sub = p.add_subparsers(dest="hand_can_command", metavar="ACTION")
     sub.required = True
 
-    def action(name: str, func, help: str, *, motors: str | None = "", motion: bool = False):
-        a = sub.add_parser(name, help=help, description=help)
-        if motors is not None:
-            a.add_argument("--motors", default=motors or None,
-                           help=f"1, 2, 3, 4/S (spread), G (fingers), or combinations; default {motors or 'all four'}")
-        if motion:
-            a.add_argument("--yes", "-y", action="store_true", help="move without asking")
-        a.set_defaults(func=_run(func, f"move the hand ({name})" if motion else None))
-        return a
+    action = functools.partial(add_action, sub, _run, motors_help="1, 2, 3, 4/S (spread), G (fingers), or "
+                               "combinations", all_motors="all four")
 
     action("info", _info, "find and wake the pucks; print STAT, VERS, ROLE, CTS", motors=None)
     action("init", _init, "HI (CMD 13): fingers, then the spread", motion=True)

@@ -18,6 +18,7 @@ Also runnable without the ``wam`` entry point: ``python -m wam_bridge.hand.cli``
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import signal
@@ -254,6 +255,21 @@ def _emulator(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------- parser
 
+def add_action(sub, run, name: str, func, help: str, *, motors: str | None = "", motion: bool = False,
+               motors_help: str, all_motors: str):
+    """One ``wam hand ACTION`` (or ``wam hand-can ACTION``) subcommand:
+    ``--motors`` unless ``motors`` is None (its default ``motors``, else
+    ``all_motors``), ``--yes`` for a motion, and ``run(func, what)`` as its
+    function (``what``: the motion to confirm)."""
+    a = sub.add_parser(name, help=help, description=help)
+    if motors is not None:
+        a.add_argument("--motors", default=motors or None, help=f"{motors_help}; default {motors or all_motors}")
+    if motion:
+        a.add_argument("--yes", "-y", action="store_true", help="move without asking")
+    a.set_defaults(func=run(func, f"move the hand ({name})" if motion else None))
+    return a
+
+
 def add_commands(subparsers) -> None:
     """Add ``hand`` and ``hand-emulator`` to the ``wam`` command line."""
     p = subparsers.add_parser(
@@ -268,16 +284,8 @@ def add_commands(subparsers) -> None:
     sub = p.add_subparsers(dest="hand_command", metavar="ACTION")
     sub.required = True
 
-    def action(name: str, func, help: str, *, motors: str | None = "", motion: bool = False):
-        a = sub.add_parser(name, help=help, description=help)
-        if motors is not None:
-            a.add_argument("--motors", default=motors or None,
-                           help="motor prefix: 1, 2, 3, 4/S (spread), G (fingers), combinations like 123S; "
-                                f"default {motors or 'the whole hand'}")
-        if motion:
-            a.add_argument("--yes", "-y", action="store_true", help="move without asking")
-        a.set_defaults(func=_run(func, f"move the hand ({name})" if motion else None))
-        return a
+    action = functools.partial(add_action, sub, _run, motors_help="motor prefix: 1, 2, 3, 4/S (spread), G "
+                               "(fingers), combinations like 123S", all_motors="the whole hand")
 
     action("init", _init, "HI: initialise the hand (needed after every firmware load, thesis B.5.3)", motion=True)
     action("open", _simple("open_hand"), "O: open to the open target", motors="G", motion=True)
