@@ -171,23 +171,33 @@ class WAMGraspEnv(WAMEnv):
         return float(r) if np.ndim(r) == 0 else r
 
     def _evaluate(self, obs: dict, info: dict) -> tuple[float, bool]:
+        """Success, reward and the episode's end from the simulator's true
+        object pose (into ``info``, with the object's mass and friction)."""
         name = self._object
-        spec = OBJECTS[name]
         gt = info["ground_truth"]
         a = self.index.object_qpos[name]
         R = np.empty(9)
         mujoco.mju_quat2Mat(R, self.data.qpos[a + 3:a + 7])
-        low = lowest_point(spec, R.reshape(3, 3), self.data.qpos[a:a + 3])
+        reward, terminated, low = self._judge(obs, info, R.reshape(3, 3), self.data.qpos[a:a + 3])
+        b, g = self.index.object_body[name], self.index.object_geom[name]
+        gt.update(object_mass=float(self.model.body_mass[b]), object_friction=float(self.model.geom_friction[g, 0]),
+                  object_lowest_point=low)
+        return reward, terminated
+
+    def _judge(self, obs: dict, info: dict, R: np.ndarray, p: np.ndarray) -> tuple[float, bool, float]:
+        """The task's rules for an object at pose (R, p) (base frame): lifted
+        when its lowest point is LIFT_HEIGHT above the table, success after
+        HOLD_TIME lifted, fallen when below the table or off it; fills
+        ``info`` and returns (reward, terminated, lowest point z)."""
+        name = self._object
+        low = lowest_point(OBJECTS[name], R, p)
         lifted = low >= self.table_z + LIFT_HEIGHT
         if lifted and self._lifted_prev:
             self._hold += self.cfg.dt
         elif not lifted:
             self._hold = 0.0
         self._lifted_prev = lifted
-        b, g = self.index.object_body[name], self.index.object_geom[name]
-        gt.update(object_mass=float(self.model.body_mass[b]), object_friction=float(self.model.geom_friction[g, 0]),
-                  object_lowest_point=low)
-        ox, oy, oz = gt["object_position"].tolist()
+        ox, oy, oz = (float(x) for x in p)
         (x0, x1), (y0, y1) = self._table_extent()
         fell = bool(oz < self.table_z - 0.05 or not (x0 <= ox <= x1 and y0 <= oy <= y1))
         obs_vec = obs["observation"]
@@ -201,7 +211,7 @@ class WAMGraspEnv(WAMEnv):
                                 "lifted": float(shortfall <= 0.0)}
         reward = self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
         terminated = fell or (self.cfg.terminate_on_success and info["is_success"])
-        return reward, bool(terminated)
+        return reward, bool(terminated), low
 
     def _table_extent(self) -> tuple[tuple[float, float], tuple[float, float]]:
         (hx, hy), (cx, cy) = self.scene.table_half, self.scene.table_center_xy

@@ -66,8 +66,7 @@ import numpy as np
 
 from ..errors import EnvConfigError, TrackingError, WamEnvError
 from ..records import ControllerTicks, TrackingFrames
-from ..scene import OBJECTS, lowest_point
-from .grasp import HOLD_TIME, LIFT_HEIGHT, WAMGraspEnv
+from .grasp import WAMGraspEnv
 
 
 class RealBackendError(WamEnvError, RuntimeError):
@@ -582,32 +581,13 @@ class WAMGraspRealEnv(WAMGraspEnv):
         return obs, reward, terminated, False, info
 
     def _evaluate(self, obs: dict, info: dict) -> tuple[float, bool]:
-        """Success and the object falling, judged from the TRACKED pose (no
-        ground truth on the real test bed)."""
-        name = self._object
-        spec = OBJECTS[name]
-        tr = info["tracking"]["trackables"][name]
+        """Success and the object falling, judged (by the grasp task's rules)
+        from the TRACKED pose: there is no ground truth on the real test bed."""
+        tr = info["tracking"]["trackables"][self._object]
         w, x, y, z = tr["quaternion"][-1]
         R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                       [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                       [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-        p = tr["position"][-1]
-        low = lowest_point(spec, R, p)
-        lifted = low >= self.table_z + LIFT_HEIGHT
-        if lifted and self._lifted_prev:
-            self._hold += self.cfg.dt
-        elif not lifted:
-            self._hold = 0.0
-        self._lifted_prev = lifted
-        (x0, x1), (y0, y1) = self._table_extent()
-        fell = bool(p[2] < self.table_z - 0.05 or not (x0 <= p[0] <= x1 and y0 <= p[1] <= y1))
-        o = obs["observation"]
-        tool_p = o[2 * self.n:2 * self.n + 3]
-        info["tool_to_object"] = float(np.linalg.norm(obs["achieved_goal"] - tool_p))
-        info.update(object=name, lifted=bool(lifted), hold_time=float(self._hold), object_fell=fell,
-                    object_lowest_point_tracked=float(low), is_success=bool(self._hold >= HOLD_TIME - 1e-9))
-        shortfall = max(0.0, float(obs["desired_goal"][2] - obs["achieved_goal"][2]))
-        info["reward_terms"] = {"tool_to_object": -info["tool_to_object"],
-                                "lift_shortfall": -10.0 * shortfall, "lifted": float(shortfall <= 0.0)}
-        reward = self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
-        return reward, bool(fell or (self.cfg.terminate_on_success and info["is_success"]))
+        reward, terminated, low = self._judge(obs, info, R, tr["position"][-1])
+        info["object_lowest_point_tracked"] = float(low)
+        return reward, terminated
