@@ -23,12 +23,15 @@ def run(capsys, *args: str) -> tuple[int, str, str]:
 
 @pytest.fixture
 def lab(url):
-    """Five experiments: 3 sim (2 policies), 1 real, 1 on another object; one succeeds."""
+    """Five experiments: 3 sim (2 policies), 1 real, 1 on another object; one succeeds
+    (tolerance 100: at once), the others cannot (tolerance 0; a random goal can
+    otherwise be reached by chance within an episode)."""
+    never = {"goal_tolerance": 0.0}
     with wam_gad.Database(url) as db:
-        record_episodes(db, 2, experiment_type="grasp", policy="p1")
+        record_episodes(db, 2, experiment_type="grasp", policy="p1", make_kwargs=never)
         record_episodes(db, 1, experiment_type="grasp", policy="p2", make_kwargs={"goal_tolerance": 100.0})
-        record_episodes(db, 1, experiment_type="calibration", source="real", policy="p1")
-        record_episodes(db, 1, experiment_type="grasp", object="cup")
+        record_episodes(db, 1, experiment_type="calibration", source="real", policy="p1", make_kwargs=never)
+        record_episodes(db, 1, experiment_type="grasp", object="cup", make_kwargs=never)
         with db.writing() as conn:  # back-date experiment 1 for the date filters
             conn.execute(S.experiment.update().where(S.experiment.c.id == 1)
                          .values(created_at=datetime(2025, 1, 2, tzinfo=timezone.utc)))
