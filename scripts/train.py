@@ -6,7 +6,8 @@
     .venv/bin/python scripts/train.py --env WAMGrasp-v0 --her --demos 100   # SAC + HER from scripted demonstrations
 
 Writes into --out (default runs/<env>-<algo>-<seed>): checkpoints
-(``checkpoints/model_<steps>.zip``), the final ``model.zip`` (+ the HER replay
+(``checkpoints/model_<steps>.zip``), the final ``model.zip`` and
+``best_model.zip`` (the policy of the best evaluation so far; the HER replay
 buffer is not saved), ``progress.csv`` (SB3's logger), and ``evaluations.jsonl``:
 one line per evaluation with the timestep, the wall-clock seconds since the
 start, the success rate and the mean return over --eval-episodes
@@ -122,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     start = time.monotonic()
     log_path = out / "evaluations.jsonl"
     log_path.write_text("")
-    state: dict = {"first_90": None, "best": 0.0, "last": None}
+    state: dict = {"first_90": None, "best": 0.0, "best_rec": None, "last": None}
 
     class Progress(BaseCallback):
         """tqdm bar, periodic evaluation, wall-time and success stops."""
@@ -143,6 +144,10 @@ def main(argv: list[str] | None = None) -> int:
                 with log_path.open("a") as f:
                     f.write(json.dumps(rec) + "\n")
                 state["last"] = rec
+                if sr > state["best"] or state["best_rec"] is None:
+                    # the best evaluation's policy (off-policy learning on this task oscillates)
+                    self.model.save(out / "best_model")
+                    state["best_rec"] = rec
                 state["best"] = max(state["best"], sr)
                 if sr >= 0.9 and state["first_90"] is None:
                     state["first_90"] = rec
@@ -164,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     eval_env.close()
     result = {"env": args.env, "algo": args.algo, "her": her, "timesteps": int(model.num_timesteps),
               "wall_s": round(time.monotonic() - start, 1), "best_success_rate": state["best"],
+              "best_evaluation": state["best_rec"], "best_model": str(out / "best_model.zip"),
               "last_evaluation": state["last"], "first_at_or_above_0.9": state["first_90"], "model": str(out / "model.zip"),
               "demonstrations": None if demo_stats is None else vars(demo_stats)}
     print(json.dumps(result))
