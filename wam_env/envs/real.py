@@ -23,8 +23,10 @@ What one step does
 2. The step lasts its wall-clock duration (0.1 s at 10 Hz, on absolute
    deadlines) while the UDP client's receive thread captures every feedback
    packet (B.4.2); they become ``info["controller_ticks"]`` with the sim's
-   keys (``t`` is (block − block at reset) / control rate; ``mode`` is the
-   mode of the command in force, the thesis packet carries none).
+   keys (``t`` is (block − block at reset) / control rate; ``mode`` is wamd's
+   active mode of each tick, from its rich feedback, as ``wamctl.Mode``), and
+   ``info["faults"]`` is the step's fault bits (the controller's as in the
+   simulation, wamd's and the safety module's from bit 8).
 3. The hand: the grasp and spread entries become supervisory moves (``GM``,
    ``SM``; §2.6) sent by a worker thread through the serial driver; a move
    blocks the line until the fingers reach the target or stall on the object
