@@ -295,21 +295,7 @@ class CannelloniBus(can.BusABC):
         return self._sock.fileno()
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if self._peer is None:
-            raise can.CanOperationError("cannelloni: no peer yet (none configured, none heard from)")
-        try:
-            frame = TunnelFrame.from_message(msg)
-            with self._tx_lock:
-                payload = encode_packet([frame], self._seq_tx)
-                self._seq_tx = (self._seq_tx + 1) & 0xFF
-                self._sock.sendto(payload, self._peer)
-                self.stats.datagrams_tx += 1
-        except CannelloniError as e:
-            raise can.CanOperationError(str(e)) from e
-        except OSError as e:
-            raise can.CanOperationError(f"cannelloni: send to {self._peer} failed: {e}") from e
-        if self._own:
-            self._pending.append(frame.to_message(time.time(), self.channel))
+        self.send_batch([msg])
 
     def send_batch(self, msgs: list[can.Message]) -> None:
         """Send ``msgs`` in ONE datagram (cannelloni's format carries a count;

@@ -273,6 +273,37 @@ class Fault(IntFlag):
     BAD_MEASUREMENT = 1 << 15  # controller: NaN/inf encoder position
 
 
+#: rich-feedback fault bits -> the controller's fault bits as the simulation
+#: reports them (wamctl FAULT_*: bits 0-4), then wamd's and the safety
+#: module's from bit 8 (what ArmLog.faults, describe_faults and the
+#: environments' info["faults"] carry)
+CONTROLLER_FAULTS: dict[int, int] = {
+    Fault.BAD_MEASUREMENT: 1, Fault.JOINT_LIMIT: 2, Fault.VELOCITY: 4, Fault.TABLE: 8, Fault.TRAJECTORY: 16,
+    Fault.ESTOP: 1 << 8, Fault.CAN_BUS: 1 << 9, Fault.COMMAND_TIMEOUT: 1 << 10, Fault.HEARTBEAT: 1 << 11,
+    Fault.TORQUE: 1 << 12, Fault.VOLTAGE: 1 << 13, Fault.FIRMWARE: 1 << 14, Fault.NOT_HOME: 1 << 15,
+}
+#: warnings, not faults: a clamped torque, VL1, an overrun tick
+FAULT_WARNINGS = Fault.TORQUE_CLAMPED | Fault.VELOCITY_WARNING | Fault.OVERRUN
+#: wamd's active mode (ControlMode, rich feedback) -> the controller's own
+#: mode (wamctl.Mode: JOINT 0, CARTESIAN 1, TORQUE 3, HOLD 4, GRAVITY 5,
+#: JOINT_IMPEDANCE 6), the values the simulation's controller record carries
+_CONTROLLER_MODE = {0: 0, 1: 1, 2: 6, 3: 3, 4: 4, 5: 5, 6: 0}
+
+
+def controller_faults(wire: int) -> int:
+    """Rich-feedback fault bits -> :data:`CONTROLLER_FAULTS` bits (warnings dropped)."""
+    out = 0
+    for bit, mapped in CONTROLLER_FAULTS.items():
+        if wire & bit:
+            out |= mapped
+    return out
+
+
+def controller_mode(wire_mode: int) -> int:
+    """wamd's active mode id (0..6) as ``wamctl.Mode``; a via-point stream is a joint move."""
+    return _CONTROLLER_MODE[int(wire_mode)]
+
+
 _FAULT_MASK = (1 << 16) - 1
 
 

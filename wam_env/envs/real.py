@@ -187,11 +187,6 @@ class _HandWorker:
         self._thread.join(timeout=20.0)
 
 
-# wamd's active mode (udp_protocol.ControlMode) as the controller's own (wamctl.Mode),
-# the values the simulation's controller record carries
-_MODE_OF_WIRE = {0: 0, 1: 1, 2: 6, 3: 3, 4: 4, 5: 5, 6: 0}
-
-
 class _WamdArm:
     """Stands where the simulation's controller stands for ``_command_arm``:
     a joint move is checked by a local controller core, then sent to wamd."""
@@ -355,7 +350,7 @@ class WAMGraspRealEnv(WAMGraspEnv):
         """The thesis's feedback as the sim's controller record, with each
         tick's active mode (as ``wamctl.Mode``) from the rich feedback of the
         same block; its fault bits go to :attr:`_step_faults`."""
-        from ..identification.wamd_arm import fault_bits
+        from wam_bridge.udp_protocol import controller_faults, controller_mode
         k = len(packets)
         nan4 = (np.nan,) * 4
         arr = lambda name: np.array([getattr(p, name) for p in packets], dtype=np.float64).reshape(k, 4)  # noqa: E731
@@ -365,8 +360,8 @@ class WAMGraspRealEnv(WAMGraspEnv):
         for i, p in enumerate(packets):
             rich = self._rich.pop(p.block, None)
             if rich is not None:
-                mode[i] = _MODE_OF_WIRE.get(int(rich.mode), self._mode)
-                faults |= fault_bits(int(rich.faults))
+                mode[i] = controller_mode(rich.mode)
+                faults |= controller_faults(int(rich.faults))
         self._rich = {b: r for b, r in self._rich.items() if b > int(block[-1])} if k else self._rich
         self._step_faults |= faults
         return {"t": (block - self._block0) / self.backend.control_hz, "block": block,

@@ -52,7 +52,7 @@ class ResultFileError(IdentificationError):
 
 
 #: names of the controller's fault bits (control/include/wamctl/controller.hpp),
-#: then wamd's (bits 8+, mapped from the rich feedback by wamd_arm.FAULT_MAP)
+#: then wamd's (bits 8+, mapped from the rich feedback by udp_protocol.CONTROLLER_FAULTS)
 FAULT_NAMES = {1: "bad measurement", 2: "joint limit", 4: "velocity", 8: "table", 16: "trajectory",
                1 << 8: "E-stop (safety module)", 1 << 9: "CAN position traffic lost",
                1 << 10: "command stream lost (holding)", 1 << 11: "safety module heartbeat",

@@ -50,29 +50,17 @@ import numpy as np
 import wamctl
 from wam_bridge.client import ClientConfig, WamUdpClient
 from wam_bridge.errors import BridgeError
-from wam_bridge.udp_protocol import ArmCommand, Fault, ParamReply, ParamRequest, RichFeedback
+from wam_bridge.udp_protocol import (CONTROLLER_FAULTS, FAULT_WARNINGS, ArmCommand, ParamReply, ParamRequest,
+                                    RichFeedback, controller_faults)
 
 from .errors import ControllerFaultError, UnsafeCommandError
 from .interface import ArmLog
 
-#: rich-feedback fault bits (udp_protocol.Fault) -> the bits ArmLog.faults and
-#: describe_faults use (the controller's bits 0-4, then wamd's from bit 8)
-FAULT_MAP: dict[int, int] = {
-    Fault.BAD_MEASUREMENT: 1, Fault.JOINT_LIMIT: 2, Fault.VELOCITY: 4, Fault.TABLE: 8, Fault.TRAJECTORY: 16,
-    Fault.ESTOP: 1 << 8, Fault.CAN_BUS: 1 << 9, Fault.COMMAND_TIMEOUT: 1 << 10, Fault.HEARTBEAT: 1 << 11,
-    Fault.TORQUE: 1 << 12, Fault.VOLTAGE: 1 << 13, Fault.FIRMWARE: 1 << 14, Fault.NOT_HOME: 1 << 15,
-}
-#: warnings, not faults: a clamped torque, VL1, an overrun tick
-WARNINGS = Fault.TORQUE_CLAMPED | Fault.VELOCITY_WARNING | Fault.OVERRUN
-
-
-def fault_bits(wire: int) -> int:
-    """Rich-feedback fault bits -> :data:`FAULT_MAP` bits (warnings dropped)."""
-    out = 0
-    for bit, mapped in FAULT_MAP.items():
-        if wire & bit:
-            out |= mapped
-    return out
+#: rich-feedback fault bits -> the bits ArmLog.faults and describe_faults use
+#: (the controller's bits 0-4, then wamd's from bit 8): the protocol's mapping
+FAULT_MAP = CONTROLLER_FAULTS
+WARNINGS = FAULT_WARNINGS
+fault_bits = controller_faults
 
 
 @dataclass
