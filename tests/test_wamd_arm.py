@@ -9,6 +9,9 @@ puck emulator's MuJoCo arm.
 
 from __future__ import annotations
 
+import os
+import signal
+import threading
 import time
 
 import numpy as np
@@ -30,11 +33,13 @@ from wam_env.sim import SimArm, SimConfig
 ROBOT = load("wam4")
 Q_OUT = np.array([0.0, -0.9, 0.0, 2.2])        # out of the folded home pose, far from the table
 # The host-side monitor's speed trip sits 2 rad/s above the 1 rad/s speed
-# limit here: on this shared 2-core machine the Python puck emulator misses
-# some of wamd's position deadlines, wamd skips those ticks, and the
-# emulator's physics then catches up in one step, which the next encoder
-# difference reads as a short spike of a few times the real speed (an
-# artefact of the emulated arm; wamd's own velocity fault still applies).
+# limit here: these tests check the procedures through wamd, on a shared
+# 2-core machine where the Python puck emulator misses some of wamd's
+# position deadlines. Those misses no longer read as speed spikes (see the
+# stall test below: measured speed stays within 2.5x of the commanded one);
+# the wide trip keeps a loaded CI machine from stopping a procedure over the
+# rest (wamd's own velocity fault still applies). The monitor's trip itself
+# is tested on the in-process arm (test_identification_interface.py).
 FAST = SafetyLimits(speed_limit=1.0, move_speed=0.4, move_accel=2.0, trip_margin=2.0)
 
 
@@ -223,6 +228,41 @@ def test_a_streamed_reference_tracks_through_wamd(arm):
     assert len(log) >= 900 and np.all(log.faults == 0)
     err = np.abs(log.q - log.q_des)
     assert err.max() < 0.01, err.max(axis=0)                   # within 10 mrad on every joint at 0.3 rad/s
+
+
+def test_a_stalled_emulator_process_does_not_read_as_a_speed_spike(rig, arm):
+    """The emulated arm runs in a Python process that a loaded machine may
+    deschedule for tens of ms. wamd gets no replies meanwhile and skips those
+    ticks; the emulator must not then run the arm open loop for the whole
+    stall, nor answer requests wamd has given up on, or wamd reads the jump
+    as a speed spike (before: a 30 ms stall of a 0.4 rad/s move read as
+    about 6 rad/s). Here the monitor's trip (3 rad/s) would stop the move."""
+    g = GuardedArm(arm, FAST)
+    g.move_and_settle(Q_OUT, settle=0.3)
+    late_before = rig.emulator.snapshot().late_requests
+    stalls = []
+
+    def stall_the_emulator():
+        for _ in range(5):
+            time.sleep(0.2)
+            os.kill(rig.emulator.pid, signal.SIGSTOP)
+            time.sleep(0.03)
+            os.kill(rig.emulator.pid, signal.SIGCONT)
+            stalls.append(1)
+    staller = threading.Thread(target=stall_the_emulator)
+    target = Q_OUT + np.array([0.3, 0.3, 0.3, -0.3])
+    g.move_joints(target, [0.4] * 4, [2.0] * 4)
+    staller.start()
+    try:
+        log = g.run(1.6)
+    finally:
+        staller.join()
+    assert len(stalls) == 5
+    assert np.all(log.faults == 0)
+    assert np.abs(log.qd).max() < 1.0, np.abs(log.qd).max(axis=0)        # 0.4 rad/s commanded
+    assert rig.emulator.snapshot().late_requests > late_before          # the stalls left requests unanswered
+    assert np.abs(log.q[-1] - target).max() < 0.01
+    g.move_and_settle(Q_OUT, settle=0.2)
 
 
 def test_gravity_identification_through_wamd(arm):

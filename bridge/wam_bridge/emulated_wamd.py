@@ -19,6 +19,7 @@ With ``emulator_process=False`` it is a thread here (what a debugger wants).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass, field
 
@@ -92,6 +93,9 @@ class EmulatedWamd:
 
     def __init__(self, config: EmulatedWamdConfig | None = None):
         self.config = config or EmulatedWamdConfig()
+        # replies later than half of wamd's period would miss its collect window
+        self.config.emulator = dataclasses.replace(self.config.emulator,
+                                                   reply_deadline_s=0.5 / self.config.wamd.rate_hz)
         p_emu, p_wamd = free_udp_port(), free_udp_port()
         spec = f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}"
         if self.config.emulator_process:

@@ -163,7 +163,13 @@ class EmulatorConfig:
     # the operator) until motor power first comes on; False lets it fall.
     held_until_active: bool = False
     timestep: float = 0.0005  # physics step (2 kHz, the description's default)
-    max_catch_up_s: float = 0.05  # physics never runs more than this behind in one go (then slows)
+    # The physics never runs more than this behind in one go (then slows and
+    # counts the loss in lag_s). Short: while this process is stalled the
+    # host gets no replies and resends stale torques, so catching up a long
+    # stall would run the arm open loop for it and hand the host a jump its
+    # velocity estimate reads as a speed spike (tens of ms at 0.4 rad/s read
+    # as 4-10 rad/s) -- an event of the emulator, never of the real arm.
+    max_catch_up_s: float = 0.005
     poll_s: float = 0.001  # receive timeout: physics advances at least this often
     # EEPROM defaults (LB SafetyModule reloads VL/TL from EEPROM; OWD writes MT and TL):
     mt_default: int = 4860  # OWD MT for J1-J3
@@ -179,6 +185,15 @@ class EmulatorConfig:
     # old order (step the physics to now, then answer each puck separately),
     # kept for the latency benchmark (scripts/bench_puck_emulator.py).
     reply_first: bool = True
+    # For a host with a per-tick reply window (wamd waits 0.6 of a period): a
+    # group position request whose reply would leave later than this after
+    # the request reached the socket (this process was descheduled) is not
+    # answered. A real puck answers in well under 0.1 ms; a late reply would
+    # be taken as the next tick's position -- one period stale, then a jump
+    # the velocity estimate reads as a speed spike -- while unanswered it is a
+    # missed tick, which wamd skips. EmulatedWamd and the emulated lab set
+    # half of wamd's period. None: answer every request (a host that waits).
+    reply_deadline_s: float | None = None
     timing_samples: int = 20000  # per-request reply timings kept (reply_timing())
 
 
@@ -222,6 +237,7 @@ class EmulatorSnapshot:
     elbow_speed: float
     endpoint_speed: float
     position_requests: int
+    late_requests: int  # group position requests left unanswered past reply_deadline_s
     frames_rx: int
     frames_tx: int
     malformed: int
@@ -306,6 +322,7 @@ class PuckEmulator(BackgroundService):
         self._applied_units = np.zeros(self.dof)
         self._events: list[str] = []
         self._position_requests = 0
+        self._late_requests = 0
         self._last_position_request: float | None = None
         self._frames_rx = self._frames_tx = self._malformed = 0
         self._outbox: list | None = None     # replies collected while answering one request
@@ -374,7 +391,10 @@ class PuckEmulator(BackgroundService):
                     # an encoder is sampled when asked: answer from the state
                     # as it is, then let the physics catch up
                     arrival = self._arrival(msg, now, read)
-                    if not self._answer_position_request(msg, arrival):
+                    if self._too_late(msg):
+                        self._late_requests += 1          # of no use any more: a missed tick
+                        self._last_position_request = arrival
+                    elif not self._answer_position_request(msg, arrival):
                         self._on_message(msg, arrival)
                     replied = time.time()
                     stepped = self._advance(now)
@@ -412,6 +432,9 @@ class PuckEmulator(BackgroundService):
         counts = self._counts(now)
         out = [can.Message(arbitration_id=self._reply_ids[i], is_extended_id=False, check=False,
                            data=encode_packed_position(position_mod22(int(counts[i])))) for i in range(len(pucks))]
+        if self._too_late(msg):   # checked again: this thread may lose the processor in between
+            self._late_requests += 1
+            return True
         if self._send_batch is not None:
             self._send_batch(out)
         else:
@@ -419,6 +442,12 @@ class PuckEmulator(BackgroundService):
                 self.bus.send(m)
         self._frames_tx += len(out)
         return True
+
+    def _too_late(self, msg) -> bool:
+        """Whether a reply to ``msg`` sent now would come later than
+        ``reply_deadline_s`` after it reached the socket."""
+        deadline = self.config.reply_deadline_s
+        return deadline is not None and bool(msg.timestamp) and time.time() - msg.timestamp > deadline
 
     @staticmethod
     def _is_position_request(msg) -> bool:
@@ -490,7 +519,7 @@ class PuckEmulator(BackgroundService):
                 puck_stat={n: p.stat for n, p in self.pucks.items()},
                 puck_mode={n: p.props.get("MODE", 0) for n, p in self.pucks.items()},
                 elbow_speed=self._elbow_speed, endpoint_speed=self._end_speed,
-                position_requests=self._position_requests, frames_rx=self._frames_rx,
+                position_requests=self._position_requests, late_requests=self._late_requests, frames_rx=self._frames_rx,
                 frames_tx=self._frames_tx, malformed=self._malformed,
                 lag_s=self._lag_steps * self.config.timestep if self._physics is None else self._physics.lag_s,
                 events=tuple(self._events))

@@ -234,7 +234,7 @@ struct Histogram {
 };
 
 struct Counters {
-  uint64_t ticks = 0, overruns = 0, can_misses = 0;
+  uint64_t ticks = 0, overruns = 0, can_misses = 0, irregular = 0;
   uint64_t cmd_accepted = 0, cmd_refused = 0, feedback_sent = 0, hand_forwarded = 0;
   uint64_t drop_size = 0, drop_nonfinite = 0, drop_id = 0, drop_mode = 0, drop_mask = 0, drop_peer = 0, drop_hand = 0;
   uint64_t drop_param = 0, param_accepted = 0, param_refused = 0, rich_sent = 0;
@@ -458,7 +458,7 @@ int main(int argc, char** argv) {
       std::printf(
           "{\"wamd\": \"%s\", \"ticks\": %llu, \"rate_hz\": %.1f, \"realtime\": %s, \"jitter_us\": {\"p50\": %ld, "
           "\"p99\": %ld, \"max\": %ld}, \"compute_us\": {\"p50\": %ld, \"p99\": %ld, \"max\": %ld}, \"overruns\": %llu, "
-          "\"can_misses\": %llu, \"commands\": {\"accepted\": %llu, \"refused\": %llu}, \"dropped\": {\"size\": %llu, "
+          "\"can_misses\": %llu, \"irregular_ticks\": %llu, \"commands\": {\"accepted\": %llu, \"refused\": %llu}, \"dropped\": {\"size\": %llu, "
           "\"nonfinite\": %llu, \"id\": %llu, \"mode\": %llu, \"mask\": %llu, \"peer\": %llu, \"hand\": %llu}, "
           "\"feedback_sent\": %llu, \"hand_forwarded\": %llu, \"controller_faults\": %u, \"daemon_faults\": %u, "
           "\"params\": {\"accepted\": %llu, \"refused\": %llu, \"dropped\": %llu}, \"rich_sent\": %llu, "
@@ -466,7 +466,7 @@ int main(int argc, char** argv) {
           final ? "exit" : "stats", (unsigned long long)cnt.ticks, rate, rt_ok ? "true" : "false",
           jitter.percentile(0.5), jitter.percentile(0.99), jitter.max_us, compute.percentile(0.5),
           compute.percentile(0.99), compute.max_us, (unsigned long long)cnt.overruns,
-          (unsigned long long)cnt.can_misses, (unsigned long long)cnt.cmd_accepted,
+          (unsigned long long)cnt.can_misses, (unsigned long long)cnt.irregular, (unsigned long long)cnt.cmd_accepted,
           (unsigned long long)cnt.cmd_refused, (unsigned long long)cnt.drop_size,
           (unsigned long long)cnt.drop_nonfinite, (unsigned long long)cnt.drop_id, (unsigned long long)cnt.drop_mode,
           (unsigned long long)cnt.drop_mask, (unsigned long long)cnt.drop_peer, (unsigned long long)cnt.drop_hand,
@@ -489,6 +489,15 @@ int main(int argc, char** argv) {
       const long measured_period = prev_start.tv_sec ? diff_ns(now, prev_start) : period_ns;
       prev_start = now;
       overrun_now = late > period_ns;
+      // The estimators difference positions over the nominal period. A tick
+      // that starts a quarter period early or late samples the encoders that
+      // much off the grid, which a backward difference reads as a speed
+      // error of the same fraction (a loaded host; a real-time kernel keeps
+      // jitter to tens of µs): such a tick rebases the estimator like a gap.
+      if (std::labs(measured_period - period_ns) > period_ns / 4) {
+        ++cnt.irregular;
+        gap = true;
+      }
       if (late > period_ns) {
         ++cnt.overruns;
         gap = true;

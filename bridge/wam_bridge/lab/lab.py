@@ -82,6 +82,9 @@ class LabConfig:
     can_port: int = 0
     wamd_can_port: int = 0
     heartbeat_timeout_s: float = 0.5         # the safety module's position-traffic watch (a loaded 2-core box)
+    # position requests not answered this late (EmulatorConfig.reply_deadline_s):
+    # half of wamd's period at its default 500 Hz (a wamd the lab starts: half of its own)
+    reply_deadline_s: float | None = 0.001
     # the hand
     hand_initialized: bool = True            # as if HI had run (HI takes seconds per motor)
     hand_link: str | None = None             # also make this symlink to the pty
@@ -181,6 +184,12 @@ class EmulatedLab:
         self._lock = threading.Lock()
 
     # ------------------------------------------------------------------ lifecycle
+    def _reply_deadline(self) -> float | None:
+        """The puck emulator's reply deadline: half the period of the wamd the
+        lab starts itself, else the configured one (a wamd started apart)."""
+        rate = self.config.wamd_options.get("rate_hz") if self.config.with_wamd else None
+        return 0.5 / float(rate) if rate else self.config.reply_deadline_s
+
     def start(self) -> "EmulatedLab":
         from ..can_transport import open_bus
         from ..hand.emulator import EmulatorConfig as HandEmulatorConfig
@@ -206,7 +215,8 @@ class EmulatedLab:
             self.wamd_can = f"cannelloni:127.0.0.1:{p_wamd}:127.0.0.1:{p_emu}"
             self._bus = open_bus(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}")
             self.pucks = PuckEmulator(self._bus, PuckConfig(arm=cfg.arm, auto_activate=True, held_until_active=True,
-                                                            heartbeat_timeout_s=cfg.heartbeat_timeout_s),
+                                                            heartbeat_timeout_s=cfg.heartbeat_timeout_s,
+                                                            reply_deadline_s=self._reply_deadline()),
                                       physics=self.physics)
             units = HandUnits.from_description(self.robot)
             self.hand_model = MujocoHandModel(self.physics, units)

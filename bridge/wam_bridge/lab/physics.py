@@ -12,7 +12,9 @@ one hand and one object (thesis Fig. 3.1).
 Time: simulated time follows the wall clock (``timestep`` per step, as many
 steps as wall time has passed); if the thread falls behind by more than
 ``max_catch_up_s`` (a stalled process on a loaded machine) it slows down
-rather than jumps, and counts the loss in :attr:`ScenePhysics.lag_s`.
+rather than jumps, and counts the loss in :attr:`ScenePhysics.lag_s`. The
+limit is a few control periods (5 ms) for the reason given at
+:attr:`wam_bridge.puck_emulator.EmulatorConfig.max_catch_up_s`.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ class ScenePhysics(BackgroundService):
     _thread_name = "lab-physics"
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, arm_dof: int, *,
-                 max_catch_up_s: float = 0.05, poll_s: float = 0.001,
+                 max_catch_up_s: float = 0.005, poll_s: float = 0.001,
                  clock: Callable[[], float] = time.monotonic):
         if not poll_s > 0 or not max_catch_up_s > 0:
             raise LabError("poll_s and max_catch_up_s must be positive")
