@@ -93,9 +93,9 @@ class EmulatedWamd:
 
     def __init__(self, config: EmulatedWamdConfig | None = None):
         self.config = config or EmulatedWamdConfig()
-        # replies later than half of wamd's period would miss its collect window
+        # a reply later than wamd's period could be read as the next tick's
         self.config.emulator = dataclasses.replace(self.config.emulator,
-                                                   reply_deadline_s=0.5 / self.config.wamd.rate_hz)
+                                                   reply_deadline_s=0.8 / self.config.wamd.rate_hz)
         p_emu, p_wamd = free_udp_port(), free_udp_port()
         spec = f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}"
         if self.config.emulator_process:

@@ -185,14 +185,16 @@ class EmulatorConfig:
     # old order (step the physics to now, then answer each puck separately),
     # kept for the latency benchmark (scripts/bench_puck_emulator.py).
     reply_first: bool = True
-    # For a host with a per-tick reply window (wamd waits 0.6 of a period): a
-    # group position request whose reply would leave later than this after
-    # the request reached the socket (this process was descheduled) is not
-    # answered. A real puck answers in well under 0.1 ms; a late reply would
-    # be taken as the next tick's position -- one period stale, then a jump
-    # the velocity estimate reads as a speed spike -- while unanswered it is a
-    # missed tick, which wamd skips. EmulatedWamd and the emulated lab set
-    # half of wamd's period. None: answer every request (a host that waits).
+    # For a host that asks once per tick (wamd): a group position request
+    # whose reply would leave later than this after the request reached the
+    # socket (this process was descheduled) is not answered. A real puck
+    # answers in well under 0.1 ms. wamd waits 0.6 of a period for replies
+    # and drops whatever is queued when the next tick starts; a reply later
+    # than a period would be taken as the next tick's position -- one period
+    # stale, then a jump the velocity estimate reads as a speed spike -- while
+    # unanswered it is a missed tick, which wamd skips. EmulatedWamd and the
+    # emulated lab set 0.8 of wamd's period. None: answer every request
+    # (a host that waits for its replies).
     reply_deadline_s: float | None = None
     timing_samples: int = 20000  # per-request reply timings kept (reply_timing())
 

@@ -83,8 +83,8 @@ class LabConfig:
     wamd_can_port: int = 0
     heartbeat_timeout_s: float = 0.5         # the safety module's position-traffic watch (a loaded 2-core box)
     # position requests not answered this late (EmulatorConfig.reply_deadline_s):
-    # half of wamd's period at its default 500 Hz (a wamd the lab starts: half of its own)
-    reply_deadline_s: float | None = 0.001
+    # 0.8 of wamd's period at its default 500 Hz (a wamd the lab starts: 0.8 of its own)
+    reply_deadline_s: float | None = 0.0016
     # the hand
     hand_initialized: bool = True            # as if HI had run (HI takes seconds per motor)
     hand_link: str | None = None             # also make this symlink to the pty
@@ -185,10 +185,10 @@ class EmulatedLab:
 
     # ------------------------------------------------------------------ lifecycle
     def _reply_deadline(self) -> float | None:
-        """The puck emulator's reply deadline: half the period of the wamd the
+        """The puck emulator's reply deadline: 0.8 of the period of the wamd the
         lab starts itself, else the configured one (a wamd started apart)."""
         rate = self.config.wamd_options.get("rate_hz") if self.config.with_wamd else None
-        return 0.5 / float(rate) if rate else self.config.reply_deadline_s
+        return 0.8 / float(rate) if rate else self.config.reply_deadline_s
 
     def start(self) -> "EmulatedLab":
         from ..can_transport import open_bus
