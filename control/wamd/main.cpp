@@ -392,8 +392,14 @@ int main(int argc, char** argv) {
     wamd::PuckHost host(*bus, tables, pc);
     host.start(opt["zero"] == "1");
     VecN q(n);
-    host.request_positions();
-    if (!host.collect_positions(200000, q)) throw std::runtime_error("no position replies from the pucks after start-up");
+    // a request or a reply may be lost (or, from an emulator, come too late
+    // to be answered); pucks that never answer are a fault
+    bool have_q = false;
+    for (int attempt = 0; attempt < 5 && !have_q; ++attempt) {
+      host.request_positions();
+      have_q = host.collect_positions(100000, q);
+    }
+    if (!have_q) throw std::runtime_error("no position replies from the pucks after start-up (5 requests, 0.5 s)");
     const double tol = std::stod(opt["home-tolerance"]);
     if ((q - pc.home).cwiseAbs().maxCoeff() > tol) {
       if (opt["override-home"] != "1")
