@@ -226,3 +226,25 @@ def test_frame_conversion_refuses_non_puck_frames():
     f = cp.Frame.from_message(can.Message(arbitration_id=0x400, is_extended_id=False, data=[171, 0, 160, 15]))
     assert f == cp.Frame(1024, bytes([171, 0, 160, 15])) and "n0->g0" in repr(f)
     assert isinstance(CanFrameError("x"), ProtocolError)
+
+
+def test_an_emulated_segment_hands_a_host_frame_to_the_addressed_node_or_group():
+    import can
+    from wam_bridge.can_protocol import HOST, host_frame_targets, host_to_group, host_to_node, encode_id
+    nodes = {1: ("puck1", {4, 1}), 2: ("puck2", {4, 2}), 3: ("puck3", {4, 3})}
+    listening = lambda n: n[0] != "puck3"                      # puck 3 is asleep
+    groups_of = lambda n: n[1]
+
+    def targets(can_id, data=b"\x08"):
+        _, t = host_frame_targets(can.Message(arbitration_id=can_id, data=data, is_extended_id=False),
+                                  nodes, listening, groups_of)
+        return [n[0] for n in t]
+    assert targets(host_to_group(4)) == ["puck1", "puck2"]     # a group: every listening member
+    assert targets(host_to_group(2)) == ["puck2"]
+    assert targets(host_to_node(1)) == ["puck1"]               # a node: that node only
+    assert targets(host_to_node(3)) == []                      # asleep
+    assert targets(host_to_node(9)) == []                      # nobody there
+    assert targets(encode_id(1, HOST, group=False)) == []      # another node's reply is for no one
+    with pytest.raises(ProtocolError):
+        host_frame_targets(can.Message(arbitration_id=0x1FFFFFFF, data=b"", is_extended_id=True),
+                           nodes, listening, groups_of)       # the pucks use 11-bit ids only

@@ -84,12 +84,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Iterable, Sequence
+from typing import Callable, Iterable, Mapping, Sequence, TypeVar
 
 import numpy as np
 
 from .errors import CanFrameError, CanIdError, PacketSizeError
 from .property_table import PropertyTable
+
+Node = TypeVar("Node")
 
 # --------------------------------------------------------------------------
 # Nodes and groups
@@ -233,6 +235,24 @@ class Frame:
         a = self.address
         dest = f"g{a.to}" if a.is_group else f"n{a.to}"
         return f"Frame(0x{self.can_id:03x} n{a.from_node}->{dest} [{' '.join(str(b) for b in self.data)}])"
+
+
+def host_frame_targets(msg, nodes: Mapping[int, Node], listening: Callable[[Node], bool],
+                       groups_of: Callable[[Node], Iterable[int]]) -> tuple[Frame, list[Node]]:
+    """What an emulated bus segment does with one received message: the frame,
+    and which of ``nodes`` (node id -> node) it is for -- the one addressed,
+    or every member of the addressed group -- among those ``listening``.
+    Only the host's frames are for anyone (other nodes' traffic is their
+    replies). Raises :class:`~wam_bridge.errors.ProtocolError` for a frame
+    the puck protocol does not use."""
+    frame = Frame.from_message(msg)
+    addr = frame.address
+    if addr.from_node != HOST:
+        return frame, []
+    if addr.is_group:
+        return frame, [n for n in nodes.values() if listening(n) and addr.to in groups_of(n)]
+    n = nodes.get(addr.to)
+    return frame, [n] if n is not None and listening(n) else []
 
 
 # --------------------------------------------------------------------------

@@ -108,7 +108,7 @@ import numpy as np
 from .can_protocol import (HOST, SAFETY_MODULE, STATUS_READY, STATUS_RESET, Frame, Group, PropertyGet,
                            PuckMode, PuckTransmission, SafetyMode, decode_packed_torques,
                            decode_property, encode_packed_position, encode_set, position_mod22, reply_id,
-                           torque_group_slot)
+                           host_frame_targets, torque_group_slot)
 from .errors import ProtocolError
 from .service import BackgroundService
 from .property_table import ROLE_SAFETY, ROLE_TATER, PropertyTable, PuckKind, table_for
@@ -614,20 +614,13 @@ class PuckEmulator(BackgroundService):
     def _on_message(self, msg, now: float) -> None:
         self._frames_rx += 1
         try:
-            frame = Frame.from_message(msg)
-            addr = frame.address
+            frame, targets = host_frame_targets(msg, self.pucks, lambda p: p.wake_at is None, _Puck.groups)
         except ProtocolError:
             self._malformed += 1
             return
-        if addr.from_node != HOST:
-            return  # other nodes' traffic (their replies); the emulated nodes ignore it
-        if addr.is_group:
-            targets = [p for p in self.pucks.values() if addr.to in p.groups() and p.wake_at is None]
-        else:
-            p = self.pucks.get(addr.to)
-            targets = [p] if p is not None and p.wake_at is None else []
         if not targets:
             return
+        addr = frame.address
         if addr.is_group and addr.to in (Group.TORQUE_LOWER, Group.TORQUE_UPPER) and len(frame.data) == 8:
             self._on_packed_torques(addr.to, frame.data, targets)
             return

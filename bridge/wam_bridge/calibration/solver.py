@@ -128,7 +128,7 @@ def _arcs(data: LabelledData, design: CalibrationDesign, used: np.ndarray, joint
     for si, sw in enumerate(design.sweeps):
         if sw.joint != joint:
             continue
-        groups, angles = [], []
+        groups = []
         for m in range(design.n_markers):
             if design.marker_links[m] < joint:
                 continue

@@ -30,7 +30,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -40,11 +40,14 @@ from ..can_protocol import (STATUS_READY, STATUS_RESET, Frame, Group, PropertySe
 from ..errors import ProtocolError, UnsupportedPropertyError
 from ..property_table import ROLE_BHAND, ROLE_MASK, PropertyTable, PuckKind, table_for
 from .base import HandDriver
-from .bh280 import (CMD_CLOSE, CMD_HI, CMD_OPEN, CMD_TC, CMD_TO, FINGER_PUCKS, HAND_GROUP, HAND_GROUPS,
-                    HAND_PUCK_IDS, SPREAD_PUCK, BH280Transmission, motor_of, puck_of)
+from .bh280 import (CMD_CLOSE, CMD_HI, CMD_OPEN, CMD_TC, CMD_TO, HAND_GROUP, HAND_GROUPS, HAND_PUCK_IDS,
+                    BH280Transmission, motor_of, puck_of)
 from .can_errors import HandFirmwareError, HandPuckResetError, HandPuckRoleError, HandPuckTimeoutError
 from .errors import HandCommandRefused, HandStateError
 from .protocol import FINGERS, SPREAD, MotorSpec, parse_motors
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .can_realtime import CanRealtimeConfig, CanRealtimeSession
 
 log = logging.getLogger(__name__)
 

@@ -54,16 +54,14 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
-import numpy as np
-
-from ..can_protocol import (HOST, STATUS_READY, STATUS_RESET, Frame, Group, PropertyGet, PuckMode,
+from ..can_protocol import (STATUS_READY, STATUS_RESET, Frame, Group, PropertyGet, PuckMode,
                             decode_packed_torques, decode_property, encode_packed_position, encode_set,
-                            position_mod22, reply_id)
+                            host_frame_targets, position_mod22, reply_id)
 from ..errors import ProtocolError
 from ..service import BackgroundService
 from ..property_table import ROLE_BHAND, PropertyTable, PuckKind, table_for
 from .bh280 import (ACCEL_ONE, CMD_CLOSE, CMD_HI, CMD_IC, CMD_IO, CMD_MOVE, CMD_NAMES, CMD_OPEN, CMD_TC, CMD_TO,
-                    HAND_GROUPS, HAND_PUCK_IDS, SPREAD_PUCK, STRAIN_MAX, BH280Transmission)
+                    HAND_GROUPS, HAND_PUCK_IDS, STRAIN_MAX, BH280Transmission)
 from .errors import EmulatorError
 from .model import HandModel, KinematicHandConfig, KinematicHandModel
 from .protocol import SPREAD
@@ -447,22 +445,16 @@ class CanHandEmulator(BackgroundService):
     def on_message(self, msg) -> None:
         """Handle one frame from the bus (public so another emulator's loop may feed it)."""
         self._frames_rx += 1
+        silent = self.config.silent
         try:
-            frame = Frame.from_message(msg)
-            addr = frame.address
+            frame, targets = host_frame_targets(msg, self.digits,
+                                                lambda d: d.wake_at is None and d.node not in silent, self._groups)
         except ProtocolError:
             self._malformed += 1
             return
-        if addr.from_node != HOST:
-            return
-        if addr.is_group:
-            targets = [d for d in self.digits.values() if d.wake_at is None and addr.to in self._groups(d)]
-        else:
-            d = self.digits.get(addr.to)
-            targets = [d] if d is not None and d.wake_at is None else []
-        targets = [d for d in targets if d.node not in self.config.silent]
         if not targets:
             return
+        addr = frame.address
         if addr.is_group and len(frame.data) == 8:
             self._on_packed_torques(frame.data, targets)
             return

@@ -30,22 +30,21 @@ sample; counted in ``missed``, as wamd counts its CAN misses); after
 
 from __future__ import annotations
 
-import collections
-import queue
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable, Iterator, Mapping, Sequence
+from typing import TYPE_CHECKING, Callable, Mapping, Sequence
 
 import numpy as np
 
-from ..can_protocol import (Frame, Group, PuckMode, encode_get, encode_packed_torques, encode_set,
+from ..can_protocol import (Frame, PuckMode, encode_packed_torques, encode_set,
                             host_to_group, host_to_node)
 from .bh280 import HAND_GROUP, HAND_PUCK_IDS, puck_of
 from .can_errors import HandPuckTimeoutError
-from .errors import HandCommandRefused, HandError, HandStateError, HandTimeoutError
+from .errors import HandCommandRefused, HandError, HandStateError
 from .protocol import SPREAD, MotorSpec, parse_motors
 from .realtime import HandSample
+from .sample_stream import SampleStream
 
 if TYPE_CHECKING:  # pragma: no cover
     from .can_driver import CanBarrettHand
@@ -102,7 +101,7 @@ class CanHandSample(HandSample):
     outer_rad: tuple[float | None, ...] | None = None
 
 
-class CanRealtimeSession:
+class CanRealtimeSession(SampleStream):
     """A running CAN feedback loop on a :class:`CanBarrettHand`."""
 
     def __init__(self, hand: "CanBarrettHand", config: CanRealtimeConfig) -> None:
@@ -113,23 +112,12 @@ class CanRealtimeSession:
         self._cmd_lock = threading.Lock()
         self._command: dict[int, int] = {}     # per motor: V counts/ms, P counts, or T units
         self._sent: dict[int, int] = {}
-        self._samples: queue.Queue[HandSample] = queue.Queue(maxsize=config.queue_size)
-        self.history: collections.deque[HandSample] = collections.deque(maxlen=config.history)
+        self._init_stream(config.queue_size, config.history)
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._error: BaseException | None = None
-        self.cycles = 0
-        self.dropped = 0
         self.missed = 0          # cycles whose replies came too late (no sample)
-        self._t_first: float | None = None
-        self._t_last: float | None = None
-        self._running = False
 
     # ------------------------------------------------------------------ control
-    @property
-    def running(self) -> bool:
-        return self._running
-
     def start(self) -> "CanRealtimeSession":
         if self._thread is not None:
             raise HandStateError("the real-time session is already started")
@@ -169,7 +157,7 @@ class CanRealtimeSession:
                     hold = self.hand._property_replies([puck_of(m) for m in ms], "HOLD", self.hand.table, group=False)
                     self.hand._set({m: int(PuckMode.PID if hold[puck_of(m)] else PuckMode.IDLE) for m in ms}, "MODE")
                 except HandError:
-                    if self._error is None:
+                    if self.error is None:
                         raise
         self._raise_if_failed()
 
@@ -227,56 +215,6 @@ class CanRealtimeSession:
         self._raise_if_failed()
         if not self._running:
             raise HandStateError("the real-time session has stopped")
-
-    def _per_motor(self, value, what: str) -> dict[int, float]:
-        if isinstance(value, Mapping):
-            ms = parse_motors(list(value))
-            bad = [m for m in ms if m not in self.motors]
-            if bad:
-                raise HandCommandRefused(f"{what}: motors {bad} are not in the loop {self.motors}")
-            return {m: float(value[m]) for m in ms}
-        if np.isscalar(value):
-            return {m: float(value) for m in self.motors}
-        seq = list(value)
-        if len(seq) != len(self.motors):
-            raise HandCommandRefused(f"{what}: {len(seq)} values for loop motors {self.motors}")
-        return {m: float(v) for m, v in zip(self.motors, seq)}
-
-    # ------------------------------------------------------------------ samples
-    def get(self, timeout: float | None = None) -> HandSample:
-        """The next sample; re-raises a loop failure."""
-        t = 1.0 if timeout is None else timeout
-        deadline = time.monotonic() + t
-        while True:
-            try:
-                return self._samples.get(timeout=min(0.05, max(0.0, deadline - time.monotonic())))
-            except queue.Empty:
-                self._raise_if_failed()
-                if not self._running or time.monotonic() >= deadline:
-                    raise HandTimeoutError(f"no real-time sample within {t:g} s", timeout=t) from None
-
-    def iter_samples(self, n: int, timeout: float | None = None) -> Iterator[HandSample]:
-        for _ in range(n):
-            yield self.get(timeout)
-
-    def drain(self) -> list[HandSample]:
-        out = []
-        while True:
-            try:
-                out.append(self._samples.get_nowait())
-            except queue.Empty:
-                return out
-
-    @property
-    def rate_hz(self) -> float:
-        """Mean cycle rate so far."""
-        if self.cycles < 2 or self._t_first is None or self._t_last is None or self._t_last <= self._t_first:
-            return 0.0
-        return (self.cycles - 1) / (self._t_last - self._t_first)
-
-    def _raise_if_failed(self) -> None:
-        if self._error is not None:
-            raise self._error
 
     # ------------------------------------------------------------------ the loop
     def _send_torques(self, cmd: Mapping[int, int]) -> None:
@@ -357,20 +295,10 @@ class CanRealtimeSession:
                 missed_in_row = 0
                 prev = s
                 k += 1
-                self.cycles = k
-                if self._t_first is None:
-                    self._t_first = s.t
-                self._t_last = s.t
-                self.history.append(s)
-                if self.config.on_sample is not None:
-                    self.config.on_sample(s)
-                try:
-                    self._samples.put_nowait(s)
-                except queue.Full:
-                    self.dropped += 1
+                self._deliver(s, self.config.on_sample)
         except HandError as e:
-            self._error = e
+            self.error = e
         except Exception as e:  # a bus failure: keep it for the caller
-            self._error = HandStateError(f"real-time loop failed: {type(e).__name__}: {e}")
+            self.error = HandStateError(f"real-time loop failed: {type(e).__name__}: {e}")
         finally:
             self.hand.config = saved

@@ -22,12 +22,10 @@ may share with the arm's recorder so hand and arm records line up::
 
 from __future__ import annotations
 
-import collections
-import queue
 import threading
 import time
 from dataclasses import asdict, dataclass, field
-from typing import TYPE_CHECKING, Callable, Iterator, Mapping, Sequence
+from typing import TYPE_CHECKING, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -40,6 +38,7 @@ from .protocol import (
     LoopLayout, MotorControl, MotorLoopFlags, MotorSpec, describe_error, motor_prefix, parse_err_line,
     parse_motors,
 )
+from .sample_stream import SampleStream
 from .units import HandUnits
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -146,7 +145,7 @@ class HandSample:
         return d
 
 
-class RealtimeSession:
+class RealtimeSession(SampleStream):
     """A running LOOP on a :class:`~wam_bridge.hand.supervisory.BarrettHand`.
 
     Thread-safe setters (:meth:`set_velocity`) may be called from any thread;
@@ -165,24 +164,13 @@ class RealtimeSession:
         self.motors = self.layout.motors
         self.on_sample = on_sample
         self.on_error = on_error
-        self._samples: queue.Queue[HandSample] = queue.Queue(self.config.queue_size)
-        self.history: collections.deque[HandSample] = collections.deque(maxlen=self.config.history)
+        self._init_stream(self.config.queue_size, self.config.history)
         self._lock = threading.Lock()
         self._controls = {m: MotorControl(0, self.config.gain, 0) for m in self.motors}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._running = False
-        self.error: BaseException | None = None
-        self.cycles = 0
-        self.dropped = 0
-        self._last_t: float | None = None
-        self._first_t = 0.0
 
     # ----------------------------------------------------------- lifecycle
-    @property
-    def running(self) -> bool:
-        return self._running
-
     def start(self) -> "RealtimeSession":
         """Set the loop flags, send LOOP, wait for ``*`` and start the thread."""
         cfg, hand = self.config, self.hand
@@ -310,62 +298,7 @@ class RealtimeSession:
                 c = self._controls[m]
                 self._controls[m] = MotorControl(c.velocity, c.gain, int(t))
 
-    def _per_motor(self, value, what: str) -> dict[int, float]:
-        if isinstance(value, Mapping):
-            bad = [m for m in value if m not in self.motors]
-            if bad:
-                raise HandCommandRefused(f"{what} for motors {bad}, which are not in this loop {self.motors}")
-            return dict(value)
-        if np.isscalar(value):
-            return {m: value for m in self.motors}
-        seq = list(value)
-        if len(seq) != len(self.motors):
-            raise HandCommandRefused(f"{len(seq)} {what} values for the loop motors {self.motors}")
-        return dict(zip(self.motors, seq))
-
-    # ------------------------------------------------------------- samples
-    def get(self, timeout: float | None = None) -> HandSample:
-        """The next sample (blocks). Raises the loop's error once it has ended
-        on one and no sample is left; :class:`HandStateError` if it stopped."""
-        deadline = None if timeout is None else time.monotonic() + timeout
-        while True:
-            try:
-                return self._samples.get(timeout=0.05)
-            except queue.Empty:
-                pass
-            if self.error is not None and self._samples.empty():
-                raise self.error          # at once, while the thread still cleans up
-            if not self._running and self._samples.empty():
-                raise HandStateError("the real-time session has stopped")
-            if deadline is not None and time.monotonic() >= deadline:
-                raise HandTimeoutError(f"no real-time sample within {timeout} s", timeout=timeout)
-
-    def iter_samples(self, n: int, timeout: float | None = None) -> Iterator[HandSample]:
-        """Yield the next ``n`` samples (each within ``timeout`` s)."""
-        for _ in range(n):
-            yield self.get(timeout if timeout is not None else 10 * self.config.cycle_timeout_s)
-
-    def drain(self) -> list[HandSample]:
-        """Every queued sample, without waiting."""
-        out = []
-        while True:
-            try:
-                out.append(self._samples.get_nowait())
-            except queue.Empty:
-                return out
-
-    @property
-    def rate_hz(self) -> float:
-        """Mean cycle rate so far."""
-        if self._last_t is None or self.cycles < 2:
-            return 0.0
-        return (self.cycles - 1) / max(1e-9, self._last_t - self._first_t)
-
     # ---------------------------------------------------------------- loop
-    def _raise_if_failed(self) -> None:
-        if self.error is not None:
-            raise self.error
-
     def _raise_loop_reply(self, text: str, first: bytes, timeout: float) -> None:
         """The hand answered without ``*``: read to the prompt and raise the ERR."""
         hand = self.hand
@@ -427,26 +360,7 @@ class RealtimeSession:
             command_bytes=cmd_bytes,
             period_s=0.0 if self._last_t is None else now - self._last_t,
         )
-        if self._last_t is None:
-            self._first_t = now
-        self._last_t = now
-        self.cycles += 1
         return sample
-
-    def _deliver(self, sample: HandSample) -> None:
-        self.history.append(sample)
-        try:
-            self._samples.put_nowait(sample)
-        except queue.Full:
-            # A bounded queue nobody reads: keep the newest, count the loss.
-            try:
-                self._samples.get_nowait()
-            except queue.Empty:
-                pass
-            self._samples.put_nowait(sample)
-            self.dropped += 1
-        if self.on_sample is not None:
-            self.on_sample(sample)
 
     def _run(self) -> None:
         cfg = self.config
@@ -458,7 +372,7 @@ class RealtimeSession:
             while not self._stop.is_set():
                 with self._lock:
                     controls = dict(self._controls)
-                self._deliver(self._cycle(header, controls))
+                self._deliver(self._cycle(header, controls), self.on_sample)
                 if period is not None:
                     next_t += period
                     delay = next_t - time.monotonic()
@@ -469,7 +383,7 @@ class RealtimeSession:
             # Leave the motors still before leaving the loop.
             if self.layout.has_control:
                 zero = {m: MotorControl(0, c.gain, 0) for m, c in controls.items()}
-                self._deliver(self._cycle(header, zero))
+                self._deliver(self._cycle(header, zero), self.on_sample)
             self._leave_loop()
         except BaseException as e:  # the loop thread must record every fault
             self.error = e
