@@ -8,7 +8,11 @@ emulator (MuJoCo arm, Python, in a process of its own) over cannelloni on loopba
 capturing every feedback packet. The thesis's MATLAB client kept about 20 %
 of the feedback (§3.1.2). Command-to-torque latency: time from sending a
 torque command (mode 3) to the emulator receiving the changed packed torque
-frame. Last line: one JSON object.
+frame. CAN misses: ticks without every puck's position reply in wamd's
+window (wamd skips them); "too late": requests the emulator left unanswered
+because its process was descheduled past 0.8 of a period (as in the tests,
+EmulatedWamd). Irregular ticks: a quarter period off the grid, on which wamd
+rebases its velocity estimate. Last line: one JSON object.
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ def run(rate: float, seconds: float) -> dict:
     # the emulator in its own process, as the tests run it (wam_bridge.process_proxy)
     emu = puck_emulator_process(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}",
                                 EmulatorConfig(auto_activate=True, held_until_active=True, heartbeat_timeout_s=0.5,
-                                               timestep=0.001)).start()
+                                               timestep=0.001, reply_deadline_s=0.8 / rate)).start()
     cfg = WamdConfig(can=f"cannelloni:127.0.0.1:{p_wamd}:127.0.0.1:{p_emu}", rate_hz=rate, wait_active_s=15,
                      can_timeout_ticks=int(0.5 * rate))
     d = Wamd(cfg).start()
@@ -64,6 +68,7 @@ def run(rate: float, seconds: float) -> dict:
         time.sleep(0.2)
         stats = c.stats().thesis
         c.close()
+        late = emu.snapshot().late_requests
     finally:
         d.stop()
         emu.stop()
@@ -73,6 +78,8 @@ def run(rate: float, seconds: float) -> dict:
             "ticks": s.get("ticks"), "overrun_pct": 100.0 * s.get("overruns", 0) / max(1, s.get("ticks", 1)),
             "can_misses": s.get("can_misses"), "realtime": s.get("realtime"),
             "can_miss_pct": 100.0 * s.get("can_misses", 0) / max(1, s.get("ticks", 1)),
+            "late_pct": 100.0 * late / max(1, s.get("ticks", 1)),
+            "irregular_pct": 100.0 * s.get("irregular_ticks", 0) / max(1, s.get("ticks", 1)),
             "latency_ms_median": 1e3 * float(np.median(latencies)) if latencies else None,
             "latency_ms_max": 1e3 * float(np.max(latencies)) if latencies else None}
 
@@ -85,6 +92,7 @@ def main() -> None:
     print(f"{'':28s} {'500 Hz':>12s} {'1 kHz':>12s}")
     for key, label in (("capture_pct", "feedback captured (%)"), ("missing", "feedback missing"),
                        ("overruns", "overruns"), ("overrun_pct", "overruns (%)"), ("can_misses", "CAN misses"), ("can_miss_pct", "CAN misses (%)"),
+                       ("late_pct", "  of which too late (%)"), ("irregular_pct", "irregular ticks (%)"),
                        ("latency_ms_median", "cmd->torque median (ms)"), ("latency_ms_max", "cmd->torque max (ms)")):
         a, b = res[500.0][key], res[1000.0][key]
         fmt = lambda v: "n/a" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v)  # noqa: E731
