@@ -53,6 +53,18 @@ def test_the_base_parameters_predict_exactly_what_the_full_set_does(reg):
     assert "link4.Izz" in names and "j3.fv" in names
 
 
+def test_each_dependent_parameter_is_a_combination_of_independent_ones_before_it(reg):
+    """The reduction keeps the description's order (link 1 to 4, Pinocchio's
+    parameter order, friction last), so the base parameters and their names
+    are the same on every machine, whatever the BLAS rounds."""
+    for k, d in enumerate(reg.dep_idx):
+        uses = reg.base_idx[np.abs(reg.K[:, k]) > 1e-9]
+        assert np.all(uses < d), reg.names[d]
+    names = reg.base_names()
+    assert names[:3] == ["link1.Izz +1·link2.Iyy", "link2.mcx", "link2.mcy -1·link3.mcz -0.55·link4.m"]
+    assert "link2.Izz +1·link3.Iyy +0.3045·link4.m" in names
+
+
 def test_the_base_model_gives_the_descriptions_inertia_and_gravity(reg):
     beta = reg.base_parameters(reg.true_parameters())
     m = dy.DynamicModel(names=reg.base_names(), beta=beta, stderr=np.zeros_like(beta), beta_model=beta,

@@ -12,10 +12,10 @@ Coulomb sgn(q̇_j) and viscous q̇_j terms of eq. 2.15.
 
 Not every θ is identifiable: some parameters never move a joint (link 1's
 mass), some only in fixed combinations. The identifiable base parameters β =
-θ_b + K θ_d come from a QR decomposition with column pivoting of Y stacked
-over random states (Gautier 1991): the first r pivoted columns are
-independent, the rest are linear combinations K of them, exactly. The base
-regressor is Y's independent columns.
+θ_b + K θ_d come from a QR decomposition of Y stacked over random states
+(Gautier 1991): a column is independent when it is not a combination of the
+columns before it, the rest are linear combinations K of the independent
+ones, exactly. The base regressor is Y's independent columns.
 
 Procedure: an optimised Fourier excitation (``excitation.design``) is
 streamed to the arm, the encoder positions and applied torques are recorded,
@@ -99,11 +99,19 @@ class RegressorModel:
         QD = r.uniform(-2, 2, (samples, self.n))
         QDD = r.uniform(-5, 5, (samples, self.n))
         W = self.stack(Q, QD, QDD)
-        _, R, P = qr(W, mode="economic", pivoting=True)
+        # Unpivoted QR, so that the choice is the description's order (link 1
+        # to n, Pinocchio's parameter order, then friction) on every machine:
+        # |R_jj| is column j's distance from the span of the columns before
+        # it, ~1e-15 of the largest for a dependent column, ~0.1 or more for
+        # an independent one. Column pivoting picks among columns of equal
+        # norm by rounding, which differs between BLAS builds and CPUs, and
+        # with it the base parameters' names.
+        R = qr(W, mode="r")[0]
         d = np.abs(np.diag(R))
-        rank = int(np.sum(d > tol * d[0] * max(W.shape)))
-        self.base_idx = np.sort(P[:rank])
-        self.dep_idx = np.sort(P[rank:])
+        independent = d > tol * d.max()
+        rank = int(independent.sum())
+        self.base_idx = np.flatnonzero(independent)
+        self.dep_idx = np.flatnonzero(~independent)
         # W_dep = W_base K exactly (structural); least squares recovers K
         K, *_ = np.linalg.lstsq(W[:, self.base_idx], W[:, self.dep_idx], rcond=None)
         K[np.abs(K) < 1e-10] = 0.0
