@@ -40,7 +40,12 @@ def calibration(lab, tmp_path_factory):
     run = subprocess.run([sys.executable, "-m", "wam_env.cli", "calibrate", "--wamd", a["wamd"], "--natnet", a["natnet"],
                           "--unicast", "--frames", "5", "--settle", "0.2", "--out", str(out), "--quiet"],
                          capture_output=True, text=True, timeout=240)
-    assert run.returncode == 0, (run.stdout[-500:], run.stderr[-2000:], lab.wamd.stderr_lines[-5:])
+    if run.returncode != 0:
+        snap = lab.pucks.snapshot()
+        stats = lab.wamd.stats[-1] if lab.wamd.stats else None
+        pytest.fail(f"wam calibrate failed: {run.stderr[-2000:]}\nwamd log: {lab.wamd.stderr_lines[-5:]}\n"
+                    f"wamd stats: {stats}\nemulator: {snap.position_requests} position requests, "
+                    f"{snap.late_requests} answered too late, physics lag {snap.lag_s:.3f} s")
     return out
 
 

@@ -87,7 +87,7 @@ class RealBackend:
     natnet_local: str = "127.0.0.1"       # local interface for NatNet
     control_hz: float = 500.0             # wamd's rate (``wamd --rate``): the ticks' time base
     connect_timeout_s: float = 5.0
-    move_timeout_s: float = 30.0          # the reset's move to the ready pose
+    move_timeout_s: float = 30.0          # the reset's move to the ready pose, of controller time
     ready_speed: float = 0.6              # rad/s, max joint speed of the reset move
     ready_accel: float = 1.0              # rad/s²
     settle_s: float = 0.5                 # after the operator placed the object
@@ -469,15 +469,24 @@ class WAMGraspRealEnv(WAMGraspEnv):
         except Exception as e:
             raise RealBackendError(f"the move to the ready pose {np.round(q0, 3).tolist()} is refused: {e}") from e
         self._client.send_arm_command(ArmCommand.joint_move(q0, v, a))
-        deadline = time.monotonic() + b.move_timeout_s
+        # The timeout is of controller time (feedback blocks): wamd advances
+        # its plan only on ticks with every position reply, so a host that
+        # misses ticks slows the move without failing it; the wall-clock cap
+        # catches a controller that stopped ticking.
+        wall_end = time.monotonic() + 4 * b.move_timeout_s
+        block_cmd = last_block = self._block0
         while True:
             ticks = self._ticks(self._drain_ticks())
             self._absorb(ticks)
+            if len(ticks["block"]):
+                last_block = int(ticks["block"][-1])
             if np.abs(self._q_meas - q0).max() < 0.01 and np.abs(self._qd_est).max() < 0.05:
                 break
-            if time.monotonic() > deadline:
+            controller_s = (last_block - block_cmd) / b.control_hz
+            if controller_s > b.move_timeout_s or time.monotonic() > wall_end:
                 raise RealBackendError(f"the arm did not reach the ready pose within {b.move_timeout_s:g} s "
-                                       f"(at {np.round(self._q_meas, 3).tolist()}, target {np.round(q0, 3).tolist()})")
+                                       f"(controller time {controller_s:.1f} s; at {np.round(self._q_meas, 3).tolist()}, "
+                                       f"target {np.round(q0, 3).tolist()})")
             time.sleep(0.05)
         # the object (the operator), then wait until the cameras track it
         name = cfg.objects[int(rng.integers(len(cfg.objects)))]

@@ -31,7 +31,13 @@ class ArmMoveConfig:
     reach: float = 1.0           # m, shoulder to tool of the stretched 4-DOF arm (upper bound)
     tolerance: float = 0.003    # rad, every joint within this of the target
     still: float = 0.02         # rad/s, and every joint slower than this
-    timeout_s: float = 20.0     # per move
+    # A move fails when neither its plan nor the arm has advanced for
+    # timeout_s (a refused command, a holding controller, no feedback), or
+    # when it has run max_move_s in all. wamd advances the plan only on
+    # ticks with every position reply, so a host that misses most ticks
+    # (a loaded machine under the emulator) slows the move, not fails it.
+    timeout_s: float = 20.0
+    max_move_s: float = 120.0
 
 
 class WamdArmMover:
@@ -57,17 +63,32 @@ class WamdArmMover:
             if dq.max() > 1e-9:
                 speed = min(speed, c.max_tool_speed / (c.reach * dq.sum() / dq.max()))
         self.client.send_arm_command(ArmCommand.joint_move(q, [speed] * n, [c.accel] * n))
-        deadline = time.monotonic() + c.timeout_s
+        start = progress_at = time.monotonic()
         last = None
-        while time.monotonic() < deadline:
+        mark = None   # (plan point, distance to go) at the last progress
+        while True:
+            now = time.monotonic()
+            if now - progress_at > c.timeout_s or now - start > c.max_move_s:
+                break
             r = self.client.latest()
             if r is not None:
                 last = r.packet
-                if (np.abs(np.asarray(last.q[:n]) - q).max() < c.tolerance
-                        and np.abs(np.asarray(last.qd[:n])).max() < c.still):
+                got = np.asarray(last.q[:n])
+                if np.abs(got - q).max() < c.tolerance and np.abs(np.asarray(last.qd[:n])).max() < c.still:
                     self.client.drain()
                     return
+                plan, to_go = np.asarray(last.qdes[:n]), float(np.abs(got - q).max())
+                if (mark is None or np.abs(plan - mark[0]).max() > 1e-6
+                        or to_go < mark[1] - c.tolerance / 10):
+                    mark, progress_at = (plan, to_go), now
             time.sleep(0.01)
-        where = "no feedback" if last is None else f"at {np.round(last.q, 4).tolist()}"
-        raise CalibrationSourceError(f"the arm did not reach {np.round(q, 4).tolist()} within {c.timeout_s:g} s "
+        # the trajectory's own point beside the measured one tells a stalled
+        # plan (wamd holding) from an arm that does not follow it
+        where = ("no feedback" if last is None else
+                 f"at {np.round(last.q, 4).tolist()}, desired {np.round(last.qdes, 4).tolist()}, "
+                 f"block {last.block}")
+        waited = time.monotonic() - start
+        why = (f"in {c.max_move_s:g} s" if waited > c.max_move_s else
+               f"(no progress for {c.timeout_s:g} s, {waited:.1f} s after the command)")
+        raise CalibrationSourceError(f"the arm did not reach {np.round(q, 4).tolist()} {why} "
                                      f"({where}); see wamd's log for a refused command")
