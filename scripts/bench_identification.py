@@ -143,7 +143,7 @@ def bench_gains(quick: bool) -> dict:
             "eqs. 2.32-2.33": (G.kp, np.zeros(4), G.kd)}
     out = {"max_inertia_grid": M_grid.tolist(), "max_inertia_c2_configs": M_thesis.tolist(), "kp": G.kp.tolist(),
            "kd": G.kd.tolist(), "wn": G.wn, "steps": {}}
-    # the controller's default velocity estimator (Kalman) and the thesis's (backward Euler, §2.1.4)
+    # the Kalman velocity estimator and the thesis's (backward Euler, §2.1.4: the controller's default)
     for estimator in ("kalman", "backward_euler"):
         arm = SimArmInterface(SimArm(SimConfig(estimator=estimator)))
         results = {}
