@@ -26,11 +26,8 @@ HOME = np.array([0.0, -2.0, 0.0, 3.13])
 
 def _now(client) -> up.ArmFeedback:
     """The next feedback packet (the mover drains what it has read)."""
-    end = time.monotonic() + 2.0
-    while (r := client.latest()) is None:
-        assert time.monotonic() < end, "no feedback from wamd"
-        time.sleep(0.005)
-    return r.packet
+    assert client.wait_for(client.received_count() + 1, 2.0), "no feedback from wamd"
+    return client.latest().packet
 
 
 @pytest.fixture(scope="module")

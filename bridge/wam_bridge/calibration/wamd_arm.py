@@ -73,11 +73,11 @@ class WamdArmMover:
             r = self.client.latest()
             if r is not None:
                 last = r.packet
-                got = np.asarray(last.q[:n])
-                if np.abs(got - q).max() < c.tolerance and np.abs(np.asarray(last.qd[:n])).max() < c.still:
+                to_go = float(np.abs(np.asarray(last.q[:n]) - q).max())
+                if to_go < c.tolerance and np.abs(np.asarray(last.qd[:n])).max() < c.still:
                     self.client.drain()
                     return
-                plan, to_go = np.asarray(last.qdes[:n]), float(np.abs(got - q).max())
+                plan = np.asarray(last.qdes[:n])
                 if (mark is None or np.abs(plan - mark[0]).max() > 1e-6
                         or to_go < mark[1] - c.tolerance / 10):
                     mark, progress_at = (plan, to_go), now
