@@ -27,7 +27,9 @@ def _position_request(emu: PuckEmulator) -> can.Message:
 
 def test_a_group_position_request_is_answered_by_all_pucks_in_one_datagram_with_the_arms_counts():
     emu_bus, host = open_pair()
-    emu = PuckEmulator(emu_bus, EmulatorConfig(start_awake=True, zeroed=True, initial_q=Q, heartbeat_timeout_s=5.0))
+    # held until active: an idle arm sinks slowly against its brakes, and these counts are the starting pose's
+    emu = PuckEmulator(emu_bus, EmulatorConfig(start_awake=True, zeroed=True, initial_q=Q, heartbeat_timeout_s=5.0,
+                                               held_until_active=True))
     try:
         with emu:
             host.send(_position_request(emu))

@@ -13,6 +13,7 @@
 
 #include <cerrno>
 #include <cstring>
+#include <ctime>
 #include <stdexcept>
 #include <vector>
 
@@ -29,9 +30,12 @@ std::vector<std::string> split(const std::string& s, char sep) {
 }
 
 bool wait_readable(int fd, int timeout_us) {
+  // ppoll, not poll: poll's milliseconds rounded a 1.2 ms budget up to 2 ms,
+  // a whole 500 Hz period, so a silent bus made every tick late
   pollfd p{fd, POLLIN, 0};
-  const int ms = timeout_us <= 0 ? 0 : (timeout_us + 999) / 1000;
-  return ::poll(&p, 1, ms) > 0 && (p.revents & POLLIN);
+  const long us = timeout_us <= 0 ? 0 : timeout_us;
+  const timespec ts{us / 1000000, (us % 1000000) * 1000L};
+  return ::ppoll(&p, 1, &ts, nullptr) > 0 && (p.revents & POLLIN);
 }
 
 class SocketCan final : public CanBus {
