@@ -40,6 +40,7 @@ add_library(wamctl_core STATIC
   src/estimators.cpp
   src/trajectory.cpp
   src/controller.cpp
+  src/clearance.cpp
   src/sim_plant.cpp
   src/sim_step.cpp
   src/ik.cpp
@@ -68,7 +69,7 @@ set_target_properties(wamctl-bench PROPERTIES INSTALL_RPATH "$ORIGIN/../../cmeel
 install(TARGETS wamctl-bench RUNTIME DESTINATION wamctl/bin)
 
 # wamd: the real-time controller process (CAN to the pucks, UDP to clients).
-add_executable(wamd wamd/main.cpp wamd/can_bus.cpp wamd/pucks.cpp)
+add_executable(wamd wamd/main.cpp wamd/can_bus.cpp wamd/pucks.cpp wamd/auth.cpp)
 target_link_libraries(wamd PRIVATE wamctl_core)
 target_compile_options(wamd PRIVATE -Wall -Wextra -O2)
 set_target_properties(wamd PROPERTIES INSTALL_RPATH "$ORIGIN/../../cmeel.prefix/lib;$ORIGIN/../../mujoco")

@@ -15,6 +15,8 @@ import numpy as np
 import pytest
 
 from wam_bridge import udp_protocol as up
+from wam_env.scene import BoxObstacle
+from wam_env.sim import SimArm, SimConfig
 
 from wamd_support import HOME, Rig, wait
 
@@ -225,3 +227,22 @@ def test_a_lost_bus_is_reported_every_tick_and_survived_without_a_restart(outage
     finally:
         stats = r.close()
     assert stats["recoveries"] == 1 and stats["status_sent"] > 0
+
+
+def test_a_move_through_a_declared_obstacle_is_refused_by_wamd_and_the_arm_stays():
+    """Object avoidance on the real path: wamd gets the description's capsules and the declared boxes."""
+    reach = np.array([0.0, 0.6, 0.0, 1.2])
+    p, _ = SimArm(SimConfig()).tool_pose((OUT + reach) / 2)
+    r = Rig(obstacles=(BoxObstacle("crate", tuple(p), (0.05, 0.05, 0.05)),))
+    try:
+        _move_out(r)
+        q = _q(r)
+        r.client.send_arm_command(up.ArmCommand.joint_move(reach, [0.8] * 4, [2.0] * 4))
+        assert wait(lambda: any("would come to" in l and "from crate" in l for l in r.wamd.stderr_lines), 5.0), \
+            r.wamd.stderr_lines[-3:]
+        start = r.client.received_count()
+        assert r.client.wait_for(start + 250, 10.0)           # half a second of feedback after the refusal
+        assert np.abs(_q(r) - q).max() <= 0.002
+    finally:
+        stats = r.close()
+    assert stats["commands"]["refused"] >= 1 and stats["obstacle_stops"] == 0

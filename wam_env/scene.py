@@ -113,10 +113,62 @@ OBJECTS: dict[str, ObjectSpec] = {
 
 
 @dataclass(frozen=True)
+class BoxObstacle:
+    """A fixed box in the scene (thesis §4.1 "Object Avoidance"): in the
+    simulation a static geom, for the controller an obstacle every link keeps
+    its clearance from. Base frame, m; ``yaw`` (rad) about the base z axis."""
+
+    name: str
+    center: tuple[float, float, float]
+    half: tuple[float, float, float]
+    yaw: float = 0.0
+
+    def __post_init__(self) -> None:
+        c, h = tuple(map(float, self.center)), tuple(map(float, self.half))
+        if len(c) != 3 or len(h) != 3 or not all(np.isfinite(c + h)) or min(h) <= 0 or not np.isfinite(self.yaw):
+            raise ValueError(f"obstacle {self.name!r}: center needs 3 finite numbers and half 3 positive ones "
+                             f"(m), got center={self.center}, half={self.half}")
+        if not self.name or not self.name.replace("_", "").isalnum():
+            raise ValueError(f"obstacle name must be letters, digits and '_', got {self.name!r}")
+        object.__setattr__(self, "center", c)
+        object.__setattr__(self, "half", h)
+        object.__setattr__(self, "yaw", float(self.yaw))
+
+    @property
+    def rotation(self) -> np.ndarray:
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+    @classmethod
+    def of(cls, x: "BoxObstacle | dict") -> "BoxObstacle":
+        """An obstacle from itself or a mapping with its fields (``gym.make`` kwargs)."""
+        if isinstance(x, cls):
+            return x
+        if not isinstance(x, dict):
+            raise ValueError(f"an obstacle is a BoxObstacle or a dict(name, center, half[, yaw]), got {x!r}")
+        return cls(**x)
+
+
+def resting_box(spec: "ObjectSpec", position, yaw: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The box (centre, half extents, rotation; base frame) around an object
+    resting upright at ``position`` turned by ``yaw``: the grasp target the
+    arm keeps clear of while the hand reaches it."""
+    if spec.geom == "box":
+        half = np.asarray(spec.size, float)
+    elif spec.geom == "cylinder":
+        half = np.array([spec.size[0], spec.size[0], spec.size[1]])
+    else:
+        half = np.full(3, spec.size[0])
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.asarray(position, float), half, np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
 class SceneConfig:
     """What goes into the scene besides the robot."""
 
     objects: tuple[str, ...] = ()
+    obstacles: tuple[BoxObstacle, ...] = ()          # fixed boxes the arm keeps clear of
     table_half: tuple[float, float] = (0.65, 0.60)   # m, half length (x) and width (y)
     table_center_xy: tuple[float, float] = (0.35, 0.0)
     table_thickness: float = 0.04
@@ -143,6 +195,10 @@ class SceneConfig:
                 raise ValueError(f"unknown object {o!r}; known objects: {sorted(OBJECTS)}")
         if len(set(self.objects)) != len(self.objects):
             raise ValueError(f"objects listed twice: {self.objects}")
+        obstacles = tuple(BoxObstacle.of(o) for o in self.obstacles)
+        if len({o.name for o in obstacles}) != len(obstacles):
+            raise ValueError(f"obstacle names must differ: {[o.name for o in obstacles]}")
+        object.__setattr__(self, "obstacles", obstacles)
 
 
 def table_z(robot: Robot) -> float:
@@ -161,12 +217,23 @@ def _static_world(robot: Robot, cfg: SceneConfig) -> str:
 <light name="fill" pos="-0.5 0.8 1.2" dir="0.4 -0.4 -1" diffuse="0.35 0.35 0.35" castshadow="false"/>
 <geom name="floor" type="plane" pos="0 0 {floor_z}" size="3 3 0.05" material="floor_mat" contype="1" conaffinity="1"/>
 <geom name="table" type="box" pos="{cx} {cy} {tz - th}" size="{hx} {hy} {th}" material="table_mat" contype="1" conaffinity="1" friction="0.8 0.005 0.0001"/>
+{_obstacle_geoms(cfg)}
 {_camera("overview", (1.45, -1.0, 0.45), (0.42, 0.0, -0.22), 45)}
 {_camera("front", (1.5, 0.0, 0.10), (0.45, 0.0, -0.25), 40)}
 {_camera("side", (0.5, -1.5, -0.05), (0.5, 0.0, -0.25), 40)}
 {_camera("closeup", (0.85, -0.35, -0.10), (0.5, 0.1, -0.20), 50)}
 {_camera("top", (0.5, 0.0, 1.3), (0.5, 0.0, -0.35), 50)}
 """
+
+
+def _obstacle_geoms(cfg: SceneConfig) -> str:
+    rows = []
+    for o in cfg.obstacles:
+        q = (np.cos(o.yaw / 2), 0.0, 0.0, np.sin(o.yaw / 2))
+        rows.append(f'<geom name="obstacle_{o.name}" type="box" pos="{o.center[0]} {o.center[1]} {o.center[2]}" '
+                    f'size="{o.half[0]} {o.half[1]} {o.half[2]}" quat="{q[0]} {q[1]} {q[2]} {q[3]}" '
+                    f'rgba="0.55 0.55 0.6 1" contype="1" conaffinity="1"/>')
+    return "\n".join(rows)
 
 
 def _camera(name: str, pos, target, fovy: float) -> str:

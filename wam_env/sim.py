@@ -18,6 +18,7 @@ import numpy as np
 import wamctl
 
 from .description import Robot, load
+from .description.geometry import collision_capsules
 from .description.mjcf import to_mjcf
 from .description.urdf import to_urdf
 
@@ -100,6 +101,9 @@ def controller_config(robot: Robot, cfg: SimConfig, resolution: np.ndarray | Non
     s = robot.safety
     c.vl1, c.vl2 = s["vl1"], s["vl2"]
     c.table_z, c.table_margin = s["table_z"], s["table_margin"]
+    c.capsules = [wamctl.LinkCapsule(k.link, np.array(k.a), np.array(k.b), k.radius, k.hand)
+                  for k in collision_capsules(robot)]
+    c.obstacle_margin = s["obstacle_margin"]
     return c
 
 

@@ -27,6 +27,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
+from .auth import Signer
 from .errors import ProtocolError, TransportError
 from .udp_protocol import (ArmCommand, ArmFeedback, HandCommand, ParamReply, ParamRequest, RichFeedback,
                            block_delta, decode_feedback, encode_arm_command, encode_hand_command,
@@ -167,6 +168,10 @@ class ClientConfig:
     # watchdog on streaming modes (default 0.1 s) sees a live client between
     # its commands, and a dead one within the watchdog. 0 = never.
     keepalive_s: float = 0.04
+    # wamd's shared key (wamd --auth-key-file; wam_bridge.auth.read_key): every
+    # packet then carries a sequence number and an HMAC-SHA256 tag. None: plain
+    # packets (the thesis's, accepted on loopback).
+    auth_key: bytes | None = None
 
 
 class WamUdpClient:
@@ -186,6 +191,7 @@ class WamUdpClient:
             raise ValueError(f"ring_capacity must be >= 1, got {config.ring_capacity}")
         self.config = config
         self._on_packet = on_packet
+        self._sign = Signer(config.auth_key) if config.auth_key is not None else None
         family = socket.AF_INET6 if ":" in config.bind[0] else socket.AF_INET
         self._sock = socket.socket(family, socket.SOCK_DGRAM)
         try:
@@ -280,7 +286,7 @@ class WamUdpClient:
 
     def _send(self, payload: bytes) -> bytes:
         try:
-            self._sock.sendto(payload, self.config.controller)
+            self._sock.sendto(self._sign(payload) if self._sign else payload, self.config.controller)
         except OSError as e:
             raise TransportError(f"UDP client: send to {self.config.controller} failed: {e}") from e
         with self._lock:
@@ -321,7 +327,7 @@ class WamUdpClient:
         if not due:
             return
         try:
-            self._sock.sendto(_KEEPALIVE, self.config.controller)
+            self._sock.sendto(self._sign(_KEEPALIVE) if self._sign else _KEEPALIVE, self.config.controller)
         except OSError:
             return  # the next command names the problem
         with self._lock:

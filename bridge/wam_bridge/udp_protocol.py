@@ -124,7 +124,8 @@ All sizes are exact: a datagram of any other length is refused.
    Fault bits 13-15 (new in this revision, additive: packets without them
    decode as before) carry the controller's own latched faults: 13 TABLE (tool
    below the table plane), 14 TRAJECTORY (a desired pose left the safe set),
-   15 BAD_MEASUREMENT (NaN/inf encoder position). ``wamd`` sends this packet
+   15 BAD_MEASUREMENT (NaN/inf encoder position); bit 16 OBSTACLE is a
+   warning (a stream stopped at an obstacle's margin). ``wamd`` sends this packet
    every tick to a host that asked for it with a parameter packet of kind 3.
 
 5. Parameter request v1 (new), host -> controller, 184 bytes: run-time
@@ -274,6 +275,7 @@ class Fault(IntFlag):
     TABLE = 1 << 13  # controller: tool below the table plane
     TRAJECTORY = 1 << 14  # controller: a desired pose left the safe set mid-move
     BAD_MEASUREMENT = 1 << 15  # controller: NaN/inf encoder position
+    OBSTACLE = 1 << 16  # warning: a stream was stopped at an obstacle's margin this tick
 
 
 #: rich-feedback fault bits -> the controller's fault bits as the simulation
@@ -285,8 +287,8 @@ CONTROLLER_FAULTS: dict[int, int] = {
     Fault.ESTOP: 1 << 8, Fault.CAN_BUS: 1 << 9, Fault.COMMAND_TIMEOUT: 1 << 10, Fault.HEARTBEAT: 1 << 11,
     Fault.TORQUE: 1 << 12, Fault.VOLTAGE: 1 << 13, Fault.FIRMWARE: 1 << 14, Fault.NOT_HOME: 1 << 15,
 }
-#: warnings, not faults: a clamped torque, VL1, an overrun tick
-FAULT_WARNINGS = Fault.TORQUE_CLAMPED | Fault.VELOCITY_WARNING | Fault.OVERRUN
+#: warnings, not faults: a clamped torque, VL1, an overrun tick, an obstacle stop
+FAULT_WARNINGS = Fault.TORQUE_CLAMPED | Fault.VELOCITY_WARNING | Fault.OVERRUN | Fault.OBSTACLE
 #: wamd's active mode (ControlMode, rich feedback) -> the controller's own
 #: mode (wamctl.Mode: JOINT 0, CARTESIAN 1, TORQUE 3, HOLD 4, GRAVITY 5,
 #: JOINT_IMPEDANCE 6), the values the simulation's controller record carries
@@ -307,7 +309,7 @@ def controller_mode(wire_mode: int) -> int:
     return _CONTROLLER_MODE[int(wire_mode)]
 
 
-_FAULT_MASK = (1 << 16) - 1
+_FAULT_MASK = (1 << 17) - 1
 
 
 class RichFlags(IntFlag):

@@ -72,6 +72,14 @@ class WamdConfig:
     # a URDF to use instead of the description's, e.g. the identification's
     # gravity_adjusted.urdf (wam identify gravity): the controller's model
     urdf: str = ""
+    # declared obstacles (wam_env.scene.BoxObstacle or anything with name,
+    # center, half, yaw; base frame, m, rad): every link keeps the
+    # description's obstacle_margin from them (§4.1 "Object Avoidance")
+    obstacles: tuple = ()
+    # shared-key authentication (wam_bridge.auth): every packet from beyond
+    # loopback (and from loopback too with auth_loopback) must be signed
+    auth_key_file: str = ""
+    auth_loopback: bool = False
     extra: dict[str, str] = field(default_factory=dict)
     # CPUs to pin the process to (None: any). Not a wamd option: set on the
     # started process (sched_setaffinity), as one pins a daemon with taskset.
@@ -104,6 +112,22 @@ def limit_options(robot) -> dict[str, str]:
             "tool-alpha-max": repr(lim.rotation_acceleration), "torque-rate-max": repr(lim.torque_rate),
             "speed-governor": repr(lim.speed_governor), "kp-max": csv(lim.gain_factor * g.kp),
             "ki-max": csv(lim.gain_factor * g.ki), "kd-max": csv(lim.gain_factor * g.kd)}
+
+
+def capsule_option(robot) -> str:
+    """wamd's --capsules: the description's link envelopes (collision_capsules)."""
+    from wam_env.description.geometry import collision_capsules
+    return ";".join(f"{c.link}:{csv((*c.a, *c.b, c.radius))}" + (":hand" if c.hand else "")
+                    for c in collision_capsules(robot))
+
+
+def obstacle_option(obstacles) -> str:
+    """wamd's --obstacles: NAME:cx,cy,cz,hx,hy,hz,yaw[:target];..."""
+    out = []
+    for o in obstacles:
+        target = ":target" if getattr(o, "grasp_target", False) else ""
+        out.append(f"{o.name}:{csv((*o.center, *o.half, getattr(o, 'yaw', 0.0)))}{target}")
+    return ";".join(out)
 
 
 def write_config(cfg: WamdConfig, directory: Path) -> Path:
@@ -140,12 +164,18 @@ def write_config(cfg: WamdConfig, directory: Path) -> Path:
         "vl1": repr(robot.safety["vl1"]), "vl2": repr(robot.safety["vl2"]),
         **limit_options(robot),
         "table-z": repr(robot.safety["table_z"]), "table-margin": repr(robot.safety["table_margin"]),
+        "capsules": capsule_option(robot), "obstacle-margin": repr(robot.safety["obstacle_margin"]),
         "home": csv(robot.home), "j2mp": csv(robot.transmission.j2mp), "estimator": cfg.estimator,
     }
     if cfg.feedback:
         opts["feedback"] = cfg.feedback
     if cfg.observers:
         opts["observers"] = cfg.observers
+    if cfg.obstacles:
+        opts["obstacles"] = obstacle_option(cfg.obstacles)
+    if cfg.auth_key_file:
+        opts["auth-key-file"] = str(Path(cfg.auth_key_file).resolve())
+        opts["auth-loopback"] = "1" if cfg.auth_loopback else "0"
     if cfg.hand_port:
         opts["hand-port"] = cfg.hand_port
     opts.update(cfg.extra)

@@ -168,6 +168,7 @@ NB_MODULE(_wamctl, m) {
   m.attr("WARN_VELOCITY") = uint32_t(kWarnVelocity);
   m.attr("WARN_TORQUE_SATURATED") = uint32_t(kWarnTorqueSaturated);
   m.attr("WARN_SINGULAR") = uint32_t(kWarnSingular);
+  m.attr("WARN_OBSTACLE") = uint32_t(kWarnObstacle);
 
   nb::enum_<ControlLaw>(m, "ControlLaw")
       .value("PID_TORQUE", ControlLaw::kPidTorque)
@@ -332,6 +333,41 @@ NB_MODULE(_wamctl, m) {
       })
       .def_prop_ro("duration", &JointTrajectory::duration);
 
+  nb::class_<LinkCapsule>(m, "LinkCapsule",
+                          "A capsule fixed to one URDF link: the segment a-b (m, in the link's frame) swept by a "
+                          "sphere of `radius` (m); `hand`: part of the hand, which may reach a grasp target.")
+      .def("__init__", [](LinkCapsule* c, const std::string& link, const Arr1& a, const Arr1& b, double radius,
+                          bool hand) { new (c) LinkCapsule{link, to_vec3(a, "a"), to_vec3(b, "b"), radius, hand}; },
+           "link"_a, "a"_a, "b"_a, "radius"_a, "hand"_a = false)
+      .def_ro("link", &LinkCapsule::link)
+      .def_prop_ro("a", [](const LinkCapsule& c) { return to_numpy(c.a); })
+      .def_prop_ro("b", [](const LinkCapsule& c) { return to_numpy(c.b); })
+      .def_ro("radius", &LinkCapsule::radius)
+      .def_ro("hand", &LinkCapsule::hand);
+
+  nb::class_<Obstacle>(m, "Obstacle",
+                       "An oriented box in the base frame: centre (m), half extents (m), rotation (3x3, the box's "
+                       "axes as columns); `grasp_target`: the hand may reach it, the arm may not.")
+      .def("__init__", [](Obstacle* o, const std::string& name, const Arr1& center, const Arr1& half,
+                          std::optional<Arr2> rotation, bool grasp_target) {
+        Mat3 R = Mat3::Identity();
+        if (rotation) {
+          if (rotation->shape(0) != 3 || rotation->shape(1) != 3) throw std::invalid_argument("rotation: expected 3x3");
+          for (int i = 0; i < 3; ++i)
+            for (int j = 0; j < 3; ++j) R(i, j) = (*rotation)(i, j);
+        }
+        new (o) Obstacle{name, to_vec3(center, "center"), R, to_vec3(half, "half"), grasp_target};
+      }, "name"_a, "center"_a, "half"_a, "rotation"_a = nb::none(), "grasp_target"_a = false)
+      .def_ro("name", &Obstacle::name)
+      .def_prop_ro("center", [](const Obstacle& o) { return to_numpy(o.center); })
+      .def_prop_ro("half", [](const Obstacle& o) { return to_numpy(o.half); })
+      .def_prop_ro("rotation", [](const Obstacle& o) { return to_numpy(o.rotation); })
+      .def_ro("grasp_target", &Obstacle::grasp_target);
+
+  m.def("capsule_box_distance", [](const Arr1& a, const Arr1& b, double radius, const Obstacle& box) {
+    return capsule_box_distance(to_vec3(a, "a"), to_vec3(b, "b"), radius, box);
+  }, "a"_a, "b"_a, "radius"_a, "box"_a, "Signed distance (m) between a capsule (base frame) and an oriented box.");
+
   nb::class_<ControllerConfig>(m, "ControllerConfig")
       .def(nb::init<>())
       .def_rw("dt", &ControllerConfig::dt)
@@ -371,7 +407,10 @@ NB_MODULE(_wamctl, m) {
       .def_rw("limit_margin", &ControllerConfig::limit_margin)
       .def_rw("table_guard", &ControllerConfig::table_guard)
       .def_rw("table_z", &ControllerConfig::table_z)
-      .def_rw("table_margin", &ControllerConfig::table_margin);
+      .def_rw("table_margin", &ControllerConfig::table_margin)
+      .def_rw("capsules", &ControllerConfig::capsules, "The arm's and hand's envelopes (list of LinkCapsule).")
+      .def_rw("obstacles", &ControllerConfig::obstacles, "Declared obstacles (list of Obstacle).")
+      .def_rw("obstacle_margin", &ControllerConfig::obstacle_margin, "m: the clearance every motion keeps.");
 
   nb::class_<Controller>(m, "Controller", "State in, torques out, one tick at a time (thesis ch. 2).")
       .def(nb::init<const ArmModel&, const ControllerConfig&>(), "model"_a, "config"_a, nb::keep_alive<1, 2>())
@@ -424,6 +463,14 @@ NB_MODULE(_wamctl, m) {
       }, "The joint PID gains in effect (kp, ki, kd).")
       .def("set_law", [](Controller& c, ControlLaw law) { check(c.set_law(law)); })
       .def("clear_faults", &Controller::clear_faults)
+      .def("set_obstacles", [](Controller& c, const std::vector<Obstacle>& obs) { check(c.set_obstacles(obs)); },
+           "obstacles"_a, "Replace the declared obstacles; refused unless the arm holds at rest.")
+      .def_prop_ro("obstacles", [](const Controller& c) { return c.config().obstacles; })
+      .def("clearance", [](Controller& c, const Arr1& q) { return c.clearance(to_vec(q, "q", c.model().dof)); },
+           "q"_a, "Smallest signed distance (m) from the arm's capsules to an obstacle or the table at q.")
+      .def_prop_ro("obstacle_stops", &Controller::obstacle_stops, "Streams stopped at an obstacle's margin.")
+      .def_prop_ro("last_reason", [](const Controller& c) { return std::string(c.last_reason()); },
+                   "The reason of the last refusal or obstacle stop.")
       .def_prop_ro("mode", &Controller::mode)
       .def_prop_ro("faults", &Controller::faults)
       .def_prop_ro("trajectory_done", &Controller::trajectory_done)

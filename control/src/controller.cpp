@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstring>
+#include <limits>
 #include <stdexcept>
 #include <string>
 
@@ -27,6 +28,27 @@ void check_nonneg(const VecN& v, const char* name) {
 
 using Mat66 = Eigen::Matrix<double, 6, 6>;
 constexpr double kAtRestFraction = 0.25;  // of v_max: "nearly still" for begin_planned
+constexpr double kInf = std::numeric_limits<double>::infinity();
+// Object avoidance: the smallest step between checks of a planned path, as
+// joint travel (1 mrad: at most reach_ × 1 mrad ≈ 1.3 mm of any point of the
+// arm), and the most checks one command may take (each about 3 µs).
+constexpr double kMinCheckTravel = 0.001;  // rad, Σ|Δq|
+constexpr int kMaxClearanceChecks = 2000;
+constexpr int kMaxPreviewTicks = 30000;   // a Cartesian path's CLIK preview (60 s at 500 Hz)
+// A stream's stop for an obstacle: the share of the torque headroom its
+// deceleration is planned with, and the ticks before the braking takes hold
+// (the velocity estimate and the torque each lag about a tick).
+constexpr double kBrakeShare = 0.5;
+constexpr double kBrakeLagTicks = 3.0;
+constexpr double kDistanceTolerance = 1e-6;  // m: a pair at its start distance does not "come closer"
+
+const char* obstacle_problem(const Obstacle& o) {
+  if (!o.center.allFinite() || !o.half.allFinite() || !o.rotation.allFinite()) return "is not finite";
+  if ((o.half.array() <= 0).any()) return "needs positive half extents";
+  if (!(o.rotation.transpose() * o.rotation).isIdentity(1e-6) || o.rotation.determinant() < 0)
+    return "has a rotation that is not one";
+  return nullptr;
+}
 
 }  // namespace
 
@@ -76,6 +98,27 @@ Controller::Controller(const ArmModel& model, const ControllerConfig& cfg)
   imp_q0_ = imp_k_ = imp_d_ = zeros;
   tau_prev_ = stop_q0_ = stop_v0_ = h_ = qdd_ = zeros;
   a_move_ = cfg_.a_max;
+  if (!(cfg_.obstacle_margin >= 0) || !std::isfinite(cfg_.obstacle_margin))
+    throw std::invalid_argument("controller config: obstacle_margin must be >= 0 and finite");
+  for (const auto& o : cfg_.obstacles)
+    if (const char* why = obstacle_problem(o))
+      throw std::invalid_argument("controller config: obstacle '" + o.name + "' " + why);
+  placed_ = resolve_capsules(model_, cfg_.capsules);
+  // Any point of a capsule lies within reach_ of every joint's axis: the sum
+  // of the joint placements along the chain plus the farthest capsule point
+  // from its link's joint. So a joint travel Σ|Δq| moves no point by more
+  // than reach_ · Σ|Δq| (the planned path's step between checks).
+  for (pinocchio::JointIndex i = 2; i < pinocchio::JointIndex(model_.pin.njoints); ++i)
+    reach_ += model_.pin.jointPlacements[i].translation().norm();
+  double local = 0;
+  for (size_t c = 0; c < cfg_.capsules.size(); ++c) {
+    const auto& cap = cfg_.capsules[c];
+    local = std::max(local, model_.pin.frames[placed_.frames[c]].placement.translation().norm() +
+                                std::max(cap.a.norm(), cap.b.norm()) + cap.radius);
+  }
+  reach_ += local;
+  resize_pairs();
+  q_rest_ = brake_ = zeros;
   M_ = MatN::Zero(n_, n_);
   ldlt_ = Eigen::LDLT<MatN>(n_);
   out_.q = out_.qd = out_.q_des = out_.qd_des = out_.qdd_des = out_.tau = zeros;
@@ -101,16 +144,101 @@ bool Controller::streaming() const {
          mode_ == Mode::kImpedance;
 }
 
-void Controller::stop() {
+void Controller::resize_pairs() {
+  const size_t n = cfg_.capsules.size() * (cfg_.obstacles.size() + 1);
+  d_now_.assign(n, kInf);
+  d_start_.assign(n, kInf);
+}
+
+int Controller::clearance_violation(const VecN& q, const std::vector<double>* floor, double& slack) {
+  slack = kInf;
+  if (cfg_.capsules.empty()) return -1;
+  place_capsules(model_, data_, cfg_.capsules, q, placed_);
+  pair_distances(cfg_.capsules, placed_, cfg_.obstacles, cfg_.table_guard, cfg_.table_z, d_now_.data());
+  int first = -1;
+  for (size_t i = 0; i < d_now_.size(); ++i) {
+    const double limit = floor ? std::min(cfg_.obstacle_margin, (*floor)[i]) : cfg_.obstacle_margin;
+    const double s = d_now_[i] - limit;
+    slack = std::min(slack, std::max(s, 0.0));
+    if (s < -kDistanceTolerance && first < 0) first = int(i);
+  }
+  return first;
+}
+
+Status Controller::refuse_clearance(const char* what, int pair) {
+  format_clearance(what, pair);
+  return refuse(why_);
+}
+
+void Controller::format_clearance(const char* what, int pair) {
+  const size_t stride = cfg_.obstacles.size() + 1;
+  const size_t c = size_t(pair) / stride, o = size_t(pair) % stride;
+  const char* other = o == cfg_.obstacles.size() ? "the table" : cfg_.obstacles[o].name.c_str();
+  std::snprintf(why_, sizeof why_, "%s: %s would come to %.3f m from %s (clearance %g m)", what,
+                cfg_.capsules[c].link.c_str(), d_now_[size_t(pair)], other, cfg_.obstacle_margin);
+}
+
+double Controller::clearance(const VecN& q) {
+  if (q.size() != n_ || !q.allFinite()) return NAN;
+  double slack;
+  clearance_violation(q, nullptr, slack);
+  double d = kInf;
+  for (double x : d_now_) d = std::min(d, x);
+  return d;
+}
+
+Status Controller::set_obstacles(const std::vector<Obstacle>& obstacles) {
+  if (primed_ && (streaming() || stopping() || !trajectory_done()))
+    return {false, "obstacles: the arm must hold at rest while its obstacles change (hold first)"};
+  for (const auto& o : obstacles)
+    if (const char* why = obstacle_problem(o)) {
+      std::snprintf(why_, sizeof why_, "obstacles: '%s' %s", o.name.c_str(), why);
+      return {false, why_};
+    }
+  cfg_.obstacles = obstacles;
+  resize_pairs();
+  return {};
+}
+
+// Where a stream would come to rest if stopped now (stop(): from the measured
+// state at a_max, one tick from now), checked against the clearance: true,
+// with the reason in why_, when that rest point comes closer to an obstacle
+// than the margin allows.
+bool Controller::stream_near_obstacle(const VecN& q, const VecN& v) {
+  double slack;
+  clearance_violation(q, nullptr, slack);
+  d_start_ = d_now_;  // same size: no allocation
+  // The deceleration each joint can be given: a share of its torque headroom
+  // over gravity and velocity terms, through its own inertia (a_max can be
+  // more than a reaching arm's torque gives: J1 reaching out manages about
+  // 20 rad/s² of its 40). The rest of the headroom is for the coupling of
+  // the joints and the hold's tracking.
+  mass_matrix(model_, data_, q, M_);
+  nonlinear_effects(model_, data_, q, v, h_);
+  double T = 0;
+  for (int j = 0; j < n_; ++j) {
+    const double a = kBrakeShare * (model_.tau_max[j] - std::abs(h_[j])) / M_(j, j);
+    brake_[j] = std::clamp(a, 0.1 * cfg_.a_max[j], cfg_.a_max[j]);
+    T = std::max(T, std::abs(v[j]) / brake_[j]);
+  }
+  q_rest_ = q + (0.5 * T + kBrakeLagTicks * cfg_.dt) * v;
+  const int k = clearance_violation(q_rest_, &d_start_, slack);
+  if (k < 0) return false;
+  format_clearance("stream stopped", k);
+  return true;
+}
+
+void Controller::stop() { stop_with(nullptr); }
+
+void Controller::stop_with(const VecN* brake) {
   if (mode_ == Mode::kHold) return;  // holding, or already coming to rest
   const bool planned = mode_ == Mode::kJoint || mode_ == Mode::kCartesian;
   // a planned move: from its reference (the arm tracks it); a stream: from
   // the arm's measured state, with no stale integral torque
   stop_q0_ = planned ? q_des_ : out_.q;
   stop_v0_ = planned ? qd_des_ : est_.velocity();
-  const VecN& a = mode_ == Mode::kJoint ? a_move_ : cfg_.a_max;
+  const VecN& a = brake ? *brake : mode_ == Mode::kJoint ? a_move_ : cfg_.a_max;
   if (!planned) integral_.setZero();
-  stop_from_stream_ = !planned;
   // one duration for every joint, so the arm stops along the tangent of its path
   double T = 0;
   for (int j = 0; j < n_; ++j) T = std::max(T, std::abs(stop_v0_[j]) / a[j]);
@@ -217,6 +345,24 @@ Status Controller::move_joints(const VecN* targets, int count, const VecN& v_max
       return refuse_bound("joint move: the path takes the elbow or tool to", -1, std::max(v_elbow, v_tool), cfg_.vl2,
                           "m/s (VL2)");
   }
+  // Object avoidance: conservative advancement along the path. With slack s
+  // (m) to the nearest pair's limit, no point of the arm can use it up before
+  // the joints travel s / reach_ (Σ|Δq|), i.e. for s / (reach_ Σ v) seconds.
+  if (!cfg_.capsules.empty()) {
+    double slack;
+    clearance_violation(q_des_, nullptr, slack);
+    d_start_ = d_now_;
+    const double vsum = v_max.sum();
+    int checks = 0;
+    for (double t = 0;;) {
+      traj.sample(t, q, qd, qdd);
+      if (const int k = clearance_violation(q, &d_start_, slack); k >= 0) return refuse_clearance("joint move", k);
+      if (t >= T) break;
+      if (++checks > kMaxClearanceChecks)
+        return refuse("joint move: the path runs too close to an obstacle for too long to be checked");
+      t = std::min(T, t + std::max(slack / reach_, kMinCheckTravel) / vsum);
+    }
+  }
   joint_traj_ = traj;
   a_move_ = a_max;
   t_move_ = t_;
@@ -247,6 +393,9 @@ Status Controller::move_cartesian(const Vec3& position, const Vec3& axis_angle, 
   if (target.norm() > 1.2) return refuse("Cartesian move: target out of reach");
   cart_path_.start(p_, Quat(R_), target, Quat(from_axis_angle(axis_angle)), v_lin, a_lin, v_rot, a_rot);
   cart_axis_ = axis;
+  if (!cfg_.capsules.empty()) {
+    if (Status c = preview_cartesian("Cartesian move"); !c.ok) return c;
+  }
   t_move_ = t_;
   mode_ = Mode::kCartesian;
   law_cmd_ = cfg_.law == ControlLaw::kImpedance ? ControlLaw::kPidTorque : cfg_.law;
@@ -273,6 +422,38 @@ Status Controller::move_impedance(const Vec3& position, const Vec3& axis_angle, 
   return {};
 }
 
+// The joint path of a Cartesian move is what CLIK makes of its line at each
+// tick, a function of the reference alone: run it ahead (as the ticks will)
+// and check its clearance, conservatively advancing by the joints' travel.
+Status Controller::preview_cartesian(const char* what) {
+  const double T = cart_path_.duration();
+  if (T / cfg_.dt > kMaxPreviewTicks) return refuse("Cartesian move: too slow to be checked (longer than 60 s); split it");
+  preview_q_ = q_des_;
+  preview_qd_ = qd_des_;
+  const uint32_t warnings = out_.warnings;
+  double slack;
+  clearance_violation(q_des_, nullptr, slack);
+  d_start_ = d_now_;
+  double travel = 0, next = 0;
+  int bad = -1;
+  for (int k = 1;; ++k) {
+    const double t = k * cfg_.dt;
+    cartesian_reference(t);
+    travel += qd_des_.cwiseAbs().sum() * cfg_.dt;
+    const bool last = t >= T;
+    if (travel >= next || last) {
+      if ((bad = clearance_violation(q_des_, &d_start_, slack)) >= 0) break;
+      next = travel + std::max(slack / reach_, kMinCheckTravel);
+    }
+    if (last) break;
+  }
+  q_des_ = preview_q_;
+  qd_des_ = preview_qd_;
+  out_.warnings = warnings;
+  if (bad >= 0) return refuse_clearance(what, bad);
+  return {};
+}
+
 Status Controller::check_tool_bounds(const char* what, double v_lin, double a_lin, double v_rot, double a_rot) {
   std::snprintf(why_, sizeof why_, "%s:", what);
   const size_t k = std::strlen(why_);
@@ -290,18 +471,20 @@ Status Controller::check_tool_bounds(const char* what, double v_lin, double a_li
 // A planned move starts from the reference, or after a stream from where the
 // arm is (a stream's reference is no path: an impedance's equilibrium), with
 // no stale integral. Its profile starts at rest (App. A.2), so after a stream
-// the move is refused (the refusal stops the arm) until the arm is nearly
-// still. A later refusal of the same move stops a stream's arm from the same
+// or in a hold (a stop's ramp, or a fault latched while the arm moved) the
+// move is refused (the refusal stops the arm) until the arm is nearly still.
+// A later refusal of the same move stops a stream's arm from the same
 // measured state, so handing over first changes nothing then.
 Status Controller::begin_planned(const char* what) {
-  if (!streaming()) return {};
+  if (mode_ == Mode::kJoint || mode_ == Mode::kCartesian) return {};  // a move follows a move's reference
   const VecN& v = est_.velocity();
   for (int j = 0; j < n_; ++j)
     if (std::abs(v[j]) > kAtRestFraction * model_.v_max[j]) {
-      std::snprintf(why_, sizeof why_, "%s: J%d moves at %.3g rad/s after a stream (a move starts at rest, below %.3g): "
+      std::snprintf(why_, sizeof why_, "%s: J%d still moves at %.3g rad/s (a move starts at rest, below %.3g): "
                     "hold first", what, j + 1, std::abs(v[j]), kAtRestFraction * model_.v_max[j]);
       return refuse(why_);
     }
+  if (!streaming()) return {};
   q_des_ = out_.q;
   integral_.setZero();
   return {};
@@ -345,6 +528,12 @@ Status Controller::set_joint_impedance(const VecN& q0, const VecN& K, const VecN
       return refuse("joint impedance: q0 outside the joint limits");
   }
   if (!tool_above_table(q0)) return refuse("joint impedance: q0 puts the tool below the table plane");
+  if (!cfg_.capsules.empty()) {
+    double slack;
+    clearance_violation(out_.q, nullptr, slack);
+    d_start_ = d_now_;
+    if (const int k = clearance_violation(q0, &d_start_, slack); k >= 0) return refuse_clearance("joint impedance: q0", k);
+  }
   imp_q0_ = q0;
   imp_k_ = K;
   imp_d_ = D;
@@ -459,8 +648,12 @@ void Controller::govern_streaming_torque(const VecN& q, const VecN& v, VecN& tau
     // the barrier sits two ticks of full acceleration below v_max: the
     // velocity estimate and the torque each lag the arm by about a tick
     const double vl = std::max(0.5 * model_.v_max[j], model_.v_max[j] - 2.0 * cfg_.a_max[j] * cfg_.dt);
-    const double hi = std::min(cfg_.a_max[j], (vl - v[j]) / Tg);
-    const double lo = std::max(-cfg_.a_max[j], (-vl - v[j]) / Tg);
+    // and towards a joint limit no faster than the arm can stop before it,
+    // v² ≤ 2 (a_max/2) d (half: a reaching arm may not manage all of a_max)
+    const double up = std::sqrt(cfg_.a_max[j] * std::max(model_.q_max[j] - q[j], 0.0));
+    const double down = std::sqrt(cfg_.a_max[j] * std::max(q[j] - model_.q_min[j], 0.0));
+    const double hi = std::min(cfg_.a_max[j], (std::min(vl, up) - v[j]) / Tg);
+    const double lo = std::max(-cfg_.a_max[j], (-std::min(vl, down) - v[j]) / Tg);
     const double a = std::clamp(std::min(std::max(qdd_[j], lo), hi), -cfg_.a_max[j], cfg_.a_max[j]);
     if (a != qdd_[j]) {
       qdd_[j] = a;
@@ -521,6 +714,13 @@ const VecN& Controller::tick(const VecN& q) {
   if (over_speed_ >= cfg_.speed_fault_ticks) latch(kFaultVelocity, qm);
   if (cfg_.table_guard && p_.z() < cfg_.table_z + 0.5 * cfg_.table_margin && !(out_.faults & kFaultTable))
     latch(kFaultTable, qm);
+
+  // ---- object avoidance of a stream: stop before the rest point comes too close ----
+  if (streaming() && !cfg_.capsules.empty() && stream_near_obstacle(qm, v)) {
+    ++obstacle_stops_;
+    out_.warnings |= kWarnObstacle;
+    stop_with(&brake_);
+  }
 
   // ---- reference for this tick ----
   const double tm = t_ - t_move_;
@@ -662,10 +862,13 @@ const VecN& Controller::tick(const VecN& q) {
     }
   }
   // ---- the streaming modes' bounds: torque rate, then acceleration and speed ----
-  // The slew bounds what a stream asks (and the hand-over of a stop from a
-  // stream to the hold); the governor comes after it, so braking at a speed
-  // limit is never delayed by the slew.
-  if (streaming() || (stopping() && stop_from_stream_)) {
+  // The slew bounds what a stream asks; the governor comes after it, so
+  // braking at a speed limit is never delayed by the slew. A stop (from a
+  // stream too) brakes with its full torque: its ramp decelerates from the
+  // first tick, and a slewed hand-over (~75 N·m on J2 at 1000 N·m/s) would
+  // outlast the ramp and leave the arm past its hold point, faster than its
+  // limit (the property test's finding, seeds 0-23).
+  if (streaming()) {
     for (int j = 0; j < n_; ++j) {
       const double step = cfg_.tau_rate_max[j] * cfg_.dt;
       tau[j] = std::clamp(tau[j], tau_prev_[j] - step, tau_prev_[j] + step);

@@ -40,6 +40,7 @@
 #include <string>
 #include <vector>
 
+#include "auth.hpp"
 #include "can_bus.hpp"
 #include "pucks.hpp"
 #include "wamctl/controller.hpp"
@@ -76,6 +77,11 @@ const Option kOptions[] = {
      "seconds without a packet from the owner after which a streaming mode (torque, joint impedance, gravity) "
      "comes to rest and holds and the owner's session ends; a planned move runs to its end (0 = off; 0.1 s is "
      "50 ticks at 500 Hz, the safety module's heartbeat horizon; keep-alive packets refresh it)"},
+    {"auth-key-file", "", "shared key (raw bytes, or hex digits; >= 16 bytes): packets must end in a sequence number "
+                          "and HMAC-SHA256 tag (auth.hpp); for a wamd bound beyond loopback"},
+    {"auth-window", "2", "s: an authenticated packet's sequence number (the sender's clock) may differ this much from "
+                         "wamd's"},
+    {"auth-loopback", "0", "1: loopback senders must authenticate too (0: the thesis's plain packets still work there)"},
     {"peer-rate", "2000", "packets/s a client other than the owner may send before the rest are dropped unread"},
     {"can-timeout-ticks", "25", "consecutive ticks without all position replies before the CAN-lost fault"},
     {"duration", "0", "stop after this many seconds (0 = run until SIGINT/SIGTERM)"},
@@ -111,6 +117,11 @@ const Option kOptions[] = {
     {"vl2", "2.0", "m/s velocity fault at elbow and tool"},
     {"table-z", "-0.346", "m: table plane in the base frame"},
     {"table-margin", "0.02", "m"},
+    {"capsules", "", "the arm's and hand's envelopes for object avoidance: LINK:ax,ay,az,bx,by,bz,r[:hand];... "
+                     "(m, in the URDF link's frame; from the description)"},
+    {"obstacles", "", "declared obstacles, boxes in the base frame: NAME:cx,cy,cz,hx,hy,hz,yaw[:target];... "
+                      "(m, rad; target: the hand may reach it, the arm may not)"},
+    {"obstacle-margin", "0.02", "m: the clearance every link keeps from the table and the obstacles"},
     {"home", "", "home joint angles (rad), comma-separated"},
     {"j2mp", "", "motor<-joint transmission, row-major, comma-separated (dof×dof)"},
     {"estimator", "backward_euler", "velocity estimator: backward_euler, moving_average, exponential, kalman"},
@@ -203,6 +214,46 @@ VecN vec(const std::string& s, int n, const char* name) {
   return out;
 }
 
+std::vector<std::string> split(const std::string& s, char sep) {
+  std::vector<std::string> out;
+  std::stringstream ss(s);
+  for (std::string a; std::getline(ss, a, sep);)
+    if (!a.empty()) out.push_back(a);
+  return out;
+}
+
+// --capsules LINK:ax,ay,az,bx,by,bz,r[:hand];...
+std::vector<LinkCapsule> parse_capsules(const std::string& s) {
+  std::vector<LinkCapsule> out;
+  for (const auto& item : split(s, ';')) {
+    const auto f = split(item, ':');
+    const auto v = f.size() >= 2 ? numbers(f[1], "capsules") : std::vector<double>{};
+    if (f.size() < 2 || f.size() > 3 || v.size() != 7 || (f.size() == 3 && f[2] != "hand"))
+      throw std::invalid_argument("--capsules: expected LINK:ax,ay,az,bx,by,bz,r[:hand], got '" + item + "'");
+    out.push_back({f[0], Vec3(v[0], v[1], v[2]), Vec3(v[3], v[4], v[5]), v[6], f.size() == 3});
+  }
+  return out;
+}
+
+// --obstacles NAME:cx,cy,cz,hx,hy,hz,yaw[:target];...
+std::vector<Obstacle> parse_obstacles(const std::string& s) {
+  std::vector<Obstacle> out;
+  for (const auto& item : split(s, ';')) {
+    const auto f = split(item, ':');
+    const auto v = f.size() >= 2 ? numbers(f[1], "obstacles") : std::vector<double>{};
+    if (f.size() < 2 || f.size() > 3 || v.size() != 7 || (f.size() == 3 && f[2] != "target"))
+      throw std::invalid_argument("--obstacles: expected NAME:cx,cy,cz,hx,hy,hz,yaw[:target], got '" + item + "'");
+    Obstacle o;
+    o.name = f[0];
+    o.center = Vec3(v[0], v[1], v[2]);
+    o.half = Vec3(v[3], v[4], v[5]);
+    o.rotation = Eigen::AngleAxisd(v[6], Vec3::UnitZ()).toRotationMatrix();
+    o.grasp_target = f.size() == 3;
+    out.push_back(o);
+  }
+  return out;
+}
+
 sockaddr_in parse_addr(const std::string& s, const char* what) {
   const auto c = s.rfind(':');
   if (c == std::string::npos) throw std::invalid_argument(std::string(what) + ": expected HOST:PORT, got " + s);
@@ -250,7 +301,7 @@ struct Counters {
   uint64_t cmd_accepted = 0, cmd_refused = 0, feedback_sent = 0, hand_forwarded = 0;
   uint64_t drop_size = 0, drop_nonfinite = 0, drop_id = 0, drop_mode = 0, drop_mask = 0, drop_peer = 0, drop_hand = 0;
   uint64_t drop_param = 0, param_accepted = 0, param_refused = 0, rich_sent = 0;
-  uint64_t drop_not_owner = 0, drop_rate = 0, status_sent = 0, keepalives = 0, sessions = 0, recoveries = 0;
+  uint64_t drop_not_owner = 0, drop_rate = 0, drop_auth = 0, status_sent = 0, keepalives = 0, sessions = 0, recoveries = 0;
   uint64_t watchdog_holds = 0, path_refused = 0;
 };
 
@@ -307,7 +358,7 @@ enum DaemonFault : uint32_t { kDfCanLost = 1u << 16, kDfEstop = 1u << 17, kDfCom
 enum WireFault : uint32_t {
   kWfVelocity = 1u << 1, kWfEstop = 1u << 4, kWfCanBus = 1u << 5, kWfCommandTimeout = 1u << 6,
   kWfJointLimit = 1u << 9, kWfTorqueClamped = 1u << 10, kWfVelocityWarning = 1u << 11, kWfOverrun = 1u << 12,
-  kWfTable = 1u << 13, kWfTrajectory = 1u << 14, kWfBadMeasurement = 1u << 15,
+  kWfTable = 1u << 13, kWfTrajectory = 1u << 14, kWfBadMeasurement = 1u << 15, kWfObstacle = 1u << 16,
 };
 
 uint32_t wire_faults(uint32_t controller, uint32_t warnings, uint32_t daemon, bool overrun) {
@@ -319,6 +370,7 @@ uint32_t wire_faults(uint32_t controller, uint32_t warnings, uint32_t daemon, bo
   if (controller & kFaultBadMeasurement) f |= kWfBadMeasurement;
   if (warnings & kWarnTorqueSaturated) f |= kWfTorqueClamped;
   if (warnings & kWarnVelocity) f |= kWfVelocityWarning;
+  if (warnings & kWarnObstacle) f |= kWfObstacle;
   if (daemon & kDfEstop) f |= kWfEstop;
   if (daemon & kDfCanLost) f |= kWfCanBus;
   if (daemon & kDfCommandTimeout) f |= kWfCommandTimeout;
@@ -412,6 +464,9 @@ int main(int argc, char** argv) {
     cc.vl2 = std::stod(opt["vl2"]);
     cc.table_z = std::stod(opt["table-z"]);
     cc.table_margin = std::stod(opt["table-margin"]);
+    cc.capsules = parse_capsules(opt["capsules"]);
+    cc.obstacles = parse_obstacles(opt["obstacles"]);
+    cc.obstacle_margin = std::stod(opt["obstacle-margin"]);
     const std::map<std::string, EstimatorKind> est = {{"backward_euler", EstimatorKind::kBackwardEuler},
                                                       {"moving_average", EstimatorKind::kMovingAverage},
                                                       {"exponential", EstimatorKind::kExponential},
@@ -442,6 +497,15 @@ int main(int argc, char** argv) {
     const int udp = ::socket(AF_INET, SOCK_DGRAM | SOCK_NONBLOCK, 0);
     if (udp < 0 || ::bind(udp, reinterpret_cast<const sockaddr*>(&listen), sizeof listen) < 0)
       throw std::runtime_error("cannot bind UDP " + opt["listen"] + ": " + std::strerror(errno));
+    const bool loopback_only = (ntohl(listen.sin_addr.s_addr) >> 24) == 127;
+    wamd::Authenticator auth;
+    if (!opt["auth-key-file"].empty())
+      auth = wamd::Authenticator(wamd::read_key_file(opt["auth-key-file"]), std::stod(opt["auth-window"]));
+    else if (!loopback_only)
+      std::fprintf(stderr, "wamd: WARNING listening on %s beyond loopback without --auth-key-file: any allowed "
+                           "peer address (--peers) can command the arm\n", opt["listen"].c_str());
+    const bool auth_loopback = opt["auth-loopback"] == "1";
+    const char* last_auth_why = nullptr;
     std::vector<in_addr_t> peers;
     {
       std::stringstream ss(opt["peers"]);
@@ -537,7 +601,7 @@ int main(int argc, char** argv) {
     // recovery after a lost bus or an E-stop: wait for the operator's
     // Shift+Idle (re-initialise the pucks), then Shift+Activate (hold here)
     bool need_reinit = false;
-    timespec t0, next, now, last_cmd, last_stats, last_reinit{};
+    timespec t0, next, now, last_cmd, last_stats, last_reinit{}, last_obstacle_note{}, last_auth_note{};
     clock_gettime(CLOCK_MONOTONIC, &t0);
     next = last_cmd = last_stats = t0;
     uint8_t pkt[2048], fb[w::kArmFeedbackSize];
@@ -553,11 +617,11 @@ int main(int argc, char** argv) {
           "\"p99\": %ld, \"max\": %ld}, \"compute_us\": {\"p50\": %ld, \"p99\": %ld, \"max\": %ld}, \"overruns\": %llu, "
           "\"can_misses\": %llu, \"irregular_ticks\": %llu, \"commands\": {\"accepted\": %llu, \"refused\": %llu}, \"dropped\": {\"size\": %llu, "
           "\"nonfinite\": %llu, \"id\": %llu, \"mode\": %llu, \"mask\": %llu, \"peer\": %llu, \"hand\": %llu, "
-          "\"not_owner\": %llu, \"rate\": %llu}, "
+          "\"not_owner\": %llu, \"rate\": %llu, \"auth\": %llu}, "
           "\"feedback_sent\": %llu, \"hand_forwarded\": %llu, \"controller_faults\": %u, \"daemon_faults\": %u, "
           "\"params\": {\"accepted\": %llu, \"refused\": %llu, \"dropped\": %llu}, \"rich_sent\": %llu, "
           "\"status_sent\": %llu, \"keepalives\": %llu, \"sessions\": %llu, \"watchdog_holds\": %llu, "
-          "\"paths_refused\": %llu, \"recoveries\": %llu, \"can\": \"%s\"}\n",
+          "\"paths_refused\": %llu, \"recoveries\": %llu, \"obstacle_stops\": %u, \"can\": \"%s\"}\n",
           final ? "exit" : "stats", (unsigned long long)cnt.ticks, rate, rt_ok ? "true" : "false",
           jitter.percentile(0.5), jitter.percentile(0.99), jitter.max_us, compute.percentile(0.5),
           compute.percentile(0.99), compute.max_us, (unsigned long long)cnt.overruns,
@@ -565,12 +629,13 @@ int main(int argc, char** argv) {
           (unsigned long long)cnt.cmd_refused, (unsigned long long)cnt.drop_size,
           (unsigned long long)cnt.drop_nonfinite, (unsigned long long)cnt.drop_id, (unsigned long long)cnt.drop_mode,
           (unsigned long long)cnt.drop_mask, (unsigned long long)cnt.drop_peer, (unsigned long long)cnt.drop_hand,
-          (unsigned long long)cnt.drop_not_owner, (unsigned long long)cnt.drop_rate,
+          (unsigned long long)cnt.drop_not_owner, (unsigned long long)cnt.drop_rate, (unsigned long long)cnt.drop_auth,
           (unsigned long long)cnt.feedback_sent, (unsigned long long)cnt.hand_forwarded, ctl.faults(), dfaults,
           (unsigned long long)cnt.param_accepted, (unsigned long long)cnt.param_refused,
           (unsigned long long)cnt.drop_param, (unsigned long long)cnt.rich_sent, (unsigned long long)cnt.status_sent,
           (unsigned long long)cnt.keepalives, (unsigned long long)cnt.sessions, (unsigned long long)cnt.watchdog_holds,
-          (unsigned long long)cnt.path_refused, (unsigned long long)cnt.recoveries, bus->describe().c_str());
+          (unsigned long long)cnt.path_refused, (unsigned long long)cnt.recoveries, ctl.obstacle_stops(),
+          bus->describe().c_str());
       std::fflush(stdout);
     };
     auto send_to = [&](const uint8_t* data, size_t size, const sockaddr_in& to) {
@@ -662,7 +727,11 @@ int main(int argc, char** argv) {
       }
       // read
       host.request_positions();
-      const bool complete = host.collect_positions(int(period_ns * 0.6 / 1000), q);
+      // the replies may take until 3/4 of the period after the tick's
+      // deadline (not after now: a late tick must not push the next one later)
+      clock_gettime(CLOCK_MONOTONIC, &now);
+      const long budget_ns = std::max(0L, period_ns * 3 / 4 - diff_ns(now, next));
+      const bool complete = host.collect_positions(int(budget_ns / 1000), q);
       if (!complete) {
         gap = true;
         ++cnt.can_misses;
@@ -723,6 +792,11 @@ int main(int argc, char** argv) {
         timespec c1;
         clock_gettime(CLOCK_MONOTONIC, &c1);
         compute.add(diff_ns(c1, c0) / 1000);
+        // a stream stopped at an obstacle's margin: say why (at most once a second)
+        if ((ctl.output().warnings & kWarnObstacle) && diff_ns(c1, last_obstacle_note) > 1000000000L) {
+          last_obstacle_note = c1;
+          std::fprintf(stderr, "wamd: %s (%u so far)\n", ctl.last_reason(), ctl.obstacle_stops());
+        }
       }
       const VecN& tau = ctl.output().tau;
       // write
@@ -775,7 +849,7 @@ int main(int argc, char** argv) {
         }
         sockaddr_in from{};
         socklen_t fl = sizeof from;
-        const ssize_t len = ::recvfrom(udp, pkt, sizeof pkt, 0, reinterpret_cast<sockaddr*>(&from), &fl);
+        ssize_t len = ::recvfrom(udp, pkt, sizeof pkt, 0, reinterpret_cast<sockaddr*>(&from), &fl);
         if (len < 0) break;
         if (std::find(peers.begin(), peers.end(), from.sin_addr.s_addr) == peers.end()) {
           ++cnt.drop_peer;
@@ -785,6 +859,34 @@ int main(int argc, char** argv) {
         if (!is_owner && !limiter.allow(from, now)) {
           ++cnt.drop_rate;
           continue;
+        }
+        if (auth.enabled()) {
+          // an authenticated packet is a known one plus the trailer; loopback
+          // senders may send the thesis's plain packets unless --auth-loopback
+          const size_t l = size_t(len), t = wamd::kAuthTrailerSize;
+          const bool signed_pkt = l == w::kArmCommandSize + t || l == w::kParamRequestSize + t ||
+                                  l == w::kHandCommandSize + t;
+          const bool loopback = (ntohl(from.sin_addr.s_addr) >> 24) == 127;
+          auto r = wamd::Authenticator::Result::kBadTag;
+          if (signed_pkt) {
+            timespec rt;
+            clock_gettime(CLOCK_REALTIME, &rt);
+            r = auth.check(pkt, l, from, int64_t(rt.tv_sec) * 1000000000LL + rt.tv_nsec);
+          }
+          if (signed_pkt && r == wamd::Authenticator::Result::kOk) {
+            len -= ssize_t(t);
+          } else if (signed_pkt || !loopback || auth_loopback) {
+            ++cnt.drop_auth;
+            // said at once for a new reason, then at most once a second (a flood)
+            const char* why = signed_pkt ? wamd::Authenticator::describe(r) : "not authenticated";
+            if (why != last_auth_why || diff_ns(now, last_auth_note) > 1000000000L) {
+              last_auth_note = now;
+              last_auth_why = why;
+              std::fprintf(stderr, "wamd: packet from %s:%d dropped: %s (%llu so far)\n", inet_ntoa(from.sin_addr),
+                           ntohs(from.sin_port), why, (unsigned long long)cnt.drop_auth);
+            }
+            continue;
+          }
         }
         // another client while the owner is active: only observing and
         // reading the gains are allowed; anything else is refused and counted

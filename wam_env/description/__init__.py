@@ -402,7 +402,8 @@ def load(arm: str = "wam4", *, with_hand: bool = True, path: str | Path | None =
     gains = Gains(*(r.vector(cg, k, gw, dof) for k in ("kp", "ki", "kd", "pid_limit", "integral_limit")))
     fr = r.table(c, "friction", "controller")
     sf = r.table(c, "safety", "controller")
-    safety = {k: r.number(sf, k, "controller.safety") for k in ("vl1", "vl2", "table_z", "table_margin")}
+    safety = {k: r.number(sf, k, "controller.safety")
+              for k in ("vl1", "vl2", "table_z", "table_margin", "obstacle_margin")}
     if safety["vl1"] > safety["vl2"]:
         raise r.fail("controller.safety.vl1", "warning limit above the fault limit vl2")
 

@@ -216,3 +216,60 @@ def hand_composite(robot: Robot) -> tuple[float, np.ndarray, np.ndarray]:
     c = sum(p[0] * p[1] for p in parts) / m
     I = sum(shift_inertia(p[2], p[0], p[1] - c) for p in parts)
     return m, c, I
+
+
+@dataclass(frozen=True)
+class Capsule:
+    """A link's envelope for object avoidance (thesis §4.1): the segment a–b
+    (m, in the URDF link frame) swept by a sphere of ``radius`` (m)."""
+
+    link: str
+    a: tuple[float, float, float]
+    b: tuple[float, float, float]
+    radius: float
+    hand: bool = False  # the hand may reach a grasp target; the arm may not
+
+
+def _enclosing(center: np.ndarray, axis: np.ndarray, half: float, cross: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """The capsule around a solid of half length ``half`` along the unit
+    ``axis`` whose cross-section fits in a disc of radius ``cross``: its
+    segment stops short of the solid's ends by cross/2, so the rim corners
+    (half, cross) lie on the capsule (radius √(cross² + (cross/2)²) ≈ 1.12
+    cross); a flat solid (half < cross/2) gets a sphere."""
+    s = max(half - cross / 2.0, 0.0)
+    radius = float(np.hypot(cross, half - s))
+    return center - s * axis, center + s * axis, radius
+
+
+def collision_capsules(robot: Robot) -> list[Capsule]:
+    """The capsules enclosing every moving link's collision geoms (the base is
+    fixed to the table and left out) and, with the hand, its palm in the tool
+    frame (mounting face to palm centre). The fingers are left out: their
+    joints are the hand's, unknown to the arm's controller."""
+    out: list[Capsule] = []
+    for g in robot.geoms:
+        if g.link == "base":
+            continue
+        if g.type in ("capsule", "cylinder"):
+            p0, p1 = np.asarray(g.fromto[:3], float), np.asarray(g.fromto[3:], float)
+            if g.type == "capsule":
+                a, b, r = p0, p1, g.radius
+            else:
+                length = float(np.linalg.norm(p1 - p0))
+                axis = (p1 - p0) / length if length > 0 else np.array([0.0, 0.0, 1.0])
+                a, b, r = _enclosing((p0 + p1) / 2, axis, length / 2, g.radius)
+        elif g.type == "box":
+            half = np.asarray(g.size, float)
+            k = int(np.argmax(half))
+            cross = float(np.hypot(*np.delete(half, k)))
+            a, b, r = _enclosing(np.asarray(g.pos, float), np.eye(3)[k], float(half[k]), cross)
+        else:  # sphere
+            a = b = np.asarray(g.pos, float)
+            r = g.radius or g.size[0]
+        out.append(Capsule(g.link, tuple(map(float, a)), tuple(map(float, b)), float(r)))
+    if robot.with_hand:
+        h = robot.hand
+        half = -h.mount_z / 2.0
+        a, b, r = _enclosing(np.array([0.0, 0.0, h.mount_z / 2.0]), np.array([0.0, 0.0, 1.0]), half, h.palm_radius)
+        out.append(Capsule("tool", tuple(map(float, a)), tuple(map(float, b)), float(r), hand=True))
+    return out

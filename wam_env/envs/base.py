@@ -55,7 +55,7 @@ class WAMEnv(gym.Env):
         self.robot = load(cfg.arm)
         self.n = self.robot.dof
         self.table_z = table_z(self.robot)
-        self.scene = SceneConfig(objects=cfg.objects)
+        self.scene = SceneConfig(objects=cfg.objects, obstacles=cfg.obstacles)
         xml = build_mjcf(self.robot, self.scene, timestep=1.0 / cfg.physics_hz)
         preset = dict(estimator="moving_average", inertia_ff=True, friction_comp=True, coriolis_comp=True) \
             if cfg.controller == "full" else dict(estimator="backward_euler")
@@ -67,8 +67,12 @@ class WAMEnv(gym.Env):
             raise RuntimeError("scene timestep does not match physics_hz")
         self.index = SceneIndex.build(self.model, self.robot, cfg.objects)
         self.ctrl_config = controller_config(self.robot, self.sim_config, self.arm.resolution)
-        # the table guard watches the scene's table (§4.1 "Object Avoidance")
+        # the table guard watches the scene's table, and every link its
+        # declared obstacles (§4.1 "Object Avoidance")
         self.ctrl_config.table_z = self.table_z
+        self._scene_obstacles = [wamctl.Obstacle(o.name, np.array(o.center), np.array(o.half), o.rotation)
+                                 for o in self.scene.obstacles]
+        self.ctrl_config.obstacles = self._scene_obstacles
         self.ik = ArmIK(self.arm.arm_model)
         self.v_limit = np.asarray(self.arm.arm_model.v_max)
         self._v_cap = 0.95 * self.v_limit
@@ -222,6 +226,7 @@ class WAMEnv(gym.Env):
         self.arm.plant.command(np.zeros(self.n))
         q_meas = self.arm.plant.measure()
         self.controller.reset(q_meas)
+        self.controller.set_obstacles(self._scene_obstacles + self._task_obstacles())
         self.tracker.start(rng)
         self._q_ref = q_meas.copy()
         self._q_meas, self._qd_est = q_meas, np.zeros(self.n)
@@ -242,6 +247,10 @@ class WAMEnv(gym.Env):
 
     def _reset_info(self, info: dict) -> None:
         pass
+
+    def _task_obstacles(self) -> list:
+        """The task's obstacles for this episode (wamctl.Obstacle), besides the scene's."""
+        return []
 
     # ------------------------------------------------------------------
     def _check_action(self, action) -> np.ndarray:

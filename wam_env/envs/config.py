@@ -7,7 +7,7 @@ import dataclasses
 from dataclasses import dataclass
 
 from ..errors import EnvConfigError
-from ..scene import OBJECTS
+from ..scene import OBJECTS, BoxObstacle
 
 ARMS = ("wam4", "wam7")
 ACTION_MODES = ("cartesian", "joint")
@@ -30,6 +30,10 @@ class WAMEnvConfig:
     action_mode: str = "cartesian"
     reward_type: str = "sparse"
     objects: tuple[str, ...] = ()
+    # fixed boxes on or above the table (wam_env.scene.BoxObstacle, or dicts
+    # with name, center, half[, yaw]): in the scene, and every link keeps the
+    # description's obstacle_margin from them (§4.1 "Object Avoidance")
+    obstacles: tuple = ()
     # rates: controller 500 Hz (thesis §2.1), physics an integer multiple of
     # it, the policy an integer divisor of the 100 Hz mocap (§3.1.2). Physics
     # at 1 kHz by default; physics_hz=500 (one 2 ms MuJoCo step per control
@@ -85,6 +89,13 @@ class WAMEnvConfig:
                 raise EnvConfigError(f"unknown object {o!r}; known objects: {sorted(OBJECTS)}")
         if len(set(objs)) != len(objs):
             raise EnvConfigError(f"an object is listed twice in objects={objs}")
+        try:
+            obstacles = tuple(BoxObstacle.of(o) for o in self.obstacles)
+        except (TypeError, ValueError) as e:
+            raise EnvConfigError(f"obstacles: {e}") from None
+        if len({o.name for o in obstacles}) != len(obstacles):
+            raise EnvConfigError(f"obstacle names must differ: {[o.name for o in obstacles]}")
+        object.__setattr__(self, "obstacles", obstacles)
         for name in ("control_hz", "physics_hz", "policy_hz", "mocap_hz", "max_step", "max_rot_step",
                      "max_joint_step", "max_joint_accel", "finger_speed", "spread_speed", "finger_stall_lag"):
             v = getattr(self, name)

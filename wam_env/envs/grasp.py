@@ -9,8 +9,10 @@ from collections.abc import Mapping
 import mujoco
 import numpy as np
 
+import wamctl
+
 from ..records import TrackingFrames
-from ..scene import OBJECTS, lowest_point
+from ..scene import OBJECTS, lowest_point, resting_box
 from .base import WAMEnv
 
 PLACE_AZIMUTH = (-0.45, 0.45)   # rad about the base z axis, 0 = straight ahead (+x)
@@ -128,11 +130,18 @@ class WAMGraspEnv(WAMEnv):
         spec = OBJECTS[name]
         r, phi = rng.uniform(*spec.place_radius), rng.uniform(*PLACE_AZIMUTH)
         yaw = rng.uniform(-np.pi, np.pi)
-        self._place_object(name, np.array([r * np.cos(phi), r * np.sin(phi), self.table_z + spec.half_height]), yaw)
+        rest = np.array([r * np.cos(phi), r * np.sin(phi), self.table_z + spec.half_height])
+        self._place_object(name, rest, yaw)
+        self._rest_box = resting_box(spec, rest, yaw)
         self._hold = 0.0
         self._lifted_prev = False
         self._last_fit_t = 0.0
         self.goal = None
+
+    def _task_obstacles(self) -> list:
+        # the object where it rests: the hand may reach it, the arm may not
+        center, half, R = self._rest_box
+        return [wamctl.Obstacle(self._object, center, half, R, grasp_target=True)]
 
     def _start_tracking(self, frames: TrackingFrames) -> None:
         p0 = frames["trackables"][self._object]["position"][-1]

@@ -34,6 +34,9 @@ from .errors import ControllerFaultError, SafetyTripError, UnsafeCommandError, d
 # Feedback
 
 
+AT_REST = 0.05  # rad/s: every joint slower than this, the arm is at rest (a move may start)
+
+
 @dataclass
 class ArmLog:
     """Feedback of a stretch of control ticks, one row per tick.
@@ -532,6 +535,9 @@ class GuardedArm:
             if why:
                 self._stop(why, ArmLog.concat(logs, self.arm.dof))
         self.arm.hold()
+        # the hold brings the arm to rest along its path; the next move starts
+        # at rest (the controller refuses one while a joint still moves)
+        self.run(5.0, until=lambda log: len(log) > 0 and float(np.abs(log.qd[-1]).max()) < AT_REST)
         return ArmLog.concat(logs, self.arm.dof)
 
     def move_and_settle(self, target, settle: float = 0.5, v=None, a=None, timeout: float = 30.0) -> ArmLog:

@@ -22,9 +22,11 @@
 #pragma once
 
 #include <cstdint>
+#include <vector>
 
 #include <Eigen/Cholesky>
 
+#include "wamctl/clearance.hpp"
 #include "wamctl/estimators.hpp"
 #include "wamctl/model.hpp"
 #include "wamctl/trajectory.hpp"
@@ -55,6 +57,7 @@ enum Warning : uint32_t {
   kWarnVelocity = 1u << 0,         // VL1
   kWarnTorqueSaturated = 1u << 1,  // a joint torque hit its limit
   kWarnSingular = 1u << 2,         // damped least squares active
+  kWarnObstacle = 1u << 3,         // a stream was stopped at an obstacle's margin this tick
 };
 
 struct ControllerConfig {
@@ -105,7 +108,8 @@ struct ControllerConfig {
   // Streaming modes (torque, gravity, joint and Cartesian impedance): the
   // torque is filtered so that the acceleration it would give (M⁻¹(τ − h),
   // the arm model) stays within a_max and takes no joint past its speed
-  // limit: a speed above model.v_max decays with this time constant.
+  // limit: a speed above model.v_max decays with this time constant. Towards
+  // a joint limit the speed is held to what stops before it at a_max/2.
   double speed_governor_s = 0.008;  // s
   // safety
   double vl1 = 1.5, vl2 = 2.0;     // m/s at the elbow and tool (safety module VL1/VL2)
@@ -115,6 +119,15 @@ struct ControllerConfig {
   bool table_guard = true;
   double table_z = -0.346;         // m, base frame
   double table_margin = 0.02;      // m
+  // Object avoidance (§4.1): the arm's and hand's envelopes (capsules on the
+  // model's links), the declared obstacles (boxes), and the clearance every
+  // motion keeps from them and, with table_guard, from the table plane. A
+  // planned move whose path would come closer is refused before it starts; a
+  // stream is stopped where its rest point would come closer. A pair already
+  // closer than the margin may move apart, never closer. No capsules: no check.
+  std::vector<LinkCapsule> capsules;
+  std::vector<Obstacle> obstacles;
+  double obstacle_margin = 0.02;   // m
 };
 
 struct Status {
@@ -174,6 +187,15 @@ class Controller {
   // integral term already accumulated (a torque) is kept.
   Status set_gains(const VecN& kp, const VecN& ki, const VecN& kd);
   Status set_law(ControlLaw law);
+  // Replace the declared obstacles (outside the tick: it allocates). Refused,
+  // leaving the old set, unless every box is finite with positive half
+  // extents and an orthonormal rotation, and unless the arm holds or its
+  // planned move has ended (a new obstacle must not appear across a path
+  // already checked, or in front of a stream).
+  Status set_obstacles(const std::vector<Obstacle>& obstacles);
+  // The smallest signed distance (m) from the arm's and hand's capsules to an
+  // obstacle or the table at q (+inf with no capsules). Not for the tick.
+  double clearance(const VecN& q);
   void clear_faults();
   // Re-initialise at a measured position (the estimator and hold target).
   void reset(const VecN& q);
@@ -196,6 +218,10 @@ class Controller {
   // stream is the reference, bounded by the governor and the torque slew.
   bool streaming() const;
   const ArmModel& model() const { return model_; }
+  // Streams stopped at an obstacle's margin since construction.
+  uint32_t obstacle_stops() const { return obstacle_stops_; }
+  // The reason of the last refusal or obstacle stop (valid until the next).
+  const char* last_reason() const { return why_; }
 
  private:
   Status refuse(const char* why);
@@ -203,6 +229,19 @@ class Controller {
   Status refuse_bound(const char* what, int joint, double value, double bound, const char* unit);
   Status check_tool_bounds(const char* what, double v_lin, double a_lin, double v_rot, double a_rot);
   Status begin_planned(const char* what);
+  // Object avoidance: distances of every (capsule, obstacle) pair at q into
+  // d_now_; the first pair closer than the margin and closer than `floor`
+  // (that pair's distance where the motion starts; nullptr: the margin only),
+  // or -1. `slack` gets the smallest distance to a pair's limit.
+  int clearance_violation(const VecN& q, const std::vector<double>* floor, double& slack);
+  Status refuse_clearance(const char* what, int pair);
+  void format_clearance(const char* what, int pair);
+  void resize_pairs();
+  bool stream_near_obstacle(const VecN& q, const VecN& v);
+  Status preview_cartesian(const char* what);
+  // stop() with a deceleration per joint (rad/s²) instead of the move's or
+  // a_max: an obstacle's stop of a stream.
+  void stop_with(const VecN* brake);
   void govern_streaming_torque(const VecN& q, const VecN& v, VecN& tau);
   void enter_hold(const VecN& q);
   void latch(uint32_t fault, const VecN& q);
@@ -228,11 +267,15 @@ class Controller {
   // the stop ramp (stop()): q(τ) = q0 + v0 τ − ½ (v0/T) τ², τ = t − t_stop_ ∈ [0, T]
   VecN stop_q0_, stop_v0_, a_move_;
   double t_stop_ = 0, stop_T_ = 0;
-  bool stop_from_stream_ = false;
   MatN M_;
   Eigen::LDLT<MatN> ldlt_;
   VecN h_, qdd_;
   char why_[200] = {};
+  PlacedCapsules placed_;
+  std::vector<double> d_now_, d_start_;
+  VecN q_rest_, brake_, preview_q_, preview_qd_;  // stream_near_obstacle, preview_cartesian
+  double reach_ = 0;  // m: bound on any capsule point's distance from any joint axis
+  uint32_t obstacle_stops_ = 0;
   VecN imp_q0_, imp_k_, imp_d_;  // joint impedance (Mode::kJointImpedance)
   VecN q_des_, qd_des_, qdd_des_, qd_des_prev_;
   VecN tmp_, tmp2_, tau_ff_, e_, ed_;

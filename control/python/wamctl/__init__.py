@@ -26,8 +26,10 @@ def _f2(x) -> np.ndarray:
 class ControllerConfig(_wamctl.ControllerConfig):
     """Controller configuration (see controller.hpp); vector fields accept any array-like."""
 
+    _LISTS = frozenset({"capsules", "obstacles"})  # lists of LinkCapsule / Obstacle, not vectors
+
     def __setattr__(self, name, value):
-        if isinstance(value, (list, tuple)):
+        if isinstance(value, (list, tuple)) and name not in self._LISTS:
             value = _f1(value)
         super().__setattr__(name, value)
 
@@ -70,9 +72,33 @@ class Controller(_wamctl.Controller):
         stiffness ``K`` (N·m/rad) and damping ``D`` (N·m·s/rad) per joint."""
         return super().set_joint_impedance(_f1(q0), _f1(K), _f1(D))
 
+    def clearance(self, q) -> float:
+        """Smallest signed distance (m) from the arm's capsules to an obstacle or the table at ``q``."""
+        return super().clearance(_f1(q))
+
     def set_gains(self, kp, ki, kd):
         """Joint PID gains of eq. 2.24, in effect from the next tick (refused above kp_max/ki_max/kd_max)."""
         return super().set_gains(_f1(kp), _f1(ki), _f1(kd))
+
+
+class Obstacle(_wamctl.Obstacle):
+    __doc__ = _wamctl.Obstacle.__doc__
+
+    def __init__(self, name: str, center, half, rotation=None, grasp_target: bool = False):
+        R = None if rotation is None else np.ascontiguousarray(rotation, dtype=np.float64)
+        super().__init__(name, _f1(center), _f1(half), R, bool(grasp_target))
+
+
+class LinkCapsule(_wamctl.LinkCapsule):
+    __doc__ = _wamctl.LinkCapsule.__doc__
+
+    def __init__(self, link: str, a, b, radius: float, hand: bool = False):
+        super().__init__(link, _f1(a), _f1(b), float(radius), bool(hand))
+
+
+def capsule_box_distance(a, b, radius: float, box) -> float:
+    """Signed distance (m) between a capsule (segment a-b, radius; base frame) and an oriented box."""
+    return _wamctl.capsule_box_distance(_f1(a), _f1(b), float(radius), box)
 
 
 def gravity(model, data, q):
