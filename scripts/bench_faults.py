@@ -18,6 +18,12 @@ the MuJoCo-backed pucks and safety module, each in its own process):
   and whether Shift+Idle, Shift+Activate bring the arm back without a restart
 - another sender's hold: % of the owner's feedback kept
 - flood: % of the owner's 24 parameter queries answered under a flood
+- obstacle, planned: a box declared on the path of a joint move; whether wamd
+  refused it, and the arm's motion after
+- obstacle, streamed: a J1 torque stream towards the same box; the smallest
+  clearance of any link over the run (the margin is 0.02 m)
+- authentication: forged, replayed and stale packets to a wamd with a shared
+  key; how many it answered
 - fuzzing: scripts/fuzz_wamd.py (libFuzzer, ASan+UBSan) at --fuzz-runs per target
 
 Prints a table, then one JSON line with the figures the issue names.
@@ -27,19 +33,25 @@ from __future__ import annotations
 
 import argparse
 import json
+import secrets
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
+import wamctl
+from wam_bridge import auth
 from wam_bridge import udp_protocol as up
 from wam_bridge.client import ClientConfig, WamUdpClient
 from wam_bridge.emulated_wamd import EmulatedWamd, EmulatedWamdConfig
 from wam_env.description import load
+from wam_env.scene import BoxObstacle
+from wam_env.sim import SimArm, SimConfig
 
 ROBOT = load("wam4")
 OUT = np.array([0.0, -0.9, 0.0, 2.2])
@@ -58,9 +70,11 @@ def _wait(pred, timeout: float) -> bool:
 class Session:
     """An emulated WAM and its owner's client (rich feedback on, every tick kept)."""
 
-    def __init__(self, command_timeout_s: float = 0.5):
+    def __init__(self, command_timeout_s: float = 0.5, **wamd):
         cfg = EmulatedWamdConfig()
         cfg.wamd.command_timeout_s = command_timeout_s
+        for k, v in wamd.items():
+            setattr(cfg.wamd, k, v)
         self.rig = EmulatedWamd(cfg).start()
         self.c = WamUdpClient(ClientConfig(controller=self.rig.address)).start()
         self.c.send_arm_command(up.ArmCommand.hold())
@@ -282,6 +296,86 @@ def flood(queries: int = 24) -> tuple[float, int]:
         s.close()
 
 
+Q_A = np.array([0.0, 0.6, 0.0, 1.2])     # reaching forward
+Q_B = np.array([1.0, 0.6, 0.0, 1.2])     # turned 1 rad about J1
+
+
+def _crate():
+    """A 10 cm box where the tool is halfway from Q_A to Q_B, and a controller measuring clearances to it."""
+    arm = SimArm(SimConfig())
+    p, _ = arm.tool_pose((Q_A + Q_B) / 2)
+    box = BoxObstacle("crate", tuple(p), (0.05, 0.05, 0.05))
+    arm.controller.set_obstacles([wamctl.Obstacle(box.name, p, box.half)])
+    return box, arm.controller
+
+
+def obstacle_planned() -> tuple[bool, float]:
+    box, _ = _crate()
+    s = Session(obstacles=(box,))
+    try:
+        s.move(Q_A)
+        s.run(1.0)                                        # settled where the move ended
+        q = s.q()
+        s.c.send_arm_command(up.ArmCommand.joint_move(Q_B, [0.8] * 4, [2.0] * 4))
+        after = s.run(1.5)
+        refused = any("from crate" in line for line in s.rig.wamd.stderr_lines)
+        return refused, float(max(np.abs(np.array(p.q[:4]) - q).max() for p in after))
+    finally:
+        s.close()
+
+
+def obstacle_stream() -> tuple[float, int]:
+    box, checker = _crate()
+    s = Session(obstacles=(box,))
+    try:
+        s.move(Q_A)
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:                     # a live client streaming J1 towards the crate
+            s.c.send_arm_command(up.ArmCommand.torque((6.0, 0.0, 0.0, 0.0)))
+            s.rich()
+            time.sleep(0.01)
+        after = s.run(0.5)
+        clear = min(checker.clearance(np.array(p.q[:4])) for p in s.ticks[-len(after) - 200:])
+    finally:
+        stats = s.close()
+    return float(clear), int((stats or {}).get("obstacle_stops", -1))
+
+
+def forged_packets(n: int = 60) -> int:
+    """Forged (wrong key), replayed and stale packets to a keyed wamd: how many it answered."""
+    key = secrets.token_bytes(32)
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "wamd.key"
+        path.write_text(key.hex())
+        cfg = EmulatedWamdConfig()
+        cfg.wamd.auth_key_file, cfg.wamd.auth_loopback = str(path), True
+        rig = EmulatedWamd(cfg).start()
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", 0))
+        sock.settimeout(0.05)
+        try:
+            good = auth.sign(up.encode_param_request(up.ParamRequest.query_gains(seq=1)), key, time.time_ns())
+            sock.sendto(good, rig.address)
+            sock.settimeout(5.0)
+            sock.recv(4096)                               # the genuine one is answered
+            sock.settimeout(0.05)
+            answered = 0
+            for k in range(n):
+                body = up.encode_param_request(up.ParamRequest.query_gains(seq=2 + k))
+                bad = [auth.sign(body, secrets.token_bytes(32), time.time_ns()), good,
+                       auth.sign(body, key, time.time_ns() - 10**10), body][k % 4]
+                sock.sendto(bad, rig.address)
+                try:
+                    sock.recv(4096)
+                    answered += 1
+                except socket.timeout:
+                    pass
+            return answered
+        finally:
+            sock.close()
+            rig.stop()
+
+
 def fuzz(runs: int) -> dict:
     out = subprocess.run([sys.executable, str(Path(__file__).with_name("fuzz_wamd.py")), "--runs", str(runs)],
                          capture_output=True, text=True)
@@ -317,6 +411,14 @@ def main(argv: list[str] | None = None) -> int:
     rows.append(("another sender's hold: owner's feedback kept", f"{kept:.1f} %", "100"))
     replies, flood_sent = flood()
     rows.append((f"flood ({flood_sent} packets): owner's parameter replies", f"{replies:.1f} %", "100"))
+    obs_refused, obs_motion = obstacle_planned()
+    rows.append(("obstacle on a joint move's path: refused", str(obs_refused), "True"))
+    rows.append(("obstacle on a joint move's path: motion after", f"{obs_motion:.5f} rad", "<= 0.002"))
+    obs_clear, obs_stops = obstacle_stream()
+    rows.append((f"torque stream towards it ({obs_stops} stops): least clearance", f"{obs_clear:.4f} m",
+                 f">= 0.75 x {ROBOT.safety['obstacle_margin']}"))
+    forged = forged_packets()
+    rows.append(("keyed wamd: forged/replayed/stale/plain packets answered", f"{forged} of 60", "0"))
     fz = fuzz(args.fuzz_runs)
     rows.append(("fuzzing: inputs per parser (min)", f"{fz['fuzz_inputs_min']:,}", ">= 1e6"))
     rows.append(("fuzzing: crashes + sanitizer reports", str(fz["fuzz_crashes"] + fz["sanitizer_reports"]), "0"))
@@ -330,6 +432,8 @@ def main(argv: list[str] | None = None) -> int:
         "via_partial_runs": via, "torque_client_lost_motion_rad": round(lost, 5),
         "can_loss_status_pct": round(pct, 2), "can_loss_recovered": recovered,
         "feedback_kept_pct_other_sender": round(kept, 2), "param_replies_pct_under_flood": round(replies, 2),
+        "obstacle_move_refused": obs_refused, "obstacle_move_motion_rad": round(obs_motion, 6),
+        "obstacle_stream_min_clearance_m": round(obs_clear, 5), "forged_packets_answered": forged,
         "fuzz_inputs": fz["fuzz_inputs"], "fuzz_crashes": fz["fuzz_crashes"] + fz["sanitizer_reports"],
     }))
     return 0

@@ -242,3 +242,22 @@ def test_an_environment_declares_the_scene_obstacles_and_the_object_at_rest():
 def test_a_malformed_obstacle_is_refused_by_the_environment():
     with pytest.raises(EnvConfigError, match="obstacles: .*half 3 positive"):
         gym.make("WAMReach-v0", obstacles=[{"name": "crate", "center": [0.3, 0, 0], "half": [0.1, 0.1]}])
+
+
+def test_a_reset_after_a_stop_runs_no_stale_stop_ramp(arm):
+    """The review's finding: reset() kept the old stop's start time, so the ramp ran with T = 0 (NaN torques)."""
+    c = arm.controller
+    c.move_joints(np.array([Q_B]), V, A)
+    arm.run(0.5)
+    c.hold()                                                   # a stop ramp starts
+    arm.reset(Q_A)
+    assert not c.stopping
+    log = arm.run(0.5)
+    assert np.isfinite(log["tau"]).all()
+    assert np.max(np.abs(log["q_meas"] - Q_A)) <= 0.002
+
+
+def test_more_obstacles_than_the_controller_checks_in_a_tick_are_refused(arm):
+    boxes = [wamctl.Obstacle(f"b{i}", [0.5, -0.5 + 0.05 * i, -0.3], [0.01] * 3) for i in range(17)]
+    with pytest.raises(wamctl.CommandRefused, match="17 boxes, at most 16"):
+        arm.controller.set_obstacles(boxes)

@@ -102,9 +102,13 @@ def test_a_replayed_or_stale_packet_is_dropped(rig, key_file):
         assert wait(lambda: rig.wamd.stats, 5.0)
         before = auth_drops(rig)
         sock.sendto(packet, to)                                  # the same packet again
+        other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        other.bind(("127.0.0.1", 0))
+        other.sendto(packet, to)                                 # and again from another port
+        other.close()
         old = auth.sign(up.encode_param_request(up.ParamRequest.query_gains(seq=8)), key, time.time_ns() - 10**10)
         sock.sendto(old, to)                                     # signed 10 s ago
-        assert wait(lambda: auth_drops(rig) >= before + 2, 5.0), (before, auth_drops(rig), dropped_lines(rig))
+        assert wait(lambda: auth_drops(rig) >= before + 3, 5.0), (before, auth_drops(rig), dropped_lines(rig))
         assert wait(lambda: any("a replay" in line for line in dropped_lines(rig)), 5.0)
         assert wait(lambda: any("outside the time window" in line for line in dropped_lines(rig)), 5.0)
         with pytest.raises(socket.timeout):

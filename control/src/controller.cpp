@@ -33,8 +33,8 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 // joint travel (1 mrad: at most reach_ × 1 mrad ≈ 1.3 mm of any point of the
 // arm), and the most checks one command may take (each about 3 µs).
 constexpr double kMinCheckTravel = 0.001;  // rad, Σ|Δq|
-constexpr int kMaxClearanceChecks = 2000;
-constexpr int kMaxPreviewTicks = 30000;   // a Cartesian path's CLIK preview (60 s at 500 Hz)
+constexpr int kMaxClearanceChecks = 500;
+constexpr int kMaxPreviewTicks = 5000;    // a Cartesian path's CLIK preview (10 s at 500 Hz: ~3 ms of work)
 // A stream's stop for an obstacle: the share of the torque headroom its
 // deceleration is planned with, and the ticks before the braking takes hold
 // (the velocity estimate and the torque each lag about a tick).
@@ -100,6 +100,8 @@ Controller::Controller(const ArmModel& model, const ControllerConfig& cfg)
   a_move_ = cfg_.a_max;
   if (!(cfg_.obstacle_margin >= 0) || !std::isfinite(cfg_.obstacle_margin))
     throw std::invalid_argument("controller config: obstacle_margin must be >= 0 and finite");
+  if (cfg_.obstacles.size() > size_t(kMaxObstacles))
+    throw std::invalid_argument("controller config: more than " + std::to_string(kMaxObstacles) + " obstacles");
   for (const auto& o : cfg_.obstacles)
     if (const char* why = obstacle_problem(o))
       throw std::invalid_argument("controller config: obstacle '" + o.name + "' " + why);
@@ -148,6 +150,7 @@ void Controller::resize_pairs() {
   const size_t n = cfg_.capsules.size() * (cfg_.obstacles.size() + 1);
   d_now_.assign(n, kInf);
   d_start_.assign(n, kInf);
+  d_stream_.assign(n, kInf);
 }
 
 int Controller::clearance_violation(const VecN& q, const std::vector<double>* floor, double& slack) {
@@ -190,6 +193,10 @@ double Controller::clearance(const VecN& q) {
 Status Controller::set_obstacles(const std::vector<Obstacle>& obstacles) {
   if (primed_ && (streaming() || stopping() || !trajectory_done()))
     return {false, "obstacles: the arm must hold at rest while its obstacles change (hold first)"};
+  if (obstacles.size() > size_t(kMaxObstacles)) {
+    std::snprintf(why_, sizeof why_, "obstacles: %zu boxes, at most %d", obstacles.size(), kMaxObstacles);
+    return {false, why_};
+  }
   for (const auto& o : obstacles)
     if (const char* why = obstacle_problem(o)) {
       std::snprintf(why_, sizeof why_, "obstacles: '%s' %s", o.name.c_str(), why);
@@ -204,10 +211,21 @@ Status Controller::set_obstacles(const std::vector<Obstacle>& obstacles) {
 // state at a_max, one tick from now), checked against the clearance: true,
 // with the reason in why_, when that rest point comes closer to an obstacle
 // than the margin allows.
+// A stream's floor is each pair's distance where the stream began (or the
+// margin): re-measured every tick, a slow stream could creep through it.
+void Controller::begin_stream() {
+  if (cfg_.capsules.empty() || streaming()) return;  // a stream already running keeps its floor
+  double slack;
+  clearance_violation(out_.q, nullptr, slack);
+  d_stream_ = d_now_;  // same size: no allocation
+}
+
 bool Controller::stream_near_obstacle(const VecN& q, const VecN& v) {
   double slack;
   clearance_violation(q, nullptr, slack);
-  d_start_ = d_now_;  // same size: no allocation
+  // the floor: the smaller of where the stream began and where it is, so a
+  // pair inside the margin may still move apart
+  for (size_t i = 0; i < d_now_.size(); ++i) d_start_[i] = std::min(d_now_[i], d_stream_[i]);
   // The deceleration each joint can be given: a share of its torque headroom
   // over gravity and velocity terms, through its own inertia (a_max can be
   // more than a reaching arm's torque gives: J1 reaching out manages about
@@ -274,7 +292,8 @@ void Controller::reset(const VecN& q) {
   tau_prev_.setZero();
   out_.block = 0;
   block_ = 0;
-  t_ = t_move_ = 0;
+  t_ = t_move_ = t_stop_ = 0;
+  stop_T_ = 0;
   q_des_ = q;
   qd_des_.setZero();
   qdd_des_.setZero();
@@ -417,6 +436,7 @@ Status Controller::move_impedance(const Vec3& position, const Vec3& axis_angle, 
   cart_path_.start(p_, Quat(R_), position, Quat(from_axis_angle(axis_angle)), v_lin, a_lin, v_rot, a_rot);
   q_des_ = out_.q;
   t_move_ = t_;
+  begin_stream();
   mode_ = Mode::kImpedance;
   law_cmd_ = ControlLaw::kImpedance;
   return {};
@@ -427,7 +447,8 @@ Status Controller::move_impedance(const Vec3& position, const Vec3& axis_angle, 
 // and check its clearance, conservatively advancing by the joints' travel.
 Status Controller::preview_cartesian(const char* what) {
   const double T = cart_path_.duration();
-  if (T / cfg_.dt > kMaxPreviewTicks) return refuse("Cartesian move: too slow to be checked (longer than 60 s); split it");
+  if (T / cfg_.dt > kMaxPreviewTicks)
+    return refuse("Cartesian move: too long to be checked (more than 5000 ticks, 10 s at 500 Hz); split it");
   preview_q_ = q_des_;
   preview_qd_ = qd_des_;
   const uint32_t warnings = out_.warnings;
@@ -440,7 +461,9 @@ Status Controller::preview_cartesian(const char* what) {
     const double t = k * cfg_.dt;
     cartesian_reference(t);
     travel += qd_des_.cwiseAbs().sum() * cfg_.dt;
-    const bool last = t >= T;
+    // past T the path stands still but CLIK still closes its error: on
+    // until the reference settles (at most 0.5 s more)
+    const bool last = t >= T && (qd_des_.cwiseAbs().sum() * cfg_.dt < 1e-6 || t >= T + 0.5);
     if (travel >= next || last) {
       if ((bad = clearance_violation(q_des_, &d_start_, slack)) >= 0) break;
       next = travel + std::max(slack / reach_, kMinCheckTravel);
@@ -499,6 +522,7 @@ Status Controller::hold() {
 Status Controller::gravity_mode() {
   if (!primed_) return {false, "no measured position yet"};
   if (out_.faults) return refuse("a fault is latched: clear_faults() first");
+  begin_stream();
   mode_ = Mode::kGravity;
   return {};
 }
@@ -510,6 +534,7 @@ Status Controller::set_torque(const VecN& tau) {
     if (std::abs(tau[j]) > model_.tau_max[j]) return refuse("torque command: above the joint's torque limit");
   if (out_.faults) return refuse("a fault is latched: clear_faults() first");
   tau_user_ = tau;
+  begin_stream();
   mode_ = Mode::kTorque;
   return {};
 }
@@ -537,6 +562,7 @@ Status Controller::set_joint_impedance(const VecN& q0, const VecN& K, const VecN
   imp_q0_ = q0;
   imp_k_ = K;
   imp_d_ = D;
+  begin_stream();
   mode_ = Mode::kJointImpedance;
   return {};
 }

@@ -159,6 +159,9 @@ Authenticator::Result Authenticator::check(const uint8_t* pkt, size_t len, const
     if (!free_slot && (!s.last_seq || now_ns - int64_t(s.last_seq) > window_ns_)) free_slot = &s;
   }
   if (slot && seq <= slot->last_seq) return Result::kReplay;
+  if (seen_count_ == seen_.size() && seq <= seen_[seen_next_]) return Result::kReplay;  // below the ring's oldest
+  for (size_t i = 0; i < seen_count_; ++i)
+    if (seen_[i] == seq) return Result::kReplay;
   if (!slot) {
     if (!free_slot) return Result::kTooManySenders;
     slot = free_slot;
@@ -166,6 +169,9 @@ Authenticator::Result Authenticator::check(const uint8_t* pkt, size_t len, const
     slot->port = from.sin_port;
   }
   slot->last_seq = seq;
+  seen_[seen_next_] = seq;
+  seen_next_ = (seen_next_ + 1) % seen_.size();
+  seen_count_ = std::min(seen_count_ + 1, seen_.size());
   return Result::kOk;
 }
 
@@ -174,7 +180,7 @@ const char* Authenticator::describe(Result r) {
     case Result::kOk: return "ok";
     case Result::kBadTag: return "the tag does not match (wrong key, or the packet was changed)";
     case Result::kStale: return "the sequence number is outside the time window";
-    case Result::kReplay: return "the sequence number is not above the sender's last (a replay)";
+    case Result::kReplay: return "the sequence number was accepted before or is not above the sender's last (a replay)";
     case Result::kTooManySenders: return "too many authenticated senders at once";
   }
   return "?";

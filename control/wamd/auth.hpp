@@ -7,8 +7,10 @@
 //   tag  32 bytes    HMAC-SHA256(key, packet ‖ seq)  (RFC 2104, FIPS 180-4)
 // wamd accepts it when the tag matches, the sequence number lies within
 // `window` of wamd's own clock (a lab's NTP keeps hosts far closer), and it
-// is above the last one accepted from that sender (address and port): a
-// replay is either stale or not above. The check allocates nothing.
+// is above the last one accepted from that sender (address and port) and
+// was not accepted before from any sender (the address and port are not under
+// the tag: a replay from another port must fail too). A replay is stale, not
+// above, or seen. The check allocates nothing.
 #pragma once
 
 #include <netinet/in.h>
@@ -58,6 +60,11 @@ class Authenticator {
   // A slot is reused once its last sequence number is older than the window:
   // by then any replay of that sender's packets is stale anyway.
   std::array<Sender, 32> senders_{};
+  // Every sequence number accepted within the window, from any sender (a
+  // ring; once full, one below its oldest is refused, so the effective
+  // window shrinks rather than a replay slipping through).
+  std::array<uint64_t, 1024> seen_{};
+  size_t seen_next_ = 0, seen_count_ = 0;
 };
 
 }  // namespace wamd

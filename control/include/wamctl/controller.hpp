@@ -124,11 +124,16 @@ struct ControllerConfig {
   // motion keeps from them and, with table_guard, from the table plane. A
   // planned move whose path would come closer is refused before it starts; a
   // stream is stopped where its rest point would come closer. A pair already
-  // closer than the margin may move apart, never closer. No capsules: no check.
+  // closer than the margin may move apart, never closer (to within 1.3 mm: a
+  // planned path is checked at least every 1 mrad of joint travel). At most
+  // kMaxObstacles boxes (the checks run between ticks and in a stream's tick).
+  // No capsules: no check.
   std::vector<LinkCapsule> capsules;
   std::vector<Obstacle> obstacles;
   double obstacle_margin = 0.02;   // m
 };
+
+inline constexpr int kMaxObstacles = 16;
 
 struct Status {
   bool ok = true;
@@ -213,7 +218,7 @@ class Controller {
   Mode mode() const { return mode_; }
   uint32_t faults() const { return out_.faults; }
   bool trajectory_done() const;
-  bool stopping() const { return mode_ == Mode::kHold && t_ - t_stop_ < stop_T_; }
+  bool stopping() const { return mode_ == Mode::kHold && stop_T_ > 0 && t_ - t_stop_ < stop_T_; }
   // A streaming mode (torque, gravity, joint or Cartesian impedance): the host's
   // stream is the reference, bounded by the governor and the torque slew.
   bool streaming() const;
@@ -238,6 +243,7 @@ class Controller {
   void format_clearance(const char* what, int pair);
   void resize_pairs();
   bool stream_near_obstacle(const VecN& q, const VecN& v);
+  void begin_stream();  // a command entering a streaming mode: its clearance floor
   Status preview_cartesian(const char* what);
   // stop() with a deceleration per joint (rad/s²) instead of the move's or
   // a_max: an obstacle's stop of a stream.
@@ -272,7 +278,7 @@ class Controller {
   VecN h_, qdd_;
   char why_[200] = {};
   PlacedCapsules placed_;
-  std::vector<double> d_now_, d_start_;
+  std::vector<double> d_now_, d_start_, d_stream_;  // d_stream_: where the stream began
   VecN q_rest_, brake_, preview_q_, preview_qd_;  // stream_near_obstacle, preview_cartesian
   double reach_ = 0;  // m: bound on any capsule point's distance from any joint axis
   uint32_t obstacle_stops_ = 0;
