@@ -34,7 +34,8 @@ def _move_out(rig) -> np.ndarray:
     """Out of the folded pose, and settled there (the hold's integral has taken up the error)."""
     c = rig.connect()
     c.send_arm_command(up.ArmCommand.joint_move(OUT, [0.8] * 4, [2.0] * 4))
-    assert wait(lambda: np.abs(_q(rig) - OUT).max() < 0.01, 20.0), rig.wamd.stderr_lines[-3:]
+    assert wait(lambda: np.abs(_q(rig) - OUT).max() < 0.01, 20.0), \
+        (rig.wamd.stderr_lines[-3:], rig.wamd.stats[-1:], _q(rig))
     assert wait(lambda: np.abs(_q(rig) - OUT).max() < 0.002, 10.0), _q(rig) - OUT
     assert wait(lambda: np.abs(rig.emu.snapshot().qd).max() < 1e-3, 10.0)
     return OUT

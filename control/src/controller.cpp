@@ -30,10 +30,11 @@ using Mat66 = Eigen::Matrix<double, 6, 6>;
 constexpr double kAtRestFraction = 0.25;  // of v_max: "nearly still" for begin_planned
 constexpr double kInf = std::numeric_limits<double>::infinity();
 // Object avoidance: the smallest step between checks of a planned path, as
-// joint travel (1 mrad: at most reach_ × 1 mrad ≈ 1.3 mm of any point of the
-// arm), and the most checks one command may take (each about 3 µs).
-constexpr double kMinCheckTravel = 0.001;  // rad, Σ|Δq|
-constexpr int kMaxClearanceChecks = 500;
+// joint travel (2 mrad: at most reach_ × 2 mrad ≈ 2.6 mm of any point of the
+// arm, well inside the 20 mm margin), and the most checks one command may
+// take (each about 3 µs: 4 rad of travel at the smallest step, ~6 ms).
+constexpr double kMinCheckTravel = 0.002;  // rad, Σ|Δq|
+constexpr int kMaxClearanceChecks = 2000;
 constexpr int kMaxPreviewTicks = 5000;    // a Cartesian path's CLIK preview (10 s at 500 Hz: ~3 ms of work)
 // A stream's stop for an obstacle: the share of the torque headroom its
 // deceleration is planned with, and the ticks before the braking takes hold

@@ -124,8 +124,8 @@ struct ControllerConfig {
   // motion keeps from them and, with table_guard, from the table plane. A
   // planned move whose path would come closer is refused before it starts; a
   // stream is stopped where its rest point would come closer. A pair already
-  // closer than the margin may move apart, never closer (to within 1.3 mm: a
-  // planned path is checked at least every 1 mrad of joint travel). At most
+  // closer than the margin may move apart, never closer (to within 2.6 mm: a
+  // planned path is checked at least every 2 mrad of joint travel). At most
   // kMaxObstacles boxes (the checks run between ticks and in a stream's tick).
   // No capsules: no check.
   std::vector<LinkCapsule> capsules;
