@@ -169,6 +169,12 @@ int Controller::clearance_violation(const VecN& q, const std::vector<double>* fl
   return first;
 }
 
+void Controller::pair_distances_at(const VecN& q, std::vector<double>& out) {
+  double slack;
+  clearance_violation(q, nullptr, slack);
+  out = d_now_;
+}
+
 Status Controller::refuse_clearance(const char* what, int pair) {
   format_clearance(what, pair);
   return refuse(why_);
@@ -216,9 +222,7 @@ Status Controller::set_obstacles(const std::vector<Obstacle>& obstacles) {
 // margin): re-measured every tick, a slow stream could creep through it.
 void Controller::begin_stream() {
   if (cfg_.capsules.empty() || streaming()) return;  // a stream already running keeps its floor
-  double slack;
-  clearance_violation(out_.q, nullptr, slack);
-  d_stream_ = d_now_;  // same size: no allocation
+  pair_distances_at(out_.q, d_stream_);
 }
 
 bool Controller::stream_near_obstacle(const VecN& q, const VecN& v) {
@@ -231,9 +235,7 @@ bool Controller::stream_near_obstacle(const VecN& q, const VecN& v) {
   // over gravity and velocity terms, through its own inertia (a_max can be
   // more than a reaching arm's torque gives: J1 reaching out manages about
   // 20 rad/s² of its 40). The rest of the headroom is for the coupling of
-  // the joints and the hold's tracking.
-  mass_matrix(model_, data_, q, M_);
-  nonlinear_effects(model_, data_, q, v, h_);
+  // the joints and the hold's tracking. (M_, h_: this tick's, see tick().)
   double T = 0;
   for (int j = 0; j < n_; ++j) {
     const double a = kBrakeShare * (model_.tau_max[j] - std::abs(h_[j])) / M_(j, j);
@@ -369,9 +371,8 @@ Status Controller::move_joints(const VecN* targets, int count, const VecN& v_max
   // (m) to the nearest pair's limit, no point of the arm can use it up before
   // the joints travel s / reach_ (Σ|Δq|), i.e. for s / (reach_ Σ v) seconds.
   if (!cfg_.capsules.empty()) {
+    pair_distances_at(q_des_, d_start_);
     double slack;
-    clearance_violation(q_des_, nullptr, slack);
-    d_start_ = d_now_;
     const double vsum = v_max.sum();
     int checks = 0;
     for (double t = 0;;) {
@@ -453,9 +454,8 @@ Status Controller::preview_cartesian(const char* what) {
   preview_q_ = q_des_;
   preview_qd_ = qd_des_;
   const uint32_t warnings = out_.warnings;
+  pair_distances_at(q_des_, d_start_);
   double slack;
-  clearance_violation(q_des_, nullptr, slack);
-  d_start_ = d_now_;
   double travel = 0, next = 0;
   int bad = -1;
   for (int k = 1;; ++k) {
@@ -555,9 +555,8 @@ Status Controller::set_joint_impedance(const VecN& q0, const VecN& K, const VecN
   }
   if (!tool_above_table(q0)) return refuse("joint impedance: q0 puts the tool below the table plane");
   if (!cfg_.capsules.empty()) {
+    pair_distances_at(out_.q, d_start_);
     double slack;
-    clearance_violation(out_.q, nullptr, slack);
-    d_start_ = d_now_;
     if (const int k = clearance_violation(q0, &d_start_, slack); k >= 0) return refuse_clearance("joint impedance: q0", k);
   }
   imp_q0_ = q0;
@@ -665,9 +664,7 @@ void Controller::cartesian_reference(double t) {
 // T_g), and τ = M q̈ + h gives the clamped acceleration back. Friction, which
 // the model leaves out, only slows the arm further.
 void Controller::govern_streaming_torque(const VecN& q, const VecN& v, VecN& tau) {
-  mass_matrix(model_, data_, q, M_);
-  nonlinear_effects(model_, data_, q, v, h_);
-  ldlt_.compute(M_);
+  ldlt_.compute(M_);  // M_, h_: this tick's, see tick()
   qdd_ = ldlt_.solve(tau - h_);
   bool clamped = false;
   const double Tg = cfg_.speed_governor_s;
@@ -741,6 +738,13 @@ const VecN& Controller::tick(const VecN& q) {
   if (over_speed_ >= cfg_.speed_fault_ticks) latch(kFaultVelocity, qm);
   if (cfg_.table_guard && p_.z() < cfg_.table_z + 0.5 * cfg_.table_margin && !(out_.faults & kFaultTable))
     latch(kFaultTable, qm);
+
+  // ---- a stream's arm model at this tick, for its obstacle stop and its governor ----
+  // M(q) and h = C(q, q̇) q̇ + G(q), computed once
+  if (streaming()) {
+    mass_matrix(model_, data_, qm, M_);
+    nonlinear_effects(model_, data_, qm, v, h_);
+  }
 
   // ---- object avoidance of a stream: stop before the rest point comes too close ----
   if (streaming() && !cfg_.capsules.empty() && stream_near_obstacle(qm, v)) {

@@ -222,37 +222,43 @@ std::vector<std::string> split(const std::string& s, char sep) {
   return out;
 }
 
+// One item of --capsules or --obstacles: NAME:7 numbers[:FLAG].
+struct TaggedItem {
+  std::string name;
+  std::vector<double> v;  // 7 numbers
+  bool flagged = false;
+};
+
+std::vector<TaggedItem> tagged_items(const std::string& s, const char* option, const char* grammar, const char* flag) {
+  std::vector<TaggedItem> out;
+  for (const auto& item : split(s, ';')) {
+    const auto f = split(item, ':');
+    const auto v = f.size() >= 2 ? numbers(f[1], option) : std::vector<double>{};
+    if (f.size() < 2 || f.size() > 3 || v.size() != 7 || (f.size() == 3 && f[2] != flag))
+      throw std::invalid_argument(std::string("--") + option + ": expected " + grammar + ", got '" + item + "'");
+    out.push_back({f[0], v, f.size() == 3});
+  }
+  return out;
+}
+
 // --capsules LINK:ax,ay,az,bx,by,bz,r[:hand];...
 std::vector<LinkCapsule> parse_capsules(const std::string& s) {
   std::vector<LinkCapsule> out;
-  for (const auto& item : split(s, ';')) {
-    const auto f = split(item, ':');
-    const auto v = f.size() >= 2 ? numbers(f[1], "capsules") : std::vector<double>{};
-    if (f.size() < 2 || f.size() > 3 || v.size() != 7 || (f.size() == 3 && f[2] != "hand"))
-      throw std::invalid_argument("--capsules: expected LINK:ax,ay,az,bx,by,bz,r[:hand], got '" + item + "'");
-    out.push_back({f[0], Vec3(v[0], v[1], v[2]), Vec3(v[3], v[4], v[5]), v[6], f.size() == 3});
-  }
+  for (const auto& [link, v, hand] : tagged_items(s, "capsules", "LINK:ax,ay,az,bx,by,bz,r[:hand]", "hand"))
+    out.push_back({link, Vec3(v[0], v[1], v[2]), Vec3(v[3], v[4], v[5]), v[6], hand});
   return out;
 }
 
 // --obstacles NAME:cx,cy,cz,hx,hy,hz,yaw[:target];...
 std::vector<Obstacle> parse_obstacles(const std::string& s) {
   std::vector<Obstacle> out;
-  for (const auto& item : split(s, ';')) {
-    const auto f = split(item, ':');
-    const auto v = f.size() >= 2 ? numbers(f[1], "obstacles") : std::vector<double>{};
-    if (f.size() < 2 || f.size() > 3 || v.size() != 7 || (f.size() == 3 && f[2] != "target"))
-      throw std::invalid_argument("--obstacles: expected NAME:cx,cy,cz,hx,hy,hz,yaw[:target], got '" + item + "'");
-    Obstacle o;
-    o.name = f[0];
-    o.center = Vec3(v[0], v[1], v[2]);
-    o.half = Vec3(v[3], v[4], v[5]);
-    o.rotation = Eigen::AngleAxisd(v[6], Vec3::UnitZ()).toRotationMatrix();
-    o.grasp_target = f.size() == 3;
-    out.push_back(o);
-  }
+  for (const auto& [name, v, target] : tagged_items(s, "obstacles", "NAME:cx,cy,cz,hx,hy,hz,yaw[:target]", "target"))
+    out.push_back({name, Vec3(v[0], v[1], v[2]), Eigen::AngleAxisd(v[6], Vec3::UnitZ()).toRotationMatrix(),
+                   Vec3(v[3], v[4], v[5]), target});
   return out;
 }
+
+bool is_loopback(const in_addr& a) { return (ntohl(a.s_addr) >> 24) == 127; }
 
 sockaddr_in parse_addr(const std::string& s, const char* what) {
   const auto c = s.rfind(':');
@@ -346,9 +352,7 @@ class PeerLimiter {
 
 std::vector<sockaddr_in> address_list(const std::string& s, const char* what) {
   std::vector<sockaddr_in> out;
-  std::stringstream ss(s);
-  for (std::string a; std::getline(ss, a, ',');)
-    if (!a.empty()) out.push_back(parse_addr(a, what));
+  for (const auto& a : split(s, ',')) out.push_back(parse_addr(a, what));
   return out;
 }
 
@@ -497,11 +501,10 @@ int main(int argc, char** argv) {
     const int udp = ::socket(AF_INET, SOCK_DGRAM | SOCK_NONBLOCK, 0);
     if (udp < 0 || ::bind(udp, reinterpret_cast<const sockaddr*>(&listen), sizeof listen) < 0)
       throw std::runtime_error("cannot bind UDP " + opt["listen"] + ": " + std::strerror(errno));
-    const bool loopback_only = (ntohl(listen.sin_addr.s_addr) >> 24) == 127;
     wamd::Authenticator auth;
     if (!opt["auth-key-file"].empty())
       auth = wamd::Authenticator(wamd::read_key_file(opt["auth-key-file"]), std::stod(opt["auth-window"]));
-    else if (!loopback_only)
+    else if (!is_loopback(listen.sin_addr))
       std::fprintf(stderr, "wamd: WARNING listening on %s beyond loopback without --auth-key-file: any allowed "
                            "peer address (--peers) can command the arm\n", opt["listen"].c_str());
     const bool auth_loopback = opt["auth-loopback"] == "1";
@@ -866,7 +869,6 @@ int main(int argc, char** argv) {
           const size_t l = size_t(len), t = wamd::kAuthTrailerSize;
           const bool signed_pkt = l == w::kArmCommandSize + t || l == w::kParamRequestSize + t ||
                                   l == w::kHandCommandSize + t;
-          const bool loopback = (ntohl(from.sin_addr.s_addr) >> 24) == 127;
           auto r = wamd::Authenticator::Result::kBadTag;
           if (signed_pkt) {
             timespec rt;
@@ -875,7 +877,7 @@ int main(int argc, char** argv) {
           }
           if (signed_pkt && r == wamd::Authenticator::Result::kOk) {
             len -= ssize_t(t);
-          } else if (signed_pkt || !loopback || auth_loopback) {
+          } else if (signed_pkt || !is_loopback(from.sin_addr) || auth_loopback) {
             ++cnt.drop_auth;
             // said at once for a new reason, then at most once a second (a flood)
             const char* why = signed_pkt ? wamd::Authenticator::describe(r) : "not authenticated";

@@ -242,6 +242,11 @@ class Controller {
   Status refuse_clearance(const char* what, int pair);
   void format_clearance(const char* what, int pair);
   void resize_pairs();
+  // Every pair's distance at q into `out` (a floor for clearance_violation;
+  // same size as d_now_: no allocation).
+  void pair_distances_at(const VecN& q, std::vector<double>& out);
+  // Reads M_ and h_, which tick() computes once per streaming tick (as for
+  // govern_streaming_torque).
   bool stream_near_obstacle(const VecN& q, const VecN& v);
   void begin_stream();  // a command entering a streaming mode: its clearance floor
   Status preview_cartesian(const char* what);
