@@ -24,6 +24,9 @@ the MuJoCo-backed pucks and safety module, each in its own process):
   clearance of any link over the run (the margin is 0.02 m)
 - authentication: forged, replayed and stale packets to a wamd with a shared
   key; how many it answered
+- jerk of planned moves: random blended via-point paths and Cartesian moves in
+  process (the controller wamd runs); the largest reference jerk over its bound
+  (joint jerk_max, tool_jerk), beside the same paths as App. A.2's trapezoids
 - fuzzing: scripts/fuzz_wamd.py (libFuzzer, ASan+UBSan) at --fuzz-runs per target
 
 Prints a table, then one JSON line with the figures the issue names.
@@ -376,6 +379,42 @@ def forged_packets(n: int = 60) -> int:
             rig.stop()
 
 
+def planned_jerk(n: int, seed: int) -> tuple[float, float, float]:
+    """(largest joint reference jerk / jerk_max over random blended paths, the same paths as
+    trapezoids (j = inf) sampled at the control rate, largest tool reference jerk / tool_jerk)."""
+    rng = np.random.default_rng(seed)
+    arm = SimArm(SimConfig(inertia_ff=True))
+    dt, lim = 1.0 / arm.config.control_hz, ROBOT.limits
+    v_max, lo, hi = ROBOT.velocity_limit, ROBOT.lower + 0.3, ROBOT.upper - 0.3
+    ours = trap = tool = 0.0
+    for _ in range(n):
+        arm.reset(OUT)
+        arm.run(0.05)
+        q = arm.run(0.01)["q_des"][-1]
+        pts = np.clip(q + rng.uniform(-0.5, 0.5, (int(rng.integers(1, 6)), 4)), lo, hi)
+        v, a = v_max * rng.uniform(0.2, 0.9, 4), lim.acceleration * rng.uniform(0.2, 1.0, 4)
+        try:
+            arm.controller.move_joints(pts, v, a)
+        except wamctl.CommandRefused:
+            continue                                   # (a path through the table or VL2)
+        log = arm.run(wamctl.JointTrajectory(q, pts, v, a, lim.jerk).duration + 0.05)
+        ours = max(ours, float(np.max(np.abs(np.diff(log["qdd_des"], axis=0)) / dt / lim.jerk)))
+        tr = wamctl.JointTrajectory(q, pts, v, a)      # App. A.2's trapezoids, blended as before
+        acc = np.array([tr.sample(k * dt)[2] for k in range(int(tr.duration / dt) + 2)])
+        trap = max(trap, float(np.max(np.abs(np.diff(acc, axis=0)) / dt / lim.jerk)))
+        pose = arm.run(0.01)["tool"][-1]                # position, axis-angle: keep the orientation
+        try:
+            arm.controller.move_cartesian(pose[:3] + rng.uniform(-0.1, 0.1, 3), pose[3:], int(rng.integers(3)),
+                                          lim.tool_speed * rng.uniform(0.1, 0.5), lim.tool_acceleration *
+                                          rng.uniform(0.2, 1.0), 1.0, 1.0)
+        except wamctl.CommandRefused:
+            continue
+        wd = arm.run(1.5)["wd_des"][:, :3]
+        wd = wd[np.isfinite(wd).all(1)]
+        tool = max(tool, float(np.max(np.abs(np.diff(wd, n=2, axis=0))) / dt ** 2 / lim.tool_jerk))
+    return ours, trap, tool
+
+
 def fuzz(runs: int) -> dict:
     out = subprocess.run([sys.executable, str(Path(__file__).with_name("fuzz_wamd.py")), "--runs", str(runs)],
                          capture_output=True, text=True)
@@ -389,6 +428,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--random-commands", type=int, default=60, help="commands in the random campaign")
+    p.add_argument("--jerk-paths", type=int, default=40, help="random paths of the jerk scenario")
     p.add_argument("--fuzz-runs", type=int, default=1_000_000, help="libFuzzer inputs per parser")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
@@ -419,6 +459,10 @@ def main(argv: list[str] | None = None) -> int:
                  f">= 0.75 x {ROBOT.safety['obstacle_margin']}"))
     forged = forged_packets()
     rows.append(("keyed wamd: forged/replayed/stale/plain packets answered", f"{forged} of 60", "0"))
+    jerk, jerk_trap, jerk_tool = planned_jerk(args.jerk_paths, args.seed)
+    rows.append((f"{args.jerk_paths} blended paths: joint reference jerk", f"{jerk:.3f} x jerk_max", "<= 1"))
+    rows.append(("  the same paths as App. A.2 trapezoids", f"{jerk_trap:.1f} x jerk_max", "(unbounded)"))
+    rows.append(("Cartesian moves: tool reference jerk", f"{jerk_tool:.3f} x tool_jerk", "<= 1"))
     fz = fuzz(args.fuzz_runs)
     rows.append(("fuzzing: inputs per parser (min)", f"{fz['fuzz_inputs_min']:,}", ">= 1e6"))
     rows.append(("fuzzing: crashes + sanitizer reports", str(fz["fuzz_crashes"] + fz["sanitizer_reports"]), "0"))
@@ -434,6 +478,8 @@ def main(argv: list[str] | None = None) -> int:
         "feedback_kept_pct_other_sender": round(kept, 2), "param_replies_pct_under_flood": round(replies, 2),
         "obstacle_move_refused": obs_refused, "obstacle_move_motion_rad": round(obs_motion, 6),
         "obstacle_stream_min_clearance_m": round(obs_clear, 5), "forged_packets_answered": forged,
+        "planned_jerk_ratio": round(jerk, 4), "trapezoid_jerk_ratio": round(jerk_trap, 2),
+        "tool_jerk_ratio": round(jerk_tool, 4),
         "fuzz_inputs": fz["fuzz_inputs"], "fuzz_crashes": fz["fuzz_crashes"] + fz["sanitizer_reports"],
     }))
     return 0

@@ -64,7 +64,7 @@ def test_trapezoid_is_continuous_and_respects_its_limits(v, a, dist):
 def test_joint_trajectory_synchronises_joints_so_they_arrive_together():
     q0 = np.zeros(4)
     tgt = np.array([[1.0, -0.2, 0.5, 0.05]])
-    tr = wamctl.JointTrajectory(q0, tgt, np.full(4, 0.5), np.full(4, 1.0), False)
+    tr = wamctl.JointTrajectory(q0, tgt, np.full(4, 0.5), np.full(4, 1.0), blend=False)
     # joint 1 (the longest move) sets the time; the others scale with it
     assert tr.duration == pytest.approx(wamctl.Trapezoid(0, 1, 0.5, 1).duration)
     for t in np.linspace(0, tr.duration, 50):
@@ -80,13 +80,98 @@ def test_blended_via_points_do_not_stop_and_end_on_the_last_target():
     q0 = np.zeros(4)
     tgts = np.array([[0.5, 0, 0, 0], [1.0, 0.3, 0, 0]])
     v, a = np.full(4, 0.5), np.full(4, 1.0)
-    stop = wamctl.JointTrajectory(q0, tgts, v, a, False)
-    blend = wamctl.JointTrajectory(q0, tgts, v, a, True)
+    stop = wamctl.JointTrajectory(q0, tgts, v, a, blend=False)
+    blend = wamctl.JointTrajectory(q0, tgts, v, a, blend=True)
     assert blend.duration < stop.duration
     speeds = [np.linalg.norm(blend.sample(t)[1]) for t in np.linspace(0.1, blend.duration - 0.1, 200)]
     assert min(speeds) > 0.05                   # it never stops at the via point
     assert np.allclose(blend.sample(blend.duration)[0], tgts[-1])
     assert np.allclose(stop.sample(stop.duration)[0], tgts[-1])
+
+
+# ---------------------------------------------------------------- jerk-bounded profiles (issue 12)
+
+def test_an_s_curve_with_unbounded_jerk_is_app_a2s_trapezoid():
+    for x0, xf, v, a in [(0.0, 1.0, 0.5, 1.0), (0.0, 1.0, 1.0, 1.0), (0.3, -0.7, 0.5, 2.0)]:
+        tr, sc = wamctl.Trapezoid(x0, xf, v, a), wamctl.SCurve(x0, xf, v, a, np.inf)
+        assert sc.duration == pytest.approx(tr.duration) and sc.jerk_time == 0.0
+        for t in (np.arange(100) + 0.5) * tr.duration / 100:   # (off the phase boundaries, where a steps)
+            assert sc.at(t)[:3] == pytest.approx(tr.at(t), abs=1e-12)
+
+
+@pytest.mark.parametrize("h,v,a,j,Tj,Ta,Tv,peak_v,peak_a", [
+    # v and a reached (v·j = 5 >= a² = 1): Tj = a/j = 0.1, Ta = Tj + v/a = 0.6, Tv = h/v - Ta = 1.4
+    (1.0, 0.5, 1.0, 10.0, 0.1, 0.6, 1.4, 0.5, 1.0),
+    # a reached, v not (Tv = 0.2 - 1.1 < 0, h >= 2a³/j² = 0.02): Ta = Tj/2 + sqrt(Tj²/4 + h/a) = 0.5,
+    # peak v = a (Ta - Tj) = 0.4, and the two phases cover h: 2 · 0.4 · 0.5 / 2 = 0.2
+    (0.2, 1.0, 1.0, 10.0, 0.1, 0.5, 0.0, 0.4, 1.0),
+    # neither (h < 0.02): Tj = (h / 2j)^(1/3) = 0.1^(4/3), Ta = 2 Tj, peak a = j Tj, peak v = j Tj²
+    (0.002, 1.0, 1.0, 10.0, 1e-4 ** (1 / 3), 2 * 1e-4 ** (1 / 3), 0.0, 10 * 1e-4 ** (2 / 3), 10 * 1e-4 ** (1 / 3)),
+    # v reached before a (v·j = 0.5 < a²): the jerk ramps meet, Tj = sqrt(v/j), peak a = sqrt(v·j)
+    (1.0, 0.05, 1.0, 10.0, np.sqrt(0.005), 2 * np.sqrt(0.005), 20 - 2 * np.sqrt(0.005), 0.05, np.sqrt(0.5)),
+])
+def test_an_s_curve_has_the_phases_derived_by_hand(h, v, a, j, Tj, Ta, Tv, peak_v, peak_a):
+    """Biagiotti & Melchiorri §3.4, rest to rest; the cases' numbers are worked out in the comments."""
+    sc = wamctl.SCurve(0.0, h, v, a, j)
+    assert (sc.jerk_time, sc.accel_time, sc.cruise_time) == pytest.approx((Tj, Ta, Tv))
+    assert sc.duration == pytest.approx(2 * Ta + Tv)
+    assert (sc.peak_velocity, sc.peak_acceleration) == pytest.approx((peak_v, peak_a))
+
+
+@pytest.mark.parametrize("h,v,a,j", [(1.0, 0.5, 1.0, 10.0), (0.2, 1.0, 1.0, 10.0), (-0.002, 1.0, 1.0, 10.0),
+                                     (1.0, 0.05, 1.0, 10.0), (0.03, 0.45, 13.5, 20000.0)])
+def test_an_s_curve_is_smooth_and_keeps_its_speed_acceleration_and_jerk(h, v, a, j):
+    sc = wamctl.SCurve(0.0, h, v, a, j)
+    ts = np.linspace(0, sc.duration, 20001)
+    s = np.array([sc.at(t) for t in ts])
+    dt = ts[1] - ts[0]
+    assert np.max(np.abs(s[:, 1])) <= v * (1 + 1e-12)
+    assert np.max(np.abs(s[:, 2])) <= a * (1 + 1e-12)
+    assert np.max(np.abs(s[:, 3])) <= j * (1 + 1e-12)
+    assert np.max(np.abs(np.diff(s[:, 2]))) <= j * dt * (1 + 1e-9)   # acceleration continuous: jerk bounded
+    assert s[-1, 0] == pytest.approx(h) and s[-1, 1] == 0.0 and s[-1, 2] == 0.0
+    # each derivative integrates to the one below it
+    assert np.trapezoid(s[:, 1], ts) == pytest.approx(h, rel=1e-6, abs=1e-12)
+    assert np.allclose(np.cumsum((s[1:, 2] + s[:-1, 2]) / 2) * dt, s[1:, 1], atol=10 * j * dt * dt)
+
+
+def _peaks(tr, n=20001):
+    ts = np.linspace(0, tr.duration, n)
+    qd, qdd = np.array([tr.sample(t)[1] for t in ts]), np.array([tr.sample(t)[2] for t in ts])
+    jerk = np.diff(qdd, axis=0) / (ts[1] - ts[0])     # a continuous: the mean jerk over each step
+    return np.abs(qd).max(0), np.abs(qdd).max(0), np.abs(jerk).max(0)
+
+
+@pytest.mark.parametrize("jerk", [None, np.full(4, 40.0)])
+def test_a_blended_path_that_reverses_keeps_every_joints_bounds(jerk):
+    """At a via point where J1 reverses, the braking segment and the next one's start add up (with
+    App. A.2's trapezoids fully overlapped, J1's acceleration doubled): each via point's overlap
+    is the largest whose sum keeps every joint's bounds (down to none: a stop at the via point)."""
+    q0, tgts = np.zeros(4), np.array([[0.6, 0.2, 0, 0], [0.0, 0.4, 0, 0], [0.5, 0.5, 0.1, 0]])
+    v, a = np.full(4, 0.8), np.full(4, 2.0)
+    tr = wamctl.JointTrajectory(q0, tgts, v, a, jerk, blend=True)
+    pv, pa, pj = _peaks(tr)
+    assert np.all(pv <= v * (1 + 1e-6)) and np.all(pa <= a * (1 + 1e-6))
+    if jerk is not None:
+        assert np.all(pj <= jerk * (1 + 1e-6))
+    assert np.allclose(tr.sample(tr.duration)[0], tgts[-1])
+    stopping = wamctl.JointTrajectory(q0, tgts, v, a, jerk, blend=False).duration
+    assert tr.duration <= stopping                       # a blend is never slower than stopping
+    if jerk is not None:                                 # the jerk ramps may still overlap
+        assert tr.duration < stopping
+
+
+def test_an_environment_step_fitted_with_fit_step_lasts_its_period_jerk_ramps_included():
+    """The environments cover a step's Δq in 'thirds' (v = 1.5 d/T', a = 4.5 d/T'²); fit_step
+    shortens T' by the jerk ramps so the S-curve still ends at the next step (0.1 s)."""
+    j = np.array([4000.0, 4000.0, 12000.0, 10000.0])
+    for delta in ([0.03, -0.01, 0.05, 0.02], [0.1, 0.1, 0.1, 0.1], [0.002, 0, 0, 0]):
+        d = np.abs(delta)
+        T = wamctl.fit_step(0.1, float(np.max(d / j)))
+        tr = wamctl.JointTrajectory(np.zeros(4), np.array([delta]), np.maximum(1.5 * d / T, 1e-3),
+                                    np.maximum(4.5 * d / T ** 2, 1e-2), j)
+        assert tr.duration == pytest.approx(0.1, abs=1e-6)
+    assert wamctl.fit_step(0.1, 0.0) == 0.1
 
 
 # ---------------------------------------------------------------- velocity estimation (§2.1.4)

@@ -120,6 +120,25 @@ def test_a_joint_move_at_its_bounds_stays_within_its_speed():
     assert np.max(np.abs(log["qd"][:, 0])) <= 1.05 * 2.0
 
 
+def test_planned_moves_keep_the_jerk_bound_of_the_description(arm):
+    """No command names a jerk: every planned move is an S-curve at the description's jerk_max
+    (joint) and tool_jerk / rotation_jerk (Cartesian). The reference's acceleration steps by at
+    most j·dt per tick (App. A.2's trapezoid stepped by a whole a_max)."""
+    q = arm.run(0.01)["q_meas"][-1]
+    arm.controller.move_joints(np.array([q + [0.6, -0.3, 0.4, 0.5]]), [1.0] * 4, A_MAX)
+    log = arm.run(1.5)
+    jerk = np.abs(np.diff(log["qdd_des"], axis=0)).max(0) / DT
+    assert np.all(jerk <= ROBOT.limits.jerk * (1 + 1e-6))
+    assert np.abs(log["qdd_des"]).max(0)[0] == pytest.approx(A_MAX[0], rel=1e-6)   # and a is still reached
+    pose = log["tool"][-1]                                          # position, axis-angle
+    arm.controller.move_cartesian(pose[:3] + [0.0, 0.0, 0.1], pose[3:], 2, 0.5, 20.0, 1.0, 1.0)
+    log = arm.run(1.0)
+    ok = np.isfinite(log["wd_des"][:, 2])
+    tool_acc = np.diff(log["wd_des"][ok, 2]) / DT                   # the reference's tool acceleration
+    assert np.abs(np.diff(tool_acc)).max() / DT <= ROBOT.limits.tool_jerk * (1 + 1e-6)
+    assert np.abs(tool_acc).max() == pytest.approx(20.0, rel=1e-6)
+
+
 def test_a_joint_move_whose_path_would_trip_vl2_is_refused():
     arm = SimArm(SimConfig(inertia_ff=True))
     arm.reset(np.array([0.0, 1.2, 0.0, 0.3]))            # reaching out: the tool ~0.9 m from J1's axis

@@ -93,9 +93,9 @@ def controller_config(robot: Robot, cfg: SimConfig, resolution: np.ndarray | Non
     c.estimator = est
     lim = robot.limits
     c.kp_max, c.ki_max, c.kd_max = (lim.gain_factor * x for x in (g.kp, g.ki, g.kd))
-    c.a_max = lim.acceleration
-    c.tool_v_max, c.tool_a_max = lim.tool_speed, lim.tool_acceleration
-    c.tool_w_max, c.tool_alpha_max = lim.rotation_speed, lim.rotation_acceleration
+    c.a_max, c.j_max = lim.acceleration, lim.jerk
+    c.tool_v_max, c.tool_a_max, c.tool_j_max = lim.tool_speed, lim.tool_acceleration, lim.tool_jerk
+    c.tool_w_max, c.tool_alpha_max, c.tool_rot_j_max = lim.rotation_speed, lim.rotation_acceleration, lim.rotation_jerk
     c.tau_rate_max = np.full(robot.dof, lim.torque_rate)
     c.speed_governor_s = lim.speed_governor
     s = robot.safety

@@ -107,9 +107,10 @@ def csv(values) -> str:
 def limit_options(robot) -> dict[str, str]:
     """wamd's command bounds from the description ([controller.limits], acceleration_max)."""
     lim, g = robot.limits, robot.gains
-    return {"a-max": csv(lim.acceleration), "tool-v-max": repr(lim.tool_speed),
-            "tool-a-max": repr(lim.tool_acceleration), "tool-w-max": repr(lim.rotation_speed),
-            "tool-alpha-max": repr(lim.rotation_acceleration), "torque-rate-max": repr(lim.torque_rate),
+    return {"a-max": csv(lim.acceleration), "j-max": csv(lim.jerk), "tool-v-max": repr(lim.tool_speed),
+            "tool-a-max": repr(lim.tool_acceleration), "tool-j-max": repr(lim.tool_jerk),
+            "tool-w-max": repr(lim.rotation_speed), "tool-alpha-max": repr(lim.rotation_acceleration),
+            "tool-rot-j-max": repr(lim.rotation_jerk), "torque-rate-max": repr(lim.torque_rate),
             "speed-governor": repr(lim.speed_governor), "kp-max": csv(lim.gain_factor * g.kp),
             "ki-max": csv(lim.gain_factor * g.ki), "kd-max": csv(lim.gain_factor * g.kd)}
 

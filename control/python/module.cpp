@@ -233,7 +233,7 @@ NB_MODULE(_wamctl, m) {
                                   "The 4-DOF Cartesian environment action: tool position + one joint, IK, trapezoid.")
       .def("__init__", [](PositionJointAction* p, const Arr1& lo, const Arr1& hi, double max_step, double max_rot_step,
                           int joint, int iterations, double damping, double secondary_damping, const Arr1& lower,
-                          const Arr1& upper, const Arr1& v_cap, double a_cap, double step_s) {
+                          const Arr1& upper, const Arr1& v_cap, double a_cap, const Arr1& j_cap, double step_s) {
         new (p) PositionJointAction();
         p->workspace_lo = to_vec3(lo, "workspace_lo");
         p->workspace_hi = to_vec3(hi, "workspace_hi");
@@ -250,9 +250,13 @@ NB_MODULE(_wamctl, m) {
         p->iterations = iterations;
         p->ik = IkConfig{damping, secondary_damping};
         p->a_cap = a_cap;
+        p->j_cap = to_vec(j_cap, "j_cap", int(p->lower.size()));
         p->step_s = step_s;
       }, "workspace_lo"_a, "workspace_hi"_a, "max_step"_a, "max_rot_step"_a, "joint"_a, "iterations"_a, "damping"_a,
-      "secondary_damping"_a, "lower"_a, "upper"_a, "v_cap"_a, "a_cap"_a, "step_s"_a);
+      "secondary_damping"_a, "lower"_a, "upper"_a, "v_cap"_a, "a_cap"_a, "j_cap"_a, "step_s"_a);
+  m.def("fit_step", &fit_step, "T"_a, "m"_a,
+        "The period T' whose 'thirds' S-curve (v = 1.5 d/T', a = 4.5 d/T'^2), jerk ramps included, lasts T; "
+        "m = max |delta_j| / j_j (s^3).");
   m.def("plan_position_joint", [](const ArmModel& a, ArmData& d, const PositionJointAction& act, const Arr1& q_ref,
                                   const Arr1& action) {
         if (action.shape(0) < 4) throw std::invalid_argument("action: needs dx, dy, dz, djoint");
@@ -313,9 +317,22 @@ NB_MODULE(_wamctl, m) {
       .def_prop_ro("t1", &Trapezoid::t1)
       .def_prop_ro("peak_velocity", &Trapezoid::peak_velocity);
 
-  nb::class_<JointTrajectory>(m, "JointTrajectory", "Synchronised joint trapezoids through via points.")
+  nb::class_<SCurve>(m, "SCurve", "A rest-to-rest move with bounded jerk (double-S; j_max = inf: App. A.2).")
+      .def(nb::init<double, double, double, double, double>(), "x0"_a, "xf"_a, "v_max"_a, "a_max"_a, "j_max"_a)
+      .def("at", [](const SCurve& s, double t) {
+        const auto p = s.at(t);
+        return nb::make_tuple(p.x, p.v, p.a, p.j);
+      }, "t"_a, "(position, velocity, acceleration, jerk) at time t")
+      .def_prop_ro("duration", &SCurve::duration)
+      .def_prop_ro("accel_time", &SCurve::accel_time)
+      .def_prop_ro("jerk_time", &SCurve::jerk_time)
+      .def_prop_ro("cruise_time", &SCurve::cruise_time)
+      .def_prop_ro("peak_velocity", &SCurve::peak_velocity)
+      .def_prop_ro("peak_acceleration", &SCurve::peak_acceleration);
+
+  nb::class_<JointTrajectory>(m, "JointTrajectory", "Synchronised joint S-curves through via points.")
       .def("__init__", [](JointTrajectory* self, const Arr1& q0, const Arr2& targets, const Arr1& v, const Arr1& a,
-                          bool blend) {
+                          std::optional<Arr1> jerk, bool blend) {
         new (self) JointTrajectory();
         const int n = q0.shape(0);
         std::vector<VecN> tg;
@@ -324,8 +341,9 @@ NB_MODULE(_wamctl, m) {
           for (int j = 0; j < n; ++j) t[j] = targets(k, j);
           tg.push_back(t);
         }
-        self->start(to_vec(q0, "q0"), tg.data(), int(tg.size()), to_vec(v, "v", n), to_vec(a, "a", n), blend);
-      }, "q0"_a, "targets"_a, "v_max"_a, "a_max"_a, "blend"_a = true)
+        const VecN jm = jerk ? to_vec(*jerk, "j", n) : VecN(VecN::Constant(n, HUGE_VAL));
+        self->start(to_vec(q0, "q0"), tg.data(), int(tg.size()), to_vec(v, "v", n), to_vec(a, "a", n), jm, blend);
+      }, "q0"_a, "targets"_a, "v_max"_a, "a_max"_a, "j_max"_a = nb::none(), "blend"_a = true)
       .def("sample", [](const JointTrajectory& tr, double t) {
         VecN q, qd, qdd;
         tr.sample(t, q, qd, qdd);
@@ -377,12 +395,14 @@ NB_MODULE(_wamctl, m) {
                [](ControllerConfig& c, const Arr1& v) { c.name = to_vec(v, #name); })
       VEC_FIELD(kp) VEC_FIELD(ki) VEC_FIELD(kd) VEC_FIELD(pid_limit) VEC_FIELD(integral_limit)
       VEC_FIELD(kp_acc) VEC_FIELD(ki_acc) VEC_FIELD(kd_acc) VEC_FIELD(fc) VEC_FIELD(fv)
-      VEC_FIELD(kp_max) VEC_FIELD(ki_max) VEC_FIELD(kd_max) VEC_FIELD(a_max) VEC_FIELD(tau_rate_max)
+      VEC_FIELD(kp_max) VEC_FIELD(ki_max) VEC_FIELD(kd_max) VEC_FIELD(a_max) VEC_FIELD(j_max) VEC_FIELD(tau_rate_max)
 #undef VEC_FIELD
       .def_rw("tool_v_max", &ControllerConfig::tool_v_max)
       .def_rw("tool_a_max", &ControllerConfig::tool_a_max)
       .def_rw("tool_w_max", &ControllerConfig::tool_w_max)
       .def_rw("tool_alpha_max", &ControllerConfig::tool_alpha_max)
+      .def_rw("tool_j_max", &ControllerConfig::tool_j_max)
+      .def_rw("tool_rot_j_max", &ControllerConfig::tool_rot_j_max)
       .def_rw("speed_governor_s", &ControllerConfig::speed_governor_s)
       .def_prop_rw("imp_kp", [](const ControllerConfig& c) { return to_numpy(c.imp_kp); },
                    [](ControllerConfig& c, const Arr1& v) { for (int i = 0; i < 6; ++i) c.imp_kp[i] = v(i); })
@@ -431,7 +451,7 @@ NB_MODULE(_wamctl, m) {
         if (v.shape(0) != size_t(n) || a.shape(0) != size_t(n)) refuse("joint move: v and a need one entry per joint");
         check(c.move_joints(tg.data(), int(tg.size()), to_vec(v, "v"), to_vec(a, "a"), blend));
       }, "targets"_a, "v_max"_a, "a_max"_a, "blend"_a = true,
-      "Trapezoidal joint move through the rows of `targets` (rad); v (rad/s), a (rad/s²) per joint.")
+      "Joint move through the rows of `targets` (rad); v (rad/s), a (rad/s²) per joint; an S-curve at the config's j_max.")
       .def("move_cartesian", [](Controller& c, const Arr1& p, const Arr1& w, int axis, double vl, double al,
                                 double vr, double ar) {
         check(c.move_cartesian(to_vec3(p, "position"), to_vec3(w, "axis_angle"), axis, vl, al, vr, ar));

@@ -73,6 +73,7 @@ Controller::Controller(const ArmModel& model, const ControllerConfig& cfg)
   fill(cfg_.ki_max, "ki_max", 1e9);
   fill(cfg_.kd_max, "kd_max", 1e9);
   fill(cfg_.a_max, "a_max", 1e9);
+  fill(cfg_.j_max, "j_max", 1e9);
   fill(cfg_.tau_rate_max, "tau_rate_max", 1e9);
   fill(cfg_.fc, "fc", 0.0);
   fill(cfg_.fv, "fv", 0.0);
@@ -86,9 +87,10 @@ Controller::Controller(const ArmModel& model, const ControllerConfig& cfg)
     throw std::invalid_argument("controller config: need 0 <= friction_dead_zone < friction_blend");
   if (!(cfg_.vl1 > 0 && cfg_.vl2 >= cfg_.vl1)) throw std::invalid_argument("controller config: need 0 < vl1 <= vl2");
   for (int j = 0; j < n_; ++j)
-    if (!(cfg_.a_max[j] > 0) || !(cfg_.tau_rate_max[j] > 0))
-      throw std::invalid_argument("controller config: a_max and tau_rate_max must be positive");
-  for (double b : {cfg_.tool_v_max, cfg_.tool_a_max, cfg_.tool_w_max, cfg_.tool_alpha_max, cfg_.speed_governor_s})
+    if (!(cfg_.a_max[j] > 0) || !(cfg_.j_max[j] > 0) || !(cfg_.tau_rate_max[j] > 0))
+      throw std::invalid_argument("controller config: a_max, j_max and tau_rate_max must be positive");
+  for (double b : {cfg_.tool_v_max, cfg_.tool_a_max, cfg_.tool_j_max, cfg_.tool_w_max, cfg_.tool_alpha_max,
+                   cfg_.tool_rot_j_max, cfg_.speed_governor_s})
     if (!(b > 0) || !std::isfinite(b))
       throw std::invalid_argument("controller config: tool bounds and speed_governor_s must be positive and finite");
   if (cfg_.estimator.meas_std.size() == 0) cfg_.estimator.meas_std = VecN::Constant(n_, 1e-4);
@@ -348,7 +350,7 @@ Status Controller::move_joints(const VecN* targets, int count, const VecN& v_max
   // samples; the table margin is 20 mm), at least the end points, at most 64
   // intervals.
   JointTrajectory traj;
-  traj.start(q_des_, targets, count, v_max, a_max, blend);
+  traj.start(q_des_, targets, count, v_max, a_max, cfg_.j_max, blend);
   double travel = 0;
   const VecN* from = &q_des_;
   for (int k = 0; k < count; ++k) {
@@ -412,7 +414,8 @@ Status Controller::move_cartesian(const Vec3& position, const Vec3& axis_angle, 
   if (cfg_.table_guard && target.z() < cfg_.table_z + cfg_.table_margin)
     return refuse("Cartesian move: target below the table plane");
   if (target.norm() > 1.2) return refuse("Cartesian move: target out of reach");
-  cart_path_.start(p_, Quat(R_), target, Quat(from_axis_angle(axis_angle)), v_lin, a_lin, v_rot, a_rot);
+  cart_path_.start(p_, Quat(R_), target, Quat(from_axis_angle(axis_angle)), v_lin, a_lin, cfg_.tool_j_max, v_rot, a_rot,
+                   cfg_.tool_rot_j_max);
   cart_axis_ = axis;
   if (!cfg_.capsules.empty()) {
     if (Status c = preview_cartesian("Cartesian move"); !c.ok) return c;
@@ -435,7 +438,8 @@ Status Controller::move_impedance(const Vec3& position, const Vec3& axis_angle, 
     return refuse("impedance move: target below the table plane");
   if (position.norm() > 1.2) return refuse("impedance move: target out of reach");
   tool_kinematics(model_, data_, out_.q, p_, R_, false);
-  cart_path_.start(p_, Quat(R_), position, Quat(from_axis_angle(axis_angle)), v_lin, a_lin, v_rot, a_rot);
+  cart_path_.start(p_, Quat(R_), position, Quat(from_axis_angle(axis_angle)), v_lin, a_lin, cfg_.tool_j_max, v_rot,
+                   a_rot, cfg_.tool_rot_j_max);
   q_des_ = out_.q;
   t_move_ = t_;
   begin_stream();

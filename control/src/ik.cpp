@@ -32,6 +32,19 @@ double ik_position_joint(const ArmModel& m, ArmData& d, const VecN& q0, const Ve
   return (target - p).norm();
 }
 
+double fit_step(double T, double m) {
+  // the S-curve of v = 1.5 d/T', a = 4.5 d/T'² lasts T' + Tj with Tj = a/j = 4.5 m/T'²
+  // Newton on f(T') = T' + c/T'² - T from T (f is increasing there while T'³ > 2c)
+  const double c = 4.5 * m;
+  double Tp = T;
+  for (int i = 0; i < 8; ++i) {
+    const double slope = 1 - 2 * c / (Tp * Tp * Tp);
+    if (!(slope > 0)) break;
+    Tp = std::max(0.5 * T, Tp - (Tp + c / (Tp * Tp) - T) / slope);
+  }
+  return Tp;
+}
+
 void plan_position_joint(const ArmModel& m, ArmData& d, const PositionJointAction& act, const VecN& q_ref,
                          const double a[4], VecN& q, VecN& v, VecN& acc) {
   Vec3 p;
@@ -42,7 +55,10 @@ void plan_position_joint(const ArmModel& m, ArmData& d, const PositionJointActio
   const double value = std::clamp(q_ref[j] + a[3] * act.max_rot_step, act.lower[j], act.upper[j]);
   ik_position_joint(m, d, q_ref, target, j, value, act.iterations, act.ik, act.lower, act.upper, q);
   const VecN dist = (q - q_ref).cwiseAbs();
-  const double T = act.step_s;
+  double ramp = 0;  // s³: the largest |Δq_j| / j_j
+  for (int k = 0; k < dist.size() && act.j_cap.size() == dist.size(); ++k)
+    ramp = std::max(ramp, dist[k] / act.j_cap[k]);
+  const double T = fit_step(act.step_s, ramp);
   v = (1.5 / T * dist).cwiseMax(1e-3).cwiseMin(act.v_cap);
   acc = (4.5 / (T * T) * dist).cwiseMax(1e-2).cwiseMin(act.a_cap);
 }

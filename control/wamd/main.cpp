@@ -101,10 +101,13 @@ const Option kOptions[] = {
     {"ki-max", "", "largest ki a parameter request may set [default: 4 x --ki]"},
     {"kd-max", "", "largest kd a parameter request may set, and largest joint-impedance damping [default: 4 x --kd]"},
     {"a-max", "", "joint acceleration limit of moves and streams, rad/s² per joint (required; the description's)"},
+    {"j-max", "", "joint jerk of every planned move, rad/s³ per joint (required; the description's jerk_max)"},
     {"tool-v-max", "1.0", "m/s: fastest tool speed a Cartesian move may ask"},
     {"tool-a-max", "25", "m/s²: largest tool acceleration a Cartesian move may ask"},
+    {"tool-j-max", "12500", "m/s³: tool jerk of every Cartesian move"},
     {"tool-w-max", "3", "rad/s: fastest tool rotation a Cartesian move may ask"},
     {"tool-alpha-max", "80", "rad/s²: largest tool rotational acceleration a Cartesian move may ask"},
+    {"tool-rot-j-max", "40000", "rad/s³: tool rotational jerk of every Cartesian move"},
     {"torque-rate-max", "1000", "N·m/s: torque slew of the streaming modes, per joint"},
     {"speed-governor", "0.008", "s: in a streaming mode a joint speed past its limit decays with this time constant"},
     {"pid-limit", "", "per-joint PID output limit, N·m"},
@@ -450,11 +453,15 @@ int main(int argc, char** argv) {
     if (cc.kd.size() == 0) cc.kd = VecN::Zero(n);
     if (opt["a-max"].empty()) throw std::invalid_argument("--a-max is required: the description's acceleration_max");
     cc.a_max = vec(opt["a-max"], n, "a-max");
+    if (opt["j-max"].empty()) throw std::invalid_argument("--j-max is required: the description's jerk_max");
+    cc.j_max = vec(opt["j-max"], n, "j-max");
     cc.tau_rate_max = VecN::Constant(n, std::stod(opt["torque-rate-max"]));
     cc.tool_v_max = std::stod(opt["tool-v-max"]);
     cc.tool_a_max = std::stod(opt["tool-a-max"]);
     cc.tool_w_max = std::stod(opt["tool-w-max"]);
     cc.tool_alpha_max = std::stod(opt["tool-alpha-max"]);
+    cc.tool_j_max = std::stod(opt["tool-j-max"]);
+    cc.tool_rot_j_max = std::stod(opt["tool-rot-j-max"]);
     cc.speed_governor_s = std::stod(opt["speed-governor"]);
     cc.kp_max = 4.0 * cc.kp;
     cc.ki_max = 4.0 * cc.ki;

@@ -121,14 +121,18 @@ class Gains:
 
 @dataclass(frozen=True)
 class Limits:
-    """Upper bounds on what a command may ask ([controller.<arm>] acceleration_max
-    and [controller.limits]; joint speed and torque are the links' velocity and effort)."""
+    """Upper bounds on what a command may ask ([controller.<arm>] acceleration_max,
+    jerk_max and [controller.limits]; joint speed and torque are the links' velocity
+    and effort). The jerks bound every planned move's profile (no command names one)."""
 
     acceleration: np.ndarray      # rad/s² per joint
+    jerk: np.ndarray              # rad/s³ per joint
     tool_speed: float             # m/s
     tool_acceleration: float      # m/s²
+    tool_jerk: float              # m/s³
     rotation_speed: float         # rad/s
     rotation_acceleration: float  # rad/s²
+    rotation_jerk: float          # rad/s³
     torque_rate: float            # N·m/s per joint, streaming modes
     gain_factor: float            # run-time gains and joint impedance ≤ this × Table B.3
     speed_governor: float         # s
@@ -408,12 +412,14 @@ def load(arm: str = "wam4", *, with_hand: bool = True, path: str | Path | None =
         raise r.fail("controller.safety.vl1", "warning limit above the fault limit vl2")
 
     lm = r.table(c, "limits", "controller")
-    limits = Limits(acceleration=r.vector(cg, "acceleration_max", gw, dof),
+    limits = Limits(acceleration=r.vector(cg, "acceleration_max", gw, dof), jerk=r.vector(cg, "jerk_max", gw, dof),
                     **{k: r.number(lm, k, "controller.limits", positive=True)
-                       for k in ("tool_speed", "tool_acceleration", "rotation_speed", "rotation_acceleration",
-                                 "torque_rate", "gain_factor", "speed_governor")})
-    if np.any(limits.acceleration <= 0):
-        raise r.fail(f"{gw}.acceleration_max", "must be positive")
+                       for k in ("tool_speed", "tool_acceleration", "tool_jerk", "rotation_speed",
+                                 "rotation_acceleration", "rotation_jerk", "torque_rate", "gain_factor",
+                                 "speed_governor")})
+    for key, values in (("acceleration_max", limits.acceleration), ("jerk_max", limits.jerk)):
+        if np.any(values <= 0):
+            raise r.fail(f"{gw}.{key}", "must be positive")
 
     tool_key = "tool_d_with_hand" if with_hand else "tool_d_without_hand"
     return Robot(

@@ -84,7 +84,7 @@ class WAMEnv(gym.Env):
         self._position_joint_action = wamctl.PositionJointAction(
             self._workspace_lo, self._workspace_hi, cfg.max_step, cfg.max_rot_step, 2, 2, self.ik.config.damping,
             self.ik.config.secondary_damping, self.ik.lower, self.ik.upper, self._v_cap, cfg.max_joint_accel,
-            cfg.dt) if self.n < 6 else None
+            self.ctrl_config.j_max, cfg.dt) if self.n < 6 else None
         self.ready_q = self._ready_configuration()
         self._hand_act = [self.index.hand_actuators[k] for k in ("f1", "f2", "f3", "spread")]
         if self._hand_act != list(range(self._hand_act[0], self._hand_act[0] + 4)):
@@ -264,11 +264,12 @@ class WAMEnv(gym.Env):
         return np.minimum(np.maximum(a, -1.0), 1.0)
 
     def _trapezoid_limits(self, delta: np.ndarray, v_cap: np.ndarray, a_cap: float) -> tuple[np.ndarray, np.ndarray]:
-        """Per-joint (v, a) of a trapezoid covering ``delta`` in one step:
+        """Per-joint (v, a) of a profile covering ``delta`` in one step:
         accelerate a third, cruise a third, decelerate a third (App. A.2),
-        within the joint's velocity limit and ``a_cap``."""
-        T = self.cfg.dt
+        within the joint's velocity limit and ``a_cap``; the period is
+        shortened by the controller's jerk ramps (``wamctl.fit_step``)."""
         d = np.abs(delta)
+        T = wamctl.fit_step(self.cfg.dt, float(np.max(d / self.ctrl_config.j_max)))
         v = np.minimum(np.maximum(d * (1.5 / T), 1e-3), v_cap)
         a = np.minimum(np.maximum(d * (4.5 / T ** 2), 1e-2), a_cap)
         return v, a
@@ -296,10 +297,12 @@ class WAMEnv(gym.Env):
                 dp = self._clip_workspace(p_ref + a[:3] * cfg.max_step) - p_ref
                 dw = a[3:6] * cfg.max_rot_step
                 R_t = matrix_from_rotation_vector(dw) @ R_ref
-                T = cfg.dt
-                vl, al = max(1.5 * np.linalg.norm(dp) / T, 1e-3), max(4.5 * np.linalg.norm(dp) / T ** 2, 1e-2)
-                th = np.linalg.norm(dw)
-                vr, ar = max(1.5 * th / T, 1e-3), max(4.5 * th / T ** 2, 1e-2)
+                # the step's "thirds" (App. A.2), shortened by the jerk ramps, within the tool bounds
+                c = self.ctrl_config
+                th, L = np.linalg.norm(dw), np.linalg.norm(dp)
+                T = wamctl.fit_step(cfg.dt, max(L / c.tool_j_max, th / c.tool_rot_j_max))
+                vl, al = min(max(1.5 * L / T, 1e-3), c.tool_v_max), min(max(4.5 * L / T ** 2, 1e-2), c.tool_a_max)
+                vr, ar = min(max(1.5 * th / T, 1e-3), c.tool_w_max), min(max(4.5 * th / T ** 2, 1e-2), c.tool_alpha_max)
                 self.controller.move_cartesian(p_ref + dp, rotation_vector_from_matrix(R_t), -1, vl, al, vr, ar)
                 self._cart_axis = -1
         except wamctl.CommandRefused as e:

@@ -100,10 +100,16 @@ struct ControllerConfig {
   // Defaults: unbounded (1e9), as for the gain maxima; every host (SimConfig,
   // wamd) sets them from the description.
   VecN a_max;                      // rad/s², joint acceleration of a joint move
+  // Jerk: no command names one (the thesis's packets carry v and a), so
+  // every planned move (joint, via points, Cartesian, impedance) is an
+  // S-curve at these jerks; a stop's brake is exempt (it brakes at once).
+  VecN j_max;                      // rad/s³ per joint
   double tool_v_max = 1e9;         // m/s, tool speed of a Cartesian move
   double tool_a_max = 1e9;         // m/s²
+  double tool_j_max = 1e9;         // m/s³
   double tool_w_max = 1e9;         // rad/s, tool rotation speed
   double tool_alpha_max = 1e9;     // rad/s²
+  double tool_rot_j_max = 1e9;     // rad/s³
   VecN tau_rate_max;               // N·m/s per joint: torque slew in the streaming modes (clamped)
   // Streaming modes (torque, gravity, joint and Cartesian impedance): the
   // torque is filtered so that the acceleration it would give (M⁻¹(τ − h),

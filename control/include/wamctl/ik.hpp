@@ -36,8 +36,14 @@ struct PositionJointAction {
   VecN lower, upper;           // rad, the IK's joint range (limits less a margin)
   VecN v_cap;                  // rad/s per joint
   double a_cap = 40;           // rad/s²
-  double step_s = 0.1;         // s, the trapezoid's duration target
+  VecN j_cap;                  // rad/s³ per joint: the controller's j_max (the profile's jerk ramps)
+  double step_s = 0.1;         // s, the profile's duration target
 };
+
+// The period T' for a step's "thirds" profile (v = 1.5 d/T', a = 4.5 d/T'²)
+// whose S-curve, jerk ramps included, lasts T: m is the largest |Δ_j| / j_j
+// (s³); 0 gives T (App. A.2's trapezoid). At least T/2.
+double fit_step(double T, double m);
 
 // a: the action's four arm entries (dx, dy, dz, djoint) in [-1, 1]. The
 // joint target q and the trapezoid's per-joint limits v, acc.

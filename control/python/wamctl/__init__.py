@@ -51,7 +51,7 @@ class Controller(_wamctl.Controller):
         return super().reset(_f1(q))
 
     def move_joints(self, targets, v_max, a_max, blend: bool = True):
-        """Trapezoidal joint move through the rows of `targets` (rad); v (rad/s), a (rad/s²) per joint."""
+        """Joint move through the rows of `targets` (rad); v (rad/s), a (rad/s²) per joint; an S-curve at the config's j_max."""
         return super().move_joints(_f2(targets), _f1(v_max), _f1(a_max), blend)
 
     def move_cartesian(self, position, axis_angle, axis, v_lin, a_lin, v_rot, a_rot):
