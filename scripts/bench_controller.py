@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 
 import wamctl
-from wam_env.description import load
-from wam_env.description.urdf import to_urdf
+from wam_description import load
+from wam_description.urdf import to_urdf
 from wam_env.sim import SimConfig, controller_config
 
 

@@ -34,8 +34,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from wam_env import thesis  # noqa: E402
-from wam_env.description import load  # noqa: E402
-from wam_env.description.mjcf import to_mjcf  # noqa: E402
+from wam_description import load  # noqa: E402
+from wam_description.mjcf import to_mjcf  # noqa: E402
 from wam_env.identification import SafetyLimits, SimArmInterface  # noqa: E402
 from wam_env.identification import dynamics as dy  # noqa: E402
 from wam_env.identification import friction as fr  # noqa: E402

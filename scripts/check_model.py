@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 from wam_env import thesis
 from wam_env.crosscheck import ArmComparison, compare_arm
-from wam_env.description import load
+from wam_description import load
 from wam_env.kinematics import Kinematics
 
 
@@ -47,8 +47,8 @@ def cxx_vs_python_max_err(configs: np.ndarray) -> float | None:
     import pinocchio as pin
 
     import wamctl
-    from wam_env.description import load
-    from wam_env.description.urdf import to_urdf
+    from wam_description import load
+    from wam_description.urdf import to_urdf
 
     xml = to_urdf(load("wam4"))
     cm = wamctl.ArmModel.from_urdf_xml(xml)

@@ -9,7 +9,7 @@ import pytest
 from wam_bridge import can_protocol as cp
 from wam_bridge.errors import CanFrameError, CanIdError, PacketSizeError, ProtocolError, UnsupportedPropertyError
 from wam_bridge.property_table import PuckKind, kind_from_status, load_tables, table_for
-from wam_env.description import load
+from wam_description import load
 
 MOTOR = table_for(PuckKind.MOTOR, 162)
 SAFETY = table_for(PuckKind.SAFETY, 162)

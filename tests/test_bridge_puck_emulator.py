@@ -31,7 +31,7 @@ from wam_bridge.property_table import PuckKind, table_for
 from wam_bridge.puck_emulator import FAULT, SAFE, EmulatorConfig, PuckEmulator, pen_field
 from wam_bridge.puck_host import GravityModel, HostConfig, PuckHost, gravity_hold
 from wam_bridge.wamd import free_udp_port
-from wam_env.description import load
+from wam_description import load
 
 MID = np.array([0.3, -0.5, 0.2, 1.5])  # away from every joint stop
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import wamctl
-from wam_env.description import load
-from wam_env.description.urdf import to_urdf
+from wam_description import load
+from wam_description.urdf import to_urdf
 from wam_env.sim import Disturbances, SimArm, SimConfig
 
 Q_BENT = np.array([0.0, 0.4, 0.0, 1.6])

@@ -12,8 +12,8 @@ import pytest
 import gymnasium as gym
 import mujoco
 import wamctl
-from wam_env.description import load
-from wam_env.description.geometry import collision_capsules
+from wam_description import load
+from wam_description.geometry import collision_capsules
 from wam_env.errors import EnvConfigError
 from wam_env.rotations import rotation_vector_from_matrix
 from wam_env.sim import SimArm, SimConfig

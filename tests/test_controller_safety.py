@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import wamctl
-from wam_env.description import load
+from wam_description import load
 from wam_env.sim import SimArm, SimConfig
 
 ROBOT = load("wam4")

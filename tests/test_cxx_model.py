@@ -7,8 +7,8 @@ import pinocchio as pin
 import pytest
 
 import wamctl
-from wam_env.description import load
-from wam_env.description.urdf import to_urdf
+from wam_description import load
+from wam_description.urdf import to_urdf
 
 
 def cxx_vs_python_max_err(arm: str = "wam4", n_configs: int = 1000, seed: int = 0) -> float:

@@ -61,7 +61,7 @@ def check_episode(rrd: dict, ep) -> None:
         assert np.array_equal(tau[:, 0], ep.ticks.tau[:, j])
     assert column(rrd["/plots/position/joint1"], "SeriesLines:names") == [["q1", "qdes1"]]
     # Figure 2.12: w vs wdes on the Cartesian ticks
-    from wam_env.description import load
+    from wam_description import load
 
     axis = np.zeros(len(ep.ticks), int)  # mode 9: Cartesian, x axis (B.4.1)
     assert set(ep.ticks.mode) == {9}
@@ -131,8 +131,8 @@ def test_the_tool_kinematics_match_the_urdf_rerun_draws(tmp_path):
     """Compose the URDF joint transforms Rerun computes (base -> j1 ... jn ->
     tool) and compare with the D-H forward kinematics used for w (eq. 2.2)."""
     from rerun.urdf import UrdfTree
-    from wam_env.description import load
-    from wam_env.description.urdf import to_urdf
+    from wam_description import load
+    from wam_description.urdf import to_urdf
 
     def mat(tf) -> np.ndarray:
         x, y, z, w = tf.quaternion.as_arrow_array().to_pylist()[0]

@@ -1,4 +1,4 @@
-"""The robot description (wam_env/description/wam.toml) holds the thesis's
+"""The robot description (control/python/wam_description/wam.toml) holds the thesis's
 numbers, its recorded decisions D1 and D2 follow from the thesis's own
 printed matrices, the generated models carry them, and a malformed file is
 refused with an error naming the file and the field."""
@@ -16,9 +16,9 @@ import pytest
 
 import thesis_printed as tp
 from wam_env import thesis
-from wam_env.description import DEFAULT_PATH, DescriptionError, load, thesis_products_to_tensor
-from wam_env.description.mjcf import to_mjcf
-from wam_env.description.urdf import to_urdf
+from wam_description import DEFAULT_PATH, DescriptionError, load, thesis_products_to_tensor
+from wam_description.mjcf import to_mjcf
+from wam_description.urdf import to_urdf
 from wam_env.kinematics import Kinematics
 
 ARMS = ("wam4", "wam7")

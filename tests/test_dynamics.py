@@ -15,9 +15,9 @@ import pytest
 import thesis_printed as tp
 from wam_env import thesis
 from wam_env.crosscheck import MujocoArm, compare_arm
-from wam_env.description import load
-from wam_env.description.geometry import hand_composite
-from wam_env.description.mjcf import to_mjcf
+from wam_description import load
+from wam_description.geometry import hand_composite
+from wam_description.mjcf import to_mjcf
 from wam_env.kinematics import Kinematics
 
 TOL = 1e-9  # the bar, in m and N·m

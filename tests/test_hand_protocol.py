@@ -152,7 +152,7 @@ def test_b43_encoder_refuses_what_does_not_fit():
 # --------------------------------------------------------------------- units
 
 def test_units_follow_the_hand_ranges_and_the_description():
-    from wam_env.description import load
+    from wam_description import load
     robot = load()
     u = HandUnits.from_description(robot)
     assert u.finger_range_rad == pytest.approx(robot.hand.inner_range[1])

@@ -12,7 +12,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from wam_env.description import load
+from wam_description import load
 from wam_env.identification import ResultFileError, SimArmInterface
 from wam_env.identification import dynamics as dy
 from wam_env.identification import excitation as ex

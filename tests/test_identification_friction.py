@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from wam_env.description import load
+from wam_description import load
 from wam_env.identification import ResultFileError, SimArmInterface
 from wam_env.identification import friction as fr
 from wam_env.identification.workspace import Workspace

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from wam_env import thesis
-from wam_env.description import load
+from wam_description import load
 from wam_env.identification import SafetyLimits, SimArmInterface
 from wam_env.identification import gains as gn
 from wam_env.kinematics import Kinematics

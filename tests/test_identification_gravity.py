@@ -16,8 +16,8 @@ import pytest
 
 import wamctl
 from wam_env import thesis
-from wam_env.description import load
-from wam_env.description.mjcf import to_mjcf
+from wam_description import load
+from wam_description.mjcf import to_mjcf
 from wam_env.identification import ResultFileError, SimArmInterface
 from wam_env.identification import gravity as gv
 from wam_env.kinematics import Kinematics

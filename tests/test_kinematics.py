@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from wam_env import rotations as rot
 from wam_env import thesis
-from wam_env.description import load
+from wam_description import load
 from wam_env.kinematics import Kinematics
 
 S = np.diag([1.0, 1.0, -1.0])
@@ -341,7 +341,7 @@ def _position_joint_numpy(ik, q0, position, joint, value, iterations):
 @pytest.mark.parametrize("iterations", [1, 2, 8])
 def test_position_joint_ik_is_its_numpy_reference_and_converges(iterations):
     import wamctl
-    from wam_env.description.urdf import to_urdf
+    from wam_description.urdf import to_urdf
     from wam_env.ik import ArmIK
     ik = ArmIK(wamctl.ArmModel.from_urdf_xml(to_urdf(load("wam4"))))
     rng = np.random.default_rng(iterations)

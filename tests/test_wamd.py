@@ -243,7 +243,7 @@ def test_wamd_refuses_to_start_away_from_home_unless_overridden():
 def test_wamd_takes_an_identified_gravity_model_and_names_an_unusable_one(tmp_path):
     from wam_bridge.wamd import write_config
     from wam_env import thesis
-    from wam_env.description import load
+    from wam_description import load
     from wam_env.identification.gravity import adjusted_urdf
     robot = load("wam4")
     adjusted = tmp_path / "gravity_adjusted.urdf"

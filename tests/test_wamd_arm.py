@@ -20,8 +20,8 @@ import pytest
 import wamctl
 from wam_bridge import udp_protocol as up
 from wam_bridge.emulated_wamd import EmulatedWamd
-from wam_env.description import load
-from wam_env.description.urdf import to_urdf
+from wam_description import load
+from wam_description.urdf import to_urdf
 from wam_env.identification import gains as gains_mod
 from wam_env.identification import gravity
 from wam_env.identification.errors import ControllerFaultError, UnsafeCommandError

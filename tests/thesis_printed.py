@@ -1,6 +1,6 @@
 """Numbers exactly as the thesis prints them (Behmer 2011), copied by hand
 from the text as reference data for the tests. The code never reads this
-file; the robot's numbers come from wam_env/description/wam.toml, and the
+file; the robot's numbers come from control/python/wam_description/wam.toml, and the
 tests check that file against these transcriptions.
 """
 

@@ -28,7 +28,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--arm", default="wam4", choices=["wam4", "wam7"])
     p.set_defaults(func=demo)
     m = sub.add_parser("model", help="export the generated URDF / MJCF of the robot description",
-                       description="Write the URDF and MJCF generated from wam_env/description/wam.toml.")
+                       description="Write the URDF and MJCF generated from control/python/wam_description/wam.toml.")
     m.add_argument("--arm", default="wam4", choices=["wam4", "wam7"])
     m.add_argument("--out", type=Path, default=Path("out"))
     m.set_defaults(func=export_model)
@@ -73,9 +73,9 @@ def grasp_demo(args: argparse.Namespace) -> int:
 
 
 def export_model(args: argparse.Namespace) -> int:
-    from .description import load
-    from .description.mjcf import to_mjcf
-    from .description.urdf import to_urdf
+    from wam_description import load
+    from wam_description.mjcf import to_mjcf
+    from wam_description.urdf import to_urdf
     robot = load(args.arm)
     args.out.mkdir(parents=True, exist_ok=True)
     for name, text in ((f"{args.arm}.urdf", to_urdf(robot)), (f"{args.arm}_full.urdf", to_urdf(robot, hand="full")),

@@ -1,6 +1,6 @@
 """Forward kinematics and gravity of one arm three ways: the thesis's own
 formulas (``wam_env.thesis``), Pinocchio (``wam_env.kinematics``) and MuJoCo
-(the MJCF that ``wam_env.description.mjcf.to_mjcf`` generates, hand bodies and
+(the MJCF that ``wam_description.mjcf.to_mjcf`` generates, hand bodies and
 finger joints included).
 
 Used by scripts/check_model.py (the table and the JSON line) and by the tests,
@@ -22,8 +22,8 @@ import mujoco
 import numpy as np
 
 from . import thesis
-from .description import Robot
-from .description.mjcf import to_mjcf
+from wam_description import Robot
+from wam_description.mjcf import to_mjcf
 from .kinematics import Kinematics
 
 

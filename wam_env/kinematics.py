@@ -25,8 +25,8 @@ from collections.abc import Iterable
 import numpy as np
 import pinocchio as pin
 
-from .description import Robot, load
-from .description.urdf import to_urdf
+from wam_description import Robot, load
+from wam_description.urdf import to_urdf
 from .rotations import u_from_transform
 
 

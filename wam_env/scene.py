@@ -39,8 +39,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from .description import Robot
-from .description.mjcf import to_mjcf
+from wam_description import Robot
+from wam_description.mjcf import to_mjcf
 
 # Marker centres sit this far outside the surface (a 12.7 mm marker on a base).
 MARKER_OFFSET = 0.007

@@ -17,10 +17,10 @@ import numpy as np
 
 import wamctl
 
-from .description import Robot, load
-from .description.geometry import collision_capsules
-from .description.mjcf import to_mjcf
-from .description.urdf import to_urdf
+from wam_description import Robot, load
+from wam_description.geometry import collision_capsules
+from wam_description.mjcf import to_mjcf
+from wam_description.urdf import to_urdf
 
 
 @dataclass

@@ -4,7 +4,7 @@ Nothing here uses Pinocchio or MuJoCo: these are the equations and MATLAB
 listings of Behmer (2011) written out in NumPy, so that the Pinocchio model
 (``wam_env.kinematics``) and the MuJoCo model can be checked against the text
 (scripts/check_model.py, tests/test_dynamics.py). The robot's numbers still
-come from the description (``wam_env.description.load``).
+come from the description (``wam_description.load``).
 
 - D-H forward kinematics: eq. 2.2 multiplied along Table B.1 (App. C.1's ``Tb``).
 - The Jacobian as eq. 2.12 constructs it.
@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .description import Robot
+from wam_description import Robot
 
 # --------------------------------------------------------------------------
 # Forward kinematics (eq. 2.2, Table B.1, App. C.1)

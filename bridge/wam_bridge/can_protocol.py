@@ -409,7 +409,7 @@ def decode_packed_torques(data: bytes) -> tuple[int, tuple[int, int, int, int]]:
 @dataclass(frozen=True)
 class PuckTransmission:
     """Joint <-> puck conversions for one arm (LB low_level_wam-inl.h),
-    built from ``wam_env.description.load(arm).transmission``; CTS and IPNM
+    built from ``wam_description.load(arm).transmission``; CTS and IPNM
     may be overridden by the values read from the pucks."""
 
     j2mp: np.ndarray

@@ -42,7 +42,7 @@ from .errors import BridgeError
 
 _PRELOAD = ["numpy", "mujoco", "can", "wam_bridge.puck_emulator", "wam_bridge.cannelloni", "wam_bridge.lab.lab",
             "wam_bridge.lab.physics", "wam_bridge.hand.emulator", "wam_bridge.tracking.natnet_emulator",
-            "wam_env.description", "wam_env.scene"]
+            "wam_description", "wam_env.scene"]
 _ctx_lock = threading.Lock()
 _ctx = None
 

@@ -310,8 +310,8 @@ class PuckEmulator(BackgroundService):
                  physics: SharedPhysics | None = None):
         import mujoco
 
-        from wam_env.description import load
-        from wam_env.description.mjcf import to_mjcf
+        from wam_description import load
+        from wam_description.mjcf import to_mjcf
 
         self.bus = bus
         self.config = cfg = config or EmulatorConfig()

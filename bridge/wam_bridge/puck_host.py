@@ -76,7 +76,7 @@ class PuckHost:
     """Drives the pucks of one WAM over ``bus`` (any python-can bus)."""
 
     def __init__(self, bus, config: HostConfig | None = None):
-        from wam_env.description import load
+        from wam_description import load
 
         self.bus = bus
         self.config = config or HostConfig()
@@ -337,8 +337,8 @@ class GravityModel:
     def __init__(self, arm: str = "wam4"):
         import pinocchio as pin
 
-        from wam_env.description import load
-        from wam_env.description.urdf import to_urdf
+        from wam_description import load
+        from wam_description.urdf import to_urdf
 
         self._pin = pin
         self.model = pin.buildModelFromXML(to_urdf(load(arm)))

@@ -117,7 +117,7 @@ def limit_options(robot) -> dict[str, str]:
 
 def capsule_option(robot) -> str:
     """wamd's --capsules: the description's link envelopes (collision_capsules)."""
-    from wam_env.description.geometry import collision_capsules
+    from wam_description.geometry import collision_capsules
     return ";".join(f"{c.link}:{csv((*c.a, *c.b, c.radius))}" + (":hand" if c.hand else "")
                     for c in collision_capsules(robot))
 
@@ -133,8 +133,8 @@ def obstacle_option(obstacles) -> str:
 
 def write_config(cfg: WamdConfig, directory: Path) -> Path:
     """URDF + key = value config for `wamd --config`, from the description."""
-    from wam_env.description import load
-    from wam_env.description.urdf import to_urdf
+    from wam_description import load
+    from wam_description.urdf import to_urdf
 
     robot = load(cfg.arm)
     directory.mkdir(parents=True, exist_ok=True)

@@ -9,7 +9,7 @@ recording per episode, its recording id the experiment uuid.
 What is logged (entity paths):
 
 =======================================  =====================================================
-``/robot/<urdf name>/...``               the robot from its URDF (``wam_env.description.urdf
+``/robot/<urdf name>/...``               the robot from its URDF (``wam_description.urdf
                                          .to_urdf(load(arm), hand="full")``), static
 ``/robot/joint_transforms/<joint>``      per-joint Transform3D from q (arm, at
                                          ``transform_rate_hz``) and from the hand samples
@@ -64,7 +64,7 @@ class _Kinematics:
     (eq. 2.2: T_{k-1}^k = Rz(q_k) Tz(d_k) Tx(a_k) Rx(alpha_k))."""
 
     def __init__(self, dh: np.ndarray):
-        from wam_env.description.geometry import dh_constant
+        from wam_description.geometry import dh_constant
 
         self.C = [dh_constant(a, d, al) for a, d, al in dh[:-1]]
         a, d, al = dh[-1]
@@ -321,8 +321,8 @@ class RerunLogger:
             return None
         try:
             from rerun.urdf import UrdfTree
-            from wam_env.description import load
-            from wam_env.description.urdf import to_urdf
+            from wam_description import load
+            from wam_description.urdf import to_urdf
 
             robot = load(info.robot, with_hand=True if info.with_hand is None else bool(info.with_hand))
             path = Path(self._tmp.name) / f"{info.robot}-{self._episode}.urdf"

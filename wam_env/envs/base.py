@@ -17,7 +17,7 @@ from gymnasium import spaces
 
 import wamctl
 
-from ..description import load
+from wam_description import load
 from ..errors import InvalidAction, RenderUnavailable, ResetNeeded, TrackingError
 from ..ik import ArmIK
 from ..records import ControllerTicks, TrackingFrames

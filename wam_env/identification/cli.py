@@ -154,7 +154,7 @@ def _wamd_arm(args):
 
 def _arm(args):
     """The arm and the description of what it is meant to be (the model)."""
-    from ..description import load
+    from wam_description import load
     robot = load("wam4")
     if args.local_wamd and args.target != "wamd":
         raise SystemExit("--local-wamd needs --arm wamd")
@@ -164,7 +164,7 @@ def _arm(args):
         return _wamd_arm(args), robot
     if args.target != "sim":
         raise SystemExit(f"target {args.target!r} is not available")
-    from ..description.mjcf import to_mjcf
+    from wam_description.mjcf import to_mjcf
     from ..sim import SimArm, SimConfig
     from .interface import SimArmInterface
     cfg = SimConfig()

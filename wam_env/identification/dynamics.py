@@ -36,7 +36,7 @@ import pinocchio as pin
 from scipy.linalg import qr
 from scipy.signal import butter, filtfilt
 
-from ..description import Robot
+from wam_description import Robot
 from ..kinematics import Kinematics
 from .result_file import read_json, save_json
 from .errors import IdentificationError, InsufficientDataError, ResultFileError

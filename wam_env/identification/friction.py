@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 from scipy.signal import savgol_filter
 
-from ..description import Robot
+from wam_description import Robot
 from .result_file import read_json, save_figure, save_json
 from .errors import IdentificationError, InsufficientDataError, ResultFileError
 from .interface import ArmInterface, ArmLog, GuardedArm, SafetyLimits, guard

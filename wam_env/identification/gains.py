@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import thesis
-from ..description import Robot
+from wam_description import Robot
 from .result_file import save_figure
 from .errors import ControllerFaultError, IdentificationError, SafetyTripError, UnsafeCommandError
 from .interface import ArmInterface, ArmLog, SafetyLimits, guard

@@ -43,8 +43,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import thesis
-from ..description import Robot
-from ..description.urdf import to_urdf
+from wam_description import Robot
+from wam_description.urdf import to_urdf
 from .result_file import read_json, save_json
 from .errors import IdentificationError, InsufficientDataError, ResultFileError
 from .interface import ArmInterface, SafetyLimits, guard

@@ -79,8 +79,8 @@ class WamdArmInterface:
     docstring). A context manager; :meth:`close` stops the rich feedback."""
 
     def __init__(self, config: WamdArmConfig):
-        from ..description import load
-        from ..description.urdf import to_urdf
+        from wam_description import load
+        from wam_description.urdf import to_urdf
         self.config = config
         self.robot = load(config.arm)
         self._model = wamctl.ArmModel.from_urdf_xml(to_urdf(self.robot))

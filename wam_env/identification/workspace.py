@@ -18,8 +18,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from ..description import Robot, load
-from ..description.mjcf import to_mjcf
+from wam_description import Robot, load
+from wam_description.mjcf import to_mjcf
 from ..kinematics import Kinematics
 from .interface import SafetyLimits
 

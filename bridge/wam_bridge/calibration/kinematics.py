@@ -44,12 +44,12 @@ class DHChain:
 
     @classmethod
     def from_robot(cls, robot) -> "DHChain":
-        """From a :class:`wam_env.description.Robot` (its ``links`` D-H rows)."""
+        """From a :class:`wam_description.Robot` (its ``links`` D-H rows)."""
         return cls(np.array([(l.a, l.d, l.alpha) for l in robot.links], dtype=float), robot.arm)
 
     @classmethod
     def load(cls, arm: str = "wam4") -> "DHChain":
-        from wam_env.description import load
+        from wam_description import load
         return cls.from_robot(load(arm))
 
     @property

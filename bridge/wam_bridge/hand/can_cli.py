@@ -26,6 +26,7 @@ import threading
 from typing import Callable
 
 from ..errors import BridgeError
+from .cli_args import add_action, parse_obstacle, positive_int
 from .errors import HandError
 
 
@@ -201,8 +202,6 @@ def _emulator(args: argparse.Namespace) -> int:
 
 def add_can_commands(subparsers) -> None:
     """Add ``hand-can`` and ``hand-can-emulator``."""
-    from .cli import _parse_obstacle, _positive_int, add_action
-
     p = subparsers.add_parser(
         "hand-can", help="drive a BarrettHand BH8-280 over CAN (pucks 11-14)",
         description="Commands to a BarrettHand BH8-280 on the puck CAN bus (barrett_protocol.md §10). "
@@ -246,11 +245,11 @@ def add_can_commands(subparsers) -> None:
     a.add_argument("value", type=int)
     a = action("stream", _stream, "the CAN feedback loop: samples as JSON lines (velocity commands if given)",
                motion=True)
-    a.add_argument("--samples", type=_positive_int, default=500, help="number of cycles to record")
+    a.add_argument("--samples", type=positive_int, default=500, help="number of cycles to record")
     a.add_argument("--velocity", type=float, nargs="*", help="counts/s, one or one per loop motor; "
                                                              "default: feedback only")
     a.add_argument("--rate", type=float, default=None, help="cycle rate, Hz (default: as fast as the bus)")
-    a.add_argument("--strain-every", type=_positive_int, default=1, help="read SG every n-th cycle")
+    a.add_argument("--strain-every", type=positive_int, default=1, help="read SG every n-th cycle")
     a.add_argument("--out", help="write samples as JSON lines to this file")
     a.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -261,7 +260,7 @@ def add_can_commands(subparsers) -> None:
     e.add_argument("--bus", required=True, help="INTERFACE:CHANNEL, e.g. cannelloni:127.0.0.1:20001")
     e.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per second")
     e.add_argument("--wake-time", type=float, default=0.3, help="seconds a puck is silent while waking")
-    e.add_argument("--obstacle", type=_parse_obstacle, action="append",
+    e.add_argument("--obstacle", type=parse_obstacle, action="append",
                    help="FINGER:DEGREES: an object that stops that finger's inner link (repeatable)")
     e.add_argument("--initialized", action="store_true", help="start as if HI had already run")
     e.add_argument("--duration", type=float, default=None, help="stop after this many seconds")

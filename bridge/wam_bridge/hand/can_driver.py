@@ -30,7 +30,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -43,11 +43,10 @@ from .base import HandDriver
 from .bh280 import (CMD_CLOSE, CMD_HI, CMD_OPEN, CMD_TC, CMD_TO, HAND_GROUP, HAND_GROUPS, HAND_PUCK_IDS,
                     BH280Transmission, motor_of, puck_of)
 from .can_errors import HandFirmwareError, HandPuckResetError, HandPuckRoleError, HandPuckTimeoutError
+from .can_realtime import CanRealtimeConfig, CanRealtimeSession
 from .errors import HandCommandRefused, HandStateError
 from .protocol import FINGERS, SPREAD, MotorSpec, parse_motors
 
-if TYPE_CHECKING:  # pragma: no cover
-    from .can_realtime import CanRealtimeConfig, CanRealtimeSession
 
 log = logging.getLogger(__name__)
 
@@ -536,7 +535,6 @@ class CanBarrettHand(HandDriver):
 
     def realtime(self, config: "CanRealtimeConfig | None" = None, **kwargs: Any) -> "CanRealtimeSession":
         """Start the CAN feedback loop (see :class:`CanRealtimeSession`)."""
-        from .can_realtime import CanRealtimeConfig, CanRealtimeSession
         self._check_idle()
         self._require_table()
         if config is None:

@@ -26,6 +26,7 @@ import sys
 import threading
 from typing import Callable, Sequence
 
+from .cli_args import add_action, parse_obstacle, positive_int
 from .errors import HandError
 from .protocol import parse_motors
 
@@ -207,27 +208,6 @@ def _stream(args, hand) -> int:
 
 # ----------------------------------------------------------------- emulator
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{v} must be at least 1")
-    return v
-
-
-def _parse_obstacle(text: str) -> tuple[int, float]:
-    try:
-        finger, deg = text.split(":")
-        f = int(finger)
-        if f not in (1, 2, 3):
-            raise ValueError
-        return f, math.radians(float(deg))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"obstacle {text!r}: expected FINGER:DEGREES, finger 1..3") from None
-
-
 def _emulator(args: argparse.Namespace) -> int:
     from .emulator import EmulatorConfig, HandEmulator
     from .firmware import FirmwareConfig
@@ -254,21 +234,6 @@ def _emulator(args: argparse.Namespace) -> int:
 
 
 # ----------------------------------------------------------------- parser
-
-def add_action(sub, run, name: str, func, help: str, *, motors: str | None = "", motion: bool = False,
-               motors_help: str, all_motors: str):
-    """One ``wam hand ACTION`` (or ``wam hand-can ACTION``) subcommand:
-    ``--motors`` unless ``motors`` is None (its default ``motors``, else
-    ``all_motors``), ``--yes`` for a motion, and ``run(func, what)`` as its
-    function (``what``: the motion to confirm)."""
-    a = sub.add_parser(name, help=help, description=help)
-    if motors is not None:
-        a.add_argument("--motors", default=motors or None, help=f"{motors_help}; default {motors or all_motors}")
-    if motion:
-        a.add_argument("--yes", "-y", action="store_true", help="move without asking")
-    a.set_defaults(func=run(func, f"move the hand ({name})" if motion else None))
-    return a
-
 
 def add_commands(subparsers) -> None:
     """Add ``hand`` and ``hand-emulator`` to the ``wam`` command line."""
@@ -321,7 +286,7 @@ def add_commands(subparsers) -> None:
     action("reset", _reset, "RESET: reboot the hand (back to 9600 baud; needs init again)", motors=None)
     a = action("stream", _stream, "real-time LOOP: velocity commands, feedback samples as JSON lines",
                motion=True)
-    a.add_argument("--samples", type=_positive_int, default=100, help="number of cycles to record")
+    a.add_argument("--samples", type=positive_int, default=100, help="number of cycles to record")
     a.add_argument("--velocity", type=float, nargs="*", help="counts/s, one value or one per loop motor "
                                                              "(positive closes); default 0")
     a.add_argument("--out", help="write samples as JSON lines to this file")
@@ -335,7 +300,7 @@ def add_commands(subparsers) -> None:
         description="Start a BarrettHand BH8-262 emulator (simulated hand, real serial protocol) on a pty. "
                     "Prints the device path on the first line of stdout; serves until Ctrl-C.")
     e.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per second for moves")
-    e.add_argument("--obstacle", type=_parse_obstacle, action="append",
+    e.add_argument("--obstacle", type=parse_obstacle, action="append",
                    help="FINGER:DEGREES: an object that stops that finger's inner link (repeatable)")
     e.add_argument("--link", help="also create this symlink to the pty (a stable path)")
     e.add_argument("--no-pace", action="store_true", help="do not hold bytes to the baud rate")

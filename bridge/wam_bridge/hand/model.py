@@ -108,7 +108,7 @@ class KinematicHandConfig:
 
     @classmethod
     def from_description(cls, robot=None, **overrides) -> "KinematicHandConfig":
-        """Units and the outer/inner coupling from ``wam_env.description.load().hand``."""
+        """Units and the outer/inner coupling from ``wam_description.load().hand``."""
         units = overrides.pop("units", None) or HandUnits.from_description(robot)
         return cls(units=units, **overrides)
 

@@ -23,7 +23,8 @@ import struct
 from dataclasses import dataclass
 from typing import Iterable, Mapping, Sequence, Union
 
-from .errors import HandCommandRefused
+from .errors import (HandAbortedError, HandCommandError, HandCommandRefused, HandNotInitializedError,
+                     HandOverTemperatureError, HandPositionError)
 
 # --------------------------------------------------------------------------
 # Framing (§11 "Framing")
@@ -151,6 +152,17 @@ def describe_error(code: int) -> str:
     if unknown:
         parts.append(f"unknown bits 0x{unknown:x}")
     return "; ".join(parts) if parts else "no error bits set"
+
+
+def error_class(code: int) -> type[HandCommandError]:
+    """The exception of an ERR code: its most specific flag's class (§11 "Errors")."""
+    for flag, cls in ((HandErrorFlag.OVER_TEMPERATURE, HandOverTemperatureError),
+                      (HandErrorFlag.CTRL_C_ABORT, HandAbortedError),
+                      (HandErrorFlag.MOTOR_NOT_INITIALIZED, HandNotInitializedError),
+                      (HandErrorFlag.POSITION_NOT_REACHED, HandPositionError)):
+        if code & flag:
+            return cls
+    return HandCommandError
 
 
 _ERR_LINE = re.compile(rb"ERR (\d{1,6})")

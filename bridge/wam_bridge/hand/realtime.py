@@ -35,7 +35,8 @@ from .errors import (
 )
 from .protocol import (
     CR, CTRL_C, KNOWN_ERROR_BITS, LINE_SEPARATOR, LOOP_ACK, PROMPT, HandErrorFlag, LoopHeader,
-    LoopLayout, MotorControl, MotorLoopFlags, MotorSpec, describe_error, motor_prefix, parse_err_line,
+    LoopLayout, MotorControl, MotorLoopFlags, MotorSpec, describe_error, error_class, motor_prefix,
+    parse_err_line,
     parse_motors,
 )
 from .sample_stream import SampleStream
@@ -310,8 +311,7 @@ class RealtimeSession(SampleStream):
             if c is not None:
                 code |= c
         if code:
-            from .supervisory import _error_class
-            raise _error_class(code)(f"BarrettHand answered ERR {code} to {text!r}: {describe_error(code)}",
+            raise error_class(code)(f"BarrettHand answered ERR {code} to {text!r}: {describe_error(code)}",
                                      command=text, code=code, flags=HandErrorFlag(code & KNOWN_ERROR_BITS))
         hand._needs_resync = True
         raise HandProtocolError(f"{text!r}: expected {LOOP_ACK!r}, got {raw[-64:]!r}", command=text, received=raw)

@@ -44,13 +44,14 @@ from .errors import (
 from .packet import decode_hand_command_packet
 from .protocol import (
     ALL_MOTORS, BANNER_TEXT, BAUD_RATES, BLOCKING_COMMANDS, CR, CTRL_C, DEFAULT_BAUD, KNOWN_ERROR_BITS, LINE_SEPARATOR, PROMPT, HandErrorFlag, MotorSpec,
-    describe_error, motor_prefix, parse_err_line, parse_motors, split_command,
+    describe_error, error_class, motor_prefix, parse_err_line, parse_motors, split_command,
 )
+from .realtime import RealtimeSession
 from .transport import ByteTransport, SerialTransport
 from .units import HandUnits
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .realtime import RealtimeConfig, RealtimeSession
+    from .realtime import RealtimeConfig
 
 _PROPERTY_NAME = re.compile(r"[A-Z][A-Z0-9]{0,7}")
 _QUERY_COMMANDS = frozenset({"FGET", "PGET"})   # safe to send again after a garbled reply
@@ -112,16 +113,6 @@ def _check_text(text: str) -> str:
                 f"hand command {text!r}: character {i} ({ch!r}) is not printable ASCII; "
                 "a CR, LF or Ctrl-C inside a command would split or abort it")
     return text
-
-
-def _error_class(code: int) -> type[HandCommandError]:
-    for flag, cls in ((HandErrorFlag.OVER_TEMPERATURE, HandOverTemperatureError),
-                      (HandErrorFlag.CTRL_C_ABORT, HandAbortedError),
-                      (HandErrorFlag.MOTOR_NOT_INITIALIZED, HandNotInitializedError),
-                      (HandErrorFlag.POSITION_NOT_REACHED, HandPositionError)):
-        if code & flag:
-            return cls
-    return HandCommandError
 
 
 class BarrettHand(HandDriver):
@@ -298,7 +289,7 @@ class BarrettHand(HandDriver):
             else:
                 lines.append(line.decode("ascii"))
         if err:
-            cls = _error_class(err)
+            cls = error_class(err)
             raise cls(f"BarrettHand answered ERR {err} to {text!r}: {describe_error(err)}",
                       command=text, code=err, flags=HandErrorFlag(err & KNOWN_ERROR_BITS))
         return Reply(text, tuple(lines), elapsed, raw)
@@ -605,7 +596,6 @@ class BarrettHand(HandDriver):
     # ----------------------------------------------------------- real time
     def realtime(self, config: "RealtimeConfig | None" = None, **kwargs: Any) -> "RealtimeSession":
         """Enter real-time mode and start the loop thread (see :mod:`.realtime`)."""
-        from .realtime import RealtimeSession
         session = RealtimeSession(self, config, **kwargs)
         session.start()
         return session

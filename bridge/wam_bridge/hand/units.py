@@ -53,9 +53,9 @@ class HandUnits:
     @classmethod
     def from_description(cls, robot=None, **overrides) -> "HandUnits":
         """Scales whose radian ranges and outer ratio come from the robot
-        description (``wam_env.description.load().hand``)."""
+        description (``wam_description.load().hand``)."""
         if robot is None:
-            from wam_env.description import load
+            from wam_description import load
             robot = load()
         hand = robot.hand
         kw = dict(finger_range_rad=float(hand.inner_range[1]) - float(hand.inner_range[0]),

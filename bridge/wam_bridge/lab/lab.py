@@ -141,7 +141,7 @@ class EmulatedLab:
     def __init__(self, config: LabConfig | None = None):
         import mujoco
 
-        from wam_env.description import load
+        from wam_description import load
         from wam_env.scene import SceneConfig, SceneIndex, build_mjcf, parking_position
 
         from ..calibration import default_marker_offsets, thesis_design

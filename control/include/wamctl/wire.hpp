@@ -1,5 +1,6 @@
-// Wire formats shared by `wamd` and its tests (Python reference:
-// bridge/wam_bridge/udp_protocol.py, can_protocol.py, cannelloni.py).
+// Wire formats shared by `wamd` and its tests. Specification:
+// bridge/wam_bridge/WIRE.md (UDP); Python codecs: bridge/wam_bridge/udp_protocol.py,
+// can_protocol.py, cannelloni.py.
 //
 // UDP (thesis App. B.4, little-endian IEEE 754):
 //   arm command  104 B: 13 float64 = id, pos[4], acc[4], vel[4]. id is an
@@ -16,7 +17,7 @@
 //                6 open session (arg 1: observer) / 7 close session; seq; arg; kp[7], ki[7], kd[7] finite, >= 0,
 //                slots >= dof zero. Reply v1 232 B, "WAMA": kind, dof, status,
 //                seq, block, gains in effect, 48 B NUL-padded ASCII reason.
-//   (tables: the udp_protocol.py module docstring, packets 4-6)
+//   (tables: bridge/wam_bridge/WIRE.md, the specification of every packet)
 // CAN (Barrett puck protocol, barrett_protocol.md §1-5): 11-bit ids
 //   0x400 group flag | from<<5 | to; GET = [id]; SET = [id|0x80, 0, value LE
 //   (2 or 4 bytes)]; position reply 3 B of 22-bit two's complement with

@@ -2,7 +2,11 @@
 validated dataclasses, from which the URDF (Pinocchio, the C++ core, Rerun)
 and the MJCF (MuJoCo) are generated.
 
->>> from wam_env.description import load
+The bottom layer (issue 13): it imports numpy and the standard library only,
+no other package of this project and no simulator (MJCF is text), so a lab
+PC's drivers, the database and the simulation all read the same numbers.
+
+>>> from wam_description import load
 >>> robot = load("wam4")
 >>> robot.dof, robot.links[2].d
 (4, 0.55)
