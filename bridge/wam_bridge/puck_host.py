@@ -38,6 +38,8 @@ from .can_protocol import (SAFETY_MODULE, STATUS_READY, Frame, Group, PropertySe
                            velocity_to_property, wake_sequence)
 from .errors import FirmwareError, ProtocolError, PuckError, PuckTimeoutError, SafetyFaultError
 from .property_table import PropertyTable, PuckKind, kind_from_status, table_for
+from wam_description import load
+from wam_description.urdf import to_urdf
 
 log = logging.getLogger(__name__)
 
@@ -76,7 +78,6 @@ class PuckHost:
     """Drives the pucks of one WAM over ``bus`` (any python-can bus)."""
 
     def __init__(self, bus, config: HostConfig | None = None):
-        from wam_description import load
 
         self.bus = bus
         self.config = config or HostConfig()
@@ -337,8 +338,6 @@ class GravityModel:
     def __init__(self, arm: str = "wam4"):
         import pinocchio as pin
 
-        from wam_description import load
-        from wam_description.urdf import to_urdf
 
         self._pin = pin
         self.model = pin.buildModelFromXML(to_urdf(load(arm)))

@@ -25,6 +25,10 @@ from pathlib import Path
 import numpy as np
 
 from .errors import BridgeError
+import wamctl
+from wam_description import load
+from wam_description.geometry import collision_capsules
+from wam_description.urdf import to_urdf
 
 
 class WamdError(BridgeError):
@@ -33,7 +37,6 @@ class WamdError(BridgeError):
 
 def wamd_path() -> Path:
     """The installed wamd executable."""
-    import wamctl
     for base in (Path(wamctl.__file__).parent, Path(sysconfig.get_paths()["purelib"]) / "wamctl"):
         exe = base / "bin" / "wamd"
         if exe.exists():
@@ -117,7 +120,6 @@ def limit_options(robot) -> dict[str, str]:
 
 def capsule_option(robot) -> str:
     """wamd's --capsules: the description's link envelopes (collision_capsules)."""
-    from wam_description.geometry import collision_capsules
     return ";".join(f"{c.link}:{csv((*c.a, *c.b, c.radius))}" + (":hand" if c.hand else "")
                     for c in collision_capsules(robot))
 
@@ -133,15 +135,12 @@ def obstacle_option(obstacles) -> str:
 
 def write_config(cfg: WamdConfig, directory: Path) -> Path:
     """URDF + key = value config for `wamd --config`, from the description."""
-    from wam_description import load
-    from wam_description.urdf import to_urdf
 
     robot = load(cfg.arm)
     directory.mkdir(parents=True, exist_ok=True)
     if cfg.urdf:
         urdf = Path(cfg.urdf).resolve()
         try:
-            import wamctl
             model = wamctl.ArmModel.from_urdf_xml(urdf.read_text())
         except (OSError, ValueError, RuntimeError) as e:
             raise WamdError(f"--urdf {cfg.urdf}: not a usable robot URDF ({e})") from e

@@ -52,6 +52,9 @@ import rerun.blueprint as rrb
 
 from .records import (ControllerTicks, ControlMode, EnvSteps, ExperimentInfo, HandSamples, Outcome, Record,
                       TrackingFrames, cartesian_axis, control_mode)
+from wam_description import load
+from wam_description.geometry import dh_constant
+from wam_description.urdf import to_urdf
 
 APPLICATION_ID = "wam_gad"
 _AXIS = "xyz"
@@ -64,7 +67,6 @@ class _Kinematics:
     (eq. 2.2: T_{k-1}^k = Rz(q_k) Tz(d_k) Tx(a_k) Rx(alpha_k))."""
 
     def __init__(self, dh: np.ndarray):
-        from wam_description.geometry import dh_constant
 
         self.C = [dh_constant(a, d, al) for a, d, al in dh[:-1]]
         a, d, al = dh[-1]
@@ -321,8 +323,6 @@ class RerunLogger:
             return None
         try:
             from rerun.urdf import UrdfTree
-            from wam_description import load
-            from wam_description.urdf import to_urdf
 
             robot = load(info.robot, with_hand=True if info.with_hand is None else bool(info.with_hand))
             path = Path(self._tmp.name) / f"{info.robot}-{self._episode}.urdf"

@@ -69,6 +69,7 @@ import numpy as np
 from ..errors import EnvConfigError, TrackingError, WamEnvError
 from ..records import ControllerTicks, TrackingFrames
 from .grasp import WAMGraspEnv
+import wamctl
 
 
 class RealBackendError(WamEnvError, RuntimeError):
@@ -235,7 +236,6 @@ class WAMGraspRealEnv(WAMGraspEnv):
 
     # ------------------------------------------------------------------ connections
     def _connect(self) -> None:
-        import wamctl
         from wam_bridge.client import ClientConfig, SessionError, WamUdpClient, parse_address
         from wam_bridge.errors import BridgeError
         from wam_bridge.tracking.observation import TrackingPipeline
@@ -542,13 +542,11 @@ class WAMGraspRealEnv(WAMGraspEnv):
 
     @property
     def _joint_mode(self) -> int:
-        import wamctl
         return int(wamctl.Mode.JOINT.value)     # every command this environment sends is a joint move
 
     def _command_arm(self, a: np.ndarray) -> str | None:
         """As the simulation maps the action, but the joint move goes to wamd
         (through :class:`_WamdArm`) instead of an in-process controller."""
-        import wamctl
         if self.cfg.action_mode == "joint":
             return super()._command_arm(a)
         q, v, acc = wamctl.plan_position_joint(self.ik.model, self.ik.data, self._position_joint_action,

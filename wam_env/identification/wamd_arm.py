@@ -55,6 +55,8 @@ from wam_bridge.udp_protocol import (CONTROLLER_FAULTS, FAULT_WARNINGS, ArmComma
 
 from .errors import ControllerFaultError, UnsafeCommandError
 from .interface import ArmLog
+from wam_description import load
+from wam_description.urdf import to_urdf
 
 #: rich-feedback fault bits -> the bits ArmLog.faults and describe_faults use
 #: (the controller's bits 0-4, then wamd's from bit 8): the protocol's mapping
@@ -79,8 +81,6 @@ class WamdArmInterface:
     docstring). A context manager; :meth:`close` stops the rich feedback."""
 
     def __init__(self, config: WamdArmConfig):
-        from wam_description import load
-        from wam_description.urdf import to_urdf
         self.config = config
         self.robot = load(config.arm)
         self._model = wamctl.ArmModel.from_urdf_xml(to_urdf(self.robot))

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import wam_description
 
 
 def dh_transform(a: float, d: float, alpha: float, theta: np.ndarray | float) -> np.ndarray:
@@ -49,8 +50,7 @@ class DHChain:
 
     @classmethod
     def load(cls, arm: str = "wam4") -> "DHChain":
-        from wam_description import load
-        return cls.from_robot(load(arm))
+        return cls.from_robot(wam_description.load(arm))
 
     @property
     def dof(self) -> int:

@@ -24,6 +24,7 @@ import numpy as np
 
 from .errors import HandCommandRefused
 from .protocol import ALL_MOTORS, SPREAD
+from wam_description import load
 
 _HCTL_SAMPLE_S = 16 * 32 / 1.25e6   # BHD constants.h: the HCTL-1100 motion-controller sample time
 
@@ -55,7 +56,6 @@ class HandUnits:
         """Scales whose radian ranges and outer ratio come from the robot
         description (``wam_description.load().hand``)."""
         if robot is None:
-            from wam_description import load
             robot = load()
         hand = robot.hand
         kw = dict(finger_range_rad=float(hand.inner_range[1]) - float(hand.inner_range[0]),
