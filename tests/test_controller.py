@@ -18,37 +18,58 @@ Q_BENT = np.array([0.0, 0.4, 0.0, 1.6])
 
 # ---------------------------------------------------------------- trapezoid (App. A.2)
 
+def trapezoid(x0: float, xf: float, v: float, a: float) -> wamctl.SCurve:
+    """App. A.2's trapezoid: the S-curve with an unbounded jerk."""
+    return wamctl.SCurve(x0, xf, v, a, np.inf)
+
+
+def app_a2(x0: float, xf: float, v: float, a: float, t: float) -> tuple[float, float, float]:
+    """App. A.2 term by term: (x, v, a) at t (t1 = v/a, or the triangle's sqrt(|dx|/a))."""
+    dx, sg = xf - x0, np.sign(xf - x0)
+    t1 = v / a if v * v / a < abs(dx) else np.sqrt(abs(dx) / a)
+    vm, tm = a * t1, max(abs(dx) / (a * t1) - t1, 0.0)
+    tf = 2 * t1 + tm
+    if t >= tf:
+        return xf, 0.0, 0.0
+    if t <= t1:
+        return x0 + sg * a * t * t / 2, sg * a * t, sg * a
+    if t < t1 + tm:
+        return x0 + sg * (a * t1 * t1 / 2 + vm * (t - t1)), sg * vm, 0.0
+    s = tf - t
+    return xf - sg * a * s * s / 2, sg * a * s, -sg * a
+
+
 def test_trapezoid_has_a_constant_velocity_section_when_v_is_reached():
-    tr = wamctl.Trapezoid(0.0, 1.0, 0.5, 1.0)  # Fig. 2.10: v = 0.5 rad/s, a = 1 rad/s²
-    assert not tr.triangular
-    assert tr.t1 == pytest.approx(0.5)
+    tr = trapezoid(0.0, 1.0, 0.5, 1.0)  # Fig. 2.10: v = 0.5 rad/s, a = 1 rad/s²
+    assert tr.cruise_time > 0
+    assert tr.accel_time == pytest.approx(0.5)
     assert tr.duration == pytest.approx(2 * 0.5 + (1.0 - 0.25) / 0.5)  # 2 t1 + t_mid
-    assert tr.at(1.0) == pytest.approx((0.125 + 0.5 * 0.5, 0.5, 0.0))
-    assert tr.at(tr.duration) == (1.0, 0.0, 0.0)
+    assert tr.at(1.0)[:3] == pytest.approx((0.125 + 0.5 * 0.5, 0.5, 0.0))
+    assert tr.at(tr.duration)[:3] == (1.0, 0.0, 0.0)
 
 
 def test_trapezoid_becomes_a_triangle_when_v_is_not_reached():
-    tr = wamctl.Trapezoid(0.0, 1.0, 1.0, 1.0)  # Fig. 2.11: reaches 1 rad/s exactly at the middle
-    assert tr.triangular
-    assert tr.t1 == pytest.approx(1.0)
+    tr = trapezoid(0.0, 1.0, 1.0, 1.0)  # Fig. 2.11: reaches 1 rad/s exactly at the middle
+    assert tr.cruise_time == 0
+    assert tr.accel_time == pytest.approx(1.0)
     assert tr.peak_velocity == pytest.approx(1.0)
     assert tr.duration == pytest.approx(2.0)
-    tr2 = wamctl.Trapezoid(0.0, 0.5, 1.0, 1.0)
-    assert tr2.triangular and tr2.peak_velocity == pytest.approx(np.sqrt(0.5))
+    tr2 = trapezoid(0.0, 0.5, 1.0, 1.0)
+    assert tr2.cruise_time == 0 and tr2.peak_velocity == pytest.approx(np.sqrt(0.5))
 
 
 def test_trapezoid_negative_moves_mirror_positive_ones():
-    up, down = wamctl.Trapezoid(0.3, 1.3, 0.5, 1.0), wamctl.Trapezoid(0.3, -0.7, 0.5, 1.0)
+    up, down = trapezoid(0.3, 1.3, 0.5, 1.0), trapezoid(0.3, -0.7, 0.5, 1.0)
     for t in np.linspace(0, up.duration, 37):
-        x_up, v_up, a_up = up.at(t)
-        x_dn, v_dn, a_dn = down.at(t)
+        x_up, v_up, a_up, _ = up.at(t)
+        x_dn, v_dn, a_dn, _ = down.at(t)
         assert x_dn - 0.3 == pytest.approx(-(x_up - 0.3))
         assert (v_dn, a_dn) == pytest.approx((-v_up, -a_up))
 
 
 @pytest.mark.parametrize("v,a,dist", [(0.5, 1.0, 1.0), (1.0, 1.0, 1.0), (0.2, 3.0, -0.4), (2.0, 0.5, 0.01)])
 def test_trapezoid_is_continuous_and_respects_its_limits(v, a, dist):
-    tr = wamctl.Trapezoid(0.0, dist, v, a)
+    tr = trapezoid(0.0, dist, v, a)
     ts = np.linspace(0, tr.duration, 4001)
     s = np.array([tr.at(t) for t in ts])
     dt = ts[1] - ts[0]
@@ -66,7 +87,7 @@ def test_joint_trajectory_synchronises_joints_so_they_arrive_together():
     tgt = np.array([[1.0, -0.2, 0.5, 0.05]])
     tr = wamctl.JointTrajectory(q0, tgt, np.full(4, 0.5), np.full(4, 1.0), blend=False)
     # joint 1 (the longest move) sets the time; the others scale with it
-    assert tr.duration == pytest.approx(wamctl.Trapezoid(0, 1, 0.5, 1).duration)
+    assert tr.duration == pytest.approx(trapezoid(0, 1, 0.5, 1).duration)
     for t in np.linspace(0, tr.duration, 50):
         q, qd, _ = tr.sample(t)
         frac = q / tgt[0]
@@ -93,10 +114,13 @@ def test_blended_via_points_do_not_stop_and_end_on_the_last_target():
 
 def test_an_s_curve_with_unbounded_jerk_is_app_a2s_trapezoid():
     for x0, xf, v, a in [(0.0, 1.0, 0.5, 1.0), (0.0, 1.0, 1.0, 1.0), (0.3, -0.7, 0.5, 2.0)]:
-        tr, sc = wamctl.Trapezoid(x0, xf, v, a), wamctl.SCurve(x0, xf, v, a, np.inf)
-        assert sc.duration == pytest.approx(tr.duration) and sc.jerk_time == 0.0
-        for t in (np.arange(100) + 0.5) * tr.duration / 100:   # (off the phase boundaries, where a steps)
-            assert sc.at(t)[:3] == pytest.approx(tr.at(t), abs=1e-12)
+        sc = wamctl.SCurve(x0, xf, v, a, np.inf)
+        assert sc.jerk_time == 0.0
+        assert sc.duration == pytest.approx(2 * sc.accel_time + sc.cruise_time)
+        # App. A.2 ends at the same time: at rest on the target just before it
+        assert app_a2(x0, xf, v, a, sc.duration * (1 - 1e-12))[:2] == pytest.approx((xf, 0), abs=1e-9)
+        for t in (np.arange(100) + 0.5) * sc.duration / 100:   # (off the phase boundaries, where a steps)
+            assert sc.at(t)[:3] == pytest.approx(app_a2(x0, xf, v, a, t), abs=1e-12)
 
 
 @pytest.mark.parametrize("h,v,a,j,Tj,Ta,Tv,peak_v,peak_a", [

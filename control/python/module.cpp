@@ -306,17 +306,6 @@ NB_MODULE(_wamctl, m) {
       .def("reset", [](VelocityEstimator& e, const Arr1& q) { e.reset(to_vec(q, "q")); })
       .def("update", [](VelocityEstimator& e, const Arr1& q) { return to_numpy(e.update(to_vec(q, "q"))); });
 
-  nb::class_<Trapezoid>(m, "Trapezoid", "The trapezoidal profile of App. A.2.")
-      .def(nb::init<double, double, double, double>(), "x0"_a, "xf"_a, "v_max"_a, "a_max"_a)
-      .def("at", [](const Trapezoid& tr, double t) {
-        const auto s = tr.at(t);
-        return nb::make_tuple(s.x, s.v, s.a);
-      }, "t"_a, "(position, velocity, acceleration) at time t")
-      .def_prop_ro("duration", &Trapezoid::duration)
-      .def_prop_ro("triangular", &Trapezoid::triangular)
-      .def_prop_ro("t1", &Trapezoid::t1)
-      .def_prop_ro("peak_velocity", &Trapezoid::peak_velocity);
-
   nb::class_<SCurve>(m, "SCurve", "A rest-to-rest move with bounded jerk (double-S; j_max = inf: App. A.2).")
       .def(nb::init<double, double, double, double, double>(), "x0"_a, "xf"_a, "v_max"_a, "a_max"_a, "j_max"_a)
       .def("at", [](const SCurve& s, double t) {

@@ -9,38 +9,6 @@ namespace {
 double sgn(double x) { return (x > 0) - (x < 0); }
 }  // namespace
 
-// App. A.2, term by term.
-Trapezoid::Trapezoid(double x0, double xf, double v_max, double a_max) : x0_(x0), xf_(xf) {
-  const double dx = xf - x0;
-  if (dx == 0.0 || v_max <= 0 || a_max <= 0) return;  // tf = 0: already there
-  a_ = a_max * sgn(dx);
-  const double v = v_max * sgn(dx);
-  t1_ = v / a_;
-  double x_ramp = 0.5 * a_ * t1_ * t1_;
-  if (std::abs(2 * x_ramp) < std::abs(dx)) {
-    tmid_ = (dx - 2 * x_ramp) / v;
-    vmid_ = v;
-  } else {  // triangular: never reaches v_max
-    x_ramp = dx / 2;
-    t1_ = std::sqrt(2 * x_ramp / a_);
-    tmid_ = 0;
-    vmid_ = a_ * t1_;
-  }
-  t2_ = t1_ + tmid_;
-  tf_ = 2 * t1_ + tmid_;
-  x1_ = x0 + x_ramp;
-  x2_ = x1_ + tmid_ * vmid_;
-}
-
-ProfileSample Trapezoid::at(double t) const {
-  if (tf_ == 0.0 || t >= tf_) return {xf_, 0, 0};
-  if (t <= 0) return {x0_, 0, 0};
-  if (t <= t1_) return {x0_ + 0.5 * a_ * t * t, a_ * t, a_};
-  if (t < t2_) return {x1_ + vmid_ * (t - t1_), vmid_, 0};
-  const double s = t - t2_;
-  return {x2_ + vmid_ * s - 0.5 * a_ * s * s, vmid_ - a_ * s, -a_};
-}
-
 // B&M §3.4 with v0 = v1 = 0: the acceleration phase reaches a_max when
 // v_max·j_max >= a_max² (else its jerk ramps meet); without room to cruise
 // (Tv < 0) the peak speed drops below v_max, and the peak acceleration too
@@ -135,10 +103,11 @@ void JointTrajectory::start(const VecN& q0, const VecN* targets, int count, cons
   }
 }
 
-void JointTrajectory::sample(double t, VecN& q, VecN& qd, VecN& qdd) const {
+void JointTrajectory::sample(double t, VecN& q, VecN& qd, VecN& qdd, VecN* qddd) const {
   q = q0_;
   qd.setZero(q0_.size());
   qdd.setZero(q0_.size());
+  if (qddd) qddd->setZero(q0_.size());
   for (int k = 0; k < count_; ++k) {
     const ProfileSample s = seg_[k].at(t - t_start_[k]);
     const auto delta = q_end_[k] - q_start_[k];
@@ -146,19 +115,7 @@ void JointTrajectory::sample(double t, VecN& q, VecN& qd, VecN& qdd) const {
     q.noalias() += s.x * delta;
     qd.noalias() += s.v * delta;
     qdd.noalias() += s.a * delta;
-  }
-}
-
-void JointTrajectory::derivatives(double t, VecN& qd, VecN& qdd, VecN& qddd) const {
-  qd.setZero(q0_.size());
-  qdd.setZero(q0_.size());
-  qddd.setZero(q0_.size());
-  for (int k = 0; k < count_; ++k) {
-    const ProfileSample s = seg_[k].at(t - t_start_[k]);
-    const auto delta = q_end_[k] - q_start_[k];
-    qd.noalias() += s.v * delta;
-    qdd.noalias() += s.a * delta;
-    qddd.noalias() += s.j * delta;
+    if (qddd) qddd->noalias() += s.j * delta;
   }
 }
 
@@ -181,11 +138,11 @@ double JointTrajectory::peak_ratio(double t0, double t1, const VecN& v_max, cons
   }
   std::sort(cuts.begin(), cuts.begin() + n);
   double r = 0;
-  VecN v, a, jk;
+  VecN q, v, a, jk;
   for (int i = 0; i + 1 < n; ++i) {
     const double h = cuts[i + 1] - cuts[i];
     if (!(h > 1e-12)) continue;
-    derivatives(cuts[i] + 0.5 * h, v, a, jk);
+    sample(cuts[i] + 0.5 * h, q, v, a, &jk);
     for (int j = 0; j < v.size(); ++j) {
       // about the midpoint: a(u) = a + jk·u, v(u) = v + a·u + jk·u²/2 for |u| <= h/2
       double vpeak = std::max(std::abs(v[j] - 0.5 * h * a[j] + 0.125 * h * h * jk[j]),

@@ -1,10 +1,9 @@
 // Trajectory generation (thesis §2.3).
 //
-// Trapezoid: the trapezoidal profile of App. A.2 (including the triangular
-// case and negative moves). SCurve: the same move with a bounded jerk (the
-// double-S profile of Biagiotti & Melchiorri, "Trajectory Planning for
-// Automatic Machines and Robots", 2008, §3.4, rest to rest), which is App.
-// A.2's trapezoid when the jerk is unbounded. JointTrajectory: all joints on
+// SCurve: a rest-to-rest move with bounded jerk (the double-S profile of
+// Biagiotti & Melchiorri, "Trajectory Planning for Automatic Machines and
+// Robots", 2008, §3.4), which with an unbounded jerk is App. A.2's trapezoid
+// (including the triangular case and negative moves). JointTrajectory: all joints on
 // one normalised profile so they arrive together, optionally through via
 // points blended without stopping (§4.1 "Trapezoidal Profile Blends").
 // CartesianPath: a straight line for the tool position and a slerp for its
@@ -19,22 +18,6 @@ namespace wamctl {
 
 struct ProfileSample {
   double x = 0, v = 0, a = 0, j = 0;  // position, velocity, acceleration, jerk
-};
-
-// App. A.2. Positive `a_max`, `v_max`; the sign comes from xf - x0.
-class Trapezoid {
- public:
-  Trapezoid() = default;
-  Trapezoid(double x0, double xf, double v_max, double a_max);
-  ProfileSample at(double t) const;
-  double duration() const { return tf_; }
-  bool triangular() const { return tmid_ == 0.0; }
-  double t1() const { return t1_; }
-  double peak_velocity() const { return vmid_; }
-
- private:
-  double x0_ = 0, xf_ = 0, a_ = 0, vmid_ = 0;
-  double t1_ = 0, t2_ = 0, tf_ = 0, tmid_ = 0, x1_ = 0, x2_ = 0;
 };
 
 // A rest-to-rest move from x0 to xf within |v| <= v_max, |a| <= a_max and
@@ -81,7 +64,8 @@ class JointTrajectory {
   // per joint (j_max may be +inf: App. A.2's trapezoids).
   void start(const VecN& q0, const VecN* targets, int count, const VecN& v_max, const VecN& a_max,
              const VecN& j_max, bool blend);
-  void sample(double t, VecN& q, VecN& qd, VecN& qdd) const;
+  // q, q̇, q̈ at t (and the jerk q⃛, when asked for)
+  void sample(double t, VecN& q, VecN& qd, VecN& qdd, VecN* qddd = nullptr) const;
   double duration() const { return count_ ? t_start_[count_ - 1] + seg_[count_ - 1].duration() : 0.0; }
   const VecN& final_target() const { return q_end_[count_ - 1]; }
   int segments() const { return count_; }
@@ -90,7 +74,6 @@ class JointTrajectory {
   double peak_ratio(double t0, double t1, const VecN& v_max, const VecN& a_max, const VecN& j_max) const;
 
  private:
-  void derivatives(double t, VecN& qd, VecN& qdd, VecN& qddd) const;
   int count_ = 0;
   VecN q0_;
   std::array<VecN, kMaxViaPoints> q_start_{}, q_end_{};
