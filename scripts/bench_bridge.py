@@ -24,15 +24,15 @@ import time
 import numpy as np
 
 from wam_bridge import udp_protocol as up
-from wam_bridge.emulated_wamd import puck_emulator_process
+from wam_lab.emulated_wamd import puck_emulator_process
 from wam_bridge.client import ClientConfig, WamUdpClient
-from wam_bridge.puck_emulator import EmulatorConfig
+from wam_lab.puck_emulator import EmulatorConfig
 from wam_bridge.wamd import Wamd, WamdConfig, free_udp_port
 
 
 def run(rate: float, seconds: float) -> dict:
     p_emu, p_wamd = free_udp_port(), free_udp_port()
-    # the emulator in its own process, as the tests run it (wam_bridge.process_proxy)
+    # the emulator in its own process, as the tests run it (wam_lab.process_proxy)
     emu = puck_emulator_process(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}",
                                 EmulatorConfig(auto_activate=True, held_until_active=True, heartbeat_timeout_s=0.5,
                                                timestep=0.001, reply_deadline_s=0.8 / rate)).start()

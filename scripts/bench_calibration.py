@@ -32,8 +32,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from wam_bridge.calibration import DHChain, design_by_name, random_camera_pose, simulated_source
-from wam_bridge.calibration.procedure import collect, fit
+from wam_description.dh import DHChain
+from wam_env.calibration import design_by_name, random_camera_pose, simulated_source
+from wam_env.calibration.procedure import collect, fit
 from wam_bridge.tracking.frames import apply_transform, invert_transform
 
 THESIS_MEAN_MM, THESIS_MAX_MM = 1.3, 4.0

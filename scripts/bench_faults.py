@@ -51,9 +51,9 @@ import wamctl
 from wam_bridge import auth
 from wam_bridge import udp_protocol as up
 from wam_bridge.client import ClientConfig, WamUdpClient
-from wam_bridge.emulated_wamd import EmulatedWamd, EmulatedWamdConfig
+from wam_lab.emulated_wamd import EmulatedWamd, EmulatedWamdConfig
 from wam_description import load
-from wam_env.scene import BoxObstacle
+from wam_description.scene import BoxObstacle
 from wam_env.sim import SimArm, SimConfig
 
 ROBOT = load("wam4")

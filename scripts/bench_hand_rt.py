@@ -24,10 +24,10 @@ import json
 import statistics
 import time
 
-from wam_bridge.hand import (
-    BarrettHand, EmulatorConfig, FirmwareConfig, HandEmulator, KinematicHandConfig, RealtimeConfig,
-    SerialHandConfig,
-)
+from wam_bridge.hand import BarrettHand, RealtimeConfig, SerialHandConfig
+from wam_lab.hand.emulator import EmulatorConfig, HandEmulator
+from wam_lab.hand.firmware import FirmwareConfig
+from wam_lab.hand.model import KinematicHandConfig
 
 SAMPLES = 60
 ROUND_TRIPS = 20
@@ -73,7 +73,7 @@ CAN_SAMPLES = 1000
 def measure_can(strain_every: int) -> dict:
     from wam_bridge.cannelloni import open_pair
     from wam_bridge.hand.can_driver import CanBarrettHand, CanHandConfig
-    from wam_bridge.hand.can_emulator import CanHandEmulator, CanHandEmulatorConfig
+    from wam_lab.hand.can_emulator import CanHandEmulator, CanHandEmulatorConfig
     from wam_bridge.hand.can_realtime import CanRealtimeConfig
 
     host, dev = open_pair()

@@ -13,7 +13,7 @@ client capturing feedback in this process, and the load):
 - ``thread``: a thread here, answering first (encoders sampled at the
   request's arrival) with the four replies in one datagram;
 - ``thread-switch``: the same with ``sys.setswitchinterval(0.0005)`` here;
-- ``process``: the emulator in a child process (``wam_bridge.process_proxy``);
+- ``process``: the emulator in a child process (``wam_lab.process_proxy``);
 - ``process-pinned``: the same, the child on one CPU and wamd on the other.
 
 Loads: ``none``; ``client`` (only the feedback client's thread); ``busy``
@@ -40,9 +40,9 @@ import numpy as np
 from wam_bridge import udp_protocol as up
 from wam_bridge.can_transport import open_bus
 from wam_bridge.client import ClientConfig, WamUdpClient
-from wam_bridge.emulated_wamd import puck_emulator_process
-from wam_bridge.process_proxy import ProcessOptions, free_cpus
-from wam_bridge.puck_emulator import EmulatorConfig, PuckEmulator
+from wam_lab.emulated_wamd import puck_emulator_process
+from wam_lab.process_proxy import ProcessOptions, free_cpus
+from wam_lab.puck_emulator import EmulatorConfig, PuckEmulator
 from wam_bridge.wamd import Wamd, WamdConfig, free_udp_port
 
 ARRANGEMENTS = ("thread-old", "thread", "thread-switch", "process", "process-pinned")

@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import serial
 
-from wam_bridge.hand import (
-    BarrettHand, EmulatorConfig, FirmwareConfig, HandEmulator, KinematicHandConfig, SerialHandConfig,
-)
+from wam_bridge.hand import BarrettHand, SerialHandConfig
+from wam_lab.hand.emulator import EmulatorConfig, HandEmulator
+from wam_lab.hand.firmware import FirmwareConfig
+from wam_lab.hand.model import KinematicHandConfig
 
 # Timeouts long enough that a loaded, shared machine does not trip them where
 # an answer is expected; tests that expect a timeout shorten the one they need.

@@ -1,6 +1,6 @@
 """How the puck emulator answers the tick's position request (one datagram,
 encoders sampled at the request), and the emulator in a process of its own
-behind a proxy (wam_bridge.process_proxy)."""
+behind a proxy (wam_lab.process_proxy)."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ import pytest
 
 from wam_bridge.can_protocol import Group, decode_packed_position, host_to_group
 from wam_bridge.cannelloni import open_pair
-from wam_bridge.emulated_wamd import puck_emulator_process
-from wam_bridge.process_proxy import EmulatorProcessError
-from wam_bridge.puck_emulator import EmulatorConfig, PuckEmulator, SafetyMode
+from wam_lab.emulated_wamd import puck_emulator_process
+from wam_lab.process_proxy import EmulatorProcessError
+from wam_lab.puck_emulator import EmulatorConfig, PuckEmulator, SafetyMode
 from wam_bridge.wamd import free_udp_port
 
 Q = np.array([0.3, -0.5, 0.2, 1.5])

@@ -25,10 +25,10 @@ import pytest
 from wam_bridge.can_protocol import SAFETY_MODULE, Frame, Group, PuckMode, SafetyMode, encode_set, host_to_group
 from wam_bridge.can_transport import open_bus
 from wam_bridge.cannelloni import open_pair
-from wam_bridge.emulated_wamd import puck_emulator_process
+from wam_lab.emulated_wamd import puck_emulator_process
 from wam_bridge.errors import FirmwareError, PuckTimeoutError
 from wam_bridge.property_table import PuckKind, table_for
-from wam_bridge.puck_emulator import FAULT, SAFE, EmulatorConfig, PuckEmulator, pen_field
+from wam_lab.puck_emulator import FAULT, SAFE, EmulatorConfig, PuckEmulator, pen_field
 from wam_bridge.puck_host import GravityModel, HostConfig, PuckHost, gravity_hold
 from wam_bridge.wamd import free_udp_port
 from wam_description import load
@@ -495,8 +495,8 @@ def test_one_idled_puck_of_the_differential_brakes_stably(stepped, timestep):
 def test_idle_braking_on_the_shared_physics(stepped):
     """With the lab's scene (1 kHz, hand actuators that are not the
     emulator's), the brakes are the arm's joint damping of the shared model."""
-    from wam_bridge.lab.lab import EmulatedLab, LabConfig
-    from wam_bridge.lab.physics import ScenePhysics
+    from wam_lab.lab import EmulatedLab, LabConfig
+    from wam_lab.physics import ScenePhysics
     lab = EmulatedLab(LabConfig())        # not started: only its scene
     physics = ScenePhysics(lab.model, lab.data, lab.dof)
     base = lab.model.dof_damping[:4].copy()

@@ -12,11 +12,13 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from wam_bridge.calibration import (CalibrationSourceError, DHChain, NatNetCalibrationSource, default_marker_offsets,
-                                    random_camera_pose, run_calibration, thesis_design)
+from wam_description.dh import DHChain
+from wam_description.markers import default_marker_offsets
+from wam_env.calibration import (CalibrationSourceError, NatNetCalibrationSource, random_camera_pose, run_calibration,
+                                 thesis_design)
 from wam_bridge.tracking.frames import CameraConvention, apply_transform, invert_transform
 from wam_bridge.tracking.natnet import NatNetClient, NatNetClientConfig
-from wam_bridge.tracking.natnet_emulator import EmulatorConfig, NatNetEmulator, Scene
+from wam_lab.natnet_emulator import EmulatorConfig, NatNetEmulator, Scene
 
 CHAIN = DHChain.load("wam4")
 DESIGN = thesis_design()

@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from wam_bridge.calibration import (Calibration, CalibrationDesign, CalibrationFileError, Capture,
-                                    DegenerateCalibrationError, DHChain, Sweep, collect, default_marker_offsets,
-                                    dense_design, dh_transform, fit, label_captures, random_camera_pose,
-                                    run_calibration, simulated_source, thesis_design)
-from wam_bridge.calibration.solver import _Problem, initial_guess
+from wam_description.dh import DHChain, dh_transform
+from wam_description.markers import default_marker_offsets
+from wam_env.calibration import (Calibration, CalibrationDesign, CalibrationFileError, Capture,
+                                 DegenerateCalibrationError, Sweep, collect, dense_design, fit, label_captures,
+                                 random_camera_pose, run_calibration, simulated_source, thesis_design)
+from wam_env.calibration.solver import _Problem, initial_guess
 from wam_bridge.tracking.frames import invert_transform
 
 CHAIN = DHChain.load("wam4")

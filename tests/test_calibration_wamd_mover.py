@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 
 from wam_bridge import udp_protocol as up
-from wam_bridge.calibration import CalibrationSourceError
-from wam_bridge.calibration.wamd_arm import ArmMoveConfig, WamdArmMover
+from wam_env.calibration import CalibrationSourceError
+from wam_env.calibration.wamd_arm import ArmMoveConfig, WamdArmMover
 from wam_bridge.client import ClientConfig, WamUdpClient
-from wam_bridge.emulated_wamd import EmulatedWamd
+from wam_lab.emulated_wamd import EmulatedWamd
 
 HOME = np.array([0.0, -2.0, 0.0, 3.13])
 

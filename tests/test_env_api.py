@@ -13,12 +13,13 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import wam_env  # noqa: F401
-from wam_env.envs.grasp import LIFT_HEIGHT, PLACE_AZIMUTH
+from wam_description.scene import PLACE_AZIMUTH
+from wam_env.envs.grasp import LIFT_HEIGHT
 from wam_env.envs.reach import GOAL_X, GOAL_Y, GOAL_Z_ABOVE_TABLE
 from wam_env.errors import EnvConfigError, WamEnvError
 from wam_env.records import ControllerTicks, TrackingFrames
 from wam_env.registration import ENVS
-from wam_env.scene import OBJECTS
+from wam_description.scene import OBJECTS
 
 CONFIGS = [("WAMReach-v0", {}), ("WAMReach-v0", {"reward_type": "dense", "action_mode": "joint"}),
            ("WAMGrasp-v0", {}), ("WAMGrasp-v0", {"reward_type": "dense"}),

@@ -19,7 +19,7 @@ from wam_bridge.errors import FirmwareError, PuckError, PuckTimeoutError
 from wam_bridge.hand import HandError, HandStateError, HandTimeoutError
 from wam_bridge.hand.bh280 import CMD_CLOSE, CMD_HI, BH280Transmission
 from wam_bridge.hand.can_driver import CanBarrettHand, CanHandConfig
-from wam_bridge.hand.can_emulator import CanHandEmulator, CanHandEmulatorConfig
+from wam_lab.hand.can_emulator import CanHandEmulator, CanHandEmulatorConfig
 from wam_bridge.hand.can_errors import (HandFirmwareError, HandPuckResetError, HandPuckRoleError,
                                         HandPuckTimeoutError)
 from wam_bridge.hand.can_realtime import CanHandSample, CanRealtimeConfig
@@ -395,7 +395,7 @@ def test_shares_a_bus_with_the_arm_pucks():
     """On one python-can bus (the ``virtual`` interface: every instance on a
     channel sees the others' frames) the arm's puck emulator and the hand's
     answer side by side, and the arm host finds both."""
-    from wam_bridge.puck_emulator import EmulatorConfig, PuckEmulator
+    from wam_lab.puck_emulator import EmulatorConfig, PuckEmulator
     from wam_bridge.puck_host import PuckHost
     ch = f"handcan-{time.monotonic_ns()}"
     arm_bus, hand_bus, host_bus = (can.Bus(interface="virtual", channel=ch) for _ in range(3))

@@ -1,5 +1,6 @@
-"""``wam hand`` and ``wam hand-emulator`` (wam_bridge.hand.cli), run against the
-emulator on a real pty; the standalone emulator as a separate process."""
+"""``wam hand`` (wam_bridge.hand.cli) and ``wam hand-emulator`` (wam_lab.cli),
+run against the emulator on a real pty; the standalone emulator as a
+separate process."""
 
 from __future__ import annotations
 
@@ -14,7 +15,9 @@ import pytest
 
 from hand_support import make_emulator
 from wam_bridge.hand import BarrettHand
-from wam_bridge.hand.cli import add_commands, main
+from wam_bridge.hand.cli import add_commands
+from wam_env.cli import main
+from wam_lab.cli import add_commands as add_lab_commands
 
 from hand_support import FAST
 
@@ -36,6 +39,7 @@ def test_commands_plug_into_a_parent_parser():
     parser = argparse.ArgumentParser(prog="wam")
     sub = parser.add_subparsers(dest="command")
     add_commands(sub)
+    add_lab_commands(sub)
     args = parser.parse_args(["hand", "--port", "/dev/x", "move", "100", "--motors", "G", "--yes"])
     assert args.positions == [100.0] and args.motors == "G" and callable(args.func)
     args = parser.parse_args(["hand-emulator", "--obstacle", "2:45"])
@@ -108,7 +112,7 @@ def test_stream_writes_samples_as_json_lines(emulator, tmp_path, capsys):
 
 
 def test_hand_emulator_runs_standalone_and_prints_its_port():
-    proc = subprocess.Popen([sys.executable, "-m", "wam_bridge.hand.cli", "hand-emulator", "--time-scale", "20",
+    proc = subprocess.Popen([sys.executable, "-m", "wam_env.cli", "hand-emulator", "--time-scale", "20",
                              "--initialized", "--duration", "60"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

@@ -10,10 +10,10 @@ import struct
 import pytest
 
 from wam_bridge.hand import (
-    HandCommandRefused, HandErrorFlag, HandPacketError, HandUnits, KinematicHandConfig, KinematicHandModel,
-    LoopLayout, MotorLoopFlags, decode_hand_command_packet, describe_error, encode_hand_command_packet,
+    HandCommandRefused, HandErrorFlag, HandPacketError, HandUnits, LoopLayout, MotorLoopFlags, decode_hand_command_packet, describe_error, encode_hand_command_packet,
     parse_motors,
 )
+from wam_lab.hand.model import KinematicHandConfig, KinematicHandModel
 from wam_bridge.hand.protocol import LoopHeader, MotorControl, MotorFeedback, LoopFeedback, motor_prefix, split_command
 
 

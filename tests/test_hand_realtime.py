@@ -12,8 +12,9 @@ import pytest
 from hand_support import connect, make_emulator, raw_port, read_until
 from wam_bridge.hand import (
     HandCommandRefused, HandConnectionError, HandNotInitializedError, HandProtocolError, HandStateError,
-    HandTimeoutError, KinematicHandConfig, RealtimeConfig,
+    HandTimeoutError, RealtimeConfig,
 )
+from wam_lab.hand.model import KinematicHandConfig
 from wam_bridge.hand.protocol import PROMPT
 
 START = (5000.0, 5000.0, 5000.0, 500.0)

@@ -14,8 +14,9 @@ from hand_support import FAST, connect, make_emulator, raw_port, read_until
 from wam_bridge.hand import (
     BarrettHand, HandAbortedError, HandCommandError, HandCommandRefused, HandConnectionError, HandErrorFlag,
     HandNotInitializedError, HandOverTemperatureError, HandPacketError, HandPositionError, HandProtocolError,
-    HandTimeoutError, KinematicHandConfig, SerialHandConfig, encode_hand_command_packet,
+    HandTimeoutError, SerialHandConfig, encode_hand_command_packet,
 )
+from wam_lab.hand.model import KinematicHandConfig
 from wam_bridge.hand.protocol import PROMPT
 
 

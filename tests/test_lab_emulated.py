@@ -1,4 +1,4 @@
-"""The emulated lab (wam_bridge.lab): one MuJoCo scene behind the real
+"""The emulated lab (wam_lab): one MuJoCo scene behind the real
 protocols — wamd over cannelloni CAN to the puck emulator, the BarrettHand on
 a pty, NatNet over UDP — and the real-robot environment's connection errors."""
 
@@ -14,12 +14,12 @@ import pytest
 
 from wam_bridge import udp_protocol as up
 from wam_bridge.client import ClientConfig, WamUdpClient, parse_address
-from wam_bridge.lab import EmulatedLabProcess, LabConfig
+from wam_lab import EmulatedLabProcess, LabConfig
 
 
 @pytest.fixture(scope="module")
 def lab():
-    # in a process of its own, as the lab's devices are (wam_bridge.lab.process)
+    # in a process of its own, as the lab's devices are (wam_lab.process)
     with EmulatedLabProcess(LabConfig(objects=("box",), with_wamd=True, seed=0)) as lab:
         yield lab
 
@@ -78,7 +78,7 @@ def test_the_real_environment_names_the_device_it_cannot_reach(tmp_path):
     import gymnasium as gym
 
     import wam_env  # noqa: F401
-    from wam_bridge.calibration import Calibration
+    from wam_env.calibration import Calibration
     from wam_bridge.wamd import free_udp_port
     from wam_env.envs.real import RealBackendError
     path = Calibration(Tcamwam=np.eye(4), errmean=0.0, errmax=0.0, residual=np.zeros((0, 3)), camera_convention="y_up",

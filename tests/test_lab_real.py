@@ -4,7 +4,7 @@ the BarrettHand on a pty, NatNet over UDP) with random actions, the scripted
 grasp, and an episode recorded into the Grasp Acquisition Database with the
 calibration it ran with.
 
-The lab runs in a process of its own (:class:`wam_bridge.lab.EmulatedLabProcess`),
+The lab runs in a process of its own (:class:`wam_lab.EmulatedLabProcess`),
 as the real lab's devices do not share the experiment's computer. Everything
 here runs in wall-clock time: one calibration and three short episodes."""
 
@@ -21,8 +21,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import wam_env  # noqa: F401  (registers the environments)
-from wam_bridge.calibration import Calibration
-from wam_bridge.lab import EmulatedLabProcess, LabConfig
+from wam_env.calibration import Calibration
+from wam_lab import EmulatedLabProcess, LabConfig
 
 
 @pytest.fixture(scope="module")

@@ -2,11 +2,12 @@
 package imports only the packages below it, module- and function-level imports
 alike, and no module imports itself back through others.
 
-    wam_description   the robot's numbers, URDF and MJCF text   numpy only
+    wam_description   the robot's numbers, URDF, MJCF and scene text  numpy only
     wamctl            the compiled core and its binding
-    wam_bridge        drivers and wire protocols                 never mujoco, wam_env, wam_gad
+    wam_bridge        drivers and wire protocols                       never mujoco, wam_env, wam_gad
+    wam_lab           the emulators and the emulated lab               MuJoCo; never wam_env, wam_gad
     wam_env           simulation, environments, procedures
-    wam_gad           records, database, exports, Rerun          the description only
+    wam_gad           records, database, exports, Rerun                the description only
 
 The `wam` command line (wam_env.cli and the commands it runs, such as the demo
 that records an episode) is the application on top of every layer.
@@ -26,7 +27,8 @@ MAY_IMPORT = {
     "wam_description": set(),
     "wamctl": {"wam_description"},
     "wam_bridge": {"wam_description", "wamctl"},
-    "wam_env": {"wam_description", "wamctl", "wam_bridge"},
+    "wam_lab": {"wam_description", "wamctl", "wam_bridge"},
+    "wam_env": {"wam_description", "wamctl", "wam_bridge", "wam_lab"},
     "wam_gad": {"wam_description"},
 }
 APPLICATION = {"wam_env.cli", "wam_env.commands"}
@@ -34,21 +36,15 @@ APPLICATION = {"wam_env.cli", "wam_env.commands"}
 MAY_NOT_USE = {
     "wam_description": {"mujoco", "pinocchio", "gymnasium", "rerun", "scipy"},
     "wam_bridge": {"mujoco", "gymnasium", "rerun", "psycopg", "sqlalchemy", "pyarrow", "torch", "stable_baselines3"},
+    "wam_lab": {"gymnasium", "rerun", "psycopg", "sqlalchemy", "pyarrow", "torch", "stable_baselines3"},
     "wam_gad": {"mujoco", "torch", "stable_baselines3"},
 }
 
-# Edges against the layering that issue 13 has still to remove (the emulators, the
-# emulated lab and the calibration procedures still live in wam_bridge; the demo's
-# glue and the calibration record sit in wam_env; re-simulation in wam_gad). The
-# test fails on any edge not listed here, and on a listed one that is gone, so the
-# list only shrinks.
+# Edges against the layering that issue 13 has still to remove (the calibration
+# record the database stores is converted in wam_env from wam_gad's record type).
+# The test fails on any edge not listed here, and on a listed one that is gone,
+# so the list only shrinks.
 KNOWN = {
-    ("wam_bridge.lab.hand_model", "mujoco"),
-    ("wam_bridge.lab.lab", "mujoco"),
-    ("wam_bridge.lab.lab", "wam_env.envs.grasp"),
-    ("wam_bridge.lab.lab", "wam_env.scene"),
-    ("wam_bridge.lab.physics", "mujoco"),
-    ("wam_bridge.puck_emulator", "mujoco"),
     ("wam_env.calibration_file", "wam_gad.records"),
 }
 
@@ -146,7 +142,7 @@ def test_no_module_imports_itself_back_through_others():
     assert not cycles, "import cycles:\n" + "\n".join("  " + " -> ".join(c) for c in cycles)
 
 
-@pytest.mark.parametrize("package", ["wam_description"])
+@pytest.mark.parametrize("package", ["wam_description", "wamctl"])
 def test_the_bottom_layers_import_nothing_of_the_project_above(package):
     above = {t for m, imports in GRAPH.items() if m.split(".")[0] == package for t, _ in imports
              if t.split(".")[0] in PACKAGES and t.split(".")[0] != package}

@@ -1,26 +1,17 @@
-"""The tracking/calibration ``wam`` subcommands (registered by
-``wam_bridge.tracking.cli.add_commands``), run through argparse as ``wam``
-runs them."""
+"""The tracking and calibration ``wam`` subcommands (``calibrate``:
+:mod:`wam_env.calibration.cli`; ``natnet-emulate``: :mod:`wam_lab.cli`;
+``natnet-listen``: :mod:`wam_bridge.tracking.cli`), run through ``wam``'s own
+parser."""
 
 from __future__ import annotations
-
-import argparse
 
 import numpy as np
 import pytest
 
-from wam_bridge.calibration import Calibration
-from wam_bridge.tracking.cli import add_commands
-from wam_bridge.tracking.natnet_emulator import EmulatorConfig, NatNetEmulator
-from wam_bridge.tracking.cli import _demo_scene
-
-
-def run(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="wam")
-    sub = parser.add_subparsers(dest="command", required=True)
-    add_commands(sub)
-    args = parser.parse_args(argv)
-    return args.func(args)
+from wam_env.calibration import Calibration
+from wam_env.cli import main as run
+from wam_lab.cli import _demo_scene
+from wam_lab.natnet_emulator import EmulatorConfig, NatNetEmulator
 
 
 @pytest.mark.parametrize("cmd", ["calibrate", "natnet-emulate", "natnet-listen"])

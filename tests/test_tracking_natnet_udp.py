@@ -21,7 +21,7 @@ from wam_bridge.tracking import natnet_encoder as E
 from wam_bridge.tracking.errors import NatNetConnectionError, UnknownRigidBodyError
 from wam_bridge.tracking.frames import CameraConvention, invert_transform, make_transform
 from wam_bridge.tracking.natnet import NatNetClient, NatNetClientConfig
-from wam_bridge.tracking.natnet_emulator import EmulatorConfig, NatNetEmulator, Scene, SceneRigidBody
+from wam_lab.natnet_emulator import EmulatorConfig, NatNetEmulator, Scene, SceneRigidBody
 from wam_bridge.tracking.natnet_types import NatNetVersion
 from wam_bridge.tracking.observation import TrackingPipeline
 

@@ -17,7 +17,7 @@ import wamctl
 from wam_bridge import can_protocol as cp
 from wam_bridge import cannelloni as cn
 from wam_bridge import udp_protocol as up
-from wam_bridge.puck_emulator import EmulatorConfig
+from wam_lab.puck_emulator import EmulatorConfig
 from wam_bridge.wamd import WamdConfig, WamdError, wamd_path
 
 from wamd_support import HOME, Rig, wait as _wait

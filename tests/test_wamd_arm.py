@@ -19,7 +19,7 @@ import pytest
 
 import wamctl
 from wam_bridge import udp_protocol as up
-from wam_bridge.emulated_wamd import EmulatedWamd
+from wam_lab.emulated_wamd import EmulatedWamd
 from wam_description import load
 from wam_description.urdf import to_urdf
 from wam_env.identification import gains as gains_mod

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from wam_bridge import udp_protocol as up
-from wam_env.scene import BoxObstacle
+from wam_description.scene import BoxObstacle
 from wam_env.sim import SimArm, SimConfig
 
 from wamd_support import HOME, Rig, wait

@@ -8,8 +8,8 @@ import numpy as np
 
 from wam_bridge import udp_protocol as up
 from wam_bridge.client import ClientConfig, WamUdpClient
-from wam_bridge.emulated_wamd import puck_emulator_process
-from wam_bridge.puck_emulator import EmulatorConfig
+from wam_lab.emulated_wamd import puck_emulator_process
+from wam_lab.puck_emulator import EmulatorConfig
 from wam_bridge.wamd import Wamd, WamdConfig, free_udp_port
 
 HOME = np.array([0.0, -2.0, 0.0, 3.13])

@@ -18,10 +18,10 @@ from .errors import EnvConfigError
 
 
 def load_saved_calibration(path: str | Path):
-    """(wam_bridge.calibration.Calibration, wam_gad.Calibration) of the JSON
+    """(wam_env.calibration.Calibration, wam_gad.Calibration) of the JSON
     at ``path``; :class:`EnvConfigError` naming the file if it is unusable."""
-    from wam_bridge.calibration.errors import CalibrationError
-    from wam_bridge.calibration.record import Calibration
+    from wam_env.calibration.errors import CalibrationError
+    from wam_env.calibration.record import Calibration
     from wam_gad.records import Calibration as GadCalibration
 
     path = Path(path)

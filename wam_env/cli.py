@@ -15,8 +15,9 @@ COMMAND_MODULES = [
     "wam_bridge.cli",
     "wam_bridge.wamd",
     "wam_bridge.hand.cli",
+    "wam_env.calibration.cli",
     "wam_bridge.tracking.cli",
-    "wam_bridge.lab.cli",
+    "wam_lab.cli",
 ]
 
 

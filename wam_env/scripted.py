@@ -25,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 from .errors import EnvConfigError
-from .scene import OBJECTS
+from wam_description.scene import OBJECTS
 
 
 @dataclass

@@ -75,7 +75,7 @@ class WamdConfig:
     # a URDF to use instead of the description's, e.g. the identification's
     # gravity_adjusted.urdf (wam identify gravity): the controller's model
     urdf: str = ""
-    # declared obstacles (wam_env.scene.BoxObstacle or anything with name,
+    # declared obstacles (wam_description.scene.BoxObstacle or anything with name,
     # center, half, yaw; base frame, m, rad): every link keeps the
     # description's obstacle_margin from them (§4.1 "Object Avoidance")
     obstacles: tuple = ()

@@ -16,13 +16,14 @@ import numpy as np
 from gymnasium import spaces
 
 import wamctl
-
 from wam_description import load
+from wam_description.scene import OBJECTS, SceneConfig, build_mjcf, parking_position, table_z
+from wam_lab.scene_index import SceneIndex
+
 from ..errors import InvalidAction, RenderUnavailable, ResetNeeded, TrackingError
 from ..ik import ArmIK
 from ..records import ControllerTicks, TrackingFrames
 from ..rotations import matrix_from_rotation_vector, rotation_vector_from_matrix
-from ..scene import OBJECTS, SceneConfig, SceneIndex, build_mjcf, table_z
 from ..sim import Disturbances, SimArm, SimConfig, controller_config
 from ..tracking import MarkerTracker, TrackerConfig
 from .config import WAMEnvConfig
@@ -191,7 +192,6 @@ class WAMEnv(gym.Env):
     def _activate_object(self, name: str | None, rng: np.random.Generator) -> None:
         """Put ``name`` in play (gravity, collisions, randomised mass and
         friction) and park every other object."""
-        from ..scene import parking_position  # local: only the reset needs it
         for i, o in enumerate(self.cfg.objects):
             b, g = self.index.object_body[o], self.index.object_geom[o]
             active = o == name

@@ -7,7 +7,7 @@ import dataclasses
 from dataclasses import dataclass
 
 from ..errors import EnvConfigError
-from ..scene import OBJECTS, BoxObstacle
+from wam_description.scene import OBJECTS, BoxObstacle
 
 ARMS = ("wam4", "wam7")
 ACTION_MODES = ("cartesian", "joint")
@@ -30,7 +30,7 @@ class WAMEnvConfig:
     action_mode: str = "cartesian"
     reward_type: str = "sparse"
     objects: tuple[str, ...] = ()
-    # fixed boxes on or above the table (wam_env.scene.BoxObstacle, or dicts
+    # fixed boxes on or above the table (wam_description.scene.BoxObstacle, or dicts
     # with name, center, half[, yaw]): in the scene, and every link keeps the
     # description's obstacle_margin from them (§4.1 "Object Avoidance")
     obstacles: tuple = ()

@@ -10,12 +10,11 @@ import mujoco
 import numpy as np
 
 import wamctl
+from wam_description.scene import OBJECTS, lowest_point, resting_box, sample_placement
 
 from ..records import TrackingFrames
-from ..scene import OBJECTS, lowest_point, resting_box
 from .base import WAMEnv
 
-PLACE_AZIMUTH = (-0.45, 0.45)   # rad about the base z axis, 0 = straight ahead (+x)
 LIFT_HEIGHT = 0.10              # m above the table (the success criterion)
 HOLD_TIME = 1.0                 # s the object must stay lifted
 DENSE_LIFT_WEIGHT = 10.0
@@ -89,7 +88,7 @@ class WAMGraspEnv(WAMEnv):
     parked out of the scene), upright on the table at a radius from the base
     axis of 0.50–0.62 m (box), 0.45–0.57 m (cylinder), 0.51–0.62 m (sphere)
     and an azimuth of −0.45..0.45 rad, yaw uniform in (−π, π]; mass and
-    friction uniform in the object's range (:mod:`wam_env.scene`: box 0.10–0.40
+    friction uniform in the object's range (:mod:`wam_description.scene`: box 0.10–0.40
     kg, cylinder 0.20–0.60 kg, sphere 0.05–0.25 kg; friction 0.6–1.2).
 
     ## Episode end
@@ -128,9 +127,7 @@ class WAMGraspEnv(WAMEnv):
         name = self.cfg.objects[int(rng.integers(len(self.cfg.objects)))]
         self._activate_object(name, rng)
         spec = OBJECTS[name]
-        r, phi = rng.uniform(*spec.place_radius), rng.uniform(*PLACE_AZIMUTH)
-        yaw = rng.uniform(-np.pi, np.pi)
-        rest = np.array([r * np.cos(phi), r * np.sin(phi), self.table_z + spec.half_height])
+        rest, yaw = sample_placement(spec, rng, self.table_z)
         self._place_object(name, rest, yaw)
         self._rest_box = resting_box(spec, rest, yaw)
         self._hold = 0.0

@@ -1,5 +1,5 @@
 """``WAMGraspReal-v0``: the grasp task on the real test bed (or the emulated
-lab, :mod:`wam_bridge.lab`), through the real protocols (thesis Fig. 3.1).
+lab, :mod:`wam_lab`), through the real protocols (thesis Fig. 3.1).
 
 Why a separate id and not ``backend=`` on ``WAMGrasp-v0``: the two differ in
 what a Gymnasium user relies on — this one runs in wall-clock time, needs a
@@ -47,7 +47,7 @@ tracked object ≥ 0.1 m above the table for 1 s).
 Episode start (``reset``): open the hand, move the arm to the ready pose
 (± ``start_noise``), ask the operator to put the object on the table
 (``operator(name, rng)``; the emulated lab's :meth:`EmulatedLab.operator
-<wam_bridge.lab.EmulatedLab.operator>` does, a real lab passes a function that
+<wam_lab.EmulatedLab.operator>` does, a real lab passes a function that
 prompts the experimenter; None: it is assumed in place), then wait until it
 is tracked.
 

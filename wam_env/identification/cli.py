@@ -142,7 +142,7 @@ def _wamd_arm(args):
     stack = getattr(args, "resources", None) or contextlib.ExitStack()
     try:
         if args.local_wamd:
-            from wam_bridge.emulated_wamd import EmulatedWamd
+            from wam_lab.emulated_wamd import EmulatedWamd
             print("starting wamd and the puck emulator on loopback ...", file=sys.stderr)
             address = stack.enter_context(EmulatedWamd()).address
         else:

@@ -1,6 +1,6 @@
 """:class:`ArmInterface` over the UDP protocol: the identification
 procedures (§2.1.2, §2.1.3, §2.4, §3.2.4) on an arm behind ``wamd`` — the
-real WAM, or the puck emulator (:class:`wam_bridge.emulated_wamd.EmulatedWamd`).
+real WAM, or the puck emulator (:class:`wam_lab.emulated_wamd.EmulatedWamd`).
 
 What goes over the wire (``wam_bridge.udp_protocol``):
 

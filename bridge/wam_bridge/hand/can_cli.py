@@ -1,9 +1,8 @@
-"""``wam hand-can ...`` and ``wam hand-can-emulator``: the BH8-280 over CAN
-from the command line (added to ``wam`` by :func:`wam_bridge.hand.cli.add_commands`).
+"""``wam hand-can ...``: the BH8-280 over CAN from the command line (added to ``wam`` by :func:`wam_bridge.hand.cli.add_commands`).
 
 Examples::
 
-    wam hand-can-emulator --bus cannelloni:127.0.0.1:20001 --obstacle 2:45
+    wam hand-can-emulator --bus cannelloni:127.0.0.1:20001 --obstacle 2:45   # wam_lab
     wam hand-can --bus cannelloni:127.0.0.1:0:127.0.0.1:20001 init --yes
     wam hand-can --bus socketcan:can0 close --yes
     wam hand-can --bus socketcan:can0 move 100000 100000 100000 17920 --yes
@@ -20,13 +19,11 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import signal
 import sys
-import threading
 from typing import Callable
 
 from ..errors import BridgeError
-from .cli_args import add_action, parse_obstacle, positive_int
+from .cli_args import add_action, positive_int
 from .errors import HandError
 
 
@@ -173,35 +170,8 @@ def _stream(args, hand) -> int:
     return 0
 
 
-def _emulator(args: argparse.Namespace) -> int:
-    from ..can_transport import open_bus
-    from .can_emulator import CanHandEmulator, CanHandEmulatorConfig
-
-    try:
-        bus = open_bus(args.bus)
-    except BridgeError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    stop = threading.Event()
-    previous = signal.signal(signal.SIGINT, lambda *a: stop.set())
-    signal.signal(signal.SIGTERM, lambda *a: stop.set())
-    try:
-        emu = CanHandEmulator(bus, CanHandEmulatorConfig(time_scale=args.time_scale, wake_time_s=args.wake_time,
-                                                         initialized=args.initialized))
-        for f, rad in args.obstacle or []:
-            emu.set_obstacle(f, rad)
-        with emu:
-            print(getattr(bus, "channel", args.bus), flush=True)
-            print(f"BH8-280 hand pucks 11-14 on {args.bus}; Ctrl-C to stop", file=sys.stderr, flush=True)
-            stop.wait(args.duration)
-    finally:
-        signal.signal(signal.SIGINT, previous)
-        bus.shutdown()
-    return 0
-
-
 def add_can_commands(subparsers) -> None:
-    """Add ``hand-can`` and ``hand-can-emulator``."""
+    """Add ``hand-can``."""
     p = subparsers.add_parser(
         "hand-can", help="drive a BarrettHand BH8-280 over CAN (pucks 11-14)",
         description="Commands to a BarrettHand BH8-280 on the puck CAN bus (barrett_protocol.md §10). "
@@ -252,16 +222,3 @@ def add_can_commands(subparsers) -> None:
     a.add_argument("--strain-every", type=positive_int, default=1, help="read SG every n-th cycle")
     a.add_argument("--out", help="write samples as JSON lines to this file")
     a.add_argument("--quiet", action="store_true", help="no progress bar")
-
-    e = subparsers.add_parser(
-        "hand-can-emulator", help="serve emulated BH8-280 hand pucks (11-14) on a CAN bus",
-        description="Emulated BH8-280 pucks (simulated hand, real puck protocol) on a python-can bus. "
-                    "Prints the bus channel on the first line of stdout; serves until Ctrl-C.")
-    e.add_argument("--bus", required=True, help="INTERFACE:CHANNEL, e.g. cannelloni:127.0.0.1:20001")
-    e.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per second")
-    e.add_argument("--wake-time", type=float, default=0.3, help="seconds a puck is silent while waking")
-    e.add_argument("--obstacle", type=parse_obstacle, action="append",
-                   help="FINGER:DEGREES: an object that stops that finger's inner link (repeatable)")
-    e.add_argument("--initialized", action="store_true", help="start as if HI had already run")
-    e.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    e.set_defaults(func=_emulator)

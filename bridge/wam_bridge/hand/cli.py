@@ -1,9 +1,10 @@
-"""``wam hand ...`` and ``wam hand-emulator``: the BarrettHand from the command line
-(and, from :mod:`.can_cli`, ``wam hand-can ...`` / ``wam hand-can-emulator`` for the BH8-280 over CAN).
+"""``wam hand ...``: the BarrettHand BH8-262 from the command line (and, from
+:mod:`.can_cli`, ``wam hand-can ...`` for the BH8-280 over CAN). The emulators
+(``wam hand-emulator``, ``wam hand-can-emulator``) are :mod:`wam_lab.cli`'s.
 
 Examples::
 
-    wam hand-emulator --time-scale 1 --obstacle 1:60        # prints the pty path
+    wam hand-emulator --time-scale 1 --obstacle 1:60        # wam_lab: prints the pty path
     wam hand --port /dev/pts/3 init --yes                   # HI
     wam hand --port /dev/pts/3 move 9000 9000 9000 1575 --yes
     wam hand --port /dev/pts/3 close --motors G --yes
@@ -20,13 +21,11 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import math
-import signal
 import sys
-import threading
 from typing import Callable, Sequence
 
-from .cli_args import add_action, parse_obstacle, positive_int
+from .can_cli import add_can_commands
+from .cli_args import add_action, positive_int
 from .errors import HandError
 from .protocol import parse_motors
 
@@ -206,37 +205,10 @@ def _stream(args, hand) -> int:
     return 0
 
 
-# ----------------------------------------------------------------- emulator
-
-def _emulator(args: argparse.Namespace) -> int:
-    from .emulator import EmulatorConfig, HandEmulator
-    from .firmware import FirmwareConfig
-    from .model import KinematicHandConfig
-
-    inner = [None, None, None]
-    for f, rad in args.obstacle or []:
-        inner[f - 1] = rad
-    model = KinematicHandConfig.from_description(inner_obstacle_rad=tuple(inner))
-    cfg = EmulatorConfig(time_scale=args.time_scale, pace=not args.no_pace, link=args.link,
-                         firmware=FirmwareConfig(initialized=args.initialized), model=model)
-    stop = threading.Event()
-    previous = signal.signal(signal.SIGINT, lambda *a: stop.set())
-    signal.signal(signal.SIGTERM, lambda *a: stop.set())
-    try:
-        with HandEmulator(cfg) as emu:
-            print(emu.port, flush=True)
-            print(f"BarrettHand BH8-262 emulator on {emu.port} (9600 baud after power-up); Ctrl-C to stop",
-                  file=sys.stderr, flush=True)
-            stop.wait(args.duration)
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    return 0
-
-
 # ----------------------------------------------------------------- parser
 
 def add_commands(subparsers) -> None:
-    """Add ``hand`` and ``hand-emulator`` to the ``wam`` command line."""
+    """Add ``hand`` and ``hand-can`` to the ``wam`` command line."""
     p = subparsers.add_parser(
         "hand", help="drive a BarrettHand BH8-262 over serial",
         description="Supervisory and real-time commands to a BarrettHand BH8-262 on a serial port "
@@ -295,25 +267,11 @@ def add_commands(subparsers) -> None:
     a.add_argument("--temperature", action="store_true", help="include the temperature byte (LFT)")
     a.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    e = subparsers.add_parser(
-        "hand-emulator", help="serve an emulated BarrettHand on a pseudo-terminal",
-        description="Start a BarrettHand BH8-262 emulator (simulated hand, real serial protocol) on a pty. "
-                    "Prints the device path on the first line of stdout; serves until Ctrl-C.")
-    e.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per second for moves")
-    e.add_argument("--obstacle", type=parse_obstacle, action="append",
-                   help="FINGER:DEGREES: an object that stops that finger's inner link (repeatable)")
-    e.add_argument("--link", help="also create this symlink to the pty (a stable path)")
-    e.add_argument("--no-pace", action="store_true", help="do not hold bytes to the baud rate")
-    e.add_argument("--initialized", action="store_true", help="start as if HI had already run")
-    e.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    e.set_defaults(func=_emulator)
-
-    from .can_cli import add_can_commands   # the BH8-280 over CAN: hand-can, hand-can-emulator
-    add_can_commands(subparsers)
+    add_can_commands(subparsers)   # the BH8-280 over CAN
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="wam_bridge.hand", description="BarrettHand driver and emulator")
+    parser = argparse.ArgumentParser(prog="wam_bridge.hand", description="BarrettHand drivers")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     add_commands(sub)

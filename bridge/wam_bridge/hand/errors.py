@@ -1,4 +1,4 @@
-"""Exceptions of the BarrettHand driver and emulator.
+"""Exceptions of the BarrettHand drivers.
 
 One base, :class:`HandError`, and one subclass per failure domain, so a caller
 can catch "the hand" as a whole or one kind of fault. Where a builtin
@@ -94,7 +94,3 @@ class HandPacketError(HandCommandRefused):
 class HandStateError(HandError, RuntimeError):
     """The call does not fit the driver's state (a supervisory command during
     real-time mode, a closed port, a stopped real-time session)."""
-
-
-class EmulatorError(HandError):
-    """Misuse of the hand emulator (bad configuration, start twice)."""

@@ -83,7 +83,7 @@ class TrackingPipeline:
 
     @classmethod
     def from_calibration(cls, calibration, correlation_gate_m: float = DEFAULT_GATE_M) -> "TrackingPipeline":
-        """From a saved :class:`wam_bridge.calibration.Calibration` (its
+        """From a saved :class:`wam_env.calibration.Calibration` (its
         ``Tcamwam`` and the camera convention it was made with)."""
         return cls(calibration.Tcamwam, calibration.camera_convention, correlation_gate_m)
 

@@ -49,11 +49,11 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from . import natnet_encoder as enc
-from .errors import FrameConversionError, NatNetConnectionError
-from .frames import (CameraConvention, apply_transform, camera_to_stream_points, check_transform,
-                     convention_matrix, matrix_to_quaternion)
-from .markers import fit_rigid_transform
+from wam_bridge.tracking import natnet_encoder as enc
+from wam_bridge.tracking.errors import FrameConversionError, NatNetConnectionError
+from wam_bridge.tracking.frames import (CameraConvention, apply_transform, camera_to_stream_points, check_transform,
+                                        convention_matrix, matrix_to_quaternion)
+from wam_bridge.tracking.markers import fit_rigid_transform
 
 log = logging.getLogger(__name__)
 

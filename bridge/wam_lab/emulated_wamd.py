@@ -10,7 +10,7 @@ against wamd before the lab, and for end-to-end tests::
 Every socket is on 127.0.0.1 with ports picked free at start.
 
 By default the emulator runs in a child process of its own
-(:mod:`wam_bridge.process_proxy`; ``EmulatedWamdConfig.emulator_process``),
+(:mod:`wam_lab.process_proxy`; ``EmulatedWamdConfig.emulator_process``),
 so no thread of the caller's process competes with it for the GIL while it
 answers wamd's position requests; ``rig.emulator`` is then a proxy with the
 emulator's methods (``snapshot()``, ``pendant_estop()``, ``reply_timing()``).
@@ -23,10 +23,11 @@ import dataclasses
 import functools
 from dataclasses import dataclass, field
 
-from .can_transport import open_bus
+from wam_bridge.can_transport import open_bus
+from wam_bridge.wamd import Wamd, WamdConfig, free_udp_port
+
 from .process_proxy import ProcessOptions, ProcessProxy
 from .puck_emulator import EmulatorConfig, PuckEmulator
-from .wamd import Wamd, WamdConfig, free_udp_port
 
 
 class PuckEmulatorServer:

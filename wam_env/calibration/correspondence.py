@@ -37,12 +37,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..tracking.frames import apply_transform, invert_transform
-from ..tracking.markers import correlate_markers, fit_rigid_transform
+from wam_bridge.tracking.frames import apply_transform, invert_transform
+from wam_bridge.tracking.markers import correlate_markers, fit_rigid_transform
+from wam_description.dh import DHChain
+
 from .data import Capture, LabelledData
 from .design import CalibrationDesign
 from .errors import CorrespondenceError, DegenerateCalibrationError
-from .kinematics import DHChain
 
 
 @dataclass(frozen=True)

@@ -2,8 +2,8 @@
 a design, label the markers, fit ``T_base^camera`` and the marker offsets,
 and package the result.
 
->>> from wam_bridge.calibration import (thesis_design, DHChain, simulated_source,
-...                                     random_camera_pose, run_calibration)
+>>> from wam_description.dh import DHChain
+>>> from wam_env.calibration import thesis_design, simulated_source, random_camera_pose, run_calibration
 >>> import numpy as np
 >>> chain, design = DHChain.load("wam4"), thesis_design()
 >>> truth = random_camera_pose(np.random.default_rng(0))
@@ -20,11 +20,12 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
+from wam_description.dh import DHChain
+
 from .correspondence import CorrespondenceOptions, label_captures, relabel_with_model
 from .data import Capture, LabelledData
 from .design import CalibrationDesign
 from .errors import DegenerateCalibrationError
-from .kinematics import DHChain
 from .record import Calibration
 from .solver import Solution, SolverOptions, solve
 from .sources import CalibrationSource

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 
 class CalibrationError(Exception):
-    """Base of every error raised by :mod:`wam_bridge.calibration`."""
+    """Base of every error raised by :mod:`wam_env.calibration`."""
 
 
 class DegenerateCalibrationError(CalibrationError, ValueError):

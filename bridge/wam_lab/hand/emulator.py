@@ -2,8 +2,8 @@
 over a real serial device path.
 
 :class:`HandEmulator` opens a pty pair, puts the emulated firmware
-(:class:`~wam_bridge.hand.firmware.HandFirmware`, over a
-:class:`~wam_bridge.hand.model.HandModel`) behind the master side and serves it
+(:class:`~wam_lab.hand.firmware.HandFirmware`, over a
+:class:`~wam_lab.hand.model.HandModel`) behind the master side and serves it
 from a thread; a driver opens :attr:`HandEmulator.port` (``/dev/pts/N``) with
 pyserial like any serial port. The line layer behaves like a UART link:
 
@@ -35,10 +35,11 @@ import tty
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import EmulatorError
+from wam_bridge.hand.protocol import BAUD_RATES, BITS_PER_BYTE, PROMPT
+
+from ..errors import EmulatorError
 from .firmware import FirmwareConfig, HandFirmware, OutputChunk
 from .model import HandModel, KinematicHandConfig, KinematicHandModel
-from .protocol import BAUD_RATES, BITS_PER_BYTE, PROMPT
 
 _SPEED_TO_BAUD = {getattr(termios, f"B{b}"): b for b in BAUD_RATES + (57600, 115200, 230400) if hasattr(termios, f"B{b}")}
 

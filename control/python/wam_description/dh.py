@@ -1,16 +1,16 @@
-"""Denavit-Hartenberg forward kinematics of the first links, as the
-calibration needs them (``T_0^1(q)``, ``T_0^3(q)`` of eq. 3.4).
-
-Kept here, small and self-contained (eq. 2.2), so the calibration depends
-only on the robot description's D-H rows, not on a full kinematics module.
-"""
+"""Denavit-Hartenberg forward kinematics of the description's rows (eq. 2.2),
+numpy only: the frames the calibration markers ride on (``T_0^1(q)``,
+``T_0^3(q)`` of eq. 3.4) for the calibration and the emulated lab's cameras.
+The full kinematics and dynamics are Pinocchio's (:mod:`wam_env.kinematics`)
+and the compiled core's."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-import wam_description
+
+from . import Robot, load
 
 
 def dh_transform(a: float, d: float, alpha: float, theta: np.ndarray | float) -> np.ndarray:
@@ -44,13 +44,13 @@ class DHChain:
     name: str = ""
 
     @classmethod
-    def from_robot(cls, robot) -> "DHChain":
+    def from_robot(cls, robot: Robot) -> "DHChain":
         """From a :class:`wam_description.Robot` (its ``links`` D-H rows)."""
         return cls(np.array([(l.a, l.d, l.alpha) for l in robot.links], dtype=float), robot.arm)
 
     @classmethod
     def load(cls, arm: str = "wam4") -> "DHChain":
-        return cls.from_robot(wam_description.load(arm))
+        return cls.from_robot(load(arm))
 
     @property
     def dof(self) -> int:

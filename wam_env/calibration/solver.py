@@ -38,11 +38,12 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from ..tracking.frames import apply_transform, make_transform
+from wam_bridge.tracking.frames import apply_transform, make_transform
+from wam_description.dh import DHChain
+
 from .data import LabelledData
 from .design import CalibrationDesign
 from .errors import DegenerateCalibrationError
-from .kinematics import DHChain
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,5 @@
 """The BarrettHand of the lab's MuJoCo scene behind the emulated firmware:
-:class:`~wam_bridge.hand.model.HandModel` implemented on the scene's hand
+:class:`~wam_lab.hand.model.HandModel` implemented on the scene's hand
 servos.
 
 The BH8 moves each motor at a velocity set by its firmware and the fingers are
@@ -25,12 +25,14 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import mujoco
 import numpy as np
 
-from ..hand.model import HandModel, PlantState
-from ..hand.units import HandUnits
-from .errors import LabError
-from .physics import ScenePhysics
+from wam_bridge.hand.units import HandUnits
+
+from ..errors import LabError
+from ..physics import ScenePhysics
+from .model import HandModel, PlantState
 
 MOTORS = ("f1", "f2", "f3", "spread")
 JOINTS = ("f1_inner", "f2_inner", "f3_inner", "f1_spread")
@@ -42,8 +44,6 @@ class MujocoHandModel(HandModel):
 
     def __init__(self, physics: ScenePhysics, units: HandUnits, *, stall_lag_rad: float = 0.15,
                  strain_offset: float = 20.0, strain_full_scale: float = 200.0):
-        import mujoco
-
         m = physics.model
         self.physics = physics
         self.units = units

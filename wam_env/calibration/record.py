@@ -18,8 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from ..tracking.errors import FrameConversionError
-from ..tracking.frames import CameraConvention, check_transform
+from wam_bridge.tracking.errors import FrameConversionError
+from wam_bridge.tracking.frames import CameraConvention, check_transform
+
 from .errors import CalibrationFileError
 
 FORMAT = "wam-camera-calibration"

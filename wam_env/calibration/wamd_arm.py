@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wam_bridge.udp_protocol import ArmCommand
+
 from .errors import CalibrationSourceError
 
 
@@ -52,7 +54,6 @@ class WamdArmMover:
         self.config = config or ArmMoveConfig()
 
     def __call__(self, q: np.ndarray) -> None:
-        from ..udp_protocol import ArmCommand
         c = self.config
         q = np.asarray(q, dtype=float)
         n = len(q)

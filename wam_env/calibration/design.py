@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wam_description.markers import THESIS_MARKER_LINKS
+
 
 @dataclass(frozen=True)
 class Sweep:
@@ -83,7 +85,7 @@ def thesis_design(dof: int = 4) -> CalibrationDesign:
     -π/2 to π/2 every π/8 (9 + 9 configurations), other joints at zero."""
     zero = (0.0,) * dof
     return CalibrationDesign(
-        "thesis", (1, 1, 1, 1, 3),
+        "thesis", THESIS_MARKER_LINKS,
         (Sweep(1, -math.pi / 2, math.pi / 2, math.pi / 8, zero),
          Sweep(2, -math.pi / 2, math.pi / 2, math.pi / 8, zero)))
 

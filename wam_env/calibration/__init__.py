@@ -7,12 +7,11 @@ from .data import Capture, LabelledData
 from .design import CalibrationDesign, Sweep, dense_design, design_by_name, extended_design, thesis_design
 from .errors import (CalibrationError, CalibrationFileError, CalibrationSourceError, CorrespondenceError,
                      DegenerateCalibrationError)
-from .kinematics import DHChain, dh_transform
 from .procedure import collect, fit, run_calibration, to_record
 from .record import Calibration
 from .solver import Solution, SolverOptions, solve
 from .sources import (CalibrationSource, NatNetCalibrationSource, SimulatedCalibrationSource, SimulatedRig,
-                      default_marker_offsets, random_camera_pose, simulated_source)
+                      random_camera_pose, simulated_source)
 from .wamd_arm import ArmMoveConfig, WamdArmMover
 
 __all__ = [name for name in dir() if not name.startswith("_")]

@@ -35,9 +35,10 @@ from dataclasses import dataclass, field, replace
 from typing import Sequence
 
 
-from .errors import EmulatorError
-from .protocol import SPREAD
-from .units import HandUnits
+from wam_bridge.hand.protocol import SPREAD
+from wam_bridge.hand.units import HandUnits
+
+from ..errors import EmulatorError
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """The emulated lab: the whole real test bed without hardware (thesis Fig. 3.1).
 
 ONE MuJoCo scene — the simulated environments' own (arm + BarrettHand +
-table + objects, :func:`wam_env.scene.build_mjcf`) — steps in real time
+table + objects, :func:`wam_description.scene.build_mjcf`) — steps in real time
 (:class:`~.physics.ScenePhysics`, driven by the puck emulator's CAN thread;
 everyone else reads and writes it under its lock), and each device of the test bed answers
 for its part of it over its real protocol and transport:
@@ -9,11 +9,11 @@ for its part of it over its real protocol and transport:
 ============  ==========================================  =====================================
 device        emulator                                    transport (what a client opens)
 ============  ==========================================  =====================================
-WAM pucks     :class:`~wam_bridge.puck_emulator.PuckEmulator`  cannelloni CAN-over-UDP (``wamd --can``)
+WAM pucks     :class:`~wam_lab.puck_emulator.PuckEmulator`  cannelloni CAN-over-UDP (``wamd --can``)
               on the scene's arm joints and motors
-BarrettHand   :class:`~wam_bridge.hand.emulator.HandEmulator`  a pseudo-terminal (pyserial)
+BarrettHand   :class:`~wam_lab.hand.emulator.HandEmulator`  a pseudo-terminal (pyserial)
               over :class:`~.hand_model.MujocoHandModel`
-OptiTrack     :class:`~wam_bridge.tracking.natnet_emulator.NatNetEmulator`  NatNet over UDP
+OptiTrack     :class:`~wam_lab.natnet_emulator.NatNetEmulator`  NatNet over UDP
               streaming the object in play as a rigid
               body, and the calibration markers on links
               1 and 3 (§3.2.3) as loose markers
@@ -46,10 +46,29 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any
 
+import mujoco
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from ..errors import BridgeError
+from wam_bridge.can_transport import open_bus
+from wam_bridge.hand.units import HandUnits
+from wam_bridge.tracking.frames import invert_transform
+from wam_bridge.wamd import Wamd, WamdConfig, free_udp_port
+from wam_description import load
+from wam_description.markers import THESIS_MARKER_LINKS, default_marker_offsets
+from wam_description.scene import OBJECTS, SceneConfig, build_mjcf, parking_position, sample_placement, table_z
+
 from .errors import LabError
+from .hand.emulator import EmulatorConfig as HandEmulatorConfig
+from .hand.emulator import HandEmulator
+from .hand.firmware import FirmwareConfig
+from .hand.mujoco_model import MujocoHandModel
+from .natnet_emulator import EmulatorConfig as NatNetConfig
+from .natnet_emulator import NatNetEmulator, Scene, SceneRigidBody
+from .physics import ScenePhysics
+from .puck_emulator import EmulatorConfig as PuckConfig
+from .puck_emulator import PuckEmulator
+from .scene_index import SceneIndex
 
 DEFAULT_CAMERA_ORIGIN = (0.5, 1.2, 1.4)          # as the simulated motion capture (wam_env.tracking.TrackerConfig)
 DEFAULT_CAMERA_ROTVEC = (1.2091995761561452,) * 3  # camera y up (Motive's Y-up), x along the table's -y
@@ -95,7 +114,6 @@ class LabConfig:
     seed: int | None = None
 
     def __post_init__(self) -> None:
-        from wam_env.scene import OBJECTS
         self.objects = (self.objects,) if isinstance(self.objects, str) else tuple(self.objects)
         for o in self.objects:
             if o not in OBJECTS:
@@ -105,7 +123,6 @@ class LabConfig:
 
     def true_base_to_camera(self) -> np.ndarray:
         """T_base^camera (4x4, right-handed camera frame): the truth."""
-        from scipy.spatial.transform import Rotation
         T = np.eye(4)
         T[:3, :3] = Rotation.from_rotvec(np.asarray(self.camera_rotvec, float)).as_matrix()
         T[:3, 3] = self.camera_origin
@@ -115,7 +132,6 @@ class LabConfig:
 def _exclude_arm_self_contacts(xml: str) -> str:
     """Add <contact><exclude> for every arm link against every other robot body
     (see the module docstring)."""
-    import mujoco
     m = mujoco.MjModel.from_xml_string(xml)
     base = m.body("base").id
     robot = [b for b in range(m.nbody) if b == base or _has_ancestor(m, b, base)]
@@ -139,13 +155,6 @@ class EmulatedLab:
     :meth:`start` / :meth:`stop`."""
 
     def __init__(self, config: LabConfig | None = None):
-        import mujoco
-
-        from wam_description import load
-        from wam_env.scene import SceneConfig, SceneIndex, build_mjcf, parking_position
-
-        from ..calibration import default_marker_offsets, thesis_design
-
         self.config = cfg = config or LabConfig()
         self.robot = load(cfg.arm)
         self.dof = self.robot.dof
@@ -157,15 +166,13 @@ class EmulatedLab:
         self.index = SceneIndex.build(self.model, self.robot, cfg.objects)
         self._parking = {o: np.array(parking_position(self.robot, self.scene_config, i))
                          for i, o in enumerate(cfg.objects)}
-        self._mj = mujoco
         self.data.qpos[:self.dof] = self.robot.home          # wamd starts only at home
         for o in cfg.objects:
             self._set_active(o, False)
         mujoco.mj_forward(self.model, self.data)
         self.T_base_camera = cfg.true_base_to_camera()
-        design = thesis_design(self.dof)
-        self.marker_links = design.marker_links
-        self.marker_offsets = (default_marker_offsets(design.marker_links) if cfg.arm_marker_offsets is None
+        self.marker_links = THESIS_MARKER_LINKS
+        self.marker_offsets = (default_marker_offsets(self.marker_links) if cfg.arm_marker_offsets is None
                                else np.asarray(cfg.arm_marker_offsets, float).reshape(-1, 3))
         if len(self.marker_offsets) != len(self.marker_links):
             raise LabError(f"arm_marker_offsets: {len(self.marker_offsets)} rows for markers on links "
@@ -191,20 +198,6 @@ class EmulatedLab:
         return 0.8 / float(rate) if rate else self.config.reply_deadline_s
 
     def start(self) -> "EmulatedLab":
-        from ..can_transport import open_bus
-        from ..hand.emulator import EmulatorConfig as HandEmulatorConfig
-        from ..hand.emulator import HandEmulator
-        from ..hand.firmware import FirmwareConfig
-        from ..hand.units import HandUnits
-        from ..puck_emulator import EmulatorConfig as PuckConfig
-        from ..puck_emulator import PuckEmulator
-        from ..tracking.frames import invert_transform
-        from ..tracking.natnet_emulator import EmulatorConfig as NatNetConfig
-        from ..tracking.natnet_emulator import NatNetEmulator
-        from ..wamd import Wamd, WamdConfig, free_udp_port
-        from .hand_model import MujocoHandModel
-        from .physics import ScenePhysics
-
         if self._started:
             return self
         cfg = self.config
@@ -329,7 +322,7 @@ class EmulatedLab:
             self.data.qpos[a:a + 3] = p
             self.data.qpos[a + 3:a + 7] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
             self.data.qvel[v:v + 6] = 0.0
-            self._mj.mj_forward(self.model, self.data)
+            mujoco.mj_forward(self.model, self.data)
 
     def clear_table(self) -> None:
         """Take every object away."""
@@ -338,22 +331,18 @@ class EmulatedLab:
             for o in self.config.objects:
                 self._set_active(o, False)
             self._active = set()
-            self._mj.mj_forward(self.model, self.data)
+            mujoco.mj_forward(self.model, self.data)
 
     def operator(self, name: str, rng: np.random.Generator) -> None:
         """What the experimenter does at an episode's start: put ``name`` on
         the table where the simulated grasp task would (radius, azimuth, yaw,
-        mass and friction drawn from ``rng`` by the same ranges,
-        :class:`wam_env.envs.grasp.WAMGraspEnv`). The real-robot environment's
+        mass and friction drawn from ``rng`` by the same ranges and in the same
+        order, :func:`wam_description.scene.sample_placement`). The real-robot environment's
         ``operator`` hook."""
-        from wam_env.envs.grasp import PLACE_AZIMUTH
-        from wam_env.scene import OBJECTS, table_z
         spec = OBJECTS[name]
         mass, friction = rng.uniform(*spec.mass_range), rng.uniform(*spec.friction_range)
-        r, phi = rng.uniform(*spec.place_radius), rng.uniform(*PLACE_AZIMUTH)
-        yaw = rng.uniform(-np.pi, np.pi)
-        self.place_object(name, (r * math.cos(phi), r * math.sin(phi), table_z(self.robot) + spec.half_height), yaw,
-                          mass=mass, friction=friction)
+        position, yaw = sample_placement(spec, rng, table_z(self.robot))
+        self.place_object(name, position, yaw, mass=mass, friction=friction)
 
     # ------------------------------------------------------------------ truth (tests, never the env)
     def object_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -384,7 +373,6 @@ class EmulatedLab:
         """The NatNet emulator's scene (called on its thread): the object in
         play as a rigid body (its markers are the scene's marker sites) and
         the arm's calibration markers, read under the physics lock."""
-        from ..tracking.natnet_emulator import Scene, SceneRigidBody
         bodies = []
         with self.physics.lock:
             for i, o in enumerate(self.config.objects):
@@ -399,4 +387,4 @@ class EmulatedLab:
         return Scene(bodies, loose)
 
 
-__all__ = ["EmulatedLab", "LabConfig", "LabError", "BridgeError"]
+__all__ = ["EmulatedLab", "LabConfig", "LabError"]

@@ -2,7 +2,7 @@
 trapezoidal move generator and the real-time LOOP, over a :class:`HandModel`.
 
 This is a byte-in / byte-out state machine with its own simulated clock and no
-I/O: :class:`~wam_bridge.hand.emulator.HandEmulator` puts it on a
+I/O: :class:`~wam_lab.hand.emulator.HandEmulator` puts it on a
 pseudo-terminal and paces it at the baud rate. What it answers follows
 barrett_protocol.md §11 (echo, ``\\n\\r``-separated lines, ``ERR <n>`` bitmask,
 prompt ``\\n\\r=> ``, ``*`` in LOOP, the byte layouts of :class:`LoopLayout`).
@@ -40,12 +40,13 @@ import re
 from dataclasses import dataclass, field
 from typing import Callable
 
-from .model import HandModel, PlantState
-from .protocol import (
+from wam_bridge.hand.protocol import (
     ALL_MOTORS, BANNER_TEXT, BAUD_RATES, DEFAULT_BAUD, FINGERS, GLOBAL_COMMANDS, LINE_SEPARATOR,
     LOOP_ACK, MOTOR_COMMANDS, PROMPT, SPREAD, HandErrorFlag, LoopFeedback, LoopHeader, LoopLayout,
     MotorControl, MotorFeedback, MotorLoopFlags, split_command,
 )
+
+from .model import HandModel, PlantState
 
 E = HandErrorFlag
 MT_FULL = 1023

@@ -1,4 +1,4 @@
-"""The simulated test bed's MuJoCo scene: the WAM + BarrettHand of the robot
+"""The test bed's scene as MJCF text (no simulator needed to write it): the WAM + BarrettHand of the robot
 description standing on a table, the objects to grasp (thesis §3.1.2 / Fig.
 3.2: the arm, the hand, objects on the table, overhead tracking cameras), with
 retro-reflective markers on each object for the simulated motion capture.
@@ -36,11 +36,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import mujoco
 import numpy as np
 
-from wam_description import Robot
-from wam_description.mjcf import to_mjcf
+from . import Robot
+from .mjcf import to_mjcf
+
+# rad about the base z axis, 0 = straight ahead (+x): where objects are placed
+PLACE_AZIMUTH = (-0.45, 0.45)
 
 # Marker centres sit this far outside the surface (a 12.7 mm marker on a base).
 MARKER_OFFSET = 0.007
@@ -201,6 +203,16 @@ class SceneConfig:
         object.__setattr__(self, "obstacles", obstacles)
 
 
+def sample_placement(spec: ObjectSpec, rng: np.random.Generator, table_top: float) -> tuple[np.ndarray, float]:
+    """Where an experimenter puts ``spec`` upright at an episode's start
+    (position in the base frame, yaw): radius within ``spec.place_radius``,
+    azimuth within :data:`PLACE_AZIMUTH`, yaw uniform. The simulated task and
+    the emulated lab's operator draw from this, in this order."""
+    r, phi = rng.uniform(*spec.place_radius), rng.uniform(*PLACE_AZIMUTH)
+    yaw = float(rng.uniform(-np.pi, np.pi))
+    return np.array([r * np.cos(phi), r * np.sin(phi), table_top + spec.half_height]), yaw
+
+
 def table_z(robot: Robot) -> float:
     """Table top in the base frame: the arm's mounting face (wam.toml safety.table_z)."""
     return float(robot.safety["table_z"])
@@ -310,55 +322,6 @@ def parking_position(robot: Robot, cfg: SceneConfig, index: int) -> tuple[float,
     (with collisions off and gravity compensated) out of the physics."""
     floor_z = table_z(robot) - cfg.floor_below_table
     return (-1.5, -1.0 + 0.5 * index, floor_z - 1.0)
-
-
-@dataclass
-class SceneIndex:
-    """Ids into the compiled scene, looked up once."""
-
-    arm_joints: np.ndarray
-    hand_qpos: dict[str, int]        # f1_spread, f1_inner, ... -> qpos address
-    hand_actuators: dict[str, int]   # f1, f2, f3, spread -> actuator id
-    tool_site: int
-    object_body: dict[str, int]
-    object_geom: dict[str, int]
-    object_qpos: dict[str, int]      # free joint qpos address (7 values)
-    object_qvel: dict[str, int]      # free joint dof address (6 values)
-    object_markers: dict[str, np.ndarray]  # (k, 3) marker base positions in the body frame
-    table_geom: int
-
-    @classmethod
-    def build(cls, model: mujoco.MjModel, robot: Robot, objects: tuple[str, ...]) -> "SceneIndex":
-        n = robot.dof
-        names = [model.joint(j).name for j in range(n)]
-        if names != [f"j{i}" for i in range(1, n + 1)]:
-            raise RuntimeError(f"the arm's joints must come first in the scene, got {names}")
-        if [model.actuator(a).name for a in range(n)] != [f"m{i}" for i in range(1, n + 1)]:
-            raise RuntimeError("the arm's torque motors must be the scene's first actuators")
-        jid = lambda name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)  # noqa: E731
-        hand_q = {}
-        for name in ("f1_spread", "f2_spread", "f1_inner", "f2_inner", "f3_inner", "f1_outer", "f2_outer", "f3_outer"):
-            j = jid(name)
-            if j >= 0:
-                hand_q[name] = int(model.jnt_qposadr[j])
-        hand_a = {}
-        for name in ("f1", "f2", "f3", "spread"):
-            a = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, name)
-            if a >= 0:
-                hand_a[name] = a
-        ob, og, oq, ov, om = {}, {}, {}, {}, {}
-        for o in objects:
-            b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, o)
-            ob[o] = b
-            og[o] = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, o)
-            j = jid(f"{o}_free")
-            oq[o] = int(model.jnt_qposadr[j])
-            ov[o] = int(model.jnt_dofadr[j])
-            sites = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, f"{o}_marker{k}")
-                     for k in range(len(OBJECTS[o].markers))]
-            om[o] = np.array([model.site_pos[s] for s in sites])
-        return cls(np.arange(n), hand_q, hand_a, mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tool"),
-                   ob, og, oq, ov, om, mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "table"))
 
 
 def lowest_point(spec: ObjectSpec, R: np.ndarray, p: np.ndarray) -> float:

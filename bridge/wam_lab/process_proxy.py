@@ -38,11 +38,11 @@ import traceback
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from .errors import BridgeError
+from .errors import EmulatorProcessError
 
-_PRELOAD = ["numpy", "mujoco", "can", "wam_bridge.puck_emulator", "wam_bridge.cannelloni", "wam_bridge.lab.lab",
-            "wam_bridge.lab.physics", "wam_bridge.hand.emulator", "wam_bridge.tracking.natnet_emulator",
-            "wam_description", "wam_env.scene"]
+_PRELOAD = ["numpy", "mujoco", "can", "wam_bridge.cannelloni", "wam_description", "wam_description.scene",
+            "wam_lab.puck_emulator", "wam_lab.lab", "wam_lab.physics", "wam_lab.hand.emulator",
+            "wam_lab.natnet_emulator"]
 _ctx_lock = threading.Lock()
 _ctx = None
 
@@ -78,10 +78,6 @@ def _without_main():
     finally:
         for k, v in saved.items():
             main.__dict__[k] = v
-
-
-class EmulatorProcessError(BridgeError):
-    """The emulator's child process failed to start, died, or raised."""
 
 
 @dataclass

@@ -1,12 +1,12 @@
 """An emulator of the BH8-280's four hand pucks (11-14) on any python-can bus,
-backed by a :class:`~wam_bridge.hand.model.HandModel` (barrett_protocol.md §10).
+backed by a :class:`~wam_lab.hand.model.HandModel` (barrett_protocol.md §10).
 
 It is the hand's stand-in, not a mock of the host: it speaks the puck protocol
 (:mod:`wam_bridge.can_protocol` encoders, :mod:`wam_bridge.property_table`
 ids) over a real transport (the cannelloni UDP tunnel in the tests), so the
 driver under test (:class:`~wam_bridge.hand.can_driver.CanBarrettHand`) is the
 code that drives a real hand. It can share a bus with the arm's
-:class:`~wam_bridge.puck_emulator.PuckEmulator` (on python-can's ``virtual``
+:class:`~wam_lab.puck_emulator.PuckEmulator` (on python-can's ``virtual``
 bus, or two SocketCAN sockets): it answers only nodes 11-14 and groups 0 and
 5, and the arm's pucks ignore those.
 
@@ -54,17 +54,18 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
-from ..can_protocol import (STATUS_READY, STATUS_RESET, Frame, Group, PropertyGet, PuckMode,
-                            decode_packed_torques, decode_property, encode_packed_position, encode_set,
-                            host_frame_targets, position_mod22, reply_id)
-from ..errors import ProtocolError
+from wam_bridge.can_protocol import (STATUS_READY, STATUS_RESET, Frame, Group, PropertyGet, PuckMode,
+                                     decode_packed_torques, decode_property, encode_packed_position, encode_set,
+                                     host_frame_targets, position_mod22, reply_id)
+from wam_bridge.errors import ProtocolError
+from wam_bridge.property_table import ROLE_BHAND, PropertyTable, PuckKind, table_for
+from wam_bridge.hand.bh280 import (ACCEL_ONE, CMD_CLOSE, CMD_HI, CMD_IC, CMD_IO, CMD_MOVE, CMD_NAMES, CMD_OPEN, CMD_TC, CMD_TO,
+                                   HAND_GROUPS, HAND_PUCK_IDS, STRAIN_MAX, BH280Transmission)
+from wam_bridge.hand.protocol import SPREAD
+
+from ..errors import EmulatorError
 from ..service import BackgroundService
-from ..property_table import ROLE_BHAND, PropertyTable, PuckKind, table_for
-from .bh280 import (ACCEL_ONE, CMD_CLOSE, CMD_HI, CMD_IC, CMD_IO, CMD_MOVE, CMD_NAMES, CMD_OPEN, CMD_TC, CMD_TO,
-                    HAND_GROUPS, HAND_PUCK_IDS, STRAIN_MAX, BH280Transmission)
-from .errors import EmulatorError
 from .model import HandModel, KinematicHandConfig, KinematicHandModel
-from .protocol import SPREAD
 
 log = logging.getLogger(__name__)
 

@@ -25,14 +25,16 @@ from typing import Callable
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..tracking.errors import NatNetConnectionError
-from ..tracking.frames import CameraConvention, apply_transform, invert_transform, make_transform, \
-    stream_to_camera_points
-from ..tracking.markers import correlate_markers
+from wam_bridge.tracking.errors import NatNetConnectionError
+from wam_bridge.tracking.frames import CameraConvention, apply_transform, invert_transform, make_transform, \
+                                       stream_to_camera_points
+from wam_bridge.tracking.markers import correlate_markers
+from wam_description.dh import DHChain
+from wam_description.markers import default_marker_offsets
+
 from .data import Capture
 from .design import CalibrationDesign
 from .errors import CalibrationSourceError
-from .kinematics import DHChain
 
 
 class CalibrationSource(abc.ABC):
@@ -58,25 +60,6 @@ class CalibrationSource(abc.ABC):
 
 # --------------------------------------------------------------------------
 # Simulation
-
-
-def default_marker_offsets(marker_links: tuple[int, ...]) -> np.ndarray:
-    """Plausible, deliberately asymmetric marker positions (m) in their D-H
-    link frames. Link 1 (α = -π/2): y1 points down z0, so ``-y`` is the
-    height above the shoulder; x1/z1 are radial. Link 3: ``+y3`` points back
-    along the upper arm toward the shoulder."""
-    link1 = [(0.12, 0.10, 0.03), (0.05, 0.18, -0.11), (-0.09, 0.06, 0.10), (0.02, 0.24, 0.13),
-             (-0.11, 0.15, -0.04), (0.07, 0.03, 0.12)]
-    link3 = [(0.04, 0.16, 0.06), (-0.05, 0.25, 0.05), (0.06, 0.32, -0.04)]
-    out, i1, i3 = [], 0, 0
-    for link in marker_links:
-        if link == 1:
-            out.append(link1[i1 % len(link1)])
-            i1 += 1
-        else:
-            out.append(link3[i3 % len(link3)])
-            i3 += 1
-    return np.array(out, dtype=float)
 
 
 def random_camera_pose(rng: np.random.Generator, min_distance: float = 0.5, max_distance: float = 2.0

@@ -1,4 +1,4 @@
-"""The emulated lab in a process of its own (:mod:`wam_bridge.process_proxy`):
+"""The emulated lab in a process of its own (:mod:`wam_lab.process_proxy`):
 what tests and experiment scripts that drive the lab from Python use.
 
 In one process with the caller, the lab's CAN thread (which answers wamd's
@@ -24,7 +24,7 @@ import functools
 
 import numpy as np
 
-from ..process_proxy import ProcessOptions, ProcessProxy
+from .process_proxy import ProcessOptions, ProcessProxy
 from .lab import EmulatedLab, LabConfig
 
 

@@ -38,7 +38,7 @@ What it emulates
   separately; under GIL contention that took several ms and wamd skipped
   the tick (``scripts/bench_puck_emulator.py``; ``reply_timing()`` has the
   per-request timings). For the same reason tests run the emulator in a
-  process of its own (:mod:`wam_bridge.process_proxy`).
+  process of its own (:mod:`wam_lab.process_proxy`).
 - **Torques.** Packed torque frames to groups 1 and 2 (``TORQ | 0x80``, four
   14-bit slots) set each puck's command from its PIDX slot. A puck applies
   its command clamped to +-MT, and only while it is awake, in MODE 2
@@ -96,7 +96,7 @@ Shared physics
 ==============
 By default the emulator owns a MuJoCo model of the arm alone and steps it on
 its own thread. Given ``physics=`` (a :class:`SharedPhysics`, e.g. the
-emulated lab's whole scene in :mod:`wam_bridge.lab`), it drives the first
+emulated lab's whole scene in :mod:`wam_lab`), it drives the first
 ``dof`` joints and actuators of that model instead: it steps it only through
 the owner's ``step_to`` (real time, the owner's catch-up rule), takes the owner's lock for every
 read and write, writes only the arm's actuators (the hand's stay the hand
@@ -124,15 +124,19 @@ from dataclasses import dataclass
 from typing import Callable, Protocol, Sequence
 
 import can
+import mujoco
 import numpy as np
 
-from .can_protocol import (HOST, SAFETY_MODULE, STATUS_READY, STATUS_RESET, Frame, Group, PropertyGet,
-                           PuckMode, PuckTransmission, SafetyMode, decode_packed_torques,
-                           decode_property, encode_packed_position, encode_set, position_mod22, reply_id,
-                           host_frame_targets, torque_group_slot)
-from .errors import ProtocolError
+from wam_bridge.can_protocol import (HOST, SAFETY_MODULE, STATUS_READY, STATUS_RESET, Frame, Group, PropertyGet,
+                                     PuckMode, PuckTransmission, SafetyMode, decode_packed_torques,
+                                     decode_property, encode_packed_position, encode_set, position_mod22, reply_id,
+                                     host_frame_targets, torque_group_slot)
+from wam_bridge.errors import ProtocolError
+from wam_bridge.property_table import ROLE_SAFETY, ROLE_TATER, PropertyTable, PuckKind, table_for
+from wam_description import load
+from wam_description.mjcf import to_mjcf
+
 from .service import BackgroundService
-from .property_table import ROLE_SAFETY, ROLE_TATER, PropertyTable, PuckKind, table_for
 
 log = logging.getLogger(__name__)
 
@@ -308,11 +312,6 @@ class PuckEmulator(BackgroundService):
 
     def __init__(self, bus, config: EmulatorConfig | None = None, *, clock: Callable[[], float] = time.monotonic,
                  physics: SharedPhysics | None = None):
-        import mujoco
-
-        from wam_description import load
-        from wam_description.mjcf import to_mjcf
-
         self.bus = bus
         self.config = cfg = config or EmulatorConfig()
         self.robot = load(cfg.arm)

@@ -14,7 +14,7 @@ steps as wall time has passed); if the thread falls behind by more than
 ``max_catch_up_s`` (a stalled process on a loaded machine) it slows down
 rather than jumps, and counts the loss in :attr:`ScenePhysics.lag_s`. The
 limit is a few control periods (5 ms) for the reason given at
-:attr:`wam_bridge.puck_emulator.EmulatorConfig.max_catch_up_s`.
+:attr:`wam_lab.puck_emulator.EmulatorConfig.max_catch_up_s`.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from typing import Callable
 import mujoco
 import numpy as np
 
-from ..service import BackgroundService
+from .service import BackgroundService
 from .errors import LabError
 
 
@@ -81,7 +81,7 @@ class ScenePhysics(BackgroundService):
     def step_to(self, now: float) -> int:
         """Advance to wall-clock ``now``; returns the number of steps taken.
         Called by the one thread that drives the scene (this object's own,
-        or the puck emulator's, see :class:`~wam_bridge.puck_emulator.PuckEmulator`)."""
+        or the puck emulator's, see :class:`~wam_lab.puck_emulator.PuckEmulator`)."""
         if self._t0 is None:
             self._t0 = now
         target = int((now - self._t0) / self._dt) - self._lag_steps
