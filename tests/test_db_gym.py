@@ -13,7 +13,8 @@ import wam_gad
 from gad_support import CALIBRATION, assert_ticks_equal, record_episodes, url  # noqa: F401  (fixture)
 from wam_gad import ControllerTicks, Outcome
 from wam_gad.codec import values_equal
-from wam_gad.replay import commands, make_env, replay, trajectory_distance
+from wam_env.resim import make_env, resimulate
+from wam_gad.replay import commands, trajectory_distance
 
 
 def test_the_test_environment_is_a_valid_gymnasium_env():
@@ -121,11 +122,11 @@ def test_recorded_commands_replay_exactly_and_a_changed_controller_is_measured(u
         assert cmds.env_id == gad_testenv.ENV_ID and cmds.seed == ep.info.seed and len(cmds.actions) == 40
         assert all(values_equal(a, b) for a, b in zip(cmds.actions, ep.steps.action))
         # the same env, seed and actions reproduce the recorded trajectory exactly
-        same = replay(eid, db)
+        same = resimulate(eid, db)
         assert (same.steps_run, same.ended_early) == (40, False)
         assert same.distance.rms == 0.0 and same.distance.max == 0.0 and same.distance.n_aligned == 400
         # a softer controller (kp 400 -> 100) tracks worse: a positive, bounded distance
-        soft = replay(eid, db, env_overrides={"kp": 100.0}, record=True)
+        soft = resimulate(eid, db, env_overrides={"kp": 100.0}, record=True)
         assert 0 < soft.distance.rms <= soft.distance.max < 1.0
         rep = db.experiment(soft.replay_experiment_id)
         assert (rep.info.experiment_type, rep.info.replay_of, rep.info.seed) == ("replay", eid, ep.info.seed)
@@ -141,7 +142,7 @@ def test_a_real_robot_recording_cannot_be_resimulated(url):
         eid = rec.begin(wam_gad.ExperimentInfo(source="real", robot="wam4"))
         rec.end()
         with pytest.raises(wam_gad.ReplayError, match="no environment id"):
-            replay(eid, db)
+            resimulate(eid, db)
 
 
 def _line(t: np.ndarray, n: int = 3, offset: float = 0.0, clock: float = 0.0) -> ControllerTicks:

@@ -19,6 +19,7 @@ import wam_gad
 from gad_support import CALIBRATION, TESTS_DIR, assert_ticks_equal, url  # noqa: F401  (fixture)
 from wam_gad import (ControllerTicks, EnvSteps, ExperimentInfo, HandSamples, Outcome, TrackableTrack,
                      TrackingFrames)
+from wam_env.resim import resimulate
 from wam_gad.codec import values_equal
 
 
@@ -211,9 +212,7 @@ def test_sigkill_mid_episode_leaves_every_flushed_sample_readable_and_marked_inc
         ep = db.load_episode(rec.id)
         assert np.array_equal(ep.ticks.block, np.arange(1, rec.n_ticks + 1))  # no gap, in order
         # and the samples are right: re-simulating the stored seed and actions reproduces them
-        from wam_gad.replay import replay
-
-        res = replay(rec.id, db, env_overrides={"step_sleep_s": 0.0})
+        res = resimulate(rec.id, db, env_overrides={"step_sleep_s": 0.0})
         assert res.distance is not None and res.distance.n_aligned >= rec.n_ticks - 10
         assert res.distance.max == 0.0
 

@@ -122,6 +122,6 @@ def test_an_episode_recorded_from_the_real_env_references_its_calibration(env, c
     with wam_gad.Database(str(db_path)) as db:
         ep = db.load_episode(eid)
     assert getattr(ep.info.source, "value", ep.info.source) == "real"
-    assert ep.info.calibration is not None and ep.info.calibration.uuid == record.uuid
+    assert ep.info.calibration is not None and ep.info.calibration.uuid == record["uuid"]
     assert np.allclose(ep.info.calibration.T_cam_base, Calibration.load(calibration).Tcamwam)
     assert ep.ticks is not None and len(ep.ticks.block) > 0 and (np.diff(ep.ticks.block) == 1).all()

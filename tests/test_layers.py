@@ -31,7 +31,7 @@ MAY_IMPORT = {
     "wam_env": {"wam_description", "wamctl", "wam_bridge", "wam_lab"},
     "wam_gad": {"wam_description"},
 }
-APPLICATION = {"wam_env.cli", "wam_env.commands"}
+APPLICATION = {"wam_env.cli", "wam_env.commands", "wam_env.resim"}
 # third-party packages a layer must not need (a lab PC runs the drivers without them)
 MAY_NOT_USE = {
     "wam_description": {"mujoco", "pinocchio", "gymnasium", "rerun", "scipy"},
@@ -40,13 +40,9 @@ MAY_NOT_USE = {
     "wam_gad": {"mujoco", "torch", "stable_baselines3"},
 }
 
-# Edges against the layering that issue 13 has still to remove (the calibration
-# record the database stores is converted in wam_env from wam_gad's record type).
-# The test fails on any edge not listed here, and on a listed one that is gone,
-# so the list only shrinks.
-KNOWN = {
-    ("wam_env.calibration_file", "wam_gad.records"),
-}
+# Edges against the layering still to remove; the test fails on any edge not
+# listed here, and on a listed one that is gone, so the list only shrinks.
+KNOWN: set[tuple[str, str]] = set()
 
 
 def _modules() -> dict[str, tuple[Path, bool]]:

@@ -11,19 +11,20 @@ from __future__ import annotations
 
 import hashlib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from .calibration.errors import CalibrationError
+from .calibration.record import Calibration
 from .errors import EnvConfigError
 
 
-def load_saved_calibration(path: str | Path):
-    """(wam_env.calibration.Calibration, wam_gad.Calibration) of the JSON
-    at ``path``; :class:`EnvConfigError` naming the file if it is unusable."""
-    from wam_env.calibration.errors import CalibrationError
-    from wam_env.calibration.record import Calibration
-    from wam_gad.records import Calibration as GadCalibration
-
+def load_saved_calibration(path: str | Path) -> tuple[Calibration, dict[str, Any]]:
+    """The saved calibration at ``path`` and the fields of the database's
+    calibration record (:class:`wam_gad.records.Calibration`, which an
+    experiment's ``info["experiment"]["calibration"]`` mapping becomes);
+    :class:`EnvConfigError` naming the file if it is unusable."""
     path = Path(path)
     try:
         raw = path.read_bytes()
@@ -34,7 +35,7 @@ def load_saved_calibration(path: str | Path):
         raise EnvConfigError(f"calibration={str(path)!r}: {e}") from e
     links = np.asarray(cal.marker_links)
     pcam = np.concatenate(cal.pcam) if cal.pcam else np.zeros((0, 3))
-    record = GadCalibration(
+    record = dict(
         T_cam_base=cal.Tcamwam, err_mean=cal.errmean, err_max=cal.errmax, residual=cal.residual.ravel(),
         q=cal.q, p_cam=pcam, tracked_markers=cal.observations.astype(float).reshape(-1, 3),
         marker3=cal.marker_offsets[links == links.max()] if len(links) else np.zeros((0, 3)),

@@ -26,6 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="wam", description="WAM grasping test bed: simulation, controller, bridge and grasp database.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
+    added = {}
     for name in COMMAND_MODULES:
         try:
             mod = importlib.import_module(name)
@@ -33,7 +34,9 @@ def build_parser() -> argparse.ArgumentParser:
             if e.name == name:
                 continue  # that package has no commands yet
             raise
-        mod.add_commands(sub)
+        added[name] = mod.add_commands(sub)
+    # `wam db resim` re-simulates a recorded episode: the database's command, the simulation's work
+    importlib.import_module("wam_env.resim").add_db_commands(added["wam_gad.cli"])
     return parser
 
 

@@ -7,7 +7,7 @@ Modules:
 * :mod:`wam_gad.recorder` — :class:`Recorder`: incremental, crash-safe writes
 * :mod:`wam_gad.gym_wrapper` — :class:`RecordEpisodes` for Gymnasium envs
 * :mod:`wam_gad.lerobot` — export/import as a LeRobot v3 dataset
-* :mod:`wam_gad.replay` — recorded commands, re-simulation, trajectory distance
+* :mod:`wam_gad.replay` — recorded commands and the trajectory distance (re-simulation: :mod:`wam_env.resim`)
 * :mod:`wam_gad.rerun_log` — Rerun visualisation, live and from the database
 * :mod:`wam_gad.cli` — ``wam db ...``
 

@@ -47,7 +47,7 @@ def _filter_of(a: argparse.Namespace, **kw: Any):
                             policy=a.policy, env_id=a.env_id, since=a.since, until=a.until, **kw)
 
 
-def _open(a: argparse.Namespace, *, write: bool = False, create: bool = False, migrate: bool = False):
+def open_database(a: argparse.Namespace, *, write: bool = False, create: bool = False, migrate: bool = False):
     """The database of ``--db``: read-only unless the command writes."""
     from .db import Database
 
@@ -66,7 +66,7 @@ def _table(rows: list[dict[str, Any]], cols: list[str], out=None) -> None:
 # --------------------------------------------------------------------------- commands
 
 def cmd_list(a: argparse.Namespace) -> int:
-    with _open(a) as db:
+    with open_database(a) as db:
         recs = db.experiments(_filter_of(a, limit=a.limit, newest_first=a.newest))
     rows = [r.summary() for r in recs]
     if a.json:
@@ -84,7 +84,7 @@ def cmd_list(a: argparse.Namespace) -> int:
 def cmd_show(a: argparse.Namespace) -> int:
     import numpy as np
 
-    with _open(a) as db:
+    with open_database(a) as db:
         rec = db.experiment(a.id)
         ticks = db.ticks(rec.id, 0, 1) if rec.n_ticks else None
         last = db.ticks(rec.id, rec.n_ticks - 1, rec.n_ticks) if rec.n_ticks else None
@@ -125,7 +125,7 @@ def cmd_export(a: argparse.Namespace) -> int:
                                                                     "policy", "env_id", "since", "until")):
         print("wam db export: give experiment ids, filters or --all", file=sys.stderr)
         return 2
-    with _open(a) as db:
+    with open_database(a) as db:
         ids = _selection(a, db)
         rep = export_lerobot(db, ids, a.out, overwrite=a.overwrite, progress=not a.quiet)
     print(f"exported {rep.episodes} episodes, {rep.frames} frames at {rep.fps} Hz to {rep.root} (LeRobot v3.0)")
@@ -135,14 +135,14 @@ def cmd_export(a: argparse.Namespace) -> int:
 def cmd_import(a: argparse.Namespace) -> int:
     from .lerobot import import_lerobot
 
-    with _open(a, write=True, create=True, migrate=True) as db:
+    with open_database(a, write=True, create=True, migrate=True) as db:
         ids = import_lerobot(db, a.path, skip_existing=a.skip_existing, progress=not a.quiet)
     print(f"imported {len(ids)} episodes: ids {ids}")
     return 0
 
 
 def cmd_delete(a: argparse.Namespace) -> int:
-    with _open(a, write=True) as db:
+    with open_database(a, write=True) as db:
         recs = [db.experiment(e) for e in a.ids]
         if not a.yes:
             print("would delete: " + ", ".join(f"{r.id} ({r.info.experiment_type}, {r.n_ticks} ticks)" for r in recs))
@@ -156,7 +156,7 @@ def cmd_delete(a: argparse.Namespace) -> int:
 def cmd_query(a: argparse.Namespace) -> int:
     import numpy as np
 
-    with _open(a) as db:
+    with open_database(a) as db:
         if a.what == "sql":
             if not a.sql:
                 print("wam db query sql: give the query with --sql", file=sys.stderr)
@@ -188,7 +188,7 @@ def cmd_query(a: argparse.Namespace) -> int:
 def cmd_replay(a: argparse.Namespace) -> int:
     from .rerun_log import replay_from_database
 
-    with _open(a) as db:
+    with open_database(a) as db:
         if not (a.save or a.spawn or a.serve):
             a.spawn = True
         logger = replay_from_database(db, a.id, save=a.save, spawn=a.spawn, serve=a.serve, web_port=a.web_port,
@@ -207,29 +207,8 @@ def cmd_replay(a: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_resim(a: argparse.Namespace) -> int:
-    from .replay import replay
-
-    with _open(a, write=a.record) as db:
-        res = replay(a.id, db, record=a.record)
-    d = {"experiment_id": res.experiment_id, "steps_run": res.steps_run, "steps_recorded": res.steps_recorded,
-         "ended_early": res.ended_early, "replay_experiment_id": res.replay_experiment_id,
-         "distance": res.distance.as_dict() if res.distance else None}
-    if a.json:
-        print(json.dumps(d, indent=2))
-    else:
-        print(f"replayed experiment {res.experiment_id}: {res.steps_run}/{res.steps_recorded} steps"
-              + (" (episode ended early)" if res.ended_early else ""))
-        if res.distance:
-            print(f"joint-position error vs recorded: RMS {res.distance.rms:.3e} rad, max {res.distance.max:.3e} rad "
-                  f"over {res.distance.n_aligned} ticks ({res.distance.span_s:.3f} s)")
-        if res.replay_experiment_id:
-            print(f"recorded as experiment {res.replay_experiment_id}")
-    return 0
-
-
 def cmd_info(a: argparse.Namespace) -> int:
-    with _open(a) as db:
+    with open_database(a) as db:
         counts = db.counts()
         print(f"database: {db.display_url}\nschema version: {db.version}")
         for k, v in counts.items():
@@ -245,7 +224,7 @@ def cmd_migrate(a: argparse.Namespace) -> int:
     return 0
 
 
-def _guard(func):
+def guard(func):
     def run(a: argparse.Namespace) -> int:
         try:
             return func(a)
@@ -255,8 +234,9 @@ def _guard(func):
     return run
 
 
-def add_commands(subparsers) -> None:
-    """Add ``db`` and its subcommands to the ``wam`` parser."""
+def add_commands(subparsers):
+    """Add ``db`` and its subcommands to the ``wam`` parser; returns ``db``'s
+    subparsers, to which the simulation side adds ``resim`` (:mod:`wam_env.resim`)."""
     p = subparsers.add_parser("db", help="the grasp acquisition database (list, show, export, replay ...)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--db", metavar="URL", default=None,
@@ -270,12 +250,12 @@ def add_commands(subparsers) -> None:
     s.add_argument("--limit", type=int)
     s.add_argument("--newest", action="store_true", help="newest first")
     s.add_argument("--json", action="store_true")
-    s.set_defaults(func=_guard(cmd_list))
+    s.set_defaults(func=guard(cmd_list))
 
     s = sub.add_parser("show", help="show one experiment")
     s.add_argument("id", help="experiment id or uuid")
     s.add_argument("--json", action="store_true")
-    s.set_defaults(func=_guard(cmd_show))
+    s.set_defaults(func=guard(cmd_show))
 
     s = sub.add_parser("export", help="export experiments as a LeRobot v3.0 dataset")
     s.add_argument("ids", nargs="*", help="experiment ids or uuids (or use filters / --all)")
@@ -285,18 +265,18 @@ def add_commands(subparsers) -> None:
     s.add_argument("--format", choices=["lerobot"], default="lerobot")
     s.add_argument("--overwrite", action="store_true")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
-    s.set_defaults(func=_guard(cmd_export))
+    s.set_defaults(func=guard(cmd_export))
 
     s = sub.add_parser("import", help="import a dataset written by `wam db export`")
     s.add_argument("path")
     s.add_argument("--skip-existing", action="store_true", help="skip experiments whose uuid is present")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
-    s.set_defaults(func=_guard(cmd_import))
+    s.set_defaults(func=guard(cmd_import))
 
     s = sub.add_parser("delete", help="delete experiments and all their samples")
     s.add_argument("ids", nargs="+")
     s.add_argument("--yes", action="store_true", help="really delete")
-    s.set_defaults(func=_guard(cmd_delete))
+    s.set_defaults(func=guard(cmd_delete))
 
     s = sub.add_parser("query", help="run a read-only SQL query or a named query")
     s.add_argument("what", choices=["sql", "grasps", "finger-vs-arm"],
@@ -305,7 +285,7 @@ def add_commands(subparsers) -> None:
     s.add_argument("--sql", help="the SQL (read-only)")
     _filters(s)
     s.add_argument("--format", choices=["table", "csv", "json"], default="table")
-    s.set_defaults(func=_guard(cmd_query))
+    s.set_defaults(func=guard(cmd_query))
 
     s = sub.add_parser("replay", help="show a stored experiment in Rerun")
     s.add_argument("id")
@@ -314,16 +294,11 @@ def add_commands(subparsers) -> None:
     s.add_argument("--serve", action="store_true", help="serve over gRPC with a web viewer")
     s.add_argument("--web-port", type=int)
     s.add_argument("--grpc-port", type=int)
-    s.set_defaults(func=_guard(cmd_replay))
-
-    s = sub.add_parser("resim", help="re-simulate an experiment with its recorded actions and report the error")
-    s.add_argument("id")
-    s.add_argument("--record", action="store_true", help="record the replay as a new experiment")
-    s.add_argument("--json", action="store_true")
-    s.set_defaults(func=_guard(cmd_resim))
+    s.set_defaults(func=guard(cmd_replay))
 
     s = sub.add_parser("info", help="database URL, schema version and table sizes")
-    s.set_defaults(func=_guard(cmd_info))
+    s.set_defaults(func=guard(cmd_info))
 
     s = sub.add_parser("migrate", help="upgrade an older database schema")
-    s.set_defaults(func=_guard(cmd_migrate))
+    s.set_defaults(func=guard(cmd_migrate))
+    return sub

@@ -36,7 +36,7 @@ Contract with the wrapped environment (every key optional)
 to the wrapper take precedence over it.
 
 The environment id, its ``gym.make`` kwargs (``env.spec.kwargs``) and the
-reset seed and options are stored so :mod:`wam_gad.replay` can rebuild it.
+reset seed and options are stored so :mod:`wam_env.resim` can rebuild it.
 With ``auto_seed`` (default) a reset without a seed gets one drawn by the
 wrapper, so every recorded episode can be re-simulated exactly.
 

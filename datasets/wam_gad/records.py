@@ -230,6 +230,12 @@ class ExperimentInfo:
 
     def __post_init__(self) -> None:
         _set(self, source=Source.parse(self.source))
+        if isinstance(self.calibration, Mapping):   # as an environment's info gives it
+            try:
+                _set(self, calibration=Calibration(**self.calibration))
+            except TypeError as e:
+                raise RecordError(f"ExperimentInfo.calibration: {e} (the fields of Calibration: "
+                                  f"{', '.join(f.name for f in fields(Calibration))})") from None
         if self.dof is not None and not (1 <= int(self.dof) <= MAX_JOINTS):
             raise RecordError(f"ExperimentInfo.dof: must be 1..{MAX_JOINTS}, got {self.dof}")
         if self.handedness not in ("right", "left"):

@@ -20,6 +20,7 @@ from wam_description import load
 from wam_description.scene import OBJECTS, SceneConfig, build_mjcf, parking_position, table_z
 from wam_lab.scene_index import SceneIndex
 
+from ..calibration_file import load_saved_calibration
 from ..errors import InvalidAction, RenderUnavailable, ResetNeeded, TrackingError
 from ..ik import ArmIK
 from ..records import ControllerTicks, TrackingFrames
@@ -107,7 +108,6 @@ class WAMEnv(gym.Env):
         # hook: a saved calibration (calibration=<path>) is the T_base^camera estimate (wam_env.calibration_file)
         self._loaded_calibration = self._calibration_record = None
         if cfg.calibration:
-            from ..calibration_file import load_saved_calibration
             self._loaded_calibration, self._calibration_record = load_saved_calibration(cfg.calibration)
             self.tracker.fixed_estimate = self._loaded_calibration.Tcamwam
         # action space
