@@ -33,7 +33,7 @@ $(VENV)/.deps: pyproject.toml | $(VPY)
 	touch $@
 
 $(VENV)/.installed: $(VENV)/.deps $(CORE_SRC) pyproject.toml
-	$(PIP) install --no-build-isolation -e ".[test]"
+	$(PIP) install --no-build-isolation -e ".[all,test]"
 	touch $@
 
 clean:

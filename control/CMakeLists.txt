@@ -41,36 +41,47 @@ add_library(wamctl_core STATIC
   src/trajectory.cpp
   src/controller.cpp
   src/clearance.cpp
-  src/sim_plant.cpp
-  src/sim_step.cpp
   src/ik.cpp
   src/mocap_sim.cpp
   src/wire.cpp)
 target_include_directories(wamctl_core PUBLIC include)
-target_link_libraries(wamctl_core PUBLIC pinocchio::pinocchio_default pinocchio::pinocchio_parsers mujoco_wheel)
+target_link_libraries(wamctl_core PUBLIC pinocchio::pinocchio_default pinocchio::pinocchio_parsers)
 target_compile_options(wamctl_core PRIVATE -Wall -Wextra -O2)
+
+# The simulated arm: the MuJoCo plant under the controller. Apart from the
+# core, so that wamd and the core's binding load no simulator.
+add_library(wamctl_sim STATIC src/sim_plant.cpp src/sim_step.cpp)
+target_link_libraries(wamctl_sim PUBLIC wamctl_core mujoco_wheel)
+target_compile_options(wamctl_sim PRIVATE -Wall -Wextra -O2)
 
 nanobind_add_module(_wamctl NB_STATIC python/module.cpp)
 target_link_libraries(_wamctl PRIVATE wamctl_core)
 # Relative run paths: the absolute ones would point into pip's deleted build env.
 set_target_properties(_wamctl PROPERTIES
-  INSTALL_RPATH "$ORIGIN/../cmeel.prefix/lib;$ORIGIN/../mujoco"
+  INSTALL_RPATH "$ORIGIN/../cmeel.prefix/lib"
   BUILD_WITH_INSTALL_RPATH OFF)
 install(TARGETS _wamctl LIBRARY DESTINATION wamctl)
 
+nanobind_add_module(_wamctl_sim NB_STATIC python/module_sim.cpp)
+target_link_libraries(_wamctl_sim PRIVATE wamctl_sim)
+set_target_properties(_wamctl_sim PROPERTIES
+  INSTALL_RPATH "$ORIGIN/../cmeel.prefix/lib;$ORIGIN/../mujoco"
+  BUILD_WITH_INSTALL_RPATH OFF)
+install(TARGETS _wamctl_sim LIBRARY DESTINATION wamctl)
+
 add_executable(wamctl-selftest tools/selftest.cpp)
 target_link_libraries(wamctl-selftest PRIVATE wamctl_core)
-set_target_properties(wamctl-selftest PROPERTIES INSTALL_RPATH "$ORIGIN/../../cmeel.prefix/lib;$ORIGIN/../../mujoco")
+set_target_properties(wamctl-selftest PROPERTIES INSTALL_RPATH "$ORIGIN/../../cmeel.prefix/lib")
 install(TARGETS wamctl-selftest RUNTIME DESTINATION wamctl/bin)
 
 add_executable(wamctl-bench tools/bench.cpp)
 target_link_libraries(wamctl-bench PRIVATE wamctl_core)
-set_target_properties(wamctl-bench PROPERTIES INSTALL_RPATH "$ORIGIN/../../cmeel.prefix/lib;$ORIGIN/../../mujoco")
+set_target_properties(wamctl-bench PROPERTIES INSTALL_RPATH "$ORIGIN/../../cmeel.prefix/lib")
 install(TARGETS wamctl-bench RUNTIME DESTINATION wamctl/bin)
 
 # wamd: the real-time controller process (CAN to the pucks, UDP to clients).
 add_executable(wamd wamd/main.cpp wamd/can_bus.cpp wamd/pucks.cpp wamd/auth.cpp)
 target_link_libraries(wamd PRIVATE wamctl_core)
 target_compile_options(wamd PRIVATE -Wall -Wextra -O2)
-set_target_properties(wamd PROPERTIES INSTALL_RPATH "$ORIGIN/../../cmeel.prefix/lib;$ORIGIN/../../mujoco")
+set_target_properties(wamd PROPERTIES INSTALL_RPATH "$ORIGIN/../../cmeel.prefix/lib")
 install(TARGETS wamd RUNTIME DESTINATION wamctl/bin)

@@ -12,7 +12,7 @@ mocap-welded gripper, no controller), under uniformly random actions:
 * the share of that time spent inside MuJoCo's own stepping, as MuJoCo's
   profiler measures it (``data.timer[mjTIMER_STEP]``, the time inside every
   ``mj_step``), for both: ours call ``mj_step`` from C++ in the middle of the
-  controller's ticks (``wamctl.run_frames``), where Python cannot time it,
+  controller's ticks (``wamctl.sim.run_frames``), where Python cannot time it,
   and the same timer serves Fetch (whose figure timed around its
   ``mj_step(nstep=20)`` call is printed beside it as a check).
 

@@ -115,6 +115,28 @@ def test_every_package_imports_only_the_layers_below_it():
     assert not gone, f"no longer imported (remove them from KNOWN): {gone}"
 
 
+def _function_level_project_imports(name: str) -> list[tuple[str, int]]:
+    path, _ = MODULES[name]
+    out = []
+    for fn in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            for node in _runtime_nodes(fn):
+                if isinstance(node, ast.ImportFrom) and (node.level or (node.module or "").split(".")[0] in PACKAGES):
+                    out.append(("." * node.level + (node.module or ""), node.lineno))
+                elif isinstance(node, ast.Import):
+                    out += [(a.name, node.lineno) for a in node.names if a.name.split(".")[0] in PACKAGES]
+    return out
+
+
+def test_no_function_level_import_of_a_project_module():
+    """Imports at module level, where a cycle or a layer break shows; only a
+    command-line module may load its subcommands' code lazily, to start fast."""
+    found = [f"  {m}:{line} imports {t}" for m in sorted(MODULES)
+             if not (m.rsplit(".", 1)[-1].endswith("cli") or m in APPLICATION)
+             for t, line in sorted(set(_function_level_project_imports(m)))]
+    assert not found, "function-level imports of project modules:\n" + "\n".join(found)
+
+
 def test_no_module_imports_itself_back_through_others():
     edges = {m: {t for t, _ in GRAPH[m] if t in MODULES and t != m} for m in MODULES}
     state: dict[str, int] = {}

@@ -1,6 +1,13 @@
-"""The simulated WAM + BarrettHand test bed: robot description, kinematics,
-simulation under the compiled controller, and Gymnasium environments
-(``WAMReach-v0``, ``WAMGrasp-v0``, registered on import)."""
+"""The simulated WAM + BarrettHand test bed: kinematics, simulation under the
+compiled controller, the Gymnasium environments (``WAMReach-v0``,
+``WAMGrasp-v0``, ``WAMGraspReal-v0``, registered on import), and the
+procedures (calibration, identification).
+
+Layer (issue 13): above the drivers (:mod:`wam_bridge`) and the emulators
+(:mod:`wam_lab`); it never imports :mod:`wam_gad` (only the ``wam`` commands,
+:mod:`wam_env.cli`, :mod:`wam_env.commands` and :mod:`wam_env.resim`, join the
+two). The environments need the ``[sim]`` extra; without it (a lab PC's base
+install) nothing is registered and the calibration still runs."""
 
 import os as _os
 
@@ -9,6 +16,9 @@ import os as _os
 if "MUJOCO_GL" not in _os.environ and not _os.environ.get("DISPLAY") and not _os.environ.get("WAYLAND_DISPLAY"):
     _os.environ["MUJOCO_GL"] = "egl"
 
-from .registration import register_envs as _register_envs  # noqa: E402
+import importlib.util as _util  # noqa: E402
 
-_register_envs()
+if _util.find_spec("gymnasium") is not None:   # the [sim] extra
+    from .registration import register_envs as _register_envs
+
+    _register_envs()

@@ -7,36 +7,47 @@ import argparse
 import importlib
 import sys
 
-# (module, description) of every package that contributes subcommands.
-COMMAND_MODULES = [
-    "wam_env.commands",
-    "wam_env.identification.cli",
-    "wam_gad.cli",
-    "wam_bridge.cli",
-    "wam_bridge.wamd",
-    "wam_bridge.hand.cli",
-    "wam_env.calibration.cli",
-    "wam_bridge.tracking.cli",
-    "wam_lab.cli",
-]
+# Every module that contributes subcommands, and the extra that installs what it needs.
+COMMAND_MODULES = {
+    "wam_env.commands": "sim,db,viz",
+    "wam_env.identification.cli": "sim",
+    "wam_gad.cli": "db",
+    "wam_bridge.cli": "",
+    "wam_bridge.wamd": "",
+    "wam_bridge.hand.cli": "",
+    "wam_env.calibration.cli": "",
+    "wam_bridge.tracking.cli": "",
+    "wam_lab.cli": "lab",
+}
+PROJECT = ("wam_", "wamctl")
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="wam", description="WAM grasping test bed: simulation, controller, bridge and grasp database.")
+        prog="wam", description="WAM grasping test bed: simulation, controller, bridge and grasp database.",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    added = {}
-    for name in COMMAND_MODULES:
+    added, missing = {}, {}
+    for name, extra in COMMAND_MODULES.items():
         try:
             mod = importlib.import_module(name)
         except ModuleNotFoundError as e:
-            if e.name == name:
-                continue  # that package has no commands yet
-            raise
+            if not e.name or e.name.startswith(PROJECT):
+                raise                               # our own code is missing: a broken install, say so
+            missing[name] = (extra, e.name)         # a third-party package of an extra not installed
+            continue
         added[name] = mod.add_commands(sub)
-    # `wam db resim` re-simulates a recorded episode: the database's command, the simulation's work
-    importlib.import_module("wam_env.resim").add_db_commands(added["wam_gad.cli"])
+    if "wam_gad.cli" in added:
+        try:  # `wam db resim` re-simulates a recorded episode: the database's command, the simulation's work
+            importlib.import_module("wam_env.resim").add_db_commands(added["wam_gad.cli"])
+        except ModuleNotFoundError as e:
+            if not e.name or e.name.startswith(PROJECT):
+                raise
+            missing["wam_env.resim"] = ("sim", e.name)
+    if missing:
+        parser.epilog = "not installed here (no " + ", ".join(sorted({m for _, m in missing.values()})) + "): " + \
+            "; ".join(f"{n} (pip install 'wam-testbed[{x}]')" for n, (x, _) in missing.items())
     return parser
 
 

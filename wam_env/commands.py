@@ -6,7 +6,19 @@ import argparse
 import json
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
+from scipy.spatial.transform import Rotation
+
+from wam_description import load
+from wam_description.mjcf import to_mjcf
+from wam_description.urdf import to_urdf
+from wam_gad import RecordEpisodes
+from wam_gad.db import Database
+from wam_gad.rerun_log import RerunLogger
+
+from .scripted import ScriptedGrasp
+from .sim import SimArm, SimConfig
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -36,15 +48,6 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
 def grasp_demo(args: argparse.Namespace) -> int:
     """`make demo`: one scripted grasp, recorded to the database and to Rerun."""
-    import gymnasium as gym
-
-    import wam_env  # noqa: F401  (registers the environments)
-    from wam_gad import RecordEpisodes
-    from wam_gad.db import Database
-    from wam_gad.rerun_log import RerunLogger
-
-    from .scripted import ScriptedGrasp
-
     args.out.mkdir(parents=True, exist_ok=True)
     db = Database(args.db)
     rrd = args.out / f"demo_grasp_{args.object}_seed{args.seed}.rrd"
@@ -73,9 +76,6 @@ def grasp_demo(args: argparse.Namespace) -> int:
 
 
 def export_model(args: argparse.Namespace) -> int:
-    from wam_description import load
-    from wam_description.mjcf import to_mjcf
-    from wam_description.urdf import to_urdf
     robot = load(args.arm)
     args.out.mkdir(parents=True, exist_ok=True)
     for name, text in ((f"{args.arm}.urdf", to_urdf(robot)), (f"{args.arm}_full.urdf", to_urdf(robot, hand="full")),
@@ -86,10 +86,6 @@ def export_model(args: argparse.Namespace) -> int:
 
 
 def demo(args: argparse.Namespace) -> int:
-    from scipy.spatial.transform import Rotation
-
-    from .sim import SimArm, SimConfig
-
     arm = SimArm(SimConfig(arm=args.arm, inertia_ff=True, friction_comp=True, coriolis_comp=True))
     q0 = np.zeros(arm.dof)
     q0[1], q0[3] = 0.4, 1.6

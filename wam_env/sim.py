@@ -16,6 +16,7 @@ import mujoco
 import numpy as np
 
 import wamctl
+import wamctl.sim
 
 from wam_description import Robot, load
 from wam_description.geometry import collision_capsules
@@ -124,13 +125,13 @@ class SimArm:
         self.arm_model = wamctl.ArmModel.from_urdf_xml(to_urdf(self.robot))
         self.arm_data = wamctl.ArmData(self.arm_model)
         tr = self.robot.transmission
-        pc = wamctl.PlantConfig()
+        pc = wamctl.sim.PlantConfig()
         pc.substeps = int(round(cfg.physics_hz / cfg.control_hz))
         d = cfg.disturbances
         pc.friction, pc.encoder_quantization = d.friction, d.encoder_quantization
         pc.torque_quantization, pc.latency = d.torque_quantization, d.latency
         tool = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "tool")
-        self.plant = wamctl.SimPlant(self.model._address, self.data._address, self.robot.dof,
+        self.plant = wamctl.sim.SimPlant(self.model._address, self.data._address, self.robot.dof,
                                      np.ascontiguousarray(tr.j2mp), tr.counts_per_rev.astype(float),
                                      tr.ipnm.astype(float), float(tr.puck_torque_max), pc, tool)
         self.resolution = self.plant.joint_resolution()
@@ -161,7 +162,7 @@ class SimArm:
 
     def run(self, seconds: float) -> dict[str, np.ndarray]:
         """Run the closed loop for `seconds` (whole ticks) and return the log."""
-        return wamctl.run(self.controller, self.plant, int(round(seconds * self.config.control_hz)))
+        return wamctl.sim.run(self.controller, self.plant, int(round(seconds * self.config.control_hz)))
 
     def tool_pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         p, R, _ = wamctl.tool_kinematics(self.arm_model, self.arm_data, np.asarray(q, dtype=float))

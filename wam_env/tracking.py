@@ -205,7 +205,7 @@ class MarkerTracker:
         """Camera frames at times ``t`` (F,) of the trackables in view, at
         their true poses in the base frame: ``poses[name]`` is either
         ``(R (F, 3, 3), p (F, 3))`` or an (F, 12) array of position then R
-        row-major (what ``wamctl.run_frames`` records). The frames' raw
+        row-major (what ``wamctl.sim.run_frames`` records). The frames' raw
         markers are those of the trackables in view, in the order of
         ``poses``."""
         F = len(t)

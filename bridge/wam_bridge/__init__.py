@@ -10,7 +10,7 @@
 * the OptiTrack NatNet client and the camera-to-base frames (:mod:`.tracking`).
 
 Layer (issue 13): it imports the robot description and :mod:`wamctl` only,
-never MuJoCo, :mod:`wam_env` or :mod:`wam_gad`; its dependencies are numpy,
-python-can and pyserial, so a lab PC that runs the drivers installs nothing
-else. The emulators these drivers are tested against are :mod:`wam_lab`.
+never MuJoCo, :mod:`wam_env` or :mod:`wam_gad`; its dependencies are the base
+install's (numpy, scipy for the marker fits, python-can, pyserial, tqdm), so a
+lab PC that runs the drivers installs nothing else. The emulators these drivers are tested against are :mod:`wam_lab`.
 """

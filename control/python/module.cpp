@@ -16,9 +16,8 @@
 #include "wamctl/rotations.hpp"
 #include "wamctl/ik.hpp"
 #include "wamctl/mocap_sim.hpp"
-#include "wamctl/sim_plant.hpp"
-#include "wamctl/sim_step.hpp"
 #include "wamctl/wire.hpp"
+#include "binding.hpp"
 #include <nanobind/stl/array.h>
 #include <nanobind/stl/optional.h>
 #include <nanobind/stl/vector.h>
@@ -27,42 +26,9 @@
 namespace nb = nanobind;
 using namespace nb::literals;
 using namespace wamctl;
-
-using Arr1 = nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
-using Arr2 = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
-using Out = nb::ndarray<nb::numpy, double>;
-using ArrB = nb::ndarray<const bool, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
-using ArrA = nb::ndarray<const double, nb::c_contig, nb::device::cpu>;  // any shape, checked by size
+using namespace wamctl::binding;
 
 namespace {
-
-VecN to_vec(const Arr1& a, const char* name, int n = -1) {
-  if (a.shape(0) > kMaxDof) throw std::invalid_argument(std::string(name) + ": more than 7 entries");
-  if (n >= 0 && static_cast<int>(a.shape(0)) != n)
-    throw std::invalid_argument(std::string(name) + ": expected " + std::to_string(n) + " entries, got " +
-                                std::to_string(a.shape(0)));
-  VecN v(a.shape(0));
-  for (size_t i = 0; i < a.shape(0); ++i) v[i] = a(i);
-  return v;
-}
-
-Vec3 to_vec3(const Arr1& a, const char* name) {
-  if (a.shape(0) != 3) throw std::invalid_argument(std::string(name) + ": expected 3 entries");
-  return Vec3(a(0), a(1), a(2));
-}
-
-// A fresh numpy array owning a copy (returned as an object so that property
-// getters do not try to tie its lifetime to the C++ owner).
-template <class M>
-nb::object to_numpy(const M& m) {
-  const size_t r = m.rows(), c = m.cols();
-  auto* buf = new double[r * c];
-  for (size_t i = 0; i < r; ++i)
-    for (size_t j = 0; j < c; ++j) buf[i * c + j] = m(i, j);
-  nb::capsule owner(buf, [](void* p) noexcept { delete[] static_cast<double*>(p); });
-  if (c == 1) return nb::cast(Out(buf, {r}, owner), nb::rv_policy::move);
-  return nb::cast(Out(buf, {r, c}, owner), nb::rv_policy::move);
-}
 
 class CommandRefused : public std::runtime_error {
   using std::runtime_error::runtime_error;
@@ -70,73 +36,6 @@ class CommandRefused : public std::runtime_error {
 
 void check(const Status& s) {
   if (!s.ok) throw CommandRefused(s.message);
-}
-
-// A run's log, written by the C++ run straight into buffers that numpy
-// then owns (no copy: a run's log is returned on every environment step).
-template <class T>
-struct Buffer {
-  T* data = nullptr;
-  std::vector<size_t> shape;
-  Buffer(size_t rows, size_t cols) : data(new T[rows * cols ? rows * cols : 1]()), shape{rows} {
-    if (cols != 1) shape.push_back(cols);
-  }
-  Buffer(const Buffer&) = delete;
-  ~Buffer() { delete[] data; }
-  // Hand the buffer to numpy, `rows` rows of it (the run may stop early).
-  nb::ndarray<nb::numpy, T> release(size_t rows) {
-    T* p = data;
-    data = nullptr;
-    nb::capsule owner(p, [](void* q) noexcept { delete[] static_cast<T*>(q); });
-    std::vector<size_t> sh = shape;
-    sh[0] = rows;
-    return nb::ndarray<nb::numpy, T>(p, sh.size(), sh.data(), owner);
-  }
-};
-
-struct RunBuffers {
-  int capacity, n;
-  Buffer<double> t, q, qd, q_meas, qd_est, q_des, qd_des, qdd_des, tau, w_des, wd_des, tool;
-  Buffer<int32_t> mode;
-  Buffer<uint32_t> faults, block;
-  RunLog log;
-  RunBuffers(int cap, int n_)
-      : capacity(cap), n(n_), t(cap, 1), q(cap, n_), qd(cap, n_), q_meas(cap, n_), qd_est(cap, n_), q_des(cap, n_),
-        qd_des(cap, n_), qdd_des(cap, n_), tau(cap, n_), w_des(cap, 6), wd_des(cap, 6), tool(cap, 6), mode(cap, 1),
-        faults(cap, 1), block(cap, 1) {
-    log = RunLog{cap, n, t.data, q.data, qd.data, q_meas.data, qd_est.data, q_des.data, qd_des.data, qdd_des.data,
-                 tau.data, w_des.data, wd_des.data, tool.data, mode.data, faults.data, block.data};
-  }
-};
-
-nb::dict run_to_dict(RunBuffers& b, int rows) {
-  const size_t r = size_t(rows);
-  nb::dict d;
-  d["t"] = b.t.release(r);
-  d["q"] = b.q.release(r);
-  d["qd"] = b.qd.release(r);
-  d["q_meas"] = b.q_meas.release(r);
-  d["qd_est"] = b.qd_est.release(r);
-  d["q_des"] = b.q_des.release(r);
-  d["qd_des"] = b.qd_des.release(r);
-  d["qdd_des"] = b.qdd_des.release(r);
-  d["tau"] = b.tau.release(r);
-  d["w_des"] = b.w_des.release(r);
-  d["wd_des"] = b.wd_des.release(r);
-  d["tool"] = b.tool.release(r);
-  d["mode"] = b.mode.release(r);
-  d["faults"] = b.faults.release(r);
-  d["block"] = b.block.release(r);
-  return d;
-}
-
-template <class T>
-nb::ndarray<nb::numpy, T> owned(std::vector<size_t> shape) {
-  size_t size = 1;
-  for (size_t s : shape) size *= s;
-  auto* buf = new T[size ? size : 1];
-  nb::capsule owner(buf, [](void* p) noexcept { delete[] static_cast<T*>(p); });
-  return nb::ndarray<nb::numpy, T>(buf, shape.size(), shape.data(), owner);
 }
 
 Mat3 mat3_of(const Arr2& T, const char* name) {
@@ -502,51 +401,6 @@ NB_MODULE(_wamctl, m) {
         return d;
       });
 
-  nb::class_<PlantConfig>(m, "PlantConfig")
-      .def(nb::init<>())
-      .def_rw("substeps", &PlantConfig::substeps)
-      .def_rw("friction", &PlantConfig::friction)
-      .def_rw("encoder_quantization", &PlantConfig::encoder_quantization)
-      .def_rw("torque_quantization", &PlantConfig::torque_quantization)
-      .def_rw("latency", &PlantConfig::latency);
-
-  nb::class_<SimPlant>(m, "SimPlant", "The MuJoCo arm under the controller, with a real WAM's disturbances.")
-      .def("__init__", [](SimPlant* self, uintptr_t model_address, uintptr_t data_address, int dof, const Arr2& j2mp,
-                          const Arr1& counts, const Arr1& ipnm, double puck_max, const PlantConfig& cfg,
-                          int tool_site) {
-        Transmission tr;
-        tr.j2mp = MatN(dof, dof);
-        for (int i = 0; i < dof; ++i)
-          for (int j = 0; j < dof; ++j) tr.j2mp(i, j) = j2mp(i, j);
-        tr.counts = to_vec(counts, "counts", dof);
-        tr.ipnm = to_vec(ipnm, "ipnm", dof);
-        tr.puck_max = puck_max;
-        new (self) SimPlant(reinterpret_cast<mjModel*>(model_address), reinterpret_cast<mjData*>(data_address), dof,
-                            tr, cfg, tool_site);
-      }, "model_address"_a, "data_address"_a, "dof"_a, "j2mp"_a, "counts"_a, "ipnm"_a, "puck_max"_a, "config"_a,
-      "tool_site"_a, "Borrow Python mujoco's MjModel/MjData by their `_address` (keep them alive).")
-      .def("set_config", &SimPlant::set_config)
-      .def_prop_ro("config", &SimPlant::config)
-      .def("measure", [](const SimPlant& p) {
-        VecN q;
-        p.measure(q);
-        return to_numpy(q);
-      })
-      .def("command", [](SimPlant& p, const Arr1& tau) { p.command(to_vec(tau, "tau", p.dof())); })
-      .def("step", &SimPlant::step)
-      .def("joint_resolution", [](const SimPlant& p) { return to_numpy(p.joint_resolution()); });
-
-  m.def("run", [](Controller& c, SimPlant& p, int ticks) {
-        if (ticks < 0) throw std::invalid_argument("ticks must be >= 0");
-        RunBuffers buf(ticks, p.dof());
-        int done;
-        {
-          nb::gil_scoped_release release;
-          done = run(c, p, ticks, &buf.log, 0);
-        }
-        return run_to_dict(buf, done);
-      }, "controller"_a, "plant"_a, "ticks"_a,
-      "Run `ticks` control ticks in C++ (measure, tick, command, physics); returns the full-rate log.");
   // wamd's C++ wire parsers, for tests and fuzzing (atheris) from Python.
   m.def("wire_parse_arm_command", [](nb::bytes b) {
         wire::ArmCommand c;
@@ -615,61 +469,6 @@ NB_MODULE(_wamctl, m) {
         const auto f = wire::encode_packed_torques(wire::host_to_group(1), torq, v.data(), int(std::min<size_t>(v.size(), 4)));
         return nb::bytes(reinterpret_cast<const char*>(f.data.data()), f.len);
       }, "torq_property"_a, "values"_a);
-  nb::class_<HandServo>(m, "HandServo",
-                         "The BarrettHand's set-point loop (§2.6) on MuJoCo's hand servos: four consecutive "
-                         "actuators f1 f2 f3 spread from `act0`; ramps at `rate` (rad/s); a closing finger whose set "
-                         "point runs `stall_lag` ahead of it has stalled and holds until a new target.")
-      .def("__init__", [](HandServo* h, int act0, std::array<int, 3> finger_qpos, std::array<double, 4> rate,
-                          double stall_lag) {
-        new (h) HandServo();
-        if (act0 < 0) throw std::invalid_argument("act0 must be >= 0");
-        for (double r : rate)
-          if (!(r > 0)) throw std::invalid_argument("rate: every servo speed must be > 0");
-        if (!(stall_lag > 0)) throw std::invalid_argument("stall_lag must be > 0");
-        h->act0 = act0;
-        h->finger_qpos = finger_qpos;
-        h->rate = rate;
-        h->stall_lag = stall_lag;
-      }, "act0"_a, "finger_qpos"_a, "rate"_a, "stall_lag"_a)
-      .def("command", [](HandServo& h, double fingers, double spread) {
-        if (!std::isfinite(fingers) || !std::isfinite(spread)) throw std::invalid_argument("hand targets must be finite");
-        if (fingers != h.target[0]) h.stalled = {false, false, false};  // a new command starts a new move
-        h.target = {fingers, fingers, fingers, spread};
-      }, "fingers"_a, "spread"_a, "Set the finger (all three) and spread targets (rad).")
-      .def("reset", [](HandServo& h) {
-        h.target = {0, 0, 0, 0};
-        h.stalled = {false, false, false};
-      })
-      .def_prop_ro("target", [](const HandServo& h) { return std::vector<double>(h.target.begin(), h.target.end()); })
-      .def_prop_ro("stalled", [](const HandServo& h) { return std::vector<bool>(h.stalled.begin(), h.stalled.end()); });
-
-  m.def("run_frames", [](Controller& c, SimPlant& p, int ticks_per_frame, int frames, double frame_dt,
-                         HandServo* hand, int object_qpos) {
-        if (ticks_per_frame < 1 || frames < 0) throw std::invalid_argument("ticks_per_frame must be >= 1, frames >= 0");
-        if (object_qpos >= 0 && object_qpos + 7 > p.model()->nq)
-          throw std::invalid_argument("object_qpos: not a free joint's qpos address in this model");
-        if (hand) {
-          const int nu = p.model()->nu;
-          if (hand->act0 + 4 > nu) throw std::invalid_argument("HandServo.act0: the model has too few actuators");
-          for (int a : hand->finger_qpos)
-            if (a < 0 || a >= p.model()->nq) throw std::invalid_argument("HandServo.finger_qpos out of range");
-        }
-        RunBuffers buf(ticks_per_frame * frames, p.dof());
-        auto poses = owned<double>({size_t(frames), 12});
-        int done, ticks;
-        {
-          nb::gil_scoped_release release;
-          done = run_frames(c, p, ticks_per_frame, frames, frame_dt, hand, object_qpos, &buf.log, poses.data(), &ticks);
-        }
-        nb::dict d = run_to_dict(buf, ticks);
-        d["frames"] = done;
-        d["object_pose"] = poses;
-        return d;
-      }, "controller"_a, "plant"_a, "ticks_per_frame"_a, "frames"_a, "frame_dt"_a, "hand"_a.none(), "object_qpos"_a,
-      "One environment step in C++: `frames` × `ticks_per_frame` control ticks, the hand servo advanced by "
-      "`frame_dt` before each frame, the object's pose (frames × 12: position, R row-major; rows past `frames` "
-      "unset) after each. Returns the run log plus 'frames' and 'object_pose'.");
-
   nb::class_<MocapCamera>(m, "MocapCamera", "T_base^camera, true and calibrated (§3.2.3), and the eq. 3.18 match radius.")
       .def("__init__", [](MocapCamera* c, const Arr2& T_true, const Arr2& T_est, double match_radius) {
         new (c) MocapCamera();
@@ -754,8 +553,4 @@ NB_MODULE(_wamctl, m) {
           throw std::invalid_argument("horn_fit: needs at least three weighted markers");
         return nb::make_tuple(to_numpy(q), to_numpy(p));
       }, "base"_a, "seen"_a, "weight"_a, "Rigid fit seen ≈ R base + p (Horn 1987); returns (q x y z w, p).");
-  m.def("run_nolog", [](Controller& c, SimPlant& p, int ticks) {
-        nb::gil_scoped_release release;
-        return run(c, p, ticks, nullptr, 0);
-      }, "controller"_a, "plant"_a, "ticks"_a);
 }

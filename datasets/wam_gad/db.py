@@ -51,12 +51,13 @@ from typing import Any
 import numpy as np
 import sqlalchemy as sa
 
+from . import codec, store
 from . import schema as S
-from . import store
 from .errors import (CorruptDatabaseError, DatabaseBusyError, DatabaseError, DatabaseUnavailableError,
                      ExperimentNotFoundError, GADError, NotAGraspDatabaseError, ReadOnlyDatabaseError,
                      StorageFullError)
 from .migrations import ensure_schema
+from .recorder import Recorder, write_episode
 from .records import (ControllerTicks, EnvSteps, HandSamples, Outcome, Source, TrackingFrames)
 from .store import ExperimentRecord
 
@@ -346,7 +347,6 @@ class Database:
             rec = store.record_from_row(row, cal)
             n = rec.info.dof or _stored_dof(conn, eid)
             ticks = store.load_ticks(conn, eid, n) if n else None
-            from . import codec
 
             return Episode(record=rec, ticks=ticks, tracking=store.load_tracking(conn, eid),
                            hand=store.load_hand(conn, eid), steps=store.load_steps(conn, eid),
@@ -443,13 +443,11 @@ class Database:
 
     def recorder(self, **kw: Any):
         """A :class:`~wam_gad.recorder.Recorder` writing to this database."""
-        from .recorder import Recorder
 
         return Recorder(self, **kw)
 
     def insert_episode(self, ep: Episode) -> int:
         """Insert a whole episode (import) in one transaction; returns the new id."""
-        from .recorder import write_episode
 
         return write_episode(self, ep)
 

@@ -59,7 +59,9 @@ import gymnasium as gym
 import numpy as np
 
 from . import codec
+from .db import Database
 from .errors import RecordError
+from .recorder import DatabaseSink
 from .records import _own
 from .records import (ControllerTicks, EnvSteps, EpisodeSink, ExperimentInfo, HandSamples, Outcome,
                       Source, TrackingFrames)
@@ -228,8 +230,6 @@ class RecordEpisodes(StreamEpisodes):
                  info: Mapping[str, Any] | None = None, outcome_fn: OutcomeFn = default_outcome,
                  flush_interval: float = 0.5, auto_seed: bool = True, rerun: EpisodeSink | None = None,
                  on_flush: Callable[[Any], None] | None = None):
-        from .db import Database
-        from .recorder import DatabaseSink
 
         self._own_db = not isinstance(db, Database)
         self.db = Database(db) if self._own_db else db

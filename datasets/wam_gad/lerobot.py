@@ -59,6 +59,8 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from . import codec
+from . import schema as S
+from .db import Episode
 from .errors import ExportError, GADError
 from .records import (Calibration, ControllerTicks, EnvSteps, ExperimentInfo, HandSamples, Outcome, Source,
                       TrackableTrack, TrackingFrames)
@@ -468,7 +470,6 @@ def _ranges(table: pa.Table | None, key: str = "episode_index") -> dict[int, tup
 def read_lerobot(in_dir: str | os.PathLike) -> Iterator:
     """Yield every episode of a dataset written by :func:`export_lerobot`
     as a :class:`~wam_gad.db.Episode` (``record.id`` is -1: not stored)."""
-    from .db import Episode
 
     root = Path(in_dir).expanduser()
     man_path = root / "meta/wam_gad.json"
@@ -605,7 +606,6 @@ def import_lerobot(db, in_dir: str | os.PathLike, *, skip_existing: bool = False
 
     import sqlalchemy as sa
 
-    from . import schema as S
 
     episodes = list(read_lerobot(in_dir))
     ids: list[int] = []

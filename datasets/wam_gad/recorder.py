@@ -37,6 +37,7 @@ from datetime import datetime
 from typing import TYPE_CHECKING, Any
 
 from . import codec, store
+from . import schema as S
 from .errors import DatabaseError, GADError, RecordError, RecorderError
 from .records import (ControllerTicks, EnvSteps, ExperimentInfo, HandSamples, Outcome, Record,
                       TrackingFrames, utc_now)
@@ -355,7 +356,6 @@ def write_episode(db: Database, ep: Episode) -> int:
     a uuid already present is refused."""
     import sqlalchemy as sa
 
-    from . import schema as S
 
     info = ep.record.info
     with db.writing() as conn:

@@ -16,6 +16,7 @@ import numpy as np
 from gymnasium import spaces
 
 import wamctl
+import wamctl.sim
 from wam_description import load
 from wam_description.scene import OBJECTS, SceneConfig, build_mjcf, parking_position, table_z
 from wam_lab.scene_index import SceneIndex
@@ -92,8 +93,8 @@ class WAMEnv(gym.Env):
         if self._hand_act != list(range(self._hand_act[0], self._hand_act[0] + 4)):
             raise RuntimeError("the hand's servos f1, f2, f3, spread must be consecutive actuators")
         self._hand_qpos = [self.index.hand_qpos[k] for k in ("f1_inner", "f2_inner", "f3_inner", "f1_spread")]
-        # the hand's set-point loop runs in C++ beside the control ticks (wamctl.run_frames)
-        self.hand_servo = wamctl.HandServo(self._hand_act[0], self._hand_qpos[:3],
+        # the hand's set-point loop runs in C++ beside the control ticks (wamctl.sim.run_frames)
+        self.hand_servo = wamctl.sim.HandServo(self._hand_act[0], self._hand_qpos[:3],
                                            [cfg.finger_speed] * 3 + [cfg.spread_speed], cfg.finger_stall_lag)
         self._spread_max = float(self.model.actuator_ctrlrange[self.index.hand_actuators["spread"], 1])
         self._closed = min(HAND_CLOSED, float(self.model.actuator_ctrlrange[self.index.hand_actuators["f1"], 1]))
@@ -350,13 +351,13 @@ class WAMEnv(gym.Env):
         """The step's control ticks, cut at the mocap frames so that the
         object's pose is taken at 100 Hz, with the hand's set-point loop
         between frames: one call into C++ (measure, control, command,
-        physics; wamctl.run_frames)."""
+        physics; wamctl.sim.run_frames)."""
         cfg = self.cfg
         tpf = cfg.ticks_per_frame
         F = cfg.ticks_per_step // tpf
         name = self._object
         qa = self.index.object_qpos[name] if name else -1
-        run = wamctl.run_frames(self.controller, self.arm.plant, tpf, F, 1.0 / cfg.mocap_hz, self.hand_servo, qa)
+        run = wamctl.sim.run_frames(self.controller, self.arm.plant, tpf, F, 1.0 / cfg.mocap_hz, self.hand_servo, qa)
         done = run["frames"]
         diverged = done < F
         ticks = self._merge_logs(run)

@@ -12,6 +12,7 @@ import numpy as np
 import wamctl
 from wam_description.scene import OBJECTS, lowest_point, resting_box, sample_placement
 
+from ..errors import EnvConfigError
 from ..records import TrackingFrames
 from .base import WAMEnv
 
@@ -122,7 +123,6 @@ class WAMGraspEnv(WAMEnv):
 
     def _reset_task(self, rng: np.random.Generator) -> None:
         if not self.cfg.objects:
-            from ..errors import EnvConfigError
             raise EnvConfigError("the grasp task needs at least one object (objects=...)")
         name = self.cfg.objects[int(rng.integers(len(self.cfg.objects)))]
         self._activate_object(name, rng)

@@ -64,12 +64,23 @@ import time
 from dataclasses import dataclass, fields
 from typing import Any, Callable
 
+import gymnasium as gym
 import numpy as np
 
-from ..errors import EnvConfigError, TrackingError, WamEnvError
+import wamctl
+from wam_bridge.client import ClientConfig, SessionError, WamUdpClient, parse_address
+from wam_bridge.errors import BridgeError
+from wam_bridge.hand.errors import HandError
+from wam_bridge.hand.supervisory import BarrettHand, SerialHandConfig
+from wam_bridge.tracking.errors import TrackingError as NatNetError
+from wam_bridge.tracking.natnet import NatNetClient, NatNetClientConfig
+from wam_bridge.tracking.observation import TrackingPipeline
+from wam_bridge.udp_protocol import (ArmCommand, ArmFeedback, ParamRequest, RichFeedback, controller_faults,
+                                     controller_mode)
+
+from ..errors import EnvConfigError, ResetNeeded, TrackingError, WamEnvError
 from ..records import ControllerTicks, TrackingFrames
 from .grasp import WAMGraspEnv
-import wamctl
 
 
 class RealBackendError(WamEnvError, RuntimeError):
@@ -196,7 +207,6 @@ class _WamdArm:
         self.env = env
 
     def move_joints(self, q, v, a) -> None:
-        from wam_bridge.udp_protocol import ArmCommand
         env = self.env
         env._guard.reset(env._q_meas)            # the guard starts where the arm is
         env._guard.move_joints(np.asarray(q, float), np.asarray(v, float), np.asarray(a, float))  # raises CommandRefused
@@ -236,11 +246,6 @@ class WAMGraspRealEnv(WAMGraspEnv):
 
     # ------------------------------------------------------------------ connections
     def _connect(self) -> None:
-        from wam_bridge.client import ClientConfig, SessionError, WamUdpClient, parse_address
-        from wam_bridge.errors import BridgeError
-        from wam_bridge.tracking.observation import TrackingPipeline
-        from wam_bridge.udp_protocol import ArmCommand
-
         b = self.backend
         self.pipeline = TrackingPipeline.from_calibration(self._loaded_calibration)
         self._guard = wamctl.Controller(self.arm.arm_model, self.ctrl_config)
@@ -259,7 +264,6 @@ class WAMGraspRealEnv(WAMGraspEnv):
                                        f"wamd running (`wam wamd`, or `wam lab-emulate --wamd`) and this host one of "
                                        f"its --peers?")
             # the richer feedback beside the thesis's: the active mode and the faults of every tick
-            from wam_bridge.udp_protocol import ParamRequest
             seq = self._client.next_seq()
             self._client.send_param_request(ParamRequest.rich_feedback(True, seq=seq))
             reply = self._client.wait_param_reply(seq, b.connect_timeout_s)
@@ -276,8 +280,6 @@ class WAMGraspRealEnv(WAMGraspEnv):
             raise
 
     def _connect_hand(self) -> None:
-        from wam_bridge.hand.errors import HandError
-        from wam_bridge.hand.supervisory import BarrettHand, SerialHandConfig
         b = self.backend
         try:
             self._hand = BarrettHand(b.hand_port, SerialHandConfig(query_timeout_s=b.connect_timeout_s))
@@ -290,9 +292,6 @@ class WAMGraspRealEnv(WAMGraspEnv):
             raise RealBackendError(f"cannot open the BarrettHand's serial port {b.hand_port}: {e}") from e
 
     def _connect_natnet(self) -> None:
-        from wam_bridge.client import parse_address
-        from wam_bridge.tracking.errors import TrackingError as NatNetError
-        from wam_bridge.tracking.natnet import NatNetClient, NatNetClientConfig
         b = self.backend
         host, port = parse_address(b.natnet)
         self._frames: collections.deque = collections.deque(maxlen=10000)
@@ -311,7 +310,6 @@ class WAMGraspRealEnv(WAMGraspEnv):
             self._frames.append((time.monotonic(), frame))
 
     def close(self):
-        from wam_bridge.udp_protocol import ArmCommand
         if self._client is not None:
             try:
                 self._client.send_arm_command(ArmCommand.hold())
@@ -339,7 +337,6 @@ class WAMGraspRealEnv(WAMGraspEnv):
 
     # ------------------------------------------------------------------ feedback
     def _drain_ticks(self, timeout: float = 1.0) -> list:
-        from wam_bridge.udp_protocol import ArmFeedback, RichFeedback
         got = self._client.drain()
         if not any(isinstance(r.packet, ArmFeedback) for r in got):
             # nothing in a whole step: wamd or the network is gone
@@ -355,7 +352,6 @@ class WAMGraspRealEnv(WAMGraspEnv):
         """The thesis's feedback as the sim's controller record, with each
         tick's active mode (as ``wamctl.Mode``) from the rich feedback of the
         same block; its fault bits go to :attr:`_step_faults`."""
-        from wam_bridge.udp_protocol import controller_faults, controller_mode
         k = len(packets)
         nan4 = (np.nan,) * 4
         arr = lambda name: np.array([getattr(p, name) for p in packets], dtype=np.float64).reshape(k, 4)  # noqa: E731
@@ -450,8 +446,6 @@ class WAMGraspRealEnv(WAMGraspEnv):
 
     # ------------------------------------------------------------------ reset
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        import gymnasium as gym
-        from wam_bridge.udp_protocol import ArmCommand
         gym.Env.reset(self, seed=seed)
         self._check_devices()
         rng, cfg, b = self.np_random, self.cfg, self.backend
@@ -560,7 +554,6 @@ class WAMGraspRealEnv(WAMGraspEnv):
 
     # ------------------------------------------------------------------ step
     def step(self, action):
-        from ..errors import ResetNeeded
         if self._needs_reset:
             raise ResetNeeded("call reset() before step()")
         self._check_devices()

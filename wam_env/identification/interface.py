@@ -26,7 +26,9 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 import wamctl
+import wamctl.sim
 
+from ..sim import SimArm, controller_config
 from .errors import ControllerFaultError, SafetyTripError, UnsafeCommandError, describe_faults
 
 
@@ -157,7 +159,6 @@ class SimArmInterface:
     """
 
     def __init__(self, arm=None, *, follow_kp=None, follow_kd=None):
-        from ..sim import SimArm
         self.arm = arm if arm is not None else SimArm()
         self._overrides: dict[str, object] = {}
         # Controller::reset() leaves the last tick's measured q in place, so a
@@ -236,7 +237,6 @@ class SimArmInterface:
 
     # ---- reconfiguration (a new controller at the measured position)
     def _rebuild(self) -> None:
-        from ..sim import controller_config
         cfg = controller_config(self.arm.robot, self.arm.config, self.arm.resolution)
         for k, v in self._overrides.items():
             setattr(cfg, k, v)
@@ -310,7 +310,7 @@ class SimArmInterface:
                 c.set_torque(tau)
             except wamctl.CommandRefused:  # a fault is latched: stop streaming
                 break
-            r = wamctl.run(c, plant, 1)
+            r = wamctl.sim.run(c, plant, 1)
             self._fresh = False
             rows.append(r)
             qd_est = r["qd_est"][0]

@@ -16,7 +16,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .protocol import MotorSpec
+from .protocol import MotorSpec, parse_motors
 from .units import HandUnits
 
 
@@ -60,7 +60,6 @@ class HandDriver(abc.ABC):
 
     def positions_rad(self, motors: MotorSpec = None) -> np.ndarray:
         """Inner-link and spread angles (rad)."""
-        from .protocol import parse_motors
         ms = parse_motors(motors)
         return self.units.positions_to_rad(self.positions(ms), ms)
 

@@ -43,6 +43,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .errors import HandCommandRefused
 from .protocol import SPREAD
 from .units import HandUnits
 
@@ -64,7 +65,6 @@ ACCEL_ONE = 256             # ACCEL is Q8.8 counts/ms/ms (BHAPI): 256 = 1 count/
 def puck_of(motor: int) -> int:
     """The puck id of motor 1..4."""
     if motor not in (1, 2, 3, 4):
-        from .errors import HandCommandRefused
         raise HandCommandRefused(f"no motor {motor!r}: motors are 1, 2, 3 (fingers) and 4 (spread)")
     return 10 + motor
 
