@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wam_env.errors import TrackingError
+from wam_env.errors import MotionCaptureError
 from wam_env.rotations import Z_FLIP, matrix_from_rotation_vector, quat_from_matrix
 from wam_env.tracking import TrackerConfig, check_marker_layout
 
@@ -120,7 +120,7 @@ class ReferenceMarkerTracker:
         tbc = self.T_base_camera[:3, 3]
         for name, (R, p) in poses.items():
             if name not in self.base:
-                raise TrackingError(f"{name!r} is not a trackable (known: {self.names})")
+                raise MotionCaptureError(f"{name!r} is not a trackable (known: {self.names})")
             left = self.camera_view(name, R, p)
             k = left.shape[1]
             if cfg.marker_noise > 0:

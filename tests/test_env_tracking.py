@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from wam_env.errors import TrackingError
+from wam_env.errors import MotionCaptureError
 from wam_env.rotations import quat_left_to_right, quat_multiply, quat_from_matrix, transform_left_to_right
 from wam_description.scene import OBJECTS
 import wamctl
@@ -141,7 +141,7 @@ def test_calibration_error_moves_every_pose_by_the_same_rigid_transform():
 @pytest.mark.parametrize("markers,match", [(BOX[:2], "at least 3 markers"),
                                            (np.array([[0, 0, 0], [0.01, 0, 0], [0.02, 0, 0.0]]), "collinear")])
 def test_unusable_marker_layouts_are_refused(markers, match):
-    with pytest.raises(TrackingError, match=match):
+    with pytest.raises(MotionCaptureError, match=match):
         MarkerTracker(TrackerConfig(), {"thing": markers})
 
 
@@ -152,7 +152,7 @@ def test_every_object_in_the_scene_has_a_usable_marker_layout():
 @pytest.mark.parametrize("kw", [{"rate_hz": 0}, {"marker_noise": -1e-3}, {"frame_dropout": 1.0},
                                 {"calibration_error": (0.001,)}])
 def test_bad_tracker_settings_are_refused(kw):
-    with pytest.raises(TrackingError):
+    with pytest.raises(MotionCaptureError):
         TrackerConfig(**kw)
 
 

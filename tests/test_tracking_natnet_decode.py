@@ -14,7 +14,7 @@ import struct
 import pytest
 
 from wam_bridge.tracking import natnet_encoder as E
-from wam_bridge.tracking.errors import (InvalidCountError, NatNetDecodeError, PacketSizeError, TruncatedPacketError,
+from wam_bridge.tracking.errors import (InvalidCountError, NatNetDecodeError, NatNetPacketSizeError, TruncatedPacketError,
                                         UnknownMessageError, UnsupportedVersionError)
 from wam_bridge.tracking.natnet_decoder import decode_message
 from wam_bridge.tracking.natnet_types import (DatasetType, Frame, MessageId, ModelDefinitions, NatNetVersion,
@@ -126,7 +126,7 @@ def test_4_1_section_byte_count_that_disagrees_is_rejected_naming_the_section():
     rb_size_at = 4 + 4 + ms + legacy + 4
     assert struct.unpack_from("<i", pkt, rb_size_at)[0] == 38
     struct.pack_into("<i", pkt, rb_size_at, 36)
-    with pytest.raises(PacketSizeError, match="rigid bodies"):
+    with pytest.raises(NatNetPacketSizeError, match="rigid bodies"):
         decode_message(bytes(pkt), V41)
 
 
@@ -275,7 +275,7 @@ def test_every_truncation_raises_a_decode_error(version):
 def test_header_declaring_more_than_the_datagram_holds():
     pkt = bytearray(hand_frame(False))
     struct.pack_into("<H", pkt, 2, len(pkt))  # 4 more than present
-    with pytest.raises(PacketSizeError, match="header declares"):
+    with pytest.raises(NatNetPacketSizeError, match="header declares"):
         decode_message(bytes(pkt), V31)
 
 

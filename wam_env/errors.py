@@ -28,6 +28,8 @@ class RenderUnavailable(WamEnvError, RuntimeError):
     no OSMesa); the message says what to install or set."""
 
 
-class TrackingError(WamEnvError, ValueError):
-    """A marker layout or tracking configuration is unusable (fewer than three
-    markers, collinear markers, bad rates)."""
+class MotionCaptureError(WamEnvError, ValueError):
+    """The motion capture cannot serve: a marker layout or tracking
+    configuration is unusable (fewer than three markers, collinear markers,
+    bad rates), or the object was not tracked when the episode needs it.
+    (The NatNet client's own errors are :class:`wam_bridge.tracking.errors.TrackingError`.)"""

@@ -40,7 +40,7 @@ import numpy as np
 
 import wamctl
 
-from .errors import TrackingError
+from .errors import MotionCaptureError
 from .rotations import Z_FLIP, matrix_from_rotation_vector
 
 
@@ -63,15 +63,15 @@ class TrackerConfig:
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:
-            raise TrackingError(f"tracking rate_hz must be positive, got {self.rate_hz}")
+            raise MotionCaptureError(f"tracking rate_hz must be positive, got {self.rate_hz}")
         if self.marker_noise < 0:
-            raise TrackingError(f"marker_noise must be >= 0, got {self.marker_noise}")
+            raise MotionCaptureError(f"marker_noise must be >= 0, got {self.marker_noise}")
         for name in ("marker_dropout", "frame_dropout"):
             p = getattr(self, name)
             if not 0.0 <= p < 1.0:
-                raise TrackingError(f"{name} must be in [0, 1), got {p}")
+                raise MotionCaptureError(f"{name} must be in [0, 1), got {p}")
         if len(self.calibration_error) != 2 or min(self.calibration_error) < 0:
-            raise TrackingError(f"calibration_error must be (metres, radians) >= 0, got {self.calibration_error}")
+            raise MotionCaptureError(f"calibration_error must be (metres, radians) >= 0, got {self.calibration_error}")
 
     def true_base_to_camera(self) -> np.ndarray:
         """T_base^camera (4x4) of the right-handed camera frame, the truth."""
@@ -86,14 +86,14 @@ def check_marker_layout(name: str, markers: np.ndarray) -> np.ndarray:
     (§3.1.2: otherwise the orientation is ill-defined when only three are seen)."""
     m = np.asarray(markers, dtype=float)
     if m.ndim != 2 or m.shape[1] != 3 or m.shape[0] < 3:
-        raise TrackingError(f"trackable {name!r}: need at least 3 markers of 3 coordinates, got shape {m.shape}")
+        raise MotionCaptureError(f"trackable {name!r}: need at least 3 markers of 3 coordinates, got shape {m.shape}")
     k = m.shape[0]
     for i in range(k):
         for j in range(i + 1, k):
             for l in range(j + 1, k):
                 area = np.linalg.norm(np.cross(m[j] - m[i], m[l] - m[i]))
                 if area < 1e-5:  # m²: a triangle this thin gives no orientation
-                    raise TrackingError(f"trackable {name!r}: markers {i}, {j}, {l} are collinear")
+                    raise MotionCaptureError(f"trackable {name!r}: markers {i}, {j}, {l} are collinear")
     return m
 
 
@@ -133,7 +133,7 @@ class MarkerTracker:
         self.base = {n: np.ascontiguousarray(check_marker_layout(n, m)) for n, m in trackables.items()}
         for n, m in self.base.items():
             if len(m) > wamctl.MOCAP_MAX_MARKERS:
-                raise TrackingError(f"trackable {n!r}: {len(m)} markers, at most {wamctl.MOCAP_MAX_MARKERS}")
+                raise MotionCaptureError(f"trackable {n!r}: {len(m)} markers, at most {wamctl.MOCAP_MAX_MARKERS}")
         self.T_base_camera_true = config.true_base_to_camera()
         self._t_cb = self.T_base_camera_true[:3, 3]
         self._A_left = (Z_FLIP @ self.T_base_camera_true[:3, :3].T).T   # row vectors: x @ A = S R_bcᵀ x
@@ -189,10 +189,10 @@ class MarkerTracker:
         w x y z, expected, actual, dist, fit_error). The environments' hot
         path; :meth:`observe` is the general form."""
         if name not in self.base:
-            raise TrackingError(f"{name!r} is not a trackable (known: {self.names})")
+            raise MotionCaptureError(f"{name!r} is not a trackable (known: {self.names})")
         F = len(pose)
         if pose.shape != (F, 12):
-            raise TrackingError(f"pose of {name!r}: expected (F, 12) rows of position + R, got {pose.shape}")
+            raise MotionCaptureError(f"pose of {name!r}: expected (F, 12) rows of position + R, got {pose.shape}")
         cfg = self.config
         k = len(self.base[name])
         noise = rng.normal(0.0, cfg.marker_noise, (F, k, 3)) if cfg.marker_noise > 0 else None

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from ..errors import WamEnvError
 
-class CalibrationError(Exception):
+
+class CalibrationError(WamEnvError):
     """Base of every error raised by :mod:`wam_env.calibration`."""
 
 

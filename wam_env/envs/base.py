@@ -22,7 +22,7 @@ from wam_description.scene import OBJECTS, SceneConfig, build_mjcf, parking_posi
 from wam_lab.scene_index import SceneIndex
 
 from ..calibration_file import load_saved_calibration
-from ..errors import InvalidAction, RenderUnavailable, ResetNeeded, TrackingError
+from ..errors import InvalidAction, RenderUnavailable, ResetNeeded, MotionCaptureError
 from ..ik import ArmIK
 from ..records import ControllerTicks, TrackingFrames
 from ..rotations import matrix_from_rotation_vector, rotation_vector_from_matrix
@@ -411,7 +411,7 @@ class WAMEnv(gym.Env):
                 if r["fit"][-1]:
                     break
             else:
-                raise TrackingError(f"the {name} was not tracked in {RESET_TRACKING_ATTEMPTS} camera frames at reset"
+                raise MotionCaptureError(f"the {name} was not tracked in {RESET_TRACKING_ATTEMPTS} camera frames at reset"
                                     f" (marker_dropout={self.cfg.marker_dropout}, frame_dropout="
                                     f"{self.cfg.frame_dropout}): lower the dropout rates")
         else:

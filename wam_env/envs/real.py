@@ -78,7 +78,7 @@ from wam_bridge.tracking.observation import TrackingPipeline
 from wam_bridge.udp_protocol import (ArmCommand, ArmFeedback, ParamRequest, RichFeedback, controller_faults,
                                      controller_mode)
 
-from ..errors import EnvConfigError, ResetNeeded, TrackingError, WamEnvError
+from ..errors import EnvConfigError, ResetNeeded, MotionCaptureError, WamEnvError
 from ..records import ControllerTicks, TrackingFrames
 from .grasp import WAMGraspEnv
 
@@ -391,7 +391,7 @@ class WAMGraspRealEnv(WAMGraspEnv):
         models = self._natnet.model_definitions
         if not frames:
             if self._last_frames is None:
-                raise TrackingError("no camera frame yet")
+                raise MotionCaptureError("no camera frame yet")
             last = self._last_frames
             tr = {k: v[-1:] for k, v in last["trackables"][name].items() if k != "marker_base"}
             tr["tracked"] = np.zeros(1, bool)
@@ -515,7 +515,7 @@ class WAMGraspRealEnv(WAMGraspEnv):
                     frames = rec
                     break
         if frames is None:
-            raise TrackingError(f"the {name} was not tracked within {b.track_timeout_s:g} s of being put on the table "
+            raise MotionCaptureError(f"the {name} was not tracked within {b.track_timeout_s:g} s of being put on the table "
                                 f"(is its rigid body named {name!r} in Motive, and in view?)")
         self._absorb(self._ticks(self._drain_ticks()))
         self._time = 0.0

@@ -7,8 +7,10 @@ from __future__ import annotations
 
 from typing import Any
 
+from ..errors import WamEnvError
 
-class IdentificationError(Exception):
+
+class IdentificationError(WamEnvError):
     """Base of every error raised by the identification procedures.
 
     ``partial`` holds whatever the procedure had already recorded (samples,

@@ -5,19 +5,21 @@ can catch "the hand" as a whole or one kind of fault. Where a builtin
 exception has the same meaning (``TimeoutError``, ``ConnectionError``,
 ``ValueError``) the class derives from it as well, so generic handlers work.
 
-The bridge package has no common base exception yet; when one exists
-(``wam_bridge.errors.BridgeError``), :class:`HandError` should derive from it.
+:class:`HandError` derives from :class:`wam_bridge.errors.BridgeError`, the
+root of every driver error.
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from ..errors import BridgeError
+
 if TYPE_CHECKING:  # pragma: no cover
     from .protocol import HandErrorFlag
 
 
-class HandError(Exception):
+class HandError(BridgeError):
     """Base of every BarrettHand error."""
 
 

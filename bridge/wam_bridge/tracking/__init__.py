@@ -13,7 +13,7 @@ emulator is :mod:`wam_lab.natnet_emulator`.
 """
 
 from .errors import (FrameConversionError, InvalidCountError, NatNetConnectionError, NatNetDecodeError,
-                     PacketSizeError, TrackingError, TruncatedPacketError, UnknownMessageError,
+                     NatNetPacketSizeError, TrackingError, TruncatedPacketError, UnknownMessageError,
                      UnknownRigidBodyError, UnsupportedVersionError)
 from .frames import CameraConvention
 from .natnet import NatNetClient, NatNetClientConfig, RigidBodySample, Snapshot

@@ -1,4 +1,4 @@
-"""Exceptions of the tracking package (NatNet client, emulator, frame conversions).
+"""Exceptions of the tracking package (NatNet client, frame conversions).
 
 One base class, :class:`TrackingError`, so a caller can catch everything the
 camera side raises; one subclass per failure domain below it. Decoding errors
@@ -8,8 +8,10 @@ the message alone.
 
 from __future__ import annotations
 
+from ..errors import BridgeError
 
-class TrackingError(Exception):
+
+class TrackingError(BridgeError):
     """Base of every error raised by :mod:`wam_bridge.tracking`."""
 
 
@@ -33,7 +35,7 @@ class TruncatedPacketError(NatNetDecodeError):
     """The datagram ended before a field the protocol requires."""
 
 
-class PacketSizeError(NatNetDecodeError):
+class NatNetPacketSizeError(NatNetDecodeError):
     """The header's packet size, or a NatNet 4.1+ per-section / per-dataset
     byte count, disagrees with the bytes actually present or parsed."""
 

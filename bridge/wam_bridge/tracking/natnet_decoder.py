@@ -10,7 +10,7 @@ Every read is bounds-checked: a short packet raises
 :class:`~.errors.TruncatedPacketError`, a count that the remaining bytes
 cannot hold raises :class:`~.errors.InvalidCountError`, and a 4.1+ section
 whose parsed length differs from its declared byte count raises
-:class:`~.errors.PacketSizeError`. The caller (the client's receive thread)
+:class:`~.errors.NatNetPacketSizeError`. The caller (the client's receive thread)
 counts these and carries on; nothing here has side effects.
 
 Sections the tracking client does not use (skeletons, assets, force plates,
@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import struct
 
-from .errors import (InvalidCountError, NatNetDecodeError, PacketSizeError, TruncatedPacketError,
+from .errors import (InvalidCountError, NatNetDecodeError, NatNetPacketSizeError, TruncatedPacketError,
                      UnknownMessageError, UnsupportedVersionError)
 from .natnet_types import (DatasetType, Frame, FrameSuffix, LabeledMarker, MarkerSet, MarkerSetDescription, Message,
                            MessageId, MessageString, ModelDefinitions, NatNetVersion, OtherDescription, Request,
@@ -139,7 +139,7 @@ class _Reader:
         at = self.pos
         n = self.i32(what)
         if n < 0 or n > self.remaining:
-            raise PacketSizeError(f"{what} = {n} bytes but {self.remaining} remain",
+            raise NatNetPacketSizeError(f"{what} = {n} bytes but {self.remaining} remain",
                                   section=self.section, offset=at)
         return n
 
@@ -163,7 +163,7 @@ class _Section:
 
     def done(self) -> None:
         if self.size is not None and self.r.pos - self.start != self.size:
-            raise PacketSizeError(
+            raise NatNetPacketSizeError(
                 f"{self.name}: declared {self.size} bytes, records took {self.r.pos - self.start}",
                 section=self.name, offset=self.start)
 
@@ -394,7 +394,7 @@ def decode_model_definitions(payload: bytes | memoryview, version: NatNetVersion
             raise NatNetDecodeError(f"dataset type {dtype} is unknown and NatNet {version} has no "
                                     f"byte count to skip it", section=r.section, offset=begin - 4)
         if size is not None and r.pos - begin != size:
-            raise PacketSizeError(f"dataset type {dtype}: declared {size} bytes, description took {r.pos - begin}",
+            raise NatNetPacketSizeError(f"dataset type {dtype}: declared {size} bytes, description took {r.pos - begin}",
                                   section=r.section, offset=begin)
     return ModelDefinitions(version, tuple(marker_sets), tuple(rigid_bodies), tuple(skeletons), tuple(others))
 
@@ -437,7 +437,7 @@ def decode_header(data: bytes | memoryview) -> tuple[int, int]:
                                    section="header", offset=0)
     msg_id, size = _HEADER.unpack_from(data, 0)
     if size > len(data) - 4:
-        raise PacketSizeError(f"header declares {size} payload bytes, datagram carries {len(data) - 4}",
+        raise NatNetPacketSizeError(f"header declares {size} payload bytes, datagram carries {len(data) - 4}",
                               section="header", offset=2)
     return msg_id, size
 
