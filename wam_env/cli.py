@@ -22,6 +22,18 @@ COMMAND_MODULES = {
 PROJECT = ("wam_", "wamctl")
 
 
+def _import_commands(name: str):
+    """The module ``name``, or the name of the third-party package it lacks
+    (an extra not installed); a missing project module is a broken install
+    and raises."""
+    try:
+        return importlib.import_module(name)
+    except ModuleNotFoundError as e:
+        if not e.name or e.name.startswith(PROJECT):
+            raise
+        return e.name
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="wam", description="WAM grasping test bed: simulation, controller, bridge and grasp database.",
@@ -30,21 +42,18 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     added, missing = {}, {}
     for name, extra in COMMAND_MODULES.items():
-        try:
-            mod = importlib.import_module(name)
-        except ModuleNotFoundError as e:
-            if not e.name or e.name.startswith(PROJECT):
-                raise                               # our own code is missing: a broken install, say so
-            missing[name] = (extra, e.name)         # a third-party package of an extra not installed
-            continue
-        added[name] = mod.add_commands(sub)
+        mod = _import_commands(name)
+        if isinstance(mod, str):
+            missing[name] = (extra, mod)
+        else:
+            added[name] = mod.add_commands(sub)
     if "wam_gad.cli" in added:
-        try:  # `wam db resim` re-simulates a recorded episode: the database's command, the simulation's work
-            importlib.import_module("wam_env.resim").add_db_commands(added["wam_gad.cli"])
-        except ModuleNotFoundError as e:
-            if not e.name or e.name.startswith(PROJECT):
-                raise
-            missing["wam_env.resim"] = ("sim", e.name)
+        # `wam db resim` re-simulates a recorded episode: the database's command, the simulation's work
+        resim = _import_commands("wam_env.resim")
+        if isinstance(resim, str):
+            missing["wam_env.resim"] = ("sim", resim)
+        else:
+            resim.add_db_commands(added["wam_gad.cli"])
     if missing:
         parser.epilog = "not installed here (no " + ", ".join(sorted({m for _, m in missing.values()})) + "): " + \
             "; ".join(f"{n} (pip install 'wam-testbed[{x}]')" for n, (x, _) in missing.items())

@@ -22,11 +22,10 @@ from typing import Any
 import gymnasium as gym
 
 from wam_gad.cli import guard, open_database
-from wam_gad.db import Database
 from wam_gad.errors import ReplayError
 from wam_gad.gym_wrapper import RecordEpisodes
 from wam_gad.records import ControllerTicks
-from wam_gad.replay import ReplayCommands, TrajectoryDistance, commands, trajectory_distance
+from wam_gad.replay import ReplayCommands, TrajectoryDistance, commands, database, trajectory_distance
 
 
 def make_env(cmds: ReplayCommands, **overrides: Any):
@@ -76,7 +75,7 @@ def resimulate(experiment_id: int | str, db: Any = None, *, record: bool = False
     run out or the episode ends. With ``record`` the replay is itself
     recorded (``experiment_type="replay"``, ``replay_of`` = the original).
     """
-    d = db if isinstance(db, Database) else Database(db)
+    d = database(db)
     cmds = commands(experiment_id, d)
     if not cmds.replayable:
         raise ReplayError(f"experiment {cmds.experiment_id} has no environment id or no recorded actions")

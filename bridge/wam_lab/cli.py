@@ -23,9 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import signal
 import sys
-import threading
 import time
 
 import numpy as np
@@ -131,18 +129,12 @@ def _hand_emulator(args: argparse.Namespace) -> int:
         inner[f - 1] = rad
     model = KinematicHandConfig.from_description(inner_obstacle_rad=tuple(inner))
     cfg = HandEmulatorConfig(time_scale=args.time_scale, pace=not args.no_pace, link=args.link,
-                         firmware=FirmwareConfig(initialized=args.initialized), model=model)
-    stop = threading.Event()
-    previous = signal.signal(signal.SIGINT, lambda *a: stop.set())
-    signal.signal(signal.SIGTERM, lambda *a: stop.set())
-    try:
-        with HandEmulator(cfg) as emu:
-            print(emu.port, flush=True)
-            print(f"BarrettHand BH8-262 emulator on {emu.port} (9600 baud after power-up); Ctrl-C to stop",
-                  file=sys.stderr, flush=True)
-            stop.wait(args.duration)
-    finally:
-        signal.signal(signal.SIGINT, previous)
+                             firmware=FirmwareConfig(initialized=args.initialized), model=model)
+    with StopSignal() as stop, HandEmulator(cfg) as emu:
+        print(emu.port, flush=True)
+        print(f"BarrettHand BH8-262 emulator on {emu.port} (9600 baud after power-up); Ctrl-C to stop",
+              file=sys.stderr, flush=True)
+        stop.wait(args.duration)
     return 0
 
 
@@ -152,20 +144,16 @@ def _hand_can_emulator(args: argparse.Namespace) -> int:
     except BridgeError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-    previous = signal.signal(signal.SIGINT, lambda *a: stop.set())
-    signal.signal(signal.SIGTERM, lambda *a: stop.set())
     try:
         emu = CanHandEmulator(bus, CanHandEmulatorConfig(time_scale=args.time_scale, wake_time_s=args.wake_time,
                                                          initialized=args.initialized))
         for f, rad in args.obstacle or []:
             emu.set_obstacle(f, rad)
-        with emu:
+        with StopSignal() as stop, emu:
             print(getattr(bus, "channel", args.bus), flush=True)
             print(f"BH8-280 hand pucks 11-14 on {args.bus}; Ctrl-C to stop", file=sys.stderr, flush=True)
             stop.wait(args.duration)
     finally:
-        signal.signal(signal.SIGINT, previous)
         bus.shutdown()
     return 0
 

@@ -39,14 +39,15 @@ class ReplayCommands:
         return self.env_id is not None and len(self.actions) > 0
 
 
-def _db(db: Any) -> Database:
+def database(db: Any) -> Database:
+    """``db`` itself if it is a Database, else the Database at that URL or path (None: the default)."""
     return db if isinstance(db, Database) else Database(db)
 
 
 def commands(experiment_id: int | str, db: Any = None) -> ReplayCommands:
     """The recorded env actions of an experiment, with its env id, kwargs,
     seed and reset options. ``db`` is a Database, URL, path or None (default)."""
-    d = _db(db)
+    d = database(db)
     ep = d.load_episode(experiment_id)
     i = ep.info
     return ReplayCommands(experiment_id=ep.id, env_id=i.env_id, env_module=i.env_module,
