@@ -140,7 +140,7 @@ def test_the_seed_corpus_has_a_valid_packet_of_every_kind():
     assert set(seeds) == set(fz.TARGETS) == {"arm_command", "param_request", "hand_command", "cannelloni",
                                               "can_frame"}
     assert all((fz.FUZZ_SRC / t.source).is_file() for t in fz.TARGETS.values())
-    assert {wamctl.wire_parse_arm_command(s)[0] for s in seeds["arm_command"]} == {int(m) for m in up.ControlMode}
+    assert {wamctl.wire_parse_arm_command(s)[0] for s in seeds["arm_command"]} == {int(m) for m in up.WireMode}
     assert {wamctl.wire_parse_param_request(s)[0] for s in seeds["param_request"]} == {int(k) for k in up.ParamKind}
     assert all(s.startswith(up.PARAM_REQUEST_MAGIC) for s in seeds["param_request"])
     assert all(wamctl.wire_parse_hand_command(s) > 0 for s in seeds["hand_command"])

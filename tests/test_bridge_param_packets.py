@@ -123,7 +123,7 @@ def test_a_reason_with_a_nul_inside_is_refused():
 
 
 def test_new_fault_bits_decode_and_old_packets_are_unchanged():
-    fb = up.RichFeedback(block=3, dof=4, mode=up.ControlMode.IMPEDANCE, q=(0,) * 4, qd=(0,) * 4, tau=(0,) * 4,
+    fb = up.RichFeedback(block=3, dof=4, mode=up.WireMode.JOINT_IMPEDANCE, q=(0,) * 4, qd=(0,) * 4, tau=(0,) * 4,
                          qdes=(0,) * 4, qddes=(0,) * 4, faults=up.Fault.TABLE | up.Fault.ESTOP)
     assert up.decode_rich_feedback(up.encode_rich_feedback(fb)).faults == up.Fault.TABLE | up.Fault.ESTOP
     data = bytearray(up.encode_rich_feedback(fb))

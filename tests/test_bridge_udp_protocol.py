@@ -8,10 +8,11 @@ import struct
 
 import pytest
 
+import wamctl
 from wam_bridge.errors import (FieldValueError, MagicError, NonFiniteValueError, PacketSizeError,
                                PositionMaskError, ProtocolError, UnknownModeError, VersionError)
 from wam_bridge.udp_protocol import (ARM_COMMAND_SIZE, ARM_FEEDBACK_SIZE, HAND_COMMAND_SIZE, RICH_FEEDBACK_SIZE,
-                                     ArmCommand, ArmFeedback, Axis, ControlMode, Fault, HandCommand, RichFeedback,
+                                     ArmCommand, ArmFeedback, Axis, WireMode, Fault, HandCommand, RichFeedback,
                                      RichFlags, block_delta, command_id, decode_arm_command, decode_arm_feedback,
                                      decode_feedback, decode_hand_command, decode_rich_feedback, encode_arm_command,
                                      encode_arm_feedback, encode_hand_command, encode_rich_feedback, next_block)
@@ -32,8 +33,24 @@ def test_sizes_match_the_thesis_tables():
 
 def test_cartesian_ids_are_9_17_25():
     """'the first double value must be either 9 (01 001), 17 (10 001), or 25 (11 001)' (B.4.1)."""
-    assert [command_id(ControlMode.CARTESIAN, a) for a in (Axis.X, Axis.Y, Axis.Z)] == [9, 17, 25]
-    assert command_id(ControlMode.JOINT) == 0
+    assert [command_id(WireMode.CARTESIAN, a) for a in (Axis.X, Axis.Y, Axis.Z)] == [9, 17, 25]
+    assert command_id(WireMode.JOINT) == 0
+
+
+def test_the_modes_are_defined_once_in_the_core():
+    """The wire's mode ids and the controller's modes are the C++ core's
+    (mode.hpp), with one table between them: a command's id puts the
+    controller in its mode (a via point queues a joint move), and the id wamd
+    reports for a mode leads back to it (Cartesian impedance reports as
+    Cartesian: it is not commanded over UDP)."""
+    M, W = wamctl.Mode, wamctl.WireMode
+    assert [int(w) for w in W] == list(range(7))
+    assert [wamctl.mode_of_wire(w) for w in W] == [M.JOINT, M.CARTESIAN, M.JOINT_IMPEDANCE, M.TORQUE, M.HOLD,
+                                                   M.GRAVITY, M.JOINT]
+    for m in M:
+        back = wamctl.mode_of_wire(wamctl.wire_mode(m))
+        assert back == (M.CARTESIAN if m is M.IMPEDANCE else m)
+    assert ArmCommand.impedance((0.0,) * 4, (1.0,) * 4, (0.1,) * 4).mode is W.JOINT_IMPEDANCE
 
 
 def test_joint_command_bytes():
@@ -51,7 +68,7 @@ def test_cartesian_command_bytes():
     assert data == doubles(17.0, 0.45, 0.0, math.pi / 2, 0.0, 0.2, 1.0, 0, 0, 0.1, 0.5, 0, 0)
     assert data[:8] == struct.pack("<d", 17.0) == bytes.fromhex("0000000000003140")
     back = decode_arm_command(data)
-    assert back.mode is ControlMode.CARTESIAN and back.axis is Axis.Y and back == cmd
+    assert back.mode is WireMode.CARTESIAN and back.axis is Axis.Y and back == cmd
 
 
 @pytest.mark.parametrize("make, ident", [
@@ -99,7 +116,7 @@ def test_constructors_refuse_what_the_decoder_refuses():
     with pytest.raises(FieldValueError):
         ArmCommand.joint_move((0, 0, 0), (1,) * 4, (1,) * 4)
     with pytest.raises(PositionMaskError):
-        ArmCommand(ControlMode.JOINT, pos=(0,) * 4, acc=(1,) * 4, vel=(1,) * 4, axis=Axis.X)
+        ArmCommand(WireMode.JOINT, pos=(0,) * 4, acc=(1,) * 4, vel=(1,) * 4, axis=Axis.X)
     with pytest.raises(PositionMaskError):
         ArmCommand.cartesian_move("w", 0, (0, 0, 0), 1, 1, 1, 1)
 
@@ -188,7 +205,7 @@ def test_hand_command_text_limits():
 # --- rich feedback ---------------------------------------------------------------------
 
 def _rich(**kw) -> RichFeedback:
-    base = dict(block=42, dof=7, mode=ControlMode.IMPEDANCE, q=tuple(0.1 * i for i in range(7)), qd=(0.0,) * 7,
+    base = dict(block=42, dof=7, mode=WireMode.JOINT_IMPEDANCE, q=tuple(0.1 * i for i in range(7)), qd=(0.0,) * 7,
                 tau=(1.0,) * 7, qdes=(0.2,) * 7, qddes=(0.0,) * 7, x=(0.5, 0, 0.3, 0, 3.1, 0),
                 xd=(0.01,) * 6, hand_q=(0.5, 0.5, 0.5, 0.0), flags=RichFlags.ARM_ACTIVE,
                 faults=Fault.TORQUE_CLAMPED | Fault.VELOCITY_WARNING, time_ns=123_456_789_000,

@@ -7,7 +7,7 @@ alike, and no module imports itself back through others.
     wam_bridge        drivers and wire protocols                       never mujoco, wam_env, wam_gad
     wam_lab           the emulators and the emulated lab               MuJoCo; never wam_env, wam_gad
     wam_env           simulation, environments, procedures
-    wam_gad           records, database, exports, Rerun                the description only
+    wam_gad           records, database, exports, Rerun                the description, wamctl's modes
 
 The `wam` command line (wam_env.cli and the commands it runs, such as the demo
 that records an episode) is the application on top of every layer.
@@ -29,7 +29,7 @@ MAY_IMPORT = {
     "wam_bridge": {"wam_description", "wamctl"},
     "wam_lab": {"wam_description", "wamctl", "wam_bridge"},
     "wam_env": {"wam_description", "wamctl", "wam_bridge", "wam_lab"},
-    "wam_gad": {"wam_description"},
+    "wam_gad": {"wam_description", "wamctl"},   # wamctl: the modes, defined once in the core (mode.hpp)
 }
 APPLICATION = {"wam_env.cli", "wam_env.commands", "wam_env.resim"}
 # third-party packages a layer must not need (a lab PC runs the drivers without them)

@@ -141,7 +141,7 @@ TARGETS: dict[str, Callable[[bytes], None]] = {name: _guard(fn) for name, fn in 
 def _seeds() -> dict[str, list[bytes]]:
     fb = up.ArmFeedback(block=1, qdes=(0, -2, 0, 3.13), qddes=(0,) * 4, q=(0, -2, 0, 3.13), qd=(0,) * 4,
                         tau=(0, 12, 0, -5))
-    rich = up.RichFeedback(block=2, dof=4, mode=up.ControlMode.JOINT, q=(0,) * 4, qd=(0,) * 4, tau=(0,) * 4,
+    rich = up.RichFeedback(block=2, dof=4, mode=up.WireMode.JOINT, q=(0,) * 4, qd=(0,) * 4, tau=(0,) * 4,
                            qdes=(0,) * 4, qddes=(0,) * 4, hand_q=(0.1, 0.1, 0.1, 0))
     reply = up.ParamReply(kind=up.ParamKind.SET_GAINS, seq=1, dof=4, accepted=True, block=10,
                           kp=(900,) * 4, ki=(0,) * 4, kd=(10,) * 4)

@@ -14,12 +14,14 @@ from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 from typing import Sequence
 
+from wamctl import WireMode
+
 from .errors import (FieldValueError, MagicError, NonFiniteValueError, PacketSizeError,
                      PositionMaskError, ProtocolError, UnknownModeError, VersionError)
 
 __all__ = [
     "ARM_COMMAND_SIZE", "ARM_FEEDBACK_SIZE", "HAND_COMMAND_SIZE", "RICH_FEEDBACK_SIZE",
-    "ControlMode", "Axis", "Fault", "RichFlags",
+    "WireMode", "Axis", "Fault", "RichFlags",
     "ArmCommand", "ArmFeedback", "HandCommand", "RichFeedback",
     "encode_arm_command", "decode_arm_command", "encode_arm_feedback", "decode_arm_feedback",
     "encode_hand_command", "decode_hand_command", "encode_rich_feedback", "decode_rich_feedback",
@@ -52,20 +54,6 @@ THESIS_DOF = 4
 _assert_sizes = (ARM_COMMAND_SIZE == 104, ARM_FEEDBACK_SIZE == 228, _RICH_HEADER.size == 48,
                  RICH_FEEDBACK_SIZE == 552)
 assert all(_assert_sizes), _assert_sizes
-
-
-class ControlMode(IntEnum):
-    """Bits 0-2 of the arm-command id (B.4.1). 0 and 1 are the thesis's; 2-6
-    use the free ids, as B.4.1 anticipates ("impedance control, low-level
-    torque mode, etc.")."""
-
-    JOINT = 0
-    CARTESIAN = 1
-    IMPEDANCE = 2
-    TORQUE = 3
-    HOLD = 4
-    GRAVITY = 5
-    VIA_POINT = 6
 
 
 class Axis(IntEnum):
@@ -111,10 +99,6 @@ CONTROLLER_FAULTS: dict[int, int] = {
 }
 #: warnings, not faults: a clamped torque, VL1, an overrun tick, an obstacle stop
 FAULT_WARNINGS = Fault.TORQUE_CLAMPED | Fault.VELOCITY_WARNING | Fault.OVERRUN | Fault.OBSTACLE
-#: wamd's active mode (ControlMode, rich feedback) -> the controller's own
-#: mode (wamctl.Mode: JOINT 0, CARTESIAN 1, TORQUE 3, HOLD 4, GRAVITY 5,
-#: JOINT_IMPEDANCE 6), the values the simulation's controller record carries
-_CONTROLLER_MODE = {0: 0, 1: 1, 2: 6, 3: 3, 4: 4, 5: 5, 6: 0}
 
 
 def controller_faults(wire: int) -> int:
@@ -124,11 +108,6 @@ def controller_faults(wire: int) -> int:
         if wire & bit:
             out |= mapped
     return out
-
-
-def controller_mode(wire_mode: int) -> int:
-    """wamd's active mode id (0..6) as ``wamctl.Mode``; a via-point stream is a joint move."""
-    return _CONTROLLER_MODE[int(wire_mode)]
 
 
 _FAULT_MASK = (1 << 17) - 1
@@ -176,11 +155,11 @@ def _size(packet: str, data: bytes, expected: int) -> None:
         raise PacketSizeError(f"{packet}: {len(data)} bytes, expected exactly {expected}")
 
 
-def command_id(mode: ControlMode | int, axis: Axis | int | None = None) -> int:
+def command_id(mode: WireMode | int, axis: Axis | int | None = None) -> int:
     """The 8-bit command id: mode in bits 0-2, axis mask in bits 3-4 (B.4.1).
     ``command_id(CARTESIAN, Axis.X) == 9``, Y 17, Z 25."""
-    mode = ControlMode(mode)
-    if mode is ControlMode.CARTESIAN:
+    mode = WireMode(mode)
+    if mode is WireMode.CARTESIAN:
         if axis is None:
             raise PositionMaskError("arm command: Cartesian mode needs a position axis (x, y or z)")
         return int(mode) | (int(Axis(axis)) << 3)
@@ -210,14 +189,14 @@ class ArmCommand:
     values the way the decoder does; ``pos``/``acc``/``vel`` are the thesis's
     slot names (meaning per mode in the module docstring)."""
 
-    mode: ControlMode
+    mode: WireMode
     pos: tuple[float, float, float, float]
     acc: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     vel: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     axis: Axis | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "mode", ControlMode(self.mode))
+        object.__setattr__(self, "mode", WireMode(self.mode))
         if self.axis is not None:
             object.__setattr__(self, "axis", Axis(self.axis))
         for name in ("pos", "acc", "vel"):
@@ -233,7 +212,7 @@ class ArmCommand:
     def joint_move(cls, q: Sequence[float], vmax: Sequence[float], amax: Sequence[float]) -> "ArmCommand":
         """Mode 0: trapezoidal joint move to ``q`` [rad] within ``vmax`` [rad/s]
         and ``amax`` [rad/s^2] (B.4.1, §2.4)."""
-        return cls(ControlMode.JOINT, pos=tuple(q), acc=tuple(amax), vel=tuple(vmax))
+        return cls(WireMode.JOINT, pos=tuple(q), acc=tuple(amax), vel=tuple(vmax))
 
     @classmethod
     def cartesian_move(cls, axis: Axis | str, position: float, axis_angle: Sequence[float],
@@ -246,40 +225,40 @@ class ArmCommand:
             except KeyError:
                 raise PositionMaskError(f"arm command: unknown axis {axis!r} (x, y or z)") from None
         k = _vec("arm command axis_angle", axis_angle, 3)
-        return cls(ControlMode.CARTESIAN, pos=(position, *k), acc=(a, alpha, 0.0, 0.0),
+        return cls(WireMode.CARTESIAN, pos=(position, *k), acc=(a, alpha, 0.0, 0.0),
                    vel=(v, omega, 0.0, 0.0), axis=axis)
 
     @classmethod
     def impedance(cls, q0: Sequence[float], stiffness: Sequence[float], damping: Sequence[float]) -> "ArmCommand":
         """Mode 2: joint impedance about ``q0`` [rad], K [N·m/rad], D [N·m·s/rad]."""
-        return cls(ControlMode.IMPEDANCE, pos=tuple(q0), acc=tuple(stiffness), vel=tuple(damping))
+        return cls(WireMode.JOINT_IMPEDANCE, pos=tuple(q0), acc=tuple(stiffness), vel=tuple(damping))
 
     @classmethod
     def torque(cls, tau: Sequence[float]) -> "ArmCommand":
         """Mode 3: joint torques [N·m] on top of gravity compensation."""
-        return cls(ControlMode.TORQUE, pos=tuple(tau))
+        return cls(WireMode.TORQUE, pos=tuple(tau))
 
     @classmethod
     def hold(cls) -> "ArmCommand":
         """Mode 4: hold the current joint angles."""
-        return cls(ControlMode.HOLD, pos=(0.0,) * 4)
+        return cls(WireMode.HOLD, pos=(0.0,) * 4)
 
     @classmethod
     def gravity_compensation(cls) -> "ArmCommand":
         """Mode 5: float with gravity compensation only."""
-        return cls(ControlMode.GRAVITY, pos=(0.0,) * 4)
+        return cls(WireMode.GRAVITY, pos=(0.0,) * 4)
 
     @classmethod
     def via_point(cls, q: Sequence[float], vmax: Sequence[float], amax: Sequence[float]) -> "ArmCommand":
         """Mode 6: a via point of a blended joint path."""
-        return cls(ControlMode.VIA_POINT, pos=tuple(q), acc=tuple(amax), vel=tuple(vmax))
+        return cls(WireMode.VIA_POINT, pos=tuple(q), acc=tuple(amax), vel=tuple(vmax))
 
 
 def _validate_command(c: ArmCommand) -> None:
     P = "arm command"
     for name in ("pos", "acc", "vel"):
         _finite(P, name, getattr(c, name))
-    if c.mode is ControlMode.CARTESIAN:
+    if c.mode is WireMode.CARTESIAN:
         if c.axis is None:
             raise PositionMaskError(f"{P}: Cartesian mode (id bits 0-2 = 1) with position mask 00; "
                                     f"expected id 9 (x), 17 (y) or 25 (z)")
@@ -299,21 +278,21 @@ def _validate_command(c: ArmCommand) -> None:
             if vals[i] != 0.0:
                 raise FieldValueError(f"{P}: {c.mode.name} mode: {name}[{i}] = {vals[i]!r} must be 0 ({why})")
 
-    if c.mode in (ControlMode.JOINT, ControlMode.VIA_POINT):
+    if c.mode in (WireMode.JOINT, WireMode.VIA_POINT):
         positive("acc", range(4))
         positive("vel", range(4))
-    elif c.mode is ControlMode.CARTESIAN:
+    elif c.mode is WireMode.CARTESIAN:
         positive("acc", range(2))
         positive("vel", range(2))
         zero("acc", range(2, 4), "unused in Cartesian mode, B.4.1")
         zero("vel", range(2, 4), "unused in Cartesian mode, B.4.1")
-    elif c.mode is ControlMode.IMPEDANCE:
+    elif c.mode is WireMode.JOINT_IMPEDANCE:
         for name in ("acc", "vel"):
             for i, v in enumerate(getattr(c, name)):
                 if v < 0.0:
                     what = "stiffness" if name == "acc" else "damping"
                     raise FieldValueError(f"{P}: IMPEDANCE mode: {what} {name}[{i}] = {v!r} must be >= 0")
-    elif c.mode is ControlMode.TORQUE:
+    elif c.mode is WireMode.TORQUE:
         zero("acc", range(4), "unused in TORQUE mode")
         zero("vel", range(4), "unused in TORQUE mode")
     else:  # HOLD, GRAVITY
@@ -342,18 +321,18 @@ def decode_arm_command(data: bytes) -> ArmCommand:
         raise UnknownModeError(f"arm command: id {ident} (0b{ident:08b}) sets the unused bits 5-7")
     mode_bits, mask = ident & 0x07, (ident >> 3) & 0x03
     try:
-        mode = ControlMode(mode_bits)
+        mode = WireMode(mode_bits)
     except ValueError:
         raise UnknownModeError(f"arm command: id {ident}: control mode {mode_bits} is not defined "
                                f"(0 joint ... 6 via point)") from None
-    if mode is ControlMode.CARTESIAN and mask == 0:
+    if mode is WireMode.CARTESIAN and mask == 0:
         raise PositionMaskError(f"arm command: id {ident}: Cartesian mode with position mask 00; "
                                 f"expected 9 (x), 17 (y) or 25 (z)")
-    if mode is not ControlMode.CARTESIAN and mask != 0:
+    if mode is not WireMode.CARTESIAN and mask != 0:
         raise PositionMaskError(f"arm command: id {ident}: position mask {mask:02b} set in "
                                 f"{mode.name} mode; the mask is for Cartesian mode only")
     return ArmCommand(mode, pos=v[1:5], acc=v[5:9], vel=v[9:13],
-                      axis=Axis(mask) if mode is ControlMode.CARTESIAN else None)
+                      axis=Axis(mask) if mode is WireMode.CARTESIAN else None)
 
 
 # --------------------------------------------------------------------------
@@ -486,7 +465,7 @@ class RichFeedback:
 
     block: int
     dof: int
-    mode: ControlMode
+    mode: WireMode
     q: tuple[float, ...]
     qd: tuple[float, ...]
     tau: tuple[float, ...]
@@ -513,7 +492,7 @@ class RichFeedback:
         if not isinstance(self.block, int) or not 1 <= self.block <= BLOCK_MAX:
             raise FieldValueError(f"{P}: block number {self.block!r} outside 1..{BLOCK_MAX}")
         try:
-            object.__setattr__(self, "mode", ControlMode(self.mode))
+            object.__setattr__(self, "mode", WireMode(self.mode))
         except ValueError:
             raise UnknownModeError(f"{P}: control mode {self.mode!r} is not defined (0..6)") from None
         for name in ("q", "qd", "tau", "qdes", "qddes"):
@@ -582,7 +561,7 @@ def decode_rich_feedback(data: bytes) -> RichFeedback:
         raise FieldValueError(f"{P}: reserved word is {reserved}, must be 0")
     if not 1 <= dof <= RICH_MAX_DOF:
         raise FieldValueError(f"{P}: dof {dof} outside 1..{RICH_MAX_DOF}")
-    if mode > max(ControlMode):
+    if mode > max(WireMode):
         raise UnknownModeError(f"{P}: control mode {mode} is not defined (0..6)")
     if flags & ~_FLAGS_MASK:
         raise FieldValueError(f"{P}: flags 0x{flags:02x} set undefined bits 5-7")
@@ -606,7 +585,7 @@ def decode_rich_feedback(data: bytes) -> RichFeedback:
     if faults & ~_FAULT_MASK:
         raise FieldValueError(f"{P}: fault bits 0x{faults:08x} set undefined bits")
     jd = {name: arr[:dof] for name, arr in zip(names, joints)}
-    return RichFeedback(block=block, dof=dof, mode=ControlMode(mode), x=x, xd=xd,
+    return RichFeedback(block=block, dof=dof, mode=WireMode(mode), x=x, xd=xd,
                         xdes=xdes if cart_valid else None, xddes=xddes if cart_valid else None,
                         hand_q=hand if hand_valid else None, flags=RichFlags(flags), faults=Fault(faults),
                         time_ns=time_ns, period_ns=period_ns, compute_ns=compute_ns, overruns=overruns,

@@ -73,7 +73,9 @@ NB_MODULE(_wamctl, m) {
       .value("PID_TORQUE", ControlLaw::kPidTorque)
       .value("COMPUTED_TORQUE", ControlLaw::kComputedTorque)
       .value("IMPEDANCE", ControlLaw::kImpedance);
-  nb::enum_<Mode>(m, "Mode")
+  // the control modes (mode.hpp): integer enums, so that a record's mode
+  // column and a packet's mode id compare with them
+  nb::enum_<Mode>(m, "Mode", nb::is_arithmetic(), "What the controller runs on a tick (mode.hpp).")
       .value("JOINT", Mode::kJoint)
       .value("CARTESIAN", Mode::kCartesian)
       .value("IMPEDANCE", Mode::kImpedance)
@@ -81,6 +83,18 @@ NB_MODULE(_wamctl, m) {
       .value("HOLD", Mode::kHold)
       .value("GRAVITY", Mode::kGravity)
       .value("JOINT_IMPEDANCE", Mode::kJointImpedance);
+  nb::enum_<WireMode>(m, "WireMode", nb::is_arithmetic(),
+                      "The arm command's mode id, bits 0-2 of its packet id (thesis B.4.1; mode.hpp).")
+      .value("JOINT", WireMode::kJoint)
+      .value("CARTESIAN", WireMode::kCartesian)
+      .value("JOINT_IMPEDANCE", WireMode::kJointImpedance)
+      .value("TORQUE", WireMode::kTorque)
+      .value("HOLD", WireMode::kHold)
+      .value("GRAVITY", WireMode::kGravity)
+      .value("VIA_POINT", WireMode::kViaPoint);
+  m.def("wire_mode", &wire_mode, "mode"_a, "The wire id wamd reports for a controller mode (mode.hpp).");
+  m.def("mode_of_wire", &mode_of_wire, "wire"_a,
+        "The controller mode a command of this wire id puts the arm in (a via point queues a joint move).");
   nb::enum_<EstimatorKind>(m, "Estimator")
       .value("BACKWARD_EULER", EstimatorKind::kBackwardEuler)
       .value("MOVING_AVERAGE", EstimatorKind::kMovingAverage)

@@ -38,8 +38,8 @@ CommandError parse_arm_command(const uint8_t* data, size_t size, ArmCommand& out
   const int id = static_cast<int>(v[0]);
   if (id & 0xE0) return CommandError::kBadId;
   const int mode = id & 0x7, mask = (id >> 3) & 0x3;
-  if (mode == 7) return CommandError::kUnknownMode;
-  if ((mode == 1) != (mask != 0)) return CommandError::kBadMask;
+  if (mode >= kWireModeCount) return CommandError::kUnknownMode;
+  if ((mode == int(WireMode::kCartesian)) != (mask != 0)) return CommandError::kBadMask;
   out.mode = mode;
   out.mask = mask;
   for (int i = 0; i < 4; ++i) {

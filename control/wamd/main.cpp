@@ -385,20 +385,6 @@ uint32_t wire_faults(uint32_t controller, uint32_t warnings, uint32_t daemon, bo
   return f;
 }
 
-// The wire's mode id (B.4.1 and the new ids) of the controller's mode.
-uint8_t wire_mode(Mode m) {
-  switch (m) {
-    case Mode::kJoint: return 0;
-    case Mode::kCartesian:
-    case Mode::kImpedance: return 1;  // Cartesian impedance is not commanded over UDP
-    case Mode::kJointImpedance: return 2;
-    case Mode::kTorque: return 3;
-    case Mode::kHold: return 4;
-    case Mode::kGravity: return 5;
-  }
-  return 4;
-}
-
 int open_hand(const std::string& path) {
   const int fd = ::open(path.c_str(), O_RDWR | O_NOCTTY | O_NONBLOCK);
   if (fd < 0) throw std::runtime_error("cannot open --hand-port " + path + ": " + std::strerror(errno));
@@ -657,7 +643,7 @@ int main(int argc, char** argv) {
     auto encode_rich = [&](bool stale, long measured_period) {
       const TickOutput& o = ctl.output();
       rf.dof = uint8_t(n);
-      rf.mode = wire_mode(o.mode);
+      rf.mode = uint8_t(wire_mode(o.mode));
       const bool cart = (o.mode == Mode::kCartesian || o.mode == Mode::kImpedance) && !std::isnan(o.w_des[0]);
       rf.flags = uint8_t((cart ? 1 : 0) | (host.safety_mode() == 2 ? 4 : 0) | (dfaults & kDfCommandTimeout ? 8 : 0) |
                          (stale ? 16 : 0));
@@ -1028,23 +1014,24 @@ int main(int argc, char** argv) {
           a4[i] = c.acc[i];
           v4[i] = c.vel[i];
         }
-        if (c.mode != 0 && c.mode != 6) {  // a path ends with its final point; anything else abandons it
+        const auto wm = WireMode(c.mode);  // parse_arm_command admits 0..6 only
+        if (wm != WireMode::kJoint && wm != WireMode::kViaPoint) {  // a path ends with its final point; anything else abandons it
           n_vias = 0;
           path_refused = false;
         }
-        switch (c.mode) {
-          case 0:  // joint move (B.4.1): pos rad, acc rad/s², vel rad/s; queued via points blend through
-          case 6:
+        switch (wm) {
+          case WireMode::kJoint:  // joint move (B.4.1): pos rad, acc rad/s², vel rad/s; queued via points blend through
+          case WireMode::kViaPoint:
             if (n > 4) { s = {false, "the thesis packet carries 4 joints"}; break; }
             // a path is refused whole: once one of its points is refused, the
             // rest of it (up to and including its final point) is refused too
             if (path_refused) {
-              s = {false, c.mode == 6 ? "via point of a refused path" : "final point of a refused path"};
-              if (c.mode == 0) path_refused = false;
+              s = {false, wm == WireMode::kViaPoint ? "via point of a refused path" : "final point of a refused path"};
+              if (wm == WireMode::kJoint) path_refused = false;
               ++cnt.path_refused;
               break;
             }
-            if (c.mode == 6) {
+            if (wm == WireMode::kViaPoint) {
               if (n_vias >= kMaxViaPoints - 1) {
                 s = {false, "too many via points (at most 15 before the final point): the path is refused"};
                 n_vias = 0;
@@ -1059,7 +1046,7 @@ int main(int argc, char** argv) {
             s = ctl.move_joints(vias.data(), n_vias, v4, a4, true);
             n_vias = 0;
             break;
-          case 1: {  // Cartesian: pos[0] along the masked axis, pos[1..3] axis-angle
+          case WireMode::kCartesian: {  // Cartesian: pos[0] along the masked axis, pos[1..3] axis-angle
             const int axis = c.mask - 1;
             cart_axis = axis;
             Vec3 target = Vec3::Zero();
@@ -1068,17 +1055,17 @@ int main(int argc, char** argv) {
                                    c.acc[1]);
             break;
           }
-          case 2:  // joint impedance: pos = q0, acc = K, vel = D (udp_protocol.py)
+          case WireMode::kJointImpedance:  // joint impedance: pos = q0, acc = K, vel = D (udp_protocol.py)
             if (n > 4) { s = {false, "the thesis packet carries 4 joints"}; break; }
             s = ctl.set_joint_impedance(p4, a4, v4);
             break;
-          case 3:
+          case WireMode::kTorque:
             s = ctl.set_torque(p4);
             break;
-          case 4:
+          case WireMode::kHold:
             s = ctl.hold();
             break;
-          case 5:
+          case WireMode::kGravity:
             s = ctl.gravity_mode();
             break;
           default:

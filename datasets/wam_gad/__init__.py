@@ -13,6 +13,10 @@ Modules:
 
 The Gymnasium wrappers are imported on first use, so the recorder and the
 database work without Gymnasium (the real-robot path).
+
+Layer (issue 13): it imports the robot description and, for the control
+modes defined once in the C++ core, :mod:`wamctl`; never a robot
+(``wam_bridge``, ``wam_lab``) or a simulator (``wam_env``, MuJoCo).
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from .errors import (CorruptDatabaseError, DatabaseBusyError, DatabaseError, Dat
                      ExperimentNotFoundError, ExportError, GADError, NotAGraspDatabaseError, ReadOnlyDatabaseError,
                      RecordError, RecorderError, ReplayError, SchemaVersionError, StorageFullError)
 from .recorder import DatabaseSink, FlushReport, Recorder
-from .records import (Calibration, ControllerTicks, ControlMode, EnvSteps, EpisodeSink, ExperimentInfo,
+from .records import (Calibration, ControllerTicks, EnvSteps, EpisodeSink, ExperimentInfo,
                       HandSamples, Outcome, Source, TrackableTrack, TrackingFrames)
 from .store import ExperimentRecord
 
@@ -42,7 +46,7 @@ def __getattr__(name: str) -> Any:
 __all__ = [
     "Database", "Episode", "ExperimentFilter", "ExperimentRecord", "default_path", "resolve_url",
     "Recorder", "DatabaseSink", "FlushReport", "RecordEpisodes", "StreamEpisodes", "RerunLogger",
-    "Calibration", "ControllerTicks", "ControlMode", "EnvSteps", "EpisodeSink", "ExperimentInfo",
+    "Calibration", "ControllerTicks", "EnvSteps", "EpisodeSink", "ExperimentInfo",
     "HandSamples", "Outcome", "Source", "TrackableTrack", "TrackingFrames",
     "GADError", "RecordError", "RecorderError", "DatabaseError", "ExperimentNotFoundError",
     "CorruptDatabaseError", "NotAGraspDatabaseError", "ReadOnlyDatabaseError", "SchemaVersionError",

@@ -41,6 +41,7 @@ from datetime import datetime, timezone
 from typing import Any, Protocol, Union
 
 import numpy as np
+from wamctl import Mode
 
 from .errors import RecordError
 
@@ -81,25 +82,23 @@ class Source(str, enum.Enum):
             raise RecordError(f"source must be 'sim' or 'real', got {value!r}") from None
 
 
-class ControlMode(enum.IntEnum):
-    """Control mode, the lowest three bits of the arm command packet id
-    (B.4.1). For a Cartesian move bits 3-4 select the controlled position
-    axis (1 = x, 2 = y, 3 = z), e.g. 9, 17, 25; see :func:`cartesian_axis`."""
-
-    JOINT = 0
-    CARTESIAN = 1
+def control_mode(mode: int) -> Mode:
+    """The controller's mode (``wamctl.Mode``, defined once in the C++ core) of
+    a record's mode value; bits 3-4, if set, are a Cartesian position axis as
+    in the packet id (B.4.1)."""
+    return Mode(int(mode) & 0b111)
 
 
-def control_mode(mode: int) -> int:
-    """The control mode part of a packet id (B.4.1: lowest three bits)."""
-    return int(mode) & 0b111
+def is_cartesian(mode: int) -> bool:
+    """A tick of a Cartesian move or of the Cartesian impedance (eq. 2.27)."""
+    return control_mode(mode) in (Mode.CARTESIAN, Mode.IMPEDANCE)
 
 
 def cartesian_axis(mode: int) -> int | None:
     """The controlled position axis of a Cartesian move (0 = x, 1 = y, 2 = z),
     from the position-mask bits 3-4 of the packet id (B.4.1); ``None`` for
     other modes. A Cartesian mode id without mask bits is read as x."""
-    if control_mode(mode) != ControlMode.CARTESIAN:
+    if not is_cartesian(mode):
         return None
     mask = (int(mode) >> 3) & 0b11
     return (mask - 1) if mask else 0
@@ -270,7 +269,7 @@ class ControllerTicks:
     =========  ========  =====================================================
     t          (k,)      controller time of the tick (s)
     block      (k,)      block number, the control-cycle count (B.4.2)
-    mode       (k,)      control mode / packet id (B.4.1, :class:`ControlMode`)
+    mode       (k,)      the controller's mode of the tick (``wamctl.Mode``)
     q, qd      (k, n)    joint positions (rad), velocities (rad/s)
     qdes       (k, n)    desired joint positions (rad)
     qddes      (k, n)    desired joint velocities (rad/s)

@@ -50,8 +50,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .records import (ControllerTicks, ControlMode, EnvSteps, ExperimentInfo, HandSamples, Outcome, Record,
-                      TrackingFrames, cartesian_axis, control_mode)
+from .records import (ControllerTicks, EnvSteps, ExperimentInfo, HandSamples, Outcome, Record, TrackingFrames,
+                      cartesian_axis, is_cartesian)
 from wam_description import load
 from wam_description.geometry import dh_constant
 from wam_description.urdf import to_urdf
@@ -379,7 +379,7 @@ class RerunLogger:
             return
         robot, tree, kin = self._robot
         # Cartesian w vs wdes on the ticks in Cartesian mode
-        cart = np.array([control_mode(m) == ControlMode.CARTESIAN for m in tk.mode])
+        cart = np.array([is_cartesian(m) for m in tk.mode])
         if cart.any():
             idx = np.flatnonzero(cart)
             axis = np.array([cartesian_axis(m) for m in tk.mode[idx]])

@@ -75,8 +75,7 @@ from wam_bridge.hand.supervisory import BarrettHand, SerialHandConfig
 from wam_bridge.tracking.errors import TrackingError as NatNetError
 from wam_bridge.tracking.natnet import NatNetClient, NatNetClientConfig
 from wam_bridge.tracking.observation import TrackingPipeline
-from wam_bridge.udp_protocol import (ArmCommand, ArmFeedback, ParamRequest, RichFeedback, controller_faults,
-                                     controller_mode)
+from wam_bridge.udp_protocol import ArmCommand, ArmFeedback, ParamRequest, RichFeedback, controller_faults
 
 from ..errors import EnvConfigError, ResetNeeded, MotionCaptureError, WamEnvError
 from ..records import ControllerTicks, TrackingFrames
@@ -361,7 +360,7 @@ class WAMGraspRealEnv(WAMGraspEnv):
         for i, p in enumerate(packets):
             rich = self._rich.pop(p.block, None)
             if rich is not None:
-                mode[i] = controller_mode(rich.mode)
+                mode[i] = int(wamctl.mode_of_wire(rich.mode))
                 faults |= controller_faults(int(rich.faults))
         self._rich = {b: r for b, r in self._rich.items() if b > int(block[-1])} if k else self._rich
         self._step_faults |= faults

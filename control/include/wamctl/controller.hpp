@@ -28,19 +28,13 @@
 
 #include "wamctl/clearance.hpp"
 #include "wamctl/estimators.hpp"
+#include "wamctl/mode.hpp"
 #include "wamctl/model.hpp"
 #include "wamctl/trajectory.hpp"
 
 namespace wamctl {
 
 enum class ControlLaw : int { kPidTorque = 0, kComputedTorque = 1, kImpedance = 2 };
-
-// Thesis B.4.1 ids 0 and 1; the others use the free ids.
-// kImpedance is the Cartesian impedance of eq. 2.27; kJointImpedance is the
-// UDP protocol's mode 2 (wamd maps the enum to the wire's mode ids).
-enum class Mode : int {
-  kJoint = 0, kCartesian = 1, kImpedance = 2, kTorque = 3, kHold = 4, kGravity = 5, kJointImpedance = 6
-};
 
 // Latched faults (bit flags). Any fault puts the arm in hold.
 enum Fault : uint32_t {

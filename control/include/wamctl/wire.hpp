@@ -31,6 +31,8 @@
 #include <cstddef>
 #include <cstdint>
 
+#include "wamctl/mode.hpp"
+
 namespace wamctl::wire {
 
 // ---------------------------------------------------------------- UDP
@@ -49,7 +51,7 @@ enum class CommandError : int {
 const char* to_string(CommandError e);
 
 struct ArmCommand {
-  int mode = 0;
+  int mode = 0;  // a WireMode id (mode.hpp)
   int mask = 0;  // 0 none, 1 x, 2 y, 3 z
   std::array<double, 4> pos{}, acc{}, vel{};
 };
