@@ -36,7 +36,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from wam_env import thesis  # noqa: E402
 from wam_description import load  # noqa: E402
 from wam_description.mjcf import to_mjcf  # noqa: E402
-from wam_env.identification import SafetyLimits, SimArmInterface  # noqa: E402
+from wam_env.identification import SafetyLimits  # noqa: E402
+from wam_env.simulated_arm import SimulatedArm  # noqa: E402
 from wam_env.identification import dynamics as dy  # noqa: E402
 from wam_env.identification import friction as fr  # noqa: E402
 from wam_env.identification import gains as gn  # noqa: E402
@@ -47,9 +48,9 @@ from wam_env.sim import SimArm, SimConfig  # noqa: E402
 ROBOT = load("wam4")
 
 
-def sim(plant=ROBOT) -> SimArmInterface:
+def sim(plant=ROBOT) -> SimulatedArm:
     mjcf = None if plant is ROBOT else to_mjcf(plant, timestep=1 / 2000.0)
-    return SimArmInterface(SimArm(mjcf=mjcf))
+    return SimulatedArm(SimArm(mjcf=mjcf))
 
 
 def bench_gravity(quick: bool) -> dict:
@@ -145,7 +146,7 @@ def bench_gains(quick: bool) -> dict:
            "kd": G.kd.tolist(), "wn": G.wn, "steps": {}}
     # the Kalman velocity estimator and the thesis's (backward Euler, §2.1.4: the controller's default)
     for estimator in ("kalman", "backward_euler"):
-        arm = SimArmInterface(SimArm(SimConfig(estimator=estimator)))
+        arm = SimulatedArm(SimArm(SimConfig(estimator=estimator)))
         results = {}
         for name, gains in sets.items():
             ms, logs = gn.step_report(arm, gains, limits=limits)

@@ -12,7 +12,7 @@ import pytest
 
 # modules whose every test starts processes
 PROCESS_MODULES = {
-    "test_bridge_cli", "test_bridge_emulator_process", "test_bridge_fuzz", "test_calibration_wamd_mover",
+    "test_bridge_cli", "test_bridge_emulator_process", "test_bridge_fuzz", "test_arm_move_to",
     "test_hand_cli", "test_hand_realtime", "test_lab_emulated", "test_lab_real", "test_wamd", "test_wamd_arm",
     "test_wamd_auth", "test_wamd_safety",
 }

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from wam_description import load
-from wam_env.identification import ResultFileError, SimArmInterface
+from wam_env.identification import ResultFileError
 from wam_env.identification import friction as fr
 from wam_env.identification.workspace import Workspace
+from wam_env.simulated_arm import SimulatedArm
 from wam_env.sim import SimArm
 
 ROBOT = load("wam4")
@@ -73,7 +74,7 @@ def test_every_joint_has_a_usable_travel_without_gravity_where_the_thesis_asks()
 
 @pytest.fixture(scope="module")
 def identified():
-    arm = SimArmInterface(SimArm())
+    arm = SimulatedArm(SimArm())
     model, datas = fr.identify(arm, ROBOT, joints=[0, 3], settings=QUICK)
     return arm, model, datas
 

@@ -10,9 +10,10 @@ import pytest
 
 from wam_env import thesis
 from wam_description import load
-from wam_env.identification import SafetyLimits, SimArmInterface
+from wam_env.identification import SafetyLimits
 from wam_env.identification import gains as gn
 from wam_env.kinematics import Kinematics
+from wam_env.simulated_arm import SimulatedArm
 from wam_env.sim import SimArm
 
 ROBOT = load("wam4")
@@ -76,8 +77,8 @@ def test_critically_damped_gains_follow_eqs_2_32_and_2_33():
 
 
 @pytest.fixture(scope="module")
-def arm() -> SimArmInterface:
-    return SimArmInterface(SimArm())
+def arm() -> SimulatedArm:
+    return SimulatedArm(SimArm())
 
 
 LIMITS = SafetyLimits(accel_limit=20.0)

@@ -18,9 +18,10 @@ import wamctl
 from wam_env import thesis
 from wam_description import load
 from wam_description.mjcf import to_mjcf
-from wam_env.identification import ResultFileError, SimArmInterface
+from wam_env.identification import ResultFileError
 from wam_env.identification import gravity as gv
 from wam_env.kinematics import Kinematics
+from wam_env.simulated_arm import SimulatedArm
 from wam_env.sim import SimArm
 
 PAYLOAD = 0.3  # kg
@@ -31,8 +32,8 @@ C_PLANT = thesis.gravity_coefficients(PLANT)
 LARGE = np.abs(C_PLANT) > 0.1   # C1, C2, C4, C5; C3 (7e-4 N·m) and C6 (0.01 N·m) sit below the torque quantum
 
 
-def _sim(robot_of_plant=PLANT) -> SimArmInterface:
-    return SimArmInterface(SimArm(mjcf=to_mjcf(robot_of_plant, timestep=1 / 2000.0)))
+def _sim(robot_of_plant=PLANT) -> SimulatedArm:
+    return SimulatedArm(SimArm(mjcf=to_mjcf(robot_of_plant, timestep=1 / 2000.0)))
 
 
 def test_eq_2_14_regressor_times_the_model_coefficients_is_the_model_gravity():

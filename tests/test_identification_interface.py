@@ -1,5 +1,5 @@
 """The arm behind the identification procedures (issue 8, item 5): the
-simulated arm through ArmInterface, and the safety layer every procedure
+simulated arm through the one arm contract (wam_bridge.arm.ArmInterface), and the safety layer every procedure
 uses — refusals before anything moves, trips and controller faults that hold
 the arm and keep what was recorded."""
 
@@ -9,17 +9,20 @@ import numpy as np
 import pytest
 
 import wamctl
-from wam_env.identification import (ArmInterface, ArmLog, ControllerFaultError, GuardedArm, SafetyLimits,
-                                    SafetyTripError, SimArmInterface, UnsafeCommandError, guard)
+from wam_bridge.arm import ArmInterface, ArmLog
+from wam_bridge.errors import CommandRefusedError
+from wam_env.identification import (ControllerFaultError, GuardedArm, SafetyLimits, SafetyTripError,
+                                    UnsafeCommandError, guard)
 from wam_env.identification.workspace import Workspace
 from wam_env.sim import SimArm
+from wam_env.simulated_arm import SimulatedArm
 
 Q_MID = np.array([0.0, 0.6, 0.0, 1.6])
 
 
 @pytest.fixture
-def arm() -> SimArmInterface:
-    a = SimArmInterface(SimArm(q0=Q_MID))
+def arm() -> SimulatedArm:
+    a = SimulatedArm(SimArm(q0=Q_MID))
     return a
 
 
@@ -127,7 +130,7 @@ def test_follow_streams_a_reference_and_tracks_it(arm):
 def test_configure_loads_controller_fields_and_rejects_bad_ones(arm):
     arm.configure(fc=np.full(4, 0.5), fv=np.full(4, 0.2), friction_comp=True)
     assert len(arm.run(0.1)) == 50
-    with pytest.raises(UnsafeCommandError, match="configuration"):
+    with pytest.raises(CommandRefusedError, match="configuration"):
         arm.configure(friction_dead_zone=1.0, friction_blend=0.5)
 
 
@@ -151,3 +154,16 @@ def test_the_workspace_rejects_table_self_collision_and_light_joints():
     path = ws.transit(np.array([0.0, -2.0, 0.0, 3.13]), np.array([0.0, 0.0, -2.0, 1.2]))
     assert path[0][2] == 0.0 and ws.well_loaded(path[0])
     assert np.allclose(path[-1], [0.0, 0.0, -2.0, 1.2])
+
+
+def test_the_simulated_arm_arrives_as_the_arm_behind_wamd_does():
+    """move_to (wam_bridge.arm.move_to): there and still, at the end of its
+    plan; a move the controller refuses raises at once (test_arm_move_to.py
+    is the same on wamd)."""
+    arm = SimulatedArm(SimArm())
+    target = arm.arm.home + np.array([0.3, 0.4, 0.0, -0.4])
+    log = arm.move_to(target, [1.0] * 4, [3.0] * 4)
+    assert np.abs(log.q[-1] - target).max() < 0.003 and np.abs(log.qd[-1]).max() < 0.02
+    assert log.q_des[-1] == pytest.approx(target)
+    with pytest.raises(CommandRefusedError, match="refused"):
+        arm.move_to(target + np.array([0.0, 0.0, 0.0, 10.0]), [1.0] * 4, [3.0] * 4)

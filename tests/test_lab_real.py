@@ -87,7 +87,7 @@ def test_random_actions_through_the_real_path_give_valid_observations_and_every_
     blocks = np.concatenate(blocks)
     # wamd numbers its feedback by controller tick: the steps together hold every one, once
     assert (np.diff(blocks) == 1).all(), np.unique(np.diff(blocks))
-    assert env.unwrapped._client.stats().thesis.missing == 0
+    assert env.unwrapped.wamd_arm.client.stats().rich.missing == 0
     assert not lab.pucks.snapshot().fault("VELOCITY")
 
 

@@ -1,6 +1,6 @@
 """Joint impedance (UDP mode 2), run-time gains over UDP (packets 5/6) and the
 identification procedures on wamd + the puck emulator through
-``WamdArmInterface`` (issue 8 item 5, issue 6).
+``wam_bridge.arm.WamdArm`` (issue 8 item 5, issue 6, issue 13).
 
 The controller core is checked through the Python binding; everything else
 runs the whole real path on loopback: UDP -> wamd -> CAN (cannelloni) -> the
@@ -19,14 +19,15 @@ import pytest
 
 import wamctl
 from wam_bridge import udp_protocol as up
+from wam_bridge.arm import WamdArm, WamdArmConfig
+from wam_bridge.errors import ArmFaultError, CommandRefusedError
 from wam_lab.emulated_wamd import EmulatedWamd
 from wam_description import load
 from wam_description.urdf import to_urdf
 from wam_env.identification import gains as gains_mod
 from wam_env.identification import gravity
-from wam_env.identification.errors import ControllerFaultError, UnsafeCommandError
-from wam_env.identification.interface import GuardedArm, SafetyLimits
-from wam_env.identification.wamd_arm import FAULT_MAP, WamdArmConfig, WamdArmInterface
+from wam_env.identification.errors import ControllerFaultError
+from wam_env.identification.safety import GuardedArm, SafetyLimits
 from wam_env.identification.workspace import Workspace
 from wam_env.sim import SimArm, SimConfig
 
@@ -127,7 +128,7 @@ def test_the_simulated_arm_settles_at_the_impedance_equilibrium():
 
 # first, on its own rig, before the module's rig starts (two emulators would share 2 cores)
 def test_guarded_arm_stops_cleanly_on_a_pendant_estop():
-    with EmulatedWamd() as rig, WamdArmInterface(WamdArmConfig(address=rig.address)) as arm:
+    with EmulatedWamd() as rig, WamdArm(WamdArmConfig(address=rig.address)) as arm:
         g = GuardedArm(arm, FAST)
         arm.move_joints(Q_OUT, [0.4] * 4, [1.0] * 4)            # out of home, as the fixture does
         arm.run(6.0)
@@ -143,10 +144,10 @@ def test_guarded_arm_stops_cleanly_on_a_pendant_estop():
         with pytest.raises(ControllerFaultError, match="E-stop") as e:
             g.run(3.0, until=estop_after_a_while)
         assert len(e.value.partial) > 50                       # what was recorded is kept
-        assert e.value.faults & FAULT_MAP[up.Fault.ESTOP]
+        assert e.value.faults & up.CONTROLLER_FAULTS[up.Fault.ESTOP]
         time.sleep(0.2)
         assert np.all(rig.emulator.snapshot().commanded_puck_torque == 0)   # torque output stopped
-        with pytest.raises(ControllerFaultError, match="not ACTIVE"):
+        with pytest.raises(ArmFaultError, match="not ACTIVE"):
             arm.clear_faults()                                  # nothing clears while the module is E-stopped
 
 
@@ -158,7 +159,7 @@ def rig():
 
 @pytest.fixture(scope="module")
 def arm(rig):
-    a = WamdArmInterface(WamdArmConfig(address=rig.address))
+    a = WamdArm(WamdArmConfig(address=rig.address))
     # out of home (J2 rests on its lower limit there) under wamd's safety
     # alone: the guard's limit-margin check would read encoder noise at the
     # stop as motion into the limit
@@ -204,17 +205,17 @@ def test_gains_over_udp_are_confirmed_and_refused_above_the_maxima(arm):
     np.testing.assert_array_equal(kp, ROBOT.gains.kp)
     arm.set_gains(1.5 * kp, ki, 0.8 * kd)
     np.testing.assert_array_equal(arm.gains()[0], 1.5 * kp)
-    with pytest.raises(UnsafeCommandError, match="above its configured maximum"):
+    with pytest.raises(CommandRefusedError, match="above its configured maximum"):
         arm.set_gains(5 * kp, ki, kd)                            # wamd's default maximum is 4 x Table B.3
     np.testing.assert_array_equal(arm.gains()[0], 1.5 * kp)     # unchanged
-    with pytest.raises(UnsafeCommandError, match="must be >= 0"):
+    with pytest.raises(CommandRefusedError, match="must be >= 0"):
         arm.set_gains(-kp, ki, kd)                               # refused before anything is sent
     arm.set_gains(kp, ki, kd)
 
 
 def test_a_refused_command_raises_and_the_arm_holds(arm):
     q = arm.measure()
-    with pytest.raises(UnsafeCommandError, match="refused"):
+    with pytest.raises(CommandRefusedError, match="refused"):
         arm.move_joints(q + np.array([3.0, 0, 0, 0]), [0.5] * 4, [1.0] * 4)   # past joint 1's limit
     log = arm.run(0.2)
     assert np.abs(log.q[-1] - q).max() < 0.01

@@ -104,3 +104,24 @@ class SafetyFaultError(PuckError):
 
 class TransportError(BridgeError):
     """A transport (UDP socket, CAN bus) could not be opened or used."""
+
+
+class CommandRefusedError(BridgeError):
+    """The arm did not take a command: the controller (wamd's, or the
+    simulator's) refused it, or it was malformed; the arm holds where it was.
+    The message says why."""
+
+
+class ArmFaultError(BridgeError):
+    """A fault is latched on the arm (it holds); ``faults`` is its fault bit
+    field (the controller's bits 0-4, wamd's and the safety module's from bit
+    8: ``udp_protocol.CONTROLLER_FAULTS``)."""
+
+    def __init__(self, message: str, faults: int):
+        super().__init__(message)
+        self.faults = faults
+
+
+class ArrivalError(BridgeError):
+    """A move to a joint target did not arrive: neither its plan nor the arm
+    advanced for the stall time, or it ran past its time limit."""

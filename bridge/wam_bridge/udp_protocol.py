@@ -97,6 +97,20 @@ CONTROLLER_FAULTS: dict[int, int] = {
     Fault.ESTOP: 1 << 8, Fault.CAN_BUS: 1 << 9, Fault.COMMAND_TIMEOUT: 1 << 10, Fault.HEARTBEAT: 1 << 11,
     Fault.TORQUE: 1 << 12, Fault.VOLTAGE: 1 << 13, Fault.FIRMWARE: 1 << 14, Fault.NOT_HOME: 1 << 15,
 }
+#: the names of those bits (controller.hpp's Fault, then the mapping above)
+FAULT_NAMES = {1: "bad measurement", 2: "joint limit", 4: "velocity", 8: "table", 16: "trajectory",
+               1 << 8: "E-stop (safety module)", 1 << 9: "CAN position traffic lost",
+               1 << 10: "command stream lost (holding)", 1 << 11: "safety module heartbeat",
+               1 << 12: "safety module torque", 1 << 13: "bus voltage", 1 << 14: "puck firmware",
+               1 << 15: "not at home"}
+
+
+def describe_faults(faults: int) -> str:
+    """:data:`CONTROLLER_FAULTS` bits as names, e.g. "velocity, E-stop (safety module)"."""
+    names = [name for bit, name in FAULT_NAMES.items() if faults & bit]
+    return ", ".join(names) if names else f"0x{faults:x}"
+
+
 #: warnings, not faults: a clamped torque, VL1, an overrun tick, an obstacle stop
 FAULT_WARNINGS = Fault.TORQUE_CLAMPED | Fault.VELOCITY_WARNING | Fault.OVERRUN | Fault.OBSTACLE
 

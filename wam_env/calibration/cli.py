@@ -18,19 +18,19 @@ import sys
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from wam_bridge.client import ClientConfig, WamUdpClient, parse_address
+from wam_bridge.arm import WamdArm, WamdArmConfig
+from wam_bridge.client import parse_address
 from wam_bridge.errors import BridgeError
 from wam_bridge.tracking.errors import TrackingError
 from wam_bridge.tracking.frames import CameraConvention, invert_transform
 from wam_bridge.tracking.natnet import NatNetClient, NatNetClientConfig
-from wam_bridge.udp_protocol import ArmCommand
 from wam_description.dh import DHChain
 
+from .arm_moves import ArmMoveConfig, ArmMover
 from .design import DESIGNS, design_by_name
 from .errors import CalibrationError
 from .procedure import run_calibration
 from .sources import NatNetCalibrationSource, random_camera_pose, simulated_source
-from .wamd_arm import ArmMoveConfig, WamdArmMover
 
 
 def _calibrate(args: argparse.Namespace) -> int:
@@ -75,20 +75,15 @@ def _calibrate_robot(args: argparse.Namespace) -> int:
     design = design_by_name(args.design, chain.dof)
     try:
         nat_host, nat_port = parse_address(args.natnet)
-        with WamUdpClient(ClientConfig(controller=parse_address(args.wamd))) as client:
-            client.send_arm_command(ArmCommand.hold())
-            if not client.wait_for(1, args.timeout):
-                print(f"wam calibrate: no feedback from wamd at {args.wamd} within {args.timeout:g} s (is it running, "
-                      f"and this host one of its --peers?)", file=sys.stderr)
-                return 1
-            mover = WamdArmMover(client, ArmMoveConfig(speed=args.speed, accel=args.accel))
+        with WamdArm(WamdArmConfig(address=parse_address(args.wamd), tick_timeout_s=args.timeout)) as arm:
+            mover = ArmMover(arm, ArmMoveConfig(speed=args.speed, accel=args.accel))
             with NatNetClient(NatNetClientConfig(server_address=nat_host, command_port=nat_port,
                                                  local_address=args.local, multicast=not args.unicast,
                                                  connect_timeout_s=args.timeout)) as nat:
                 source = NatNetCalibrationSource(nat, mover, convention=args.convention, settle_s=args.settle,
                                                  frames=args.frames)
                 cal = run_calibration(source, design, chain, progress=not args.quiet)
-            client.send_arm_command(ArmCommand.hold())
+            arm.hold()
     except (CalibrationError, BridgeError, TrackingError) as e:
         print(f"wam calibrate: {type(e).__name__}: {e}", file=sys.stderr)
         return 1

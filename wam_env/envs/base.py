@@ -275,15 +275,21 @@ class WAMEnv(gym.Env):
         a = np.minimum(np.maximum(d * (4.5 / T ** 2), 1e-2), a_cap)
         return v, a
 
+    def _joint_action_move(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The joint action's move: (target, v, a) of a trapezoid covering
+        dq = action × max_joint_step from the reference, within the limits."""
+        cfg = self.cfg
+        target = np.clip(self._q_ref + a[:self.n] * cfg.max_joint_step, self.ik.lower, self.ik.upper)
+        v, acc = self._trapezoid_limits(target - self._q_ref, 0.95 * self.v_limit, cfg.max_joint_accel)
+        return target, v, acc
+
     def _command_arm(self, a: np.ndarray) -> str | None:
         """Hand one step's arm command to the controller. Returns the
         controller's refusal message, or None."""
         cfg = self.cfg
         try:
             if cfg.action_mode == "joint":
-                target = np.clip(self._q_ref + a[:self.n] * cfg.max_joint_step, self.ik.lower, self.ik.upper)
-                v, acc = self._trapezoid_limits(target - self._q_ref, 0.95 * self.v_limit, cfg.max_joint_accel)
-                self.controller.move_joints(target, v, acc)
+                self.controller.move_joints(*self._joint_action_move(a))
                 self._cart_axis = None
             elif self.n < 6:
                 # 4-DOF: tool position (3) + J3, the arm's one remaining freedom (§2.3.3):

@@ -17,14 +17,16 @@ What one step does
    (DLS IK, App. A.2 limits), checked first by a local copy of the controller
    core (the same C++ checks ``wamd`` runs: joint limits, table plane,
    velocity limits), then sent to ``wamd`` as the thesis's joint-move packet
-   (B.4.1); ``wamd``'s controller runs the trapezoid at 500 Hz (§3.1). A
-   refused command is not sent: the arm holds where the previous one ended,
-   and ``info["command_refused"]`` says why.
+   (B.4.1) through the one arm contract (:class:`wam_bridge.arm.WamdArm`,
+   which owns wamd's session and confirms each command from the feedback);
+   ``wamd``'s controller runs the trapezoid at 500 Hz (§3.1). A command
+   refused locally is not sent, one refused by wamd is not run: the arm holds
+   where the previous one ended, and ``info["command_refused"]`` says why.
 2. The step lasts its wall-clock duration (0.1 s at 10 Hz, on absolute
-   deadlines) while the UDP client's receive thread captures every feedback
-   packet (B.4.2); they become ``info["controller_ticks"]`` with the sim's
-   keys (``t`` is (block − block at reset) / control rate; ``mode`` is wamd's
-   active mode of each tick, from its rich feedback, as ``wamctl.Mode``), and
+   deadlines) while the arm's receive thread captures every tick's feedback
+   (wamd's rich feedback); they become ``info["controller_ticks"]`` with the
+   sim's keys (``t`` is (block − block at reset) × wamd's measured period;
+   ``mode`` is wamd's mode of each tick as ``wamctl.Mode``), and
    ``info["faults"]`` is the step's fault bits (the controller's as in the
    simulation, wamd's and the safety module's from bit 8).
 3. The hand: the grasp and spread entries become supervisory moves (``GM``,
@@ -68,14 +70,15 @@ import gymnasium as gym
 import numpy as np
 
 import wamctl
-from wam_bridge.client import ClientConfig, SessionError, WamUdpClient, parse_address
-from wam_bridge.errors import BridgeError
+from wam_bridge.arm import ArmLog, Arrival, WamdArm, WamdArmConfig
+from wam_bridge.client import parse_address
+from wam_bridge.errors import ArmFaultError, ArrivalError, BridgeError, CommandRefusedError
 from wam_bridge.hand.errors import HandError
 from wam_bridge.hand.supervisory import BarrettHand, SerialHandConfig
 from wam_bridge.tracking.errors import TrackingError as NatNetError
 from wam_bridge.tracking.natnet import NatNetClient, NatNetClientConfig
 from wam_bridge.tracking.observation import TrackingPipeline
-from wam_bridge.udp_protocol import ArmCommand, ArmFeedback, ParamRequest, RichFeedback, controller_faults
+from wam_bridge.udp_protocol import describe_faults
 
 from ..errors import EnvConfigError, ResetNeeded, MotionCaptureError, WamEnvError
 from ..records import ControllerTicks, TrackingFrames
@@ -96,9 +99,8 @@ class RealBackend:
     natnet: str = "127.0.0.1:1510"        # the NatNet server's command address (Motive: port 1510)
     natnet_multicast: bool = True         # Motive's default; False: unicast
     natnet_local: str = "127.0.0.1"       # local interface for NatNet
-    control_hz: float = 500.0             # wamd's rate (``wamd --rate``): the ticks' time base
     connect_timeout_s: float = 5.0
-    move_timeout_s: float = 30.0          # the reset's move to the ready pose, of controller time
+    move_timeout_s: float = 30.0          # the reset's move to the ready pose: no progress this long fails it
     ready_speed: float = 0.6              # rad/s, max joint speed of the reset move
     ready_accel: float = 1.0              # rad/s²
     settle_s: float = 0.5                 # after the operator placed the object
@@ -198,20 +200,6 @@ class _HandWorker:
         self._thread.join(timeout=20.0)
 
 
-class _WamdArm:
-    """Stands where the simulation's controller stands for ``_command_arm``:
-    a joint move is checked by a local controller core, then sent to wamd."""
-
-    def __init__(self, env: "WAMGraspRealEnv"):
-        self.env = env
-
-    def move_joints(self, q, v, a) -> None:
-        env = self.env
-        env._guard.reset(env._q_meas)            # the guard starts where the arm is
-        env._guard.move_joints(np.asarray(q, float), np.asarray(v, float), np.asarray(a, float))  # raises CommandRefused
-        env._client.send_arm_command(ArmCommand.joint_move(np.asarray(q, float), v, a))
-
-
 class WAMGraspRealEnv(WAMGraspEnv):
     """The grasp task on the real test bed (module docstring). Arguments: those
     of ``WAMGrasp-v0`` (``calibration`` is required: the saved
@@ -235,8 +223,8 @@ class WAMGraspRealEnv(WAMGraspEnv):
         self.backend = RealBackend.parse(backend)
         self.operator = operator
         super().__init__(render_mode=None, **kwargs)
-        self._client = self._hand = self._hand_worker = self._natnet = None
-        self._rich: dict = {}          # block -> wamd's rich feedback of that tick, until its thesis packet is read
+        self.wamd_arm: WamdArm | None = None
+        self._hand = self._hand_worker = self._natnet = None
         self._step_faults = 0
         self._connect()
 
@@ -247,28 +235,17 @@ class WAMGraspRealEnv(WAMGraspEnv):
     def _connect(self) -> None:
         b = self.backend
         self.pipeline = TrackingPipeline.from_calibration(self._loaded_calibration)
+        # a local copy of the controller core checks every move before it is
+        # sent (the same C++ checks wamd runs: joint limits, table, speeds)
         self._guard = wamctl.Controller(self.arm.arm_model, self.ctrl_config)
-        self.controller = _WamdArm(self)
         try:
-            addr = parse_address(b.wamd)
-            self._client = WamUdpClient(ClientConfig(controller=addr)).start()
+            t = b.connect_timeout_s
             try:
-                self._client.open_session(b.connect_timeout_s)      # this env owns the arm and its feedback
-            except SessionError as e:
-                if e.answered:
-                    raise RealBackendError(f"{e}: another client drives the arm; close it first") from None
-            self._client.send_arm_command(ArmCommand.hold())
-            if not self._client.wait_for(1, b.connect_timeout_s):
-                raise RealBackendError(f"no feedback from wamd at {b.wamd} within {b.connect_timeout_s:g} s: is "
-                                       f"wamd running (`wam wamd`, or `wam lab-emulate --wamd`) and this host one of "
-                                       f"its --peers?")
-            # the richer feedback beside the thesis's: the active mode and the faults of every tick
-            seq = self._client.next_seq()
-            self._client.send_param_request(ParamRequest.rich_feedback(True, seq=seq))
-            reply = self._client.wait_param_reply(seq, b.connect_timeout_s)
-            if reply is None or not reply.accepted:
-                raise RealBackendError(f"wamd at {b.wamd} did not start its rich feedback "
-                                       f"({'no reply' if reply is None else reply.reason}): an older wamd?")
+                self.wamd_arm = WamdArm(WamdArmConfig(address=parse_address(b.wamd), reply_timeout_s=t,
+                                                      tick_timeout_s=t, session_timeout_s=t))
+            except CommandRefusedError as e:
+                raise RealBackendError(str(e)) from None
+            self._dt = self.wamd_arm.dt              # wamd's rate, from its own loop periods
             self._connect_hand()
             self._connect_natnet()
         except BridgeError as e:
@@ -309,13 +286,9 @@ class WAMGraspRealEnv(WAMGraspEnv):
             self._frames.append((time.monotonic(), frame))
 
     def close(self):
-        if self._client is not None:
-            try:
-                self._client.send_arm_command(ArmCommand.hold())
-            except Exception:
-                pass
-            self._client.close()
-            self._client = None
+        if self.wamd_arm is not None:
+            self.wamd_arm.close()                    # holds the arm and gives wamd's session up
+            self.wamd_arm = None
         if self._hand_worker is not None:
             self._hand_worker.stop()
             self._hand_worker = None
@@ -328,48 +301,29 @@ class WAMGraspRealEnv(WAMGraspEnv):
         super().close()
 
     def _check_devices(self) -> None:
-        if self._client is None:
+        if self.wamd_arm is None:
             raise RealBackendError("the environment is closed")
         if self._hand_worker is not None and self._hand_worker.error is not None:
             e = self._hand_worker.error
             raise RealBackendError(f"the BarrettHand stopped answering: {type(e).__name__}: {e}") from e
 
     # ------------------------------------------------------------------ feedback
-    def _drain_ticks(self, timeout: float = 1.0) -> list:
-        got = self._client.drain()
-        if not any(isinstance(r.packet, ArmFeedback) for r in got):
-            # nothing in a whole step: wamd or the network is gone
-            if not self._client.wait_for(self._client.stats().thesis.unique + 1, timeout):
-                raise RealBackendError(f"wamd at {self.backend.wamd} stopped sending feedback")
-            got += self._client.drain()
-        for r in got:
-            if isinstance(r.packet, RichFeedback):
-                self._rich[r.packet.block] = r.packet
-        return [r.packet for r in got if isinstance(r.packet, ArmFeedback)]
+    def _read_ticks(self) -> dict[str, np.ndarray]:
+        """Every tick since the last read (waiting for one if none came) as
+        the sim's controller record; their fault bits go to :attr:`_step_faults`."""
+        try:
+            log = self.wamd_arm.ticks()
+        except BridgeError as e:
+            raise RealBackendError(f"wamd at {self.backend.wamd} stopped sending feedback: {e}") from e
+        return self._ticks(log)
 
-    def _ticks(self, packets: list) -> dict[str, np.ndarray]:
-        """The thesis's feedback as the sim's controller record, with each
-        tick's active mode (as ``wamctl.Mode``) from the rich feedback of the
-        same block; its fault bits go to :attr:`_step_faults`."""
-        k = len(packets)
-        nan4 = (np.nan,) * 4
-        arr = lambda name: np.array([getattr(p, name) for p in packets], dtype=np.float64).reshape(k, 4)  # noqa: E731
-        block = np.array([p.block for p in packets], dtype=np.int64)
-        mode = np.full(k, self._mode, dtype=np.int64)
-        faults = 0
-        for i, p in enumerate(packets):
-            rich = self._rich.pop(p.block, None)
-            if rich is not None:
-                mode[i] = int(wamctl.mode_of_wire(rich.mode))
-                faults |= controller_faults(int(rich.faults))
-        self._rich = {b: r for b, r in self._rich.items() if b > int(block[-1])} if k else self._rich
-        self._step_faults |= faults
-        return {"t": (block - self._block0) / self.backend.control_hz, "block": block,
-                "mode": mode,
-                "q": arr("q"), "qd": arr("qd"), "qdes": arr("qdes"), "qddes": arr("qddes"),
-                "wdes": np.array([p.wdes if p.wdes is not None else nan4 for p in packets], float).reshape(k, 4),
-                "wddes": np.array([p.wddes if p.wddes is not None else nan4 for p in packets], float).reshape(k, 4),
-                "tau": arr("tau")}
+    def _ticks(self, log: ArmLog) -> dict[str, np.ndarray]:
+        k = len(log)
+        self._step_faults |= int(np.bitwise_or.reduce(log.faults)) if k else 0
+        nan4 = np.full((k, 4), np.nan)     # every command of this environment is a joint move (B.4.2: NaN)
+        return {"t": (log.block - self._block0) * self._dt, "block": log.block, "mode": log.mode,
+                "q": log.q, "qd": log.qd, "qdes": log.q_des, "qddes": log.qd_des, "wdes": nan4,
+                "wddes": nan4.copy(), "tau": log.tau}
 
     def _absorb(self, ticks: dict) -> None:
         if len(ticks["block"]):
@@ -448,44 +402,36 @@ class WAMGraspRealEnv(WAMGraspEnv):
         gym.Env.reset(self, seed=seed)
         self._check_devices()
         rng, cfg, b = self.np_random, self.cfg, self.backend
-        self._mode = self._joint_mode
         # the hand opens (the last episode's object is let go)
         self._hand_worker.set_target(0.0, 0.0)
         if not self._hand_worker.wait_idle(b.hand_timeout_s):
             raise RealBackendError(f"the hand did not open within {b.hand_timeout_s:g} s")
         self._check_devices()
         # the arm to the ready pose
-        packets = self._drain_ticks()
-        self._block0 = packets[-1].block
-        self._absorb(self._ticks(packets))
+        self._block0 = 0
+        self._absorb(self._read_ticks())
+        faults = self.wamd_arm.faults
+        if faults:
+            raise RealBackendError(f"a fault is latched on the arm ({describe_faults(faults)}): it holds; clear it "
+                                   "once its cause is gone (env.unwrapped.wamd_arm.clear_faults(), or the pendant)")
         q0 = np.clip(self.ready_q + rng.uniform(-cfg.start_noise, cfg.start_noise, self.n), self.ik.lower, self.ik.upper)
         self._guard.reset(self._q_meas)
         v = np.full(self.n, b.ready_speed)
         a = np.full(self.n, b.ready_accel)
         try:
             self._guard.move_joints(q0, v, a)
-        except Exception as e:
+        except wamctl.CommandRefused as e:
             raise RealBackendError(f"the move to the ready pose {np.round(q0, 3).tolist()} is refused: {e}") from e
-        self._client.send_arm_command(ArmCommand.joint_move(q0, v, a))
-        # The timeout is of controller time (feedback blocks): wamd advances
-        # its plan only on ticks with every position reply, so a host that
-        # misses ticks slows the move without failing it; the wall-clock cap
-        # catches a controller that stopped ticking.
-        wall_end = time.monotonic() + 4 * b.move_timeout_s
-        block_cmd = last_block = self._block0
-        while True:
-            ticks = self._ticks(self._drain_ticks())
-            self._absorb(ticks)
-            if len(ticks["block"]):
-                last_block = int(ticks["block"][-1])
-            if np.abs(self._q_meas - q0).max() < 0.01 and np.abs(self._qd_est).max() < 0.05:
-                break
-            controller_s = (last_block - block_cmd) / b.control_hz
-            if controller_s > b.move_timeout_s or time.monotonic() > wall_end:
-                raise RealBackendError(f"the arm did not reach the ready pose within {b.move_timeout_s:g} s "
-                                       f"(controller time {controller_s:.1f} s; at {np.round(self._q_meas, 3).tolist()}, "
-                                       f"target {np.round(q0, 3).tolist()})")
-            time.sleep(0.05)
+        # arrival by wamd's clock: wamd advances its plan only on ticks with
+        # every position reply, so a host that misses ticks slows the move
+        # without failing it; no progress for move_timeout_s fails it
+        try:
+            self.wamd_arm.move_to(q0, v, a, Arrival(tolerance=0.01, still=0.05, stall_s=b.move_timeout_s,
+                                                    max_s=4 * b.move_timeout_s))
+        except (CommandRefusedError, ArmFaultError, ArrivalError) as e:
+            raise RealBackendError(f"the move to the ready pose: {e}") from e
+        except BridgeError as e:
+            raise RealBackendError(f"wamd at {b.wamd} stopped during the move to the ready pose: {e}") from e
         # the object (the operator), then wait until the cameras track it
         name = cfg.objects[int(rng.integers(len(cfg.objects)))]
         self._object = name
@@ -499,9 +445,9 @@ class WAMGraspRealEnv(WAMGraspEnv):
         self._last_frames = None
         self._take_frames()
         self._hand_worker.take_samples()
-        packets = self._drain_ticks()
-        self._absorb(self._ticks(packets))
-        self._block0 = packets[-1].block
+        ticks = self._read_ticks()
+        self._absorb(ticks)
+        self._block0 = int(ticks["block"][-1])
         self._t0 = time.monotonic()
         deadline = self._t0 + b.track_timeout_s
         frames = None
@@ -516,7 +462,7 @@ class WAMGraspRealEnv(WAMGraspEnv):
         if frames is None:
             raise MotionCaptureError(f"the {name} was not tracked within {b.track_timeout_s:g} s of being put on the table "
                                 f"(is its rigid body named {name!r} in Motive, and in view?)")
-        self._absorb(self._ticks(self._drain_ticks()))
+        self._absorb(self._read_ticks())
         self._time = 0.0
         self._needs_reset = False
         self._cart_axis = None
@@ -530,25 +476,29 @@ class WAMGraspRealEnv(WAMGraspEnv):
     def _experiment_info(self) -> dict:
         """What the database records about this experiment: it ran on the
         real test bed, with this calibration (its calibration table)."""
-        return {"source": "real", "with_hand": True, "control_rate_hz": float(self.backend.control_hz),
+        return {"source": "real", "with_hand": True, "control_rate_hz": float(round(1.0 / self._dt)),
                 "calibration": self._calibration_record}
 
-    @property
-    def _joint_mode(self) -> int:
-        return int(wamctl.Mode.JOINT.value)     # every command this environment sends is a joint move
-
     def _command_arm(self, a: np.ndarray) -> str | None:
-        """As the simulation maps the action, but the joint move goes to wamd
-        (through :class:`_WamdArm`) instead of an in-process controller."""
+        """As the simulation maps the action to a joint move, but the move is
+        checked by the local controller core and then sent to wamd."""
         if self.cfg.action_mode == "joint":
-            return super()._command_arm(a)
-        q, v, acc = wamctl.plan_position_joint(self.ik.model, self.ik.data, self._position_joint_action,
-                                               self._q_ref, a)
+            q, v, acc = self._joint_action_move(a)
+        else:
+            q, v, acc = wamctl.plan_position_joint(self.ik.model, self.ik.data, self._position_joint_action,
+                                                   self._q_ref, a)
         self._cart_axis = None
+        self._guard.reset(self._q_meas)              # the guard starts where the arm is
         try:
-            self.controller.move_joints(q, v, acc)
+            self._guard.move_joints(q, v, acc)
         except wamctl.CommandRefused as e:
             return str(e)
+        try:
+            self.wamd_arm.move_joints(np.asarray(q, float)[None], v, acc)
+        except CommandRefusedError as e:
+            return str(e)
+        except BridgeError as e:
+            raise RealBackendError(f"wamd at {self.backend.wamd}: {e}") from e
         return None
 
     # ------------------------------------------------------------------ step
@@ -564,7 +514,7 @@ class WAMGraspRealEnv(WAMGraspEnv):
         self._deadline = max(self._deadline + cfg.dt, time.monotonic())
         time.sleep(max(0.0, self._deadline - time.monotonic()))
         self._step_faults = 0
-        ticks = self._ticks(self._drain_ticks())
+        ticks = self._read_ticks()
         self._absorb(ticks)
         frames = self._frames_record(self._take_frames())
         self._time += cfg.dt

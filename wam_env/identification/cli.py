@@ -117,7 +117,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
 
 def _limits(args, accel: float | None = None):
-    from .interface import SafetyLimits
+    from .safety import SafetyLimits
     kw = {"speed_limit": args.speed_limit, "joint_margin": args.joint_margin}
     if accel is not None:
         kw["accel_limit"] = accel
@@ -138,7 +138,7 @@ def _with_arm(func):
 def _wamd_arm(args):
     from wam_bridge.client import parse_address
     from wam_bridge.errors import BridgeError
-    from .wamd_arm import WamdArmConfig, WamdArmInterface
+    from wam_bridge.arm import WamdArm, WamdArmConfig
     stack = getattr(args, "resources", None) or contextlib.ExitStack()
     try:
         if args.local_wamd:
@@ -147,7 +147,7 @@ def _wamd_arm(args):
             address = stack.enter_context(EmulatedWamd()).address
         else:
             address = parse_address(args.wamd_address)
-        return stack.enter_context(WamdArmInterface(WamdArmConfig(address=address)))
+        return stack.enter_context(WamdArm(WamdArmConfig(address=address)))
     except BridgeError as e:
         raise SystemExit(f"wam identify: cannot use wamd: {e}") from None
 
@@ -166,17 +166,17 @@ def _arm(args):
         raise SystemExit(f"target {args.target!r} is not available")
     from wam_description.mjcf import to_mjcf
     from ..sim import SimArm, SimConfig
-    from .interface import SimArmInterface
+    from ..simulated_arm import SimulatedArm
     cfg = SimConfig()
     mjcf = None
     if args.payload:
         plant = dataclasses.replace(robot, hand=dataclasses.replace(robot.hand, mass=robot.hand.mass + args.payload))
         mjcf = to_mjcf(plant, timestep=1.0 / cfg.physics_hz)
-    return SimArmInterface(SimArm(cfg, mjcf=mjcf)), robot
+    return SimulatedArm(SimArm(cfg, mjcf=mjcf)), robot
 
 
 def _jsonable(obj):
-    from .interface import ArmLog
+    from wam_bridge.arm import ArmLog
     if isinstance(obj, ArmLog):
         return obj.to_dict()
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
@@ -244,7 +244,7 @@ def run_gravity(args) -> int:
     urdf = args.out / "gravity_adjusted.urdf"
     urdf.write_text(gravity.adjusted_urdf(robot, est))
     print(urdf)
-    print(f"(the controller's gravity model: SimArmInterface.use_model_urdf(...) in process, "
+    print(f"(the controller's gravity model: SimulatedArm.use_model_urdf(...) in process, "
           f"`wam wamd --urdf {urdf}` on the arm)")
     return 0
 

@@ -36,12 +36,13 @@ import pinocchio as pin
 from scipy.linalg import qr
 from scipy.signal import butter, filtfilt
 
+from wam_bridge.arm import ArmInterface, ArmLog
 from wam_description import Robot
 from ..kinematics import Kinematics
 from .result_file import read_json, save_json
 from .errors import IdentificationError, InsufficientDataError, ResultFileError
 from .excitation import WAM4_EXCITATION_BOX, FourierTrajectory, design
-from .interface import ArmInterface, ArmLog, SafetyLimits, guard
+from .safety import SafetyLimits, guard
 from .workspace import Workspace
 
 FORMAT = "wam-dynamic-parameters"

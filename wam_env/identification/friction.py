@@ -41,10 +41,11 @@ from pathlib import Path
 import numpy as np
 from scipy.signal import savgol_filter
 
+from wam_bridge.arm import ArmInterface, ArmLog
 from wam_description import Robot
 from .result_file import read_json, save_figure, save_json
 from .errors import IdentificationError, InsufficientDataError, ResultFileError
-from .interface import ArmInterface, ArmLog, GuardedArm, SafetyLimits, guard
+from .safety import GuardedArm, SafetyLimits, guard
 from .workspace import Workspace
 
 FORMAT = "wam-friction-model"
@@ -130,7 +131,7 @@ class FrictionModel:
             raise ValueError("friction model needs fc, fv >= 0 and 0 <= dead_zone < blend")
 
     def config_fields(self) -> dict:
-        """The ControllerConfig fields (``SimArmInterface.configure(**...)``)."""
+        """The ControllerConfig fields (``SimulatedArm.configure(**...)``)."""
         return {"fc": self.fc.copy(), "fv": self.fv.copy(), "friction_dead_zone": float(self.dead_zone),
                 "friction_blend": float(self.blend)}
 

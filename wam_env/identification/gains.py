@@ -27,10 +27,11 @@ from pathlib import Path
 import numpy as np
 
 from .. import thesis
+from wam_bridge.arm import ArmInterface, ArmLog
 from wam_description import Robot
 from .result_file import save_figure
 from .errors import ControllerFaultError, IdentificationError, SafetyTripError, UnsafeCommandError
-from .interface import ArmInterface, ArmLog, SafetyLimits, guard
+from .safety import SafetyLimits, guard
 from .workspace import Workspace
 
 

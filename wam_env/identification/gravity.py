@@ -43,11 +43,12 @@ from pathlib import Path
 import numpy as np
 
 from .. import thesis
+from wam_bridge.arm import ArmInterface
 from wam_description import Robot
 from wam_description.urdf import to_urdf
 from .result_file import read_json, save_json
 from .errors import IdentificationError, InsufficientDataError, ResultFileError
-from .interface import ArmInterface, SafetyLimits, guard
+from .safety import SafetyLimits, guard
 from .workspace import Workspace
 
 NAMES = ("C1", "C2", "C3", "C4", "C5", "C6")

@@ -21,7 +21,7 @@ import numpy as np
 from wam_description import Robot, load
 from wam_description.mjcf import to_mjcf
 from ..kinematics import Kinematics
-from .interface import SafetyLimits
+from .safety import SafetyLimits
 
 #: Smallest diagonal joint inertia (kg·m²) a configuration may have. With the
 #: forearm nearly in line with the upper arm (|q4| small) joint 3 carries only

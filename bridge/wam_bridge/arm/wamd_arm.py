@@ -1,6 +1,8 @@
-""":class:`ArmInterface` over the UDP protocol: the identification
-procedures (§2.1.2, §2.1.3, §2.4, §3.2.4) on an arm behind ``wamd`` — the
-real WAM, or the puck emulator (:class:`wam_lab.emulated_wamd.EmulatedWamd`).
+""":class:`~.interface.ArmInterface` over the UDP protocol: the arm behind
+``wamd`` — the real WAM, or the puck emulator
+(:class:`wam_lab.emulated_wamd.EmulatedWamd`) — for the identification
+procedures (§2.1.2, §2.1.3, §2.4, §3.2.4), the calibration's moves (§3.2.3)
+and the real environment.
 
 What goes over the wire (``wam_bridge.udp_protocol``):
 
@@ -13,7 +15,9 @@ What goes over the wire (``wam_bridge.udp_protocol``):
   It carries faults, the tick count and the commands wamd accepted and
   refused, so every command here is confirmed: a call returns once a
   feedback packet shows wamd took it (the first tick under it), and raises
-  :class:`UnsafeCommandError` if wamd refused it.
+  :class:`~wam_bridge.errors.CommandRefusedError` if wamd refused it;
+- the session (packet 5, kinds 6/7): the arm opens wamd's session at
+  connect (``own``), so no other client drives the arm while it does.
 
 Time is wamd's: :meth:`run` returns the next ``seconds`` of the arm's life
 by wamd's clock, after the last tick already returned (or from the first
@@ -21,6 +25,8 @@ tick under the last command), one row per control tick (a tick wamd skipped
 because the pucks' position replies were late has no row), timestamped by
 wamd's clock at the tick.
 The host does not advance anything; it waits for the ticks to happen.
+:meth:`ticks` is the other way to read: every tick received since the last
+read, for a caller that keeps its own wall-clock pace (the real environment).
 
 ``follow`` streams the reference as **joint-impedance packets (mode 2), one
 per tick**, not as torques (mode 3). In mode 2 the PD acts inside wamd's
@@ -48,21 +54,15 @@ from dataclasses import dataclass
 import numpy as np
 
 import wamctl
-from wam_bridge.client import ClientConfig, WamUdpClient
-from wam_bridge.errors import BridgeError
-from wam_bridge.udp_protocol import (CONTROLLER_FAULTS, FAULT_WARNINGS, ArmCommand, ParamReply, ParamRequest,
-                                    RichFeedback, controller_faults)
-
-from .errors import ControllerFaultError, UnsafeCommandError
-from .interface import ArmLog
 from wam_description import load
 from wam_description.urdf import to_urdf
 
-#: rich-feedback fault bits -> the bits ArmLog.faults and describe_faults use
-#: (the controller's bits 0-4, then wamd's from bit 8): the protocol's mapping
-FAULT_MAP = CONTROLLER_FAULTS
-WARNINGS = FAULT_WARNINGS
-fault_bits = controller_faults
+from ..client import ClientConfig, SessionError, WamUdpClient
+from ..errors import ArmFaultError, BridgeError, CommandRefusedError
+from ..udp_protocol import (FAULT_WARNINGS, ArmCommand, ParamReply, ParamRequest, RichFeedback, RichFlags,
+                            controller_faults)
+from .log import ArmLog
+from .motion import Arrival, move_to
 
 
 @dataclass
@@ -74,11 +74,14 @@ class WamdArmConfig:
     bind: tuple[str, int] = ("127.0.0.1", 0)
     reply_timeout_s: float = 2.0      # a command or parameter request unanswered this long is an error
     tick_timeout_s: float = 2.0       # feedback silent this long (beyond the ticks asked for) is an error
+    own: bool = True                  # open wamd's session: no other client drives the arm meanwhile
+    session_timeout_s: float = 5.0    # waiting for a session another client holds
 
 
-class WamdArmInterface:
+class WamdArm:
     """:class:`~.interface.ArmInterface` on wamd over UDP (see the module
-    docstring). A context manager; :meth:`close` stops the rich feedback."""
+    docstring). A context manager; :meth:`close` holds the arm (if it owns
+    it), stops the rich feedback and gives the session up."""
 
     def __init__(self, config: WamdArmConfig):
         self.config = config
@@ -92,6 +95,15 @@ class WamdArmInterface:
         self._torque: np.ndarray | None = None
         self._sent = 0                        # arm commands sent by this interface
         try:
+            if config.own:
+                try:
+                    self.client.open_session(config.session_timeout_s)
+                except SessionError as e:
+                    if e.answered:
+                        raise CommandRefusedError(f"wamd at {config.address}: {e}: another client drives the arm; "
+                                                  "close it first") from None
+                    raise BridgeError(f"no wamd answers at {config.address}: is it running (`wam wamd`, or "
+                                      "`wam lab-emulate --wamd`) and this host one of its --peers?") from None
             rep = self._param(ParamRequest.rich_feedback(True, seq=self.client.next_seq()))
             if rep.dof != self.robot.dof:
                 raise BridgeError(f"wamd runs a {rep.dof}-joint arm, the description {config.arm!r} has "
@@ -141,7 +153,7 @@ class WamdArmInterface:
     @property
     def faults(self) -> int:
         self._pump()
-        return fault_bits(int(self._latest.faults)) if self._latest else 0
+        return controller_faults(int(self._latest.faults)) if self._latest else 0
 
     def model_gravity(self, q) -> np.ndarray:
         return wamctl.gravity(self._model, self._data, q)
@@ -151,8 +163,12 @@ class WamdArmInterface:
         for r in self.client.drain():
             p = r.packet
             if isinstance(p, RichFeedback):
-                self._rich.append(p)
                 self._latest = p
+                # a stale packet is a status while position replies are
+                # missing (its block repeats, its joint fields the last
+                # measurement): not a tick of the log
+                if not p.flags & RichFlags.STALE:
+                    self._rich.append(p)
         # keep at most ~2 min unreturned (the client's ring holds 65 536)
         if len(self._rich) > 65536:
             del self._rich[:-65536]
@@ -197,25 +213,25 @@ class WamdArmInterface:
         want = self._sent
         self._wait_ticks(lambda: self._counted(self._latest) >= want)
         # the first packet counting them is the first tick under the commands
-        first = next(p for p in self._rich if p.block > base.block and self._counted(p) >= want)
+        first = next((p for p in self._rich if p.block > base.block and self._counted(p) >= want), self._latest)
         refused = first.commands_rejected - base.commands_rejected
         self._cursor = first.time_ns - self._tick_ns // 2
         if refused:
-            raise UnsafeCommandError(f"wamd refused the command ({cmds[-1].mode.name}); its log says why")
+            raise CommandRefusedError(f"wamd refused the command ({cmds[-1].mode.name}); its log says why")
 
     def move_joints(self, targets, v_max, a_max, blend: bool = True) -> None:
         t = np.atleast_2d(np.asarray(targets, dtype=float))
         if t.ndim != 2 or t.shape[1] != self.dof:
-            raise UnsafeCommandError(f"targets must be rows of {self.dof} joint angles, got shape {t.shape}")
+            raise CommandRefusedError(f"targets must be rows of {self.dof} joint angles, got shape {t.shape}")
         if len(t) > 1 and not blend:
-            raise UnsafeCommandError("wamd blends through via points (mode 6): a path of several targets "
+            raise CommandRefusedError("wamd blends through via points (mode 6): a path of several targets "
                                      "without blending is separate moves")
         v = np.broadcast_to(np.asarray(v_max, dtype=float), (self.dof,))
         a = np.broadcast_to(np.asarray(a_max, dtype=float), (self.dof,))
         try:
             cmds = [ArmCommand.via_point(q, v, a) for q in t[:-1]] + [ArmCommand.joint_move(t[-1], v, a)]
         except BridgeError as e:
-            raise UnsafeCommandError(f"joint move: {e}") from None
+            raise CommandRefusedError(f"joint move: {e}") from None
         self._torque = None
         self._commands(cmds)
 
@@ -232,7 +248,7 @@ class WamdArmInterface:
         try:
             cmd = ArmCommand.torque(tau)
         except BridgeError as e:
-            raise UnsafeCommandError(f"torque command: {e}") from None
+            raise CommandRefusedError(f"torque command: {e}") from None
         self._commands([cmd])
         self._torque = tau
 
@@ -240,13 +256,13 @@ class WamdArmInterface:
         try:
             req = ParamRequest.set_gains(kp, ki, kd, seq=self.client.next_seq())
         except BridgeError as e:
-            raise UnsafeCommandError(f"gains: {e}") from None
+            raise CommandRefusedError(f"gains: {e}") from None
         if req.dof != self.dof:
-            raise UnsafeCommandError(f"gains need {self.dof} entries per set, got {req.dof}")
+            raise CommandRefusedError(f"gains need {self.dof} entries per set, got {req.dof}")
         rep = self._param(req)
         self._gains = tuple(np.array(g) for g in rep.gains)
         if not rep.accepted:
-            raise UnsafeCommandError(f"wamd refused the gains: {rep.reason}")
+            raise CommandRefusedError(f"wamd refused the gains: {rep.reason}")
         self._advance_to_block(rep.block)
 
     def gains(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -257,7 +273,7 @@ class WamdArmInterface:
     def clear_faults(self) -> None:
         rep = self._param(ParamRequest.clear_faults(seq=self.client.next_seq()))
         if not rep.accepted:
-            raise ControllerFaultError(f"wamd cannot clear the faults: {rep.reason}", self.faults)
+            raise ArmFaultError(f"wamd cannot clear the faults: {rep.reason}", self.faults)
         self._advance_to_block(rep.block)
 
     def _advance_to_block(self, block: int) -> None:
@@ -275,7 +291,9 @@ class WamdArmInterface:
         t = (np.array([p.time_ns for p in pkts], dtype=np.int64) - self._t0_ns) * 1e-9
         return ArmLog(t=t, q=col("q"), qd=col("qd"),
                       tau=col("tau"), q_des=col("qdes") if q_des is None else q_des, qd_des=col("qddes"),
-                      faults=np.array([fault_bits(int(p.faults)) for p in pkts], dtype=np.uint32))
+                      faults=np.array([controller_faults(int(p.faults)) for p in pkts], dtype=np.uint32),
+                      block=np.array([p.block for p in pkts], dtype=np.int64),
+                      mode=np.array([int(wamctl.mode_of_wire(p.mode)) for p in pkts], dtype=np.int64))
 
     def _take(self, first: int, count: int) -> list[RichFeedback]:
         """The packets of blocks first .. first+count-1 (those that arrived)."""
@@ -294,7 +312,7 @@ class WamdArmInterface:
 
     def run(self, seconds: float) -> ArmLog:
         if not np.isfinite(seconds) or seconds < 0:
-            raise UnsafeCommandError(f"run: seconds must be finite and non-negative, got {seconds!r}")
+            raise CommandRefusedError(f"run: seconds must be finite and non-negative, got {seconds!r}")
         ticks = int(round(seconds / self._dt))
         if ticks == 0:
             return ArmLog.empty(self.dof)
@@ -310,11 +328,11 @@ class WamdArmInterface:
     def follow(self, q, qd, qdd) -> ArmLog:
         q, qd, qdd = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (q, qd, qdd))
         if not (q.shape == qd.shape == qdd.shape) or q.shape[1] != self.dof:
-            raise UnsafeCommandError(f"follow: q, qd, qdd must all be (ticks, {self.dof}), got "
+            raise CommandRefusedError(f"follow: q, qd, qdd must all be (ticks, {self.dof}), got "
                                      f"{q.shape}, {qd.shape}, {qdd.shape}")
         kp, _, kd = self._gains
         if np.any(kp <= 0):
-            raise UnsafeCommandError("follow: every kp must be > 0 (the feed-forward rides in the equilibrium)")
+            raise CommandRefusedError("follow: every kp must be > 0 (the feed-forward rides in the equilibrium)")
         m, d = self._model, self._data
         eps = 1e-6
         q0 = np.empty_like(q)
@@ -325,13 +343,13 @@ class WamdArmInterface:
         # first row confirmed like any command; then one packet per tick,
         # paced by the feedback (each new tick: the row for the next one)
         self._commands([ArmCommand.impedance(q0[0], kp, kd)])
-        start = next(p.block for p in self._rich if p.time_ns >= self._cursor)
+        start = next((p.block for p in self._rich if p.time_ns >= self._cursor), self._latest.block)
         sent_for = start
         faulted = False
         deadline = time.monotonic() + len(q) * self._dt + self.config.tick_timeout_s
         while sent_for < start + len(q) - 1:
             self._pump()
-            if self._latest.faults & ~int(WARNINGS):
+            if self._latest.faults & ~int(FAULT_WARNINGS):
                 faulted = True
                 break
             due = self._latest.block + 1 - start  # the row of the next tick
@@ -363,19 +381,46 @@ class WamdArmInterface:
         log.qd_des = qd[rows] if len(pkts) else log.qd_des
         return log
 
+    def move_to(self, q, v_max, a_max, arrival: Arrival | None = None) -> ArmLog:
+        """Joint move to ``q``, returning once the arm is there and still
+        (:func:`~.motion.move_to`)."""
+        return move_to(self, q, v_max, a_max, arrival)
+
+    def ticks(self) -> ArmLog:
+        """Every tick received since the last :meth:`ticks` or :meth:`run`
+        (none skipped, none twice), waiting for one if none has come; the
+        next :meth:`run` starts after them."""
+        self._wait_ticks(lambda: bool(self._rich))
+        pkts, self._rich = self._rich, []
+        self._cursor = max(self._cursor, pkts[-1].time_ns + self._tick_ns // 2)
+        return self._log(pkts)
+
+    @property
+    def latest(self) -> RichFeedback | None:
+        """The newest feedback packet (wamd's tick), or None before the first."""
+        self._pump()
+        return self._latest
+
     # ---- lifecycle
     def close(self) -> None:
+        if self.client is None:
+            return
         try:
+            if self.config.own:
+                self.client.send_arm_command(ArmCommand.hold())
             self.client.send_param_request(ParamRequest.rich_feedback(False, seq=self.client.next_seq()))
+            if self.config.own:
+                self.client.close_session()
         except BridgeError:
             pass
         self.client.close()
+        self.client = None
 
-    def __enter__(self) -> "WamdArmInterface":
+    def __enter__(self) -> "WamdArm":
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
 
-__all__ = ["WamdArmInterface", "WamdArmConfig", "fault_bits", "FAULT_MAP"]
+__all__ = ["WamdArm", "WamdArmConfig"]
