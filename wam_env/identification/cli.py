@@ -31,6 +31,7 @@ import json
 import sys
 from pathlib import Path
 
+import mujoco  # noqa: F401  every procedure plans its configurations in MuJoCo (workspace.py): [sim]
 import numpy as np
 
 TARGETS = ("sim", "wamd")

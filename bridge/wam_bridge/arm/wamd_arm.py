@@ -65,6 +65,10 @@ from .log import ArmLog
 from .motion import Arrival, move_to
 
 
+def _where(address: tuple[str, int]) -> str:
+    return f"{address[0]}:{address[1]}"
+
+
 @dataclass
 class WamdArmConfig:
     """How to reach wamd and what arm is behind it."""
@@ -100,9 +104,9 @@ class WamdArm:
                     self.client.open_session(config.session_timeout_s)
                 except SessionError as e:
                     if e.answered:
-                        raise CommandRefusedError(f"wamd at {config.address}: {e}: another client drives the arm; "
+                        raise CommandRefusedError(f"wamd at {_where(config.address)}: {e}: another client drives the arm; "
                                                   "close it first") from None
-                    raise BridgeError(f"no wamd answers at {config.address}: is it running (`wam wamd`, or "
+                    raise BridgeError(f"no feedback from wamd at {_where(config.address)}: is it running (`wam wamd`, or "
                                       "`wam lab-emulate --wamd`) and this host one of its --peers?") from None
             rep = self._param(ParamRequest.rich_feedback(True, seq=self.client.next_seq()))
             if rep.dof != self.robot.dof:
@@ -180,7 +184,7 @@ class WamdArm:
             if done():
                 return
             if time.monotonic() > deadline:
-                raise BridgeError(f"wamd at {self.config.address}: no feedback for "
+                raise BridgeError(f"wamd at {_where(self.config.address)}: no feedback for "
                                   f"{self.config.tick_timeout_s + extra:.1f} s")
             self.client.wait_for(self.client.received_count() + 1, 0.05)
 
@@ -193,7 +197,7 @@ class WamdArm:
         self.client.send_param_request(req)
         rep = self.client.wait_param_reply(req.seq, self.config.reply_timeout_s)
         if rep is None:
-            raise BridgeError(f"wamd at {self.config.address}: no reply to parameter request {req.kind.name}")
+            raise BridgeError(f"wamd at {_where(self.config.address)}: no reply to parameter request {req.kind.name}")
         return rep
 
     def _send(self, cmd: ArmCommand) -> None:
@@ -358,7 +362,7 @@ class WamdArm:
                 self._send(ArmCommand.impedance(q0[row], kp, kd))
                 sent_for = start + row
             elif time.monotonic() > deadline:
-                raise BridgeError(f"wamd at {self.config.address}: feedback stopped during a streamed reference")
+                raise BridgeError(f"wamd at {_where(self.config.address)}: feedback stopped during a streamed reference")
             else:
                 self.client.wait_for(self.client.received_count() + 1, 0.01)
         if faulted:
