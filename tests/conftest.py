@@ -1,4 +1,16 @@
-"""Markers for the whole suite: `processes` on every test that starts another
+"""The suite, in folders by area, each with its own helpers and fixtures:
+
+    architecture/  the layers, the exceptions, the base install
+    control/       the description and the compiled controller (binding, C++ self-test)
+    bridge/        the wire protocols and codecs, the UDP client, the bridge CLI, fuzzing
+    hand/          the BarrettHand drivers (serial, CAN) and their emulators
+    tracking/      NatNet, frames and markers
+    wamd/          wamd on CAN to the puck emulator, the arm contract on it
+    lab/           the emulators as processes and the emulated lab, the real environment
+    env/           the environments, identification, calibration
+    db/            the Grasp Acquisition Database (SQLite and PostgreSQL)
+
+Markers for the whole suite: `processes` on every test that starts another
 process (wamd, the puck, hand and NatNet emulators, the emulated lab, PostgreSQL,
 a fuzzer, a command line run as a subprocess), so that
 

@@ -127,7 +127,7 @@ class ArmIK:
         cfg = self.config
         # the iteration runs in C++ (wamctl.ik_position_joint, control/src/ik.cpp):
         # it is on every Cartesian environment step; in numpy it cost more
-        # than the step's physics. tests/test_kinematics.py keeps the numpy
+        # than the step's physics. tests/control/test_kinematics.py keeps the numpy
         # form as its reference.
         q, err = wamctl.ik_position_joint(self.model, self.data, np.asarray(q0, dtype=float),
                                           np.asarray(position, dtype=float), joint, float(value), iterations,

@@ -13,7 +13,7 @@ the 4-DOF arm). Each exists in the URDF by name: ``base``, ``frame1`` ..
 Sign of the gravity torque: :meth:`Kinematics.gravity` is Pinocchio's
 generalized gravity, the joint torque that HOLDS the arm against gravity
 (∂V/∂q). The thesis's G(q) (eq. 2.13, App. B.1.3) is the same torque, with
-the same sign: scripts/check_model.py and tests/test_dynamics.py compare them
+the same sign: scripts/check_model.py and tests/control/test_dynamics.py compare them
 and they agree to 1e-12 N·m.
 """
 
@@ -132,7 +132,7 @@ class Kinematics:
 
         This is Pinocchio's frame Jacobian of the tool in LOCAL_WORLD_ALIGNED:
         the tool origin's linear velocity and the angular velocity, both in
-        base axes; tests/test_kinematics.py checks it against eq. 2.12's
+        base axes; tests/control/test_kinematics.py checks it against eq. 2.12's
         construction (``wam_env.thesis.jacobian_eq212``) and finite differences.
         """
         q = self._q(q)

@@ -360,7 +360,7 @@ def position_left_to_right(p) -> np.ndarray:
 def quat_left_to_right_eq311(q) -> np.ndarray:
     """ε^r = (ε1, ε2, -ε3, ε4), eq. 3.11 exactly as printed.
 
-    What it computes (tests/test_kinematics.py proves it):
+    What it computes (tests/control/test_kinematics.py proves it):
     R(ε^r) = S R(ε)ᵀ S with S = diag(1, 1, -1). It flips K̂'s z and keeps the
     angle, so it is the z flip of the frames only if the tracker's quaternion,
     put through eq. 3.12, gives the *transpose* of the rotation matrix in its

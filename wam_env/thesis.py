@@ -3,7 +3,7 @@
 Nothing here uses Pinocchio or MuJoCo: these are the equations and MATLAB
 listings of Behmer (2011) written out in NumPy, so that the Pinocchio model
 (``wam_env.kinematics``) and the MuJoCo model can be checked against the text
-(scripts/check_model.py, tests/test_dynamics.py). The robot's numbers still
+(scripts/check_model.py, tests/control/test_dynamics.py). The robot's numbers still
 come from the description (``wam_description.load``).
 
 - D-H forward kinematics: eq. 2.2 multiplied along Table B.1 (App. C.1's ``Tb``).
@@ -233,7 +233,7 @@ class C2Inputs:
         """The description's numbers. ``as_listing=True`` uses link 2's COM x
         as App. C.2 prints it (+|x2|, 0.2230 mm) instead of Table B.2's
         -0.2230 (D1); every other number of the listing equals the
-        description's (tests/test_dynamics.py)."""
+        description's (tests/control/test_dynamics.py)."""
         m_hand, c_hand = _payload(robot)
         com = np.array([L.com for L in robot.links] + [c_hand])
         if as_listing:

@@ -124,7 +124,7 @@ class MarkerTracker:
     control/include/wamctl/mocap_sim.hpp): an environment step has ten
     frames and the numpy version spent more time in array overhead than
     MuJoCo spent stepping. The random draws stay here, from the caller's
-    generator, in the order the numpy reference (tests/mocap_reference.py)
+    generator, in the order the numpy reference (tests/env/mocap_reference.py)
     draws them, and the tests check that both give the same frames."""
 
     def __init__(self, config: TrackerConfig, trackables: dict[str, np.ndarray]):

@@ -226,7 +226,7 @@ class EmulatedLab:
             self.natnet.start()
             if cfg.with_wamd:
                 # wamd's defaults (backward-Euler velocity, no friction compensation), with the
-                # Rig's allowances for a Python emulator on a loaded machine (tests/test_wamd.py)
+                # Rig's allowances for a Python emulator on a loaded machine (tests/wamd/test_wamd.py)
                 opts = dict(wait_active_s=10.0, can_timeout_ticks=250, command_timeout_s=0.5)
                 opts.update(cfg.wamd_options)
                 self.wamd = Wamd(WamdConfig(arm=cfg.arm, can=self.wamd_can, listen=cfg.wamd_listen, **opts)).start()

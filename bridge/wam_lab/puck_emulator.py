@@ -694,7 +694,7 @@ class PuckEmulator(BackgroundService):
         R)^-1 (M/h + R - O) has its eigenvalues in [0, 1]: it damps, never
         amplifies nor flips sign. The explicit torque is refreshed at each
         physics advance and held over its few steps, as the pucks' torques are
-        (tests/test_bridge_puck_emulator.py checks that fall against a finer
+        (tests/lab/test_bridge_puck_emulator.py checks that fall against a finer
         step). With both motors of each pair braked alike (the safety module
         idles all pucks at once) O = 0: all of it is implicit joint damping."""
         braked = tuple(not self._powered(p) for p in self._motor_pucks())

@@ -8,7 +8,7 @@ import pytest
 import sqlalchemy as sa
 
 import wam_gad
-from gad_support import new_url, record_episodes, url  # noqa: F401  (fixture)
+from gad_support import new_url, record_episodes
 from wam_gad import schema as S
 from wam_gad.db import resolve_url
 from wam_gad.migrations import VERSION_TABLE, current_version

@@ -103,7 +103,7 @@ def test_command_line_random_mode(capsys):
 # The same build/seed/run/parse code as scripts/fuzz_wamd.py (loaded from the
 # script: it is the one place that logic lives), for a short run per target.
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 NATIVE_RUNS = 20_000
 
 

@@ -10,7 +10,7 @@ import pytest
 import sqlalchemy as sa
 
 import wam_gad
-from gad_support import record_episodes, url  # noqa: F401  (fixture)
+from gad_support import record_episodes
 from wam_env.cli import main as wam
 from wam_gad import schema as S
 

@@ -10,7 +10,7 @@ from gymnasium.utils.env_checker import check_env
 
 import gad_testenv
 import wam_gad
-from gad_support import CALIBRATION, assert_ticks_equal, record_episodes, url  # noqa: F401  (fixture)
+from gad_support import CALIBRATION, assert_ticks_equal, record_episodes
 from wam_gad import ControllerTicks, Outcome
 from wam_gad.codec import values_equal
 from wam_env.resim import make_env, resimulate

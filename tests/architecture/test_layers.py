@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = {"wam_description": "control/python/wam_description", "wamctl": "control/python/wamctl",
             "wam_bridge": "bridge/wam_bridge", "wam_env": "wam_env", "wam_gad": "datasets/wam_gad"}
 MAY_IMPORT = {

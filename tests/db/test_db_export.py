@@ -9,7 +9,7 @@ import pyarrow.parquet as pq
 import pytest
 
 import wam_gad
-from gad_support import CALIBRATION, assert_episodes_equal, pg_url, record_episodes  # noqa: F401  (fixture)
+from gad_support import CALIBRATION, assert_episodes_equal, record_episodes
 from wam_gad.lerobot import export_lerobot, import_lerobot, read_lerobot
 
 

@@ -16,7 +16,7 @@ import pytest
 import sqlalchemy as sa
 
 import wam_gad
-from gad_support import CALIBRATION, TESTS_DIR, assert_ticks_equal, url  # noqa: F401  (fixture)
+from gad_support import CALIBRATION, TESTS_DIR, assert_ticks_equal
 from wam_gad import (ControllerTicks, EnvSteps, ExperimentInfo, HandSamples, Outcome, TrackableTrack,
                      TrackingFrames)
 from wam_env.resim import resimulate

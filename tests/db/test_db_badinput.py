@@ -20,7 +20,7 @@ import wam_gad
 import gymnasium as gym
 
 import gad_testenv
-from gad_support import assert_episodes_equal, record_episodes, url  # noqa: F401  (fixture)
+from gad_support import assert_episodes_equal, record_episodes
 from wam_env.cli import main as run_wam
 from wam_gad import ControllerTicks, ExperimentInfo, Outcome
 from wam_gad.replay import commands

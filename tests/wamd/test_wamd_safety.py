@@ -1,7 +1,7 @@
 """The safety case through wamd and the puck emulator (issue 12): each finding
 of the issue, reproduced on the real path (UDP -> wamd -> CAN over cannelloni
 -> the emulated pucks and safety module). The controller's own side, with a
-property test, is tests/test_controller_safety.py."""
+property test, is tests/control/test_controller_safety.py."""
 
 from __future__ import annotations
 

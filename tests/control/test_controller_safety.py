@@ -1,7 +1,7 @@
 """The controller's safety case (issue 12): a refused command never moves the
 arm, every accepted command is within the arm's limits by construction, and
 the streaming modes are bounded too. In process, on the simulated arm (real
-MuJoCo, the compiled controller); tests/test_wamd_safety.py runs the same
+MuJoCo, the compiled controller); tests/wamd/test_wamd_safety.py runs the same
 findings through wamd and the puck emulator."""
 
 from __future__ import annotations

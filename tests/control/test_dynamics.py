@@ -164,7 +164,7 @@ def test_replacing_the_hand_inertia_by_its_own_composite_changes_nothing():
 
 
 def _listing_literal() -> thesis.C2Inputs:
-    """App. C.2's inputs transcribed from the thesis (tests/thesis_printed.py)."""
+    """App. C.2's inputs transcribed from the thesis (tests/control/thesis_printed.py)."""
     return thesis.C2Inputs(dh=np.column_stack([tp.C2_A, tp.C2_D, tp.C2_B]), mass=np.array(tp.C2_M),
                            com=tp.C2_C.copy(), inertia_com=tp.C2_DB.copy())
 

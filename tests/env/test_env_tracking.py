@@ -164,7 +164,7 @@ def test_bad_tracker_settings_are_refused(kw):
     dict(marker_noise=0.0, marker_dropout=0.0, frame_dropout=0.0, calibration_error=(0.0, 0.0)),
 ])
 def test_the_compiled_tracker_gives_the_numpy_references_frames_from_the_same_draws(kw):
-    """wamctl.mocap_observe replaced the numpy arithmetic (tests/mocap_reference.py);
+    """wamctl.mocap_observe replaced the numpy arithmetic (tests/env/mocap_reference.py);
     with the same generator state both draw the same noise and dropouts, so
     every output agrees to round-off, across calls (held poses carry over)."""
     cfg = TrackerConfig(**kw)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 EXTRAS_ONLY = ("mujoco", "gymnasium", "rerun", "sqlalchemy", "psycopg", "pyarrow", "torch", "stable_baselines3",
                "matplotlib")
 
