@@ -485,3 +485,24 @@ def test_every_hand_can_action_has_help(action, capsys):
     with pytest.raises(SystemExit) as e:
         _cli("hand-can", "--bus", "virtual:x", action, "--help")
     assert e.value.code == 0 and "usage:" in capsys.readouterr().out
+
+
+# ---------------------------------------------------------------- in the real environment
+
+def test_the_real_environments_hand_worker_drives_the_bh280_as_it_drives_the_serial_hand(ready):
+    """WAMGraspReal-v0 drives its hand through any HandDriver (backend
+    hand_bus=INTERFACE:CHANNEL for the BH8-280): targets in radians become
+    finger and spread moves, the positions read back are the hand's."""
+    from wam_env.envs.real import _HandWorker
+    assert ready.hand.is_initialized()
+    worker = _HandWorker(ready.hand)
+    try:
+        worker.set_target(1.2, 0.8)                       # fingers' inner links, spread (rad)
+        assert worker.wait_idle(60.0) and worker.error is None
+        rad = worker.positions()
+        assert rad[:3] == pytest.approx([1.2] * 3, abs=2e-3) and rad[3] == pytest.approx(0.8, abs=2e-3)
+        commands = [c for _, _, c in worker.take_samples() if c]
+        assert commands == [f"GM {ready.hand.units.to_counts(1, 1.2)}; SM {ready.hand.units.to_counts(4, 0.8)}"]
+    finally:
+        worker.stop()
+

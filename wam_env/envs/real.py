@@ -29,11 +29,13 @@ What one step does
    ``mode`` is wamd's mode of each tick as ``wamctl.Mode``), and
    ``info["faults"]`` is the step's fault bits (the controller's as in the
    simulation, wamd's and the safety module's from bit 8).
-3. The hand: the grasp and spread entries become supervisory moves (``GM``,
-   ``SM``; §2.6) sent by a worker thread through the serial driver; a move
-   blocks the line until the fingers reach the target or stall on the object
+3. The hand: the grasp and spread entries become moves of the fingers and
+   of the spread (§2.6; recorded as the supervisory ``GM``, ``SM``) sent by a
+   worker thread through the hand's driver, any ``HandDriver``: the BH8-262
+   on its serial line (``hand_port``) or the BH8-280 on CAN (``hand_bus``).
+   A move blocks until the fingers reach the target or stall on the object
    (the firmware's stall stop), so the observed hand joints are those last
-   read back (``FGET P``). ``info["hand"]`` has the step's samples.
+   read back. ``info["hand"]`` has the step's samples.
 4. The object: every NatNet frame of the step, converted to the robot base
    frame with the loaded calibration (eqs. 3.14–3.16) and checked against the
    model's markers (eqs. 3.17–3.18) by
@@ -72,7 +74,10 @@ import numpy as np
 import wamctl
 from wam_bridge.arm import ArmLog, Arrival, WamdArm, WamdArmConfig
 from wam_bridge.client import parse_address
-from wam_bridge.errors import ArmFaultError, ArrivalError, BridgeError, CommandRefusedError
+from wam_bridge.can_transport import open_bus
+from wam_bridge.errors import ArmFaultError, ArrivalError, BridgeError, CommandRefusedError, PuckError, TransportError
+from wam_bridge.hand.base import HandDriver
+from wam_bridge.hand.can_driver import CanBarrettHand, CanHandConfig
 from wam_bridge.hand.errors import HandError
 from wam_bridge.hand.supervisory import BarrettHand, SerialHandConfig
 from wam_bridge.tracking.errors import TrackingError as NatNetError
@@ -95,7 +100,10 @@ class RealBackend:
     """Where the real test bed's devices are. Times in seconds."""
 
     wamd: str = "127.0.0.1:5000"          # wamd's UDP command address (``wamd --listen``)
-    hand_port: str = "/dev/ttyUSB0"       # the BarrettHand's serial device
+    hand_port: str = "/dev/ttyUSB0"       # the BH8-262's serial device (thesis §2.6)
+    # a BH8-280 on CAN instead: its bus as INTERFACE:CHANNEL (socketcan:can0,
+    # cannelloni:HOST:PORT, ...; wam_bridge.can_transport.open_bus); "" = the serial hand
+    hand_bus: str = ""
     natnet: str = "127.0.0.1:1510"        # the NatNet server's command address (Motive: port 1510)
     natnet_multicast: bool = True         # Motive's default; False: unicast
     natnet_local: str = "127.0.0.1"       # local interface for NatNet
@@ -124,12 +132,13 @@ class RealBackend:
 
 
 class _HandWorker:
-    """Owns the serial driver on a thread: supervisory moves block the line
+    """Owns the hand's driver (any :class:`~wam_bridge.hand.base.HandDriver`:
+    the BH8-262 on serial, the BH8-280 on CAN) on a thread: its moves block
     until they end (§2.6), so they run here and the environment only posts
     targets (the newest wins) and reads the last positions."""
 
-    def __init__(self, hand, units, poll_s: float = 0.05):
-        self.hand, self.units = hand, units
+    def __init__(self, hand: HandDriver, poll_s: float = 0.05):
+        self.hand, self.units = hand, hand.units
         self._poll = poll_s
         self._lock = threading.Lock()
         self._target: tuple[int, ...] | None = None
@@ -224,7 +233,7 @@ class WAMGraspRealEnv(WAMGraspEnv):
         self.operator = operator
         super().__init__(render_mode=None, **kwargs)
         self.wamd_arm: WamdArm | None = None
-        self._hand = self._hand_worker = self._natnet = None
+        self._hand = self._hand_worker = self._natnet = self._hand_can_bus = None
         self._step_faults = 0
         self._connect()
 
@@ -257,15 +266,21 @@ class WAMGraspRealEnv(WAMGraspEnv):
 
     def _connect_hand(self) -> None:
         b = self.backend
+        where = f"CAN bus {b.hand_bus}" if b.hand_bus else b.hand_port
         try:
-            self._hand = BarrettHand(b.hand_port, SerialHandConfig(query_timeout_s=b.connect_timeout_s))
+            if b.hand_bus:
+                self._hand_can_bus = open_bus(b.hand_bus)
+                self._hand = CanBarrettHand(self._hand_can_bus,
+                                            CanHandConfig(reply_timeout_s=min(0.5, b.connect_timeout_s)))
+            else:
+                self._hand = BarrettHand(b.hand_port, SerialHandConfig(query_timeout_s=b.connect_timeout_s))
             if b.hand_initialize and not self._hand.is_initialized():
                 self._hand.initialize()
-            self._hand_worker = _HandWorker(self._hand, self._hand.units)
-        except HandError as e:
-            raise RealBackendError(f"the BarrettHand on {b.hand_port} does not answer: {type(e).__name__}: {e}") from e
-        except OSError as e:
-            raise RealBackendError(f"cannot open the BarrettHand's serial port {b.hand_port}: {e}") from e
+            self._hand_worker = _HandWorker(self._hand)
+        except (HandError, PuckError) as e:
+            raise RealBackendError(f"the BarrettHand on {where} does not answer: {type(e).__name__}: {e}") from e
+        except (OSError, TransportError) as e:
+            raise RealBackendError(f"cannot open the BarrettHand's {where}: {e}") from e
 
     def _connect_natnet(self) -> None:
         b = self.backend
@@ -295,6 +310,9 @@ class WAMGraspRealEnv(WAMGraspEnv):
         if self._hand is not None:
             self._hand.disconnect()
             self._hand = None
+        if self._hand_can_bus is not None:
+            self._hand_can_bus.shutdown()
+            self._hand_can_bus = None
         if self._natnet is not None:
             self._natnet.close()
             self._natnet = None

@@ -31,6 +31,10 @@ class HandDriver(abc.ABC):
         """Find the limits and zero the encoders (HI; thesis B.5.3: needed after every firmware load)."""
 
     @abc.abstractmethod
+    def is_initialized(self) -> bool:
+        """Whether HI has run since power-up (the encoder counts are referenced to the open stops)."""
+
+    @abc.abstractmethod
     def open_hand(self, motors: MotorSpec = "G") -> Any: ...
 
     @abc.abstractmethod

@@ -321,6 +321,10 @@ class CanBarrettHand(HandDriver):
                 self.initialized = True
             return self._positions_dict(ms)
 
+    def is_initialized(self) -> bool:
+        """HI ran through this driver (or was assumed at connect: ``assume_initialized``)."""
+        return self.initialized
+
     def _require_initialized(self) -> None:
         if not self.initialized:
             raise HandStateError("the hand has not been initialised: call initialize() (HI) first; "
