@@ -28,13 +28,6 @@ def emulator():
         yield emu
 
 
-@pytest.fixture
-def hand(emulator):
-    h = connect(emulator)
-    yield h
-    h.disconnect()
-
-
 def test_loop_blocks_on_the_wire(emulator):
     """Set the flags with FSET/PSET, LOOP answers '*', then each header gets
     its block; Ctrl-C at a block boundary brings the prompt back."""

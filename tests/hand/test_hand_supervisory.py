@@ -27,13 +27,6 @@ def emulator():
 
 
 @pytest.fixture
-def hand(emulator):
-    h = connect(emulator)
-    yield h
-    h.disconnect()
-
-
-@pytest.fixture
 def ready(hand):
     hand.initialize()
     return hand
