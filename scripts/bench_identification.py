@@ -147,6 +147,10 @@ def bench_gains(quick: bool) -> dict:
     # the Kalman velocity estimator and the thesis's (backward Euler, §2.1.4: the controller's default)
     for estimator in ("kalman", "backward_euler"):
         arm = SimulatedArm(SimArm(SimConfig(estimator=estimator)))
+        # eqs. 2.32-2.33's Kd is above the controller's default maximum (4 x
+        # Table B.3, what wamd refuses): this comparison raises the maxima
+        arm.configure(**{f"{k}_max": 4 * np.maximum(a, b) for k, a, b in
+                         zip(("kp", "ki", "kd"), sets["Table B.3"], sets["eqs. 2.32-2.33"])})
         results = {}
         for name, gains in sets.items():
             ms, logs = gn.step_report(arm, gains, limits=limits)

@@ -124,12 +124,21 @@ class SimulatedArm:
         self._fresh = True
 
     def set_gains(self, kp, ki, kd) -> None:
+        """Joint PID gains (eq. 2.24); refused, the gains in effect kept,
+        when one is above the controller's maximum (kp_max, ki_max, kd_max:
+        4 × Table B.3 by default, as wamd refuses them)."""
+        before = dict(self._overrides)
         for name, v in (("kp", kp), ("ki", ki), ("kd", kd)):
             v = np.asarray(v, dtype=float)
             if v.shape != (self.dof,) or not np.all(np.isfinite(v)) or np.any(v < 0):
                 raise CommandRefusedError(f"gain {name} must be {self.dof} finite non-negative numbers, got {v!r}")
             self._overrides[name] = v
-        self._rebuild()
+        try:
+            self._rebuild()
+        except ValueError as e:
+            self._overrides = before
+            self._rebuild()
+            raise CommandRefusedError(f"the controller refused the gains: {e}") from None
 
     def gains(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         g = self.arm.robot.gains

@@ -167,3 +167,13 @@ def test_the_simulated_arm_arrives_as_the_arm_behind_wamd_does():
     assert log.q_des[-1] == pytest.approx(target)
     with pytest.raises(CommandRefusedError, match="refused"):
         arm.move_to(target + np.array([0.0, 0.0, 0.0, 10.0]), [1.0] * 4, [3.0] * 4)
+
+
+def test_gains_above_the_controllers_maxima_are_refused_and_the_old_ones_kept(arm):
+    """As wamd refuses them (tests/wamd/test_wamd_arm.py): 4 x Table B.3 by default."""
+    kp, ki, kd = arm.gains()
+    with pytest.raises(CommandRefusedError, match="refused the gains"):
+        arm.set_gains(kp, ki, 5 * kd)
+    np.testing.assert_array_equal(arm.gains()[2], kd)
+    assert len(arm.run(0.05)) == 25
+
