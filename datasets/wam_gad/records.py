@@ -82,16 +82,12 @@ class Source(str, enum.Enum):
             raise RecordError(f"source must be 'sim' or 'real', got {value!r}") from None
 
 
-def control_mode(mode: int) -> Mode:
-    """The controller's mode (``wamctl.Mode``, defined once in the C++ core) of
-    a record's mode value; bits 3-4, if set, are a Cartesian position axis as
-    in the packet id (B.4.1)."""
-    return Mode(int(mode) & 0b111)
-
-
 def is_cartesian(mode: int) -> bool:
-    """A tick of a Cartesian move or of the Cartesian impedance (eq. 2.27)."""
-    return control_mode(mode) in (Mode.CARTESIAN, Mode.IMPEDANCE)
+    """A tick of a Cartesian move or of the Cartesian impedance (eq. 2.27).
+    A record's mode is the controller's (``wamctl.Mode``, defined once in the
+    C++ core) in bits 0-2; bits 3-4, if set, are a Cartesian position axis as
+    in the packet id (B.4.1). A value that is no mode is not Cartesian."""
+    return int(mode) & 0b111 in (Mode.CARTESIAN, Mode.IMPEDANCE)
 
 
 def cartesian_axis(mode: int) -> int | None:

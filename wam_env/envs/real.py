@@ -254,7 +254,6 @@ class WAMGraspRealEnv(WAMGraspEnv):
                                                       tick_timeout_s=t, session_timeout_s=t))
             except CommandRefusedError as e:
                 raise RealBackendError(str(e)) from None
-            self._dt = self.wamd_arm.dt              # wamd's rate, from its own loop periods
             self._connect_hand()
             self._connect_natnet()
         except BridgeError as e:
@@ -339,7 +338,7 @@ class WAMGraspRealEnv(WAMGraspEnv):
         k = len(log)
         self._step_faults |= int(np.bitwise_or.reduce(log.faults)) if k else 0
         nan4 = np.full((k, 4), np.nan)     # every command of this environment is a joint move (B.4.2: NaN)
-        return {"t": (log.block - self._block0) * self._dt, "block": log.block, "mode": log.mode,
+        return {"t": (log.block - self._block0) * self.wamd_arm.dt, "block": log.block, "mode": log.mode,
                 "q": log.q, "qd": log.qd, "qdes": log.q_des, "qddes": log.qd_des, "wdes": nan4,
                 "wddes": nan4.copy(), "tau": log.tau}
 
@@ -433,11 +432,10 @@ class WAMGraspRealEnv(WAMGraspEnv):
             raise RealBackendError(f"a fault is latched on the arm ({describe_faults(faults)}): it holds; clear it "
                                    "once its cause is gone (env.unwrapped.wamd_arm.clear_faults(), or the pendant)")
         q0 = np.clip(self.ready_q + rng.uniform(-cfg.start_noise, cfg.start_noise, self.n), self.ik.lower, self.ik.upper)
-        self._guard.reset(self._q_meas)
         v = np.full(self.n, b.ready_speed)
         a = np.full(self.n, b.ready_accel)
         try:
-            self._guard.move_joints(q0, v, a)
+            self._check_locally(q0, v, a)
         except wamctl.CommandRefused as e:
             raise RealBackendError(f"the move to the ready pose {np.round(q0, 3).tolist()} is refused: {e}") from e
         # arrival by wamd's clock: wamd advances its plan only on ticks with
@@ -494,8 +492,14 @@ class WAMGraspRealEnv(WAMGraspEnv):
     def _experiment_info(self) -> dict:
         """What the database records about this experiment: it ran on the
         real test bed, with this calibration (its calibration table)."""
-        return {"source": "real", "with_hand": True, "control_rate_hz": float(round(1.0 / self._dt)),
+        return {"source": "real", "with_hand": True, "control_rate_hz": float(round(1.0 / self.wamd_arm.dt)),
                 "calibration": self._calibration_record}
+
+    def _check_locally(self, q, v, a) -> None:
+        """The local controller core's checks of a joint move from where the
+        arm is (the C++ checks wamd runs); raises ``wamctl.CommandRefused``."""
+        self._guard.reset(self._q_meas)
+        self._guard.move_joints(q, v, a)
 
     def _command_arm(self, a: np.ndarray) -> str | None:
         """As the simulation maps the action to a joint move, but the move is
@@ -506,9 +510,8 @@ class WAMGraspRealEnv(WAMGraspEnv):
             q, v, acc = wamctl.plan_position_joint(self.ik.model, self.ik.data, self._position_joint_action,
                                                    self._q_ref, a)
         self._cart_axis = None
-        self._guard.reset(self._q_meas)              # the guard starts where the arm is
         try:
-            self._guard.move_joints(q, v, acc)
+            self._check_locally(q, v, acc)
         except wamctl.CommandRefused as e:
             return str(e)
         try:

@@ -399,12 +399,6 @@ class WamdArm:
         self._cursor = max(self._cursor, pkts[-1].time_ns + self._tick_ns // 2)
         return self._log(pkts)
 
-    @property
-    def latest(self) -> RichFeedback | None:
-        """The newest feedback packet (wamd's tick), or None before the first."""
-        self._pump()
-        return self._latest
-
     # ---- lifecycle
     def close(self) -> None:
         if self.client is None:
