@@ -20,8 +20,8 @@ ENVS = {
     # id: (entry point, max_episode_steps at the default 10 Hz)
     "WAMReach-v0": ("wam_env.envs.reach:WAMReachEnv", 50),
     "WAMGrasp-v0": ("wam_env.envs.grasp:WAMGraspEnv", 100),
-    # the grasp task on the real test bed / the emulated lab (wam_env.envs.real)
-    "WAMGraspReal-v0": ("wam_env.envs.real:WAMGraspRealEnv", 100),
+    # the grasp task over the real backend: the test bed / the emulated lab (wam_env.envs.real)
+    "WAMGraspReal-v0": ("wam_env.envs.grasp:WAMGraspRealEnv", 100),
 }
 
 

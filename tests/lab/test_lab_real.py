@@ -22,6 +22,7 @@ from scipy.spatial.transform import Rotation
 
 import wam_env  # noqa: F401  (registers the environments)
 from wam_env.calibration import Calibration
+from wam_env.envs import GraspTask, WAMRealEnv, WAMSimEnv
 from wam_lab import EmulatedLabProcess, LabConfig
 
 
@@ -89,6 +90,20 @@ def test_random_actions_through_the_real_path_give_valid_observations_and_every_
     assert (np.diff(blocks) == 1).all(), np.unique(np.diff(blocks))
     assert env.unwrapped.wamd_arm.client.stats().rich.missing == 0
     assert not lab.pucks.snapshot().fault("VELOCITY")
+
+
+def test_the_real_env_is_the_grasp_task_over_the_lab_and_builds_no_simulator(env, lab):
+    """Task × backend (issue 13): the grasp task's class over the real backend,
+    with no MuJoCo model; its local check takes the tracked resting object as
+    an obstacle the hand may reach and the arm may not, as the simulation does."""
+    u = env.unwrapped
+    assert isinstance(u, GraspTask) and isinstance(u, WAMRealEnv) and not isinstance(u, WAMSimEnv)
+    assert not hasattr(u, "model") and not hasattr(u, "data")
+    env.reset(seed=1)
+    box = {o.name: o for o in u._guard.obstacles}["box"]
+    assert box.grasp_target
+    p, _ = lab.object_pose("box")
+    np.testing.assert_allclose(box.center, p, atol=0.01)
 
 
 def test_the_scripted_grasp_lifts_the_box_through_the_real_path(env, lab):

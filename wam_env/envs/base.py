@@ -1,33 +1,39 @@
-"""What every WAM environment shares: the scene, the compiled controller and
-plant, the action-to-command mapping, the simulated motion capture, the
-observation, rendering and the bad-input rules. The tasks
-(:mod:`wam_env.envs.reach`, :mod:`wam_env.envs.grasp`) add the goal, the
-reward and the episode end; their docstrings carry the tables.
+"""What every WAM environment shares, whatever runs it: the robot's
+description, the action-to-command mapping (IK, trapezoids, the workspace),
+the observation, the spaces and the bad-input rules.
+
+The environments are task × backend, as Gymnasium-Robotics builds Fetch's
+tasks over a backend class:
+
+* the backends (:mod:`wam_env.envs.simulated`: MuJoCo under the compiled
+  controller; :mod:`wam_env.envs.real`: wamd, the BarrettHand's driver and
+  NatNet) implement ``reset``, ``step`` and the hooks that touch a robot;
+* the tasks (:mod:`wam_env.envs.reach`, :mod:`wam_env.envs.grasp`) add the
+  goal, the reward and the episode end from what the backend measured; their
+  docstrings carry the tables.
+
+A registered environment is one task mixed over one backend
+(``class WAMGraspEnv(GraspTask, WAMSimEnv)``).
 """
 
 from __future__ import annotations
 
-import warnings
 from typing import Any
 
 import gymnasium as gym
-import mujoco
 import numpy as np
 from gymnasium import spaces
 
 import wamctl
-import wamctl.sim
 from wam_description import load
-from wam_description.scene import OBJECTS, SceneConfig, build_mjcf, parking_position, table_z
-from wam_lab.scene_index import SceneIndex
+from wam_description.scene import OBJECTS, SceneConfig, table_z
+from wam_description.urdf import to_urdf
 
 from ..calibration_file import load_saved_calibration
-from ..errors import InvalidAction, RenderUnavailable, ResetNeeded, MotionCaptureError
+from ..errors import InvalidAction
 from ..ik import ArmIK
-from ..records import ControllerTicks, TrackingFrames
-from ..rotations import matrix_from_rotation_vector, rotation_vector_from_matrix
-from ..sim import Disturbances, SimArm, SimConfig, controller_config
-from ..tracking import MarkerTracker, TrackerConfig
+from ..records import TrackingFrames
+from ..sim import Disturbances, SimConfig, controller_config
 from .config import WAMEnvConfig
 
 # The tool's commanded position is kept inside this box (base frame, m); z
@@ -35,13 +41,16 @@ from .config import WAMEnvConfig
 WORKSPACE_XY = ((0.20, 0.85), (-0.50, 0.50))
 WORKSPACE_Z_ABOVE_TABLE = (0.03, 0.60)
 READY_TOOL = np.array([0.50, 0.0, -0.10])  # tool position of the ready pose (above the table centre)
-RESET_TRACKING_ATTEMPTS = 1000
 HAND_CLOSED = 2.2                  # rad, finger inner-joint target at grasp action +1 (range 0..2.443)
 
 
 class WAMEnv(gym.Env):
-    """Base class; see :class:`wam_env.envs.reach.WAMReachEnv` and
-    :class:`wam_env.envs.grasp.WAMGraspEnv` for the task tables."""
+    """The backend- and task-independent core; see
+    :class:`wam_env.envs.reach.WAMReachEnv` and
+    :class:`wam_env.envs.grasp.WAMGraspEnv` for the task tables.
+
+    A backend implements ``reset``, ``step``, :meth:`_open_backend` and
+    :meth:`_hand_positions`; a task the hooks under "task hooks"."""
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
     #: per-task defaults of the constructor arguments
@@ -59,25 +68,29 @@ class WAMEnv(gym.Env):
         self.n = self.robot.dof
         self.table_z = table_z(self.robot)
         self.scene = SceneConfig(objects=cfg.objects, obstacles=cfg.obstacles)
-        xml = build_mjcf(self.robot, self.scene, timestep=1.0 / cfg.physics_hz)
+        #: each object's marker base positions m_b (k, 3) in its body frame (eq. 3.17)
+        self.marker_base = {o: np.array(OBJECTS[o].markers, dtype=float) for o in cfg.objects}
+        # a saved calibration (calibration=<path>) is the T_base^camera estimate (wam_env.calibration_file)
+        self._loaded_calibration = self._calibration_record = None
+        if cfg.calibration:
+            self._loaded_calibration, self._calibration_record = load_saved_calibration(cfg.calibration)
+        # the controller's settings (its law, estimator and feed-forwards; the
+        # simulated plant's rates and disturbances for the simulation backend)
         preset = dict(estimator="moving_average", inertia_ff=True, friction_comp=True, coriolis_comp=True) \
             if cfg.controller == "full" else dict(estimator="backward_euler")
         self.sim_config = SimConfig(arm=cfg.arm, control_hz=cfg.control_hz, physics_hz=cfg.physics_hz,
                                     disturbances=Disturbances() if cfg.disturbances else Disturbances.none(), **preset)
-        self.arm = SimArm(self.sim_config, mjcf=xml)
-        self.model, self.data = self.arm.model, self.arm.data
-        if abs(self.model.opt.timestep - 1.0 / cfg.physics_hz) > 1e-12:
-            raise RuntimeError("scene timestep does not match physics_hz")
-        self.index = SceneIndex.build(self.model, self.robot, cfg.objects)
-        self.ctrl_config = controller_config(self.robot, self.sim_config, self.arm.resolution)
+        self.arm_model = wamctl.ArmModel.from_urdf_xml(to_urdf(self.robot))
+        resolution = self._open_backend()
+        self.ctrl_config = controller_config(self.robot, self.sim_config, resolution)
         # the table guard watches the scene's table, and every link its
         # declared obstacles (§4.1 "Object Avoidance")
         self.ctrl_config.table_z = self.table_z
         self._scene_obstacles = [wamctl.Obstacle(o.name, np.array(o.center), np.array(o.half), o.rotation)
                                  for o in self.scene.obstacles]
         self.ctrl_config.obstacles = self._scene_obstacles
-        self.ik = ArmIK(self.arm.arm_model)
-        self.v_limit = np.asarray(self.arm.arm_model.v_max)
+        self.ik = ArmIK(self.arm_model)
+        self.v_limit = np.asarray(self.arm_model.v_max)
         self._v_cap = 0.95 * self.v_limit
         (x0, x1), (y0, y1) = WORKSPACE_XY
         z0, z1 = WORKSPACE_Z_ABOVE_TABLE
@@ -89,28 +102,11 @@ class WAMEnv(gym.Env):
             self.ik.config.secondary_damping, self.ik.lower, self.ik.upper, self._v_cap, cfg.max_joint_accel,
             self.ctrl_config.j_max, cfg.dt) if self.n < 6 else None
         self.ready_q = self._ready_configuration()
-        self._hand_act = [self.index.hand_actuators[k] for k in ("f1", "f2", "f3", "spread")]
-        if self._hand_act != list(range(self._hand_act[0], self._hand_act[0] + 4)):
-            raise RuntimeError("the hand's servos f1, f2, f3, spread must be consecutive actuators")
-        self._hand_qpos = [self.index.hand_qpos[k] for k in ("f1_inner", "f2_inner", "f3_inner", "f1_spread")]
-        # the hand's set-point loop runs in C++ beside the control ticks (wamctl.sim.run_frames)
-        self.hand_servo = wamctl.sim.HandServo(self._hand_act[0], self._hand_qpos[:3],
-                                           [cfg.finger_speed] * 3 + [cfg.spread_speed], cfg.finger_stall_lag)
-        self._spread_max = float(self.model.actuator_ctrlrange[self.index.hand_actuators["spread"], 1])
-        self._closed = min(HAND_CLOSED, float(self.model.actuator_ctrlrange[self.index.hand_actuators["f1"], 1]))
+        # the hand's ranges (the description's; the scene's servos and the real hand share them)
+        hand = self.robot.hand
+        self._spread_max = float(hand.spread_range[1])
+        self._closed = min(HAND_CLOSED, float(hand.inner_range[1]))
         self.hand_closed = self._closed  # rad of the finger target at grasp action +1
-        # nominal mass/inertia of every object, for the per-episode randomisation
-        self._mass0 = {o: float(self.model.body_mass[self.index.object_body[o]]) for o in cfg.objects}
-        self._inertia0 = {o: self.model.body_inertia[self.index.object_body[o]].copy() for o in cfg.objects}
-        self.tracker = MarkerTracker(
-            TrackerConfig(rate_hz=cfg.mocap_hz, marker_noise=cfg.marker_noise, marker_dropout=cfg.marker_dropout,
-                          frame_dropout=cfg.frame_dropout, calibration_error=cfg.calibration_error),
-            {o: self.index.object_markers[o] for o in cfg.objects})
-        # hook: a saved calibration (calibration=<path>) is the T_base^camera estimate (wam_env.calibration_file)
-        self._loaded_calibration = self._calibration_record = None
-        if cfg.calibration:
-            self._loaded_calibration, self._calibration_record = load_saved_calibration(cfg.calibration)
-            self.tracker.fixed_estimate = self._loaded_calibration.Tcamwam
         # action space
         if cfg.action_mode == "joint":
             n_arm = self.n
@@ -123,20 +119,33 @@ class WAMEnv(gym.Env):
             "achieved_goal": spaces.Box(-np.inf, np.inf, (3,), np.float64),
             "desired_goal": spaces.Box(-np.inf, np.inf, (3,), np.float64),
         })
-        self._renderer = None
-        self._viewer = None
         self._needs_reset = True
         self._object: str | None = None
+        self._rest_box: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._last_obs: dict[str, np.ndarray] | None = None
 
     # ------------------------------------------------------------------
-    # pickling: an environment travels as its constructor arguments (the
-    # MuJoCo model and the compiled controller are rebuilt); reset it after.
-    def __getstate__(self) -> dict:
-        return {"kwargs": self._kwargs, "render_mode": self.render_mode}
+    # backend hooks
+    def _open_backend(self) -> np.ndarray | None:
+        """Build or connect what runs the task (before the controller's
+        configuration is made); returns the joints' encoder resolution (rad),
+        or None if unknown."""
+        raise NotImplementedError
 
-    def __setstate__(self, state: dict) -> None:
-        self.__init__(render_mode=state["render_mode"], **state["kwargs"])
+    def _put_object(self, name: str | None, rng: np.random.Generator) -> None:
+        """Put the object ``name`` (None: none) on the table for this
+        episode; set :attr:`_object` and, where known, :attr:`_rest_box`."""
+        raise NotImplementedError
+
+    def _hand_positions(self) -> np.ndarray:
+        """The hand's finger 1, 2, 3 inner joints and spread (rad)."""
+        raise NotImplementedError
+
+    def _object_pose(self, info: dict) -> tuple[np.ndarray, np.ndarray]:
+        """The pose (R, p) in the base frame of the object in play, as this
+        backend knows it (the simulator: the truth; the lab: the tracked
+        pose); the task judges the step by it."""
+        raise NotImplementedError
 
     # ------------------------------------------------------------------
     # task hooks
@@ -156,9 +165,15 @@ class WAMEnv(gym.Env):
         raise NotImplementedError
 
     def _evaluate(self, obs: dict, info: dict) -> tuple[float, bool]:
-        """Fill ``info`` (is_success, reward terms, ground truth) and return
-        (reward, terminated)."""
+        """Fill ``info`` (is_success, reward terms) and return (reward, terminated)."""
         raise NotImplementedError
+
+    def _reset_info(self, info: dict) -> None:
+        pass
+
+    def _task_obstacles(self) -> list:
+        """The task's obstacles for this episode (wamctl.Obstacle), besides the scene's."""
+        return []
 
     def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
         raise NotImplementedError
@@ -183,77 +198,7 @@ class WAMEnv(gym.Env):
             q, _, _ = self.ik.pose(q0, READY_TOOL, R, iterations=300)
         return q
 
-    def _place_object(self, name: str, position: np.ndarray, yaw: float) -> None:
-        a = self.index.object_qpos[name]
-        self.data.qpos[a:a + 3] = position
-        self.data.qpos[a + 3:a + 7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
-        v = self.index.object_qvel[name]
-        self.data.qvel[v:v + 6] = 0.0
-
-    def _activate_object(self, name: str | None, rng: np.random.Generator) -> None:
-        """Put ``name`` in play (gravity, collisions, randomised mass and
-        friction) and park every other object."""
-        for i, o in enumerate(self.cfg.objects):
-            b, g = self.index.object_body[o], self.index.object_geom[o]
-            active = o == name
-            self.model.body_gravcomp[b] = 0.0 if active else 1.0
-            self.model.geom_contype[g] = self.model.geom_conaffinity[g] = 1 if active else 0
-            if active:
-                spec = OBJECTS[o]
-                m = rng.uniform(*spec.mass_range)
-                self.model.body_mass[b] = m
-                self.model.body_inertia[b] = self._inertia0[o] * (m / self._mass0[o])
-                self.model.geom_friction[g, 0] = rng.uniform(*spec.friction_range)
-            else:
-                self._place_object(o, np.array(parking_position(self.robot, self.scene, i)), 0.0)
-        self._object = name
-
-    # ------------------------------------------------------------------
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        rng = self.np_random
-        cfg = self.cfg
-        # a fresh controller per episode: block count and clock start at 1 (B.4.2)
-        self.arm.controller = self.controller = wamctl.Controller(self.arm.arm_model, self.ctrl_config)
-        q0 = self.ready_q + rng.uniform(-cfg.start_noise, cfg.start_noise, self.n)
-        q0 = np.clip(q0, self.ik.lower, self.ik.upper)
-        mujoco.mj_resetData(self.model, self.data)
-        self.data.qpos[:self.n] = q0
-        self.data.ctrl[self._hand_act] = 0.0          # hand open, spread 0
-        self.hand_servo.reset()
-        self._reset_task(rng)                          # objects and goal
-        mujoco.mj_forward(self.model, self.data)
-        self.arm.plant.command(np.zeros(self.n))       # flush the one-tick torque latency
-        self.arm.plant.command(np.zeros(self.n))
-        q_meas = self.arm.plant.measure()
-        self.controller.reset(q_meas)
-        self.controller.set_obstacles(self._scene_obstacles + self._task_obstacles())
-        self.tracker.start(rng)
-        self._q_ref = q_meas.copy()
-        self._q_meas, self._qd_est = q_meas, np.zeros(self.n)
-        self._time = 0.0
-        self._needs_reset = False
-        self._cart_axis: int | None = None
-        frames = self._track(np.array([0.0]), None)
-        self._start_tracking(frames)
-        obs = self._observe(frames)
-        info = {"is_success": False, "tracking": frames, "ground_truth": self._ground_truth()}
-        self._reset_info(info)
-        if self._calibration_record is not None:     # hook: the experiment records its calibration (wam_gad)
-            info["experiment"] = {"calibration": self._calibration_record}
-        self._last_obs = obs
-        if self.render_mode == "human":
-            self.render()
-        return obs, info
-
-    def _reset_info(self, info: dict) -> None:
-        pass
-
-    def _task_obstacles(self) -> list:
-        """The task's obstacles for this episode (wamctl.Obstacle), besides the scene's."""
-        return []
-
-    # ------------------------------------------------------------------
+    # ------------------------------------------------------------------ actions
     def _check_action(self, action) -> np.ndarray:
         a = np.asarray(action, dtype=np.float64)
         if a.shape != self.action_space.shape:
@@ -283,160 +228,13 @@ class WAMEnv(gym.Env):
         v, acc = self._trapezoid_limits(target - self._q_ref, 0.95 * self.v_limit, cfg.max_joint_accel)
         return target, v, acc
 
-    def _command_arm(self, a: np.ndarray) -> str | None:
-        """Hand one step's arm command to the controller. Returns the
-        controller's refusal message, or None."""
-        cfg = self.cfg
-        try:
-            if cfg.action_mode == "joint":
-                self.controller.move_joints(*self._joint_action_move(a))
-                self._cart_axis = None
-            elif self.n < 6:
-                # 4-DOF: tool position (3) + J3, the arm's one remaining freedom (§2.3.3):
-                # clip to the workspace, ArmIK.position_joint (2 iterations), a
-                # trapezoid covering the step (_trapezoid_limits), move_joints
-                self._cart_axis = None
-                return wamctl.command_position_joint(self.controller, self.ik.model, self.ik.data,
-                                                     self._position_joint_action, self._q_ref, a)
-            else:
-                # 6-D Cartesian straight line in the controller (§2.3.3 with all six rows)
-                p_ref, R_ref = self.ik.tool_pose(self._q_ref)
-                dp = self._clip_workspace(p_ref + a[:3] * cfg.max_step) - p_ref
-                dw = a[3:6] * cfg.max_rot_step
-                R_t = matrix_from_rotation_vector(dw) @ R_ref
-                # the step's "thirds" (App. A.2), shortened by the jerk ramps, within the tool bounds
-                c = self.ctrl_config
-                th, L = np.linalg.norm(dw), np.linalg.norm(dp)
-                T = wamctl.fit_step(cfg.dt, max(L / c.tool_j_max, th / c.tool_rot_j_max))
-                vl, al = min(max(1.5 * L / T, 1e-3), c.tool_v_max), min(max(4.5 * L / T ** 2, 1e-2), c.tool_a_max)
-                vr, ar = min(max(1.5 * th / T, 1e-3), c.tool_w_max), min(max(4.5 * th / T ** 2, 1e-2), c.tool_alpha_max)
-                self.controller.move_cartesian(p_ref + dp, rotation_vector_from_matrix(R_t), -1, vl, al, vr, ar)
-                self._cart_axis = -1
-        except wamctl.CommandRefused as e:
-            return str(e)
-        return None
-
     def _clip_workspace(self, p: np.ndarray) -> np.ndarray:
         return np.minimum(np.maximum(p, self._workspace_lo), self._workspace_hi)
 
-    def step(self, action):
-        if self._needs_reset:
-            raise ResetNeeded("call reset() before step() (first use, or the simulation diverged)")
-        a = self._check_action(action)
-        cfg = self.cfg
-        cleared = 0
-        if cfg.auto_clear_faults and self.controller.faults:
-            cleared = int(self.controller.faults)
-            self.controller.clear_faults()
-        # hand: absolute targets (finger inner joints; spread), reached at the hand's speed
-        self.hand_servo.command(0.5 * (a[-2] + 1.0) * self._closed, 0.5 * (a[-1] + 1.0) * self._spread_max)
-        refused = self._command_arm(a)
-        ticks, faults, frames, diverged = self._run_step()
-        self._time += cfg.dt
-        info: dict[str, Any] = {"controller_ticks": ControllerTicks(ticks), "tracking": frames,
-                                "command_refused": refused,
-                                "faults": int(np.bitwise_or.reduce(faults)) if len(faults) else 0,
-                                "faults_cleared": cleared, "diverged": diverged}
-        if diverged:
-            warnings.warn(f"{type(self).__name__}: the MuJoCo simulation diverged at t = {self._time:.3f} s "
-                          "(bad qpos/qvel/qacc); the episode is truncated, call reset()", RuntimeWarning,
-                          stacklevel=2)
-            self._needs_reset = True
-            obs = {k: v.copy() for k, v in self._last_obs.items()}
-        else:
-            obs = self._observe(frames)
-        info["ground_truth"] = self._ground_truth()
-        reward, terminated = self._evaluate(obs, info)
-        self._last_obs = obs
-        if self.render_mode == "human":
-            self.render()
-        return obs, reward, terminated, bool(diverged), info
-
-    # ------------------------------------------------------------------
-    def _run_step(self) -> tuple[dict, np.ndarray, TrackingFrames, bool]:
-        """The step's control ticks, cut at the mocap frames so that the
-        object's pose is taken at 100 Hz, with the hand's set-point loop
-        between frames: one call into C++ (measure, control, command,
-        physics; wamctl.sim.run_frames)."""
-        cfg = self.cfg
-        tpf = cfg.ticks_per_frame
-        F = cfg.ticks_per_step // tpf
-        name = self._object
-        qa = self.index.object_qpos[name] if name else -1
-        run = wamctl.sim.run_frames(self.controller, self.arm.plant, tpf, F, 1.0 / cfg.mocap_hz, self.hand_servo, qa)
-        done = run["frames"]
-        diverged = done < F
-        ticks = self._merge_logs(run)
-        if len(ticks["block"]):
-            self._q_meas = ticks["q"][-1].copy()
-            self._qd_est = ticks["qd"][-1].copy()
-            self._q_ref = ticks["qdes"][-1].copy()
-        t = self._time + (np.arange(done) + 1) / cfg.mocap_hz
-        frames = self._track(t, run["object_pose"][:done] if name is not None else None)
-        return ticks, run["faults"], frames, diverged
-
-    def _merge_logs(self, log: dict) -> dict[str, np.ndarray]:
-        """The step's controller ticks under the thesis's feedback names (B.4.2)."""
-        w, wd = log["w_des"], log["wd_des"]
-        if self.n < 6:
-            # the thesis's 4 Cartesian values: the selected position axis + axis-angle (NaN outside Cartesian mode)
-            if self._cart_axis is None:
-                w, wd = np.full((len(w), 4), np.nan), np.full((len(w), 4), np.nan)
-            else:
-                sel = [self._cart_axis if self._cart_axis >= 0 else 0, 3, 4, 5]
-                w, wd = w[:, sel], wd[:, sel]
-        return {"t": log["t"], "block": log["block"], "mode": log["mode"], "q": log["q_meas"], "qd": log["qd_est"],
-                "qdes": log["q_des"], "qddes": log["qd_des"], "wdes": w, "wddes": wd, "tau": log["tau"]}
-
-    def _track(self, t: np.ndarray, pose: np.ndarray | None) -> TrackingFrames:
-        """Motion capture (§3.1.2) of the object in play at its true poses
-        ``pose`` (F, 12: position, R row-major); None: its current pose
-        (the reset frame). Without an object, frames carry no markers.
-
-        The record is the one the Grasp Acquisition Database stores (§3.4.2,
-        B.3 trackables: mbase, mapos, mepos, merr, tpos, tqtr): marker base
-        positions m_b, expected markers m_e = H T_base^object m_b (eq. 3.17),
-        the raw markers matched to them (NaN when unmatched) and their
-        distance (eq. 3.18); quaternion (w, x, y, z)."""
-        F = len(t)
-        name = self._object
-        if name is None:
-            return TrackingFrames({"t": t, "frame_updated": np.ones(F, bool), "raw_markers": np.zeros((F, 0, 3)),
-                                   "trackables": TrackingFrames({})})
-        tracker = self.tracker
-        if pose is None:
-            # the reset frame: an experiment starts once every trackable is
-            # tracked, so repeat the frame until the fit succeeds
-            a = self.index.object_qpos[name]
-            pose = np.empty((1, 12))
-            pose[0, :3] = self.data.qpos[a:a + 3]
-            mujoco.mju_quat2Mat(pose[0, 3:], self.data.qpos[a + 3:a + 7])
-            for _ in range(RESET_TRACKING_ATTEMPTS):
-                frame_ok = tracker.draw_frames(1, self.np_random)
-                r = tracker.observe_trackable(name, pose, self.np_random, frame_ok)
-                if r["fit"][-1]:
-                    break
-            else:
-                raise MotionCaptureError(f"the {name} was not tracked in {RESET_TRACKING_ATTEMPTS} camera frames at reset"
-                                    f" (marker_dropout={self.cfg.marker_dropout}, frame_dropout="
-                                    f"{self.cfg.frame_dropout}): lower the dropout rates")
-        else:
-            frame_ok = tracker.draw_frames(F, self.np_random)
-            r = tracker.observe_trackable(name, pose, self.np_random, frame_ok)
-        return TrackingFrames({
-            "t": t, "frame_updated": np.ones(F, bool) if frame_ok is None else frame_ok, "raw_markers": r["raw"],
-            "trackables": TrackingFrames({name: TrackingFrames({
-                "marker_base": tracker.base[name], "tracked": r["fit"], "position": r["position"],
-                "quaternion": r["quaternion_wxyz"], "marker_actual": r["actual"], "marker_expected": r["expected"],
-                "marker_error": r["dist"]})})})
-
-    # ------------------------------------------------------------------
+    # ------------------------------------------------------------------ observation
     def _tool(self) -> tuple[np.ndarray, np.ndarray]:
         """Tool pose from the encoders (what the controller computes)."""
         return self.ik.tool_pose(self._q_meas)
-
-    def _hand_positions(self) -> np.ndarray:
-        return self.data.qpos[self._hand_qpos].copy()
 
     def _observe(self, frames: TrackingFrames) -> dict[str, np.ndarray]:
         p, R = self._tool()
@@ -444,64 +242,3 @@ class WAMEnv(gym.Env):
                               self._task_observation(p, frames)])
         ag, dg = self._goals(p)          # fresh float64 arrays (the tasks copy)
         return {"observation": obs, "achieved_goal": ag, "desired_goal": dg}
-
-    def _ground_truth(self) -> dict[str, np.ndarray]:
-        d = self.data
-        s = self.index.tool_site
-        gt = {"q": d.qpos[:self.n].copy(), "qd": d.qvel[:self.n].copy(), "tool_position": d.site_xpos[s].copy(),
-              "time": float(self._time)}
-        if self._object is not None:
-            a = self.index.object_qpos[self._object]
-            gt["object_position"] = d.qpos[a:a + 3].copy()
-            gt["object_quaternion"] = d.qpos[[a + 4, a + 5, a + 6, a + 3]].copy()   # x, y, z, w
-        return gt
-
-    # ------------------------------------------------------------------
-    def render(self):
-        if self.render_mode is None:
-            gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array' or 'human' to make()")
-            return None
-        if self.render_mode == "rgb_array":
-            if self._renderer is None:
-                self._renderer = _offscreen_renderer(self.model, self.cfg.height, self.cfg.width)
-            self._renderer.update_scene(self.data, camera=self.cfg.camera)
-            return self._renderer.render()
-        if self._viewer is None:
-            self._viewer = _window_viewer(self.model, self.data)
-        if self._viewer.is_running():
-            self._viewer.sync()
-        return None
-
-    def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-        if self._viewer is not None:
-            self._viewer.close()
-            self._viewer = None
-
-
-_GL_HELP = ("rendering needs OpenGL: on a headless Linux machine set MUJOCO_GL=egl (Debian: apt-get install "
-            "libegl1 libegl-mesa0) or MUJOCO_GL=osmesa (apt-get install libosmesa6) before importing mujoco "
-            "or wam_env; 'human' rendering needs a display (DISPLAY) and GLFW")
-
-
-def _offscreen_renderer(model: mujoco.MjModel, height: int, width: int) -> "mujoco.Renderer":
-    try:
-        return mujoco.Renderer(model, height, width)
-    except Exception as e:  # GL context creation fails in many ways (ImportError, RuntimeError, OSError...)
-        import os
-        raise RenderUnavailable(f"offscreen rendering is not available (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}:"
-                                f" {type(e).__name__}: {e}); {_GL_HELP}") from e
-
-
-def _window_viewer(model: mujoco.MjModel, data: mujoco.MjData):
-    import os
-    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
-        raise RenderUnavailable("render_mode='human' needs a display and none is set (DISPLAY is empty); use "
-                                f"render_mode='rgb_array' on a headless machine; {_GL_HELP}")
-    try:
-        import mujoco.viewer
-        return mujoco.viewer.launch_passive(model, data)
-    except Exception as e:
-        raise RenderUnavailable(f"could not open the MuJoCo viewer window ({type(e).__name__}: {e}); {_GL_HELP}") from e

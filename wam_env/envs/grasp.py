@@ -3,18 +3,18 @@
 from __future__ import annotations
 
 import math
-
 from collections.abc import Mapping
 
-import mujoco
 import numpy as np
 
 import wamctl
-from wam_description.scene import OBJECTS, lowest_point, resting_box, sample_placement
+from wam_description.scene import OBJECTS, lowest_point
 
 from ..errors import EnvConfigError
 from ..records import TrackingFrames
 from .base import WAMEnv
+from .real import WAMRealEnv
+from .simulated import WAMSimEnv
 
 LIFT_HEIGHT = 0.10              # m above the table (the issue's success criterion)
 HOLD_TIME = 1.0                 # s the object must stay lifted
@@ -29,7 +29,122 @@ def _info_values(info, key: str, n: int | None) -> np.ndarray:
     return np.array([i[key] for i in info], dtype=np.float64)
 
 
-class WAMGraspEnv(WAMEnv):
+class GraspTask(WAMEnv):
+    """The grasp task's rules over any backend: the object is chosen and
+    put on the table (the backend's :meth:`_put_object`), observed only
+    through the motion capture, and the episode judged from the object's
+    pose as the backend knows it (:meth:`_object_pose`: the simulator's
+    truth, the real test bed's tracked pose). Mixed over a backend:
+    :class:`WAMGraspEnv` (simulation), :class:`WAMGraspRealEnv` (the lab)."""
+
+    defaults = {"objects": ("box", "cylinder", "sphere"), "terminate_on_success": True}
+
+    def _task_obs_size(self) -> int:
+        return 12
+
+    def _reset_task(self, rng: np.random.Generator) -> None:
+        if not self.cfg.objects:
+            raise EnvConfigError("the grasp task needs at least one object (objects=...)")
+        self._put_object(self.cfg.objects[int(rng.integers(len(self.cfg.objects)))], rng)
+        self._hold = 0.0
+        self._lifted_prev = False
+        self._last_fit_t = 0.0
+        self.goal = None
+
+    def _task_obstacles(self) -> list:
+        # the object where it rests: the hand may reach it, the arm may not
+        if self._rest_box is None:
+            return []
+        center, half, R = self._rest_box
+        return [wamctl.Obstacle(self._object, center, half, R, grasp_target=True)]
+
+    def _start_tracking(self, frames: TrackingFrames) -> None:
+        p0 = frames["trackables"][self._object]["position"][-1]
+        self.goal = p0 + np.array([0.0, 0.0, LIFT_HEIGHT])
+
+    def _task_observation(self, tool_p: np.ndarray, frames: TrackingFrames) -> np.ndarray:
+        tr = frames["trackables"][self._object]
+        p, q = tr["position"][-1], tr["quaternion"][-1][[1, 2, 3, 0]]   # the record is (w, x, y, z); obs (x, y, z, w)
+        tracked = tr["tracked"]
+        t = frames["t"]
+        if tracked[-1]:
+            self._last_fit_t = float(t[-1])
+        elif tracked.any():
+            self._last_fit_t = float(t[np.flatnonzero(tracked)[-1]])
+        age = float(t[-1]) - self._last_fit_t
+        self._obj_p = p
+        return np.concatenate([p, q, p - tool_p, (1.0 if tracked[-1] else 0.0, age)])
+
+    def _goals(self, tool_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self._obj_p.copy(), self.goal.copy()
+
+    def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
+        ag, dg = np.asarray(achieved_goal, float), np.asarray(desired_goal, float)
+        shortfall = np.maximum(0.0, dg[..., 2] - ag[..., 2])
+        lifted = (shortfall <= 0.0).astype(np.float64)
+        if self.cfg.reward_type == "sparse":
+            r = lifted - 1.0
+        else:
+            n = None if ag.ndim == 1 else ag.shape[0]
+            try:
+                d = _info_values(info, "tool_to_object", n)
+            except (KeyError, TypeError) as e:
+                raise KeyError("the dense grasp reward needs info['tool_to_object'] (with SB3's HER, pass "
+                               "replay_buffer_kwargs=dict(copy_info_dict=True)), or use reward_type='sparse'") from e
+            r = -d - DENSE_LIFT_WEIGHT * shortfall + lifted
+        return float(r) if np.ndim(r) == 0 else r
+
+    def _evaluate(self, obs: dict, info: dict) -> tuple[float, bool]:
+        """Success, reward and the episode's end from the object's pose as
+        the backend knows it (:meth:`_object_pose`); its lowest point goes to
+        the ground truth where there is one, else to
+        ``info["object_lowest_point_tracked"]``."""
+        R, p = self._object_pose(info)
+        reward, terminated, low = self._judge(obs, info, R, p)
+        if "ground_truth" in info:
+            info["ground_truth"]["object_lowest_point"] = low
+        else:
+            info["object_lowest_point_tracked"] = float(low)
+        return reward, terminated
+
+    def _judge(self, obs: dict, info: dict, R: np.ndarray, p: np.ndarray) -> tuple[float, bool, float]:
+        """The task's rules for an object at pose (R, p) (base frame): lifted
+        when its lowest point is LIFT_HEIGHT above the table, success after
+        HOLD_TIME lifted, fallen when below the table or off it; fills
+        ``info`` and returns (reward, terminated, lowest point z)."""
+        name = self._object
+        low = lowest_point(OBJECTS[name], R, p)
+        lifted = low >= self.table_z + LIFT_HEIGHT
+        if lifted and self._lifted_prev:
+            self._hold += self.cfg.dt
+        elif not lifted:
+            self._hold = 0.0
+        self._lifted_prev = lifted
+        ox, oy, oz = (float(x) for x in p)
+        (x0, x1), (y0, y1) = self._table_extent()
+        fell = bool(oz < self.table_z - 0.05 or not (x0 <= ox <= x1 and y0 <= oy <= y1))
+        obs_vec = obs["observation"]
+        d = obs["achieved_goal"] - obs_vec[2 * self.n:2 * self.n + 3]
+        info["tool_to_object"] = math.sqrt(float(d @ d))
+        info.update(object=name, lifted=bool(lifted), hold_time=float(self._hold), object_fell=fell,
+                    is_success=bool(self._hold >= HOLD_TIME - 1e-9))
+        shortfall = max(0.0, float(obs["desired_goal"][2] - obs["achieved_goal"][2]))
+        info["reward_terms"] = {"tool_to_object": -info["tool_to_object"],
+                                "lift_shortfall": -DENSE_LIFT_WEIGHT * shortfall,
+                                "lifted": float(shortfall <= 0.0)}
+        reward = self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
+        terminated = fell or (self.cfg.terminate_on_success and info["is_success"])
+        return reward, bool(terminated), low
+
+    def _table_extent(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        (hx, hy), (cx, cy) = self.scene.table_half, self.scene.table_center_xy
+        return (cx - hx, cx + hx), (cy - hy, cy + hy)
+
+    def _reset_info(self, info: dict) -> None:
+        info["object"] = self._object
+
+
+class WAMGraspEnv(GraspTask, WAMSimEnv):
     """Barrett WAM + BarrettHand on a table: grasp the object in front of the
     arm and lift it 0.1 m, holding it for 1 s. The object's pose comes only
     from the simulated motion capture (markers at 100 Hz, noise and dropouts,
@@ -116,116 +231,18 @@ class WAMGraspEnv(WAMEnv):
     * v0: initial version.
     """
 
-    defaults = {"objects": ("box", "cylinder", "sphere"), "terminate_on_success": True}
 
-    def _task_obs_size(self) -> int:
-        return 12
+class WAMGraspRealEnv(GraspTask, WAMRealEnv):
+    """``WAMGraspReal-v0``: the grasp task on the real test bed (or the
+    emulated lab), through the real protocols (:mod:`wam_env.envs.real`).
+    The spaces, the reward, the observation layout and the ``info`` records
+    are those of ``WAMGrasp-v0``; there is no ``ground_truth``: success and
+    the object falling are judged from the TRACKED pose (the lowest point of
+    the tracked object ≥ 0.1 m above the table for 1 s).
 
-    def _reset_task(self, rng: np.random.Generator) -> None:
-        if not self.cfg.objects:
-            raise EnvConfigError("the grasp task needs at least one object (objects=...)")
-        name = self.cfg.objects[int(rng.integers(len(self.cfg.objects)))]
-        self._activate_object(name, rng)
-        spec = OBJECTS[name]
-        rest, yaw = sample_placement(spec, rng, self.table_z)
-        self._place_object(name, rest, yaw)
-        self._rest_box = resting_box(spec, rest, yaw)
-        self._hold = 0.0
-        self._lifted_prev = False
-        self._last_fit_t = 0.0
-        self.goal = None
-
-    def _task_obstacles(self) -> list:
-        # the object where it rests: the hand may reach it, the arm may not
-        center, half, R = self._rest_box
-        return [wamctl.Obstacle(self._object, center, half, R, grasp_target=True)]
-
-    def _start_tracking(self, frames: TrackingFrames) -> None:
-        p0 = frames["trackables"][self._object]["position"][-1]
-        self.goal = p0 + np.array([0.0, 0.0, LIFT_HEIGHT])
-
-    def _task_observation(self, tool_p: np.ndarray, frames: TrackingFrames) -> np.ndarray:
-        tr = frames["trackables"][self._object]
-        p, q = tr["position"][-1], tr["quaternion"][-1][[1, 2, 3, 0]]   # the record is (w, x, y, z); obs (x, y, z, w)
-        tracked = tr["tracked"]
-        t = frames["t"]
-        if tracked[-1]:
-            self._last_fit_t = float(t[-1])
-        elif tracked.any():
-            self._last_fit_t = float(t[np.flatnonzero(tracked)[-1]])
-        age = float(t[-1]) - self._last_fit_t
-        self._obj_p = p
-        return np.concatenate([p, q, p - tool_p, (1.0 if tracked[-1] else 0.0, age)])
-
-    def _goals(self, tool_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return self._obj_p.copy(), self.goal.copy()
-
-    def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
-        ag, dg = np.asarray(achieved_goal, float), np.asarray(desired_goal, float)
-        shortfall = np.maximum(0.0, dg[..., 2] - ag[..., 2])
-        lifted = (shortfall <= 0.0).astype(np.float64)
-        if self.cfg.reward_type == "sparse":
-            r = lifted - 1.0
-        else:
-            n = None if ag.ndim == 1 else ag.shape[0]
-            try:
-                d = _info_values(info, "tool_to_object", n)
-            except (KeyError, TypeError) as e:
-                raise KeyError("the dense grasp reward needs info['tool_to_object'] (with SB3's HER, pass "
-                               "replay_buffer_kwargs=dict(copy_info_dict=True)), or use reward_type='sparse'") from e
-            r = -d - DENSE_LIFT_WEIGHT * shortfall + lifted
-        return float(r) if np.ndim(r) == 0 else r
-
-    def _evaluate(self, obs: dict, info: dict) -> tuple[float, bool]:
-        """Success, reward and the episode's end from the simulator's true
-        object pose (into ``info``, with the object's mass and friction)."""
-        name = self._object
-        gt = info["ground_truth"]
-        a = self.index.object_qpos[name]
-        R = np.empty(9)
-        mujoco.mju_quat2Mat(R, self.data.qpos[a + 3:a + 7])
-        reward, terminated, low = self._judge(obs, info, R.reshape(3, 3), self.data.qpos[a:a + 3])
-        b, g = self.index.object_body[name], self.index.object_geom[name]
-        gt.update(object_mass=float(self.model.body_mass[b]), object_friction=float(self.model.geom_friction[g, 0]),
-                  object_lowest_point=low)
-        return reward, terminated
-
-    def _judge(self, obs: dict, info: dict, R: np.ndarray, p: np.ndarray) -> tuple[float, bool, float]:
-        """The task's rules for an object at pose (R, p) (base frame): lifted
-        when its lowest point is LIFT_HEIGHT above the table, success after
-        HOLD_TIME lifted, fallen when below the table or off it; fills
-        ``info`` and returns (reward, terminated, lowest point z)."""
-        name = self._object
-        low = lowest_point(OBJECTS[name], R, p)
-        lifted = low >= self.table_z + LIFT_HEIGHT
-        if lifted and self._lifted_prev:
-            self._hold += self.cfg.dt
-        elif not lifted:
-            self._hold = 0.0
-        self._lifted_prev = lifted
-        ox, oy, oz = (float(x) for x in p)
-        (x0, x1), (y0, y1) = self._table_extent()
-        fell = bool(oz < self.table_z - 0.05 or not (x0 <= ox <= x1 and y0 <= oy <= y1))
-        obs_vec = obs["observation"]
-        d = obs["achieved_goal"] - obs_vec[2 * self.n:2 * self.n + 3]
-        info["tool_to_object"] = math.sqrt(float(d @ d))
-        info.update(object=name, lifted=bool(lifted), hold_time=float(self._hold), object_fell=fell,
-                    is_success=bool(self._hold >= HOLD_TIME - 1e-9))
-        shortfall = max(0.0, float(obs["desired_goal"][2] - obs["achieved_goal"][2]))
-        info["reward_terms"] = {"tool_to_object": -info["tool_to_object"],
-                                "lift_shortfall": -DENSE_LIFT_WEIGHT * shortfall,
-                                "lifted": float(shortfall <= 0.0)}
-        reward = self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
-        terminated = fell or (self.cfg.terminate_on_success and info["is_success"])
-        return reward, bool(terminated), low
-
-    def _table_extent(self) -> tuple[tuple[float, float], tuple[float, float]]:
-        (hx, hy), (cx, cy) = self.scene.table_half, self.scene.table_center_xy
-        return (cx - hx, cx + hx), (cy - hy, cy + hy)
-
-    def _reset_info(self, info: dict) -> None:
-        name = self._object
-        b, g = self.index.object_body[name], self.index.object_geom[name]
-        info["object"] = name
-        info["ground_truth"].update(object_mass=float(self.model.body_mass[b]),
-                                    object_friction=float(self.model.geom_friction[g, 0]))
+    Arguments: those of ``WAMGrasp-v0`` (``calibration`` is required: the
+    saved ``wam calibrate`` JSON), plus ``backend``
+    (:class:`~wam_env.envs.real.RealBackend` or a dict of its fields) and
+    ``operator`` (called as ``operator(name, rng)`` at every reset to put the
+    object on the table). Only ``arm="wam4"`` (the thesis packets carry four
+    joints) and ``action_mode`` "cartesian" or "joint"."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .base import WAMEnv
+from .simulated import WAMSimEnv
 
 GOAL_X = (0.40, 0.65)
 GOAL_Y = (-0.25, 0.25)
@@ -16,7 +17,41 @@ def _goal_terms(achieved_goal, desired_goal) -> np.ndarray:
     return np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal), axis=-1)
 
 
-class WAMReachEnv(WAMEnv):
+class ReachTask(WAMEnv):
+    """The reach task's rules over any backend: a target drawn in the
+    workspace, the tool's observed distance to it, success by the true tool
+    position (the backend's ``ground_truth``). Mixed over the simulation:
+    :class:`WAMReachEnv`."""
+
+    defaults = {"objects": ()}
+
+    def _reset_task(self, rng: np.random.Generator) -> None:
+        self._put_object(None, rng)
+        self.goal = np.array([rng.uniform(*GOAL_X), rng.uniform(*GOAL_Y),
+                              self.table_z + rng.uniform(*GOAL_Z_ABOVE_TABLE)])
+
+    def _goals(self, tool_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return tool_p.copy(), self.goal.copy()
+
+    def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
+        d = _goal_terms(achieved_goal, desired_goal)
+        if self.cfg.reward_type == "sparse":
+            r = -(d > SUCCESS_DISTANCE).astype(np.float64)
+        else:
+            r = -d
+        return float(r) if np.ndim(r) == 0 else r
+
+    def _evaluate(self, obs: dict, info: dict) -> tuple[float, bool]:
+        d_obs = float(_goal_terms(obs["achieved_goal"], obs["desired_goal"]))
+        d_true = float(np.linalg.norm(info["ground_truth"]["tool_position"] - self.goal))
+        info["distance"] = d_obs
+        info["is_success"] = bool(d_true <= SUCCESS_DISTANCE)
+        reward = self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
+        info["reward_terms"] = {"distance": -d_obs, "within_1cm": float(d_obs <= SUCCESS_DISTANCE)}
+        return reward, bool(self.cfg.terminate_on_success and info["is_success"])
+
+
+class WAMReachEnv(ReachTask, WAMSimEnv):
     """Barrett WAM (4-DOF as in the thesis, or 7-DOF) with a BarrettHand on a
     table: bring the tool to a target position. The compiled controller runs
     underneath at 500 Hz; an environment step is one controller command
@@ -129,30 +164,3 @@ class WAMReachEnv(WAMEnv):
 
     * v0: initial version.
     """
-
-    defaults = {"objects": ()}
-
-    def _reset_task(self, rng: np.random.Generator) -> None:
-        self._activate_object(None, rng)
-        self.goal = np.array([rng.uniform(*GOAL_X), rng.uniform(*GOAL_Y),
-                              self.table_z + rng.uniform(*GOAL_Z_ABOVE_TABLE)])
-
-    def _goals(self, tool_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return tool_p.copy(), self.goal.copy()
-
-    def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
-        d = _goal_terms(achieved_goal, desired_goal)
-        if self.cfg.reward_type == "sparse":
-            r = -(d > SUCCESS_DISTANCE).astype(np.float64)
-        else:
-            r = -d
-        return float(r) if np.ndim(r) == 0 else r
-
-    def _evaluate(self, obs: dict, info: dict) -> tuple[float, bool]:
-        d_obs = float(_goal_terms(obs["achieved_goal"], obs["desired_goal"]))
-        d_true = float(np.linalg.norm(info["ground_truth"]["tool_position"] - self.goal))
-        info["distance"] = d_obs
-        info["is_success"] = bool(d_true <= SUCCESS_DISTANCE)
-        reward = self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
-        info["reward_terms"] = {"distance": -d_obs, "within_1cm": float(d_obs <= SUCCESS_DISTANCE)}
-        return reward, bool(self.cfg.terminate_on_success and info["is_success"])

@@ -1,15 +1,17 @@
-"""``WAMGraspReal-v0``: the grasp task on the real test bed (or the emulated
-lab, :mod:`wam_lab`), through the real protocols (thesis Fig. 3.1).
+"""The real backend: a task on the real test bed (or the emulated lab,
+:mod:`wam_lab`), through the real protocols (thesis Fig. 3.1): the arm behind
+``wamd``, the BarrettHand's driver, NatNet. ``WAMGraspReal-v0`` is the grasp
+task over it (:class:`wam_env.envs.grasp.WAMGraspRealEnv`).
 
 Why a separate id and not ``backend=`` on ``WAMGrasp-v0``: the two differ in
 what a Gymnasium user relies on — this one runs in wall-clock time, needs a
 lab (addresses, a saved calibration), has no ``ground_truth`` in ``info`` and
 cannot be vectorised or re-simulated — so it has its own registration, and
 ``WAMGrasp-v0``'s behaviour is untouched. The spaces, the reward, the
-observation layout and the ``info`` records are the same (it subclasses
-:class:`~wam_env.envs.grasp.WAMGraspEnv`; the sim scene the base class builds
-is used only for the task's constants — the objects' marker layouts, the hand's
-ranges, the ready pose — and is never stepped).
+observation layout and the ``info`` records are the same: the task is the
+same class (:class:`~wam_env.envs.grasp.GraspTask`) over another backend, and
+no MuJoCo model is built here (the task's constants, the objects' marker
+layouts, the hand's ranges, the ready pose, come from the description).
 
 What one step does
 ==================
@@ -44,12 +46,15 @@ What one step does
    :mod:`wam_gad`). A step without a new frame repeats the last one with
    ``frame_updated`` False (§3.4.2).
 
-No ground truth: ``info`` has no ``ground_truth`` key; success and the
-object falling are judged from the tracked pose (the lowest point of the
-tracked object ≥ 0.1 m above the table for 1 s).
+No ground truth: ``info`` has no ``ground_truth`` key; the task judges the
+step from the tracked pose (:meth:`WAMRealEnv._object_pose`).
+
+The local check knows the object too: once it is tracked at reset, its resting
+box is an obstacle for every link but the hand (as in the simulation), so a
+move that would drive the arm into it is refused before it is sent.
 
 Episode start (``reset``): open the hand, move the arm to the ready pose
-(± ``start_noise``), ask the operator to put the object on the table
+(± ``start_noise``), ask the operator to put the task's object on the table
 (``operator(name, rng)``; the emulated lab's :meth:`EmulatedLab.operator
 <wam_lab.EmulatedLab.operator>` does, a real lab passes a function that
 prompts the experimenter; None: it is assumed in place), then wait until it
@@ -85,9 +90,11 @@ from wam_bridge.tracking.natnet import NatNetClient, NatNetClientConfig
 from wam_bridge.tracking.observation import TrackingPipeline
 from wam_bridge.udp_protocol import describe_faults
 
+from wam_description.scene import OBJECTS, resting_box
+
 from ..errors import EnvConfigError, ResetNeeded, MotionCaptureError, WamEnvError
 from ..records import ControllerTicks, TrackingFrames
-from .grasp import WAMGraspEnv
+from .base import WAMEnv
 
 
 class RealBackendError(WamEnvError, RuntimeError):
@@ -209,14 +216,14 @@ class _HandWorker:
         self._thread.join(timeout=20.0)
 
 
-class WAMGraspRealEnv(WAMGraspEnv):
-    """The grasp task on the real test bed (module docstring). Arguments: those
-    of ``WAMGrasp-v0`` (``calibration`` is required: the saved
-    ``wam calibrate`` JSON), plus ``backend`` (:class:`RealBackend` or a
-    dict of its fields) and ``operator`` (called as ``operator(name, rng)``
-    at every reset to put the object on the table). Only ``arm="wam4"`` (the
-    thesis packets carry four joints) and ``action_mode`` "cartesian" or
-    "joint" (both joint moves on the 4-DOF arm)."""
+class WAMRealEnv(WAMEnv):
+    """A task on the real test bed (module docstring). Arguments: the task's
+    (``calibration`` is required: the saved ``wam calibrate`` JSON), plus
+    ``backend`` (:class:`RealBackend` or a dict of its fields) and
+    ``operator`` (called as ``operator(name, rng)`` at every reset to put the
+    object on the table). Only ``arm="wam4"`` (the thesis packets carry four
+    joints) and ``action_mode`` "cartesian" or "joint" (both joint moves on
+    the 4-DOF arm)."""
 
     metadata = {"render_modes": [], "render_fps": 10}
 
@@ -231,11 +238,17 @@ class WAMGraspRealEnv(WAMGraspEnv):
                                  "the object's pose is converted to the base frame with it (eq. 3.16)")
         self.backend = RealBackend.parse(backend)
         self.operator = operator
-        super().__init__(render_mode=None, **kwargs)
         self.wamd_arm: WamdArm | None = None
         self._hand = self._hand_worker = self._natnet = self._hand_can_bus = None
         self._step_faults = 0
+        super().__init__(render_mode=None, **kwargs)
         self._connect()
+
+    def _open_backend(self) -> None:
+        """Nothing to build: the devices are connected once the task's
+        constants are known (:meth:`_connect`); the encoders' resolution is
+        the real arm's, unknown here."""
+        return None
 
     def __getstate__(self) -> dict:
         raise TypeError("WAMGraspReal-v0 holds live connections to the lab and cannot be pickled")
@@ -246,7 +259,7 @@ class WAMGraspRealEnv(WAMGraspEnv):
         self.pipeline = TrackingPipeline.from_calibration(self._loaded_calibration)
         # a local copy of the controller core checks every move before it is
         # sent (the same C++ checks wamd runs: joint limits, table, speeds)
-        self._guard = wamctl.Controller(self.arm.arm_model, self.ctrl_config)
+        self._guard = wamctl.Controller(self.arm_model, self.ctrl_config)
         try:
             t = b.connect_timeout_s
             try:
@@ -373,11 +386,11 @@ class WAMGraspRealEnv(WAMGraspEnv):
         F = len(obs)
         m = max([len(o.raw_markers) for _, o in obs] + [0])
         raw = np.full((F, m, 3), np.nan)
-        k = len(self.tracker.base[name])
+        k = len(self.marker_base[name])
         pos, quat = np.full((F, 3), np.nan), np.full((F, 4), np.nan)
         tracked = np.zeros(F, bool)
         me, ma, merr = np.full((F, k, 3), np.nan), np.full((F, k, 3), np.nan), np.full((F, k), np.nan)
-        mbase = self.tracker.base[name]
+        mbase = self.marker_base[name]
         for i, (_, o) in enumerate(obs):
             raw[i, :len(o.raw_markers)] = o.raw_markers
             tob = o.trackables.get(name)
@@ -434,6 +447,7 @@ class WAMGraspRealEnv(WAMGraspEnv):
         q0 = np.clip(self.ready_q + rng.uniform(-cfg.start_noise, cfg.start_noise, self.n), self.ik.lower, self.ik.upper)
         v = np.full(self.n, b.ready_speed)
         a = np.full(self.n, b.ready_accel)
+        self._guard_obstacles(self._scene_obstacles)     # where the last episode's object is now is unknown
         try:
             self._check_locally(q0, v, a)
         except wamctl.CommandRefused as e:
@@ -448,15 +462,9 @@ class WAMGraspRealEnv(WAMGraspEnv):
             raise RealBackendError(f"the move to the ready pose: {e}") from e
         except BridgeError as e:
             raise RealBackendError(f"wamd at {b.wamd} stopped during the move to the ready pose: {e}") from e
-        # the object (the operator), then wait until the cameras track it
-        name = cfg.objects[int(rng.integers(len(cfg.objects)))]
-        self._object = name
-        if self.operator is not None:
-            self.operator(name, rng)
-        time.sleep(b.settle_s)
-        self._hold = 0.0
-        self._lifted_prev = False
-        self._last_fit_t = 0.0
+        # the task's object (the operator puts it on the table), then wait until the cameras track it
+        self._reset_task(rng)
+        name = self._object
         self._held_pose = None
         self._last_frames = None
         self._take_frames()
@@ -479,21 +487,53 @@ class WAMGraspRealEnv(WAMGraspEnv):
             raise MotionCaptureError(f"the {name} was not tracked within {b.track_timeout_s:g} s of being put on the table "
                                 f"(is its rigid body named {name!r} in Motive, and in view?)")
         self._absorb(self._read_ticks())
+        # the object where it rests is an obstacle to every link but the hand (as in the simulation)
+        self._rest_box = self._tracked_rest_box(frames)
+        self._guard_obstacles(self._scene_obstacles + self._task_obstacles())
         self._time = 0.0
         self._needs_reset = False
         self._cart_axis = None
         self._start_tracking(frames)
         obs = self._observe(frames)
-        info = {"is_success": False, "tracking": frames, "object": name, "experiment": self._experiment_info()}
+        info = {"is_success": False, "tracking": frames}
+        self._reset_info(info)
+        info["experiment"] = self._experiment_info()
         self._last_obs = obs
         self._deadline = time.monotonic()
         return obs, info
+
+    def _put_object(self, name: str | None, rng: np.random.Generator) -> None:
+        """The operator puts ``name`` on the table (``operator(name, rng)``),
+        then it settles; where it rests is known once it is tracked."""
+        if name is None:
+            raise EnvConfigError("the real backend runs tasks with an object (the cameras track it at reset)")
+        self._object, self._rest_box = name, None
+        if self.operator is not None:
+            self.operator(name, rng)
+        time.sleep(self.backend.settle_s)
+
+    def _tracked_rest_box(self, frames: TrackingFrames) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The object's resting box from its last tracked pose (yaw about the base z)."""
+        tr = frames["trackables"][self._object]
+        R, p = _rotation_wxyz(tr["quaternion"][-1]), tr["position"][-1]
+        return resting_box(OBJECTS[self._object], p, float(np.arctan2(R[1, 0], R[0, 0])))
+
+    def _object_pose(self, info: dict) -> tuple[np.ndarray, np.ndarray]:
+        """The object's TRACKED pose (R, p) at the step's last camera frame:
+        there is no ground truth on the real test bed."""
+        tr = info["tracking"]["trackables"][self._object]
+        return _rotation_wxyz(tr["quaternion"][-1]), tr["position"][-1]
 
     def _experiment_info(self) -> dict:
         """What the database records about this experiment: it ran on the
         real test bed, with this calibration (its calibration table)."""
         return {"source": "real", "with_hand": True, "control_rate_hz": float(round(1.0 / self.wamd_arm.dt)),
                 "calibration": self._calibration_record}
+
+    def _guard_obstacles(self, obstacles: list) -> None:
+        """The local check's obstacles (its controller holds at rest where the arm is to take them)."""
+        self._guard.reset(self._q_meas)
+        self._guard.set_obstacles(obstacles)
 
     def _check_locally(self, q, v, a) -> None:
         """The local controller core's checks of a joint move from where the
@@ -552,14 +592,11 @@ class WAMGraspRealEnv(WAMGraspEnv):
         self._last_obs = obs
         return obs, reward, terminated, False, info
 
-    def _evaluate(self, obs: dict, info: dict) -> tuple[float, bool]:
-        """Success and the object falling, judged (by the grasp task's rules)
-        from the TRACKED pose: there is no ground truth on the real test bed."""
-        tr = info["tracking"]["trackables"][self._object]
-        w, x, y, z = tr["quaternion"][-1]
-        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-        reward, terminated, low = self._judge(obs, info, R, tr["position"][-1])
-        info["object_lowest_point_tracked"] = float(low)
-        return reward, terminated
+
+
+def _rotation_wxyz(q: np.ndarray) -> np.ndarray:
+    """The rotation matrix of a unit quaternion (w, x, y, z) (eq. 3.11)."""
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])

@@ -6,7 +6,7 @@ The BH8 moves each motor at a velocity set by its firmware and the fingers are
 not back-drivable (thesis §2.6). Here the four motor positions are integrated
 from the firmware's velocity setpoints and written as the targets of the
 scene's position servos (the ``f1``, ``f2``, ``f3``, ``spread`` actuators the
-simulated environments drive the same way, :mod:`wam_env.envs.base`); the
+simulated environments drive the same way, :mod:`wam_env.envs.simulated`); the
 fingers themselves are MuJoCo bodies that stop on whatever they touch.
 
 Stall (the firmware ends a blocked move, §2.6): a closing finger whose motor
