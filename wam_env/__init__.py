@@ -4,9 +4,11 @@ compiled controller, the Gymnasium environments (``WAMReach-v0``,
 procedures (calibration, identification).
 
 Layer (issue 13): above the drivers (:mod:`wam_bridge`) and the emulators
-(:mod:`wam_lab`); it never imports :mod:`wam_gad` (only the ``wam`` commands,
-:mod:`wam_env.cli`, :mod:`wam_env.commands` and :mod:`wam_env.resim`, join the
-two). The environments need the ``[sim]`` extra; without it (a lab PC's base
+(:mod:`wam_lab`). Of :mod:`wam_gad` it imports the record types only
+(:mod:`wam_gad.records`: every step's ``info["controller_ticks"]`` and
+``info["tracking"]`` are the batches the database stores); only the ``wam``
+commands, :mod:`wam_env.cli`, :mod:`wam_env.commands` and
+:mod:`wam_env.resim`, join the two further. The environments need the ``[sim]`` extra; without it (a lab PC's base
 install) nothing is registered and the calibration still runs."""
 
 import os as _os

@@ -11,8 +11,11 @@ Modules:
 * :mod:`wam_gad.rerun_log` — Rerun visualisation, live and from the database
 * :mod:`wam_gad.cli` — ``wam db ...``
 
-The Gymnasium wrappers are imported on first use, so the recorder and the
-database work without Gymnasium (the real-robot path).
+The records and the errors are imported with the package; everything else
+on first use, so the record types need neither SQLAlchemy nor Gymnasium (an
+environment's ``info`` carries them: :mod:`wam_env` imports
+:mod:`wam_gad.records` and nothing else of this package), and the recorder
+and the database work without Gymnasium (the real-robot path).
 
 Layer (issue 13): it imports the robot description and, for the control
 modes defined once in the C++ core, :mod:`wamctl`; never a robot
@@ -23,16 +26,16 @@ from __future__ import annotations
 
 from typing import Any
 
-from .db import Database, Episode, ExperimentFilter, default_path, resolve_url
 from .errors import (CorruptDatabaseError, DatabaseBusyError, DatabaseError, DatabaseUnavailableError,
                      ExperimentNotFoundError, ExportError, GADError, NotAGraspDatabaseError, ReadOnlyDatabaseError,
                      RecordError, RecorderError, ReplayError, SchemaVersionError, StorageFullError)
-from .recorder import DatabaseSink, FlushReport, Recorder
 from .records import (Calibration, ControllerTicks, EnvSteps, EpisodeSink, ExperimentInfo,
                       HandSamples, Outcome, Source, TrackableTrack, TrackingFrames)
-from .store import ExperimentRecord
 
-_LAZY = {"RecordEpisodes": "gym_wrapper", "StreamEpisodes": "gym_wrapper", "RerunLogger": "rerun_log"}
+_LAZY = {"Database": "db", "Episode": "db", "ExperimentFilter": "db", "default_path": "db", "resolve_url": "db",
+         "Recorder": "recorder", "DatabaseSink": "recorder", "FlushReport": "recorder",
+         "ExperimentRecord": "store",
+         "RecordEpisodes": "gym_wrapper", "StreamEpisodes": "gym_wrapper", "RerunLogger": "rerun_log"}
 
 
 def __getattr__(name: str) -> Any:

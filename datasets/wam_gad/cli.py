@@ -16,6 +16,7 @@ import sys
 from datetime import datetime, timezone
 from typing import Any
 
+from .db import Database   # the [db] extra: without it `wam --help` names it instead of offering `wam db`
 from .errors import GADError
 
 
@@ -49,8 +50,6 @@ def _filter_of(a: argparse.Namespace, **kw: Any):
 
 def open_database(a: argparse.Namespace, *, write: bool = False, create: bool = False, migrate: bool = False):
     """The database of ``--db``: read-only unless the command writes."""
-    from .db import Database
-
     return Database(a.db, create=create, migrate=migrate, read_only=not write)
 
 
@@ -217,8 +216,6 @@ def cmd_info(a: argparse.Namespace) -> int:
 
 
 def cmd_migrate(a: argparse.Namespace) -> int:
-    from .db import Database
-
     with Database(a.db, create=False, migrate=True) as db:
         print(f"{db.display_url}: schema version {db.version}")
     return 0

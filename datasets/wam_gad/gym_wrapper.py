@@ -12,13 +12,18 @@ Contract with the wrapped environment (every key optional)
 ----------------------------------------------------------
 ``reset(...)`` and ``step(...)`` may return in ``info``:
 
+Each is the record type itself (what the WAM environments put there; taken as
+it is) or a dict of its fields (what any other environment may give):
+
 ``info["controller_ticks"]``
-    the controller ticks run during that call, a dict of numpy arrays with
+    the controller ticks run during that call: a
+    :class:`~wam_gad.records.ControllerTicks`, or a dict of numpy arrays with
     exactly the keys ``t`` (k,), ``block`` (k,), ``mode`` (k,), ``q``,
     ``qd``, ``qdes``, ``qddes``, ``tau`` (k, n) and ``wdes``, ``wddes``
-    (k, 4) — see :class:`~wam_gad.records.ControllerTicks` for units.
+    (k, 4 on a 4-DOF arm, 6 on a 7-DOF arm) — see its docstring for units.
 ``info["tracking"]``
-    tracking frames of that call: ``{"t": (f,), "frame_updated": (f,),
+    tracking frames of that call: a :class:`~wam_gad.records.TrackingFrames`
+    or ``{"t": (f,), "frame_updated": (f,),
     "raw_markers": f arrays (m_i, 3), "trackables": {name: {"marker_base":
     (k, 3), "tracked": (f,), "position": (f, 3), "quaternion": (f, 4) wxyz,
     "marker_actual": (f, k, 3), "marker_expected": (f, k, 3),

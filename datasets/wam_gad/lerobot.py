@@ -63,7 +63,7 @@ from . import schema as S
 from .db import Episode
 from .errors import ExportError, GADError
 from .records import (Calibration, ControllerTicks, EnvSteps, ExperimentInfo, HandSamples, Outcome, Source,
-                      TrackableTrack, TrackingFrames)
+                      TrackableTrack, TrackingFrames, cartesian_width)
 from .store import ExperimentRecord, as_utc
 
 CODEBASE_VERSION = "v3.0"
@@ -541,7 +541,7 @@ def _ticks_from(data: pa.Table | None, r: tuple[int, int] | None, n: int) -> Con
     if data is None or r is None:
         return ControllerTicks.empty(n)
     t = data.slice(r[0], r[1] - r[0])
-    out = {fld: _fsl(t.column(feat), 4 if fld.startswith("w") else n) for feat, fld in _TICK_FEATURES}
+    out = {fld: _fsl(t.column(feat), cartesian_width(n) if fld.startswith("w") else n) for feat, fld in _TICK_FEATURES}
     return ControllerTicks(t=t.column("controller.t").to_numpy(), block=t.column("controller.block").to_numpy(),
                            mode=t.column("controller.mode").to_numpy(), **out)
 

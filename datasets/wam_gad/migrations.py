@@ -53,8 +53,17 @@ def _v2_replay_of(conn: sa.Connection) -> None:
     conn.exec_driver_sql("CREATE INDEX ix_experiment_replay_of ON experiment (replay_of)")
 
 
+def _v3_cartesian_pose(conn: sa.Connection) -> None:
+    # The 7-DOF arm's Cartesian set point is a full pose: 6 values, not the 4-DOF arm's 4.
+    double = sa.Double().compile(dialect=conn.dialect)
+    for v in ("wdes", "wddes"):
+        for j in (5, 6):
+            conn.exec_driver_sql(f"ALTER TABLE controller_tick ADD COLUMN {v}{j} {double}")
+
+
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(2, "experiment.replay_of: lineage of re-simulated episodes", _v2_replay_of),
+    Migration(3, "controller_tick.wdes5-6, wddes5-6: the 7-DOF arm's Cartesian set point", _v3_cartesian_pose),
 )
 assert [m.version for m in MIGRATIONS] == list(range(2, LATEST_VERSION + 1))
 

@@ -46,7 +46,7 @@ from wamctl import Mode
 from .errors import RecordError
 
 MAX_JOINTS = 7  #: the 7-DOF WAM; the 4-DOF arm uses the first four columns
-CARTESIAN_WIDTH = 4  #: wdes/wddes carry the 4 selected Cartesian values (B.4.1, B.4.2)
+CARTESIAN_WIDTH = 6  #: the database's wdes/wddes columns: the widest arm's Cartesian set point
 FINGERS = 4  #: BarrettHand motors F1, F2, F3 and spread
 STRAIN_GAUGES = 3  #: one strain gauge per finger
 
@@ -80,6 +80,13 @@ class Source(str, enum.Enum):
             return cls(value)
         except ValueError:
             raise RecordError(f"source must be 'sim' or 'real', got {value!r}") from None
+
+
+def cartesian_width(n_joints: int) -> int:
+    """The Cartesian set point's width: the 4-DOF arm's 4 values (the selected
+    position axis and the axis-angle K̂θ, B.4.1-B.4.2), a 6- or 7-DOF arm's
+    full pose (position and rotation vector)."""
+    return 4 if n_joints < 6 else 6
 
 
 def is_cartesian(mode: int) -> bool:
@@ -138,6 +145,53 @@ def _own(v: Any) -> Any:
 def _set(obj: Any, **values: Any) -> None:
     for k, v in values.items():
         object.__setattr__(obj, k, v)
+
+
+def _equal(a: Any, b: Any) -> bool:
+    """Equal contents, NaN == NaN (NaN is the records' "not applicable")."""
+    if isinstance(a, Mapping) and isinstance(b, Mapping):
+        return a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
+    if isinstance(a, (tuple, list)) and isinstance(b, (tuple, list)):
+        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        if a.shape != b.shape or a.dtype != b.dtype:
+            return False
+        return bool(np.array_equal(a, b, equal_nan=a.dtype.kind in "fc"))
+    return bool(a == b)
+
+
+class _Batch:
+    """What every batch shares: read access by field name as well as by
+    attribute (``ticks["q"]`` is ``ticks.q``; ``keys()``, ``dict(batch)``), as
+    an environment's ``info`` is read, and equality of contents with NaN ==
+    NaN, so that a repeated seeded episode gives equal records (Gymnasium's
+    ``check_env`` compares infos). ``len()`` is the number of samples."""
+
+    __slots__ = ()
+    _FIELDS: tuple[str, ...] = ()
+
+    def keys(self) -> tuple[str, ...]:
+        return self._FIELDS
+
+    def __contains__(self, key: object) -> bool:
+        return key in self._FIELDS
+
+    def __getitem__(self, key: str) -> Any:
+        if not isinstance(key, str) or key not in self._FIELDS:
+            raise KeyError(f"{type(self).__name__} has no field {key!r}; its fields: {', '.join(self._FIELDS)}")
+        return getattr(self, key)
+
+    def __iter__(self):
+        raise TypeError(f"a {type(self).__name__} is not iterable: read its fields by name (keys(): "
+                        f"{', '.join(self._FIELDS)})")
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        return all(_equal(getattr(self, k), getattr(other, k)) for k in self._FIELDS)
+
+    __hash__ = None  # type: ignore[assignment]
 
 
 # --------------------------------------------------------------------------- metadata
@@ -257,7 +311,7 @@ TICK_KEYS = ("t", "block", "mode", *TICK_VECTOR_FIELDS, *TICK_CARTESIAN_FIELDS)
 
 
 @dataclass(frozen=True, eq=False)
-class ControllerTicks:
+class ControllerTicks(_Batch):
     """k consecutive controller ticks (Table B.5 plus time and mode).
 
     =========  ========  =====================================================
@@ -270,13 +324,19 @@ class ControllerTicks:
     qdes       (k, n)    desired joint positions (rad)
     qddes      (k, n)    desired joint velocities (rad/s)
     tau        (k, n)    applied joint torques (N·m)
-    wdes       (k, 4)    desired Cartesian values: position along the selected
-                         axis (m) and axis-angle K̂θ (rad); NaN outside
-                         Cartesian mode (B.4.2)
-    wddes      (k, 4)    desired Cartesian velocities (m/s, rad/s, 0, 0); NaN
-                         outside Cartesian mode
+    wdes       (k, c)    desired Cartesian values (NaN outside Cartesian mode,
+                         B.4.2); c = :func:`cartesian_width`: 4 on the 4-DOF
+                         arm (position along the selected axis (m) and the
+                         axis-angle K̂θ (rad)), 6 on the 7-DOF arm (tool
+                         position (m) and rotation vector (rad))
+    wddes      (k, c)    their rates (m/s, rad/s); NaN outside Cartesian mode
     =========  ========  =====================================================
+
+    An environment's ``info["controller_ticks"]`` is one; so is what the
+    database stores and loads.
     """
+
+    _FIELDS = TICK_KEYS
 
     t: np.ndarray
     block: np.ndarray
@@ -304,9 +364,11 @@ class ControllerTicks:
         for f, a in vec.items():
             if a.shape[1] != n:
                 raise RecordError(f"{r}.{f}: {a.shape[1]} columns, expected {n} (one per joint, as q)")
+        c = cartesian_width(n)
         for f, a in cart.items():
-            if a.shape[1] != CARTESIAN_WIDTH:
-                raise RecordError(f"{r}.{f}: {a.shape[1]} columns, expected {CARTESIAN_WIDTH} (B.4.2)")
+            if a.shape[1] != c:
+                raise RecordError(f"{r}.{f}: {a.shape[1]} columns, expected {c} (the Cartesian set point of a "
+                                  f"{n}-joint arm, B.4.2)")
         _set(self, t=t, block=block, mode=mode, **vec, **cart)
 
     @property
@@ -317,9 +379,12 @@ class ControllerTicks:
         return self.t.shape[0]
 
     @classmethod
-    def from_mapping(cls, d: Mapping[str, Any]) -> ControllerTicks:
-        """From ``info["controller_ticks"]``: a dict of arrays with exactly the
-        keys t, block, mode, q, qd, qdes, qddes, wdes, wddes, tau."""
+    def from_mapping(cls, d: Mapping[str, Any] | ControllerTicks) -> ControllerTicks:
+        """From ``info["controller_ticks"]``: a batch (returned as it is), or a
+        dict of arrays with exactly the keys t, block, mode, q, qd, qdes,
+        qddes, wdes, wddes, tau."""
+        if isinstance(d, cls):
+            return d
         missing = [k for k in TICK_KEYS if k not in d]
         extra = [k for k in d if k not in TICK_KEYS]
         if missing or extra:
@@ -332,9 +397,9 @@ class ControllerTicks:
 
     @classmethod
     def empty(cls, n: int) -> ControllerTicks:
-        z = np.zeros((0, n))
+        z, c = np.zeros((0, n)), np.zeros((0, cartesian_width(n)))
         return cls(t=np.zeros(0), block=np.zeros(0, np.int64), mode=np.zeros(0, np.int64), q=z, qd=z,
-                   qdes=z, qddes=z, wdes=np.zeros((0, 4)), wddes=np.zeros((0, 4)), tau=z)
+                   qdes=z, qddes=z, wdes=c, wddes=c, tau=z)
 
     @classmethod
     def concat(cls, batches: Sequence[ControllerTicks], n: int | None = None) -> ControllerTicks:
@@ -352,14 +417,17 @@ class ControllerTicks:
             object.__setattr__(out, k, a)
         return out
 
-    def __getitem__(self, s: slice) -> ControllerTicks:
-        return ControllerTicks(**{k: getattr(self, k)[s] for k in TICK_KEYS})
+    def __getitem__(self, key: str | slice) -> Any:
+        """A field by name, or the ticks of a slice (a batch)."""
+        if isinstance(key, slice):
+            return ControllerTicks(**{k: getattr(self, k)[key] for k in TICK_KEYS})
+        return _Batch.__getitem__(self, key)
 
 
 # --------------------------------------------------------------------------- tracking
 
 @dataclass(frozen=True, eq=False)
-class TrackableTrack:
+class TrackableTrack(_Batch):
     """One trackable object over the f frames of a :class:`TrackingFrames`
     batch (B.3 ``trackables``: name, lastTrack/tracked, mbase, mapos, mepos,
     merr, tpos, tqtr). All positions are in robot base coordinates (m).
@@ -369,6 +437,9 @@ class TrackableTrack:
     the raw marker m_a matched to each by minimum distance, ``marker_error``
     (f, k) their distance (eq. 3.18). ``quaternion`` is (w, x, y, z).
     """
+
+    _FIELDS = ("name", "marker_base", "tracked", "position", "quaternion", "marker_actual", "marker_expected",
+               "marker_error")
 
     name: str
     marker_base: np.ndarray
@@ -407,8 +478,13 @@ class TrackableTrack:
     def n_markers(self) -> int:
         return self.marker_base.shape[0]
 
+    def __len__(self) -> int:
+        return self.tracked.shape[0]
+
     @classmethod
-    def from_mapping(cls, name: str, d: Mapping[str, Any]) -> TrackableTrack:
+    def from_mapping(cls, name: str, d: Mapping[str, Any] | TrackableTrack) -> TrackableTrack:
+        if isinstance(d, cls):
+            return d
         keys = ("marker_base", "tracked", "position", "quaternion", "marker_actual",
                 "marker_expected", "marker_error")
         missing = [k for k in keys if k not in d]
@@ -418,14 +494,20 @@ class TrackableTrack:
 
 
 @dataclass(frozen=True, eq=False)
-class TrackingFrames:
+class TrackingFrames(_Batch):
     """f tracking frames (§3.1.2, §3.4.2, B.3 ``trackData``).
 
     ``frame_updated`` says whether the cameras delivered new data on that
     frame; when not, the values are copies of the last update (§3.4.2).
     ``raw_markers`` holds, per frame, all m_i raw marker positions (m_i, 3)
     in base coordinates — the count varies from frame to frame.
+
+    An environment's ``info["tracking"]`` is one; read by name,
+    ``frames["trackables"]`` is a dict of the trackables by their names
+    (``frames["trackables"]["box"]["position"]``; also ``frames.track("box")``).
     """
+
+    _FIELDS = ("t", "frame_updated", "raw_markers", "trackables")
 
     t: np.ndarray
     frame_updated: np.ndarray
@@ -458,12 +540,27 @@ class TrackingFrames:
     def __len__(self) -> int:
         return self.t.shape[0]
 
+    def __getitem__(self, key: str) -> Any:
+        if key == "trackables":
+            return {tr.name: tr for tr in self.trackables}
+        return _Batch.__getitem__(self, key)
+
+    def track(self, name: str) -> TrackableTrack:
+        """The trackable ``name`` over these frames."""
+        for tr in self.trackables:
+            if tr.name == name:
+                return tr
+        raise KeyError(f"no trackable {name!r} in these frames; tracked: {[tr.name for tr in self.trackables]}")
+
     @classmethod
-    def from_mapping(cls, d: Mapping[str, Any]) -> TrackingFrames:
-        """From ``info["tracking"]``: ``{"t": (f,), "frame_updated": (f,),
-        "raw_markers": [ (m_i, 3) ... ] or (f, m, 3), "trackables": {name:
-        {marker_base, tracked, position, quaternion, marker_actual,
-        marker_expected, marker_error}}}``; ``trackables`` may be omitted."""
+    def from_mapping(cls, d: Mapping[str, Any] | TrackingFrames) -> TrackingFrames:
+        """From ``info["tracking"]``: a batch (returned as it is), or ``{"t":
+        (f,), "frame_updated": (f,), "raw_markers": [ (m_i, 3) ... ] or (f,
+        m, 3), "trackables": {name: {marker_base, tracked, position,
+        quaternion, marker_actual, marker_expected, marker_error}}}``;
+        ``trackables`` may be omitted."""
+        if isinstance(d, cls):
+            return d
         allowed = {"t", "frame_updated", "raw_markers", "trackables"}
         missing = [k for k in ("t", "frame_updated", "raw_markers") if k not in d]
         extra = sorted(set(d) - allowed)
@@ -479,7 +576,7 @@ class TrackingFrames:
 # --------------------------------------------------------------------------- hand
 
 @dataclass(frozen=True, eq=False)
-class HandSamples:
+class HandSamples(_Batch):
     """h BarrettHand samples (§2.6, B.4.3).
 
     ``position`` (h, 4) and ``velocity`` (h, 4) are F1, F2, F3 (proximal
@@ -523,9 +620,12 @@ class HandSamples:
                    command=tuple(c for b in batches for c in b.command))
 
     @classmethod
-    def from_mapping(cls, d: Mapping[str, Any]) -> HandSamples:
-        """From ``info["hand"]``: ``{"t", "position", "velocity"?, "strain"?,
-        "command"?}``; missing velocity/strain become NaN, commands None."""
+    def from_mapping(cls, d: Mapping[str, Any] | HandSamples) -> HandSamples:
+        """From ``info["hand"]``: a batch (returned as it is), or ``{"t",
+        "position", "velocity"?, "strain"?, "command"?}``; missing
+        velocity/strain become NaN, commands None."""
+        if isinstance(d, cls):
+            return d
         if "t" not in d or "position" not in d:
             raise RecordError("hand: keys 't' and 'position' are required")
         extra = sorted(set(d) - {"t", "position", "velocity", "strain", "command"})
@@ -541,11 +641,13 @@ class HandSamples:
 # --------------------------------------------------------------------------- env
 
 @dataclass(frozen=True, eq=False)
-class EnvSteps:
+class EnvSteps(_Batch):
     """s Gymnasium steps. Row i holds the action given, then the reward,
     termination flags and observation that ``env.step`` returned. Actions and
     observations keep their own structure (arrays, dicts, tuples, scalars);
     the reset observation belongs to the episode (``Recorder.set_initial_observation``)."""
+
+    _FIELDS = ("t", "action", "reward", "terminated", "truncated", "observation")
 
     t: np.ndarray
     action: tuple[Any, ...]

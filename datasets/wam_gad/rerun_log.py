@@ -51,7 +51,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from .records import (ControllerTicks, EnvSteps, ExperimentInfo, HandSamples, Outcome, Record, TrackingFrames,
-                      cartesian_axis, is_cartesian)
+                      cartesian_axis, cartesian_width, is_cartesian)
 from wam_description import load
 from wam_description.geometry import dh_constant
 from wam_description.urdf import to_urdf
@@ -142,7 +142,7 @@ def default_blueprint(n_joints: int = 4, *, robot_root: str = "/robot") -> rrb.B
                         name=title)
 
     jn = [f"joint{j}" for j in joints]
-    wn = [f"w{c}" for c in range(1, 5)]
+    wn = [f"w{c}" for c in range(1, cartesian_width(n_joints) + 1)]
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(origin="/", contents=["/robot/**", "/world/**"], name="robot and objects",
@@ -345,7 +345,7 @@ class RerunLogger:
             rec.log(f"plots/position/joint{j}", rr.SeriesLines(names=[f"q{j}", f"qdes{j}"]), static=True)
             rec.log(f"plots/velocity/joint{j}", rr.SeriesLines(names=[f"qd{j}", f"qddes{j}"]), static=True)
             rec.log(f"plots/torque/joint{j}", rr.SeriesLines(names=[f"tau{j}"]), static=True)
-        for c in range(1, 5):
+        for c in range(1, cartesian_width(n) + 1 if n else 5):
             rec.log(f"plots/cartesian/w{c}", rr.SeriesLines(names=[f"w{c}", f"wdes{c}"]), static=True)
             rec.log(f"plots/cartesian_velocity/w{c}", rr.SeriesLines(names=[f"wd{c}", f"wddes{c}"]), static=True)
         lines = [f"# experiment {info.uuid}", "", f"* type: {info.experiment_type}",
@@ -382,22 +382,35 @@ class RerunLogger:
         cart = np.array([is_cartesian(m) for m in tk.mode])
         if cart.any():
             idx = np.flatnonzero(cart)
-            axis = np.array([cartesian_axis(m) for m in tk.mode[idx]])
-            w = cartesian_w(kin.tool(tk.q[idx]), axis)
-            theta = np.linalg.norm(w[:, 1:], axis=1)
             t = tk.t[idx]
-            if len(idx) > 1:
-                wd_p, wd_th = np.gradient(w[:, 0], t), np.gradient(theta, t)
+            width = tk.wdes.shape[1]
+            if width == 4:
+                # the 4-DOF arm: the selected position axis and K̂θ; rates of the position and of θ (B.4.2)
+                axis = np.array([cartesian_axis(m) for m in tk.mode[idx]])
+                w = cartesian_w(kin.tool(tk.q[idx]), axis)
+                theta = np.linalg.norm(w[:, 1:], axis=1)
+                if len(idx) > 1:
+                    wd_p, wd_th = np.gradient(w[:, 0], t), np.gradient(theta, t)
+                else:
+                    wd_p = wd_th = np.zeros(1)
+                    if self._last_w is not None and t[0] > self._last_w[0]:
+                        dt = t[0] - self._last_w[0]
+                        wd_p = (w[:, 0] - self._last_w[1][0]) / dt
+                        wd_th = (theta - np.linalg.norm(self._last_w[1][1:])) / dt
+                wd = np.column_stack([wd_p, wd_th, np.zeros(len(idx)), np.zeros(len(idx))])
             else:
-                wd_p = wd_th = np.zeros(1)
-                if self._last_w is not None and t[0] > self._last_w[0]:
-                    dt = t[0] - self._last_w[0]
-                    wd_p = (w[:, 0] - self._last_w[1][0]) / dt
-                    wd_th = (theta - np.linalg.norm(self._last_w[1][1:])) / dt
+                # the 7-DOF arm: the tool position and rotation vector, and their rates
+                T = kin.tool(tk.q[idx])
+                w = np.column_stack([T[:, :3, 3], rotvec_from_matrix(T[:, :3, :3])])
+                if len(idx) > 1:
+                    wd = np.gradient(w, t, axis=0)
+                elif self._last_w is not None and t[0] > self._last_w[0]:
+                    wd = (w - self._last_w[1]) / (t[0] - self._last_w[0])
+                else:
+                    wd = np.zeros_like(w)
             self._last_w = (float(t[-1]), w[-1])
-            wd = np.column_stack([wd_p, wd_th, np.zeros(len(idx)), np.zeros(len(idx))])
             ct = [rr.TimeColumn("time", duration=t), rr.TimeColumn("tick", sequence=tk.block[idx])]
-            for c in range(4):
+            for c in range(width):
                 for kind, act, des in (("cartesian", w, tk.wdes), ("cartesian_velocity", wd, tk.wddes)):
                     X = np.column_stack([act[:, c], des[idx, c]])
                     rec.send_columns(f"plots/{kind}/w{c + 1}", indexes=ct,

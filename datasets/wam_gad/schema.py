@@ -21,8 +21,8 @@ gad_schema_version applied schema version (see :mod:`wam_gad.migrations`)
 =================  ==========================================================
 
 Per-tick data is one row per tick with one DOUBLE column per joint
-(``q1 .. q7``, ``qd1 ..``, ``wdes1 .. wdes4`` ...; columns past the arm's
-``dof`` stay NULL). Measured on this machine (``scripts/bench_db.py``), this
+(``q1 .. q7``, ``qd1 ..``, ``wdes1 .. wdes6`` ...; columns past the arm's
+``dof`` and its Cartesian width stay NULL). Measured on this machine (``scripts/bench_db.py``), this
 inserts as fast as packing each vector into a float64 BLOB (about 10^5 rows/s
 on SQLite through the DB-API's ``executemany``) and, unlike a BLOB or a
 per-batch columnar chunk (3x faster to insert, but opaque to SQL), leaves
@@ -45,9 +45,9 @@ from __future__ import annotations
 
 import sqlalchemy as sa
 
-from .records import CARTESIAN_WIDTH, FINGERS, MAX_JOINTS, STRAIN_GAUGES, Outcome, Source
+from .records import CARTESIAN_WIDTH, FINGERS, MAX_JOINTS, STRAIN_GAUGES, Outcome, Source, cartesian_width
 
-LATEST_VERSION = 2
+LATEST_VERSION = 3
 
 # BIGINT primary keys on PostgreSQL; SQLite needs INTEGER to alias the rowid
 # (autoincrement).
@@ -65,9 +65,10 @@ def joint_columns(vector: str, n: int = MAX_JOINTS) -> list[str]:
 
 def tick_value_columns(n: int) -> list[str]:
     """The float columns of ``controller_tick`` that an n-joint arm fills, in
-    the order q, qd, qdes, qddes, tau, wdes, wddes."""
+    the order q, qd, qdes, qddes, tau, wdes, wddes (its Cartesian set point's
+    width, :func:`~wam_gad.records.cartesian_width`)."""
     cols = [c for v in JOINT_VECTORS for c in joint_columns(v, n)]
-    return cols + [c for v in CARTESIAN_VECTORS for c in joint_columns(v, CARTESIAN_WIDTH)]
+    return cols + [c for v in CARTESIAN_VECTORS for c in joint_columns(v, cartesian_width(n))]
 
 
 HAND_COLUMNS = ([f"p{j + 1}" for j in range(FINGERS)] + [f"v{j + 1}" for j in range(FINGERS)]
@@ -166,7 +167,8 @@ def build_metadata(version: int = LATEST_VERSION) -> sa.MetaData:
         sa.Column("block", sa.BigInteger, nullable=False),
         sa.Column("mode", sa.Integer, nullable=False),
         *[sa.Column(c, sa.Double) for v in JOINT_VECTORS for c in joint_columns(v)],
-        *[sa.Column(c, sa.Double) for v in CARTESIAN_VECTORS for c in joint_columns(v, CARTESIAN_WIDTH)],
+        # version 3 widened the Cartesian set point from the 4-DOF arm's 4 values to the 7-DOF arm's 6
+        *[sa.Column(c, sa.Double) for v in CARTESIAN_VECTORS for c in joint_columns(v, CARTESIAN_WIDTH if version >= 3 else 4)],
         sa.Index("ix_controller_tick_time", "experiment_id", "t"),
     )
 

@@ -22,8 +22,8 @@ import sqlalchemy as sa
 from . import codec
 from . import schema as S
 from .errors import RecordError
-from .records import (CARTESIAN_WIDTH, Calibration, ControllerTicks, EnvSteps, ExperimentInfo,
-                      HandSamples, Outcome, Source, TrackableTrack, TrackingFrames)
+from .records import (Calibration, ControllerTicks, EnvSteps, ExperimentInfo,
+                      HandSamples, Outcome, Source, TrackableTrack, TrackingFrames, cartesian_width)
 
 _F8 = np.dtype("<f8")
 
@@ -223,9 +223,10 @@ def load_ticks(conn: sa.Connection, eid: int, n: int, i_range: tuple[int, int] |
     for v in S.JOINT_VECTORS:
         out[v] = A[:, col:col + n]
         col += n
+    c = cartesian_width(n)
     for v in S.CARTESIAN_VECTORS:
-        out[v] = A[:, col:col + CARTESIAN_WIDTH]
-        col += CARTESIAN_WIDTH
+        out[v] = A[:, col:col + c]
+        col += c
     return ControllerTicks(**out)
 
 

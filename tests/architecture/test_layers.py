@@ -6,7 +6,7 @@ alike, and no module imports itself back through others.
     wamctl            the compiled core and its binding
     wam_bridge        drivers and wire protocols                       never mujoco, wam_env, wam_gad
     wam_lab           the emulators and the emulated lab               MuJoCo; never wam_env, wam_gad
-    wam_env           simulation, environments, procedures
+    wam_env           simulation, environments, procedures             of wam_gad, its record types only
     wam_gad           records, database, exports, Rerun                the description, wamctl's modes
 
 The `wam` command line (wam_env.cli and the commands it runs, such as the demo
@@ -30,6 +30,10 @@ MAY_IMPORT = {
     "wam_lab": {"wam_description", "wamctl", "wam_bridge"},
     "wam_env": {"wam_description", "wamctl", "wam_bridge", "wam_lab"},
     "wam_gad": {"wam_description", "wamctl"},   # wamctl: the modes, defined once in the core (mode.hpp)
+}
+# single modules a layer may import from a package otherwise above or beside it
+MAY_IMPORT_MODULES = {
+    "wam_env": {"wam_gad.records"},   # the record types of every step's info are the database's (one vocabulary)
 }
 APPLICATION = {"wam_env.cli", "wam_env.commands", "wam_env.resim"}
 # third-party packages a layer must not need (a lab PC runs the drivers without them)
@@ -99,7 +103,8 @@ def _violations() -> set[tuple[str, str]]:
             continue
         for target, _ in imports:
             top = target.split(".")[0]
-            if top in PACKAGES and top != pkg and top not in MAY_IMPORT[pkg]:
+            if top in PACKAGES and top != pkg and top not in MAY_IMPORT[pkg] \
+                    and target not in MAY_IMPORT_MODULES.get(pkg, ()):
                 bad.add((mod, target))
             if top in MAY_NOT_USE.get(pkg, ()):
                 bad.add((mod, target))

@@ -28,6 +28,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from wam_gad.records import cartesian_width
+
 ENV_ID = "GadTest/TickArm-v0"
 
 MARKER_BASE = np.array([[0.03, 0.0, 0.0], [-0.02, 0.025, 0.0], [-0.01, -0.03, 0.02]])
@@ -83,12 +85,13 @@ class TickArmEnv(gym.Env):
             tau = self.kp * (self.qdes - self.q) + self.kd * (qddes - self.qd)
             self.qd = self.qd + h * (tau - 0.5 * self.qd)      # unit inertia, viscous friction
             self.q = self.q + h * self.qd                      # semi-implicit Euler
+            c = cartesian_width(self.n)
             if self.cartesian:
                 mode = 9  # Cartesian, x axis (B.4.1)
-                wdes = [0.6 + 0.01 * np.sin(self.t), 0.1, 0.2, 0.3]
-                wddes = [0.01 * np.cos(self.t), 0.0, 0.0, 0.0]
+                wdes = [0.6 + 0.01 * np.sin(self.t), 0.1, 0.2, 0.3, 0.0, 0.0][:c]
+                wddes = [0.01 * np.cos(self.t), 0.0, 0.0, 0.0, 0.0, 0.0][:c]
             else:
-                mode, wdes, wddes = 0, [np.nan] * 4, [np.nan] * 4
+                mode, wdes, wddes = 0, [np.nan] * c, [np.nan] * c
             for key, v in (("t", self.t), ("block", self.block), ("mode", mode), ("q", self.q.copy()),
                            ("qd", self.qd.copy()), ("qdes", self.qdes.copy()), ("qddes", qddes),
                            ("wdes", wdes), ("wddes", wddes), ("tau", tau)):

@@ -259,7 +259,7 @@ def _ticks(k: int, block0: int) -> ControllerTicks:
     rng = np.random.default_rng(block0)
     z = rng.normal(size=(k, 7))
     return ControllerTicks(t=(block0 + np.arange(k)) / 500, block=block0 + np.arange(k), mode=np.zeros(k), q=z,
-                           qd=z, qdes=z, qddes=z, wdes=np.full((k, 4), np.nan), wddes=np.full((k, 4), np.nan), tau=z)
+                           qd=z, qdes=z, qddes=z, wdes=np.full((k, 6), np.nan), wddes=np.full((k, 6), np.nan), tau=z)
 
 
 def test_a_full_disk_is_a_clear_error_and_corrupts_nothing(small_storage, record_property):

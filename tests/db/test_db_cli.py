@@ -99,7 +99,7 @@ def test_export_import_and_resim(lab, tmp_path, capsys):
     d = json.loads(out)
     assert rc == 0 and d["steps_run"] == 40 and d["distance"]["max"] == 0.0
     rc, out, _ = run(capsys, "--db", other, "info")
-    assert "schema version: 2" in out and "controller_tick: 800" in out
+    assert f"schema version: {S.LATEST_VERSION}" in out and "controller_tick: 800" in out
 
 
 def test_every_subcommand_has_help(capsys):

@@ -12,6 +12,7 @@ import gad_testenv
 import wam_gad
 from gad_support import CALIBRATION, assert_ticks_equal, record_episodes
 from wam_gad import ControllerTicks, Outcome
+from wam_gad.records import cartesian_width
 from wam_gad.codec import values_equal
 from wam_env.resim import make_env, resimulate
 from wam_gad.replay import commands, trajectory_distance
@@ -149,7 +150,7 @@ def _line(t: np.ndarray, n: int = 3, offset: float = 0.0, clock: float = 0.0) ->
     """q_j = j t + offset, stamped with times t + clock."""
     q = np.outer(t, np.arange(1, n + 1)) + offset
     z = np.zeros_like(q)
-    w = np.full((len(t), 4), np.nan)
+    w = np.full((len(t), cartesian_width(n)), np.nan)
     return ControllerTicks(t=t + clock, block=np.arange(len(t)), mode=np.zeros(len(t)), q=q, qd=z, qdes=q, qddes=z,
                            wdes=w, wddes=w, tau=z)
 

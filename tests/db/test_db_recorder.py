@@ -17,6 +17,7 @@ import sqlalchemy as sa
 
 import wam_gad
 from gad_support import CALIBRATION, TESTS_DIR, assert_ticks_equal
+from wam_gad.records import cartesian_width
 from wam_gad import (ControllerTicks, EnvSteps, ExperimentInfo, HandSamples, Outcome, TrackableTrack,
                      TrackingFrames)
 from wam_env.resim import resimulate
@@ -25,7 +26,8 @@ from wam_gad.codec import values_equal
 
 def ticks(k: int, n: int = 7, t0: float = 0.0, block0: int = 1, cartesian: bool = False, seed: int = 0):
     rng = np.random.default_rng(seed)
-    w = rng.normal(size=(k, 4)) if cartesian else np.full((k, 4), np.nan)
+    c = cartesian_width(n)
+    w = rng.normal(size=(k, c)) if cartesian else np.full((k, c), np.nan)
     return ControllerTicks(t=t0 + np.arange(k) / 500.0, block=block0 + np.arange(k),
                            mode=np.full(k, 17 if cartesian else 0), q=rng.normal(size=(k, n)),
                            qd=rng.normal(size=(k, n)), qdes=rng.normal(size=(k, n)), qddes=rng.normal(size=(k, n)),
@@ -137,7 +139,7 @@ def test_misuse_and_malformed_records_are_refused_naming_the_field(url):
             ControllerTicks(t=[0, 1, 2], block=[1, 2, 3], mode=[0, 0, 0], q=np.zeros((3, 4)), qd=np.zeros((2, 4)),
                             qdes=np.zeros((3, 4)), qddes=np.zeros((3, 4)), wdes=np.zeros((3, 4)),
                             wddes=np.zeros((3, 4)), tau=np.zeros((3, 4)))
-        with pytest.raises(wam_gad.RecordError, match=r"wdes: 6 columns, expected 4"):
+        with pytest.raises(wam_gad.RecordError, match=r"wdes: 6 columns, expected 4 \(the Cartesian set point of a 4-joint arm"):
             ControllerTicks(t=[0], block=[1], mode=[0], q=np.zeros((1, 4)), qd=np.zeros((1, 4)),
                             qdes=np.zeros((1, 4)), qddes=np.zeros((1, 4)), wdes=np.zeros((1, 6)),
                             wddes=np.zeros((1, 4)), tau=np.zeros((1, 4)))

@@ -14,6 +14,7 @@ import wam_gad
 from gad_support import record_episodes
 from wam_env.cli import main as run_wam
 from wam_gad.rerun_log import RerunLogger, _Kinematics, cartesian_w, rotvec_from_matrix
+from wam_gad.records import cartesian_width
 
 
 def read_rrd(path) -> dict[str, list[dict]]:
@@ -60,13 +61,17 @@ def check_episode(rrd: dict, ep) -> None:
         tau = by_time(rrd[f"/plots/torque/joint{j + 1}"], "Scalars:scalars")
         assert np.array_equal(tau[:, 0], ep.ticks.tau[:, j])
     assert column(rrd["/plots/position/joint1"], "SeriesLines:names") == [["q1", "qdes1"]]
-    # Figure 2.12: w vs wdes on the Cartesian ticks
+    # Figure 2.12: w vs wdes on the Cartesian ticks; the 7-DOF arm's w is the tool position and rotation vector
     from wam_description import load
 
-    axis = np.zeros(len(ep.ticks), int)  # mode 9: Cartesian, x axis (B.4.1)
-    assert set(ep.ticks.mode) == {9}
-    w_fk = cartesian_w(_Kinematics(load(ep.info.robot).dh).tool(ep.ticks.q), axis)
-    for c in range(4):
+    assert set(ep.ticks.mode) == {9}                      # Cartesian, x axis (B.4.1)
+    T = _Kinematics(load(ep.info.robot).dh).tool(ep.ticks.q)
+    if n < 6:
+        w_fk = cartesian_w(T, np.zeros(len(ep.ticks), int))
+    else:
+        w_fk = np.column_stack([T[:, :3, 3], rotvec_from_matrix(T[:, :3, :3])])
+    assert ep.ticks.wdes.shape[1] == w_fk.shape[1] == cartesian_width(n)
+    for c in range(w_fk.shape[1]):
         w = by_time(rrd[f"/plots/cartesian/w{c + 1}"], "Scalars:scalars")
         assert np.array_equal(w[:, 1], ep.ticks.wdes[:, c])
         assert np.allclose(w[:, 0], w_fk[:, c])

@@ -42,8 +42,9 @@ def test_new_database_has_every_thesis_table_at_the_latest_version(url):
         assert db.version == S.LATEST_VERSION
         assert THESIS_TABLES <= set(sa.inspect(db.engine).get_table_names())
         cols = {c["name"] for c in sa.inspect(db.engine).get_columns("controller_tick")}
-        # B.4.2: block number, the 4 Cartesian and the 7 x 5 joint-space values, per tick
-        assert {"t", "block", "mode", "q7", "qd7", "qdes7", "qddes7", "tau7", "wdes4", "wddes4"} <= cols
+        # B.4.2: block number, the Cartesian set point (the 4-DOF arm's 4 values, the 7-DOF arm's 6) and
+        # the 7 x 5 joint-space values, per tick
+        assert {"t", "block", "mode", "q7", "qd7", "qdes7", "qddes7", "tau7", "wdes6", "wddes6"} <= cols
         exp = {c["name"] for c in sa.inspect(db.engine).get_columns("experiment")}
         # §3.4.2 meta data + the list
         assert {"created_at", "experiment_type", "description", "source", "robot", "robot_config", "controller",
@@ -71,13 +72,13 @@ def test_migration_from_version_1_preserves_data_and_equals_a_new_database(url, 
             source="real", robot_config={}, gains={"kp": [1, 2]}, env_kwargs={}, handedness="right", extra={}))
     engine.dispose()
     with wam_gad.Database(url) as db:
-        assert db.version == 2
+        assert db.version == S.LATEST_VERSION
         rec = db.experiments()[0]
         assert (rec.info.description, rec.info.gains, rec.info.replay_of) == ("old", {"kp": [1, 2]}, None)
         upgraded = _schema(db.engine)
         with db.reading() as conn:
             versions = [r[0] for r in conn.execute(sa.text(f"SELECT version FROM {VERSION_TABLE} ORDER BY version"))]
-        assert versions == [1, 2]
+        assert versions == list(range(1, S.LATEST_VERSION + 1))
     fresh_url = new_url("postgresql" if "://" in url else "sqlite", tmp_path)
     with wam_gad.Database(fresh_url) as fresh:
         assert upgraded == _schema(fresh.engine)
@@ -89,7 +90,7 @@ def test_a_newer_schema_is_refused_before_anything_is_written(url):
     with engine.begin() as conn:
         conn.execute(sa.text(f"INSERT INTO {VERSION_TABLE} (version, applied_at, description) "
                              "VALUES (99, CURRENT_TIMESTAMP, 'from the future')"))
-    with pytest.raises(wam_gad.SchemaVersionError, match=r"version 99 is newer .*\(up to 2\)") as e:
+    with pytest.raises(wam_gad.SchemaVersionError, match=rf"version 99 is newer .*\(up to {S.LATEST_VERSION}\)") as e:
         wam_gad.Database(url)
     assert (e.value.found, e.value.supported) == (99, S.LATEST_VERSION)
     with engine.connect() as conn:
@@ -105,10 +106,10 @@ def test_an_older_schema_is_not_upgraded_behind_the_users_back_when_migrate_is_f
         S.build_metadata(1).create_all(conn)
         _stamp(conn, 1, "v1")
     engine.dispose()
-    with pytest.raises(wam_gad.DatabaseError, match="older than 2.*migrate"):
+    with pytest.raises(wam_gad.DatabaseError, match=f"older than {S.LATEST_VERSION}.*migrate"):
         wam_gad.Database(url, migrate=False)
     with wam_gad.Database(url, migrate=True) as db:
-        assert db.version == 2
+        assert db.version == S.LATEST_VERSION
 
 
 def test_tables_with_our_names_but_no_stamp_are_not_touched(url):

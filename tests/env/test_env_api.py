@@ -17,7 +17,7 @@ from wam_description.scene import PLACE_AZIMUTH
 from wam_env.envs.grasp import LIFT_HEIGHT
 from wam_env.envs.reach import GOAL_X, GOAL_Y, GOAL_Z_ABOVE_TABLE
 from wam_env.errors import EnvConfigError, WamEnvError
-from wam_env.records import ControllerTicks, TrackingFrames
+from wam_gad.records import ControllerTicks, TrackingFrames
 from wam_env.registration import ENVS
 from wam_description.scene import OBJECTS
 
@@ -148,30 +148,50 @@ def test_observation_holds_measurements_and_info_holds_the_truth():
     assert isinstance(info["tracking"], TrackingFrames)
 
 
-def test_controller_and_tracking_records_have_the_recorder_keys():
+def test_the_step_records_are_the_databases_record_types():
+    """One record type (issue 13): info["controller_ticks"] and info["tracking"]
+    are the wam_gad batches the recorder stores, read by name or by attribute."""
     env = gym.make("WAMGrasp-v0", objects="cylinder")
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.zeros(6))
     ticks = info["controller_ticks"]
-    assert set(ticks) == {"t", "block", "mode", "q", "qd", "qdes", "qddes", "wdes", "wddes", "tau"}
-    assert len(ticks["t"]) == 50                                               # 0.1 s at 500 Hz
+    assert type(ticks) is ControllerTicks and ControllerTicks.from_mapping(ticks) is ticks
+    assert set(ticks.keys()) == {"t", "block", "mode", "q", "qd", "qdes", "qddes", "wdes", "wddes", "tau"}
+    assert len(ticks) == 50 and ticks["q"] is ticks.q                          # 0.1 s at 500 Hz
     assert ticks["q"].shape == (50, 4) and ticks["wdes"].shape == (50, 4)
     np.testing.assert_array_equal(ticks["block"], np.arange(1, 51))           # a fresh block count per episode
     np.testing.assert_allclose(np.diff(ticks["t"]), 0.002)
+    assert not ticks.q.flags.writeable                                         # a record owns its data
     tr = info["tracking"]
-    assert set(tr) == {"t", "frame_updated", "raw_markers", "trackables"}      # the recorder's contract (wam_gad)
-    assert tr["raw_markers"].shape == (10, 4, 3)                              # 100 Hz, four markers
+    assert type(tr) is TrackingFrames and TrackingFrames.from_mapping(tr) is tr
+    assert set(tr.keys()) == {"t", "frame_updated", "raw_markers", "trackables"}
+    assert len(tr["raw_markers"]) == 10 and all(m.shape == (4, 3) for m in tr.raw_markers)   # 100 Hz, four markers
     np.testing.assert_allclose(tr["t"], 0.01 * np.arange(1, 11))
     cyl = tr["trackables"]["cylinder"]
-    assert set(cyl) == {"marker_base", "tracked", "position", "quaternion", "marker_actual", "marker_expected",
-                        "marker_error"}
+    assert cyl is tr.track("cylinder")
+    assert set(cyl.keys()) == {"name", "marker_base", "tracked", "position", "quaternion", "marker_actual",
+                               "marker_expected", "marker_error"}
     assert cyl["quaternion"].shape == (10, 4) and cyl["marker_expected"].shape == (10, 4, 3)
     seen = ~np.isnan(cyl["marker_error"])
     assert seen.any() and np.nanmax(cyl["marker_error"]) < 0.01               # eq. 3.18: matched markers are close
-    from wam_gad.records import TrackingFrames as GadTracking
-    assert len(GadTracking.from_mapping(tr)) == 10                            # the database accepts it
-    assert dict(ticks).keys() == ticks.keys()                                  # usable as a mapping
-    assert pickle.loads(pickle.dumps(ticks)) == ticks
+    assert dict(ticks).keys() == set(ticks.keys())                             # usable as a mapping
+    assert pickle.loads(pickle.dumps(ticks)) == ticks and pickle.loads(pickle.dumps(tr)) == tr
+    with pytest.raises(KeyError, match="ControllerTicks has no field 'qdd'; its fields: t, block"):
+        ticks["qdd"]
+
+
+def test_a_seven_dof_episode_records_its_six_cartesian_values(tmp_path):
+    """The 7-DOF arm's Cartesian set point is a full pose (6 values), stored and read back as such."""
+    from wam_gad import Database, RecordEpisodes
+    env = RecordEpisodes(gym.make("WAMReach-v0", arm="wam7"), db=str(tmp_path / "gad.sqlite"), policy="zeros")
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.full(8, 0.2))
+    assert info["controller_ticks"].wdes.shape == (50, 6)
+    eid = env.experiment_id
+    env.close()
+    with Database(str(tmp_path / "gad.sqlite")) as db:
+        ep = db.load_episode(eid)
+    np.testing.assert_array_equal(ep.ticks.wdes, info["controller_ticks"].wdes)
 
 
 def test_an_environment_pickles_as_its_arguments():

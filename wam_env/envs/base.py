@@ -28,11 +28,11 @@ import wamctl
 from wam_description import load
 from wam_description.scene import OBJECTS, SceneConfig, table_z
 from wam_description.urdf import to_urdf
+from wam_gad.records import TrackingFrames
 
 from ..calibration_file import load_saved_calibration
 from ..errors import InvalidAction
 from ..ik import ArmIK
-from ..records import TrackingFrames
 from ..sim import Disturbances, SimConfig, controller_config
 from .config import WAMEnvConfig
 

@@ -9,9 +9,9 @@ import numpy as np
 
 import wamctl
 from wam_description.scene import OBJECTS, lowest_point
+from wam_gad.records import TrackingFrames
 
 from ..errors import EnvConfigError
-from ..records import TrackingFrames
 from .base import WAMEnv
 from .real import WAMRealEnv
 from .simulated import WAMSimEnv
@@ -59,14 +59,14 @@ class GraspTask(WAMEnv):
         return [wamctl.Obstacle(self._object, center, half, R, grasp_target=True)]
 
     def _start_tracking(self, frames: TrackingFrames) -> None:
-        p0 = frames["trackables"][self._object]["position"][-1]
+        p0 = frames.track(self._object).position[-1]
         self.goal = p0 + np.array([0.0, 0.0, LIFT_HEIGHT])
 
     def _task_observation(self, tool_p: np.ndarray, frames: TrackingFrames) -> np.ndarray:
-        tr = frames["trackables"][self._object]
-        p, q = tr["position"][-1], tr["quaternion"][-1][[1, 2, 3, 0]]   # the record is (w, x, y, z); obs (x, y, z, w)
-        tracked = tr["tracked"]
-        t = frames["t"]
+        tr = frames.track(self._object)
+        p, q = tr.position[-1], tr.quaternion[-1][[1, 2, 3, 0]]   # the record is (w, x, y, z); obs (x, y, z, w)
+        tracked = tr.tracked
+        t = frames.t
         if tracked[-1]:
             self._last_fit_t = float(t[-1])
         elif tracked.any():
@@ -223,7 +223,7 @@ class WAMGraspEnv(GraspTask, WAMSimEnv):
 
     As the reach task, plus ``object`` (its name), ``lifted``, ``hold_time``,
     ``tool_to_object``, ``object_fell``, ``tracking`` (the step's camera
-    frames of the object: :class:`wam_env.records.TrackingFrames`) and the
+    frames of the object: :class:`wam_gad.records.TrackingFrames`) and the
     object's true pose, mass and friction in ``ground_truth``.
 
     ## Version history

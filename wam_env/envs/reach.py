@@ -154,7 +154,7 @@ class WAMReachEnv(ReachTask, WAMSimEnv):
     ## Info
 
     ``is_success``, ``distance`` (observed), ``controller_ticks`` (the step's
-    500 Hz log, :class:`wam_env.records.ControllerTicks`), ``tracking`` (the
+    500 Hz log, :class:`wam_gad.records.ControllerTicks`), ``tracking`` (the
     step's 100 Hz frames; no trackable in this task), ``faults`` (controller
     fault bits raised during the step), ``faults_cleared``,
     ``command_refused`` (the controller's reason, or None), ``diverged``,

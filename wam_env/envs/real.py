@@ -42,9 +42,9 @@ What one step does
    frame with the loaded calibration (eqs. 3.14–3.16) and checked against the
    model's markers (eqs. 3.17–3.18) by
    :class:`wam_bridge.tracking.observation.TrackingPipeline`, gives
-   ``info["tracking"]`` with the sim's contract (:mod:`wam_env.records`,
-   :mod:`wam_gad`). A step without a new frame repeats the last one with
-   ``frame_updated`` False (§3.4.2).
+   ``info["tracking"]``, the record the simulation gives and the database
+   stores (:mod:`wam_gad.records`). A step without a new frame repeats the
+   last one with ``frame_updated`` False (§3.4.2).
 
 No ground truth: ``info`` has no ``ground_truth`` key; the task judges the
 step from the tracked pose (:meth:`WAMRealEnv._object_pose`).
@@ -91,9 +91,9 @@ from wam_bridge.tracking.observation import TrackingPipeline
 from wam_bridge.udp_protocol import describe_faults
 
 from wam_description.scene import OBJECTS, resting_box
+from wam_gad.records import ControllerTicks, HandSamples, TrackableTrack, TrackingFrames
 
 from ..errors import EnvConfigError, ResetNeeded, MotionCaptureError, WamEnvError
-from ..records import ControllerTicks, TrackingFrames
 from .base import WAMEnv
 
 
@@ -375,24 +375,21 @@ class WAMRealEnv(WAMEnv):
         if not frames:
             if self._last_frames is None:
                 raise MotionCaptureError("no camera frame yet")
-            last = self._last_frames
-            tr = {k: v[-1:] for k, v in last["trackables"][name].items() if k != "marker_base"}
-            tr["tracked"] = np.zeros(1, bool)
-            tr["marker_base"] = last["trackables"][name]["marker_base"]
-            return TrackingFrames({"t": np.array([self._now()]), "frame_updated": np.zeros(1, bool),
-                                   "raw_markers": last["raw_markers"][-1:],
-                                   "trackables": TrackingFrames({name: TrackingFrames(tr)})})
+            last, tr = self._last_frames, self._last_frames.track(name)
+            held = TrackableTrack(name=name, marker_base=tr.marker_base, tracked=np.zeros(1, bool),
+                                  position=tr.position[-1:], quaternion=tr.quaternion[-1:],
+                                  marker_actual=tr.marker_actual[-1:], marker_expected=tr.marker_expected[-1:],
+                                  marker_error=tr.marker_error[-1:])
+            return TrackingFrames(t=np.array([self._now()]), frame_updated=np.zeros(1, bool),
+                                  raw_markers=last.raw_markers[-1:], trackables=(held,))
         obs = [(t, self.pipeline.observe(f, models, only=[name])) for t, f in frames]
         F = len(obs)
-        m = max([len(o.raw_markers) for _, o in obs] + [0])
-        raw = np.full((F, m, 3), np.nan)
         k = len(self.marker_base[name])
         pos, quat = np.full((F, 3), np.nan), np.full((F, 4), np.nan)
         tracked = np.zeros(F, bool)
         me, ma, merr = np.full((F, k, 3), np.nan), np.full((F, k, 3), np.nan), np.full((F, k), np.nan)
         mbase = self.marker_base[name]
         for i, (_, o) in enumerate(obs):
-            raw[i, :len(o.raw_markers)] = o.raw_markers
             tob = o.trackables.get(name)
             if tob is not None and tob.tracking_valid and len(tob.mbase) == k:
                 x, y, z, w = tob.tqtr
@@ -404,10 +401,11 @@ class WAMRealEnv(WAMEnv):
             if self._held_pose is not None:          # not fitted: the last pose is held (§3.4.2)
                 pos[i], quat[i] = self._held_pose
         t = np.array([t - self._t0 for t, _ in obs])
-        rec = TrackingFrames({"t": t, "frame_updated": np.ones(F, bool), "raw_markers": raw,
-                              "trackables": TrackingFrames({name: TrackingFrames({
-                                  "marker_base": mbase, "tracked": tracked, "position": pos, "quaternion": quat,
-                                  "marker_actual": ma, "marker_expected": me, "marker_error": merr})})})
+        rec = TrackingFrames(t=t, frame_updated=np.ones(F, bool),
+                             raw_markers=tuple(np.asarray(o.raw_markers, float).reshape(-1, 3) for _, o in obs),
+                             trackables=(TrackableTrack(name=name, marker_base=mbase, tracked=tracked, position=pos,
+                                                        quaternion=quat, marker_actual=ma, marker_expected=me,
+                                                        marker_error=merr),))
         self._last_frames = rec
         return rec
 
@@ -418,14 +416,15 @@ class WAMRealEnv(WAMEnv):
     def _hand_positions(self) -> np.ndarray:
         return self._hand_worker.positions()
 
-    def _hand_record(self) -> dict | None:
+    def _hand_record(self) -> HandSamples | None:
+        """The step's hand samples (the supervisory mode reads positions only, §2.6)."""
         s = self._hand_worker.take_samples()
         if not s:
             return None
         h = len(s)
-        return {"t": np.array([t - self._t0 for t, _, _ in s]), "position": np.array([p for _, p, _ in s]),
-                "velocity": np.full((h, 4), np.nan), "strain": np.full((h, 3), np.nan),
-                "command": tuple(c for _, _, c in s)}
+        return HandSamples(t=np.array([t - self._t0 for t, _, _ in s]), position=np.array([p for _, p, _ in s]),
+                           velocity=np.full((h, 4), np.nan), strain=np.full((h, 3), np.nan),
+                           command=tuple(c for _, _, c in s))
 
     # ------------------------------------------------------------------ reset
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -480,7 +479,7 @@ class WAMRealEnv(WAMEnv):
             got = self._take_frames()
             if got:
                 rec = self._frames_record(got)
-                if rec["trackables"][name]["tracked"].any():
+                if rec.track(name).tracked.any():
                     frames = rec
                     break
         if frames is None:
@@ -514,15 +513,15 @@ class WAMRealEnv(WAMEnv):
 
     def _tracked_rest_box(self, frames: TrackingFrames) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The object's resting box from its last tracked pose (yaw about the base z)."""
-        tr = frames["trackables"][self._object]
-        R, p = _rotation_wxyz(tr["quaternion"][-1]), tr["position"][-1]
+        tr = frames.track(self._object)
+        R, p = _rotation_wxyz(tr.quaternion[-1]), tr.position[-1]
         return resting_box(OBJECTS[self._object], p, float(np.arctan2(R[1, 0], R[0, 0])))
 
     def _object_pose(self, info: dict) -> tuple[np.ndarray, np.ndarray]:
         """The object's TRACKED pose (R, p) at the step's last camera frame:
         there is no ground truth on the real test bed."""
-        tr = info["tracking"]["trackables"][self._object]
-        return _rotation_wxyz(tr["quaternion"][-1]), tr["position"][-1]
+        tr = info["tracking"].track(self._object)
+        return _rotation_wxyz(tr.quaternion[-1]), tr.position[-1]
 
     def _experiment_info(self) -> dict:
         """What the database records about this experiment: it ran on the
@@ -581,7 +580,7 @@ class WAMRealEnv(WAMEnv):
         self._time += cfg.dt
         # faults: wamd's, per tick from its rich feedback (the controller's bits 0-4 as in
         # the simulation, wamd's and the safety module's from bit 8); wamd holds on a fault
-        info: dict[str, Any] = {"controller_ticks": ControllerTicks(ticks), "tracking": frames,
+        info: dict[str, Any] = {"controller_ticks": ControllerTicks(**ticks), "tracking": frames,
                                 "command_refused": refused, "faults": int(self._step_faults), "faults_cleared": 0,
                                 "diverged": False}
         hand = self._hand_record()

@@ -19,10 +19,10 @@ import numpy as np
 import wamctl
 import wamctl.sim
 from wam_description.scene import OBJECTS, build_mjcf, parking_position, resting_box, sample_placement
+from wam_gad.records import ControllerTicks, TrackableTrack, TrackingFrames
 from wam_lab.scene_index import SceneIndex
 
 from ..errors import RenderUnavailable, ResetNeeded, MotionCaptureError
-from ..records import ControllerTicks, TrackingFrames
 from ..rotations import matrix_from_rotation_vector, rotation_vector_from_matrix
 from ..sim import SimArm
 from ..tracking import MarkerTracker, TrackerConfig
@@ -201,7 +201,7 @@ class WAMSimEnv(WAMEnv):
         refused = self._command_arm(a)
         ticks, faults, frames, diverged = self._run_step()
         self._time += cfg.dt
-        info: dict[str, Any] = {"controller_ticks": ControllerTicks(ticks), "tracking": frames,
+        info: dict[str, Any] = {"controller_ticks": ControllerTicks(**ticks), "tracking": frames,
                                 "command_refused": refused,
                                 "faults": int(np.bitwise_or.reduce(faults)) if len(faults) else 0,
                                 "faults_cleared": cleared, "diverged": diverged}
@@ -268,8 +268,7 @@ class WAMSimEnv(WAMEnv):
         F = len(t)
         name = self._object
         if name is None:
-            return TrackingFrames({"t": t, "frame_updated": np.ones(F, bool), "raw_markers": np.zeros((F, 0, 3)),
-                                   "trackables": TrackingFrames({})})
+            return TrackingFrames(t=t, frame_updated=np.ones(F, bool), raw_markers=np.zeros((F, 0, 3)))
         tracker = self.tracker
         if pose is None:
             # the reset frame: an experiment starts once every trackable is
@@ -290,12 +289,12 @@ class WAMSimEnv(WAMEnv):
         else:
             frame_ok = tracker.draw_frames(F, self.np_random)
             r = tracker.observe_trackable(name, pose, self.np_random, frame_ok)
-        return TrackingFrames({
-            "t": t, "frame_updated": np.ones(F, bool) if frame_ok is None else frame_ok, "raw_markers": r["raw"],
-            "trackables": TrackingFrames({name: TrackingFrames({
-                "marker_base": tracker.base[name], "tracked": r["fit"], "position": r["position"],
-                "quaternion": r["quaternion_wxyz"], "marker_actual": r["actual"], "marker_expected": r["expected"],
-                "marker_error": r["dist"]})})})
+        return TrackingFrames(
+            t=t, frame_updated=np.ones(F, bool) if frame_ok is None else frame_ok, raw_markers=r["raw"],
+            trackables=(TrackableTrack(name=name, marker_base=tracker.base[name], tracked=r["fit"],
+                                       position=r["position"], quaternion=r["quaternion_wxyz"],
+                                       marker_actual=r["actual"], marker_expected=r["expected"],
+                                       marker_error=r["dist"]),))
 
     # ------------------------------------------------------------------ measurements
     def _hand_positions(self) -> np.ndarray:
