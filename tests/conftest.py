@@ -11,22 +11,28 @@
     db/            the Grasp Acquisition Database (SQLite and PostgreSQL)
 
 Markers for the whole suite: `processes` on every test that starts another
-process (wamd, the puck, hand and NatNet emulators, the emulated lab, PostgreSQL,
-a fuzzer, a command line run as a subprocess), so that
+process (wamd, the emulated lab, PostgreSQL, a fuzzer, a vector environment's
+workers, a command line run as a subprocess) or runs an emulated device in
+wall-clock time (the puck, hand and NatNet emulators, a paced UDP peer), so that
 
     .venv/bin/python -m pytest -m "not processes"
 
-runs the in-process part alone."""
+runs the fast, in-process part alone (the logic, in simulated time). A module
+whose every test is such is listed here; a single test says so itself
+(``@pytest.mark.processes``)."""
 
 from __future__ import annotations
 
 import pytest
 
-# modules whose every test starts processes
+# modules whose every test starts processes or runs an emulator in wall-clock time
 PROCESS_MODULES = {
     "test_bridge_cli", "test_bridge_emulator_process", "test_bridge_fuzz", "test_arm_move_to",
     "test_hand_cli", "test_hand_realtime", "test_lab_emulated", "test_lab_real", "test_wamd", "test_wamd_arm",
-    "test_wamd_auth", "test_wamd_safety",
+    "test_wamd_auth", "test_wamd_safety", "test_env_vector",
+    # the emulators in threads, in wall-clock time
+    "test_bridge_puck_emulator", "test_hand_can", "test_hand_supervisory", "test_tracking_natnet_udp",
+    "test_calibration_natnet_source", "test_bridge_udp_client",
 }
 PROCESS_FIXTURES = {"pg_url"}     # the session's PostgreSQL server
 

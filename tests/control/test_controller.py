@@ -459,6 +459,7 @@ def test_bad_configuration_is_refused_with_a_clear_error(model):
         SimConfig(control_hz=500, physics_hz=1234)
 
 
+@pytest.mark.processes
 def test_the_control_tick_never_allocates(tmp_path):
     exe = Path(wamctl.__file__).parent / "bin" / "wamctl-selftest"
     if not exe.exists():  # editable installs keep the package source elsewhere

@@ -40,7 +40,8 @@ def crate_on_the_way(arm: SimArm, half: float = 0.05) -> wamctl.Obstacle:
 
 
 def checker(obstacles) -> wamctl.Controller:
-    """A second controller with the same envelopes, to measure clearances of a log."""
+    """A second controller with the same envelopes, to measure clearances of a
+    log (it never runs, so it holds and takes new obstacles at any time)."""
     a = SimArm(SimConfig())
     a.controller.set_obstacles(obstacles)
     return a.controller
@@ -139,7 +140,8 @@ def test_a_move_past_an_obstacle_with_room_to_spare_runs(arm):
     c.move_joints(np.array([Q_B]), V, A)
     log = arm.run(3.0)
     np.testing.assert_allclose(log["q_meas"][-1], Q_B, atol=0.01)
-    assert min(checker(c.obstacles).clearance(q) for q in log["q_meas"][::25]) >= MARGIN
+    chk = checker(c.obstacles)
+    assert min(chk.clearance(q) for q in log["q_meas"][::25]) >= MARGIN
 
 
 def test_an_arm_inside_the_margin_may_move_away_but_not_closer(arm):
@@ -147,9 +149,11 @@ def test_an_arm_inside_the_margin_may_move_away_but_not_closer(arm):
     c = arm.controller
     p, _ = arm.tool_pose(Q_A)
     side = np.array([0.0, -1.0, 0.0])                     # J1 > 0 moves the tool towards +y
+    chk = checker([])                                     # holds at rest: its obstacles may change
     for s in np.linspace(0.25, 0.05, 400):                # slide a box in from -y to 1 cm of the arm
         box = wamctl.Obstacle("post", p + side * s, np.full(3, 0.05))
-        if checker([box]).clearance(Q_A) < 0.01:
+        chk.set_obstacles([box])
+        if chk.clearance(Q_A) < 0.01:
             break
     c.set_obstacles([box])
     with pytest.raises(wamctl.CommandRefused, match="from post"):
@@ -195,7 +199,8 @@ def test_a_stream_towards_an_obstacle_is_stopped_at_the_margin(arm, stream):
     assert c.obstacle_stops >= 1 and "stream stopped" in c.last_reason and "crate" in c.last_reason
     assert c.mode == wamctl.Mode.HOLD
     assert log["q_meas"][-1][0] > 0.1                          # it did move towards the crate
-    clearances = [checker([crate]).clearance(q) for q in log["q_meas"][::5]]
+    chk = checker([crate])
+    clearances = [chk.clearance(q) for q in log["q_meas"][::5]]
     assert min(clearances) >= 0.75 * MARGIN                     # stopped at the margin, within its tracking
     assert np.max(np.abs(log["qd"][-50:])) < 0.01              # and at rest
 

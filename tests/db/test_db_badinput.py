@@ -200,6 +200,7 @@ def read_only_storage(tmp_path, record_property):
             directory.chmod(0o755)
 
 
+@pytest.mark.processes
 def test_a_database_on_read_only_storage_opens_for_reading(read_only_storage, tmp_path, capsys):
     _mechanism, directory, path, episode = read_only_storage
     with wam_gad.Database(path, read_only=True) as db:
@@ -215,6 +216,7 @@ def test_a_database_on_read_only_storage_opens_for_reading(read_only_storage, tm
     assert sorted(p.name for p in directory.iterdir()) == ["gad.sqlite"]  # no -wal, -shm or journal made
 
 
+@pytest.mark.processes
 def test_opening_for_writing_on_read_only_storage_is_refused(read_only_storage, capsys):
     _mechanism, directory, path, _episode = read_only_storage
     expected = rf"cannot open for writing, {re.escape(str(path))}.* is (on a )?read-only.*read_only=True"
@@ -262,6 +264,7 @@ def _ticks(k: int, block0: int) -> ControllerTicks:
                            qd=z, qdes=z, qddes=z, wdes=np.full((k, 6), np.nan), wddes=np.full((k, 6), np.nan), tau=z)
 
 
+@pytest.mark.processes
 def test_a_full_disk_is_a_clear_error_and_corrupts_nothing(small_storage, record_property):
     mechanism, path, pragmas = small_storage
     record_property("full_disk_mechanism", mechanism)

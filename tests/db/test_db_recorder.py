@@ -166,6 +166,7 @@ def test_records_own_their_data(url):
         tk.q[0, 0] = 1.0  # read-only
 
 
+@pytest.mark.processes
 def test_the_recorder_and_database_work_without_gymnasium():
     """The real-robot path must not need Gymnasium."""
     code = ("import sys, wam_gad; from wam_gad import Recorder, Database; "
@@ -175,6 +176,7 @@ def test_the_recorder_and_database_work_without_gymnasium():
     assert out.stdout.strip() == "ok"
 
 
+@pytest.mark.processes
 def test_sigkill_mid_episode_leaves_every_flushed_sample_readable_and_marked_incomplete(url):
     """Kill -9 a process recording an episode: all it committed (at most one
     flush interval back) is there, consistent and correct, and the episode

@@ -48,6 +48,7 @@ else:
 """
 
 
+@pytest.mark.processes
 def test_without_a_working_gl_backend_render_raises_a_clear_error_and_stepping_works():
     probe = subprocess.run([sys.executable, "-c", "import ctypes.util; print(ctypes.util.find_library('OSMesa'))"],
                            capture_output=True, text=True, timeout=60)

@@ -18,7 +18,7 @@ from wam_env.identification import dynamics as dy
 from wam_env.identification import excitation as ex
 from wam_env.identification.workspace import Workspace
 from wam_env.simulated_arm import SimulatedArm
-from wam_env.sim import SimArm
+from wam_env.sim import SimArm, SimConfig
 
 ROBOT = load("wam4")
 
@@ -109,7 +109,7 @@ def test_the_designed_excitation_respects_every_limit_and_beats_its_start(reg):
 
 @pytest.fixture(scope="module")
 def identified():
-    arm = SimulatedArm(SimArm())
+    arm = SimulatedArm(SimArm(SimConfig(physics_hz=1000.0)))      # the environments' physics rate
     s = dy.ExcitationSettings(harmonics=4, period=6.0, periods=1.5, validation_periods=1.0, maxiter=8)
     return dy.identify(arm, ROBOT, settings=s, rng=0)
 

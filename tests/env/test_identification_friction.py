@@ -14,7 +14,7 @@ from wam_env.identification import ResultFileError
 from wam_env.identification import friction as fr
 from wam_env.identification.workspace import Workspace
 from wam_env.simulated_arm import SimulatedArm
-from wam_env.sim import SimArm
+from wam_env.sim import SimArm, SimConfig
 
 ROBOT = load("wam4")
 QUICK = fr.FrictionSettings(ramp_rate=0.4, speeds=(0.4, 0.8), steady_window=0.4)
@@ -74,7 +74,7 @@ def test_every_joint_has_a_usable_travel_without_gravity_where_the_thesis_asks()
 
 @pytest.fixture(scope="module")
 def identified():
-    arm = SimulatedArm(SimArm())
+    arm = SimulatedArm(SimArm(SimConfig(physics_hz=1000.0)))      # the environments' physics rate
     model, datas = fr.identify(arm, ROBOT, joints=[0, 3], settings=QUICK)
     return arm, model, datas
 

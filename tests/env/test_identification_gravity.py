@@ -22,7 +22,7 @@ from wam_env.identification import ResultFileError
 from wam_env.identification import gravity as gv
 from wam_env.kinematics import Kinematics
 from wam_env.simulated_arm import SimulatedArm
-from wam_env.sim import SimArm
+from wam_env.sim import SimArm, SimConfig
 
 PAYLOAD = 0.3  # kg
 ROBOT = load("wam4")
@@ -33,7 +33,8 @@ LARGE = np.abs(C_PLANT) > 0.1   # C1, C2, C4, C5; C3 (7e-4 NÂ·m) and C6 (0.01 NÂ
 
 
 def _sim(robot_of_plant=PLANT) -> SimulatedArm:
-    return SimulatedArm(SimArm(mjcf=to_mjcf(robot_of_plant, timestep=1 / 2000.0)))
+    """The plant at the environments' 1 kHz physics."""
+    return SimulatedArm(SimArm(SimConfig(physics_hz=1000.0), mjcf=to_mjcf(robot_of_plant, timestep=1 / 1000.0)))
 
 
 def test_eq_2_14_regressor_times_the_model_coefficients_is_the_model_gravity():

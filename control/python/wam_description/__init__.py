@@ -14,6 +14,8 @@ PC's drivers, the database and the simulation all read the same numbers.
 
 from __future__ import annotations
 
+import copy
+import functools
 import math
 import sys
 from dataclasses import dataclass, field
@@ -296,6 +298,12 @@ def _check_inertia(r: _Reader, where: str, tensor: np.ndarray) -> None:
         raise r.fail(where, f"principal moments {ev} violate the triangle inequality")
 
 
+@functools.lru_cache(maxsize=8)
+def _parse_toml(text: str) -> dict:
+    # every simulated arm and environment loads the description: parse each text once
+    return tomllib.loads(text)
+
+
 def load(arm: str = "wam4", *, with_hand: bool = True, path: str | Path | None = None) -> Robot:
     """Load one arm configuration ("wam4", the thesis's arm and the default, or
     "wam7") from the description file.
@@ -309,7 +317,7 @@ def load(arm: str = "wam4", *, with_hand: bool = True, path: str | Path | None =
     except OSError as e:
         raise DescriptionError(f"{path}: cannot read robot description: {e}") from e
     try:
-        doc = tomllib.loads(text)
+        doc = copy.deepcopy(_parse_toml(text))
     except tomllib.TOMLDecodeError as e:
         raise DescriptionError(f"{path}: not valid TOML: {e}") from e
 
