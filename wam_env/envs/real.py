@@ -94,6 +94,7 @@ from wam_description.scene import OBJECTS, resting_box
 from wam_gad.records import ControllerTicks, HandSamples, TrackableTrack, TrackingFrames
 
 from ..errors import EnvConfigError, ResetNeeded, MotionCaptureError, WamEnvError
+from ..rotations import matrix_from_quat, wxyz_to_xyzw
 from .base import WAMEnv
 
 
@@ -514,14 +515,14 @@ class WAMRealEnv(WAMEnv):
     def _tracked_rest_box(self, frames: TrackingFrames) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The object's resting box from its last tracked pose (yaw about the base z)."""
         tr = frames.track(self._object)
-        R, p = _rotation_wxyz(tr.quaternion[-1]), tr.position[-1]
+        R, p = matrix_from_quat(wxyz_to_xyzw(tr.quaternion[-1])), tr.position[-1]
         return resting_box(OBJECTS[self._object], p, float(np.arctan2(R[1, 0], R[0, 0])))
 
     def _object_pose(self, info: dict) -> tuple[np.ndarray, np.ndarray]:
         """The object's TRACKED pose (R, p) at the step's last camera frame:
         there is no ground truth on the real test bed."""
         tr = info["tracking"].track(self._object)
-        return _rotation_wxyz(tr.quaternion[-1]), tr.position[-1]
+        return matrix_from_quat(wxyz_to_xyzw(tr.quaternion[-1])), tr.position[-1]
 
     def _experiment_info(self) -> dict:
         """What the database records about this experiment: it ran on the
@@ -590,12 +591,3 @@ class WAMRealEnv(WAMEnv):
         reward, terminated = self._evaluate(obs, info)
         self._last_obs = obs
         return obs, reward, terminated, False, info
-
-
-
-def _rotation_wxyz(q: np.ndarray) -> np.ndarray:
-    """The rotation matrix of a unit quaternion (w, x, y, z) (eq. 3.11)."""
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
