@@ -34,6 +34,7 @@ Every batch validates itself on construction and raises
 from __future__ import annotations
 
 import enum
+import functools
 import uuid as uuid_mod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
@@ -161,35 +162,40 @@ def _equal(a: Any, b: Any) -> bool:
     return bool(a == b)
 
 
+@functools.cache
+def _field_names(cls: type) -> tuple[str, ...]:
+    return tuple(f.name for f in fields(cls))
+
+
 class _Batch:
     """What every batch shares: read access by field name as well as by
     attribute (``ticks["q"]`` is ``ticks.q``; ``keys()``, ``dict(batch)``), as
     an environment's ``info`` is read, and equality of contents with NaN ==
     NaN, so that a repeated seeded episode gives equal records (Gymnasium's
-    ``check_env`` compares infos). ``len()`` is the number of samples."""
+    ``check_env`` compares infos). ``len()`` is the number of samples. The
+    fields are the dataclass's."""
 
     __slots__ = ()
-    _FIELDS: tuple[str, ...] = ()
 
     def keys(self) -> tuple[str, ...]:
-        return self._FIELDS
+        return _field_names(type(self))
 
     def __contains__(self, key: object) -> bool:
-        return key in self._FIELDS
+        return key in self.keys()
 
     def __getitem__(self, key: str) -> Any:
-        if not isinstance(key, str) or key not in self._FIELDS:
-            raise KeyError(f"{type(self).__name__} has no field {key!r}; its fields: {', '.join(self._FIELDS)}")
+        if not isinstance(key, str) or key not in self.keys():
+            raise KeyError(f"{type(self).__name__} has no field {key!r}; its fields: {', '.join(self.keys())}")
         return getattr(self, key)
 
     def __iter__(self):
         raise TypeError(f"a {type(self).__name__} is not iterable: read its fields by name (keys(): "
-                        f"{', '.join(self._FIELDS)})")
+                        f"{', '.join(self.keys())})")
 
     def __eq__(self, other: object) -> bool:
         if type(other) is not type(self):
             return NotImplemented
-        return all(_equal(getattr(self, k), getattr(other, k)) for k in self._FIELDS)
+        return all(_equal(getattr(self, k), getattr(other, k)) for k in self.keys())
 
     __hash__ = None  # type: ignore[assignment]
 
@@ -336,8 +342,6 @@ class ControllerTicks(_Batch):
     database stores and loads.
     """
 
-    _FIELDS = TICK_KEYS
-
     t: np.ndarray
     block: np.ndarray
     mode: np.ndarray
@@ -438,9 +442,6 @@ class TrackableTrack(_Batch):
     (f, k) their distance (eq. 3.18). ``quaternion`` is (w, x, y, z).
     """
 
-    _FIELDS = ("name", "marker_base", "tracked", "position", "quaternion", "marker_actual", "marker_expected",
-               "marker_error")
-
     name: str
     marker_base: np.ndarray
     tracked: np.ndarray
@@ -506,8 +507,6 @@ class TrackingFrames(_Batch):
     ``frames["trackables"]`` is a dict of the trackables by their names
     (``frames["trackables"]["box"]["position"]``; also ``frames.track("box")``).
     """
-
-    _FIELDS = ("t", "frame_updated", "raw_markers", "trackables")
 
     t: np.ndarray
     frame_updated: np.ndarray
@@ -646,8 +645,6 @@ class EnvSteps(_Batch):
     termination flags and observation that ``env.step`` returned. Actions and
     observations keep their own structure (arrays, dicts, tuples, scalars);
     the reset observation belongs to the episode (``Recorder.set_initial_observation``)."""
-
-    _FIELDS = ("t", "action", "reward", "terminated", "truncated", "observation")
 
     t: np.ndarray
     action: tuple[Any, ...]

@@ -3,6 +3,7 @@ item 3), on SQLite and PostgreSQL."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import selectors
@@ -167,6 +168,19 @@ def test_records_own_their_data(url):
 
 
 @pytest.mark.processes
+def test_every_batch_reads_its_fields_by_name_and_compares_by_content():
+    """Each batch type is read as an environment's info is (``batch["field"]``,
+    its dataclass fields as ``keys()``), and equal batches compare equal, NaN included."""
+    for batch, other in ((ticks(3), ticks(3, seed=1)), (frames(2), frames(2, seed=1)), (hand(2), hand(2, t0=1.0)),
+                         (EnvSteps.single(0.0, np.zeros(2), 0.0, False, False, np.ones(2)),
+                          EnvSteps.single(0.0, np.zeros(2), 1.0, False, False, np.ones(2)))):
+        names = tuple(f.name for f in dataclasses.fields(batch))
+        assert batch.keys() == names and all(batch[k] is getattr(batch, k) or k == "trackables" for k in names)
+        assert batch == type(batch)(**{k: getattr(batch, k) for k in names}) and batch != other
+    with pytest.raises(KeyError, match="HandSamples has no field 'strains'; its fields: t, position"):
+        hand(1)["strains"]
+
+
 def test_the_recorder_and_database_work_without_gymnasium():
     """The real-robot path must not need Gymnasium."""
     code = ("import sys, wam_gad; from wam_gad import Recorder, Database; "
