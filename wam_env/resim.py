@@ -83,7 +83,8 @@ def resimulate(experiment_id: int | str, db: Any = None, *, record: bool = False
     if record:
         env = RecordEpisodes(env, db=d, experiment_type="replay",
                              description=f"replay of experiment {cmds.experiment_id}",
-                             info={"replay_of": cmds.experiment_id}, auto_seed=False)
+                             policy=f"replay of {cmds.experiment_id}", info={"replay_of": cmds.experiment_id},
+                             auto_seed=False)
     recorded = d.load_episode(cmds.experiment_id).ticks
     batches: list[ControllerTicks] = []
     try:

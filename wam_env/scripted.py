@@ -99,6 +99,9 @@ class ScriptedGrasp:
     """Callable policy ``action = policy(obs, info)``; call ``reset(info)``
     with the reset's info at the start of every episode."""
 
+    #: the name the grasp database records its episodes under
+    name = "scripted"
+
     def __init__(self, env: gym.Env, params: ScriptParameters | None = None):
         base = env.unwrapped
         if base.cfg.action_mode != "cartesian":
@@ -112,6 +115,8 @@ class ScriptedGrasp:
         self.table_z = base.table_z
         self.closed = base.hand_closed
         self.p = params or ScriptParameters()
+        # the recording wrapper, if any, records episodes as this policy's
+        env.set_wrapper_attr("policy_name", self.name)
         self.reset({})
 
     def reset(self, info: dict) -> None:

@@ -34,11 +34,18 @@ it is) or a dict of its fields (what any other environment may give):
 ``info["is_success"]``
     at the last step, whether the episode succeeded.
 
-``reset`` may also return ``info["experiment"]``, a dict of
+``reset`` returns ``info["experiment"]``, a dict of
 :class:`~wam_gad.records.ExperimentInfo` fields the environment knows best
 (``robot``, ``dof``, ``with_hand``, ``robot_config``, ``controller``,
-``gains``, ``control_rate_hz``, ``object``, ``source``, ...). Keywords given
-to the wrapper take precedence over it.
+``gains``, ``control_rate_hz``, ``object``, ``source``, ...); the WAM
+environments give all of them. Keywords given to the wrapper take precedence
+over it. The policy's name comes from the ``policy`` keyword or from the
+policy itself, which names itself with
+``env.set_wrapper_attr("policy_name", NAME)`` (as
+:class:`wam_env.scripted.ScriptedGrasp` does). An episode lacking any of
+:data:`~wam_gad.records.REQUIRED_EPISODE_FIELDS` is refused at ``reset`` with
+the missing fields named: a record that cannot say what robot, controller or
+policy made it is not kept.
 
 The environment id, its ``gym.make`` kwargs (``env.spec.kwargs``) and the
 reset seed and options are stored so :mod:`wam_env.resim` can rebuild it.
@@ -68,8 +75,8 @@ from .db import Database
 from .errors import RecordError
 from .recorder import DatabaseSink
 from .records import _own
-from .records import (ControllerTicks, EnvSteps, EpisodeSink, ExperimentInfo, HandSamples, Outcome,
-                      Source, TrackingFrames)
+from .records import (REQUIRED_EPISODE_FIELDS, ControllerTicks, EnvSteps, EpisodeSink, ExperimentInfo,
+                      HandSamples, Outcome, Source, TrackingFrames)
 
 OutcomeFn = Callable[[bool, bool, Mapping[str, Any]], Outcome]
 
@@ -124,6 +131,10 @@ class StreamEpisodes(gym.Wrapper):
     (module docstring gives the contract). ``info`` overrides the
     :class:`ExperimentInfo` fields of every episode."""
 
+    #: the policy's name when the ``policy`` keyword gives none; a policy sets
+    #: it with ``env.set_wrapper_attr("policy_name", NAME)``
+    policy_name: str | None = None
+
     def __init__(self, env: gym.Env, sinks: Iterable[EpisodeSink], *, info: Mapping[str, Any] | None = None,
                  outcome_fn: OutcomeFn = default_outcome, auto_seed: bool = True):
         super().__init__(env)
@@ -156,8 +167,13 @@ class StreamEpisodes(gym.Wrapper):
         fields = {**ident, **env_info, **{k: v for k, v in self._overrides.items() if k != "extra"}}
         if "source" not in fields:
             fields["source"] = Source.SIM
+        if fields.get("policy") is None:
+            fields["policy"] = self._policy_name()
         exp = ExperimentInfo(seed=seed, reset_options=None if options is None else dict(options), extra=extra,
                              **fields)
+        missing = exp.missing(REQUIRED_EPISODE_FIELDS)
+        if missing:
+            raise RecordError(_missing_message(missing, type(self.env.unwrapped).__name__))
         for s in self.sinks:
             s.begin(exp)
         self._open = True
@@ -202,6 +218,14 @@ class StreamEpisodes(gym.Wrapper):
             super().close()
 
     # ------------------------------------------------------------------ internals
+    def _policy_name(self) -> str | None:
+        if self.policy_name is not None:
+            return self.policy_name
+        # a policy built on the inner environment, before this wrapper, named itself there
+        if self.env.has_wrapper_attr("policy_name"):
+            return self.env.get_wrapper_attr("policy_name")
+        return None
+
     def _forward(self, batches: list) -> None:
         for b in batches:
             for s in self.sinks:
@@ -217,6 +241,18 @@ class StreamEpisodes(gym.Wrapper):
                 errors.append(e)
         if errors:
             raise errors[0]
+
+
+def _missing_message(missing: list[str], env_name: str) -> str:
+    what = []
+    if "policy" in missing:
+        what.append('no policy name (pass RecordEpisodes(..., policy="NAME"), or let the policy call '
+                    'env.set_wrapper_attr("policy_name", "NAME"))')
+    rest = [m for m in missing if m != "policy"]
+    if rest:
+        what.append(f'{env_name}.reset gave no {", ".join(rest)} in info["experiment"] '
+                    f'(an environment describes its robot there: {", ".join(REQUIRED_EPISODE_FIELDS[:-1])})')
+    return "episode not recorded: " + "; ".join(what)
 
 
 class RecordEpisodes(StreamEpisodes):

@@ -36,7 +36,7 @@ from __future__ import annotations
 import enum
 import functools
 import uuid as uuid_mod
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from datetime import datetime, timezone
 from typing import Any, Protocol, Union
@@ -246,6 +246,11 @@ class Calibration:
              marker_failures=int(self.marker_failures), procedure=dict(self.procedure))
 
 
+#: what an environment episode's record must say (issue 14): the robot, its
+#: controller and the policy that acted; refused at reset without them
+REQUIRED_EPISODE_FIELDS = ("robot", "dof", "with_hand", "controller", "gains", "control_rate_hz", "policy")
+
+
 @dataclass(frozen=True)
 class ExperimentInfo:
     """One experiment's metadata (§3.4.2: "one set of meta data for each
@@ -299,6 +304,10 @@ class ExperimentInfo:
             raise RecordError(f"ExperimentInfo.control_rate_hz: must be > 0, got {self.control_rate_hz}")
         if self.created_at is not None and self.created_at.tzinfo is None:
             raise RecordError("ExperimentInfo.created_at: must be timezone-aware (UTC)")
+
+    def missing(self, names: Iterable[str]) -> list[str]:
+        """Those of ``names`` that are unset (None, or an empty mapping)."""
+        return [n for n in names if getattr(self, n) is None or getattr(self, n) == {}]
 
     def with_updates(self, **changes: Any) -> ExperimentInfo:
         """A copy with some fields replaced (unknown names are refused)."""

@@ -25,7 +25,7 @@ def main() -> None:
     env = wam_gad.RecordEpisodes(
         gym.make(gad_testenv.ENV_ID, step_sleep_s=0.002, goal_tolerance=-1.0, max_episode_steps=10 ** 7),
         db=sys.argv[1],
-        experiment_type="kill-test", flush_interval=0.2, on_flush=report)
+        experiment_type="kill-test", policy="goal", flush_interval=0.2, on_flush=report)
     env.reset()
     while True:
         env.step(env.unwrapped.goal)

@@ -52,6 +52,7 @@ CALIBRATION = wam_gad.Calibration(
 
 def record_episodes(db, n: int = 2, *, policy_action=None, make_kwargs=None, **wrapper_kw) -> list[int]:
     """Run ``n`` episodes of the test env under RecordEpisodes; returns ids."""
+    wrapper_kw.setdefault("policy", "goal")
     env = wam_gad.RecordEpisodes(gym.make(gad_testenv.ENV_ID, **(make_kwargs or {})), db=db, **wrapper_kw)
     try:
         for _ in range(n):

@@ -58,7 +58,7 @@ def test_every_episode_is_recorded_with_what_replay_needs(url):
 
 def test_outcomes_success_failure_and_aborted(url):
     with wam_gad.Database(url) as db:
-        env = wam_gad.RecordEpisodes(gym.make(gad_testenv.ENV_ID, goal_tolerance=100.0), db=db)
+        env = wam_gad.RecordEpisodes(gym.make(gad_testenv.ENV_ID, goal_tolerance=100.0), db=db, policy="goal")
         env.reset(seed=1)
         *_, term, _trunc, info = env.step(env.unwrapped.goal)
         assert term and info["is_success"]
@@ -66,7 +66,7 @@ def test_outcomes_success_failure_and_aborted(url):
         env.reset(seed=2)  # an episode begun ...
         env.close()  # ... and the env closed before it ended: aborted
         aborted_by_close = env.experiment_id
-        env = wam_gad.RecordEpisodes(gym.make(gad_testenv.ENV_ID, goal_tolerance=-1.0), db=db)
+        env = wam_gad.RecordEpisodes(gym.make(gad_testenv.ENV_ID, goal_tolerance=-1.0), db=db, policy="goal")
         env.reset(seed=3)
         env.step(np.zeros(4))
         first = env.experiment_id
@@ -88,7 +88,7 @@ class _Explodes(gad_testenv.TickArmEnv):
 
 def test_an_exception_in_step_aborts_the_episode_and_keeps_its_samples(url):
     with wam_gad.Database(url) as db:
-        env = wam_gad.RecordEpisodes(_Explodes(), db=db)
+        env = wam_gad.RecordEpisodes(_Explodes(), db=db, policy="zeros")
         env.reset(seed=0)
         env.step(np.zeros(4))
         env.step(np.zeros(4))
@@ -108,7 +108,7 @@ class _BadInfo(gad_testenv.TickArmEnv):
 
 def test_a_malformed_info_contract_is_a_clear_error(url):
     with wam_gad.Database(url) as db:
-        env = wam_gad.RecordEpisodes(_BadInfo(), db=db)
+        env = wam_gad.RecordEpisodes(_BadInfo(), db=db, policy="zeros")
         env.reset(seed=0)
         with pytest.raises(wam_gad.RecordError, match=r"ControllerTicks.qd: 4 columns, expected 2"):
             env.step(np.zeros(4))
@@ -184,7 +184,7 @@ def test_the_wrapper_ticks_are_exactly_the_env_info(url):
     seen = [ControllerTicks.from_mapping(env.step(np.ones(4) * 0.3)[4]["controller_ticks"]) for _ in range(40)]
     env.close()
     with wam_gad.Database(url) as db:
-        wrapped = wam_gad.RecordEpisodes(gym.make(gad_testenv.ENV_ID), db=db)
+        wrapped = wam_gad.RecordEpisodes(gym.make(gad_testenv.ENV_ID), db=db, policy="constant")
         wrapped.reset(seed=11)
         for _ in range(40):
             wrapped.step(np.ones(4) * 0.3)

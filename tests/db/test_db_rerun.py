@@ -99,7 +99,7 @@ def cartesian_db(tmp_path):
 def test_live_logging_during_an_episode_saves_what_the_database_holds(cartesian_db, tmp_path):
     logger = RerunLogger.save(tmp_path / "live.rrd")
     env = wam_gad.RecordEpisodes(gym.make(gad_testenv.ENV_ID, n_joints=7, cartesian=True), db=cartesian_db,
-                                 rerun=logger)
+                                 policy="goal", rerun=logger)
     env.reset(seed=5)
     done = False
     while not done:

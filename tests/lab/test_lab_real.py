@@ -136,7 +136,13 @@ def test_an_episode_recorded_from_the_real_env_references_its_calibration(env, c
     rec.close()          # ends the episode (aborted: neither success nor a fall) and closes the env, the module's last use
     with wam_gad.Database(str(db_path)) as db:
         ep = db.load_episode(eid)
-    assert getattr(ep.info.source, "value", ep.info.source) == "real"
+    i = ep.info
+    assert getattr(i.source, "value", i.source) == "real"
+    # the experiment as the real test bed ran it: wamd's measured rate and the gains wamd reports
+    assert (i.robot, i.dof, i.with_hand, i.controller, i.object, i.policy) == ("wam4", 4, True, "pid_torque", "box",
+                                                                            "random")
+    assert i.control_rate_hz == 500.0 and len(i.gains["kp"]) == 4
+    assert i.robot_config["devices"]["wamd"] == env.unwrapped.backend.wamd and "mass" not in i.robot_config["object"]
     assert ep.info.calibration is not None and ep.info.calibration.uuid == record["uuid"]
     assert np.allclose(ep.info.calibration.T_cam_base, Calibration.load(calibration).Tcamwam)
     assert ep.ticks is not None and len(ep.ticks.block) > 0 and (np.diff(ep.ticks.block) == 1).all()

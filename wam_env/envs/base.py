@@ -18,6 +18,8 @@ A registered environment is one task mixed over one backend
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 from typing import Any
 
 import gymnasium as gym
@@ -33,6 +35,7 @@ from wam_gad.records import TrackingFrames
 from ..calibration_file import load_saved_calibration
 from ..errors import InvalidAction
 from ..ik import ArmIK
+from ..provenance import software
 from ..sim import Disturbances, SimConfig, controller_config
 from .config import WAMEnvConfig
 
@@ -123,6 +126,44 @@ class WAMEnv(gym.Env):
         self._object: str | None = None
         self._rest_box: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._last_obs: dict[str, np.ndarray] | None = None
+
+    # ------------------------------------------------------------------
+    # the experiment's description
+    def _experiment_info(self) -> dict[str, Any]:
+        """The experiment as the grasp database describes it, in
+        :class:`wam_gad.records.ExperimentInfo`'s fields (reset's
+        ``info["experiment"]``; thesis §3.4.2 "one set of meta data for each
+        experiment"): the robot, its controller law, estimator and gains, the
+        rates, the object and the scene, the calibration and the software.
+        A backend adds what only it knows (its source, measured rate, the
+        object's drawn parameters)."""
+        cfg, sc, c = self.cfg, self.sim_config, self.ctrl_config
+        obj = None
+        if self._object is not None:
+            spec = OBJECTS[self._object]
+            obj = {"name": spec.name, "geom": spec.geom, "size": [float(x) for x in spec.size],
+                   "markers": [[float(x) for x in m] for m in spec.markers]}
+        return {
+            "robot": cfg.arm, "dof": self.n, "with_hand": bool(self.robot.with_hand),
+            "controller": sc.law,
+            "gains": {"kp": _floats(c.kp), "ki": _floats(c.ki), "kd": _floats(c.kd)},
+            "control_rate_hz": float(cfg.control_hz),
+            "object": self._object,
+            "calibration": copy.deepcopy(self._calibration_record),   # fresh info on every call (gymnasium)
+            "robot_config": {
+                "description": self.robot.description,
+                "controller": {"law": sc.law, "preset": cfg.controller, "estimator": sc.estimator,
+                               "gravity_comp": bool(c.gravity_comp), "inertia_ff": bool(c.inertia_ff),
+                               "friction_comp": bool(c.friction_comp), "coriolis_comp": bool(c.coriolis_comp)},
+                "rates_hz": {"control": float(cfg.control_hz), "policy": float(cfg.policy_hz),
+                             "mocap": float(cfg.mocap_hz)},
+                "action_mode": cfg.action_mode,
+                "scene": {"objects": list(cfg.objects), "table_z": float(self.table_z),
+                          "obstacles": [dataclasses.asdict(o) for o in self.scene.obstacles]},
+                "object": obj,
+            },
+            "extra": {"software": dict(software())},
+        }
 
     # ------------------------------------------------------------------
     # backend hooks
@@ -242,3 +283,7 @@ class WAMEnv(gym.Env):
                               self._task_observation(p, frames)])
         ag, dg = self._goals(p)          # fresh float64 arrays (the tasks copy)
         return {"observation": obs, "achieved_goal": ag, "desired_goal": dg}
+
+
+def _floats(v) -> list[float]:
+    return [float(x) for x in v]

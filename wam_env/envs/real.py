@@ -524,11 +524,17 @@ class WAMRealEnv(WAMEnv):
         tr = info["tracking"].track(self._object)
         return matrix_from_quat(wxyz_to_xyzw(tr.quaternion[-1])), tr.position[-1]
 
-    def _experiment_info(self) -> dict:
-        """What the database records about this experiment: it ran on the
-        real test bed, with this calibration (its calibration table)."""
-        return {"source": "real", "with_hand": True, "control_rate_hz": float(round(1.0 / self.wamd_arm.dt)),
-                "calibration": self._calibration_record}
+    def _experiment_info(self) -> dict[str, Any]:
+        """The base's description, as the real test bed ran it: wamd's
+        measured rate and the gains wamd reports, and where each device was."""
+        info = super()._experiment_info()
+        kp, ki, kd = self.wamd_arm.gains()
+        b = self.backend
+        info.update(source="real", control_rate_hz=float(round(1.0 / self.wamd_arm.dt)),
+                    gains={"kp": [float(x) for x in kp], "ki": [float(x) for x in ki], "kd": [float(x) for x in kd]})
+        info["robot_config"]["rates_hz"]["control"] = info["control_rate_hz"]
+        info["robot_config"]["devices"] = {"wamd": b.wamd, "hand": b.hand_bus or b.hand_port, "natnet": b.natnet}
+        return info
 
     def _guard_obstacles(self, obstacles: list) -> None:
         """The local check's obstacles (its controller holds at rest where the arm is to take them)."""

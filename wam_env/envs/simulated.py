@@ -8,6 +8,7 @@ environment; its ``info`` has the simulator's ``ground_truth``.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import warnings
 from typing import Any
@@ -19,7 +20,7 @@ import numpy as np
 import wamctl
 import wamctl.sim
 from wam_description.scene import OBJECTS, build_mjcf, parking_position, resting_box, sample_placement
-from wam_gad.records import ControllerTicks, TrackableTrack, TrackingFrames
+from wam_gad.records import ControllerTicks, HandSamples, TrackableTrack, TrackingFrames
 from wam_lab.scene_index import SceneIndex
 
 from ..errors import RenderUnavailable, ResetNeeded, MotionCaptureError
@@ -144,10 +145,10 @@ class WAMSimEnv(WAMEnv):
         frames = self._track(np.array([0.0]), None)
         self._start_tracking(frames)
         obs = self._observe(frames)
-        info = {"is_success": False, "tracking": frames, "ground_truth": self._ground_truth()}
+        info = {"is_success": False, "tracking": frames, "ground_truth": self._ground_truth(),
+                "hand": self._hand_sample()}
         self._reset_info(info)
-        if self._calibration_record is not None:     # hook: the experiment records its calibration (wam_gad)
-            info["experiment"] = {"calibration": self._calibration_record}
+        info["experiment"] = self._experiment_info()
         self._last_obs = obs
         if self.render_mode == "human":
             self.render()
@@ -204,7 +205,7 @@ class WAMSimEnv(WAMEnv):
         info: dict[str, Any] = {"controller_ticks": ControllerTicks(**ticks), "tracking": frames,
                                 "command_refused": refused,
                                 "faults": int(np.bitwise_or.reduce(faults)) if len(faults) else 0,
-                                "faults_cleared": cleared, "diverged": diverged}
+                                "faults_cleared": cleared, "diverged": diverged, "hand": self._hand_sample()}
         if diverged:
             warnings.warn(f"{type(self).__name__}: the MuJoCo simulation diverged at t = {self._time:.3f} s "
                           "(bad qpos/qvel/qacc); the episode is truncated, call reset()", RuntimeWarning,
@@ -296,9 +297,30 @@ class WAMSimEnv(WAMEnv):
                                        marker_actual=r["actual"], marker_expected=r["expected"],
                                        marker_error=r["dist"]),))
 
+    def _experiment_info(self) -> dict[str, Any]:
+        """The base's description, and what the simulation alone knows: the
+        physics rate, the plant's disturbances, the object's drawn mass and
+        friction."""
+        info = super()._experiment_info()
+        info["source"] = "sim"
+        rc = info["robot_config"]
+        rc["rates_hz"]["physics"] = float(self.cfg.physics_hz)
+        rc["disturbances"] = dataclasses.asdict(self.sim_config.disturbances)
+        if self._object is not None:
+            b, g = self.index.object_body[self._object], self.index.object_geom[self._object]
+            rc["object"].update(mass=float(self.model.body_mass[b]), friction=float(self.model.geom_friction[g, 0]))
+        return info
+
     # ------------------------------------------------------------------ measurements
     def _hand_positions(self) -> np.ndarray:
         return self.data.qpos[self._hand_qpos].copy()
+
+    def _hand_sample(self) -> HandSamples:
+        """The hand's joints at the step's end (F1-F3 inner, spread; rad), as
+        the real hand's position query gives them; the simulated hand has no
+        strain gauges, and its rates are not measured (NaN)."""
+        return HandSamples(t=np.array([self._time]), position=self._hand_positions()[None],
+                           velocity=np.full((1, 4), np.nan), strain=np.full((1, 3), np.nan), command=(None,))
 
     def _ground_truth(self) -> dict[str, np.ndarray]:
         d = self.data
