@@ -126,8 +126,11 @@ def cmd_export(a: argparse.Namespace) -> int:
         return 2
     with open_database(a) as db:
         ids = _selection(a, db)
-        rep = export_lerobot(db, ids, a.out, overwrite=a.overwrite, progress=not a.quiet)
-    print(f"exported {rep.episodes} episodes, {rep.frames} frames at {rep.fps} Hz to {rep.root} (LeRobot v3.0)")
+        rep = export_lerobot(db, ids, a.out, level=a.level, overwrite=a.overwrite, progress=not a.quiet)
+    per = "controller tick" if rep.level == "controller" else "environment step"
+    print(f"exported {rep.episodes} episodes, {rep.frames} frames (one per {per}) at {rep.fps} Hz to {rep.root} "
+          f"(LeRobot v3.0)" + (f"; skipped experiments {list(rep.skipped)} (nothing at this level)" if rep.skipped
+                               else ""))
     return 0
 
 
@@ -259,7 +262,10 @@ def add_commands(subparsers):
     _filters(s)
     s.add_argument("--all", action="store_true", help="export every experiment")
     s.add_argument("--out", required=True, help="output directory")
-    s.add_argument("--format", choices=["lerobot"], default="lerobot")
+    s.add_argument("--format", choices=["lerobot"], default="lerobot", help="dataset format (default: lerobot)")
+    s.add_argument("--level", choices=["controller", "policy"], default="controller",
+                   help="one frame per controller tick (fps = the control rate) or per environment step (fps = the "
+                        "policy rate; what a policy is trained on) (default: controller)")
     s.add_argument("--overwrite", action="store_true")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=guard(cmd_export))

@@ -87,7 +87,7 @@ def test_show_query_and_delete(lab, capsys):
 def test_export_import_and_resim(lab, tmp_path, capsys):
     rc, out, _ = run(capsys, "--db", lab, "export", "--policy", "p1", "--type", "grasp", "--out",
                      str(tmp_path / "ds"), "--quiet")
-    assert rc == 0 and "exported 2 episodes, 800 frames at 1000 Hz" in out
+    assert rc == 0 and "exported 2 episodes, 800 frames (one per controller tick) at 1000 Hz" in out
     rc, _, err = run(capsys, "--db", lab, "export", "--out", str(tmp_path / "x"))
     assert rc == 2 and "give experiment ids, filters or --all" in err
     other = str(tmp_path / "other.sqlite")

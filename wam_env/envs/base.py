@@ -162,7 +162,7 @@ class WAMEnv(gym.Env):
                           "obstacles": [dataclasses.asdict(o) for o in self.scene.obstacles]},
                 "object": obj,
             },
-            "extra": {"software": dict(software())},
+            "extra": {"software": dict(software()), "instruction": self._instruction()},
         }
 
     # ------------------------------------------------------------------
@@ -211,6 +211,10 @@ class WAMEnv(gym.Env):
 
     def _reset_info(self, info: dict) -> None:
         pass
+
+    def _instruction(self) -> str:
+        """The task in words (a LeRobot dataset's task string)."""
+        raise NotImplementedError
 
     def _task_obstacles(self) -> list:
         """The task's obstacles for this episode (wamctl.Obstacle), besides the scene's."""

@@ -143,6 +143,9 @@ class GraspTask(WAMEnv):
     def _reset_info(self, info: dict) -> None:
         info["object"] = self._object
 
+    def _instruction(self) -> str:
+        return f"grasp the {self._object} and lift it {LIFT_HEIGHT * 100:g} cm"
+
 
 class WAMGraspEnv(GraspTask, WAMSimEnv):
     """Barrett WAM + BarrettHand on a table: grasp the object in front of the

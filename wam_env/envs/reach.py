@@ -30,6 +30,9 @@ class ReachTask(WAMEnv):
         self.goal = np.array([rng.uniform(*GOAL_X), rng.uniform(*GOAL_Y),
                               self.table_z + rng.uniform(*GOAL_Z_ABOVE_TABLE)])
 
+    def _instruction(self) -> str:
+        return "move the tool to the goal"
+
     def _goals(self, tool_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return tool_p.copy(), self.goal.copy()
 

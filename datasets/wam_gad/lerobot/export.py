@@ -1,44 +1,40 @@
-"""Export to, and import from, a LeRobot v3.0 dataset (parquet, via pyarrow).
+"""Export to a LeRobot v3.0 dataset (parquet, via pyarrow), at either level.
 
 Why LeRobot v3 rather than Minari
 ---------------------------------
 * The database's core record is the controller tick at the full control
   rate, from the simulator *and from the real robot*, where no Gymnasium
-  environment exists. LeRobot's data model is exactly that: frames of a
-  robot at a fixed ``fps`` with named state and action vectors and
-  per-episode metadata. Minari's model is the Gymnasium transition (obs,
-  action, reward, termination) of an environment it can re-create, which a
+  environment exists; LeRobot's data model is frames of a robot at a fixed
+  ``fps`` with named state and action vectors and per-episode metadata, which
+  holds both that and the policy's 10 Hz steps. Minari's model is the
+  Gymnasium transition of an environment it can re-create, which a
   real-robot session is not.
 * v3 packs many episodes per parquet file with relational episode metadata
   (``meta/episodes``), which scales to the thousands of experiments the
   thesis hopes to mine (§3.4.1), and the per-episode parquet is where our
-  experiment fields (object, outcome, policy, gains ...) belong (LeRobot
-  issue #2999 asks for exactly that).
-* It is parquet, written here with pyarrow alone (Minari's default storage
-  is HDF5 and needs h5py); and the Rerun viewer opens LeRobot v3 datasets
-  natively (Rerun 0.28+).
+  experiment fields (object, outcome, policy, gains ...) belong.
+* It is parquet, written here with pyarrow alone, and the Rerun viewer
+  opens LeRobot v3 datasets natively.
 
 Layout written (``<root>``)::
 
-    meta/info.json                               LeRobot DatasetInfo (fps = control rate)
-    meta/stats.json                              min/max/mean/std/count per float feature
-    meta/tasks.parquet                           task string <-> task_index
-    meta/episodes/chunk-000/file-000.parquet     one row per episode, + gad/* columns
-    data/chunk-000/file-000.parquet              one frame per controller tick
-    meta/wam_gad.json                            our manifest (format version, streams)
-    streams/<name>/chunk-000/file-000.parquet    env_steps, tracking_frames, trackables,
-                                                 trackable_samples, hand_samples, calibrations
+    meta/info.json                               LeRobot DatasetInfo (fps = the level's rate)
+    meta/stats.json                              min/max/mean/std/count/q01..q99 per feature
+    meta/tasks.parquet                           task (the instruction) <-> task_index
+    meta/episodes/chunk-000/file-000.parquet     one row per episode: LeRobot's columns,
+                                                 stats/<feature>/<stat>, + gad/* columns
+    data/chunk-000/file-000.parquet              one frame per tick or per step (.frames)
+    meta/wam_gad.json                            our manifest (format version, level, streams)
+    streams/<name>/chunk-000/file-000.parquet    the episode's other records: env_steps,
+                                                 tracking_frames, trackables, trackable_samples,
+                                                 hand_samples, calibrations, and at the policy
+                                                 level controller_ticks
 
-Frames (``data/``) map the B.4.2 feedback packet onto LeRobot's names:
-``observation.state`` = q, ``observation.velocity`` = qd,
-``observation.effort`` = tau, ``action`` = qdes, ``action.velocity`` =
-qddes, ``action.cartesian`` = wdes, ``action.cartesian_velocity`` = wddes,
-and the exact ``controller.t`` (float64; LeRobot's ``timestamp`` is
-float32 seconds from the episode start), ``controller.block``,
-``controller.mode``. All values are float64, so nothing is rounded.
-The other streams live under ``streams/`` (LeRobot readers ignore the
-directory); ``meta/wam_gad.json`` marks a dataset this module can import
-back without loss.
+Every value is finite and every feature has its statistics, per episode and
+for the dataset (.stats). ``timestamp`` is the frame's place on the fps grid
+(float32 s from the episode start); the controller level keeps the exact
+controller time in ``controller.t`` (float64). The streams (LeRobot readers
+ignore the directory) make the import back lossless at either level.
 """
 
 from __future__ import annotations
@@ -60,8 +56,10 @@ from .. import codec
 from ..errors import ExportError, GADError
 from ..records import Calibration, ControllerTicks
 from ..store import ExperimentRecord
+from . import stats as st
+from .frames import (LEVELS, Feature, PolicyLayout, controller_features, controller_frames, policy_frames)
 from .layout import (CHUNK_FILE, CHUNKS_SIZE, CODEBASE_VERSION, DATA_FILE_SIZE_MB, FORMAT, FORMAT_VERSION, STREAMS,
-                     TICK_FEATURES, VIDEO_FILE_SIZE_MB, ChunkedParquet, iso, list_of_points, vec, write_tasks)
+                     VIDEO_FILE_SIZE_MB, ChunkedParquet, iso, list_of_points, vec, write_tasks)
 
 
 @dataclass(frozen=True)
@@ -70,77 +68,213 @@ class ExportReport:
     episodes: int
     frames: int
     fps: int
+    level: str = "controller"
+    skipped: tuple[int, ...] = ()     # experiments with no frames at this level (no ticks / no steps)
 
 
-def _tick_table(tk: ControllerTicks, episode_index: int, index0: int, task_index: int) -> pa.Table:
-    k = len(tk)
-    t0 = tk.t[0] if k else 0.0
-    cols: dict[str, pa.Array] = {}
-    for feat, fld in TICK_FEATURES:
-        a = getattr(tk, fld)
-        cols[feat] = vec(a, a.shape[1])
-    cols["controller.t"] = pa.array(tk.t, pa.float64())
-    cols["controller.block"] = pa.array(tk.block, pa.int64())
-    cols["controller.mode"] = pa.array(tk.mode, pa.int64())
-    cols["timestamp"] = pa.array((tk.t - t0).astype(np.float32), pa.float32())
-    cols["frame_index"] = pa.array(np.arange(k, dtype=np.int64))
-    cols["episode_index"] = pa.array(np.full(k, episode_index, np.int64))
-    cols["index"] = pa.array(np.arange(index0, index0 + k, dtype=np.int64))
-    cols["task_index"] = pa.array(np.full(k, task_index, np.int64))
-    return pa.table(cols)
+#: LeRobot's own per-frame columns
+DEFAULT_FEATURES = {"timestamp": Feature("float32", None), "frame_index": Feature("int64", None),
+                    "episode_index": Feature("int64", None), "index": Feature("int64", None),
+                    "task_index": Feature("int64", None)}
 
 
-def _features(n: int) -> dict[str, dict[str, Any]]:
-    joint = [f"joint{j + 1}" for j in range(n)]
-    cart = ["w1", "w2", "w3", "w4"]
-    f: dict[str, dict[str, Any]] = {}
-    for feat, fld in TICK_FEATURES:
-        names = cart if fld.startswith("w") else joint
-        f[feat] = {"dtype": "float64", "shape": [len(names)], "names": names, "info": {"gad_field": fld}}
-    f["controller.t"] = {"dtype": "float64", "shape": [1], "names": None}
-    f["controller.block"] = {"dtype": "int64", "shape": [1], "names": None}
-    f["controller.mode"] = {"dtype": "int64", "shape": [1], "names": None}
-    for key, dtype in (("timestamp", "float32"), ("frame_index", "int64"), ("episode_index", "int64"),
-                       ("index", "int64"), ("task_index", "int64")):
-        f[key] = {"dtype": dtype, "shape": [1], "names": None}
-    return f
+def _column(a: np.ndarray, f: Feature) -> pa.Array:
+    a = np.asarray(a)
+    if f.width == 1 and f.names is None:
+        return pa.array(a.reshape(-1).astype(f.dtype if f.dtype != "bool" else bool))
+    return vec(a, f.width) if f.dtype == "float64" else pa.FixedSizeListArray.from_arrays(
+        pa.array(a.astype(f.dtype).reshape(-1)), f.width)
 
 
-class _Stats:
-    """Running min/max/sum/sum-of-squares per float feature (NaN ignored)."""
+def _fps(rates: list[float], what: str) -> int:
+    got = sorted({round(r, 6) for r in rates})
+    if len(got) > 1:
+        raise ExportError(f"the selected experiments have different {what} rates {got} Hz; a LeRobot dataset "
+                          "has one fps - export them separately")
+    fps = got[0]
+    if abs(fps - round(fps)) > 1e-6 or round(fps) < 1:
+        raise ExportError(f"a LeRobot dataset's fps is a whole number of Hz; the {what} rate is {fps:g} Hz")
+    return int(round(fps))
 
-    def __init__(self) -> None:
-        self.acc: dict[str, dict[str, np.ndarray]] = {}
 
-    def add(self, key: str, a: np.ndarray) -> None:
-        a = np.asarray(a, np.float64).reshape(len(a), -1)
-        if not len(a):
-            return
-        finite = np.isfinite(a)
-        z = np.where(finite, a, 0.0)
-        s = self.acc.setdefault(key, {"min": np.full(a.shape[1], np.inf), "max": np.full(a.shape[1], -np.inf),
-                                      "sum": np.zeros(a.shape[1]), "sq": np.zeros(a.shape[1]),
-                                      "count": np.zeros(a.shape[1])})
-        s["min"] = np.minimum(s["min"], np.where(finite, a, np.inf).min(axis=0))
-        s["max"] = np.maximum(s["max"], np.where(finite, a, -np.inf).max(axis=0))
-        s["sum"] += z.sum(axis=0)
-        s["sq"] += (z * z).sum(axis=0)
-        s["count"] += finite.sum(axis=0)
+def _rate(rec: ExperimentRecord, level: str) -> float | None:
+    i = rec.info
+    if level == "controller":
+        return i.control_rate_hz
+    return ((i.robot_config or {}).get("rates_hz") or {}).get("policy")
 
-    def to_json(self) -> dict[str, Any]:
-        def clean(v: np.ndarray) -> list:
-            return [None if not np.isfinite(x) else float(x) for x in v]
 
-        out = {}
-        for key, s in self.acc.items():
-            c = np.maximum(s["count"], 1)
-            mean = np.where(s["count"] > 0, s["sum"] / c, np.nan)
-            std = np.sqrt(np.maximum(s["sq"] / c - mean ** 2, 0.0))
-            out[key] = {"min": clean(np.where(s["count"] > 0, s["min"], np.nan)),
-                        "max": clean(np.where(s["count"] > 0, s["max"], np.nan)),
-                        "mean": clean(mean), "std": clean(np.where(s["count"] > 0, std, np.nan)),
-                        "count": [int(s["count"].max()) if len(s["count"]) else 0]}
-        return out
+def _check_grid(times: np.ndarray, fps: int, what: str) -> None:
+    """The frames' own spacing must be the dataset's fps (LeRobot indexes
+    ``delta_timestamps`` by it)."""
+    if len(times) > 1:
+        dt = float(np.median(np.diff(times)))
+        if abs(dt * fps - 1.0) > 0.01:
+            raise ExportError(f"{what}: frames {dt * 1e3:.4g} ms apart, but the recorded rate says {fps} Hz")
+
+
+def _task(info) -> str:
+    return (info.extra or {}).get("instruction") or info.description or info.experiment_type
+
+
+def export_lerobot(db, experiments: Sequence[int | str], out_dir: str | os.PathLike, *, level: str = "controller",
+                   overwrite: bool = False, progress: bool = True, repo_id: str | None = None) -> ExportReport:
+    """Export ``experiments`` (ids or uuids) from ``db`` to a LeRobot v3
+    dataset at ``out_dir``, one frame per controller tick (``level=
+    "controller"``) or per environment step (``"policy"``). Written into a
+    temporary sibling directory and renamed at the end, so a failure leaves
+    no half-written dataset."""
+    from tqdm import tqdm
+
+    if level not in LEVELS:
+        raise ExportError(f"level must be one of {', '.join(LEVELS)}, got {level!r}")
+    out = Path(out_dir).expanduser().absolute()
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise ExportError(f"{out} exists and is not empty (pass overwrite=True / --overwrite)")
+    if not experiments:
+        raise ExportError("no experiments selected for export")
+    # Check everything before writing: all experiments exist, one arm, one fps, one environment.
+    recs = [db.experiment(e) for e in experiments]
+    has_frames = [r for r in recs if (r.n_ticks if level == "controller" else r.n_steps)]
+    skipped = tuple(r.id for r in recs if r not in has_frames)
+    if not has_frames:
+        raise ExportError(f"none of the selected experiments has {'controller ticks' if level == 'controller' else 'environment steps'}")
+    dofs = {r.info.dof for r in has_frames if r.info.dof is not None}
+    if len(dofs) > 1:
+        raise ExportError(f"the selected experiments mix arms with {sorted(dofs)} joints; "
+                          "a LeRobot dataset has one state shape - export them separately")
+    robots = {r.info.robot for r in has_frames}
+    if len(robots) > 1:
+        raise ExportError(f"the selected experiments mix robots {sorted(map(str, robots))}; a LeRobot dataset has one "
+                          "robot_type - export them separately")
+    if level == "policy":
+        envs = {r.info.env_id for r in has_frames}
+        if len(envs) > 1:
+            raise ExportError(f"the selected experiments come from environments {sorted(map(str, envs))}; a policy-"
+                              "level dataset has one observation and action space - export them separately")
+    missing = [r.id for r in has_frames if not _rate(r, level)]
+    if missing:
+        raise ExportError(f"experiments {missing} do not record their {level} rate (recorded before issue 14's "
+                          "metadata); a LeRobot dataset needs its fps")
+    fps = _fps([_rate(r, level) for r in has_frames], level)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        episodes, frames = _write(db, has_frames, tmp, level, fps, progress, repo_id or out.name, tqdm)
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return ExportReport(root=out, episodes=episodes, frames=frames, fps=fps, level=level, skipped=skipped)
+
+
+def _write(db, recs: list[ExperimentRecord], root: Path, level: str, fps: int, progress: bool, repo_id: str,
+           tqdm) -> tuple[int, int]:
+    data = ChunkedParquet(root, "data")
+    names = STREAMS + (("controller_ticks",) if level == "policy" else ())
+    streams = {name: ChunkedParquet(root, f"streams/{name}") for name in names}
+    tasks: dict[str, int] = {}
+    per_episode: dict[str, list[st.Stats]] = {}
+    ep_rows: list[dict[str, Any]] = []
+    calibrations: dict[str, Calibration] = {}
+    features: dict[str, Feature] | None = None
+    layout: PolicyLayout | None = None
+    index = 0
+    for e_idx, rec in enumerate(tqdm(recs, desc=f"export ({level} level)", unit="episode", disable=not progress)):
+        ep = db.load_episode(rec.id)
+        info = ep.info
+        task = _task(info)
+        task_index = tasks.setdefault(task, len(tasks))
+        if level == "controller":
+            n = ep.ticks.n_joints
+            features = features or {**controller_features(n), **DEFAULT_FEATURES}
+            cols = controller_frames(ep.ticks)
+            _check_grid(ep.ticks.t, fps, f"experiment {rec.id}'s controller ticks")
+            t = ep.ticks.t - ep.ticks.t[0]
+        else:
+            layout = layout or PolicyLayout.of(ep)
+            features = features or {**layout.features(), **DEFAULT_FEATURES}
+            cols = policy_frames(ep, layout)
+            _check_grid(ep.steps.t, fps, f"experiment {rec.id}'s environment steps")
+            t = np.arange(len(ep.steps)) / fps
+            if ep.ticks is not None and len(ep.ticks):
+                streams["controller_ticks"].write(_frames_table(controller_frames(ep.ticks), {
+                    **controller_features(ep.ticks.n_joints), "episode_index": Feature("int64", None)},
+                    extra={"episode_index": np.full(len(ep.ticks), e_idx, np.int64)}))
+        k = len(t)
+        cols.update(timestamp=(np.round(t * fps) / fps).astype(np.float32), frame_index=np.arange(k, dtype=np.int64),
+                    episode_index=np.full(k, e_idx, np.int64), index=np.arange(index, index + k, dtype=np.int64),
+                    task_index=np.full(k, task_index, np.int64))
+        chunk, file = data.location()
+        data.write(_frames_table(cols, features))
+        ep_stats = {f: st.episode_stats(f, cols[f]) for f in features}
+        for f, s in ep_stats.items():
+            per_episode.setdefault(f, []).append(s)
+        if info.calibration is not None:
+            calibrations[info.calibration.uuid] = info.calibration
+        _write_streams(streams, e_idx, ep)
+        ep_rows.append({
+            "episode_index": e_idx, "tasks": [task], "length": k,
+            "data/chunk_index": chunk, "data/file_index": file,
+            "dataset_from_index": index, "dataset_to_index": index + k,
+            "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
+            **st.episode_columns(ep_stats),
+            "gad/uuid": info.uuid, "gad/experiment_type": info.experiment_type, "gad/source": info.source.value,
+            "gad/outcome": rec.outcome.value, "gad/object": info.object, "gad/policy": info.policy,
+            "gad/created_at": iso(info.created_at),
+            "gad/experiment": json.dumps(_experiment_json(ep.record, _uuid_of(db, info.replay_of))),
+            "gad/initial_observation": None if ep.initial_observation is None
+            else codec.encode(ep.initial_observation),
+        })
+        index += k
+    data.close()
+    if calibrations:
+        streams["calibrations"].write(_calibration_table(list(calibrations.values())))
+    for w in streams.values():
+        w.close()
+    _write_episodes(root, ep_rows, features)
+    write_tasks(root, tasks)
+    info_json = {
+        "codebase_version": CODEBASE_VERSION, "robot_type": recs[0].info.robot, "total_episodes": len(recs),
+        "total_frames": index, "total_tasks": len(tasks), "chunks_size": CHUNKS_SIZE,
+        "data_files_size_in_mb": DATA_FILE_SIZE_MB, "video_files_size_in_mb": VIDEO_FILE_SIZE_MB,
+        "fps": fps, "splits": {"train": f"0:{len(recs)}"},
+        "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet", "video_path": None,
+        "features": {k: f.spec() for k, f in features.items()},
+    }
+    (root / "meta/info.json").write_text(json.dumps(info_json, indent=4))
+    dataset_stats = {f: st.aggregate(v) for f, v in per_episode.items()}
+    (root / "meta/stats.json").write_text(json.dumps(st.to_json(dataset_stats), indent=4))
+    manifest = {"format": FORMAT, "format_version": FORMAT_VERSION, "level": level, "repo_id": repo_id,
+                "dof": recs[0].info.dof, "schema_version": getattr(db, "version", None), "data_files": data.files,
+                "streams": {name: w.files for name, w in streams.items()},
+                "codec": "actions/observations: wam_gad.codec (.npy, or GADV1 for dict/tuple values)"}
+    (root / "meta/wam_gad.json").write_text(json.dumps(manifest, indent=4))
+    return len(recs), index
+
+
+def _frames_table(cols: dict[str, np.ndarray], features: dict[str, Feature],
+                  extra: dict[str, np.ndarray] | None = None) -> pa.Table:
+    cols = {**cols, **(extra or {})}
+    return pa.table({k: _column(cols[k], f) for k, f in features.items()})
+
+
+def _write_episodes(root: Path, rows: list[dict[str, Any]], features: dict[str, Feature]) -> None:
+    fields = [("episode_index", pa.int64()), ("tasks", pa.list_(pa.string())), ("length", pa.int64()),
+              ("data/chunk_index", pa.int64()), ("data/file_index", pa.int64()),
+              ("dataset_from_index", pa.int64()), ("dataset_to_index", pa.int64()),
+              ("meta/episodes/chunk_index", pa.int64()), ("meta/episodes/file_index", pa.int64())]
+    for f in features:
+        fields += [(f"stats/{f}/{k}", pa.list_(pa.int64() if k == "count" else pa.float64())) for k in st.STATS]
+    fields += [("gad/uuid", pa.string()), ("gad/experiment_type", pa.string()), ("gad/source", pa.string()),
+               ("gad/outcome", pa.string()), ("gad/object", pa.string()), ("gad/policy", pa.string()),
+               ("gad/created_at", pa.string()), ("gad/experiment", pa.string()),
+               ("gad/initial_observation", pa.binary())]
+    path = root / "meta/episodes" / CHUNK_FILE.format(chunk_index=0, file_index=0)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(pa.Table.from_pylist(rows, schema=pa.schema(fields)), path)
 
 
 def _experiment_json(rec: ExperimentRecord, replay_of_uuid: str | None) -> dict[str, Any]:
@@ -166,124 +300,6 @@ def _uuid_of(db, experiment_id: int | None) -> str | None:
         return db.experiment(experiment_id).uuid
     except GADError:
         return None
-
-
-def _fps_of(episodes_fps: list[float]) -> int:
-    rates = sorted({round(f, 6) for f in episodes_fps if f})
-    if len(rates) > 1:
-        raise ExportError(f"the selected experiments have different control rates {rates} Hz; a LeRobot "
-                          "dataset has one fps - export them separately")
-    return int(round(rates[0])) if rates else 1
-
-
-def export_lerobot(db, experiments: Sequence[int | str], out_dir: str | os.PathLike, *,
-                   overwrite: bool = False, progress: bool = True, repo_id: str | None = None) -> ExportReport:
-    """Export ``experiments`` (ids or uuids) from ``db`` to a LeRobot v3
-    dataset at ``out_dir``. Written into a temporary sibling directory and
-    renamed at the end, so a failure leaves no half-written dataset."""
-    from tqdm import tqdm
-
-    out = Path(out_dir).expanduser().absolute()
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        raise ExportError(f"{out} exists and is not empty (pass overwrite=True / --overwrite)")
-    if not experiments:
-        raise ExportError("no experiments selected for export")
-    # Check everything before writing: all experiments exist, one dof, one fps.
-    recs = [db.experiment(e) for e in experiments]
-    dofs = {r.info.dof for r in recs if r.info.dof is not None and r.n_ticks}
-    if len(dofs) > 1:
-        raise ExportError(f"the selected experiments mix arms with {sorted(dofs)} joints; "
-                          "a LeRobot dataset has one state shape - export them separately")
-    n = dofs.pop() if dofs else 0
-    fps = _fps_of([r.info.control_rate_hz for r in recs])
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        report = _write(db, recs, tmp, n, fps, progress, repo_id or out.name, tqdm)
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return ExportReport(root=out, episodes=report[0], frames=report[1], fps=fps)
-
-
-def _write(db, recs: list[ExperimentRecord], root: Path, n: int, fps: int, progress: bool, repo_id: str,
-           tqdm) -> tuple[int, int]:
-    data = ChunkedParquet(root, "data")
-    streams = {name: ChunkedParquet(root, f"streams/{name}") for name in STREAMS}
-    tasks: dict[str, int] = {}
-    stats = _Stats()
-    ep_rows: list[dict[str, Any]] = []
-    calibrations: dict[str, Calibration] = {}
-    index = 0
-    robot_types = set()
-    for e_idx, rec in enumerate(tqdm(recs, desc="export", unit="episode", disable=not progress)):
-        ep = db.load_episode(rec.id)
-        info = ep.info
-        robot_types.add(info.robot)
-        task = info.description or info.experiment_type
-        task_index = tasks.setdefault(task, len(tasks))
-        chunk, file = data.location()
-        ticks = ep.ticks if ep.ticks is not None and len(ep.ticks) else None
-        k = len(ticks) if ticks is not None else 0
-        if ticks is not None:
-            data.write(_tick_table(ticks, e_idx, index, task_index))
-            for feat, fld in TICK_FEATURES:
-                stats.add(feat, getattr(ticks, fld))
-            stats.add("controller.t", ticks.t)
-        if info.calibration is not None:
-            calibrations[info.calibration.uuid] = info.calibration
-        _write_streams(streams, e_idx, ep)
-        ep_rows.append({
-            "episode_index": e_idx, "tasks": [task], "length": k,
-            "data/chunk_index": chunk, "data/file_index": file,
-            "dataset_from_index": index, "dataset_to_index": index + k,
-            "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
-            "gad/uuid": info.uuid, "gad/experiment_type": info.experiment_type, "gad/source": info.source.value,
-            "gad/outcome": rec.outcome.value, "gad/object": info.object, "gad/policy": info.policy,
-            "gad/created_at": iso(info.created_at),
-            "gad/experiment": json.dumps(_experiment_json(ep.record, _uuid_of(db, info.replay_of))),
-            "gad/initial_observation": None if ep.initial_observation is None
-            else codec.encode(ep.initial_observation),
-        })
-        index += k
-    data.close()
-    if calibrations:
-        streams["calibrations"].write(_calibration_table(list(calibrations.values())))
-    for w in streams.values():
-        w.close()
-    # meta/episodes
-    ep_path = root / "meta/episodes" / CHUNK_FILE.format(chunk_index=0, file_index=0)
-    ep_path.parent.mkdir(parents=True, exist_ok=True)
-    schema = pa.schema([("episode_index", pa.int64()), ("tasks", pa.list_(pa.string())), ("length", pa.int64()),
-                        ("data/chunk_index", pa.int64()), ("data/file_index", pa.int64()),
-                        ("dataset_from_index", pa.int64()), ("dataset_to_index", pa.int64()),
-                        ("meta/episodes/chunk_index", pa.int64()), ("meta/episodes/file_index", pa.int64()),
-                        ("gad/uuid", pa.string()), ("gad/experiment_type", pa.string()),
-                        ("gad/source", pa.string()), ("gad/outcome", pa.string()), ("gad/object", pa.string()),
-                        ("gad/policy", pa.string()), ("gad/created_at", pa.string()),
-                        ("gad/experiment", pa.string()), ("gad/initial_observation", pa.binary())])
-    pq.write_table(pa.Table.from_pylist(ep_rows, schema=schema), ep_path)
-    write_tasks(root, tasks)
-    robot_type = robot_types.pop() if len(robot_types) == 1 else None
-    info_json = {
-        "codebase_version": CODEBASE_VERSION, "robot_type": robot_type, "total_episodes": len(recs),
-        "total_frames": index, "total_tasks": len(tasks), "chunks_size": CHUNKS_SIZE,
-        "data_files_size_in_mb": DATA_FILE_SIZE_MB, "video_files_size_in_mb": VIDEO_FILE_SIZE_MB,
-        "fps": fps, "splits": {"train": f"0:{len(recs)}"},
-        "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet", "video_path": None,
-        "features": _features(n or 1),
-    }
-    (root / "meta/info.json").write_text(json.dumps(info_json, indent=4))
-    (root / "meta/stats.json").write_text(json.dumps(stats.to_json(), indent=4))
-    manifest = {"format": FORMAT, "format_version": FORMAT_VERSION, "repo_id": repo_id, "dof": n or None,
-                "schema_version": getattr(db, "version", None), "data_files": data.files,
-                "streams": {name: w.files for name, w in streams.items()},
-                "codec": "actions/observations: wam_gad.codec (.npy, or GADV1 for dict/tuple values)"}
-    (root / "meta/wam_gad.json").write_text(json.dumps(manifest, indent=4))
-    return len(recs), index
 
 
 def _write_streams(streams: dict[str, ChunkedParquet], e: int, ep) -> None:

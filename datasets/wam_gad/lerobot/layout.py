@@ -18,17 +18,12 @@ from ..store import as_utc
 
 CODEBASE_VERSION = "v3.0"
 FORMAT = "wam_gad-lerobot"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2          # 2: two levels, masked Cartesian set point, full statistics
 CHUNKS_SIZE = 1000
 DATA_FILE_SIZE_MB = 100
 VIDEO_FILE_SIZE_MB = 500
 CHUNK_FILE = "chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 STREAMS = ("env_steps", "tracking_frames", "trackables", "trackable_samples", "hand_samples", "calibrations")
-
-# (feature, ControllerTicks field)
-TICK_FEATURES = (("observation.state", "q"), ("observation.velocity", "qd"), ("observation.effort", "tau"),
-                  ("action", "qdes"), ("action.velocity", "qddes"), ("action.cartesian", "wdes"),
-                  ("action.cartesian_velocity", "wddes"))
 
 
 def vec(a: np.ndarray, width: int) -> pa.FixedSizeListArray:

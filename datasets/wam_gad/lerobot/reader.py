@@ -21,7 +21,8 @@ from ..errors import ExportError
 from ..records import (Calibration, ControllerTicks, EnvSteps, ExperimentInfo, HandSamples, Outcome, Source,
                        TrackableTrack, TrackingFrames, cartesian_width)
 from ..store import ExperimentRecord
-from .layout import FORMAT, FORMAT_VERSION, TICK_FEATURES, from_iso, fsl, points
+from .frames import MASKED, TICK_FEATURES, ticks_from_frames
+from .layout import FORMAT, FORMAT_VERSION, from_iso, fsl, points
 
 
 def _read_all(root: Path, files: list[str]) -> pa.Table | None:
@@ -70,6 +71,7 @@ def read_lerobot(in_dir: str | os.PathLike) -> Iterator:
     except (OSError, pa.ArrowException) as e:
         raise ExportError(f"{root}: cannot read dataset files ({e})") from e
     n = man.get("dof") or 0
+    level = man.get("level", "controller")
     data_r = _ranges(data)
     rng = {name: _ranges(t) for name, t in st.items() if name not in ("calibrations",)}
     cals = _read_calibrations(st.get("calibrations"))
@@ -88,7 +90,10 @@ def read_lerobot(in_dir: str | os.PathLike) -> Iterator:
             reset_options=meta["reset_options"], policy=meta["policy"], object=meta["object"],
             handedness=meta["handedness"], calibration=cal, extra=meta["extra"], uuid=meta["uuid"],
             created_at=from_iso(meta["created_at"]))
-        ticks = _ticks_from(data, data_r.get(e), n) if n else None
+        if level == "controller":
+            ticks = _ticks_from(data, data_r.get(e), n) if n else None
+        else:
+            ticks = _ticks_from(st.get("controller_ticks"), rng.get("controller_ticks", {}).get(e), n) if n else None
         tracking = _tracking_from(st, rng, e)
         hand = _hand_from(st.get("hand_samples"), rng.get("hand_samples", {}).get(e))
         steps = _steps_from(st.get("env_steps"), rng.get("env_steps", {}).get(e))
@@ -118,9 +123,11 @@ def _ticks_from(data: pa.Table | None, r: tuple[int, int] | None, n: int) -> Con
     if data is None or r is None:
         return ControllerTicks.empty(n)
     t = data.slice(r[0], r[1] - r[0])
-    out = {fld: fsl(t.column(feat), cartesian_width(n) if fld.startswith("w") else n) for feat, fld in TICK_FEATURES}
-    return ControllerTicks(t=t.column("controller.t").to_numpy(), block=t.column("controller.block").to_numpy(),
-                           mode=t.column("controller.mode").to_numpy(), **out)
+    w = cartesian_width(n)
+    cols = {feat: fsl(t.column(feat), w if fld.startswith("w") else n) for feat, fld, _ in TICK_FEATURES}
+    cols.update({m: fsl(t.column(m), w) for m in MASKED.values() if m in t.column_names})   # v1: NaN stored as is
+    cols.update({c: t.column(c).to_numpy() for c in ("controller.t", "controller.block", "controller.mode")})
+    return ticks_from_frames(cols)
 
 
 def _tracking_from(st: dict[str, pa.Table | None], rng: dict, e: int) -> TrackingFrames:
