@@ -14,7 +14,13 @@ What is logged (entity paths):
 ``/robot/joint_transforms/<joint>``      per-joint Transform3D from q (arm, at
                                          ``transform_rate_hz``) and from the hand samples
 ``/robot/tool_frame``                    axes of the tool frame (frame n+1, the palm)
+``/world/table``                         the table top (box, from the scene description)
+``/world/camera``                        the tracking camera's frame (the calibration's T_cam_base)
+``/world/tool/actual``, ``desired``      the tool position from q and from qdes (forward
+                                         kinematics), and at the episode's end both paths
+                                         as lines (``/world/tool_path/*``)
 ``/world/objects/<name>``                trackable pose (Transform3D, base -> object frame)
+``/world/objects/<name>/geometry``       the object's shape at its tracked pose
 ``/world/objects/<name>/markers_*``      m_b (object frame), m_a and m_e (base frame)
 ``/world/markers/raw``                   raw markers of each tracking frame
 ``/plots/position/joint<j>``             q vs qdes            (Figs. 2.10, 2.11)
@@ -54,10 +60,14 @@ from .records import (ControllerTicks, EnvSteps, ExperimentInfo, HandSamples, Ou
                       cartesian_axis, cartesian_width, is_cartesian)
 from wam_description import load
 from wam_description.geometry import dh_constant
+from wam_description.scene import SceneConfig, table_z
 from wam_description.urdf import to_urdf
 
 APPLICATION_ID = "wam_gad"
 _AXIS = "xyz"
+EYE = (1.9, -1.6, 0.7)                 # the 3-D view's eye and target, base frame (m)
+LOOK_AT = (0.35, 0.0, -0.25)
+_OBJECT_COLOUR = [200, 60, 50]
 
 
 # --------------------------------------------------------------------------- kinematics
@@ -146,7 +156,9 @@ def default_blueprint(n_joints: int = 4, *, robot_root: str = "/robot") -> rrb.B
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(origin="/", contents=["/robot/**", "/world/**"], name="robot and objects",
-                              spatial_information=rrb.SpatialInformation(target_frame="base", show_axes=True)),
+                              spatial_information=rrb.SpatialInformation(target_frame="base", show_axes=True),
+                              # the whole workcell, from in front of the table and above it (base frame, m)
+                              eye_controls=rrb.EyeControls3D(position=EYE, look_target=LOOK_AT, eye_up=(0, 0, 1))),
             rrb.Tabs(
                 grid("position", "q vs qdes", jn),
                 grid("velocity", "qd vs qddes", jn),
@@ -299,6 +311,13 @@ class RerunLogger:
         if rec is None:
             return
         self._send()
+        if self._robot is not None:
+            for which, colour in (("actual", [30, 120, 220]), ("desired", [240, 160, 20])):
+                pts = self._tool_path[which]
+                if pts:
+                    rec.log(f"world/tool_path/{which}", rr.LineStrips3D([np.concatenate(pts)], colors=[colour],
+                                                                         radii=0.002), rr.CoordinateFrame("base"),
+                            static=True)
         rec.log("events", rr.TextLog(f"episode ended: {Outcome.parse(outcome).value}"))
         # bounded: a viewer that died (no display, closed window) must not hang the episode end
         rec.flush(timeout_sec=self.flush_timeout_s)
@@ -340,6 +359,7 @@ class RerunLogger:
             robot, tree, _ = self._robot
             tree.log_urdf_to_recording(rec)
             rec.log("robot/tool_frame", rr.CoordinateFrame("tool"), rr.TransformAxes3D(0.1), static=True)
+            self._log_scene(info, robot)
         n = info.dof or (self._robot[0].dof if self._robot else 0)
         for j in range(1, n + 1):
             rec.log(f"plots/position/joint{j}", rr.SeriesLines(names=[f"q{j}", f"qdes{j}"]), static=True)
@@ -354,6 +374,36 @@ class RerunLogger:
                  f"* object: {info.object}, policy: {info.policy}", f"* env: {info.env_id} seed {info.seed}",
                  f"* created: {info.created_at}"]
         rec.log("experiment", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)
+
+    def _log_scene(self, info: ExperimentInfo, robot) -> None:
+        """The workcell around the robot: the table, the camera, the object's shape."""
+        rec = self.recording
+        sc = SceneConfig()
+        tz = table_z(robot)
+        (hx, hy), (cx, cy) = sc.table_half, sc.table_center_xy
+        rec.log("world/table", rr.Boxes3D(centers=[[cx, cy, tz - sc.table_thickness / 2]],
+                                          half_sizes=[[hx, hy, sc.table_thickness / 2]], colors=[[170, 130, 90]],
+                                          fill_mode="solid"), rr.CoordinateFrame("base"), static=True)
+        if info.calibration is not None:
+            T = np.asarray(info.calibration.T_cam_base)       # camera coordinates -> base: the camera's pose
+            rec.log("world/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3], parent_frame="base",
+                                                   child_frame="camera"), rr.TransformAxes3D(0.2), static=True)
+        obj = (info.robot_config or {}).get("object")
+        if obj:
+            name, size = obj["name"], obj["size"]
+            frame = rr.CoordinateFrame(f"object:{name}")
+            if obj["geom"] == "box":
+                shape = rr.Boxes3D(half_sizes=[size], colors=[_OBJECT_COLOUR], fill_mode="solid")
+            elif obj["geom"] == "cylinder":
+                shape = rr.Cylinders3D(radii=[size[0]], lengths=[2 * size[1]], colors=[_OBJECT_COLOUR],
+                                       fill_mode="solid")
+            else:
+                shape = rr.Ellipsoids3D(radii=[size[0]], colors=[_OBJECT_COLOUR], fill_mode="solid")
+            rec.log(f"world/objects/{name}/geometry", shape, frame, static=True)
+        self._tool_path: dict[str, list[np.ndarray]] = {"actual": [], "desired": []}
+        for which, colour in (("actual", [30, 120, 220]), ("desired", [240, 160, 20])):
+            rec.log(f"world/tool/{which}", rr.CoordinateFrame("base"), rr.Points3D.from_fields(colors=[colour],
+                                                                                             radii=[0.008]), static=True)
 
     # ---------------------------------------------------------------- streams
     def _ticks(self, tk: ControllerTicks) -> None:
@@ -421,6 +471,11 @@ class RerunLogger:
         if not len(sel):
             return
         st = [rr.TimeColumn("time", duration=tk.t[sel]), rr.TimeColumn("tick", sequence=tk.block[sel])]
+        for which, q in (("actual", tk.q[sel]), ("desired", tk.qdes[sel])):
+            p = kin.tool(q)[:, :3, 3]
+            self._tool_path[which].append(p)
+            rec.send_columns(f"world/tool/{which}", indexes=st,
+                             columns=rr.Points3D.columns(positions=p).partition(np.ones(len(sel), int)))
         for j in range(n):
             joint = tree.get_joint_by_name(f"j{j + 1}")
             if joint is not None:

@@ -173,3 +173,28 @@ def test_axis_angle_of_rotations():
     T[:, :3, 3] = [[0.6, 0.1, 0.2], [0.5, -0.1, 0.3]]
     # B.4.1: the mask selects x (9), y (17) or z (25); w = [p_axis, K̂θ]
     assert np.allclose(cartesian_w(T, np.array([0, 2])), [[0.6, 0, 0, 0], [0.3, 0, 0, 0]])
+
+
+def test_the_demo_recording_shows_the_workcell(tmp_path, capsys):
+    """`make demo`'s .rrd (issue 14, item 2): the robot from its URDF moving at
+    the transform rate, the hand's fingers, the table, the object's shape at its
+    tracked pose, the tool's actual and desired paths, plots named q1/qdes1."""
+    assert run_wam(["demo", "--db", str(tmp_path / "gad.sqlite"), "--out", str(tmp_path / "out")]) == 0
+    rrd = read_rrd(tmp_path / "out" / "demo_grasp_box_seed0.rrd")
+    with wam_gad.Database(tmp_path / "gad.sqlite") as db:
+        ep = db.load_episode(1)
+    assert any(p.startswith("/robot/wam4_bh8/visual_geometries/link3/") for p in rrd)
+    # the arm's transforms at 50 Hz over every tick (500 Hz control, every 10th tick)
+    j1 = rrd["/robot/joint_transforms/j1"]
+    assert len(column(j1, "Transform3D:quaternion")) == len(ep.ticks) // 10
+    assert len(column(rrd["/robot/joint_transforms/f1_outer"], "Transform3D:quaternion")) == len(ep.hand)
+    table = rrd["/world/table"]
+    assert column(table, "Boxes3D:half_sizes")[0][0][:2] == pytest.approx([0.65, 0.60])
+    assert column(rrd["/world/objects/box/geometry"], "Boxes3D:half_sizes")[0] == [pytest.approx([0.03, 0.03, 0.05])]
+    assert column(rrd["/world/objects/box/geometry"], "CoordinateFrame:frame") == [["object:box"]]
+    path = np.array(column(rrd["/world/tool_path/actual"], "LineStrips3D:strips")[0][0])
+    assert len(path) == len(ep.ticks) // 10 and (np.ptp(path, axis=0) > 0.05).any()   # the tool went somewhere
+    assert "/world/tool_path/desired" in rrd
+    assert column(rrd["/plots/position/joint1"], "SeriesLines:names") == [["q1", "qdes1"]]
+    experiment = column(rrd["/experiment"], "TextDocument:text")[0][0]
+    assert "robot: wam4 (4 DOF), controller: pid_torque" in experiment and "policy: scripted" in experiment
