@@ -14,8 +14,13 @@ CORE_SRC := $(shell find control -path control/fuzz -prune -o -type f \( -name '
 demo: $(VENV)/.installed
 	$(VENV)/bin/wam demo
 
-test: $(VENV)/.installed
+test: $(VENV)/.installed $(VENV)/.browser
 	$(VPY) -m pytest -q
+
+# The web viewer test renders in a real headless Chromium (Debian's; Playwright drives it).
+$(VENV)/.browser: | $(VPY)
+	command -v chromium >/dev/null || { apt-get update -q && apt-get install -y -q chromium; }
+	touch $@
 
 install: $(VENV)/.installed
 
