@@ -14,7 +14,8 @@
 3. In ``.venv-lerobot`` (``scripts/lerobot_check/child.py``): loads every
    dataset with ``LeRobotDataset``, iterates a ``DataLoader``, applies
    ``delta_timestamps`` at its fps, builds the normaliser from its stats
-   (mean/std and quantiles), and aggregates the sim and real datasets of
+   (mean/std and quantiles), decodes the policy level's camera videos
+   (torchcodec, on PyAV's FFmpeg), and aggregates the sim and real datasets of
    each level with ``aggregate_datasets``. Here: Rerun's
    ``rr.experimental.LeRobotReader`` opens each.
 
@@ -25,6 +26,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -37,10 +40,32 @@ import rerun as rr
 import wam_env  # noqa: F401  (registers the environments)
 import wam_gad
 from wam_env.scripted import ScriptedGrasp
+from wam_env.episode_video import EpisodeImages
 from wam_gad.lerobot import export_lerobot
 
 ROOT = Path(__file__).resolve().parent.parent
 HERE = ROOT / "scripts" / "lerobot_check"
+
+
+def ffmpeg_links(venv: Path) -> Path:
+    """lerobot decodes video with torchcodec, which loads FFmpeg's shared
+    libraries by their sonames; there is no system FFmpeg here, so link the
+    ones PyAV's wheel carries (libavcodec-<hash>.so.61 -> libavcodec.so.61)."""
+    libs = next((venv / "lib").glob("python3*/site-packages/av.libs"))
+    links = venv.resolve() / "ffmpeg"
+    links.mkdir(exist_ok=True)
+    for f in libs.glob("lib*.so*"):
+        m = re.match(r"(lib[a-z0-9_]+)-[0-9a-f]{8}(\.so\.\d+)", f.name)
+        if m:
+            target = links / (m.group(1) + m.group(2))
+            target.unlink(missing_ok=True)
+            target.symlink_to(f.resolve())
+    return links
+
+
+def child_env(venv: Path) -> dict[str, str]:
+    libs = next((venv / "lib").glob("python3*/site-packages/av.libs"))
+    return {**os.environ, "LD_LIBRARY_PATH": f"{venv / 'ffmpeg'}:{libs}"}
 
 
 def make_venv(venv: Path) -> Path:
@@ -52,8 +77,9 @@ def make_venv(venv: Path) -> Path:
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
     pip = [str(py), "-m", "pip", "install", "--disable-pip-version-check"]
     subprocess.run(pip + ["torch==2.13.0"], check=True)
-    subprocess.run(pip + ["--no-deps", "lerobot==0.4.4", "torchvision==0.28.0"], check=True)
+    subprocess.run(pip + ["--no-deps", "lerobot==0.4.4", "torchvision==0.28.0", "torchcodec==0.13.0"], check=True)
     subprocess.run(pip + ["--no-deps", "-r", str(HERE / "requirements.txt")], check=True)
+    ffmpeg_links(venv)
     version = subprocess.run([str(py), "-c", "import torch; print(torch.__version__)"], capture_output=True,
                              text=True, check=True).stdout.strip()
     if "+cpu" not in version:
@@ -107,6 +133,7 @@ def main() -> int:
     out = args.out or Path(tempfile.mkdtemp(prefix="check_lerobot."))
     out.mkdir(parents=True, exist_ok=True)
     roots: list[Path] = []
+    images = EpisodeImages()           # the overview and close-up cameras, 320x240, rendered from each record
     with wam_gad.Database(out / "gad.sqlite") as db:
         paths = {"sim": record(gym.make("WAMGrasp-v0", objects=("box", "cylinder")), db,
                                [("", s) for s in range(args.episodes)])}
@@ -115,12 +142,13 @@ def main() -> int:
         for path, ids in paths.items():
             for level in ("controller", "policy"):
                 root = out / f"{path}_{level}"
-                rep = export_lerobot(db, ids, root, level=level, overwrite=True, progress=False)
+                rep = export_lerobot(db, ids, root, level=level, overwrite=True, progress=False,
+                                     images=images if level == "policy" else None)
                 print(f"{path:>4} path, {level:>10} level: {rep.episodes} episodes, {rep.frames} frames at {rep.fps} Hz",
                       flush=True)
                 roots.append(root)
     run = subprocess.run([str(py), str(HERE / "child.py"), *map(str, roots)], capture_output=True, text=True,
-                         timeout=900)
+                         timeout=900, env=child_env(args.venv))
     if run.returncode != 0:
         print(run.stderr[-3000:], file=sys.stderr)
         raise SystemExit(f"check_lerobot: the lerobot check failed (exit {run.returncode})")
@@ -149,7 +177,7 @@ def main() -> int:
         "normalizer_ok": all(r.get("normalizer_ok") is True for r in per),
         "aggregate_ok": all(v.get("aggregate_ok") is True for k, v in res.items() if k.startswith("aggregate_")),
         "quantiles_ok": all(r.get("quantiles_ok") is True for r in per),
-        "images_ok": None,          # no camera images are exported yet (issue 14, item 3's video is not built)
+        "images_ok": all(res[r.name].get("images_ok") is True for r in roots if r.name.endswith("_policy")),
         "rerun_reader_ok": rerun_ok,
         "datasets": [r.name for r in roots],
     }

@@ -31,7 +31,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--env", default="WAMGrasp-v0")
     src = ap.add_mutually_exclusive_group(required=True)
     src.add_argument("--scripted", action="store_true", help="the scripted grasp (wam_env.scripted)")
-    src.add_argument("--model", help="a saved stable-baselines3 model (.zip)")
+    src.add_argument("--model", help="a saved stable-baselines3 model (.zip) or behaviour-cloning policy (.pt, "
+                                     "scripts/train_bc.py)")
     ap.add_argument("--algo", choices=["sac", "ppo"], default=None, help="model class (default: from the file)")
     ap.add_argument("--objects", default=None, help="comma-separated object set for the grasp task")
     ap.add_argument("--arm", default=None, choices=["wam4", "wam7"])
@@ -50,6 +51,11 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.scripted:
         policy = ScriptedGrasp(env)
+        act = policy
+        start_episode = policy.reset
+    elif args.model.endswith(".pt"):
+        from wam_env.bc import BCPolicy
+        policy = BCPolicy(args.model, env)
         act = policy
         start_episode = policy.reset
     else:

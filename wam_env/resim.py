@@ -27,6 +27,8 @@ from wam_gad.gym_wrapper import RecordEpisodes
 from wam_gad.records import ControllerTicks
 from wam_gad.replay import ReplayCommands, TrajectoryDistance, commands, database, trajectory_distance
 
+from .episode_video import EpisodeImages
+
 
 def make_env(cmds: ReplayCommands, **overrides: Any):
     """``gymnasium.make`` the recorded environment (kwargs overridable)."""
@@ -133,7 +135,9 @@ def cmd_resim(a: argparse.Namespace) -> int:
 
 
 def add_db_commands(db_subparsers) -> None:
-    """Add ``resim`` to ``wam db``."""
+    """Add ``resim`` to ``wam db``, and give ``wam db export`` its camera
+    images (rendered here, on the simulation side: :mod:`wam_env.episode_video`)."""
+    db_subparsers.choices["export"].set_defaults(image_source=EpisodeImages)
     s = db_subparsers.add_parser("resim", help="re-simulate an experiment with its recorded actions and report the "
                                                "error")
     s.add_argument("id")

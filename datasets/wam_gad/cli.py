@@ -126,7 +126,21 @@ def cmd_export(a: argparse.Namespace) -> int:
         return 2
     with open_database(a) as db:
         ids = _selection(a, db)
-        rep = export_lerobot(db, ids, a.out, level=a.level, overwrite=a.overwrite, progress=not a.quiet)
+        images = None
+        if a.level == "policy" and not a.no_images:
+            source = getattr(a, "image_source", None)
+            if source is None:
+                print("wam db export: camera images are rendered by the simulation side (pip install "
+                      "'wam-testbed[sim]'); or pass --no-images", file=sys.stderr)
+                return 2
+            try:
+                images = source(cameras=tuple(c for c in a.cameras.split(",") if c), height=a.image_size[1],
+                                width=a.image_size[0])
+            except ValueError as e:
+                print(f"wam db export: --cameras: {e}", file=sys.stderr)
+                return 2
+        rep = export_lerobot(db, ids, a.out, level=a.level, images=images, overwrite=a.overwrite,
+                             progress=not a.quiet)
     per = "controller tick" if rep.level == "controller" else "environment step"
     print(f"exported {rep.episodes} episodes, {rep.frames} frames (one per {per}) at {rep.fps} Hz to {rep.root} "
           f"(LeRobot v3.0)" + (f"; skipped experiments {list(rep.skipped)} (nothing at this level)" if rep.skipped
@@ -224,6 +238,16 @@ def cmd_migrate(a: argparse.Namespace) -> int:
     return 0
 
 
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 320x240, got {text!r}") from None
+    if w < 16 or h < 16 or w % 2 or h % 2:
+        raise argparse.ArgumentTypeError(f"width and height must be even and at least 16, got {text!r}")
+    return w, h
+
+
 def guard(func):
     def run(a: argparse.Namespace) -> int:
         try:
@@ -266,6 +290,13 @@ def add_commands(subparsers):
     s.add_argument("--level", choices=["controller", "policy"], default="controller",
                    help="one frame per controller tick (fps = the control rate) or per environment step (fps = the "
                         "policy rate; what a policy is trained on) (default: controller)")
+    s.add_argument("--no-images", action="store_true",
+                   help="policy level: no camera images (default: render --cameras at every frame, stored as video)")
+    s.add_argument("--cameras", default="overview,closeup",
+                   help="policy level: the scene's cameras to render, comma-separated (default: overview,closeup; "
+                        "also front, side, top)")
+    s.add_argument("--image-size", type=_size, default=(320, 240), metavar="WxH",
+                   help="policy level: image width x height, even numbers (default: 320x240)")
     s.add_argument("--overwrite", action="store_true")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=guard(cmd_export))

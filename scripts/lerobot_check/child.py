@@ -61,7 +61,15 @@ def check_one(root: Path) -> dict:
         nb = transition_to_batch(norm(batch_to_transition(b)))
         ok &= all(bool(torch.isfinite(nb[k]).all()) for k in ("observation.state", "action"))
     out["normalizer_ok"] = bool(ok)
-    out["images_ok"] = bool(ds.meta.video_keys or ds.meta.image_keys) or None   # None: the export has no cameras
+    keys = ds.meta.video_keys
+    if keys:
+        # decoded at the frame's timestamp (torchcodec), channels first in [0, 1]
+        item, last = ds[0], ds[len(ds) - 1]
+        h, w = ds.meta.features[keys[0]]["shape"][:2]
+        out["images_ok"] = all(tuple(x[k].shape) == (3, h, w) and float(x[k].min()) >= 0.0 and float(x[k].max()) <= 1.0
+                               and float(x[k].std()) > 0.01 for k in keys for x in (item, last))
+    else:
+        out["images_ok"] = None      # no cameras at this level
     return out
 
 

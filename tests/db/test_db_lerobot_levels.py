@@ -67,7 +67,7 @@ def _assert_trainable(root, fps: int):
     for feat, spec in info["features"].items():
         assert set(stats[feat]) == set(STATS), feat
         assert all(np.isfinite(v).all() for k, v in stats[feat].items()), feat
-        assert len(stats[feat]["q50"]) == spec["shape"][0]
+        assert len(stats[feat]["q50"]) == (3 if spec["dtype"] == "video" else spec["shape"][0])  # video: per channel
         for k in STATS:
             assert f"stats/{feat}/{k}" in eps.column_names
     assert stats["index"]["count"] == [info["total_frames"]]
@@ -147,3 +147,37 @@ def test_a_policy_level_export_takes_one_environment_and_the_recorded_rates(gras
     assert not (tmp_path / "mixed").exists()
     with pytest.raises(ExportError, match="level must be one of controller, policy"):
         export_lerobot(db, ids, tmp_path / "x", level="steps", progress=False)
+
+
+def test_the_policy_level_stores_camera_images_as_lerobot_videos(grasps, tmp_path):
+    """observation.images.<camera>: rendered from each record (the arm's measured
+    joints, the hand's, the object's tracked pose), AV1 video at the dataset's fps."""
+    import av
+
+    from wam_env.episode_video import EpisodeImages
+
+    db, ids = grasps
+    images = EpisodeImages(cameras=("overview",), height=48, width=64)
+    root = tmp_path / "with_images"
+    export_lerobot(db, ids, root, level="policy", images=images, progress=False)
+    info, _, stats, eps = _assert_trainable(root, fps=10)
+    key = "observation.images.overview"
+    assert info["features"][key]["dtype"] == "video" and info["features"][key]["shape"] == [48, 64, 3]
+    assert info["features"][key]["info"]["video.codec"] == "av1"
+    assert info["video_path"] == "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+    assert np.asarray(stats[key]["mean"]).shape == (3, 1, 1) and 0 < np.min(stats[key]["mean"]) < 1
+    lengths = eps.column("length").to_pylist()
+    assert eps.column(f"videos/{key}/from_timestamp").to_pylist() == [0.0, lengths[0] / 10]
+    assert eps.column(f"videos/{key}/to_timestamp").to_pylist() == [lengths[0] / 10, sum(lengths) / 10]
+    with av.open(str(root / f"videos/{key}/chunk-000/file-000.mp4")) as c:
+        frames = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
+    assert len(frames) == info["total_frames"]
+    # the video's first frame is the scene posed from the record at the first observation (lossy: AV1)
+    from wam_gad.lerobot.frames import observation_times
+    ep = db.load_episode(ids[0])
+    first = images(ep, observation_times(ep)[:1])["overview"][0]
+    assert np.abs(frames[0].astype(int) - first.astype(int)).mean() < 8
+    with pytest.raises(ExportError, match="camera images are exported at the policy level"):
+        export_lerobot(db, ids, tmp_path / "x", level="controller", images=images, progress=False)
+    with pytest.raises(ValueError, match="unknown camera\\(s\\) gopro; the scene's cameras: overview"):
+        EpisodeImages(cameras=("gopro",))

@@ -230,11 +230,7 @@ def _static_world(robot: Robot, cfg: SceneConfig) -> str:
 <geom name="floor" type="plane" pos="0 0 {floor_z}" size="3 3 0.05" material="floor_mat" contype="1" conaffinity="1"/>
 <geom name="table" type="box" pos="{cx} {cy} {tz - th}" size="{hx} {hy} {th}" material="table_mat" contype="1" conaffinity="1" friction="0.8 0.005 0.0001"/>
 {_obstacle_geoms(cfg)}
-{_camera("overview", (1.45, -1.0, 0.45), (0.42, 0.0, -0.22), 45)}
-{_camera("front", (1.5, 0.0, 0.10), (0.45, 0.0, -0.25), 40)}
-{_camera("side", (0.5, -1.5, -0.05), (0.5, 0.0, -0.25), 40)}
-{_camera("closeup", (0.85, -0.35, -0.10), (0.5, 0.1, -0.20), 50)}
-{_camera("top", (0.5, 0.0, 1.3), (0.5, 0.0, -0.35), 50)}
+{"".join(_camera(name, pos, target, fovy) for name, (pos, target, fovy) in CAMERAS.items())}
 """
 
 
@@ -246,6 +242,16 @@ def _obstacle_geoms(cfg: SceneConfig) -> str:
                     f'size="{o.half[0]} {o.half[1]} {o.half[2]}" quat="{q[0]} {q[1]} {q[2]} {q[3]}" '
                     f'rgba="0.55 0.55 0.6 1" contype="1" conaffinity="1"/>')
     return "\n".join(rows)
+
+
+#: the scene's fixed cameras: name -> (position, target, vertical field of view in degrees); base frame, m
+CAMERAS = {
+    "overview": ((1.45, -1.0, 0.45), (0.42, 0.0, -0.22), 45),
+    "front": ((1.5, 0.0, 0.10), (0.45, 0.0, -0.25), 40),
+    "side": ((0.5, -1.5, -0.05), (0.5, 0.0, -0.25), 40),
+    "closeup": ((0.85, -0.35, -0.10), (0.5, 0.1, -0.20), 50),
+    "top": ((0.5, 0.0, 1.3), (0.5, 0.0, -0.35), 50),
+}
 
 
 def _camera(name: str, pos, target, fovy: float) -> str:

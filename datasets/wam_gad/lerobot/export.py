@@ -43,7 +43,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -57,7 +57,9 @@ from ..errors import ExportError, GADError
 from ..records import Calibration, ControllerTicks
 from ..store import ExperimentRecord
 from . import stats as st
-from .frames import (LEVELS, Feature, PolicyLayout, controller_features, controller_frames, policy_frames)
+from .frames import (LEVELS, Feature, PolicyLayout, controller_features, controller_frames, observation_times,
+                     policy_frames)
+from .video import VideoWriter, image_stats
 from .layout import (CHUNK_FILE, CHUNKS_SIZE, CODEBASE_VERSION, DATA_FILE_SIZE_MB, FORMAT, FORMAT_VERSION, STREAMS,
                      VIDEO_FILE_SIZE_MB, ChunkedParquet, iso, list_of_points, vec, write_tasks)
 
@@ -109,7 +111,7 @@ def _check_grid(times: np.ndarray, fps: int, what: str) -> None:
     ``delta_timestamps`` by it)."""
     if len(times) > 1:
         dt = float(np.median(np.diff(times)))
-        if abs(dt * fps - 1.0) > 0.01:
+        if abs(dt * fps - 1.0) > 0.1:      # a wrong rate, not the real path's jitter (its steps are wall-clock)
             raise ExportError(f"{what}: frames {dt * 1e3:.4g} ms apart, but the recorded rate says {fps} Hz")
 
 
@@ -117,17 +119,25 @@ def _task(info) -> str:
     return (info.extra or {}).get("instruction") or info.description or info.experiment_type
 
 
+#: ``images(episode, times) -> {camera: (k, H, W, 3) uint8}``, e.g. :class:`wam_env.episode_video.EpisodeImages`
+ImageSource = Callable[[Any, np.ndarray], dict[str, np.ndarray]]
+
+
 def export_lerobot(db, experiments: Sequence[int | str], out_dir: str | os.PathLike, *, level: str = "controller",
-                   overwrite: bool = False, progress: bool = True, repo_id: str | None = None) -> ExportReport:
+                   images: ImageSource | None = None, overwrite: bool = False, progress: bool = True,
+                   repo_id: str | None = None) -> ExportReport:
     """Export ``experiments`` (ids or uuids) from ``db`` to a LeRobot v3
     dataset at ``out_dir``, one frame per controller tick (``level=
-    "controller"``) or per environment step (``"policy"``). Written into a
-    temporary sibling directory and renamed at the end, so a failure leaves
-    no half-written dataset."""
+    "controller"``) or per environment step (``"policy"``; with ``images``,
+    each frame's camera images as ``observation.images.<camera>`` videos).
+    Written into a temporary sibling directory and renamed at the end, so a
+    failure leaves no half-written dataset."""
     from tqdm import tqdm
 
     if level not in LEVELS:
         raise ExportError(f"level must be one of {', '.join(LEVELS)}, got {level!r}")
+    if images is not None and level != "policy":
+        raise ExportError("camera images are exported at the policy level (--level policy)")
     out = Path(out_dir).expanduser().absolute()
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise ExportError(f"{out} exists and is not empty (pass overwrite=True / --overwrite)")
@@ -160,7 +170,7 @@ def export_lerobot(db, experiments: Sequence[int | str], out_dir: str | os.PathL
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
-        episodes, frames = _write(db, has_frames, tmp, level, fps, progress, repo_id or out.name, tqdm)
+        episodes, frames = _write(db, has_frames, tmp, level, fps, progress, repo_id or out.name, tqdm, images)
         if out.exists():
             shutil.rmtree(out)
         tmp.rename(out)
@@ -171,7 +181,17 @@ def export_lerobot(db, experiments: Sequence[int | str], out_dir: str | os.PathL
 
 
 def _write(db, recs: list[ExperimentRecord], root: Path, level: str, fps: int, progress: bool, repo_id: str,
-           tqdm) -> tuple[int, int]:
+           tqdm, images: ImageSource | None) -> tuple[int, int]:
+    videos: dict[str, VideoWriter] = {}
+    try:
+        return _write_dataset(db, recs, root, level, fps, progress, repo_id, tqdm, images, videos)
+    finally:
+        for w in videos.values():      # a failed export still ends its encoders (the files are removed)
+            w.close()
+
+
+def _write_dataset(db, recs: list[ExperimentRecord], root: Path, level: str, fps: int, progress: bool, repo_id: str,
+                   tqdm, images: ImageSource | None, videos: dict[str, VideoWriter]) -> tuple[int, int]:
     data = ChunkedParquet(root, "data")
     names = STREAMS + (("controller_ticks",) if level == "policy" else ())
     streams = {name: ChunkedParquet(root, f"streams/{name}") for name in names}
@@ -210,6 +230,18 @@ def _write(db, recs: list[ExperimentRecord], root: Path, level: str, fps: int, p
         chunk, file = data.location()
         data.write(_frames_table(cols, features))
         ep_stats = {f: st.episode_stats(f, cols[f]) for f in features}
+        video_cols: dict[str, Any] = {}
+        if images is not None:
+            for cam, frames in images(ep, observation_times(ep)).items():
+                key = f"observation.images.{cam}"
+                if key not in videos:
+                    if e_idx:
+                        raise ExportError(f"experiment {rec.id}: camera {cam!r} was not in the first episode")
+                    videos[key] = VideoWriter(root, key, fps, frames.shape[1], frames.shape[2])
+                start, end = videos[key].append(frames)
+                video_cols.update({f"videos/{key}/chunk_index": 0, f"videos/{key}/file_index": 0,
+                                   f"videos/{key}/from_timestamp": start, f"videos/{key}/to_timestamp": end})
+                ep_stats[key] = image_stats(frames)
         for f, s in ep_stats.items():
             per_episode.setdefault(f, []).append(s)
         if info.calibration is not None:
@@ -220,7 +252,7 @@ def _write(db, recs: list[ExperimentRecord], root: Path, level: str, fps: int, p
             "data/chunk_index": chunk, "data/file_index": file,
             "dataset_from_index": index, "dataset_to_index": index + k,
             "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
-            **st.episode_columns(ep_stats),
+            **video_cols, **st.episode_columns(ep_stats),
             "gad/uuid": info.uuid, "gad/experiment_type": info.experiment_type, "gad/source": info.source.value,
             "gad/outcome": rec.outcome.value, "gad/object": info.object, "gad/policy": info.policy,
             "gad/created_at": iso(info.created_at),
@@ -230,19 +262,22 @@ def _write(db, recs: list[ExperimentRecord], root: Path, level: str, fps: int, p
         })
         index += k
     data.close()
+    for w in videos.values():
+        w.close()
     if calibrations:
         streams["calibrations"].write(_calibration_table(list(calibrations.values())))
     for w in streams.values():
         w.close()
-    _write_episodes(root, ep_rows, features)
+    _write_episodes(root, ep_rows, features, list(videos))
     write_tasks(root, tasks)
     info_json = {
         "codebase_version": CODEBASE_VERSION, "robot_type": recs[0].info.robot, "total_episodes": len(recs),
         "total_frames": index, "total_tasks": len(tasks), "chunks_size": CHUNKS_SIZE,
         "data_files_size_in_mb": DATA_FILE_SIZE_MB, "video_files_size_in_mb": VIDEO_FILE_SIZE_MB,
         "fps": fps, "splits": {"train": f"0:{len(recs)}"},
-        "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet", "video_path": None,
-        "features": {k: f.spec() for k, f in features.items()},
+        "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+        "video_path": "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4" if videos else None,
+        "features": {**{k: f.spec() for k, f in features.items()}, **{k: w.feature() for k, w in videos.items()}},
     }
     (root / "meta/info.json").write_text(json.dumps(info_json, indent=4))
     dataset_stats = {f: st.aggregate(v) for f, v in per_episode.items()}
@@ -261,13 +296,19 @@ def _frames_table(cols: dict[str, np.ndarray], features: dict[str, Feature],
     return pa.table({k: _column(cols[k], f) for k, f in features.items()})
 
 
-def _write_episodes(root: Path, rows: list[dict[str, Any]], features: dict[str, Feature]) -> None:
+def _write_episodes(root: Path, rows: list[dict[str, Any]], features: dict[str, Feature],
+                    video_keys: list[str]) -> None:
     fields = [("episode_index", pa.int64()), ("tasks", pa.list_(pa.string())), ("length", pa.int64()),
               ("data/chunk_index", pa.int64()), ("data/file_index", pa.int64()),
               ("dataset_from_index", pa.int64()), ("dataset_to_index", pa.int64()),
               ("meta/episodes/chunk_index", pa.int64()), ("meta/episodes/file_index", pa.int64())]
-    for f in features:
-        fields += [(f"stats/{f}/{k}", pa.list_(pa.int64() if k == "count" else pa.float64())) for k in st.STATS]
+    for key in video_keys:
+        fields += [(f"videos/{key}/chunk_index", pa.int64()), (f"videos/{key}/file_index", pa.int64()),
+                   (f"videos/{key}/from_timestamp", pa.float64()), (f"videos/{key}/to_timestamp", pa.float64())]
+    image = pa.list_(pa.list_(pa.list_(pa.float64())))          # (3, 1, 1) per channel, as lerobot keeps them
+    for f in [*features, *video_keys]:
+        fields += [(f"stats/{f}/{k}", pa.list_(pa.int64()) if k == "count" else image if f in video_keys
+                    else pa.list_(pa.float64())) for k in st.STATS]
     fields += [("gad/uuid", pa.string()), ("gad/experiment_type", pa.string()), ("gad/source", pa.string()),
                ("gad/outcome", pa.string()), ("gad/object", pa.string()), ("gad/policy", pa.string()),
                ("gad/created_at", pa.string()), ("gad/experiment", pa.string()),

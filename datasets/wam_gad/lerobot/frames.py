@@ -165,8 +165,7 @@ def policy_frames(ep, layout: PolicyLayout) -> dict[str, np.ndarray]:
     d = len(layout.state_names)
     out: dict[str, np.ndarray] = {"observation.state": np.stack([_obs_vector(o)[:d] for o in observations])}
     if layout.object_pose:
-        t_obs = np.concatenate([[ep.tracking.t[0] if len(ep.tracking) else 0.0], s.t[:-1]])
-        out["observation.environment_state"] = _tracked_pose(ep, t_obs)
+        out["observation.environment_state"] = _tracked_pose(ep, observation_times(ep))
     if layout.goal:
         out["observation.goal"] = np.stack([np.asarray(o["desired_goal"], np.float64) for o in observations])
     out["action"] = np.stack([np.asarray(a, np.float64).ravel() for a in s.action])
@@ -180,6 +179,13 @@ def policy_frames(ep, layout: PolicyLayout) -> dict[str, np.ndarray]:
             raise ExportError(f"experiment {ep.info.uuid}: {key} has {out[key].shape[1]} values, the dataset's "
                               "first episode had another width (export one environment per dataset)")
     return out
+
+
+def observation_times(ep) -> np.ndarray:
+    """When each policy frame's observation was made: the reset's camera
+    frame, then the end of each step but the last."""
+    s = ep.steps
+    return np.concatenate([[ep.tracking.t[0] if len(ep.tracking) else 0.0], s.t[:-1]])
 
 
 def _tracked_pose(ep, t_obs: np.ndarray) -> np.ndarray:

@@ -50,7 +50,7 @@ def aggregate(per_episode: Sequence[Stats]) -> Stats:
     if not per_episode:
         raise ExportError("no episodes to aggregate statistics over")
     counts = np.array([int(s["count"][0]) for s in per_episode], np.float64)
-    w = (counts / counts.sum())[:, None]
+    w = (counts / counts.sum()).reshape((-1,) + (1,) * np.ndim(per_episode[0]["mean"]))
     means = np.stack([s["mean"] for s in per_episode])
     mean = (w * means).sum(axis=0)
     var = (w * (np.stack([s["std"] for s in per_episode]) ** 2 + (means - mean) ** 2)).sum(axis=0)
