@@ -183,14 +183,15 @@ class RerunLogger:
     plus web viewer) or ``RerunLogger(sink=callable)`` for any other set-up
     (``sink(recording, blueprint)`` attaches each new recording).
 
-    ``transform_rate_hz`` bounds the rate of the 3-D robot transforms (the
+    ``transform_rate_hz`` bounds the rate of the 3-D robot transforms (None,
+    the default: every controller tick, as the plots; the
     plots keep every tick). Batches are sent to Rerun at most every
     ``batch_s`` seconds of wall time (and at the episode end): one columnar
     send per entity for many environment steps keeps the logger's cost well
     below the simulation's.
     """
 
-    def __init__(self, sink=None, *, application_id: str = APPLICATION_ID, transform_rate_hz: float = 50.0,
+    def __init__(self, sink=None, *, application_id: str = APPLICATION_ID, transform_rate_hz: float | None = None,
                  batch_s: float = 0.1, keep_alive: bool = False, flush_timeout_s: float = 10.0):
         self._sink = sink
         self.flush_timeout_s = float(flush_timeout_s)
@@ -202,7 +203,7 @@ class RerunLogger:
         self._pending: list[Record] = []
         self._last_send = 0.0
         self.application_id = application_id
-        self.transform_rate_hz = float(transform_rate_hz)
+        self.transform_rate_hz = None if transform_rate_hz is None else float(transform_rate_hz)
         self.recording: rr.RecordingStream | None = None
         self.paths: list[Path] = []
         self._tmp = tempfile.TemporaryDirectory(prefix="gad-rerun-")
@@ -271,7 +272,8 @@ class RerunLogger:
         self.info = info
         self._n = info.dof
         self._tick_count = 0
-        self._stride = max(1, int(round((info.control_rate_hz or 1000.0) / self.transform_rate_hz)))
+        self._stride = 1 if self.transform_rate_hz is None else \
+            max(1, int(round((info.control_rate_hz or 1000.0) / self.transform_rate_hz)))
         self._last_w: tuple[float, np.ndarray] | None = None
         self._seen_trackables: set[str] = set()
         rec = rr.RecordingStream(self.application_id, recording_id=info.uuid)

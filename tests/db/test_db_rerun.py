@@ -184,16 +184,16 @@ def test_the_demo_recording_shows_the_workcell(tmp_path, capsys):
     with wam_gad.Database(tmp_path / "gad.sqlite") as db:
         ep = db.load_episode(1)
     assert any(p.startswith("/robot/wam4_bh8/visual_geometries/link3/") for p in rrd)
-    # the arm's transforms at 50 Hz over every tick (500 Hz control, every 10th tick)
+    # the arm's transforms at every controller tick
     j1 = rrd["/robot/joint_transforms/j1"]
-    assert len(column(j1, "Transform3D:quaternion")) == len(ep.ticks) // 10
+    assert len(column(j1, "Transform3D:quaternion")) == len(ep.ticks)
     assert len(column(rrd["/robot/joint_transforms/f1_outer"], "Transform3D:quaternion")) == len(ep.hand)
     table = rrd["/world/table"]
     assert column(table, "Boxes3D:half_sizes")[0][0][:2] == pytest.approx([0.65, 0.60])
     assert column(rrd["/world/objects/box/geometry"], "Boxes3D:half_sizes")[0] == [pytest.approx([0.03, 0.03, 0.05])]
     assert column(rrd["/world/objects/box/geometry"], "CoordinateFrame:frame") == [["object:box"]]
     path = np.array(column(rrd["/world/tool_path/actual"], "LineStrips3D:strips")[0][0])
-    assert len(path) == len(ep.ticks) // 10 and (np.ptp(path, axis=0) > 0.05).any()   # the tool went somewhere
+    assert len(path) == len(ep.ticks) and (np.ptp(path, axis=0) > 0.05).any()   # the tool went somewhere
     assert "/world/tool_path/desired" in rrd
     assert column(rrd["/plots/position/joint1"], "SeriesLines:names") == [["q1", "qdes1"]]
     experiment = column(rrd["/experiment"], "TextDocument:text")[0][0]
