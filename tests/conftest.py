@@ -25,6 +25,10 @@ from __future__ import annotations
 
 import pytest
 
+from wam_description.gl import prefer_offscreen_gl
+
+prefer_offscreen_gl()   # tests import mujoco directly, before the packages that choose its OpenGL
+
 # modules whose every test starts processes or runs an emulator in wall-clock time
 PROCESS_MODULES = {
     "test_bridge_cli", "test_bridge_emulator_process", "test_bridge_fuzz", "test_arm_move_to",

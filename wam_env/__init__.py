@@ -11,12 +11,9 @@ commands, :mod:`wam_env.cli`, :mod:`wam_env.commands` and
 :mod:`wam_env.resim`, join the two further. The environments need the ``[sim]`` extra; without it (a lab PC's base
 install) nothing is registered and the calibration still runs."""
 
-import os as _os
+from wam_description.gl import prefer_offscreen_gl as _prefer_offscreen_gl
 
-# Offscreen rendering on a headless machine: MuJoCo reads MUJOCO_GL when it is
-# first imported; without a display, EGL (Mesa) is the one that works here.
-if "MUJOCO_GL" not in _os.environ and not _os.environ.get("DISPLAY") and not _os.environ.get("WAYLAND_DISPLAY"):
-    _os.environ["MUJOCO_GL"] = "egl"
+_prefer_offscreen_gl()        # before MuJoCo's first import: EGL without a display
 
 import importlib.util as _util  # noqa: E402
 

@@ -18,7 +18,11 @@ Layer (issue 13): above the drivers. It imports the description,
 extra.
 """
 
-from .errors import EmulatorError, EmulatorProcessError, LabError
+from wam_description.gl import prefer_offscreen_gl
+
+prefer_offscreen_gl()         # before MuJoCo's first import: EGL without a display
+
+from .errors import EmulatorError, EmulatorProcessError, LabError  # noqa: E402
 from .hand.mujoco_model import MujocoHandModel
 from .lab import EmulatedLab, LabConfig
 from .physics import ScenePhysics
