@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -16,6 +18,7 @@ from wam_description.urdf import to_urdf
 from wam_gad import RecordEpisodes
 from wam_gad.db import Database
 from wam_gad.rerun_log import RerunLogger
+from wam_gad.viewer import has_display, rerun_executable
 
 from .scripted import ScriptedGrasp
 from .sim import SimArm, SimConfig
@@ -30,7 +33,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--db", default=None, help="database URL or path (default: WAM_GAD_URL or the embedded SQLite)")
     g.add_argument("--object", default="box", choices=["box", "cylinder", "sphere"])
     g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--spawn", action="store_true", help="also show it live in a Rerun viewer")
+    g.add_argument("--spawn", action="store_true", help="then open the recording in a Rerun viewer window")
     g.set_defaults(func=grasp_demo)
     p = sub.add_parser("tracking-demo", help="the thesis's Section 2.5 moves on the simulated WAM, with a plot",
                        description="Run the compiled controller on the simulated 4-DOF WAM (MuJoCo, all "
@@ -48,6 +51,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
 def grasp_demo(args: argparse.Namespace) -> int:
     """`make demo`: one scripted grasp, recorded to the database and to Rerun."""
+    if args.spawn and not has_display():
+        print("wam demo: --spawn opens a viewer window, and this machine has no display (neither DISPLAY nor "
+              "WAYLAND_DISPLAY is set); the recording is saved anyway: look at it with `wam view FILE.rrd`",
+              file=sys.stderr)
+        return 2
     args.out.mkdir(parents=True, exist_ok=True)
     db = Database(args.db)
     rrd = args.out / f"demo_grasp_{args.object}_seed{args.seed}.rrd"
@@ -70,8 +78,10 @@ def grasp_demo(args: argparse.Namespace) -> int:
                "experiment_id": experiment, "database": str(db.url) if hasattr(db, "url") else str(args.db),
                "rrd": str(rrd)}
     print(f"scripted grasp of the {args.object}: {'success' if summary['success'] else 'failure'} in {steps} steps; "
-          f"recorded as experiment {experiment} in {summary['database']}; Rerun: rerun {rrd}")
+          f"recorded as experiment {experiment} in {summary['database']}; look at it with: wam view {rrd}")
     print(json.dumps(summary))
+    if args.spawn:
+        subprocess.Popen([str(rerun_executable()), str(rrd)], start_new_session=True)
     return 0
 
 

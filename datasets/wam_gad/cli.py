@@ -14,6 +14,7 @@ import csv
 import json
 import sys
 from datetime import datetime, timezone
+from pathlib import Path
 from typing import Any
 
 from .db import Database   # the [db] extra: without it `wam --help` names it instead of offering `wam db`
@@ -203,23 +204,27 @@ def cmd_query(a: argparse.Namespace) -> int:
 
 def cmd_replay(a: argparse.Namespace) -> int:
     from .rerun_log import replay_from_database
+    from .viewer import has_display, wait_for_interrupt
 
-    with open_database(a) as db:
-        if not (a.save or a.spawn or a.serve):
+    if a.spawn and not has_display():
+        print("wam db replay: --spawn opens a window, and this machine has no display (neither DISPLAY nor "
+              "WAYLAND_DISPLAY is set); use --serve (a web viewer on 127.0.0.1) or --save FILE.rrd", file=sys.stderr)
+        return 2
+    if not (a.save or a.spawn or a.serve):
+        if has_display():
             a.spawn = True
-        logger = replay_from_database(db, a.id, save=a.save, spawn=a.spawn, serve=a.serve, web_port=a.web_port,
-                                      grpc_port=a.grpc_port)
+        else:
+            a.serve = True
+            print("no display here: serving the replay in Rerun's web viewer (or --save FILE.rrd)", flush=True)
+    with open_database(a) as db:
+        logger = replay_from_database(db, a.id, save=a.save, spawn=a.spawn, serve=a.serve, bind=a.bind,
+                                      web_port=a.web_port, grpc_port=a.grpc_port)
     if a.save:
         print(f"saved {logger.paths[0]}")
     elif a.serve:
-        print(f"serving on {logger.served_url}; Ctrl-C to stop")
-        try:
-            import time
-
-            while True:
-                time.sleep(3600)
-        except KeyboardInterrupt:
-            pass
+        print(f"open {logger.served_url} in a browser; Ctrl-C to stop", flush=True)
+        wait_for_interrupt()
+    logger.close()
     return 0
 
 
@@ -235,6 +240,37 @@ def cmd_info(a: argparse.Namespace) -> int:
 def cmd_migrate(a: argparse.Namespace) -> int:
     with Database(a.db, create=False, migrate=True) as db:
         print(f"{db.display_url}: schema version {db.version}")
+    return 0
+
+
+def _viewer_options(s: argparse.ArgumentParser) -> None:
+    s.add_argument("--bind", default="127.0.0.1", help="address the web viewer listens on (default: 127.0.0.1; "
+                                                      "0.0.0.0 shows it to the network)")
+    s.add_argument("--web-port", type=int, default=9090, help="the web viewer's page (default: 9090)")
+    s.add_argument("--grpc-port", type=int, default=9876, help="the viewer's gRPC server (default: 9876)")
+
+
+def cmd_view(a: argparse.Namespace) -> int:
+    """``wam view FILE.rrd``: a window where there is a display, else the web viewer."""
+    import subprocess
+
+    from .viewer import FileServer, WebViewer, has_display, rerun_executable, wait_for_interrupt
+
+    path = Path(a.file)
+    if not path.is_file():
+        print(f"wam view: {path}: no such file (a Rerun recording, .rrd)", file=sys.stderr)
+        return 2
+    if not a.serve:
+        if has_display():
+            return subprocess.run([str(rerun_executable()), str(path)]).returncode
+        print("no display here: serving the recording in Rerun's web viewer", flush=True)
+    files = FileServer(path.parent, bind=a.bind)
+    try:
+        with WebViewer(bind=a.bind, web_port=a.web_port, grpc_port=a.grpc_port) as viewer:
+            print(f"open {viewer.url(files.url_for(path))} in a browser; Ctrl-C to stop", flush=True)
+            wait_for_interrupt()
+    finally:
+        files.close()
     return 0
 
 
@@ -258,9 +294,28 @@ def guard(func):
     return run
 
 
+def _guard_view(func):
+    def run(a: argparse.Namespace) -> int:
+        try:
+            return func(a)
+        except GADError as e:
+            print(f"wam view: error: {e}", file=sys.stderr)
+            return 1
+    return run
+
+
 def add_commands(subparsers):
     """Add ``db`` and its subcommands to the ``wam`` parser; returns ``db``'s
     subparsers, to which the simulation side adds ``resim`` (:mod:`wam_env.resim`)."""
+    v = subparsers.add_parser("view", help="show a Rerun recording (.rrd): a window, or the web viewer where "
+                                           "there is no display",
+                              description="Show a Rerun recording. Where there is a display, in Rerun's native "
+                                          "viewer; where there is none (or with --serve), in Rerun's web viewer on "
+                                          "--bind, with the URL to open in a browser.")
+    v.add_argument("file", help="the recording, e.g. out/demo_grasp_box_seed0.rrd")
+    v.add_argument("--serve", action="store_true", help="the web viewer even where there is a display")
+    _viewer_options(v)
+    v.set_defaults(func=_guard_view(cmd_view))
     p = subparsers.add_parser("db", help="the grasp acquisition database (list, show, export, replay ...)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--db", metavar="URL", default=None,
@@ -323,11 +378,11 @@ def add_commands(subparsers):
 
     s = sub.add_parser("replay", help="show a stored experiment in Rerun")
     s.add_argument("id")
-    s.add_argument("--save", metavar="OUT.rrd", help="write an .rrd file instead of spawning a viewer")
-    s.add_argument("--spawn", action="store_true", help="spawn a native viewer (default)")
-    s.add_argument("--serve", action="store_true", help="serve over gRPC with a web viewer")
-    s.add_argument("--web-port", type=int)
-    s.add_argument("--grpc-port", type=int)
+    s.add_argument("--save", metavar="OUT.rrd", help="write an .rrd file instead of showing it")
+    s.add_argument("--spawn", action="store_true", help="a native viewer window (the default where there is a display)")
+    s.add_argument("--serve", action="store_true",
+                   help="Rerun's web viewer, to open in a browser (the default where there is no display)")
+    _viewer_options(s)
     s.set_defaults(func=guard(cmd_replay))
 
     s = sub.add_parser("info", help="database URL, schema version and table sizes")

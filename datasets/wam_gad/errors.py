@@ -87,3 +87,7 @@ class ExportError(GADError):
 
 class ReplayError(GADError):
     """An experiment cannot be replayed (no environment id, no actions)."""
+
+
+class ViewerError(GADError):
+    """The Rerun viewer could not be started or reached."""

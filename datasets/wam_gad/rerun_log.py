@@ -58,6 +58,7 @@ import rerun.blueprint as rrb
 
 from .records import (ControllerTicks, EnvSteps, ExperimentInfo, HandSamples, Outcome, Record, TrackingFrames,
                       cartesian_axis, cartesian_width, is_cartesian)
+from .viewer import LOOPBACK, WebViewer
 from wam_description import load
 from wam_description.geometry import dh_constant
 from wam_description.scene import SceneConfig, table_z
@@ -209,6 +210,7 @@ class RerunLogger:
         self._tmp = tempfile.TemporaryDirectory(prefix="gad-rerun-")
         self._episode = 0
         self.served_url: str | None = None
+        self._viewer: WebViewer | None = None
 
     # ---------------------------------------------------------------- sinks
     @classmethod
@@ -247,22 +249,18 @@ class RerunLogger:
         return logger
 
     @classmethod
-    def serve(cls, *, grpc_port: int | None = None, web_port: int | None = None, open_browser: bool = False,
-              web_viewer: bool = True, **kw: Any) -> RerunLogger:
-        """Serve the episodes over gRPC (the first recording starts the
-        server, later ones connect to it) and, with ``web_viewer``, host a
-        web viewer connected to it."""
-        logger: RerunLogger
+    def serve(cls, *, bind: str = LOOPBACK, web_port: int = 9090, grpc_port: int = 9876, **kw: Any) -> RerunLogger:
+        """Stream the episodes into Rerun's web viewer on ``bind``
+        (loopback by default; :class:`wam_gad.viewer.WebViewer`): open
+        ``served_url`` in a browser. :meth:`close` stops the viewer."""
+        viewer = WebViewer(bind=bind, web_port=web_port, grpc_port=grpc_port).start()
 
         def attach(rec: rr.RecordingStream, bp: rrb.Blueprint) -> None:
-            if logger.served_url is None:
-                logger.served_url = rec.serve_grpc(grpc_port=grpc_port, default_blueprint=bp)
-                if web_viewer:
-                    rr.serve_web_viewer(web_port=web_port, open_browser=open_browser, connect_to=logger.served_url)
-            else:
-                rec.connect_grpc(logger.served_url, default_blueprint=bp)
+            rec.connect_grpc(viewer.grpc_url, default_blueprint=bp)
 
         logger = cls(attach, keep_alive=True, **kw)
+        logger._viewer = viewer
+        logger.served_url = viewer.url()
         return logger
 
     # ---------------------------------------------------------------- EpisodeSink
@@ -336,6 +334,9 @@ class RerunLogger:
         for rec in self._kept:
             rec.disconnect()
         self._kept.clear()
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
         self._tmp.cleanup()
 
     # ---------------------------------------------------------------- static
@@ -573,13 +574,14 @@ def log_episode(episode, logger: RerunLogger) -> None:
 
 
 def replay_from_database(db, experiment_id: int | str, *, save: str | os.PathLike | None = None,
-                         spawn: bool = False, serve: bool = False, web_port: int | None = None,
-                         grpc_port: int | None = None) -> RerunLogger:
-    """``wam db replay``: load an experiment and log it to Rerun."""
+                         spawn: bool = False, serve: bool = False, bind: str = LOOPBACK, web_port: int = 9090,
+                         grpc_port: int = 9876) -> RerunLogger:
+    """``wam db replay``: load an experiment and log it to Rerun (a file,
+    a native viewer, or the web viewer on ``bind``)."""
     if save is not None:
         logger = RerunLogger.save(save)
     elif serve:
-        logger = RerunLogger.serve(grpc_port=grpc_port, web_port=web_port)
+        logger = RerunLogger.serve(bind=bind, web_port=web_port, grpc_port=grpc_port)
     elif spawn:
         logger = RerunLogger.spawn()
     else:
