@@ -75,7 +75,7 @@ def grasp_demo(args: argparse.Namespace) -> int:
     experiment = getattr(env, "experiment_id", None)
     env.close()
     summary = {"success": bool(info.get("is_success", False)), "steps": steps, "object": args.object,
-               "experiment_id": experiment, "database": str(db.url) if hasattr(db, "url") else str(args.db),
+               "experiment_id": experiment, "database": db.display_url,     # no password in what is printed
                "rrd": str(rrd)}
     print(f"scripted grasp of the {args.object}: {'success' if summary['success'] else 'failure'} in {steps} steps; "
           f"recorded as experiment {experiment} in {summary['database']}; look at it with: wam view {rrd}")

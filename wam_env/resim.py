@@ -21,7 +21,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from wam_gad.cli import guard, open_database
+from wam_gad.cli import db_option, guard, open_database
 from wam_gad.errors import ReplayError
 from wam_gad.gym_wrapper import RecordEpisodes
 from wam_gad.records import ControllerTicks
@@ -143,4 +143,5 @@ def add_db_commands(db_subparsers) -> None:
     s.add_argument("id")
     s.add_argument("--record", action="store_true", help="record the replay as a new experiment")
     s.add_argument("--json", action="store_true")
+    db_option(s)
     s.set_defaults(func=guard(cmd_resim))

@@ -18,7 +18,8 @@ from pathlib import Path
 from typing import Any
 
 from .db import Database   # the [db] extra: without it `wam --help` names it instead of offering `wam db`
-from .errors import GADError
+from .db import create_postgresql_database
+from .errors import DatabaseUnavailableError, GADError, NotAGraspDatabaseError
 
 
 def _when(s: str) -> datetime:
@@ -294,6 +295,35 @@ def guard(func):
     return run
 
 
+DB_HELP = ("database URL (postgresql://...) or SQLite path; default $WAM_GAD_URL or "
+           "<user data dir>/wam-testbed/gad.sqlite")
+
+
+def db_option(parser: argparse.ArgumentParser) -> None:
+    """``--db`` after the subcommand too (``wam db list --db X`` as ``wam db --db X list``):
+    one grammar, as git's options. Unset, it leaves the one before the subcommand."""
+    parser.add_argument("--db", metavar="URL", default=argparse.SUPPRESS, help=DB_HELP)
+
+
+def cmd_init(a: argparse.Namespace) -> int:
+    """``wam db init [URL]``: an empty grasp database, or say that one is there."""
+    url = a.url or a.db
+    try:
+        with Database(url, create=False, migrate=False, read_only=True) as db:
+            n = db.counts().get("experiment", 0)
+            print(f"{db.display_url} is already a grasp database (schema version {db.version}, {n} experiments); "
+                  "nothing changed")
+            return 0
+    except NotAGraspDatabaseError:
+        pass
+    except DatabaseUnavailableError as e:
+        if not create_postgresql_database(url, e):
+            raise
+    with Database(url, create=True, migrate=True) as db:
+        print(f"created an empty grasp database at {db.display_url} (schema version {db.version})")
+    return 0
+
+
 def _guard_view(func):
     def run(a: argparse.Namespace) -> int:
         try:
@@ -318,9 +348,7 @@ def add_commands(subparsers):
     v.set_defaults(func=_guard_view(cmd_view))
     p = subparsers.add_parser("db", help="the grasp acquisition database (list, show, export, replay ...)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--db", metavar="URL", default=None,
-                   help="database URL (postgresql://...) or SQLite path; default $WAM_GAD_URL or "
-                        "<user data dir>/wam-testbed/gad.sqlite")
+    p.add_argument("--db", metavar="URL", default=None, help=DB_HELP)
     sub = p.add_subparsers(dest="db_command", metavar="COMMAND")
     sub.required = True
 
@@ -385,9 +413,19 @@ def add_commands(subparsers):
     _viewer_options(s)
     s.set_defaults(func=guard(cmd_replay))
 
+    s = sub.add_parser("init", help="create an empty grasp database (SQLite file or PostgreSQL database)",
+                       description="Create an empty grasp database at URL (default: --db, $WAM_GAD_URL or the "
+                                   "default SQLite file): an SQLite file, or on a PostgreSQL server a database "
+                                   "(created on the server if it is not there) with the schema in it. A grasp "
+                                   "database already there is left as it is.")
+    s.add_argument("url", nargs="?", default=None, help="postgresql://USER@HOST/NAME or an SQLite path")
+    s.set_defaults(func=guard(cmd_init))
+
     s = sub.add_parser("info", help="database URL, schema version and table sizes")
     s.set_defaults(func=guard(cmd_info))
 
     s = sub.add_parser("migrate", help="upgrade an older database schema")
     s.set_defaults(func=guard(cmd_migrate))
+    for sp in sub.choices.values():
+        db_option(sp)
     return sub

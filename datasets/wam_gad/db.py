@@ -145,6 +145,25 @@ def translate_errors(url: str) -> Iterator[None]:
         raise
 
 
+def create_postgresql_database(url: str | os.PathLike | None, error: Exception) -> bool:
+    """Where ``error`` says a PostgreSQL database does not exist, create it
+    on its server (through the server's ``postgres`` database); returns
+    whether it did. Used by ``wam db init`` only: recording never creates
+    a server database behind the user's back."""
+    parsed = sa.engine.make_url(resolve_url(url))
+    if parsed.get_backend_name() != "postgresql" or "does not exist" not in str(error) or not parsed.database:
+        return False
+    display = parsed.render_as_string(hide_password=True)
+    engine = sa.create_engine(parsed.set(database="postgres"), isolation_level="AUTOCOMMIT")
+    try:
+        with translate_errors(display), engine.connect() as conn:
+            name = parsed.database.replace('"', '""')
+            conn.execute(sa.text(f'CREATE DATABASE "{name}"'))
+    finally:
+        engine.dispose()
+    return True
+
+
 @dataclass(frozen=True)
 class ExperimentFilter:
     """Which experiments to list or export; every field left None matches all.

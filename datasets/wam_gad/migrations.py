@@ -108,7 +108,8 @@ def ensure_schema(engine: sa.Engine, *, url: str, create: bool = True, migrate: 
                         f"tables {sorted(present)} exist but no {VERSION_TABLE} stamp: "
                         "not a grasp database (or one damaged by hand)", url=url)
                 if not create:
-                    raise NotAGraspDatabaseError("no grasp database here (create=False)", url=url)
+                    raise NotAGraspDatabaseError("an empty database, not yet a grasp database (create one with "
+                                                 "`wam db init URL`)", url=url)
                 build_metadata(target).create_all(conn)
                 _stamp(conn, target, f"created at version {target}")
                 return target

@@ -113,3 +113,43 @@ def test_every_subcommand_has_help(capsys):
 def test_reading_commands_do_not_create_a_database(tmp_path, capsys):
     rc, _, err = run(capsys, "--db", str(tmp_path / "typo.sqlite"), "list")
     assert rc == 1 and "no database file" in err and not (tmp_path / "typo.sqlite").exists()
+
+
+# --------------------------------------------------------------------------- one grammar (issue 19, item 4)
+
+def test_db_is_accepted_before_and_after_the_subcommand(lab, capsys):
+    url = lab
+    before = run(capsys, "--db", url, "list", "--source", "real")
+    after = run(capsys, "list", "--source", "real", "--db", url)
+    assert before[0] == after[0] == 0 and before[1] == after[1] and "real" in after[1]
+
+
+def test_db_init_creates_an_empty_sqlite_database_and_leaves_an_existing_one(tmp_path, capsys):
+    path = tmp_path / "new" / "gad.sqlite"
+    rc, out, _ = run(capsys, "init", str(path))
+    assert rc == 0 and out.startswith("created an empty grasp database at sqlite:///") and path.is_file()
+    rc, out, _ = run(capsys, "init", str(path))
+    assert rc == 0 and "is already a grasp database (schema version 3, 0 experiments); nothing changed" in out
+    assert run(capsys, "--db", str(path), "list")[1] == "no matching experiments\n"
+
+
+def test_db_init_makes_a_postgresql_database_and_no_password_is_printed(capsys, tmp_path):
+    from gad_support import postgres
+    import uuid
+
+    server = postgres()
+    name = "gad_init_" + uuid.uuid4().hex[:8]
+    url = f"postgresql://postgres:s3cret@127.0.0.1:{server.port}/{name}"     # the server trusts loopback
+    rc, out, err = run(capsys, "--db", url, "migrate")
+    assert rc == 1 and f"database \"{name}\" does not exist" in err and "s3cret" not in err
+    rc, out, err = run(capsys, "init", url)
+    assert rc == 0 and f"created an empty grasp database at postgresql+psycopg://postgres:***@127.0.0.1:{server.port}/{name}" \
+        in out and "s3cret" not in out + err
+    empty = server.create_database(name + "_empty")                           # a database without the schema
+    rc, _, err = run(capsys, "--db", empty, "migrate")
+    assert rc == 1 and "an empty database, not yet a grasp database (create one with `wam db init URL`)" in err
+    assert run(capsys, "init", empty)[0] == 0 and run(capsys, "--db", empty, "migrate")[0] == 0
+    # and the demo records into it, printing the URL without the password
+    assert wam(["demo", "--db", url, "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "s3cret" not in out and "postgres:***@" in out
