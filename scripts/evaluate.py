@@ -1,7 +1,7 @@
 """Success rate of a saved policy, or of the scripted grasp, on a WAM environment.
 
     .venv/bin/python scripts/evaluate.py --scripted --env WAMGrasp-v0 --objects box --episodes 100
-    .venv/bin/python scripts/evaluate.py --model runs/reach-sac-her/model.zip --env WAMReach-v0
+    .venv/bin/python scripts/evaluate.py --model runs/WAMReach-v0-sac-her-0/model.zip --env WAMReach-v0
 
 Episodes use seeds --seed, --seed+1, ...; an episode succeeds when
 ``info["is_success"]`` holds at its last step (the simulator's ground truth:
@@ -17,37 +17,46 @@ import json
 import sys
 import time
 from collections import Counter
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
 import wam_env  # noqa: F401  (registers the environments)
+from wam_env.cli import OneLineParser
+from wam_env.cli_args import json_object, make_env, merge_objects, object_list
+from wam_env.envs.grasp import GraspTask
 from wam_env.scripted import ScriptedGrasp
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--env", default="WAMGrasp-v0")
+    ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--env", default="WAMGrasp-v0", help="environment id (default: WAMGrasp-v0)")
     src = ap.add_mutually_exclusive_group(required=True)
     src.add_argument("--scripted", action="store_true", help="the scripted grasp (wam_env.scripted)")
     src.add_argument("--model", help="a saved stable-baselines3 model (.zip) or behaviour-cloning policy (.pt, "
                                      "scripts/train_bc.py)")
     ap.add_argument("--algo", choices=["sac", "ppo"], default=None, help="model class (default: from the file)")
-    ap.add_argument("--objects", default=None, help="comma-separated object set for the grasp task")
-    ap.add_argument("--arm", default=None, choices=["wam4", "wam7"])
-    ap.add_argument("--env-kwargs", default="{}", help="JSON object of further gym.make kwargs")
-    ap.add_argument("--episodes", type=int, default=100)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--objects", type=object_list, default=None,
+                    help="comma-separated object set for the grasp task (default: the environment's)")
+    ap.add_argument("--arm", default=None, choices=["wam4", "wam7"], help="(default: the environment's, wam4)")
+    ap.add_argument("--env-kwargs", type=json_object, default={}, help="JSON object of further gym.make kwargs "
+                                                                       "(default: {})")
+    ap.add_argument("--episodes", type=int, default=100, help="(default: 100)")
+    ap.add_argument("--seed", type=int, default=0, help="first episode's seed (default: 0)")
     ap.add_argument("--verbose", action="store_true")
     args = ap.parse_args(argv)
 
-    kwargs = json.loads(args.env_kwargs)
-    if args.objects:
-        kwargs["objects"] = tuple(o.strip() for o in args.objects.split(",") if o.strip())
+    kwargs = dict(args.env_kwargs)
+    merge_objects(ap, kwargs, args.objects)
     if args.arm:
         kwargs["arm"] = args.arm
-    env = gym.make(args.env, **kwargs)
+    if args.model is not None and not Path(args.model).is_file():
+        ap.error(f"--model: no such file {args.model} (a stable-baselines3 .zip or a train_bc.py .pt)")
+    env = make_env(ap, args.env, kwargs)
+    if args.scripted and not isinstance(env.unwrapped, GraspTask):
+        ap.error(f"--scripted is the scripted grasp: it runs on WAMGrasp-v0 (or WAMGraspReal-v0), not {args.env}")
 
     if args.scripted:
         policy = ScriptedGrasp(env)

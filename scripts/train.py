@@ -30,6 +30,8 @@ import numpy as np
 from tqdm import tqdm
 
 import wam_env  # noqa: F401  (registers the environments)
+from wam_env.cli import OneLineParser
+from wam_env.cli_args import json_object, make_env
 
 
 def evaluate_policy_success(model, env: gym.Env, episodes: int, seed: int) -> tuple[float, float]:
@@ -50,26 +52,31 @@ def evaluate_policy_success(model, env: gym.Env, episodes: int, seed: int) -> tu
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--env", default="WAMReach-v0")
-    ap.add_argument("--algo", choices=["sac", "ppo"], default="sac")
+    ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--env", default="WAMReach-v0", help="environment id (default: WAMReach-v0)")
+    ap.add_argument("--algo", choices=["sac", "ppo"], default="sac", help="(default: sac)")
     ap.add_argument("--her", dest="her", action="store_true", default=None,
                     help="SAC with a HER replay buffer (default: on for the reach task)")
     ap.add_argument("--no-her", dest="her", action="store_false")
-    ap.add_argument("--env-kwargs", default="{}", help="JSON object of gym.make kwargs")
-    ap.add_argument("--timesteps", type=int, default=100_000)
-    ap.add_argument("--max-minutes", type=float, default=40.0, help="stop after this much wall time")
-    ap.add_argument("--n-envs", type=int, default=1, help="parallel environments (SubprocVecEnv when > 1)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--eval-every", type=int, default=2_000, help="environment steps between evaluations")
-    ap.add_argument("--eval-episodes", type=int, default=20)
-    ap.add_argument("--stop-at", type=float, default=None, help="stop once the success rate reaches this")
-    ap.add_argument("--checkpoint-every", type=int, default=10_000)
-    ap.add_argument("--learning-starts", type=int, default=1_000)
+    ap.add_argument("--env-kwargs", type=json_object, default={}, help="JSON object of gym.make kwargs (default: {})")
+    ap.add_argument("--timesteps", type=int, default=100_000, help="(default: 100000)")
+    ap.add_argument("--max-minutes", type=float, default=40.0, help="stop after this much wall time (default: 40)")
+    ap.add_argument("--n-envs", type=int, default=1,
+                    help="parallel environments (SubprocVecEnv when > 1) (default: 1)")
+    ap.add_argument("--seed", type=int, default=0, help="(default: 0)")
+    ap.add_argument("--eval-every", type=int, default=2_000,
+                    help="environment steps between evaluations (default: 2000)")
+    ap.add_argument("--eval-episodes", type=int, default=20, help="(default: 20)")
+    ap.add_argument("--stop-at", type=float, default=None,
+                    help="stop once the success rate reaches this (default: train to --timesteps)")
+    ap.add_argument("--checkpoint-every", type=int, default=10_000, help="(default: 10000)")
+    ap.add_argument("--learning-starts", type=int, default=1_000, help="(default: 1000)")
     ap.add_argument("--demos", type=int, default=0,
-                    help="SAC: scripted-grasp episodes put into the replay buffer before learning (grasp task)")
-    ap.add_argument("--out", type=Path, default=None)
+                    help="SAC: scripted-grasp episodes put into the replay buffer before learning (grasp task) "
+                         "(default: 0)")
+    ap.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<env>-<algo>[-her]-<seed>)")
     args = ap.parse_args(argv)
+    make_env(ap, args.env, args.env_kwargs).close()     # a bad id or keyword: one line, before any work
 
     import torch
     from stable_baselines3 import PPO, SAC, HerReplayBuffer
@@ -79,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
     torch.set_num_threads(1)  # two cores: one for the simulation, one for the learner
-    env_kwargs = json.loads(args.env_kwargs)
+    env_kwargs = args.env_kwargs
     her = args.her if args.her is not None else (args.algo == "sac" and "Reach" in args.env)
     if her and args.algo != "sac":
         ap.error("HER needs an off-policy algorithm: use --algo sac")

@@ -23,11 +23,12 @@ import sys
 import time
 from pathlib import Path
 
-import gymnasium as gym
 from tqdm import tqdm
 
 import wam_env  # noqa: F401  (registers the environments)
 import wam_gad
+from wam_env.cli import OneLineParser
+from wam_env.cli_args import make_env, object_list
 from wam_env.bc import BCConfig, train
 from wam_env.scripted import ScriptedGrasp
 from wam_gad.lerobot import export_lerobot
@@ -36,9 +37,10 @@ DEMO_SEED0 = 100_000
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--env", default="WAMGrasp-v0", help="environment id (default: WAMGrasp-v0)")
-    ap.add_argument("--objects", default=None, help="comma-separated objects (default: the environment's set)")
+    ap.add_argument("--objects", type=object_list, default=None,
+                    help="comma-separated objects (default: the environment's set)")
     ap.add_argument("--demos", type=int, default=200, help="scripted demonstrations to record (default: 200)")
     ap.add_argument("--db", default=None, help="grasp database URL or path (default: <out>/demos.sqlite)")
     ap.add_argument("--epochs", type=int, default=BCConfig.epochs, help=f"(default: {BCConfig.epochs})")
@@ -48,12 +50,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     out = args.out or Path("runs") / f"bc-{args.env}-{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
-    kwargs = {}
-    if args.objects:
-        kwargs["objects"] = tuple(o.strip() for o in args.objects.split(",") if o.strip())
+    kwargs = {"objects": args.objects} if args.objects else {}
+    base_env = make_env(ap, args.env, kwargs)
     t0 = time.monotonic()
     with wam_gad.Database(args.db or out / "demos.sqlite") as db:
-        env = wam_gad.RecordEpisodes(gym.make(args.env, **kwargs), db=db, experiment_type="bc-demonstration")
+        env = wam_gad.RecordEpisodes(base_env, db=db, experiment_type="bc-demonstration")
         policy = ScriptedGrasp(env)
         ids = []
         for k in tqdm(range(args.demos), desc="demonstrations", file=sys.stderr, mininterval=2.0):

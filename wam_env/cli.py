@@ -7,6 +7,7 @@ import argparse
 import importlib
 import sys
 
+
 # Every module that contributes subcommands, and the extra that installs what it needs.
 COMMAND_MODULES = {
     "wam_env.commands": "sim,db,viz",
@@ -22,6 +23,14 @@ COMMAND_MODULES = {
 PROJECT = ("wam_", "wamctl")
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse whose mistakes are one line on stderr (no usage block), exit 2;
+    ``--help`` is unchanged. Subcommands' parsers are of the same class."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _import_commands(name: str):
     """The module ``name``, or the name of the third-party package it lacks
     (an extra not installed); a missing project module is a broken install
@@ -35,7 +44,7 @@ def _import_commands(name: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="wam", description="WAM grasping test bed: simulation, controller, bridge and grasp database.",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

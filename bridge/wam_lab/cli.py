@@ -34,6 +34,7 @@ from wam_bridge.hand.cli_args import parse_obstacle
 from wam_bridge.stop_signal import StopSignal
 from wam_bridge.tracking.frames import CameraConvention, apply_transform, make_transform
 from wam_description.dh import DHChain
+from wam_description.scene import OBJECTS
 from wam_description.markers import THESIS_MARKER_LINKS, default_marker_offsets
 
 from .errors import LabError
@@ -51,6 +52,10 @@ from .puck_emulator import PuckEmulator
 
 
 def _lab_emulate(args: argparse.Namespace) -> int:
+    if args.place and args.place not in args.objects:
+        print(f"wam lab-emulate: --place {args.place}: not in the scene's --objects ({' '.join(args.objects)})",
+              file=sys.stderr)
+        return 2
     cfg = LabConfig(objects=tuple(args.objects), natnet_port=args.natnet_port, natnet_multicast=args.multicast,
                     marker_noise_m=args.noise_mm * 1e-3, arm_markers=not args.no_arm_markers,
                     hand_link=args.hand_link, with_wamd=args.wamd,
@@ -204,8 +209,10 @@ def add_commands(subparsers) -> None:
                     "protocols: the puck emulator on a cannelloni CAN tunnel for wamd, the BarrettHand "
                     "emulator on a pseudo-terminal, the NatNet emulator streaming the object and the "
                     "calibration markers. Prints the addresses, ports and pty path a client needs.")
-    p.add_argument("--objects", nargs="+", default=["box"], help="objects in the scene (box, cylinder, sphere)")
-    p.add_argument("--place", default=None, help="put this object on the table at start")
+    p.add_argument("--objects", nargs="+", default=["box"], choices=sorted(OBJECTS),
+                   help="objects in the scene (default: box)")
+    p.add_argument("--place", default=None, choices=sorted(OBJECTS),
+                   help="put this object (one of --objects) on the table at start (default: none)")
     p.add_argument("--wamd", action="store_true", help="also start wamd on the lab's CAN bus")
     p.add_argument("--wamd-listen", default="127.0.0.1:0", help="wamd's UDP command address (port 0: a free one)")
     p.add_argument("--natnet-port", type=int, default=0, help="NatNet command port (0: a free one; Motive 1510)")

@@ -214,3 +214,42 @@ def test_bad_arguments_name_what_is_wrong(kwargs, match):
     with pytest.raises(EnvConfigError, match=match) as e:
         gym.make("WAMGrasp-v0", **kwargs)
     assert isinstance(e.value, WamEnvError) and isinstance(e.value, ValueError)
+
+
+# --------------------------------------------------------------------------- reset(options=...) (issue 19, item 5)
+
+def test_reset_options_place_the_object_given_and_where_given():
+    env = gym.make("WAMGrasp-v0")
+    _, info = env.reset(seed=0, options={"object": "sphere", "object_pose": (0.55, 0.1, 0.3)})
+    assert info["object"] == "sphere"
+    p = info["ground_truth"]["object_position"]
+    assert p[:2] == pytest.approx([0.55, 0.1], abs=2e-3)
+    # without options the seeded draw is what it always was (the options do not shift the stream)
+    _, a = env.reset(seed=4)
+    _, b = env.reset(seed=4, options={"object": a["object"]})
+    np.testing.assert_array_equal(a["ground_truth"]["object_position"], b["ground_truth"]["object_position"])
+    env.close()
+
+
+def test_reach_takes_its_goal_as_an_option():
+    env = gym.make("WAMReach-v0")
+    obs, _ = env.reset(seed=0, options={"goal": (0.5, 0.1, -0.1)})
+    np.testing.assert_allclose(obs["desired_goal"], [0.5, 0.1, -0.1])
+    env.close()
+
+
+@pytest.mark.parametrize("env_id,options,match", [
+    ("WAMGrasp-v0", {"object": "banana"}, r"object 'banana' is not one of this environment's objects \['box'"),
+    ("WAMGrasp-v0", {"colour": "red"}, r"unknown option\(s\) 'colour'; WAMGraspEnv accepts object: .*; object_pose:"),
+    ("WAMGrasp-v0", {"object_pose": (3.0, 0.0, 0.0)}, r"object_pose \(3, 0\) is outside the workspace"),
+    ("WAMGrasp-v0", {"object_pose": "here"}, r"object_pose is \(x, y, yaw\) in m and rad, got 'here'"),
+    ("WAMGrasp-v0", ["object"], r"reset\(options=...\) takes a dict, got list"),
+    ("WAMReach-v0", {"goal": (0.5, 0.0)}, r"goal must be \(x, y, z\) inside the workspace"),
+    ("WAMReach-v0", {"object": "box"}, r"unknown option\(s\) 'object'; WAMReachEnv accepts goal:"),
+])
+def test_reset_refuses_unknown_or_bad_options_before_anything_moves(env_id, options, match):
+    env = gym.make(env_id)
+    with pytest.raises(EnvConfigError, match=match) as e:
+        env.reset(seed=0, options=options)
+    assert "\n" not in str(e.value)
+    env.close()

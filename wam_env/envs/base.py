@@ -33,7 +33,7 @@ from wam_description.urdf import to_urdf
 from wam_gad.records import TrackingFrames
 
 from ..calibration_file import load_saved_calibration
-from ..errors import InvalidAction
+from ..errors import EnvConfigError, InvalidAction
 from ..ik import ArmIK
 from ..provenance import software
 from ..sim import Disturbances, SimConfig, controller_config
@@ -123,6 +123,7 @@ class WAMEnv(gym.Env):
             "desired_goal": spaces.Box(-np.inf, np.inf, (3,), np.float64),
         })
         self._needs_reset = True
+        self._options: dict[str, Any] = {}
         self._object: str | None = None
         self._rest_box: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._last_obs: dict[str, np.ndarray] | None = None
@@ -173,9 +174,10 @@ class WAMEnv(gym.Env):
         or None if unknown."""
         raise NotImplementedError
 
-    def _put_object(self, name: str | None, rng: np.random.Generator) -> None:
+    def _put_object(self, name: str | None, rng: np.random.Generator, pose: tuple | None = None) -> None:
         """Put the object ``name`` (None: none) on the table for this
-        episode; set :attr:`_object` and, where known, :attr:`_rest_box`."""
+        episode, at ``pose`` (x, y, yaw; base frame) or a drawn place; set
+        :attr:`_object` and, where known, :attr:`_rest_box`."""
         raise NotImplementedError
 
     def _hand_positions(self) -> np.ndarray:
@@ -187,6 +189,37 @@ class WAMEnv(gym.Env):
         backend knows it (the simulator: the truth; the lab: the tracked
         pose); the task judges the step by it."""
         raise NotImplementedError
+
+    # ------------------------------------------------------------------
+    # reset(options=...)
+    #: the options a task's reset takes: name -> what it is (the error lists them)
+    reset_options: dict[str, str] = {}
+
+    def _check_reset_options(self, options: Any) -> dict[str, Any]:
+        """``reset(options=...)`` checked before anything moves: a dict of this
+        task's documented options (:attr:`reset_options`); unknown ones refused."""
+        if options is None:
+            return {}
+        if not isinstance(options, dict):
+            raise EnvConfigError(f"reset(options=...) takes a dict, got {type(options).__name__}")
+        unknown = sorted(set(options) - set(self.reset_options))
+        if unknown:
+            accepted = "; ".join(f"{k}: {v}" for k, v in self.reset_options.items()) or "none"
+            raise EnvConfigError(f"reset(options=...): unknown option(s) {', '.join(map(repr, unknown))}; "
+                                 f"{type(self).__name__} accepts {accepted}")
+        return dict(options)
+
+    def _table_pose(self, pose: Any) -> tuple[float, float, float]:
+        """A reset option's (x, y, yaw) on the table, inside the workspace (m, rad)."""
+        try:
+            x, y, yaw = (float(v) for v in pose)
+        except (TypeError, ValueError):
+            raise EnvConfigError(f"reset(options=...): object_pose is (x, y, yaw) in m and rad, got {pose!r}") from None
+        (x0, x1), (y0, y1) = WORKSPACE_XY
+        if not (np.isfinite([x, y, yaw]).all() and x0 <= x <= x1 and y0 <= y <= y1):
+            raise EnvConfigError(f"reset(options=...): object_pose ({x:g}, {y:g}) is outside the workspace "
+                                 f"x in [{x0}, {x1}], y in [{y0}, {y1}] m (base frame)")
+        return x, y, yaw
 
     # ------------------------------------------------------------------
     # task hooks

@@ -42,10 +42,22 @@ class GraspTask(WAMEnv):
     def _task_obs_size(self) -> int:
         return 12
 
+    reset_options = {"object": "the object to put on the table (one of the environment's objects)",
+                     "object_pose": "(x, y, yaw) where it stands, base frame (m, rad)"}
+
     def _reset_task(self, rng: np.random.Generator) -> None:
-        if not self.cfg.objects:
+        objects = self.cfg.objects
+        if not objects:
             raise EnvConfigError("the grasp task needs at least one object (objects=...)")
-        self._put_object(self.cfg.objects[int(rng.integers(len(self.cfg.objects)))], rng)
+        name = objects[int(rng.integers(len(objects)))]        # drawn either way: seeded episodes stay the same
+        opts = self._options
+        if "object" in opts:
+            if opts["object"] not in objects:
+                raise EnvConfigError(f"reset(options=...): object {opts['object']!r} is not one of this "
+                                     f"environment's objects {list(objects)} (gym.make(..., objects=...))")
+            name = opts["object"]
+        pose = self._table_pose(opts["object_pose"]) if "object_pose" in opts else None
+        self._put_object(name, rng, pose)
         self._hold = 0.0
         self._lifted_prev = False
         self._last_fit_t = 0.0

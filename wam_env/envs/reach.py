@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import EnvConfigError
 from .base import WAMEnv
 from .simulated import WAMSimEnv
 
@@ -25,10 +26,23 @@ class ReachTask(WAMEnv):
 
     defaults = {"objects": ()}
 
+    reset_options = {"goal": "(x, y, z) of the target, base frame (m), inside the workspace"}
+
     def _reset_task(self, rng: np.random.Generator) -> None:
         self._put_object(None, rng)
         self.goal = np.array([rng.uniform(*GOAL_X), rng.uniform(*GOAL_Y),
                               self.table_z + rng.uniform(*GOAL_Z_ABOVE_TABLE)])
+        if "goal" in self._options:
+            try:
+                goal = np.array([float(v) for v in self._options["goal"]])
+            except (TypeError, ValueError):
+                goal = np.array([])
+            if goal.shape != (3,) or not np.isfinite(goal).all() or np.any(goal < self._workspace_lo) \
+                    or np.any(goal > self._workspace_hi):
+                raise EnvConfigError(f"reset(options=...): goal must be (x, y, z) inside the workspace "
+                                     f"{self._workspace_lo.round(3).tolist()}..{self._workspace_hi.round(3).tolist()}"
+                                     f" m, got {self._options['goal']!r}")
+            self.goal = goal
 
     def _instruction(self) -> str:
         return "move the tool to the goal"

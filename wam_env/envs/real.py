@@ -429,6 +429,10 @@ class WAMRealEnv(WAMEnv):
 
     # ------------------------------------------------------------------ reset
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self._options = self._check_reset_options(options)
+        if "object_pose" in self._options:
+            raise EnvConfigError("reset(options=...): object_pose is the simulation's; on the real test bed the "
+                                 "experimenter puts the object down and the cameras measure where")
         gym.Env.reset(self, seed=seed)
         self._check_devices()
         rng, cfg, b = self.np_random, self.cfg, self.backend
@@ -502,7 +506,7 @@ class WAMRealEnv(WAMEnv):
         self._deadline = time.monotonic()
         return obs, info
 
-    def _put_object(self, name: str | None, rng: np.random.Generator) -> None:
+    def _put_object(self, name: str | None, rng: np.random.Generator, pose: tuple | None = None) -> None:
         """The operator puts ``name`` on the table (``operator(name, rng)``),
         then it settles; where it rests is known once it is tracked."""
         if name is None:

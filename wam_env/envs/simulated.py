@@ -82,7 +82,7 @@ class WAMSimEnv(WAMEnv):
         v = self.index.object_qvel[name]
         self.data.qvel[v:v + 6] = 0.0
 
-    def _put_object(self, name: str | None, rng: np.random.Generator) -> None:
+    def _put_object(self, name: str | None, rng: np.random.Generator, pose: tuple | None = None) -> None:
         """Put ``name`` in play (gravity, collisions, mass and friction drawn
         from its ranges), upright at a random place on the table
         (:func:`wam_description.scene.sample_placement`); park every other
@@ -104,7 +104,9 @@ class WAMSimEnv(WAMEnv):
         self._rest_box = None
         if name is not None:
             spec = OBJECTS[name]
-            rest, yaw = sample_placement(spec, rng, self.table_z)
+            rest, yaw = sample_placement(spec, rng, self.table_z)     # drawn either way (the seed's stream)
+            if pose is not None:
+                rest, yaw = np.array([pose[0], pose[1], self.table_z + spec.half_height]), pose[2]
             self._place_object(name, rest, yaw)
             self._rest_box = resting_box(spec, rest, yaw)
 
@@ -118,6 +120,7 @@ class WAMSimEnv(WAMEnv):
 
     # ------------------------------------------------------------------ episode
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self._options = self._check_reset_options(options)
         super().reset(seed=seed)
         rng = self.np_random
         cfg = self.cfg
