@@ -71,6 +71,52 @@ def test_wam_calibrate_through_wamd_and_natnet_recovers_the_labs_true_camera_pos
     assert not lab.pucks.snapshot().fault("VELOCITY")     # the long calibration moves stayed under VL2
 
 
+_EXIT_SCRIPT = """
+import sys, gymnasium as gym, wam_env
+wamd, hand, natnet, cal = sys.argv[1:]
+env = gym.make("WAMGraspReal-v0", objects="box", calibration=cal,
+               backend=dict(wamd=wamd, hand_port=hand, natnet=natnet, natnet_multicast=False))
+obs, info = env.reset(seed=0)
+env.step(env.action_space.sample() * 0.1)
+print("stepped", flush=True)
+# no close(): the interpreter's exit must end the devices quietly too
+"""
+
+
+@pytest.mark.filterwarnings("ignore:env kwarg operator")
+def test_a_real_env_process_exits_without_native_leak_messages(lab, calibration, tmp_path):
+    """Before the module's env holds wamd's session (tests run in file order)."""
+    a = lab.addresses()
+    lab.operator("box", np.random.default_rng(0))
+    run = subprocess.run([sys.executable, "-c", _EXIT_SCRIPT, a["wamd"], a["hand_port"], a["natnet"],
+                          str(calibration)], capture_output=True, text=True, timeout=240)
+    assert run.returncode == 0 and "stepped" in run.stdout, run.stderr[-3000:]
+    assert "nanobind" not in run.stderr and "leaked" not in run.stderr, run.stderr[-3000:]
+
+
+def test_the_real_env_passes_the_gymnasium_and_sb3_checkers_with_back_to_back_resets(env):
+    """Gymnasium's check_env, but its two seed-determinism checks: a robot in
+    the loop (here emulated in real time) cannot give the same observation
+    twice for one seed; every other check runs, and SB3's in full."""
+    from gymnasium.utils import env_checker as gc
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    e = env.unwrapped
+    gc.check_observation_space(e.observation_space)
+    gc.check_action_space(e.action_space)
+    gc.check_reset_return_info_deprecation(e)
+    gc.check_reset_return_type(e)
+    gc.check_reset_options(e)
+    gc.check_seed_deprecation(e)
+    gc.check_returned_data_not_reused(e)
+    gc.check_space_limit(e.observation_space, "observation")
+    gc.check_space_limit(e.action_space, "action")
+    for seed in range(4):                     # reset after reset, no step between (issue 19)
+        obs, info = e.reset(seed=seed)
+        assert e.observation_space.contains(obs) and info["object"] == "box"
+    sb3_check_env(e, warn=False)
+
+
 def test_random_actions_through_the_real_path_give_valid_observations_and_every_feedback_packet(env, lab):
     obs, info = env.reset(seed=3)
     assert env.observation_space.contains(obs)

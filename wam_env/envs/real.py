@@ -67,9 +67,11 @@ is tracked.
 
 from __future__ import annotations
 
+import atexit
 import collections
 import threading
 import time
+import weakref
 from dataclasses import dataclass, fields
 from typing import Any, Callable
 
@@ -244,6 +246,10 @@ class WAMRealEnv(WAMEnv):
         self._step_faults = 0
         super().__init__(render_mode=None, **kwargs)
         self._connect()
+        # a script that ends without close(): the devices' threads would keep
+        # the environment (and its compiled objects) alive through the
+        # interpreter's exit; close it first, as close() would
+        atexit.register(_close_at_exit, weakref.ref(self))
 
     def _open_backend(self) -> None:
         """Nothing to build: the devices are connected once the task's
@@ -601,3 +607,9 @@ class WAMRealEnv(WAMEnv):
         reward, terminated = self._evaluate(obs, info)
         self._last_obs = obs
         return obs, reward, terminated, False, info
+
+
+def _close_at_exit(ref: weakref.ref) -> None:
+    env = ref()
+    if env is not None:
+        env.close()
