@@ -1,9 +1,15 @@
 # Two commands on a fresh machine: `make demo` and `make test`.
 # Both create (and then reuse) the virtual environment at .venv.
 PYTHON ?= python3
+SHELL  := /bin/bash
+# pipefail: a failed pip fails its target, though its output is filtered
+.SHELLFLAGS := -o pipefail -c
 VENV   := .venv
 VPY    := $(VENV)/bin/python
-PIP    := $(VPY) -m pip -q --disable-pip-version-check
+# pip talks (what it fetches, and the C++ build's CMake/Ninja progress lines): a fresh
+# machine's set-up takes minutes, and a person should see it move
+PIP    := $(VPY) -m pip --disable-pip-version-check
+STAGE   = @printf '\n== %s  [%s]\n\n' $(1) "$$(date +%T)"
 # Build requirements installed into the venv so that rebuilds are incremental
 # (pip --no-build-isolation + scikit-build-core's persistent build dir).
 BUILD_REQS := scikit-build-core==1.1.2 nanobind==3.1.0 pin==4.1.0 cmeel-eigen==3.4.1 \
@@ -25,20 +31,24 @@ $(VENV)/.browser: | $(VPY)
 install: $(VENV)/.installed
 
 $(VPY):
+	$(call STAGE,"1/3 the virtual environment at $(VENV)")
 	$(PYTHON) -m venv $(VENV)
-	$(PIP) install --upgrade pip
+	$(PIP) install -q --upgrade pip
 
 # torch first, pinned to the CPU wheel this machine keeps on disk: left to
 # stable-baselines3's open range, pip would fetch a multi-GB CUDA build.
 TORCH := torch==2.13.0
 
 $(VENV)/.deps: pyproject.toml | $(VPY)
-	$(PIP) install $(TORCH)
-	$(PIP) install $(BUILD_REQS)
+	$(call STAGE,"2/3 torch (CPU) and the C++ build's requirements")
+	$(PIP) install --progress-bar off $(TORCH)
+	$(PIP) install --progress-bar off $(BUILD_REQS)
 	touch $@
 
+# -v: scikit-build-core passes CMake's configure output and Ninja's [k/N] lines through
 $(VENV)/.installed: $(VENV)/.deps $(CORE_SRC) pyproject.toml
-	$(PIP) install --no-build-isolation -e ".[all,test]"
+	$(call STAGE,"3/3 the project: the C++ core compiles (a few minutes on 2 cores) and its dependencies install")
+	$(PIP) install -v --progress-bar off --no-build-isolation -e ".[all,test]" 2>&1 | grep -v -E '^ *(Looking in|Requirement already satisfied|  Link requires)'
 	touch $@
 
 clean:
