@@ -9,6 +9,7 @@ VPY    := $(VENV)/bin/python
 # pip talks (what it fetches, and the C++ build's CMake/Ninja progress lines): a fresh
 # machine's set-up takes minutes, and a person should see it move
 PIP    := $(VPY) -m pip --disable-pip-version-check
+PIP_NOISE := ^ *(Looking in|Requirement already satisfied|Link requires|WARNING: Location .* is ignored)
 STAGE   = @printf '\n== %s  [%s]\n\n' $(1) "$$(date +%T)"
 # Build requirements installed into the venv so that rebuilds are incremental
 # (pip --no-build-isolation + scikit-build-core's persistent build dir).
@@ -41,14 +42,14 @@ TORCH := torch==2.13.0
 
 $(VENV)/.deps: pyproject.toml | $(VPY)
 	$(call STAGE,"2/3 torch (CPU) and the C++ build's requirements")
-	$(PIP) install --progress-bar off $(TORCH)
-	$(PIP) install --progress-bar off $(BUILD_REQS)
+	$(PIP) install --progress-bar off $(TORCH) 2>&1 | { grep --line-buffered -v -E '$(PIP_NOISE)' || true; }
+	$(PIP) install --progress-bar off $(BUILD_REQS) 2>&1 | { grep --line-buffered -v -E '$(PIP_NOISE)' || true; }
 	touch $@
 
 # -v: scikit-build-core passes CMake's configure output and Ninja's [k/N] lines through
 $(VENV)/.installed: $(VENV)/.deps $(CORE_SRC) pyproject.toml
 	$(call STAGE,"3/3 the project: the C++ core compiles (a few minutes on 2 cores) and its dependencies install")
-	$(PIP) install -v --progress-bar off --no-build-isolation -e ".[all,test]" 2>&1 | grep -v -E '^ *(Looking in|Requirement already satisfied|  Link requires)'
+	$(PIP) install -v --progress-bar off --no-build-isolation -e ".[all,test]" 2>&1 | { grep --line-buffered -v -E '$(PIP_NOISE)' || true; }
 	touch $@
 
 clean:

@@ -158,7 +158,8 @@ def main(argv: list[str] | None = None) -> int:
                 state["best"] = max(state["best"], sr)
                 if sr >= 0.9 and state["first_90"] is None:
                     state["first_90"] = rec
-                self.bar.set_postfix(success=f"{sr:.2f}", wall=f"{wall / 60:.1f}min")
+                # the bar's own clock gives the wall time; the postfix is the last evaluation's, named so
+                self.bar.set_postfix(last_eval=f"{sr:.2f} at {int(self.num_timesteps)}", best=f"{state['best']:.2f}")
                 if args.stop_at is not None and sr >= args.stop_at:
                     return False
             if time.monotonic() - start > args.max_minutes * 60:

@@ -295,6 +295,14 @@ def guard(func):
     return run
 
 
+DESCRIPTION = """The Grasp Acquisition Database: list, show, query, export, import, delete and replay
+recorded experiments.
+
+The database is --db URL|PATH (before or after the command), else $WAM_GAD_URL,
+else the SQLite file in the user data directory. Reading commands open it
+read-only (they never create, upgrade or write it, and work on read-only media);
+`wam db init` creates an empty one, `wam db migrate` upgrades an older schema."""
+
 DB_HELP = ("database URL (postgresql://...) or SQLite path; default $WAM_GAD_URL or "
            "<user data dir>/wam-testbed/gad.sqlite")
 
@@ -347,7 +355,7 @@ def add_commands(subparsers):
     _viewer_options(v)
     v.set_defaults(func=_guard_view(cmd_view))
     p = subparsers.add_parser("db", help="the grasp acquisition database (list, show, export, replay ...)",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                              description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--db", metavar="URL", default=None, help=DB_HELP)
     sub = p.add_subparsers(dest="db_command", metavar="COMMAND")
     sub.required = True
