@@ -37,6 +37,7 @@ set(CMAKE_POSITION_INDEPENDENT_CODE ON)
 
 add_library(wamctl_core STATIC
   src/model.cpp
+  src/model_urdf.cpp
   src/estimators.cpp
   src/trajectory.cpp
   src/controller.cpp

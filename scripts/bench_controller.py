@@ -55,11 +55,13 @@ def python_cartesian(arm: str, ticks: int) -> float:
     c.tick(q)
     p, R, _ = wamctl.tool_kinematics(model, wamctl.ArmData(model), q)
     from scipy.spatial.transform import Rotation
-    c.move_cartesian(p + [0.2, 0, 0], Rotation.from_matrix(R).as_rotvec(), 0 if robot.dof < 6 else -1,
+    # 45 mm at 5 mm/s: about 9 s of Cartesian line (the controller checks a move of at most 10 s),
+    # and every measured tick (at most 8 batches, 8 s) is inside it
+    c.move_cartesian(p + [0.045, 0, 0], Rotation.from_matrix(R).as_rotvec(), 0 if robot.dof < 6 else -1,
                      0.005, 0.05, 0.05, 0.05)
     best = float("inf")
     tick = c.tick
-    for _ in range(max(1, ticks // 500)):
+    for _ in range(max(1, min(8, ticks // 500))):
         t0 = time.perf_counter_ns()
         for _ in range(500):
             tick(q)

@@ -55,7 +55,7 @@ PlacedCapsules resolve_capsules(const ArmModel& m, const std::vector<LinkCapsule
 
 void place_capsules(const ArmModel& m, ArmData& d, const std::vector<LinkCapsule>& capsules, const VecN& q,
                     PlacedCapsules& out) {
-  pinocchio::forwardKinematics(m.pin, d.pin, q);
+  pinocchio::forwardKinematics(m.pin, d.pin, PinVec(q));
   for (size_t i = 0; i < capsules.size(); ++i) {
     const auto& oMf = pinocchio::updateFramePlacement(m.pin, d.pin, out.frames[i]);
     out.a[i] = oMf.act(capsules[i].a);
