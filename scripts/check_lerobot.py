@@ -39,7 +39,7 @@ import rerun as rr
 
 import wam_env  # noqa: F401  (registers the environments)
 import wam_gad
-from wam_env.scripted import ScriptedGrasp
+from wam_env.scripted import ScriptedGrasp, run_episode
 from wam_env.episode_video import EpisodeImages
 from wam_gad.lerobot import export_lerobot
 
@@ -94,12 +94,7 @@ def record(env: gym.Env, db, objects_seeds: list[tuple[str, int]]) -> list[int]:
     policy = ScriptedGrasp(rec)
     ids = []
     for _, seed in objects_seeds:
-        obs, info = rec.reset(seed=seed)
-        policy.reset(info)
-        done = False
-        while not done:
-            obs, _, terminated, truncated, info = rec.step(policy(obs, info))
-            done = terminated or truncated
+        run_episode(rec, policy, seed)
         ids.append(rec.experiment_id)
     rec.close()
     return ids

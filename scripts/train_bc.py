@@ -30,7 +30,7 @@ import wam_gad
 from wam_env.cli import OneLineParser
 from wam_env.cli_args import make_env, object_list
 from wam_env.bc import BCConfig, train
-from wam_env.scripted import ScriptedGrasp
+from wam_env.scripted import ScriptedGrasp, run_episode
 from wam_gad.lerobot import export_lerobot
 
 DEMO_SEED0 = 100_000
@@ -58,12 +58,7 @@ def main(argv: list[str] | None = None) -> int:
         policy = ScriptedGrasp(env)
         ids = []
         for k in tqdm(range(args.demos), desc="demonstrations", file=sys.stderr, mininterval=2.0):
-            obs, info = env.reset(seed=DEMO_SEED0 + k)
-            policy.reset(info)
-            done = False
-            while not done:
-                obs, _, terminated, truncated, info = env.step(policy(obs, info))
-                done = terminated or truncated
+            info = run_episode(env, policy, DEMO_SEED0 + k)
             if info.get("is_success"):
                 ids.append(env.experiment_id)
         env.close()

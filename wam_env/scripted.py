@@ -214,3 +214,15 @@ class ScriptedGrasp:
     def _next(self, phase: str) -> None:
         self.phase = phase
         self.t_phase = 0.0
+
+
+def run_episode(env: gym.Env, policy, seed: int | None = None, options: dict | None = None) -> dict:
+    """One whole episode of ``policy`` (``policy.reset(info)`` at the start,
+    ``policy(obs, info)`` each step, as :class:`ScriptedGrasp` and
+    :class:`wam_env.bc.BCPolicy`); returns the last step's ``info``."""
+    obs, info = env.reset(seed=seed, options=options)
+    policy.reset(info)
+    while True:
+        obs, _, terminated, truncated, info = env.step(policy(obs, info))
+        if terminated or truncated:
+            return info

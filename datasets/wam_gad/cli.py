@@ -285,12 +285,13 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def guard(func):
+def guard(func, command: str | None = None):
+    """A database error as one line naming the command (``wam db list: error: ...``), exit 1."""
     def run(a: argparse.Namespace) -> int:
         try:
             return func(a)
         except GADError as e:
-            print(f"wam db {a.db_command}: error: {e}", file=sys.stderr)
+            print(f"wam {command or 'db ' + a.db_command}: error: {e}", file=sys.stderr)
             return 1
     return run
 
@@ -332,16 +333,6 @@ def cmd_init(a: argparse.Namespace) -> int:
     return 0
 
 
-def _guard_view(func):
-    def run(a: argparse.Namespace) -> int:
-        try:
-            return func(a)
-        except GADError as e:
-            print(f"wam view: error: {e}", file=sys.stderr)
-            return 1
-    return run
-
-
 def add_commands(subparsers):
     """Add ``db`` and its subcommands to the ``wam`` parser; returns ``db``'s
     subparsers, to which the simulation side adds ``resim`` (:mod:`wam_env.resim`)."""
@@ -353,7 +344,7 @@ def add_commands(subparsers):
     v.add_argument("file", help="the recording, e.g. out/demo_grasp_box_seed0.rrd")
     v.add_argument("--serve", action="store_true", help="the web viewer even where there is a display")
     _viewer_options(v)
-    v.set_defaults(func=_guard_view(cmd_view))
+    v.set_defaults(func=guard(cmd_view, command="view"))
     p = subparsers.add_parser("db", help="the grasp acquisition database (list, show, export, replay ...)",
                               description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--db", metavar="URL", default=None, help=DB_HELP)

@@ -15,7 +15,7 @@ import pytest
 import wam_env  # noqa: F401  (registers the environments)
 import wam_gad
 from gad_support import assert_episodes_equal, record_episodes
-from wam_env.scripted import ScriptedGrasp
+from wam_env.scripted import ScriptedGrasp, run_episode
 from wam_gad import ExportError, RecordEpisodes
 from wam_gad.lerobot import export_lerobot, import_lerobot
 from wam_gad.lerobot.stats import STATS
@@ -23,13 +23,7 @@ from wam_gad.lerobot.stats import STATS
 
 def _grasp(db, obj: str, seed: int) -> int:
     env = RecordEpisodes(gym.make("WAMGrasp-v0", objects=(obj,)), db=db, experiment_type="scripted-grasp")
-    policy = ScriptedGrasp(env)
-    obs, info = env.reset(seed=seed)
-    policy.reset(info)
-    done = False
-    while not done:
-        obs, _, terminated, truncated, info = env.step(policy(obs, info))
-        done = terminated or truncated
+    run_episode(env, ScriptedGrasp(env), seed)
     eid = env.experiment_id
     env.close()
     return eid

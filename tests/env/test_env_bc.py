@@ -9,20 +9,14 @@ import numpy as np
 import wam_env  # noqa: F401  (registers the environments)
 import wam_gad
 from wam_env.bc import BCConfig, BCPolicy, load_frames, train
-from wam_env.scripted import ScriptedGrasp
+from wam_env.scripted import ScriptedGrasp, run_episode
 from wam_gad.lerobot import export_lerobot
 
 
 def test_a_cloned_policy_reproduces_its_training_frames_and_drives_the_env(tmp_path):
     with wam_gad.Database(tmp_path / "demos.sqlite") as db:
         env = wam_gad.RecordEpisodes(gym.make("WAMGrasp-v0", objects="box"), db=db)
-        policy = ScriptedGrasp(env)
-        obs, info = env.reset(seed=0)
-        policy.reset(info)
-        done = False
-        while not done:
-            obs, _, te, tr, info = env.step(policy(obs, info))
-            done = te or tr
+        run_episode(env, ScriptedGrasp(env), seed=0)
         eid = env.experiment_id
         env.close()
         export_lerobot(db, [eid], tmp_path / "ds", level="policy", progress=False)
