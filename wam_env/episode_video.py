@@ -19,7 +19,7 @@ import numpy as np
 
 from wam_description import load
 from wam_description.scene import CAMERAS, SceneConfig, build_mjcf
-from wam_lab.scene_index import SceneIndex
+from wam_lab.scene_index import HAND_JOINTS, SceneIndex
 
 from .envs.simulated import _offscreen_renderer
 
@@ -59,23 +59,20 @@ class EpisodeImages:
         n = robot.dof
         out = {cam: np.empty((len(times), self.height, self.width, 3), np.uint8) for cam in self.cameras}
         tk, hand = ep.ticks, ep.hand
-        track = ep.tracking.track(info.object) if info.object else None
+        # the object where the cameras last saw it at each frame (held through lost frames)
+        poses = ep.tracking.held_pose(info.object, times) if info.object else None
         for i, t in enumerate(times):
             mujoco.mj_resetData(model, data)
             data.qpos[:n] = tk.q[_at(tk.t, t)]
             if len(hand):
                 h = hand.position[_at(hand.t, t)]
-                for name, v in zip(("f1_inner", "f2_inner", "f3_inner", "f1_spread"), h):
+                for name, v in zip(HAND_JOINTS, h):
                     if np.isfinite(v):
                         data.qpos[index.hand_qpos[name]] = v
             _apply_couplings(model, data)
-            if track is not None:
-                j = _at(ep.tracking.t, t)
-                ok = np.flatnonzero(track.tracked[:j + 1])
-                j = ok[-1] if len(ok) else int(np.flatnonzero(track.tracked)[0])
+            if poses is not None:
                 a = index.object_qpos[info.object]
-                data.qpos[a:a + 3] = track.position[j]
-                data.qpos[a + 3:a + 7] = track.quaternion[j]        # wxyz, as MuJoCo's free joint
+                data.qpos[a:a + 7] = poses[i]                       # position, quaternion wxyz: MuJoCo's free joint
             mujoco.mj_kinematics(model, data)
             for cam in self.cameras:
                 renderer.update_scene(data, camera=cam)

@@ -13,6 +13,11 @@ from wam_description import Robot
 from wam_description.scene import OBJECTS
 
 
+#: the hand's measured joints, in the order its position reading gives them
+#: (F1-F3 inner, spread; BH8-262 "FGET P", the records' HandSamples.position)
+HAND_JOINTS = ("f1_inner", "f2_inner", "f3_inner", "f1_spread")
+
+
 @dataclass
 class SceneIndex:
     """Ids into the compiled scene, looked up once."""

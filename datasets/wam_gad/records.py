@@ -560,6 +560,22 @@ class TrackingFrames(_Batch):
                 return tr
         raise KeyError(f"no trackable {name!r} in these frames; tracked: {[tr.name for tr in self.trackables]}")
 
+    def held_pose(self, name: str, times: np.ndarray) -> np.ndarray:
+        """The pose of ``name`` (k, 7: position, quaternion wxyz) at the last
+        frame at or before each of ``times``, held from the last frame that
+        tracked it (before its first fit: the first fitted pose), as a
+        tracker's consumer holds it (§3.4.2). Raises :class:`RecordError` if
+        it was never tracked."""
+        tr = self.track(name)
+        pose = np.concatenate([tr.position, tr.quaternion], axis=1)
+        ok = np.asarray(tr.tracked, bool) & np.isfinite(pose).all(axis=1)
+        if not ok.any():
+            raise RecordError(f"the {name} was never tracked in these {len(self)} frames")
+        last = np.maximum.accumulate(np.where(ok, np.arange(len(ok)), -1))
+        last[last < 0] = int(np.flatnonzero(ok)[0])
+        i = np.clip(np.searchsorted(self.t, np.asarray(times, float) + 1e-9, side="right") - 1, 0, len(self.t) - 1)
+        return pose[last[i]]
+
     @classmethod
     def from_mapping(cls, d: Mapping[str, Any] | TrackingFrames) -> TrackingFrames:
         """From ``info["tracking"]``: a batch (returned as it is), or ``{"t":

@@ -147,7 +147,7 @@ class WAMEnv(gym.Env):
         return {
             "robot": cfg.arm, "dof": self.n, "with_hand": bool(self.robot.with_hand),
             "controller": sc.law,
-            "gains": {"kp": _floats(c.kp), "ki": _floats(c.ki), "kd": _floats(c.kd)},
+            "gains": gains_record(c.kp, c.ki, c.kd),
             "control_rate_hz": float(cfg.control_hz),
             "object": self._object,
             "calibration": copy.deepcopy(self._calibration_record),   # fresh info on every call (gymnasium)
@@ -322,5 +322,6 @@ class WAMEnv(gym.Env):
         return {"observation": obs, "achieved_goal": ag, "desired_goal": dg}
 
 
-def _floats(v) -> list[float]:
-    return [float(x) for x in v]
+def gains_record(kp, ki, kd) -> dict[str, list[float]]:
+    """PID gains as the grasp database records them (Table B.3's per-joint lists)."""
+    return {"kp": [float(x) for x in kp], "ki": [float(x) for x in ki], "kd": [float(x) for x in kd]}

@@ -97,7 +97,7 @@ from wam_gad.records import ControllerTicks, HandSamples, TrackableTrack, Tracki
 
 from ..errors import EnvConfigError, ResetNeeded, MotionCaptureError, WamEnvError
 from ..rotations import matrix_from_quat, wxyz_to_xyzw
-from .base import WAMEnv
+from .base import WAMEnv, gains_record
 
 
 class RealBackendError(WamEnvError, RuntimeError):
@@ -540,8 +540,7 @@ class WAMRealEnv(WAMEnv):
         info = super()._experiment_info()
         kp, ki, kd = self.wamd_arm.gains()
         b = self.backend
-        info.update(source="real", control_rate_hz=float(round(1.0 / self.wamd_arm.dt)),
-                    gains={"kp": [float(x) for x in kp], "ki": [float(x) for x in ki], "kd": [float(x) for x in kd]})
+        info.update(source="real", control_rate_hz=float(round(1.0 / self.wamd_arm.dt)), gains=gains_record(kp, ki, kd))
         info["robot_config"]["rates_hz"]["control"] = info["control_rate_hz"]
         info["robot_config"]["devices"] = {"wamd": b.wamd, "hand": b.hand_bus or b.hand_port, "natnet": b.natnet}
         return info

@@ -21,7 +21,7 @@ import wamctl
 import wamctl.sim
 from wam_description.scene import OBJECTS, build_mjcf, parking_position, resting_box, sample_placement
 from wam_gad.records import ControllerTicks, HandSamples, TrackableTrack, TrackingFrames
-from wam_lab.scene_index import SceneIndex
+from wam_lab.scene_index import HAND_JOINTS, SceneIndex
 
 from ..errors import RenderUnavailable, ResetNeeded, MotionCaptureError
 from ..rotations import matrix_from_rotation_vector, rotation_vector_from_matrix
@@ -48,7 +48,7 @@ class WAMSimEnv(WAMEnv):
         self._hand_act = [self.index.hand_actuators[k] for k in ("f1", "f2", "f3", "spread")]
         if self._hand_act != list(range(self._hand_act[0], self._hand_act[0] + 4)):
             raise RuntimeError("the hand's servos f1, f2, f3, spread must be consecutive actuators")
-        self._hand_qpos = [self.index.hand_qpos[k] for k in ("f1_inner", "f2_inner", "f3_inner", "f1_spread")]
+        self._hand_qpos = [self.index.hand_qpos[k] for k in HAND_JOINTS]
         # the hand's set-point loop runs in C++ beside the control ticks (wamctl.sim.run_frames)
         self.hand_servo = wamctl.sim.HandServo(self._hand_act[0], self._hand_qpos[:3],
                                                [cfg.finger_speed] * 3 + [cfg.spread_speed], cfg.finger_stall_lag)
@@ -310,9 +310,14 @@ class WAMSimEnv(WAMEnv):
         rc["rates_hz"]["physics"] = float(self.cfg.physics_hz)
         rc["disturbances"] = dataclasses.asdict(self.sim_config.disturbances)
         if self._object is not None:
-            b, g = self.index.object_body[self._object], self.index.object_geom[self._object]
-            rc["object"].update(mass=float(self.model.body_mass[b]), friction=float(self.model.geom_friction[g, 0]))
+            mass, friction = self._object_parameters()
+            rc["object"].update(mass=mass, friction=friction)
         return info
+
+    def _object_parameters(self) -> tuple[float, float]:
+        """The episode's drawn mass (kg) and sliding friction of the object in play."""
+        b, g = self.index.object_body[self._object], self.index.object_geom[self._object]
+        return float(self.model.body_mass[b]), float(self.model.geom_friction[g, 0])
 
     # ------------------------------------------------------------------ measurements
     def _hand_positions(self) -> np.ndarray:
@@ -334,9 +339,7 @@ class WAMSimEnv(WAMEnv):
             a = self.index.object_qpos[self._object]
             gt["object_position"] = d.qpos[a:a + 3].copy()
             gt["object_quaternion"] = d.qpos[[a + 4, a + 5, a + 6, a + 3]].copy()   # x, y, z, w
-            b, g = self.index.object_body[self._object], self.index.object_geom[self._object]
-            gt["object_mass"] = float(self.model.body_mass[b])
-            gt["object_friction"] = float(self.model.geom_friction[g, 0])
+            gt["object_mass"], gt["object_friction"] = self._object_parameters()
         return gt
 
     # ------------------------------------------------------------------

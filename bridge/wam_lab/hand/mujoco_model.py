@@ -32,10 +32,11 @@ from wam_bridge.hand.units import HandUnits
 
 from ..errors import LabError
 from ..physics import ScenePhysics
+from ..scene_index import HAND_JOINTS
 from .model import HandModel, PlantState
 
 MOTORS = ("f1", "f2", "f3", "spread")
-JOINTS = ("f1_inner", "f2_inner", "f3_inner", "f1_spread")
+JOINTS = HAND_JOINTS
 OUTER = ("f1_outer", "f2_outer", "f3_outer")
 
 

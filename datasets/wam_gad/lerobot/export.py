@@ -59,7 +59,7 @@ from ..store import ExperimentRecord
 from . import stats as st
 from .frames import (LEVELS, Feature, PolicyLayout, controller_features, controller_frames, observation_times,
                      policy_frames)
-from .video import VideoWriter, image_stats
+from .video import VideoWriter
 from .layout import (CHUNK_FILE, CHUNKS_SIZE, CODEBASE_VERSION, DATA_FILE_SIZE_MB, FORMAT, FORMAT_VERSION, STREAMS,
                      VIDEO_FILE_SIZE_MB, ChunkedParquet, iso, list_of_points, vec, write_tasks)
 
@@ -83,7 +83,7 @@ DEFAULT_FEATURES = {"timestamp": Feature("float32", None), "frame_index": Featur
 def _column(a: np.ndarray, f: Feature) -> pa.Array:
     a = np.asarray(a)
     if f.width == 1 and f.names is None:
-        return pa.array(a.reshape(-1).astype(f.dtype if f.dtype != "bool" else bool))
+        return pa.array(a.reshape(-1).astype(f.dtype))
     return vec(a, f.width) if f.dtype == "float64" else pa.FixedSizeListArray.from_arrays(
         pa.array(a.astype(f.dtype).reshape(-1)), f.width)
 
@@ -220,9 +220,9 @@ def _write_dataset(db, recs: list[ExperimentRecord], root: Path, level: str, fps
             _check_grid(ep.steps.t, fps, f"experiment {rec.id}'s environment steps")
             t = np.arange(len(ep.steps)) / fps
             if ep.ticks is not None and len(ep.ticks):
-                streams["controller_ticks"].write(_frames_table(controller_frames(ep.ticks), {
-                    **controller_features(ep.ticks.n_joints), "episode_index": Feature("int64", None)},
-                    extra={"episode_index": np.full(len(ep.ticks), e_idx, np.int64)}))
+                streams["controller_ticks"].write(_frames_table(
+                    {**controller_frames(ep.ticks), "episode_index": np.full(len(ep.ticks), e_idx, np.int64)},
+                    {**controller_features(ep.ticks.n_joints), "episode_index": Feature("int64", None)}))
         k = len(t)
         cols.update(timestamp=(np.round(t * fps) / fps).astype(np.float32), frame_index=np.arange(k, dtype=np.int64),
                     episode_index=np.full(k, e_idx, np.int64), index=np.arange(index, index + k, dtype=np.int64),
@@ -241,7 +241,7 @@ def _write_dataset(db, recs: list[ExperimentRecord], root: Path, level: str, fps
                 start, end = videos[key].append(frames)
                 video_cols.update({f"videos/{key}/chunk_index": 0, f"videos/{key}/file_index": 0,
                                    f"videos/{key}/from_timestamp": start, f"videos/{key}/to_timestamp": end})
-                ep_stats[key] = image_stats(frames)
+                ep_stats[key] = st.image_stats(key, frames)
         for f, s in ep_stats.items():
             per_episode.setdefault(f, []).append(s)
         if info.calibration is not None:
@@ -262,8 +262,6 @@ def _write_dataset(db, recs: list[ExperimentRecord], root: Path, level: str, fps
         })
         index += k
     data.close()
-    for w in videos.values():
-        w.close()
     if calibrations:
         streams["calibrations"].write(_calibration_table(list(calibrations.values())))
     for w in streams.values():
@@ -290,9 +288,7 @@ def _write_dataset(db, recs: list[ExperimentRecord], root: Path, level: str, fps
     return len(recs), index
 
 
-def _frames_table(cols: dict[str, np.ndarray], features: dict[str, Feature],
-                  extra: dict[str, np.ndarray] | None = None) -> pa.Table:
-    cols = {**cols, **(extra or {})}
+def _frames_table(cols: dict[str, np.ndarray], features: dict[str, Feature]) -> pa.Table:
     return pa.table({k: _column(cols[k], f) for k, f in features.items()})
 
 

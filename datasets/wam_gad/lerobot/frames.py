@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ExportError
+from ..errors import ExportError, RecordError
 from ..records import ControllerTicks, Outcome, cartesian_width
 
 LEVELS = ("controller", "policy")
@@ -191,17 +191,7 @@ def observation_times(ep) -> np.ndarray:
 def _tracked_pose(ep, t_obs: np.ndarray) -> np.ndarray:
     """The object's pose (position, quaternion wxyz) at the camera frame of
     each observation, held from the last frame that tracked it."""
-    fr = ep.tracking
     try:
-        tr = fr.track(ep.info.object)
-    except (KeyError, ExportError):
+        return ep.tracking.held_pose(ep.info.object, t_obs)
+    except (KeyError, RecordError):
         raise ExportError(f"experiment {ep.info.uuid}: the {ep.info.object} was never tracked") from None
-    pose = np.concatenate([tr.position, tr.quaternion], axis=1)
-    ok = np.asarray(tr.tracked, bool) & np.isfinite(pose).all(axis=1)
-    if not ok.any():
-        raise ExportError(f"experiment {ep.info.uuid}: the {ep.info.object} was never tracked")
-    last = np.where(ok, np.arange(len(ok)), -1)
-    last = np.maximum.accumulate(last)
-    last[last < 0] = int(np.flatnonzero(ok)[0])          # before the first fit: the first fitted pose
-    i = np.clip(np.searchsorted(fr.t, t_obs + 1e-9, side="right") - 1, 0, len(fr.t) - 1)
-    return pose[last[i]]

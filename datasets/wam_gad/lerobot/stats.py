@@ -44,6 +44,15 @@ def episode_stats(feature: str, values: np.ndarray) -> Stats:
     return out
 
 
+def image_stats(feature: str, frames: np.ndarray) -> Stats:
+    """LeRobot's image statistics: per channel of frames (k, H, W, 3) uint8,
+    in [0, 1], shaped (3, 1, 1); ``count`` the frames."""
+    out = {k: v.reshape(3, 1, 1) for k, v in episode_stats(feature, frames.reshape(-1, 3) / 255.0).items()
+           if k != "count"}
+    out["count"] = np.array([len(frames)], np.int64)
+    return out
+
+
 def aggregate(per_episode: Sequence[Stats]) -> Stats:
     """One feature's dataset statistics from its episodes' (LeRobot's
     ``aggregate_feature_stats``)."""

@@ -13,7 +13,6 @@ from typing import Any
 import numpy as np
 
 from ..errors import ExportError
-from .stats import QUANTILES
 
 VIDEO_FILE = "videos/{key}/chunk-000/file-000.mp4"
 CODEC, PIX_FMT = "libsvtav1", "yuv420p"
@@ -67,14 +66,3 @@ class VideoWriter:
                 "info": {"video.height": self.height, "video.width": self.width, "video.codec": "av1",
                          "video.pix_fmt": PIX_FMT, "video.is_depth_map": False, "video.fps": self.fps,
                          "video.channels": 3, "has_audio": False}}
-
-
-def image_stats(frames: np.ndarray) -> dict[str, np.ndarray]:
-    """LeRobot's image statistics: per channel, of values in [0, 1], shaped (3, 1, 1)."""
-    x = frames.reshape(-1, 3).astype(np.float64) / 255.0
-    q = np.quantile(x, list(QUANTILES.values()), axis=0)
-    shape = (3, 1, 1)
-    out = {"min": x.min(0).reshape(shape), "max": x.max(0).reshape(shape), "mean": x.mean(0).reshape(shape),
-           "std": x.std(0).reshape(shape), "count": np.array([len(frames)], np.int64)}
-    out.update({k: q[i].reshape(shape) for i, k in enumerate(QUANTILES)})
-    return out
