@@ -89,11 +89,11 @@ def make_venv(venv: Path) -> Path:
     return py
 
 
-def record(env: gym.Env, db, objects_seeds: list[tuple[str, int]]) -> list[int]:
+def record(env: gym.Env, db, seeds: range) -> list[int]:
     rec = wam_gad.RecordEpisodes(env, db=db, experiment_type="scripted-grasp")
     policy = ScriptedGrasp(rec)
     ids = []
-    for _, seed in objects_seeds:
+    for seed in seeds:
         run_episode(rec, policy, seed)
         ids.append(rec.experiment_id)
     rec.close()
@@ -114,7 +114,7 @@ def record_real(db, episodes: int) -> list[int]:
         env = gym.make("WAMGraspReal-v0", objects="box", operator=lab.operator, calibration=str(cal),
                        backend=dict(wamd=a["wamd"], hand_port=a["hand_port"], natnet=a["natnet"],
                                     natnet_multicast=False))
-        return record(env, db, [("box", s) for s in range(episodes)])
+        return record(env, db, range(episodes))
 
 
 def main() -> int:
@@ -131,7 +131,7 @@ def main() -> int:
     images = EpisodeImages()           # the overview and close-up cameras, 320x240, rendered from each record
     with wam_gad.Database(out / "gad.sqlite") as db:
         paths = {"sim": record(gym.make("WAMGrasp-v0", objects=("box", "cylinder")), db,
-                               [("", s) for s in range(args.episodes)])}
+                               range(args.episodes))}
         if not args.no_real:
             paths["real"] = record_real(db, args.episodes)
         for path, ids in paths.items():

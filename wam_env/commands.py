@@ -18,7 +18,7 @@ from wam_description.urdf import to_urdf
 from wam_gad import RecordEpisodes
 from wam_gad.db import Database
 from wam_gad.rerun_log import RerunLogger
-from wam_gad.viewer import has_display, rerun_executable
+from wam_gad.viewer import NO_DISPLAY, has_display, rerun_executable
 
 from .scripted import ScriptedGrasp
 from .sim import SimArm, SimConfig
@@ -52,9 +52,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 def grasp_demo(args: argparse.Namespace) -> int:
     """`make demo`: one scripted grasp, recorded to the database and to Rerun."""
     if args.spawn and not has_display():
-        print("wam demo: --spawn opens a viewer window, and this machine has no display (neither DISPLAY nor "
-              "WAYLAND_DISPLAY is set); the recording is saved anyway: look at it with `wam view FILE.rrd`",
-              file=sys.stderr)
+        print(f"wam demo: --spawn opens a viewer window, and {NO_DISPLAY}; the recording is saved anyway: "
+              "look at it with `wam view FILE.rrd`", file=sys.stderr)
         return 2
     args.out.mkdir(parents=True, exist_ok=True)
     db = Database(args.db)

@@ -12,14 +12,16 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import subprocess
 import sys
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from .db import Database   # the [db] extra: without it `wam --help` names it instead of offering `wam db`
-from .db import create_postgresql_database
+from .db import Database, create_postgresql_database   # the [db] extra: without it `wam --help` names it
 from .errors import DatabaseUnavailableError, GADError, NotAGraspDatabaseError
+from .viewer import (GRPC_PORT, LOOPBACK, NO_DISPLAY, WEB_PORT, FileServer, WebViewer, has_display,  # stdlib only
+                     rerun_executable, wait_for_interrupt)
 
 
 def _when(s: str) -> datetime:
@@ -205,11 +207,10 @@ def cmd_query(a: argparse.Namespace) -> int:
 
 def cmd_replay(a: argparse.Namespace) -> int:
     from .rerun_log import replay_from_database
-    from .viewer import has_display, wait_for_interrupt
 
     if a.spawn and not has_display():
-        print("wam db replay: --spawn opens a window, and this machine has no display (neither DISPLAY nor "
-              "WAYLAND_DISPLAY is set); use --serve (a web viewer on 127.0.0.1) or --save FILE.rrd", file=sys.stderr)
+        print(f"wam db replay: --spawn opens a window, and {NO_DISPLAY}; use --serve (a web viewer on {LOOPBACK}) "
+              "or --save FILE.rrd", file=sys.stderr)
         return 2
     if not (a.save or a.spawn or a.serve):
         if has_display():
@@ -245,18 +246,14 @@ def cmd_migrate(a: argparse.Namespace) -> int:
 
 
 def _viewer_options(s: argparse.ArgumentParser) -> None:
-    s.add_argument("--bind", default="127.0.0.1", help="address the web viewer listens on (default: 127.0.0.1; "
-                                                      "0.0.0.0 shows it to the network)")
-    s.add_argument("--web-port", type=int, default=9090, help="the web viewer's page (default: 9090)")
-    s.add_argument("--grpc-port", type=int, default=9876, help="the viewer's gRPC server (default: 9876)")
+    s.add_argument("--bind", default=LOOPBACK, help=f"address the web viewer listens on (default: {LOOPBACK}; "
+                                                   "0.0.0.0 shows it to the network)")
+    s.add_argument("--web-port", type=int, default=WEB_PORT, help=f"the web viewer's page (default: {WEB_PORT})")
+    s.add_argument("--grpc-port", type=int, default=GRPC_PORT, help=f"the viewer's gRPC server (default: {GRPC_PORT})")
 
 
 def cmd_view(a: argparse.Namespace) -> int:
     """``wam view FILE.rrd``: a window where there is a display, else the web viewer."""
-    import subprocess
-
-    from .viewer import FileServer, WebViewer, has_display, rerun_executable, wait_for_interrupt
-
     path = Path(a.file)
     if not path.is_file():
         print(f"wam view: {path}: no such file (a Rerun recording, .rrd)", file=sys.stderr)

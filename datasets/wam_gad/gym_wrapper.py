@@ -251,7 +251,7 @@ def _missing_message(missing: list[str], env_name: str) -> str:
     rest = [m for m in missing if m != "policy"]
     if rest:
         what.append(f'{env_name}.reset gave no {", ".join(rest)} in info["experiment"] '
-                    f'(an environment describes its robot there: {", ".join(REQUIRED_EPISODE_FIELDS[:-1])})')
+                    f'(an environment describes its robot there: {", ".join(f for f in REQUIRED_EPISODE_FIELDS if f != "policy")})')
     return "episode not recorded: " + "; ".join(what)
 
 

@@ -29,7 +29,8 @@ from .errors import DatabaseUnavailableError
 RUN_AS_USER = "embedded_postgres"
 
 
-def _free_port() -> int:
+def free_port() -> int:
+    """A TCP port free on loopback now (the OS's choice)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -103,7 +104,7 @@ class EmbeddedPostgres:
                 raise DatabaseUnavailableError(f"initdb failed in {self.data}:\n{r.stdout}\n{r.stderr}")
         last = ""
         for _attempt in range(3):  # a port picked free can be taken before the server binds it
-            self.port = _free_port()
+            self.port = free_port()
             opts = f"-h 127.0.0.1 -p {self.port} -k {self.root}" + ("" if self.durable else " -c fsync=off")
             r = self._run("pg_ctl", "-D", str(self.data), "-l", str(self.log), "-o", opts, "-w",
                           "-t", str(int(self.start_timeout_s)), "start", timeout=self.start_timeout_s + 10)

@@ -58,7 +58,7 @@ import rerun.blueprint as rrb
 
 from .records import (ControllerTicks, EnvSteps, ExperimentInfo, HandSamples, Outcome, Record, TrackingFrames,
                       cartesian_axis, cartesian_width, is_cartesian)
-from .viewer import LOOPBACK, WebViewer
+from .viewer import GRPC_PORT, LOOPBACK, WEB_PORT, WebViewer
 from wam_description import load
 from wam_description.geometry import dh_constant
 from wam_description.scene import SceneConfig, table_z
@@ -69,6 +69,7 @@ _AXIS = "xyz"
 EYE = (1.9, -1.6, 0.7)                 # the 3-D view's eye and target, base frame (m)
 LOOK_AT = (0.35, 0.0, -0.25)
 _OBJECT_COLOUR = [200, 60, 50]
+_TOOL_COLOURS = {"actual": [30, 120, 220], "desired": [240, 160, 20]}     # the tool from q and from qdes
 
 
 # --------------------------------------------------------------------------- kinematics
@@ -214,7 +215,7 @@ class RerunLogger:
 
     # ---------------------------------------------------------------- sinks
     @classmethod
-    def spawn(cls, *, port: int = 9876, **kw: Any) -> RerunLogger:
+    def spawn(cls, *, port: int = GRPC_PORT, **kw: Any) -> RerunLogger:
         """Spawn (or reuse) a native viewer on ``port``. The ``rerun``
         executable is looked up in PATH, then next to this Python (a venv
         that is not activated still finds the viewer its rerun-sdk ships)."""
@@ -249,7 +250,7 @@ class RerunLogger:
         return logger
 
     @classmethod
-    def serve(cls, *, bind: str = LOOPBACK, web_port: int = 9090, grpc_port: int = 9876, **kw: Any) -> RerunLogger:
+    def serve(cls, *, bind: str = LOOPBACK, web_port: int = WEB_PORT, grpc_port: int = GRPC_PORT, **kw: Any) -> RerunLogger:
         """Stream the episodes into Rerun's web viewer on ``bind``
         (loopback by default; :class:`wam_gad.viewer.WebViewer`): open
         ``served_url`` in a browser. :meth:`close` stops the viewer."""
@@ -312,7 +313,7 @@ class RerunLogger:
             return
         self._send()
         if self._robot is not None:
-            for which, colour in (("actual", [30, 120, 220]), ("desired", [240, 160, 20])):
+            for which, colour in _TOOL_COLOURS.items():
                 pts = self._tool_path[which]
                 if pts:
                     rec.log(f"world/tool_path/{which}", rr.LineStrips3D([np.concatenate(pts)], colors=[colour],
@@ -403,8 +404,8 @@ class RerunLogger:
             else:
                 shape = rr.Ellipsoids3D(radii=[size[0]], colors=[_OBJECT_COLOUR], fill_mode="solid")
             rec.log(f"world/objects/{name}/geometry", shape, frame, static=True)
-        self._tool_path: dict[str, list[np.ndarray]] = {"actual": [], "desired": []}
-        for which, colour in (("actual", [30, 120, 220]), ("desired", [240, 160, 20])):
+        self._tool_path: dict[str, list[np.ndarray]] = {which: [] for which in _TOOL_COLOURS}
+        for which, colour in _TOOL_COLOURS.items():
             rec.log(f"world/tool/{which}", rr.CoordinateFrame("base"), rr.Points3D.from_fields(colors=[colour],
                                                                                              radii=[0.008]), static=True)
 
@@ -574,8 +575,8 @@ def log_episode(episode, logger: RerunLogger) -> None:
 
 
 def replay_from_database(db, experiment_id: int | str, *, save: str | os.PathLike | None = None,
-                         spawn: bool = False, serve: bool = False, bind: str = LOOPBACK, web_port: int = 9090,
-                         grpc_port: int = 9876) -> RerunLogger:
+                         spawn: bool = False, serve: bool = False, bind: str = LOOPBACK, web_port: int = WEB_PORT,
+                         grpc_port: int = GRPC_PORT) -> RerunLogger:
     """``wam db replay``: load an experiment and log it to Rerun (a file,
     a native viewer, or the web viewer on ``bind``)."""
     if save is not None:

@@ -25,6 +25,8 @@ from urllib.parse import quote
 from .errors import ViewerError
 
 LOOPBACK = "127.0.0.1"
+WEB_PORT, GRPC_PORT = 9090, 9876          # Rerun's own defaults: the web viewer's page, its gRPC server
+NO_DISPLAY = "this machine has no display (neither DISPLAY nor WAYLAND_DISPLAY is set)"
 
 
 def has_display() -> bool:
@@ -66,7 +68,7 @@ class WebViewer:
     """Rerun's web viewer on ``bind``: the page on ``web_port``, recordings
     into ``grpc_port``. A context manager; :meth:`url` is what to open."""
 
-    def __init__(self, *, bind: str = LOOPBACK, web_port: int = 9090, grpc_port: int = 9876):
+    def __init__(self, *, bind: str = LOOPBACK, web_port: int = WEB_PORT, grpc_port: int = GRPC_PORT):
         self.bind, self.web_port, self.grpc_port = bind, int(web_port), int(grpc_port)
         self.proc: subprocess.Popen | None = None
 

@@ -11,7 +11,6 @@ import os
 import queue
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -24,16 +23,11 @@ import pytest
 from PIL import Image
 
 from wam_env.cli import main as run_wam
+from wam_gad.pg_embedded import free_port
 
 pytestmark = pytest.mark.processes
 ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +42,7 @@ class _Served:
     """A `wam` viewer command run headless (no DISPLAY) until it prints its URL."""
 
     def __init__(self, *args: str):
-        self.web, self.grpc = _free_port(), _free_port()
+        self.web, self.grpc = free_port(), free_port()
         env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
         self.proc = subprocess.Popen([sys.executable, "-m", "wam_env.cli", *args, "--web-port", str(self.web),
                                       "--grpc-port", str(self.grpc)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
