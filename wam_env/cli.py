@@ -1,11 +1,22 @@
 """`wam`: the one command-line entry point. Each package adds its subcommands
-through an ``add_commands(subparsers)`` function in its ``cli`` module."""
+through an ``add_commands(subparsers)`` function in its ``cli`` module.
+
+Global options go before or after the subcommand, as git's: ``-q/--quiet``
+and ``-v/--verbose`` on every command (``--db`` on every command that reads or
+writes the grasp database). A command's results (tables, JSON lines, paths,
+URLs to open) are printed; what it says about its progress goes to the logger
+``"wam"`` (the program's voice, :data:`STATUS_LOGGER`), on stdout unless
+``--quiet``, with progress bars, which ``--quiet`` turns off too. ``--verbose``
+adds the debug log of the drivers, protocols and emulators on stderr
+(``-vv``: with times)."""
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import sys
+from typing import Iterator
 
 
 # Every module that contributes subcommands, and the extra that installs what it needs.
@@ -21,6 +32,9 @@ COMMAND_MODULES = {
     "wam_lab.cli": "lab",
 }
 PROJECT = ("wam_", "wamctl")
+# The packages whose loggers --verbose shows.
+PROJECT_LOGGERS = ("wam_description", "wamctl", "wam_bridge", "wam_lab", "wam_env", "wam_gad")
+STATUS_LOGGER = "wam"
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -43,6 +57,72 @@ def _import_commands(name: str):
         return e.name
 
 
+def add_output_options(parser: argparse.ArgumentParser, *, top: bool) -> None:
+    """``-q/--quiet`` and ``-v/--verbose``. Below the top, unset options leave
+    the top's value (SUPPRESS), so either place works."""
+    kw = {} if top else {"default": argparse.SUPPRESS}
+    group = parser.add_argument_group("output (before or after the command)")
+    group.add_argument("-q", "--quiet", action="store_true",
+                       help="only results and errors: no status lines, no progress bars", **kw)
+    group.add_argument("-v", "--verbose", action="count",
+                       help="also the drivers', protocols' and emulators' debug log on stderr (-vv: with times)",
+                       **({"default": 0} if top else kw))
+
+
+def subparsers_of(parser: argparse.ArgumentParser) -> Iterator[argparse.ArgumentParser]:
+    """Every parser below ``parser``, depth first (argparse keeps them in its
+    subparsers action, its one way to reach them)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in dict.fromkeys(action.choices.values()):     # aliases share a parser
+                yield child
+                yield from subparsers_of(child)
+
+
+class _ConsoleHandler(logging.Handler):
+    """Status lines on the stdout of the moment (a test's capture included),
+    warnings and the debug log on stderr; each line flushed, since other
+    programs wait on them."""
+
+    def __init__(self, level: int, timed: bool = False):
+        super().__init__(level)
+        self.timed = timed
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            status = record.name == STATUS_LOGGER and record.levelno == logging.INFO
+            stream = sys.stdout if status else sys.stderr
+            if status:
+                text = record.getMessage()
+            else:
+                when = f"{logging.Formatter().formatTime(record, '%H:%M:%S')}.{int(record.msecs):03d} " \
+                    if self.timed else ""
+                text = f"{when}{record.name}: {record.levelname.lower()}: {record.getMessage()}"
+            stream.write(text + "\n")
+            stream.flush()
+        except Exception:
+            self.handleError(record)
+
+
+_handlers: list[tuple[logging.Logger, logging.Handler]] = []
+
+
+def configure_output(quiet: bool = False, verbose: int = 0) -> None:
+    """The console for one run of ``wam`` (again for each run in one process)."""
+    for logger, handler in _handlers:
+        logger.removeHandler(handler)
+    _handlers.clear()
+    status = logging.getLogger(STATUS_LOGGER)
+    status.setLevel(logging.WARNING if quiet else logging.INFO)
+    _handlers.append((status, _ConsoleHandler(logging.DEBUG)))
+    if verbose:
+        for name in PROJECT_LOGGERS:
+            logging.getLogger(name).setLevel(logging.DEBUG)
+            _handlers.append((logging.getLogger(name), _ConsoleHandler(logging.DEBUG, timed=verbose > 1)))
+    for logger, handler in _handlers:
+        logger.addHandler(handler)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(
         prog="wam", description="WAM grasping test bed: simulation, controller, bridge and grasp database.",
@@ -63,6 +143,9 @@ def build_parser() -> argparse.ArgumentParser:
             missing["wam_env.resim"] = ("sim", resim)
         else:
             resim.add_db_commands(added["wam_gad.cli"])
+    add_output_options(parser, top=True)
+    for child in subparsers_of(parser):
+        add_output_options(child, top=False)
     if missing:
         parser.epilog = "not installed here (no " + ", ".join(sorted({m for _, m in missing.values()})) + "): " + \
             "; ".join(f"{n} (pip install 'wam-testbed[{x}]')" for n, (x, _) in missing.items())
@@ -72,6 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    configure_output(args.quiet, args.verbose)
     return int(args.func(args) or 0)
 
 

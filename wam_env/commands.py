@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import json
 import subprocess
 import sys
@@ -22,6 +23,8 @@ from wam_gad.viewer import NO_DISPLAY, has_display, rerun_executable
 
 from .scripted import ScriptedGrasp
 from .sim import SimArm, SimConfig
+
+say = logging.getLogger("wam").info   # status lines: the program's voice (wam_env.cli; --quiet hides them)
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -76,7 +79,7 @@ def grasp_demo(args: argparse.Namespace) -> int:
     summary = {"success": bool(info.get("is_success", False)), "steps": steps, "object": args.object,
                "experiment_id": experiment, "database": db.display_url,     # no password in what is printed
                "rrd": str(rrd)}
-    print(f"scripted grasp of the {args.object}: {'success' if summary['success'] else 'failure'} in {steps} steps; "
+    say(f"scripted grasp of the {args.object}: {'success' if summary['success'] else 'failure'} in {steps} steps; "
           f"recorded as experiment {experiment} in {summary['database']}; look at it with: wam view {rrd}")
     print(json.dumps(summary))
     if args.spawn:
@@ -137,7 +140,7 @@ def demo(args: argparse.Namespace) -> int:
         summary["plot"] = str(png)
     except ModuleNotFoundError:
         summary["plot"] = None
-    print(f"controller on the simulated {args.arm}: {summary['ticks']} ticks at 500 Hz, "
+    say(f"controller on the simulated {args.arm}: {summary['ticks']} ticks at 500 Hz, "
           f"max |q - q_des| = {summary['pos_err_max_rad']:.5f} rad, faults = {summary['faults']}")
     print(json.dumps(summary))
     return 0 if summary["faults"] == 0 else 1

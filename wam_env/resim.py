@@ -13,6 +13,7 @@ with the ``wam`` commands on top of both layers.
 from __future__ import annotations
 
 import argparse
+import logging
 import importlib
 import json
 from collections.abc import Mapping
@@ -28,6 +29,8 @@ from wam_gad.records import ControllerTicks
 from wam_gad.replay import ReplayCommands, TrajectoryDistance, commands, database, trajectory_distance
 
 from .episode_video import EpisodeImages
+
+say = logging.getLogger("wam").info   # status lines: the program's voice (wam_env.cli; --quiet hides them)
 
 
 def make_env(cmds: ReplayCommands, **overrides: Any):
@@ -124,13 +127,13 @@ def cmd_resim(a: argparse.Namespace) -> int:
     if a.json:
         print(json.dumps(d, indent=2))
     else:
-        print(f"replayed experiment {res.experiment_id}: {res.steps_run}/{res.steps_recorded} steps"
+        say(f"replayed experiment {res.experiment_id}: {res.steps_run}/{res.steps_recorded} steps"
               + (" (episode ended early)" if res.ended_early else ""))
         if res.distance:
-            print(f"joint-position error vs recorded: RMS {res.distance.rms:.3e} rad, max {res.distance.max:.3e} rad "
+            say(f"joint-position error vs recorded: RMS {res.distance.rms:.3e} rad, max {res.distance.max:.3e} rad "
                   f"over {res.distance.n_aligned} ticks ({res.distance.span_s:.3f} s)")
         if res.replay_experiment_id:
-            print(f"recorded as experiment {res.replay_experiment_id}")
+            say(f"recorded as experiment {res.replay_experiment_id}")
     return 0
 
 

@@ -48,7 +48,7 @@ def _udp_monitor(args) -> int:
     t0 = time.monotonic()
     with StopSignal() as stop, client:
         with tqdm(total=round(args.duration, 1), unit="s", desc="udp-monitor", file=sys.stderr,
-                  bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s {postfix}") as bar:
+                  bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s {postfix}", disable=args.quiet) as bar:
             while not stop.wait(0.1):
                 elapsed = time.monotonic() - t0
                 s = client.stats()

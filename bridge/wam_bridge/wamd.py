@@ -12,6 +12,7 @@ and reads its JSON statistics lines.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import subprocess
 import sysconfig
@@ -29,6 +30,8 @@ import wamctl
 from wam_description import load
 from wam_description.geometry import collision_capsules
 from wam_description.urdf import to_urdf
+
+say = logging.getLogger("wam").info   # status lines: the program's voice (wam_env.cli; --quiet hides them)
 
 
 class WamdError(BridgeError):
@@ -300,5 +303,5 @@ def _run_cli(args) -> int:
     cfg = WamdConfig(arm=args.arm, can=args.can, rate_hz=args.rate, listen=args.listen, peers=args.peers,
                      duration_s=args.duration, urdf=args.urdf, extra=extra)
     path = write_config(cfg, args.workdir)
-    print(f"wamd config: {path}", flush=True)
+    say(f"wamd config: {path}")
     return subprocess.call([str(wamd_path()), "--config", str(path)])

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import sys
 import time
@@ -50,6 +51,8 @@ from .process_proxy import ProcessOptions, freeze_after_start, schedule_as_emula
 from .puck_emulator import EmulatorConfig as PuckConfig
 from .puck_emulator import PuckEmulator
 
+say = logging.getLogger("wam").info   # status lines: the program's voice (wam_env.cli; --quiet hides them)
+
 
 def _lab_emulate(args: argparse.Namespace) -> int:
     if args.place and args.place not in args.objects:
@@ -71,7 +74,7 @@ def _lab_emulate(args: argparse.Namespace) -> int:
             if args.json:
                 print(json.dumps(a), flush=True)
             else:
-                print(f"emulated lab running (Ctrl-C stops; {'SCHED_FIFO' if realtime else 'normal scheduling'})")
+                say(f"emulated lab running (Ctrl-C stops; {'SCHED_FIFO' if realtime else 'normal scheduling'})")
                 print(f"  CAN for wamd    : --can {a['wamd_can']}")
                 if "wamd" in a:
                     print(f"  wamd commands   : {a['wamd']}  (UDP, thesis B.4 packets)")
@@ -100,7 +103,7 @@ def _emulate_pucks(args) -> int:
     cfg = PuckConfig(arm=args.arm, motor_vers=args.motor_firmware, safety_vers=args.safety_firmware,
                          heartbeat_timeout_s=args.heartbeat_ms / 1e3, wake_time_s=args.wake_ms / 1e3,
                          auto_activate=args.auto_activate, zeroed=args.zeroed, held_until_active=args.held,
-                         initial_q=args.initial_q, record=lambda text: print(f"event: {text}", flush=True))
+                         initial_q=args.initial_q, record=lambda text: say(f"event: {text}"))
     try:
         emu = PuckEmulator(bus, cfg)
     except (ValueError, BridgeError) as e:
@@ -108,7 +111,7 @@ def _emulate_pucks(args) -> int:
         print(f"wam emulate-pucks: {e}", file=sys.stderr)
         return 2
     where = getattr(bus, "channel_info", args.can)
-    print(f"emulating {args.arm} pucks 1-{emu.dof} and safety module 10 on {where}", flush=True)
+    say(f"emulating {args.arm} pucks 1-{emu.dof} and safety module 10 on {where}")
     t0 = time.monotonic()
     next_status = t0 + args.status if args.status > 0 else float("inf")
     try:
@@ -119,9 +122,8 @@ def _emulate_pucks(args) -> int:
                     break
                 if now >= next_status:
                     s = emu.snapshot()
-                    print(f"status: t={s.sim_time:.1f}s safety={s.safety_mode.name} q={s.q.round(3).tolist()} "
-                          f"position requests={s.position_requests} frames rx/tx={s.frames_rx}/{s.frames_tx}",
-                          flush=True)
+                    say(f"status: t={s.sim_time:.1f}s safety={s.safety_mode.name} q={s.q.round(3).tolist()} "
+                          f"position requests={s.position_requests} frames rx/tx={s.frames_rx}/{s.frames_tx}")
                     next_status = now + args.status
     finally:
         bus.shutdown()
@@ -196,7 +198,7 @@ def _natnet_emulate(args: argparse.Namespace) -> int:
                 time.sleep(min(0.2, max(0.0, t_end - time.monotonic())))
         except KeyboardInterrupt:
             pass
-        print(f"sent {emu.frames_sent} frames ({emu.frames_dropped} dropped on purpose); requests {emu.requests}")
+        say(f"sent {emu.frames_sent} frames ({emu.frames_dropped} dropped on purpose); requests {emu.requests}")
     return 0
 
 

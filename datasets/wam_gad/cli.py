@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import logging
 import subprocess
 import sys
 from datetime import datetime, timezone
@@ -22,6 +23,8 @@ from .db import Database, create_postgresql_database   # the [db] extra: without
 from .errors import DatabaseUnavailableError, GADError, NotAGraspDatabaseError
 from .viewer import (GRPC_PORT, LOOPBACK, NO_DISPLAY, WEB_PORT, FileServer, WebViewer, has_display,  # stdlib only
                      rerun_executable, wait_for_interrupt)
+
+say = logging.getLogger("wam").info   # status lines: the program's voice (wam_env.cli; --quiet hides them)
 
 
 def _when(s: str) -> datetime:
@@ -146,7 +149,7 @@ def cmd_export(a: argparse.Namespace) -> int:
         rep = export_lerobot(db, ids, a.out, level=a.level, images=images, overwrite=a.overwrite,
                              progress=not a.quiet)
     per = "controller tick" if rep.level == "controller" else "environment step"
-    print(f"exported {rep.episodes} episodes, {rep.frames} frames (one per {per}) at {rep.fps} Hz to {rep.root} "
+    say(f"exported {rep.episodes} episodes, {rep.frames} frames (one per {per}) at {rep.fps} Hz to {rep.root} "
           f"(LeRobot v3.0)" + (f"; skipped experiments {list(rep.skipped)} (nothing at this level)" if rep.skipped
                                else ""))
     return 0
@@ -169,7 +172,7 @@ def cmd_delete(a: argparse.Namespace) -> int:
             print("pass --yes to delete")
             return 1
         n = db.delete([r.id for r in recs])
-    print(f"deleted {n} experiments")
+    say(f"deleted {n} experiments")
     return 0
 
 
@@ -217,12 +220,12 @@ def cmd_replay(a: argparse.Namespace) -> int:
             a.spawn = True
         else:
             a.serve = True
-            print("no display here: serving the replay in Rerun's web viewer (or --save FILE.rrd)", flush=True)
+            say("no display here: serving the replay in Rerun's web viewer (or --save FILE.rrd)")
     with open_database(a) as db:
         logger = replay_from_database(db, a.id, save=a.save, spawn=a.spawn, serve=a.serve, bind=a.bind,
                                       web_port=a.web_port, grpc_port=a.grpc_port)
     if a.save:
-        print(f"saved {logger.paths[0]}")
+        say(f"saved {logger.paths[0]}")
     elif a.serve:
         print(f"open {logger.served_url} in a browser; Ctrl-C to stop", flush=True)
         wait_for_interrupt()
@@ -261,7 +264,7 @@ def cmd_view(a: argparse.Namespace) -> int:
     if not a.serve:
         if has_display():
             return subprocess.run([str(rerun_executable()), str(path)]).returncode
-        print("no display here: serving the recording in Rerun's web viewer", flush=True)
+        say("no display here: serving the recording in Rerun's web viewer")
     files = FileServer(path.parent, bind=a.bind)
     try:
         with WebViewer(bind=a.bind, web_port=a.web_port, grpc_port=a.grpc_port) as viewer:
@@ -317,7 +320,7 @@ def cmd_init(a: argparse.Namespace) -> int:
     try:
         with Database(url, create=False, migrate=False, read_only=True) as db:
             n = db.counts().get("experiment", 0)
-            print(f"{db.display_url} is already a grasp database (schema version {db.version}, {n} experiments); "
+            say(f"{db.display_url} is already a grasp database (schema version {db.version}, {n} experiments); "
                   "nothing changed")
             return 0
     except NotAGraspDatabaseError:
@@ -326,7 +329,7 @@ def cmd_init(a: argparse.Namespace) -> int:
         if not create_postgresql_database(url, e):
             raise
     with Database(url, create=True, migrate=True) as db:
-        print(f"created an empty grasp database at {db.display_url} (schema version {db.version})")
+        say(f"created an empty grasp database at {db.display_url} (schema version {db.version})")
     return 0
 
 
@@ -377,13 +380,11 @@ def add_commands(subparsers):
     s.add_argument("--image-size", type=_size, default=(320, 240), metavar="WxH",
                    help="policy level: image width x height, even numbers (default: 320x240)")
     s.add_argument("--overwrite", action="store_true")
-    s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=guard(cmd_export))
 
     s = sub.add_parser("import", help="import a dataset written by `wam db export`")
     s.add_argument("path")
     s.add_argument("--skip-existing", action="store_true", help="skip experiments whose uuid is present")
-    s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=guard(cmd_import))
 
     s = sub.add_parser("delete", help="delete experiments and all their samples")

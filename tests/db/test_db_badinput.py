@@ -209,7 +209,7 @@ def test_a_database_on_read_only_storage_opens_for_reading(read_only_storage, tm
         with pytest.raises(wam_gad.ReadOnlyDatabaseError, match="opened read-only"):
             db.recorder().begin(ExperimentInfo())
     for command in (["list"], ["show", str(episode.id)], ["info"],
-                    ["export", str(episode.id), "--out", str(tmp_path / "exported"), "--quiet"]):
+                    ["export", str(episode.id), "--out", str(tmp_path / "exported")]):
         assert run_wam(["db", "--db", str(path), *command]) == 0, capsys.readouterr().err
     out = capsys.readouterr().out
     assert "exported 1 episodes" in out and episode.info.uuid in out

@@ -85,14 +85,15 @@ def test_show_query_and_delete(lab, capsys):
 
 
 def test_export_import_and_resim(lab, tmp_path, capsys):
-    rc, out, _ = run(capsys, "--db", lab, "export", "--policy", "p1", "--type", "grasp", "--out",
-                     str(tmp_path / "ds"), "--quiet")
+    rc, out, err = run(capsys, "--db", lab, "export", "--policy", "p1", "--type", "grasp", "--out",
+                       str(tmp_path / "ds"))
     assert rc == 0 and "exported 2 episodes, 800 frames (one per controller tick) at 1000 Hz" in out
+    assert "export (controller level)" in err                   # the progress bar
     rc, _, err = run(capsys, "--db", lab, "export", "--out", str(tmp_path / "x"))
     assert rc == 2 and "give experiment ids, filters or --all" in err
     other = str(tmp_path / "other.sqlite")
-    rc, out, _ = run(capsys, "--db", other, "import", str(tmp_path / "ds"), "--quiet")
-    assert rc == 0 and "imported 2 episodes" in out
+    rc, out, err = run(capsys, "--db", other, "import", str(tmp_path / "ds"), "--quiet")
+    assert rc == 0 and "imported 2 episodes" in out and err == ""   # the ids are the result; no bar
     rc, out, _ = run(capsys, "--db", other, "import", str(tmp_path / "ds"), "--quiet")
     assert rc == 1  # the uuids are there already
     rc, out, _ = run(capsys, "--db", other, "resim", "1", "--json")

@@ -128,5 +128,4 @@ def add_commands(subparsers) -> None:
     p.add_argument("--arm", default="wam4", help="robot description (default wam4)")
     p.add_argument("--camera-distance", type=float, nargs=2, default=(0.5, 2.0), metavar=("MIN", "MAX"),
                    help="range of the robot base's distance from the camera origin (m)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_calibrate)

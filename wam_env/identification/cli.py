@@ -204,9 +204,9 @@ def _failed(args, name: str, e) -> int:
     return 2
 
 
-def _bar(total: int, desc: str):
+def _bar(total: int, desc: str, quiet: bool):
     from tqdm import tqdm
-    return tqdm(total=total, desc=desc, unit="step", file=sys.stderr)
+    return tqdm(total=total, desc=desc, unit="step", file=sys.stderr, disable=quiet)
 
 
 # --------------------------------------------------------------------------
@@ -226,7 +226,7 @@ def run_gravity(args) -> int:
     configs = gravity.design_configurations(args.configs, workspace=ws, rng=args.seed)
     print(f"{len(configs)} configurations, cond(A) = {np.linalg.cond(gravity.stacked_regressor(configs)):.3f}")
     try:
-        with _bar(len(configs), "gravity holds") as bar:
+        with _bar(len(configs), "gravity holds", args.quiet) as bar:
             samples = gravity.measure_holding_torques(arm, configs, limits=limits, settle=args.settle,
                                                       window=args.window, workspace=ws, progress=bar.update)
     except IdentificationError as e:
@@ -265,7 +265,7 @@ def run_friction(args) -> int:
         print(f"--joints must be within 1..{robot.dof} and --speeds within (0, 1]", file=sys.stderr)
         return 1
     try:
-        with _bar(len(joints), "friction joints") as bar:
+        with _bar(len(joints), "friction joints", args.quiet) as bar:
             model, datas = friction.identify(arm, robot, joints=joints, limits=_limits(args), settings=settings,
                                              progress=bar.update)
     except IdentificationError as e:
@@ -288,7 +288,7 @@ def run_dynamics(args) -> int:
     s = dynamics.ExcitationSettings(period=args.period, periods=args.periods, harmonics=args.harmonics,
                                     maxiter=args.maxiter)
     try:
-        with _bar(2 * args.maxiter, "excitation design (iterations)") as bar:
+        with _bar(2 * args.maxiter, "excitation design (iterations)", args.quiet) as bar:
             model, val, _ = dynamics.identify(arm, robot, limits=_limits(args), settings=s, rng=args.seed,
                                               progress=bar.update)
     except IdentificationError as e:
@@ -337,7 +337,7 @@ def run_gains(args) -> int:
         sets = {"Table B.3": (g.kp, g.ki, g.kd), "eqs. 2.32-2.33": (G.kp, np.full(robot.dof, args.ki), G.kd)}
         results = {}
         try:
-            with _bar(len(sets) * robot.dof, "step responses") as bar:
+            with _bar(len(sets) * robot.dof, "step responses", args.quiet) as bar:
                 for name, gs in sets.items():
                     results[name] = gains.step_report(arm, gs, amplitude=args.amplitude, limits=limits,
                                                       progress=bar.update)

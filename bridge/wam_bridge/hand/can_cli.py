@@ -221,4 +221,3 @@ def add_can_commands(subparsers) -> None:
     a.add_argument("--rate", type=float, default=None, help="cycle rate, Hz (default: as fast as the bus)")
     a.add_argument("--strain-every", type=positive_int, default=1, help="read SG every n-th cycle")
     a.add_argument("--out", help="write samples as JSON lines to this file")
-    a.add_argument("--quiet", action="store_true", help="no progress bar")

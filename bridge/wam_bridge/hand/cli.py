@@ -265,19 +265,5 @@ def add_commands(subparsers) -> None:
     a.add_argument("--rt-baud", type=int, default=None, help="switch the link to this rate first (e.g. 38400)")
     a.add_argument("--rate", type=float, default=None, help="cycle rate in Hz (default: as fast as the link)")
     a.add_argument("--temperature", action="store_true", help="include the temperature byte (LFT)")
-    a.add_argument("--quiet", action="store_true", help="no progress bar")
 
     add_can_commands(subparsers)   # the BH8-280 over CAN
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="wam_bridge.hand", description="BarrettHand drivers")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    sub.required = True
-    add_commands(sub)
-    args = parser.parse_args(argv)
-    return int(args.func(args) or 0)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

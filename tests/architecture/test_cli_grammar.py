@@ -1,0 +1,95 @@
+"""One CLI grammar (issue 19, item 4): every `wam` command takes the global
+options -q/--quiet and -v/--verbose before or after its name, as git's; a
+command's results are printed, its status lines go through the "wam" logger
+(hidden by --quiet), and --verbose shows the drivers' debug log on stderr."""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+import socket
+import subprocess
+import sys
+
+import pytest
+
+from wam_env.cli import build_parser, configure_output, main as wam, subparsers_of
+
+WAM = [sys.executable, "-m", "wam_env.cli"]
+
+
+def leaf_parsers():
+    """Every command a user can run: the parsers that have no subcommands."""
+    return [p for p in subparsers_of(build_parser()) if not any(p2 for p2 in subparsers_of(p))]
+
+
+@pytest.fixture(autouse=True)
+def _restore_console():
+    yield
+    configure_output()
+
+
+def test_every_command_takes_quiet_and_verbose_after_its_name():
+    leaves = leaf_parsers()
+    assert len(leaves) > 30            # the whole CLI, not one corner of it
+    for p in leaves:
+        options = {s for a in p._actions for s in a.option_strings}
+        assert {"-q", "--quiet", "-v", "--verbose"} <= options, p.prog
+
+
+def test_every_command_that_opens_the_database_takes_db_after_its_name():
+    for p in subparsers_of(build_parser()):
+        if p.prog.startswith("wam db ") and not any(subparsers_of(p)):
+            assert "--db" in {s for a in p._actions for s in a.option_strings}, p.prog
+
+
+@pytest.mark.parametrize("argv", [["-q", "db", "init", "{path}"], ["db", "-q", "init", "{path}"],
+                                  ["db", "init", "{path}", "--quiet"]])
+def test_quiet_in_any_place_hides_status_lines_and_keeps_the_work(argv, tmp_path, capsys):
+    path = tmp_path / "gad.sqlite"
+    assert wam([a.format(path=path) for a in argv]) == 0
+    out = capsys.readouterr()
+    assert out.out == "" and out.err == "" and path.is_file()
+
+
+def test_without_quiet_a_command_says_what_it_did_and_results_stay_with_quiet(tmp_path, capsys):
+    path = tmp_path / "gad.sqlite"
+    assert wam(["db", "init", str(path)]) == 0
+    assert capsys.readouterr().out.startswith("created an empty grasp database at sqlite:///")
+    assert wam(["db", "list", "--db", str(path), "--quiet"]) == 0        # a result: printed even when quiet
+    assert capsys.readouterr().out == "no matching experiments\n"
+    assert wam(["db", "info", "-q", "--db", str(path)]) == 0
+    assert "schema version" in capsys.readouterr().out
+
+
+def test_verbose_shows_the_project_loggers_debug_lines_with_their_names(tmp_path, capsys):
+    assert wam(["db", "init", str(tmp_path / "gad.sqlite"), "-v"]) == 0
+    logging.getLogger("wam_bridge.cannelloni").debug("a frame")
+    logging.getLogger("urllib3").debug("not ours")                       # other libraries stay as they were
+    err = capsys.readouterr().err
+    assert "wam_bridge.cannelloni: debug: a frame" in err and "not ours" not in err
+    configure_output()                                                   # the next run, not verbose
+    logging.getLogger("wam_bridge.cannelloni").debug("hidden")
+    assert "hidden" not in capsys.readouterr().err
+
+
+def test_verbose_shows_a_driver_dropping_a_malformed_datagram():
+    """A real process: `wam udp-monitor -v` logs why it dropped a datagram
+    (wam_bridge.client, at debug), which it otherwise does silently."""
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sender.bind(("127.0.0.1", 0))
+    proc = subprocess.Popen([*WAM, "udp-monitor", "-v", "--bind", "127.0.0.1:0", "--controller",
+                             f"127.0.0.1:{sender.getsockname()[1]}", "--duration", "2"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    try:
+        port = int(re.search(r"listening on 127\.0\.0\.1:(\d+)", proc.stdout.readline()).group(1))
+        sender.sendto(b"not a packet", ("127.0.0.1", port))
+        out, err = proc.communicate(timeout=30)
+    finally:
+        sender.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert re.search(r"wam_bridge\.client: debug: dropped feedback datagram from .*127\.0\.0\.1", err), err
