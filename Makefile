@@ -36,20 +36,31 @@ $(VPY):
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
 
-# torch first, pinned to the CPU wheel this machine keeps on disk: left to
-# stable-baselines3's open range, pip would fetch a multi-GB CUDA build.
+# Stage 2 installs only what the C++ build needs; stage 3 compiles the core
+# (pip install --no-deps -e .) while a second pip installs torch and every
+# dependency beside it: the compile is CPU, the installs mostly unpacking, and
+# in sequence they took 129 s + 60 s on 2 cores. torch is pinned to the CPU
+# wheel this machine keeps on disk: left to stable-baselines3's open range,
+# pip would fetch a multi-GB CUDA build.
 TORCH := torch==2.13.0
+EXTRAS := all test
+# each line of the two pips, prefixed with which it is
+TAG     = sed -u 's/^/[$(1)] /'
 
 $(VENV)/.deps: pyproject.toml | $(VPY)
-	$(call STAGE,"2/3 torch (CPU) and the C++ build's requirements")
-	$(PIP) install --progress-bar off $(TORCH) 2>&1 | { grep --line-buffered -v -E '$(PIP_NOISE)' || true; }
+	$(call STAGE,"2/3 the C++ build's requirements")
 	$(PIP) install --progress-bar off $(BUILD_REQS) 2>&1 | { grep --line-buffered -v -E '$(PIP_NOISE)' || true; }
 	touch $@
 
 # -v: scikit-build-core passes CMake's configure output and Ninja's [k/N] lines through
-$(VENV)/.installed: $(VENV)/.deps $(CORE_SRC) pyproject.toml
-	$(call STAGE,"3/3 the project: the C++ core compiles (a few minutes on 2 cores) and its dependencies install")
-	$(PIP) install -v --progress-bar off --no-build-isolation -e ".[all,test]" 2>&1 | { grep --line-buffered -v -E '$(PIP_NOISE)' || true; }
+$(VENV)/.installed: $(VENV)/.deps $(CORE_SRC) pyproject.toml scripts/requirements.py
+	$(call STAGE,"3/3 the C++ core compiles [build] while torch and the dependencies install [deps]; about 2 minutes")
+	$(VPY) scripts/requirements.py $(EXTRAS) > $(VENV)/requirements.txt
+	( $(PIP) install --progress-bar off $(TORCH) -r $(VENV)/requirements.txt 2>&1 \
+	    | { grep --line-buffered -v -E '$(PIP_NOISE)' || true; } | $(call TAG,deps) ) & deps=$$!; \
+	$(PIP) install -v --progress-bar off --no-build-isolation --no-deps -e . 2>&1 \
+	    | { grep --line-buffered -v -E '$(PIP_NOISE)' || true; } | $(call TAG,build); build=$$?; \
+	wait $$deps && exit $$build
 	touch $@
 
 clean:

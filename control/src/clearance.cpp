@@ -5,8 +5,6 @@
 #include <limits>
 #include <stdexcept>
 
-#include <pinocchio/algorithm/frames.hpp>
-#include <pinocchio/algorithm/kinematics.hpp>
 
 namespace wamctl {
 
@@ -42,11 +40,12 @@ double capsule_box_distance(const Vec3& a, const Vec3& b, double radius, const O
 PlacedCapsules resolve_capsules(const ArmModel& m, const std::vector<LinkCapsule>& capsules) {
   PlacedCapsules out;
   for (const auto& c : capsules) {
-    if (!m.pin.existFrame(c.link))
+    pinocchio::FrameIndex frame = 0;
+    if (!find_frame(m, c.link, frame))
       throw std::invalid_argument("controller config: capsule on unknown link '" + c.link + "'");
     if (!(c.radius >= 0) || !std::isfinite(c.radius) || !c.a.allFinite() || !c.b.allFinite())
       throw std::invalid_argument("controller config: capsule on '" + c.link + "' has a bad radius or end point");
-    out.frames.push_back(m.pin.getFrameId(c.link));
+    out.frames.push_back(frame);
   }
   out.a.resize(capsules.size());
   out.b.resize(capsules.size());
@@ -55,11 +54,13 @@ PlacedCapsules resolve_capsules(const ArmModel& m, const std::vector<LinkCapsule
 
 void place_capsules(const ArmModel& m, ArmData& d, const std::vector<LinkCapsule>& capsules, const VecN& q,
                     PlacedCapsules& out) {
-  pinocchio::forwardKinematics(m.pin, d.pin, PinVec(q));
+  forward_kinematics(m, d, q);
+  Mat3 R;
+  Vec3 p;
   for (size_t i = 0; i < capsules.size(); ++i) {
-    const auto& oMf = pinocchio::updateFramePlacement(m.pin, d.pin, out.frames[i]);
-    out.a[i] = oMf.act(capsules[i].a);
-    out.b[i] = oMf.act(capsules[i].b);
+    frame_pose(m, d, out.frames[i], R, p);
+    out.a[i] = R * capsules[i].a + p;
+    out.b[i] = R * capsules[i].b + p;
   }
 }
 

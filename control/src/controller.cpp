@@ -113,13 +113,12 @@ Controller::Controller(const ArmModel& model, const ControllerConfig& cfg)
   // of the joint placements along the chain plus the farthest capsule point
   // from its link's joint. So a joint travel Σ|Δq| moves no point by more
   // than reach_ · Σ|Δq| (the planned path's step between checks).
-  for (pinocchio::JointIndex i = 2; i < pinocchio::JointIndex(model_.pin.njoints); ++i)
-    reach_ += model_.pin.jointPlacements[i].translation().norm();
+  reach_ += chain_reach(model_);
   double local = 0;
   for (size_t c = 0; c < cfg_.capsules.size(); ++c) {
     const auto& cap = cfg_.capsules[c];
-    local = std::max(local, model_.pin.frames[placed_.frames[c]].placement.translation().norm() +
-                                std::max(cap.a.norm(), cap.b.norm()) + cap.radius);
+    local = std::max(local, frame_offset(model_, placed_.frames[c]) + std::max(cap.a.norm(), cap.b.norm()) +
+                                cap.radius);
   }
   reach_ += local;
   resize_pairs();

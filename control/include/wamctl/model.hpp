@@ -8,9 +8,14 @@
 // palm centre, thesis Table B.1).
 #pragma once
 
+#include <memory>
 #include <string>
 
-#include <pinocchio/multibody.hpp>
+// Declarations only: the translation units that run Pinocchio's algorithms
+// (model.cpp, model_urdf.cpp, clearance.cpp) include its headers themselves,
+// the others (the controller, the binding, wamd, the tools) no longer parse
+// them: 7 s of compiler time each.
+#include <pinocchio/multibody/fwd.hpp>
 
 #include "wamctl/types.hpp"
 
@@ -25,7 +30,7 @@ namespace wamctl {
 using PinVec = Eigen::Ref<const Eigen::VectorXd>;
 
 struct ArmModel {
-  pinocchio::Model pin;
+  std::shared_ptr<const pinocchio::Model> pin;  // constant: copies of an ArmModel share it
   int dof = 0;
   pinocchio::FrameIndex tool_frame = 0;
   pinocchio::FrameIndex elbow_frame = 0;  // D-H frame 3 (the elbow), for the VL1/VL2 speed check
@@ -39,11 +44,33 @@ struct ArmModel {
 
 struct ArmData {
   explicit ArmData(const ArmModel& model);
-  pinocchio::Data pin;
+  ArmData(const ArmData& other);             // a copy is a workspace of its own
+  ArmData& operator=(const ArmData& other);
+  ArmData(ArmData&&) noexcept;
+  ArmData& operator=(ArmData&&) noexcept;
+  ~ArmData();
+  std::unique_ptr<pinocchio::Data> pin;      // allocated once, here
   Mat6N J;        // 6×n tool Jacobian (thesis eq. 2.12 convention)
 };
 
-// G(q): the torques that hold the arm against gravity (eq. 2.1's G). -> data.pin.g
+// The sum of the distances (m) between consecutive joints from joint 2 to the
+// last: how far the chain reaches beyond joint 1's axis.
+double chain_reach(const ArmModel& m);
+
+// The distance (m) of a frame from its parent joint's origin.
+double frame_offset(const ArmModel& m, pinocchio::FrameIndex frame);
+
+// The frame named `name`, or false when the model has none.
+bool find_frame(const ArmModel& m, const std::string& name, pinocchio::FrameIndex& frame);
+
+// Forward kinematics at q (joint placements only), for frame_pose.
+void forward_kinematics(const ArmModel& m, ArmData& d, const VecN& q);
+
+// The pose of a frame in the base frame after forward_kinematics: rotation
+// and position (m).
+void frame_pose(const ArmModel& m, ArmData& d, pinocchio::FrameIndex frame, Mat3& R, Vec3& p);
+
+// G(q): the torques that hold the arm against gravity (eq. 2.1's G). -> out
 const VecN& gravity(const ArmModel& m, ArmData& d, const VecN& q, VecN& out);
 
 // Inverse dynamics (RNEA): M(q) a + C(q, v) v + G(q). -> out
