@@ -358,7 +358,9 @@ class WAMRealEnv(WAMEnv):
         k = len(log)
         self._step_faults |= int(np.bitwise_or.reduce(log.faults)) if k else 0
         nan4 = np.full((k, 4), np.nan)     # every command of this environment is a joint move (B.4.2: NaN)
-        return {"t": (log.block - self._block0) * self.wamd_arm.dt, "block": log.block, "mode": log.mode,
+        # t by wamd's clock, not block x period: a tick wamd skips (a missing CAN reply) counts no block,
+        # and under load block time fell 14 % behind the wall's (86 ms "steps" at 10 Hz)
+        return {"t": log.t - self._t_arm0, "block": log.block, "mode": log.mode,
                 "q": log.q, "qd": log.qd, "qdes": log.q_des, "qddes": log.qd_des, "wdes": nan4,
                 "wddes": nan4.copy(), "tau": log.tau}
 
@@ -448,7 +450,7 @@ class WAMRealEnv(WAMEnv):
             raise RealBackendError(f"the hand did not open within {b.hand_timeout_s:g} s")
         self._check_devices()
         # the arm to the ready pose
-        self._block0 = 0
+        self._t_arm0 = 0.0
         self._absorb(self._read_ticks())
         faults = self.wamd_arm.faults
         if faults:
@@ -481,7 +483,7 @@ class WAMRealEnv(WAMEnv):
         self._hand_worker.take_samples()
         ticks = self._read_ticks()
         self._absorb(ticks)
-        self._block0 = int(ticks["block"][-1])
+        self._t_arm0 += float(ticks["t"][-1])     # the episode's time 0: its last tick before the first step
         self._t0 = time.monotonic()
         deadline = self._t0 + b.track_timeout_s
         frames = None
