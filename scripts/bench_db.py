@@ -36,6 +36,8 @@ import numpy as np
 import wam_gad
 from wam_gad import ControllerTicks, EnvSteps, ExperimentInfo, HandSamples, Outcome, TrackableTrack, TrackingFrames
 from wam_gad.pg_embedded import EmbeddedPostgres
+from wam_gad.records import cartesian_width
+from wam_env.cli import OneLineParser
 
 N = 7
 BATCH = 10          # ticks per env step (1 kHz controller, 100 Hz policy)
@@ -49,7 +51,7 @@ def batches(total: int, seed: int = 0):
     pre-drawn random array so that generation costs little."""
     rng = np.random.default_rng(seed)
     pool = rng.normal(size=(4096, 5 * N))
-    nanw = np.full((BATCH, 4), np.nan)
+    nanw = np.full((BATCH, cartesian_width(N)), np.nan)   # the 7-DOF arm's Cartesian set point: 6 wide
     for s in range(total // BATCH):
         j = (s * BATCH) % (4096 - BATCH)
         v = pool[j:j + BATCH]
@@ -162,15 +164,18 @@ def layouts(tmp: Path, k: int = 100_000) -> dict[str, float]:
 
 
 def main() -> None:
+    ap = OneLineParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--ticks", type=int, default=TOTAL, help="controller ticks per insert run")
+    args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench-db-") as d:
         tmp = Path(d)
         load = os.getloadavg()[0]
         print("Grasp Acquisition Database benchmark (7-DOF ticks, 10 per env step; see the docstring)")
         print(f"machine: {os.cpu_count()} cores, load average {load:.1f} at start (shared machines vary 2-3x)\n")
-        sqlite_rate = sustained_insert(str(tmp / "insert.sqlite"))
+        sqlite_rate = sustained_insert(str(tmp / "insert.sqlite"), args.ticks)
         sqlite_load = episode_load(str(tmp / "load.sqlite"))
         with EmbeddedPostgres(tmp / "pg") as pg:  # durable: fsync on, as a lab server runs
-            pg_rate = sustained_insert(pg.create_database("insert_bench"))
+            pg_rate = sustained_insert(pg.create_database("insert_bench"), args.ticks)
             pg_load = episode_load(pg.create_database("load_bench"))
         lay = layouts(tmp)
     print(f"{'':38s} {'SQLite':>14s} {'PostgreSQL':>14s} {'thesis':>10s}")
