@@ -21,7 +21,7 @@ CORE_SRC := $(shell find control -path control/fuzz -prune -o -type f \( -name '
 demo: $(VENV)/.installed
 	$(VENV)/bin/wam demo
 
-test: $(VENV)/.installed $(VENV)/.browser
+test: $(VENV)/.complete $(VENV)/.browser
 	$(VPY) -m pytest -q
 
 # The web viewer test renders in a real headless Chromium (Debian's; Playwright drives it).
@@ -29,38 +29,46 @@ $(VENV)/.browser: | $(VPY)
 	command -v chromium >/dev/null || { apt-get update -q && apt-get install -y -q chromium; }
 	touch $@
 
-install: $(VENV)/.installed
+install: $(VENV)/.complete
 
 $(VPY):
-	$(call STAGE,"1/3 the virtual environment at $(VENV)")
+	$(call STAGE,"stage 1: the virtual environment at $(VENV)")
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
 
 # Stage 2 installs only what the C++ build needs; stage 3 compiles the core
-# (pip install --no-deps -e .) while a second pip installs torch and every
-# dependency beside it: the compile is CPU, the installs mostly unpacking, and
-# in sequence they took 129 s + 60 s on 2 cores. torch is pinned to the CPU
-# wheel this machine keeps on disk: left to stable-baselines3's open range,
-# pip would fetch a multi-GB CUDA build.
+# (pip install --no-deps -e .) while a second pip installs what the demo and
+# the lab need beside it (the compile is CPU, the installs mostly unpacking;
+# in sequence they took 129 s + 60 s on 2 cores); stage 4, for make test and
+# make install, adds torch, the learning and the test tools. torch is pinned
+# to the CPU wheel this machine keeps on disk: left to stable-baselines3's
+# open range, pip would fetch a multi-GB CUDA build.
 TORCH := torch==2.13.0
-EXTRAS := all test
+DEMO_EXTRAS := sim db viz lab
 # each line of the two pips, prefixed with which it is
 TAG     = sed -u 's/^/[$(1)] /'
 
 $(VENV)/.deps: pyproject.toml | $(VPY)
-	$(call STAGE,"2/3 the C++ build's requirements")
+	$(call STAGE,"stage 2: the C++ build's requirements")
 	$(PIP) install --progress-bar off $(BUILD_REQS) 2>&1 | { grep --line-buffered -v -E '$(PIP_NOISE)' || true; }
 	touch $@
 
 # -v: scikit-build-core passes CMake's configure output and Ninja's [k/N] lines through
 $(VENV)/.installed: $(VENV)/.deps $(CORE_SRC) pyproject.toml scripts/requirements.py
-	$(call STAGE,"3/3 the C++ core compiles [build] while torch and the dependencies install [deps]; about 2 minutes")
-	$(VPY) scripts/requirements.py $(EXTRAS) > $(VENV)/requirements.txt
-	( $(PIP) install --progress-bar off $(TORCH) -r $(VENV)/requirements.txt 2>&1 \
+	$(call STAGE,"stage 3: the C++ core compiles [build] while the dependencies install [deps]; about 2 minutes")
+	$(VPY) scripts/requirements.py $(DEMO_EXTRAS) > $(VENV)/requirements.txt
+	( $(PIP) install --progress-bar off -r $(VENV)/requirements.txt 2>&1 \
 	    | { grep --line-buffered -v -E '$(PIP_NOISE)' || true; } | $(call TAG,deps) ) & deps=$$!; \
 	$(PIP) install -v --progress-bar off --no-build-isolation --no-deps -e . 2>&1 \
 	    | { grep --line-buffered -v -E '$(PIP_NOISE)' || true; } | $(call TAG,build); build=$$?; \
 	wait $$deps && exit $$build
+	touch $@
+
+$(VENV)/.complete: $(VENV)/.installed
+	$(call STAGE,"stage 4: torch (CPU), the learning and the test tools")
+	$(VPY) scripts/requirements.py all test > $(VENV)/requirements-all.txt
+	$(PIP) install --progress-bar off $(TORCH) -r $(VENV)/requirements-all.txt 2>&1 \
+	    | { grep --line-buffered -v -E '$(PIP_NOISE)' || true; }
 	touch $@
 
 clean:

@@ -28,6 +28,7 @@ from wam_lab.emulated_wamd import puck_emulator_process
 from wam_bridge.client import ClientConfig, WamUdpClient
 from wam_lab.puck_emulator import EmulatorConfig
 from wam_bridge.wamd import Wamd, WamdConfig, free_udp_port
+from wam_env.cli import OneLineParser
 
 
 def run(rate: float, seconds: float) -> dict:
@@ -85,7 +86,7 @@ def run(rate: float, seconds: float) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=30.0, help="run length per rate (default 30 s)")
     args = ap.parse_args()
     res = {r: run(r, args.seconds) for r in (500.0, 1000.0)}

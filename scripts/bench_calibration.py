@@ -36,6 +36,7 @@ from wam_description.dh import DHChain
 from wam_env.calibration import design_by_name, random_camera_pose, simulated_source
 from wam_env.calibration.procedure import collect, fit
 from wam_bridge.tracking.frames import apply_transform, invert_transform
+from wam_env.cli import OneLineParser
 
 THESIS_MEAN_MM, THESIS_MAX_MM = 1.3, 4.0
 GOALS = {"pos_err_mm_max": 0.5, "rot_err_deg_max": 0.1, "residual_mean_mm": 0.7}
@@ -140,7 +141,7 @@ def plot_arcs(path: Path, first) -> None:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = OneLineParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--poses", type=int, default=20)
     ap.add_argument("--noise-mm", type=float, default=0.5, help="σ per axis (mm)")
     ap.add_argument("--seed", type=int, default=2011)

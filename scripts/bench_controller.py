@@ -27,6 +27,7 @@ import wamctl
 from wam_description import load
 from wam_description.urdf import to_urdf
 from wam_env.sim import SimConfig, controller_config
+from wam_env.cli import OneLineParser
 
 
 def bench_exe() -> Path:
@@ -70,7 +71,7 @@ def python_cartesian(arm: str, ticks: int) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--ticks", type=int, default=20000, help="ticks per case (default 20000)")
     args = ap.parse_args()
     results = {arm: cxx(arm, args.ticks) for arm in ("wam4", "wam7")}

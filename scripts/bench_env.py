@@ -41,6 +41,7 @@ import mujoco
 import numpy as np
 
 import wam_env  # noqa: F401
+from wam_env.cli import OneLineParser
 
 ROOT = Path(__file__).resolve().parent.parent
 FETCH_VENV = ROOT / ".venv-fetch"
@@ -102,7 +103,7 @@ def measure_fetch(seconds: float, seed: int) -> dict | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=5.0, help="wall seconds of stepping per measurement")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--setup-fetch", action="store_true", help=f"create {FETCH_VENV.name} ({', '.join(FETCH_REQS)})")

@@ -55,6 +55,7 @@ from wam_lab.emulated_wamd import EmulatedWamd, EmulatedWamdConfig
 from wam_description import load
 from wam_description.scene import BoxObstacle
 from wam_env.sim import SimArm, SimConfig
+from wam_env.cli import OneLineParser
 
 ROBOT = load("wam4")
 OUT = np.array([0.0, -0.9, 0.0, 2.2])
@@ -425,7 +426,7 @@ def fuzz(runs: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    p = OneLineParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--random-commands", type=int, default=60, help="commands in the random campaign")
     p.add_argument("--jerk-paths", type=int, default=40, help="random paths of the jerk scenario")

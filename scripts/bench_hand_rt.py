@@ -28,6 +28,7 @@ from wam_bridge.hand import BarrettHand, RealtimeConfig, SerialHandConfig
 from wam_lab.hand.emulator import EmulatorConfig, HandEmulator
 from wam_lab.hand.firmware import FirmwareConfig
 from wam_lab.hand.model import KinematicHandConfig
+from wam_env.cli import OneLineParser
 
 SAMPLES = 60
 ROUND_TRIPS = 20
@@ -95,6 +96,7 @@ def measure_can(strain_every: int) -> dict:
 
 
 def main() -> None:
+    OneLineParser(description=__doc__.split("\n\n")[0]).parse_args()     # --help; the benchmark has no options
     rows = [measure(b) for b in (9600, 38400)]
     can_rows = [measure_can(1), measure_can(10)]
     print("BarrettHand real-time loop over the emulated serial line (4 motors: velocity out; velocity, strain, position in)")

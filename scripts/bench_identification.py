@@ -44,6 +44,7 @@ from wam_env.identification import gains as gn  # noqa: E402
 from wam_env.identification import gravity as gv  # noqa: E402
 from wam_env.kinematics import Kinematics  # noqa: E402
 from wam_env.sim import SimArm, SimConfig  # noqa: E402
+from wam_env.cli import OneLineParser  # noqa: E402
 
 ROBOT = load("wam4")
 
@@ -163,7 +164,7 @@ def bench_gains(quick: bool) -> dict:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="shorter runs (a smoke test, looser numbers)")
     args = ap.parse_args()
     t0 = time.time()

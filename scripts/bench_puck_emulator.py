@@ -44,6 +44,7 @@ from wam_lab.emulated_wamd import puck_emulator_process
 from wam_lab.process_proxy import ProcessOptions, free_cpus
 from wam_lab.puck_emulator import EmulatorConfig, PuckEmulator
 from wam_bridge.wamd import Wamd, WamdConfig, free_udp_port
+from wam_env.cli import OneLineParser
 
 ARRANGEMENTS = ("thread-old", "thread", "thread-switch", "process", "process-pinned")
 
@@ -121,7 +122,7 @@ def run(arrangement: str, rate: float, seconds: float, load: str) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=10.0, help="run length per arrangement (default 10 s)")
     ap.add_argument("--rate", type=float, action="append", help="wamd rate(s) in Hz (default 500 and 1000)")
     ap.add_argument("--load", choices=("none", "client", "busy"), default="busy")

@@ -20,6 +20,7 @@ import json
 import numpy as np
 
 from wam_env.sim import SimArm, SimConfig
+from wam_env.cli import OneLineParser
 
 THESIS = {
     "joint_trapezoid_pos_err_mean_rad": 0.0011, "joint_trapezoid_pos_err_max_rad": 0.0053,
@@ -85,7 +86,7 @@ def cartesian_move(kind: str) -> dict[str, float]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--controller", choices=["full", "thesis"], default="full")
     args = ap.parse_args()
     trap = joint_move(args.controller, 0.5)

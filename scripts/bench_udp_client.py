@@ -22,6 +22,7 @@ import time
 
 from wam_bridge.client import ClientConfig, WamUdpClient
 from wam_bridge.udp_protocol import ArmFeedback, encode_arm_feedback
+from wam_env.cli import OneLineParser
 
 THESIS_CAPTURE_PCT = 20.0  # §3.1.2: "an average of about twenty percent of the robot data"
 
@@ -65,7 +66,7 @@ def run(rate_hz: float, seconds: float) -> dict:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seconds", type=float, default=10.0, help="seconds per rate")
     args = p.parse_args()
     rows = [run(500.0, args.seconds), run(1000.0, args.seconds)]

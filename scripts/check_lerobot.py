@@ -39,9 +39,11 @@ import rerun as rr
 
 import wam_env  # noqa: F401  (registers the environments)
 import wam_gad
+from wam_env.cli_args import quick
 from wam_env.scripted import ScriptedGrasp, run_episode
 from wam_env.episode_video import EpisodeImages
 from wam_gad.lerobot import export_lerobot
+from wam_env.cli import OneLineParser
 
 ROOT = Path(__file__).resolve().parent.parent
 HERE = ROOT / "scripts" / "lerobot_check"
@@ -118,12 +120,12 @@ def record_real(db, episodes: int) -> list[int]:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
+    ap = OneLineParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--venv", type=Path, default=ROOT / ".venv-lerobot", help="lerobot's venv (default: .venv-lerobot)")
     ap.add_argument("--episodes", type=int, default=2, help="scripted grasps per path (default: 2)")
     ap.add_argument("--no-real", action="store_true", help="skip the real path (wamd and the emulated lab)")
     ap.add_argument("--out", type=Path, default=None, help="keep the datasets here (default: a temporary directory)")
-    args = ap.parse_args()
+    args = quick(ap.parse_args(), episodes=1)
     py = make_venv(args.venv)
     out = args.out or Path(tempfile.mkdtemp(prefix="check_lerobot."))
     out.mkdir(parents=True, exist_ok=True)

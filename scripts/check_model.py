@@ -32,6 +32,7 @@ from wam_env import thesis
 from wam_env.crosscheck import ArmComparison, compare_arm
 from wam_description import load
 from wam_env.kinematics import Kinematics
+from wam_env.cli import OneLineParser
 
 
 def cxx_vs_python_max_err(configs: np.ndarray) -> float | None:
@@ -136,7 +137,7 @@ def inertia_report(configs: np.ndarray, kp1: float) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         description="Cross-check FK and gravity (thesis formulas, Pinocchio, MuJoCo) and print "
                     "the App. C.2 maximum inertias and gains. Last output line: one JSON object.")
     parser.add_argument("--configs", type=int, default=1000, metavar="N",

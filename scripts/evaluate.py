@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 import wam_env  # noqa: F401  (registers the environments)
 from wam_env.cli import OneLineParser
-from wam_env.cli_args import json_object, make_env, merge_objects, object_list
+from wam_env.cli_args import json_object, make_env, merge_objects, missing_extra, object_list, quick
 from wam_env.envs.grasp import GraspTask
 from wam_env.scripted import ScriptedGrasp
 
@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=100, help="(default: 100)")
     ap.add_argument("--seed", type=int, default=0, help="first episode's seed (default: 0)")
     ap.add_argument("--verbose", action="store_true")
-    args = ap.parse_args(argv)
+    args = quick(ap.parse_args(argv), episodes=3)
 
     kwargs = dict(args.env_kwargs)
     merge_objects(ap, kwargs, args.objects)
@@ -63,12 +63,18 @@ def main(argv: list[str] | None = None) -> int:
         act = policy
         start_episode = policy.reset
     elif args.model.endswith(".pt"):
-        from wam_env.bc import BCPolicy
+        try:
+            from wam_env.bc import BCPolicy
+        except ModuleNotFoundError as e:
+            raise missing_extra(e) from None
         policy = BCPolicy(args.model, env)
         act = policy
         start_episode = policy.reset
     else:
-        from stable_baselines3 import PPO, SAC
+        try:
+            from stable_baselines3 import PPO, SAC
+        except ModuleNotFoundError as e:
+            raise missing_extra(e) from None
         cls = {"sac": SAC, "ppo": PPO}.get(args.algo or "")
         if cls is None:  # try both
             for cls in (SAC, PPO):

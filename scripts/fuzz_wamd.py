@@ -42,6 +42,7 @@ import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from wam_env.cli import OneLineParser
 
 ROOT = Path(__file__).resolve().parents[1]
 FUZZ_SRC = ROOT / "control" / "fuzz"
@@ -555,16 +556,8 @@ def run_differential(names: list[str], runs: int, *, max_len: int = 0, seed: int
 
 # ---------------------------------------------------------------- command line
 
-class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
-    """The docstring as written, and every option's default (unless its help names it)."""
-
-    def _get_help_string(self, action: argparse.Action) -> str:
-        h = action.help or ""
-        return h if "(default:" in h else super()._get_help_string(action)
-
-
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=_HelpFormatter)
+    ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=1_000_000, help="inputs per target")
     ap.add_argument("--target", choices=sorted(TARGETS), action="append", default=None,
                     help="a target to run, repeatable (default: all, in turn)")

@@ -31,7 +31,7 @@ from tqdm import tqdm
 
 import wam_env  # noqa: F401  (registers the environments)
 from wam_env.cli import OneLineParser
-from wam_env.cli_args import json_object, make_env
+from wam_env.cli_args import json_object, make_env, missing_extra, quick
 
 
 def evaluate_policy_success(model, env: gym.Env, episodes: int, seed: int) -> tuple[float, float]:
@@ -75,15 +75,19 @@ def main(argv: list[str] | None = None) -> int:
                     help="SAC: scripted-grasp episodes put into the replay buffer before learning (grasp task) "
                          "(default: 0)")
     ap.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<env>-<algo>[-her]-<seed>)")
-    args = ap.parse_args(argv)
+    args = quick(ap.parse_args(argv), timesteps=400, learning_starts=100, eval_every=200, eval_episodes=2,
+                 checkpoint_every=200, demos=2)
     make_env(ap, args.env, args.env_kwargs).close()     # a bad id or keyword: one line, before any work
 
-    import torch
-    from stable_baselines3 import PPO, SAC, HerReplayBuffer
-    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
-    from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.logger import configure
-    from stable_baselines3.common.vec_env import SubprocVecEnv
+    try:
+        import torch
+        from stable_baselines3 import PPO, SAC, HerReplayBuffer
+        from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+        from stable_baselines3.common.env_util import make_vec_env
+        from stable_baselines3.common.logger import configure
+        from stable_baselines3.common.vec_env import SubprocVecEnv
+    except ModuleNotFoundError as e:
+        raise missing_extra(e) from None
 
     torch.set_num_threads(1)  # two cores: one for the simulation, one for the learner
     env_kwargs = args.env_kwargs

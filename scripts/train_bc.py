@@ -28,8 +28,11 @@ from tqdm import tqdm
 import wam_env  # noqa: F401  (registers the environments)
 import wam_gad
 from wam_env.cli import OneLineParser
-from wam_env.cli_args import make_env, object_list
-from wam_env.bc import BCConfig, train
+from wam_env.cli_args import make_env, missing_extra, object_list, quick
+try:
+    from wam_env.bc import BCConfig, train
+except ModuleNotFoundError as e:      # torch: the [rl] extra
+    raise missing_extra(e) from None
 from wam_env.scripted import ScriptedGrasp, run_episode
 from wam_gad.lerobot import export_lerobot
 
@@ -47,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--hidden", type=int, default=BCConfig.hidden, help=f"(default: {BCConfig.hidden})")
     ap.add_argument("--seed", type=int, default=0, help="training seed (default: 0)")
     ap.add_argument("--out", type=Path, default=None, help="run directory (default: runs/bc-<env>-<seed>)")
-    args = ap.parse_args(argv)
+    args = quick(ap.parse_args(argv), demos=6, epochs=3)
     out = args.out or Path("runs") / f"bc-{args.env}-{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
     kwargs = {"objects": args.objects} if args.objects else {}

@@ -13,6 +13,7 @@ adds the debug log of the drivers, protocols and emulators on stderr
 from __future__ import annotations
 
 import argparse
+import copy
 import importlib
 import logging
 import sys
@@ -37,9 +38,40 @@ PROJECT_LOGGERS = ("wam_description", "wamctl", "wam_bridge", "wam_lab", "wam_en
 STATUS_LOGGER = "wam"
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Descriptions as written, and every option's default in its help (unless
+    the help already names it, or there is none to name), options without a
+    help line included."""
+
+    @staticmethod
+    def _names_no_default(action: argparse.Action) -> bool:
+        d = action.default
+        return (d is None or d is argparse.SUPPRESS or isinstance(d, bool)
+                or isinstance(d, (list, tuple, dict)) and not d)
+
+    def _format_action(self, action: argparse.Action) -> str:
+        if not action.help and action.option_strings and not self._names_no_default(action):
+            action = copy.copy(action)
+            action.help = "(default: %(default)s)"
+        return super()._format_action(action)
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "default" in text or self._names_no_default(action):
+            return text
+        return (text.strip() + " (default: %(default)s)").strip()
+
+
 class OneLineParser(argparse.ArgumentParser):
-    """argparse whose mistakes are one line on stderr (no usage block), exit 2;
-    ``--help`` is unchanged. Subcommands' parsers are of the same class."""
+    """argparse whose mistakes are one line on stderr (no usage block), exit 2,
+    and whose ``--help`` gives every option's default (:class:`HelpFormatter`).
+    Subcommands' parsers are of the same class."""
+
+    def __init__(self, *args, **kwargs):
+        if kwargs.get("formatter_class") in (None, argparse.HelpFormatter, argparse.RawDescriptionHelpFormatter,
+                                             argparse.ArgumentDefaultsHelpFormatter):
+            kwargs["formatter_class"] = HelpFormatter
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
 from typing import Any
 
 import gymnasium as gym
@@ -61,3 +63,30 @@ def merge_objects(ap: argparse.ArgumentParser, kwargs: dict[str, Any], objects: 
         if given != objects:
             ap.error(f"--objects {','.join(objects)} and --env-kwargs objects {','.join(given)} disagree; give one")
     kwargs["objects"] = objects
+
+
+QUICK_ENV = "WAM_QUICK"
+
+
+def quick(args: argparse.Namespace, **caps: int) -> argparse.Namespace:
+    """``WAM_QUICK=1`` (set by the README test, ``tests/docs/test_readme.py``):
+    each named count is capped (``episodes=3``: at most 3 episodes), so a
+    command the README shows training or evaluating for minutes runs as
+    written in seconds. Each cap applied is said on stderr; unset, nothing
+    changes."""
+    if os.environ.get(QUICK_ENV, "") in ("", "0"):
+        return args
+    for name, cap in caps.items():
+        value = getattr(args, name)
+        if value is not None and value > cap:
+            print(f"{QUICK_ENV}: --{name.replace('_', '-')} {value} -> {cap}", file=sys.stderr)
+            setattr(args, name, cap)
+    return args
+
+
+def missing_extra(error: ModuleNotFoundError, extra: str = "rl") -> SystemExit:
+    """A script's one-line exit for a package of an extra not installed here
+    (``make demo`` installs what the demo needs; ``make install`` or
+    ``make test`` the rest)."""
+    return SystemExit(f"{os.path.basename(sys.argv[0])}: {error.name} is not installed here; run make install "
+                      f"(or pip install torch==2.13.0 'wam-testbed[{extra}]')")

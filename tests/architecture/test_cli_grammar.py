@@ -5,16 +5,19 @@ command's results are printed, its status lines go through the "wam" logger
 
 from __future__ import annotations
 
+import argparse
 import logging
 import os
 import re
+import runpy
 import socket
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
-from wam_env.cli import build_parser, configure_output, main as wam, subparsers_of
+from wam_env.cli import HelpFormatter, build_parser, configure_output, main as wam, subparsers_of
 
 WAM = [sys.executable, "-m", "wam_env.cli"]
 
@@ -74,6 +77,7 @@ def test_verbose_shows_the_project_loggers_debug_lines_with_their_names(tmp_path
     assert "hidden" not in capsys.readouterr().err
 
 
+@pytest.mark.processes
 def test_verbose_shows_a_driver_dropping_a_malformed_datagram():
     """A real process: `wam udp-monitor -v` logs why it dropped a datagram
     (wam_bridge.client, at debug), which it otherwise does silently."""
@@ -93,3 +97,52 @@ def test_verbose_shows_a_driver_dropping_a_malformed_datagram():
             proc.kill()
     assert proc.returncode == 0, err
     assert re.search(r"wam_bridge\.client: debug: dropped feedback datagram from .*127\.0\.0\.1", err), err
+
+
+def test_every_default_appears_in_the_help():
+    """Defaults appear in every --help (issue 19, item 6): each option that has
+    a default to name shows it, written into its help or added by
+    wam_env.cli.HelpFormatter."""
+    missing = []
+    for p in [build_parser(), *subparsers_of(build_parser())]:
+        formatter = p._get_formatter()
+        for a in p._actions:
+            if a.option_strings and a.help is not argparse.SUPPRESS and not HelpFormatter._names_no_default(a):
+                if "default" not in formatter._format_action(a):
+                    missing.append(f"{p.prog} {a.option_strings[-1]}")
+    assert not missing
+
+
+def test_help_shows_an_options_default_once():
+    help_text = " ".join(next(p for p in subparsers_of(build_parser()) if p.prog == "wam lab-emulate").format_help()
+                         .split())
+    assert "seconds to run (0: until Ctrl-C) (default: 0.0)" in help_text
+    assert help_text.count("(default: 0.0)") == 1
+
+
+class _Parsed(Exception):
+    def __init__(self, parser):
+        self.parser = parser
+
+
+SCRIPTS = sorted(p for p in (Path(__file__).resolve().parents[2] / "scripts").glob("*.py")
+                 if not p.name.startswith("_"))       # _workers run in other venvs, for a script of ours
+
+
+@pytest.mark.parametrize("script", SCRIPTS, ids=[p.stem for p in SCRIPTS])
+def test_every_script_gives_its_defaults_in_its_help(script, monkeypatch):
+    """The scripts' --help too: each builds its parser in main() and is stopped
+    where it would parse, before any work."""
+    def stop(self, *a, **kw):
+        raise _Parsed(self)
+
+    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", stop)
+    module = runpy.run_path(str(script), run_name="readme_help_check")
+    with pytest.raises(_Parsed) as caught:
+        module["main"]()
+    parser = caught.value.parser
+    formatter = parser._get_formatter()
+    missing = [a.option_strings[-1] for a in parser._actions
+               if a.option_strings and not HelpFormatter._names_no_default(a)
+               and "default" not in formatter._format_action(a)]
+    assert not missing
