@@ -10,6 +10,7 @@
     env/           the environments, identification, calibration
     db/            the Grasp Acquisition Database (SQLite and PostgreSQL)
     docs/          the READMEs, run as written
+    analysis/      grasp analysis: the quality of the grasp wrench space
 
 Markers for the whole suite: `processes` on every test that starts another
 process (wamd, the emulated lab, PostgreSQL, a fuzzer, a vector environment's
