@@ -6,7 +6,7 @@ alike, and no module imports itself back through others.
     wamctl            the compiled core and its binding
     wam_bridge        drivers and wire protocols                       never mujoco, wam_env, wam_gad
     wam_lab           the emulators and the emulated lab               MuJoCo; never wam_env, wam_gad
-    wam_env           simulation, environments, procedures             of wam_gad, its record types only
+    wam_env           simulation, environments, procedures             of wam_gad, its record types and analysis
     wam_gad           records, database, exports, Rerun                the description, wamctl's modes
 
 The `wam` command line (wam_env.cli and the commands it runs, such as the demo
@@ -33,7 +33,9 @@ MAY_IMPORT = {
 }
 # single modules a layer may import from a package otherwise above or beside it
 MAY_IMPORT_MODULES = {
-    "wam_env": {"wam_gad.records"},   # the record types of every step's info are the database's (one vocabulary)
+    # the record types of every step's info are the database's (one vocabulary); the grasp analysis is
+    # pure functions of contacts (numpy, scipy), which the simulation's contacts offer as a method
+    "wam_env": {"wam_gad.records", "wam_gad.analysis", "wam_gad.analysis.quality"},
 }
 APPLICATION = {"wam_env.cli", "wam_env.commands", "wam_env.resim"}
 # third-party packages a layer must not need (a lab PC runs the drivers without them)

@@ -23,6 +23,7 @@ from wam_description.scene import OBJECTS, build_mjcf, parking_position, resting
 from wam_gad.records import ControllerTicks, HandSamples, TrackableTrack, TrackingFrames
 from wam_lab.scene_index import HAND_JOINTS, SceneIndex
 
+from ..contacts import hand_object_contacts, subtree
 from ..errors import RenderUnavailable, ResetNeeded, MotionCaptureError
 from ..rotations import matrix_from_rotation_vector, rotation_vector_from_matrix
 from ..sim import SimArm
@@ -49,6 +50,7 @@ class WAMSimEnv(WAMEnv):
         if self._hand_act != list(range(self._hand_act[0], self._hand_act[0] + 4)):
             raise RuntimeError("the hand's servos f1, f2, f3, spread must be consecutive actuators")
         self._hand_qpos = [self.index.hand_qpos[k] for k in HAND_JOINTS]
+        self._hand_bodies = subtree(self.model, mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "palm"))
         # the hand's set-point loop runs in C++ beside the control ticks (wamctl.sim.run_frames)
         self.hand_servo = wamctl.sim.HandServo(self._hand_act[0], self._hand_qpos[:3],
                                                [cfg.finger_speed] * 3 + [cfg.spread_speed], cfg.finger_stall_lag)
@@ -340,6 +342,9 @@ class WAMSimEnv(WAMEnv):
             gt["object_position"] = d.qpos[a:a + 3].copy()
             gt["object_quaternion"] = d.qpos[[a + 4, a + 5, a + 6, a + 3]].copy()   # x, y, z, w
             gt["object_mass"], gt["object_friction"] = self._object_parameters()
+            gt["contacts"] = hand_object_contacts(self.model, self.data, self._hand_bodies,
+                                                  self.index.object_geom[self._object],
+                                                  self.index.object_body[self._object])
         return gt
 
     # ------------------------------------------------------------------

@@ -1,0 +1,65 @@
+"""The hand's contacts with the object in simulation (issue 18, item 1): a box
+held between the fingers has contacts on both sides of it, with normals into
+the box and forces that squeeze it; their grasp wrench space has force
+closure."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import wam_env  # noqa: F401
+from wam_env.contacts import HandContacts
+from wam_env.scripted import ScriptedGrasp
+
+
+@pytest.fixture(scope="module")
+def held_box():
+    """The scripted grasp of the box (seed 0), stopped at the first step the
+    box is lifted: its contacts, and the box's pose."""
+    env = gym.make("WAMGrasp-v0", objects=("box",))
+    policy = ScriptedGrasp(env)
+    obs, info = env.reset(seed=0)
+    policy.reset(info)
+    before = info["ground_truth"]["contacts"]
+    for _ in range(100):
+        obs, _, terminated, truncated, info = env.step(policy(obs, info))
+        if info["lifted"] or terminated or truncated:
+            break
+    assert info["lifted"]
+    gt = info["ground_truth"]
+    env.close()
+    return before, gt["contacts"], gt["object_position"]
+
+
+def test_an_open_hand_away_from_the_object_touches_nothing(held_box):
+    before, _, _ = held_box
+    assert isinstance(before, HandContacts) and len(before) == 0
+    assert before.quality().epsilon == 0.0
+
+
+def test_the_held_box_is_touched_on_both_sides(held_box):
+    _, c, box = held_box
+    fingers = c.per_finger
+    assert len(c) >= 3 and fingers["f3"] >= 1 and fingers["f1"] + fingers["f2"] >= 1
+    # the thumb (f3) faces f1 and f2 across the box: their normals are opposite
+    n_thumb = np.mean([n for n, l in zip(c.normal, c.link) if l.startswith("f3")], axis=0)
+    n_pair = np.mean([n for n, l in zip(c.normal, c.link) if l.startswith(("f1", "f2"))], axis=0)
+    assert n_thumb @ n_pair < -0.8 * np.linalg.norm(n_thumb) * np.linalg.norm(n_pair)
+
+
+def test_normals_point_into_the_box_and_forces_squeeze_it(held_box):
+    _, c, box = held_box
+    assert np.allclose(np.linalg.norm(c.normal, axis=1), 1.0)
+    assert np.all(np.einsum("ij,ij->i", box - c.position, c.normal) > 0)      # from the contact towards the box
+    assert np.all(np.einsum("ij,ij->i", c.force, c.normal) > 0)              # pushing, never pulling
+    assert np.all(c.friction > 0) and np.all(c.torsion > 0)                   # condim 4: soft contacts
+    # the contacts and the centre are the last physics step's, before its integration: 1 ms before the pose
+    assert np.allclose(c.center, box, atol=1e-4) and c.length == pytest.approx(np.linalg.norm([0.03, 0.03, 0.05]))
+
+
+def test_the_grasp_at_the_lift_has_force_closure(held_box):
+    _, c, _ = held_box
+    q = c.quality()
+    assert q.force_closure and q.epsilon > 0.01 and q.contacts == len(c)

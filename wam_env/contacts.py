@@ -1,0 +1,93 @@
+"""The hand's contacts with the object in the simulation (issue 18, item 1):
+where each touches, its normal into the object, the force on the object, the
+link, and the friction MuJoCo applies there; and the grasp's quality from them
+(:mod:`wam_gad.analysis.quality`, GraspIt!'s ε and volume).
+
+MuJoCo's contact frame has the normal first, from geom1 to geom2; it is turned
+here to point into the object. The force is MuJoCo's (``mj_contactForce``: the
+normal, then the two tangential components of the contact frame) in the base
+frame, the world of the scene. The contacts are those of the last physics
+step. A contact of condim 4 or more is a soft finger: its torsional friction
+(MuJoCo's ``friction[1]``, m) is the quality's torsion.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from wam_gad.analysis import Contact, GraspQuality, grasp_quality
+
+
+@dataclass(frozen=True)
+class HandContacts:
+    """The k hand–object contacts of one instant (base frame)."""
+
+    position: np.ndarray      # (k, 3) m
+    normal: np.ndarray        # (k, 3) unit, into the object
+    force: np.ndarray         # (k, 3) N, on the object
+    friction: np.ndarray      # (k,) Coulomb μ
+    torsion: np.ndarray       # (k,) m, torsional friction (0: a hard contact)
+    link: tuple[str, ...]     # the hand link of each ("f1_outer", "palm", ...)
+    center: np.ndarray        # (3,) m, the object's centre of mass
+    length: float             # m, the object's maximum radius (GraspIt!'s torque scale)
+
+    def __len__(self) -> int:
+        return len(self.link)
+
+    @property
+    def per_finger(self) -> dict[str, int]:
+        """Contacts per finger ("f1", "f2", "f3") and on the palm."""
+        counts = {"f1": 0, "f2": 0, "f3": 0, "palm": 0}
+        for name in self.link:
+            key = name.split("_", 1)[0] if name.startswith("f") else "palm"
+            counts[key] = counts.get(key, 0) + 1
+        return counts
+
+    def quality(self, edges: int = 8, norm: str = "L1") -> GraspQuality:
+        """ε and volume of the grasp wrench space of these contacts."""
+        cs = [Contact(p, n, float(mu), float(g))
+              for p, n, mu, g in zip(self.position, self.normal, self.friction, self.torsion)]
+        return grasp_quality(cs, self.center, self.length, edges=edges, norm=norm)
+
+
+def hand_object_contacts(model: mujoco.MjModel, data: mujoco.MjData, hand_bodies: set[int], object_geom: int,
+                         object_body: int) -> HandContacts:
+    """The contacts between ``object_geom`` and any geom of ``hand_bodies``."""
+    pos, nrm, frc, mu, tor, link = [], [], [], [], [], []
+    f6 = np.zeros(6)
+    for i in range(data.ncon):
+        c = data.contact[i]
+        if object_geom == c.geom2:
+            other, sign = c.geom1, 1.0
+        elif object_geom == c.geom1:
+            other, sign = c.geom2, -1.0
+        else:
+            continue
+        body = int(model.geom_bodyid[other])
+        if body not in hand_bodies:
+            continue
+        frame = c.frame.reshape(3, 3)
+        mujoco.mj_contactForce(model, data, i, f6)
+        pos.append(c.pos.copy())
+        nrm.append(sign * frame[0])
+        frc.append(sign * (frame.T @ f6[:3]))        # MuJoCo's force is geom1's on geom2
+        mu.append(float(c.friction[0]))
+        tor.append(float(c.friction[1]) if c.dim >= 4 else 0.0)
+        link.append(model.body(body).name)
+    k = len(link)
+    return HandContacts(position=np.array(pos).reshape(k, 3), normal=np.array(nrm).reshape(k, 3),
+                        force=np.array(frc).reshape(k, 3), friction=np.array(mu), torsion=np.array(tor),
+                        link=tuple(link), center=data.xipos[object_body].copy(),
+                        length=float(model.geom_rbound[object_geom]))
+
+
+def subtree(model: mujoco.MjModel, root: int) -> set[int]:
+    """The body ``root`` and every body below it."""
+    out = {root}
+    for b in range(root + 1, model.nbody):           # MuJoCo numbers a parent before its children
+        if int(model.body_parentid[b]) in out:
+            out.add(b)
+    return out
