@@ -65,7 +65,7 @@ $(VENV)/.installed: $(VENV)/.deps $(CORE_SRC) pyproject.toml scripts/requirement
 	touch $@
 
 $(VENV)/.complete: $(VENV)/.installed
-	$(call STAGE,"stage 4: torch (CPU), the learning and the test tools")
+	$(call STAGE,"stage 4: torch (CPU) with the learning and the test tools")
 	$(VPY) scripts/requirements.py all test > $(VENV)/requirements-all.txt
 	$(PIP) install --progress-bar off $(TORCH) -r $(VENV)/requirements-all.txt 2>&1 \
 	    | { grep --line-buffered -v -E '$(PIP_NOISE)' || true; }

@@ -190,8 +190,10 @@ def sessions(tmp_path_factory):
 
 
 def test_every_readme_in_the_tree_is_run():
+    # hidden folders (.venv, .pytest_cache, ...) and build products are not ours
     found = {str(p.relative_to(ROOT)) for p in ROOT.rglob("README.md")
-             if not {".venv", ".venv-lerobot", "build", "node_modules", "out", "runs"} & set(p.relative_to(ROOT).parts)}
+             if not any(part.startswith(".") or part in {"build", "node_modules", "out", "runs"}
+                        for part in p.relative_to(ROOT).parts)}
     assert found == set(DOCS)
     assert len([s for s in ALL if s.doc == "README.md"]) >= 9
 

@@ -1,37 +1,28 @@
-"""`wam identify gravity|friction|dynamics|gains` (wired into `wam` by the
-lead through ``add_commands``): help texts, a short real run that writes a
+"""`wam identify gravity|friction|dynamics|gains`, run through ``wam`` itself:
+help texts, a short real run that writes a
 result the controller can load, clear refusals, and the partial data written
 when a procedure is stopped."""
 
 from __future__ import annotations
 
-import argparse
 import json
 
 import numpy as np
 import pytest
 
 from wam_env.identification import gravity as gv
-from wam_env.identification.cli import add_commands
-
-
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="wam")
-    sub = p.add_subparsers(dest="command")
-    add_commands(sub)
-    return p
+from wam_env.cli import build_parser, main
 
 
 def _run(argv) -> int:
-    args = _parser().parse_args(argv)
-    return args.func(args)
+    return main(list(argv))
 
 
 def test_every_procedure_has_help(capsys):
     for argv in (["identify", "--help"], *(["identify", c, "--help"] for c in ("gravity", "friction", "dynamics",
                                                                                  "gains"))):
         with pytest.raises(SystemExit) as e:
-            _parser().parse_args(argv)
+            build_parser().parse_args(argv)
         assert e.value.code == 0
     out = capsys.readouterr().out
     for word in ("gravity", "friction", "dynamics", "gains", "--speed-limit", "--configs", "--kp1"):

@@ -25,6 +25,7 @@ from wam_bridge.hand.can_errors import (HandFirmwareError, HandPuckResetError, H
 from wam_bridge.hand.can_realtime import CanHandSample, CanRealtimeConfig
 from wam_bridge.hand.errors import HandCommandRefused
 from wam_bridge.property_table import PuckKind, table_for
+from wam_env.cli import main as wam_main
 
 MOTOR = table_for(PuckKind.MOTOR, 162)
 TOL = 25   # counts: the emulator's arrival tolerance (20) plus the encoder's floor and last motion
@@ -427,8 +428,7 @@ def test_transmission_ranges_follow_the_ratios():
 # ---------------------------------------------------------------- command line
 
 def _cli(*argv: str) -> int:
-    from wam_bridge.hand.cli import main
-    return main(list(argv))
+    return wam_main(list(argv))
 
 
 def test_cli_drives_the_emulated_hand_over_cannelloni(tmp_path, capsys):
