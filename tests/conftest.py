@@ -50,3 +50,18 @@ def pytest_collection_modifyitems(config, items):
                 or PROCESS_FIXTURES & set(item.fixturenames)
                 or any(isinstance(v, str) and v == "postgresql" for v in params.values())):
             item.add_marker(pytest.mark.processes)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item, call):
+    """A failed test that used wamd (a fixture with a ``wamd`` launcher: the
+    lab, the wamd rigs) shows wamd's log: its faults and refusals say why."""
+    report = yield
+    if report.failed and call.when == "call":
+        for name, value in getattr(item, "funcargs", {}).items():
+            try:
+                lines = list(value.wamd.stderr_lines)[-40:]
+            except Exception:          # not a wamd rig, or its process is gone
+                continue
+            report.sections.append((f"wamd log ({name})", "\n".join(lines)))
+    return report

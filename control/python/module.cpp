@@ -393,6 +393,8 @@ NB_MODULE(_wamctl, m) {
       .def_prop_ro("obstacle_stops", &Controller::obstacle_stops, "Streams stopped at an obstacle's margin.")
       .def_prop_ro("last_reason", [](const Controller& c) { return std::string(c.last_reason()); },
                    "The reason of the last refusal or obstacle stop.")
+      .def_prop_ro("last_fault", [](const Controller& c) { return std::string(c.last_fault()); },
+                   "Why the last fault latched (empty when none is latched since clear_faults).")
       .def_prop_ro("mode", &Controller::mode)
       .def_prop_ro("faults", &Controller::faults)
       .def_prop_ro("trajectory_done", &Controller::trajectory_done)

@@ -282,7 +282,10 @@ void Controller::latch(uint32_t fault, const VecN& q) {
   enter_hold(q);
 }
 
-void Controller::clear_faults() { out_.faults = 0; }
+void Controller::clear_faults() {
+  out_.faults = 0;
+  fault_why_[0] = '\0';
+}
 
 void Controller::reset(const VecN& q) {
   est_.reset(q);
@@ -715,6 +718,8 @@ const VecN& Controller::tick(const VecN& q) {
     if (gap_) est_.rebase(q);
     else est_.update(q);
   } else {
+    if (!(out_.faults & kFaultBadMeasurement))
+      std::snprintf(fault_why_, sizeof fault_why_, "bad measurement: a joint position is not finite");
     latch(kFaultBadMeasurement, q_des_);  // keep the last good measurement
   }
   const VecN& qm = out_.q;
@@ -723,12 +728,19 @@ const VecN& Controller::tick(const VecN& q) {
 
   // ---- safety checks on the measurement (before computing a command) ----
   bool over = false;
+  int fast_joint = -1;
   for (int j = 0; j < n_; ++j) {
     if (qm[j] < model_.q_min[j] - cfg_.limit_margin || qm[j] > model_.q_max[j] + cfg_.limit_margin) {
+      if (!(out_.faults & kFaultJointLimit))
+        std::snprintf(fault_why_, sizeof fault_why_, "joint limit: J%d at %.4f rad, outside [%.4f, %.4f]", j + 1,
+                      qm[j], model_.q_min[j], model_.q_max[j]);
       latch(kFaultJointLimit, qm);
       break;
     }
-    if (std::abs(v[j]) > cfg_.joint_speed_factor * model_.v_max[j]) over = true;
+    if (std::abs(v[j]) > cfg_.joint_speed_factor * model_.v_max[j]) {
+      over = true;
+      if (fast_joint < 0) fast_joint = j;
+    }
   }
   double v_elbow = 0, v_tool = 0;
   point_speeds(model_, data_, qm, v, p_, v_elbow, v_tool);
@@ -738,9 +750,22 @@ const VecN& Controller::tick(const VecN& q) {
   // a speed fault needs `speed_fault_ticks` consecutive samples: one noisy
   // encoder difference is not an arm moving too fast
   over_speed_ = over ? over_speed_ + 1 : 0;
-  if (over_speed_ >= cfg_.speed_fault_ticks) latch(kFaultVelocity, qm);
-  if (cfg_.table_guard && p_.z() < cfg_.table_z + 0.5 * cfg_.table_margin && !(out_.faults & kFaultTable))
+  if (over_speed_ >= cfg_.speed_fault_ticks) {
+    if (!(out_.faults & kFaultVelocity)) {
+      if (fast_joint >= 0)
+        std::snprintf(fault_why_, sizeof fault_why_, "velocity: J%d at %.3f rad/s for %d ticks, limit %.3f",
+                      fast_joint + 1, v[fast_joint], over_speed_, cfg_.joint_speed_factor * model_.v_max[fast_joint]);
+      else
+        std::snprintf(fault_why_, sizeof fault_why_, "velocity: %s at %.3f m/s for %d ticks, above VL2 %.3f",
+                      v_tool >= v_elbow ? "tool" : "elbow", vmax_pt, over_speed_, cfg_.vl2);
+    }
+    latch(kFaultVelocity, qm);
+  }
+  if (cfg_.table_guard && p_.z() < cfg_.table_z + 0.5 * cfg_.table_margin && !(out_.faults & kFaultTable)) {
+    std::snprintf(fault_why_, sizeof fault_why_, "table: the tool at z = %.4f m, the table's guard at %.4f m",
+                  p_.z(), cfg_.table_z + 0.5 * cfg_.table_margin);
     latch(kFaultTable, qm);
+  }
 
   // ---- a stream's arm model at this tick, for its obstacle stop and its governor ----
   // M(q) and h = C(q, q̇) q̇ + G(q), computed once
@@ -768,7 +793,12 @@ const VecN& Controller::tick(const VecN& q) {
       cartesian_reference(tm);
       // p_ is FK(q_des) of this tick, before the integration step: one tick
       // (a few mm at most) behind, well inside the table margin
-      if (cfg_.table_guard && p_.z() < cfg_.table_z + cfg_.table_margin) latch(kFaultTrajectory, qm);
+      if (cfg_.table_guard && p_.z() < cfg_.table_z + cfg_.table_margin) {
+        if (!(out_.faults & kFaultTrajectory))
+          std::snprintf(fault_why_, sizeof fault_why_, "trajectory: the Cartesian path's tool at z = %.4f m, within "
+                        "the table's margin %.4f m", p_.z(), cfg_.table_z + cfg_.table_margin);
+        latch(kFaultTrajectory, qm);
+      }
       // q̈_des of the Cartesian path: differenced q̇_des, never across a gap
       // (a low-pass here lagged the inertial feed-forward enough to stop the
       // 7-DOF reach short of its goal)

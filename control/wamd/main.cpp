@@ -782,9 +782,13 @@ int main(int argc, char** argv) {
       if (complete) {
         timespec c0;
         clock_gettime(CLOCK_MONOTONIC, &c0);
+        const uint32_t faults_before = ctl.faults();
         if (gap) ctl.tick_after_gap(q);
         else ctl.tick(q);
         gap = false;
+        // a fault names its cause where the operator looks (stderr is wamd's log)
+        if (ctl.faults() & ~faults_before)
+          std::fprintf(stderr, "wamd: FAULT %s: the arm holds; clear it once its cause is gone\n", ctl.last_fault());
         timespec c1;
         clock_gettime(CLOCK_MONOTONIC, &c1);
         compute.add(diff_ns(c1, c0) / 1000);

@@ -407,6 +407,7 @@ def test_a_nan_encoder_reading_faults_and_holds(model):
     c.tick(Q_BENT)
     tau = c.tick(np.array([np.nan, 0.4, 0, 1.6]))
     assert c.faults & wamctl.FAULT_BAD_MEASUREMENT
+    assert c.last_fault == "bad measurement: a joint position is not finite"
     assert c.mode == wamctl.Mode.HOLD
     assert np.all(np.isfinite(tau))
     with pytest.raises(wamctl.CommandRefused, match="fault is latched"):
@@ -428,6 +429,11 @@ def test_overspeed_trips_the_vl2_velocity_fault(model):
         q[0] += 0.02                             # 10 rad/s on joint 1: metres per second at the tool
         c.tick(q)
     assert c.faults & wamctl.FAULT_VELOCITY and c.mode == wamctl.Mode.HOLD
+    # the fault names its cause (wamd prints it), until it is cleared
+    v_limit = cfg.joint_speed_factor * model.v_max[0]
+    assert c.last_fault == f"velocity: J1 at 10.000 rad/s for {cfg.speed_fault_ticks} ticks, limit {v_limit:.3f}"
+    c.clear_faults()
+    assert c.last_fault == ""
 
 
 def test_torque_commands_above_the_limit_are_refused(model):

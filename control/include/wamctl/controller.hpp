@@ -227,6 +227,9 @@ class Controller {
   uint32_t obstacle_stops() const { return obstacle_stops_; }
   // The reason of the last refusal or obstacle stop (valid until the next).
   const char* last_reason() const { return why_; }
+  // Why the last fault latched ("velocity: J2 at 3.1 rad/s for 3 ticks, limit
+  // 2.4"), empty before the first; kept until clear_faults().
+  const char* last_fault() const { return fault_why_; }
 
  private:
   Status refuse(const char* why);
@@ -282,6 +285,7 @@ class Controller {
   Eigen::LDLT<MatN> ldlt_;
   VecN h_, qdd_;
   char why_[200] = {};
+  char fault_why_[160] = {};
   PlacedCapsules placed_;
   std::vector<double> d_now_, d_start_, d_stream_;  // d_stream_: where the stream began
   VecN q_rest_, brake_, preview_q_, preview_qd_;  // stream_near_obstacle, preview_cartesian
