@@ -1,7 +1,8 @@
 """The hand's contacts with the object in the simulation (issue 18, item 1):
 where each touches, its normal into the object, the force on the object, the
-link, and the friction MuJoCo applies there; and the grasp's quality from them
-(:mod:`wam_gad.analysis.quality`, GraspIt!'s ε and volume).
+link, and the friction MuJoCo applies there, as the record the database keeps
+(:class:`wam_gad.records.GraspContacts`); their grasp's quality is
+:func:`wam_gad.analysis.contact_quality` (GraspIt!'s ε and volume).
 
 MuJoCo's contact frame has the normal first, from geom1 to geom2; it is turned
 here to point into the object. The force is MuJoCo's (``mj_contactForce``: the
@@ -13,49 +14,16 @@ step. A contact of condim 4 or more is a soft finger: its torsional friction
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import mujoco
 import numpy as np
 
-from wam_gad.analysis import Contact, GraspQuality, grasp_quality
-
-
-@dataclass(frozen=True)
-class HandContacts:
-    """The k hand–object contacts of one instant (base frame)."""
-
-    position: np.ndarray      # (k, 3) m
-    normal: np.ndarray        # (k, 3) unit, into the object
-    force: np.ndarray         # (k, 3) N, on the object
-    friction: np.ndarray      # (k,) Coulomb μ
-    torsion: np.ndarray       # (k,) m, torsional friction (0: a hard contact)
-    link: tuple[str, ...]     # the hand link of each ("f1_outer", "palm", ...)
-    center: np.ndarray        # (3,) m, the object's centre of mass
-    length: float             # m, the object's maximum radius (GraspIt!'s torque scale)
-
-    def __len__(self) -> int:
-        return len(self.link)
-
-    @property
-    def per_finger(self) -> dict[str, int]:
-        """Contacts per finger ("f1", "f2", "f3") and on the palm."""
-        counts = {"f1": 0, "f2": 0, "f3": 0, "palm": 0}
-        for name in self.link:
-            key = name.split("_", 1)[0] if name.startswith("f") else "palm"
-            counts[key] = counts.get(key, 0) + 1
-        return counts
-
-    def quality(self, edges: int = 8, norm: str = "L1") -> GraspQuality:
-        """ε and volume of the grasp wrench space of these contacts."""
-        cs = [Contact(p, n, float(mu), float(g))
-              for p, n, mu, g in zip(self.position, self.normal, self.friction, self.torsion)]
-        return grasp_quality(cs, self.center, self.length, edges=edges, norm=norm)
+from wam_gad.records import GraspContacts
 
 
 def hand_object_contacts(model: mujoco.MjModel, data: mujoco.MjData, hand_bodies: set[int], object_geom: int,
-                         object_body: int) -> HandContacts:
-    """The contacts between ``object_geom`` and any geom of ``hand_bodies``."""
+                         object_body: int, t: float) -> GraspContacts:
+    """The contacts between ``object_geom`` and any geom of ``hand_bodies``,
+    stamped ``t`` (s, the episode's clock)."""
     pos, nrm, frc, mu, tor, link = [], [], [], [], [], []
     f6 = np.zeros(6)
     for i in range(data.ncon):
@@ -78,10 +46,11 @@ def hand_object_contacts(model: mujoco.MjModel, data: mujoco.MjData, hand_bodies
         tor.append(float(c.friction[1]) if c.dim >= 4 else 0.0)
         link.append(model.body(body).name)
     k = len(link)
-    return HandContacts(position=np.array(pos).reshape(k, 3), normal=np.array(nrm).reshape(k, 3),
-                        force=np.array(frc).reshape(k, 3), friction=np.array(mu), torsion=np.array(tor),
-                        link=tuple(link), center=data.xipos[object_body].copy(),
-                        length=float(model.geom_rbound[object_geom]))
+    return GraspContacts(t=np.full(k, t), link=tuple(link), position=np.array(pos).reshape(k, 3),
+                         normal=np.array(nrm).reshape(k, 3), force=np.array(frc).reshape(k, 3),
+                         friction=np.array(mu, float), torsion=np.array(tor, float),
+                         center=np.repeat(data.xipos[object_body][None], k, 0),
+                         length=np.full(k, float(model.geom_rbound[object_geom])))
 
 
 def subtree(model: mujoco.MjModel, root: int) -> set[int]:

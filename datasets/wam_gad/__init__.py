@@ -9,6 +9,7 @@ Modules:
 * :mod:`wam_gad.lerobot` — export/import as a LeRobot v3 dataset
 * :mod:`wam_gad.replay` — recorded commands and the trajectory distance (re-simulation: :mod:`wam_env.resim`)
 * :mod:`wam_gad.rerun_log` — Rerun visualisation, live and from the database
+* :mod:`wam_gad.analysis` — grasp quality (GraspIt!'s ε) and each episode's grasp summary
 * :mod:`wam_gad.cli` — ``wam db ...``
 
 The records and the errors are imported with the package; everything else
@@ -29,7 +30,7 @@ from typing import Any
 from .errors import (CorruptDatabaseError, DatabaseBusyError, DatabaseError, DatabaseUnavailableError,
                      ExperimentNotFoundError, ExportError, GADError, NotAGraspDatabaseError, ReadOnlyDatabaseError,
                      RecordError, RecorderError, ReplayError, SchemaVersionError, StorageFullError)
-from .records import (Calibration, ControllerTicks, EnvSteps, EpisodeSink, ExperimentInfo,
+from .records import (Calibration, ControllerTicks, EnvSteps, EpisodeSink, ExperimentInfo, GraspContacts,
                       HandSamples, Outcome, Source, TrackableTrack, TrackingFrames)
 
 _LAZY = {"Database": "db", "Episode": "db", "ExperimentFilter": "db", "default_path": "db", "resolve_url": "db",
@@ -49,7 +50,7 @@ def __getattr__(name: str) -> Any:
 __all__ = [
     "Database", "Episode", "ExperimentFilter", "ExperimentRecord", "default_path", "resolve_url",
     "Recorder", "DatabaseSink", "FlushReport", "RecordEpisodes", "StreamEpisodes", "RerunLogger",
-    "Calibration", "ControllerTicks", "EnvSteps", "EpisodeSink", "ExperimentInfo",
+    "Calibration", "ControllerTicks", "EnvSteps", "EpisodeSink", "ExperimentInfo", "GraspContacts",
     "HandSamples", "Outcome", "Source", "TrackableTrack", "TrackingFrames",
     "GADError", "RecordError", "RecorderError", "DatabaseError", "ExperimentNotFoundError",
     "CorruptDatabaseError", "NotAGraspDatabaseError", "ReadOnlyDatabaseError", "SchemaVersionError",

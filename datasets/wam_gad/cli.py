@@ -46,13 +46,27 @@ def _filters(p: argparse.ArgumentParser) -> None:
     g.add_argument("--env", dest="env_id", help="environment id")
     g.add_argument("--since", type=_when, help="created at or after (UTC unless an offset is given)")
     g.add_argument("--until", type=_when, help="created before")
+    g.add_argument("--min-epsilon", type=_epsilon, metavar="EPS",
+                   help="the grasp's epsilon at the hold at least EPS (GraspIt!'s, L1, 8 cone edges; 0 to 1): "
+                        "episodes whose hand never touched the object are left out")
+
+
+def _epsilon(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        v = float("nan")
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"not an epsilon: {s!r} (a number from 0 to 1, e.g. 0.05)")
+    return v
 
 
 def _filter_of(a: argparse.Namespace, **kw: Any):
     from .db import ExperimentFilter
 
     return ExperimentFilter(experiment_type=a.experiment_type, source=a.source, outcome=a.outcome, object=a.object,
-                            policy=a.policy, env_id=a.env_id, since=a.since, until=a.until, **kw)
+                            policy=a.policy, env_id=a.env_id, since=a.since, until=a.until,
+                            min_epsilon=a.min_epsilon, **kw)
 
 
 def open_database(a: argparse.Namespace, *, write: bool = False, create: bool = False, migrate: bool = False):
@@ -80,8 +94,9 @@ def cmd_list(a: argparse.Namespace) -> int:
     elif rows:
         for r in rows:
             r["created_at"] = r["created_at"][:19].replace("T", " ")
+            r["epsilon"] = None if r["epsilon"] is None else f"{r['epsilon']:.4f}"
         _table(rows, ["id", "created_at", "type", "source", "outcome", "robot", "object", "policy", "env_id",
-                      "n_ticks", "n_steps", "description"])
+                      "n_ticks", "n_steps", "epsilon", "description"])
     else:
         print("no matching experiments")
     return 0
@@ -105,6 +120,8 @@ def cmd_show(a: argparse.Namespace) -> int:
         d["calibration"] = {"uuid": c.uuid, "err_mean": c.err_mean, "err_max": c.err_max,
                             "T_cam_base": c.T_cam_base.tolist(), "n_configurations": int(c.q.shape[0]),
                             "marker_failures": c.marker_failures}
+    if rec.grasp is not None:
+        d["grasp"] = rec.grasp.to_json()
     if ticks is not None and len(ticks):
         d["ticks"] = {"t_first": float(ticks.t[0]), "t_last": float(last.t[-1]),
                       "duration_s": float(last.t[-1] - ticks.t[0]), "q_first": np.round(ticks.q[0], 6).tolist(),

@@ -43,7 +43,7 @@ import os
 import sqlite3
 import urllib.parse
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -58,7 +58,7 @@ from .errors import (CorruptDatabaseError, DatabaseBusyError, DatabaseError, Dat
                      StorageFullError)
 from .migrations import ensure_schema
 from .recorder import Recorder, write_episode
-from .records import (ControllerTicks, EnvSteps, HandSamples, Outcome, Source, TrackingFrames)
+from .records import ControllerTicks, EnvSteps, GraspContacts, HandSamples, Outcome, Source, TrackingFrames
 from .store import ExperimentRecord
 
 ENV_VAR = "WAM_GAD_URL"
@@ -178,6 +178,7 @@ class ExperimentFilter:
     since: datetime | None = None
     until: datetime | None = None
     ids: Sequence[int] | None = None
+    min_epsilon: float | None = None      #: the grasp's ε at the hold at least this (an episode never touching: out)
     limit: int | None = None
     newest_first: bool = False
 
@@ -199,6 +200,8 @@ class ExperimentFilter:
             w.append(c.created_at < _utc(self.until))
         if self.ids is not None:
             w.append(c.id.in_(list(self.ids)))
+        if self.min_epsilon is not None:
+            w.append(c.grasp_epsilon >= float(self.min_epsilon))
         return w
 
 
@@ -217,6 +220,7 @@ class Episode:
     steps: EnvSteps
     initial_observation: Any
     replay_of_uuid: str | None = None  #: set by importers; the stored id is resolved on insert
+    contacts: GraspContacts = field(default_factory=GraspContacts.empty)  #: the hand's contacts with the object
 
     @property
     def id(self) -> int:
@@ -369,7 +373,8 @@ class Database:
 
             return Episode(record=rec, ticks=ticks, tracking=store.load_tracking(conn, eid),
                            hand=store.load_hand(conn, eid), steps=store.load_steps(conn, eid),
-                           initial_observation=codec.decode(row["initial_observation"]))
+                           initial_observation=codec.decode(row["initial_observation"]),
+                           contacts=store.load_contacts(conn, eid))
 
     def ticks(self, experiment: int | str, start: int = 0, stop: int | None = None) -> ControllerTicks:
         """Controller ticks ``start:stop`` of one experiment."""

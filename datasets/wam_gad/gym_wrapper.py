@@ -31,6 +31,11 @@ it is) or a dict of its fields (what any other environment may give):
 ``info["hand"]``
     hand samples: ``{"t", "position" (h, 4), "velocity"?, "strain"?,
     "command"?}`` — :class:`~wam_gad.records.HandSamples`.
+``info["contacts"]``
+    the hand's contacts with the object at the end of that call: a
+    :class:`~wam_gad.records.GraspContacts` or a dict of its fields
+    (``t`` (c,), ``link``, ``position``/``normal``/``force``/``center``
+    (c, 3), ``friction``/``length`` (c,), ``torsion``? (c,)).
 ``info["is_success"]``
     at the last step, whether the episode succeeded.
 
@@ -76,7 +81,7 @@ from .errors import RecordError
 from .recorder import DatabaseSink
 from .records import _own
 from .records import (REQUIRED_EPISODE_FIELDS, ControllerTicks, EnvSteps, EpisodeSink, ExperimentInfo,
-                      HandSamples, Outcome, Source, TrackingFrames)
+                      GraspContacts, HandSamples, Outcome, Source, TrackingFrames)
 
 OutcomeFn = Callable[[bool, bool, Mapping[str, Any]], Outcome]
 
@@ -102,6 +107,8 @@ def records_from_info(info: Mapping[str, Any]) -> list:
         out.append(TrackingFrames.from_mapping(info["tracking"]))
     if info.get("hand") is not None:
         out.append(HandSamples.from_mapping(info["hand"]))
+    if info.get("contacts") is not None:
+        out.append(GraspContacts.from_mapping(info["contacts"]))
     return out
 
 

@@ -61,9 +61,22 @@ def _v3_cartesian_pose(conn: sa.Connection) -> None:
             conn.exec_driver_sql(f"ALTER TABLE controller_tick ADD COLUMN {v}{j} {double}")
 
 
+def _v4_grasp_contacts(conn: sa.Connection) -> None:
+    # The hand's contacts with the object, and each episode's grasp at the hold (issue 18).
+    build_metadata(4).tables["grasp_contact"].create(conn)
+    double, json = sa.Double().compile(dialect=conn.dialect), sa.JSON().compile(dialect=conn.dialect)
+    conn.exec_driver_sql("ALTER TABLE experiment ADD COLUMN n_contacts BIGINT NOT NULL DEFAULT 0")
+    for name in ("grasp_t", "grasp_epsilon", "grasp_volume"):
+        conn.exec_driver_sql(f"ALTER TABLE experiment ADD COLUMN {name} {double}")
+    conn.exec_driver_sql(f"ALTER TABLE experiment ADD COLUMN grasp_summary {json}")
+    conn.exec_driver_sql("CREATE INDEX ix_experiment_grasp_epsilon ON experiment (grasp_epsilon)")
+
+
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(2, "experiment.replay_of: lineage of re-simulated episodes", _v2_replay_of),
     Migration(3, "controller_tick.wdes5-6, wddes5-6: the 7-DOF arm's Cartesian set point", _v3_cartesian_pose),
+    Migration(4, "grasp_contact, experiment.n_contacts and grasp_*: the hand's contacts and the grasp at the hold",
+              _v4_grasp_contacts),
 )
 assert [m.version for m in MIGRATIONS] == list(range(2, LATEST_VERSION + 1))
 

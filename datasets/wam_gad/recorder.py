@@ -38,8 +38,9 @@ from typing import TYPE_CHECKING, Any
 
 from . import codec, store
 from . import schema as S
+from .analysis.grasp import summarise_grasp
 from .errors import DatabaseError, GADError, RecordError, RecorderError
-from .records import (ControllerTicks, EnvSteps, ExperimentInfo, HandSamples, Outcome, Record,
+from .records import (ControllerTicks, EnvSteps, ExperimentInfo, GraspContacts, HandSamples, Outcome, Record,
                       TrackingFrames, utc_now)
 
 if TYPE_CHECKING:
@@ -57,6 +58,7 @@ class FlushReport:
     n_steps: int
     at: datetime
     final: bool = False
+    n_contacts: int = 0
 
 
 @dataclass
@@ -65,17 +67,20 @@ class _Pending:
     tracking: list[TrackingFrames] = field(default_factory=list)
     hand: list[HandSamples] = field(default_factory=list)
     steps: list[EnvSteps] = field(default_factory=list)
+    contacts: list[GraspContacts] = field(default_factory=list)
     initial_observation: Any = None
     has_initial_observation: bool = False
 
     def empty(self) -> bool:
-        return not (self.ticks or self.tracking or self.hand or self.steps or self.has_initial_observation)
+        return not (self.ticks or self.tracking or self.hand or self.steps or self.contacts
+                    or self.has_initial_observation)
 
     def prepend(self, older: _Pending) -> None:
         self.ticks[:0] = older.ticks
         self.tracking[:0] = older.tracking
         self.hand[:0] = older.hand
         self.steps[:0] = older.steps
+        self.contacts[:0] = older.contacts
         if older.has_initial_observation and not self.has_initial_observation:
             self.initial_observation, self.has_initial_observation = older.initial_observation, True
 
@@ -111,7 +116,8 @@ class Recorder:
         self._flush_lock = threading.Lock()  # one flush at a time
         self._pending = _Pending()
         self._error: GADError | None = None
-        self._committed = dict(ticks=0, tracking=0, hand=0, steps=0)
+        self._committed = dict(ticks=0, tracking=0, hand=0, steps=0, contacts=0)
+        self._contacts: list[GraspContacts] = []   # the episode's, for its grasp summary at the end
         self._dof: int | None = None
         self._dof_stored = False
         self._trackables = store.TrackableCache()
@@ -165,6 +171,10 @@ class Recorder:
                 self._pending.tracking.append(record)
             elif isinstance(record, HandSamples):
                 self._pending.hand.append(record)
+            elif isinstance(record, GraspContacts):
+                if len(record):
+                    self._pending.contacts.append(record)
+                    self._contacts.append(record)
             elif isinstance(record, EnvSteps):
                 for a in record.action + record.observation:
                     codec.encode(a)  # refuse unstorable actions/observations at the caller
@@ -269,14 +279,20 @@ class Recorder:
                         s = EnvSteps.concat(batch.steps)
                         store.insert_steps(conn, eid, n["steps"], s)
                         n["steps"] += len(s)
+                    if batch.contacts:
+                        gc = GraspContacts.concat(batch.contacts)
+                        store.insert_contacts(conn, eid, n["contacts"], gc)
+                        n["contacts"] += len(gc)
                     values: dict[str, Any] = dict(n_ticks=n["ticks"], n_tracking=n["tracking"],
-                                                  n_hand=n["hand"], n_steps=n["steps"], last_flush_at=now)
+                                                  n_hand=n["hand"], n_steps=n["steps"], n_contacts=n["contacts"],
+                                                  last_flush_at=now)
                     if not self._dof_stored and self._dof is not None:
                         values["dof"] = self._dof
                     if batch.has_initial_observation:
                         values["initial_observation"] = codec.encode(batch.initial_observation)
                     if outcome is not None:
                         values.update(outcome=outcome.value, ended_at=now)
+                        values.update(store.grasp_columns(summarise_grasp(GraspContacts.concat(self._contacts))))
                     store.update_experiment(conn, eid, **values)
             except BaseException:
                 # rolled back: keep the batch for a retry, forget trackables it created
@@ -294,7 +310,8 @@ class Recorder:
 
     def _report(self, now: datetime, final: bool = False) -> FlushReport:
         c = self._committed
-        return FlushReport(self.experiment_id, c["ticks"], c["tracking"], c["hand"], c["steps"], now, final)
+        return FlushReport(self.experiment_id, c["ticks"], c["tracking"], c["hand"], c["steps"], now, final,
+                           c["contacts"])
 
 
 # Recorders still open at interpreter exit get their buffer flushed; their
@@ -374,10 +391,12 @@ def write_episode(db: Database, ep: Episode) -> int:
         store.insert_tracking(conn, eid, 0, ep.tracking, store.TrackableCache())
         store.insert_hand(conn, eid, 0, ep.hand)
         store.insert_steps(conn, eid, 0, ep.steps)
+        store.insert_contacts(conn, eid, 0, ep.contacts)
         r = ep.record
         store.update_experiment(
             conn, eid, n_ticks=len(ep.ticks) if ep.ticks is not None else 0, n_tracking=len(ep.tracking),
-            n_hand=len(ep.hand), n_steps=len(ep.steps), outcome=r.outcome.value, ended_at=r.ended_at,
+            n_hand=len(ep.hand), n_steps=len(ep.steps), n_contacts=len(ep.contacts), **store.grasp_columns(r.grasp),
+            outcome=r.outcome.value, ended_at=r.ended_at,
             last_flush_at=r.last_flush_at,
             initial_observation=None if ep.initial_observation is None else codec.encode(ep.initial_observation))
         return eid

@@ -6,7 +6,8 @@ One episode is
 
     ExperimentInfo                      once, when the episode begins
     ControllerTicks | TrackingFrames |  any number, in any interleaving,
-    HandSamples | EnvSteps              each a batch of k samples
+    HandSamples | GraspContacts |       each a batch of k samples
+    EnvSteps
     Outcome                             once, when the episode ends
 
 Batches carry numpy arrays (k rows each) so that a 1 kHz controller hands
@@ -25,6 +26,9 @@ What each batch holds is the thesis's data (§3.4.2, Appendix B.3, B.4.2):
   expected markers m_e (eq. 3.17) and marker errors m_err (eq. 3.18).
 * :class:`HandSamples` — BarrettHand finger positions, strain and the
   supervisory commands sent (§2.6, B.4.3).
+* :class:`GraspContacts` — the hand's contacts with the object (issue 18):
+  where, the normal, the force, the link and the friction of each, with the
+  object's centre and size, so that the grasp's quality follows from them.
 * :class:`EnvSteps` — Gymnasium steps: action, reward, flags, observation.
 
 Every batch validates itself on construction and raises
@@ -662,6 +666,118 @@ class HandSamples(_Batch):
                    command=tuple(d.get("command", (None,) * h)))
 
 
+# --------------------------------------------------------------------------- contacts
+
+@dataclass(frozen=True, eq=False)
+class GraspContacts(_Batch):
+    """c hand–object contacts, of one instant or several (``t`` says which).
+
+    In the arm's base frame: ``position`` (c, 3) m; ``normal`` (c, 3) unit,
+    pointing into the object; ``force`` (c, 3) N, the hand's force on the
+    object; ``friction`` (c,) Coulomb μ; ``torsion`` (c,) m, the torsional
+    friction of a soft finger (0: a hard finger); ``link`` the hand link
+    touching (``f1_outer``, ``palm``, ...); ``center`` (c, 3) m, the object's
+    centre of mass then, and ``length`` (c,) m, its maximum radius (GraspIt!'s
+    torque scale), so that each instant's grasp quality follows from its rows
+    (:func:`wam_gad.analysis.contact_quality`).
+    """
+
+    t: np.ndarray
+    link: tuple[str, ...]
+    position: np.ndarray
+    normal: np.ndarray
+    force: np.ndarray
+    friction: np.ndarray
+    torsion: np.ndarray
+    center: np.ndarray
+    length: np.ndarray
+
+    def __post_init__(self) -> None:
+        r = "GraspContacts"
+        t = _array("t", self.t, np.float64, 1, record=r)
+        c = t.shape[0]
+        vec = {n: _array(n, getattr(self, n), np.float64, 2, record=r)
+               for n in ("position", "normal", "force", "center")}
+        val = {n: _array(n, getattr(self, n), np.float64, 1, record=r) for n in ("friction", "torsion", "length")}
+        _check_rows(r, c, **vec, **val)
+        for name, a in vec.items():
+            if a.shape[1] != 3:
+                raise RecordError(f"{r}.{name}: {a.shape[1]} columns, expected 3 (x, y, z)")
+        link = tuple(str(x) for x in self.link)
+        if len(link) != c:
+            raise RecordError(f"{r}.link: {len(link)} entries, expected {c}")
+        bad = np.flatnonzero(~(np.abs(np.linalg.norm(vec["normal"], axis=1) - 1.0) < 1e-6))
+        if len(bad):
+            raise RecordError(f"{r}.normal: row {int(bad[0])} is {vec['normal'][bad[0]].tolist()}, not a unit vector")
+        _set(self, t=t, link=link, **vec, **val)
+
+    def __len__(self) -> int:
+        return self.t.shape[0]
+
+    @property
+    def finger(self) -> tuple[str, ...]:
+        """The finger of each contact ("f1", "f2", "f3"), or "palm"."""
+        return tuple(finger_of(x) for x in self.link)
+
+    def per_finger(self) -> dict[str, int]:
+        """Contacts per finger and on the palm (all rows: one instant's to count its grasp)."""
+        counts = dict.fromkeys(CONTACT_PARTS, 0)
+        for f in self.finger:
+            counts[f] += 1
+        return counts
+
+    def times(self) -> np.ndarray:
+        """The instants present, in order."""
+        return np.unique(self.t)
+
+    def at(self, t: float) -> GraspContacts:
+        """The rows of instant ``t``."""
+        return self.select(self.t == t)
+
+    def select(self, rows: np.ndarray) -> GraspContacts:
+        idx = np.flatnonzero(rows) if np.asarray(rows).dtype == bool else np.asarray(rows, dtype=np.int64)
+        return GraspContacts(t=self.t[idx], link=tuple(self.link[i] for i in idx), position=self.position[idx],
+                             normal=self.normal[idx], force=self.force[idx], friction=self.friction[idx],
+                             torsion=self.torsion[idx], center=self.center[idx], length=self.length[idx])
+
+    @classmethod
+    def empty(cls) -> GraspContacts:
+        z3 = np.zeros((0, 3))
+        return cls(t=np.zeros(0), link=(), position=z3, normal=z3, force=z3, friction=np.zeros(0),
+                   torsion=np.zeros(0), center=z3, length=np.zeros(0))
+
+    @classmethod
+    def concat(cls, batches: Sequence[GraspContacts]) -> GraspContacts:
+        if not batches:
+            return cls.empty()
+        cat = {n: np.concatenate([getattr(b, n) for b in batches])
+               for n in ("t", "position", "normal", "force", "friction", "torsion", "center", "length")}
+        return cls(link=tuple(x for b in batches for x in b.link), **cat)
+
+    @classmethod
+    def from_mapping(cls, d: Mapping[str, Any] | GraspContacts) -> GraspContacts:
+        """From ``info["contacts"]``: a batch (returned as it is), or a dict of
+        its fields; ``torsion`` may be left out (hard fingers)."""
+        if isinstance(d, cls):
+            return d
+        names = set(_field_names(cls))
+        missing, extra = sorted(names - {"torsion"} - set(d)), sorted(set(d) - names)
+        if missing or extra:
+            raise RecordError(f"contacts: {'missing keys ' + str(missing) if missing else ''}"
+                              f"{'; ' if missing and extra else ''}{'unknown keys ' + str(extra) if extra else ''}")
+        c = len(np.atleast_1d(d["t"]))
+        return cls(**{**{"torsion": np.zeros(c)}, **d})
+
+
+CONTACT_PARTS = ("f1", "f2", "f3", "palm")  #: where the hand touches: the three fingers' links, or the palm
+
+
+def finger_of(link: str) -> str:
+    """"f2_outer" -> "f2"; any other hand link (the palm, the wrist) -> "palm"."""
+    head = link.split("_", 1)[0]
+    return head if head in CONTACT_PARTS[:3] else "palm"
+
+
 # --------------------------------------------------------------------------- env
 
 @dataclass(frozen=True, eq=False)
@@ -709,8 +825,8 @@ class EnvSteps(_Batch):
                    truncated=[truncated], observation=(observation,))
 
 
-Record = Union[ControllerTicks, TrackingFrames, HandSamples, EnvSteps]
-RECORD_TYPES = (ControllerTicks, TrackingFrames, HandSamples, EnvSteps)
+Record = Union[ControllerTicks, TrackingFrames, HandSamples, GraspContacts, EnvSteps]
+RECORD_TYPES = (ControllerTicks, TrackingFrames, HandSamples, GraspContacts, EnvSteps)
 
 
 class EpisodeSink(Protocol):

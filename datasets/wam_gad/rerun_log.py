@@ -29,6 +29,10 @@ What is logged (entity paths):
 ``/plots/cartesian/w<c>``                w vs wdes            (Fig. 2.12; Cartesian ticks only)
 ``/plots/cartesian_velocity/w<c>``       wd vs wddes
 ``/plots/hand/*``, ``/plots/env/*``      finger positions/velocities/strain; reward
+``/world/contacts/*``                    the hand's contacts with the object: points by finger,
+                                         normals (into the object) and forces, each env step
+``/world/grasp/cones``                   the friction cones' edges at the hold (the episode's end)
+``/plots/grasp/*``                       contacts per step and their ε (GraspIt!'s, L1, 8 edges)
 ``/experiment``, ``/events``             metadata text, episode events
 =======================================  =====================================================
 
@@ -56,8 +60,10 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .records import (ControllerTicks, EnvSteps, ExperimentInfo, HandSamples, Outcome, Record, TrackingFrames,
-                      cartesian_axis, cartesian_width, is_cartesian)
+from .analysis.grasp import EDGES, contact_quality, summarise_grasp
+from .analysis.quality import Contact, contact_wrenches
+from .records import (CONTACT_PARTS, ControllerTicks, EnvSteps, ExperimentInfo, GraspContacts, HandSamples, Outcome,
+                      Record, TrackingFrames, cartesian_axis, cartesian_width, is_cartesian)
 from .viewer import GRPC_PORT, LOOPBACK, WEB_PORT, WebViewer
 from wam_description import load
 from wam_description.geometry import dh_constant
@@ -70,6 +76,10 @@ EYE = (1.9, -1.6, 0.7)                 # the 3-D view's eye and target, base fra
 LOOK_AT = (0.35, 0.0, -0.25)
 _OBJECT_COLOUR = [200, 60, 50]
 _TOOL_COLOURS = {"actual": [30, 120, 220], "desired": [240, 160, 20]}     # the tool from q and from qdes
+_PART_COLOURS = {"f1": [230, 60, 60], "f2": [60, 190, 60], "f3": [60, 110, 240], "palm": [170, 170, 170]}
+NORMAL_LENGTH = 0.03     # m drawn per unit normal
+FORCE_SCALE = 0.005      # m drawn per N of contact force
+CONE_LENGTH = 0.025      # m drawn per friction-cone edge (unit normal force)
 
 
 # --------------------------------------------------------------------------- kinematics
@@ -169,6 +179,7 @@ def default_blueprint(n_joints: int = 4, *, robot_root: str = "/robot") -> rrb.B
                 grid("cartesian_velocity", "wd vs wddes", wn),
                 rrb.Vertical(rrb.TimeSeriesView(origin="/plots/hand", name="hand"),
                              rrb.TimeSeriesView(origin="/plots/env", name="env"),
+                             rrb.TimeSeriesView(origin="/plots/grasp", name="grasp"),
                              rrb.TextDocumentView(origin="/experiment", name="experiment"), name="hand, env"),
             ),
             column_shares=[2, 3],
@@ -275,6 +286,8 @@ class RerunLogger:
             max(1, int(round((info.control_rate_hz or 1000.0) / self.transform_rate_hz)))
         self._last_w: tuple[float, np.ndarray] | None = None
         self._seen_trackables: set[str] = set()
+        self._contacts: list[GraspContacts] = []
+        self._touched: set[float] = set()      # instants with contacts (they come before their step)
         rec = rr.RecordingStream(self.application_id, recording_id=info.uuid)
         self.recording = rec
         self._robot = self._load_robot(info)
@@ -304,6 +317,9 @@ class RerunLogger:
             self._tracking(fr)
         if by_type.get(HandSamples):
             self._hand(HandSamples.concat(by_type[HandSamples]))
+        if by_type.get(GraspContacts) or by_type.get(EnvSteps):
+            steps = EnvSteps.concat(by_type[EnvSteps]) if by_type.get(EnvSteps) else None
+            self._contacts_of(GraspContacts.concat(by_type.get(GraspContacts, [])), steps)
         if by_type.get(EnvSteps):
             self._steps(EnvSteps.concat(by_type[EnvSteps]))
 
@@ -312,6 +328,7 @@ class RerunLogger:
         if rec is None:
             return
         self._send()
+        self._hold()
         if self._robot is not None:
             for which, colour in _TOOL_COLOURS.items():
                 pts = self._tool_path[which]
@@ -543,6 +560,59 @@ class RerunLogger:
                 rec.send_columns(f"robot/joint_transforms/{joint.name}", indexes=times,
                                  columns=joint.compute_transform_columns(values, clamp=False))
 
+    def _contacts_of(self, gc: GraspContacts, steps: EnvSteps | None) -> None:
+        """Each instant's contacts, and the view cleared at steps without any."""
+        rec = self.recording
+        if len(gc):
+            self._contacts.append(gc)
+        touched = set(gc.times().tolist())
+        self._touched |= touched
+        for t in sorted(touched | (set(steps.t.tolist()) if steps is not None else set())):
+            rec.set_time("time", duration=float(t))
+            if t not in self._touched:
+                rec.log("world/contacts", rr.Clear(recursive=True))
+                rec.log("plots/grasp/contacts", rr.Scalars(0.0))
+                continue
+            if t not in touched:
+                continue                               # drawn with its contacts, in an earlier batch
+            c = gc.at(t)
+            colours = [_PART_COLOURS[f] for f in c.finger]
+            rec.log("world/contacts/points", rr.Points3D(c.position, radii=0.004, colors=colours,
+                                                         labels=list(c.link)), rr.CoordinateFrame("base"))
+            rec.log("world/contacts/normals", rr.Arrows3D(origins=c.position - NORMAL_LENGTH * c.normal,
+                                                          vectors=NORMAL_LENGTH * c.normal, colors=colours,
+                                                          radii=0.001), rr.CoordinateFrame("base"))
+            rec.log("world/contacts/forces", rr.Arrows3D(origins=c.position, vectors=FORCE_SCALE * c.force,
+                                                         colors=[[250, 200, 0]], radii=0.0015),
+                    rr.CoordinateFrame("base"))
+            rec.log("plots/grasp/contacts", rr.Scalars(float(len(c))))
+            rec.log("plots/grasp/epsilon", rr.Scalars(contact_quality(c).epsilon))
+        rec.reset_time()
+
+    def _hold(self) -> None:
+        """The friction cones at the hold, and the grasp's summary as an event."""
+        gc = GraspContacts.concat(self._contacts)
+        summary = summarise_grasp(gc)
+        if summary is None:
+            return
+        rec = self.recording
+        hold = gc.at(summary.t_hold)
+        cs = [Contact(p, n, float(mu), float(g))
+              for p, n, mu, g in zip(hold.position, hold.normal, hold.friction, hold.torsion)]
+        edges = [w[:EDGES, :3] for w in contact_wrenches(cs, hold.center[0], float(hold.length[0]), EDGES)]
+        origins = np.concatenate([np.repeat(p[None], len(e), 0) for p, e in zip(hold.position, edges)])
+        colours = [_PART_COLOURS[f] for f, e in zip(hold.finger, edges) for _ in range(len(e))]
+        rec.set_time("time", duration=summary.t_hold)
+        # each edge drawn from outside the object onto the contact: the cone the finger may push within
+        vectors = CONE_LENGTH * np.concatenate(edges)
+        rec.log("world/grasp/cones", rr.Arrows3D(origins=origins - vectors, vectors=vectors, colors=colours,
+                                                 radii=0.0008), rr.CoordinateFrame("base"))
+        rec.log("events", rr.TextLog(
+            f"grasp at t = {summary.t_hold:.2f} s: {summary.contacts} contacts "
+            f"({', '.join(f'{p} {summary.per_finger[p]}' for p in CONTACT_PARTS)}), epsilon {summary.epsilon:.4f}, "
+            f"volume {summary.volume:.3g}{'' if summary.force_closure else ', no force closure'}"))
+        rec.reset_time()
+
     def _steps(self, s: EnvSteps) -> None:
         k = len(s)
         if not k:
@@ -570,6 +640,7 @@ def log_episode(episode, logger: RerunLogger) -> None:
         logger.write(episode.ticks)
     logger.write(episode.tracking)
     logger.write(episode.hand)
+    logger.write(episode.contacts)
     logger.write(episode.steps)
     logger.end(episode.record.outcome)
 

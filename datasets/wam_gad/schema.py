@@ -17,6 +17,8 @@ trackable          trackable object of an experiment (name, m_b)
 trackable_sample   trackable in a frame (tpos, tqtr, m_a, m_e, m_err)
 hand_sample        BarrettHand sample (finger positions, strain, command)
 env_step           Gymnasium step (action, reward, flags, observation)
+grasp_contact      hand–object contact at an instant (position, normal, force,
+                   link, friction; the object's centre and size then)
 gad_schema_version applied schema version (see :mod:`wam_gad.migrations`)
 =================  ==========================================================
 
@@ -47,7 +49,7 @@ import sqlalchemy as sa
 
 from .records import CARTESIAN_WIDTH, FINGERS, MAX_JOINTS, STRAIN_GAUGES, Outcome, Source, cartesian_width
 
-LATEST_VERSION = 3
+LATEST_VERSION = 4
 
 # BIGINT primary keys on PostgreSQL; SQLite needs INTEGER to alias the rowid
 # (autoincrement).
@@ -70,6 +72,12 @@ def tick_value_columns(n: int) -> list[str]:
     cols = [c for v in JOINT_VECTORS for c in joint_columns(v, n)]
     return cols + [c for v in CARTESIAN_VECTORS for c in joint_columns(v, cartesian_width(n))]
 
+
+# a contact's values: position, normal (into the object), force on the object, friction and
+# torsional friction, the object's centre of mass and maximum radius at that instant
+CONTACT_COLUMNS = ("px", "py", "pz", "nx", "ny", "nz", "fx", "fy", "fz", "friction", "torsion", "cx", "cy", "cz",
+                   "length")
+GRASP_COLUMNS = ("n_contacts", "grasp_t", "grasp_epsilon", "grasp_volume", "grasp_summary")
 
 HAND_COLUMNS = ([f"p{j + 1}" for j in range(FINGERS)] + [f"v{j + 1}" for j in range(FINGERS)]
                 + [f"s{j + 1}" for j in range(STRAIN_GAUGES)])
@@ -152,6 +160,12 @@ def build_metadata(version: int = LATEST_VERSION) -> sa.MetaData:
     if version >= 2:
         exp_cols.append(sa.Column("replay_of", Id, sa.ForeignKey("experiment.id", ondelete="SET NULL")))
         exp_cols.append(sa.Index("ix_experiment_replay_of", "replay_of"))
+    if version >= 4:
+        # the grasp at the hold (wam_gad.analysis.grasp): contacts stored, the hold's time, ε, volume, summary
+        exp_cols += [sa.Column("n_contacts", sa.BigInteger, nullable=False, server_default="0"),
+                     sa.Column("grasp_t", sa.Double), sa.Column("grasp_epsilon", sa.Double),
+                     sa.Column("grasp_volume", sa.Double), sa.Column("grasp_summary", sa.JSON),
+                     sa.Index("ix_experiment_grasp_epsilon", "grasp_epsilon")]
     sa.Table("experiment", md, *exp_cols)
 
     def owner() -> sa.Column:
@@ -221,6 +235,15 @@ def build_metadata(version: int = LATEST_VERSION) -> sa.MetaData:
         sa.Column("truncated", sa.Boolean, nullable=False),
         sa.Column("observation", sa.LargeBinary, nullable=False),
     )
+
+    if version >= 4:
+        sa.Table(
+            "grasp_contact", md, owner(), seq(),
+            sa.Column("t", sa.Double, nullable=False),          # the env step's time (env_step.t)
+            sa.Column("link", sa.String(64), nullable=False),
+            *[sa.Column(c, sa.Double, nullable=False) for c in CONTACT_COLUMNS],
+            sa.Index("ix_grasp_contact_time", "experiment_id", "t"),
+        )
     return md
 
 
@@ -234,4 +257,5 @@ trackable = T["trackable"]
 trackable_sample = T["trackable_sample"]
 hand_sample = T["hand_sample"]
 env_step = T["env_step"]
+grasp_contact = T["grasp_contact"]
 schema_version = T["gad_schema_version"]

@@ -22,7 +22,8 @@ import sqlalchemy as sa
 from . import codec
 from . import schema as S
 from .errors import RecordError
-from .records import (Calibration, ControllerTicks, EnvSteps, ExperimentInfo,
+from .analysis.grasp import GraspSummary
+from .records import (Calibration, ControllerTicks, EnvSteps, ExperimentInfo, GraspContacts,
                       HandSamples, Outcome, Source, TrackableTrack, TrackingFrames, cartesian_width)
 
 _F8 = np.dtype("<f8")
@@ -113,6 +114,8 @@ class ExperimentRecord:
     n_hand: int
     n_steps: int
     calibration_id: int | None = None
+    n_contacts: int = 0
+    grasp: GraspSummary | None = None   #: the grasp at the hold; None: the hand never touched the object
 
     @property
     def uuid(self) -> str:
@@ -130,7 +133,8 @@ class ExperimentRecord:
                 "type": i.experiment_type, "source": i.source.value, "outcome": self.outcome.value,
                 "robot": i.robot, "object": i.object, "policy": i.policy, "env_id": i.env_id,
                 "n_ticks": self.n_ticks, "n_tracking": self.n_tracking, "n_hand": self.n_hand,
-                "n_steps": self.n_steps, "description": i.description}
+                "n_steps": self.n_steps, "n_contacts": self.n_contacts,
+                "epsilon": None if self.grasp is None else self.grasp.epsilon, "description": i.description}
 
 
 def record_from_row(r: sa.RowMapping, calibration: Calibration | None = None) -> ExperimentRecord:
@@ -146,7 +150,8 @@ def record_from_row(r: sa.RowMapping, calibration: Calibration | None = None) ->
                             ended_at=as_utc(r["ended_at"]), last_flush_at=as_utc(r["last_flush_at"]),
                             n_ticks=int(r["n_ticks"]), n_tracking=int(r["n_tracking"]),
                             n_hand=int(r["n_hand"]), n_steps=int(r["n_steps"]),
-                            calibration_id=r["calibration_id"])
+                            calibration_id=r["calibration_id"], n_contacts=int(r["n_contacts"]),
+                            grasp=None if r["grasp_summary"] is None else GraspSummary.from_json(r["grasp_summary"]))
 
 
 # --------------------------------------------------------------------------- bulk insert
@@ -388,6 +393,37 @@ def load_steps(conn: sa.Connection, eid: int) -> EnvSteps:
                     observation=tuple(codec.decode(r[5]) for r in rows))
 
 
+# --------------------------------------------------------------------------- contacts
+
+def insert_contacts(conn: sa.Connection, eid: int, i0: int, gc: GraspContacts) -> None:
+    """Insert c contacts as rows i0 .. i0+c-1 of experiment ``eid``."""
+    c = len(gc)
+    if not c:
+        return
+    values = np.column_stack([gc.position, gc.normal, gc.force, gc.friction, gc.torsion, gc.center, gc.length])
+    rows = list(zip(itertools.repeat(eid, c), range(i0, i0 + c), gc.t.tolist(), gc.link, *values.T.tolist()))
+    bulk_insert(conn, S.grasp_contact, ["experiment_id", "i", "t", "link", *S.CONTACT_COLUMNS], rows)
+
+
+def load_contacts(conn: sa.Connection, eid: int) -> GraspContacts:
+    c = S.grasp_contact.c
+    rows = conn.execute(sa.select(c.t, c.link, *[c[x] for x in S.CONTACT_COLUMNS])
+                        .where(c.experiment_id == eid).order_by(c.i)).all()
+    if not rows:
+        return GraspContacts.empty()
+    A = np.array([(r[0], *r[2:]) for r in rows], dtype=np.float64)
+    return GraspContacts(t=A[:, 0], link=tuple(r[1] for r in rows), position=A[:, 1:4], normal=A[:, 4:7],
+                         force=A[:, 7:10], friction=A[:, 10], torsion=A[:, 11], center=A[:, 12:15], length=A[:, 15])
+
+
+def grasp_columns(summary: GraspSummary | None) -> dict[str, Any]:
+    """The experiment's grasp columns for ``summary`` (all NULL: never touched)."""
+    if summary is None:
+        return dict(grasp_t=None, grasp_epsilon=None, grasp_volume=None, grasp_summary=None)
+    return dict(grasp_t=summary.t_hold, grasp_epsilon=summary.epsilon, grasp_volume=summary.volume,
+                grasp_summary=summary.to_json())
+
+
 def update_experiment(conn: sa.Connection, eid: int, **values: Any) -> None:
     conn.execute(S.experiment.update().where(S.experiment.c.id == eid).values(**values))
 
@@ -400,7 +436,8 @@ def delete_experiments(conn: sa.Connection, ids: Iterable[int]) -> int:
         return 0
     # Explicit child deletes: the cascade would do it, but on SQLite a large
     # cascade runs row by row through the foreign-key machinery.
-    for t in (S.trackable_sample, S.tracking_frame, S.trackable, S.controller_tick, S.hand_sample, S.env_step):
+    for t in (S.trackable_sample, S.tracking_frame, S.trackable, S.controller_tick, S.hand_sample, S.env_step,
+              S.grasp_contact):
         conn.execute(t.delete().where(t.c.experiment_id.in_(ids)))
     n = conn.execute(S.experiment.delete().where(S.experiment.c.id.in_(ids))).rowcount
     used = sa.select(S.experiment.c.calibration_id).where(S.experiment.c.calibration_id.is_not(None))

@@ -89,8 +89,10 @@ def assert_episodes_equal(a, b, *, same_ids: bool = False) -> None:
     if ca is not None:
         for f in ca.__dataclass_fields__:
             assert values_equal(getattr(ca, f), getattr(cb, f)), f"calibration.{f} differs"
-    for f in ("outcome", "ended_at", "last_flush_at", "n_ticks", "n_tracking", "n_hand", "n_steps"):
+    for f in ("outcome", "ended_at", "last_flush_at", "n_ticks", "n_tracking", "n_hand", "n_steps", "n_contacts",
+              "grasp"):
         assert getattr(a.record, f) == getattr(b.record, f), f"record.{f} differs"
+    assert a.contacts == b.contacts, "contacts differ"
     if same_ids:
         assert a.record.id == b.record.id
     assert_ticks_equal(a.ticks, b.ticks)

@@ -14,6 +14,11 @@ project's WAM environments will expose (see :mod:`wam_gad.gym_wrapper`):
   marker, and every other frame not updated (values copied, §3.4.2);
 * ``info["hand"]`` — one hand sample per step, the fingers closing after a
   "GC" (close) command at step 5;
+* ``info["contacts"]`` — the hand on the "object" (a cylinder of radius
+  ``CONTACT_RADIUS`` about its tracked position): nothing until step 6, then
+  F3 alone, from step 7 F3 opposite F1 and F2 at ±60°, each pushing 2 N
+  along its normal into the object (a dict of the fields, as any env may
+  give); with ``touch=False``, never;
 * ``info["is_success"]`` when the joints reach the goal.
 
 The action is the joint target (n,). Everything random comes from
@@ -33,6 +38,8 @@ from wam_gad.records import cartesian_width
 ENV_ID = "GadTest/TickArm-v0"
 
 MARKER_BASE = np.array([[0.03, 0.0, 0.0], [-0.02, 0.025, 0.0], [-0.01, -0.03, 0.02]])
+CONTACT_RADIUS = 0.04                                              # m
+CONTACT_ANGLES = {"f3_outer": np.pi, "f1_outer": np.pi / 3, "f2_outer": -np.pi / 3}  # rad about the object's z
 
 
 class TickArmEnv(gym.Env):
@@ -40,7 +47,7 @@ class TickArmEnv(gym.Env):
 
     def __init__(self, n_joints: int = 4, control_rate_hz: float = 1000.0, ticks_per_step: int = 10,
                  cartesian: bool = False, kp: float = 400.0, kd: float = 40.0, step_sleep_s: float = 0.0,
-                 goal_tolerance: float = 0.02):
+                 goal_tolerance: float = 0.02, touch: bool = True):
         self.n = int(n_joints)
         self.rate = float(control_rate_hz)
         self.k = int(ticks_per_step)
@@ -48,6 +55,7 @@ class TickArmEnv(gym.Env):
         self.kp, self.kd = float(kp), float(kd)
         self.step_sleep_s = float(step_sleep_s)
         self.tol = float(goal_tolerance)
+        self.touch = bool(touch)
         self.dt = self.k / self.rate
         self.action_space = spaces.Box(-2.0, 2.0, (self.n,), np.float64)
         self.observation_space = spaces.Box(-np.inf, np.inf, (2 * self.n,), np.float64)
@@ -102,7 +110,8 @@ class TickArmEnv(gym.Env):
         err = float(np.linalg.norm(self.q - self.goal))
         success = err < self.tol
         info = {"controller_ticks": {k: np.asarray(v) for k, v in ticks.items()},
-                "tracking": self._tracking(), "hand": self._hand(), "is_success": success}
+                "tracking": self._tracking(), "hand": self._hand(), "contacts": self._contacts(),
+                "is_success": success}
         return self._obs(), -err, success, False, info
 
     # ------------------------------------------------------------------ sensors
@@ -130,6 +139,15 @@ class TickArmEnv(gym.Env):
                     "marker_base": MARKER_BASE.copy(), "tracked": [True], "position": f["position"][None],
                     "quaternion": f["quaternion"][None], "marker_actual": f["marker_actual"][None],
                     "marker_expected": f["marker_expected"][None], "marker_error": f["marker_error"][None]}}}
+
+    def _contacts(self) -> dict:
+        links = [] if self.steps < 6 or not self.touch else ["f3_outer"] if self.steps == 6 else list(CONTACT_ANGLES)
+        a = np.array([CONTACT_ANGLES[x] for x in links])
+        out = np.column_stack([np.cos(a), np.sin(a), np.zeros(len(a))]).reshape(len(a), 3)
+        c = len(links)
+        return {"t": np.full(c, self.t), "link": links, "position": self.object_p + CONTACT_RADIUS * out,
+                "normal": -out, "force": -2.0 * out, "friction": np.full(c, 0.8), "torsion": np.full(c, 0.005),
+                "center": np.repeat(self.object_p[None], c, 0), "length": np.full(c, 0.06)}
 
     def _hand(self) -> dict:
         command = "GC" if self.steps == 5 else None

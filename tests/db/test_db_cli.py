@@ -130,7 +130,7 @@ def test_db_init_creates_an_empty_sqlite_database_and_leaves_an_existing_one(tmp
     rc, out, _ = run(capsys, "init", str(path))
     assert rc == 0 and out.startswith("created an empty grasp database at sqlite:///") and path.is_file()
     rc, out, _ = run(capsys, "init", str(path))
-    assert rc == 0 and "is already a grasp database (schema version 3, 0 experiments); nothing changed" in out
+    assert rc == 0 and f"is already a grasp database (schema version {S.LATEST_VERSION}, 0 experiments); nothing changed" in out
     assert run(capsys, "--db", str(path), "list")[1] == "no matching experiments\n"
 
 

@@ -80,7 +80,7 @@ def test_the_layout_is_a_lerobot_v3_dataset(source, tmp_path):
     man = json.loads((root / "meta/wam_gad.json").read_text())
     assert man["format"] == "wam_gad-lerobot" and man["dof"] == 7
     assert set(man["streams"]) == {"env_steps", "tracking_frames", "trackables", "trackable_samples",
-                                   "hand_samples", "calibrations"}
+                                   "hand_samples", "grasp_contacts", "calibrations"}
 
 
 def test_export_refuses_what_it_cannot_write_and_leaves_nothing_behind(source, tmp_path):

@@ -87,6 +87,22 @@ def check_episode(rrd: dict, ep) -> None:
     # hand: the fingers move the URDF finger joints (f1_outer follows f1_inner by its mimic ratio)
     assert len(column(rrd["/robot/joint_transforms/f1_outer"], "Transform3D:quaternion")) == len(ep.hand)
     assert ["hand command 'GC'"] in column(rrd["/events"], "TextLog:text")
+    # contacts: drawn at each step that has them (points by finger, normals, forces), cleared at the others;
+    # at the hold, every contact's friction cone (8 edges) and the grasp's summary
+    c, g = ep.contacts, ep.record.grasp
+    touched = sorted(set(c.t))
+    pts = sorted((t, np.array(p)) for ch in rrd["/world/contacts/points"]
+                 for t, p in zip(ch["time"], ch["Points3D:positions"]))
+    assert [t for t, _ in pts] == [round(t * 1e9) for t in touched]
+    assert all(np.allclose(p, c.at(t).position, atol=1e-6) for (_, p), t in zip(pts, touched))
+    cleared = column(rrd["/world/contacts"], "time")
+    assert len(cleared) == len(ep.steps) - len(touched) and max(cleared) < round(touched[0] * 1e9)
+    assert len(column(rrd["/world/contacts/normals"], "Arrows3D:vectors")) == len(touched)
+    (cones,) = column(rrd["/world/grasp/cones"], "Arrows3D:vectors")
+    assert len(cones) == g.contacts * 8
+    assert by_time(rrd["/plots/grasp/epsilon"], "Scalars:scalars")[-1] == pytest.approx(g.epsilon)
+    assert [f"grasp at t = {g.t_hold:.2f} s: 3 contacts (f1 1, f2 1, f3 1, palm 0), epsilon {g.epsilon:.4f}, "
+            f"volume {g.volume:.3g}"] in column(rrd["/events"], "TextLog:text")
 
 
 @pytest.fixture

@@ -75,6 +75,7 @@ def test_migration_from_version_1_preserves_data_and_equals_a_new_database(url, 
         assert db.version == S.LATEST_VERSION
         rec = db.experiments()[0]
         assert (rec.info.description, rec.info.gains, rec.info.replay_of) == ("old", {"kp": [1, 2]}, None)
+        assert (rec.n_contacts, rec.grasp) == (0, None)          # version 4: no contacts were kept then
         upgraded = _schema(db.engine)
         with db.reading() as conn:
             versions = [r[0] for r in conn.execute(sa.text(f"SELECT version FROM {VERSION_TABLE} ORDER BY version"))]

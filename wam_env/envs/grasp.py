@@ -238,8 +238,10 @@ class WAMGraspEnv(GraspTask, WAMSimEnv):
 
     As the reach task, plus ``object`` (its name), ``lifted``, ``hold_time``,
     ``tool_to_object``, ``object_fell``, ``tracking`` (the step's camera
-    frames of the object: :class:`wam_gad.records.TrackingFrames`) and the
-    object's true pose, mass and friction in ``ground_truth``.
+    frames of the object: :class:`wam_gad.records.TrackingFrames`),
+    ``contacts`` (the hand's contacts with the object at the step's end,
+    MuJoCo's: :class:`wam_gad.records.GraspContacts`) and the object's true
+    pose, mass and friction in ``ground_truth``.
 
     ## Version history
 
@@ -251,7 +253,8 @@ class WAMGraspRealEnv(GraspTask, WAMRealEnv):
     """``WAMGraspReal-v0``: the grasp task on the real test bed (or the
     emulated lab), through the real protocols (:mod:`wam_env.envs.real`).
     The spaces, the reward, the observation layout and the ``info`` records
-    are those of ``WAMGrasp-v0``; there is no ``ground_truth``: success and
+    are those of ``WAMGrasp-v0`` but ``contacts`` (not yet estimated on the
+    real path); there is no ``ground_truth``: success and
     the object falling are judged from the TRACKED pose (the lowest point of
     the tracked object ≥ 0.1 m above the table for 1 s).
 

@@ -152,6 +152,7 @@ class WAMSimEnv(WAMEnv):
         obs = self._observe(frames)
         info = {"is_success": False, "tracking": frames, "ground_truth": self._ground_truth(),
                 "hand": self._hand_sample()}
+        self._add_contacts(info, 0.0)
         self._reset_info(info)
         info["experiment"] = self._experiment_info()
         self._last_obs = obs
@@ -220,6 +221,8 @@ class WAMSimEnv(WAMEnv):
         else:
             obs = self._observe(frames)
         info["ground_truth"] = self._ground_truth()
+        # stamped as the step's record (the last tick's time: env_step.t)
+        self._add_contacts(info, float(ticks["t"][-1]) if len(ticks["t"]) else self._time)
         reward, terminated = self._evaluate(obs, info)
         self._last_obs = obs
         if self.render_mode == "human":
@@ -342,10 +345,14 @@ class WAMSimEnv(WAMEnv):
             gt["object_position"] = d.qpos[a:a + 3].copy()
             gt["object_quaternion"] = d.qpos[[a + 4, a + 5, a + 6, a + 3]].copy()   # x, y, z, w
             gt["object_mass"], gt["object_friction"] = self._object_parameters()
-            gt["contacts"] = hand_object_contacts(self.model, self.data, self._hand_bodies,
-                                                  self.index.object_geom[self._object],
-                                                  self.index.object_body[self._object])
         return gt
+
+    def _add_contacts(self, info: dict[str, Any], t: float) -> None:
+        """``info["contacts"]``: the hand's contacts with the object, MuJoCo's (exact)."""
+        if self._object is not None:
+            info["contacts"] = hand_object_contacts(self.model, self.data, self._hand_bodies,
+                                                    self.index.object_geom[self._object],
+                                                    self.index.object_body[self._object], t)
 
     # ------------------------------------------------------------------
     def render(self):

@@ -27,7 +27,7 @@ Layout written (``<root>``)::
     meta/wam_gad.json                            our manifest (format version, level, streams)
     streams/<name>/chunk-000/file-000.parquet    the episode's other records: env_steps,
                                                  tracking_frames, trackables, trackable_samples,
-                                                 hand_samples, calibrations, and at the policy
+                                                 hand_samples, grasp_contacts, calibrations, and at the policy
                                                  level controller_ticks
 
 Every value is finite and every feature has its statistics, per episode and
@@ -327,6 +327,7 @@ def _experiment_json(rec: ExperimentRecord, replay_of_uuid: str | None) -> dict[
         "handedness": i.handedness, "extra": i.extra,
         "calibration_uuid": i.calibration.uuid if i.calibration is not None else None,
         "replay_of_uuid": replay_of_uuid,
+        "grasp": None if rec.grasp is None else rec.grasp.to_json(),
     }
 
 
@@ -372,6 +373,13 @@ def _write_streams(streams: dict[str, ChunkedParquet], e: int, ep) -> None:
             "episode_index": pa.array(np.full(len(h), e, np.int64)), "i": pa.array(np.arange(len(h))),
             "t": pa.array(h.t), "position": vec(h.position, 4), "velocity": vec(h.velocity, 4),
             "strain": vec(h.strain, 3), "command": pa.array(list(h.command), pa.string())}))
+    c = ep.contacts
+    if len(c):
+        streams["grasp_contacts"].write(pa.table({
+            "episode_index": pa.array(np.full(len(c), e, np.int64)), "i": pa.array(np.arange(len(c))),
+            "t": pa.array(c.t), "link": pa.array(list(c.link), pa.string()), "position": vec(c.position, 3),
+            "normal": vec(c.normal, 3), "force": vec(c.force, 3), "friction": pa.array(c.friction),
+            "torsion": pa.array(c.torsion), "center": vec(c.center, 3), "length": pa.array(c.length)}))
 
 
 def _calibration_table(cals: list[Calibration]) -> pa.Table:

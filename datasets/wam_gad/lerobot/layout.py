@@ -23,7 +23,8 @@ CHUNKS_SIZE = 1000
 DATA_FILE_SIZE_MB = 100
 VIDEO_FILE_SIZE_MB = 500
 CHUNK_FILE = "chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
-STREAMS = ("env_steps", "tracking_frames", "trackables", "trackable_samples", "hand_samples", "calibrations")
+STREAMS = ("env_steps", "tracking_frames", "trackables", "trackable_samples", "hand_samples", "grasp_contacts",
+           "calibrations")
 
 
 def vec(a: np.ndarray, width: int) -> pa.FixedSizeListArray:

@@ -16,10 +16,11 @@ import pyarrow.parquet as pq
 
 from .. import codec
 from .. import schema as S
+from ..analysis.grasp import GraspSummary
 from ..db import Episode
 from ..errors import ExportError
-from ..records import (Calibration, ControllerTicks, EnvSteps, ExperimentInfo, HandSamples, Outcome, Source,
-                       TrackableTrack, TrackingFrames, cartesian_width)
+from ..records import (Calibration, ControllerTicks, EnvSteps, ExperimentInfo, GraspContacts, HandSamples, Outcome,
+                       Source, TrackableTrack, TrackingFrames, cartesian_width)
 from ..store import ExperimentRecord
 from .frames import MASKED, TICK_FEATURES, ticks_from_frames
 from .layout import FORMAT, FORMAT_VERSION, from_iso, fsl, points
@@ -97,14 +98,17 @@ def read_lerobot(in_dir: str | os.PathLike) -> Iterator:
         tracking = _tracking_from(st, rng, e)
         hand = _hand_from(st.get("hand_samples"), rng.get("hand_samples", {}).get(e))
         steps = _steps_from(st.get("env_steps"), rng.get("env_steps", {}).get(e))
+        contacts = _contacts_from(st.get("grasp_contacts"), rng.get("grasp_contacts", {}).get(e))
+        grasp = meta.get("grasp")       # absent from datasets written before contacts were kept
         rec = ExperimentRecord(id=-1, info=info, outcome=Outcome(meta["outcome"]),
                                ended_at=from_iso(meta["ended_at"]), last_flush_at=from_iso(meta["last_flush_at"]),
                                n_ticks=len(ticks) if ticks is not None else 0, n_tracking=len(tracking),
-                               n_hand=len(hand), n_steps=len(steps))
+                               n_hand=len(hand), n_steps=len(steps), n_contacts=len(contacts),
+                               grasp=None if grasp is None else GraspSummary.from_json(grasp))
         obs = row["gad/initial_observation"]
         yield Episode(record=rec, ticks=ticks, tracking=tracking, hand=hand, steps=steps,
                       initial_observation=None if obs is None else codec.decode(obs),
-                      replay_of_uuid=meta.get("replay_of_uuid"))
+                      replay_of_uuid=meta.get("replay_of_uuid"), contacts=contacts)
 
 
 def _read_calibrations(t: pa.Table | None) -> dict[str, Calibration]:
@@ -167,6 +171,17 @@ def _hand_from(t: pa.Table | None, r: tuple[int, int] | None) -> HandSamples:
     return HandSamples(t=h.column("t").to_numpy(), position=fsl(h.column("position"), 4),
                        velocity=fsl(h.column("velocity"), 4), strain=fsl(h.column("strain"), 3),
                        command=tuple(h.column("command").to_pylist()))
+
+
+def _contacts_from(t: pa.Table | None, r: tuple[int, int] | None) -> GraspContacts:
+    if t is None or r is None:
+        return GraspContacts.empty()
+    c = t.slice(r[0], r[1] - r[0])
+    return GraspContacts(t=c.column("t").to_numpy(), link=tuple(c.column("link").to_pylist()),
+                         position=fsl(c.column("position"), 3), normal=fsl(c.column("normal"), 3),
+                         force=fsl(c.column("force"), 3), friction=c.column("friction").to_numpy(),
+                         torsion=c.column("torsion").to_numpy(), center=fsl(c.column("center"), 3),
+                         length=c.column("length").to_numpy())
 
 
 def _steps_from(t: pa.Table | None, r: tuple[int, int] | None) -> EnvSteps:
