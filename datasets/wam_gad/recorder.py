@@ -31,14 +31,18 @@ import sys
 import threading
 import time
 import weakref
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime
 from typing import TYPE_CHECKING, Any
 
+from wam_description import DescriptionError, load
+from wam_description.dh import DHChain
+
 from . import codec, store
 from . import schema as S
-from .analysis.grasp import summarise_grasp
+from .analysis.grasp import ObjectInTool, object_in_tool, summarise_grasp
 from .errors import DatabaseError, GADError, RecordError, RecorderError
 from .records import (ControllerTicks, EnvSteps, ExperimentInfo, GraspContacts, HandSamples, Outcome, Record,
                       TrackingFrames, utc_now)
@@ -118,6 +122,10 @@ class Recorder:
         self._error: GADError | None = None
         self._committed = dict(ticks=0, tracking=0, hand=0, steps=0, contacts=0)
         self._contacts: list[GraspContacts] = []   # the episode's, for its grasp summary at the end
+        # the object's pose in the tool frame at each tracking frame, for its slip while held
+        self._chain: DHChain | None = None
+        self._recent_ticks: deque[ControllerTicks] = deque(maxlen=2)
+        self._in_tool: list[ObjectInTool] = []
         self._dof: int | None = None
         self._dof_stored = False
         self._trackables = store.TrackableCache()
@@ -135,6 +143,10 @@ class Recorder:
             self.db.check_before_recording(conn)
             self.experiment_id = store.insert_experiment(conn, info)
         self.info = info
+        try:
+            self._chain = DHChain.from_robot(load(info.robot)) if info.robot else None
+        except DescriptionError:
+            self._chain = None                  # an arm we have no description of: no slip
         self._dof = info.dof
         self._dof_stored = info.dof is not None
         self._state = "recording"
@@ -167,8 +179,11 @@ class Recorder:
                     raise RecordError(f"ControllerTicks: {record.n_joints} joints, but experiment "
                                       f"{self.experiment_id} has {self._dof}")
                 self._pending.ticks.append(record)
+                if len(record):
+                    self._recent_ticks.append(record)
             elif isinstance(record, TrackingFrames):
                 self._pending.tracking.append(record)
+                self._track_object(record)
             elif isinstance(record, HandSamples):
                 self._pending.hand.append(record)
             elif isinstance(record, GraspContacts):
@@ -231,6 +246,17 @@ class Recorder:
         if self._state != "recording":
             raise RecorderError(f"recorder is {self._state}: call begin() first, and nothing after end()")
 
+    def _track_object(self, frames: TrackingFrames) -> None:
+        """The object's tracked pose in the tool frame of the last tick before each frame."""
+        name = self.info.object if self.info is not None else None
+        tr = next((x for x in frames.trackables if x.name == name), None)
+        if tr is None or self._chain is None or not self._recent_ticks or self._chain.dof != self._dof:
+            return
+        tk = ControllerTicks.concat(list(self._recent_ticks)) if len(self._recent_ticks) > 1 else self._recent_ticks[0]
+        pose = object_in_tool(self._chain, tk.t, tk.q, frames.t, tr.tracked, tr.position, tr.quaternion)
+        if len(pose.t):
+            self._in_tool.append(pose)
+
     def _run(self) -> None:
         while not self._stop.wait(self.flush_interval):
             try:
@@ -292,7 +318,8 @@ class Recorder:
                         values["initial_observation"] = codec.encode(batch.initial_observation)
                     if outcome is not None:
                         values.update(outcome=outcome.value, ended_at=now)
-                        values.update(store.grasp_columns(summarise_grasp(GraspContacts.concat(self._contacts))))
+                        values.update(store.grasp_columns(summarise_grasp(
+                            GraspContacts.concat(self._contacts), pose=ObjectInTool.concat(self._in_tool))))
                     store.update_experiment(conn, eid, **values)
             except BaseException:
                 # rolled back: keep the batch for a retry, forget trackables it created

@@ -66,7 +66,7 @@ from .records import (CONTACT_PARTS, ControllerTicks, EnvSteps, ExperimentInfo, 
                       Record, TrackingFrames, cartesian_axis, cartesian_width, is_cartesian)
 from .viewer import GRPC_PORT, LOOPBACK, WEB_PORT, WebViewer
 from wam_description import load
-from wam_description.geometry import dh_constant
+from wam_description.dh import DHChain
 from wam_description.scene import SceneConfig, table_z
 from wam_description.urdf import to_urdf
 
@@ -83,28 +83,6 @@ CONE_LENGTH = 0.025      # m drawn per friction-cone edge (unit normal force)
 
 
 # --------------------------------------------------------------------------- kinematics
-
-class _Kinematics:
-    """D-H forward kinematics of the tool frame, vectorised over ticks
-    (eq. 2.2: T_{k-1}^k = Rz(q_k) Tz(d_k) Tx(a_k) Rx(alpha_k))."""
-
-    def __init__(self, dh: np.ndarray):
-
-        self.C = [dh_constant(a, d, al) for a, d, al in dh[:-1]]
-        a, d, al = dh[-1]
-        self.C_tool = dh_constant(a, d, al)
-
-    def tool(self, q: np.ndarray) -> np.ndarray:
-        k = q.shape[0]
-        T = np.broadcast_to(np.eye(4), (k, 4, 4)).copy()
-        for j, C in enumerate(self.C):
-            c, s = np.cos(q[:, j]), np.sin(q[:, j])
-            Rz = np.zeros((k, 4, 4))
-            Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1] = c, -s, s, c
-            Rz[:, 2, 2] = Rz[:, 3, 3] = 1.0
-            T = T @ Rz @ C
-        return T @ self.C_tool
-
 
 def rotvec_from_matrix(R: np.ndarray) -> np.ndarray:
     """Axis-angle K̂θ (k, 3) of rotation matrices R (k, 3, 3), θ in [0, π].
@@ -368,7 +346,7 @@ class RerunLogger:
             path = Path(self._tmp.name) / f"{info.robot}-{self._episode}.urdf"
             path.write_text(to_urdf(robot, hand="full"))
             tree = UrdfTree.from_file_path(path, entity_path_prefix="robot")
-            return robot, tree, _Kinematics(robot.dh)
+            return robot, tree, DHChain.from_robot(robot)
         except Exception as e:  # an unknown arm still gets its plots
             warnings.warn(f"robot {info.robot!r}: no 3-D model ({e})", stacklevel=3)
             return None

@@ -1,14 +1,18 @@
 """The contact record and an episode's grasp summary (issue 18): what a
 :class:`~wam_gad.records.GraspContacts` accepts and refuses, and how
 :func:`~wam_gad.analysis.summarise_grasp` reads an episode's contacts (the
-hold is the last instant with a contact; first touches per finger)."""
+hold is the last instant with a contact; first touches per finger; the grip
+from the first instant two parts of the hand touch, and the object's slip in
+the tool frame while held)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from wam_gad.analysis import contact_quality, summarise_grasp
+from wam_description.dh import DHChain
+from wam_description.geometry import mat_to_quat_wxyz
+from wam_gad.analysis import contact_quality, grip_time, object_in_tool, slip, summarise_grasp
 from wam_gad.errors import RecordError
 from wam_gad.records import GraspContacts, finger_of
 
@@ -84,3 +88,57 @@ def test_soft_fingers_at_the_hold_give_the_quality_of_those_contacts():
     g = summarise_grasp(GraspContacts.concat([contacts(0.4, ["palm"], [0.0]), hold]))
     q = contact_quality(hold)
     assert g.force_closure and g.epsilon == q.epsilon > 0 and g.volume == q.volume
+
+
+# ---------------------------------------------------------------- slip while held
+
+def _tracked(chain: DHChain, t: np.ndarray, q: np.ndarray, rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions and quaternions (w, x, y, z) in the base frame of an object
+    at ``rel`` (f, 4, 4) in the tool frame of ``q`` (f, dof)."""
+    T = chain.tool(q) @ rel
+    return T[:, :3, 3], np.array([mat_to_quat_wxyz(R) for R in T[:, :3, :3]])
+
+
+def test_an_object_carried_rigidly_by_the_moving_hand_does_not_slip():
+    """The arm sweeps J1 and J2 while the object rides 12 cm ahead of the
+    palm: in the tool frame it does not move, whatever the arm does."""
+    chain = DHChain.load("wam4")
+    t = np.linspace(0.0, 2.0, 1001)
+    q = np.column_stack([0.8 * t, 0.4 + 0.3 * np.sin(t), 0.1 * t, 1.6 - 0.2 * t])
+    rel = np.broadcast_to(np.eye(4), (len(t), 4, 4)).copy()
+    rel[:, :3, 3] = (0.0, 0.0, 0.12)
+    p, quat = _tracked(chain, t, q, rel)
+    frames = np.arange(0, len(t), 5)                               # 100 Hz frames of the 500 Hz ticks
+    pose = object_in_tool(chain, t, q, t[frames], np.ones(len(frames), bool), p[frames], quat[frames])
+    assert np.allclose(pose.position, (0.0, 0.0, 0.12), atol=1e-12)
+    assert slip(pose, 0.0, 2.0) == pytest.approx((0.0, 0.0), abs=1e-7)
+
+
+def test_slip_is_the_largest_motion_in_the_tool_frame_from_the_grip_to_the_hold():
+    """The object slides 1 cm down the palm's z and turns 0.2 rad about it
+    between 1 s and 1.5 s; before the grip (1 s) it moved more, which does not count;
+    an untracked frame is left out."""
+    chain = DHChain.load("wam4")
+    t = np.linspace(0.0, 2.0, 201)
+    q = np.column_stack([0.5 * t, np.full_like(t, 0.5), np.zeros_like(t), np.full_like(t, 1.5)])
+    s = np.clip((t - 1.0) / 0.5, 0.0, 1.0)
+    s[t < 0.5] = 5.0                                                 # moving freely before the grip
+    rel = np.array([np.eye(4)] * len(t))
+    rel[:, :3, :3] = np.array([[[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]] for a in 0.2 * s])
+    rel[:, :3, 3] = np.column_stack([np.zeros_like(t), np.zeros_like(t), 0.12 - 0.01 * s])
+    p, quat = _tracked(chain, t, q, rel)
+    tracked = np.ones(len(t), bool)
+    tracked[150] = False
+    p[150] = np.nan
+    pose = object_in_tool(chain, t, q, t, tracked, p, quat)
+    assert len(pose.t) == len(t) - 1
+    moved, turned = slip(pose, 1.0, 2.0)
+    assert moved == pytest.approx(0.01, abs=1e-9) and turned == pytest.approx(0.2, abs=1e-7)
+    contacts_ = GraspContacts.concat([contacts(0.8, ["f3_outer"], [np.pi]),
+                                      contacts(1.0, ["f3_outer", "f1_outer"], [np.pi, 0.0]),
+                                      contacts(2.0, ["f3_outer", "f1_outer"], [np.pi, 0.0])])
+    assert grip_time(contacts_) == 1.0
+    g = summarise_grasp(contacts_, pose=pose)
+    assert (g.grip_t, g.held_s) == (1.0, 1.0)
+    assert g.slip_m == pytest.approx(0.01, abs=1e-9) and g.slip_rad == pytest.approx(0.2, abs=1e-7)
+    assert summarise_grasp(contacts(0.3, ["f3_outer"], [np.pi]), pose=pose).slip_m is None   # never gripped

@@ -13,7 +13,8 @@ import gad_testenv
 import wam_gad
 from gad_support import record_episodes
 from wam_env.cli import main as run_wam
-from wam_gad.rerun_log import RerunLogger, _Kinematics, cartesian_w, rotvec_from_matrix
+from wam_description.dh import DHChain
+from wam_gad.rerun_log import RerunLogger, cartesian_w, rotvec_from_matrix
 from wam_gad.records import cartesian_width
 
 
@@ -65,7 +66,7 @@ def check_episode(rrd: dict, ep) -> None:
     from wam_description import load
 
     assert set(ep.ticks.mode) == {9}                      # Cartesian, x axis (B.4.1)
-    T = _Kinematics(load(ep.info.robot).dh).tool(ep.ticks.q)
+    T = DHChain.load(ep.info.robot).tool(ep.ticks.q)
     if n < 6:
         w_fk = cartesian_w(T, np.zeros(len(ep.ticks), int))
     else:
@@ -170,7 +171,7 @@ def test_the_tool_kinematics_match_the_urdf_rerun_draws(tmp_path):
         path.write_text(to_urdf(robot, hand="full"))
         tree = UrdfTree.from_file_path(path)
         q = np.random.default_rng(3).uniform(-1, 1, (5, robot.dof))
-        fk = _Kinematics(robot.dh).tool(q)
+        fk = DHChain.from_robot(robot).tool(q)
         for k in range(len(q)):
             T = np.eye(4)
             for j in range(1, robot.dof + 1):

@@ -92,4 +92,7 @@ def test_a_recorded_grasp_keeps_its_contacts_and_its_quality_at_the_hold(tmp_pat
         assert g.t_hold == ep.steps.t[-1] and g.contacts == len(seen[-1])      # held to the end
         assert g.force_closure and g.epsilon == contact_quality(seen[-1]).epsilon > 0.01
         assert g.per_finger["f3"] >= 1 and g.first_contact["f3"] is not None
+        # gripped from the first two-part touch to the end; the box settles in the closing hand by about a
+        # centimetre (the fingers keep closing after the first touch), then holds
+        assert g.grip_t < g.t_hold and g.held_s > 1.0 and 0.0 < g.slip_m < 0.03 and g.slip_rad < 0.3
         assert [r.id for r in db.experiments(wam_gad.ExperimentFilter(min_epsilon=0.01))] == [ep.id]

@@ -42,11 +42,12 @@ class DHChain:
 
     rows: np.ndarray  # (dof, 3)
     name: str = ""
+    tool_d: float = 0.0  # m, the tool frame (n+1: the palm) along the last joint's z, no rotation
 
     @classmethod
     def from_robot(cls, robot: Robot) -> "DHChain":
         """From a :class:`wam_description.Robot` (its ``links`` D-H rows)."""
-        return cls(np.array([(l.a, l.d, l.alpha) for l in robot.links], dtype=float), robot.arm)
+        return cls(np.array([(l.a, l.d, l.alpha) for l in robot.links], dtype=float), robot.arm, robot.tool_d)
 
     @classmethod
     def load(cls, arm: str = "wam4") -> "DHChain":
@@ -67,4 +68,10 @@ class DHChain:
         for j in range(k):
             a, d, alpha = self.rows[j]
             T = T @ dh_transform(a, d, alpha, q[..., j])
+        return T
+
+    def tool(self, q: np.ndarray) -> np.ndarray:
+        """``T_0^{n+1}(q)``: the tool frame (eq. 2.2 with the description's tool row)."""
+        T = self.transform(q, self.dof)
+        T[..., :3, 3] += self.tool_d * T[..., :3, 2]
         return T

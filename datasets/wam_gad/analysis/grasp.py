@@ -7,6 +7,14 @@ successful grasp, the object lifted in the hand when the episode ends; for a
 failed one, the last touch before it slipped or was let go. Contacts per
 finger are counted there; first-contact times are each finger's (and the
 palm's) first touch in the episode.
+
+The grip starts at the first instant two parts of the hand (two fingers, or a
+finger and the palm) touch the object; from then to the hold the object is
+held, and its slip is how far it moves in the tool frame (the palm, from the
+joint positions by the D-H kinematics, eq. 2.2) over that time: the largest
+distance (m) and rotation (rad) of its tracked pose there from its pose at
+the first tracked frame of the grip (:func:`object_in_tool`; the tracker's
+noise, about a millimetre, is its floor).
 """
 
 from __future__ import annotations
@@ -15,6 +23,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+from wam_description.dh import DHChain
 
 from ..records import CONTACT_PARTS, GraspContacts
 from .quality import Contact, GraspQuality, Norm, grasp_quality
@@ -48,6 +57,10 @@ class GraspSummary:
     force_closure: bool
     edges: int
     norm: str
+    grip_t: float | None = None            # s, the first instant two parts of the hand touch; None: never
+    held_s: float = 0.0                     # s, from the grip to the hold
+    slip_m: float | None = None            # m, the object's largest displacement in the tool frame while held
+    slip_rad: float | None = None          # rad, its largest rotation there; None: not tracked while held
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -57,9 +70,65 @@ class GraspSummary:
         return cls(**d)
 
 
-def summarise_grasp(contacts: GraspContacts, edges: int = EDGES, norm: Norm = NORM) -> GraspSummary | None:
-    """The summary of an episode's contacts (all its instants); None if the
-    hand never touched the object."""
+@dataclass(frozen=True)
+class ObjectInTool:
+    """The tracked object's pose in the tool frame at f tracking frames."""
+
+    t: np.ndarray          # (f,) s
+    position: np.ndarray   # (f, 3) m
+    rotation: np.ndarray   # (f, 3, 3)
+
+    @classmethod
+    def concat(cls, parts: list[ObjectInTool]) -> ObjectInTool:
+        if not parts:
+            return cls(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3, 3)))
+        return cls(*(np.concatenate([getattr(p, n) for p in parts]) for n in ("t", "position", "rotation")))
+
+
+def object_in_tool(chain: DHChain, tick_t: np.ndarray, tick_q: np.ndarray, frame_t: np.ndarray,
+                   tracked: np.ndarray, position: np.ndarray, quaternion: np.ndarray) -> ObjectInTool:
+    """The object's tracked pose (base frame; quaternion w, x, y, z) in the
+    tool frame of the last tick at or before each tracked frame (frames
+    before the first tick, or untracked, are left out)."""
+    i = np.searchsorted(tick_t, frame_t, side="right") - 1
+    keep = (i >= 0) & np.asarray(tracked, bool) & np.isfinite(position).all(axis=1)
+    if not keep.any():
+        return ObjectInTool.concat([])
+    T = chain.tool(tick_q[i[keep]])
+    w, x, y, z = np.asarray(quaternion, float)[keep].T
+    R_obj = np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+                      np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+                      np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
+    Rt = np.swapaxes(T[:, :3, :3], 1, 2)
+    p = np.einsum("fij,fj->fi", Rt, position[keep] - T[:, :3, 3])
+    return ObjectInTool(np.asarray(frame_t, float)[keep], p, Rt @ R_obj)
+
+
+def grip_time(contacts: GraspContacts) -> float | None:
+    """The first instant two parts of the hand touch the object."""
+    fingers = np.array(contacts.finger)
+    for t in contacts.times():
+        if len(set(fingers[contacts.t == t])) >= 2:
+            return float(t)
+    return None
+
+
+def slip(pose: ObjectInTool, t0: float, t1: float) -> tuple[float, float] | None:
+    """Largest displacement (m) and rotation (rad) of the object in the tool
+    frame over [t0, t1], from its first tracked pose there; None if untracked."""
+    sel = (pose.t >= t0) & (pose.t <= t1)
+    if not sel.any():
+        return None
+    p, R = pose.position[sel], pose.rotation[sel]
+    cos = np.clip((np.einsum("ij,fij->f", R[0], R) - 1.0) / 2.0, -1.0, 1.0)   # trace(R0ᵀ R) = 1 + 2 cos θ
+    return float(np.linalg.norm(p - p[0], axis=1).max()), float(np.arccos(cos).max())
+
+
+def summarise_grasp(contacts: GraspContacts, edges: int = EDGES, norm: Norm = NORM,
+                    pose: ObjectInTool | None = None) -> GraspSummary | None:
+    """The summary of an episode's contacts (all its instants), with the
+    object's slip where its pose in the tool frame is given; None if the hand
+    never touched the object."""
     if not len(contacts):
         return None
     t_hold = float(contacts.t.max())
@@ -67,5 +136,9 @@ def summarise_grasp(contacts: GraspContacts, edges: int = EDGES, norm: Norm = NO
     q = contact_quality(hold, edges, norm)
     fingers = np.array(contacts.finger)
     first = {p: float(contacts.t[fingers == p].min()) if (fingers == p).any() else None for p in CONTACT_PARTS}
+    grip = grip_time(contacts)
+    moved = slip(pose, grip, t_hold) if pose is not None and grip is not None else None
     return GraspSummary(t_hold=t_hold, contacts=len(hold), per_finger=hold.per_finger(), first_contact=first,
-                        epsilon=q.epsilon, volume=q.volume, force_closure=q.force_closure, edges=edges, norm=norm)
+                        epsilon=q.epsilon, volume=q.volume, force_closure=q.force_closure, edges=edges, norm=norm,
+                        grip_t=grip, held_s=0.0 if grip is None else t_hold - grip,
+                        slip_m=None if moved is None else moved[0], slip_rad=None if moved is None else moved[1])
