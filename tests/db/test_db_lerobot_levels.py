@@ -5,7 +5,9 @@ statistics per episode and for the dataset, and a lossless import back."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import uuid
 
 import gymnasium as gym
 import numpy as np
@@ -16,7 +18,7 @@ import wam_env  # noqa: F401  (registers the environments)
 import wam_gad
 from gad_support import assert_episodes_equal, record_episodes
 from wam_env.scripted import ScriptedGrasp, run_episode
-from wam_gad import ExportError, RecordEpisodes
+from wam_gad import EnvSteps, ExportError, RecordEpisodes, Source
 from wam_gad.lerobot import export_lerobot, import_lerobot
 from wam_gad.lerobot.stats import STATS
 
@@ -175,3 +177,30 @@ def test_the_policy_level_stores_camera_images_as_lerobot_videos(grasps, tmp_pat
         export_lerobot(db, ids, tmp_path / "x", level="controller", images=images, progress=False)
     with pytest.raises(ValueError, match="unknown camera\\(s\\) gopro; the scene's cameras: overview"):
         EpisodeImages(cameras=("gopro",))
+
+
+@pytest.mark.parametrize("source", ["real", "sim"])
+def test_steps_off_the_policy_rate_are_refused_in_simulation_and_said_on_the_real_path(grasps, tmp_path, source):
+    """A real loop that ran late (steps 160 ms apart at a 10 Hz policy) is
+    exported with a warning, its steps' own times kept in streams/env_steps;
+    in simulation the same spacing is a wrong rate, refused."""
+    db, ids = grasps
+    ep = db.load_episode(ids[0])
+    s = ep.steps
+    late = EnvSteps(t=s.t[0] + 1.6 * (s.t - s.t[0]), action=s.action, reward=s.reward, terminated=s.terminated,
+                    truncated=s.truncated, observation=s.observation)
+    info = ep.info.with_updates(source=Source(source), uuid=uuid.uuid4().hex)
+    with wam_gad.Database(tmp_path / f"{source}.sqlite") as other:
+        eid = other.insert_episode(dataclasses.replace(ep, steps=late,
+                                                       record=dataclasses.replace(ep.record, info=info)))
+        if source == "real":
+            with pytest.warns(UserWarning, match=r"frames 160 ms apart, but the recorded rate says 10 Hz "
+                                                 r"\(the real loop ran late\)"):
+                export_lerobot(other, [eid], tmp_path / "out", level="policy", progress=False)
+            back = wam_gad.Database(tmp_path / "back.sqlite")
+            (new,) = import_lerobot(back, tmp_path / "out", progress=False)
+            assert np.array_equal(back.load_episode(new).steps.t, late.t)
+            back.close()
+        else:
+            with pytest.raises(ExportError, match="frames 160 ms apart, but the recorded rate says 10 Hz$"):
+                export_lerobot(other, [eid], tmp_path / "out", level="policy", progress=False)

@@ -43,6 +43,7 @@ import json
 import os
 import shutil
 import tempfile
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,7 +55,7 @@ import pyarrow.parquet as pq
 
 from .. import codec
 from ..errors import ExportError, GADError
-from ..records import Calibration, ControllerTicks
+from ..records import Calibration, ControllerTicks, Source
 from ..store import ExperimentRecord
 from . import stats as st
 from .frames import (LEVELS, Feature, PolicyLayout, controller_features, controller_frames, observation_times,
@@ -106,13 +107,19 @@ def _rate(rec: ExperimentRecord, level: str) -> float | None:
     return ((i.robot_config or {}).get("rates_hz") or {}).get("policy")
 
 
-def _check_grid(times: np.ndarray, fps: int, what: str) -> None:
+def _check_grid(times: np.ndarray, fps: int, what: str, real: bool = False) -> None:
     """The frames' own spacing must be the dataset's fps (LeRobot indexes
-    ``delta_timestamps`` by it)."""
+    ``delta_timestamps`` by it). A real episode's steps are wall-clock: a
+    policy that ran late is said, not refused (its steps' own times are in
+    ``streams/env_steps``)."""
     if len(times) > 1:
         dt = float(np.median(np.diff(times)))
-        if abs(dt * fps - 1.0) > 0.1:      # a wrong rate, not the real path's jitter (its steps are wall-clock)
-            raise ExportError(f"{what}: frames {dt * 1e3:.4g} ms apart, but the recorded rate says {fps} Hz")
+        if abs(dt * fps - 1.0) > 0.1:      # a wrong rate, not the real path's jitter
+            message = f"{what}: frames {dt * 1e3:.4g} ms apart, but the recorded rate says {fps} Hz"
+            if not real:
+                raise ExportError(message)
+            warnings.warn(f"{message} (the real loop ran late); the frames keep their order at {fps} Hz, "
+                          f"their own times are in streams/env_steps", stacklevel=3)
 
 
 def _task(info) -> str:
@@ -217,7 +224,8 @@ def _write_dataset(db, recs: list[ExperimentRecord], root: Path, level: str, fps
             layout = layout or PolicyLayout.of(ep)
             features = features or {**layout.features(), **DEFAULT_FEATURES}
             cols = policy_frames(ep, layout)
-            _check_grid(ep.steps.t, fps, f"experiment {rec.id}'s environment steps")
+            _check_grid(ep.steps.t, fps, f"experiment {rec.id}'s environment steps",
+                        real=rec.info.source == Source.REAL)
             t = np.arange(len(ep.steps)) / fps
             if ep.ticks is not None and len(ep.ticks):
                 streams["controller_ticks"].write(_frames_table(
