@@ -54,14 +54,18 @@ def pytest_collection_modifyitems(config, items):
 
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_makereport(item, call):
-    """A failed test that used wamd (a fixture with a ``wamd`` launcher: the
-    lab, the wamd rigs) shows wamd's log: its faults and refusals say why."""
+    """A failed test that used wamd or the puck emulator (the lab, the wamd
+    rigs) shows wamd's log and the emulated arm's events: their faults and
+    refusals say why."""
     report = yield
     if report.failed and call.when == "call":
         for name, value in getattr(item, "funcargs", {}).items():
-            try:
-                lines = list(value.wamd.stderr_lines)[-40:]
-            except Exception:          # not a wamd rig, or its process is gone
-                continue
-            report.sections.append((f"wamd log ({name})", "\n".join(lines)))
+            for what, get in (("wamd log", lambda v: v.wamd.stderr_lines),
+                              ("puck emulator events", lambda v: v.pucks.snapshot().events),
+                              ("puck emulator events", lambda v: v.emu.snapshot().events)):
+                try:
+                    lines = list(get(value))[-40:]
+                except Exception:      # not such a rig, or its process is gone
+                    continue
+                report.sections.append((f"{what} ({name})", "\n".join(lines)))
     return report

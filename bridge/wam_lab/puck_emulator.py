@@ -443,6 +443,10 @@ class PuckEmulator(BackgroundService):
             msg = self.bus.recv(timeout=self.config.poll_s)
             now = self._clock()
             read = time.time()
+            # the bus's time: when this frame reached the socket (its kernel timestamp), on this clock;
+            # with nothing to read, now. The heartbeat is judged on it: frames that waited while this
+            # process had no processor did come on time, and a stalled emulator is not a silent host
+            bus_now = now if msg is None else now - max(read - float(msg.timestamp or read), 0.0)
             with self._lock:
                 if msg is not None and not self._bus_connected:
                     self._frames_dropped_unplugged += 1   # the cable is pulled: it never reached the arm
@@ -466,7 +470,9 @@ class PuckEmulator(BackgroundService):
                         if self._is_position_request(msg):
                             t = time.time()
                             self._timing.append((msg.timestamp, read, t, t, idle_since))
-                self._supervise(now, moved=stepped)
+                if msg is not None and self._is_position_request(msg):
+                    self._last_position_request = bus_now
+                self._supervise(now, moved=stepped, bus_now=bus_now)
             idle_since = time.time()
             if end is not None and now >= end:
                 break
@@ -914,9 +920,11 @@ class PuckEmulator(BackgroundService):
         self._mj.mj_jac(self.model, self.data, self._jacp, None, point, body)
         return float(np.linalg.norm(self._jacp @ self.data.qvel))
 
-    def _supervise(self, now: float, moved: bool = True) -> None:
+    def _supervise(self, now: float, moved: bool = True, bus_now: float | None = None) -> None:
         """The safety module's checks. ``moved`` False: the physics has not
-        stepped since the last call, so the speeds are those computed then."""
+        stepped since the last call, so the speeds are those computed then.
+        ``bus_now``: the arrival of the frame just read (default ``now``), for
+        the heartbeat."""
         s = self.pucks[SAFETY_MODULE].props
         if moved or not self._speeds_known:
             # speeds (kinematics are current after mj_step's forward pass)
@@ -946,6 +954,7 @@ class PuckEmulator(BackgroundService):
         if not self._latched["TORQUE"]:
             self._pen_state["TORQUE"] = WARN if tl1 > 0 and peak > tl1 else SAFE
         last = self._last_position_request
-        if last is not None and now - last > self.config.heartbeat_timeout_s:
-            self._fault("HEARTBEAT", f"no position request for {1e3 * (now - last):.0f} ms "
+        at = now if bus_now is None else bus_now
+        if last is not None and at - last > self.config.heartbeat_timeout_s:
+            self._fault("HEARTBEAT", f"no position request for {1e3 * (at - last):.0f} ms "
                                      f"(timeout {1e3 * self.config.heartbeat_timeout_s:.0f} ms)")

@@ -8,6 +8,7 @@ where it was; the simulated arm arrives by the same rule."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import threading
@@ -17,9 +18,10 @@ import numpy as np
 import pytest
 
 from wam_bridge.arm import Arrival, WamdArm, WamdArmConfig
+from wam_bridge.can_protocol import SafetyMode
 from wam_bridge.errors import CommandRefusedError
 from wam_env.calibration import ArmMoveConfig, ArmMover, CalibrationSourceError
-from wam_lab.emulated_wamd import EmulatedWamd
+from wam_lab.emulated_wamd import EmulatedWamd, EmulatedWamdConfig
 
 HOME = np.array([0.0, -2.0, 0.0, 3.13])
 V, A = [1.0] * 4, [3.0] * 4
@@ -91,3 +93,31 @@ def test_a_refused_move_fails_at_once_and_the_arm_holds(rig):
 def test_a_second_client_cannot_take_the_arm(rig):
     with pytest.raises(CommandRefusedError, match="another client"):
         WamdArm(WamdArmConfig(address=rig.address, session_timeout_s=0.5))
+
+
+def test_an_emulator_stalled_past_its_heartbeat_timeout_does_not_stop_the_arm():
+    """The emulator's process stopped four times for twice its heartbeat timeout while
+    wamd goes on asking for positions every tick: the requests waited in its
+    socket, on time, so the safety module sees no silent host (it judges the
+    heartbeat by when frames reached the bus, not by when the stalled
+    emulator read them) and stays ACTIVE; the arm then moves."""
+    cfg = EmulatedWamdConfig()
+    cfg.emulator = dataclasses.replace(cfg.emulator, heartbeat_timeout_s=0.3)
+    cfg.wamd = dataclasses.replace(cfg.wamd, can_timeout_ticks=1500)       # 3 s: wamd rides the stall out
+    with EmulatedWamd(cfg) as r, WamdArm(WamdArmConfig(address=r.address)) as arm:
+        start = arm.measure()
+        # four stalls, each landing anywhere in wamd's tick: between a position request and the torques
+        # that follow it, the old emulator read the torques first and counted the stall as silence
+        for _ in range(4):
+            os.kill(r.emulator.pid, signal.SIGSTOP)
+            try:
+                time.sleep(0.6)
+            finally:
+                os.kill(r.emulator.pid, signal.SIGCONT)
+            time.sleep(0.2)
+        target = start + np.array([0.2, 0.2, 0.0, -0.2])
+        arm.move_to(target, V, A, Arrival(stall_s=5.0))
+        snap = r.emulator.snapshot()
+        assert snap.safety_mode == SafetyMode.ACTIVE, snap.events[-5:]
+        assert not any("HEARTBEAT" in e for e in snap.events), snap.events[-5:]
+        assert np.abs(arm.measure() - target).max() < 0.003
