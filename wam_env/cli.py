@@ -16,7 +16,9 @@ import argparse
 import copy
 import importlib
 import logging
+import signal
 import sys
+import threading
 from typing import Iterator
 
 
@@ -185,6 +187,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    if threading.current_thread() is threading.main_thread():
+        # Ctrl-C stops every server we print "Ctrl-C to stop" for, even one started in a shell's
+        # background, which inherits SIGINT ignored (Python then raises no KeyboardInterrupt)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     parser = build_parser()
     args = parser.parse_args(argv)
     configure_output(args.quiet, args.verbose)
