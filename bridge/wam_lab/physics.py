@@ -42,7 +42,7 @@ class ScenePhysics(BackgroundService):
     _thread_name = "lab-physics"
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, arm_dof: int, *,
-                 max_catch_up_s: float = 0.005, poll_s: float = 0.001,
+                 max_catch_up_s: float = 0.002, poll_s: float = 0.001,
                  clock: Callable[[], float] = time.monotonic):
         if not poll_s > 0 or not max_catch_up_s > 0:
             raise LabError("poll_s and max_catch_up_s must be positive")

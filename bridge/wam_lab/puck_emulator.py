@@ -193,8 +193,10 @@ class EmulatorConfig:
     # host gets no replies and resends stale torques, so catching up a long
     # stall would run the arm open loop for it and hand the host a jump its
     # velocity estimate reads as a speed spike (tens of ms at 0.4 rad/s read
-    # as 4-10 rad/s) -- an event of the emulator, never of the real arm.
-    max_catch_up_s: float = 0.005
+    # as 4-10 rad/s) -- an event of the emulator, never of the real arm. One
+    # 500 Hz tick: a reply is never staler than that (at 5 ms, up to 2.5 ticks,
+    # the lab's arm overshot past its fault speed in loaded test runs, issue 15).
+    max_catch_up_s: float = 0.002
     poll_s: float = 0.001  # receive timeout: physics advances at least this often
     # EEPROM defaults (LB SafetyModule reloads VL/TL from EEPROM; OWD writes MT and TL):
     mt_default: int = 4860  # OWD MT for J1-J3
