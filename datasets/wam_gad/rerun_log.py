@@ -60,8 +60,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .analysis.grasp import EDGES, contact_quality, summarise_grasp
-from .analysis.quality import Contact, contact_wrenches
+from .analysis.grasp import EDGES, contact_quality, contacts_of, summarise_grasp
+from .analysis.quality import contact_wrenches
 from .records import (CONTACT_PARTS, ControllerTicks, EnvSteps, ExperimentInfo, GraspContacts, HandSamples, Outcome,
                       Record, TrackingFrames, cartesian_axis, cartesian_width, is_cartesian)
 from .viewer import GRPC_PORT, LOOPBACK, WEB_PORT, WebViewer
@@ -575,9 +575,8 @@ class RerunLogger:
             return
         rec = self.recording
         hold = gc.at(summary.t_hold)
-        cs = [Contact(p, n, float(mu), float(g))
-              for p, n, mu, g in zip(hold.position, hold.normal, hold.friction, hold.torsion)]
-        edges = [w[:EDGES, :3] for w in contact_wrenches(cs, hold.center[0], float(hold.length[0]), EDGES)]
+        edges = [w[:EDGES, :3] for w in contact_wrenches(contacts_of(hold), hold.center[0], float(hold.length[0]),
+                                                         EDGES)]
         origins = np.concatenate([np.repeat(p[None], len(e), 0) for p, e in zip(hold.position, edges)])
         colours = [_PART_COLOURS[f] for f, e in zip(hold.finger, edges) for _ in range(len(e))]
         rec.set_time("time", duration=summary.t_hold)

@@ -32,6 +32,12 @@ EDGES = 8          #: friction cone edges of the stored quality (GraspIt!'s defa
 NORM: Norm = "L1"  #: the stored quality's norm (GraspIt!'s default: a bound on the sum of the normal forces)
 
 
+def contacts_of(contacts: GraspContacts) -> list[Contact]:
+    """The record's rows as the quality's contacts (same frame)."""
+    return [Contact(p, n, float(mu), float(g))
+            for p, n, mu, g in zip(contacts.position, contacts.normal, contacts.friction, contacts.torsion)]
+
+
 def contact_quality(contacts: GraspContacts, edges: int = EDGES, norm: Norm = NORM) -> GraspQuality:
     """ε and volume of one instant's contacts (no contacts: ε = 0)."""
     times = contacts.times()
@@ -39,9 +45,7 @@ def contact_quality(contacts: GraspContacts, edges: int = EDGES, norm: Norm = NO
         raise ValueError(f"contact_quality: {len(times)} instants; take one with contacts.at(t)")
     if not len(contacts):
         return grasp_quality([], np.zeros(3), 1.0, edges=edges, norm=norm)
-    cs = [Contact(p, n, float(mu), float(g))
-          for p, n, mu, g in zip(contacts.position, contacts.normal, contacts.friction, contacts.torsion)]
-    return grasp_quality(cs, contacts.center[0], float(contacts.length[0]), edges=edges, norm=norm)
+    return grasp_quality(contacts_of(contacts), contacts.center[0], float(contacts.length[0]), edges=edges, norm=norm)
 
 
 @dataclass(frozen=True)
