@@ -22,17 +22,18 @@ import threading
 from typing import Iterator
 
 
-# Every module that contributes subcommands, and the extra that installs what it needs.
+# Every module that contributes subcommands: the extra that installs what it needs, and the commands it
+# adds (so that running one imports only its module; tests/architecture/test_cli_grammar.py checks the names).
 COMMAND_MODULES = {
-    "wam_env.commands": "sim,db,viz",
-    "wam_env.identification.cli": "sim",
-    "wam_gad.cli": "db",
-    "wam_bridge.cli": "",
-    "wam_bridge.wamd": "",
-    "wam_bridge.hand.cli": "",
-    "wam_env.calibration.cli": "",
-    "wam_bridge.tracking.cli": "",
-    "wam_lab.cli": "lab",
+    "wam_env.commands": ("sim,db,viz", ("demo", "model", "tracking-demo")),
+    "wam_env.identification.cli": ("sim", ("identify",)),
+    "wam_gad.cli": ("db", ("db", "view")),
+    "wam_bridge.cli": ("", ("udp-monitor",)),
+    "wam_bridge.wamd": ("", ("wamd",)),
+    "wam_bridge.hand.cli": ("", ("hand", "hand-can")),
+    "wam_env.calibration.cli": ("", ("calibrate",)),
+    "wam_bridge.tracking.cli": ("", ("natnet-listen",)),
+    "wam_lab.cli": ("lab", ("emulate-pucks", "hand-can-emulator", "hand-emulator", "lab-emulate", "natnet-emulate")),
 }
 PROJECT = ("wam_", "wamctl")
 # The packages whose loggers --verbose shows.
@@ -157,20 +158,32 @@ def configure_output(quiet: bool = False, verbose: int = 0) -> None:
         logger.addHandler(handler)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _command_in(argv: list[str]) -> tuple[str | None, bool]:
+    """The command ``argv`` runs (its first word that is not an option), and
+    whether it names ``resim`` (``wam db resim``, added by the simulation side)."""
+    words = [a for a in argv if not a.startswith("-")]
+    return (words[0] if words else None), "resim" in words
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The whole parser; given the ``argv`` to run, only what it needs (one
+    command's module: `wam db serve` need not load the simulator to start)."""
     parser = OneLineParser(
         prog="wam", description="WAM grasping test bed: simulation, controller, bridge and grasp database.",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
+    command, resim_wanted = _command_in(argv) if argv is not None else (None, True)
+    modules = [name for name, (_, names) in COMMAND_MODULES.items() if command in names] or list(COMMAND_MODULES)
     added, missing = {}, {}
-    for name, extra in COMMAND_MODULES.items():
+    for name in modules:
+        extra = COMMAND_MODULES[name][0]
         mod = _import_commands(name)
         if isinstance(mod, str):
             missing[name] = (extra, mod)
         else:
             added[name] = mod.add_commands(sub)
-    if "wam_gad.cli" in added:
+    if "wam_gad.cli" in added and (resim_wanted or len(modules) > 1):
         # `wam db resim` re-simulates a recorded episode: the database's command, the simulation's work
         resim = _import_commands("wam_env.resim")
         if isinstance(resim, str):
@@ -191,7 +204,8 @@ def main(argv: list[str] | None = None) -> int:
         # Ctrl-C stops every server we print "Ctrl-C to stop" for, even one started in a shell's
         # background, which inherits SIGINT ignored (Python then raises no KeyboardInterrupt)
         signal.signal(signal.SIGINT, signal.default_int_handler)
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     configure_output(args.quiet, args.verbose)
     return int(args.func(args) or 0)

@@ -265,6 +265,59 @@ def cmd_migrate(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_serve(a: argparse.Namespace) -> int:
+    """``wam db serve``: the grasp database website (:mod:`wam_gad.web`)."""
+    import socket
+
+    import uvicorn
+
+    from .errors import ReadOnlyDatabaseError
+    from .schema import LATEST_VERSION
+    from .web.app import SiteConfig, create_app, is_loopback
+
+    if a.port < 0 or a.port > 65535:
+        print(f"wam db serve: --port {a.port} is not a port (0 to 65535)", file=sys.stderr)
+        return 2
+    if not is_loopback(a.bind) and not a.token:
+        say(f"serving beyond loopback ({a.bind}): reading needs the token too")
+    try:
+        db = Database(a.db, create=True, migrate=True)
+    except ReadOnlyDatabaseError:
+        db = Database(a.db, read_only=True)
+        say(f"{db.display_url} is on read-only storage: serving it read-only (no notes, labels or trash)")
+    with db:
+        if db.version < LATEST_VERSION:
+            print(f"wam db serve: error: {db.display_url} has schema version {db.version}; the site needs "
+                  f"{LATEST_VERSION} (`wam db migrate` on a writable copy)", file=sys.stderr)
+            return 1
+        cfg = SiteConfig(bind=a.bind, trash_days=a.trash_days, rerun=not a.no_rerun,
+                         **({"token": a.token} if a.token else {}))
+        app = create_app(db, cfg)
+        family = socket.AF_INET6 if ":" in a.bind else socket.AF_INET
+        sock = socket.socket(family, socket.SOCK_STREAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind((a.bind, a.port))
+        except OSError as e:
+            print(f"wam db serve: cannot listen on {a.bind}:{a.port} ({e.strerror}); choose another with --port "
+                  "(0: any free port)", file=sys.stderr)
+            return 1
+        sock.listen(128)
+        host, port = sock.getsockname()[:2]
+        shown = f"[{host}]" if ":" in host else host
+        print(f"open http://{shown}:{port}/ in a browser (the grasp database {db.display_url}); Ctrl-C to stop",
+              flush=True)
+        if not a.token:
+            print(f"write token (shown once; writes need it): {cfg.token}", flush=True)
+        server = uvicorn.Server(uvicorn.Config(app, log_level="warning", access_log=False, lifespan="on"))
+        try:
+            server.run(sockets=[sock])
+        except KeyboardInterrupt:     # uvicorn shuts down gracefully (the app's lifespan too), then re-raises
+            pass
+    say("stopped")
+    return 0
+
+
 def _viewer_options(s: argparse.ArgumentParser) -> None:
     s.add_argument("--bind", default=LOOPBACK, help=f"address the web viewer listens on (default: {LOOPBACK}; "
                                                    "0.0.0.0 shows it to the network)")
@@ -426,6 +479,21 @@ def add_commands(subparsers):
                    help="Rerun's web viewer, to open in a browser (the default where there is no display)")
     _viewer_options(s)
     s.set_defaults(func=guard(cmd_replay))
+
+    s = sub.add_parser("serve", help="the grasp database website: browse, plot, replay, annotate",
+                       description="Serve the grasp database website on --bind (loopback by default): experiments "
+                                   "with filters, each one's plots, Rerun replay and downloads, statistics, "
+                                   "comparisons, and a JSON API (/docs). Writes (notes, labels, excluded, trash) "
+                                   "need the token printed at start or given with --token; beyond loopback, "
+                                   "reading needs it too.")
+    s.add_argument("--bind", default=LOOPBACK, help=f"address to listen on (default: {LOOPBACK}; 0.0.0.0 serves "
+                                                    "the network, and then reading needs the token)")
+    s.add_argument("--port", type=int, default=8765, help="port (default: 8765; 0: any free port)")
+    s.add_argument("--token", help="the write token (default: a new one, printed once)")
+    s.add_argument("--trash-days", type=float, default=30.0,
+                   help="days an experiment stays in the trash before it is deleted for good (default: 30)")
+    s.add_argument("--no-rerun", action="store_true", help="do not embed Rerun's web viewer in experiment pages")
+    s.set_defaults(func=guard(cmd_serve))
 
     s = sub.add_parser("init", help="create an empty grasp database (SQLite file or PostgreSQL database)",
                        description="Create an empty grasp database at URL (default: --db, $WAM_GAD_URL or the "

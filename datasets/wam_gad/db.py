@@ -44,7 +44,7 @@ import sqlite3
 import urllib.parse
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import datetime, timedelta, timezone
 from pathlib import Path
 from typing import Any
 
@@ -55,7 +55,7 @@ from . import codec, store
 from . import schema as S
 from .errors import (CorruptDatabaseError, DatabaseBusyError, DatabaseError, DatabaseUnavailableError,
                      ExperimentNotFoundError, GADError, NotAGraspDatabaseError, ReadOnlyDatabaseError,
-                     StorageFullError)
+                     StorageFullError, CurationError, FilterError, RecordError)
 from .migrations import ensure_schema
 from .recorder import Recorder, write_episode
 from .records import ControllerTicks, EnvSteps, GraspContacts, HandSamples, Outcome, Source, TrackingFrames
@@ -164,10 +164,18 @@ def create_postgresql_database(url: str | os.PathLike | None, error: Exception) 
     return True
 
 
+#: the orders an experiment listing can take (``ExperimentFilter.sort``), each with the id as tie-break
+SORT_KEYS = ("created", "id", "type", "source", "outcome", "object", "policy", "env", "steps", "epsilon")
+_TEXT_MAX = 200
+
+
 @dataclass(frozen=True)
 class ExperimentFilter:
     """Which experiments to list or export; every field left None matches all.
-    ``since``/``until`` bound ``created_at`` (UTC; ``until`` exclusive)."""
+    ``since``/``until`` bound ``created_at`` (UTC; ``until`` exclusive).
+    ``text`` matches the description and the notes (case-insensitive, as a
+    substring). Experiments in the trash are left out unless ``trashed``
+    (then only they are listed). ``sort`` is one of :data:`SORT_KEYS`."""
 
     experiment_type: str | None = None
     source: Source | str | None = None
@@ -179,12 +187,33 @@ class ExperimentFilter:
     until: datetime | None = None
     ids: Sequence[int] | None = None
     min_epsilon: float | None = None      #: the grasp's ε at the hold at least this (an episode never touching: out)
+    text: str | None = None
+    label: str | None = None
+    excluded: bool | None = None          #: True: only those marked excluded; False: only the others
+    trashed: bool = False
     limit: int | None = None
-    newest_first: bool = False
+    offset: int = 0
+    sort: str = "created"
+    newest_first: bool = False            #: descending order of ``sort``
+
+    def __post_init__(self) -> None:
+        if self.sort not in SORT_KEYS:
+            raise FilterError(f"sort: unknown order {self.sort!r} (one of {', '.join(SORT_KEYS)})")
+        if self.limit is not None and self.limit < 0 or self.offset < 0:
+            raise FilterError(f"limit and offset must be >= 0, got limit={self.limit}, offset={self.offset}")
+        if self.text is not None and len(self.text) > _TEXT_MAX:
+            raise FilterError(f"text: at most {_TEXT_MAX} characters, got {len(self.text)}")
+        for name, enum in (("source", Source), ("outcome", Outcome)):
+            v = getattr(self, name)
+            if v is not None:
+                try:
+                    enum.parse(v)
+                except (ValueError, RecordError):
+                    raise FilterError(f"{name}: {v!r} is not one of {', '.join(m.value for m in enum)}") from None
 
     def where(self) -> list[sa.ColumnElement[bool]]:
         c = S.experiment.c
-        w: list[sa.ColumnElement[bool]] = []
+        w: list[sa.ColumnElement[bool]] = [c.deleted_at.is_not(None) if self.trashed else c.deleted_at.is_(None)]
         if self.experiment_type is not None:
             w.append(c.experiment_type == self.experiment_type)
         if self.source is not None:
@@ -202,7 +231,60 @@ class ExperimentFilter:
             w.append(c.id.in_(list(self.ids)))
         if self.min_epsilon is not None:
             w.append(c.grasp_epsilon >= float(self.min_epsilon))
+        if self.excluded is not None:
+            w.append(c.excluded == bool(self.excluded))
+        if self.text:
+            needle = self.text.lower()
+            n = S.experiment_note.c
+            in_notes = sa.exists().where(n.experiment_id == c.id,
+                                         sa.func.lower(n.text).contains(needle, autoescape=True))
+            w.append(sa.or_(sa.func.lower(c.description).contains(needle, autoescape=True), in_notes))
+        if self.label:
+            # labels are a JSON list of plain words (Database.set_labels); a quoted match finds one exactly
+            w.append(sa.cast(c.labels, sa.Text).contains(f'"{self.label}"', autoescape=True))
         return w
+
+    def order_by(self) -> list[sa.ColumnElement]:
+        c = S.experiment.c
+        col = {"created": c.created_at, "id": c.id, "type": c.experiment_type, "source": c.source,
+               "outcome": c.outcome, "object": c.object, "policy": c.policy, "env": c.env_id, "steps": c.n_steps,
+               "epsilon": c.grasp_epsilon}[self.sort]
+        # NULLS LAST only where a column can be NULL: SQLite cannot walk an index for it
+        nullable = col.nullable and col is not c.id
+        key = col.desc() if self.newest_first else col.asc()
+        return [key.nulls_last() if nullable else key, c.id.desc() if self.newest_first else c.id.asc()]
+
+
+@dataclass(frozen=True)
+class Note:
+    """A person's note on an experiment."""
+
+    id: int
+    experiment_id: int
+    created_at: datetime
+    text: str
+
+    def to_json(self) -> dict[str, Any]:
+        return {"id": self.id, "experiment_id": self.experiment_id, "created_at": self.created_at.isoformat(),
+                "text": self.text}
+
+
+NOTE_MAX = 10_000          #: characters of one note
+LABEL_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_.:-")
+LABELS_MAX = 32
+
+
+def check_labels(labels: Sequence[str]) -> tuple[str, ...]:
+    """Labels as stored: each 1-64 of letters, digits and ``_.:-``, at most
+    :data:`LABELS_MAX`, duplicates dropped (order kept)."""
+    out: dict[str, None] = {}
+    for lab in labels:
+        if not isinstance(lab, str) or not 1 <= len(lab) <= 64 or not set(lab) <= LABEL_CHARS:
+            raise CurationError(f"label {lab!r}: 1 to 64 letters, digits or _ . : - (e.g. 'slipped', 'review:42')")
+        out.setdefault(lab)
+    if len(out) > LABELS_MAX:
+        raise CurationError(f"at most {LABELS_MAX} labels, got {len(out)}")
+    return tuple(out)
 
 
 def _utc(dt: datetime) -> datetime:
@@ -328,16 +410,22 @@ class Database:
         """Experiments matching ``flt`` (or the same fields as keywords),
         oldest first unless ``newest_first``."""
         flt = flt or ExperimentFilter(**kw)
-        c = S.experiment.c
-        stmt = sa.select(S.experiment).where(*flt.where())
-        order = (c.created_at.desc(), c.id.desc()) if flt.newest_first else (c.created_at, c.id)
-        stmt = stmt.order_by(*order)
+        stmt = sa.select(S.experiment).where(*flt.where()).order_by(*flt.order_by())
         if flt.limit is not None:
             stmt = stmt.limit(flt.limit)
+        if flt.offset:
+            stmt = stmt.offset(flt.offset)
         with self.reading() as conn:
             rows = list(conn.execute(stmt).mappings())
             cals = {cid: store.load_calibration(conn, cid) for cid in {r["calibration_id"] for r in rows} if cid}
             return [store.record_from_row(r, cals.get(r["calibration_id"])) for r in rows]
+
+    def count(self, flt: ExperimentFilter | None = None, **kw: Any) -> int:
+        """How many experiments match ``flt`` (its limit and offset aside)."""
+        flt = flt or ExperimentFilter(**kw)
+        with self.reading() as conn:
+            return int(conn.execute(sa.select(sa.func.count()).select_from(S.experiment)
+                                    .where(*flt.where())).scalar_one())
 
     def _resolve_id(self, conn: sa.Connection, experiment: int | str) -> int:
         c = S.experiment.c
@@ -389,6 +477,75 @@ class Database:
         transaction; unknown ids raise before anything is deleted."""
         with self.writing() as conn:
             ids = [self._resolve_id(conn, e) for e in experiments]
+            return store.delete_experiments(conn, ids)
+
+    def replays_of(self, experiment: int | str) -> list[int]:
+        """The experiments that replay (re-simulate) this one, oldest first."""
+        c = S.experiment.c
+        with self.reading() as conn:
+            eid = self._resolve_id(conn, experiment)
+            return [int(i) for i in conn.execute(sa.select(c.id).where(c.replay_of == eid, c.deleted_at.is_(None))
+                                                 .order_by(c.id)).scalars()]
+
+    # ------------------------------------------------------------------ curation
+    def add_note(self, experiment: int | str, text: str) -> Note:
+        """A note on one experiment (kept with it, searched by ``ExperimentFilter.text``)."""
+        text = (text or "").strip()
+        if not text or len(text) > NOTE_MAX:
+            raise CurationError(f"a note is 1 to {NOTE_MAX} characters of text, got {len(text)}")
+        now = datetime.now(timezone.utc)
+        with self.writing() as conn:
+            eid = self._resolve_id(conn, experiment)
+            nid = conn.execute(S.experiment_note.insert().returning(S.experiment_note.c.id),
+                               {"experiment_id": eid, "created_at": now, "text": text}).scalar_one()
+        return Note(int(nid), eid, now, text)
+
+    def notes(self, experiment: int | str) -> list[Note]:
+        """One experiment's notes, oldest first."""
+        n = S.experiment_note.c
+        with self.reading() as conn:
+            eid = self._resolve_id(conn, experiment)
+            rows = conn.execute(sa.select(S.experiment_note).where(n.experiment_id == eid)
+                                .order_by(n.created_at, n.id)).mappings().all()
+        return [Note(int(r["id"]), eid, store.as_utc(r["created_at"]), r["text"]) for r in rows]
+
+    def set_labels(self, experiment: int | str, labels: Sequence[str]) -> tuple[str, ...]:
+        """Replace one experiment's labels (see :func:`check_labels`)."""
+        labels = check_labels(labels)
+        with self.writing() as conn:
+            store.update_experiment(conn, self._resolve_id(conn, experiment), labels=list(labels) or None)
+        return labels
+
+    def set_excluded(self, experiment: int | str, excluded: bool) -> None:
+        """Mark one experiment as excluded from analyses (or include it again)."""
+        with self.writing() as conn:
+            store.update_experiment(conn, self._resolve_id(conn, experiment), excluded=bool(excluded))
+
+    def trash(self, experiments: Sequence[int | str]) -> int:
+        """Move experiments to the trash: hidden from listings, kept whole
+        until :meth:`purge_trash`, back with :meth:`restore`. Unknown ids
+        raise before anything changes; returns how many were moved."""
+        now = datetime.now(timezone.utc)
+        c = S.experiment.c
+        with self.writing() as conn:
+            ids = [self._resolve_id(conn, e) for e in experiments]
+            return int(conn.execute(S.experiment.update().where(c.id.in_(ids), c.deleted_at.is_(None))
+                                    .values(deleted_at=now)).rowcount)
+
+    def restore(self, experiments: Sequence[int | str]) -> int:
+        """Take experiments out of the trash; returns how many were in it."""
+        c = S.experiment.c
+        with self.writing() as conn:
+            ids = [self._resolve_id(conn, e) for e in experiments]
+            return int(conn.execute(S.experiment.update().where(c.id.in_(ids), c.deleted_at.is_not(None))
+                                    .values(deleted_at=None)).rowcount)
+
+    def purge_trash(self, older_than: timedelta) -> int:
+        """Delete for good the experiments in the trash for longer than ``older_than``."""
+        cut = datetime.now(timezone.utc) - older_than
+        c = S.experiment.c
+        with self.writing() as conn:
+            ids = list(conn.execute(sa.select(c.id).where(c.deleted_at.is_not(None), c.deleted_at < cut)).scalars())
             return store.delete_experiments(conn, ids)
 
     def successful_grasps(self, object: str, **kw: Any) -> list[ExperimentRecord]:
@@ -554,6 +711,10 @@ def _refuse_damaged_pages(path: Path, url: str, busy_timeout_s: float) -> None:
     con = sqlite3.connect(_file_uri(path) + "?mode=ro", uri=True, timeout=busy_timeout_s)
     try:
         problem = _first_problem(con.execute("PRAGMA quick_check(1)").fetchall())
+    except sqlite3.DatabaseError as e:
+        if "malformed" not in str(e):
+            raise
+        problem = str(e)          # the damage is in the schema's own pages: the check cannot even start
     finally:
         con.close()
     if problem is not None:

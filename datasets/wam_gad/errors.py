@@ -91,3 +91,11 @@ class ReplayError(GADError):
 
 class ViewerError(GADError):
     """The Rerun viewer could not be started or reached."""
+
+
+class FilterError(GADError, ValueError):
+    """A filter, sort order or page that cannot be applied (the website's and the CLI's queries)."""
+
+
+class CurationError(GADError, ValueError):
+    """A note, a label or a trash operation that cannot be stored as given."""

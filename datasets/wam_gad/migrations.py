@@ -72,11 +72,24 @@ def _v4_grasp_contacts(conn: sa.Connection) -> None:
     conn.exec_driver_sql("CREATE INDEX ix_experiment_grasp_epsilon ON experiment (grasp_epsilon)")
 
 
+def _v5_curation(conn: sa.Connection) -> None:
+    # Curation from the website (issue 16): notes, labels, excluded, the trash.
+    build_metadata(5).tables["experiment_note"].create(conn)
+    json, time = sa.JSON().compile(dialect=conn.dialect), sa.DateTime(timezone=True).compile(dialect=conn.dialect)
+    false = sa.false().compile(dialect=conn.dialect)
+    conn.exec_driver_sql(f"ALTER TABLE experiment ADD COLUMN labels {json}")
+    conn.exec_driver_sql(f"ALTER TABLE experiment ADD COLUMN excluded BOOLEAN NOT NULL DEFAULT {false}")
+    conn.exec_driver_sql(f"ALTER TABLE experiment ADD COLUMN deleted_at {time}")
+    conn.exec_driver_sql("CREATE INDEX ix_experiment_flush ON experiment (last_flush_at)")
+
+
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(2, "experiment.replay_of: lineage of re-simulated episodes", _v2_replay_of),
     Migration(3, "controller_tick.wdes5-6, wddes5-6: the 7-DOF arm's Cartesian set point", _v3_cartesian_pose),
     Migration(4, "grasp_contact, experiment.n_contacts and grasp_*: the hand's contacts and the grasp at the hold",
               _v4_grasp_contacts),
+    Migration(5, "experiment_note, experiment.labels, excluded and deleted_at: curation and the trash",
+              _v5_curation),
 )
 assert [m.version for m in MIGRATIONS] == list(range(2, LATEST_VERSION + 1))
 

@@ -19,6 +19,7 @@ hand_sample        BarrettHand sample (finger positions, strain, command)
 env_step           Gymnasium step (action, reward, flags, observation)
 grasp_contact      hand–object contact at an instant (position, normal, force,
                    link, friction; the object's centre and size then)
+experiment_note    a person's note on an experiment (the website, ``wam db``)
 gad_schema_version applied schema version (see :mod:`wam_gad.migrations`)
 =================  ==========================================================
 
@@ -49,7 +50,7 @@ import sqlalchemy as sa
 
 from .records import CARTESIAN_WIDTH, FINGERS, MAX_JOINTS, STRAIN_GAUGES, Outcome, Source, cartesian_width
 
-LATEST_VERSION = 4
+LATEST_VERSION = 5
 
 # BIGINT primary keys on PostgreSQL; SQLite needs INTEGER to alias the rowid
 # (autoincrement).
@@ -166,6 +167,12 @@ def build_metadata(version: int = LATEST_VERSION) -> sa.MetaData:
                      sa.Column("grasp_t", sa.Double), sa.Column("grasp_epsilon", sa.Double),
                      sa.Column("grasp_volume", sa.Double), sa.Column("grasp_summary", sa.JSON),
                      sa.Index("ix_experiment_grasp_epsilon", "grasp_epsilon")]
+    if version >= 5:
+        # curation (the website, issue 16): labels, excluded from analyses, in the trash since
+        exp_cols += [sa.Column("labels", sa.JSON), sa.Column("excluded", sa.Boolean, nullable=False,
+                                                             server_default=sa.false()),
+                     sa.Column("deleted_at", Time),   # no index: one would draw the listings off created_at's
+                     sa.Index("ix_experiment_flush", "last_flush_at")]   # the website's "what changed"
     sa.Table("experiment", md, *exp_cols)
 
     def owner() -> sa.Column:
@@ -244,6 +251,15 @@ def build_metadata(version: int = LATEST_VERSION) -> sa.MetaData:
             *[sa.Column(c, sa.Double, nullable=False) for c in CONTACT_COLUMNS],
             sa.Index("ix_grasp_contact_time", "experiment_id", "t"),
         )
+    if version >= 5:
+        sa.Table(
+            "experiment_note", md,
+            sa.Column("id", Id, primary_key=True, autoincrement=True),
+            sa.Column("experiment_id", Id, sa.ForeignKey("experiment.id", ondelete="CASCADE"), nullable=False),
+            sa.Column("created_at", Time, nullable=False),
+            sa.Column("text", sa.Text, nullable=False),
+            sa.Index("ix_experiment_note_experiment", "experiment_id", "created_at"),
+        )
     return md
 
 
@@ -258,4 +274,5 @@ trackable_sample = T["trackable_sample"]
 hand_sample = T["hand_sample"]
 env_step = T["env_step"]
 grasp_contact = T["grasp_contact"]
+experiment_note = T["experiment_note"]
 schema_version = T["gad_schema_version"]

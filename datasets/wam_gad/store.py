@@ -116,6 +116,9 @@ class ExperimentRecord:
     calibration_id: int | None = None
     n_contacts: int = 0
     grasp: GraspSummary | None = None   #: the grasp at the hold; None: the hand never touched the object
+    labels: tuple[str, ...] = ()        #: a person's labels (the website, ``Database.set_labels``)
+    excluded: bool = False              #: marked as excluded from analyses
+    deleted_at: datetime | None = None  #: in the trash since (restorable until purged)
 
     @property
     def uuid(self) -> str:
@@ -134,7 +137,9 @@ class ExperimentRecord:
                 "robot": i.robot, "object": i.object, "policy": i.policy, "env_id": i.env_id,
                 "n_ticks": self.n_ticks, "n_tracking": self.n_tracking, "n_hand": self.n_hand,
                 "n_steps": self.n_steps, "n_contacts": self.n_contacts,
-                "epsilon": None if self.grasp is None else self.grasp.epsilon, "description": i.description}
+                "epsilon": None if self.grasp is None else self.grasp.epsilon, "description": i.description,
+                "labels": list(self.labels), "excluded": self.excluded,
+                "deleted_at": self.deleted_at.isoformat() if self.deleted_at else None}
 
 
 def record_from_row(r: sa.RowMapping, calibration: Calibration | None = None) -> ExperimentRecord:
@@ -151,7 +156,9 @@ def record_from_row(r: sa.RowMapping, calibration: Calibration | None = None) ->
                             n_ticks=int(r["n_ticks"]), n_tracking=int(r["n_tracking"]),
                             n_hand=int(r["n_hand"]), n_steps=int(r["n_steps"]),
                             calibration_id=r["calibration_id"], n_contacts=int(r["n_contacts"]),
-                            grasp=None if r["grasp_summary"] is None else GraspSummary.from_json(r["grasp_summary"]))
+                            grasp=None if r["grasp_summary"] is None else GraspSummary.from_json(r["grasp_summary"]),
+                            labels=tuple(r["labels"] or ()), excluded=bool(r["excluded"]),
+                            deleted_at=as_utc(r["deleted_at"]))
 
 
 # --------------------------------------------------------------------------- bulk insert
@@ -201,6 +208,28 @@ def insert_ticks(conn: sa.Connection, eid: int, i0: int, tk: ControllerTicks) ->
     rows = list(zip(itertools.repeat(eid, k), range(i0, i0 + k), tk.t.tolist(), tk.block.tolist(),
                     tk.mode.tolist(), *values.T.tolist()))
     bulk_insert(conn, S.controller_tick, cols, rows)
+
+
+def fetch_floats(conn: sa.Connection, table: str, columns: list[str], where: dict[str, int],
+                 order: str = "i") -> np.ndarray:
+    """``columns`` of ``table``'s rows matching ``where`` (column = integer,
+    bound), in ``order``, as a float64 array (NULL -> NaN); straight through
+    the DB-API cursor (see :func:`load_ticks`). Names are the schema's own,
+    never a caller's text."""
+    known = S.metadata.tables[table].c
+    for name in (*columns, *where, order):
+        if name not in known:
+            raise KeyError(f"{table} has no column {name!r}")
+    ph = "?" if conn.dialect.paramstyle == "qmark" else "%s"
+    sql = (f"SELECT {', '.join(columns)} FROM {table} WHERE "
+           + " AND ".join(f"{k} = {ph}" for k in where) + f" ORDER BY {order}")
+    cur = conn.connection.driver_connection.cursor()
+    try:
+        cur.execute(sql, [int(v) for v in where.values()])
+        rows = cur.fetchall()
+    finally:
+        cur.close()
+    return np.array(rows, dtype=np.float64).reshape(len(rows), len(columns))
 
 
 def load_ticks(conn: sa.Connection, eid: int, n: int, i_range: tuple[int, int] | None = None) -> ControllerTicks:
@@ -437,7 +466,7 @@ def delete_experiments(conn: sa.Connection, ids: Iterable[int]) -> int:
     # Explicit child deletes: the cascade would do it, but on SQLite a large
     # cascade runs row by row through the foreign-key machinery.
     for t in (S.trackable_sample, S.tracking_frame, S.trackable, S.controller_tick, S.hand_sample, S.env_step,
-              S.grasp_contact):
+              S.grasp_contact, S.experiment_note):
         conn.execute(t.delete().where(t.c.experiment_id.in_(ids)))
     n = conn.execute(S.experiment.delete().where(S.experiment.c.id.in_(ids))).rowcount
     used = sa.select(S.experiment.c.calibration_id).where(S.experiment.c.calibration_id.is_not(None))

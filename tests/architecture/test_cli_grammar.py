@@ -146,3 +146,26 @@ def test_every_script_gives_its_defaults_in_its_help(script, monkeypatch):
                if a.option_strings and not HelpFormatter._names_no_default(a)
                and "default" not in formatter._format_action(a)]
     assert not missing
+
+
+def test_each_command_module_adds_the_commands_its_table_names():
+    """`wam X` imports only X's module, found by the table in wam_env.cli."""
+    import importlib
+
+    from wam_env.cli import COMMAND_MODULES
+
+    for name, (_, commands) in COMMAND_MODULES.items():
+        sub = argparse.ArgumentParser().add_subparsers()
+        importlib.import_module(name).add_commands(sub)
+        assert tuple(sorted(sub.choices)) == tuple(sorted(commands)), name
+
+
+@pytest.mark.processes
+def test_running_one_command_loads_only_its_module():
+    code = ("import sys; from wam_env.cli import build_parser; p = build_parser(['-q', 'db', 'serve', '--help']); "
+            "print(sorted(m for m in ('wam_env.sim', 'wam_lab.cli', 'wam_env.commands', 'wam_gad.cli') "
+            "if m in sys.modules)); p.parse_args(['db', 'list'])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "['wam_gad.cli']"
+    resim = subprocess.run([*WAM, "db", "resim", "--help"], capture_output=True, text=True)
+    assert resim.returncode == 0 and resim.stdout.startswith("usage: wam db resim")

@@ -58,12 +58,22 @@ PAGE = 4096
 
 def _damage_pages(path: Path, pages: range | None = None, seed: int = 1) -> None:
     """Overwrite whole pages of a closed (checkpointed) SQLite file with
-    random bytes; by default the middle third, where table and index pages are."""
+    random bytes; by default the middle third, where table and index pages
+    are, past the schema's own pages (made first, with every table's root:
+    damage there leaves nothing readable)."""
     assert not Path(f"{path}-wal").exists() or Path(f"{path}-wal").stat().st_size == 0
+    con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    try:
+        roots = int(con.execute("SELECT max(rootpage) FROM sqlite_master").fetchone()[0])
+    finally:
+        con.close()
     data = bytearray(path.read_bytes())
     n_pages = len(data) // PAGE
     rng = np.random.default_rng(seed)
-    for p in pages if pages is not None else range(n_pages // 3, 2 * n_pages // 3):
+    if pages is None:
+        pages = range(max(n_pages // 3, roots), 2 * n_pages // 3)
+        assert len(pages) > 0, f"{path}: {n_pages} pages, the schema's up to {roots}: nothing to damage"
+    for p in pages:
         data[p * PAGE:(p + 1) * PAGE] = rng.bytes(PAGE)
     path.write_bytes(bytes(data))
 

@@ -12,7 +12,7 @@ What the test changes, and only this:
 - a command the README says runs until Ctrl-C (``wam lab-emulate``) runs in
   the background while the later snippets use the addresses it prints in
   place of the README's names for them (WAMD, HAND, NATNET), and gets its
-  Ctrl-C at the end; so does ``wam hand-can-emulator``.
+  Ctrl-C at the end; so do ``wam hand-can-emulator`` and ``wam db serve``.
 
 ``make test`` is the one command not run: it is what runs this test."""
 
@@ -40,7 +40,7 @@ NOT_RUN = {("make", "test"): "it runs this test"}
 # commands that run until Ctrl-C, and the labels of the lines whose addresses later snippets use
 # (none: ready once it prints its first line)
 SERVERS = {"lab-emulate": {"WAMD": "wamd commands", "HAND": "BarrettHand", "NATNET": "NatNet server"},
-           "hand-can-emulator": {}}
+           "hand-can-emulator": {}, "serve": {}}
 TIMEOUT_S = 900
 
 

@@ -41,7 +41,6 @@ from dataclasses import dataclass
 from typing import Literal, Sequence
 
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
 
 Norm = Literal["L1", "Linf"]
 MAX_MINKOWSKI_POINTS = 200_000   # L∞: (edges + 1) ** contacts points; beyond, refuse rather than stall
@@ -142,9 +141,14 @@ def wrench_space_points(contacts: Sequence[Contact], center: np.ndarray, length:
     return sums
 
 
-def _hull(points: np.ndarray) -> ConvexHull:
+def _hull(points: np.ndarray):
     """Qhull without pre-merging first (Q0: a third of the time on a grasp's
-    few points, the same facets), with scipy's merging where that fails."""
+    few points, the same facets), with scipy's merging where that fails.
+    scipy.spatial is imported here, not with the module: it takes 0.4 s, and
+    everything that reads the database imports this module (the site's and
+    the CLI's start)."""
+    from scipy.spatial import ConvexHull, QhullError
+
     try:
         return ConvexHull(points, qhull_options="Q0")
     except QhullError:
@@ -159,6 +163,8 @@ def grasp_quality(contacts: Sequence[Contact], center: np.ndarray, length: float
     none = GraspQuality(0.0, 0.0, False, rank, len(contacts), norm, edges)
     if rank < 6 or len(pts) < 7:
         return none
+    from scipy.spatial import QhullError
+
     try:
         hull = _hull(pts)
     except QhullError:                               # flat: every point on one hyperplane
