@@ -160,9 +160,10 @@ def configure_output(quiet: bool = False, verbose: int = 0) -> None:
 
 def _command_in(argv: list[str]) -> tuple[str | None, bool]:
     """The command ``argv`` runs (its first word that is not an option), and
-    whether it names ``resim`` (``wam db resim``, added by the simulation side)."""
+    whether it needs the simulation side's part of ``wam db``: ``resim``, and
+    ``export``'s camera images (both added by :mod:`wam_env.resim`)."""
     words = [a for a in argv if not a.startswith("-")]
-    return (words[0] if words else None), "resim" in words
+    return (words[0] if words else None), bool({"resim", "export"} & set(words))
 
 
 def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:

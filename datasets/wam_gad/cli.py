@@ -13,6 +13,7 @@ import argparse
 import csv
 import json
 import logging
+import os
 import subprocess
 import sys
 from datetime import datetime, timezone
@@ -24,6 +25,7 @@ from .errors import DatabaseUnavailableError, GADError, NotAGraspDatabaseError
 from .viewer import (GRPC_PORT, LOOPBACK, NO_DISPLAY, WEB_PORT, FileServer, WebViewer, has_display,  # stdlib only
                      rerun_executable, wait_for_interrupt)
 
+TOKEN_ENV = "WAM_WEB_TOKEN"
 say = logging.getLogger("wam").info   # status lines: the program's voice (wam_env.cli; --quiet hides them)
 
 
@@ -278,10 +280,18 @@ def cmd_serve(a: argparse.Namespace) -> int:
     if a.port < 0 or a.port > 65535:
         print(f"wam db serve: --port {a.port} is not a port (0 to 65535)", file=sys.stderr)
         return 2
-    if not is_loopback(a.bind) and not a.token:
+    if not 0 <= a.trash_days <= 36500:
+        print(f"wam db serve: --trash-days {a.trash_days:g} is not 0 to 36500 days", file=sys.stderr)
+        return 2
+    token = a.token or os.environ.get(TOKEN_ENV) or None
+    if not is_loopback(a.bind):
         say(f"serving beyond loopback ({a.bind}): reading needs the token too")
     try:
-        db = Database(a.db, create=True, migrate=True)
+        db = Database(a.db, create=False, migrate=True)
+    except NotAGraspDatabaseError as e:
+        print(f"wam db serve: error: {e}; record an episode into it (make demo) or create an empty one with "
+              "`wam db init`", file=sys.stderr)
+        return 1
     except ReadOnlyDatabaseError:
         db = Database(a.db, read_only=True)
         say(f"{db.display_url} is on read-only storage: serving it read-only (no notes, labels or trash)")
@@ -291,7 +301,7 @@ def cmd_serve(a: argparse.Namespace) -> int:
                   f"{LATEST_VERSION} (`wam db migrate` on a writable copy)", file=sys.stderr)
             return 1
         cfg = SiteConfig(bind=a.bind, trash_days=a.trash_days, rerun=not a.no_rerun,
-                         **({"token": a.token} if a.token else {}))
+                         **({"token": token} if token else {}))
         app = create_app(db, cfg)
         family = socket.AF_INET6 if ":" in a.bind else socket.AF_INET
         sock = socket.socket(family, socket.SOCK_STREAM)
@@ -307,7 +317,7 @@ def cmd_serve(a: argparse.Namespace) -> int:
         shown = f"[{host}]" if ":" in host else host
         print(f"open http://{shown}:{port}/ in a browser (the grasp database {db.display_url}); Ctrl-C to stop",
               flush=True)
-        if not a.token:
+        if not token:
             print(f"write token (shown once; writes need it): {cfg.token}", flush=True)
         server = uvicorn.Server(uvicorn.Config(app, log_level="warning", access_log=False, lifespan="on"))
         try:
@@ -489,7 +499,8 @@ def add_commands(subparsers):
     s.add_argument("--bind", default=LOOPBACK, help=f"address to listen on (default: {LOOPBACK}; 0.0.0.0 serves "
                                                     "the network, and then reading needs the token)")
     s.add_argument("--port", type=int, default=8765, help="port (default: 8765; 0: any free port)")
-    s.add_argument("--token", help="the write token (default: a new one, printed once)")
+    s.add_argument("--token", help=f"the write token (default: ${{{TOKEN_ENV}}}, else a new one, printed once; "
+                                    f"prefer ${TOKEN_ENV}: a command line is visible to every user of the machine)")
     s.add_argument("--trash-days", type=float, default=30.0,
                    help="days an experiment stays in the trash before it is deleted for good (default: 30)")
     s.add_argument("--no-rerun", action="store_true", help="do not embed Rerun's web viewer in experiment pages")

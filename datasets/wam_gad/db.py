@@ -203,6 +203,10 @@ class ExperimentFilter:
             raise FilterError(f"limit and offset must be >= 0, got limit={self.limit}, offset={self.offset}")
         if self.text is not None and len(self.text) > _TEXT_MAX:
             raise FilterError(f"text: at most {_TEXT_MAX} characters, got {len(self.text)}")
+        for name in ("text", "label", "object", "policy", "env_id", "experiment_type"):
+            v = getattr(self, name)
+            if isinstance(v, str) and "\x00" in v:
+                raise FilterError(f"{name}: may not contain a NUL character")
         for name, enum in (("source", Source), ("outcome", Outcome)):
             v = getattr(self, name)
             if v is not None:
@@ -240,8 +244,8 @@ class ExperimentFilter:
                                          sa.func.lower(n.text).contains(needle, autoescape=True))
             w.append(sa.or_(sa.func.lower(c.description).contains(needle, autoescape=True), in_notes))
         if self.label:
-            # labels are a JSON list of plain words (Database.set_labels); a quoted match finds one exactly
-            w.append(sa.cast(c.labels, sa.Text).contains(f'"{self.label}"', autoescape=True))
+            # labels are a JSON list of lower-case words (check_labels); a quoted match finds one exactly
+            w.append(sa.cast(c.labels, sa.Text).contains(f'"{self.label.lower()}"', autoescape=True))
         return w
 
     def order_by(self) -> list[sa.ColumnElement]:
@@ -275,13 +279,14 @@ LABELS_MAX = 32
 
 
 def check_labels(labels: Sequence[str]) -> tuple[str, ...]:
-    """Labels as stored: each 1-64 of letters, digits and ``_.:-``, at most
-    :data:`LABELS_MAX`, duplicates dropped (order kept)."""
+    """Labels as stored: each 1-64 of letters, digits and ``_.:-``, in lower
+    case (a label matches whatever its case was typed in, on both backends),
+    at most :data:`LABELS_MAX`, duplicates dropped (order kept)."""
     out: dict[str, None] = {}
     for lab in labels:
         if not isinstance(lab, str) or not 1 <= len(lab) <= 64 or not set(lab) <= LABEL_CHARS:
             raise CurationError(f"label {lab!r}: 1 to 64 letters, digits or _ . : - (e.g. 'slipped', 'review:42')")
-        out.setdefault(lab)
+        out.setdefault(lab.lower())
     if len(out) > LABELS_MAX:
         raise CurationError(f"at most {LABELS_MAX} labels, got {len(out)}")
     return tuple(out)
@@ -493,6 +498,8 @@ class Database:
         text = (text or "").strip()
         if not text or len(text) > NOTE_MAX:
             raise CurationError(f"a note is 1 to {NOTE_MAX} characters of text, got {len(text)}")
+        if "\x00" in text:
+            raise CurationError("a note may not contain a NUL character")
         now = datetime.now(timezone.utc)
         with self.writing() as conn:
             eid = self._resolve_id(conn, experiment)

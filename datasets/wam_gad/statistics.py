@@ -71,7 +71,7 @@ class Statistics:
     excluded: int
     by: dict[str, list[Rate]]                     #: per group of :data:`GROUPS`
     by_day: list[Rate]                            #: key: the UTC date
-    steps_histogram: tuple[list[float], list[int]] = field(default=([], []))   #: bin edges, counts
+    steps_histogram: tuple[list[float], list[int]] = field(default=([], []))   #: whole-step bin edges, counts
     steps_mean: float | None = None
 
     def to_json(self) -> dict[str, Any]:
@@ -96,15 +96,11 @@ def statistics(db: Database, flt: ExperimentFilter | None = None, *, bins: int =
     with db.reading() as conn:
         day = _day(conn)
         stmt = sa.select(c.object, c.policy, c.env_id, c.outcome, c.excluded, day, c.n_steps).where(*flt.where())
-        compiled = stmt.compile(dialect=conn.dialect, compile_kwargs={"render_postcompile": True})
-        params = compiled.params
-        args = [params[k] for k in compiled.positiontup] if compiled.positional else params
-        cur = conn.connection.driver_connection.cursor()    # 10^4 rows: the DB-API's tuples, not Row objects
-        try:
-            cur.execute(str(compiled), args)
-            rows = cur.fetchall()
-        finally:
-            cur.close()
+        # SQLAlchemy binds the filter (its dates as stored); the rows come as the DB-API's tuples, not Row
+        # objects (10^4 of them)
+        result = conn.execute(stmt)
+        rows = result.cursor.fetchall()
+        result.close()
     outcomes = {o.value: 0 for o in Outcome}
     excluded = 0
     counts: dict[str, dict[str, list[int]]] = {g: {} for g in (*GROUPS, "day")}
@@ -122,8 +118,7 @@ def statistics(db: Database, flt: ExperimentFilter | None = None, *, bins: int =
             cell = counts[g].setdefault(k, [0, 0])
             cell[0] += 1
             cell[1] += ok
-        if n_steps:
-            steps.append(n_steps)
+        steps.append(int(n_steps or 0))
 
     def rates(g: str) -> list[Rate]:
         return [Rate(k, n, ok) for k, (n, ok) in sorted(counts[g].items(), key=lambda kv: (kv[0] == "(none)", kv[0]))]
@@ -131,8 +126,10 @@ def statistics(db: Database, flt: ExperimentFilter | None = None, *, bins: int =
     a = np.array(steps, dtype=float)
     hist: tuple[list[float], list[int]] = ([], [])
     if len(a):
-        lo, hi = float(a.min()), float(a.max())
-        k, edges = np.histogram(a, bins=max(1, min(bins, int(hi - lo) + 1)), range=(lo, hi + 1))
+        lo, hi = int(a.min()), int(a.max())
+        width = -(-(hi - lo + 1) // bins)                  # whole steps per bin: bin k is [lo + k w, lo + (k+1) w)
+        edges = np.arange(lo, hi + width + 1, width)
+        k, _ = np.histogram(a, bins=edges)
         hist = ([float(e) for e in edges], [int(x) for x in k])
     return Statistics(experiments=len(rows), outcomes=outcomes, excluded=excluded, by={g: rates(g) for g in GROUPS},
                       by_day=rates("day"), steps_histogram=hist, steps_mean=float(a.mean()) if len(a) else None)

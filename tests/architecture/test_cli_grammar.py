@@ -169,3 +169,8 @@ def test_running_one_command_loads_only_its_module():
     assert out.strip() == "['wam_gad.cli']"
     resim = subprocess.run([*WAM, "db", "resim", "--help"], capture_output=True, text=True)
     assert resim.returncode == 0 and resim.stdout.startswith("usage: wam db resim")
+    # the simulation side also gives `wam db export` its camera images
+    code = ("from wam_env.cli import build_parser; a = build_parser(['db', 'export', '--all', '--out', 'x']).parse_args("
+            "['db', 'export', '--all', '--out', 'x', '--level', 'policy']); print(a.image_source is not None)")
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() \
+        == "True"

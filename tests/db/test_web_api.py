@@ -33,7 +33,8 @@ def site(url):
                           outcome_fn=lambda *_: Outcome.SUCCESS)
     ids += record_episodes(db, 1, policy="still", object="box", description="slipped at the lift",
                            policy_action=lambda env: np.zeros(env.unwrapped.n), outcome_fn=lambda *_: Outcome.FAILURE)
-    client = TestClient(create_app(db, SiteConfig(token=TOKEN, rerun=False)), raise_server_exceptions=False)
+    client = TestClient(create_app(db, SiteConfig(token=TOKEN, rerun=False)), raise_server_exceptions=False,
+                        base_url="http://127.0.0.1")
     yield db, client, ids
     client.close()
     db.close()
@@ -80,7 +81,8 @@ def test_every_filter(site):
     ("outcome=won", "outcome"), ("source=lab", "source"), ("since=yesterday", "since"), ("until=2026-13-01", "until"),
     ("sort=colour", "sort"), ("order=up", "order"), ("page=0", "page"), ("page=x", "page"),
     ("per_page=1000", "per_page"), ("min_epsilon=2", "min_epsilon"), ("min_epsilon=abc", "min_epsilon"),
-    ("excluded=maybe", "excluded"), ("q=" + "x" * 201, "text"),
+    ("excluded=maybe", "excluded"), ("q=" + "x" * 201, "text"), ("page=99999999999999999999", "page"),
+    ("until=9999-12-31", "until"), ("q=a%00b", "NUL"), ("object=%00", "NUL"),
 ])
 def test_a_bad_filter_is_a_400_naming_the_field(site, query, field):
     _, client, _ = site
@@ -102,6 +104,19 @@ def test_bad_and_unknown_ids(site):
         assert r.status_code == 404 and "999" in r.text, path
     assert client.get("/api/compare?ids=1").status_code == 400
     assert client.get("/api/compare?ids=1,x").status_code == 400
+    for path in ("/api/experiments/99999999999999999999", "/api/experiments/0", "/compare?ids=99999999999999999999,1"):
+        assert client.get(path).status_code == 400, path             # out of range: refused, never a 500
+    assert client.delete("/api/experiments/99999999999999999999", headers=AUTH).status_code == 400
+
+
+def test_only_loopback_names_reach_a_loopback_site(site):
+    """A page elsewhere can point a name of its own at 127.0.0.1 (DNS rebinding); the site answers
+    loopback names only, and the .rrd is readable cross-origin only by the embedded viewer's page."""
+    _, client, (a, _, _) = site
+    assert client.get("/api/experiments", headers={"Host": "evil.example"}).status_code == 400
+    assert client.get("/api/experiments", headers={"Host": "localhost:8765"}).status_code == 200
+    r = client.get(f"/experiments/{a}/episode.csv", headers={"Origin": "http://evil.example"})
+    assert "access-control-allow-origin" not in r.headers
 
 
 # --------------------------------------------------------------------------- one experiment
@@ -188,6 +203,8 @@ def test_notes_labels_and_exclusion_with_the_token(site):
     r = client.put(f"/api/experiments/{b}/labels", json={"labels": ["review", "slipped", "review"]}, headers=AUTH)
     assert r.json()["labels"] == ["review", "slipped"]
     assert ids_of(client, "?label=slipped") == [b] and ids_of(client, "?label=slip") == []
+    client.put(f"/api/experiments/{b}/labels", json={"labels": ["Review", "slipped"]}, headers=AUTH)
+    assert ids_of(client, "?label=REVIEW") == [b]                 # labels are words of either case, stored lower
     r = client.put(f"/api/experiments/{b}/labels", json={"labels": ["no spaces allowed"]}, headers=AUTH)
     assert r.status_code == 400 and "label" in r.json()["detail"]
     assert client.put(f"/api/experiments/{c}/excluded", json={"excluded": True}, headers=AUTH).status_code == 200
@@ -262,6 +279,11 @@ def test_statistics_by_object_policy_environment_and_day(site):
     (day,) = st["success_rate_by_day"]
     assert (day["n"], day["successes"]) == (3, 2) and day["ci95"] == pytest.approx(list(wilson_interval(2, 3)))
     assert sum(st["episode_length"]["counts"]) == 3
+    edges = st["episode_length"]["bin_edges"]
+    assert all(e == int(e) for e in edges) and len(set(np.diff(edges))) == 1     # whole steps, equal bins
+    first = client.get("/api/experiments?sort=id&order=asc").json()["items"][0]["created_at"]
+    since = client.get("/api/stats", params={"since": first}).json()
+    assert since["experiments"] == client.get("/api/experiments", params={"since": first}).json()["total"] == 3
     assert client.get("/api/stats?object=box").json()["outcomes"]["failure"] == 1
     page = client.get("/stats")
     assert page.status_code == 200 and page.text.count('class="bar"') >= 5 and "Wilson" in page.text

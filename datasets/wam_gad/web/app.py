@@ -21,6 +21,7 @@ through SQLAlchemy with bound parameters (:mod:`wam_gad.db`).
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import csv
 import io
@@ -32,15 +33,17 @@ import subprocess
 import sys
 import tempfile
 import threading
+import time
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 from urllib.parse import quote, urlencode
 
 import numpy as np
-from fastapi import Body, Depends, FastAPI, Form, Query, Request
+from fastapi import Depends, FastAPI, Form, Query, Request
+from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
@@ -48,10 +51,11 @@ from fastapi.templating import Jinja2Templates
 import sqlalchemy as sa
 from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException
+from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from .. import schema as S
 from ..db import SORT_KEYS, Database, ExperimentFilter
-from ..errors import (CurationError, DatabaseError, ExperimentNotFoundError, FilterError, GADError,
+from ..errors import (CurationError, DatabaseError, ExperimentNotFoundError, ExportError, FilterError, GADError,
                       ReadOnlyDatabaseError, ReplayError, ViewerError)
 from ..records import Outcome, Source
 from ..replay import trajectory_distance
@@ -62,6 +66,12 @@ from .series import SIGNALS, Series, check_width, load_series, parse_signals
 
 HERE = Path(__file__).resolve().parent
 PER_PAGE_MAX = 200
+PAGE_MAX = 1_000_000
+ID_MAX = 2 ** 63 - 1
+EXPORT_TIMEOUT_S = 900.0
+EXPORTS_AT_ONCE = 2          #: downloads made at the same time (each a child process of seconds of CPU)
+Eid = Annotated[int, PathParam(ge=1, le=ID_MAX, description="the experiment's id")]
+LOOPBACK_HOSTS = ["127.0.0.1", "localhost", "::1", "[::1]"]
 COOKIE = "wam_token"
 
 
@@ -101,6 +111,8 @@ class ExcludedIn(BaseModel):
 # --------------------------------------------------------------------------- query parameters
 
 def _blank(v: str | None) -> str | None:
+    if v is not None and "\x00" in v:
+        raise FilterError("a filter may not contain a NUL character")
     return None if v is None or not v.strip() else v.strip()
 
 
@@ -114,7 +126,10 @@ def _when(name: str, v: str | None, *, end_of_day: bool = False) -> datetime | N
         raise FilterError(f"{name}: not a date or time: {v!r} (ISO 8601, e.g. 2026-03-01 or 2026-03-01T14:00)") \
             from None
     if end_of_day and len(v) == 10:          # a date alone: up to the end of that day
-        dt += timedelta(days=1)
+        try:
+            dt += timedelta(days=1)
+        except OverflowError:
+            raise FilterError(f"{name}: {v!r} is past the last date there is") from None
     return dt.replace(tzinfo=timezone.utc) if dt.tzinfo is None else dt
 
 
@@ -147,7 +162,7 @@ def list_query(
         min_epsilon: str | None = Query(None, description="the grasp's epsilon at the hold at least this (0 to 1)"),
         sort: str = Query("created", description="one of " + ", ".join(SORT_KEYS)),
         order: str = Query("desc", description="asc or desc"),
-        page: int = Query(1, ge=1, description="page number, from 1"),
+        page: int = Query(1, ge=1, le=PAGE_MAX, description=f"page number, from 1 (at most {PAGE_MAX})"),
         per_page: int = Query(50, ge=1, le=PER_PAGE_MAX, description=f"rows per page (1 to {PER_PAGE_MAX})"),
 ) -> ListQuery:
     if order not in ("asc", "desc"):
@@ -178,7 +193,7 @@ def list_query(
 
 def parse_ids(text: str | None, *, at_least: int = 1, at_most: int = 8) -> list[int]:
     parts = [p.strip() for p in (text or "").split(",") if p.strip()]
-    if not all(p.isdigit() for p in parts) or not at_least <= len(parts) <= at_most:
+    if not all(p.isdigit() and 1 <= int(p) <= ID_MAX for p in parts) or not at_least <= len(parts) <= at_most:
         raise FilterError(f"ids: {text!r} is not {at_least} to {at_most} experiment ids, comma-separated "
                           "(e.g. 3,7)")
     return [int(p) for p in parts]
@@ -237,21 +252,25 @@ class Memo:
     experiment's sample counts and outcome; the experiment table's size,
     newest id, last flush and end, its notes and this site's own writes), so
     a recording that grows or a new note makes a new entry. Least recently
-    used ones go first."""
+    used ones go first. What the stamps cannot see (labels set by another
+    process) is seen after ``ttl_s`` at the latest."""
 
-    def __init__(self, size: int = 128):
-        self.size = size
-        self._d: OrderedDict[Any, Any] = OrderedDict()
+    def __init__(self, size: int = 128, ttl_s: float = 5.0):
+        self.size, self.ttl_s = size, ttl_s
+        self._d: OrderedDict[Any, tuple[float, Any]] = OrderedDict()
         self._lock = threading.Lock()
 
     def get(self, key: Any, make) -> Any:
+        now = time.monotonic()
         with self._lock:
-            if key in self._d:
+            hit = self._d.get(key)
+            if hit is not None and now - hit[0] < self.ttl_s:
                 self._d.move_to_end(key)
-                return self._d[key]
+                return hit[1]
         value = make()
         with self._lock:
-            self._d[key] = value
+            self._d[key] = (now, value)
+            self._d.move_to_end(key)
             while len(self._d) > self.size:
                 self._d.popitem(last=False)
         return value
@@ -269,11 +288,19 @@ def experiment_stamp(db: Database, eid: int) -> tuple:
 
 
 def table_stamp(db: Database) -> tuple:
-    """What a listing's statistics depend on, besides this site's own writes."""
+    """What a listing and its statistics depend on, besides this site's own
+    writes: one scan of the experiment table (a few ms at 10^4 rows) for the
+    experiments there, their samples (a recording grows), outcomes still
+    open, exclusions, the trash, and the notes. Clocks are not trusted: a
+    recorder on another host may run behind."""
     c, n = S.experiment.c, S.experiment_note.c
-    with db.reading() as conn:   # every write of a recorder sets last_flush_at (indexed), ending one too
-        return tuple(conn.execute(sa.select(sa.func.count(), sa.func.max(c.id), sa.func.max(c.last_flush_at),
-                                            sa.select(sa.func.count(n.id)).scalar_subquery())).one())
+    open_ = sa.func.sum(sa.case((c.outcome == Outcome.INCOMPLETE.value, 1), else_=0))
+    excluded = sa.func.sum(sa.case((c.excluded.is_(True), 1), else_=0))
+    with db.reading() as conn:
+        return tuple(conn.execute(sa.select(
+            sa.func.count(), sa.func.max(c.id), sa.func.sum(c.n_ticks + c.n_tracking + c.n_hand + c.n_steps),
+            open_, excluded, sa.func.count(c.deleted_at), sa.func.max(c.last_flush_at),
+            sa.select(sa.func.count(n.id)).scalar_subquery())).one())
 
 
 # --------------------------------------------------------------------------- the Rerun viewer and downloads
@@ -292,25 +319,41 @@ class Downloads:
         self.dir.mkdir(parents=True, exist_ok=True)
         self._locks: dict[str, threading.Lock] = {}
         self._guard = threading.Lock()
+        self._slots = threading.BoundedSemaphore(EXPORTS_AT_ONCE)
 
     def get(self, eid: int, what: str) -> Path:
         rec = self.db.experiment(eid)
         suffix = {"rrd": ".rrd", "lerobot": ".zip"}[what]
-        path = self.dir / (f"{rec.id}-{rec.uuid[:8]}-{rec.n_ticks}-{rec.n_tracking}-{rec.n_hand}-{rec.n_steps}-"
-                           f"{rec.outcome.value}-{what}{suffix}")
+        prefix = f"{rec.id}-{rec.uuid[:8]}-{what}-"
+        path = self.dir / (f"{prefix}{rec.n_ticks}-{rec.n_tracking}-{rec.n_hand}-{rec.n_steps}-"
+                           f"{rec.outcome.value}{suffix}")
         with self._guard:
-            lock = self._locks.setdefault(path.name, threading.Lock())
+            lock = self._locks.setdefault(prefix, threading.Lock())
         with lock:
             if not path.exists():
-                part = path.with_suffix(".part" + suffix)
-                env = {**os.environ, "WAM_GAD_URL": self.db.url, "RERUN_ANALYTICS": "0"}   # not in argv: a password
-                r = subprocess.run([sys.executable, "-m", "wam_gad.web.export_cli", what, str(eid), str(part)],
-                                   env=env, capture_output=True, text=True, timeout=900)
-                if r.returncode != 0 or not part.exists():
-                    lines = (r.stderr or r.stdout or "no message").strip().splitlines()
-                    raise ReplayError(f"making the {what} of experiment {eid} failed: {lines[-1] if lines else ''}")
-                part.rename(path)
+                with self._slots:
+                    self._make(eid, what, path, suffix)
+                for old in self.dir.glob(prefix + "*" + suffix):     # a recording that grew: the older ones
+                    if old != path:
+                        old.unlink(missing_ok=True)
         return path
+
+    def _make(self, eid: int, what: str, path: Path, suffix: str) -> None:
+        part = path.with_suffix(".part" + suffix)
+        env = {**os.environ, "WAM_GAD_URL": self.db.url, "RERUN_ANALYTICS": "0"}   # not in argv: a password
+        try:
+            r = subprocess.run([sys.executable, "-m", "wam_gad.web.export_cli", what, str(eid), str(part)],
+                               env=env, capture_output=True, text=True, timeout=EXPORT_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            part.unlink(missing_ok=True)
+            raise HTTPException(504, f"making the {what} of experiment {eid} took more than "
+                                     f"{EXPORT_TIMEOUT_S:.0f} s; it was stopped") from None
+        if r.returncode != 0 or not part.exists():
+            part.unlink(missing_ok=True)
+            lines = (r.stderr or r.stdout or "no message").strip().splitlines()
+            raise HTTPException(409, f"the {what} of experiment {eid} cannot be made: "
+                                     f"{lines[-1] if lines else 'no message'}")
+        part.rename(path)
 
     def close(self) -> None:
         if self._tmp is not None:
@@ -354,7 +397,9 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
     cfg = config or SiteConfig()
     downloads = Downloads(db, cfg.cache_dir)
     rerun = RerunService(cfg.bind, cfg.rerun_web_port, cfg.rerun_grpc_port) if cfg.rerun else None
-    if not db.read_only and cfg.trash_days >= 0:
+    if not 0 <= cfg.trash_days <= 36500:
+        raise ValueError(f"trash_days: {cfg.trash_days} is not 0 to 36500 days")
+    if not db.read_only:
         db.purge_trash(timedelta(days=cfg.trash_days))
     memo = Memo()
     writes = [0]          # this site's writes: curation changes what statistics count
@@ -378,9 +423,20 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
     def stats_of(flt: ExperimentFilter):
         return memo.get(("stats", flt, writes[0], table_stamp(db)), lambda: statistics(db, flt))
 
+    def purge() -> None:
+        if not db.read_only and cfg.trash_days >= 0:
+            db.purge_trash(timedelta(days=cfg.trash_days))
+
     @contextlib.asynccontextmanager
     async def lifespan(_app: FastAPI):
+        async def hourly() -> None:          # what the trash page promises: deleted for good after the days
+            while True:
+                await asyncio.sleep(3600)
+                await asyncio.to_thread(purge)
+
+        task = asyncio.create_task(hourly())
         yield
+        task.cancel()
         downloads.close()
         if rerun is not None:
             rerun.close()
@@ -390,6 +446,9 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
                               "Writes need the token printed by `wam db serve`: `Authorization: Bearer TOKEN`.",
                   version=str(db.version))
     app.state.db, app.state.config = db, cfg
+    if is_loopback(cfg.bind):
+        # a page elsewhere may point a name of its own at 127.0.0.1 (DNS rebinding): loopback names only
+        app.add_middleware(TrustedHostMiddleware, allowed_hosts=LOOPBACK_HOSTS)
     app.mount("/static", StaticFiles(directory=HERE / "static"), name="static")
     templates = Jinja2Templates(directory=HERE / "templates")
     templates.env.globals.update(outcomes=[o.value for o in Outcome], sources=[s.value for s in Source],
@@ -424,6 +483,8 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
             return error(request, 409, str(exc))
         if isinstance(exc, DatabaseError):
             return error(request, 503, str(exc))
+        if isinstance(exc, (ReplayError, ExportError)):
+            return error(request, 409, str(exc))
         return error(request, 500, str(exc))
 
     @app.exception_handler(HTTPException)
@@ -485,12 +546,12 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
         return {"total": total, "page": lq.page, "per_page": lq.per_page, "items": rows}
 
     @app.get("/api/experiments/{eid}", tags=["api"])
-    def api_experiment(eid: int) -> dict[str, Any]:
+    def api_experiment(eid: Eid) -> dict[str, Any]:
         """One experiment: its metadata, outcome, grasp, notes and re-simulations."""
         return experiment_detail(db, eid)
 
     @app.get("/api/experiments/{eid}/series", tags=["api"], response_class=JSONResponse)
-    def api_series(eid: int, signals: str = Query("joints", description="comma-separated: " + ", ".join(SIGNALS)),
+    def api_series(eid: Eid, signals: str = Query("joints", description="comma-separated: " + ", ".join(SIGNALS)),
                    width: int = Query(800, description="pixel columns: each line keeps at most 2 x width points")
                    ) -> Response:
         """Signals for plotting, decimated min/max per pixel column: ``{"series": [{"name", "panel",
@@ -503,30 +564,30 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
         return Response(body, media_type="application/json")
 
     @app.get("/api/experiments/{eid}/notes", tags=["api"])
-    def api_notes(eid: int) -> list[dict[str, Any]]:
+    def api_notes(eid: Eid) -> list[dict[str, Any]]:
         return [n.to_json() for n in db.notes(eid)]
 
     @app.post("/api/experiments/{eid}/notes", tags=["api"], status_code=201, dependencies=[Depends(writer)])
-    def api_add_note(eid: int, note: NoteIn) -> dict[str, Any]:
+    def api_add_note(eid: Eid, note: NoteIn) -> dict[str, Any]:
         return curate(db.add_note, eid, note.text).to_json()
 
     @app.put("/api/experiments/{eid}/labels", tags=["api"], dependencies=[Depends(writer)])
-    def api_labels(eid: int, body: LabelsIn) -> dict[str, Any]:
+    def api_labels(eid: Eid, body: LabelsIn) -> dict[str, Any]:
         return {"experiment": eid, "labels": list(curate(db.set_labels, eid, body.labels))}
 
     @app.put("/api/experiments/{eid}/excluded", tags=["api"], dependencies=[Depends(writer)])
-    def api_excluded(eid: int, body: ExcludedIn) -> dict[str, Any]:
+    def api_excluded(eid: Eid, body: ExcludedIn) -> dict[str, Any]:
         curate(db.set_excluded, eid, body.excluded)
         return {"experiment": eid, "excluded": body.excluded}
 
     @app.delete("/api/experiments/{eid}", tags=["api"], dependencies=[Depends(writer)])
-    def api_trash(eid: int) -> dict[str, Any]:
+    def api_trash(eid: Eid) -> dict[str, Any]:
         """Move to the trash (deleted for good after the grace period)."""
         curate(db.trash, [eid])
         return {"experiment": eid, "trashed": True, "purged_after_days": cfg.trash_days}
 
     @app.post("/api/experiments/{eid}/restore", tags=["api"], dependencies=[Depends(writer)])
-    def api_restore(eid: int) -> dict[str, Any]:
+    def api_restore(eid: Eid) -> dict[str, Any]:
         return {"experiment": eid, "restored": bool(curate(db.restore, [eid]))}
 
     @app.get("/api/trash", tags=["api"])
@@ -575,7 +636,7 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
         return templates.TemplateResponse(request, name, ctx)
 
     @app.get("/experiments/{eid}", response_class=HTMLResponse, include_in_schema=False)
-    def page_experiment(request: Request, eid: int) -> Response:
+    def page_experiment(request: Request, eid: Eid) -> Response:
         d = experiment_detail(db, eid)
         available = [s for s in SIGNALS if _has(d, s)]
         return templates.TemplateResponse(request, "experiment.html", {
@@ -583,7 +644,7 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
             "rerun": rerun is not None and d["n_ticks"] > 0, "trash_days": cfg.trash_days})
 
     @app.get("/experiments/{eid}/plots/{signal}.svg", include_in_schema=False)
-    def plot(eid: int, signal: str, width: int = Query(900)) -> Response:
+    def plot(eid: Eid, signal: str, width: int = Query(900)) -> Response:
         (name,) = parse_signals(signal)[:1]
         check_width(width)
         body = memo.get(("svg", eid, name, width, experiment_stamp(db, eid)),
@@ -591,7 +652,7 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
         return Response(body, media_type="image/svg+xml", headers={"Cache-Control": "no-cache"})
 
     @app.get("/experiments/{eid}/episode.csv", include_in_schema=False)
-    def download_csv(eid: int) -> Response:
+    def download_csv(eid: Eid) -> Response:
         """The controller ticks as CSV (one row per tick; the arm's joints only)."""
         rec = db.experiment(eid)
         tk = db.ticks(eid)
@@ -607,18 +668,24 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
             "Content-Disposition": f'attachment; filename="experiment-{rec.id}.csv"'})
 
     @app.get("/experiments/{eid}/episode.rrd", include_in_schema=False)
-    def download_rrd(eid: int) -> Response:
+    def download_rrd(request: Request, eid: Eid) -> Response:
         path = downloads.get(eid, "rrd")
+        headers = {}
+        origin = request.headers.get("origin", "")
+        viewer = rerun.viewer if rerun is not None else None
+        # the embedded viewer's page fetches it from its own origin: that origin alone may read it
+        if viewer is not None and origin.startswith("http://") and origin.rsplit(":", 1)[-1] == str(viewer.web_port):
+            headers = {"Access-Control-Allow-Origin": origin, "Vary": "Origin"}
         return FileResponse(path, media_type="application/octet-stream", filename=f"experiment-{eid}.rrd",
-                            headers={"Access-Control-Allow-Origin": "*"})   # Rerun's viewer page fetches it
+                            headers=headers)
 
     @app.get("/experiments/{eid}/lerobot.zip", include_in_schema=False)
-    def download_lerobot(eid: int) -> Response:
+    def download_lerobot(eid: Eid) -> Response:
         path = downloads.get(eid, "lerobot")
         return FileResponse(path, media_type="application/zip", filename=f"experiment-{eid}-lerobot.zip")
 
     @app.get("/experiments/{eid}/rerun", include_in_schema=False)
-    def rerun_view(request: Request, eid: int) -> Response:
+    def rerun_view(request: Request, eid: Eid) -> Response:
         """Rerun's web viewer replaying the experiment (redirects to the viewer's page)."""
         if rerun is None:
             raise HTTPException(404, "the Rerun viewer is off (wam db serve --no-rerun)")
@@ -688,19 +755,19 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
 
     # ---------------------------------------------------------------- the pages' forms (token field)
     @app.post("/experiments/{eid}/notes", include_in_schema=False)
-    def form_note(eid: int, text: str = Form(""), token: str = Form("")) -> Response:
+    def form_note(eid: Eid, text: str = Form(""), token: str = Form("")) -> Response:
         form_writer(token)
         curate(db.add_note, eid, text)
         return back(eid)
 
     @app.post("/experiments/{eid}/labels", include_in_schema=False)
-    def form_labels(eid: int, labels: str = Form(""), token: str = Form("")) -> Response:
+    def form_labels(eid: Eid, labels: str = Form(""), token: str = Form("")) -> Response:
         form_writer(token)
         curate(db.set_labels, eid, [x for x in labels.replace(",", " ").split() if x])
         return back(eid)
 
     @app.post("/experiments/{eid}/excluded", include_in_schema=False)
-    def form_excluded(eid: int, excluded: str = Form(""), token: str = Form("")) -> Response:
+    def form_excluded(eid: Eid, excluded: str = Form(""), token: str = Form("")) -> Response:
         form_writer(token)
         if excluded not in ("yes", "no"):
             raise FilterError(f"excluded: {excluded!r} is not yes or no")
@@ -708,13 +775,13 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
         return back(eid)
 
     @app.post("/experiments/{eid}/delete", include_in_schema=False)
-    def form_delete(eid: int, token: str = Form("")) -> Response:
+    def form_delete(eid: Eid, token: str = Form("")) -> Response:
         form_writer(token)
         curate(db.trash, [eid])
         return back(where="/trash")
 
     @app.post("/experiments/{eid}/restore", include_in_schema=False)
-    def form_restore(eid: int, token: str = Form("")) -> Response:
+    def form_restore(eid: Eid, token: str = Form("")) -> Response:
         form_writer(token)
         curate(db.restore, [eid])
         return back(eid)
