@@ -271,11 +271,18 @@ def cmd_serve(a: argparse.Namespace) -> int:
     """``wam db serve``: the grasp database website (:mod:`wam_gad.web`)."""
     import socket
 
-    import uvicorn
+    try:
+        import uvicorn
 
+        from .web.app import SiteConfig, create_app, is_loopback
+    except ModuleNotFoundError as e:
+        if not e.name or e.name.startswith(("wam_", "wamctl")):
+            raise
+        print(f"wam db serve: the website needs the [web] extra (no {e.name} here): "
+              "pip install 'wam-testbed[web]' (make install and make test install it)", file=sys.stderr)
+        return 2
     from .errors import ReadOnlyDatabaseError
     from .schema import LATEST_VERSION
-    from .web.app import SiteConfig, create_app, is_loopback
 
     if a.port < 0 or a.port > 65535:
         print(f"wam db serve: --port {a.port} is not a port (0 to 65535)", file=sys.stderr)
