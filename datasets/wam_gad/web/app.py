@@ -252,27 +252,49 @@ class Memo:
     experiment's sample counts and outcome; the experiment table's size,
     newest id, last flush and end, its notes and this site's own writes), so
     a recording that grows or a new note makes a new entry. Least recently
-    used ones go first. What the stamps cannot see (labels set by another
-    process) is seen after ``ttl_s`` at the latest."""
+    used ones go first. What the table's stamp cannot see (labels set by
+    another process) is seen after ``ttl_s`` at the latest; an experiment's
+    plots need no such limit (its samples are only ever appended, and its
+    counts say how many)."""
 
     def __init__(self, size: int = 128, ttl_s: float = 5.0):
         self.size, self.ttl_s = size, ttl_s
         self._d: OrderedDict[Any, tuple[float, Any]] = OrderedDict()
+        self._making: dict[Any, threading.Lock] = {}
         self._lock = threading.Lock()
 
-    def get(self, key: Any, make) -> Any:
-        now = time.monotonic()
-        with self._lock:
-            hit = self._d.get(key)
-            if hit is not None and now - hit[0] < self.ttl_s:
-                self._d.move_to_end(key)
-                return hit[1]
-        value = make()
-        with self._lock:
-            self._d[key] = (now, value)
+    def _fresh(self, key: Any, ttl_s: float) -> tuple[bool, Any]:
+        hit = self._d.get(key)
+        if hit is not None and time.monotonic() - hit[0] < ttl_s:
             self._d.move_to_end(key)
-            while len(self._d) > self.size:
-                self._d.popitem(last=False)
+            return True, hit[1]
+        return False, None
+
+    def get(self, key: Any, make, *, expires: bool = True) -> Any:
+        """The remembered value, else ``make()``: once, however many
+        requests ask for it meanwhile (they wait for the one making it).
+        ``expires`` False: the key's stamp says all it depends on."""
+        ttl_s = self.ttl_s if expires else float("inf")
+        with self._lock:
+            found, value = self._fresh(key, ttl_s)
+            if found:
+                return value
+            making = self._making.setdefault(key, threading.Lock())
+        with making:
+            with self._lock:
+                found, value = self._fresh(key, ttl_s)
+            if found:
+                return value
+            try:
+                value = make()
+                with self._lock:
+                    self._d[key] = (time.monotonic(), value)
+                    self._d.move_to_end(key)
+                    while len(self._d) > self.size:
+                        self._d.popitem(last=False)
+            finally:
+                with self._lock:
+                    self._making.pop(key, None)
         return value
 
 
@@ -406,7 +428,7 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
 
     def series_of(eid: int, names: list[str], width: int) -> list[Series]:
         return memo.get(("series", eid, tuple(names), width, experiment_stamp(db, eid)),
-                        lambda: load_series(db, eid, names, width))
+                        lambda: load_series(db, eid, names, width), expires=False)
 
     def curate(fn, *args):
         """A write of this site; statistics made before it no longer count."""
@@ -560,7 +582,7 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
         check_width(width)
         body = memo.get(("series-json", eid, tuple(names), width, experiment_stamp(db, eid)), lambda: json.dumps(
             {"experiment": eid, "width": width, "series": [s.to_json() for s in series_of(eid, names, width)]},
-            separators=(",", ":"), allow_nan=False).encode())
+            separators=(",", ":"), allow_nan=False).encode(), expires=False)
         return Response(body, media_type="application/json")
 
     @app.get("/api/experiments/{eid}/notes", tags=["api"])
@@ -648,7 +670,8 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
         (name,) = parse_signals(signal)[:1]
         check_width(width)
         body = memo.get(("svg", eid, name, width, experiment_stamp(db, eid)),
-                        lambda: series_chart(series_of(eid, [name], max(16, width - 80)), name, width))
+                        lambda: series_chart(series_of(eid, [name], max(16, width - 80)), name, width),
+                        expires=False)
         return Response(body, media_type="image/svg+xml", headers={"Cache-Control": "no-cache"})
 
     @app.get("/experiments/{eid}/episode.csv", include_in_schema=False)
