@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from wam_description.geometry import quat_xyzw_to_mat
 
 #: The z flip S = diag(1, 1, -1) that turns the left-handed camera frame into
 #: a right-handed one (§3.2.1: "we choose to reverse the z-axis").
@@ -240,18 +241,7 @@ def matrix_from_quat(q) -> np.ndarray:
     n = np.linalg.norm(q, axis=-1)
     if np.any(np.abs(n - 1.0) > 1e-6):
         raise ValueError(f"quaternion must have unit norm, got norm {n!r}")
-    e1, e2, e3, e4 = np.moveaxis(q, -1, 0)
-    R = np.empty(q.shape[:-1] + (3, 3))
-    R[..., 0, 0] = 1 - 2 * e2 * e2 - 2 * e3 * e3
-    R[..., 0, 1] = 2 * (e1 * e2 - e3 * e4)
-    R[..., 0, 2] = 2 * (e1 * e3 + e2 * e4)
-    R[..., 1, 0] = 2 * (e1 * e2 + e3 * e4)
-    R[..., 1, 1] = 1 - 2 * e1 * e1 - 2 * e3 * e3
-    R[..., 1, 2] = 2 * (e2 * e3 - e1 * e4)
-    R[..., 2, 0] = 2 * (e1 * e3 - e2 * e4)
-    R[..., 2, 1] = 2 * (e2 * e3 + e1 * e4)
-    R[..., 2, 2] = 1 - 2 * e1 * e1 - 2 * e2 * e2
-    return R
+    return quat_xyzw_to_mat(q)
 
 
 def quat_from_matrix_eq313(R) -> np.ndarray:

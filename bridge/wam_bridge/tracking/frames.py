@@ -34,6 +34,7 @@ import enum
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from wam_description.geometry import quat_xyzw_to_mat
 
 from .errors import FrameConversionError
 
@@ -127,19 +128,7 @@ def camera_to_stream_quaternion(q_camera: np.ndarray | list, convention: CameraC
 def quaternion_to_matrix(eps: np.ndarray | list) -> np.ndarray:
     """Rotation matrix of a unit quaternion ``(e1, e2, e3, e4) = (x, y, z, w)``,
     eq. 3.12. Vectorised over leading axes."""
-    e = _quats(eps, "quaternion")
-    e1, e2, e3, e4 = np.moveaxis(e, -1, 0)
-    R = np.empty(e.shape[:-1] + (3, 3))
-    R[..., 0, 0] = 1 - 2 * e2 ** 2 - 2 * e3 ** 2
-    R[..., 0, 1] = 2 * (e1 * e2 - e3 * e4)
-    R[..., 0, 2] = 2 * (e1 * e3 + e2 * e4)
-    R[..., 1, 0] = 2 * (e1 * e2 + e3 * e4)
-    R[..., 1, 1] = 1 - 2 * e1 ** 2 - 2 * e3 ** 2
-    R[..., 1, 2] = 2 * (e2 * e3 - e1 * e4)
-    R[..., 2, 0] = 2 * (e1 * e3 - e2 * e4)
-    R[..., 2, 1] = 2 * (e2 * e3 + e1 * e4)
-    R[..., 2, 2] = 1 - 2 * e1 ** 2 - 2 * e2 ** 2
-    return R
+    return quat_xyzw_to_mat(_quats(eps, "quaternion"))
 
 
 def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:

@@ -59,6 +59,23 @@ def shift_inertia(I_com: np.ndarray, m: float, r: np.ndarray) -> np.ndarray:
     return I_com + m * (r @ r * np.eye(3) - np.outer(r, r))
 
 
+def quat_xyzw_to_mat(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of unit quaternion(s) ``(e1, e2, e3, e4) = (x, y, z, w)``
+    (eq. 3.12), vectorised over leading axes; callers check the norm."""
+    e1, e2, e3, e4 = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
+    R = np.empty(np.shape(e1) + (3, 3))
+    R[..., 0, 0] = 1 - 2 * e2 * e2 - 2 * e3 * e3
+    R[..., 0, 1] = 2 * (e1 * e2 - e3 * e4)
+    R[..., 0, 2] = 2 * (e1 * e3 + e2 * e4)
+    R[..., 1, 0] = 2 * (e1 * e2 + e3 * e4)
+    R[..., 1, 1] = 1 - 2 * e1 * e1 - 2 * e3 * e3
+    R[..., 1, 2] = 2 * (e2 * e3 - e1 * e4)
+    R[..., 2, 0] = 2 * (e1 * e3 - e2 * e4)
+    R[..., 2, 1] = 2 * (e2 * e3 + e1 * e4)
+    R[..., 2, 2] = 1 - 2 * e1 * e1 - 2 * e2 * e2
+    return R
+
+
 def mat_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
     """Rotation matrix to a unit quaternion (w, x, y, z), Shepperd's method."""
     t = np.trace(R)

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 from wam_description.dh import DHChain
+from wam_description.geometry import quat_xyzw_to_mat
 
 from ..records import CONTACT_PARTS, GraspContacts
 from .quality import Contact, GraspQuality, Norm, grasp_quality
@@ -99,10 +100,7 @@ def object_in_tool(chain: DHChain, tick_t: np.ndarray, tick_q: np.ndarray, frame
     if not keep.any():
         return ObjectInTool.concat([])
     T = chain.tool(tick_q[i[keep]])
-    w, x, y, z = np.asarray(quaternion, float)[keep].T
-    R_obj = np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-                      np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-                      np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
+    R_obj = quat_xyzw_to_mat(np.asarray(quaternion, float)[keep][:, [1, 2, 3, 0]])   # stored w, x, y, z
     Rt = np.swapaxes(T[:, :3, :3], 1, 2)
     p = np.einsum("fij,fj->fi", Rt, position[keep] - T[:, :3, 3])
     return ObjectInTool(np.asarray(frame_t, float)[keep], p, Rt @ R_obj)
