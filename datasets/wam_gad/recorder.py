@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from typing import TYPE_CHECKING, Any
 
-from wam_description import DescriptionError, load
+from wam_description import DescriptionError
 from wam_description.dh import DHChain
 
 from . import codec, store
@@ -144,7 +144,7 @@ class Recorder:
             self.experiment_id = store.insert_experiment(conn, info)
         self.info = info
         try:
-            self._chain = DHChain.from_robot(load(info.robot)) if info.robot else None
+            self._chain = DHChain.load(info.robot) if info.robot else None
         except DescriptionError:
             self._chain = None                  # an arm we have no description of: no slip
         self._dof = info.dof

@@ -211,21 +211,25 @@ def insert_ticks(conn: sa.Connection, eid: int, i0: int, tk: ControllerTicks) ->
 
 
 def fetch_floats(conn: sa.Connection, table: str, columns: list[str], where: dict[str, int],
-                 order: str = "i") -> np.ndarray:
+                 order: str = "i", i_range: tuple[int, int] | None = None) -> np.ndarray:
     """``columns`` of ``table``'s rows matching ``where`` (column = integer,
-    bound), in ``order``, as a float64 array (NULL -> NaN); straight through
-    the DB-API cursor (see :func:`load_ticks`). Names are the schema's own,
-    never a caller's text."""
+    bound) and with ``i_range[0] <= i < i_range[1]``, in ``order``, as a
+    float64 array (NULL -> NaN). Straight through the DB-API cursor: building
+    SQLAlchemy Row objects and converting them costs 3x the query itself at
+    10^5 rows (measured). Names are the schema's own, never a caller's text."""
     known = S.metadata.tables[table].c
     for name in (*columns, *where, order):
         if name not in known:
             raise KeyError(f"{table} has no column {name!r}")
     ph = "?" if conn.dialect.paramstyle == "qmark" else "%s"
-    sql = (f"SELECT {', '.join(columns)} FROM {table} WHERE "
-           + " AND ".join(f"{k} = {ph}" for k in where) + f" ORDER BY {order}")
+    sql = f"SELECT {', '.join(columns)} FROM {table} WHERE " + " AND ".join(f"{k} = {ph}" for k in where)
+    params = [int(v) for v in where.values()]
+    if i_range is not None:
+        sql += f" AND i >= {ph} AND i < {ph}"
+        params += [int(i_range[0]), int(i_range[1])]
     cur = conn.connection.driver_connection.cursor()
     try:
-        cur.execute(sql, [int(v) for v in where.values()])
+        cur.execute(sql + f" ORDER BY {order}", params)
         rows = cur.fetchall()
     finally:
         cur.close()
@@ -234,24 +238,10 @@ def fetch_floats(conn: sa.Connection, table: str, columns: list[str], where: dic
 
 def load_ticks(conn: sa.Connection, eid: int, n: int, i_range: tuple[int, int] | None = None) -> ControllerTicks:
     """Ticks of experiment ``eid`` (an n-joint arm), in order; NULL -> NaN."""
-    names = ["t", "block", "mode", *S.tick_value_columns(n)]
-    # Straight through the DB-API cursor: building SQLAlchemy Row objects and
-    # converting them costs 3x the query itself at 10^5 rows (measured).
-    ph = "?" if conn.dialect.paramstyle == "qmark" else "%s"
-    sql = f"SELECT {', '.join(names)} FROM controller_tick WHERE experiment_id = {ph}"
-    params: list[int] = [eid]
-    if i_range is not None:
-        sql += f" AND i >= {ph} AND i < {ph}"
-        params += [int(i_range[0]), int(i_range[1])]
-    cur = conn.connection.driver_connection.cursor()
-    try:
-        cur.execute(sql + " ORDER BY i", params)
-        rows = cur.fetchall()
-    finally:
-        cur.close()
-    if not rows:
+    A = fetch_floats(conn, "controller_tick", ["t", "block", "mode", *S.tick_value_columns(n)],
+                     {"experiment_id": eid}, i_range=i_range)
+    if not len(A):
         return ControllerTicks.empty(n)
-    A = np.array(rows, dtype=np.float64)
     out: dict[str, np.ndarray] = {"t": A[:, 0], "block": A[:, 1].astype(np.int64), "mode": A[:, 2].astype(np.int64)}
     col = 3
     for v in S.JOINT_VECTORS:

@@ -62,7 +62,7 @@ from ..replay import trajectory_distance
 from ..statistics import GROUPS, statistics
 from ..viewer import LOOPBACK, WebViewer
 from . import svg
-from .series import SIGNALS, Series, check_width, load_series, parse_signals
+from .series import SIGNALS, Series, check_width, load_series, parse_signal, parse_signals
 
 HERE = Path(__file__).resolve().parent
 PER_PAGE_MAX = 200
@@ -344,11 +344,10 @@ class Downloads:
         self._slots = threading.BoundedSemaphore(EXPORTS_AT_ONCE)
 
     def get(self, eid: int, what: str) -> Path:
-        rec = self.db.experiment(eid)
+        *counts, outcome, uuid = experiment_stamp(self.db, eid)
         suffix = {"rrd": ".rrd", "lerobot": ".zip"}[what]
-        prefix = f"{rec.id}-{rec.uuid[:8]}-{what}-"
-        path = self.dir / (f"{prefix}{rec.n_ticks}-{rec.n_tracking}-{rec.n_hand}-{rec.n_steps}-"
-                           f"{rec.outcome.value}{suffix}")
+        prefix = f"{eid}-{uuid[:8]}-{what}-"
+        path = self.dir / f"{prefix}{'-'.join(map(str, counts))}-{outcome}{suffix}"
         with self._guard:
             lock = self._locks.setdefault(prefix, threading.Lock())
         with lock:
@@ -421,8 +420,12 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
     rerun = RerunService(cfg.bind, cfg.rerun_web_port, cfg.rerun_grpc_port) if cfg.rerun else None
     if not 0 <= cfg.trash_days <= 36500:
         raise ValueError(f"trash_days: {cfg.trash_days} is not 0 to 36500 days")
-    if not db.read_only:
-        db.purge_trash(timedelta(days=cfg.trash_days))
+
+    def purge() -> None:
+        if not db.read_only:
+            db.purge_trash(timedelta(days=cfg.trash_days))
+
+    purge()
     memo = Memo()
     writes = [0]          # this site's writes: curation changes what statistics count
 
@@ -444,10 +447,6 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
 
     def stats_of(flt: ExperimentFilter):
         return memo.get(("stats", flt, writes[0], table_stamp(db)), lambda: statistics(db, flt))
-
-    def purge() -> None:
-        if not db.read_only and cfg.trash_days >= 0:
-            db.purge_trash(timedelta(days=cfg.trash_days))
 
     @contextlib.asynccontextmanager
     async def lifespan(_app: FastAPI):
@@ -533,25 +532,21 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
                 response.set_cookie(COOKIE, cfg.token, httponly=True, samesite="strict")
             return response
 
-    def writer(request: Request) -> None:
-        """An API write's token check (a dependency)."""
-        given = bearer(request)
+    def check_write(given: str | None, how: str) -> None:
+        """A write's token (``how`` says where it goes) and a writable database."""
         if given is None:
-            raise HTTPException(401, "a write needs the token printed by `wam db serve` at start: "
-                                     "send it as Authorization: Bearer TOKEN")
+            raise HTTPException(401, f"a write needs the token printed by `wam db serve` at start: {how}")
         if not token_ok(given):
             raise HTTPException(403, "wrong token: a write needs the token printed by `wam db serve` at start")
         if db.read_only:
             raise HTTPException(409, f"the database is open read-only ({db.display_url}): nothing can be written")
 
+    def writer(request: Request) -> None:
+        """An API write's token check (a dependency)."""
+        check_write(bearer(request), "send it as Authorization: Bearer TOKEN")
+
     def form_writer(token: str) -> None:
-        if not token:
-            raise HTTPException(401, "a write needs the token printed by `wam db serve` at start: enter it in the "
-                                     "form's token field")
-        if not token_ok(token):
-            raise HTTPException(403, "wrong token: a write needs the token printed by `wam db serve` at start")
-        if db.read_only:
-            raise HTTPException(409, f"the database is open read-only ({db.display_url}): nothing can be written")
+        check_write(token or None, "enter it in the form's token field")
 
     def back(eid: int | None = None, where: str | None = None) -> RedirectResponse:
         return RedirectResponse(where or f"/experiments/{eid}", status_code=303)
@@ -628,7 +623,7 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
                     width: int = Query(800)) -> dict[str, Any]:
         """Experiments' signals side by side, and their joint trajectories' distance to the first."""
         eids = parse_ids(ids, at_least=2)
-        (name,) = parse_signals(signal)[:1]
+        name = parse_signal(signal)
         return {"ids": eids, "signal": name, "distance_to_first": compare_distances(eids),
                 "series": {str(e): [s.to_json() for s in series_of(e, [name], check_width(width))]
                            for e in eids}}
@@ -667,7 +662,7 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
 
     @app.get("/experiments/{eid}/plots/{signal}.svg", include_in_schema=False)
     def plot(eid: Eid, signal: str, width: int = Query(900)) -> Response:
-        (name,) = parse_signals(signal)[:1]
+        name = parse_signal(signal)
         check_width(width)
         body = memo.get(("svg", eid, name, width, experiment_stamp(db, eid)),
                         lambda: series_chart(series_of(eid, [name], max(16, width - 80)), name, width),
@@ -677,7 +672,6 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
     @app.get("/experiments/{eid}/episode.csv", include_in_schema=False)
     def download_csv(eid: Eid) -> Response:
         """The controller ticks as CSV (one row per tick; the arm's joints only)."""
-        rec = db.experiment(eid)
         tk = db.ticks(eid)
         n = tk.n_joints
         buf = io.StringIO()
@@ -688,7 +682,7 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
         for k in range(len(tk)):
             w.writerow([repr(float(tk.t[k])), int(tk.block[k]), int(tk.mode[k]), *map(repr, cols[k].tolist())])
         return Response(buf.getvalue(), media_type="text/csv", headers={
-            "Content-Disposition": f'attachment; filename="experiment-{rec.id}.csv"'})
+            "Content-Disposition": f'attachment; filename="experiment-{eid}.csv"'})
 
     @app.get("/experiments/{eid}/episode.rrd", include_in_schema=False)
     def download_rrd(request: Request, eid: Eid) -> Response:
@@ -726,20 +720,16 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
     @app.get("/stats", response_class=HTMLResponse, include_in_schema=False)
     def page_stats(request: Request, lq: ListQuery = Depends(list_query)) -> Response:
         st = stats_of(lq.filter)
-        charts = {}
-        for g in GROUPS:
-            rates = st.by[g]
-            if rates:
-                charts[g] = svg.bar_chart([r.key for r in rates], [r.rate for r in rates],
-                                          lo=[r.interval[0] for r in rates], hi=[r.interval[1] for r in rates],
-                                          notes=[f"{r.successes}/{r.n}" for r in rates], x_max=1.0,
-                                          title=f"success rate by {g.replace('_id', '')} (95 % Wilson interval)")
+
+        def rate_chart(rates, title: str) -> str:
+            return svg.bar_chart([r.key for r in rates], [r.rate for r in rates],
+                                 lo=[r.interval[0] for r in rates], hi=[r.interval[1] for r in rates],
+                                 notes=[f"{r.successes}/{r.n}" for r in rates], x_max=1.0, title=title)
+
+        charts = {g: rate_chart(st.by[g], f"success rate by {g.replace('_id', '')} (95 % Wilson interval)")
+                  for g in GROUPS if st.by[g]}
         if st.by_day:
-            rates = st.by_day
-            charts["day"] = svg.bar_chart([r.key for r in rates], [r.rate for r in rates],
-                                          lo=[r.interval[0] for r in rates], hi=[r.interval[1] for r in rates],
-                                          notes=[f"{r.successes}/{r.n}" for r in rates], x_max=1.0,
-                                          title="success rate by day (UTC)")
+            charts["day"] = rate_chart(st.by_day, "success rate by day (UTC)")
         charts["outcomes"] = svg.bar_chart(list(st.outcomes), [float(v) for v in st.outcomes.values()],
                                            notes=[str(v) for v in st.outcomes.values()], title="outcomes")
         edges, counts = st.steps_histogram
@@ -753,7 +743,7 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
     @app.get("/compare", response_class=HTMLResponse, include_in_schema=False)
     def page_compare(request: Request, ids: str = Query(""), signal: str = Query("joints")) -> Response:
         eids = parse_ids(ids, at_least=2)
-        (name,) = parse_signals(signal)[:1]
+        name = parse_signal(signal)
         recs = [experiment_detail(db, e) for e in eids]
         return templates.TemplateResponse(request, "compare.html", {
             "recs": recs, "ids": ",".join(map(str, eids)), "signal": name,
@@ -762,7 +752,7 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
     @app.get("/compare/plot.svg", include_in_schema=False)
     def compare_plot(ids: str = Query(""), signal: str = Query("joints"), width: int = Query(900)) -> Response:
         eids = parse_ids(ids, at_least=2)
-        (name,) = parse_signals(signal)[:1]
+        name = parse_signal(signal)
         check_width(width)
         series = []
         for e in eids:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import sqlalchemy as sa
 
-from wam_description import DescriptionError, load
+from wam_description import DescriptionError
 from wam_description.dh import DHChain
 
 from .. import schema as S
@@ -94,6 +94,11 @@ def parse_signals(text: str | None) -> list[str]:
     return list(dict.fromkeys(names))
 
 
+def parse_signal(text: str | None) -> str:
+    """The one signal family a plot draws: the first of ``text`` (see :func:`parse_signals`)."""
+    return parse_signals(text)[0]
+
+
 def check_width(width: int) -> int:
     lo, hi = WIDTH_RANGE
     if not lo <= width <= hi:
@@ -101,8 +106,9 @@ def check_width(width: int) -> int:
     return width
 
 
-def _ticks(conn: sa.Connection, eid: int, cols: list[str]) -> np.ndarray:
-    return fetch_floats(conn, "controller_tick", ["t", *cols], {"experiment_id": eid})
+def _since(t: np.ndarray, t0: float | None) -> np.ndarray:
+    """Times from the experiment's first tick; without ticks, from the stream's first sample."""
+    return t - (t0 if t0 is not None else (t[0] if len(t) else 0.0))
 
 
 def load_series(db: Database, experiment: int | str, signals: list[str], width: int) -> list[Series]:
@@ -122,8 +128,8 @@ def load_series(db: Database, experiment: int | str, signals: list[str], width: 
                 vectors = {"joints": ("q", "qdes"), "velocity": ("qd",), "torque": ("tau",),
                            "tool": ("q", "qdes")}[sig]
                 cols = [f"{v}{j}" for v in vectors for j in range(1, dof + 1)]
-                A = _ticks(conn, eid, cols)
-                t = A[:, 0] - (t0 or 0.0)
+                A = fetch_floats(conn, "controller_tick", ["t", *cols], {"experiment_id": eid})
+                t = _since(A[:, 0], t0)
                 if sig == "tool":
                     out += _tool(e.robot, A[:, 1:1 + dof], A[:, 1 + dof:], t, width)
                     continue
@@ -136,14 +142,14 @@ def load_series(db: Database, experiment: int | str, signals: list[str], width: 
             elif sig == "hand":
                 A = fetch_floats(conn, "hand_sample", ["t", *[f"p{k}" for k in range(1, FINGERS + 1)]],
                                  {"experiment_id": eid})
-                t = A[:, 0] - (t0 if t0 is not None else (A[0, 0] if len(A) else 0.0))
+                t = _since(A[:, 0], t0)
                 names = ("F1", "F2", "F3", "spread")
                 for k in range(FINGERS):
                     tt, yy = minmax_decimate(t, A[:, 1 + k], width)
                     out.append(Series(names[k], "hand", tt, yy))
             elif sig == "reward":
                 A = fetch_floats(conn, "env_step", ["t", "reward"], {"experiment_id": eid})
-                t = A[:, 0] - (t0 if t0 is not None else (A[0, 0] if len(A) else 0.0))
+                t = _since(A[:, 0], t0)
                 tt, yy = minmax_decimate(t, A[:, 1], width)
                 out.append(Series("reward", "reward", tt, yy))
     return out
@@ -152,7 +158,7 @@ def load_series(db: Database, experiment: int | str, signals: list[str], width: 
 @functools.lru_cache(maxsize=4)
 def _chain(robot: str) -> DHChain | None:
     try:
-        return DHChain.from_robot(load(robot))
+        return DHChain.load(robot)
     except DescriptionError:
         return None
 
