@@ -85,44 +85,51 @@ def test_list_filter_and_open_an_experiment_with_its_plots(served, page):
     page.wait_for_url(f"**outcome={outcome}**")
     assert page.locator("#rows tr").count() == 1                      # the filter is in the URL, shareable
     page.select_option("select[name=outcome]", next(o for o in ("success", "failure") if o != outcome))
-    page.click("#filters button[type=submit]")
-    page.wait_for_load_state()
+    with page.expect_navigation():                                    # a form's answer: wait for the new page
+        page.click("#filters button[type=submit]")
     assert page.locator("#rows td.empty").count() == 1
     page.goto(f"{url}/experiments")
     page.click("#rows a >> nth=0")
     page.wait_for_url("**/experiments/1")
-    plots = page.locator("img.plot")
-    assert plots.count() >= 5                                          # joints, velocity, torque, tool, object, ...
-    for k in range(plots.count()):
-        plots.nth(k).scroll_into_view_if_needed()
-        page.wait_for_function("(img) => img.complete && img.naturalWidth > 0", arg=plots.nth(k).element_handle(),
-                               timeout=60_000)
+    assert page.locator("img.plot").count() >= 5                       # joints, velocity, torque, tool, object, ...
+    _plots_loaded(page)
     page.screenshot(path=str(OUT / "web_experiment.png"), full_page=True)
     svg = page.request.get(f"{url}/experiments/1/plots/joints.svg").text()
     assert svg.count('class="series"') >= 8                            # q and qdes of the four joints
 
 
+def _plots_loaded(page) -> None:
+    """Every plot on the page drawn (each scrolled into view: they load lazily)."""
+    plots = page.locator("img.plot")
+    for k in range(plots.count()):
+        plots.nth(k).scroll_into_view_if_needed(timeout=30_000)
+        page.wait_for_function("(img) => img.complete && img.naturalWidth > 0", arg=plots.nth(k).element_handle(),
+                               timeout=60_000)
+
+
 def test_the_rerun_viewer_replays_the_experiment_in_the_page(served, page):
     """Chromium pauses the animation frames of an iframe out of view, and the
-    viewer opens its recording in one: the frame is kept in view (the plots
-    above it move it as they load) until the recording is open."""
+    viewer opens its recording in one: the plots above the frame are loaded
+    first (they move it as they load), then the frame is kept in view until
+    the viewer's own state names the recording. Every wait is bounded."""
     _, url = served
     page.goto(f"{url}/experiments/1")
+    _plots_loaded(page)
     viewer = page.locator("#rerun")
+    viewer.scroll_into_view_if_needed(timeout=30_000)
     deadline = time.monotonic() + 240
-    state = ""
-    while time.monotonic() < deadline:
-        viewer.scroll_into_view_if_needed()
+    frame = None
+    while frame is None and time.monotonic() < deadline:
         frame = next((f for f in page.frames if "url=" in f.url and "episode.rrd" in f.url), None)
-        if frame is not None:
-            state = frame.evaluate("() => { if (!window._handle) return ''; if (window._handle.has_panicked()) "
-                                   "return 'panicked: ' + window._handle.panic_message(); return new TextDecoder()"
-                                   ".decode(window._handle.viewer_state()); }")
-            if "about:recording" in state or state.startswith("panicked"):
-                break
-        page.wait_for_timeout(500)
-    assert "about:recording" in state, f"the viewer did not open the recording: {state[:300]!r}"
-    viewer.screenshot(path=str(OUT / "web_rerun.png"))
+        page.wait_for_timeout(250)
+    assert frame is not None, f"the viewer's frame never opened: {[f.url for f in page.frames]}"
+    opened = frame.wait_for_function(
+        "() => { const h = window._handle; if (!h) return false; if (h.has_panicked()) return 'panicked: ' + "
+        "h.panic_message(); const s = new TextDecoder().decode(h.viewer_state()); "
+        "return s.includes('about:recording') || s.includes('panicked') ? s : false; }",
+        timeout=max(1.0, deadline - time.monotonic()) * 1000, polling=500).json_value()
+    assert "about:recording" in opened, f"the viewer did not open the recording: {opened[:300]!r}"
+    viewer.screenshot(path=str(OUT / "web_rerun.png"), timeout=60_000)
 
 
 def test_download_the_lerobot_export(served, page):
@@ -139,16 +146,16 @@ def test_post_a_note_without_and_with_the_token(served, page):
     _, url = served
     page.goto(f"{url}/experiments/1")
     page.fill("#note-form textarea[name=text]", "no token here")
-    page.click("#note-form button[type=submit]")
-    page.wait_for_load_state()
+    with page.expect_navigation():
+        page.click("#note-form button[type=submit]")
     assert "token" in page.locator("#error-message").inner_text()
     page.screenshot(path=str(OUT / "web_refused.png"))
     page.goto(f"{url}/experiments/1")
     assert "no token here" not in page.locator("#notes").inner_text()
     page.fill("#note-form textarea[name=text]", "the box slipped at the lift")
     page.fill("#note-form input[name=token]", TOKEN)
-    page.click("#note-form button[type=submit]")
-    page.wait_for_url("**/experiments/1")
+    with page.expect_navigation(url="**/experiments/1"):             # the POST, then its redirect back
+        page.click("#note-form button[type=submit]")
     assert "the box slipped at the lift" in page.locator("#notes").inner_text()
     page.goto(f"{url}/experiments?q=slipped")
     assert page.locator("#rows tr a").count() == 1
