@@ -105,6 +105,7 @@ def controller_config(robot: Robot, cfg: SimConfig, resolution: np.ndarray | Non
     c.capsules = [wamctl.LinkCapsule(k.link, np.array(k.a), np.array(k.b), k.radius, k.hand)
                   for k in collision_capsules(robot)]
     c.obstacle_margin = s["obstacle_margin"]
+    c.tracking_tolerance = s["tracking_tolerance"]
     return c
 
 

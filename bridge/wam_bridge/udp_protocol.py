@@ -84,21 +84,23 @@ class Fault(IntFlag):
     OVERRUN = 1 << 12  # this tick missed its deadline
     TABLE = 1 << 13  # controller: tool below the table plane
     TRAJECTORY = 1 << 14  # controller: a desired pose left the safe set mid-move
-    BAD_MEASUREMENT = 1 << 15  # controller: NaN/inf encoder position
+    BAD_MEASUREMENT = 1 << 15  # controller: NaN/inf encoder position, or one no joint could have reached
     OBSTACLE = 1 << 16  # warning: a stream was stopped at an obstacle's margin this tick
+    TRACKING = 1 << 17  # controller: a planned move or hold strayed past its tracking tolerance
 
 
 #: rich-feedback fault bits -> the controller's fault bits as the simulation
-#: reports them (wamctl FAULT_*: bits 0-4), then wamd's and the safety
+#: reports them (wamctl FAULT_*: bits 0-5), then wamd's and the safety
 #: module's from bit 8 (what ArmLog.faults, describe_faults and the
 #: environments' info["faults"] carry)
 CONTROLLER_FAULTS: dict[int, int] = {
     Fault.BAD_MEASUREMENT: 1, Fault.JOINT_LIMIT: 2, Fault.VELOCITY: 4, Fault.TABLE: 8, Fault.TRAJECTORY: 16,
+    Fault.TRACKING: 32,
     Fault.ESTOP: 1 << 8, Fault.CAN_BUS: 1 << 9, Fault.COMMAND_TIMEOUT: 1 << 10, Fault.HEARTBEAT: 1 << 11,
     Fault.TORQUE: 1 << 12, Fault.VOLTAGE: 1 << 13, Fault.FIRMWARE: 1 << 14, Fault.NOT_HOME: 1 << 15,
 }
 #: the names of those bits (controller.hpp's Fault, then the mapping above)
-FAULT_NAMES = {1: "bad measurement", 2: "joint limit", 4: "velocity", 8: "table", 16: "trajectory",
+FAULT_NAMES = {1: "bad measurement", 2: "joint limit", 4: "velocity", 8: "table", 16: "trajectory", 32: "tracking",
                1 << 8: "E-stop (safety module)", 1 << 9: "CAN position traffic lost",
                1 << 10: "command stream lost (holding)", 1 << 11: "safety module heartbeat",
                1 << 12: "safety module torque", 1 << 13: "bus voltage", 1 << 14: "puck firmware",
@@ -124,7 +126,7 @@ def controller_faults(wire: int) -> int:
     return out
 
 
-_FAULT_MASK = (1 << 17) - 1
+_FAULT_MASK = sum(int(f) for f in Fault)   # every defined bit, and only those
 
 
 class RichFlags(IntFlag):

@@ -168,6 +168,7 @@ def write_config(cfg: WamdConfig, directory: Path) -> Path:
         **limit_options(robot),
         "table-z": repr(robot.safety["table_z"]), "table-margin": repr(robot.safety["table_margin"]),
         "capsules": capsule_option(robot), "obstacle-margin": repr(robot.safety["obstacle_margin"]),
+        "tracking-tolerance": repr(robot.safety["tracking_tolerance"]),
         "home": csv(robot.home), "j2mp": csv(robot.transmission.j2mp), "estimator": cfg.estimator,
     }
     if cfg.feedback:

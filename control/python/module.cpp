@@ -64,6 +64,7 @@ NB_MODULE(_wamctl, m) {
   m.attr("FAULT_VELOCITY") = uint32_t(kFaultVelocity);
   m.attr("FAULT_TABLE") = uint32_t(kFaultTable);
   m.attr("FAULT_TRAJECTORY") = uint32_t(kFaultTrajectory);
+  m.attr("FAULT_TRACKING") = uint32_t(kFaultTracking);
   m.attr("WARN_VELOCITY") = uint32_t(kWarnVelocity);
   m.attr("WARN_TORQUE_SATURATED") = uint32_t(kWarnTorqueSaturated);
   m.attr("WARN_SINGULAR") = uint32_t(kWarnSingular);
@@ -326,7 +327,9 @@ NB_MODULE(_wamctl, m) {
       .def_rw("vl2", &ControllerConfig::vl2)
       .def_rw("joint_speed_factor", &ControllerConfig::joint_speed_factor)
       .def_rw("speed_fault_ticks", &ControllerConfig::speed_fault_ticks)
+      .def_rw("encoder_jump_factor", &ControllerConfig::encoder_jump_factor)
       .def_rw("limit_margin", &ControllerConfig::limit_margin)
+      .def_rw("tracking_tolerance", &ControllerConfig::tracking_tolerance)
       .def_rw("table_guard", &ControllerConfig::table_guard)
       .def_rw("table_z", &ControllerConfig::table_z)
       .def_rw("table_margin", &ControllerConfig::table_margin)
@@ -339,6 +342,10 @@ NB_MODULE(_wamctl, m) {
       .def("tick", [](Controller& c, const Arr1& q) { return to_numpy(c.tick(to_vec(q, "q", c.model().dof))); },
            "q"_a, "One control tick: encoder positions (rad) -> joint torques (N·m).")
       .def("reset", [](Controller& c, const Arr1& q) { c.reset(to_vec(q, "q", c.model().dof)); }, "q"_a)
+      .def("implausible_joint", [](const Controller& c, const Arr1& q, double elapsed_s) {
+        return c.implausible_joint(to_vec(q, "q", c.model().dof), elapsed_s);
+      }, "q"_a, "elapsed_s"_a, "The first joint (0-based) q moved implausibly far since the last accepted "
+         "measurement over elapsed_s, or -1.")
       .def("move_joints", [](Controller& c, const Arr2& targets, const Arr1& v, const Arr1& a, bool blend) {
         const int n = c.model().dof;
         // refused here, as in the controller: the arm comes to rest

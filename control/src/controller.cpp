@@ -56,6 +56,10 @@ const char* obstacle_problem(const Obstacle& o) {
 Controller::Controller(const ArmModel& model, const ControllerConfig& cfg)
     : model_(model), data_(model), cfg_(cfg), n_(model.dof) {
   if (!(cfg.dt > 0) || !std::isfinite(cfg.dt)) throw std::invalid_argument("controller config: dt must be positive");
+  if (!(cfg.encoder_jump_factor > 0) || !std::isfinite(cfg.encoder_jump_factor))
+    throw std::invalid_argument("controller config: encoder_jump_factor must be positive and finite");
+  if (!(cfg.tracking_tolerance >= 0) || !std::isfinite(cfg.tracking_tolerance))
+    throw std::invalid_argument("controller config: tracking_tolerance must be >= 0 rad and finite (0: off)");
   const VecN zeros = VecN::Zero(n_);
   auto fill = [&](VecN& v, const char* name, double dflt) {
     if (v.size() == 0) v = VecN::Constant(n_, dflt);
@@ -289,6 +293,7 @@ void Controller::clear_faults() {
 
 void Controller::reset(const VecN& q) {
   est_.reset(q);
+  refused_ = false;
   // a fresh start: the output reads the reset state, and the clock and
   // block count restart (a seeded episode repeats exactly)
   out_.q = out_.q_des = q;
@@ -693,6 +698,14 @@ void Controller::govern_streaming_torque(const VecN& q, const VecN& v, VecN& tau
   if (clamped) tau.noalias() = M_ * qdd_ + h_;
 }
 
+int Controller::implausible_joint(const VecN& q, double elapsed_s) const {
+  if (!primed_ || q.size() != n_) return -1;
+  const double dt = std::isfinite(elapsed_s) ? std::max(elapsed_s, cfg_.dt) : cfg_.dt;
+  for (int j = 0; j < n_; ++j)
+    if (std::abs(q[j] - out_.q[j]) > cfg_.encoder_jump_factor * model_.v_max[j] * dt) return j;
+  return -1;
+}
+
 const VecN& Controller::tick_after_gap(const VecN& q) {
   gap_ = true;
   const VecN& tau = tick(q);
@@ -704,7 +717,7 @@ const VecN& Controller::tick(const VecN& q) {
   out_.warnings = 0;
   ++block_;
   t_ += cfg_.dt;
-  const bool good = q.size() == n_ && finite(q);
+  bool good = q.size() == n_ && finite(q);
   if (!primed_) {
     if (!good) {  // nothing to hold yet: no torque
       out_.tau.setZero();
@@ -713,13 +726,24 @@ const VecN& Controller::tick(const VecN& q) {
     }
     reset(q);
   }
-  if (good) {
+  // after a gap the interval is unknown here: the host checked it (implausible_joint)
+  const int jumped = good && !gap_ ? implausible_joint(q, cfg_.dt) : -1;
+  if (good && jumped < 0) {
     out_.q = q;
-    if (gap_) est_.rebase(q);
+    // after a refused sample the next good one is two ticks on: no difference across it
+    if (gap_ || refused_) est_.rebase(q);
     else est_.update(q);
+    refused_ = false;
   } else {
-    if (!(out_.faults & kFaultBadMeasurement))
-      std::snprintf(fault_why_, sizeof fault_why_, "bad measurement: a joint position is not finite");
+    refused_ = true;
+    if (!(out_.faults & kFaultBadMeasurement)) {
+      if (jumped >= 0)
+        std::snprintf(fault_why_, sizeof fault_why_, "bad measurement: J%d moved %.4f rad in one tick, at most %.4f "
+                      "is physical", jumped + 1, q[jumped] - out_.q[jumped],
+                      cfg_.encoder_jump_factor * model_.v_max[jumped] * cfg_.dt);
+      else
+        std::snprintf(fault_why_, sizeof fault_why_, "bad measurement: a joint position is not finite");
+    }
     latch(kFaultBadMeasurement, q_des_);  // keep the last good measurement
   }
   const VecN& qm = out_.q;
@@ -843,6 +867,24 @@ const VecN& Controller::tick(const VecN& q) {
   }
   qd_des_prev_ = qd_des_;
   if (mode_ == Mode::kHold && !stopping()) q_des_ = q_hold_;  // a fault latched in this tick's reference
+
+  // ---- path tolerance: a planned move or hold that a joint cannot follow ----
+  // Once: the fault's hold stays where the arm was (re-latching it at each
+  // crossing would let a load the hold cannot carry walk it down in steps).
+  if (cfg_.tracking_tolerance > 0 && !(out_.faults & kFaultTracking) &&
+      (mode_ == Mode::kJoint || mode_ == Mode::kCartesian || mode_ == Mode::kHold)) {
+    for (int j = 0; j < n_; ++j) {
+      if (std::abs(q_des_[j] - qm[j]) <= cfg_.tracking_tolerance) continue;
+      if (!(out_.faults & kFaultTracking))
+        std::snprintf(fault_why_, sizeof fault_why_, "tracking: J%d is %.4f rad from its reference, beyond %.4f "
+                      "(blocked, or in a collision)", j + 1, qm[j] - q_des_[j], cfg_.tracking_tolerance);
+      latch(kFaultTracking, qm);
+      q_des_ = q_hold_;
+      qd_des_.setZero();
+      qdd_des_.setZero();
+      break;
+    }
+  }
 
   // ---- disturbance rejection (feed-forward) ----
   // One RNEA gives every model term at once: RNEA(q, v, a) = M a + C v + G,

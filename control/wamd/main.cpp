@@ -84,6 +84,11 @@ const Option kOptions[] = {
     {"auth-loopback", "0", "1: loopback senders must authenticate too (0: the thesis's plain packets still work there)"},
     {"peer-rate", "2000", "packets/s a client other than the owner may send before the rest are dropped unread"},
     {"can-timeout-ticks", "25", "consecutive ticks without all position replies before the CAN-lost fault"},
+    {"tracking-tolerance", "0", "rad: a joint of a planned move or hold this far from its reference faults and holds "
+                               "where the arm is (a blocked joint; 0 = off; the description's tracking_tolerance)"},
+    {"encoder-jump-factor", "", "an encoder sample that moved more than this x the joint's velocity limit x the time "
+                                "since the last accepted one is refused and its tick skipped [default: the "
+                                "controller's]"},
     {"duration", "0", "stop after this many seconds (0 = run until SIGINT/SIGTERM)"},
     {"stats-every", "1", "seconds between JSON statistics lines on stdout (0 = only at exit)"},
     {"realtime", "try", "real-time scheduling and locked memory: try (log a fallback), require, off"},
@@ -311,7 +316,7 @@ struct Counters {
   uint64_t drop_size = 0, drop_nonfinite = 0, drop_id = 0, drop_mode = 0, drop_mask = 0, drop_peer = 0, drop_hand = 0;
   uint64_t drop_param = 0, param_accepted = 0, param_refused = 0, rich_sent = 0;
   uint64_t drop_not_owner = 0, drop_rate = 0, drop_auth = 0, status_sent = 0, keepalives = 0, sessions = 0, recoveries = 0;
-  uint64_t watchdog_holds = 0, path_refused = 0;
+  uint64_t watchdog_holds = 0, path_refused = 0, implausible = 0;
 };
 
 bool same_addr(const sockaddr_in& a, const sockaddr_in& b) {
@@ -366,6 +371,7 @@ enum WireFault : uint32_t {
   kWfVelocity = 1u << 1, kWfEstop = 1u << 4, kWfCanBus = 1u << 5, kWfCommandTimeout = 1u << 6,
   kWfJointLimit = 1u << 9, kWfTorqueClamped = 1u << 10, kWfVelocityWarning = 1u << 11, kWfOverrun = 1u << 12,
   kWfTable = 1u << 13, kWfTrajectory = 1u << 14, kWfBadMeasurement = 1u << 15, kWfObstacle = 1u << 16,
+  kWfTracking = 1u << 17,
 };
 
 uint32_t wire_faults(uint32_t controller, uint32_t warnings, uint32_t daemon, bool overrun) {
@@ -375,6 +381,7 @@ uint32_t wire_faults(uint32_t controller, uint32_t warnings, uint32_t daemon, bo
   if (controller & kFaultTable) f |= kWfTable;
   if (controller & kFaultTrajectory) f |= kWfTrajectory;
   if (controller & kFaultBadMeasurement) f |= kWfBadMeasurement;
+  if (controller & kFaultTracking) f |= kWfTracking;
   if (warnings & kWarnTorqueSaturated) f |= kWfTorqueClamped;
   if (warnings & kWarnVelocity) f |= kWfVelocityWarning;
   if (warnings & kWarnObstacle) f |= kWfObstacle;
@@ -464,6 +471,12 @@ int main(int argc, char** argv) {
     cc.capsules = parse_capsules(opt["capsules"]);
     cc.obstacles = parse_obstacles(opt["obstacles"]);
     cc.obstacle_margin = std::stod(opt["obstacle-margin"]);
+    cc.tracking_tolerance = std::stod(opt["tracking-tolerance"]);
+    if (!(cc.tracking_tolerance >= 0)) throw std::invalid_argument("--tracking-tolerance must be >= 0");
+    if (!opt["encoder-jump-factor"].empty()) {
+      cc.encoder_jump_factor = std::stod(opt["encoder-jump-factor"]);
+      if (!(cc.encoder_jump_factor > 0)) throw std::invalid_argument("--encoder-jump-factor must be > 0");
+    }
     const std::map<std::string, EstimatorKind> est = {{"backward_euler", EstimatorKind::kBackwardEuler},
                                                       {"moving_average", EstimatorKind::kMovingAverage},
                                                       {"exponential", EstimatorKind::kExponential},
@@ -575,6 +588,10 @@ int main(int argc, char** argv) {
     Counters cnt;
     uint32_t dfaults = 0;
     int can_miss_run = 0;
+    int implausible_run = 0;       // consecutive ticks whose encoder sample was refused
+    timespec last_accepted{};      // the deadline of the tick whose sample the controller last took
+    double refused_window = 0;     // s: the window the first refused sample of a run was judged over
+    bool told_outside = false;     // said once that a recovery was refused for a position outside the limits
     const int can_timeout_ticks = std::stoi(opt["can-timeout-ticks"]);
     const double cmd_timeout = std::stod(opt["command-timeout"]);
     const double duration = std::stod(opt["duration"]);
@@ -617,7 +634,8 @@ int main(int argc, char** argv) {
           "\"feedback_sent\": %llu, \"hand_forwarded\": %llu, \"controller_faults\": %u, \"daemon_faults\": %u, "
           "\"params\": {\"accepted\": %llu, \"refused\": %llu, \"dropped\": %llu}, \"rich_sent\": %llu, "
           "\"status_sent\": %llu, \"keepalives\": %llu, \"sessions\": %llu, \"watchdog_holds\": %llu, "
-          "\"paths_refused\": %llu, \"recoveries\": %llu, \"obstacle_stops\": %u, \"can\": \"%s\"}\n",
+          "\"paths_refused\": %llu, \"recoveries\": %llu, \"obstacle_stops\": %u, \"implausible_samples\": %llu, "
+          "\"can\": \"%s\"}\n",
           final ? "exit" : "stats", (unsigned long long)cnt.ticks, rate, rt_ok ? "true" : "false",
           jitter.percentile(0.5), jitter.percentile(0.99), jitter.max_us, compute.percentile(0.5),
           compute.percentile(0.99), compute.max_us, (unsigned long long)cnt.overruns,
@@ -631,6 +649,7 @@ int main(int argc, char** argv) {
           (unsigned long long)cnt.drop_param, (unsigned long long)cnt.rich_sent, (unsigned long long)cnt.status_sent,
           (unsigned long long)cnt.keepalives, (unsigned long long)cnt.sessions, (unsigned long long)cnt.watchdog_holds,
           (unsigned long long)cnt.path_refused, (unsigned long long)cnt.recoveries, ctl.obstacle_stops(),
+          (unsigned long long)cnt.implausible,
           bus->describe().c_str());
       std::fflush(stdout);
     };
@@ -727,19 +746,45 @@ int main(int argc, char** argv) {
       // deadline (not after now: a late tick must not push the next one later)
       clock_gettime(CLOCK_MONOTONIC, &now);
       const long budget_ns = std::max(0L, period_ns * 3 / 4 - diff_ns(now, next));
-      const bool complete = host.collect_positions(int(budget_ns / 1000), q);
+      bool complete = host.collect_positions(int(budget_ns / 1000), q);
+      // A sample no joint could have reached since the last accepted one (a
+      // glitched or bit-flipped encoder) is refused like a missing reply: the
+      // tick is skipped, never acted on (a hold latched at a glitched pose
+      // would drive the arm there); a run of them is the lost-positions fault.
+      // The window does not grow during a run: a persisting offset would
+      // otherwise pass once the time since the last good sample allowed it.
+      if (complete && last_accepted.tv_sec) {
+        const double elapsed = implausible_run ? refused_window : 1e-9 * double(diff_ns(next, last_accepted));
+        const int j = ctl.implausible_joint(q, elapsed);
+        if (j >= 0) {
+          complete = false;
+          ++cnt.implausible;
+          if (implausible_run++ == 0) {
+            refused_window = elapsed;
+            std::fprintf(stderr, "wamd: refused an encoder sample: J%d moved %.4f rad in %.1f ms, at most %.4f rad is "
+                                 "physical; the tick is skipped\n", j + 1, q[j] - ctl.output().q[j], 1e3 * elapsed,
+                         ctl.config().encoder_jump_factor * ctl.model().v_max[j] * elapsed);
+          }
+        }
+      }
       if (!complete) {
         gap = true;
         ++cnt.can_misses;
         if (++can_miss_run >= can_timeout_ticks && !(dfaults & kDfCanLost)) {
           dfaults |= kDfCanLost;
           need_reinit = true;
-          std::fprintf(stderr, "wamd: FAULT lost CAN position traffic for %d ticks: torque output stopped; the safety "
-                               "module is asked to idle the arm; press Shift+Idle, then Shift+Activate to go on\n",
+          // at once, not at the next poll: a powered arm with no torque falls
+          // (up to 100 ms of it, 0.8 rad/s, before; issue 15's stalled puck)
+          host.request_idle();
+          std::fprintf(stderr, "wamd: FAULT %s for %d ticks: torque output stopped; the safety module is asked to "
+                               "idle the arm; press Shift+Idle, then Shift+Activate to go on\n",
+                       implausible_run > 0 ? "implausible encoder samples" : "lost CAN position traffic",
                        can_miss_run);
         }
       } else {
         can_miss_run = 0;
+        implausible_run = 0;
+        last_accepted = next;
       }
       if ((cnt.ticks % 50) == 0) host.poll_safety_mode();  // as OWD: poll the safety module every 50 cycles
       if (host.safety_mode() == 0 && !(dfaults & kDfEstop)) {
@@ -759,6 +804,10 @@ int main(int argc, char** argv) {
             host.start(opt["zero"] == "1");
             need_reinit = false;
             can_miss_run = 0;
+            // the operator re-activates an idled arm: the next sample is the new
+            // baseline (the hold starts there: no motion, whatever the encoders say)
+            implausible_run = 0;
+            last_accepted = timespec{};
             std::fprintf(stderr, "wamd: pucks re-initialised (VL1, VL2, STAT, MT); press Shift+Activate\n");
           } catch (const std::exception& e) {
             std::fprintf(stderr, "wamd: re-initialising the pucks failed (%s); retrying\n", e.what());
@@ -769,12 +818,29 @@ int main(int argc, char** argv) {
           continue;  // the bus was busy with the start-up: a fresh tick
         }
         if (!need_reinit && complete && host.safety_mode() == 2) {
-          ctl.clear_faults();
-          ctl.reset(q);  // hold where the arm is
-          dfaults = 0;
-          gap = true;
-          ++cnt.recoveries;
-          std::fprintf(stderr, "wamd: arm active again: holding where it is\n");
+          // a hold is clamped into the limits: at a position the encoders put
+          // outside them it would drive the arm by the difference
+          int outside = -1;
+          for (int j = 0; j < n && outside < 0; ++j)
+            if (q[j] < ctl.model().q_min[j] - ctl.config().limit_margin ||
+                q[j] > ctl.model().q_max[j] + ctl.config().limit_margin)
+              outside = j;
+          if (outside >= 0) {
+            if (!told_outside)
+              std::fprintf(stderr, "wamd: not resuming: the encoders put J%d at %.4f rad, outside [%.4f, %.4f] (a "
+                                   "slipped encoder?); the arm is idled again: re-zero it\n", outside + 1, q[outside],
+                           ctl.model().q_min[outside], ctl.model().q_max[outside]);
+            told_outside = true;
+            host.request_idle();
+          } else {
+            told_outside = false;
+            ctl.clear_faults();
+            ctl.reset(q);  // hold where the arm is
+            dfaults = 0;
+            gap = true;
+            ++cnt.recoveries;
+            std::fprintf(stderr, "wamd: arm active again: holding where it is\n");
+          }
         }
       }
       // update: a tick with a missing reply is skipped (the last torques are

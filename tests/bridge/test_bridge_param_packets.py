@@ -127,6 +127,8 @@ def test_new_fault_bits_decode_and_old_packets_are_unchanged():
                          qdes=(0,) * 4, qddes=(0,) * 4, faults=up.Fault.TABLE | up.Fault.ESTOP)
     assert up.decode_rich_feedback(up.encode_rich_feedback(fb)).faults == up.Fault.TABLE | up.Fault.ESTOP
     data = bytearray(up.encode_rich_feedback(fb))
-    data[12:16] = struct.pack("<I", 1 << 17)       # still undefined
+    data[12:16] = struct.pack("<I", up.Fault.TRACKING)
+    assert up.decode_rich_feedback(bytes(data)).faults == up.Fault.TRACKING
+    data[12:16] = struct.pack("<I", 1 << 18)       # still undefined
     with pytest.raises(FieldValueError, match="undefined bits"):
         up.decode_rich_feedback(bytes(data))

@@ -303,6 +303,7 @@ def test_pid_output_saturates_per_joint_and_the_integrator_does_not_wind_up(mode
     cfg.table_guard = False
     cfg.vl1 = cfg.vl2 = 1e6           # this test jumps the position on purpose
     cfg.joint_speed_factor = 1e6
+    cfg.encoder_jump_factor = 1e6
     c = wamctl.Controller(model, cfg)
     c.reset(Q_BENT)
     q = Q_BENT + 0.2                  # a large, constant error
@@ -414,6 +415,65 @@ def test_a_nan_encoder_reading_faults_and_holds(model):
         c.move_joints(Q_BENT, [0.5] * 4, [1] * 4)
     c.clear_faults()
     c.move_joints(Q_BENT + 0.1, [0.5] * 4, [1] * 4)
+
+
+def test_an_encoder_sample_no_joint_could_reach_is_refused_and_the_hold_stays(model):
+    """A glitched (or bit-flipped) encoder: J3 reads 0.3 rad off for one tick.
+    0.3 rad in 2 ms is 150 rad/s; the bound is encoder_jump_factor · v_max · dt
+    = 10 · 2 rad/s · 2 ms = 0.04 rad. Latched as a bad measurement at the hold
+    of where the arm was meant to be, it never becomes the hold's target (a
+    hold latched at the glitched pose would drive the arm 0.3 rad there)."""
+    cfg = wamctl.ControllerConfig()
+    cfg.table_guard = False
+    c = wamctl.Controller(model, cfg)
+    c.reset(Q_BENT)
+    c.tick(Q_BENT)
+    bound = cfg.encoder_jump_factor * model.v_max[2] * cfg.dt
+    assert bound == pytest.approx(0.04)
+    glitch = Q_BENT + np.array([0, 0, 0.3, 0])
+    assert c.implausible_joint(glitch, cfg.dt) == 2
+    assert c.implausible_joint(Q_BENT + np.array([0, 0, 0.9 * bound, 0]), cfg.dt) == -1
+    assert c.implausible_joint(glitch, 10 * cfg.dt) == -1          # after ten missed ticks it could be so
+    c.tick(glitch)
+    assert c.faults & wamctl.FAULT_BAD_MEASUREMENT and c.mode == wamctl.Mode.HOLD
+    assert c.last_fault == f"bad measurement: J3 moved 0.3000 rad in one tick, at most {bound:.4f} is physical"
+    out = c.output
+    assert np.allclose(out["q"], Q_BENT) and np.allclose(out["q_des"], Q_BENT)   # never acted on
+    c.tick(Q_BENT + 1e-4)                                          # the encoder is back: taken again
+    assert np.allclose(c.output["q"], Q_BENT + 1e-4) and np.allclose(c.output["q_des"], Q_BENT)
+
+
+def test_a_joint_that_cannot_follow_its_move_faults_and_holds_where_it_is(model):
+    """A blocked J1 (a stuck brake, a collision): its reference moves on at
+    0.5 rad/s while the measurement stays. Once it is tracking_tolerance
+    behind, the fault latches with the hold where the joint *is*, so when it
+    frees it is not pulled at the reference it fell behind. Streams are
+    compliant on purpose (an impedance pushed away) and never trip it."""
+    cfg = wamctl.ControllerConfig()
+    cfg.table_guard = False
+    cfg.tracking_tolerance = 0.2
+    c = wamctl.Controller(model, cfg)
+    c.reset(Q_BENT)
+    c.tick(Q_BENT)
+    c.move_joints(Q_BENT + [1.0, 0, 0, 0], [0.5] * 4, [1.0] * 4)
+    for ticks in range(2000):
+        c.tick(Q_BENT)
+        if c.faults:
+            break
+    assert c.faults == wamctl.FAULT_TRACKING and c.mode == wamctl.Mode.HOLD, c.last_fault
+    assert c.last_fault.startswith("tracking: J1 is -0.2") and c.last_fault.endswith("beyond 0.2000 (blocked, "
+                                                                                    "or in a collision)")
+    assert 0.6 < ticks * cfg.dt < 0.8                        # 0.125 rad accelerating, then 0.15 rad at 0.5 rad/s
+    for _ in range(50):
+        c.tick(Q_BENT)
+    assert np.allclose(c.output["q_des"], Q_BENT)            # freed, it stays where it was
+    s = wamctl.Controller(model, cfg)
+    s.reset(Q_BENT)
+    s.tick(Q_BENT)
+    s.set_joint_impedance(Q_BENT, [50.0] * 4, [5.0] * 4)
+    for k in range(1, 151):
+        s.tick(Q_BENT + [0.3 * k / 150, 0, 0, 0])             # pushed 0.3 rad away at 1 rad/s: compliance
+    assert not s.faults
 
 
 def test_overspeed_trips_the_vl2_velocity_fault(model):

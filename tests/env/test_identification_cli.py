@@ -50,14 +50,16 @@ def test_bad_arguments_are_refused(capsys):
 
 
 def test_a_stopped_procedure_writes_what_it_measured(tmp_path, capsys):
-    # 6 kg in the simulated hand: the controller's PID (saturating at Table
-    # B.3's limits) cannot hold the arm everywhere, it falls and the monitor
-    # trips; the holds already measured are kept
-    code = _run(["identify", "gravity", "--configs", "3", "--payload", "6", "--settle", "0.5", "--window", "0.3",
+    # 3 kg in the simulated hand: the controller's PID (saturating at Table
+    # B.3's limits) cannot hold the arm everywhere, it sags away from its hold
+    # and the controller's tracking fault stops the procedure before the arm
+    # gathers speed (without it, 6 kg fell until the monitor's speed trip);
+    # the holds already measured are kept
+    code = _run(["identify", "gravity", "--configs", "3", "--payload", "3", "--settle", "0.5", "--window", "0.3",
                  "--out", str(tmp_path)])
     assert code == 2
     d = json.loads((tmp_path / "partial_gravity.json").read_text())
-    assert d["type"] == "SafetyTripError" and "speed" in d["error"]
+    assert d["type"] == "ControllerFaultError" and "tracking" in d["error"], d
     tau = np.array(d["partial"]["tau"], dtype=float)
     assert tau.shape == (3, 2, 4)
     assert np.all(np.isfinite(tau[0])) and np.all(np.isnan(tau[-1]))

@@ -39,11 +39,12 @@ enum class ControlLaw : int { kPidTorque = 0, kComputedTorque = 1, kImpedance = 
 // Latched faults (bit flags). Any fault puts the arm in hold.
 enum Fault : uint32_t {
   kFaultNone = 0,
-  kFaultBadMeasurement = 1u << 0,  // NaN/inf encoder position
+  kFaultBadMeasurement = 1u << 0,  // NaN/inf encoder position, or one no joint could have reached
   kFaultJointLimit = 1u << 1,      // measured position past a joint limit
   kFaultVelocity = 1u << 2,        // VL2: elbow or tool speed, or joint speed
   kFaultTable = 1u << 3,           // tool below the table plane (§4.1 "Object Avoidance")
   kFaultTrajectory = 1u << 4,      // a desired pose left the safe set mid-move
+  kFaultTracking = 1u << 5,        // a planned move or hold strayed past tracking_tolerance (blocked joint)
 };
 // Warnings (not latched, recomputed each tick).
 enum Warning : uint32_t {
@@ -115,7 +116,17 @@ struct ControllerConfig {
   double vl1 = 1.5, vl2 = 2.0;     // m/s at the elbow and tool (safety module VL1/VL2)
   double joint_speed_factor = 1.5; // fault when |q̇| > factor · v_max
   int speed_fault_ticks = 3;       // consecutive ticks over a speed limit before the fault (debounce)
+  // An encoder sample that moved more than factor · v_max · Δt from the last
+  // accepted one is not the arm (no WAM joint moves 20 rad/s; a glitched or
+  // bit-flipped encoder does): it is refused as a bad measurement and never
+  // acted on, so a hold never latches at a glitched pose (issue 15).
+  double encoder_jump_factor = 10.0;
   double limit_margin = 0.05;      // rad past a joint limit before a fault
+  // A joint of a planned move or hold this far (rad) from its reference is
+  // blocked (a stuck brake, a collision): fault and hold where the arm is,
+  // so a joint that frees does not lunge at a reference it fell behind
+  // (ros2_control's path tolerance). 0: off; the description sets it.
+  double tracking_tolerance = 0.0;
   bool table_guard = true;
   double table_z = -0.346;         // m, base frame
   double table_margin = 0.02;      // m
@@ -211,6 +222,12 @@ class Controller {
   // replies did not arrive): the estimator does not difference across it,
   // which would read a late sample as a velocity spike.
   const VecN& tick_after_gap(const VecN& q_measured);
+  // The first joint (0-based) whose sample q_measured moved implausibly far
+  // from the last accepted measurement over elapsed_s (s, at least one tick):
+  // more than encoder_jump_factor · v_max · elapsed_s; -1 if none (or not yet
+  // primed). tick() refuses such a sample itself; a host that knows the time
+  // since its last accepted sample (wamd, across missed replies) asks first.
+  int implausible_joint(const VecN& q_measured, double elapsed_s) const;
 
   const TickOutput& output() const { return out_; }
   const ControllerConfig& config() const { return cfg_; }
@@ -295,6 +312,7 @@ class Controller {
   VecN q_des_, qd_des_, qdd_des_, qd_des_prev_;
   VecN tmp_, tmp2_, tau_ff_, e_, ed_;
   bool gap_ = false;
+  bool refused_ = false;  // the last sample was refused (bad measurement): rebase on the next
   int over_speed_ = 0;
   Vec3 p_, p_d_, v_d_, w_d_;
   Mat3 R_;

@@ -419,7 +419,9 @@ def load(arm: str = "wam4", *, with_hand: bool = True, path: str | Path | None =
     fr = r.table(c, "friction", "controller")
     sf = r.table(c, "safety", "controller")
     safety = {k: r.number(sf, k, "controller.safety")
-              for k in ("vl1", "vl2", "table_z", "table_margin", "obstacle_margin")}
+              for k in ("vl1", "vl2", "table_z", "table_margin", "obstacle_margin", "tracking_tolerance")}
+    if not safety["tracking_tolerance"] >= 0:
+        raise r.fail("controller.safety.tracking_tolerance", "must be >= 0 rad (0: off)")
     if safety["vl1"] > safety["vl2"]:
         raise r.fail("controller.safety.vl1", "warning limit above the fault limit vl2")
 
