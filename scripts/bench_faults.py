@@ -27,6 +27,16 @@ the MuJoCo-backed pucks and safety module, each in its own process):
 - jerk of planned moves: random blended via-point paths and Cartesian moves in
   process (the controller wamd runs); the largest reference jerk over its bound
   (joint jerk_max, tool_jerk), beside the same paths as App. A.2's trapezoids
+- injected faults (issue 15, wam_lab.faults) at a settled hold: frames dropped,
+  delayed or cut short and encoder glitches (the arm's largest motion over 2 s
+  and the ticks wamd skipped); a stalled or reset puck, a persisting encoder
+  offset and a lost heartbeat (the time until every motor is unpowered and
+  braking, and the peak speed after: the rig's CAN and heartbeat timeouts are
+  0.5 s). Beside it, the ten glitched J1 replies to a wamd with neither the
+  sample check nor the tracking tolerance (as before issue 15)
+- stuck brake: J1's brake does not let go through a 0.8 rad move, then does;
+  J1's motion after, with the description's tracking tolerance and without
+  (--tracking-tolerance 0, as before)
 - fuzzing: scripts/fuzz_wamd.py (libFuzzer, ASan+UBSan) at --fuzz-runs per target
 
 Prints a table, then one JSON line with the figures the issue names.
@@ -51,6 +61,7 @@ import wamctl
 from wam_bridge import auth
 from wam_bridge import udp_protocol as up
 from wam_bridge.client import ClientConfig, WamUdpClient
+from wam_lab import faults as F
 from wam_lab.emulated_wamd import EmulatedWamd, EmulatedWamdConfig
 from wam_description import load
 from wam_description.scene import BoxObstacle
@@ -416,6 +427,80 @@ def planned_jerk(n: int, seed: int) -> tuple[float, float, float]:
     return ours, trap, tool
 
 
+HOLD_FAULTS = [
+    ("2 % of replies dropped, bursts of 3", F.DropFrames(rate=0.02, burst=3, seed=1)),
+    ("20 % of replies 1.5 periods late", F.DelayFrames(delay_s=0.003, rate=0.2, seed=2)),
+    ("2 % of replies cut short", F.CorruptFrames(rate=0.02, seed=3)),
+    ("one encoder reply 30000 counts off (J2/J3)", F.EncoderGlitch(puck=2, counts=30000, replies=1)),
+    ("ten encoder replies 20000 counts off (J1, 0.73 rad)", F.EncoderGlitch(puck=1, counts=20000, replies=10)),
+]
+IDLE_FAULTS = [
+    ("a stalled puck", F.StallPuck(puck=2)),
+    ("a reset puck", F.ResetPuck(puck=3)),
+    ("a persisting encoder offset", F.EncoderGlitch(puck=1, counts=20000, replies=10**9)),
+    ("a lost heartbeat", F.HeartbeatLoss()),
+]
+
+
+def injected_fault(fault, hold: bool, **wamd) -> tuple[float, float]:
+    """A fault at a settled hold at OUT (``wamd``: its options). ``hold``: (the
+    arm's largest motion over 2 s [rad], ticks wamd skipped); else (ms until
+    every motor is unpowered and braking, peak joint speed over the second
+    after [rad/s])."""
+    s = Session(**wamd)
+    try:
+        emu = s.rig.emulator
+        s.move(OUT)
+        _wait(lambda: np.abs(emu.snapshot().qd).max() < 1e-3, 10.0)
+        q0, misses0 = emu.snapshot().q, s.rig.wamd.stats[-1]["can_misses"]
+        t0 = time.monotonic()
+        fid = emu.inject(fault)
+        if hold:
+            moved, end = 0.0, t0 + 2.0
+            while time.monotonic() < end:
+                moved = max(moved, float(np.abs(emu.snapshot().q - q0).max()))
+                time.sleep(0.01)
+            emu.clear_fault(fid)
+            n = len(s.rig.wamd.stats)
+            _wait(lambda: len(s.rig.wamd.stats) > n, 3.0)
+            return moved, float(s.rig.wamd.stats[-1]["can_misses"] - misses0)
+        idle = lambda: all(emu.snapshot().braked) and not np.any(emu.snapshot().puck_torque)  # noqa: E731
+        if not _wait(idle, 10.0):
+            raise RuntimeError(f"{fault}: the arm was never idled")
+        ms = 1e3 * (time.monotonic() - t0)
+        speed, end = 0.0, time.monotonic() + 1.0
+        while time.monotonic() < end:
+            speed = max(speed, float(np.abs(emu.snapshot().qd).max()))
+            time.sleep(0.01)
+        return ms, speed
+    finally:
+        s.close()
+
+
+def stuck_brake(**wamd) -> tuple[float, float]:
+    """J1's brake stuck through a 0.8 rad move, let go 2.5 s after it was
+    asked (its reference has ended): J1's motion over the 1.5 s after [rad],
+    and its peak speed [rad/s]. ``wamd``: its options."""
+    s = Session(**wamd)
+    try:
+        emu = s.rig.emulator
+        s.move(OUT)
+        _wait(lambda: np.abs(emu.snapshot().qd).max() < 1e-3, 10.0)
+        fid = emu.inject(F.StuckBrake(puck=1))
+        s.c.send_arm_command(up.ArmCommand.joint_move(OUT + [0.8, 0, 0, 0], [0.5] * 4, [1.0] * 4))
+        time.sleep(2.5)
+        j1 = emu.snapshot().q[0]
+        emu.clear_fault(fid)
+        moved, speed, end = 0.0, 0.0, time.monotonic() + 1.5
+        while time.monotonic() < end:
+            snap = emu.snapshot()
+            moved, speed = max(moved, abs(snap.q[0] - j1)), max(speed, abs(snap.qd[0]))
+            time.sleep(0.01)
+        return float(moved), float(speed)
+    finally:
+        s.close()
+
+
 def fuzz(runs: int) -> dict:
     out = subprocess.run([sys.executable, str(Path(__file__).with_name("fuzz_wamd.py")), "--runs", str(runs)],
                          capture_output=True, text=True)
@@ -464,6 +549,23 @@ def main(argv: list[str] | None = None) -> int:
     rows.append((f"{args.jerk_paths} blended paths: joint reference jerk", f"{jerk:.3f} x jerk_max", "<= 1"))
     rows.append(("  the same paths as App. A.2 trapezoids", f"{jerk_trap:.1f} x jerk_max", "(unbounded)"))
     rows.append(("Cartesian moves: tool reference jerk", f"{jerk_tool:.3f} x tool_jerk", "<= 1"))
+    inj_hold, inj_idle = {}, {}
+    for name, fault in HOLD_FAULTS:
+        inj_hold[name] = moved, skipped = injected_fault(fault, hold=True)
+        rows.append((f"injected: {name}: motion ({skipped:.0f} ticks skipped)", f"{moved:.5f} rad", "<= 0.002"))
+    for name, fault in IDLE_FAULTS:
+        inj_idle[name] = ms, speed = injected_fault(fault, hold=False)
+        rows.append((f"injected: {name}: unpowered and braking after", f"{ms:.0f} ms", "timeout 500 + idle"))
+        rows.append((f"injected: {name}: peak speed after", f"{speed:.3f} rad/s", "< 0.5 (braked)"))
+    glitch = inj_hold[HOLD_FAULTS[-1][0]][0]
+    unchecked, _ = injected_fault(HOLD_FAULTS[-1][1], hold=True,
+                                  extra={"encoder-jump-factor": "1e6", "tracking-tolerance": "0"})
+    rows.append(("  the same to a wamd with neither check (before)", f"{unchecked:.5f} rad", "(the finding)"))
+    stuck, stuck_v = stuck_brake()
+    stuck_off, stuck_off_v = stuck_brake(extra={"tracking-tolerance": "0"})
+    rows.append(("J1's brake stuck through a move, then let go: J1 motion", f"{stuck:.5f} rad", "<= 0.002"))
+    rows.append((f"  with no tracking tolerance (before): at up to {stuck_off_v:.2f} rad/s", f"{stuck_off:.3f} rad",
+                 "(the finding)"))
     fz = fuzz(args.fuzz_runs)
     rows.append(("fuzzing: inputs per parser (min)", f"{fz['fuzz_inputs_min']:,}", ">= 1e6"))
     rows.append(("fuzzing: crashes + sanitizer reports", str(fz["fuzz_crashes"] + fz["sanitizer_reports"]), "0"))
@@ -481,6 +583,11 @@ def main(argv: list[str] | None = None) -> int:
         "obstacle_stream_min_clearance_m": round(obs_clear, 5), "forged_packets_answered": forged,
         "planned_jerk_ratio": round(jerk, 4), "trapezoid_jerk_ratio": round(jerk_trap, 2),
         "tool_jerk_ratio": round(jerk_tool, 4),
+        "injected_hold_max_motion_rad": round(max(m for m, _ in inj_hold.values()), 6),
+        "injected_idle_max_ms": round(max(ms for ms, _ in inj_idle.values()), 1),
+        "injected_idle_peak_speed_rad_s": round(max(v for _, v in inj_idle.values()), 4),
+        "glitch_motion_rad": {"ours": round(glitch, 6), "unchecked": round(unchecked, 5)},
+        "stuck_brake_release_motion_rad": {"ours": round(stuck, 6), "no_tolerance": round(stuck_off, 4)},
         "fuzz_inputs": fz["fuzz_inputs"], "fuzz_crashes": fz["fuzz_crashes"] + fz["sanitizer_reports"],
     }))
     return 0

@@ -35,7 +35,7 @@ prefer_offscreen_gl()   # tests import mujoco directly, before the packages that
 PROCESS_MODULES = {
     "test_bridge_cli", "test_bridge_emulator_process", "test_bridge_fuzz", "test_arm_move_to",
     "test_hand_cli", "test_hand_realtime", "test_lab_emulated", "test_lab_real", "test_wamd", "test_wamd_arm",
-    "test_wamd_auth", "test_wamd_safety", "test_env_vector", "test_readme",
+    "test_wamd_auth", "test_wamd_safety", "test_wamd_faults", "test_env_vector", "test_readme",
     # the emulators in threads, in wall-clock time
     "test_bridge_puck_emulator", "test_hand_can", "test_hand_supervisory", "test_tracking_natnet_udp",
     "test_calibration_natnet_source", "test_bridge_udp_client",

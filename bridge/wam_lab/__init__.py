@@ -5,6 +5,10 @@ calibration) runs on this machine.
 
 * :mod:`.puck_emulator` - the WAM's pucks and safety module on CAN, on MuJoCo;
   :mod:`.emulated_wamd` - wamd on it, the emulator in a process of its own.
+* :mod:`.faults` - faults injected at the emulated arm (frames dropped, delayed
+  or cut short, a stalled or reset puck, an encoder glitch, a stuck brake, a
+  lost heartbeat),
+  each naming what the safety case expects and the test that checks it.
 * :mod:`.hand` - the BarrettHand's firmware on a simulated clock, on a pty
   (BH8-262) or as CAN pucks (BH8-280), over a kinematic or a MuJoCo plant.
 * :mod:`.natnet_emulator` - an OptiTrack NatNet server over UDP.

@@ -108,6 +108,11 @@ the moment of the request, as on the standalone emulator — a separate physics
 thread, starved by the GIL, advanced in bursts that the controller's velocity
 estimate saw as speed spikes.
 
+Faults (``inject``; :mod:`wam_lab.faults`): frames dropped, delayed or cut
+short, a stalled or reset puck, an encoder glitch, a stuck brake, a lost
+heartbeat, each
+naming what the safety case expects of it and the test that checks it.
+
 Not emulated: bus voltage (always SAFE), joint encoders (3-byte replies
 only), the hand and F/T pucks, EEPROM SAVE/LOAD persistence beyond the
 session, pucks dropping off the bus after an E-stop (LB re-enumerates after
@@ -136,6 +141,7 @@ from wam_bridge.property_table import ROLE_SAFETY, ROLE_TATER, PropertyTable, Pu
 from wam_description import load
 from wam_description.mjcf import to_mjcf
 
+from .faults import Fault, FrameFaults, HeartbeatLoss, ResetPuck, StuckBrake
 from .service import BackgroundService
 
 log = logging.getLogger(__name__)
@@ -294,6 +300,8 @@ class EmulatorSnapshot:
     bus_connected: bool = True  # False while the CAN cable is pulled (unplug_bus)
     frames_dropped_unplugged: int = 0  # frames that arrived while unplugged (never handled)
     events: tuple[str, ...] = ()
+    faults: tuple[str, ...] = ()  # the injected faults in force (inject), as 'id: fault'
+    fault_counts: dict[str, int] | None = None  # frames dropped, delayed, corrupted, stalled; glitched replies
 
     def fault(self, name: str) -> bool:
         return bool(pen_field(self.pen, name) & FAULT)
@@ -385,6 +393,9 @@ class PuckEmulator(BackgroundService):
         self._latched = {name: False for name in PEN_FIELDS}
         self._bus_connected = True
         self._frames_dropped_unplugged = 0
+        self._faults = FrameFaults()
+        self._delayed: deque[tuple[float, list]] = deque()   # (due, reply datagram) held back by DelayFrames
+        self._heartbeat_heard: float | None = None   # the last request the safety module heard before HeartbeatLoss
         brake = np.asarray(cfg.idle_brake, dtype=float)
         if brake.ndim != 1 or len(brake) < self.dof or not np.all(np.isfinite(brake[:self.dof])) \
                 or np.any(brake[:self.dof] < 0):
@@ -392,6 +403,7 @@ class PuckEmulator(BackgroundService):
         self._brake_b = brake[:self.dof].copy()
         self._base_damping = self.model.dof_damping[self._vadr].copy()   # the arm's own (friction) damping
         self._braked: tuple[bool, ...] | None = None   # per motor, as last applied
+        self._stuck: dict[int, float] = {}                # StuckBrake faults, as last applied
         self._brake_D = np.zeros((self.dof, self.dof))        # joint-side braking damping, j2mp^T diag(b) j2mp
         self._brake_explicit = np.zeros((self.dof, self.dof))  # its part applied as a torque (see _update_brakes)
 
@@ -453,6 +465,10 @@ class PuckEmulator(BackgroundService):
                 if msg is not None and not self._bus_connected:
                     self._frames_dropped_unplugged += 1   # the cable is pulled: it never reached the arm
                     msg = None                            # (and _send sends nothing meanwhile)
+                if self._faults.active or self._delayed:
+                    if msg is not None and self._faults.drops("commands"):
+                        msg = None
+                    self._flush_delayed(time.monotonic())
                 if msg is not None and reply_first and self._is_position_request(msg):
                     # an encoder is sampled when asked: answer from the state
                     # as it is, then let the physics catch up
@@ -498,18 +514,90 @@ class PuckEmulator(BackgroundService):
             self._armed_auto_activate = False
             self.pendant_activate()
         counts = self._counts(now)
+        stalled = self._faults.stalled() if self._faults.active else ()
         out = [can.Message(arbitration_id=self._reply_ids[i], is_extended_id=False, check=False,
-                           data=encode_packed_position(position_mod22(int(counts[i])))) for i in range(len(pucks))]
+                           data=encode_packed_position(position_mod22(int(counts[i]))))
+               for i in range(len(pucks)) if i + 1 not in stalled]
         if self._too_late(msg):   # checked again: this thread may lose the processor in between
             self._late_requests += 1
             return True
+        self._transmit(out)
+        return True
+
+    def _transmit(self, out: list) -> None:
+        """Put frames on the bus, one datagram where the bus batches (as the
+        pucks' answers to one request), through the injected faults."""
+        if self._faults.active:
+            out = [m for m in out if not self._faults.drops("replies")]
+            out = [self._cut_short(m) if self._faults.corrupts() else m for m in out]
+            delay = self._faults.delay() if out else 0.0
+            if delay > 0:
+                self._delayed.append((time.monotonic() + delay, out))
+                return
+        self._put(out)
+
+    def _put(self, out: list) -> None:
+        if not out:
+            return
         if self._send_batch is not None:
             self._send_batch(out)
         else:
             for m in out:
                 self.bus.send(m)
         self._frames_tx += len(out)
-        return True
+
+    @staticmethod
+    def _cut_short(m):
+        return can.Message(arbitration_id=m.arbitration_id, is_extended_id=m.is_extended_id, check=False,
+                           data=bytes(m.data[:-1]))
+
+    def _flush_delayed(self, now: float) -> None:
+        while self._delayed and self._delayed[0][0] <= now:
+            out = self._delayed.popleft()[1]
+            if self._bus_connected:
+                self._put(out)
+
+    # ------------------------------------------------------------------
+    # Faults
+
+    def inject(self, fault: Fault) -> int:
+        """Start ``fault`` (:mod:`wam_lab.faults`); its id for
+        :meth:`clear_fault` (0 for a :class:`ResetPuck`: it happens once)."""
+        with self._lock:
+            if isinstance(fault, ResetPuck):
+                p = self.pucks[fault.puck] if fault.puck <= self.dof else None
+                if p is None:
+                    raise ValueError(f"puck {fault.puck}: this arm has motor pucks 1..{self.dof}")
+                p.stat, p.torque_cmd, p.wake_at = STATUS_RESET, 0, None
+                p.props["MODE"] = PuckMode.IDLE
+                self._event(f"fault: puck {fault.puck} reset (brown-out)")
+                self._apply_torques()
+                return 0
+            if getattr(fault, "puck", 1) > self.dof:
+                raise ValueError(f"puck {fault.puck}: this arm has motor pucks 1..{self.dof}")
+            fid = self._faults.add(fault)
+            if isinstance(fault, StuckBrake):
+                self._update_brakes()
+            if isinstance(fault, HeartbeatLoss) and len(self._faults.of(HeartbeatLoss)) == 1:
+                # the safety module heard its last request now: its timeout runs from here
+                last = self._last_position_request
+                self._heartbeat_heard = last if last is not None else self._clock()
+            self._event(f"fault {fid} injected: {fault}")
+            return fid
+
+    def clear_fault(self, fid: int) -> None:
+        """End the injected fault ``fid`` (a latched safety fault stays, as on the arm)."""
+        with self._lock:
+            fault = self._faults.remove(fid)
+            if isinstance(fault, StuckBrake):
+                self._update_brakes()
+            self._event(f"fault {fid} cleared: {fault}")
+
+    def clear_faults(self) -> None:
+        """End every injected fault."""
+        with self._lock:
+            for fid in list(self._faults.active):
+                self.clear_fault(fid)
 
     def _too_late(self, msg) -> bool:
         """Whether a reply to ``msg`` sent now would come later than
@@ -621,7 +709,8 @@ class PuckEmulator(BackgroundService):
                 braked=self._braked,
                 brake_torque=-self._brake_D @ self.data.qvel[self._vadr],
                 bus_connected=self._bus_connected, frames_dropped_unplugged=self._frames_dropped_unplugged,
-                events=tuple(self._events))
+                events=tuple(self._events), faults=tuple(f"{k}: {f}" for k, f in self._faults.active.items()),
+                fault_counts=dict(self._faults.counts))
 
     def _motor_pucks(self) -> list[_Puck]:
         return [self.pucks[n] for n in range(1, self.dof + 1)]
@@ -705,11 +794,14 @@ class PuckEmulator(BackgroundService):
         (tests/lab/test_bridge_puck_emulator.py checks that fall against a finer
         step). With both motors of each pair braked alike (the safety module
         idles all pucks at once) O = 0: all of it is implicit joint damping."""
-        braked = tuple(not self._powered(p) for p in self._motor_pucks())
-        if braked == self._braked:
+        stuck = self._faults.stuck() if self._faults.active else {}
+        braked = tuple(not self._powered(p) or p.node in stuck for p in self._motor_pucks())
+        if braked == self._braked and stuck == self._stuck:
             return
+        self._stuck = stuck
         j2mp = self.tx.j2mp
-        D = j2mp.T @ np.diag(np.where(braked, self._brake_b, 0.0)) @ j2mp
+        b = np.where(braked, self._brake_b, 0.0) * np.array([stuck.get(n, 1.0) for n in range(1, self.dof + 1)])
+        D = j2mp.T @ np.diag(b) @ j2mp
         off = D - np.diag(np.diag(D))
         off[np.abs(off) < 1e-12 * max(1.0, float(np.abs(D).max()))] = 0.0   # terms that cancel (a pair alike)
         R = np.abs(off).sum(axis=1)
@@ -742,7 +834,8 @@ class PuckEmulator(BackgroundService):
         if now is not None and self._t_state is not None and not self._held:
             ahead = min(max(now - self._t_state, 0.0), self.config.max_catch_up_s)
             q = q + self.data.qvel[self._vadr] * ahead
-        return np.floor(self._j2pp @ q + self._offset)
+        counts = np.floor(self._j2pp @ q + self._offset)
+        return self._faults.glitch(counts) if self._faults.active else counts
 
     # ------------------------------------------------------------------
     # CAN
@@ -753,8 +846,7 @@ class PuckEmulator(BackgroundService):
         if self._outbox is not None:
             self._outbox.append(frame.to_message())
         else:
-            self.bus.send(frame.to_message())
-        self._frames_tx += 1
+            self._transmit([frame.to_message()])
 
     def _on_message(self, msg, now: float) -> None:
         self._frames_rx += 1
@@ -763,6 +855,10 @@ class PuckEmulator(BackgroundService):
         except ProtocolError:
             self._malformed += 1
             return
+        if self._faults.active and targets:
+            stalled = self._faults.stalled()
+            self._faults.counts["stalled"] += sum(p.node in stalled for p in targets)
+            targets = [p for p in targets if p.node not in stalled]   # a hung puck hears nothing
         if not targets:
             return
         addr = frame.address
@@ -791,8 +887,7 @@ class PuckEmulator(BackgroundService):
             self._sample = None
             if batch:
                 out, self._outbox = self._outbox, None
-                if out:
-                    self._send_batch(out)
+                self._transmit(out)
 
     def _on_packed_torques(self, group: int, data: bytes, targets: list[_Puck]) -> None:
         try:
@@ -955,7 +1050,7 @@ class PuckEmulator(BackgroundService):
             return
         if not self._latched["TORQUE"]:
             self._pen_state["TORQUE"] = WARN if tl1 > 0 and peak > tl1 else SAFE
-        last = self._last_position_request
+        last = self._heartbeat_heard if self._faults.heartbeat_lost else self._last_position_request
         at = now if bus_now is None else bus_now
         if last is not None and at - last > self.config.heartbeat_timeout_s:
             self._fault("HEARTBEAT", f"no position request for {1e3 * (at - last):.0f} ms "

@@ -108,13 +108,6 @@ def test_wamd_help_explains_every_option_and_bad_options_fail_clearly():
     assert missing.returncode == 1 and "--urdf is required" in missing.stderr
 
 
-@pytest.fixture
-def rig():
-    r = Rig()
-    yield r
-    r.close()
-
-
 def test_a_joint_move_through_wamd_over_can_arrives(rig):
     c = rig.connect()
     target = HOME + np.array([0.5, 0.6, 0.3, -0.6])

@@ -18,31 +18,7 @@ from wam_bridge import udp_protocol as up
 from wam_description.scene import BoxObstacle
 from wam_env.sim import SimArm, SimConfig
 
-from wamd_support import HOME, Rig, wait
-
-OUT = np.array([0.0, -0.9, 0.0, 2.2])     # out of the folded home pose
-
-
-@pytest.fixture
-def rig():
-    r = Rig()
-    yield r
-    r.close()
-
-
-def _move_out(rig) -> np.ndarray:
-    """Out of the folded pose, and settled there (the hold's integral has taken up the error)."""
-    c = rig.connect()
-    c.send_arm_command(up.ArmCommand.joint_move(OUT, [0.8] * 4, [2.0] * 4))
-    assert wait(lambda: np.abs(_q(rig) - OUT).max() < 0.01, 20.0), \
-        (rig.wamd.stderr_lines[-3:], rig.wamd.stats[-1:], _q(rig))
-    assert wait(lambda: np.abs(_q(rig) - OUT).max() < 0.002, 10.0), _q(rig) - OUT
-    assert wait(lambda: np.abs(rig.emu.snapshot().qd).max() < 1e-3, 10.0)
-    return OUT
-
-
-def _q(rig) -> np.ndarray:
-    return np.array(rig.feedback().q)[:4]      # the thesis packet's 4 joints, or the rich one's first 4
+from wamd_support import HOME, OUT, Rig, measured_q as _q, move_out as _move_out, wait
 
 
 def test_a_refusal_after_joint_impedance_holds_where_the_arm_is(rig):

@@ -13,6 +13,7 @@ from wam_lab.puck_emulator import EmulatorConfig
 from wam_bridge.wamd import Wamd, WamdConfig, free_udp_port
 
 HOME = np.array([0.0, -2.0, 0.0, 3.13])
+OUT = np.array([0.0, -0.9, 0.0, 2.2])     # out of the folded home pose
 
 
 def wait(pred, timeout: float) -> bool:
@@ -62,3 +63,19 @@ class Rig:
         self.wamd.stop()
         self.emu.stop()
         return self.wamd.final_stats
+
+
+def measured_q(rig: Rig) -> np.ndarray:
+    """The joints wamd last reported (the thesis packet's 4, or the rich one's first 4)."""
+    return np.array(rig.feedback().q)[:4]
+
+
+def move_out(rig: Rig) -> np.ndarray:
+    """Out of the folded pose to OUT, and settled there (the hold's integral has taken up the error)."""
+    c = rig.connect()
+    c.send_arm_command(up.ArmCommand.joint_move(OUT, [0.8] * 4, [2.0] * 4))
+    assert wait(lambda: np.abs(measured_q(rig) - OUT).max() < 0.01, 20.0), \
+        (rig.wamd.stderr_lines[-3:], rig.wamd.stats[-1:], measured_q(rig))
+    assert wait(lambda: np.abs(measured_q(rig) - OUT).max() < 0.002, 10.0), measured_q(rig) - OUT
+    assert wait(lambda: np.abs(rig.emu.snapshot().qd).max() < 1e-3, 10.0)
+    return OUT
