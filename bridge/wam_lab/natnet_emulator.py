@@ -14,10 +14,17 @@ emulator then does what the camera system does:
 3. solves each rigid body's pose from its *noisy visible* markers with the
    same rigid fit the client-side code uses (needs 3 markers, else the body
    is sent with tracking-valid cleared), and reports the mean marker error;
-4. encodes FRAMEOFDATA with the independent :mod:`.natnet_encoder`
+4. stamps each frame on a camera clock of its own (an offset and a drift
+   from this host's, ``clock_offset_s`` and ``clock_drift_ppm``), its
+   mid-exposure ``exposure_latency_s`` before its transmission, as Motive's
+   pipeline does; ``exposures`` keeps when each frame was really exposed
+   (this host's clock), the truth a clock mapping is checked against;
+5. encodes FRAMEOFDATA with the independent :mod:`.natnet_encoder`
    (NatNet 3.0 to 4.2), multicast to the group or unicast to every client
-   that sent CONNECT / KEEPALIVE recently;
-5. answers CONNECT (SERVERINFO), REQUEST_MODELDEF (MODELDEF with each rigid
+   that sent CONNECT / KEEPALIVE recently, each after a random extra delay
+   up to ``send_jitter_s`` (beyond a period, frames overtake each other), and
+   not at all during a dropout (:meth:`NatNetEmulator.drop_for`);
+6. answers CONNECT (SERVERINFO), REQUEST_MODELDEF (MODELDEF with each rigid
    body's marker base positions), REQUEST_FRAMEOFDATA, KEEPALIVE,
    DISCONNECT and the ``Bitstream[,M.m]`` command on its command port.
 
@@ -41,9 +48,11 @@ from __future__ import annotations
 
 import logging
 import socket
+import heapq
 import struct
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -99,6 +108,10 @@ class EmulatorConfig:
     marker_dropout: float = 0.0  # probability a marker is occluded in a frame
     frame_drop: float = 0.0  # probability a whole frame is not sent
     shuffle_unlabeled: bool = True  # loose markers carry no identity from frame to frame
+    clock_offset_s: float = 0.0  # the camera clock reads 0 at this host's monotonic clock_offset_s
+    clock_drift_ppm: float = 0.0  # this host's clock runs this much faster than the camera's
+    exposure_latency_s: float = 0.0  # mid-exposure this long before transmission (Motive's pipeline)
+    send_jitter_s: float = 0.0  # each frame leaves after a uniform extra delay up to this (the network)
     unicast_timeout_s: float = 5.0  # unicast clients silent this long are dropped
     marker_size_m: float = 0.014
     seed: int | None = None
@@ -110,6 +123,11 @@ class EmulatorConfig:
         self.T_camera_base = check_transform(self.T_camera_base, "T_camera^base")
         if not self.rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0, got {self.rate_hz}")
+        if not (0.0 <= self.exposure_latency_s < 1.0 and 0.0 <= self.send_jitter_s < 1.0):
+            raise ValueError(f"exposure_latency_s and send_jitter_s must be in [0, 1) s, got "
+                             f"{self.exposure_latency_s}, {self.send_jitter_s}")
+        if not abs(self.clock_drift_ppm) < 1e5:
+            raise ValueError(f"clock_drift_ppm must be within ±1e5, got {self.clock_drift_ppm}")
         for name in ("marker_dropout", "frame_drop"):
             p = getattr(self, name)
             if not 0.0 <= p <= 1.0:
@@ -143,6 +161,8 @@ class NatNetEmulator:
         self.frames_sent = 0
         self.frames_dropped = 0
         self.requests: dict[str, int] = {}
+        self.exposures: deque[tuple[int, float]] = deque(maxlen=100_000)   # (frame number, host mid-exposure s)
+        self._drop_until = 0.0
 
     # ------------------------------------------------------------------ API
 
@@ -189,6 +209,18 @@ class NatNetEmulator:
         for s in (self._cmd, self._data):
             if s is not None:
                 s.close()
+
+    def drop_for(self, seconds: float) -> None:
+        """A dropout: no frame is sent for ``seconds`` from now (the cameras
+        occluded, the network down); frames are still built and counted as
+        dropped."""
+        self._drop_until = time.monotonic() + max(0.0, float(seconds))
+
+    def camera_ticks(self, host_s: float) -> int:
+        """This host's monotonic ``host_s`` on the camera's clock (ns ticks:
+        SERVERINFO's default HighResClockFrequency)."""
+        c = self.config
+        return max(0, int(round((host_s - c.clock_offset_s) / (1.0 + 1e-6 * c.clock_drift_ppm) * 1e9)))
 
     def __enter__(self) -> "NatNetEmulator":
         return self.start()
@@ -272,15 +304,18 @@ class NatNetEmulator:
             unlabeled = [tuple(p) for p in pts]
             labeled += [enc.EncMarker(0, i + 1, p, c.marker_size_m, 0x10 | 0x02) for i, p in enumerate(unlabeled)]
         marker_sets.append(enc.EncMarkerSet("all", all_markers))
-        now_ns = time.monotonic_ns()
+        now = time.monotonic()
         wall = time.time()
         params = 0x02 if self._models_changed else 0
         self._models_changed = False
+        mid = now - c.exposure_latency_s
+        self.exposures.append((frame_number, mid))
         spec = enc.FrameSpec(
             frame_number=frame_number, marker_sets=marker_sets, unlabeled_markers=unlabeled,
             rigid_bodies=rigid_bodies, labeled_markers=labeled, timestamp=t,
-            timecode=0, timecode_sub=0, stamp_camera_mid_exposure=now_ns, stamp_data_received=now_ns,
-            stamp_transmit=now_ns, precision_timestamp_secs=int(wall),
+            timecode=0, timecode_sub=0, stamp_camera_mid_exposure=self.camera_ticks(mid),
+            stamp_data_received=self.camera_ticks(now), stamp_transmit=self.camera_ticks(now),
+            precision_timestamp_secs=int(wall),
             precision_timestamp_frac=int((wall % 1.0) * 2 ** 31), params=params)
         return enc.encode_frame(spec, self._version)
 
@@ -307,10 +342,14 @@ class NatNetEmulator:
     def _stream_loop(self) -> None:
         period = 1.0 / self.config.rate_hz
         next_t = time.monotonic()
+        pending: list[tuple[float, int, bytes]] = []   # frames delayed by send_jitter_s: (due, number, datagram)
         while not self._stop.is_set():
             now = time.monotonic()
-            if now < next_t:
-                self._stop.wait(next_t - now)
+            while pending and pending[0][0] <= now:
+                self._send_frame(heapq.heappop(pending)[2])
+            wake = min(next_t, pending[0][0]) if pending else next_t
+            if now < wake:
+                self._stop.wait(wake - now)
                 continue
             next_t += period
             if next_t < now:  # fell behind: skip ticks rather than burst
@@ -322,14 +361,21 @@ class NatNetEmulator:
                 log.exception("emulator: building frame %d failed", self.frame_number)
                 continue
             self._last_frame = pkt
-            if self.config.frame_drop > 0 and self._rng.random() < self.config.frame_drop:
+            if (self.config.frame_drop > 0 and self._rng.random() < self.config.frame_drop) or now < self._drop_until:
                 self.frames_dropped += 1
                 continue
-            try:
-                self._send_stream(pkt)
-                self.frames_sent += 1
-            except OSError as e:
-                log.warning("emulator: send failed: %s", e)
+            jitter = self._rng.uniform(0.0, self.config.send_jitter_s) if self.config.send_jitter_s > 0 else 0.0
+            if jitter > 0:
+                heapq.heappush(pending, (now + jitter, self.frame_number, pkt))
+            else:
+                self._send_frame(pkt)
+
+    def _send_frame(self, pkt: bytes) -> None:
+        try:
+            self._send_stream(pkt)
+            self.frames_sent += 1
+        except OSError as e:
+            log.warning("emulator: send failed: %s", e)
 
     def _reply(self, pkt: bytes, addr: tuple[str, int]) -> None:
         assert self._cmd is not None

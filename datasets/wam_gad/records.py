@@ -511,6 +511,9 @@ class TrackableTrack(_Batch):
 class TrackingFrames(_Batch):
     """f tracking frames (§3.1.2, §3.4.2, B.3 ``trackData``).
 
+    ``t`` is when the cameras exposed each frame, on the arm's ticks' clock
+    (the real path maps Motive's clock to it, offset and drift estimated),
+    so a pose meets the tick at which it was seen (§4.1).
     ``frame_updated`` says whether the cameras delivered new data on that
     frame; when not, the values are copies of the last update (§3.4.2).
     ``raw_markers`` holds, per frame, all m_i raw marker positions (m_i, 3)

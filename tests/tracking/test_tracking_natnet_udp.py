@@ -304,3 +304,53 @@ def test_models_changed_flag_makes_the_client_ask_again_and_keepalives_flow(scri
     srv.send(srv.frame(7, params=0x02))
     srv.expect(E.NAT_REQUEST_MODELDEF)  # KEEPALIVEs may come first; bounded
     srv.expect(E.NAT_KEEPALIVE)
+
+
+# --------------------------------------------------------------------------
+# The cameras' clock on ours (issue 15 item 6), and a disordered stream
+
+
+def test_the_cameras_clock_is_mapped_to_ours_within_a_millisecond(emulator_factory):
+    """A camera clock 1000 ppm slow (6 ms over the run) and 50 s ahead,
+    Motive's 8 ms from mid-exposure to transmission, up to 2 ms of network
+    delay, and a 0.5 s dropout midway: every exposure after the first second
+    is placed within 1 ms of when the emulator really exposed it. Stamping a
+    frame at its arrival instead is 8-10 ms late."""
+    emu_holder = {}
+
+    def drop_midway(t: float) -> Scene:
+        if 2.5 < t < 2.52 and "emu" in emu_holder and not emu_holder.get("dropped"):
+            emu_holder["dropped"] = True
+            emu_holder["emu"].drop_for(0.5)
+        return static_scene(t)
+
+    emu = emulator_factory(version="4.1", multicast=False, scene=drop_midway, clock_offset_s=-50.0,
+                           clock_drift_ppm=1000.0, exposure_latency_s=0.008, send_jitter_s=0.002)
+    emu_holder["emu"] = emu
+    got: list[tuple[int, float | None, float]] = []
+    client = client_for(emu)
+    client.on_frame = lambda f: got.append((f.frame_number, client.seen_at(f), time.monotonic()))
+    with client:
+        wait_until(lambda: len(got) > 500, timeout=30.0, what="500 frames")
+    truth = dict(emu.exposures)
+    t_first = truth[got[0][0]]
+    late = [(n, seen, arrived) for n, seen, arrived in got if truth[n] > t_first + 1.0]
+    err = np.array([seen - truth[n] for n, seen, _ in late])
+    assert np.abs(err).max() < 1e-3, np.abs(err).max()
+    naive = np.array([arrived - truth[n] for n, _, arrived in late])
+    assert naive.min() > 0.008                                  # at least Motive's latency late
+    assert emu.frames_dropped >= 40                              # the dropout happened (0.5 s at 100 Hz)
+
+
+def test_a_frame_overtaken_on_the_way_never_replaces_a_newer_one(emulator_factory):
+    """Up to 30 ms of delay at 100 Hz: frames arrive out of order. The client
+    keeps the newest as its latest and counts the late ones."""
+    emu = emulator_factory(version="4.1", multicast=False, send_jitter_s=0.03)
+    got: list[int] = []
+    client = client_for(emu)
+    client.on_frame = lambda f: got.append(f.frame_number)
+    with client:
+        wait_until(lambda: client.stats.out_of_order >= 10, timeout=30.0, what="10 late frames")
+    latest = client.latest_frame().frame_number                 # closed: nothing arrives any more
+    assert got == sorted(got) and len(set(got)) == len(got)    # never back in time
+    assert latest == got[-1]

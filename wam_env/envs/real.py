@@ -316,8 +316,10 @@ class WAMRealEnv(WAMEnv):
                                    f": {e}") from e
 
     def _on_frame(self, frame) -> None:
+        # stamped when the cameras exposed it (Motive's clock mapped to ours), or else on arrival
+        seen = self._natnet.seen_at(frame)
         with self._frames_lock:
-            self._frames.append((time.monotonic(), frame))
+            self._frames.append((time.monotonic() if seen is None else seen, frame))
 
     def close(self):
         if self.wamd_arm is not None:
@@ -484,8 +486,10 @@ class WAMRealEnv(WAMEnv):
         ticks = self._read_ticks()
         self._absorb(ticks)
         self._t_arm0 += float(ticks["t"][-1])     # the episode's time 0: its last tick before the first step
-        self._t0 = time.monotonic()
-        deadline = self._t0 + b.track_timeout_s
+        # this host's clock at that tick: camera frames (at their exposure) and hand samples are
+        # timed from it, so a tracked pose meets the tick at which it was seen (§4.1)
+        self._t0 = self.wamd_arm.host_time(self._t_arm0)
+        deadline = time.monotonic() + b.track_timeout_s
         frames = None
         while time.monotonic() < deadline:
             time.sleep(0.02)

@@ -58,6 +58,7 @@ from wam_description import load
 from wam_description.urdf import to_urdf
 
 from ..client import ClientConfig, SessionError, WamUdpClient
+from ..clock_map import ClockMap, ClockMapConfig
 from ..errors import ArmFaultError, BridgeError, CommandRefusedError
 from ..udp_protocol import (FAULT_WARNINGS, ArmCommand, ParamReply, ParamRequest, RichFeedback, RichFlags,
                             controller_faults)
@@ -94,6 +95,8 @@ class WamdArm:
         self._data = wamctl.ArmData(self._model)
         self.client = WamUdpClient(ClientConfig(controller=tuple(config.address), bind=config.bind)).start()
         self._rich: list[RichFeedback] = []   # received, not yet returned (block order)
+        # wamd's CLOCK_MONOTONIC (its ticks' time_ns) on this host's; blocks of 0.1 s at 500 Hz
+        self.clock = ClockMap(1e9, ClockMapConfig(block=50))
         self._latest: RichFeedback | None = None
         self._cursor: int | None = None       # wamd time (ns) from which the next run() returns
         self._torque: np.ndarray | None = None
@@ -159,6 +162,12 @@ class WamdArm:
         self._pump()
         return controller_faults(int(self._latest.faults)) if self._latest else 0
 
+    def host_time(self, t: float) -> float:
+        """The log's time ``t`` (s, :class:`ArmLog`'s ``t``: wamd's clock from
+        this interface's first tick) on this host's ``time.monotonic()``, so
+        what this host stamps (a camera frame's exposure) meets the ticks."""
+        return self.clock.to_host(self._t0_ns + int(round(t * 1e9)))
+
     def model_gravity(self, q) -> np.ndarray:
         return wamctl.gravity(self._model, self._data, q)
 
@@ -168,6 +177,7 @@ class WamdArm:
             p = r.packet
             if isinstance(p, RichFeedback):
                 self._latest = p
+                self.clock.add(p.time_ns, r.t_ns * 1e-9)
                 # a stale packet is a status while position replies are
                 # missing (its block repeats, its joint fields the last
                 # measurement): not a tick of the log

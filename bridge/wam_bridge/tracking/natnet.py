@@ -41,6 +41,7 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
+from ..clock_map import ClockMap
 from . import natnet_encoder as enc
 from .errors import NatNetConnectionError, NatNetDecodeError, UnknownRigidBodyError, UnsupportedVersionError
 from .natnet_decoder import check_version, decode_message
@@ -50,6 +51,11 @@ from .natnet_types import (DecodeStats, Frame, MessageString, ModelDefinitions, 
 log = logging.getLogger(__name__)
 
 DEFAULT_MULTICAST_GROUP = "239.255.42.99"
+
+
+# a frame at most this many numbers older than the latest was overtaken on the way; further back
+# it is a stream that restarted or looped (Motive's playback of a take), which is taken
+_OVERTAKEN_FRAMES = 10
 
 
 @dataclass
@@ -79,6 +85,7 @@ class RigidBodySample:
     frame_number: int
     timestamp: float  # server time, s
     received_at: float  # time.monotonic() at reception
+    seen_at: float | None = None  # time.monotonic() of the cameras' mid-exposure (None: a server before NatNet 3)
 
 
 @dataclass(frozen=True)
@@ -117,6 +124,7 @@ class NatNetClient:
         self._responses: list[Response | MessageString | UnrecognizedRequest] = []
         self._stats = DecodeStats()
         self._last_keepalive = 0.0
+        self._clock: ClockMap | None = None   # Motive's clock on ours (SERVERINFO's clock frequency, NatNet >= 3)
 
     # -------------------------------------------------------------- set-up
 
@@ -151,7 +159,7 @@ class NatNetClient:
         try:
             info = self._handshake()
             if info is not None:
-                self._server_info = info
+                self._take_server_info(info)
                 if c.version is None:
                     check_version(info.natnet_version)
                     self._version = info.natnet_version
@@ -309,6 +317,25 @@ class NatNetClient:
         with self._lock:
             return self._frame
 
+    def _take_server_info(self, info: ServerInfo) -> None:
+        self._server_info = info
+        if info.high_res_clock_frequency and self._clock is None:
+            self._clock = ClockMap(info.high_res_clock_frequency)
+
+    def seen_at(self, frame: Frame) -> float | None:
+        """When the cameras exposed ``frame`` (its mid-exposure stamp), on this
+        host's ``time.monotonic()`` (:class:`~wam_bridge.clock_map.ClockMap`:
+        Motive's offset and drift estimated from the stream); None from a
+        server that sends no clock (before NatNet 3)."""
+        with self._lock:
+            return self._seen_at(frame)
+
+    def _seen_at(self, frame: Frame) -> float | None:
+        s = frame.suffix
+        if self._clock is None or not 0 < s.stamp_camera_mid_exposure <= s.stamp_transmit:
+            return None   # no clock, or stamps that do not say when it was exposed
+        return self._clock.to_host(s.stamp_camera_mid_exposure)
+
     def snapshot(self) -> Snapshot:
         """Latest frame plus whether it is new since the last snapshot."""
         with self._lock:
@@ -419,13 +446,21 @@ class NatNetClient:
         request_models = False
         with self._lock:
             self._stats.by_message[name] = self._stats.by_message.get(name, 0) + 1
-            if isinstance(msg, Frame):
+            late = isinstance(msg, Frame) and self._frame is not None and \
+                0 < self._frame.frame_number - msg.frame_number <= _OVERTAKEN_FRAMES
+            if late:
+                # overtaken on the way (UDP keeps no order): the newer frame stays the latest
+                self._stats.out_of_order += 1
+            elif isinstance(msg, Frame):
                 self._stats.frames += 1
+                if self._clock is not None and msg.suffix.stamp_transmit:
+                    self._clock.add(msg.suffix.stamp_transmit, now)
                 self._frame = msg
                 self._frame_seq += 1
+                seen = self._seen_at(msg)
                 known = {d.id for d in self._models.rigid_bodies} if self._models is not None else None
                 for rb in msg.rigid_bodies:
-                    self._latest[rb.id] = RigidBodySample(rb, msg.frame_number, msg.suffix.timestamp, now)
+                    self._latest[rb.id] = RigidBodySample(rb, msg.frame_number, msg.suffix.timestamp, now, seen)
                     if known is not None and rb.id not in known and rb.id not in self._stats.unknown_rigid_body_ids:
                         self._stats.unknown_rigid_body_ids.add(rb.id)
                         log.warning("NatNet frame %d carries rigid body id %d, which the model definitions "
@@ -439,7 +474,7 @@ class NatNetClient:
                     i for i in self._latest if msg.rigid_body(i) is None}
                 self._models_cond.notify_all()
             elif isinstance(msg, ServerInfo):
-                self._server_info = msg
+                self._take_server_info(msg)
             elif isinstance(msg, (Response, MessageString, UnrecognizedRequest)):
                 self._responses.append(msg)
                 self._frame_cond.notify_all()
@@ -448,7 +483,7 @@ class NatNetClient:
                 self.request_model_definitions()
             except (OSError, NatNetConnectionError):
                 pass
-        if isinstance(msg, Frame) and self.on_frame is not None:
+        if isinstance(msg, Frame) and not late and self.on_frame is not None:
             try:
                 self.on_frame(msg)
             except Exception:

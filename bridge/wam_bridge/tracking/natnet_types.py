@@ -313,6 +313,7 @@ class DecodeStats:
     frames: int = 0
     malformed: int = 0
     frames_before_version: int = 0
+    out_of_order: int = 0  # frames older than the newest one, arrived after it (not taken)
     last_error: str = ""
     unknown_rigid_body_ids: set[int] = field(default_factory=set)
     by_message: dict[str, int] = field(default_factory=dict)
