@@ -82,9 +82,15 @@ def _lab_emulate(args: argparse.Namespace) -> int:
                 print(f"  NatNet server   : {a['natnet']}  ({a['natnet_mode']}, {a['natnet_convention']})")
                 print(f"  objects         : {', '.join(a['objects'])}", flush=True)
             t_end = time.monotonic() + args.duration if args.duration > 0 else math.inf
+            told = 0        # wamd's log lines already shown: its faults and refusals, where the operator looks
             try:
                 while time.monotonic() < t_end:
                     lab.check()
+                    if lab.wamd is not None:
+                        lines = lab.wamd.stderr_lines[told:]
+                        told += len(lines)
+                        for line in lines:
+                            print(line, file=sys.stderr, flush=True)
                     time.sleep(min(0.2, max(0.0, t_end - time.monotonic())))
             except KeyboardInterrupt:
                 pass

@@ -92,6 +92,7 @@ class Session:
     done: set[str] = field(default_factory=set)
     names: dict[str, str] = field(default_factory=dict)
     servers: list[subprocess.Popen] = field(default_factory=list)
+    server_output: list[str] = field(default_factory=list)   # every line the servers printed (wamd's log too)
 
     def argv(self, words: list[str]) -> list[str]:
         out = []
@@ -140,7 +141,8 @@ class Session:
                                 text=True, start_new_session=True)
         self.servers.append(proc)
         lines: queue.Queue[str] = queue.Queue()
-        threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True).start()
+        threading.Thread(target=lambda: [(lines.put(x), self.server_output.append(x)) for x in proc.stdout],
+                         daemon=True).start()
         seen, deadline = [], time.monotonic() + 180
         while set(labels) - set(self.names) or not seen:
             try:
@@ -156,10 +158,11 @@ class Session:
             if proc.poll() is not None and lines.empty():
                 pytest.fail(f"{' '.join(argv)} exited ({proc.returncode}):\n{''.join(seen)}")
 
-    @staticmethod
-    def _check(result: subprocess.CompletedProcess, what: str) -> None:
+    def _check(self, result: subprocess.CompletedProcess, what: str) -> None:
+        servers = "".join(self.server_output[-30:])
+        said = f"\nthe servers printed:\n{servers}" if servers else ""
         assert result.returncode == 0, f"{what} exited {result.returncode}:\n{result.stdout[-3000:]}\n" \
-                                       f"{result.stderr[-3000:]}"
+                                       f"{result.stderr[-3000:]}{said}"
         assert "Traceback (most recent call last)" not in result.stderr, f"{what}:\n{result.stderr[-3000:]}"
 
     def stop(self) -> None:
