@@ -110,8 +110,8 @@ estimate saw as speed spikes.
 
 Faults (``inject``; :mod:`wam_lab.faults`): frames dropped, delayed or cut
 short, a stalled or reset puck, an encoder glitch, a stuck brake, a lost
-heartbeat, each
-naming what the safety case expects of it and the test that checks it.
+heartbeat, each naming what the safety case expects of it and the test that
+checks it.
 
 Not emulated: bus voltage (always SAFE), joint encoders (3-byte replies
 only), the hand and F/T pucks, EEPROM SAVE/LOAD persistence beyond the
@@ -563,18 +563,12 @@ class PuckEmulator(BackgroundService):
     def inject(self, fault: Fault) -> int:
         """Start ``fault`` (:mod:`wam_lab.faults`); its id for
         :meth:`clear_fault` (0 for a :class:`ResetPuck`: it happens once)."""
+        if getattr(fault, "puck", 1) > self.dof:
+            raise ValueError(f"puck {fault.puck}: this arm has motor pucks 1..{self.dof}")
         with self._lock:
             if isinstance(fault, ResetPuck):
-                p = self.pucks[fault.puck] if fault.puck <= self.dof else None
-                if p is None:
-                    raise ValueError(f"puck {fault.puck}: this arm has motor pucks 1..{self.dof}")
-                p.stat, p.torque_cmd, p.wake_at = STATUS_RESET, 0, None
-                p.props["MODE"] = PuckMode.IDLE
-                self._event(f"fault: puck {fault.puck} reset (brown-out)")
-                self._apply_torques()
+                self._reset_puck(self.pucks[fault.puck], f"fault: puck {fault.puck} reset (brown-out)")
                 return 0
-            if getattr(fault, "puck", 1) > self.dof:
-                raise ValueError(f"puck {fault.puck}: this arm has motor pucks 1..{self.dof}")
             fid = self._faults.add(fault)
             if isinstance(fault, StuckBrake):
                 self._update_brakes()
@@ -936,6 +930,13 @@ class PuckEmulator(BackgroundService):
             return int(self._counts(now)[p.node - 1])
         return int(p.props.get(name, 0))
 
+    def _reset_puck(self, p: _Puck, why: str) -> None:
+        """Back in its monitor firmware: silent to position requests, unpowered
+        (no torque, its motor brakes) until woken with STAT = 2."""
+        p.stat, p.torque_cmd, p.wake_at = STATUS_RESET, 0, None
+        self._event(why)
+        self._apply_torques()
+
     def _on_set(self, p: _Puck, name: str, value: int, now: float) -> None:
         if name in ("VERS", "ROLE", "SN", "PEN"):
             return  # read-only here
@@ -944,9 +945,7 @@ class PuckEmulator(BackgroundService):
                 p.wake_at = now + self.config.wake_time_s  # silent while its firmware starts
                 self._event(f"puck {p.node} waking")
             elif value == STATUS_RESET and p.stat == STATUS_READY and not p.is_safety:
-                p.stat, p.torque_cmd = STATUS_RESET, 0
-                self._event(f"puck {p.node} reset")
-                self._apply_torques()   # unpowered: no torque, its motor brakes
+                self._reset_puck(p, f"puck {p.node} reset")
             return
         if p.is_safety:
             if name == "MODE":

@@ -698,11 +698,15 @@ void Controller::govern_streaming_torque(const VecN& q, const VecN& v, VecN& tau
   if (clamped) tau.noalias() = M_ * qdd_ + h_;
 }
 
+double Controller::encoder_jump_bound(int j, double elapsed_s) const {
+  const double dt = std::isfinite(elapsed_s) ? std::max(elapsed_s, cfg_.dt) : cfg_.dt;
+  return cfg_.encoder_jump_factor * model_.v_max[j] * dt;
+}
+
 int Controller::implausible_joint(const VecN& q, double elapsed_s) const {
   if (!primed_ || q.size() != n_) return -1;
-  const double dt = std::isfinite(elapsed_s) ? std::max(elapsed_s, cfg_.dt) : cfg_.dt;
   for (int j = 0; j < n_; ++j)
-    if (std::abs(q[j] - out_.q[j]) > cfg_.encoder_jump_factor * model_.v_max[j] * dt) return j;
+    if (std::abs(q[j] - out_.q[j]) > encoder_jump_bound(j, elapsed_s)) return j;
   return -1;
 }
 
@@ -739,8 +743,7 @@ const VecN& Controller::tick(const VecN& q) {
     if (!(out_.faults & kFaultBadMeasurement)) {
       if (jumped >= 0)
         std::snprintf(fault_why_, sizeof fault_why_, "bad measurement: J%d moved %.4f rad in one tick, at most %.4f "
-                      "is physical", jumped + 1, q[jumped] - out_.q[jumped],
-                      cfg_.encoder_jump_factor * model_.v_max[jumped] * cfg_.dt);
+                      "is physical", jumped + 1, q[jumped] - out_.q[jumped], encoder_jump_bound(jumped, cfg_.dt));
       else
         std::snprintf(fault_why_, sizeof fault_why_, "bad measurement: a joint position is not finite");
     }
@@ -875,9 +878,8 @@ const VecN& Controller::tick(const VecN& q) {
       (mode_ == Mode::kJoint || mode_ == Mode::kCartesian || mode_ == Mode::kHold)) {
     for (int j = 0; j < n_; ++j) {
       if (std::abs(q_des_[j] - qm[j]) <= cfg_.tracking_tolerance) continue;
-      if (!(out_.faults & kFaultTracking))
-        std::snprintf(fault_why_, sizeof fault_why_, "tracking: J%d is %.4f rad from its reference, beyond %.4f "
-                      "(blocked, or in a collision)", j + 1, qm[j] - q_des_[j], cfg_.tracking_tolerance);
+      std::snprintf(fault_why_, sizeof fault_why_, "tracking: J%d is %.4f rad from its reference, beyond %.4f "
+                    "(blocked, or in a collision)", j + 1, qm[j] - q_des_[j], cfg_.tracking_tolerance);
       latch(kFaultTracking, qm);
       q_des_ = q_hold_;
       qd_des_.setZero();

@@ -763,7 +763,7 @@ int main(int argc, char** argv) {
             refused_window = elapsed;
             std::fprintf(stderr, "wamd: refused an encoder sample: J%d moved %.4f rad in %.1f ms, at most %.4f rad is "
                                  "physical; the tick is skipped\n", j + 1, q[j] - ctl.output().q[j], 1e3 * elapsed,
-                         ctl.config().encoder_jump_factor * ctl.model().v_max[j] * elapsed);
+                         ctl.encoder_jump_bound(j, elapsed));
           }
         }
       }

@@ -228,6 +228,9 @@ class Controller {
   // primed). tick() refuses such a sample itself; a host that knows the time
   // since its last accepted sample (wamd, across missed replies) asks first.
   int implausible_joint(const VecN& q_measured, double elapsed_s) const;
+  // The largest move (rad) of joint j (0-based) a sample may show over
+  // elapsed_s (at least one tick): encoder_jump_factor · v_max[j] · elapsed_s.
+  double encoder_jump_bound(int j, double elapsed_s) const;
 
   const TickOutput& output() const { return out_; }
   const ControllerConfig& config() const { return cfg_; }
