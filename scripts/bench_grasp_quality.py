@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from wam_description.scene import OBJECTS
+from wam_description.objects import OBJECTS
 from wam_env.cli import OneLineParser
 from wam_gad.analysis import Contact, grasp_quality
 

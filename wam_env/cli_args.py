@@ -12,7 +12,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from wam_description.scene import OBJECTS
+from wam_description.objects import OBJECTS
 
 from .errors import EnvConfigError
 

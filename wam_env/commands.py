@@ -15,6 +15,8 @@ from scipy.spatial.transform import Rotation
 
 from wam_description import load
 from wam_description.mjcf import to_mjcf
+from wam_description.objects import OBJECTS
+from wam_description.objects.library import catalogue, catalogue_markdown
 from wam_description.urdf import to_urdf
 from wam_gad import RecordEpisodes
 from wam_gad.db import Database
@@ -34,7 +36,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                                    "database (embedded SQLite by default, or --db URL) and to a Rerun .rrd file.")
     g.add_argument("--out", type=Path, default=Path("out"), help="directory for the .rrd (default: out/)")
     g.add_argument("--db", default=None, help="database URL or path (default: WAM_GAD_URL or the embedded SQLite)")
-    g.add_argument("--object", default="box", choices=["box", "cylinder", "sphere"])
+    g.add_argument("--object", default="box", choices=list(OBJECTS), metavar="NAME",
+                   help="the object to grasp, one of the library's (`wam objects` lists them)")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--spawn", action="store_true", help="then open the recording in a Rerun viewer window")
     g.set_defaults(func=grasp_demo)
@@ -50,6 +53,17 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--arm", default="wam4", choices=["wam4", "wam7"])
     m.add_argument("--out", type=Path, default=Path("out"))
     m.set_defaults(func=export_model)
+    o = sub.add_parser("objects", help="the object library: sizes, masses, sources; thumbnails",
+                       description="List the graspable objects (wam_description.objects; issue 18): shape family, "
+                                   "size, convex parts, density, nominal mass and the range drawn per episode, "
+                                   "what each is and where its numbers come from. --thumbnails renders each on "
+                                   "the table (MuJoCo, offscreen) with a contact sheet objects.png.")
+    o.add_argument("--format", choices=["text", "markdown", "json"], default="text",
+                   help="a table, the Markdown of docs/objects.md, or one JSON object per line")
+    o.add_argument("--thumbnails", type=Path, default=None, metavar="DIR",
+                   help="also write DIR/NAME.png for each object and DIR/objects.png (default: none)")
+    o.add_argument("--size", type=int, default=240, help="thumbnail size in pixels")
+    o.set_defaults(func=list_objects)
 
 
 def grasp_demo(args: argparse.Namespace) -> int:
@@ -84,6 +98,32 @@ def grasp_demo(args: argparse.Namespace) -> int:
     print(json.dumps(summary))
     if args.spawn:
         subprocess.Popen([str(rerun_executable()), str(rrd)], start_new_session=True)
+    return 0
+
+
+def list_objects(args: argparse.Namespace) -> int:
+    """`wam objects`: the library's provenance table, and thumbnails."""
+    rows = catalogue()
+    if args.format == "markdown":
+        print(catalogue_markdown(), end="")
+    elif args.format == "json":
+        for r in rows:
+            print(json.dumps(r))
+    else:
+        print(f"{'object':14s} {'family':6s} {'size (mm)':>17s} {'parts':>5s} {'kg/m³':>9s} {'mass g':>7s}  what it is")
+        for r in rows:
+            size = "×".join(f"{x:g}" for x in r["size_mm"])
+            rho = "-" if r["density_kg_m3"] is None else "+".join(
+                f"{x:g}" for x in [r["density_kg_m3"], *r["part_densities_kg_m3"]])
+            print(f"{r['name']:14s} {r['family']:6s} {size:>17s} {r['parts']:5d} {rho:>9s} {r['mass_g']:7g}  "
+                  f"{r['description']}")
+    if args.thumbnails is not None:
+        if args.size < 32:
+            raise SystemExit(f"wam objects: --size must be at least 32 pixels, got {args.size}")
+        from .object_thumbnails import write_thumbnails
+        say(f"rendering {len(rows)} thumbnails into {args.thumbnails}/ ...")
+        paths = write_thumbnails(args.thumbnails, size=args.size)
+        say(f"wrote {len(paths) - 1} thumbnails and the contact sheet {paths[-1]}")
     return 0
 
 

@@ -20,17 +20,19 @@ import numpy as np
 from wam_gad.records import GraspContacts
 
 
-def hand_object_contacts(model: mujoco.MjModel, data: mujoco.MjData, hand_bodies: set[int], object_geom: int,
-                         object_body: int, t: float) -> GraspContacts:
-    """The contacts between ``object_geom`` and any geom of ``hand_bodies``,
-    stamped ``t`` (s, the episode's clock)."""
+def hand_object_contacts(model: mujoco.MjModel, data: mujoco.MjData, hand_bodies: set[int], object_geoms,
+                         object_body: int, max_radius: float, t: float) -> GraspContacts:
+    """The contacts between the object's geoms (its convex parts) and any geom
+    of ``hand_bodies``, stamped ``t`` (s, the episode's clock); ``max_radius``
+    (m, the surface's farthest point from the centre of mass) scales torques."""
+    parts = {int(g) for g in object_geoms}
     pos, nrm, frc, mu, tor, link = [], [], [], [], [], []
     f6 = np.zeros(6)
     for i in range(data.ncon):
         c = data.contact[i]
-        if object_geom == c.geom2:
+        if c.geom2 in parts:
             other, sign = c.geom1, 1.0
-        elif object_geom == c.geom1:
+        elif c.geom1 in parts:
             other, sign = c.geom2, -1.0
         else:
             continue
@@ -50,7 +52,7 @@ def hand_object_contacts(model: mujoco.MjModel, data: mujoco.MjData, hand_bodies
                          normal=np.array(nrm).reshape(k, 3), force=np.array(frc).reshape(k, 3),
                          friction=np.array(mu, float), torsion=np.array(tor, float),
                          center=np.repeat(data.xipos[object_body][None], k, 0),
-                         length=np.full(k, float(model.geom_rbound[object_geom])))
+                         length=np.full(k, float(max_radius)))
 
 
 def subtree(model: mujoco.MjModel, root: int) -> set[int]:

@@ -23,9 +23,10 @@ from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from .errors import EnvConfigError
-from wam_description.scene import OBJECTS
+from wam_description.objects import OBJECTS
 
 
 @dataclass
@@ -34,7 +35,11 @@ class ScriptParameters:
     palm surface) relative to the top of the object; times in seconds."""
 
     approach_height: float = 0.10     # m above the object's top
-    grasp_height: dict | None = None  # per object, m relative to the top (default below)
+    # per family or object, m above the table the tool point stays while
+    # grasping (default below): the open fingertips reach about 0.11 m below
+    # it, so a low object is grasped from there, not from its top
+    min_tool_height: dict | None = None
+    grasp_height: dict | None = None  # per family or object, m relative to the top (default below)
     position_tolerance: float = 0.008  # m: close enough to move to the next phase
     align_tolerance: float = 0.002    # m, horizontal alignment required before closing
     stall_steps: int = 3              # steps without progress that end the descent (the hand rests on the object)
@@ -43,56 +48,60 @@ class ScriptParameters:
     lift_speed: float = 0.3           # fraction of the full action while lifting (gentle accelerations)
     tilt_gain: float = 0.5            # m/s of inward motion per rad of outward approach tilt while lifting
     max_approach_time: float = 4.0    # s: give up aligning and descend anyway
-    spread: dict | None = None        # per object, spread action (default below)
-
-    preshape: dict | None = None      # per object, grasp action while approaching (default below)
-    offset: dict | None = None        # per object, m along the hand's y axis (towards the thumb, finger 3)
-    squeeze: dict | None = None       # per object, see squeeze_margin
+    spread: dict | None = None        # per family or object, spread action (default below)
+    preshape: dict | None = None      # per family or object, grasp action while approaching (default below)
+    offset: dict | None = None        # per family or object, m along the hand's y axis (towards the thumb, finger 3)
+    squeeze: dict | None = None       # per family or object, see squeeze_margin
     stall_rate: float = 0.1           # rad/s: fingers slower than this while closing rest on the object
+
+    # Each table is by the object's family (the cross-section the fingers
+    # meet, wam_description.objects.FAMILIES); an override may name a family
+    # or one object.
+    def _pick(self, name: str, table: dict, override: dict | None):
+        family = OBJECTS[name].family
+        if override:
+            if name in override:
+                return override[name]
+            if family in override:
+                return override[family]
+        return table[family]
 
     def height(self, name: str) -> float:
         # the palm's face is at the tool point: stop just above the top; the
         # ball is lower than the open fingers are long (0.10 m): stop higher so
         # that the closing tips pass under its equator before the table
-        table = {"box": 0.003, "cylinder": 0.003, "sphere": 0.035}
-        if self.grasp_height:
-            table.update(self.grasp_height)
-        return table[name]
+        return self._pick(name, {"box": 0.003, "round": 0.003, "ball": 0.035, "bar": 0.003}, self.grasp_height)
 
-    def spread_action(self, name: str) -> float:
-        # box: fingers 1 and 2 side by side opposite the thumb (a two-sided
-        # squeeze); round objects: 60° spread, the three fingers 120° apart
-        table = {"box": -1.0, "cylinder": -1.0, "sphere": -1.0}
-        if self.spread:
-            table.update(self.spread)
-        return table[name]
+    def floor(self, name: str) -> float:
+        # measured (5 seeds each): a cube, a bar of soap, a D cell 1-4/5 at
+        # 0.10 m, 5/5 at 0.115 m; a lying bar is pinched lower, its round
+        # side below the fingertips (screwdriver, hammer 0/6 at 0.115 m, 3-4/6 at 0.105 m)
+        return self._pick(name, {"box": 0.115, "round": 0.115, "ball": 0.115, "bar": 0.105}, self.min_tool_height)
+
+    def spread_action(self, name: str, across_hand_y: bool = True) -> float:
+        # fingers 1 and 2 side by side opposite the thumb (a two-sided squeeze
+        # along the hand's y axis); a bar lying along the hand's y axis is
+        # squeezed along its x instead, between fingers 1 and 2 spread to π
+        bar = -1.0 if across_hand_y else 1.0
+        return self._pick(name, {"box": -1.0, "round": -1.0, "ball": -1.0, "bar": bar}, self.spread)
 
     def squeeze_margin(self, name: str) -> float | None:
         """rad the finger target is set past the contact once the fingers
         have stopped on the object (None: keep closing at full force). A
-        light squeeze for the bottle: a finger pushing hard slides its tip
+        light squeeze for round sides: a finger pushing hard slides its tip
         along the curved side and squeezes the bottle out."""
-        table = {"box": None, "cylinder": 0.05, "sphere": None}
-        if self.squeeze:
-            table.update(self.squeeze)
-        return table[name]
+        return self._pick(name, {"box": None, "round": 0.05, "ball": None, "bar": None}, self.squeeze)
 
     def contact_depth(self, name: str) -> float:
         # m below the tool point where the closing fingers meet the object
-        return {"box": 0.07, "cylinder": 0.085, "sphere": 0.075}[name]
+        return min({"box": 0.07, "round": 0.085, "ball": 0.075, "bar": 0.085}[OBJECTS[name].family], 2 * OBJECTS[name].half_height)
 
     def offset_y(self, name: str) -> float:
-        table = {"box": 0.0, "cylinder": 0.0, "sphere": 0.0}
-        if self.offset:
-            table.update(self.offset)
-        return table[name]
+        return self._pick(name, {"box": 0.0, "round": 0.0, "ball": 0.0, "bar": 0.0}, self.offset)
 
     def shape(self, name: str) -> float:
         # fingers open flat while approaching
-        table = {"box": -1.0, "cylinder": -1.0, "sphere": -1.0}
-        if self.preshape:
-            table.update(self.preshape)
-        return table[name]
+        return self._pick(name, {"box": -1.0, "round": -1.0, "ball": -1.0, "bar": -1.0}, self.preshape)
 
 
 class ScriptedGrasp:
@@ -125,13 +134,14 @@ class ScriptedGrasp:
         self.name = info.get("object")
         self.lift_z: float | None = None
         self.grasp = 1.0
+        self._across_hand_y = True
 
     def _move(self, tool: np.ndarray, target: np.ndarray, grasp: float, speed: float = 1.0) -> np.ndarray:
         a = np.zeros(self.k, dtype=np.float32)
         a[:3] = np.clip((target - tool) / self.max_step, -speed, speed)
         a[3:self.k - 2] = self._rotation
         a[-2] = grasp
-        a[-1] = self.p.spread_action(self.name)
+        a[-1] = self.p.spread_action(self.name, self._across_hand_y)
         return a
 
     def __call__(self, obs: dict, info: dict) -> np.ndarray:
@@ -155,12 +165,23 @@ class ScriptedGrasp:
         # the hand's y axis (fingers 1, 2 at -y, the thumb at +y) from its x and z axes
         approach = o[2 * n + 6:2 * n + 9]
         hand_y = np.cross(approach, o[2 * n + 3:2 * n + 6])
+        spec = OBJECTS[self.name]
+        if spec.family == "bar":
+            # a bar lies along its body x axis: squeeze across it (chosen
+            # until the fingers close), centred on its centre of mass
+            x, y, z, w = o[2 * n + 16:2 * n + 20]
+            R = Rotation.from_quat([x, y, z, w]).as_matrix()
+            if self.phase in ("approach", "descend"):
+                axis = R[:, 0]
+                self._across_hand_y = abs(axis @ o[2 * n + 3:2 * n + 6]) >= abs(axis @ hand_y)
+            obj = obj + np.append((R @ spec.mass_properties[1])[:2], 0.0)
         # centre the fingers' contact depth, not the palm, on the object's
         # axis: the approach is tilted a few degrees (§2.3.3)
         depth = self.p.contact_depth(self.name)
         centre = obj[:2] - self.p.offset_y(self.name) * hand_y[:2] - depth * approach[:2] / max(-approach[2], 0.5)
         above = np.array([centre[0], centre[1], top + self.p.approach_height])
-        grasp_at = np.array([centre[0], centre[1], top + self.p.height(self.name)])
+        grasp_at = np.array([centre[0], centre[1],
+                             max(top + self.p.height(self.name), self.table_z + self.p.floor(self.name))])
         self.t_phase += self.dt
         shape = self.p.shape(self.name)
         if self.phase == "approach":

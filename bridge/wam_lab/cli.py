@@ -35,7 +35,7 @@ from wam_bridge.hand.cli_args import parse_obstacle
 from wam_bridge.stop_signal import StopSignal
 from wam_bridge.tracking.frames import CameraConvention, apply_transform, make_transform
 from wam_description.dh import DHChain
-from wam_description.scene import OBJECTS
+from wam_description.objects import OBJECTS
 from wam_description.markers import THESIS_MARKER_LINKS, default_marker_offsets
 
 from .errors import LabError

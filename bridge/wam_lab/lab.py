@@ -56,7 +56,8 @@ from wam_bridge.tracking.frames import invert_transform
 from wam_bridge.wamd import Wamd, WamdConfig, free_udp_port
 from wam_description import load
 from wam_description.markers import THESIS_MARKER_LINKS, default_marker_offsets
-from wam_description.scene import OBJECTS, SceneConfig, build_mjcf, parking_position, sample_placement, table_z
+from wam_description.objects import OBJECTS
+from wam_description.scene import SceneConfig, build_mjcf, parking_position, sample_placement, table_z
 
 from .errors import LabError
 from .hand.emulator import EmulatorConfig as HandEmulatorConfig
@@ -290,7 +291,7 @@ class EmulatedLab:
 
     # ------------------------------------------------------------------ the operator
     def _set_active(self, name: str, active: bool) -> None:
-        b, g = self.index.object_body[name], self.index.object_geom[name]
+        b, g = self.index.object_body[name], self.index.object_geoms[name]
         self.model.body_gravcomp[b] = 0.0 if active else 1.0
         self.model.geom_contype[g] = self.model.geom_conaffinity[g] = 1 if active else 0
         if not active:
@@ -314,7 +315,7 @@ class EmulatedLab:
                 if o != name:
                     self._set_active(o, False)
             self._active = {name}
-            b, g = self.index.object_body[name], self.index.object_geom[name]
+            b, g = self.index.object_body[name], self.index.object_geoms[name]
             if mass is not None:
                 self.model.body_inertia[b] *= mass / float(self.model.body_mass[b])
                 self.model.body_mass[b] = mass

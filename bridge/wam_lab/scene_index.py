@@ -1,6 +1,6 @@
 """Ids into a compiled test-bed scene (:func:`wam_description.scene.build_mjcf`),
 looked up once by name: the arm's joints and motors, the hand's joints and
-actuators, each object's body, geom, free joint and markers, the table."""
+actuators, each object's body, geoms, free joint and markers, the table."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 
 from wam_description import Robot
-from wam_description.scene import OBJECTS
+from wam_description.objects import OBJECTS
 
 
 #: the hand's measured joints, in the order its position reading gives them
@@ -27,7 +27,7 @@ class SceneIndex:
     hand_actuators: dict[str, int]   # f1, f2, f3, spread -> actuator id
     tool_site: int
     object_body: dict[str, int]
-    object_geom: dict[str, int]
+    object_geoms: dict[str, np.ndarray]   # every geom of the object's body (its convex parts)
     object_qpos: dict[str, int]      # free joint qpos address (7 values)
     object_qvel: dict[str, int]      # free joint dof address (6 values)
     object_markers: dict[str, np.ndarray]  # (k, 3) marker base positions in the body frame
@@ -56,7 +56,7 @@ class SceneIndex:
         for o in objects:
             b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, o)
             ob[o] = b
-            og[o] = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, o)
+            og[o] = np.flatnonzero(model.geom_bodyid == b)
             j = jid(f"{o}_free")
             oq[o] = int(model.jnt_qposadr[j])
             ov[o] = int(model.jnt_dofadr[j])

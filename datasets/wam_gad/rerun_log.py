@@ -67,6 +67,7 @@ from .records import (CONTACT_PARTS, ControllerTicks, EnvSteps, ExperimentInfo, 
 from .viewer import GRPC_PORT, LOOPBACK, WEB_PORT, WebViewer
 from wam_description import load
 from wam_description.dh import DHChain
+from wam_description.objects import OBJECTS
 from wam_description.scene import SceneConfig, table_z
 from wam_description.urdf import to_urdf
 
@@ -391,13 +392,12 @@ class RerunLogger:
         if obj:
             name, size = obj["name"], obj["size"]
             frame = rr.CoordinateFrame(f"object:{name}")
-            if obj["geom"] == "box":
-                shape = rr.Boxes3D(half_sizes=[size], colors=[_OBJECT_COLOUR], fill_mode="solid")
-            elif obj["geom"] == "cylinder":
-                shape = rr.Cylinders3D(radii=[size[0]], lengths=[2 * size[1]], colors=[_OBJECT_COLOUR],
-                                       fill_mode="solid")
-            else:
-                shape = rr.Ellipsoids3D(radii=[size[0]], colors=[_OBJECT_COLOUR], fill_mode="solid")
+            if name in OBJECTS:         # the library's surface, its convex parts together
+                V, F = OBJECTS[name].surface_mesh()
+                shape = rr.Mesh3D(vertex_positions=V, triangle_indices=F, albedo_factor=_OBJECT_COLOUR)
+            else:                       # an object this version does not know: its recorded bounding box
+                shape = rr.Boxes3D(half_sizes=[size if len(size) == 3 else [max(size)] * 3],
+                                   colors=[_OBJECT_COLOUR], fill_mode="solid")
             rec.log(f"world/objects/{name}/geometry", shape, frame, static=True)
         self._tool_path: dict[str, list[np.ndarray]] = {which: [] for which in _TOOL_COLOURS}
         for which, colour in _TOOL_COLOURS.items():

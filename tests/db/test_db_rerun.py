@@ -207,7 +207,8 @@ def test_the_demo_recording_shows_the_workcell(tmp_path, capsys):
     assert len(column(rrd["/robot/joint_transforms/f1_outer"], "Transform3D:quaternion")) == len(ep.hand)
     table = rrd["/world/table"]
     assert column(table, "Boxes3D:half_sizes")[0][0][:2] == pytest.approx([0.65, 0.60])
-    assert column(rrd["/world/objects/box/geometry"], "Boxes3D:half_sizes")[0] == [pytest.approx([0.03, 0.03, 0.05])]
+    box = np.array(column(rrd["/world/objects/box/geometry"], "Mesh3D:vertex_positions")[0]).reshape(-1, 3)
+    assert box.min(axis=0) == pytest.approx([-0.03, -0.03, -0.05]) and box.max(axis=0) == pytest.approx([0.03, 0.03, 0.05])
     assert column(rrd["/world/objects/box/geometry"], "CoordinateFrame:frame") == [["object:box"]]
     path = np.array(column(rrd["/world/tool_path/actual"], "LineStrips3D:strips")[0][0])
     assert len(path) == len(ep.ticks) and (np.ptp(path, axis=0) > 0.05).any()   # the tool went somewhere

@@ -35,7 +35,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 VENV_BIN = Path(sys.executable).parent
 DOCS = ("README.md", "datasets/wam_gad/README.md", "bridge/wam_bridge/hand/README.md", "bridge/wam_bridge/data/README.md",
-        "wam_env/identification/README.md", "control/fuzz/README.md")
+        "wam_env/identification/README.md", "control/fuzz/README.md",
+        "control/python/wam_description/objects/README.md")
 NOT_RUN = {("make", "test"): "it runs this test"}
 # commands that run until Ctrl-C, and the labels of the lines whose addresses later snippets use
 # (none: ready once it prints its first line)

@@ -19,7 +19,7 @@ from wam_env.envs.reach import GOAL_X, GOAL_Y, GOAL_Z_ABOVE_TABLE
 from wam_env.errors import EnvConfigError, WamEnvError
 from wam_gad.records import ControllerTicks, TrackingFrames
 from wam_env.registration import ENVS
-from wam_description.scene import OBJECTS
+from wam_description.objects import OBJECTS
 
 CONFIGS = [("WAMReach-v0", {}), ("WAMReach-v0", {"reward_type": "dense", "action_mode": "joint"}),
            ("WAMGrasp-v0", {}), ("WAMGrasp-v0", {"reward_type": "dense"}),
@@ -205,7 +205,7 @@ def test_an_environment_pickles_as_its_arguments():
 
 
 @pytest.mark.parametrize("kwargs,match", [({"arm": "wam5"}, "arm must be one of"),
-                                          ({"objects": ("box", "mug")}, "unknown object 'mug'"),
+                                          ({"objects": ("box", "teapot")}, "unknown object 'teapot'"),
                                           ({"physics_hz": 1234}, "integer multiple"),
                                           ({"policy_hz": 30}, "integer multiple|divide"),
                                           ({"marker_dropout": 1.0}, r"marker_dropout must be in \[0, 1\)"),

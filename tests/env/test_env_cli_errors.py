@@ -23,8 +23,8 @@ CASES = [
      "argument --env-kwargs: must be a JSON object {...} of gym.make keywords, got a list"),
     ([*WAM[:1], str(SCRIPTS / "evaluate.py"), "--scripted", "--objects", "box", "--env-kwargs", '{"objects": "sphere"}'],
      "--objects box and --env-kwargs objects sphere disagree; give one"),
-    ([*WAM[:1], str(SCRIPTS / "evaluate.py"), "--scripted", "--objects", "bottle"],
-     "argument --objects: unknown object(s) bottle; the objects: box, cylinder, sphere"),
+    ([*WAM[:1], str(SCRIPTS / "evaluate.py"), "--scripted", "--objects", "teapot"],
+     "argument --objects: unknown object(s) teapot; the objects: battery, bowl, box, cube"),
     ([*WAM[:1], str(SCRIPTS / "evaluate.py"), "--scripted", "--env", "WAMReach-v0"],
      "--scripted is the scripted grasp: it runs on WAMGrasp-v0 (or WAMGraspReal-v0), not WAMReach-v0"),
     ([*WAM[:1], str(SCRIPTS / "evaluate.py"), "--model", "runs/nope/model.zip"],
@@ -35,13 +35,13 @@ CASES = [
     ([*WAM[:1], str(SCRIPTS / "train.py"), "--env-kwargs", "{x"], "argument --env-kwargs: not JSON"),
     ([*WAM[:1], str(SCRIPTS / "train.py"), "--env", "WAMGrasp-v0", "--env-kwargs", '{"arm": "wam5"}'],
      "--env-kwargs: arm must be one of ('wam4', 'wam7'), got 'wam5'"),
-    ([*WAM[:1], str(SCRIPTS / "train_bc.py"), "--objects", "mug"], "argument --objects: unknown object(s) mug"),
+    ([*WAM[:1], str(SCRIPTS / "train_bc.py"), "--objects", "teapot"], "argument --objects: unknown object(s) teapot"),
     ([*WAM, "lab-emulate", "--place", "bottle"], "argument --place: invalid choice: 'bottle'"),
     ([*WAM, "lab-emulate", "--objects", "box", "--place", "sphere"], "--place sphere: not in the scene's --objects (box)"),
     ([*WAM, "db", "export", "--out", "x", "--image-size", "33x10"],
      "argument --image-size: width and height must be even and at least 16, got '33x10'"),
     ([*WAM, "view", "nothing-here.rrd"], "wam view: nothing-here.rrd: no such file"),
-    ([*WAM, "demo", "--object", "mug"], "argument --object: invalid choice: 'mug'"),
+    ([*WAM, "demo", "--object", "teapot"], "argument --object: invalid choice: 'teapot'"),
 ]
 
 

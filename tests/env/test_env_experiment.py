@@ -15,7 +15,7 @@ import pytest
 import gad_testenv
 import wam_env  # noqa: F401  (registers the environments)
 from wam_description import load
-from wam_description.scene import OBJECTS
+from wam_description.objects import OBJECTS
 from wam_env.scripted import ScriptedGrasp
 from wam_gad import Database, RecordEpisodes, RecordError
 from wam_gad.records import REQUIRED_EPISODE_FIELDS

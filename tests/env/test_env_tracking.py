@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from wam_env.errors import MotionCaptureError
 from wam_env.rotations import quat_left_to_right, quat_multiply, quat_from_matrix, transform_left_to_right
-from wam_description.scene import OBJECTS
+from wam_description.objects import OBJECTS
 import wamctl
 from wam_env.tracking import MarkerTracker, TrackerConfig
 

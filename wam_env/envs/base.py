@@ -28,7 +28,8 @@ from gymnasium import spaces
 
 import wamctl
 from wam_description import load
-from wam_description.scene import OBJECTS, SceneConfig, table_z
+from wam_description.objects import OBJECTS
+from wam_description.scene import SceneConfig, table_z
 from wam_description.urdf import to_urdf
 from wam_gad.records import TrackingFrames
 
@@ -142,7 +143,9 @@ class WAMEnv(gym.Env):
         obj = None
         if self._object is not None:
             spec = OBJECTS[self._object]
+            # geom and size: a one-primitive object's MuJoCo geom, else "compound" and its bounding half extents
             obj = {"name": spec.name, "geom": spec.geom, "size": [float(x) for x in spec.size],
+                   "parts": len(spec.parts), "density": spec.density,
                    "markers": [[float(x) for x in m] for m in spec.markers]}
         return {
             "robot": cfg.arm, "dof": self.n, "with_hand": bool(self.robot.with_hand),
@@ -174,9 +177,11 @@ class WAMEnv(gym.Env):
         or None if unknown."""
         raise NotImplementedError
 
-    def _put_object(self, name: str | None, rng: np.random.Generator, pose: tuple | None = None) -> None:
+    def _put_object(self, name: str | None, rng: np.random.Generator, pose: tuple | None = None, *,
+                    mass: float | None = None, friction: float | None = None) -> None:
         """Put the object ``name`` (None: none) on the table for this
-        episode, at ``pose`` (x, y, yaw; base frame) or a drawn place; set
+        episode, at ``pose`` (x, y, yaw; base frame) or a drawn place, of
+        ``mass`` (kg) and sliding ``friction`` or drawn ones; set
         :attr:`_object` and, where known, :attr:`_rest_box`."""
         raise NotImplementedError
 

@@ -7,7 +7,8 @@ import dataclasses
 from dataclasses import dataclass
 
 from ..errors import EnvConfigError
-from wam_description.scene import OBJECTS, BoxObstacle
+from wam_description.objects import OBJECTS
+from wam_description.scene import BoxObstacle
 
 ARMS = ("wam4", "wam7")
 ACTION_MODES = ("cartesian", "joint")

@@ -8,7 +8,7 @@ from collections.abc import Mapping
 import numpy as np
 
 import wamctl
-from wam_description.scene import OBJECTS, lowest_point
+from wam_description.objects import OBJECTS
 from wam_gad.records import TrackingFrames
 
 from ..errors import EnvConfigError
@@ -43,7 +43,9 @@ class GraspTask(WAMEnv):
         return 12
 
     reset_options = {"object": "the object to put on the table (one of the environment's objects)",
-                     "object_pose": "(x, y, yaw) where it stands, base frame (m, rad)"}
+                     "object_pose": "(x, y, yaw) where it stands, base frame (m, rad)",
+                     "object_mass": "its mass in kg instead of a drawn one (simulation only)",
+                     "object_friction": "its sliding friction instead of a drawn one (simulation only)"}
 
     def _reset_task(self, rng: np.random.Generator) -> None:
         objects = self.cfg.objects
@@ -57,7 +59,18 @@ class GraspTask(WAMEnv):
                                      f"environment's objects {list(objects)} (gym.make(..., objects=...))")
             name = opts["object"]
         pose = self._table_pose(opts["object_pose"]) if "object_pose" in opts else None
-        self._put_object(name, rng, pose)
+        physics = {}
+        for key, hi in (("object_mass", 10.0), ("object_friction", 5.0)):
+            if key in opts:
+                try:
+                    v = float(opts[key])
+                except (TypeError, ValueError):
+                    v = float("nan")
+                if not 0 < v <= hi:
+                    raise EnvConfigError(f"reset(options=...): {key} must be a number in (0, {hi:g}], "
+                                         f"got {opts[key]!r}")
+                physics[key[7:]] = v
+        self._put_object(name, rng, pose, **physics)
         self._hold = 0.0
         self._lifted_prev = False
         self._last_fit_t = 0.0
@@ -125,7 +138,7 @@ class GraspTask(WAMEnv):
         HOLD_TIME lifted, fallen when below the table or off it; fills
         ``info`` and returns (reward, terminated, lowest point z)."""
         name = self._object
-        low = lowest_point(OBJECTS[name], R, p)
+        low = OBJECTS[name].lowest_point(R, p)
         lifted = low >= self.table_z + LIFT_HEIGHT
         if lifted and self._lifted_prev:
             self._hold += self.cfg.dt

@@ -92,7 +92,8 @@ from wam_bridge.tracking.natnet import NatNetClient, NatNetClientConfig
 from wam_bridge.tracking.observation import TrackingPipeline
 from wam_bridge.udp_protocol import describe_faults
 
-from wam_description.scene import OBJECTS, resting_box
+from wam_description.objects import OBJECTS
+from wam_description.scene import resting_box
 from wam_gad.records import ControllerTicks, HandSamples, TrackableTrack, TrackingFrames
 
 from ..errors import EnvConfigError, ResetNeeded, MotionCaptureError, WamEnvError
@@ -518,11 +519,15 @@ class WAMRealEnv(WAMEnv):
         self._deadline = time.monotonic()
         return obs, info
 
-    def _put_object(self, name: str | None, rng: np.random.Generator, pose: tuple | None = None) -> None:
+    def _put_object(self, name: str | None, rng: np.random.Generator, pose: tuple | None = None, *,
+                    mass: float | None = None, friction: float | None = None) -> None:
         """The operator puts ``name`` on the table (``operator(name, rng)``),
         then it settles; where it rests is known once it is tracked."""
         if name is None:
             raise EnvConfigError("the real backend runs tasks with an object (the cameras track it at reset)")
+        if mass is not None or friction is not None:
+            raise EnvConfigError("reset(options=...): object_mass and object_friction are the simulation's; a real "
+                                 "object has its own")
         self._object, self._rest_box = name, None
         if self.operator is not None:
             self.operator(name, rng)

@@ -19,7 +19,8 @@ import numpy as np
 
 import wamctl
 import wamctl.sim
-from wam_description.scene import OBJECTS, build_mjcf, parking_position, resting_box, sample_placement
+from wam_description.objects import OBJECTS
+from wam_description.scene import build_mjcf, parking_position, resting_box, sample_placement
 from wam_gad.records import ControllerTicks, HandSamples, TrackableTrack, TrackingFrames
 from wam_lab.scene_index import HAND_JOINTS, SceneIndex
 
@@ -84,22 +85,24 @@ class WAMSimEnv(WAMEnv):
         v = self.index.object_qvel[name]
         self.data.qvel[v:v + 6] = 0.0
 
-    def _put_object(self, name: str | None, rng: np.random.Generator, pose: tuple | None = None) -> None:
+    def _put_object(self, name: str | None, rng: np.random.Generator, pose: tuple | None = None, *,
+                    mass: float | None = None, friction: float | None = None) -> None:
         """Put ``name`` in play (gravity, collisions, mass and friction drawn
         from its ranges), upright at a random place on the table
         (:func:`wam_description.scene.sample_placement`); park every other
         object."""
         for i, o in enumerate(self.cfg.objects):
-            b, g = self.index.object_body[o], self.index.object_geom[o]
+            b, g = self.index.object_body[o], self.index.object_geoms[o]
             active = o == name
             self.model.body_gravcomp[b] = 0.0 if active else 1.0
             self.model.geom_contype[g] = self.model.geom_conaffinity[g] = 1 if active else 0
             if active:
                 spec = OBJECTS[o]
-                m = rng.uniform(*spec.mass_range)
+                m, mu = rng.uniform(*spec.mass_range), rng.uniform(*spec.friction_range)   # drawn either way
+                m, mu = m if mass is None else mass, mu if friction is None else friction
                 self.model.body_mass[b] = m
                 self.model.body_inertia[b] = self._inertia0[o] * (m / self._mass0[o])
-                self.model.geom_friction[g, 0] = rng.uniform(*spec.friction_range)
+                self.model.geom_friction[g, 0] = mu
             else:
                 self._place_object(o, np.array(parking_position(self.robot, self.scene, i)), 0.0)
         self._object = name
@@ -321,8 +324,8 @@ class WAMSimEnv(WAMEnv):
 
     def _object_parameters(self) -> tuple[float, float]:
         """The episode's drawn mass (kg) and sliding friction of the object in play."""
-        b, g = self.index.object_body[self._object], self.index.object_geom[self._object]
-        return float(self.model.body_mass[b]), float(self.model.geom_friction[g, 0])
+        b, g = self.index.object_body[self._object], self.index.object_geoms[self._object]
+        return float(self.model.body_mass[b]), float(self.model.geom_friction[g[0], 0])
 
     # ------------------------------------------------------------------ measurements
     def _hand_positions(self) -> np.ndarray:
@@ -351,8 +354,9 @@ class WAMSimEnv(WAMEnv):
         """``info["contacts"]``: the hand's contacts with the object, MuJoCo's (exact)."""
         if self._object is not None:
             info["contacts"] = hand_object_contacts(self.model, self.data, self._hand_bodies,
-                                                    self.index.object_geom[self._object],
-                                                    self.index.object_body[self._object], t)
+                                                    self.index.object_geoms[self._object],
+                                                    self.index.object_body[self._object],
+                                                    OBJECTS[self._object].max_radius, t)
 
     # ------------------------------------------------------------------
     def render(self):

@@ -8,24 +8,11 @@ every position here is in base coordinates. The table top is the arm's
 mounting face (``robot.safety["table_z"]``, 0.346 m below the shoulder), so the
 controller's table guard (§4.1 "Object Avoidance") and the table agree.
 
-Objects (sizes fixed, mass and friction randomised per episode by the
-environments within the ranges below):
-
-=========  =============================================  ==========  ============  ===============
-name       shape (m)                                      mass (kg)   friction (-)  placed at (m)
-=========  =============================================  ==========  ============  ===============
-box        6 × 6 × 10 cm box standing on its square face  0.10–0.40   0.6–1.2       radius 0.50–0.62
-cylinder   Ø 6.6 cm × 20 cm, a 0.5 L water bottle         0.20–0.60   0.6–1.2       radius 0.45–0.57
-sphere     Ø 8 cm ball                                    0.05–0.25   0.6–1.2       radius 0.51–0.62
-=========  =============================================  ==========  ============  ===============
-
-Placement radii (from the base axis) are where the 4-DOF arm reaches the
-object's top with its approach within about 8° of vertical: with four
-joints the approach pitch is fixed by the tool position (§2.3.3).
-
-Each object carries four markers (three are enough for a rigid-body fit,
-§3.1.2; a fourth survives one dropout), placed asymmetrically so that no three
-are collinear and the fit is unique.
+Objects: the library of :mod:`wam_description.objects` (the thesis-era box,
+cylinder and sphere and everyday objects), each a body of non-overlapping
+convex geoms with markers for the simulated motion capture; a scene holds
+those it names. Mass and friction are drawn per episode by the environments
+within each object's ranges.
 
 The object bodies come after the robot: the C++ plant reads the arm as the
 model's first ``dof`` joints and actuators (``to_mjcf`` now also puts
@@ -40,79 +27,10 @@ import numpy as np
 
 from . import Robot
 from .mjcf import to_mjcf
+from .objects import OBJECTS, ObjectSpec
 
 # rad about the base z axis, 0 = straight ahead (+x): where objects are placed
 PLACE_AZIMUTH = (-0.45, 0.45)
-
-# Marker centres sit this far outside the surface (a 12.7 mm marker on a base).
-MARKER_OFFSET = 0.007
-
-
-@dataclass(frozen=True)
-class ObjectSpec:
-    """One graspable object: MuJoCo geom type and size (MuJoCo's half-size
-    convention), its resting half-height, the randomisation ranges, and its
-    markers (positions in the object's body frame, m)."""
-
-    name: str
-    geom: str                      # box | cylinder | sphere
-    size: tuple[float, ...]        # MuJoCo geom size (half extents / radius, half-height)
-    half_height: float             # body origin above the table when resting upright
-    mass_range: tuple[float, float]
-    friction_range: tuple[float, float]
-    rgba: str
-    markers: tuple[tuple[float, float, float], ...]
-    # placement: radius from the base axis (m) where the 4-DOF arm reaches
-    # the object's top with the approach within about 8° of vertical
-    place_radius: tuple[float, float] = (0.50, 0.62)
-
-    @property
-    def nominal_mass(self) -> float:
-        return float(np.mean(self.mass_range))
-
-    @property
-    def top(self) -> float:
-        """Height of the object's top above its body origin (upright)."""
-        return self.half_height
-
-    @property
-    def radius_xy(self) -> float:
-        """Radius of the object's footprint (for placement clearances)."""
-        if self.geom == "box":
-            return float(np.hypot(self.size[0], self.size[1]))
-        return float(self.size[0])
-
-
-def _box_markers(hx: float, hy: float, hz: float) -> tuple:
-    z = hz + MARKER_OFFSET
-    return ((0.6 * hx, 0.4 * hy, z), (-0.55 * hx, 0.5 * hy, z), (0.1 * hx, -0.6 * hy, z),
-            (hx + MARKER_OFFSET, -0.2 * hy, 0.3 * hz))
-
-
-def _cylinder_markers(r: float, hz: float) -> tuple:
-    # three on the cap (an asymmetric triangle), one on the side
-    z = hz + MARKER_OFFSET
-    return ((0.55 * r, 0.2 * r, z), (-0.4 * r, 0.5 * r, z), (-0.15 * r, -0.6 * r, z),
-            ((r + MARKER_OFFSET) * np.cos(0.7), (r + MARKER_OFFSET) * np.sin(0.7), 0.4 * hz))
-
-
-def _sphere_markers(r: float) -> tuple:
-    rr = r + MARKER_OFFSET
-    out = []
-    for polar, az in ((0.35, 0.3), (0.5, 2.3), (0.45, 4.1), (1.1, 5.5)):
-        out.append((rr * np.sin(polar) * np.cos(az), rr * np.sin(polar) * np.sin(az), rr * np.cos(polar)))
-    return tuple(out)
-
-
-OBJECTS: dict[str, ObjectSpec] = {
-    "box": ObjectSpec("box", "box", (0.03, 0.03, 0.05), 0.05, (0.10, 0.40), (0.6, 1.2), "0.80 0.35 0.20 1",
-                      _box_markers(0.03, 0.03, 0.05)),
-    "cylinder": ObjectSpec("cylinder", "cylinder", (0.033, 0.10), 0.10, (0.20, 0.60), (0.6, 1.2),
-                           "0.30 0.55 0.85 0.9", _cylinder_markers(0.033, 0.10), (0.45, 0.57)),
-    "sphere": ObjectSpec("sphere", "sphere", (0.04,), 0.04, (0.05, 0.25), (0.6, 1.2), "0.25 0.70 0.30 1",
-                         _sphere_markers(0.04), (0.51, 0.62)),
-}
-
 
 @dataclass(frozen=True)
 class BoxObstacle:
@@ -151,18 +69,13 @@ class BoxObstacle:
         return cls(**x)
 
 
-def resting_box(spec: "ObjectSpec", position, yaw: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def resting_box(spec: ObjectSpec, position, yaw: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The box (centre, half extents, rotation; base frame) around an object
     resting upright at ``position`` turned by ``yaw``: the grasp target the
     arm keeps clear of while the hand reaches it."""
-    if spec.geom == "box":
-        half = np.asarray(spec.size, float)
-    elif spec.geom == "cylinder":
-        half = np.array([spec.size[0], spec.size[0], spec.size[1]])
-    else:
-        half = np.full(3, spec.size[0])
     c, s = np.cos(yaw), np.sin(yaw)
-    return np.asarray(position, float), half, np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return (np.asarray(position, float), spec.half_extents.copy(),
+            np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]))
 
 
 @dataclass(frozen=True)
@@ -277,17 +190,37 @@ ASSETS = """
 """
 
 
+def _floats(xs) -> str:
+    return " ".join(f"{float(x):.7g}" for x in xs)
+
+
+def object_assets(spec: ObjectSpec) -> str:
+    """The ``<mesh>`` assets of an object's polyhedral parts, inline (no files):
+    convex, so MuJoCo's collision hull and inertia are the part itself."""
+    rows = []
+    for k, p in enumerate(spec.parts):
+        if p.kind == "mesh":
+            rows.append(f'<mesh name="{spec.name}_mesh{k}" vertex="{_floats(np.ravel(p.vertices))}" '
+                        f'face="{" ".join(str(i) for f in p.faces for i in f)}" inertia="convex"/>')
+    return "\n".join(rows)
+
+
 def object_body(spec: ObjectSpec, pos=(0.0, 0.0, 0.0)) -> str:
-    """The ``<body>`` of one object with a free joint, its geom and its marker sites."""
-    size = " ".join(repr(float(s)) for s in spec.size)
-    # density from the nominal mass; the environment overrides mass and inertia per episode
-    # gravcomp="1": parked objects float (MuJoCo only applies gravity
-    # compensation at run time to models compiled with some); the environment
-    # sets it to 0 for the object in play.
+    """The ``<body>`` of one object with a free joint, one geom per convex
+    part (the first named as the object) and its marker sites."""
+    # each geom's density is its material's (a thesis-era primitive's: its
+    # nominal mass over its volume); the environment draws mass per episode
+    # and scales the inertia with it. gravcomp="1": parked objects float
+    # (MuJoCo only applies gravity compensation at run time to models
+    # compiled with some); the environment sets it to 0 for the object in play.
     rows = [f'<body name="{spec.name}" pos="{pos[0]} {pos[1]} {pos[2]}" gravcomp="1">',
-            f'<freejoint name="{spec.name}_free"/>',
-            f'<geom name="{spec.name}" type="{spec.geom}" size="{size}" rgba="{spec.rgba}" mass="{spec.nominal_mass}" '
-            f'condim="4" friction="0.9 0.01 0.0005" priority="1" contype="1" conaffinity="1"/>']
+            f'<freejoint name="{spec.name}_free"/>']
+    for k, p in enumerate(spec.parts):
+        name = spec.name if k == 0 else f"{spec.name}_{k}"
+        shape = (f'type="mesh" mesh="{spec.name}_mesh{k}"' if p.kind == "mesh" else
+                 f'type="{p.kind}" size="{_floats(p.size)}" pos="{_floats(p.pos)}" quat="{_floats(p.quat)}"')
+        rows.append(f'<geom name="{name}" {shape} rgba="{spec.rgba}" density="{spec.part_density(p):.7g}" '
+                    f'condim="4" friction="0.9 0.01 0.0005" priority="1" contype="1" conaffinity="1"/>')
     for k, m in enumerate(spec.markers):
         rows.append(f'<site name="{spec.name}_marker{k}" pos="{m[0]:.6f} {m[1]:.6f} {m[2]:.6f}" size="0.0063" '
                     f'material="marker_mat" group="1"/>')
@@ -299,7 +232,8 @@ def build_mjcf(robot: Robot, cfg: SceneConfig, *, timestep: float) -> str:
     """The whole scene's MJCF: the description's robot (``to_mjcf``) on the
     table, then one body per object (parked below the floor until an
     environment places it)."""
-    xml = to_mjcf(robot, timestep=timestep, worldbody_extra=_static_world(robot, cfg), asset_extra=ASSETS,
+    assets = ASSETS + "\n".join(object_assets(OBJECTS[o]) for o in cfg.objects)
+    xml = to_mjcf(robot, timestep=timestep, worldbody_extra=_static_world(robot, cfg), asset_extra=assets,
                   name=f"{robot.arm}_testbed")
     bodies = [object_body(OBJECTS[o], parking_position(robot, cfg, i)) for i, o in enumerate(cfg.objects)]
     if xml.count("</worldbody>") != 1:
@@ -328,16 +262,3 @@ def parking_position(robot: Robot, cfg: SceneConfig, index: int) -> tuple[float,
     (with collisions off and gravity compensated) out of the physics."""
     floor_z = table_z(robot) - cfg.floor_below_table
     return (-1.5, -1.0 + 0.5 * index, floor_z - 1.0)
-
-
-def lowest_point(spec: ObjectSpec, R: np.ndarray, p: np.ndarray) -> float:
-    """z (base frame) of the object's lowest point at pose (R, p): what "the
-    object is 0.1 m above the table" measures."""
-    if spec.geom == "sphere":
-        return float(p[2] - spec.size[0])
-    if spec.geom == "cylinder":
-        r, h = spec.size
-        c = abs(R[2, 2])  # cosine of the axis' tilt
-        return float(p[2] - h * c - r * np.sqrt(max(0.0, 1.0 - c * c)))
-    half = np.asarray(spec.size)
-    return float(p[2] - np.abs(R[2]) @ half)
