@@ -35,20 +35,23 @@ def served(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("web")
     db = tmp / "gad.sqlite"
     assert run_wam(["demo", "--db", str(db), "--out", str(tmp / "out")]) == 0
+    # the server's log goes to a file: an unread pipe would block a chatty server once full
+    log = tmp / "serve.log"
     proc = subprocess.Popen([sys.executable, "-m", "wam_env.cli", "db", "--db", str(db), "serve", "--port", "0",
-                             "--token", TOKEN], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--token", TOKEN], stdout=subprocess.PIPE, stderr=log.open("w"), text=True)
+    proc.log = log
     lines: queue.Queue[str] = queue.Queue()
     threading.Thread(target=lambda: [lines.put(ln.rstrip("\n")) for ln in proc.stdout], daemon=True).start()
     try:
         first = lines.get(timeout=120)
     except queue.Empty:
         proc.kill()
-        raise AssertionError(f"no URL from wam db serve: {proc.stderr.read()[-2000:]}")
+        raise AssertionError(f"no URL from wam db serve: {log.read_text()[-2000:]}")
     assert first.startswith("open http://127.0.0.1:") and first.endswith("Ctrl-C to stop"), first
     url = first.split()[1].rstrip("/")
     yield proc, url
     proc.send_signal(signal.SIGINT)
-    assert proc.wait(timeout=60) == 0, proc.stderr.read()[-2000:]
+    assert proc.wait(timeout=60) == 0, log.read_text()[-2000:]
 
 
 @pytest.fixture(scope="module")
@@ -110,11 +113,14 @@ def _plots_loaded(page) -> None:
 def test_the_rerun_viewer_replays_the_experiment_in_the_page(served, page):
     """Chromium pauses the animation frames of an iframe out of view, and the
     viewer opens its recording in one: the plots above the frame are loaded
-    first (they move it as they load), then the frame is kept in view until
-    the viewer's own state names the recording. Every wait is bounded."""
+    first (they move it as they load), then the frame, opened on request, is
+    kept in view until the viewer's own state names the recording. Every wait
+    is bounded."""
     _, url = served
     page.goto(f"{url}/experiments/1")
     _plots_loaded(page)
+    assert page.locator("#rerun").count() == 0          # not before it is asked for
+    page.click("#rerun-open")
     viewer = page.locator("#rerun")
     viewer.scroll_into_view_if_needed(timeout=30_000)
     deadline = time.monotonic() + 240
@@ -142,8 +148,15 @@ def test_download_the_lerobot_export(served, page):
     assert "experiment-1/meta/info.json" in names and any(n.endswith(".parquet") for n in names), names[:20]
 
 
+def _where(page, proc) -> str:
+    """Which page the browser is on, its error if it shows one, and the server's last log lines."""
+    err = page.locator("#error-message")
+    shown = err.inner_text(timeout=5_000) if err.count() else "(no error shown)"
+    return f"at {page.url}: {shown}\nserver log:\n{proc.log.read_text()[-1500:]}"
+
+
 def test_post_a_note_without_and_with_the_token(served, page):
-    _, url = served
+    proc, url = served
     page.goto(f"{url}/experiments/1")
     page.fill("#note-form textarea[name=text]", "no token here")
     with page.expect_navigation():
@@ -154,8 +167,11 @@ def test_post_a_note_without_and_with_the_token(served, page):
     assert "no token here" not in page.locator("#notes").inner_text()
     page.fill("#note-form textarea[name=text]", "the box slipped at the lift")
     page.fill("#note-form input[name=token]", TOKEN)
-    with page.expect_navigation(url="**/experiments/1"):             # the POST, then its redirect back
+    assert page.input_value("#note-form input[name=token]") == TOKEN
+    with page.expect_navigation():                                     # the POST, then its redirect back
         page.click("#note-form button[type=submit]")
+    page.wait_for_load_state()
+    assert page.url.rstrip("/").endswith("/experiments/1"), _where(page, proc)
     assert "the box slipped at the lift" in page.locator("#notes").inner_text()
     page.goto(f"{url}/experiments?q=slipped")
     assert page.locator("#rows tr a").count() == 1
