@@ -25,9 +25,10 @@ from tqdm import tqdm
 
 import wam_env  # noqa: F401  (registers the environments)
 from wam_env.cli import OneLineParser
-from wam_env.cli_args import json_object, make_env, merge_objects, missing_extra, object_list, quick
+from wam_env.cli_args import json_object, make_env, merge_objects, object_list, quick
 from wam_env.envs.grasp import GraspTask
-from wam_env.scripted import ScriptedGrasp
+from wam_env.errors import EnvConfigError
+from wam_env.policies import load_policy
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,37 +59,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.scripted and not isinstance(env.unwrapped, GraspTask):
         ap.error(f"--scripted is the scripted grasp: it runs on WAMGrasp-v0 (or WAMGraspReal-v0), not {args.env}")
 
-    if args.scripted:
-        policy = ScriptedGrasp(env)
-        act = policy
-        start_episode = policy.reset
-    elif args.model.endswith(".pt"):
-        try:
-            from wam_env.bc import BCPolicy
-        except ModuleNotFoundError as e:
-            raise missing_extra(e) from None
-        policy = BCPolicy(args.model, env)
-        act = policy
-        start_episode = policy.reset
-    else:
-        try:
-            from stable_baselines3 import PPO, SAC
-        except ModuleNotFoundError as e:
-            raise missing_extra(e) from None
-        cls = {"sac": SAC, "ppo": PPO}.get(args.algo or "")
-        if cls is None:  # try both
-            for cls in (SAC, PPO):
-                try:
-                    model = cls.load(args.model, env=env, device="cpu")
-                    break
-                except Exception:  # noqa: BLE001 - wrong class for this file
-                    model = None
-            if model is None:
-                ap.error(f"could not load {args.model} as SAC or PPO")
-        else:
-            model = cls.load(args.model, env=env, device="cpu")
-        act = lambda obs, info: model.predict(obs, deterministic=True)[0]  # noqa: E731
-        start_episode = lambda info: None  # noqa: E731
+    try:
+        policy = load_policy("scripted" if args.scripted else args.model, env, algo=args.algo)
+    except EnvConfigError as e:
+        ap.error(f"--model: {e}")
+    act, start_episode = policy.act, policy.start
 
     results = []
     t0 = time.monotonic()

@@ -25,8 +25,9 @@ from typing import Iterator
 # Every module that contributes subcommands: the extra that installs what it needs, and the commands it
 # adds (so that running one imports only its module; tests/architecture/test_cli_grammar.py checks the names).
 COMMAND_MODULES = {
-    "wam_env.commands": ("sim,db,viz", ("demo", "model", "tracking-demo")),
+    "wam_env.commands": ("sim,db,viz", ("demo", "model", "objects", "tracking-demo")),
     "wam_env.identification.cli": ("sim", ("identify",)),
+    "wam_env.studies.cli": ("sim,db", ("experiment",)),
     "wam_gad.cli": ("db", ("db", "view")),
     "wam_bridge.cli": ("", ("udp-monitor",)),
     "wam_bridge.wamd": ("", ("wamd",)),

@@ -29,11 +29,12 @@ from typing import Any
 
 from .errors import (CorruptDatabaseError, DatabaseBusyError, DatabaseError, DatabaseUnavailableError,
                      ExperimentNotFoundError, ExportError, GADError, NotAGraspDatabaseError, ReadOnlyDatabaseError,
-                     RecordError, RecorderError, ReplayError, SchemaVersionError, StorageFullError)
+                     RecordError, RecorderError, ReplayError, SchemaVersionError, StorageFullError, StudyNotFoundError)
 from .records import (Calibration, ControllerTicks, EnvSteps, EpisodeSink, ExperimentInfo, GraspContacts,
                       HandSamples, Outcome, Source, TrackableTrack, TrackingFrames)
 
-_LAZY = {"Database": "db", "Episode": "db", "ExperimentFilter": "db", "default_path": "db", "resolve_url": "db",
+_LAZY = {"Database": "db", "Episode": "db", "ExperimentFilter": "db", "StudyRecord": "db", "default_path": "db",
+         "resolve_url": "db",
          "Recorder": "recorder", "DatabaseSink": "recorder", "FlushReport": "recorder",
          "ExperimentRecord": "store",
          "RecordEpisodes": "gym_wrapper", "StreamEpisodes": "gym_wrapper", "RerunLogger": "rerun_log"}
@@ -48,12 +49,12 @@ def __getattr__(name: str) -> Any:
 
 
 __all__ = [
-    "Database", "Episode", "ExperimentFilter", "ExperimentRecord", "default_path", "resolve_url",
+    "Database", "Episode", "ExperimentFilter", "ExperimentRecord", "StudyRecord", "default_path", "resolve_url",
     "Recorder", "DatabaseSink", "FlushReport", "RecordEpisodes", "StreamEpisodes", "RerunLogger",
     "Calibration", "ControllerTicks", "EnvSteps", "EpisodeSink", "ExperimentInfo", "GraspContacts",
     "HandSamples", "Outcome", "Source", "TrackableTrack", "TrackingFrames",
     "GADError", "RecordError", "RecorderError", "DatabaseError", "ExperimentNotFoundError",
     "CorruptDatabaseError", "NotAGraspDatabaseError", "ReadOnlyDatabaseError", "SchemaVersionError",
-    "StorageFullError",
+    "StorageFullError", "StudyNotFoundError",
     "DatabaseBusyError", "DatabaseUnavailableError", "ExportError", "ReplayError",
 ]

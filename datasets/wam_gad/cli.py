@@ -51,6 +51,7 @@ def _filters(p: argparse.ArgumentParser) -> None:
     g.add_argument("--min-epsilon", type=_epsilon, metavar="EPS",
                    help="the grasp's epsilon at the hold at least EPS (GraspIt!'s, L1, 8 cone edges; 0 to 1): "
                         "episodes whose hand never touched the object are left out")
+    g.add_argument("--study", metavar="UUID", help="a grasp study's episodes (its uuid: wam experiment list)")
 
 
 def _epsilon(s: str) -> float:
@@ -68,7 +69,7 @@ def _filter_of(a: argparse.Namespace, **kw: Any):
 
     return ExperimentFilter(experiment_type=a.experiment_type, source=a.source, outcome=a.outcome, object=a.object,
                             policy=a.policy, env_id=a.env_id, since=a.since, until=a.until,
-                            min_epsilon=a.min_epsilon, **kw)
+                            min_epsilon=a.min_epsilon, study=a.study, **kw)
 
 
 def open_database(a: argparse.Namespace, *, write: bool = False, create: bool = False, migrate: bool = False):
@@ -116,7 +117,8 @@ def cmd_show(a: argparse.Namespace) -> int:
                          "dof": i.dof, "with_hand": i.with_hand, "controller": i.controller, "gains": i.gains,
                          "control_rate_hz": i.control_rate_hz, "env_module": i.env_module, "env_kwargs": i.env_kwargs,
                          "seed": i.seed, "reset_options": i.reset_options, "handedness": i.handedness,
-                         "robot_config": i.robot_config, "extra": i.extra, "replay_of": i.replay_of}
+                         "robot_config": i.robot_config, "extra": i.extra, "replay_of": i.replay_of,
+                         "study": i.study, "study_cell": i.study_cell}
     if i.calibration is not None:
         c = i.calibration
         d["calibration"] = {"uuid": c.uuid, "err_mean": c.err_mean, "err_max": c.err_max,

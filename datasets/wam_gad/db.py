@@ -42,6 +42,7 @@ import errno
 import os
 import sqlite3
 import urllib.parse
+import uuid as uuid_mod
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta, timezone
@@ -55,7 +56,7 @@ from . import codec, store
 from . import schema as S
 from .errors import (CorruptDatabaseError, DatabaseBusyError, DatabaseError, DatabaseUnavailableError,
                      ExperimentNotFoundError, GADError, NotAGraspDatabaseError, ReadOnlyDatabaseError,
-                     StorageFullError, CurationError, FilterError, RecordError)
+                     StorageFullError, CurationError, FilterError, RecordError, StudyNotFoundError)
 from .migrations import ensure_schema
 from .recorder import Recorder, write_episode
 from .records import ControllerTicks, EnvSteps, GraspContacts, HandSamples, Outcome, Source, TrackingFrames
@@ -187,6 +188,7 @@ class ExperimentFilter:
     until: datetime | None = None
     ids: Sequence[int] | None = None
     min_epsilon: float | None = None      #: the grasp's ε at the hold at least this (an episode never touching: out)
+    study: str | None = None              #: a grasp study's uuid: its episodes only
     text: str | None = None
     label: str | None = None
     excluded: bool | None = None          #: True: only those marked excluded; False: only the others
@@ -203,7 +205,7 @@ class ExperimentFilter:
             raise FilterError(f"limit and offset must be >= 0, got limit={self.limit}, offset={self.offset}")
         if self.text is not None and len(self.text) > _TEXT_MAX:
             raise FilterError(f"text: at most {_TEXT_MAX} characters, got {len(self.text)}")
-        for name in ("text", "label", "object", "policy", "env_id", "experiment_type"):
+        for name in ("text", "label", "object", "policy", "env_id", "experiment_type", "study"):
             v = getattr(self, name)
             if isinstance(v, str) and "\x00" in v:
                 raise FilterError(f"{name}: may not contain a NUL character")
@@ -235,6 +237,8 @@ class ExperimentFilter:
             w.append(c.id.in_(list(self.ids)))
         if self.min_epsilon is not None:
             w.append(c.grasp_epsilon >= float(self.min_epsilon))
+        if self.study is not None:
+            w.append(c.study == self.study)
         if self.excluded is not None:
             w.append(c.excluded == bool(self.excluded))
         if self.text:
@@ -294,6 +298,18 @@ def check_labels(labels: Sequence[str]) -> tuple[str, ...]:
 
 def _utc(dt: datetime) -> datetime:
     return dt.replace(tzinfo=timezone.utc) if dt.tzinfo is None else dt.astimezone(timezone.utc)
+
+
+@dataclass(frozen=True)
+class StudyRecord:
+    """A grasp study (``wam experiment run``): its name, spec as parsed and as written."""
+
+    id: int
+    uuid: str
+    name: str
+    created_at: datetime
+    spec: dict
+    spec_text: str
 
 
 @dataclass(frozen=True, eq=False)
@@ -608,6 +624,39 @@ class Database:
                 if toggle:
                     raw.execute("PRAGMA query_only = OFF")
         return cols, rows
+
+    # ---------------------------------------------------------------- grasp studies
+    def add_study(self, name: str, spec: dict, spec_text: str, uuid: str | None = None) -> StudyRecord:
+        """Record a new grasp study; ``uuid`` given (an import) keeps the study's identity."""
+        if not name or len(name) > 128 or "\x00" in name:
+            raise CurationError(f"a study's name is 1 to 128 characters without NUL, got {name!r}")
+        row = {"uuid": uuid or uuid_mod.uuid4().hex, "name": name, "created_at": datetime.now(timezone.utc),
+               "spec": codec.json_safe(spec, "study spec"), "spec_text": spec_text}
+        with self.writing() as conn:
+            sid = conn.execute(S.study.insert().returning(S.study.c.id), row).scalar_one()
+        return StudyRecord(int(sid), row["uuid"], name, row["created_at"], dict(row["spec"]), spec_text)
+
+    def study(self, key: int | str) -> StudyRecord:
+        """A study by id, uuid or name (the newest of that name)."""
+        c = S.study.c
+        with self.reading() as conn:
+            q = sa.select(S.study)
+            if isinstance(key, int) or (isinstance(key, str) and key.isdigit()):
+                q = q.where(c.id == int(key))
+            else:
+                q = q.where(sa.or_(c.uuid == key, c.name == key)).order_by(c.id.desc()).limit(1)
+            r = conn.execute(q).mappings().first()
+        if r is None:
+            raise StudyNotFoundError(key, url=self.display_url)
+        return StudyRecord(int(r["id"]), r["uuid"], r["name"], store.as_utc(r["created_at"]), dict(r["spec"]),
+                           r["spec_text"])
+
+    def studies(self) -> list[StudyRecord]:
+        """Every study, oldest first."""
+        with self.reading() as conn:
+            rows = conn.execute(sa.select(S.study).order_by(S.study.c.id)).mappings().all()
+        return [StudyRecord(int(r["id"]), r["uuid"], r["name"], store.as_utc(r["created_at"]), dict(r["spec"]),
+                            r["spec_text"]) for r in rows]
 
     def counts(self) -> dict[str, int]:
         """Row counts of every table (for `wam db info`)."""

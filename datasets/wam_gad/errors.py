@@ -93,6 +93,17 @@ class ViewerError(GADError):
     """The Rerun viewer could not be started or reached."""
 
 
+class StudyNotFoundError(DatabaseError, KeyError):
+    """No grasp study with the given id, uuid or name exists in the database."""
+
+    def __init__(self, study: int | str, *, url: str | None = None):
+        DatabaseError.__init__(self, f"no study {study!r} (wam experiment list shows them)", url=url)
+        self.study = study
+
+    def __str__(self) -> str:
+        return self.args[0]
+
+
 class FilterError(GADError, ValueError):
     """A filter, sort order or page that cannot be applied (the website's and the CLI's queries)."""
 

@@ -158,6 +158,18 @@ class StreamEpisodes(gym.Wrapper):
         self._dt = getattr(env.unwrapped, "dt", None)
         self._n_steps = 0
 
+    def set_episode_info(self, **fields: Any) -> None:
+        """:class:`ExperimentInfo` fields for the episodes from the next reset
+        on (a grasp study's cell); None removes one."""
+        unknown = set(fields) - {f for f in ExperimentInfo.__dataclass_fields__}
+        if unknown:
+            raise RecordError(f"unknown ExperimentInfo field(s) {sorted(unknown)}")
+        for k, v in fields.items():
+            if v is None:
+                self._overrides.pop(k, None)
+            else:
+                self._overrides[k] = v
+
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         if self._open:

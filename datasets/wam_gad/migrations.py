@@ -83,6 +83,15 @@ def _v5_curation(conn: sa.Connection) -> None:
     conn.exec_driver_sql("CREATE INDEX ix_experiment_flush ON experiment (last_flush_at)")
 
 
+def _v6_studies(conn: sa.Connection) -> None:
+    # Grasp studies (issue 18): the study table; each episode's study (uuid) and cell of its grid.
+    build_metadata(6).tables["study"].create(conn)
+    json = sa.JSON().compile(dialect=conn.dialect)
+    conn.exec_driver_sql("ALTER TABLE experiment ADD COLUMN study VARCHAR(32)")
+    conn.exec_driver_sql(f"ALTER TABLE experiment ADD COLUMN study_cell {json}")
+    conn.exec_driver_sql("CREATE INDEX ix_experiment_study ON experiment (study)")
+
+
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(2, "experiment.replay_of: lineage of re-simulated episodes", _v2_replay_of),
     Migration(3, "controller_tick.wdes5-6, wddes5-6: the 7-DOF arm's Cartesian set point", _v3_cartesian_pose),
@@ -90,6 +99,7 @@ MIGRATIONS: tuple[Migration, ...] = (
               _v4_grasp_contacts),
     Migration(5, "experiment_note, experiment.labels, excluded and deleted_at: curation and the trash",
               _v5_curation),
+    Migration(6, "study, experiment.study and study_cell: grasp studies (wam experiment run)", _v6_studies),
 )
 assert [m.version for m in MIGRATIONS] == list(range(2, LATEST_VERSION + 1))
 

@@ -289,6 +289,8 @@ class ExperimentInfo:
     calibration: Calibration | None = None
     extra: dict = field(default_factory=dict)
     replay_of: int | None = None
+    study: str | None = None           #: the uuid of the grasp study this episode belongs to
+    study_cell: dict | None = None     #: its cell of the study's grid (object, policy, seed, ...)
     uuid: str = field(default_factory=lambda: uuid_mod.uuid4().hex)
     created_at: datetime | None = None
 

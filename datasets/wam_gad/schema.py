@@ -20,6 +20,9 @@ env_step           Gymnasium step (action, reward, flags, observation)
 grasp_contact      hand–object contact at an instant (position, normal, force,
                    link, friction; the object's centre and size then)
 experiment_note    a person's note on an experiment (the website, ``wam db``)
+study              a grasp study: a grid of episodes run by ``wam experiment
+                   run`` (its name and spec); each of its episodes names it
+                   (``experiment.study``, its uuid) and its cell of the grid
 gad_schema_version applied schema version (see :mod:`wam_gad.migrations`)
 =================  ==========================================================
 
@@ -50,7 +53,7 @@ import sqlalchemy as sa
 
 from .records import CARTESIAN_WIDTH, FINGERS, MAX_JOINTS, STRAIN_GAUGES, Outcome, Source, cartesian_width
 
-LATEST_VERSION = 5
+LATEST_VERSION = 6
 
 # BIGINT primary keys on PostgreSQL; SQLite needs INTEGER to alias the rowid
 # (autoincrement).
@@ -173,6 +176,11 @@ def build_metadata(version: int = LATEST_VERSION) -> sa.MetaData:
                                                              server_default=sa.false()),
                      sa.Column("deleted_at", Time),   # no index: one would draw the listings off created_at's
                      sa.Index("ix_experiment_flush", "last_flush_at")]   # the website's "what changed"
+    if version >= 6:
+        # grasp studies (issue 18): the study's uuid (not its id: it travels with an imported episode)
+        # and the episode's cell of the study's grid
+        exp_cols += [sa.Column("study", sa.String(32)), sa.Column("study_cell", sa.JSON),
+                     sa.Index("ix_experiment_study", "study")]
     sa.Table("experiment", md, *exp_cols)
 
     def owner() -> sa.Column:
@@ -260,6 +268,16 @@ def build_metadata(version: int = LATEST_VERSION) -> sa.MetaData:
             sa.Column("text", sa.Text, nullable=False),
             sa.Index("ix_experiment_note_experiment", "experiment_id", "created_at"),
         )
+    if version >= 6:
+        sa.Table(
+            "study", md,
+            sa.Column("id", Id, primary_key=True, autoincrement=True),
+            sa.Column("uuid", sa.String(32), nullable=False, unique=True),
+            sa.Column("name", sa.String(128), nullable=False),
+            sa.Column("created_at", Time, nullable=False),
+            sa.Column("spec", sa.JSON, nullable=False),       # the parsed spec: axes, policies, seeds
+            sa.Column("spec_text", sa.Text, nullable=False),  # the TOML as written
+        )
     return md
 
 
@@ -275,4 +293,5 @@ hand_sample = T["hand_sample"]
 env_step = T["env_step"]
 grasp_contact = T["grasp_contact"]
 experiment_note = T["experiment_note"]
+study = T["study"]
 schema_version = T["gad_schema_version"]

@@ -87,7 +87,8 @@ def experiment_row(info: ExperimentInfo) -> dict[str, Any]:
         env_kwargs=codec.json_safe(info.env_kwargs, "env_kwargs"), seed=info.seed,
         reset_options=None if info.reset_options is None else codec.json_safe(info.reset_options, "reset_options"),
         policy=info.policy, object=info.object, handedness=info.handedness,
-        extra=codec.json_safe(info.extra, "extra"), replay_of=info.replay_of,
+        extra=codec.json_safe(info.extra, "extra"), replay_of=info.replay_of, study=info.study,
+        study_cell=None if info.study_cell is None else codec.json_safe(info.study_cell, "study_cell"),
         outcome=Outcome.INCOMPLETE.value)
 
 
@@ -150,7 +151,9 @@ def record_from_row(r: sa.RowMapping, calibration: Calibration | None = None) ->
         env_id=r["env_id"], env_module=r["env_module"], env_kwargs=dict(r["env_kwargs"]), seed=r["seed"],
         reset_options=None if r["reset_options"] is None else dict(r["reset_options"]),
         policy=r["policy"], object=r["object"], handedness=r["handedness"], calibration=calibration,
-        extra=dict(r["extra"]), replay_of=r["replay_of"], uuid=r["uuid"], created_at=as_utc(r["created_at"]))
+        extra=dict(r["extra"]), replay_of=r["replay_of"], study=r["study"],
+        study_cell=None if r["study_cell"] is None else dict(r["study_cell"]), uuid=r["uuid"],
+        created_at=as_utc(r["created_at"]))
     return ExperimentRecord(id=int(r["id"]), info=info, outcome=Outcome(r["outcome"]),
                             ended_at=as_utc(r["ended_at"]), last_flush_at=as_utc(r["last_flush_at"]),
                             n_ticks=int(r["n_ticks"]), n_tracking=int(r["n_tracking"]),

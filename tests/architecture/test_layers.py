@@ -37,7 +37,8 @@ MAY_IMPORT_MODULES = {
     # pure functions of contacts (numpy, scipy), which the simulation's contacts offer as a method
     "wam_env": {"wam_gad.records", "wam_gad.analysis", "wam_gad.analysis.quality"},
 }
-APPLICATION = {"wam_env.cli", "wam_env.commands", "wam_env.resim"}
+# the command line and what its commands run against the database: the demo, re-simulation, grasp studies
+APPLICATION = {"wam_env.cli", "wam_env.commands", "wam_env.resim", "wam_env.studies.cli", "wam_env.studies.runner"}
 # third-party packages a layer must not need (a lab PC runs the drivers without them)
 MAY_NOT_USE = {
     "wam_description": {"mujoco", "pinocchio", "gymnasium", "rerun", "scipy"},
@@ -135,12 +136,18 @@ def _function_level_project_imports(name: str) -> list[tuple[str, int]]:
     return out
 
 
+# lazy imports of a project module that needs an optional extra, with the reason
+LAZY_FOR_AN_EXTRA = {("wam_env.policies", ".bc"): "behaviour cloning needs torch (the rl extra); the scripted "
+                                                   "grasp and SB3 models do not"}
+
+
 def test_no_function_level_import_of_a_project_module():
     """Imports at module level, where a cycle or a layer break shows; only a
-    command-line module may load its subcommands' code lazily, to start fast."""
+    command-line module may load its subcommands' code lazily, to start fast,
+    and a module may load one that needs an optional extra (listed above)."""
     found = [f"  {m}:{line} imports {t}" for m in sorted(MODULES)
              if not (m.rsplit(".", 1)[-1].endswith("cli") or m in APPLICATION)
-             for t, line in sorted(set(_function_level_project_imports(m)))]
+             for t, line in sorted(set(_function_level_project_imports(m))) if (m, t) not in LAZY_FOR_AN_EXTRA]
     assert not found, "function-level imports of project modules:\n" + "\n".join(found)
 
 

@@ -334,7 +334,7 @@ def _experiment_json(rec: ExperimentRecord, replay_of_uuid: str | None) -> dict[
         "reset_options": i.reset_options, "policy": i.policy, "object": i.object,
         "handedness": i.handedness, "extra": i.extra,
         "calibration_uuid": i.calibration.uuid if i.calibration is not None else None,
-        "replay_of_uuid": replay_of_uuid,
+        "replay_of_uuid": replay_of_uuid, "study": i.study, "study_cell": i.study_cell,
         "grasp": None if rec.grasp is None else rec.grasp.to_json(),
     }
 

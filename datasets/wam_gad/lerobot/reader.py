@@ -90,7 +90,7 @@ def read_lerobot(in_dir: str | os.PathLike) -> Iterator:
             env_id=meta["env_id"], env_module=meta["env_module"], env_kwargs=meta["env_kwargs"], seed=meta["seed"],
             reset_options=meta["reset_options"], policy=meta["policy"], object=meta["object"],
             handedness=meta["handedness"], calibration=cal, extra=meta["extra"], uuid=meta["uuid"],
-            created_at=from_iso(meta["created_at"]))
+            created_at=from_iso(meta["created_at"]), study=meta.get("study"), study_cell=meta.get("study_cell"))
         if level == "controller":
             ticks = _ticks_from(data, data_r.get(e), n) if n else None
         else:

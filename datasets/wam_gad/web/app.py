@@ -56,10 +56,11 @@ from starlette.middleware.trustedhost import TrustedHostMiddleware
 from .. import schema as S
 from ..db import SORT_KEYS, Database, ExperimentFilter
 from ..errors import (CurationError, DatabaseError, ExperimentNotFoundError, ExportError, FilterError, GADError,
-                      ReadOnlyDatabaseError, ReplayError, ViewerError)
+                      ReadOnlyDatabaseError, ReplayError, StudyNotFoundError, ViewerError)
 from ..records import Outcome, Source
 from ..replay import trajectory_distance
 from ..statistics import GROUPS, statistics
+from ..study_report import build_report, report_body
 from ..viewer import LOOPBACK, WebViewer
 from . import svg
 from .series import SIGNALS, Series, check_width, load_series, parse_signal, parse_signals
@@ -160,6 +161,7 @@ def list_query(
         label: str | None = Query(None, description="carries this label"),
         excluded: str | None = Query(None, description="yes: only those excluded; no: only the others"),
         min_epsilon: str | None = Query(None, description="the grasp's epsilon at the hold at least this (0 to 1)"),
+        study: str | None = Query(None, description="a grasp study's uuid: its episodes"),
         sort: str = Query("created", description="one of " + ", ".join(SORT_KEYS)),
         order: str = Query("desc", description="asc or desc"),
         page: int = Query(1, ge=1, le=PAGE_MAX, description=f"page number, from 1 (at most {PAGE_MAX})"),
@@ -183,10 +185,10 @@ def list_query(
         policy=_blank(policy), env_id=_blank(env), since=_when("since", since),
         until=_when("until", until, end_of_day=True), text=_blank(q), label=_blank(label),
         excluded=None if ex is None else ex == "yes", min_epsilon=None if eps is None else eps_v,
-        sort=sort, newest_first=order == "desc", limit=per_page, offset=(page - 1) * per_page)
+        study=_blank(study), sort=sort, newest_first=order == "desc", limit=per_page, offset=(page - 1) * per_page)
     params = {k: v for k, v in dict(type=type, source=source, outcome=outcome, object=object, policy=policy,
                                     env=env, since=since, until=until, q=q, label=label, excluded=excluded,
-                                    min_epsilon=min_epsilon, sort=sort, order=order,
+                                    min_epsilon=min_epsilon, study=study, sort=sort, order=order,
                                     per_page=str(per_page)).items() if _blank(v) is not None}
     return ListQuery(flt, page, per_page, params)
 
@@ -212,7 +214,13 @@ def experiment_detail(db: Database, eid: int) -> dict[str, Any]:
              last_flush_at=rec.last_flush_at.isoformat() if rec.last_flush_at else None,
              duration_s=(rec.ended_at - i.created_at).total_seconds() if rec.ended_at else None,
              grasp=None if rec.grasp is None else rec.grasp.to_json(),
-             notes=[n.to_json() for n in db.notes(eid)])
+             notes=[n.to_json() for n in db.notes(eid)], study=None, study_cell=i.study_cell)
+    if i.study is not None:
+        try:
+            s = db.study(i.study)
+            d["study"] = {"id": s.id, "uuid": s.uuid, "name": s.name}
+        except StudyNotFoundError:              # imported without its study: the uuid is what is known
+            d["study"] = {"id": None, "uuid": i.study, "name": i.study}
     if i.calibration is not None:
         c = i.calibration
         d["calibration"] = {"uuid": c.uuid, "err_mean_m": c.err_mean, "err_max_m": c.err_max,
@@ -760,6 +768,34 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
                 if not s.desired:
                     series.append(replace(s, name=f"#{e} {s.name}"))
         return Response(series_chart(series, name, width, by_experiment=True), media_type="image/svg+xml")
+
+    # ---------------------------------------------------------------- grasp studies (wam experiment)
+    def study_report(sid: int):
+        try:
+            study = db.study(sid)
+        except StudyNotFoundError as e:
+            raise HTTPException(404, str(e)) from None
+        return memo.get(("study", sid, writes[0], table_stamp(db)), lambda: build_report(db, study))
+
+    @app.get("/api/studies", tags=["api"])
+    def api_studies() -> list[dict[str, Any]]:
+        """Every grasp study: id, uuid, name, creation time, episodes."""
+        return [{"id": s.id, "uuid": s.uuid, "name": s.name, "created_at": s.created_at.isoformat(),
+                 "episodes": db.count(ExperimentFilter(study=s.uuid))} for s in db.studies()]
+
+    @app.get("/api/studies/{sid}", tags=["api"])
+    def api_study(sid: Eid) -> dict[str, Any]:
+        """One study's report: rates with 95 % intervals, ε's ROC AUC, distributions, failure modes."""
+        return study_report(sid).to_json()
+
+    @app.get("/studies", response_class=HTMLResponse, include_in_schema=False)
+    def page_studies(request: Request) -> Response:
+        return templates.TemplateResponse(request, "studies.html", {"studies": api_studies()})
+
+    @app.get("/studies/{sid}", response_class=HTMLResponse, include_in_schema=False)
+    def page_study(request: Request, sid: Eid) -> Response:
+        rep = study_report(sid)
+        return templates.TemplateResponse(request, "study.html", {"s": rep.study, "body": report_body(rep)})
 
     @app.get("/trash", response_class=HTMLResponse, include_in_schema=False)
     def page_trash(request: Request) -> Response:

@@ -1,0 +1,62 @@
+"""A policy by name, for evaluation and grasp experiments: ``scripted`` (the
+scripted grasp, optionally with its parameters), a behaviour-cloned ``.pt``
+(:mod:`wam_env.bc`) or a stable-baselines3 ``.zip`` (SAC or PPO)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+
+from .cli_args import missing_extra
+from .errors import EnvConfigError
+from .scripted import ScriptedGrasp, ScriptParameters
+
+
+@dataclass
+class Policy:
+    """``act(obs, info) -> action``; ``start(info)`` with each reset's info;
+    ``name`` as the grasp database records it."""
+
+    name: str
+    act: Callable[[Any, dict], Any]
+    start: Callable[[dict], None]
+
+
+def load_policy(which: str, env: gym.Env, *, algo: str | None = None,
+                params: ScriptParameters | None = None) -> Policy:
+    """``which``: ``scripted`` or a path to a ``.pt`` or ``.zip`` model; ``algo``
+    (``sac``/``ppo``) names an SB3 model's class (else both are tried)."""
+    if which == "scripted":
+        p = ScriptedGrasp(env, params)
+        return Policy("scripted", p, p.reset)
+    if params is not None:
+        raise EnvConfigError(f"script parameters are for the scripted grasp, not for the model {which}")
+    if which.endswith(".pt"):
+        try:
+            from .bc import BCPolicy
+        except ModuleNotFoundError as e:
+            raise missing_extra(e) from None
+        p = BCPolicy(which, env)
+        return Policy(which, p, p.reset)
+    try:
+        from stable_baselines3 import PPO, SAC
+    except ModuleNotFoundError as e:
+        raise missing_extra(e) from None
+    classes = {"sac": (SAC,), "ppo": (PPO,)}.get(algo or "", (SAC, PPO))
+    model = None
+    for cls in classes:
+        try:
+            model = cls.load(which, env=env, device="cpu")
+            break
+        except Exception:  # noqa: BLE001 - the wrong class for this file, or no such file
+            if algo:
+                raise
+    if model is None:
+        raise EnvConfigError(f"could not load {which} as {' or '.join(c.__name__ for c in classes)}")
+    return Policy(which, lambda obs, info: model.predict(obs, deterministic=True)[0], lambda info: None)
+
+
+__all__ = ["Policy", "load_policy"]
