@@ -33,7 +33,7 @@ def run(name: str, seeds: int) -> dict:
     for seed in range(seeds):
         obs, info = env.reset(seed=seed)
         policy.reset(info)
-        while True:
+        while True:                        # run_episode's loop, counting the steps
             obs, _, term, trunc, info = env.step(policy(obs, info))
             steps += 1
             if term or trunc:

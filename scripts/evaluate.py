@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         policy = load_policy("scripted" if args.scripted else args.model, env, algo=args.algo)
     except EnvConfigError as e:
-        ap.error(f"--model: {e}")
+        ap.error(f"--scripted: {e}" if args.scripted else f"--model: {e}")
     act, start_episode = policy.act, policy.start
 
     results = []

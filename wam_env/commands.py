@@ -59,7 +59,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                                    "what each is and where its numbers come from. --thumbnails renders each on "
                                    "the table (MuJoCo, offscreen) with a contact sheet objects.png.")
     o.add_argument("--format", choices=["text", "markdown", "json"], default="text",
-                   help="a table, the Markdown of docs/objects.md, or one JSON object per line")
+                   help="a table, the Markdown of the library's README, or one JSON object per line")
     o.add_argument("--thumbnails", type=Path, default=None, metavar="DIR",
                    help="also write DIR/NAME.png for each object and DIR/objects.png (default: none)")
     o.add_argument("--size", type=int, default=240, help="thumbnail size in pixels")
@@ -113,8 +113,7 @@ def list_objects(args: argparse.Namespace) -> int:
         print(f"{'object':14s} {'family':6s} {'size (mm)':>17s} {'parts':>5s} {'kg/m³':>9s} {'mass g':>7s}  what it is")
         for r in rows:
             size = "×".join(f"{x:g}" for x in r["size_mm"])
-            rho = "-" if r["density_kg_m3"] is None else "+".join(
-                f"{x:g}" for x in [r["density_kg_m3"], *r["part_densities_kg_m3"]])
+            rho = r["density_text"]
             print(f"{r['name']:14s} {r['family']:6s} {size:>17s} {r['parts']:5d} {rho:>9s} {r['mass_g']:7g}  "
                   f"{r['description']}")
     if args.thumbnails is not None:

@@ -46,16 +46,15 @@ def load_policy(which: str, env: gym.Env, *, algo: str | None = None,
     except ModuleNotFoundError as e:
         raise missing_extra(e) from None
     classes = {"sac": (SAC,), "ppo": (PPO,)}.get(algo or "", (SAC, PPO))
-    model = None
+    model, errors = None, []
     for cls in classes:
         try:
             model = cls.load(which, env=env, device="cpu")
             break
-        except Exception:  # noqa: BLE001 - the wrong class for this file, or no such file
-            if algo:
-                raise
+        except Exception as e:  # noqa: BLE001 - the wrong class for this file, or no such file
+            errors.append(f"{cls.__name__}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}")
     if model is None:
-        raise EnvConfigError(f"could not load {which} as {' or '.join(c.__name__ for c in classes)}")
+        raise EnvConfigError(f"could not load {which} as a stable-baselines3 model ({'; '.join(errors)})")
     return Policy(which, lambda obs, info: model.predict(obs, deterministic=True)[0], lambda info: None)
 
 

@@ -19,26 +19,25 @@ axis turned to −z).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import gymnasium as gym
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .errors import EnvConfigError
-from wam_description.objects import OBJECTS
+from wam_description.objects import FAMILIES, OBJECTS
 
 
 @dataclass
 class ScriptParameters:
     """Heights are of the tool point (the palm centre, 1 cm in front of the
-    palm surface) relative to the top of the object; times in seconds."""
+    palm surface) relative to the top of the object, except
+    ``min_tool_height`` (above the table); times in seconds. A table's keys
+    are shape families (``wam_description.objects.FAMILIES``) or objects, an
+    object's entry before its family's."""
 
     approach_height: float = 0.10     # m above the object's top
-    # per family or object, m above the table the tool point stays while
-    # grasping (default below): the open fingertips reach about 0.11 m below
-    # it, so a low object is grasped from there, not from its top
-    min_tool_height: dict | None = None
     grasp_height: dict | None = None  # per family or object, m relative to the top (default below)
     position_tolerance: float = 0.008  # m: close enough to move to the next phase
     align_tolerance: float = 0.002    # m, horizontal alignment required before closing
@@ -53,10 +52,27 @@ class ScriptParameters:
     offset: dict | None = None        # per family or object, m along the hand's y axis (towards the thumb, finger 3)
     squeeze: dict | None = None       # per family or object, see squeeze_margin
     stall_rate: float = 0.1           # rad/s: fingers slower than this while closing rest on the object
+    # per family or object, m above the table the tool point stays while
+    # grasping (default below): the open fingertips reach about 0.11 m below
+    # it, so a low object is grasped from there, not from its top
+    min_tool_height: dict | None = None
+
+    def __post_init__(self) -> None:
+        self.check()
+
+    def check(self) -> None:
+        """Every table's keys are families or objects (a misspelt key would be ignored)."""
+        known = set(FAMILIES) | set(OBJECTS)
+        for f in fields(self):
+            table = getattr(self, f.name)
+            if isinstance(table, dict):
+                bad = sorted(set(table) - known)
+                if bad:
+                    raise ValueError(f"ScriptParameters.{f.name}: unknown key(s) {', '.join(bad)}; a key is a "
+                                     f"family ({', '.join(FAMILIES)}) or an object (wam objects)")
 
     # Each table is by the object's family (the cross-section the fingers
-    # meet, wam_description.objects.FAMILIES); an override may name a family
-    # or one object.
+    # meet); an override may name a family or one object.
     def _pick(self, name: str, table: dict, override: dict | None):
         family = OBJECTS[name].family
         if override:
@@ -70,38 +86,38 @@ class ScriptParameters:
         # the palm's face is at the tool point: stop just above the top; the
         # ball is lower than the open fingers are long (0.10 m): stop higher so
         # that the closing tips pass under its equator before the table
-        return self._pick(name, {"box": 0.003, "round": 0.003, "ball": 0.035, "bar": 0.003}, self.grasp_height)
+        return self._pick(name, {"flat": 0.003, "round": 0.003, "ball": 0.035, "bar": 0.003}, self.grasp_height)
 
     def floor(self, name: str) -> float:
         # measured (5 seeds each): a cube, a bar of soap, a D cell 1-4/5 at
         # 0.10 m, 5/5 at 0.115 m; a lying bar is pinched lower, its round
         # side below the fingertips (screwdriver, hammer 0/6 at 0.115 m, 3-4/6 at 0.105 m)
-        return self._pick(name, {"box": 0.115, "round": 0.115, "ball": 0.115, "bar": 0.105}, self.min_tool_height)
+        return self._pick(name, {"flat": 0.115, "round": 0.115, "ball": 0.115, "bar": 0.105}, self.min_tool_height)
 
     def spread_action(self, name: str, across_hand_y: bool = True) -> float:
         # fingers 1 and 2 side by side opposite the thumb (a two-sided squeeze
         # along the hand's y axis); a bar lying along the hand's y axis is
         # squeezed along its x instead, between fingers 1 and 2 spread to π
         bar = -1.0 if across_hand_y else 1.0
-        return self._pick(name, {"box": -1.0, "round": -1.0, "ball": -1.0, "bar": bar}, self.spread)
+        return self._pick(name, {"flat": -1.0, "round": -1.0, "ball": -1.0, "bar": bar}, self.spread)
 
     def squeeze_margin(self, name: str) -> float | None:
         """rad the finger target is set past the contact once the fingers
         have stopped on the object (None: keep closing at full force). A
         light squeeze for round sides: a finger pushing hard slides its tip
         along the curved side and squeezes the bottle out."""
-        return self._pick(name, {"box": None, "round": 0.05, "ball": None, "bar": None}, self.squeeze)
+        return self._pick(name, {"flat": None, "round": 0.05, "ball": None, "bar": None}, self.squeeze)
 
     def contact_depth(self, name: str) -> float:
         # m below the tool point where the closing fingers meet the object
-        return min({"box": 0.07, "round": 0.085, "ball": 0.075, "bar": 0.085}[OBJECTS[name].family], 2 * OBJECTS[name].half_height)
+        return min({"flat": 0.07, "round": 0.085, "ball": 0.075, "bar": 0.085}[OBJECTS[name].family], 2 * OBJECTS[name].half_height)
 
     def offset_y(self, name: str) -> float:
-        return self._pick(name, {"box": 0.0, "round": 0.0, "ball": 0.0, "bar": 0.0}, self.offset)
+        return self._pick(name, {"flat": 0.0, "round": 0.0, "ball": 0.0, "bar": 0.0}, self.offset)
 
     def shape(self, name: str) -> float:
         # fingers open flat while approaching
-        return self._pick(name, {"box": -1.0, "round": -1.0, "ball": -1.0, "bar": -1.0}, self.preshape)
+        return self._pick(name, {"flat": -1.0, "round": -1.0, "ball": -1.0, "bar": -1.0}, self.preshape)
 
 
 class ScriptedGrasp:

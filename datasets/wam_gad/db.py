@@ -312,6 +312,11 @@ class StudyRecord:
     spec_text: str
 
 
+def _study_of(r) -> StudyRecord:
+    return StudyRecord(int(r["id"]), r["uuid"], r["name"], store.as_utc(r["created_at"]), dict(r["spec"]),
+                       r["spec_text"])
+
+
 @dataclass(frozen=True, eq=False)
 class Episode:
     """One stored experiment with all its samples."""
@@ -626,15 +631,15 @@ class Database:
         return cols, rows
 
     # ---------------------------------------------------------------- grasp studies
-    def add_study(self, name: str, spec: dict, spec_text: str, uuid: str | None = None) -> StudyRecord:
-        """Record a new grasp study; ``uuid`` given (an import) keeps the study's identity."""
-        if not name or len(name) > 128 or "\x00" in name:
-            raise CurationError(f"a study's name is 1 to 128 characters without NUL, got {name!r}")
-        row = {"uuid": uuid or uuid_mod.uuid4().hex, "name": name, "created_at": datetime.now(timezone.utc),
+    def add_study(self, name: str, spec: dict, spec_text: str) -> StudyRecord:
+        """Record a new grasp study (its spec as parsed, and as written)."""
+        if not name or len(name) > 128 or "\x00" in name or name.isdigit():
+            raise CurationError(f"a study's name is 1 to 128 characters, not only digits, without NUL; got {name!r}")
+        row = {"uuid": uuid_mod.uuid4().hex, "name": name, "created_at": datetime.now(timezone.utc),
                "spec": codec.json_safe(spec, "study spec"), "spec_text": spec_text}
         with self.writing() as conn:
-            sid = conn.execute(S.study.insert().returning(S.study.c.id), row).scalar_one()
-        return StudyRecord(int(sid), row["uuid"], name, row["created_at"], dict(row["spec"]), spec_text)
+            row["id"] = conn.execute(S.study.insert().returning(S.study.c.id), row).scalar_one()
+        return _study_of(row)
 
     def study(self, key: int | str) -> StudyRecord:
         """A study by id, uuid or name (the newest of that name)."""
@@ -648,15 +653,13 @@ class Database:
             r = conn.execute(q).mappings().first()
         if r is None:
             raise StudyNotFoundError(key, url=self.display_url)
-        return StudyRecord(int(r["id"]), r["uuid"], r["name"], store.as_utc(r["created_at"]), dict(r["spec"]),
-                           r["spec_text"])
+        return _study_of(r)
 
     def studies(self) -> list[StudyRecord]:
         """Every study, oldest first."""
         with self.reading() as conn:
             rows = conn.execute(sa.select(S.study).order_by(S.study.c.id)).mappings().all()
-        return [StudyRecord(int(r["id"]), r["uuid"], r["name"], store.as_utc(r["created_at"]), dict(r["spec"]),
-                            r["spec_text"]) for r in rows]
+        return [_study_of(r) for r in rows]
 
     def counts(self) -> dict[str, int]:
         """Row counts of every table (for `wam db info`)."""

@@ -161,9 +161,10 @@ class StreamEpisodes(gym.Wrapper):
     def set_episode_info(self, **fields: Any) -> None:
         """:class:`ExperimentInfo` fields for the episodes from the next reset
         on (a grasp study's cell); None removes one."""
-        unknown = set(fields) - {f for f in ExperimentInfo.__dataclass_fields__}
+        known = set(ExperimentInfo.__dataclass_fields__)
+        unknown = set(fields) - known
         if unknown:
-            raise RecordError(f"unknown ExperimentInfo field(s) {sorted(unknown)}")
+            raise RecordError(f"unknown ExperimentInfo field(s) {sorted(unknown)}; its fields: {', '.join(sorted(known))}")
         for k, v in fields.items():
             if v is None:
                 self._overrides.pop(k, None)

@@ -21,11 +21,12 @@ import numpy as np
 
 from .db import Database, ExperimentFilter, StudyRecord
 from .records import Outcome
-from .statistics import FINISHED, Rate
+from .statistics import Rate
 from .store import ExperimentRecord
 from .web import svg
 
 AXES = ("approach", "mass_scale", "friction", "pose_error_mm")
+INTERRUPTED = "interrupted"   #: the label of an episode an interruption cut short (``wam experiment run``)
 
 
 def roc_auc(scores: np.ndarray, positive: np.ndarray) -> float | None:
@@ -98,8 +99,9 @@ def _axis_value(v: Any) -> str:
 def build_report(db: Database, study: StudyRecord) -> StudyReport:
     """The report of ``study`` from the database's records."""
     allrec = db.experiments(ExperimentFilter(study=study.uuid))
-    recs = [r for r in allrec if r.outcome.value in FINISHED and not r.excluded and r.info.study_cell]
-    interrupted = sum(r.outcome == Outcome.INCOMPLETE for r in allrec)
+    recs = [r for r in allrec if r.outcome in (Outcome.SUCCESS, Outcome.FAILURE) and not r.excluded
+            and r.info.study_cell]
+    interrupted = sum(INTERRUPTED in r.labels for r in allrec)
     ok = [r.outcome == Outcome.SUCCESS for r in recs]
     cells = [r.info.study_cell for r in recs]
     by_op = _rates([(f"{c['object']} · {c['policy']}", s) for c, s in zip(cells, ok)])
@@ -142,11 +144,10 @@ def _distributions(rep: StudyReport) -> str:
     import base64
     import io
 
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure      # not pyplot: the website renders in its worker threads
 
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.0))
+    fig = Figure(figsize=(12, 3.0))
+    axes = fig.subplots(1, 3)
     for ax, (groups, label) in zip(axes, ((rep.epsilon, "ε at the hold (L1, 8 cone edges)"),
                                           (rep.held_s, "grip to hold (s)"), (rep.slip_mm, "slip in the hand (mm)"))):
         values = [v for vs in groups.values() for v in vs]
@@ -162,7 +163,6 @@ def _distributions(rep: StudyReport) -> str:
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=80)
-    plt.close(fig)
     return (f"<img id='distributions' alt='ε, hold time and slip, successes and failures' "
             f"src='data:image/png;base64,{base64.b64encode(buf.getvalue()).decode()}'>")
 
@@ -207,13 +207,11 @@ def report_html(rep: StudyReport) -> str:
 
 def report_png(rep: StudyReport, path: Path) -> Path:
     """The headline figures as one PNG: success per object and policy, and ε's ROC curve."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     rows = rep.by_object_policy
-    fig, (a, b) = plt.subplots(1, 2, figsize=(12, max(3.0, 0.28 * len(rows) + 1.2)),
-                               gridspec_kw={"width_ratios": [2, 1]})
+    fig = Figure(figsize=(12, max(3.0, 0.28 * len(rows) + 1.2)))
+    a, b = fig.subplots(1, 2, gridspec_kw={"width_ratios": [2, 1]})
     y = np.arange(len(rows))
     rates = np.array([r["rate"] or 0.0 for r in rows])
     lo = np.clip(rates - np.array([r["ci95"][0] for r in rows]), 0, None)
@@ -235,7 +233,6 @@ def report_png(rep: StudyReport, path: Path) -> Path:
                                                              else f"{rep.epsilon_auc:.3f}"))
     fig.tight_layout()
     fig.savefig(path, dpi=90)
-    plt.close(fig)
     return path
 
 

@@ -19,9 +19,9 @@ import wam_gad
 from wam_description.objects import OBJECTS
 from wam_env.cli import main as run_wam
 from wam_env.errors import EnvConfigError
-from wam_env.studies.runner import INTERRUPTED, TrackingError, run_study
+from wam_env.studies.runner import TrackingError, run_study
 from wam_env.studies.spec import cell_key, parse_spec
-from wam_gad.study_report import build_report, failure_mode, roc_auc
+from wam_gad.study_report import INTERRUPTED, build_report, failure_mode, roc_auc
 from wam_gad.web.app import SiteConfig, create_app
 
 SPEC = """
@@ -165,10 +165,12 @@ def test_failure_modes_name_the_first_contact():
 
 
 @pytest.mark.processes
-def test_a_killed_run_resumes_without_a_duplicate(tmp_path):
-    """`wam experiment run` killed (SIGKILL) mid-study, then run again: each
-    cell ends with exactly one finished episode; the episode the kill cut
-    short stays, incomplete, excluded and labelled interrupted."""
+@pytest.mark.parametrize("how, cut_outcome", [(signal.SIGKILL, "incomplete"), (signal.SIGINT, "aborted")])
+def test_an_interrupted_run_resumes_without_a_duplicate(tmp_path, how, cut_outcome):
+    """`wam experiment run` killed (SIGKILL) or stopped with Ctrl-C (SIGINT)
+    mid-episode, then run again: each cell ends with exactly one finished
+    episode; the episode cut short stays (incomplete after a kill, aborted
+    after Ctrl-C), excluded and labelled interrupted."""
     spec = tmp_path / "study.toml"
     spec.write_text('name = "killed"\nobjects = ["box"]\nseeds = 6\n')
     db_path = tmp_path / "gad.sqlite"
@@ -189,15 +191,18 @@ def test_a_killed_run_resumes_without_a_duplicate(tmp_path):
                 break
             time.sleep(0.05)
         assert proc.poll() is None, f"the run ended before it could be killed: {proc.stderr.read()[-2000:]}"
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=60)
+        os.killpg(proc.pid, how)
+        code = proc.wait(timeout=120)
+        if how == signal.SIGINT:
+            assert code == 130, proc.stderr.read()[-2000:]
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     assert run_wam(["experiment", "run", str(spec), "--db", str(db_path), "-q"]) == 0
     with wam_gad.Database(db_path) as db:
         recs = db.experiments(wam_gad.ExperimentFilter(study=db.study("killed").uuid))
-    finished = [r for r in recs if r.outcome.value != "incomplete"]
-    cut = [r for r in recs if r.outcome.value == "incomplete"]
+    finished = [r for r in recs if r.outcome.value in ("success", "failure")]
+    cut = [r for r in recs if r.outcome.value not in ("success", "failure")]
     assert sorted(r.info.study_cell["seed"] for r in finished) == list(range(6))       # every cell once
-    assert len(cut) >= 1 and all(r.excluded and INTERRUPTED in r.labels for r in cut)
+    assert len(cut) == 1 and cut[0].outcome.value == cut_outcome
+    assert cut[0].excluded and INTERRUPTED in cut[0].labels

@@ -66,6 +66,10 @@ def run(args: argparse.Namespace) -> int:
         except EnvConfigError as e:
             print(f"wam experiment run: {e}", file=sys.stderr)
             return 2
+        except KeyboardInterrupt:
+            print(f"wam experiment run: interrupted; the episode it cut short is kept, excluded and labelled "
+                  f"interrupted; run the same spec again to resume", file=sys.stderr)
+            return 130
         say(f"study {s.study.name!r} (id {s.study.id}): ran {s.run} episodes ({s.successes} succeeded), "
             f"{s.skipped} were done; report: wam experiment report {s.study.id}")
         print(json.dumps({"study": s.study.id, "uuid": s.study.uuid, "cells": s.cells, "ran": s.run,

@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-import wam_env  # noqa: F401  (registers the environments)
 from wam_description.objects import OBJECTS
 from wam_gad import Database, ExperimentFilter, Outcome, RecordEpisodes, StudyRecord, StudyNotFoundError
+from wam_gad.study_report import INTERRUPTED
 
 from ..errors import EnvConfigError
 from ..policies import load_policy
@@ -29,13 +29,15 @@ from .spec import StudySpec, cell_key
 
 say = logging.getLogger("wam").info
 EXPERIMENT_TYPE = "study"
-INTERRUPTED = "interrupted"
 
 
 class TrackingError(gym.ObservationWrapper):
     """The tracked object position the policy sees, off by ``offset`` (m, base
-    frame): a pose perturbation of the grasp (the recorder, inside, keeps
-    what the environment observed)."""
+    frame): a pose perturbation of the grasp. It shifts every entry derived
+    from the tracked position: the observation's object position and object −
+    tool, the achieved goal (the tracked position) and the desired goal (0.1 m
+    above the tracked rest). The recorder, inside, keeps what the environment
+    observed."""
 
     def __init__(self, env: gym.Env, offset_m: np.ndarray):
         super().__init__(env)
@@ -51,7 +53,8 @@ class TrackingError(gym.ObservationWrapper):
         o = obs["observation"].copy()
         o[self._pos] += self.offset
         o[self._rel] += self.offset
-        return {**obs, "observation": o}
+        return {**obs, "observation": o, "achieved_goal": obs["achieved_goal"] + self.offset,
+                "desired_goal": obs["desired_goal"] + self.offset}
 
 
 @dataclass
@@ -69,6 +72,8 @@ def open_study(db: Database, spec: StudySpec) -> StudyRecord:
     try:
         found = db.study(spec.name)
     except StudyNotFoundError:
+        found = None
+    if found is None or found.name != spec.name:      # (a name is never all digits: spec.parse_spec)
         return db.add_study(spec.name, spec.to_json(), spec.text)
     mine = spec.to_json()
     if found.spec != mine:
@@ -79,73 +84,92 @@ def open_study(db: Database, spec: StudySpec) -> StudyRecord:
 
 
 def finished_cells(db: Database, study: StudyRecord) -> tuple[set[str], list[int]]:
-    """Keys of the cells with a finished episode, and the ids of incomplete ones not yet marked."""
+    """Keys of the cells with a finished episode (a success or a failure), and
+    the ids of those an interruption cut short not yet marked: left incomplete
+    (a kill) or aborted (Ctrl-C closes the open episode as aborted; a study's
+    episode always runs to its end otherwise)."""
     done, stale = set(), []
     for r in db.experiments(ExperimentFilter(study=study.uuid)):
-        if r.outcome == Outcome.INCOMPLETE:
-            if not r.excluded:
-                stale.append(r.id)
-        elif r.info.study_cell is not None:
+        if r.outcome in (Outcome.SUCCESS, Outcome.FAILURE) and r.info.study_cell is not None:
             done.add(cell_key(r.info.study_cell))
+        elif r.outcome in (Outcome.INCOMPLETE, Outcome.ABORTED) and INTERRUPTED not in r.labels:
+            stale.append(r.id)
     return done, stale
+
+
+def mark_interrupted(db: Database, ids) -> None:
+    """Episodes an interruption cut short: kept, but out of analyses."""
+    for eid in ids:
+        db.set_excluded(eid, True)
+        db.set_labels(eid, [INTERRUPTED])
 
 
 def run_study(db: Database, spec: StudySpec, *, progress: bool = True,
               on_episode: Callable[[dict, bool], None] | None = None) -> RunSummary:
-    """Run (or resume) ``spec``'s study into ``db``."""
-    study = open_study(db, spec)
+    """Run (or resume) ``spec``'s study into ``db``. Interrupted (Ctrl-C), the
+    episode it cut short is marked before the interruption goes on."""
+    # the environment is made before the study is recorded: a bad env or env_kwargs is refused first
+    env = _make(spec, spec.objects[0])
+    try:
+        study = open_study(db, spec)
+    except BaseException:
+        env.close()
+        raise
     done, stale = finished_cells(db, study)
-    for eid in stale:                     # left by an interruption: kept, but out of analyses
-        db.set_excluded(eid, True)
-        db.set_labels(eid, [INTERRUPTED])
+    mark_interrupted(db, stale)
     cells = spec.cells()
     todo = [c for c in cells if cell_key(c) not in done]
     say(f"study {study.name!r} (id {study.id}): {len(cells)} episodes, {len(cells) - len(todo)} done"
         + (f", {len(stale)} interrupted ones marked" if stale else "") + f"; running {len(todo)}")
     from tqdm import tqdm
 
-    envs: dict[str, tuple] = {}
-    successes = 0
-    bar = tqdm(todo, desc=f"study {study.name}", unit="episode", disable=not progress, mininterval=1.0)
+    rec = RecordEpisodes(env, db, experiment_type=EXPERIMENT_TYPE, description=spec.description or f"study {spec.name}")
+    current, policies, successes = spec.objects[0], {}, 0
     try:
-        for cell in bar:
-            obj = cell["object"]
-            if obj not in envs:
-                for rec, _ in envs.values():
-                    rec.close()
-                envs.clear()
-                base = gym.make(spec.env, objects=(obj,), **spec.env_kwargs)
-                rec = RecordEpisodes(base, db, experiment_type=EXPERIMENT_TYPE,
+        for cell in tqdm(todo, desc=f"study {study.name}", unit="episode", disable=not progress, mininterval=1.0):
+            if cell["object"] != current:          # cells are object-major: one environment per object
+                rec.close()
+                current, policies = cell["object"], {}
+                rec = RecordEpisodes(_make(spec, current), db, experiment_type=EXPERIMENT_TYPE,
                                      description=spec.description or f"study {spec.name}")
-                envs[obj] = (rec, {})
-            rec, policies = envs[obj]
             key = (cell["policy"], cell["approach"])
             if key not in policies:
                 params = spec.approach(cell["approach"]).script_parameters() if cell["policy"] == "scripted" else None
                 policies[key] = load_policy(cell["policy"], rec, params=params)
             policy = policies[key]
-            env = TrackingError(rec, np.asarray(cell["pose_error_mm"], float) / 1000.0)
+            seen = TrackingError(rec, np.asarray(cell["pose_error_mm"], float) / 1000.0)
             rec.set_episode_info(study=study.uuid, study_cell=cell, policy=policy.name)
             options = {}
             if cell["mass_scale"] is not None:
-                options["object_mass"] = cell["mass_scale"] * OBJECTS[obj].nominal_mass
+                options["object_mass"] = cell["mass_scale"] * OBJECTS[cell["object"]].nominal_mass
             if cell["friction"] is not None:
                 options["object_friction"] = cell["friction"]
-            obs, info = env.reset(seed=cell["seed"], options=options or None)
+            obs, info = seen.reset(seed=cell["seed"], options=options or None)
             policy.start(info)
             while True:
-                obs, _, term, trunc, info = env.step(policy.act(obs, info))
+                obs, _, term, trunc, info = seen.step(policy.act(obs, info))
                 if term or trunc:
                     break
             ok = bool(info.get("is_success"))
             successes += ok
             if on_episode is not None:
                 on_episode(cell, ok)
-    finally:
-        for rec, _ in envs.values():
-            rec.close()
+    except BaseException:
+        cut = rec.experiment_id
+        rec.close()
+        if cut is not None and db.experiment(cut).outcome not in (Outcome.SUCCESS, Outcome.FAILURE):
+            mark_interrupted(db, [cut])
+        raise
+    rec.close()
     return RunSummary(study, len(cells), len(cells) - len(todo), len(todo), successes, len(stale))
 
 
-__all__ = ["EXPERIMENT_TYPE", "INTERRUPTED", "RunSummary", "TrackingError", "finished_cells", "open_study",
-           "run_study"]
+def _make(spec: StudySpec, obj: str) -> gym.Env:
+    try:
+        return gym.make(spec.env, objects=(obj,), **spec.env_kwargs)
+    except (gym.error.Error, TypeError) as e:
+        raise EnvConfigError(f"env {spec.env!r} with env_kwargs {spec.env_kwargs}: {e}") from None
+
+
+__all__ = ["EXPERIMENT_TYPE", "INTERRUPTED", "RunSummary", "TrackingError", "finished_cells", "mark_interrupted",
+           "open_study", "run_study"]

@@ -37,6 +37,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
+
 from wam_description.objects import OBJECTS
 
 from ..errors import EnvConfigError
@@ -125,8 +127,9 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
     if unknown:
         raise _err(where, f"unknown key(s) {', '.join(unknown)}; a spec has {', '.join(sorted(_TOP))}")
     name = d.get("name")
-    if not isinstance(name, str) or not name.strip() or len(name) > 128:
-        raise _err(where, f"name: a study's name (1-128 characters) is required, got {name!r}")
+    if not isinstance(name, str) or not name.strip() or len(name) > 128 or name.strip().isdigit():
+        raise _err(where, f"name: a study's name (1-128 characters, not only digits: those are ids) is required, "
+                          f"got {name!r}")
     objects = d.get("objects")
     if objects == "library":
         objects = list(OBJECTS)
@@ -151,8 +154,14 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
         raise _err(where, f"seeds: a count (1-100000) or a list of distinct seeds >= 0, got {seeds!r}")
     env_kwargs = d.get("env_kwargs", {})
     if not isinstance(env_kwargs, dict) or "objects" in env_kwargs:
-        raise _err(where, "env_kwargs: a table of gym.make keywords other than objects (objects is its own key)")
+        raise _err(where, f"env_kwargs: a table of gym.make keywords other than objects (objects is its own key), "
+                          f"got {env_kwargs!r}")
+    env = str(d.get("env", "WAMGrasp-v0"))
+    if env not in gym.registry:
+        raise _err(where, f"env: {env!r} is not a registered environment; the grasp task's: WAMGrasp-v0, "
+                          "WAMGraspReal-v0")
     approaches = []
+    defaults = ScriptParameters()
     fields = {f.name for f in dataclasses.fields(ScriptParameters)}
     for k, a in enumerate(d.get("approach", [{"name": DEFAULT_APPROACH}])):
         if not isinstance(a, dict) or not isinstance(a.get("name"), str) or not a["name"]:
@@ -162,13 +171,27 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
         if bad:
             raise _err(where, f"approach {a['name']!r}: unknown parameter(s) {', '.join(bad)}; the scripted "
                               f"grasp's: {', '.join(sorted(fields))}")
+        for key, v in params.items():
+            want = getattr(defaults, key)
+            if isinstance(want, (int, float)) and not isinstance(want, bool):
+                ok = isinstance(v, (int, float)) and not isinstance(v, bool)
+            else:                                       # the per-family or per-object tables
+                ok = isinstance(v, dict) and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                 for x in v.values())
+            if not ok:
+                kind = "a number" if isinstance(want, (int, float)) else "a table of numbers by family or object"
+                raise _err(where, f"approach {a['name']!r}: {key} must be {kind}, got {v!r}")
         try:
-            ScriptParameters(**params)
-        except TypeError as e:
+            ScriptParameters(**params).check()
+        except (TypeError, ValueError) as e:
             raise _err(where, f"approach {a['name']!r}: {e}") from None
         approaches.append(Approach(a["name"], params))
-    if len({a.name for a in approaches}) != len(approaches):
-        raise _err(where, "approach: names must differ")
+    names = [a.name for a in approaches]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise _err(where, f"approach: each name once, got {', '.join(map(repr, twice))} more than once")
+    if any(p != "scripted" for p in policies) and DEFAULT_APPROACH not in names:
+        raise _err(where, f"approach: a model policy runs with the approach {DEFAULT_APPROACH!r}; name one so")
     perturb = d.get("perturb", {})
     if not isinstance(perturb, dict) or set(perturb) - _PERTURB:
         raise _err(where, f"perturb: a table of {', '.join(sorted(_PERTURB))}, got {perturb!r}")
@@ -180,7 +203,7 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
                                                         and abs(x) <= 100 for x in e) for e in errs):
         raise _err(where, f"perturb.pose_error_mm: a list of [dx, dy] pairs within ±100 mm, got {errs!r}")
     return StudySpec(name=name.strip(), objects=tuple(objects), policies=tuple(policies), seeds=seeds,
-                     description=str(d.get("description", "")), env=str(d.get("env", "WAMGrasp-v0")),
+                     description=str(d.get("description", "")), env=env,
                      env_kwargs=dict(env_kwargs), approaches=tuple(approaches), mass_scale=mass, friction=mu,
                      pose_error_mm=tuple((float(x), float(y)) for x, y in errs), text=text)
 

@@ -72,6 +72,7 @@ ID_MAX = 2 ** 63 - 1
 EXPORT_TIMEOUT_S = 900.0
 EXPORTS_AT_ONCE = 2          #: downloads made at the same time (each a child process of seconds of CPU)
 Eid = Annotated[int, PathParam(ge=1, le=ID_MAX, description="the experiment's id")]
+Sid = Annotated[int, PathParam(ge=1, le=ID_MAX, description="the study's id")]
 LOOPBACK_HOSTS = ["127.0.0.1", "localhost", "::1", "[::1]"]
 COOKIE = "wam_token"
 
@@ -771,11 +772,16 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
 
     # ---------------------------------------------------------------- grasp studies (wam experiment)
     def study_report(sid: int):
+        """The study's report and its page body, made once per state of the database."""
         try:
             study = db.study(sid)
         except StudyNotFoundError as e:
             raise HTTPException(404, str(e)) from None
-        return memo.get(("study", sid, writes[0], table_stamp(db)), lambda: build_report(db, study))
+
+        def make():
+            rep = build_report(db, study)
+            return rep, report_body(rep)
+        return memo.get(("study", sid, writes[0], table_stamp(db)), make)
 
     @app.get("/api/studies", tags=["api"])
     def api_studies() -> list[dict[str, Any]]:
@@ -784,18 +790,18 @@ def create_app(db: Database, config: SiteConfig | None = None) -> FastAPI:
                  "episodes": db.count(ExperimentFilter(study=s.uuid))} for s in db.studies()]
 
     @app.get("/api/studies/{sid}", tags=["api"])
-    def api_study(sid: Eid) -> dict[str, Any]:
+    def api_study(sid: Sid) -> dict[str, Any]:
         """One study's report: rates with 95 % intervals, ε's ROC AUC, distributions, failure modes."""
-        return study_report(sid).to_json()
+        return study_report(sid)[0].to_json()
 
     @app.get("/studies", response_class=HTMLResponse, include_in_schema=False)
     def page_studies(request: Request) -> Response:
         return templates.TemplateResponse(request, "studies.html", {"studies": api_studies()})
 
     @app.get("/studies/{sid}", response_class=HTMLResponse, include_in_schema=False)
-    def page_study(request: Request, sid: Eid) -> Response:
-        rep = study_report(sid)
-        return templates.TemplateResponse(request, "study.html", {"s": rep.study, "body": report_body(rep)})
+    def page_study(request: Request, sid: Sid) -> Response:
+        rep, body = study_report(sid)
+        return templates.TemplateResponse(request, "study.html", {"s": rep.study, "body": body})
 
     @app.get("/trash", response_class=HTMLResponse, include_in_schema=False)
     def page_trash(request: Request) -> Response:

@@ -88,7 +88,7 @@ def _box(name: str, lx: float, ly: float, lz: float, *, density: float, rgba: st
          source: str) -> ObjectSpec:
     hx, hy, hz = lx / 2, ly / 2, lz / 2
     return _object(name, [box(hx, hy, hz, (0.0, 0.0, hz))], [np.add(m, (0, 0, hz)) for m in box_markers(hx, hy, hz)],
-                   density=density, rgba=rgba, family="box", description=description, source=source)
+                   density=density, rgba=rgba, family="flat", description=description, source=source)
 
 
 def _prism(name: str, sides: int, r: float, h: float, *, density: float, rgba: str, description: str,
@@ -98,7 +98,7 @@ def _prism(name: str, sides: int, r: float, h: float, *, density: float, rgba: s
     ri = r * np.cos(np.pi / sides)                      # the faces' distance from the axis
     side = (ri + 0.007) * np.array([np.cos(np.pi / sides), np.sin(np.pi / sides)])
     markers = cap_markers(0.8 * ri, h, 0.0, 0.4 * h)[:3] + ((side[0], side[1], 0.4 * h),)
-    return _object(name, parts, markers, density=density, rgba=rgba, family="box" if sides <= 4 else "round",
+    return _object(name, parts, markers, density=density, rgba=rgba, family="flat" if sides <= 4 else "round",
                    description=description, source=source)
 
 
@@ -134,7 +134,7 @@ def _library() -> dict[str, ObjectSpec]:
     objs: list[ObjectSpec] = [
         # the thesis-era primitives, unchanged (sizes fixed; mass drawn from the range)
         ObjectSpec("box", (Part("box", (0.03, 0.03, 0.05)),), (0.10, 0.40), FRICTION, "0.80 0.35 0.20 1",
-                   box_markers(0.03, 0.03, 0.05), family="box",
+                   box_markers(0.03, 0.03, 0.05), family="flat",
                    description="6 × 6 × 10 cm box standing on its square face", source="the first build's primitive"),
         ObjectSpec("cylinder", (Part("cylinder", (0.033, 0.10)),), (0.20, 0.60), FRICTION, "0.30 0.55 0.85 0.9",
                    cap_markers(0.033, 0.10, 0.033, 0.04), (0.45, 0.57), family="round",
@@ -227,6 +227,14 @@ def _library() -> dict[str, ObjectSpec]:
 OBJECTS: dict[str, ObjectSpec] = _library()
 
 
+def _density_text(o: ObjectSpec) -> str:
+    """kg/m³ as the tables show it: the object's, then its parts' own (a tool's steel head); — for none."""
+    if o.density is None:
+        return "—"
+    own = sorted({float(p.density) for p in o.parts if p.density is not None})
+    return " + ".join(f"{x:g}" for x in [float(o.density), *own])
+
+
 def catalogue() -> list[dict]:
     """One row per object, the provenance table (``wam objects``, this
     package's README): shape, size, parts, material(s), mass, source."""
@@ -239,6 +247,7 @@ def catalogue() -> list[dict]:
                      "density_kg_m3": None if o.density is None else round(float(o.density), 1),
                      "part_densities_kg_m3": sorted({round(float(p.density), 1) for p in o.parts
                                                      if p.density is not None}),
+                     "density_text": _density_text(o),
                      "mass_g": round(1000 * m, 1), "mass_range_g": [round(1000 * x, 1) for x in o.mass_range],
                      "principal_inertia_kg_cm2": [round(float(x) * 1e4, 3) for x in np.linalg.eigvalsh(inertia)],
                      "markers": len(o.markers), "source": o.source})
@@ -246,13 +255,12 @@ def catalogue() -> list[dict]:
 
 
 def catalogue_markdown() -> str:
-    """:func:`catalogue` as the Markdown table of ``docs/objects.md``."""
+    """:func:`catalogue` as the Markdown table of this package's README."""
     out = ["| object | family | size (mm) | parts | density (kg/m³) | mass (g) | drawn (g) | what it is | source |",
            "|---|---|---|---|---|---|---|---|---|"]
     for r in catalogue():
         size = " × ".join(f"{x:g}" for x in r["size_mm"])
-        rho = "—" if r["density_kg_m3"] is None else " + ".join(
-            f"{x:g}" for x in [r["density_kg_m3"], *r["part_densities_kg_m3"]])
+        rho = r["density_text"]
         lo, hi = r["mass_range_g"]
         out.append(f"| `{r['name']}` | {r['family']} | {size} | {r['parts']} | {rho} | {r['mass_g']:g} | "
                    f"{lo:g}–{hi:g} | {r['description']} | {r['source']} |")

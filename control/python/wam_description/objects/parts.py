@@ -41,7 +41,8 @@ class Part:
         if len(self.size) != want or any(s <= 0 for s in self.size):
             raise ValueError(f"a {self.kind} part needs {want} positive sizes, got {self.size}")
         if self.kind == "mesh" and (len(self.vertices) < 4 or len(self.faces) < 4):
-            raise ValueError("a mesh part needs at least 4 vertices and 4 faces")
+            raise ValueError(f"a mesh part needs at least 4 vertices and 4 faces, got {len(self.vertices)} and "
+                             f"{len(self.faces)}")
 
     @property
     def rotation(self) -> np.ndarray:

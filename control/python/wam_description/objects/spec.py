@@ -16,11 +16,11 @@ import numpy as np
 
 from .parts import Part, bounds, mass_properties, part_mesh, support_z
 
-#: the cross-section the closing fingers meet: a flat-sided one (a two-sided
-#: squeeze), a round one (a prism or a solid of revolution's side), one that
+#: the cross-section the closing fingers meet: a flat-sided one (a box, a
+#: prism: a two-sided squeeze), a round one (a prism or a solid of revolution's side), one that
 #: narrows above and below (a ball: the fingertips must pass its equator), or
 #: a long one lying along its body x axis (a tool: squeezed across that axis)
-FAMILIES = ("box", "round", "ball", "bar")
+FAMILIES = ("flat", "round", "ball", "bar")
 
 # Marker centres sit this far outside the surface (a 12.7 mm marker on a base).
 MARKER_OFFSET = 0.007
@@ -41,7 +41,7 @@ class ObjectSpec:
     # placement: radius from the base axis (m) where the 4-DOF arm reaches
     # the object's top with the approach within about 8° of vertical
     place_radius: tuple[float, float] = (0.50, 0.62)
-    family: str = "box"
+    family: str = "flat"
     density: float | None = None
     description: str = ""
     source: str = ""                    # where its shape and numbers come from
@@ -166,8 +166,8 @@ def ball_markers(r: float) -> tuple:
 
 
 def bar_markers(r: float, x0: float, x1: float, z_axis: float) -> tuple:
-    """Markers along the top of a bar lying along x (a handle): three on top
-    at different x, off the top line by turns, and one on its end."""
+    """Markers along the top of a bar lying along x (a handle): three near
+    its top line at different x and turns, one further round its side."""
     rr = r + MARKER_OFFSET
     at = lambda x, a: (x, rr * np.sin(a), z_axis + rr * np.cos(a))  # noqa: E731
     return (at(x0 + 0.15 * (x1 - x0), 0.35), at(x0 + 0.5 * (x1 - x0), -0.4), at(x0 + 0.8 * (x1 - x0), 0.1),
