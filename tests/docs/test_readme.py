@@ -101,8 +101,9 @@ class Session:
             w = self.names.get(w, w)
             if w.startswith(".venv/bin/"):
                 w = str(VENV_BIN / w.removeprefix(".venv/bin/"))
-            elif w.startswith("scripts/"):
-                w = str(ROOT / w)
+            elif w.startswith("scripts/") or ("/" in w and not w.startswith("/") and (ROOT / w).is_file()
+                                               and not (self.cwd / w).exists()):
+                w = str(ROOT / w)           # a file of the repository the README names (a script, an example)
             out.append(w)
         if out[:1] == ["make"]:
             out[1:1] = ["-C", str(ROOT), "--no-print-directory", "-o", ".venv/.installed", "-o", ".venv/.deps",
