@@ -101,7 +101,8 @@ def build_report(db: Database, study: StudyRecord) -> StudyReport:
     allrec = db.experiments(ExperimentFilter(study=study.uuid))
     recs = [r for r in allrec if r.outcome in (Outcome.SUCCESS, Outcome.FAILURE) and not r.excluded
             and r.info.study_cell]
-    interrupted = sum(INTERRUPTED in r.labels for r in allrec)
+    # cut short: marked by a resumed run, or still incomplete or aborted (a run killed and not yet resumed)
+    interrupted = sum(INTERRUPTED in r.labels or r.outcome in (Outcome.INCOMPLETE, Outcome.ABORTED) for r in allrec)
     ok = [r.outcome == Outcome.SUCCESS for r in recs]
     cells = [r.info.study_cell for r in recs]
     by_op = _rates([(f"{c['object']} · {c['policy']}", s) for c, s in zip(cells, ok)])
@@ -122,7 +123,7 @@ def build_report(db: Database, study: StudyRecord) -> StudyReport:
             modes[r.info.study_cell["object"]][failure_mode(r)] += 1
     notes = []
     if interrupted:
-        notes.append(f"{interrupted} episode(s) interrupted and left out (excluded, labelled interrupted)")
+        notes.append(f"{interrupted} episode(s) interrupted (or still running) left out")
     return StudyReport(
         study={"id": study.id, "uuid": study.uuid, "name": study.name, "created_at": study.created_at.isoformat(),
                "description": study.spec.get("description", ""), "spec_text": study.spec_text},

@@ -60,6 +60,9 @@ def test_a_spec_is_the_product_of_its_axes():
     ('name = "x"\nobjects = ["box"]\n[perturb]\nfriction = [-1]', "perturb.friction: each a number"),
     ('name = "x"\nobjects = ["box"]\npolicies = ["nothing.zip"]', "no model file nothing.zip"),
     ('name = "x"\nobjects = ["box"]\nenv_kwargs = {objects = ["box"]}', "env_kwargs"),
+    ('name = "x"\nobjects = ["box", "cube", "box"]', "objects: each value once, got 'box'"),
+    ('name = "x"\nobjects = ["box"]\n[perturb]\nmass_scale = [1.0, 1]', "mass_scale: each value once"),
+    ('name = "12"\nobjects = ["box"]', "not only digits"),
     ('name = "x" objects', "not valid TOML"),
 ])
 def test_a_bad_spec_is_refused_naming_the_field(text, message):
@@ -165,14 +168,17 @@ def test_failure_modes_name_the_first_contact():
 
 
 @pytest.mark.processes
-@pytest.mark.parametrize("how, cut_outcome", [(signal.SIGKILL, "incomplete"), (signal.SIGINT, "aborted")])
-def test_an_interrupted_run_resumes_without_a_duplicate(tmp_path, how, cut_outcome):
+@pytest.mark.parametrize("how, cut_outcomes", [(signal.SIGKILL, {"incomplete"}),
+                                               (signal.SIGINT, {"aborted", "incomplete"})])
+def test_an_interrupted_run_resumes_without_a_duplicate(tmp_path, how, cut_outcomes):
     """`wam experiment run` killed (SIGKILL) or stopped with Ctrl-C (SIGINT)
     mid-episode, then run again: each cell ends with exactly one finished
     episode; the episode cut short stays (incomplete after a kill, aborted
     after Ctrl-C), excluded and labelled interrupted."""
     spec = tmp_path / "study.toml"
-    spec.write_text('name = "killed"\nobjects = ["box"]\nseeds = 6\n')
+    # a tracked position 6 cm off: every grasp misses and runs to the time limit (100 steps), so the
+    # signal lands inside an episode, not in the short gap between two
+    spec.write_text('name = "killed"\nobjects = ["box"]\nseeds = 6\n[perturb]\npose_error_mm = [[60, 0]]\n')
     db_path = tmp_path / "gad.sqlite"
     proc = subprocess.Popen([sys.executable, "-m", "wam_env.cli", "experiment", "run", str(spec), "--db",
                              str(db_path), "-q"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
@@ -204,5 +210,6 @@ def test_an_interrupted_run_resumes_without_a_duplicate(tmp_path, how, cut_outco
     finished = [r for r in recs if r.outcome.value in ("success", "failure")]
     cut = [r for r in recs if r.outcome.value not in ("success", "failure")]
     assert sorted(r.info.study_cell["seed"] for r in finished) == list(range(6))       # every cell once
-    assert len(cut) == 1 and cut[0].outcome.value == cut_outcome
+    # the episode the signal cut (a signal in its final flush leaves it incomplete, as a kill does)
+    assert len(cut) == 1 and cut[0].outcome.value in cut_outcomes
     assert cut[0].excluded and INTERRUPTED in cut[0].labels

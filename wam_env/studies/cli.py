@@ -67,8 +67,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"wam experiment run: {e}", file=sys.stderr)
             return 2
         except KeyboardInterrupt:
-            print(f"wam experiment run: interrupted; the episode it cut short is kept, excluded and labelled "
-                  f"interrupted; run the same spec again to resume", file=sys.stderr)
+            print("wam experiment run: interrupted; run the same spec again to resume (an episode it cut short "
+                  "is kept, excluded and labelled interrupted)", file=sys.stderr)
             return 130
         say(f"study {s.study.name!r} (id {s.study.id}): ran {s.run} episodes ({s.successes} succeeded), "
             f"{s.skipped} were done; report: wam experiment report {s.study.id}")

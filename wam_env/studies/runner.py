@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
+from tqdm import tqdm
 
 from wam_description.objects import OBJECTS
 from wam_gad import Database, ExperimentFilter, Outcome, RecordEpisodes, StudyRecord, StudyNotFoundError
@@ -109,29 +110,24 @@ def run_study(db: Database, spec: StudySpec, *, progress: bool = True,
     """Run (or resume) ``spec``'s study into ``db``. Interrupted (Ctrl-C), the
     episode it cut short is marked before the interruption goes on."""
     # the environment is made before the study is recorded: a bad env or env_kwargs is refused first
-    env = _make(spec, spec.objects[0])
+    env, rec = _make(spec, spec.objects[0]), None
     try:
         study = open_study(db, spec)
-    except BaseException:
-        env.close()
-        raise
-    done, stale = finished_cells(db, study)
-    mark_interrupted(db, stale)
-    cells = spec.cells()
-    todo = [c for c in cells if cell_key(c) not in done]
-    say(f"study {study.name!r} (id {study.id}): {len(cells)} episodes, {len(cells) - len(todo)} done"
-        + (f", {len(stale)} interrupted ones marked" if stale else "") + f"; running {len(todo)}")
-    from tqdm import tqdm
-
-    rec = RecordEpisodes(env, db, experiment_type=EXPERIMENT_TYPE, description=spec.description or f"study {spec.name}")
-    current, policies, successes = spec.objects[0], {}, 0
-    try:
+        done, stale = finished_cells(db, study)
+        mark_interrupted(db, stale)
+        cells = spec.cells()
+        todo = [c for c in cells if cell_key(c) not in done]
+        say(f"study {study.name!r} (id {study.id}): {len(cells)} episodes, {len(cells) - len(todo)} done"
+            + (f", {len(stale)} interrupted ones marked" if stale else "") + f"; running {len(todo)}")
+        rec, env = _recorder(db, spec, env), None
+        current, policies, successes = spec.objects[0], {}, 0
         for cell in tqdm(todo, desc=f"study {study.name}", unit="episode", disable=not progress, mininterval=1.0):
             if cell["object"] != current:          # cells are object-major: one environment per object
-                rec.close()
+                old, rec = rec, None
+                old.close()
+                env = _make(spec, cell["object"])
+                rec, env = _recorder(db, spec, env), None
                 current, policies = cell["object"], {}
-                rec = RecordEpisodes(_make(spec, current), db, experiment_type=EXPERIMENT_TYPE,
-                                     description=spec.description or f"study {spec.name}")
             key = (cell["policy"], cell["approach"])
             if key not in policies:
                 params = spec.approach(cell["approach"]).script_parameters() if cell["policy"] == "scripted" else None
@@ -155,13 +151,26 @@ def run_study(db: Database, spec: StudySpec, *, progress: bool = True,
             if on_episode is not None:
                 on_episode(cell, ok)
     except BaseException:
-        cut = rec.experiment_id
-        rec.close()
-        if cut is not None and db.experiment(cut).outcome not in (Outcome.SUCCESS, Outcome.FAILURE):
-            mark_interrupted(db, [cut])
+        if rec is not None:
+            cut = rec.experiment_id
+            rec.close()
+            if cut is not None and db.experiment(cut).outcome not in (Outcome.SUCCESS, Outcome.FAILURE):
+                mark_interrupted(db, [cut])
+        elif env is not None:
+            env.close()
         raise
     rec.close()
     return RunSummary(study, len(cells), len(cells) - len(todo), len(todo), successes, len(stale))
+
+
+def _recorder(db: Database, spec: StudySpec, env: gym.Env) -> RecordEpisodes:
+    """``env`` recorded into ``db`` (closed if the recorder cannot be made)."""
+    try:
+        return RecordEpisodes(env, db, experiment_type=EXPERIMENT_TYPE,
+                              description=spec.description or f"study {spec.name}")
+    except BaseException:
+        env.close()
+        raise
 
 
 def _make(spec: StudySpec, obj: str) -> gym.Env:

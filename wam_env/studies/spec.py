@@ -202,6 +202,11 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
             isinstance(e, list) and len(e) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
                                                         and abs(x) <= 100 for x in e) for e in errs):
         raise _err(where, f"perturb.pose_error_mm: a list of [dx, dy] pairs within ±100 mm, got {errs!r}")
+    for axis, values in (("objects", objects), ("policies", policies), ("perturb.mass_scale", mass),
+                         ("perturb.friction", mu), ("perturb.pose_error_mm", [tuple(map(float, e)) for e in errs])):
+        twice = sorted({repr(v) for v in values if list(values).count(v) > 1})
+        if twice:                       # a value twice would make two episodes of one cell
+            raise _err(where, f"{axis}: each value once, got {', '.join(twice)} more than once")
     return StudySpec(name=name.strip(), objects=tuple(objects), policies=tuple(policies), seeds=seeds,
                      description=str(d.get("description", "")), env=env,
                      env_kwargs=dict(env_kwargs), approaches=tuple(approaches), mass_scale=mass, friction=mu,

@@ -232,7 +232,7 @@ def _density_text(o: ObjectSpec) -> str:
     if o.density is None:
         return "—"
     own = sorted({float(p.density) for p in o.parts if p.density is not None})
-    return " + ".join(f"{x:g}" for x in [float(o.density), *own])
+    return " + ".join(f"{x:.4g}" for x in [float(o.density), *own])
 
 
 def catalogue() -> list[dict]:
