@@ -70,6 +70,7 @@ class StudyReport:
     by_object_policy: list[dict]              # key "object · policy", n, successes, rate, ci95
     by_axis: dict[str, list[dict]]            # an axis with more than one value: its rates
     epsilon_auc: float | None                 # ε at the hold predicting success
+    epsilon_auc_by_policy: dict[str, float | None]   # the same within each policy's episodes
     epsilon: dict[str, list[float]]           # ε of successes and of failures
     held_s: dict[str, list[float]]            # grip to hold (s), successes and failures that gripped
     slip_mm: dict[str, list[float]]
@@ -112,6 +113,7 @@ def build_report(db: Database, study: StudyRecord) -> StudyReport:
         if len(values) > 1:
             by_axis[axis] = _rates([(_axis_value(c.get(axis)), s) for c, s in zip(cells, ok)])
     eps = np.array([0.0 if r.grasp is None else float(r.grasp.epsilon) for r in recs])
+    pol = np.array([c["policy"] for c in cells], dtype=object)
     y = np.array(ok, bool)
     split = lambda vals: {"success": [v for v, s in zip(vals, ok) if s and v is not None],  # noqa: E731
                           "failure": [v for v, s in zip(vals, ok) if not s and v is not None]}
@@ -128,7 +130,9 @@ def build_report(db: Database, study: StudyRecord) -> StudyReport:
         study={"id": study.id, "uuid": study.uuid, "name": study.name, "created_at": study.created_at.isoformat(),
                "description": study.spec.get("description", ""), "spec_text": study.spec_text},
         episodes=len(recs), successes=int(y.sum()), by_object_policy=by_op, by_axis=by_axis,
-        epsilon_auc=roc_auc(eps, y), epsilon={"success": eps[y].tolist(), "failure": eps[~y].tolist()},
+        epsilon_auc=roc_auc(eps, y),
+        epsilon_auc_by_policy={p: roc_auc(eps[pol == p], y[pol == p]) for p in dict.fromkeys(pol.tolist())},
+        epsilon={"success": eps[y].tolist(), "failure": eps[~y].tolist()},
         held_s=split(held), slip_mm=split(slip), failure_modes={k: dict(v) for k, v in modes.items()},
         interrupted=interrupted, notes=notes)
 
@@ -176,7 +180,10 @@ def report_body(rep: StudyReport) -> str:
     parts = [f"<h1>Study {s['id']}: {html.escape(s['name'])}</h1>",
              f"<p>{html.escape(s['description'])}</p>" if s["description"] else "",
              f"<p id='headline'>{rate} grasps succeeded; ε at the hold predicts success with ROC AUC "
-             f"<b id='auc'>{auc}</b> (0.5: no better than chance).</p>",
+             f"<b id='auc'>{auc}</b> (0.5: no better than chance)"
+             + ("; within each policy: " + ", ".join(f"{html.escape(p)} {'—' if a is None else f'{a:.3f}'}"
+                                                     for p, a in rep.epsilon_auc_by_policy.items())
+                if len(rep.epsilon_auc_by_policy) > 1 else "") + ".</p>",
              *[f"<p class='note'>{html.escape(n)}</p>" for n in rep.notes],
              "<h2>Success per object and policy</h2>",
              _rate_chart(rep.by_object_policy, "success rate (95 % Wilson interval)")]

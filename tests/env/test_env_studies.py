@@ -132,6 +132,7 @@ def test_the_report_counts_rates_auc_and_failures(study_db, tmp_path):
     assert {r["key"] for r in rep.by_object_policy} == {"box · scripted", "cube · scripted"}
     assert set(rep.by_axis) == {"approach", "mass_scale"} and sum(r["n"] for r in rep.by_axis["mass_scale"]) == 16
     assert len(rep.epsilon["success"]) + len(rep.epsilon["failure"]) == 16
+    assert list(rep.epsilon_auc_by_policy) == ["scripted"] and rep.epsilon_auc_by_policy["scripted"] == rep.epsilon_auc
     assert sum(sum(v.values()) for v in rep.failure_modes.values()) == 16 - rep.successes
     assert run_wam(["experiment", "report", "two objects", "--db", str(path), "--out", str(tmp_path)]) == 0
     html = (tmp_path / f"study-{summary.study.id}.html").read_text()

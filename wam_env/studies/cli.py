@@ -92,7 +92,8 @@ def report(args: argparse.Namespace) -> int:
     say(f"study {study.id} ({study.name}): {rep['successes']}/{rep['episodes']} succeeded; ε AUC "
         f"{rep['epsilon_auc']}; open {paths['html']}")
     print(json.dumps({"study": study.id, "episodes": rep["episodes"], "successes": rep["successes"],
-                      "epsilon_auc": rep["epsilon_auc"], **{k: str(v) for k, v in paths.items()}}))
+                      "epsilon_auc": rep["epsilon_auc"], "epsilon_auc_by_policy": rep["epsilon_auc_by_policy"],
+                      **{k: str(v) for k, v in paths.items()}}))
     return 0
 
 
