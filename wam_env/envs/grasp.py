@@ -60,7 +60,7 @@ class GraspTask(WAMEnv):
             name = opts["object"]
         pose = self._table_pose(opts["object_pose"]) if "object_pose" in opts else None
         physics = {}
-        for key, hi in (("object_mass", 10.0), ("object_friction", 5.0)):
+        for key, arg, hi in (("object_mass", "mass", 10.0), ("object_friction", "friction", 5.0)):
             if key in opts:
                 try:
                     v = float(opts[key])
@@ -69,7 +69,7 @@ class GraspTask(WAMEnv):
                 if not 0 < v <= hi:
                     raise EnvConfigError(f"reset(options=...): {key} must be a number in (0, {hi:g}], "
                                          f"got {opts[key]!r}")
-                physics[key[7:]] = v
+                physics[arg] = v
         self._put_object(name, rng, pose, **physics)
         self._hold = 0.0
         self._lifted_prev = False

@@ -182,7 +182,7 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
                 kind = "a number" if isinstance(want, (int, float)) else "a table of numbers by family or object"
                 raise _err(where, f"approach {a['name']!r}: {key} must be {kind}, got {v!r}")
         try:
-            ScriptParameters(**params).check()
+            ScriptParameters(**params)                  # checks its tables' keys
         except (TypeError, ValueError) as e:
             raise _err(where, f"approach {a['name']!r}: {e}") from None
         approaches.append(Approach(a["name"], params))

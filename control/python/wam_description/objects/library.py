@@ -19,7 +19,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from .parts import Part, box, cylinder_along_x, revolved, wall
+from .parts import Part, bounds, box, cylinder_along_x, mass_properties, revolved, wall
 from .spec import MARKER_OFFSET, ObjectSpec, ball_markers, bar_markers, box_markers, cap_markers, centred
 
 SEGMENTS = 24
@@ -41,12 +41,9 @@ def _place(height: float) -> tuple[float, float]:
 def _object(name: str, parts, markers, *, density: float, rgba: str, family: str, description: str,
             source: str) -> ObjectSpec:
     parts, markers = centred(parts, markers)
-    spec = ObjectSpec(name, parts, (1.0, 1.0), FRICTION, rgba, markers, family=family, density=density,
-                      description=description, source=source)
-    m = spec.nominal_mass
-    h = 2 * spec.half_height
-    return ObjectSpec(name, parts, _around(m), FRICTION, rgba, markers, _place(h), family, density, description,
-                      source)
+    lo, hi = bounds(parts)
+    return ObjectSpec(name, parts, _around(mass_properties(parts, density)[0]), FRICTION, rgba, markers,
+                      _place(hi[2] - lo[2]), family, density, description, source)
 
 
 def _radius_at(profile, z: float) -> float:
@@ -96,7 +93,7 @@ def _prism(name: str, sides: int, r: float, h: float, *, density: float, rgba: s
     """A right prism on a regular ``sides``-gon of circumradius ``r``."""
     parts = revolved([(r, 0.0), (r, h)], sides)
     ri = r * np.cos(np.pi / sides)                      # the faces' distance from the axis
-    side = (ri + 0.007) * np.array([np.cos(np.pi / sides), np.sin(np.pi / sides)])
+    side = (ri + MARKER_OFFSET) * np.array([np.cos(np.pi / sides), np.sin(np.pi / sides)])
     markers = cap_markers(0.8 * ri, h, 0.0, 0.4 * h)[:3] + ((side[0], side[1], 0.4 * h),)
     return _object(name, parts, markers, density=density, rgba=rgba, family="flat" if sides <= 4 else "round",
                    description=description, source=source)

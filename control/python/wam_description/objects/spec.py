@@ -122,10 +122,10 @@ class ObjectSpec:
     def nominal_mass(self) -> float:
         return float(self.mass_properties[0])
 
-    @property
+    @cached_property
     def volume(self) -> float:
-        """m³, the parts' total."""
-        return float(sum(mass_properties([replace(p, density=1.0)], 1.0)[0] for p in self.parts))
+        """m³, the parts' total (their mass at a density of 1, whatever their materials)."""
+        return float(mass_properties([replace(p, density=1.0) for p in self.parts], 1.0)[0])
 
     def part_density(self, part: Part) -> float:
         """kg/m³ of one part (its own, the object's, or the nominal mass over the volume)."""
