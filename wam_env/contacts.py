@@ -9,7 +9,8 @@ here to point into the object. The force is MuJoCo's (``mj_contactForce``: the
 normal, then the two tangential components of the contact frame) in the base
 frame, the world of the scene. The contacts are those of the last physics
 step. A contact of condim 4 or more is a soft finger: its torsional friction
-(MuJoCo's ``friction[1]``, m) is the quality's torsion.
+(MuJoCo's ``friction[2]``, m; the contact's five coefficients are tangent 1,
+tangent 2, spin, roll 1, roll 2) is the quality's torsion.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ def hand_object_contacts(model: mujoco.MjModel, data: mujoco.MjData, hand_bodies
         nrm.append(sign * frame[0])
         frc.append(sign * (frame.T @ f6[:3]))        # MuJoCo's force is geom1's on geom2
         mu.append(float(c.friction[0]))
-        tor.append(float(c.friction[1]) if c.dim >= 4 else 0.0)
+        tor.append(float(c.friction[2]) if c.dim >= 4 else 0.0)
         link.append(model.body(body).name)
     k = len(link)
     return GraspContacts(t=np.full(k, t), link=tuple(link), position=np.array(pos).reshape(k, 3),
