@@ -35,7 +35,8 @@ it is) or a dict of its fields (what any other environment may give):
     the hand's contacts with the object at the end of that call: a
     :class:`~wam_gad.records.GraspContacts` or a dict of its fields
     (``t`` (c,), ``link``, ``position``/``normal``/``force``/``center``
-    (c, 3), ``friction``/``length`` (c,), ``torsion``? (c,)).
+    (c, 3), ``friction``/``length`` (c,), ``torsion``? (c,), and how well
+    each is known, ``position_sd``/``normal_sd``/``force_sd``? (c,)).
 ``info["is_success"]``
     at the last step, whether the episode succeeded.
 

@@ -92,6 +92,15 @@ def _v6_studies(conn: sa.Connection) -> None:
     conn.exec_driver_sql("CREATE INDEX ix_experiment_study ON experiment (study)")
 
 
+def _v7_contact_uncertainty(conn: sa.Connection) -> None:
+    # How well each contact is known (issue 18): the real path's are estimated. Every earlier
+    # contact is MuJoCo's (the real path recorded none), exact in its model: 0.
+    double = sa.Double().compile(dialect=conn.dialect)
+    for name in ("position_sd", "normal_sd", "force_sd"):
+        conn.exec_driver_sql(f"ALTER TABLE grasp_contact ADD COLUMN {name} {double}")
+    conn.exec_driver_sql("UPDATE grasp_contact SET position_sd = 0, normal_sd = 0, force_sd = 0")
+
+
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(2, "experiment.replay_of: lineage of re-simulated episodes", _v2_replay_of),
     Migration(3, "controller_tick.wdes5-6, wddes5-6: the 7-DOF arm's Cartesian set point", _v3_cartesian_pose),
@@ -100,6 +109,8 @@ MIGRATIONS: tuple[Migration, ...] = (
     Migration(5, "experiment_note, experiment.labels, excluded and deleted_at: curation and the trash",
               _v5_curation),
     Migration(6, "study, experiment.study and study_cell: grasp studies (wam experiment run)", _v6_studies),
+    Migration(7, "grasp_contact.position_sd, normal_sd, force_sd: how well each contact is known",
+              _v7_contact_uncertainty),
 )
 assert [m.version for m in MIGRATIONS] == list(range(2, LATEST_VERSION + 1))
 

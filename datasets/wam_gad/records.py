@@ -685,6 +685,13 @@ class GraspContacts(_Batch):
     centre of mass then, and ``length`` (c,) m, its maximum radius (GraspIt!'s
     torque scale), so that each instant's grasp quality follows from its rows
     (:func:`wam_gad.analysis.contact_quality`).
+
+    How well each row is known: ``position_sd`` (c,) m, the RMS distance of
+    the contact point from ``position``; ``normal_sd`` (c,) rad, the RMS angle
+    of the normal from ``normal``; ``force_sd`` (c,) N, the RMS error of the
+    force. MuJoCo's contacts are exact in their model (0); the real path's are
+    estimated (:mod:`wam_gad.analysis.contact_estimate`), and NaN says a value
+    was not estimated (a force without a strain reading is 0 with NaN here).
     """
 
     t: np.ndarray
@@ -696,14 +703,17 @@ class GraspContacts(_Batch):
     torsion: np.ndarray
     center: np.ndarray
     length: np.ndarray
+    position_sd: np.ndarray | None = None
+    normal_sd: np.ndarray | None = None
+    force_sd: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         r = "GraspContacts"
         t = _array("t", self.t, np.float64, 1, record=r)
         c = t.shape[0]
-        vec = {n: _array(n, getattr(self, n), np.float64, 2, record=r)
-               for n in ("position", "normal", "force", "center")}
-        val = {n: _array(n, getattr(self, n), np.float64, 1, record=r) for n in ("friction", "torsion", "length")}
+        vec = {n: _array(n, getattr(self, n), np.float64, 2, record=r) for n in _CONTACT_VECTORS}
+        val = {n: _array(n, np.zeros(c) if getattr(self, n) is None else getattr(self, n), np.float64, 1, record=r)
+               for n in _CONTACT_VALUES}
         _check_rows(r, c, **vec, **val)
         for name, a in vec.items():
             if a.shape[1] != 3:
@@ -741,38 +751,40 @@ class GraspContacts(_Batch):
 
     def select(self, rows: np.ndarray) -> GraspContacts:
         idx = np.flatnonzero(rows) if np.asarray(rows).dtype == bool else np.asarray(rows, dtype=np.int64)
-        return GraspContacts(t=self.t[idx], link=tuple(self.link[i] for i in idx), position=self.position[idx],
-                             normal=self.normal[idx], force=self.force[idx], friction=self.friction[idx],
-                             torsion=self.torsion[idx], center=self.center[idx], length=self.length[idx])
+        return GraspContacts(link=tuple(self.link[i] for i in idx),
+                             **{n: getattr(self, n)[idx] for n in ("t", *_CONTACT_VECTORS, *_CONTACT_VALUES)})
 
     @classmethod
     def empty(cls) -> GraspContacts:
-        z3 = np.zeros((0, 3))
-        return cls(t=np.zeros(0), link=(), position=z3, normal=z3, force=z3, friction=np.zeros(0),
-                   torsion=np.zeros(0), center=z3, length=np.zeros(0))
+        return cls(t=np.zeros(0), link=(), **{n: np.zeros((0, 3)) for n in _CONTACT_VECTORS},
+                   **{n: np.zeros(0) for n in _CONTACT_VALUES})
 
     @classmethod
     def concat(cls, batches: Sequence[GraspContacts]) -> GraspContacts:
         if not batches:
             return cls.empty()
-        cat = {n: np.concatenate([getattr(b, n) for b in batches])
-               for n in ("t", "position", "normal", "force", "friction", "torsion", "center", "length")}
+        cat = {n: np.concatenate([getattr(b, n) for b in batches]) for n in ("t", *_CONTACT_VECTORS, *_CONTACT_VALUES)}
         return cls(link=tuple(x for b in batches for x in b.link), **cat)
 
     @classmethod
     def from_mapping(cls, d: Mapping[str, Any] | GraspContacts) -> GraspContacts:
         """From ``info["contacts"]``: a batch (returned as it is), or a dict of
-        its fields; ``torsion`` may be left out (hard fingers)."""
+        its fields; ``torsion`` (hard fingers) and the uncertainties (exact)
+        may be left out."""
         if isinstance(d, cls):
             return d
         names = set(_field_names(cls))
-        missing, extra = sorted(names - {"torsion"} - set(d)), sorted(set(d) - names)
+        missing, extra = sorted(names - _CONTACT_OPTIONAL - set(d)), sorted(set(d) - names)
         if missing or extra:
             raise RecordError(f"contacts: {'missing keys ' + str(missing) if missing else ''}"
                               f"{'; ' if missing and extra else ''}{'unknown keys ' + str(extra) if extra else ''}")
         c = len(np.atleast_1d(d["t"]))
         return cls(**{**{"torsion": np.zeros(c)}, **d})
 
+
+_CONTACT_VECTORS = ("position", "normal", "force", "center")
+_CONTACT_VALUES = ("friction", "torsion", "length", "position_sd", "normal_sd", "force_sd")
+_CONTACT_OPTIONAL = {"torsion", "position_sd", "normal_sd", "force_sd"}
 
 CONTACT_PARTS = ("f1", "f2", "f3", "palm")  #: where the hand touches: the three fingers' links, or the palm
 

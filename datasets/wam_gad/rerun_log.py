@@ -30,7 +30,8 @@ What is logged (entity paths):
 ``/plots/cartesian_velocity/w<c>``       wd vs wddes
 ``/plots/hand/*``, ``/plots/env/*``      finger positions/velocities/strain; reward
 ``/world/contacts/*``                    the hand's contacts with the object: points by finger,
-                                         normals (into the object) and forces, each env step
+                                         normals (into the object) and forces, each env step;
+                                         an estimated one's uncertainty (a sphere of position_sd)
 ``/world/grasp/cones``                   the friction cones' edges at the hold (the episode's end)
 ``/plots/grasp/*``                       contacts per step and their ε (GraspIt!'s, L1, 8 edges)
 ``/experiment``, ``/events``             metadata text, episode events
@@ -563,6 +564,12 @@ class RerunLogger:
             rec.log("world/contacts/forces", rr.Arrows3D(origins=c.position, vectors=FORCE_SCALE * c.force,
                                                          colors=[[250, 200, 0]], radii=0.0015),
                     rr.CoordinateFrame("base"))
+            # an estimated contact (the real path's) is somewhere in this sphere: its position_sd
+            sd = np.nan_to_num(c.position_sd)
+            if (sd > 0).any():
+                rec.log("world/contacts/uncertainty", rr.Ellipsoids3D(
+                    centers=c.position[sd > 0], radii=sd[sd > 0], colors=[colours[i] for i in np.flatnonzero(sd > 0)],
+                    line_radii=0.0004), rr.CoordinateFrame("base"))
             rec.log("plots/grasp/contacts", rr.Scalars(float(len(c))))
             rec.log("plots/grasp/epsilon", rr.Scalars(contact_quality(c).epsilon))
         rec.reset_time()

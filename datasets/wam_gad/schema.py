@@ -18,7 +18,8 @@ trackable_sample   trackable in a frame (tpos, tqtr, m_a, m_e, m_err)
 hand_sample        BarrettHand sample (finger positions, strain, command)
 env_step           Gymnasium step (action, reward, flags, observation)
 grasp_contact      hand–object contact at an instant (position, normal, force,
-                   link, friction; the object's centre and size then)
+                   link, friction; the object's centre and size then; how
+                   well each is known)
 experiment_note    a person's note on an experiment (the website, ``wam db``)
 study              a grasp study: a grid of episodes run by ``wam experiment
                    run`` (its name and spec); each of its episodes names it
@@ -53,7 +54,7 @@ import sqlalchemy as sa
 
 from .records import CARTESIAN_WIDTH, FINGERS, MAX_JOINTS, STRAIN_GAUGES, Outcome, Source, cartesian_width
 
-LATEST_VERSION = 6
+LATEST_VERSION = 7
 
 # BIGINT primary keys on PostgreSQL; SQLite needs INTEGER to alias the rowid
 # (autoincrement).
@@ -81,6 +82,8 @@ def tick_value_columns(n: int) -> list[str]:
 # torsional friction, the object's centre of mass and maximum radius at that instant
 CONTACT_COLUMNS = ("px", "py", "pz", "nx", "ny", "nz", "fx", "fy", "fz", "friction", "torsion", "cx", "cy", "cz",
                    "length")
+# how well each contact is known (m, rad, N; 0: MuJoCo's, exact; NULL: not estimated)
+CONTACT_SD_COLUMNS = ("position_sd", "normal_sd", "force_sd")
 GRASP_COLUMNS = ("n_contacts", "grasp_t", "grasp_epsilon", "grasp_volume", "grasp_summary")
 
 HAND_COLUMNS = ([f"p{j + 1}" for j in range(FINGERS)] + [f"v{j + 1}" for j in range(FINGERS)]
@@ -257,6 +260,7 @@ def build_metadata(version: int = LATEST_VERSION) -> sa.MetaData:
             sa.Column("t", sa.Double, nullable=False),          # the env step's time (env_step.t)
             sa.Column("link", sa.String(64), nullable=False),
             *[sa.Column(c, sa.Double, nullable=False) for c in CONTACT_COLUMNS],
+            *[sa.Column(c, sa.Double) for c in (CONTACT_SD_COLUMNS if version >= 7 else ())],
             sa.Index("ix_grasp_contact_time", "experiment_id", "t"),
         )
     if version >= 5:

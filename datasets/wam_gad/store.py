@@ -422,20 +422,24 @@ def insert_contacts(conn: sa.Connection, eid: int, i0: int, gc: GraspContacts) -
     c = len(gc)
     if not c:
         return
-    values = np.column_stack([gc.position, gc.normal, gc.force, gc.friction, gc.torsion, gc.center, gc.length])
-    rows = list(zip(itertools.repeat(eid, c), range(i0, i0 + c), gc.t.tolist(), gc.link, *values.T.tolist()))
-    bulk_insert(conn, S.grasp_contact, ["experiment_id", "i", "t", "link", *S.CONTACT_COLUMNS], rows)
+    values = np.column_stack([gc.position, gc.normal, gc.force, gc.friction, gc.torsion, gc.center, gc.length,
+                              gc.position_sd, gc.normal_sd, gc.force_sd])
+    rows = list(zip(itertools.repeat(eid, c), range(i0, i0 + c), gc.t.tolist(), gc.link,
+                    *[[None if v != v else v for v in col] for col in values.T.tolist()]))   # NaN: NULL
+    bulk_insert(conn, S.grasp_contact,
+                ["experiment_id", "i", "t", "link", *S.CONTACT_COLUMNS, *S.CONTACT_SD_COLUMNS], rows)
 
 
 def load_contacts(conn: sa.Connection, eid: int) -> GraspContacts:
     c = S.grasp_contact.c
-    rows = conn.execute(sa.select(c.t, c.link, *[c[x] for x in S.CONTACT_COLUMNS])
+    rows = conn.execute(sa.select(c.t, c.link, *[c[x] for x in S.CONTACT_COLUMNS + S.CONTACT_SD_COLUMNS])
                         .where(c.experiment_id == eid).order_by(c.i)).all()
     if not rows:
         return GraspContacts.empty()
-    A = np.array([(r[0], *r[2:]) for r in rows], dtype=np.float64)
+    A = np.array([(r[0], *r[2:]) for r in rows], dtype=np.float64)    # NULL reads back as NaN
     return GraspContacts(t=A[:, 0], link=tuple(r[1] for r in rows), position=A[:, 1:4], normal=A[:, 4:7],
-                         force=A[:, 7:10], friction=A[:, 10], torsion=A[:, 11], center=A[:, 12:15], length=A[:, 15])
+                         force=A[:, 7:10], friction=A[:, 10], torsion=A[:, 11], center=A[:, 12:15], length=A[:, 15],
+                         position_sd=A[:, 16], normal_sd=A[:, 17], force_sd=A[:, 18])
 
 
 def grasp_columns(summary: GraspSummary | None) -> dict[str, Any]:

@@ -18,7 +18,9 @@ project's WAM environments will expose (see :mod:`wam_gad.gym_wrapper`):
   ``CONTACT_RADIUS`` about its tracked position): nothing until step 6, then
   F3 alone, from step 7 F3 opposite F1 and F2 at ±60°, each pushing 2 N
   along its normal into the object (a dict of the fields, as any env may
-  give); with ``touch=False``, never;
+  give); with ``touch=False``, never; with ``estimated=True``, as the real
+  path's estimate gives them: 3 mm and 0.05 rad of uncertainty, the force
+  not estimated (0 N, its sd NaN);
 * ``info["is_success"]`` when the joints reach the goal.
 
 The action is the joint target (n,). Everything random comes from
@@ -47,7 +49,7 @@ class TickArmEnv(gym.Env):
 
     def __init__(self, n_joints: int = 4, control_rate_hz: float = 1000.0, ticks_per_step: int = 10,
                  cartesian: bool = False, kp: float = 400.0, kd: float = 40.0, step_sleep_s: float = 0.0,
-                 goal_tolerance: float = 0.02, touch: bool = True):
+                 goal_tolerance: float = 0.02, touch: bool = True, estimated: bool = False):
         self.n = int(n_joints)
         self.rate = float(control_rate_hz)
         self.k = int(ticks_per_step)
@@ -56,6 +58,7 @@ class TickArmEnv(gym.Env):
         self.step_sleep_s = float(step_sleep_s)
         self.tol = float(goal_tolerance)
         self.touch = bool(touch)
+        self.estimated = bool(estimated)
         self.dt = self.k / self.rate
         self.action_space = spaces.Box(-2.0, 2.0, (self.n,), np.float64)
         self.observation_space = spaces.Box(-np.inf, np.inf, (2 * self.n,), np.float64)
@@ -145,9 +148,13 @@ class TickArmEnv(gym.Env):
         a = np.array([CONTACT_ANGLES[x] for x in links])
         out = np.column_stack([np.cos(a), np.sin(a), np.zeros(len(a))]).reshape(len(a), 3)
         c = len(links)
-        return {"t": np.full(c, self.t), "link": links, "position": self.object_p + CONTACT_RADIUS * out,
-                "normal": -out, "force": -2.0 * out, "friction": np.full(c, 0.8), "torsion": np.full(c, 0.005),
-                "center": np.repeat(self.object_p[None], c, 0), "length": np.full(c, 0.06)}
+        out = {"t": np.full(c, self.t), "link": links, "position": self.object_p + CONTACT_RADIUS * out,
+               "normal": -out, "force": -2.0 * out, "friction": np.full(c, 0.8), "torsion": np.full(c, 0.005),
+               "center": np.repeat(self.object_p[None], c, 0), "length": np.full(c, 0.06)}
+        if self.estimated:
+            out.update(force=np.zeros((c, 3)), position_sd=np.full(c, 0.003), normal_sd=np.full(c, 0.05),
+                       force_sd=np.full(c, np.nan))
+        return out
 
     def _hand(self) -> dict:
         command = "GC" if self.steps == 5 else None

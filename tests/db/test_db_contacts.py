@@ -59,6 +59,21 @@ def test_the_grasp_is_summarised_at_the_hold(touched):
     assert g.force_closure and g.epsilon > 0.05 and (g.edges, g.norm) == (8, "L1")
 
 
+def test_an_estimated_contacts_uncertainty_is_kept(url):
+    """The real path's contacts carry how well they are known: kept as they
+    are, a force not estimated as NULL (NaN again when read); MuJoCo's,
+    exact, as 0."""
+    with wam_gad.Database(url) as db:
+        (est,) = record_episodes(db, 1, make_kwargs={"estimated": True})
+        (exact,) = record_episodes(db, 1)
+        c, m = db.load_episode(est).contacts, db.load_episode(exact).contacts
+        _, rows = db.sql("SELECT COUNT(*) FROM grasp_contact WHERE experiment_id = :e AND force_sd IS NULL",
+                         {"e": est})
+    assert len(c) > 0 and np.all(c.position_sd == 0.003) and np.all(c.normal_sd == 0.05)
+    assert np.all(np.isnan(c.force_sd)) and np.all(c.force == 0.0) and rows == [(len(c),)]
+    assert np.all(m.position_sd == 0.0) and np.all(m.normal_sd == 0.0) and np.all(m.force_sd == 0.0)
+
+
 def test_an_episode_that_never_touches_has_no_grasp(url):
     with wam_gad.Database(url) as db:
         (eid,) = record_episodes(db, 1, make_kwargs={"touch": False})

@@ -142,6 +142,24 @@ def test_wam_db_replay_saves_the_same_from_the_database(cartesian_db, tmp_path, 
     check_episode(read_rrd(out), cartesian_db.load_episode(eid))
 
 
+def test_an_estimated_contact_is_drawn_with_its_uncertainty(cartesian_db, tmp_path):
+    """The real path's contacts are estimates: each is drawn with a sphere of
+    its position_sd about it; MuJoCo's, exact, with none."""
+    (est,) = record_episodes(cartesian_db, 1, make_kwargs={"estimated": True})
+    (exact,) = record_episodes(cartesian_db, 1)
+    for eid, drawn in ((est, True), (exact, False)):
+        out = tmp_path / f"{eid}.rrd"
+        assert run_wam(["db", "--db", str(cartesian_db.path), "replay", str(eid), "--save", str(out)]) == 0
+        rrd = read_rrd(out)
+        ep = cartesian_db.load_episode(eid)
+        if drawn:
+            centres = column(rrd["/world/contacts/uncertainty"], "Ellipsoids3D:centers")
+            radii = column(rrd["/world/contacts/uncertainty"], "Ellipsoids3D:half_sizes")
+            assert len(centres) == len(set(ep.contacts.t)) and np.allclose(np.concatenate(radii), 0.003)
+        else:
+            assert "/world/contacts/uncertainty" not in rrd
+
+
 def test_one_rrd_per_episode_when_saving_several(cartesian_db, tmp_path):
     logger = RerunLogger.save(tmp_path / "ep.rrd")
     record_episodes(cartesian_db, 2, rerun=logger)

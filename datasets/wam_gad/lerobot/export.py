@@ -387,7 +387,9 @@ def _write_streams(streams: dict[str, ChunkedParquet], e: int, ep) -> None:
             "episode_index": pa.array(np.full(len(c), e, np.int64)), "i": pa.array(np.arange(len(c))),
             "t": pa.array(c.t), "link": pa.array(list(c.link), pa.string()), "position": vec(c.position, 3),
             "normal": vec(c.normal, 3), "force": vec(c.force, 3), "friction": pa.array(c.friction),
-            "torsion": pa.array(c.torsion), "center": vec(c.center, 3), "length": pa.array(c.length)}))
+            "torsion": pa.array(c.torsion), "center": vec(c.center, 3), "length": pa.array(c.length),
+            "position_sd": pa.array(c.position_sd), "normal_sd": pa.array(c.normal_sd),
+            "force_sd": pa.array(c.force_sd)}))
 
 
 def _calibration_table(cals: list[Calibration]) -> pa.Table:

@@ -181,7 +181,9 @@ def _contacts_from(t: pa.Table | None, r: tuple[int, int] | None) -> GraspContac
                          position=fsl(c.column("position"), 3), normal=fsl(c.column("normal"), 3),
                          force=fsl(c.column("force"), 3), friction=c.column("friction").to_numpy(),
                          torsion=c.column("torsion").to_numpy(), center=fsl(c.column("center"), 3),
-                         length=c.column("length").to_numpy())
+                         length=c.column("length").to_numpy(),
+                         **{n: c.column(n).to_numpy() for n in ("position_sd", "normal_sd", "force_sd")
+                            if n in c.column_names})     # exports before schema 7 have none: exact
 
 
 def _steps_from(t: pa.Table | None, r: tuple[int, int] | None) -> EnvSteps:
