@@ -359,6 +359,13 @@ class EmulatedLab:
         with self.physics.lock:
             return self.data.qpos[:self.dof].copy()
 
+    def scene_qpos(self) -> np.ndarray:
+        """Every joint of the scene now (MuJoCo's ``qpos``: the arm, the hand,
+        the objects' free joints), from which a test recomputes the true
+        contacts in a model of the same scene."""
+        with self.physics.lock:
+            return self.data.qpos.copy()
+
     def arm_marker_positions(self) -> np.ndarray:
         """The calibration markers in the base frame, now (M, 3)."""
         with self.physics.lock:

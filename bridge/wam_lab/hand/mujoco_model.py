@@ -29,6 +29,7 @@ import mujoco
 import numpy as np
 
 from wam_bridge.hand.units import HandUnits
+from wam_description import load
 
 from ..errors import LabError
 from ..physics import ScenePhysics
@@ -44,12 +45,14 @@ class MujocoHandModel(HandModel):
     """The scene's hand as the firmware's plant (see module docstring)."""
 
     def __init__(self, physics: ScenePhysics, units: HandUnits, *, stall_lag_rad: float = 0.15,
-                 strain_offset: float = 20.0, strain_full_scale: float = 200.0):
+                 strain_offset: float | None = None, strain_full_scale: float | None = None):
         m = physics.model
         self.physics = physics
         self.units = units
         self.stall_lag_rad = float(stall_lag_rad)
-        self._strain = (strain_offset, strain_full_scale)
+        hand = load().hand       # the gauges' numbers: the description's (None), or a test's
+        self._strain = (hand.strain_offset if strain_offset is None else strain_offset,
+                        hand.strain_full_scale if strain_full_scale is None else strain_full_scale)
         act = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in MOTORS]
         jnt = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in JOINTS + OUTER]
         if min(act) < 0 or min(jnt) < 0:

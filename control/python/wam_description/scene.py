@@ -205,6 +205,13 @@ def object_assets(spec: ObjectSpec) -> str:
     return "\n".join(rows)
 
 
+# every object geom's friction (sliding, torsional m, rolling m; the sliding one is drawn
+# per episode from the object's range) and condim 4 (soft fingers); priority 1 makes a
+# contact with the object take these, whatever touches it
+OBJECT_FRICTION = (0.9, 0.01, 0.0005)
+OBJECT_CONDIM = 4
+
+
 def object_body(spec: ObjectSpec, pos=(0.0, 0.0, 0.0)) -> str:
     """The ``<body>`` of one object with a free joint, one geom per convex
     part (the first named as the object) and its marker sites."""
@@ -220,7 +227,8 @@ def object_body(spec: ObjectSpec, pos=(0.0, 0.0, 0.0)) -> str:
         shape = (f'type="mesh" mesh="{spec.name}_mesh{k}"' if p.kind == "mesh" else
                  f'type="{p.kind}" size="{_floats(p.size)}" pos="{_floats(p.pos)}" quat="{_floats(p.quat)}"')
         rows.append(f'<geom name="{name}" {shape} rgba="{spec.rgba}" density="{spec.part_density(p):.7g}" '
-                    f'condim="4" friction="0.9 0.01 0.0005" priority="1" contype="1" conaffinity="1"/>')
+                    f'condim="{OBJECT_CONDIM}" friction="{_floats(OBJECT_FRICTION)}" priority="1" contype="1" '
+                    'conaffinity="1"/>')
     for k, m in enumerate(spec.markers):
         rows.append(f'<site name="{spec.name}_marker{k}" pos="{m[0]:.6f} {m[1]:.6f} {m[2]:.6f}" size="0.0063" '
                     f'material="marker_mat" group="1"/>')
