@@ -10,6 +10,7 @@ import socket
 import time
 
 import can
+import numpy as np
 import pytest
 
 from wam_bridge.can_protocol import (Frame, Group, PuckMode, decode_packed_position, decode_property,
@@ -492,7 +493,8 @@ def test_every_hand_can_action_has_help(action, capsys):
 def test_the_real_environments_hand_worker_drives_the_bh280_as_it_drives_the_serial_hand(ready):
     """WAMGraspReal-v0 drives its hand through any HandDriver (backend
     hand_bus=INTERFACE:CHANNEL for the BH8-280): targets in radians become
-    finger and spread moves, the positions read back are the hand's."""
+    finger and spread moves, the positions read back are the hand's, and
+    its 12-bit strain gauges are read with them (the contact estimate's load)."""
     from wam_env.envs.real import _HandWorker
     assert ready.hand.is_initialized()
     worker = _HandWorker(ready.hand)
@@ -501,8 +503,12 @@ def test_the_real_environments_hand_worker_drives_the_bh280_as_it_drives_the_ser
         assert worker.wait_idle(60.0) and worker.error is None
         rad = worker.positions()
         assert rad[:3] == pytest.approx([1.2] * 3, abs=2e-3) and rad[3] == pytest.approx(0.8, abs=2e-3)
-        commands = [c for _, _, c in worker.take_samples() if c]
+        samples = worker.take_samples()
+        commands = [c for *_, c in samples if c]
         assert commands == [f"GM {ready.hand.units.to_counts(1, 1.2)}; SM {ready.hand.units.to_counts(4, 0.8)}"]
+        strain = np.array([s for _, _, s, _ in samples])
+        assert strain.shape == (len(samples), 3) and np.all((0 <= strain) & (strain <= ready.hand.strain_max))
+        assert ready.hand.strain_max == 4095
     finally:
         worker.stop()
 

@@ -159,11 +159,22 @@ def test_the_real_env_is_the_grasp_task_over_the_lab_and_builds_no_simulator(env
     np.testing.assert_allclose(box.center, p, atol=0.01)
 
 
-def test_the_scripted_grasp_lifts_the_box_through_the_real_path(env, lab):
+def test_the_scripted_grasp_lifts_the_box_and_estimates_its_contacts_through_the_real_path(env, lab):
+    """The grasp, judged from the tracked pose; and the hand's contacts,
+    estimated each step from wamd's joints, the hand's motor positions and
+    strain gauges and the tracked pose (nothing measures them here), against
+    the lab's true scene at the hold: on the object, where the lab's MuJoCo
+    has them, within their stated uncertainty."""
+    import mujoco
+    from wam_description import load
+    from wam_description.scene import SceneConfig, build_mjcf
+    from wam_env.contacts import hand_object_contacts, subtree
     from wam_env.scripted import ScriptedGrasp
+    from wam_gad.analysis import contact_quality, tracked_pose
     policy = ScriptedGrasp(env.unwrapped)
     obs, info = env.reset(seed=0)
     policy.reset(info)
+    assert len(info["contacts"]) == 0                 # the hand open above the table
     for _ in range(150):       # 15 s of wall-clock steps; the grasp takes about 6
         obs, reward, terminated, truncated, info = env.step(policy(obs, info))
         if info["is_success"] or terminated or truncated:
@@ -172,6 +183,29 @@ def test_the_scripted_grasp_lifts_the_box_through_the_real_path(env, lab):
     # judged from the tracked pose; the lab's truth agrees that the box is up
     p, _ = lab.object_pose("box")
     assert p[2] > env.unwrapped.table_z + 0.1
+    # the strain gauges are read with the positions: the squeeze loads every finger
+    assert np.all(info["hand"].strain[-1] > load().hand.strain_offset + 100)
+    # the lab's true contacts now (the box held still), in a model of the lab's scene
+    m = mujoco.MjModel.from_xml_string(build_mjcf(load(), SceneConfig(objects=("box",), sleep=False), timestep=0.001))
+    d = mujoco.MjData(m)
+    d.qpos[:] = lab.scene_qpos()
+    mujoco.mj_forward(m, d)
+    b = m.body("box").id
+    truth = hand_object_contacts(m, d, subtree(m, m.body("palm").id), [m.geom("box").id], b, 0.1, 0.0)
+    est = info["contacts"]
+    assert est.per_finger()["f1"] and est.per_finger()["f2"] and est.per_finger()["f3"]
+    assert set(est.link) >= set(truth.link) - {"f3_inner"}   # F3's inner link: on the box's edge, or just off it
+    track = info["tracking"].track("box")
+    pose = tracked_pose(track, int(np.flatnonzero(track.tracked)[-1]))
+    R_true, p_true = d.xmat[b].reshape(3, 3), d.xpos[b]
+    links = np.array(truth.link)
+    for i, link in enumerate(est.link):
+        if link in truth.link:
+            on_box = (truth.position[links == link].mean(axis=0) - p_true) @ R_true
+            err = np.linalg.norm(on_box - (est.position[i] - pose.p) @ pose.R)
+            assert err < 3 * est.position_sd[i] + 0.002, (link, err, est.position_sd[i])
+    assert np.all(est.position_sd > 0) and np.all(np.isfinite(est.force_sd))
+    assert contact_quality(est).force_closure and contact_quality(truth).force_closure
 
 
 @pytest.mark.filterwarnings("ignore:env kwarg operator")   # the operator hook is a live callable: not stored, rightly

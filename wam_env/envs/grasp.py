@@ -266,8 +266,9 @@ class WAMGraspRealEnv(GraspTask, WAMRealEnv):
     """``WAMGraspReal-v0``: the grasp task on the real test bed (or the
     emulated lab), through the real protocols (:mod:`wam_env.envs.real`).
     The spaces, the reward, the observation layout and the ``info`` records
-    are those of ``WAMGrasp-v0`` but ``contacts`` (not yet estimated on the
-    real path); there is no ``ground_truth``: success and
+    are those of ``WAMGrasp-v0``, ``contacts`` estimated (nothing measures
+    them: :mod:`wam_gad.analysis.contact_estimate`, with each contact's
+    uncertainty); there is no ``ground_truth``: success and
     the object falling are judged from the TRACKED pose (the lowest point of
     the tracked object ≥ 0.1 m above the table for 1 s).
 

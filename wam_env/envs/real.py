@@ -46,6 +46,13 @@ What one step does
    stores (:mod:`wam_gad.records`). A step without a new frame repeats the
    last one with ``frame_updated`` False (§3.4.2).
 
+5. The contacts: nothing measures them here, so ``info["contacts"]`` is
+   their estimate (:mod:`wam_gad.analysis.contact_estimate`) at the step's
+   end, from the arm's last tick, the hand's last positions and strain
+   gauges (read with the positions) and the object's last tracked pose,
+   with each contact's uncertainty (``position_sd``, ``normal_sd``,
+   ``force_sd``); the same record the simulation's MuJoCo contacts fill.
+
 No ground truth: ``info`` has no ``ground_truth`` key; the task judges the
 step from the tracked pose (:meth:`WAMRealEnv._object_pose`).
 
@@ -72,7 +79,7 @@ import collections
 import threading
 import time
 import weakref
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any, Callable
 
 import gymnasium as gym
@@ -94,7 +101,8 @@ from wam_bridge.udp_protocol import describe_faults
 
 from wam_description.objects import OBJECTS
 from wam_description.scene import resting_box
-from wam_gad.records import ControllerTicks, HandSamples, TrackableTrack, TrackingFrames
+from wam_gad.analysis import ContactEstimator, EstimateConfig, StrainModel, tracked_pose
+from wam_gad.records import ControllerTicks, GraspContacts, HandSamples, TrackableTrack, TrackingFrames
 
 from ..errors import EnvConfigError, ResetNeeded, MotionCaptureError, WamEnvError
 from ..rotations import matrix_from_quat, wxyz_to_xyzw
@@ -155,20 +163,29 @@ class _HandWorker:
         self._target: tuple[int, ...] | None = None
         self._sent: tuple[int, ...] | None = None
         self._positions = np.zeros(4)
-        self._samples: list[tuple[float, np.ndarray, str | None]] = []
+        self._strain = np.full(3, np.nan)
+        self._samples: list[tuple[float, np.ndarray, np.ndarray, str | None]] = []
         self._idle = threading.Event()
         self._stop = threading.Event()
         self.error: BaseException | None = None
+        # the strain gauges (thesis fn. 15) say how hard each finger presses: the contact estimate's
+        # load; a hand that does not answer for them has none (NaN), and is not asked again
+        try:
+            hand.strain()
+            self._gauges = True
+        except HandError:
+            self._gauges = False
         self._read(None)
         self._thread = threading.Thread(target=self._run, name="wam-real-hand", daemon=True)
         self._thread.start()
 
     def _read(self, command: str | None) -> None:
         counts = self.hand.positions()
+        strain = np.asarray(self.hand.strain(), float) if self._gauges else np.full(3, np.nan)
         rad = self.units.positions_to_rad(counts)
         with self._lock:
-            self._positions = rad
-            self._samples.append((time.monotonic(), rad, command))
+            self._positions, self._strain = rad, strain
+            self._samples.append((time.monotonic(), rad, strain, command))
 
     def _run(self) -> None:
         try:
@@ -210,7 +227,12 @@ class _HandWorker:
         with self._lock:
             return self._positions.copy()
 
-    def take_samples(self) -> list[tuple[float, np.ndarray, str | None]]:
+    def strain(self) -> np.ndarray:
+        """The last strain readings (raw; NaN: the hand has no gauges)."""
+        with self._lock:
+            return self._strain.copy()
+
+    def take_samples(self) -> list[tuple[float, np.ndarray, np.ndarray, str | None]]:
         with self._lock:
             out, self._samples = self._samples, []
         return out
@@ -429,14 +451,39 @@ class WAMRealEnv(WAMEnv):
         return self._hand_worker.positions()
 
     def _hand_record(self) -> HandSamples | None:
-        """The step's hand samples (the supervisory mode reads positions only, §2.6)."""
+        """The step's hand samples: positions and strain (the supervisory mode
+        has no rates, §2.6)."""
         s = self._hand_worker.take_samples()
         if not s:
             return None
         h = len(s)
-        return HandSamples(t=np.array([t - self._t0 for t, _, _ in s]), position=np.array([p for _, p, _ in s]),
-                           velocity=np.full((h, 4), np.nan), strain=np.full((h, 3), np.nan),
-                           command=tuple(c for _, _, c in s))
+        return HandSamples(t=np.array([x[0] - self._t0 for x in s]), position=np.array([x[1] for x in s]),
+                           velocity=np.full((h, 4), np.nan), strain=np.array([x[2] for x in s]),
+                           command=tuple(x[3] for x in s))
+
+    # ------------------------------------------------------------------ contacts
+    def _contacts(self, t: float, frames: TrackingFrames) -> GraspContacts:
+        """The hand's contacts with the object, estimated (nothing measures
+        them here): from the arm's last tick, the hand's last positions and
+        strain and the object's last tracked pose, with their uncertainty
+        (:mod:`wam_gad.analysis.contact_estimate`)."""
+        track = frames.track(self._object)
+        seen = np.flatnonzero(track.tracked)
+        pose = tracked_pose(track, int(seen[-1])) if len(seen) else None
+        if pose is None:
+            return GraspContacts.empty()
+        return self._estimator.estimate(t, self._q_meas, self._hand_worker.positions(), self._hand_worker.strain(),
+                                        pose)
+
+    def _make_estimator(self, name: str) -> ContactEstimator:
+        """The estimate for ``name``: the calibration's residual is the camera's
+        error where it exceeds the default's; the BH8-280's 12-bit gauges read
+        16 times the BH8-262's."""
+        cal = self._loaded_calibration
+        cfg = EstimateConfig()
+        cfg = replace(cfg, object_position_sd=max(cfg.object_position_sd, float(cal.errmean)))
+        scale = (self._hand.strain_max + 1) / 256
+        return ContactEstimator(name, self.robot, cfg, StrainModel.from_description(self.robot, scale))
 
     # ------------------------------------------------------------------ reset
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -512,7 +559,9 @@ class WAMRealEnv(WAMEnv):
         self._cart_axis = None
         self._start_tracking(frames)
         obs = self._observe(frames)
-        info = {"is_success": False, "tracking": frames}
+        if getattr(self, "_estimator", None) is None or self._estimator.name != name:
+            self._estimator = self._make_estimator(name)
+        info = {"is_success": False, "tracking": frames, "contacts": self._contacts(0.0, frames)}
         self._reset_info(info)
         info["experiment"] = self._experiment_info()
         self._last_obs = obs
@@ -613,6 +662,7 @@ class WAMRealEnv(WAMEnv):
         hand = self._hand_record()
         if hand is not None:
             info["hand"] = hand
+        info["contacts"] = self._contacts(float(ticks["t"][-1]) if len(ticks["t"]) else self._time, frames)
         obs = self._observe(frames)
         reward, terminated = self._evaluate(obs, info)
         self._last_obs = obs

@@ -25,6 +25,7 @@ class HandDriver(abc.ABC):
     has ended (reached, stalled on an object, or failed with an exception)."""
 
     units: HandUnits
+    strain_max: int = 255     #: the strain gauges' full reading (8-bit SG on the BH8-262)
 
     @abc.abstractmethod
     def initialize(self, motors: MotorSpec = None) -> Any:

@@ -40,7 +40,7 @@ from ..can_protocol import (STATUS_READY, STATUS_RESET, Frame, Group, PropertySe
 from ..errors import ProtocolError, UnsupportedPropertyError
 from ..property_table import ROLE_BHAND, ROLE_MASK, PropertyTable, PuckKind, table_for
 from .base import HandDriver
-from .bh280 import (CMD_CLOSE, CMD_HI, CMD_OPEN, CMD_TC, CMD_TO, HAND_GROUP, HAND_GROUPS, HAND_PUCK_IDS,
+from .bh280 import (CMD_CLOSE, CMD_HI, CMD_OPEN, CMD_TC, CMD_TO, HAND_GROUP, HAND_GROUPS, HAND_PUCK_IDS, STRAIN_MAX,
                     BH280Transmission, motor_of, puck_of)
 from .can_errors import HandFirmwareError, HandPuckResetError, HandPuckRoleError, HandPuckTimeoutError
 from .can_realtime import CanRealtimeConfig, CanRealtimeSession
@@ -90,6 +90,8 @@ class CanBarrettHand(HandDriver):
     """A BH8-280 on ``bus`` (see the module docstring). Motor order 1, 2, 3
     (fingers F1-F3), 4 (spread); positions in motor counts, radians through
     :attr:`units` (125:1 fingers, 17.5:1 spread)."""
+
+    strain_max = STRAIN_MAX   # 12-bit SG
 
     def __init__(self, bus, config: CanHandConfig | None = None, *, connect: bool = True) -> None:
         self.bus = bus
