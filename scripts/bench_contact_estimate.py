@@ -191,12 +191,12 @@ def real_run(objects: tuple[str, ...], seeds: int) -> tuple[Tally, Tally]:
                 seen = np.flatnonzero(track.tracked)
                 pose = tracked_pose(track, int(seen[-1]))
                 true_pose = TrackedPose(d.xmat[body].reshape(3, 3).copy(), d.xpos[body].copy())
+                positions, strain = u._hand_worker.reading()
                 t = time.perf_counter()
-                e = u._estimator.estimate(0.0, u._q_meas, u._hand_worker.positions(), u._hand_worker.strain(), pose)
+                e = u._estimator.estimate(0.0, u._q_meas, positions, strain, pose)
                 ours.ms.append(1e3 * (time.perf_counter() - t))
                 ours.add(e, pose, truth, true_pose)
-                naive.add(flat.estimate(0.0, u._q_meas, u._hand_worker.positions(), np.full(3, np.nan), pose), pose,
-                          truth, true_pose)
+                naive.add(flat.estimate(0.0, u._q_meas, positions, np.full(3, np.nan), pose), pose, truth, true_pose)
                 print(f"  real {name:12s} seed {seed}: {'held' if info['is_success'] else 'not held'}, "
                       f"true {sorted(set(truth.link))}, estimated {list(e.link)}", file=sys.stderr, flush=True)
             env.close()

@@ -712,8 +712,9 @@ class GraspContacts(_Batch):
         t = _array("t", self.t, np.float64, 1, record=r)
         c = t.shape[0]
         vec = {n: _array(n, getattr(self, n), np.float64, 2, record=r) for n in _CONTACT_VECTORS}
-        val = {n: _array(n, np.zeros(c) if getattr(self, n) is None else getattr(self, n), np.float64, 1, record=r)
-               for n in _CONTACT_VALUES}
+        # only the uncertainties may be left out (None: exact, MuJoCo's)
+        val = {n: _array(n, np.zeros(c) if n in _CONTACT_SD and getattr(self, n) is None else getattr(self, n),
+                         np.float64, 1, record=r) for n in _CONTACT_VALUES}
         _check_rows(r, c, **vec, **val)
         for name, a in vec.items():
             if a.shape[1] != 3:
@@ -784,7 +785,8 @@ class GraspContacts(_Batch):
 
 _CONTACT_VECTORS = ("position", "normal", "force", "center")
 _CONTACT_VALUES = ("friction", "torsion", "length", "position_sd", "normal_sd", "force_sd")
-_CONTACT_OPTIONAL = {"torsion", "position_sd", "normal_sd", "force_sd"}
+_CONTACT_SD = ("position_sd", "normal_sd", "force_sd")
+_CONTACT_OPTIONAL = {"torsion", *_CONTACT_SD}
 
 CONTACT_PARTS = ("f1", "f2", "f3", "palm")  #: where the hand touches: the three fingers' links, or the palm
 

@@ -422,10 +422,10 @@ def insert_contacts(conn: sa.Connection, eid: int, i0: int, gc: GraspContacts) -
     c = len(gc)
     if not c:
         return
-    values = np.column_stack([gc.position, gc.normal, gc.force, gc.friction, gc.torsion, gc.center, gc.length,
-                              gc.position_sd, gc.normal_sd, gc.force_sd])
-    rows = list(zip(itertools.repeat(eid, c), range(i0, i0 + c), gc.t.tolist(), gc.link,
-                    *[[None if v != v else v for v in col] for col in values.T.tolist()]))   # NaN: NULL
+    values = np.column_stack([gc.position, gc.normal, gc.force, gc.friction, gc.torsion, gc.center, gc.length])
+    sds = np.column_stack([gc.position_sd, gc.normal_sd, gc.force_sd])
+    rows = list(zip(itertools.repeat(eid, c), range(i0, i0 + c), gc.t.tolist(), gc.link, *values.T.tolist(),
+                    *[[None if v != v else v for v in col] for col in sds.T.tolist()]))   # an sd's NaN: NULL
     bulk_insert(conn, S.grasp_contact,
                 ["experiment_id", "i", "t", "link", *S.CONTACT_COLUMNS, *S.CONTACT_SD_COLUMNS], rows)
 

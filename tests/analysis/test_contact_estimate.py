@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation
 
 import wam_env  # noqa: F401  (registers the environments)
 from wam_description import load
+from wam_description.objects import OBJECTS
 from wam_description.objects.parts import Part, box, part_mesh
 from wam_env.scripted import ScriptedGrasp
 from wam_gad.analysis import ContactEstimator, EstimateConfig, StrainModel, TrackedPose, tracked_pose
@@ -127,7 +128,8 @@ def test_the_tracked_pose_error_follows_from_its_marker_residuals():
     p = tracked_pose(track([1e-3] * 4))
     sigma = np.sqrt(4e-6 / 6)
     assert p.position_sd == pytest.approx(sigma / 2) and p.rotation_sd == pytest.approx(sigma / (2 * 0.05))
-    np.testing.assert_allclose(p.R, np.eye(3)) and np.testing.assert_allclose(p.p, [0.5, 0.1, 0.0])
+    np.testing.assert_allclose(p.R, np.eye(3))
+    np.testing.assert_allclose(p.p, [0.5, 0.1, 0.0])
     assert tracked_pose(track([1e-3, np.nan, np.nan, np.nan])).position_sd == 0.0   # too few to say: the config's
     assert tracked_pose(track([1e-3] * 4, tracked=False)) is None
 
@@ -192,26 +194,48 @@ def test_a_motor_ahead_of_its_finger_is_closed_back_onto_the_object(held_box):
     for i, link in enumerate(est.link):
         err = np.linalg.norm(on_object(held_box["truth"], truth[link]) - on_object(pose, est.position[i]))
         assert err < 3 * est.position_sd[i] + 0.002, (link, err, est.position_sd[i])
-    # taken at their word, the motors' angles put the fingers centimetres into the box
+    # taken at their word, the motors' angles put the fingers into the box, their contacts off by centimetres
     naive = ContactEstimator("box", config=EXACT).estimate(1.0, held_box["q"], motors, NO_STRAIN, pose)
-    assert len(naive) >= len(est)
+    def mean_error(c: GraspContacts) -> float:
+        return float(np.mean([np.linalg.norm(on_object(held_box["truth"], truth[l]) - on_object(pose, c.position[i]))
+                              for i, l in enumerate(c.link) if l in truth]))
+    assert mean_error(naive) > mean_error(est) + 0.004, (mean_error(naive), mean_error(est))
 
 
 def test_the_force_balances_each_fingers_motor_torque(held_box):
-    """At full load each finger's motor pushes with its full torque (3 N·m):
-    its contacts' forces are along their normals (pushing), and a finger's
-    single contact at most a finger's length (0.12 m) from its joint takes at
-    least 3 / 0.12 = 25 N; the palm, untouched, takes none."""
+    """At full load (the motors a full load's lead ahead, as the real hand
+    reports them) each finger's motor pushes with its full torque, 3 N·m:
+    its contacts' forces are along their normals (pushing); no contact is
+    farther than a finger's length (0.12 m) from its joint, so a finger's
+    forces sum to at least 3 / 0.12 = 25 N; the palm, untouched, takes none."""
     h = load().hand
+    lead = h.motor_force / h.motor_kp
+    motors = held_box["hand"] + np.array([lead, lead, lead, 0.0])
     full = np.full(3, h.strain_offset + h.strain_full_scale)
-    est = ContactEstimator("box").estimate(1.0, held_box["q"], held_box["hand"], full, tracked_pose(held_box["track"]))
+    est = ContactEstimator("box").estimate(1.0, held_box["q"], motors, full, tracked_pose(held_box["track"]))
+    assert set(est.link) == set(held_box["mujoco"].link)
     F = np.linalg.norm(est.force, axis=1)
-    assert np.all(np.einsum("ij,ij->i", est.force, est.normal) > 0.999 * F)
+    # the mean of the draws' forces, each along its own draw's normal: within a few degrees of the mean normal
+    assert np.all(np.einsum("ij,ij->i", est.force, est.normal) > 0.98 * F)
     for finger in ("f1", "f2", "f3"):
         rows = [i for i, f in enumerate(est.finger) if f == finger]
-        if len(rows) == 1:
-            assert F[rows[0]] > h.motor_force / (h.inner_length + h.outer_length)
+        assert rows and F[rows].sum() > h.motor_force / (h.inner_length + h.outer_length), finger
     assert np.all(np.isfinite(est.force_sd)) and "palm" not in est.link
+
+
+@pytest.mark.parametrize("name", sorted(OBJECTS))
+def test_every_object_of_the_library_gives_a_valid_estimate_even_deep_in_the_hand(held_box, name):
+    """Each library object where the box is held, the fingers reported closed
+    far past it (as a hand pressing hard reports its motors): the estimate is
+    a valid record (unit normals into the object, finite positions and
+    uncertainties), with and without the gauges."""
+    motors = np.array([1.4, 1.4, 1.4, held_box["hand"][3]])
+    full = np.full(3, load().hand.strain_offset + load().hand.strain_full_scale)
+    est = ContactEstimator(name)
+    for strain in (full, NO_STRAIN):
+        c = est.estimate(1.0, held_box["q"], motors, strain, held_box["truth"])
+        assert np.allclose(np.linalg.norm(c.normal, axis=1), 1.0) and np.isfinite(c.position).all()
+        assert np.isfinite(c.position_sd).all() and np.isfinite(c.normal_sd).all()
 
 
 def test_the_estimate_is_repeatable_and_nothing_far_away_touches(held_box):

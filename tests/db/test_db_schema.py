@@ -85,6 +85,30 @@ def test_migration_from_version_1_preserves_data_and_equals_a_new_database(url, 
         assert upgraded == _schema(fresh.engine)
 
 
+def test_migration_7_marks_the_contacts_before_it_exact(url):
+    """Version 7 adds how well each contact is known; every contact kept
+    before it is MuJoCo's (the real path recorded none), so exact: 0."""
+    from wam_gad.migrations import _stamp
+
+    engine = sa.create_engine(resolve_url(url))
+    md = S.build_metadata(6)
+    with engine.begin() as conn:
+        md.create_all(conn)
+        _stamp(conn, 6, "created at version 6 (test)")
+        eid = conn.execute(md.tables["experiment"].insert().returning(md.tables["experiment"].c.id), dict(
+            uuid="b" * 32, created_at=wam_gad.records.utc_now(), experiment_type="grasp", description="v6",
+            source="sim", robot_config={}, gains={}, env_kwargs={}, handedness="right", extra={},
+            n_contacts=1)).scalar_one()
+        conn.execute(md.tables["grasp_contact"].insert(), dict(
+            experiment_id=eid, i=0, t=0.5, link="f1_outer", px=0.5, py=0.0, pz=0.1, nx=1.0, ny=0.0, nz=0.0,
+            fx=2.0, fy=0.0, fz=0.0, friction=0.9, torsion=0.01, cx=0.52, cy=0.0, cz=0.1, length=0.06))
+    engine.dispose()
+    with wam_gad.Database(url) as db:
+        c = db.load_episode(eid).contacts
+    assert c.link == ("f1_outer",) and c.force[0].tolist() == [2.0, 0.0, 0.0]
+    assert (c.position_sd.tolist(), c.normal_sd.tolist(), c.force_sd.tolist()) == ([0.0], [0.0], [0.0])
+
+
 def test_a_newer_schema_is_refused_before_anything_is_written(url):
     wam_gad.Database(url).close()
     engine = sa.create_engine(resolve_url(url))

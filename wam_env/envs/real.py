@@ -78,6 +78,7 @@ import atexit
 import collections
 import threading
 import time
+import warnings
 import weakref
 from dataclasses import dataclass, fields, replace
 from typing import Any, Callable
@@ -107,6 +108,9 @@ from wam_gad.records import ControllerTicks, GraspContacts, HandSamples, Trackab
 from ..errors import EnvConfigError, ResetNeeded, MotionCaptureError, WamEnvError
 from ..rotations import matrix_from_quat, wxyz_to_xyzw
 from .base import WAMEnv, gains_record
+
+
+UNTRACKED_DRIFT = 0.02   # m/s: how fast an untracked object's pose is taken to grow uncertain (the contact estimate)
 
 
 class RealBackendError(WamEnvError, RuntimeError):
@@ -173,15 +177,24 @@ class _HandWorker:
         try:
             hand.strain()
             self._gauges = True
-        except HandError:
+        except (HandError, PuckError):          # no SG on this firmware (the CAN hand: an unknown property)
             self._gauges = False
+        self._strain_failures = 0
         self._read(None)
         self._thread = threading.Thread(target=self._run, name="wam-real-hand", daemon=True)
         self._thread.start()
 
     def _read(self, command: str | None) -> None:
         counts = self.hand.positions()
-        strain = np.asarray(self.hand.strain(), float) if self._gauges else np.full(3, np.nan)
+        strain = np.full(3, np.nan)
+        if self._gauges:
+            # a lost gauge reply costs that sample's strain (NaN), not the hand; three in a row: no gauges
+            try:
+                strain = np.asarray(self.hand.strain(), float)
+                self._strain_failures = 0
+            except (HandError, PuckError):
+                self._strain_failures += 1
+                self._gauges = self._strain_failures < 3
         rad = self.units.positions_to_rad(counts)
         with self._lock:
             self._positions, self._strain = rad, strain
@@ -227,10 +240,10 @@ class _HandWorker:
         with self._lock:
             return self._positions.copy()
 
-    def strain(self) -> np.ndarray:
-        """The last strain readings (raw; NaN: the hand has no gauges)."""
+    def reading(self) -> tuple[np.ndarray, np.ndarray]:
+        """The last positions (rad) and strain readings (raw; NaN: none) of one read."""
         with self._lock:
-            return self._strain.copy()
+            return self._positions.copy(), self._strain.copy()
 
     def take_samples(self) -> list[tuple[float, np.ndarray, np.ndarray, str | None]]:
         with self._lock:
@@ -466,14 +479,35 @@ class WAMRealEnv(WAMEnv):
         """The hand's contacts with the object, estimated (nothing measures
         them here): from the arm's last tick, the hand's last positions and
         strain and the object's last tracked pose, with their uncertainty
-        (:mod:`wam_gad.analysis.contact_estimate`)."""
+        (:mod:`wam_gad.analysis.contact_estimate`).
+
+        A step without a tracked frame (the fingers hide the markers at the
+        hold) uses the last tracked pose: carried with the palm if the hand
+        held the object then, else where it was; its error grows by
+        ``UNTRACKED_DRIFT`` for every second since."""
         track = frames.track(self._object)
         seen = np.flatnonzero(track.tracked)
-        pose = tracked_pose(track, int(seen[-1])) if len(seen) else None
-        if pose is None:
+        palm = self._estimator.chain.tool(self._q_meas)
+        if len(seen):
+            pose = tracked_pose(track, int(seen[-1]))
+            self._last_pose = (pose, palm, t)
+        elif self._last_pose is not None:
+            then, palm_then, t_then = self._last_pose
+            if self._gripped:                   # carried by the hand: fixed in the palm's frame
+                T = palm @ np.linalg.inv(palm_then)
+                then = replace(then, R=T[:3, :3] @ then.R, p=T[:3, :3] @ then.p + T[:3, 3])
+            pose = replace(then, position_sd=then.position_sd + UNTRACKED_DRIFT * max(t - t_then, 0.0))
+        else:
             return GraspContacts.empty()
-        return self._estimator.estimate(t, self._q_meas, self._hand_worker.positions(), self._hand_worker.strain(),
-                                        pose)
+        positions, strain = self._hand_worker.reading()
+        try:
+            contacts = self._estimator.estimate(t, self._q_meas, positions, strain, pose)
+        except (ValueError, FloatingPointError) as e:   # an estimate is never worth stopping the arm for
+            warnings.warn(f"WAMGraspReal-v0: no contact estimate at t = {t:.2f} s: {e}", RuntimeWarning,
+                          stacklevel=3)
+            contacts = GraspContacts.empty()
+        self._gripped = len(set(contacts.finger)) >= 2
+        return contacts
 
     def _make_estimator(self, name: str) -> ContactEstimator:
         """The estimate for ``name``: the calibration's residual is the camera's
@@ -561,6 +595,7 @@ class WAMRealEnv(WAMEnv):
         obs = self._observe(frames)
         if getattr(self, "_estimator", None) is None or self._estimator.name != name:
             self._estimator = self._make_estimator(name)
+        self._last_pose, self._gripped = None, False
         info = {"is_success": False, "tracking": frames, "contacts": self._contacts(0.0, frames)}
         self._reset_info(info)
         info["experiment"] = self._experiment_info()

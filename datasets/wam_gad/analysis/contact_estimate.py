@@ -96,6 +96,12 @@ class StrainModel:
         h = (robot or load()).hand
         return cls(h.strain_offset * scale, h.strain_full_scale * scale, h.motor_force, h.motor_kp)
 
+    def __post_init__(self) -> None:
+        for name in ("full_scale", "torque", "stiffness"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"StrainModel.{name} must be positive, got {getattr(self, name)} "
+                                 "(wam.toml [hand] strain_full_scale, motor_force, motor_kp)")
+
     def load(self, strain: np.ndarray) -> np.ndarray:
         """Load fraction 0..1 per finger (NaN where there is no reading)."""
         s = np.asarray(strain, float)
@@ -214,7 +220,7 @@ class _PartDistance:
         self.R, self.pos = part.rotation, np.asarray(part.pos, float)
         self.size = np.asarray(part.size, float)
         if part.kind in ("mesh", "ellipsoid"):
-            V, _ = part_mesh(part)
+            V, _ = part_mesh(part, segments=16)     # an ellipsoid's hull: 16 segments, as its samples
             eq = ConvexHull(V).equations        # n·x + d <= 0 inside, n outward (object frame)
             self.planes_n, self.planes_d = eq[:, :3], eq[:, 3]
 
@@ -339,12 +345,21 @@ def _surface_samples(V: np.ndarray, F: np.ndarray, spacing: float = SPACING, sha
     return np.concatenate(pts) if pts else V
 
 
-def _cylinder_points(r: float, z0: float, z1: float, rings: int = 4, segments: int = 16) -> np.ndarray:
-    ang = 2 * np.pi * np.arange(segments) / segments
-    circle = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-    top = [np.array([[0.0, 0.0]])] + [k / rings * r * circle for k in range(1, rings + 1)]
-    pts = [np.column_stack([xy, np.full(len(xy), z)]) for z in (z0, z1) for xy in top]
-    pts += [np.column_stack([r * circle, np.full(segments, z)]) for z in np.linspace(z0, z1, 4)]
+def _cylinder_points(r: float, z0: float, z1: float, spacing: float = LINK_SPACING) -> np.ndarray:
+    """Rings on the two discs and on the side, at most about ``spacing`` apart."""
+    rings = max(1, int(np.ceil(r / spacing)))
+    pts = []
+    for z in (z0, z1):
+        pts.append(np.array([[0.0, 0.0, z]]))
+        for k in range(1, rings + 1):
+            rk = k / rings * r
+            n = max(6, int(np.ceil(2 * np.pi * rk / spacing)))
+            ang = 2 * np.pi * np.arange(n) / n
+            pts.append(np.column_stack([rk * np.cos(ang), rk * np.sin(ang), np.full(n, z)]))
+    n = int(np.ceil(2 * np.pi * r / spacing))
+    ang = 2 * np.pi * np.arange(n) / n
+    for z in np.linspace(z0, z1, max(2, int(np.ceil((z1 - z0) / spacing)) + 1)):
+        pts.append(np.column_stack([r * np.cos(ang), r * np.sin(ang), np.full(n, z)]))
     return np.concatenate(pts)
 
 
@@ -425,6 +440,7 @@ class ContactEstimator:
         self._bodies = hand_bodies(self.robot)      # parents before children
         self.obj = _object_shape(obj)
         self._ratio = float(self.robot.hand.outer_ratio)
+        self._inner_min = float(self.robot.hand.inner_range[0])
 
     # -- the hand's links --------------------------------------------------------
     def _link_frames(self, T_palm: np.ndarray, spread: np.ndarray, inner: np.ndarray,
@@ -460,7 +476,8 @@ class ContactEstimator:
         load_frac = self.strain.load(strain)
         scale = 1.0 + noise(c.strain_error, (K, 1))
         lead = np.nan_to_num(load_frac) * self.strain.torque / self.strain.stiffness * scale     # (K, 3)
-        inner = np.asarray(hand[:3], float) - lead + noise(c.hand_joint_sd, (K, 3))
+        jitter = noise(c.hand_joint_sd, (K, 3))                                                 # (K, 3) rad
+        inner = np.asarray(hand[:3], float) - lead + jitter
         spread = float(hand[3]) + noise(c.spread_sd, (K, 1))[:, 0]
         q = np.asarray(q_arm, float) + noise(c.arm_joint_sd, (K, len(q_arm)))
         T_palm = self.chain.tool(q)                                                              # (K, 4, 4)
@@ -469,7 +486,7 @@ class ContactEstimator:
         R_obj = pose.R @ _rotations(noise(rot_sd, (K, 3)))
         p_obj = pose.p + noise(pos_sd, (K, 3))
         torque = load_frac * self.strain.torque * scale                      # (K, 3), N·m; NaN: no reading
-        return inner, spread, T_palm, R_obj, p_obj, torque
+        return inner, jitter, spread, T_palm, R_obj, p_obj, torque
 
     @staticmethod
     def _link_in_object(shape: _LinkShape, T: np.ndarray, R_obj: np.ndarray, p_obj: np.ndarray,
@@ -501,7 +518,7 @@ class ContactEstimator:
         d2, _ = shape.sd(Y, False)
         return X, d1, Y, Rl, d2
 
-    def _close_fingers(self, motor, inner, spread, T_palm, R_obj, p_obj, load) -> np.ndarray:
+    def _close_fingers(self, motor, inner, jitter, spread, T_palm, R_obj, p_obj, load) -> np.ndarray:
         """A pressing finger (its gauge reads a load) is on something: where
         the object is in its way, its inner link is where closing it from
         open first meets the object, pressed ``compression`` × load into it —
@@ -509,15 +526,18 @@ class ContactEstimator:
         stalled motor holds its angle while the object pushes the finger
         back, past a saturated gauge's reading). Found by bisection for the
         nominal draw, then by one Newton step from there for each other
-        draw (their poses differ by millimetres); elsewhere the strain
-        model's angle."""
+        draw (their poses differ by millimetres), each draw's joint error
+        added; a finger touching at the motor's angle, but not as deep as
+        its load says, stays there; elsewhere the strain model's angle (a
+        finger closed onto the object owes nothing to the strain model's
+        lead, so the strain error does not enter its draws)."""
         full = self.strain.torque / self.strain.stiffness
         out = inner.copy()
         shapes = {s.name: s for s in self.links}
         for f in np.flatnonzero(np.nan_to_num(load) > PRESSING):
             names = (f"f{f + 1}_inner", f"f{f + 1}_outer")
             trial = out.copy()
-            lo, hi = float(motor[f]) - 2.0 * full, float(motor[f])
+            lo, hi = max(float(motor[f]) - 2.0 * full, self._inner_min), float(motor[f])
             # what the finger may meet over its bracket (its tip sweeps 0.3 rad × 0.12 m); what
             # closing it meets first is under its closing face (the pad) or an object's sample
             trial[:, f] = (lo + hi) / 2
@@ -534,9 +554,11 @@ class ContactEstimator:
             nominal = slice(0, 1)
             g_lo, g_hi = float(gap(lo, nominal)[0]), float(gap(hi, nominal)[0])
             if g_lo <= depth:              # in the object even at the most open: as far open as it can be
-                out[:, f] = lo
+                out[:, f] = lo + jitter[:, f]
                 continue
-            if g_hi > depth:               # the object is not in its way: pressing on something else
+            if g_hi > depth:               # not as deep as its load says: on the object if it touches at all
+                if g_hi <= self.config.tolerance:
+                    out[:, f] = hi + jitter[:, f]
                 continue
             for _ in range(CLOSING_STEPS):
                 mid = (lo + hi) / 2
@@ -547,7 +569,7 @@ class ContactEstimator:
             every = slice(None)
             g = gap(theta, every)
             step = (depth - g) / slope if slope < -1e-3 else np.zeros_like(g)
-            out[:, f] = np.clip(theta + step, float(motor[f]) - 2.0 * full, float(motor[f]))
+            out[:, f] = np.clip(theta + step, lo, hi) + jitter[:, f]
         return out
 
     def estimate(self, t: float, q_arm, hand_position, strain, pose: TrackedPose) -> GraspContacts:
@@ -559,8 +581,8 @@ class ContactEstimator:
         T0 = self.chain.tool(np.asarray(q_arm, float))
         if np.linalg.norm(pose.p - T0[:3, 3]) > self.obj.spec.max_radius + REACH:
             return GraspContacts.empty()
-        inner, spread, T_palm, R_obj, p_obj, torque = self._draws(q_arm, hand_position, strain, pose)
-        inner = self._close_fingers(np.asarray(hand_position[:3], float), inner, spread, T_palm, R_obj, p_obj,
+        inner, jitter, spread, T_palm, R_obj, p_obj, torque = self._draws(q_arm, hand_position, strain, pose)
+        inner = self._close_fingers(np.asarray(hand_position[:3], float), inner, jitter, spread, T_palm, R_obj, p_obj,
                                     self.strain.load(strain))
         T_link = self._link_frames(T_palm, spread, inner)
         found: dict[str, dict[str, np.ndarray]] = {}
@@ -598,7 +620,15 @@ class ContactEstimator:
                                 axis=1)[touching]
             centre = per_draw(P) / count
             normal = per_draw(N)
-            normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+            # a patch whose normals cancel (a link estimated deep in the object, between opposite
+            # faces) takes the normal of its deepest point
+            d_all = np.concatenate([d1[k1, i1], d2[k2, i2]])
+            deepest = np.full(K, -1)
+            for k in np.flatnonzero(touching):
+                here = np.flatnonzero(draw == k)
+                deepest[k] = here[np.argmin(d_all[here])]
+            size = np.linalg.norm(normal, axis=1)
+            normal = np.where((size < 1e-6)[:, None], N[deepest[touching]], normal / np.maximum(size, 1e-12)[:, None])
             square = per_draw(np.sum(P * P, axis=1, keepdims=True))[:, 0] / count[:, 0]
             extent = np.maximum(square - np.sum(centre * centre, axis=1), 0.0)
             found[shape.name] = {"draws": np.flatnonzero(touching), "p": centre, "n": normal, "extent": extent}
@@ -660,7 +690,7 @@ class ContactEstimator:
             P = f["p"] @ R.T + p                                  # on the object, through the nominal pose
             m = P.mean(axis=0)
             n = f["n"].sum(axis=0)
-            n = R @ (n / max(np.linalg.norm(n), 1e-12))
+            n = R @ (n / np.linalg.norm(n) if np.linalg.norm(n) > 1e-6 else f["n"][0])   # draws that cancel: the first
             N = f["n"] @ R.T
             F = forces[name][f["draws"]]
             ok = np.isfinite(F).all(axis=1)
