@@ -231,6 +231,18 @@ def test_reset_options_place_the_object_given_and_where_given():
     env.close()
 
 
+def test_the_simulation_starts_the_arm_where_asked():
+    """arm_q (the simulation's own option: a real episode re-simulated from
+    where it began) sets the start joints; the seeded draws stay the same."""
+    env = gym.make("WAMGrasp-v0", objects="box")
+    q = [0.1, 0.6, -0.05, 2.0]
+    _, a = env.reset(seed=2)
+    _, b = env.reset(seed=2, options={"arm_q": q})
+    np.testing.assert_allclose(b["ground_truth"]["q"], q, atol=1e-12)
+    np.testing.assert_array_equal(a["ground_truth"]["object_position"], b["ground_truth"]["object_position"])
+    env.close()
+
+
 def test_reach_takes_its_goal_as_an_option():
     env = gym.make("WAMReach-v0")
     obs, _ = env.reset(seed=0, options={"goal": (0.5, 0.1, -0.1)})
@@ -244,6 +256,9 @@ def test_reach_takes_its_goal_as_an_option():
     ("WAMGrasp-v0", {"object_pose": (3.0, 0.0, 0.0)}, r"object_pose \(3, 0\) is outside the workspace"),
     ("WAMGrasp-v0", {"object_pose": "here"}, r"object_pose is \(x, y, yaw\) in m and rad, got 'here'"),
     ("WAMGrasp-v0", ["object"], r"reset\(options=...\) takes a dict, got list"),
+    ("WAMGrasp-v0", {"arm_q": [0.0, 9.0, 0.0, 2.0]},
+     r"arm_q J2 = 9.0000 rad is outside its limits \[-1.9700, 1.9700\]"),
+    ("WAMGrasp-v0", {"arm_q": [0.0]}, r"arm_q is 4 finite joint angles \(rad\), got \[0.0\]"),
     ("WAMReach-v0", {"goal": (0.5, 0.0)}, r"goal must be \(x, y, z\) inside the workspace"),
     ("WAMReach-v0", {"object": "box"}, r"unknown option\(s\) 'object'; WAMReachEnv accepts goal:"),
 ])

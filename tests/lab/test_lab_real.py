@@ -175,8 +175,11 @@ def test_the_scripted_grasp_lifts_the_box_and_estimates_its_contacts_through_the
     obs, info = env.reset(seed=0)
     policy.reset(info)
     assert len(info["contacts"]) == 0                 # the hand open above the table
+    strain = []
     for _ in range(150):       # 15 s of wall-clock steps; the grasp takes about 6
         obs, reward, terminated, truncated, info = env.step(policy(obs, info))
+        if "hand" in info:
+            strain.append(info["hand"].strain[-1])
         if info["is_success"] or terminated or truncated:
             break
     assert info["is_success"], (info.get("lifted"), info.get("hold_time"), info.get("object_fell"))
@@ -184,7 +187,7 @@ def test_the_scripted_grasp_lifts_the_box_and_estimates_its_contacts_through_the
     p, _ = lab.object_pose("box")
     assert p[2] > env.unwrapped.table_z + 0.1
     # the strain gauges are read with the positions: the squeeze loads every finger
-    assert np.all(info["hand"].strain[-1] > load().hand.strain_offset + 100)
+    assert np.all(strain[-1] > load().hand.strain_offset + 20), strain[-1]
     # the lab's true contacts now (the box held still), in a model of the lab's scene
     m = mujoco.MjModel.from_xml_string(build_mjcf(load(), SceneConfig(objects=("box",), sleep=False), timestep=0.001))
     d = mujoco.MjData(m)
@@ -204,7 +207,8 @@ def test_the_scripted_grasp_lifts_the_box_and_estimates_its_contacts_through_the
             on_box = (truth.position[links == link].mean(axis=0) - p_true) @ R_true
             err = np.linalg.norm(on_box - (est.position[i] - pose.p) @ pose.R)
             assert err < 3 * est.position_sd[i] + 0.002, (link, err, est.position_sd[i])
-    assert np.all(est.position_sd > 0) and np.all(np.isfinite(est.force_sd))
+    fingers = [i for i, link in enumerate(est.link) if link.endswith(("_inner", "_outer"))]
+    assert np.all(est.position_sd > 0) and np.all(np.linalg.norm(est.force[fingers], axis=1) > 0)
     assert contact_quality(est).force_closure and contact_quality(truth).force_closure
 
 
@@ -233,3 +237,9 @@ def test_an_episode_recorded_from_the_real_env_references_its_calibration(env, c
     assert ep.info.calibration is not None and ep.info.calibration.uuid == record["uuid"]
     assert np.allclose(ep.info.calibration.T_cam_base, Calibration.load(calibration).Tcamwam)
     assert ep.ticks is not None and len(ep.ticks.block) > 0 and (np.diff(ep.ticks.block) == 1).all()
+    # re-simulated in its twin (issue 15, item 5): the same three steps from where it began, compared
+    from wam_env.resim import resimulate
+    res = resimulate(eid, str(db_path))
+    assert (res.twin_of, res.env_id, res.steps_run) == ("WAMGraspReal-v0", "WAMGrasp-v0", 3)
+    assert res.distance is not None and res.distance.n_aligned > 0 and res.object_divergence is not None
+

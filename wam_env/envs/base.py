@@ -199,6 +199,7 @@ class WAMEnv(gym.Env):
     # reset(options=...)
     #: the options a task's reset takes: name -> what it is (the error lists them)
     reset_options: dict[str, str] = {}
+    backend_reset_options: dict[str, str] = {}   # a backend's own (the simulation's start pose)
 
     def _check_reset_options(self, options: Any) -> dict[str, Any]:
         """``reset(options=...)`` checked before anything moves: a dict of this
@@ -207,9 +208,10 @@ class WAMEnv(gym.Env):
             return {}
         if not isinstance(options, dict):
             raise EnvConfigError(f"reset(options=...) takes a dict, got {type(options).__name__}")
-        unknown = sorted(set(options) - set(self.reset_options))
+        known = {**self.reset_options, **self.backend_reset_options}
+        unknown = sorted(set(options) - set(known))
         if unknown:
-            accepted = "; ".join(f"{k}: {v}" for k, v in self.reset_options.items()) or "none"
+            accepted = "; ".join(f"{k}: {v}" for k, v in known.items()) or "none"
             raise EnvConfigError(f"reset(options=...): unknown option(s) {', '.join(map(repr, unknown))}; "
                                  f"{type(self).__name__} accepts {accepted}")
         return dict(options)

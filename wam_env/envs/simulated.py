@@ -25,7 +25,7 @@ from wam_gad.records import ControllerTicks, HandSamples, TrackableTrack, Tracki
 from wam_lab.scene_index import HAND_JOINTS, SceneIndex
 
 from ..contacts import hand_object_contacts, subtree
-from ..errors import RenderUnavailable, ResetNeeded, MotionCaptureError
+from ..errors import EnvConfigError, MotionCaptureError, RenderUnavailable, ResetNeeded
 from ..rotations import matrix_from_rotation_vector, rotation_vector_from_matrix
 from ..sim import SimArm
 from ..tracking import MarkerTracker, TrackerConfig
@@ -124,6 +124,21 @@ class WAMSimEnv(WAMEnv):
         return R.reshape(3, 3), self.data.qpos[a:a + 3].copy()
 
     # ------------------------------------------------------------------ episode
+    backend_reset_options = {"arm_q": "the arm's joints at the start (rad) instead of the ready pose ± start_noise "
+                                      "(simulation only: a recorded episode re-simulated from where it began)"}
+
+    def _start_q(self) -> np.ndarray:
+        q = np.asarray(self._options["arm_q"], dtype=float)
+        if q.shape != (self.n,) or not np.isfinite(q).all():
+            raise EnvConfigError(f"reset(options=...): arm_q is {self.n} finite joint angles (rad), got "
+                                 f"{np.asarray(self._options['arm_q']).tolist()}")
+        bad = np.flatnonzero((q < self.ik.lower) | (q > self.ik.upper))
+        if len(bad):
+            j = int(bad[0])
+            raise EnvConfigError(f"reset(options=...): arm_q J{j + 1} = {q[j]:.4f} rad is outside its limits "
+                                 f"[{self.ik.lower[j]:.4f}, {self.ik.upper[j]:.4f}]")
+        return q
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         self._options = self._check_reset_options(options)
         super().reset(seed=seed)
@@ -131,8 +146,8 @@ class WAMSimEnv(WAMEnv):
         cfg = self.cfg
         # a fresh controller per episode: block count and clock start at 1 (B.4.2)
         self.arm.controller = self.controller = wamctl.Controller(self.arm_model, self.ctrl_config)
-        q0 = self.ready_q + rng.uniform(-cfg.start_noise, cfg.start_noise, self.n)
-        q0 = np.clip(q0, self.ik.lower, self.ik.upper)
+        q0 = self.ready_q + rng.uniform(-cfg.start_noise, cfg.start_noise, self.n)   # drawn either way
+        q0 = self._start_q() if "arm_q" in self._options else np.clip(q0, self.ik.lower, self.ik.upper)
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:self.n] = q0
         self.data.ctrl[self._hand_act] = 0.0          # hand open, spread 0
