@@ -248,6 +248,7 @@ class EmulatorConfig:
     # (a host that waits for its replies).
     reply_deadline_s: float | None = None
     timing_samples: int = 20000  # per-request reply timings kept (reply_timing())
+    torque_log_samples: int = 200_000   # per-puck torque frames kept (torque_frames(); 50 s of the wam4 at 1 kHz)
 
 
 @dataclass
@@ -386,6 +387,9 @@ class PuckEmulator(BackgroundService):
         self._send_batch = getattr(bus, "send_batch", None) if cfg.reply_first else None
         # (arrival, read, replied, stepped, idle since) wall-clock seconds per group position request
         self._timing: deque[tuple[float, float, float, float, float]] = deque(maxlen=max(1, cfg.timing_samples))
+        # every packed torque frame's slot for a puck: (wire arrival on this clock, node, value)
+        self._torque_frames: deque[tuple[float, int, int]] = deque(maxlen=max(1, cfg.torque_log_samples))
+        self._rx_wire = 0.0
         self._t_state: float | None = None   # wall-clock instant the arm's physics state stands for
         self._elbow_speed = self._end_speed = 0.0
         self._speeds_known = False
@@ -461,6 +465,7 @@ class PuckEmulator(BackgroundService):
             # with nothing to read, now. The heartbeat is judged on it: frames that waited while this
             # process had no processor did come on time, and a stalled emulator is not a silent host
             bus_now = now if msg is None else now - max(read - float(msg.timestamp or read), 0.0)
+            self._rx_wire = bus_now
             with self._lock:
                 if msg is not None and not self._bus_connected:
                     self._frames_dropped_unplugged += 1   # the cable is pulled: it never reached the arm
@@ -613,6 +618,17 @@ class PuckEmulator(BackgroundService):
         got the interpreter back."""
         waited = read - float(msg.timestamp or read)
         return now - min(max(waited, 0.0), self.config.max_catch_up_s)
+
+    def torque_frames(self) -> np.ndarray:
+        """(N, 3) the torque each packed torque frame gave each puck, the
+        latest ``torque_log_samples``: when the frame reached this emulator's
+        socket (the kernel's timestamp, on this emulator's clock:
+        ``time.monotonic`` by default, CLOCK_MONOTONIC, which a client on this
+        machine shares), the puck's node, the value (puck units). A client's
+        send time against the first frame carrying its new torque is the
+        command-to-torque latency at the wire (``scripts/bench_latency.py``)."""
+        with self._lock:
+            return np.array(self._torque_frames, dtype=float).reshape(-1, 3)
 
     def reply_timing(self) -> np.ndarray:
         """(N, 5) per group position request, wall-clock seconds: arrival at
@@ -894,6 +910,7 @@ class PuckEmulator(BackgroundService):
                 continue
             pidx = p.props.get("PIDX", 0)
             if 1 <= pidx <= 4:
+                self._torque_frames.append((self._rx_wire, p.node, slots[pidx - 1]))
                 p.torque_cmd = slots[pidx - 1]
                 p.props["TORQ"] = p.torque_cmd
         self._apply_torques()

@@ -286,6 +286,29 @@ def test_torque_above_mt_is_clamped(rig, gravity):
     assert snap.safety_mode == SafetyMode.ACTIVE
 
 
+def test_every_torque_frame_is_logged_with_its_arrival_at_the_wire(rig, gravity):
+    """The emulator logs the torque each packed torque frame gives each puck,
+    with the kernel's arrival time of the frame on this machine's monotonic
+    clock (what bench_latency.py measures a client's command against): after
+    the send, before it was handled, with the value sent."""
+    emu, host = rig()
+    host.enumerate()
+    host.initialise()
+    host.zero()
+    emu.pendant_activate()
+    _, q = host.read_positions()
+    tau = gravity.torque(q) + np.array([3.0, 0, 0, 0])
+    before = len(emu.torque_frames())
+    t0 = time.monotonic()
+    sent = host.send_joint_torques(tau)
+    host.read_positions()                          # answered after the frame before it was handled
+    t1 = time.monotonic()
+    log = emu.torque_frames()[before:]
+    assert sorted(log[:, 1].astype(int).tolist()) == [1, 2, 3, 4]          # one frame per group: every puck's slot
+    assert np.all((t0 <= log[:, 0]) & (log[:, 0] <= t1))
+    assert log[log[:, 1] == 1][0, 2] == sent[0]
+
+
 def test_torque_above_tl2_is_a_torque_fault(rig, gravity):
     emu, host = rig()
     host.enumerate()
