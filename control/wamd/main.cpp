@@ -610,6 +610,8 @@ int main(int argc, char** argv) {
     std::vector<sockaddr_in> observers = address_list(opt["observers"], "--observers");
     observers.reserve(observers.size() + 4);
     constexpr size_t kMaxObservers = 8;
+    // commands read before the tick's update (see drain_commands): the owner's one per step, and a few more
+    constexpr int kCommandsBeforeTick = 16;
     PeerLimiter limiter(peer_rate, std::max(16.0, peer_rate / 50));
     // recovery after a lost bus or an E-stop: wait for the operator's
     // Shift+Idle (re-initialise the pucks), then Shift+Activate (hold here)
@@ -843,6 +845,256 @@ int main(int argc, char** argv) {
           }
         }
       }
+      // commands: read what arrived, up to `max_packets` and half a period (a flood is
+      // dropped unread past its per-sender rate, so the owner's packets get through)
+      auto drain_commands = [&](int max_packets) {
+        for (int k = 0; k < max_packets; ++k) {
+          if ((k & 63) == 63) {
+            timespec t;
+            clock_gettime(CLOCK_MONOTONIC, &t);
+            if (diff_ns(t, now) > period_ns / 2) break;
+          }
+          sockaddr_in from{};
+          socklen_t fl = sizeof from;
+          ssize_t len = ::recvfrom(udp, pkt, sizeof pkt, 0, reinterpret_cast<sockaddr*>(&from), &fl);
+          if (len < 0) break;
+          if (std::find(peers.begin(), peers.end(), from.sin_addr.s_addr) == peers.end()) {
+            ++cnt.drop_peer;
+            continue;
+          }
+          const bool is_owner = owned && same_addr(from, owner);
+          if (!is_owner && !limiter.allow(from, now)) {
+            ++cnt.drop_rate;
+            continue;
+          }
+          if (auth.enabled()) {
+            // an authenticated packet is a known one plus the trailer; loopback
+            // senders may send the thesis's plain packets unless --auth-loopback
+            const size_t l = size_t(len), t = wamd::kAuthTrailerSize;
+            const bool signed_pkt = l == w::kArmCommandSize + t || l == w::kParamRequestSize + t ||
+                                    l == w::kHandCommandSize + t;
+            auto r = wamd::Authenticator::Result::kBadTag;
+            if (signed_pkt) {
+              timespec rt;
+              clock_gettime(CLOCK_REALTIME, &rt);
+              r = auth.check(pkt, l, from, int64_t(rt.tv_sec) * 1000000000LL + rt.tv_nsec);
+            }
+            if (signed_pkt && r == wamd::Authenticator::Result::kOk) {
+              len -= ssize_t(t);
+            } else if (signed_pkt || !is_loopback(from.sin_addr) || auth_loopback) {
+              ++cnt.drop_auth;
+              // said at once for a new reason, then at most once a second (a flood)
+              const char* why = signed_pkt ? wamd::Authenticator::describe(r) : "not authenticated";
+              if (why != last_auth_why || diff_ns(now, last_auth_note) > 1000000000L) {
+                last_auth_note = now;
+                last_auth_why = why;
+                std::fprintf(stderr, "wamd: packet from %s:%d dropped: %s (%llu so far)\n", inet_ntoa(from.sin_addr),
+                             ntohs(from.sin_port), why, (unsigned long long)cnt.drop_auth);
+              }
+              continue;
+            }
+          }
+          // another client while the owner is active: only observing and
+          // reading the gains are allowed; anything else is refused and counted
+          const bool other = !is_owner && owner_active();
+          if (len == ssize_t(w::kHandCommandSize)) {
+            const int l = w::parse_hand_command(pkt, size_t(len));
+            if (other) {
+              ++cnt.drop_not_owner;
+            } else if (l < 0 || hand_fd < 0) {
+              ++cnt.drop_hand;
+            } else {
+              if (!is_owner) take_session(from);
+              last_cmd = now;
+              pkt[l] = '\r';
+              if (::write(hand_fd, pkt, size_t(l) + 1) == ssize_t(l) + 1) ++cnt.hand_forwarded;
+            }
+            continue;
+          }
+          if (w::is_param_request(pkt, size_t(len))) {
+            // parameter request (packet 5): malformed ones are dropped and
+            // counted; a well-formed one gets a reply (packet 6), but for a keep-alive
+            w::ParamRequest pr;
+            const w::ParamError pe = w::parse_param_request(pkt, size_t(len), pr);
+            if (pe != w::ParamError::kOk) {
+              ++cnt.drop_param;
+              continue;
+            }
+            const auto kind = w::ParamKind(pr.kind);
+            const bool observe = kind == w::ParamKind::kOpenSession && pr.arg == 1;
+            Status ps;
+            if (kind == w::ParamKind::kKeepAlive) {
+              if (is_owner) {
+                last_cmd = now;
+                ++cnt.keepalives;
+              } else {
+                ++cnt.drop_not_owner;
+              }
+              continue;
+            }
+            if (other && !observe && kind != w::ParamKind::kQueryGains && kind != w::ParamKind::kCloseSession) {
+              ps = {false, "another client owns the arm"};
+              ++cnt.drop_not_owner;
+            } else if (observe) {
+              const bool known = std::any_of(observers.begin(), observers.end(),
+                                             [&](const sockaddr_in& a) { return same_addr(a, from); });
+              if (!known && observers.size() >= kMaxObservers) ps = {false, "too many observers"};
+              else if (!known) observers.push_back(from);
+            } else if (kind == w::ParamKind::kCloseSession) {
+              if (is_owner) {
+                owned = false;
+                rich_on = false;
+              }
+              observers.erase(std::remove_if(observers.begin(), observers.end(),
+                                             [&](const sockaddr_in& a) { return same_addr(a, from); }),
+                              observers.end());
+            } else if (kind == w::ParamKind::kQueryGains) {
+              // read-only: anyone may ask
+            } else {
+              // the rest is the owner's: a client without an active owner opens the session
+              if (!is_owner) take_session(from);
+              last_cmd = now;
+              if (kind == w::ParamKind::kSetGains) {
+                if (pr.dof != n) {
+                  ps = {false, "gains: dof does not match the arm"};
+                } else {
+                  VecN kp(n), ki(n), kd(n);
+                  for (int i = 0; i < n; ++i) {
+                    kp[i] = pr.kp[i];
+                    ki[i] = pr.ki[i];
+                    kd[i] = pr.kd[i];
+                  }
+                  ps = ctl.set_gains(kp, ki, kd);
+                }
+              } else if (kind == w::ParamKind::kRichFeedback) {
+                rich_on = pr.arg == 1;
+                rich_to = from;
+              } else if (kind == w::ParamKind::kClearFaults) {
+                if (host.safety_mode() != 2) ps = {false, "the safety module is not ACTIVE"};
+                else if (can_miss_run > 0) ps = {false, "CAN position replies are missing"};
+                else if (need_reinit) ps = {false, "the pucks need re-initialising: press Shift+Idle"};
+                else {
+                  ctl.clear_faults();
+                  ctl.hold();  // restart from where the arm is
+                  dfaults = 0;
+                }
+              }
+            }
+            w::ParamReply rp;
+            rp.kind = pr.kind;
+            rp.dof = n;
+            rp.accepted = ps.ok;
+            rp.seq = pr.seq;
+            rp.block = ctl.output().block + 1 == 0 ? 1 : ctl.output().block + 1;
+            const auto& cfg = ctl.config();
+            for (int i = 0; i < n; ++i) {
+              rp.kp[i] = cfg.kp[i];
+              rp.ki[i] = cfg.ki[i];
+              rp.kd[i] = cfg.kd[i];
+            }
+            rp.reason = ps.ok ? "" : ps.message;
+            w::encode_param_reply(rp, reply);
+            send_to(reply, sizeof reply, from);
+            if (ps.ok) ++cnt.param_accepted;
+            else {
+              ++cnt.param_refused;
+              if (!other) std::fprintf(stderr, "wamd: parameter request refused: %s\n", ps.message);
+            }
+            continue;
+          }
+          w::ArmCommand c;
+          const w::CommandError err = w::parse_arm_command(pkt, size_t(len), c);
+          switch (err) {
+            case w::CommandError::kOk: break;
+            case w::CommandError::kWrongSize: ++cnt.drop_size; continue;
+            case w::CommandError::kNotFinite: ++cnt.drop_nonfinite; continue;
+            case w::CommandError::kBadId: ++cnt.drop_id; continue;
+            case w::CommandError::kUnknownMode: ++cnt.drop_mode; continue;
+            case w::CommandError::kBadMask: ++cnt.drop_mask; continue;
+          }
+          if (other) {  // the owner's arm: neither its motion nor its feedback change
+            ++cnt.drop_not_owner;
+            continue;
+          }
+          if (!is_owner) take_session(from);  // the thesis's first command opens the session
+          last_cmd = now;
+          Status s;
+          VecN v4(n), a4(n), p4(n);
+          for (int i = 0; i < n && i < 4; ++i) {
+            p4[i] = c.pos[i];
+            a4[i] = c.acc[i];
+            v4[i] = c.vel[i];
+          }
+          const auto wm = WireMode(c.mode);  // parse_arm_command admits 0..6 only
+          if (wm != WireMode::kJoint && wm != WireMode::kViaPoint) {  // a path ends with its final point; anything else abandons it
+            n_vias = 0;
+            path_refused = false;
+          }
+          switch (wm) {
+            case WireMode::kJoint:  // joint move (B.4.1): pos rad, acc rad/s², vel rad/s; queued via points blend through
+            case WireMode::kViaPoint:
+              if (n > 4) { s = {false, "the thesis packet carries 4 joints"}; break; }
+              // a path is refused whole: once one of its points is refused, the
+              // rest of it (up to and including its final point) is refused too
+              if (path_refused) {
+                s = {false, wm == WireMode::kViaPoint ? "via point of a refused path" : "final point of a refused path"};
+                if (wm == WireMode::kJoint) path_refused = false;
+                ++cnt.path_refused;
+                break;
+              }
+              if (wm == WireMode::kViaPoint) {
+                if (n_vias >= kMaxViaPoints - 1) {
+                  s = {false, "too many via points (at most 15 before the final point): the path is refused"};
+                  n_vias = 0;
+                  path_refused = true;
+                  break;
+                }
+                vias[n_vias++] = p4;
+                s = {true, ""};
+                break;
+              }
+              vias[n_vias++] = p4;
+              s = ctl.move_joints(vias.data(), n_vias, v4, a4, true);
+              n_vias = 0;
+              break;
+            case WireMode::kCartesian: {  // Cartesian: pos[0] along the masked axis, pos[1..3] axis-angle
+              const int axis = c.mask - 1;
+              cart_axis = axis;
+              Vec3 target = Vec3::Zero();
+              target[axis] = c.pos[0];
+              s = ctl.move_cartesian(target, Vec3(c.pos[1], c.pos[2], c.pos[3]), axis, c.vel[0], c.acc[0], c.vel[1],
+                                     c.acc[1]);
+              break;
+            }
+            case WireMode::kJointImpedance:  // joint impedance: pos = q0, acc = K, vel = D (udp_protocol.py)
+              if (n > 4) { s = {false, "the thesis packet carries 4 joints"}; break; }
+              s = ctl.set_joint_impedance(p4, a4, v4);
+              break;
+            case WireMode::kTorque:
+              s = ctl.set_torque(p4);
+              break;
+            case WireMode::kHold:
+              s = ctl.hold();
+              break;
+            case WireMode::kGravity:
+              s = ctl.gravity_mode();
+              break;
+            default:
+              s = {false, "unknown mode"};
+          }
+          if (s.ok) {
+            ++cnt.cmd_accepted;
+            dfaults &= ~uint32_t(kDfCommandTimeout);  // the stream is back
+          } else {
+            ctl.stop();  // wamd's own refusals too: the arm comes to rest where it is going
+            ++cnt.cmd_refused;
+            std::fprintf(stderr, "wamd: command refused: %s\n", s.message);
+          }
+        }
+      };
+      // a command that came while wamd slept is in effect at this tick, not the next one: a
+      // few packets now (an owner sends one per step), the rest after the feedback
+      drain_commands(kCommandsBeforeTick);
       // update: a tick with a missing reply is skipped (the last torques are
       // sent again) so the estimator never sees a stale, then jumping, position
       if (complete) {
@@ -905,251 +1157,7 @@ int main(int argc, char** argv) {
         }
         for (const auto& ob : observers) send_to(rich, sizeof rich, ob);
       }
-      // commands: read what arrived, up to a budget (a flood is dropped
-      // unread past its per-sender rate, so the owner's packets get through)
-      for (int k = 0; k < 4096; ++k) {
-        if ((k & 63) == 63) {
-          timespec t;
-          clock_gettime(CLOCK_MONOTONIC, &t);
-          if (diff_ns(t, now) > period_ns / 2) break;
-        }
-        sockaddr_in from{};
-        socklen_t fl = sizeof from;
-        ssize_t len = ::recvfrom(udp, pkt, sizeof pkt, 0, reinterpret_cast<sockaddr*>(&from), &fl);
-        if (len < 0) break;
-        if (std::find(peers.begin(), peers.end(), from.sin_addr.s_addr) == peers.end()) {
-          ++cnt.drop_peer;
-          continue;
-        }
-        const bool is_owner = owned && same_addr(from, owner);
-        if (!is_owner && !limiter.allow(from, now)) {
-          ++cnt.drop_rate;
-          continue;
-        }
-        if (auth.enabled()) {
-          // an authenticated packet is a known one plus the trailer; loopback
-          // senders may send the thesis's plain packets unless --auth-loopback
-          const size_t l = size_t(len), t = wamd::kAuthTrailerSize;
-          const bool signed_pkt = l == w::kArmCommandSize + t || l == w::kParamRequestSize + t ||
-                                  l == w::kHandCommandSize + t;
-          auto r = wamd::Authenticator::Result::kBadTag;
-          if (signed_pkt) {
-            timespec rt;
-            clock_gettime(CLOCK_REALTIME, &rt);
-            r = auth.check(pkt, l, from, int64_t(rt.tv_sec) * 1000000000LL + rt.tv_nsec);
-          }
-          if (signed_pkt && r == wamd::Authenticator::Result::kOk) {
-            len -= ssize_t(t);
-          } else if (signed_pkt || !is_loopback(from.sin_addr) || auth_loopback) {
-            ++cnt.drop_auth;
-            // said at once for a new reason, then at most once a second (a flood)
-            const char* why = signed_pkt ? wamd::Authenticator::describe(r) : "not authenticated";
-            if (why != last_auth_why || diff_ns(now, last_auth_note) > 1000000000L) {
-              last_auth_note = now;
-              last_auth_why = why;
-              std::fprintf(stderr, "wamd: packet from %s:%d dropped: %s (%llu so far)\n", inet_ntoa(from.sin_addr),
-                           ntohs(from.sin_port), why, (unsigned long long)cnt.drop_auth);
-            }
-            continue;
-          }
-        }
-        // another client while the owner is active: only observing and
-        // reading the gains are allowed; anything else is refused and counted
-        const bool other = !is_owner && owner_active();
-        if (len == ssize_t(w::kHandCommandSize)) {
-          const int l = w::parse_hand_command(pkt, size_t(len));
-          if (other) {
-            ++cnt.drop_not_owner;
-          } else if (l < 0 || hand_fd < 0) {
-            ++cnt.drop_hand;
-          } else {
-            if (!is_owner) take_session(from);
-            last_cmd = now;
-            pkt[l] = '\r';
-            if (::write(hand_fd, pkt, size_t(l) + 1) == ssize_t(l) + 1) ++cnt.hand_forwarded;
-          }
-          continue;
-        }
-        if (w::is_param_request(pkt, size_t(len))) {
-          // parameter request (packet 5): malformed ones are dropped and
-          // counted; a well-formed one gets a reply (packet 6), but for a keep-alive
-          w::ParamRequest pr;
-          const w::ParamError pe = w::parse_param_request(pkt, size_t(len), pr);
-          if (pe != w::ParamError::kOk) {
-            ++cnt.drop_param;
-            continue;
-          }
-          const auto kind = w::ParamKind(pr.kind);
-          const bool observe = kind == w::ParamKind::kOpenSession && pr.arg == 1;
-          Status ps;
-          if (kind == w::ParamKind::kKeepAlive) {
-            if (is_owner) {
-              last_cmd = now;
-              ++cnt.keepalives;
-            } else {
-              ++cnt.drop_not_owner;
-            }
-            continue;
-          }
-          if (other && !observe && kind != w::ParamKind::kQueryGains && kind != w::ParamKind::kCloseSession) {
-            ps = {false, "another client owns the arm"};
-            ++cnt.drop_not_owner;
-          } else if (observe) {
-            const bool known = std::any_of(observers.begin(), observers.end(),
-                                           [&](const sockaddr_in& a) { return same_addr(a, from); });
-            if (!known && observers.size() >= kMaxObservers) ps = {false, "too many observers"};
-            else if (!known) observers.push_back(from);
-          } else if (kind == w::ParamKind::kCloseSession) {
-            if (is_owner) {
-              owned = false;
-              rich_on = false;
-            }
-            observers.erase(std::remove_if(observers.begin(), observers.end(),
-                                           [&](const sockaddr_in& a) { return same_addr(a, from); }),
-                            observers.end());
-          } else if (kind == w::ParamKind::kQueryGains) {
-            // read-only: anyone may ask
-          } else {
-            // the rest is the owner's: a client without an active owner opens the session
-            if (!is_owner) take_session(from);
-            last_cmd = now;
-            if (kind == w::ParamKind::kSetGains) {
-              if (pr.dof != n) {
-                ps = {false, "gains: dof does not match the arm"};
-              } else {
-                VecN kp(n), ki(n), kd(n);
-                for (int i = 0; i < n; ++i) {
-                  kp[i] = pr.kp[i];
-                  ki[i] = pr.ki[i];
-                  kd[i] = pr.kd[i];
-                }
-                ps = ctl.set_gains(kp, ki, kd);
-              }
-            } else if (kind == w::ParamKind::kRichFeedback) {
-              rich_on = pr.arg == 1;
-              rich_to = from;
-            } else if (kind == w::ParamKind::kClearFaults) {
-              if (host.safety_mode() != 2) ps = {false, "the safety module is not ACTIVE"};
-              else if (can_miss_run > 0) ps = {false, "CAN position replies are missing"};
-              else if (need_reinit) ps = {false, "the pucks need re-initialising: press Shift+Idle"};
-              else {
-                ctl.clear_faults();
-                ctl.hold();  // restart from where the arm is
-                dfaults = 0;
-              }
-            }
-          }
-          w::ParamReply rp;
-          rp.kind = pr.kind;
-          rp.dof = n;
-          rp.accepted = ps.ok;
-          rp.seq = pr.seq;
-          rp.block = ctl.output().block + 1 == 0 ? 1 : ctl.output().block + 1;
-          const auto& cfg = ctl.config();
-          for (int i = 0; i < n; ++i) {
-            rp.kp[i] = cfg.kp[i];
-            rp.ki[i] = cfg.ki[i];
-            rp.kd[i] = cfg.kd[i];
-          }
-          rp.reason = ps.ok ? "" : ps.message;
-          w::encode_param_reply(rp, reply);
-          send_to(reply, sizeof reply, from);
-          if (ps.ok) ++cnt.param_accepted;
-          else {
-            ++cnt.param_refused;
-            if (!other) std::fprintf(stderr, "wamd: parameter request refused: %s\n", ps.message);
-          }
-          continue;
-        }
-        w::ArmCommand c;
-        const w::CommandError err = w::parse_arm_command(pkt, size_t(len), c);
-        switch (err) {
-          case w::CommandError::kOk: break;
-          case w::CommandError::kWrongSize: ++cnt.drop_size; continue;
-          case w::CommandError::kNotFinite: ++cnt.drop_nonfinite; continue;
-          case w::CommandError::kBadId: ++cnt.drop_id; continue;
-          case w::CommandError::kUnknownMode: ++cnt.drop_mode; continue;
-          case w::CommandError::kBadMask: ++cnt.drop_mask; continue;
-        }
-        if (other) {  // the owner's arm: neither its motion nor its feedback change
-          ++cnt.drop_not_owner;
-          continue;
-        }
-        if (!is_owner) take_session(from);  // the thesis's first command opens the session
-        last_cmd = now;
-        Status s;
-        VecN v4(n), a4(n), p4(n);
-        for (int i = 0; i < n && i < 4; ++i) {
-          p4[i] = c.pos[i];
-          a4[i] = c.acc[i];
-          v4[i] = c.vel[i];
-        }
-        const auto wm = WireMode(c.mode);  // parse_arm_command admits 0..6 only
-        if (wm != WireMode::kJoint && wm != WireMode::kViaPoint) {  // a path ends with its final point; anything else abandons it
-          n_vias = 0;
-          path_refused = false;
-        }
-        switch (wm) {
-          case WireMode::kJoint:  // joint move (B.4.1): pos rad, acc rad/s², vel rad/s; queued via points blend through
-          case WireMode::kViaPoint:
-            if (n > 4) { s = {false, "the thesis packet carries 4 joints"}; break; }
-            // a path is refused whole: once one of its points is refused, the
-            // rest of it (up to and including its final point) is refused too
-            if (path_refused) {
-              s = {false, wm == WireMode::kViaPoint ? "via point of a refused path" : "final point of a refused path"};
-              if (wm == WireMode::kJoint) path_refused = false;
-              ++cnt.path_refused;
-              break;
-            }
-            if (wm == WireMode::kViaPoint) {
-              if (n_vias >= kMaxViaPoints - 1) {
-                s = {false, "too many via points (at most 15 before the final point): the path is refused"};
-                n_vias = 0;
-                path_refused = true;
-                break;
-              }
-              vias[n_vias++] = p4;
-              s = {true, ""};
-              break;
-            }
-            vias[n_vias++] = p4;
-            s = ctl.move_joints(vias.data(), n_vias, v4, a4, true);
-            n_vias = 0;
-            break;
-          case WireMode::kCartesian: {  // Cartesian: pos[0] along the masked axis, pos[1..3] axis-angle
-            const int axis = c.mask - 1;
-            cart_axis = axis;
-            Vec3 target = Vec3::Zero();
-            target[axis] = c.pos[0];
-            s = ctl.move_cartesian(target, Vec3(c.pos[1], c.pos[2], c.pos[3]), axis, c.vel[0], c.acc[0], c.vel[1],
-                                   c.acc[1]);
-            break;
-          }
-          case WireMode::kJointImpedance:  // joint impedance: pos = q0, acc = K, vel = D (udp_protocol.py)
-            if (n > 4) { s = {false, "the thesis packet carries 4 joints"}; break; }
-            s = ctl.set_joint_impedance(p4, a4, v4);
-            break;
-          case WireMode::kTorque:
-            s = ctl.set_torque(p4);
-            break;
-          case WireMode::kHold:
-            s = ctl.hold();
-            break;
-          case WireMode::kGravity:
-            s = ctl.gravity_mode();
-            break;
-          default:
-            s = {false, "unknown mode"};
-        }
-        if (s.ok) {
-          ++cnt.cmd_accepted;
-          dfaults &= ~uint32_t(kDfCommandTimeout);  // the stream is back
-        } else {
-          ctl.stop();  // wamd's own refusals too: the arm comes to rest where it is going
-          ++cnt.cmd_refused;
-          std::fprintf(stderr, "wamd: command refused: %s\n", s.message);
-        }
-      }
+      drain_commands(4096);
       // the watchdog: a stream (torque, joint impedance, gravity) whose owner
       // went silent comes to rest and holds; a planned move runs to its end
       if (cmd_timeout > 0 && diff_ns(now, last_cmd) > long(cmd_timeout * 1e9)) {

@@ -5,6 +5,7 @@ loopback) to the puck emulator backed by the MuJoCo arm (issue 6)."""
 from __future__ import annotations
 
 import math
+import random
 import socket
 import struct
 import subprocess
@@ -150,6 +151,36 @@ def test_every_feedback_packet_is_captured_at_500_hz(rig):
     time.sleep(2.0)
     s = c.stats().thesis
     assert s.missing == 0 and s.captured_pct == 100.0
+
+
+def test_a_command_is_in_effect_at_the_first_tick_after_it_arrives(rig):
+    """wamd reads the commands that came while it slept before its tick's
+    update (issue 15, item 3), so the first torque frame sent after a
+    command carries it: one tick of waiting, not two. Counted on the wire:
+    the puck emulator logs each torque frame with the kernel's arrival time,
+    on the monotonic clock this test sends by. A command that lands between
+    the read and the frame waits a tick, and a tick missing a position reply
+    resends the last torques, so at least half, not all, are counted
+    (before: none)."""
+    c = rig.connect()
+    rng = random.Random(0)
+    sent = []
+    for k in range(12):
+        time.sleep(rng.uniform(0.02, 0.05))        # a random phase against wamd's 500 Hz ticks
+        tau = np.array([0.5 if k % 2 == 0 else -0.5, 0.0, 0.0, 0.0])
+        sent.append(time.monotonic())
+        c.send_arm_command(up.ArmCommand.torque(tau))
+    time.sleep(0.05)
+    c.send_arm_command(up.ArmCommand.hold())
+    frames = rig.emu.torque_frames()
+    j1 = frames[frames[:, 1] == 1]
+    waited = []
+    for t0 in sent:
+        before, after = j1[j1[:, 0] < t0], j1[j1[:, 0] >= t0]
+        changed = np.flatnonzero(after[:, 2] != before[-1, 2])
+        assert len(changed), "the command never reached the puck"
+        waited.append(int(changed[0]))             # frames sent after the command, before its torque
+    assert sum(w == 0 for w in waited) >= len(sent) // 2, waited
 
 
 def test_bad_packets_are_dropped_and_counted_and_the_arm_holds(rig):
