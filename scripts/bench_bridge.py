@@ -1,5 +1,5 @@
 """wamd with the puck emulator: loop jitter, overruns, feedback capture and
-command-to-torque latency, at 500 Hz and at 1 kHz.
+command-to-torque latency at the wire, at 500 Hz and at 1 kHz.
 
     .venv/bin/python scripts/bench_bridge.py [--seconds 30]
 
@@ -7,8 +7,9 @@ Each rate runs wamd (real-time scheduling where permitted) against the puck
 emulator (MuJoCo arm, Python, in a process of its own) over cannelloni on loopback, with a UDP client
 capturing every feedback packet. The thesis's MATLAB client kept about 20 %
 of the feedback (§3.1.2). Command-to-torque latency: time from sending a
-torque command (mode 3) to the emulator receiving the changed packed torque
-frame. CAN misses: ticks without every puck's position reply in wamd's
+torque command (mode 3) to the kernel's arrival timestamp of the first
+packed torque frame carrying it at the emulator (both CLOCK_MONOTONIC;
+scripts/bench_latency.py measures it alone, with its floor). CAN misses: ticks without every puck's position reply in wamd's
 window (wamd skips them); "too late": requests the emulator left unanswered
 because its process was descheduled past 0.8 of a period (as in the tests,
 EmulatedWamd). Irregular ticks: a quarter period off the grid, on which wamd
@@ -26,7 +27,7 @@ import numpy as np
 from wam_bridge import udp_protocol as up
 from wam_lab.emulated_wamd import puck_emulator_process
 from wam_bridge.client import ClientConfig, WamUdpClient
-from wam_lab.puck_emulator import EmulatorConfig
+from wam_lab.puck_emulator import EmulatorConfig, torque_latencies
 from wam_bridge.wamd import Wamd, WamdConfig, free_udp_port
 from wam_env.cli import OneLineParser
 
@@ -40,7 +41,6 @@ def run(rate: float, seconds: float) -> dict:
     cfg = WamdConfig(can=f"cannelloni:127.0.0.1:{p_wamd}:127.0.0.1:{p_emu}", rate_hz=rate, wait_active_s=15,
                      can_timeout_ticks=int(0.5 * rate))
     d = Wamd(cfg).start()
-    latencies = []
     try:
         d.wait_running(40)
         c = WamUdpClient(ClientConfig(controller=d.config.listen_address)).start()
@@ -49,24 +49,19 @@ def run(rate: float, seconds: float) -> dict:
         c.drain()
         t_end = time.monotonic() + seconds
         k = 0
+        sent = []
         while time.monotonic() < t_end:
             time.sleep(0.5)
-            # a small torque step on joint 1 (on top of gravity), then measure
-            # when the emulator's commanded puck torque changes
-            before = emu.snapshot().commanded_puck_torque.copy()
+            # a small torque step on joint 1 (on top of gravity); its latency is read
+            # at the wire afterwards (the emulator's torque frames, on the same clock)
             tau = np.zeros(4)
             tau[0] = 0.5 if k % 2 == 0 else -0.5
             k += 1
-            t0 = time.monotonic()
+            sent.append(time.monotonic())
             c.send_arm_command(up.ArmCommand.torque(tau))
-            while time.monotonic() - t0 < 0.1:
-                now = emu.snapshot().commanded_puck_torque
-                if now[0] != before[0]:
-                    latencies.append(time.monotonic() - t0)
-                    break
-                time.sleep(0.0002)
         c.send_arm_command(up.ArmCommand.hold())
         time.sleep(0.2)
+        latencies = torque_latencies(emu.torque_frames(), sent, node=1)
         stats = c.stats().thesis
         c.close()
         late = emu.snapshot().late_requests
@@ -81,8 +76,8 @@ def run(rate: float, seconds: float) -> dict:
             "can_miss_pct": 100.0 * s.get("can_misses", 0) / max(1, s.get("ticks", 1)),
             "late_pct": 100.0 * late / max(1, s.get("ticks", 1)),
             "irregular_pct": 100.0 * s.get("irregular_ticks", 0) / max(1, s.get("ticks", 1)),
-            "latency_ms_median": 1e3 * float(np.median(latencies)) if latencies else None,
-            "latency_ms_max": 1e3 * float(np.max(latencies)) if latencies else None}
+            "latency_ms_median": 1e3 * float(np.median(latencies)) if len(latencies) else None,
+            "latency_ms_max": 1e3 * float(np.max(latencies)) if len(latencies) else None}
 
 
 def main() -> None:

@@ -29,10 +29,10 @@ import numpy as np
 
 from wam_bridge import udp_protocol as up
 from wam_bridge.client import ClientConfig, WamUdpClient
-from wam_bridge.wamd import Wamd, WamdConfig, free_udp_port
+from wam_bridge.wamd import WamdConfig
 from wam_env.cli import OneLineParser
-from wam_lab.emulated_wamd import puck_emulator_process
-from wam_lab.puck_emulator import EmulatorConfig
+from wam_lab.emulated_wamd import EmulatedWamd, EmulatedWamdConfig
+from wam_lab.puck_emulator import EmulatorConfig, torque_latencies
 
 BITRATE = 1e6                                   #: the WAM's CAN bus, bit/s
 
@@ -49,16 +49,12 @@ def can_time_before_torque(pucks: int = 4) -> float:
 
 
 def run(rate: float, samples: int, rng: np.random.Generator) -> dict:
-    p_emu, p_wamd = free_udp_port(), free_udp_port()
-    emu = puck_emulator_process(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}",
-                                EmulatorConfig(auto_activate=True, held_until_active=True, heartbeat_timeout_s=0.5,
-                                               timestep=0.001, reply_deadline_s=0.8 / rate)).start()
-    d = Wamd(WamdConfig(can=f"cannelloni:127.0.0.1:{p_wamd}:127.0.0.1:{p_emu}", rate_hz=rate, wait_active_s=15,
-                        can_timeout_ticks=int(0.5 * rate))).start()
+    rig = EmulatedWamd(EmulatedWamdConfig(
+        emulator=EmulatorConfig(auto_activate=True, held_until_active=True, heartbeat_timeout_s=0.5, timestep=0.001),
+        wamd=WamdConfig(rate_hz=rate, wait_active_s=15, can_timeout_ticks=int(0.5 * rate)))).start()
     sent = []
     try:
-        d.wait_running(40)
-        c = WamUdpClient(ClientConfig(controller=d.config.listen_address)).start()
+        c = WamUdpClient(ClientConfig(controller=rig.address)).start()
         c.send_arm_command(up.ArmCommand.hold())
         c.wait_for(10, 5.0)
         for k in range(samples):
@@ -71,22 +67,12 @@ def run(rate: float, samples: int, rng: np.random.Generator) -> dict:
         time.sleep(0.1)
         c.send_arm_command(up.ArmCommand.hold())
         time.sleep(0.1)
-        frames = emu.torque_frames()
+        frames = rig.emulator.torque_frames()
         c.close()
     finally:
-        d.stop()
-        emu.stop()
-    j1 = frames[frames[:, 1] == 1]
-    lat = []
-    for t0 in sent:
-        # J1's only torque changes are these flips (its axis is vertical: no gravity torque): the
-        # first frame after the send whose value differs from the one before the send is the send's
-        before, after = j1[j1[:, 0] < t0], j1[j1[:, 0] >= t0]
-        if len(before) and len(after):
-            changed = np.flatnonzero(after[:, 2] != before[-1, 2])
-            if len(changed):
-                lat.append(after[changed[0], 0] - t0)
-    lat = np.array(lat)
+        rig.stop()
+    # J1's only torque changes are these flips (its axis is vertical: no gravity torque)
+    lat = torque_latencies(frames, sent, node=1)
     period, can = 1.0 / rate, can_time_before_torque()
     return {"rate_hz": rate, "samples": len(sent), "measured": len(lat),
             "p50_ms": 1e3 * float(np.percentile(lat, 50)), "p99_ms": 1e3 * float(np.percentile(lat, 99)),

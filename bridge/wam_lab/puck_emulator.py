@@ -1071,3 +1071,20 @@ class PuckEmulator(BackgroundService):
         if last is not None and at - last > self.config.heartbeat_timeout_s:
             self._fault("HEARTBEAT", f"no position request for {1e3 * (at - last):.0f} ms "
                                      f"(timeout {1e3 * self.config.heartbeat_timeout_s:.0f} ms)")
+
+
+def torque_latencies(frames: np.ndarray, sends, node: int = 1) -> np.ndarray:
+    """s from each send time (``time.monotonic``) to the first of ``frames``
+    (:meth:`PuckEmulator.torque_frames`) that gives puck ``node`` a torque
+    other than the one it had before the send: a command's latency at the
+    wire when each send changes that puck's torque. Sends without such a
+    frame are left out."""
+    mine = frames[frames[:, 1] == node]
+    out = []
+    for t0 in sends:
+        before, after = mine[mine[:, 0] < t0], mine[mine[:, 0] >= t0]
+        if len(before) and len(after):
+            changed = np.flatnonzero(after[:, 2] != before[-1, 2])
+            if len(changed):
+                out.append(after[changed[0], 0] - t0)
+    return np.array(out)
