@@ -352,8 +352,11 @@ class WAMRealEnv(WAMEnv):
                                    f": {e}") from e
 
     def _on_frame(self, frame) -> None:
-        # stamped when the cameras exposed it (Motive's clock mapped to ours), or else on arrival
-        seen = self._natnet.seen_at(frame)
+        # stamped when the cameras exposed it (Motive's clock mapped to ours), or else on arrival;
+        # frames come on the client's thread from inside connect(), before self._natnet is set,
+        # and until close() has stopped it
+        client = self._natnet
+        seen = client.seen_at(frame) if client is not None else None
         with self._frames_lock:
             self._frames.append((time.monotonic() if seen is None else seen, frame))
 
