@@ -58,7 +58,7 @@ def run(rate: float, samples: int, rng: np.random.Generator) -> dict:
         c.send_arm_command(up.ArmCommand.hold())
         c.wait_for(10, 5.0)
         for k in range(samples):
-            time.sleep(rng.uniform(0.05, 0.1))      # a random phase against wamd's ticks
+            time.sleep(rng.uniform(0.02, 0.05))     # a random phase against wamd's ticks (within its 0.1 s watchdog)
             tau = np.zeros(4)
             tau[0] = 0.5 if k % 2 == 0 else -0.5    # on top of gravity: the arm rocks, J1's torque flips sign
             t0 = time.monotonic()

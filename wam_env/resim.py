@@ -110,16 +110,16 @@ def _tracked_object(tracking: TrackingFrames, name: str) -> tuple[np.ndarray, np
     if name not in {tr.name for tr in tracking.trackables}:
         return None
     tr = tracking.track(name)
-    keep = np.asarray(tr.tracked, bool) & np.isfinite(tr.position).all(axis=1)
+    keep = np.asarray(tr.tracked, bool) & np.isfinite(tr.position).all(axis=1) & np.isfinite(tr.quaternion).all(axis=1)
     if not keep.any():
         return None
     return tracking.t[keep], tr.position[keep], matrix_from_quat(wxyz_to_xyzw(tr.quaternion[keep]))
 
 
-def _first_move(ticks: ControllerTicks, threshold: float = 1e-4) -> float:
-    """The time (s) of the first tick whose reference has left the first one's (rad)."""
+def _first_move(ticks: ControllerTicks, threshold: float = 1e-4) -> float | None:
+    """The time (s) of the first tick whose reference has left the first one's (rad); None: it never moves."""
     moved = np.flatnonzero(np.abs(ticks.qdes - ticks.qdes[0]).max(axis=1) > threshold)
-    return float(ticks.t[moved[0]] if len(moved) else ticks.t[0])
+    return float(ticks.t[moved[0]]) if len(moved) else None
 
 
 def _shifted(ticks: ControllerTicks, offset: float, start: float) -> ControllerTicks:
@@ -229,8 +229,11 @@ def resimulate(experiment_id: int | str, db: Any = None, *, record: bool = False
     if real is not None and recorded is not None and new is not None and len(new) and len(recorded):
         # the real episode's clock runs on wall time, and its first command went out when the
         # policy first answered: the two paths are aligned where the arm's reference first moves
-        offset = _first_move(recorded) - _first_move(new)
-        recorded = _shifted(recorded, offset, float(new.t[0]))
+        # (where either never moves, at their starts), and compared from their common start
+        moves = _first_move(recorded), _first_move(new)
+        offset = moves[0] - moves[1] if None not in moves else float(recorded.t[0] - new.t[0])
+        start = max(float(new.t[0]), float(recorded.t[0]) - offset)
+        recorded, new = _shifted(recorded, offset, start), _shifted(new, 0.0, start)
     dist = None
     if new is not None and recorded is not None and len(new) and len(recorded):
         dist = trajectory_distance(recorded, new)

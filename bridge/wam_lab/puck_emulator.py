@@ -627,8 +627,9 @@ class PuckEmulator(BackgroundService):
         machine shares), the puck's node, the value (puck units). A client's
         send time against the first frame carrying its new torque is the
         command-to-torque latency at the wire (``scripts/bench_latency.py``)."""
-        with self._lock:
-            return np.array(self._torque_frames, dtype=float).reshape(-1, 3)
+        with self._lock:            # a copy under the lock (milliseconds); the array outside it
+            rows = list(self._torque_frames)
+        return np.array(rows, dtype=float).reshape(-1, 3)
 
     def reply_timing(self) -> np.ndarray:
         """(N, 5) per group position request, wall-clock seconds: arrival at

@@ -610,7 +610,7 @@ int main(int argc, char** argv) {
     std::vector<sockaddr_in> observers = address_list(opt["observers"], "--observers");
     observers.reserve(observers.size() + 4);
     constexpr size_t kMaxObservers = 8;
-    // commands read before the tick's update (see drain_commands): the owner's one per step, and a few more
+    // commands read at the tick's start (see drain_commands): the owner's one per step, and a few more
     constexpr int kCommandsBeforeTick = 16;
     PeerLimiter limiter(peer_rate, std::max(16.0, peer_rate / 50));
     // recovery after a lost bus or an E-stop: wait for the operator's
@@ -742,117 +742,14 @@ int main(int argc, char** argv) {
         // skip the missed deadlines instead of bursting to catch up
         while (diff_ns(now, next) > period_ns) next = add_ns(next, period_ns);
       }
-      // read
-      host.request_positions();
-      // the replies may take until 3/4 of the period after the tick's
-      // deadline (not after now: a late tick must not push the next one later)
-      clock_gettime(CLOCK_MONOTONIC, &now);
-      const long budget_ns = std::max(0L, period_ns * 3 / 4 - diff_ns(now, next));
-      bool complete = host.collect_positions(int(budget_ns / 1000), q);
-      // A sample no joint could have reached since the last accepted one (a
-      // glitched or bit-flipped encoder) is refused like a missing reply: the
-      // tick is skipped, never acted on (a hold latched at a glitched pose
-      // would drive the arm there); a run of them is the lost-positions fault.
-      // The window does not grow during a run: a persisting offset would
-      // otherwise pass once the time since the last good sample allowed it.
-      if (complete && last_accepted.tv_sec) {
-        const double elapsed = implausible_run ? refused_window : 1e-9 * double(diff_ns(next, last_accepted));
-        const int j = ctl.implausible_joint(q, elapsed);
-        if (j >= 0) {
-          complete = false;
-          ++cnt.implausible;
-          if (implausible_run++ == 0) {
-            refused_window = elapsed;
-            std::fprintf(stderr, "wamd: refused an encoder sample: J%d moved %.4f rad in %.1f ms, at most %.4f rad is "
-                                 "physical; the tick is skipped\n", j + 1, q[j] - ctl.output().q[j], 1e3 * elapsed,
-                         ctl.encoder_jump_bound(j, elapsed));
-          }
-        }
-      }
-      if (!complete) {
-        gap = true;
-        ++cnt.can_misses;
-        if (++can_miss_run >= can_timeout_ticks && !(dfaults & kDfCanLost)) {
-          dfaults |= kDfCanLost;
-          need_reinit = true;
-          // at once, not at the next poll: a powered arm with no torque falls
-          // (up to 100 ms of it, 0.8 rad/s, before; issue 15's stalled puck)
-          host.request_idle();
-          std::fprintf(stderr, "wamd: FAULT %s for %d ticks: torque output stopped; the safety module is asked to "
-                               "idle the arm; press Shift+Idle, then Shift+Activate to go on\n",
-                       implausible_run > 0 ? "implausible encoder samples" : "lost CAN position traffic",
-                       can_miss_run);
-        }
-      } else {
-        can_miss_run = 0;
-        implausible_run = 0;
-        last_accepted = next;
-      }
-      if ((cnt.ticks % 50) == 0) host.poll_safety_mode();  // as OWD: poll the safety module every 50 cycles
-      if (host.safety_mode() == 0 && !(dfaults & kDfEstop)) {
-        dfaults |= kDfEstop;
-        need_reinit = true;
-        std::fprintf(stderr, "wamd: FAULT safety module in E-STOP: torque output stopped\n");
-      }
-      // recovery: a powered arm with no torque coming would fall, so while a
-      // bus or E-stop fault lasts the module is asked to idle (braking); the
-      // operator's Shift+Idle lets wamd re-initialise the pucks, Shift+Activate
-      // resumes from where the arm is
-      if (dfaults & (kDfCanLost | kDfEstop)) {
-        if ((cnt.ticks % 50) == 25 && host.safety_mode() == 2) host.request_idle();
-        if (need_reinit && host.safety_mode() == 1 && diff_ns(now, last_reinit) > 500000000L) {
-          last_reinit = now;
-          try {
-            host.start(opt["zero"] == "1");
-            need_reinit = false;
-            can_miss_run = 0;
-            // the operator re-activates an idled arm: the next sample is the new
-            // baseline (the hold starts there: no motion, whatever the encoders say)
-            implausible_run = 0;
-            last_accepted = timespec{};
-            std::fprintf(stderr, "wamd: pucks re-initialised (VL1, VL2, STAT, MT); press Shift+Activate\n");
-          } catch (const std::exception& e) {
-            std::fprintf(stderr, "wamd: re-initialising the pucks failed (%s); retrying\n", e.what());
-          }
-          clock_gettime(CLOCK_MONOTONIC, &now);
-          next = now;
-          gap = true;
-          continue;  // the bus was busy with the start-up: a fresh tick
-        }
-        if (!need_reinit && complete && host.safety_mode() == 2) {
-          // a hold is clamped into the limits: at a position the encoders put
-          // outside them it would drive the arm by the difference
-          int outside = -1;
-          for (int j = 0; j < n && outside < 0; ++j)
-            if (q[j] < ctl.model().q_min[j] - ctl.config().limit_margin ||
-                q[j] > ctl.model().q_max[j] + ctl.config().limit_margin)
-              outside = j;
-          if (outside >= 0) {
-            if (!told_outside)
-              std::fprintf(stderr, "wamd: not resuming: the encoders put J%d at %.4f rad, outside [%.4f, %.4f] (a "
-                                   "slipped encoder?); the arm is idled again: re-zero it\n", outside + 1, q[outside],
-                           ctl.model().q_min[outside], ctl.model().q_max[outside]);
-            told_outside = true;
-            host.request_idle();
-          } else {
-            told_outside = false;
-            ctl.clear_faults();
-            ctl.reset(q);  // hold where the arm is
-            dfaults = 0;
-            gap = true;
-            ++cnt.recoveries;
-            std::fprintf(stderr, "wamd: arm active again: holding where it is\n");
-          }
-        }
-      }
-      // commands: read what arrived, up to `max_packets` and half a period (a flood is
-      // dropped unread past its per-sender rate, so the owner's packets get through)
-      auto drain_commands = [&](int max_packets) {
+      // commands: read what arrived, up to `max_packets` and `budget_ns` of this tick (a
+      // flood is dropped unread past its per-sender rate, so the owner's packets get through)
+      auto drain_commands = [&](int max_packets, long budget_ns) {
         for (int k = 0; k < max_packets; ++k) {
-          if ((k & 63) == 63) {
+          if (k > 0 && (max_packets <= 64 || (k & 63) == 63)) {
             timespec t;
             clock_gettime(CLOCK_MONOTONIC, &t);
-            if (diff_ns(t, now) > period_ns / 2) break;
+            if (diff_ns(t, now) > budget_ns) break;
           }
           sockaddr_in from{};
           socklen_t fl = sizeof from;
@@ -973,6 +870,10 @@ int main(int argc, char** argv) {
                 if (host.safety_mode() != 2) ps = {false, "the safety module is not ACTIVE"};
                 else if (can_miss_run > 0) ps = {false, "CAN position replies are missing"};
                 else if (need_reinit) ps = {false, "the pucks need re-initialising: press Shift+Idle"};
+                // a lost bus or an E-stop is the recovery's to end (it checks the encoders against the
+                // limits first): clearing it here would resume an arm the recovery has just idled
+                else if (dfaults & (kDfCanLost | kDfEstop))
+                  ps = {false, "wamd is recovering from a lost bus or an E-stop: it resumes once the arm is active"};
                 else {
                   ctl.clear_faults();
                   ctl.hold();  // restart from where the arm is
@@ -1092,9 +993,113 @@ int main(int argc, char** argv) {
           }
         }
       };
-      // a command that came while wamd slept is in effect at this tick, not the next one: a
-      // few packets now (an owner sends one per step), the rest after the feedback
-      drain_commands(kCommandsBeforeTick);
+      // a command that came while wamd slept is in effect at this tick, not the next one: read
+      // a few (an owner sends one per step) before the positions are asked for, within a quarter
+      // period (the rest after the feedback); the encoders are then sampled after any command
+      drain_commands(kCommandsBeforeTick, period_ns / 4);
+      // read
+      host.request_positions();
+      // the replies may take until 3/4 of the period after the tick's
+      // deadline (not after now: a late tick must not push the next one later)
+      clock_gettime(CLOCK_MONOTONIC, &now);
+      const long budget_ns = std::max(0L, period_ns * 3 / 4 - diff_ns(now, next));
+      bool complete = host.collect_positions(int(budget_ns / 1000), q);
+      // A sample no joint could have reached since the last accepted one (a
+      // glitched or bit-flipped encoder) is refused like a missing reply: the
+      // tick is skipped, never acted on (a hold latched at a glitched pose
+      // would drive the arm there); a run of them is the lost-positions fault.
+      // The window does not grow during a run: a persisting offset would
+      // otherwise pass once the time since the last good sample allowed it.
+      if (complete && last_accepted.tv_sec) {
+        const double elapsed = implausible_run ? refused_window : 1e-9 * double(diff_ns(next, last_accepted));
+        const int j = ctl.implausible_joint(q, elapsed);
+        if (j >= 0) {
+          complete = false;
+          ++cnt.implausible;
+          if (implausible_run++ == 0) {
+            refused_window = elapsed;
+            std::fprintf(stderr, "wamd: refused an encoder sample: J%d moved %.4f rad in %.1f ms, at most %.4f rad is "
+                                 "physical; the tick is skipped\n", j + 1, q[j] - ctl.output().q[j], 1e3 * elapsed,
+                         ctl.encoder_jump_bound(j, elapsed));
+          }
+        }
+      }
+      if (!complete) {
+        gap = true;
+        ++cnt.can_misses;
+        if (++can_miss_run >= can_timeout_ticks && !(dfaults & kDfCanLost)) {
+          dfaults |= kDfCanLost;
+          need_reinit = true;
+          // at once, not at the next poll: a powered arm with no torque falls
+          // (up to 100 ms of it, 0.8 rad/s, before; issue 15's stalled puck)
+          host.request_idle();
+          std::fprintf(stderr, "wamd: FAULT %s for %d ticks: torque output stopped; the safety module is asked to "
+                               "idle the arm; press Shift+Idle, then Shift+Activate to go on\n",
+                       implausible_run > 0 ? "implausible encoder samples" : "lost CAN position traffic",
+                       can_miss_run);
+        }
+      } else {
+        can_miss_run = 0;
+        implausible_run = 0;
+        last_accepted = next;
+      }
+      if ((cnt.ticks % 50) == 0) host.poll_safety_mode();  // as OWD: poll the safety module every 50 cycles
+      if (host.safety_mode() == 0 && !(dfaults & kDfEstop)) {
+        dfaults |= kDfEstop;
+        need_reinit = true;
+        std::fprintf(stderr, "wamd: FAULT safety module in E-STOP: torque output stopped\n");
+      }
+      // recovery: a powered arm with no torque coming would fall, so while a
+      // bus or E-stop fault lasts the module is asked to idle (braking); the
+      // operator's Shift+Idle lets wamd re-initialise the pucks, Shift+Activate
+      // resumes from where the arm is
+      if (dfaults & (kDfCanLost | kDfEstop)) {
+        if ((cnt.ticks % 50) == 25 && host.safety_mode() == 2) host.request_idle();
+        if (need_reinit && host.safety_mode() == 1 && diff_ns(now, last_reinit) > 500000000L) {
+          last_reinit = now;
+          try {
+            host.start(opt["zero"] == "1");
+            need_reinit = false;
+            can_miss_run = 0;
+            // the operator re-activates an idled arm: the next sample is the new
+            // baseline (the hold starts there: no motion, whatever the encoders say)
+            implausible_run = 0;
+            last_accepted = timespec{};
+            std::fprintf(stderr, "wamd: pucks re-initialised (VL1, VL2, STAT, MT); press Shift+Activate\n");
+          } catch (const std::exception& e) {
+            std::fprintf(stderr, "wamd: re-initialising the pucks failed (%s); retrying\n", e.what());
+          }
+          clock_gettime(CLOCK_MONOTONIC, &now);
+          next = now;
+          gap = true;
+          continue;  // the bus was busy with the start-up: a fresh tick
+        }
+        if (!need_reinit && complete && host.safety_mode() == 2) {
+          // a hold is clamped into the limits: at a position the encoders put
+          // outside them it would drive the arm by the difference
+          int outside = -1;
+          for (int j = 0; j < n && outside < 0; ++j)
+            if (q[j] < ctl.model().q_min[j] - ctl.config().limit_margin ||
+                q[j] > ctl.model().q_max[j] + ctl.config().limit_margin)
+              outside = j;
+          if (outside >= 0) {
+            if (!told_outside)
+              std::fprintf(stderr, "wamd: not resuming: the encoders put J%d at %.4f rad, outside [%.4f, %.4f] (a "
+                                   "slipped encoder?); the arm is idled again: re-zero it\n", outside + 1, q[outside],
+                           ctl.model().q_min[outside], ctl.model().q_max[outside]);
+            told_outside = true;
+            host.request_idle();
+          } else {
+            told_outside = false;
+            ctl.clear_faults();
+            ctl.reset(q);  // hold where the arm is
+            dfaults = 0;
+            gap = true;
+            ++cnt.recoveries;
+            std::fprintf(stderr, "wamd: arm active again: holding where it is\n");
+          }
+        }
+      }
       // update: a tick with a missing reply is skipped (the last torques are
       // sent again) so the estimator never sees a stale, then jumping, position
       if (complete) {
@@ -1157,7 +1162,7 @@ int main(int argc, char** argv) {
         }
         for (const auto& ob : observers) send_to(rich, sizeof rich, ob);
       }
-      drain_commands(4096);
+      drain_commands(4096, period_ns / 2);
       // the watchdog: a stream (torque, joint impedance, gravity) whose owner
       // went silent comes to rest and holds; a planned move runs to its end
       if (cmd_timeout > 0 && diff_ns(now, last_cmd) > long(cmd_timeout * 1e9)) {
