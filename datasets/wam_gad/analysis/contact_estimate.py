@@ -15,16 +15,23 @@ The model
   torque (:class:`StrainModel`, the description's ``[hand]`` numbers), so the
   inner link is at ``motor − load · motor_force / motor_kp``; the outer link
   follows at ``outer_ratio`` (the BH8-280's coupling; a TorqueSwitch breakaway
-  is not modelled). Without a strain reading (NaN: the simulator's hand
-  reports its joints, not its motors) the positions are taken as the links'.
+  is not modelled). A pressing finger (its gauge reads a load) is on
+  something, and a saturated gauge no longer says by how much its motor
+  leads (a stalled motor holds while the object pushes the finger back: in
+  the lab 0.24 rad against 0.15 at full scale); where the tracked object is
+  in its way, the finger is closed from open until it meets it, pressed
+  ``compression`` × load into it (:meth:`ContactEstimator._close_fingers`).
+  Without a strain reading (NaN: the simulator's hand reports its joints,
+  not its motors) the positions are taken as the links'.
 * **Touching.** A link touches the object where the signed distance between
   its collision shape and the object's parts is at most ``tolerance`` (a
   link estimated a little into the object touches it too). The distance is
   exact for boxes, cylinders, spheres and capsules, and for a mesh part the
   largest of its face planes' distances (exact inside and over a face; an
   underestimate off an edge, which errs towards touching). Both directions
-  are sampled: points on each link's surface against the object, and the
-  object's vertices against each link.
+  are sampled: points on each link's surface (``LINK_SPACING`` apart)
+  against the object, and points along the object's sharp edges
+  (``SPACING`` apart) against each link.
 * **The contact** of a link is the centroid of its patch (the points within
   ``patch`` of the closest), on the object's surface; its normal, into the
   object, is the object's surface normal there (or the link face's, for an
@@ -36,7 +43,8 @@ The model
   ``τ = Σ F_i n_i · ∂x_i/∂q_inner`` (the outer link turns ``outer_ratio`` as
   fast), shared equally in force among the finger's touching links. The palm
   takes the fingers' squeeze along its normal. The knuckles (the spread
-  drive has no gauge) and any finger without a strain reading: force 0,
+  drive has no gauge), a contact nearer its joint than ``min_lever`` (it
+  could take any force) and any finger without a strain reading: force 0,
   ``force_sd`` NaN (not estimated).
 
 The uncertainty
@@ -47,8 +55,10 @@ draws, seeded: the same inputs give the same estimate): the tracked pose's
 arm's and hand's joints', and the strain model's. A link is reported when it
 touches in at least ``min_probability`` of the draws; ``position_sd`` (m) is
 the RMS distance of its draws' contact points from the reported one, on the
-object as tracked, with the patch's RMS radius, ``normal_sd`` (rad) the RMS angle of their normals,
-``force_sd`` (N) the RMS of their forces' differences. The points are given
+object as tracked, with the patch's RMS radius; ``normal_sd`` (rad) the RMS
+angle of their normals; ``force_sd`` (N) the RMS of their forces'
+differences. A finger closed onto the object owes nothing to the strain
+model's lead, so only its joint error enters its draws there. The points are given
 in the base frame through the nominal tracked pose, so that the grasp's
 quality (about the object's centre, tracked the same way) sees the contact
 where it is on the object.
