@@ -145,7 +145,7 @@ def sim_twin(cmds: ReplayCommands, ep) -> tuple[ReplayCommands, str]:
     spec = OBJECTS[name]
     yaw = float(np.arctan2(R[0, 1, 0], R[0, 0, 0]))
     options = {"object": name, "object_pose": (float(p[0, 0]), float(p[0, 1]), yaw),
-               "object_mass": spec.nominal_mass, "object_friction": float(np.mean(spec.friction_range)),
+               "object_mass": spec.nominal_mass, "object_friction": spec.nominal_friction,
                "arm_q": ep.ticks.q[0].tolist()}
     kwargs = {k: v for k, v in cmds.env_kwargs.items() if k not in REAL_ONLY_KWARGS}
     return replace(cmds, env_id=SIM_TWIN[cmds.env_id], env_module="wam_env", env_kwargs=kwargs,

@@ -71,11 +71,10 @@ from functools import lru_cache
 
 import numpy as np
 from scipy.spatial import ConvexHull
-from scipy.spatial.transform import Rotation
 
 from wam_description import Robot, load
 from wam_description.dh import DHChain
-from wam_description.geometry import hand_bodies
+from wam_description.geometry import hand_bodies, quat_xyzw_to_mat
 from wam_description.objects import OBJECTS, ObjectSpec
 from wam_description.objects.parts import Part, part_mesh
 from wam_description.scene import OBJECT_FRICTION
@@ -175,8 +174,7 @@ def tracked_pose(track: TrackableTrack, frame: int = -1) -> TrackedPose | None:
     the markers' RMS distance from their centroid. None if not tracked."""
     if not bool(track.tracked[frame]) or not np.isfinite(track.position[frame]).all():
         return None
-    w, x, y, z = track.quaternion[frame]
-    R = Rotation.from_quat([x, y, z, w]).as_matrix()
+    R = quat_xyzw_to_mat(np.asarray(track.quaternion[frame], float)[[1, 2, 3, 0]])   # stored w, x, y, z
     e = np.asarray(track.marker_error[frame], float)
     e = e[np.isfinite(e)]
     k = len(e)
@@ -447,6 +445,7 @@ class ContactEstimator:
         self.strain = strain or StrainModel.from_description(self.robot)
         self.chain = DHChain.from_robot(self.robot)
         self.links = _hand_shapes(self.robot)
+        self._shapes = {s.name: s for s in self.links}
         self._bodies = hand_bodies(self.robot)      # parents before children
         self.obj = _object_shape(obj)
         self._ratio = float(self.robot.hand.outer_ratio)
@@ -485,7 +484,7 @@ class ContactEstimator:
                 if sd > 0 else np.zeros(shape)
         load_frac = self.strain.load(strain)
         scale = 1.0 + noise(c.strain_error, (K, 1))
-        lead = np.nan_to_num(load_frac) * self.strain.torque / self.strain.stiffness * scale     # (K, 3)
+        lead = self.strain.lead(strain) * scale                                                  # (K, 3) rad
         jitter = noise(c.hand_joint_sd, (K, 3))                                                 # (K, 3) rad
         inner = np.asarray(hand[:3], float) - lead + jitter
         spread = float(hand[3]) + noise(c.spread_sd, (K, 1))[:, 0]
@@ -543,7 +542,7 @@ class ContactEstimator:
         lead, so the strain error does not enter its draws)."""
         full = self.strain.torque / self.strain.stiffness
         out = inner.copy()
-        shapes = {s.name: s for s in self.links}
+        shapes = self._shapes
         for f in np.flatnonzero(np.nan_to_num(load) > PRESSING):
             names = (f"f{f + 1}_inner", f"f{f + 1}_outer")
             trial = out.copy()
@@ -719,7 +718,7 @@ class ContactEstimator:
         k = len(names)
         spec = self.obj.spec
         return GraspContacts(t=np.full(k, float(t)), link=tuple(names), position=np.array(pos), normal=np.array(nrm),
-                             force=np.array(frc), friction=np.full(k, float(np.mean(spec.friction_range))),
+                             force=np.array(frc), friction=np.full(k, spec.nominal_friction),
                              torsion=np.full(k, OBJECT_FRICTION[1]),
                              center=np.repeat((R @ self.obj.com + p)[None], k, 0),
                              length=np.full(k, float(spec.max_radius)), position_sd=np.array(psd),

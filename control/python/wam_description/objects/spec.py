@@ -122,6 +122,11 @@ class ObjectSpec:
     def nominal_mass(self) -> float:
         return float(self.mass_properties[0])
 
+    @property
+    def nominal_friction(self) -> float:
+        """The middle of its sliding-friction range (a real object's, unknown, taken as this)."""
+        return float(np.mean(self.friction_range))
+
     @cached_property
     def volume(self) -> float:
         """m³, the parts' total (their mass at a density of 1, whatever their materials)."""
