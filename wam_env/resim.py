@@ -37,7 +37,7 @@ from wam_gad.errors import ReplayError
 from wam_gad.gym_wrapper import RecordEpisodes
 from wam_description.objects import OBJECTS
 from wam_gad.records import ControllerTicks, TrackingFrames
-from wam_gad.replay import ReplayCommands, TrajectoryDistance, commands, database, trajectory_distance
+from wam_gad.replay import ReplayCommands, TrajectoryDistance, commands_of, database, trajectory_distance
 
 from .episode_video import EpisodeImages
 from .rotations import matrix_from_quat, wxyz_to_xyzw
@@ -153,15 +153,16 @@ def sim_twin(cmds: ReplayCommands, ep) -> tuple[ReplayCommands, str]:
 
 
 def object_divergence(recorded: TrackingFrames, name: str, t: np.ndarray, position: np.ndarray,
-                      rotation: np.ndarray) -> ObjectDivergence | None:
+                      rotation: np.ndarray, offset: float = 0.0) -> ObjectDivergence | None:
     """The re-simulated object's pose at times ``t`` against the recorded
-    tracked pose nearest in time."""
+    tracked pose nearest in time to ``t + offset`` on the recorded clock."""
     seen = _tracked_object(recorded, name)
     if seen is None or not len(t):
         return None
     tr, pr, Rr = seen
-    i = np.clip(np.searchsorted(tr, t), 1, len(tr) - 1)
-    i = np.where(np.abs(tr[i - 1] - t) <= np.abs(tr[i] - t), i - 1, i)
+    at = np.asarray(t, float) + offset
+    i = np.clip(np.searchsorted(tr, at), 1, len(tr) - 1)
+    i = np.where(np.abs(tr[i - 1] - at) <= np.abs(tr[i] - at), i - 1, i)
     cos = np.clip((np.einsum("kij,kij->k", Rr[i], rotation) - 1.0) / 2.0, -1.0, 1.0)   # trace(R_rᵀ R) = 1 + 2 cos θ
     return ObjectDivergence(t=np.asarray(t, float), recorded=pr[i], resimulated=np.asarray(position, float),
                             position_error=np.linalg.norm(position - pr[i], axis=1), rotation_error=np.arccos(cos))
@@ -182,10 +183,10 @@ def resimulate(experiment_id: int | str, db: Any = None, *, record: bool = False
     recorded (``experiment_type="replay"``, ``replay_of`` = the original).
     """
     d = database(db)
-    cmds = commands(experiment_id, d)
+    episode = d.load_episode(experiment_id)          # once: its commands and what they are compared with
+    cmds = commands_of(episode)
     if not cmds.replayable:
         raise ReplayError(f"experiment {cmds.experiment_id} has no environment id or no recorded actions")
-    episode = d.load_episode(cmds.experiment_id)
     name, real = None, None
     if cmds.env_id in SIM_TWIN:
         real = cmds.env_id
@@ -238,11 +239,9 @@ def resimulate(experiment_id: int | str, db: Any = None, *, record: bool = False
     if new is not None and recorded is not None and len(new) and len(recorded):
         dist = trajectory_distance(recorded, new)
     drift = None
-    if poses:
-        drift = object_divergence(episode.tracking, name, offset + np.array([p[0] for p in poses]),
-                                  np.array([p[1] for p in poses]), np.array([p[2] for p in poses]))
-        if drift is not None:
-            drift = replace(drift, t=drift.t - offset)        # on the twin's clock, as the ticks
+    if poses:   # on the twin's clock, as the ticks
+        drift = object_divergence(episode.tracking, name, np.array([p[0] for p in poses]),
+                                  np.array([p[1] for p in poses]), np.array([p[2] for p in poses]), offset)
     return ResimResult(experiment_id=cmds.experiment_id, steps_run=steps, steps_recorded=len(cmds.actions),
                        ended_early=done and steps < len(cmds.actions), distance=dist, new_ticks=new,
                        replay_experiment_id=rid, env_id=cmds.env_id, recorded_ticks=recorded,

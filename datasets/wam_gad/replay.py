@@ -3,8 +3,9 @@ later be ... replayed on the robot or in simulation"): the recorded commands
 of an episode, and the distance between two joint trajectories. Running them
 again is the simulation side's (:mod:`wam_env.resim`, ``wam db resim``).
 
-* :func:`commands` — what was commanded: the environment id, its
-  ``gym.make`` kwargs, the reset seed and options, and the env actions.
+* :func:`commands` (of an id; :func:`commands_of` an episode already
+  loaded) — what was commanded: the environment id, its ``gym.make``
+  kwargs, the reset seed and options, and the env actions.
 * :func:`trajectory_distance` — RMS and maximum joint-position error between
   two tick streams, time-aligned.
 """
@@ -16,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from .db import Database
+from .db import Database, Episode
 from .errors import ReplayError
 from .records import ControllerTicks
 
@@ -47,8 +48,11 @@ def database(db: Any) -> Database:
 def commands(experiment_id: int | str, db: Any = None) -> ReplayCommands:
     """The recorded env actions of an experiment, with its env id, kwargs,
     seed and reset options. ``db`` is a Database, URL, path or None (default)."""
-    d = database(db)
-    ep = d.load_episode(experiment_id)
+    return commands_of(database(db).load_episode(experiment_id))
+
+
+def commands_of(ep: Episode) -> ReplayCommands:
+    """The recorded commands of an episode already loaded."""
     i = ep.info
     return ReplayCommands(experiment_id=ep.id, env_id=i.env_id, env_module=i.env_module,
                           env_kwargs=dict(i.env_kwargs), max_episode_steps=i.extra.get("max_episode_steps"),
