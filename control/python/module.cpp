@@ -247,6 +247,25 @@ NB_MODULE(_wamctl, m) {
         const VecN jm = jerk ? to_vec(*jerk, "j", n) : VecN(VecN::Constant(n, HUGE_VAL));
         self->start(to_vec(q0, "q0"), tg.data(), int(tg.size()), to_vec(v, "v", n), to_vec(a, "a", n), jm, blend);
       }, "q0"_a, "targets"_a, "v_max"_a, "a_max"_a, "j_max"_a = nb::none(), "blend"_a = true)
+      .def("extend", [](JointTrajectory& tr, double t, const Arr2& targets, const Arr1& v, const Arr1& a,
+                        std::optional<Arr1> jerk, bool blend, std::optional<Arr1> v_bound,
+                        std::optional<Arr1> a_bound) {
+        const int n = v.shape(0);
+        std::vector<VecN> tg;
+        for (size_t k = 0; k < targets.shape(0); ++k) {
+          if (int(targets.shape(1)) != n) throw std::invalid_argument("targets: one column per joint of v");
+          VecN x(n);
+          for (int j = 0; j < n; ++j) x[j] = targets(k, j);
+          tg.push_back(x);
+        }
+        const VecN vm = to_vec(v, "v", n), am = to_vec(a, "a", n);
+        const VecN jm = jerk ? to_vec(*jerk, "j", n) : VecN(VecN::Constant(n, HUGE_VAL));
+        if (!tr.extend(t, tg.data(), int(tg.size()), vm, am, jm, blend, v_bound ? to_vec(*v_bound, "v_bound", n) : vm,
+                       a_bound ? to_vec(*a_bound, "a_bound", n) : am))
+          throw std::invalid_argument("extend: more than 16 targets, or than 18 segments with the running ones");
+      }, "t"_a, "targets"_a, "v_max"_a, "a_max"_a, "j_max"_a = nb::none(), "blend"_a = true, "v_bound"_a = nb::none(),
+         "a_bound"_a = nb::none(),
+         "Continue at time t (s) through more targets, re-timed so that t becomes 0 (see trajectory.hpp).")
       .def("sample", [](const JointTrajectory& tr, double t) {
         VecN q, qd, qdd;
         tr.sample(t, q, qd, qdd);
@@ -405,6 +424,9 @@ NB_MODULE(_wamctl, m) {
       .def_prop_ro("mode", &Controller::mode)
       .def_prop_ro("faults", &Controller::faults)
       .def_prop_ro("trajectory_done", &Controller::trajectory_done)
+      .def_prop_ro("rest_target", [](const Controller& c) { return to_numpy(c.rest_target()); },
+                   "The joint angles (rad) the reference comes to rest at if no other command comes (a joint "
+                   "move's last target, a hold's rest point; else this tick's reference).")
       .def_prop_ro("output", [](const Controller& c) {
         const TickOutput& o = c.output();
         nb::dict d;

@@ -105,6 +105,7 @@ Controller::Controller(const ArmModel& model, const ControllerConfig& cfg)
   imp_q0_ = imp_k_ = imp_d_ = zeros;
   tau_prev_ = stop_q0_ = stop_v0_ = h_ = qdd_ = zeros;
   a_move_ = cfg_.a_max;
+  v_move_ = model_.v_max;
   if (!(cfg_.obstacle_margin >= 0) || !std::isfinite(cfg_.obstacle_margin))
     throw std::invalid_argument("controller config: obstacle_margin must be >= 0 and finite");
   if (cfg_.obstacles.size() > size_t(kMaxObstacles))
@@ -315,6 +316,14 @@ void Controller::reset(const VecN& q) {
   primed_ = true;
 }
 
+const VecN& Controller::rest_target() const {
+  switch (mode_) {
+    case Mode::kJoint: return joint_traj_.final_target();
+    case Mode::kHold: return q_hold_;
+    default: return q_des_;
+  }
+}
+
 bool Controller::trajectory_done() const {
   switch (mode_) {
     case Mode::kJoint: return t_ - t_move_ >= joint_traj_.duration();
@@ -356,8 +365,20 @@ Status Controller::move_joints(const VecN* targets, int count, const VecN& v_max
   // tool, at most about 1.2 m from the shoulder, moves < 6 mm between
   // samples; the table margin is 20 mm), at least the end points, at most 64
   // intervals.
+  // A move given while a joint move runs continues it (JointTrajectory::extend):
+  // the reference's velocity and acceleration never jump, and the new move
+  // starts as the running one decelerates (blend), superposed with it within
+  // the larger of the two moves' speeds and the sum of their accelerations
+  // (a joint that reverses takes both; never past a_max), or when it arrives.
   JointTrajectory traj;
-  traj.start(q_des_, targets, count, v_max, a_max, cfg_.j_max, blend);
+  if (mode_ == Mode::kJoint && !trajectory_done()) {
+    traj = joint_traj_;
+    if (!traj.extend(t_ - t_move_, targets, count, v_max, a_max, cfg_.j_max, blend, v_max.cwiseMax(v_move_),
+                     (a_max + a_move_).cwiseMin(cfg_.a_max)))
+      return refuse("joint move: more segments than a continued move holds");  // (unreachable: kMaxSegments)
+  } else {
+    traj.start(q_des_, targets, count, v_max, a_max, cfg_.j_max, blend);
+  }
   double travel = 0;
   const VecN* from = &q_des_;
   for (int k = 0; k < count; ++k) {
@@ -393,8 +414,10 @@ Status Controller::move_joints(const VecN* targets, int count, const VecN& v_max
       t = std::min(T, t + std::max(slack / reach_, kMinCheckTravel) / vsum);
     }
   }
+  const bool continued = mode_ == Mode::kJoint && !trajectory_done();
   joint_traj_ = traj;
-  a_move_ = a_max;
+  v_move_ = continued ? VecN(v_max.cwiseMax(v_move_)) : v_max;
+  a_move_ = continued ? VecN(a_max.cwiseMax(a_move_)) : a_max;
   t_move_ = t_;
   mode_ = Mode::kJoint;
   law_cmd_ = cfg_.law == ControlLaw::kImpedance ? ControlLaw::kPidTorque : cfg_.law;

@@ -70,9 +70,34 @@ void JointTrajectory::start(const VecN& q0, const VecN* targets, int count, cons
                             const VecN& a_max, const VecN& j_max, bool blend) {
   count_ = 0;
   q0_ = q0;
-  const VecN* from = &q0;
-  for (int k = 0; k < std::min(count, kMaxViaPoints); ++k) {
-    const VecN delta = targets[k] - *from;
+  append(targets, std::min(count, kMaxViaPoints), v_max, a_max, j_max, blend, v_max, a_max);
+}
+
+bool JointTrajectory::extend(double t, const VecN* targets, int count, const VecN& v_max, const VecN& a_max,
+                             const VecN& j_max, bool blend, const VecN& v_bound, const VecN& a_bound) {
+  int done = 0, started = count_;
+  while (done < count_ && t_start_[done] + seg_[done].duration() <= t) ++done;
+  while (started > done && t_start_[started - 1] > t) --started;  // segments not begun yet are replaced
+  if (count < 0 || count > kMaxViaPoints || started - done + count > kMaxSegments) return false;
+  for (int k = 0; k < done; ++k) q0_ += q_end_[k] - q_start_[k];  // a finished segment's whole displacement
+  count_ = started;
+  for (int k = done; k < count_; ++k) {
+    q_start_[k - done] = q_start_[k];
+    q_end_[k - done] = q_end_[k];
+    seg_[k - done] = seg_[k];
+    t_start_[k - done] = t_start_[k] - t;  // (the running ones' are <= 0)
+  }
+  count_ -= done;
+  append(targets, count, v_max, a_max, j_max, blend, v_bound, a_bound);
+  return true;
+}
+
+void JointTrajectory::append(const VecN* targets, int count, const VecN& v_max, const VecN& a_max,
+                             const VecN& j_max, bool blend, const VecN& v_first, const VecN& a_first) {
+  for (int i = 0; i < count; ++i) {
+    const int k = count_;
+    const VecN& from = k == 0 ? q0_ : q_end_[k - 1];
+    const VecN delta = targets[i] - from;
     // normalised limits: ds/dt ≤ v_j/|Δ_j|, d²s/dt² ≤ a_j/|Δ_j|, d³s/dt³ ≤ j_j/|Δ_j| for every moving joint
     double vs = 0, as = 1e300, js = HUGE_VAL;  // (vs = 0: a zero-length segment, T = 0)
     for (int j = 0; j < delta.size(); ++j) {
@@ -82,22 +107,24 @@ void JointTrajectory::start(const VecN& q0, const VecN* targets, int count, cons
       as = std::min(as, a_max[j] / d);
       js = std::min(js, j_max[j] / d);
     }
-    q_start_[k] = *from;
-    q_end_[k] = targets[k];
+    q_start_[k] = from;
+    q_end_[k] = targets[i];
     seg_[k] = SCurve(0.0, 1.0, vs, as, js);
-    t_start_[k] = k == 0 ? 0.0 : t_start_[k - 1] + seg_[k - 1].duration();
+    // (after extend() re-timed it, the last running segment ends after 0, its new time of "now")
+    const double end_prev = k == 0 ? 0.0 : t_start_[k - 1] + seg_[k - 1].duration();
+    t_start_[k] = end_prev;
     ++count_;
-    from = &targets[k];
     if (k == 0 || !blend) continue;
-    // the overlap with the previous segment: the largest that keeps the bounds
-    const double end_prev = t_start_[k];
+    // the overlap with the previous segment: the largest that keeps the bounds, and not before now
+    const VecN& vb = i == 0 ? v_first : v_max;
+    const VecN& ab = i == 0 ? a_first : a_max;
     auto fits = [&](double overlap) {
       t_start_[k] = end_prev - overlap;
-      return peak_ratio(t_start_[k], end_prev, v_max, a_max, j_max) <= 1.0 + 1e-9;
+      return peak_ratio(t_start_[k], end_prev, vb, ab, j_max) <= 1.0 + 1e-9;
     };
-    double lo = 0, hi = std::min(seg_[k - 1].accel_time(), seg_[k].accel_time());
+    double lo = 0, hi = std::max(0.0, std::min({seg_[k - 1].accel_time(), seg_[k].accel_time(), end_prev}));
     if (!fits(hi)) {
-      for (int i = 0; i < 40 && hi - lo > 1e-7; ++i) (fits(0.5 * (lo + hi)) ? lo : hi) = 0.5 * (lo + hi);
+      for (int it = 0; it < 40 && hi - lo > 1e-7; ++it) (fits(0.5 * (lo + hi)) ? lo : hi) = 0.5 * (lo + hi);
       fits(lo);
     }
   }
@@ -126,7 +153,7 @@ void JointTrajectory::sample(double t, VecN& q, VecN& qd, VecN& qdd, VecN* qddd)
 // step of the acceleration when j = +inf).
 double JointTrajectory::peak_ratio(double t0, double t1, const VecN& v_max, const VecN& a_max,
                                    const VecN& j_max) const {
-  std::array<double, 8 * kMaxViaPoints + 2> cuts{};
+  std::array<double, 8 * kMaxSegments + 2> cuts{};
   int n = 0;
   cuts[n++] = t0;
   cuts[n++] = t1;

@@ -185,6 +185,129 @@ def test_a_blended_path_that_reverses_keeps_every_joints_bounds(jerk):
         assert tr.duration < stopping
 
 
+# ---------------------------------------------------------------- a move given while one runs (issue 15, item 7)
+
+J4 = np.array([4000.0, 4000.0, 12000.0, 10000.0])      # wam.toml's jerk_max (wam4)
+
+
+def _thirds(delta, T=0.15, j=J4):
+    """An environment step's (v, a): 'thirds' of T, shortened by the jerk ramps (fit_step)."""
+    d = np.abs(np.asarray(delta, float))
+    Tp = wamctl.fit_step(T, float(np.max(d / j)))
+    return np.maximum(1.5 * d / Tp, 1e-3), np.maximum(4.5 * d / Tp ** 2, 1e-2)
+
+
+def _step_trajectory(q0, delta, T=0.15):
+    v, a = _thirds(delta, T)
+    return wamctl.JointTrajectory(q0, np.array([q0 + delta]), v, a, J4), v, a
+
+
+def test_a_continued_trajectory_keeps_its_state_and_ends_on_the_new_target():
+    q0, d = np.zeros(4), np.array([0.05, -0.02, 0.01, 0.03])
+    tr, v, a = _step_trajectory(q0, d)
+    t = 0.1                                              # the next step, in this one's deceleration
+    before = tr.sample(t)
+    tr.extend(t, np.array([q0 + 2 * d]), v, a, J4, True, v, 2 * a)
+    for got, want in zip(tr.sample(0.0), before):        # re-timed: t is now 0, and nothing jumps
+        np.testing.assert_allclose(got, want, atol=1e-12)
+    q, qd, qdd = tr.sample(tr.duration)
+    np.testing.assert_allclose(q, q0 + 2 * d, atol=1e-12)
+    assert np.abs(qd).max() == 0 and np.abs(qdd).max() == 0
+
+
+def test_equal_steps_each_given_as_the_last_decelerates_flow_at_one_speed():
+    """Two steps of 1.5 step each, the second given a step after the first: the first's deceleration
+    and the second's acceleration overlap wholly, so the speed holds between them (no stop, no 10 Hz)."""
+    q0, d = np.zeros(4), np.array([0.03, 0.0, 0.0, 0.0])
+    tr, v, a = _step_trajectory(q0, d)
+    tr.extend(0.1, np.array([q0 + 2 * d]), v, a, J4, True, v, 2 * a)
+    assert tr.duration == pytest.approx(0.15, abs=1e-9)  # the second ends 1.5 steps after it began
+    cruise = [tr.sample(t)[1][0] for t in np.linspace(0.0, 0.05 - 0.002, 50)]
+    assert min(cruise) == pytest.approx(v[0], rel=0.03) and max(cruise) <= v[0] * (1 + 1e-9)
+
+
+def test_a_reversing_step_keeps_both_moves_speed_their_summed_acceleration_and_the_jerk():
+    q0, d = np.zeros(4), np.array([0.03, 0.01, -0.02, 0.0])
+    tr, v1, a1 = _step_trajectory(q0, d)
+    back = np.array([q0 + d - 1.5 * d])
+    v2, a2 = _thirds(1.5 * d)
+    tr.extend(0.1, back, v2, a2, J4, True, np.maximum(v1, v2), a1 + a2)
+    pv, pa, pj = _peaks(tr)
+    assert np.all(pv <= np.maximum(v1, v2) * (1 + 1e-6)) and np.all(pa <= (a1 + a2) * (1 + 1e-6))
+    assert np.all(pj <= J4 * (1 + 1e-6))
+    np.testing.assert_allclose(tr.sample(tr.duration)[0], back[0], atol=1e-12)
+    # it still begins within a jerk ramp or so of the other's deceleration, not after its end
+    assert tr.duration < 0.05 + 0.15 - 0.02
+
+
+def test_without_blending_a_continued_move_starts_when_the_running_one_arrives():
+    q0, d = np.zeros(4), np.array([0.03, 0.0, 0.0, 0.0])
+    tr, v, a = _step_trajectory(q0, d)
+    alone = wamctl.JointTrajectory(q0 + d, np.array([q0 + 2 * d]), v, a, J4).duration
+    tr.extend(0.1, np.array([q0 + 2 * d]), v, a, J4, False)
+    assert tr.duration == pytest.approx(0.05 + alone, abs=1e-9)
+    np.testing.assert_allclose(tr.sample(0.05)[0], q0 + d, atol=1e-12)   # at rest on the first target
+    np.testing.assert_allclose(tr.sample(0.05)[1], 0, atol=1e-12)
+
+
+def test_a_target_not_begun_yet_is_replaced_by_the_new_move():
+    q0, v, a = np.zeros(4), np.full(4, 0.5), np.full(4, 2.0)
+    tgts = np.array([[0.2, 0, 0, 0], [0.2, 0.3, 0, 0]])
+    tr = wamctl.JointTrajectory(q0, tgts, v, a, J4, blend=False)
+    first = wamctl.JointTrajectory(q0, tgts[:1], v, a, J4).duration
+    tr.extend(0.5 * first, np.array([[0.2, -0.1, 0, 0]]), v, a, J4, False)
+    ts = np.linspace(0, tr.duration, 400)
+    assert max(tr.sample(t)[0][1] for t in ts) <= 1e-12          # J2 never heads for the dropped 0.3
+    np.testing.assert_allclose(tr.sample(tr.duration)[0], [0.2, -0.1, 0, 0], atol=1e-12)
+
+
+def test_a_whole_path_continues_a_running_move_and_seventeen_targets_are_refused():
+    q0, v, a = np.zeros(4), np.full(4, 0.5), np.full(4, 2.0)
+    tr = wamctl.JointTrajectory(q0, np.array([[0.1, 0, 0, 0], [0.2, 0.1, 0, 0]]), v, a, J4, blend=True)
+    t = 0.5 * tr.duration
+    path = np.array([[0.2 + 0.01 * (k + 1), 0.1, 0, 0] for k in range(16)])
+    with pytest.raises(ValueError, match="more than 16"):
+        tr.extend(t, np.vstack([path, path[-1:]]), v, a, J4)
+    T = tr.duration                                      # unchanged by the refusal
+    tr.extend(t, path, v, a, J4)                         # 16 targets after the running segments
+    np.testing.assert_allclose(tr.sample(tr.duration)[0], path[-1], atol=1e-12)
+    assert tr.duration > T - t
+
+
+def test_a_joint_move_given_mid_move_continues_it_without_a_jump_in_the_reference(model):
+    """Before, a move given while one ran restarted from its reference at rest: the reference's speed
+    fell from 0.4 rad/s to 0 in one tick. Now the reference's acceleration stays within the moves'."""
+    arm = _arm()
+    arm.run(0.2)
+    v, a = np.full(4, 0.4), np.full(4, 1.0)
+    first, second = Q_BENT + [0.3, 0.1, 0, 0], Q_BENT + [0.3, 0.3, 0.2, 0]
+    arm.controller.move_joints(first, v, a)
+    log = arm.run(0.6)                                   # cruising
+    np.testing.assert_allclose(arm.controller.rest_target, first)
+    arm.controller.move_joints(second, v, a)
+    np.testing.assert_allclose(arm.controller.rest_target, second)
+    log2 = arm.run(3.0)
+    qd = np.vstack([log["qd_des"], log2["qd_des"]])
+    dt = float(np.median(np.diff(log["t"])))
+    assert np.abs(np.diff(qd, axis=0)).max() <= 2 * a.max() * dt * (1 + 1e-6)
+    np.testing.assert_allclose(log2["q_des"][-1], second, atol=1e-9)
+    assert log2["faults"].max() == 0 and np.abs(log2["q"][-1] - second).max() < 0.01
+
+
+def test_the_rest_target_is_a_moves_last_target_or_a_holds_rest_point(model):
+    arm = _arm()
+    arm.run(0.1)
+    np.testing.assert_allclose(arm.controller.rest_target, arm.controller.output["q_des"])
+    arm.controller.move_joints(Q_BENT + 0.2, [0.5] * 4, [1.0] * 4)
+    arm.run(0.3)
+    np.testing.assert_allclose(arm.controller.rest_target, Q_BENT + 0.2)
+    arm.controller.hold()                                # stops along the path, and rests short of the target
+    rest = arm.controller.rest_target
+    assert np.all(rest < Q_BENT + 0.2) and np.all(rest > arm.controller.output["q_des"])
+    arm.run(1.0)
+    np.testing.assert_allclose(arm.controller.output["q_des"], rest, atol=1e-9)
+
+
 def test_an_environment_step_fitted_with_fit_step_lasts_its_period_jerk_ramps_included():
     """The environments cover a step's Δq in 'thirds' (v = 1.5 d/T', a = 4.5 d/T'²); fit_step
     shortens T' by the jerk ramps so the S-curve still ends at the next step (0.1 s)."""

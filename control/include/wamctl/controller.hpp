@@ -171,7 +171,11 @@ class Controller {
   // naming the bound) stops the arm: see stop(). The reason's text lives
   // until the next refusal.
   // Joint move through `count` targets (1 = a single move), trapezoidal,
-  // synchronised; v_max, a_max per joint (rad/s, rad/s²).
+  // synchronised; v_max, a_max per joint (rad/s, rad/s²). Given while a
+  // joint move runs, it continues that move (JointTrajectory::extend): with
+  // `blend` it starts during the running move's deceleration, as far as the
+  // bounds allow (consecutive steps of an environment flow into one motion);
+  // without, when the running move arrives. A hold() stops a move.
   Status move_joints(const VecN* targets, int count, const VecN& v_max, const VecN& a_max, bool blend = true);
   // Cartesian straight line (§2.3.3): tool position target (m, base frame)
   // and orientation target as axis-angle K·θ (B.4.1). `axis` 0/1/2 selects
@@ -238,6 +242,11 @@ class Controller {
   Mode mode() const { return mode_; }
   uint32_t faults() const { return out_.faults; }
   bool trajectory_done() const;
+  // The joint angles (rad) the reference comes to rest at if no other command
+  // comes: a joint move's last target, a hold's rest point; in the other
+  // modes this tick's reference. A step planned from here adds to the running
+  // move instead of to where its reference has got to (a blended step).
+  const VecN& rest_target() const;
   bool stopping() const { return mode_ == Mode::kHold && stop_T_ > 0 && t_ - t_stop_ < stop_T_; }
   // A streaming mode (torque, gravity, joint or Cartesian impedance): the host's
   // stream is the reference, bounded by the governor and the torque slew.
@@ -299,7 +308,8 @@ class Controller {
   int cart_axis_ = -1;
   VecN q_hold_, integral_, tau_user_, tau_prev_;
   // the stop ramp (stop()): q(τ) = q0 + v0 τ − ½ (v0/T) τ², τ = t − t_stop_ ∈ [0, T]
-  VecN stop_q0_, stop_v0_, a_move_;
+  VecN stop_q0_, stop_v0_;
+  VecN v_move_, a_move_;  // rad/s, rad/s²: the running joint move's limits (the larger of a continued move's)
   double t_stop_ = 0, stop_T_ = 0;
   MatN M_;
   Eigen::LDLT<MatN> ldlt_;

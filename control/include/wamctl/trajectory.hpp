@@ -44,6 +44,9 @@ class SCurve {
 };
 
 inline constexpr int kMaxViaPoints = 16;
+// Segments a trajectory holds: a command's kMaxViaPoints and the (at most
+// two, overlapping) segments of a running move it continues (extend()).
+inline constexpr int kMaxSegments = kMaxViaPoints + 2;
 
 // A joint-space move through up to kMaxViaPoints targets. Each segment is the
 // minimal-time normalised S-curve s(t) ∈ [0, 1] that keeps every joint
@@ -64,6 +67,18 @@ class JointTrajectory {
   // per joint (j_max may be +inf: App. A.2's trapezoids).
   void start(const VecN& q0, const VecN* targets, int count, const VecN& v_max, const VecN& a_max,
              const VecN& j_max, bool blend);
+  // Continue this trajectory at its time t (s) through `count` more targets,
+  // re-timed so that t becomes 0: segments finished by t are folded into its
+  // start, the running ones kept (so q, q̇ and q̈ are continuous at t), and
+  // those not begun yet are replaced by the new targets. The
+  // first new segment starts as the last running one decelerates: with
+  // `blend`, the largest overlap (at most that deceleration, never before t)
+  // whose superposed peaks keep every joint within v_bound, a_bound and
+  // j_max; without, when it arrives. The new targets' own via points blend
+  // as in start(). False, and nothing changed, when `count` is more than
+  // kMaxViaPoints or the kept and the new segments more than kMaxSegments.
+  bool extend(double t, const VecN* targets, int count, const VecN& v_max, const VecN& a_max, const VecN& j_max,
+              bool blend, const VecN& v_bound, const VecN& a_bound);
   // q, q̇, q̈ at t (and the jerk q⃛, when asked for)
   void sample(double t, VecN& q, VecN& qd, VecN& qdd, VecN* qddd = nullptr) const;
   double duration() const { return count_ ? t_start_[count_ - 1] + seg_[count_ - 1].duration() : 0.0; }
@@ -74,11 +89,15 @@ class JointTrajectory {
   double peak_ratio(double t0, double t1, const VecN& v_max, const VecN& a_max, const VecN& j_max) const;
 
  private:
+  // Appends `count` segments after the last; the first one's overlap is
+  // checked against (v_first, a_first), the others' against (v_max, a_max).
+  void append(const VecN* targets, int count, const VecN& v_max, const VecN& a_max, const VecN& j_max, bool blend,
+              const VecN& v_first, const VecN& a_first);
   int count_ = 0;
   VecN q0_;
-  std::array<VecN, kMaxViaPoints> q_start_{}, q_end_{};
-  std::array<SCurve, kMaxViaPoints> seg_{};
-  std::array<double, kMaxViaPoints> t_start_{};
+  std::array<VecN, kMaxSegments> q_start_{}, q_end_{};
+  std::array<SCurve, kMaxSegments> seg_{};
+  std::array<double, kMaxSegments> t_start_{};
 };
 
 // Tool path for Cartesian moves: position along a straight line and
