@@ -44,18 +44,20 @@ def test_the_fourth_4dof_entry_turns_j3_and_keeps_the_tool_in_place():
         obs, *_ = env.step(np.array([0.0, 0.0, 0.0, 1.0, -1.0, -1.0]))
     obs, _, _, _, info = env.step(np.array([0.0, 0.0, 0.0, 0.0, -1.0, -1.0]))
     step = env.unwrapped.cfg.max_rot_step
-    # the controller's reference turned J3 by 3 steps, less what each step's profile had left when the
-    # next began (J3's 45 rad/s² "thirds" are capped at max_joint_accel = 40, so with its 9 ms jerk
-    # ramps the profile outlasts the 0.1 s step by ~0.7 mrad); the arm follows (J3 has the most friction)
-    assert info["controller_ticks"]["qdes"][-1, 2] - q3_ref == pytest.approx(3 * step, abs=0.0025)
+    # the controller's reference turned J3 by 3 steps: each step continues the last one's move, so
+    # none is cut short (before, a step's move started afresh from where the last one's reference
+    # had got to, and lost what its profile had left: 0.7 mrad of J3's); the arm follows (J3 has the
+    # most friction)
+    assert info["controller_ticks"]["qdes"][-1, 2] - q3_ref == pytest.approx(3 * step, abs=1e-5)
     assert obs["observation"][2] - q3 == pytest.approx(3 * step, abs=0.06)
     assert np.linalg.norm(obs["achieved_goal"] - p0) < 0.006
 
 
-def test_the_compiled_4dof_action_mapping_is_workspace_clip_ik_and_a_one_step_trapezoid():
+def test_the_compiled_4dof_action_mapping_is_workspace_clip_ik_and_a_steps_trapezoid():
     """wamctl.command_position_joint (one C++ call per step) does what its
     Python spelling does: clip the tool target to the workspace, solve
-    ArmIK.position_joint (2 iterations), a trapezoid covering the step."""
+    ArmIK.position_joint (2 iterations), a trapezoid covering the step's
+    profile (1.5 steps: blend_steps)."""
     env, obs = _reach()
     u = env.unwrapped
     cfg = u.cfg
@@ -78,7 +80,7 @@ def test_the_compiled_4dof_action_mapping_is_workspace_clip_ik_and_a_one_step_tr
             np.testing.assert_allclose(got, want, atol=1e-12)
         assert wamctl.command_position_joint(compiled, u.ik.model, u.ik.data, u._position_joint_action, q_ref,
                                              a) is None
-        for _ in range(cfg.ticks_per_step + 5):
+        for _ in range(round(cfg.step_profile_s * cfg.control_hz) + 5):
             by_hand.tick(q_ref)
             compiled.tick(q_ref)
             np.testing.assert_allclose(compiled.output["q_des"], by_hand.output["q_des"], atol=1e-12)
@@ -101,6 +103,27 @@ def test_joint_mode_moves_each_joint_by_max_joint_step():
     env.step(a)
     obs, *_ = env.step(np.r_[np.zeros(4), -1.0, -1.0])
     np.testing.assert_allclose(obs["observation"][:4] - q0, 0.1 * a[:4], atol=0.01)
+
+
+@pytest.mark.parametrize("blend", [True, False])
+def test_consecutive_steps_blend_into_one_motion_and_add_to_the_last_target(blend):
+    """blend_steps (the default): a step's joint move lasts 1.5 steps and the next step's starts in
+    its deceleration, so a constant action moves the reference at one speed, with no stop (and no
+    10 Hz) at each step; either way a step adds to the last step's target (the controller's
+    rest_target), not to where the reference has got to."""
+    env, obs = _reach(action_mode="joint", blend_steps=blend)
+    q0 = env.unwrapped._q_ref.copy()
+    a = np.array([0.3, 0.0, 0.0, 0.0, -1.0, -1.0])
+    speeds = []
+    for _ in range(5):
+        obs, _, _, _, info = env.step(a)
+        speeds.append(info["controller_ticks"]["qddes"][:, 0])
+    np.testing.assert_allclose(env.unwrapped._q_ref - q0, [5 * 0.3 * 0.1, 0, 0, 0], atol=1e-9)
+    between = np.concatenate(speeds[1:4])                  # steps 2-4: the motion between its start and end
+    if blend:
+        assert between.min() > 0.9 * between.max()
+    else:
+        assert between.min() < 0.01 * between.max()        # rest to rest within each step
 
 
 def test_out_of_range_actions_are_clipped_like_gymnasiums_clipaction():

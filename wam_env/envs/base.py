@@ -104,7 +104,7 @@ class WAMEnv(gym.Env):
         self._position_joint_action = wamctl.PositionJointAction(
             self._workspace_lo, self._workspace_hi, cfg.max_step, cfg.max_rot_step, 2, 2, self.ik.config.damping,
             self.ik.config.secondary_damping, self.ik.lower, self.ik.upper, self._v_cap, cfg.max_joint_accel,
-            self.ctrl_config.j_max, cfg.dt) if self.n < 6 else None
+            self.ctrl_config.j_max, cfg.step_profile_s) if self.n < 6 else None
         self.ready_q = self._ready_configuration()
         # the hand's ranges (the description's; the scene's servos and the real hand share them)
         hand = self.robot.hand
@@ -295,12 +295,13 @@ class WAMEnv(gym.Env):
         return np.minimum(np.maximum(a, -1.0), 1.0)
 
     def _trapezoid_limits(self, delta: np.ndarray, v_cap: np.ndarray, a_cap: float) -> tuple[np.ndarray, np.ndarray]:
-        """Per-joint (v, a) of a profile covering ``delta`` in one step:
-        accelerate a third, cruise a third, decelerate a third (App. A.2),
-        within the joint's velocity limit and ``a_cap``; the period is
-        shortened by the controller's jerk ramps (``wamctl.fit_step``)."""
+        """Per-joint (v, a) of a profile covering ``delta`` in
+        ``cfg.step_profile_s``: accelerate a third, cruise a third, decelerate
+        a third (App. A.2), within the joint's velocity limit and ``a_cap``;
+        the period is shortened by the controller's jerk ramps
+        (``wamctl.fit_step``)."""
         d = np.abs(delta)
-        T = wamctl.fit_step(self.cfg.dt, float(np.max(d / self.ctrl_config.j_max)))
+        T = wamctl.fit_step(self.cfg.step_profile_s, float(np.max(d / self.ctrl_config.j_max)))
         v = np.minimum(np.maximum(d * (1.5 / T), 1e-3), v_cap)
         a = np.minimum(np.maximum(d * (4.5 / T ** 2), 1e-2), a_cap)
         return v, a

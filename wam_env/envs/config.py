@@ -59,6 +59,11 @@ class WAMEnvConfig:
     max_rot_step: float = 0.10         # rad, J3 (4-DOF) / tool rotation (7-DOF) change at |a| = 1
     max_joint_step: float = 0.1        # rad, joint change at |a| = 1 (action_mode="joint")
     max_joint_accel: float = 40.0      # rad/s², cap of a step's trapezoid acceleration
+    # True: a step's joint move lasts 1.5 steps (a half step each to accelerate,
+    # cruise and decelerate) and the next step's move starts in its deceleration,
+    # superposed (the controller's via-point blending, §4.1), so steps flow into
+    # one motion; False: each step's move is rest to rest within the step
+    blend_steps: bool = True
     # hand: the BarrettHand moves its motors at a set velocity (§2.6); the
     # set points ramp toward the commanded targets at 100 Hz
     finger_speed: float = 2.0          # rad/s of the inner joints (140° in about 1.2 s)
@@ -139,6 +144,12 @@ class WAMEnvConfig:
     def dt(self) -> float:
         """Seconds of simulated time per environment step."""
         return 1.0 / self.policy_hz
+
+    @property
+    def step_profile_s(self) -> float:
+        """Seconds a step's joint move lasts (before its jerk ramps): 1.5
+        steps when they blend (``blend_steps``), else one."""
+        return (1.5 if self.blend_steps else 1.0) * self.dt
 
     @classmethod
     def from_kwargs(cls, defaults: dict, kwargs: dict) -> "WAMEnvConfig":

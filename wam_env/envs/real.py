@@ -280,6 +280,7 @@ class WAMRealEnv(WAMEnv):
         self.wamd_arm: WamdArm | None = None
         self._hand = self._hand_worker = self._natnet = self._hand_can_bus = None
         self._step_faults = 0
+        self._q_goal: np.ndarray | None = None  # the target of the last joint move wamd accepted
         super().__init__(render_mode=None, **kwargs)
         self._connect()
         # a script that ends without close(): the devices' threads would keep
@@ -409,7 +410,10 @@ class WAMRealEnv(WAMEnv):
         if len(ticks["block"]):
             self._q_meas = ticks["q"][-1].copy()
             self._qd_est = ticks["qd"][-1].copy()
-            self._q_ref = ticks["qdes"][-1].copy()
+            # the next step adds to the target of the move wamd runs (as the
+            # simulation's controller.rest_target): blended steps
+            moving = self._q_goal is not None and ticks["mode"][-1] == int(wamctl.Mode.JOINT)
+            self._q_ref = self._q_goal.copy() if moving else ticks["qdes"][-1].copy()
 
     # ------------------------------------------------------------------ tracking
     def _take_frames(self) -> list:
@@ -538,6 +542,7 @@ class WAMRealEnv(WAMEnv):
         self._check_devices()
         # the arm to the ready pose
         self._t_arm0 = 0.0
+        self._q_goal = None
         self._absorb(self._read_ticks())
         faults = self.wamd_arm.faults
         if faults:
@@ -663,6 +668,7 @@ class WAMRealEnv(WAMEnv):
             q, v, acc = wamctl.plan_position_joint(self.ik.model, self.ik.data, self._position_joint_action,
                                                    self._q_ref, a)
         self._cart_axis = None
+        self._q_goal = None
         try:
             self._check_locally(q, v, acc)
         except wamctl.CommandRefused as e:
@@ -673,6 +679,7 @@ class WAMRealEnv(WAMEnv):
             return str(e)
         except BridgeError as e:
             raise RealBackendError(f"wamd at {self.backend.wamd}: {e}") from e
+        self._q_goal = np.asarray(q, float).copy()
         return None
 
     # ------------------------------------------------------------------ step

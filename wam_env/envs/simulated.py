@@ -264,7 +264,9 @@ class WAMSimEnv(WAMEnv):
         if len(ticks["block"]):
             self._q_meas = ticks["q"][-1].copy()
             self._qd_est = ticks["qd"][-1].copy()
-            self._q_ref = ticks["qdes"][-1].copy()
+            # the next step adds to where this one's move comes to rest (its
+            # target), not to where its reference has got to (blend_steps)
+            self._q_ref = np.asarray(self.controller.rest_target)
         t = self._time + (np.arange(done) + 1) / cfg.mocap_hz
         frames = self._track(t, run["object_pose"][:done] if name is not None else None)
         return ticks, run["faults"], frames, diverged
