@@ -38,6 +38,14 @@ class ScriptParameters:
     object's entry before its family's."""
 
     approach_height: float = 0.10     # m above the object's top
+    # Each step commands gain × the remaining error, saturated at the full
+    # action, and nothing of the last `deadband` of it: the measured tool
+    # trails the (blended) reference, so correcting the whole error each step
+    # overshoots and the action flips sign every step (a 5 Hz chatter)
+    gain: float = 0.5
+    deadband: float = 0.001           # m of tool position error left uncorrected
+    rotation_gain: float = 0.5        # the same for J3 (4-DOF) / the approach's tilt (7-DOF)
+    rotation_deadband: float = 0.002  # rad
     grasp_height: dict | None = None  # per family or object, m relative to the top (default below)
     position_tolerance: float = 0.008  # m: close enough to move to the next phase
     align_tolerance: float = 0.002    # m, horizontal alignment required before closing
@@ -154,7 +162,7 @@ class ScriptedGrasp:
 
     def _move(self, tool: np.ndarray, target: np.ndarray, grasp: float, speed: float = 1.0) -> np.ndarray:
         a = np.zeros(self.k, dtype=np.float32)
-        a[:3] = np.clip((target - tool) / self.max_step, -speed, speed)
+        a[:3] = np.clip(self.p.gain * _dead(target - tool, self.p.deadband) / self.max_step, -speed, speed)
         a[3:self.k - 2] = self._rotation
         a[-2] = grasp
         a[-1] = self.p.spread_action(self.name, self._across_hand_y)
@@ -169,13 +177,14 @@ class ScriptedGrasp:
         n = self.n
         tool = o[2 * n:2 * n + 3]
         if n < 6:   # J3 towards 0: the planar arm, approach nearest vertical
-            self._rotation = np.clip(-o[2] / self.max_rot, -1.0, 1.0)
+            turn = np.array([-o[2]])
         else:       # turn the approach (tool z) to -z, about the axis z × (-z_base)
             z = o[2 * n + 6:2 * n + 9]
             w = np.cross(z, [0.0, 0.0, -1.0])
             s = np.linalg.norm(w)
-            ang = np.arctan2(s, -z[2])
-            self._rotation = np.clip((w / s * ang if s > 1e-9 else np.zeros(3)) / self.max_rot, -1.0, 1.0)
+            turn = w / s * np.arctan2(s, -z[2]) if s > 1e-9 else np.zeros(3)
+        turn = self.p.rotation_gain * _dead(turn, self.p.rotation_deadband)
+        self._rotation = np.clip(turn / self.max_rot, -1.0, 1.0)
         obj = o[2 * n + 13:2 * n + 16]
         top = obj[2] + OBJECTS[self.name].top
         # the hand's y axis (fingers 1, 2 at -y, the thumb at +y) from its x and z axes
@@ -251,6 +260,13 @@ class ScriptedGrasp:
     def _next(self, phase: str) -> None:
         self.phase = phase
         self.t_phase = 0.0
+
+
+def _dead(error: np.ndarray, band: float) -> np.ndarray:
+    """``error`` shortened by ``band`` (zero inside it): a deadband with no
+    jump at its edge."""
+    size = float(np.linalg.norm(error))
+    return error * (1.0 - band / size) if size > band else np.zeros_like(error)
 
 
 def run_episode(env: gym.Env, policy, seed: int | None = None, options: dict | None = None) -> dict:

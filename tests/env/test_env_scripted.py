@@ -10,7 +10,7 @@ import pytest
 
 import wam_env  # noqa: F401
 from wam_env.errors import EnvConfigError
-from wam_env.scripted import ScriptedGrasp
+from wam_env.scripted import ScriptedGrasp, _dead
 
 
 def _run(env, policy, seed: int):
@@ -70,3 +70,32 @@ def test_a_greedy_cartesian_reach_succeeds_within_one_centimetre(arm):
             a[:3] = np.clip((obs["desired_goal"] - obs["achieved_goal"]) / env.unwrapped.cfg.max_step, -1, 1)
             obs, r, term, trunc, info = env.step(a)
         assert info["is_success"] and r == 0.0 and info["distance"] <= 0.01
+
+
+# ---------------------------------------------------------------- smooth motion (issue 15, item 7)
+
+@pytest.mark.parametrize("obj", ["box", "cylinder", "sphere"])
+def test_the_scripted_grasps_actions_do_not_flip_sign_every_step(obj):
+    """Correcting the whole measured error each step (gain 1) overshot the blended reference, and
+    dy and dJ3 alternated nearly every step (seed 0: 29-45 of 42-50 steps); at gain 0.5 with a
+    deadband, a few times an episode."""
+    env = gym.make("WAMGrasp-v0", objects=obj)
+    policy = ScriptedGrasp(env)
+    obs, info = env.reset(seed=0)
+    policy.reset(info)
+    actions = []
+    while True:
+        a = policy(obs, info)
+        actions.append(a[:4])
+        obs, _, term, trunc, info = env.step(a)
+        if term or trunc:
+            break
+    assert info["is_success"]
+    A = np.array(actions)
+    assert (A[1:] * A[:-1] < 0).sum(0).max() <= 8
+
+
+def test_the_deadband_shortens_an_error_without_a_jump_at_its_edge():
+    np.testing.assert_allclose(_dead(np.array([0.003, 0.004, 0.0]), 0.001), [0.0024, 0.0032, 0.0])
+    assert not _dead(np.array([0.0006, -0.0008]), 0.001).any()            # inside the band: nothing
+    np.testing.assert_allclose(_dead(np.array([0.001 + 1e-9, 0.0]), 0.001), [1e-9, 0.0], atol=1e-15)
