@@ -85,8 +85,8 @@ class WAMReachEnv(ReachTask, WAMSimEnv):
     | cartesian, wam7      | 8 | dx, dy, dz, rotation vector ωx, ωy, ωz (× max_rot_step rad), grasp, spread | ``move_cartesian`` 6-D straight line (§2.3.3) |
     | joint                | n+2 | dq_1..dq_n (× max_joint_step rad), grasp, spread              | ``move_joints`` trapezoid |
 
-    * Position and rotation changes are relative to the controller's current
-      reference (where the last command ended), in the base frame; the tool
+    * Position and rotation changes are relative to where the last command
+      ends (the controller's ``rest_target``), in the base frame; the tool
       target is kept inside the workspace box (x 0.20..0.85, y −0.5..0.5,
       z 0.03..0.60 m above the table).
     * Why the 4-DOF arm gets one rotation entry, and why it is J3: once the
@@ -98,9 +98,13 @@ class WAMReachEnv(ReachTask, WAMSimEnv):
       entries put it. J3 = 0 keeps the arm planar, which is also the approach
       closest to vertical (the in-plane approach pitch is not free: it is set
       by the tool position).
-    * Each step's trapezoid is sized to finish within the step (accelerate,
-      cruise, decelerate a third each; App. A.2), within 95 % of the joint
-      velocity limit and ``max_joint_accel``.
+    * Each step's trapezoid accelerates, cruises and decelerates a third
+      each (App. A.2) of 1.5 steps, within 95 % of the joint velocity limit
+      and ``max_joint_accel``; the next step's move starts as it decelerates,
+      superposed (the controller's via-point blending, §4.1), so consecutive
+      steps flow into one motion and the reference does not stop at each
+      step (``blend_steps=False``: rest to rest within each step, as before
+      issue 15). The 7-DOF Cartesian line stays rest to rest within a step.
     * grasp: absolute finger target, −1 open (0 rad) … +1 closed (2.2 rad on
       the inner joints; the outer links follow by the BH8-280 coupling);
       spread: absolute, −1 = 0 … +1 = π (fingers 1 and 2 about the palm).

@@ -21,7 +21,8 @@ What one step does
    velocity limits), then sent to ``wamd`` as the thesis's joint-move packet
    (B.4.1) through the one arm contract (:class:`wam_bridge.arm.WamdArm`,
    which owns wamd's session and confirms each command from the feedback);
-   ``wamd``'s controller runs the trapezoid at 500 Hz (§3.1). A command
+   ``wamd``'s controller runs the trapezoid at 500 Hz (§3.1), continuing
+   the last step's move as the simulation's does (``blend_steps``). A command
    refused locally is not sent, one refused by wamd is not run: the arm holds
    where the previous one ended, and ``info["command_refused"]`` says why.
 2. The step lasts its wall-clock duration (0.1 s at 10 Hz, on absolute
