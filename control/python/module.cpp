@@ -248,23 +248,25 @@ NB_MODULE(_wamctl, m) {
         self->start(to_vec(q0, "q0"), tg.data(), int(tg.size()), to_vec(v, "v", n), to_vec(a, "a", n), jm, blend);
       }, "q0"_a, "targets"_a, "v_max"_a, "a_max"_a, "j_max"_a = nb::none(), "blend"_a = true)
       .def("extend", [](JointTrajectory& tr, double t, const Arr2& targets, const Arr1& v, const Arr1& a,
-                        std::optional<Arr1> jerk, bool blend, std::optional<Arr1> v_bound,
-                        std::optional<Arr1> a_bound) {
-        const int n = v.shape(0);
+                        std::optional<Arr1> jerk, bool blend, std::optional<Arr1> a_cap) {
+        const int n = tr.dof();
+        if (n == 0) throw std::invalid_argument("extend: the trajectory was never started");
+        if (!std::isfinite(t) || t < 0) throw std::invalid_argument("extend: t must be finite and >= 0");
+        const VecN vm = to_vec(v, "v", n), am = to_vec(a, "a", n);
+        if (!((vm.array() > 0).all() && (am.array() > 0).all() && vm.allFinite() && am.allFinite()))
+          throw std::invalid_argument("extend: v and a must be finite and > 0");
         std::vector<VecN> tg;
         for (size_t k = 0; k < targets.shape(0); ++k) {
-          if (int(targets.shape(1)) != n) throw std::invalid_argument("targets: one column per joint of v");
+          if (int(targets.shape(1)) != n) throw std::invalid_argument("extend: targets need one column per joint");
           VecN x(n);
           for (int j = 0; j < n; ++j) x[j] = targets(k, j);
           tg.push_back(x);
         }
-        const VecN vm = to_vec(v, "v", n), am = to_vec(a, "a", n);
         const VecN jm = jerk ? to_vec(*jerk, "j", n) : VecN(VecN::Constant(n, HUGE_VAL));
-        if (!tr.extend(t, tg.data(), int(tg.size()), vm, am, jm, blend, v_bound ? to_vec(*v_bound, "v_bound", n) : vm,
-                       a_bound ? to_vec(*a_bound, "a_bound", n) : am))
+        const VecN cap = a_cap ? to_vec(*a_cap, "a_cap", n) : VecN(VecN::Constant(n, HUGE_VAL));
+        if (!tr.extend(t, tg.data(), int(tg.size()), vm, am, jm, blend, cap))
           throw std::invalid_argument("extend: more than 16 targets, or than 18 segments with the running ones");
-      }, "t"_a, "targets"_a, "v_max"_a, "a_max"_a, "j_max"_a = nb::none(), "blend"_a = true, "v_bound"_a = nb::none(),
-         "a_bound"_a = nb::none(),
+      }, "t"_a, "targets"_a, "v_max"_a, "a_max"_a, "j_max"_a = nb::none(), "blend"_a = true, "a_cap"_a = nb::none(),
          "Continue at time t (s) through more targets, re-timed so that t becomes 0 (see trajectory.hpp).")
       .def("sample", [](const JointTrajectory& tr, double t) {
         VecN q, qd, qdd;

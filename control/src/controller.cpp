@@ -105,7 +105,6 @@ Controller::Controller(const ArmModel& model, const ControllerConfig& cfg)
   imp_q0_ = imp_k_ = imp_d_ = zeros;
   tau_prev_ = stop_q0_ = stop_v0_ = h_ = qdd_ = zeros;
   a_move_ = cfg_.a_max;
-  v_move_ = model_.v_max;
   if (!(cfg_.obstacle_margin >= 0) || !std::isfinite(cfg_.obstacle_margin))
     throw std::invalid_argument("controller config: obstacle_margin must be >= 0 and finite");
   if (cfg_.obstacles.size() > size_t(kMaxObstacles))
@@ -373,18 +372,15 @@ Status Controller::move_joints(const VecN* targets, int count, const VecN& v_max
   JointTrajectory traj;
   if (mode_ == Mode::kJoint && !trajectory_done()) {
     traj = joint_traj_;
-    if (!traj.extend(t_ - t_move_, targets, count, v_max, a_max, cfg_.j_max, blend, v_max.cwiseMax(v_move_),
-                     (a_max + a_move_).cwiseMin(cfg_.a_max)))
+    if (!traj.extend(t_ - t_move_, targets, count, v_max, a_max, cfg_.j_max, blend, cfg_.a_max))
       return refuse("joint move: more segments than a continued move holds");  // (unreachable: kMaxSegments)
   } else {
     traj.start(q_des_, targets, count, v_max, a_max, cfg_.j_max, blend);
   }
-  double travel = 0;
-  const VecN* from = &q_des_;
-  for (int k = 0; k < count; ++k) {
-    travel += (targets[k] - *from).cwiseAbs().maxCoeff();
-    from = &targets[k];
-  }
+  VecN v_path, a_path;  // the path's per-joint limits: a continued move's include the running one's
+  traj.limits(v_path, a_path);
+  // (along the whole path from here: a continued one still runs its earlier segments)
+  const double travel = traj.travel_from(0.0);
   const int samples = std::clamp(int(std::ceil(travel / 0.005)), 1, 64);
   VecN q, qd, qdd;
   const double T = traj.duration();
@@ -403,7 +399,7 @@ Status Controller::move_joints(const VecN* targets, int count, const VecN& v_max
   if (!cfg_.capsules.empty()) {
     pair_distances_at(q_des_, d_start_);
     double slack;
-    const double vsum = v_max.sum();
+    const double vsum = v_path.sum();
     int checks = 0;
     for (double t = 0;;) {
       traj.sample(t, q, qd, qdd);
@@ -414,10 +410,8 @@ Status Controller::move_joints(const VecN* targets, int count, const VecN& v_max
       t = std::min(T, t + std::max(slack / reach_, kMinCheckTravel) / vsum);
     }
   }
-  const bool continued = mode_ == Mode::kJoint && !trajectory_done();
   joint_traj_ = traj;
-  v_move_ = continued ? VecN(v_max.cwiseMax(v_move_)) : v_max;
-  a_move_ = continued ? VecN(a_max.cwiseMax(a_move_)) : a_max;
+  a_move_ = a_path;
   t_move_ = t_;
   mode_ = Mode::kJoint;
   law_cmd_ = cfg_.law == ControlLaw::kImpedance ? ControlLaw::kPidTorque : cfg_.law;

@@ -74,22 +74,47 @@ void JointTrajectory::start(const VecN& q0, const VecN* targets, int count, cons
 }
 
 bool JointTrajectory::extend(double t, const VecN* targets, int count, const VecN& v_max, const VecN& a_max,
-                             const VecN& j_max, bool blend, const VecN& v_bound, const VecN& a_bound) {
+                             const VecN& j_max, bool blend, const VecN& a_cap) {
   int done = 0, started = count_;
   while (done < count_ && t_start_[done] + seg_[done].duration() <= t) ++done;
-  while (started > done && t_start_[started - 1] > t) --started;  // segments not begun yet are replaced
+  while (started > done && t_start_[started - 1] >= t) --started;  // segments not moving yet are replaced
   if (count < 0 || count > kMaxViaPoints || started - done + count > kMaxSegments) return false;
   for (int k = 0; k < done; ++k) q0_ += q_end_[k] - q_start_[k];  // a finished segment's whole displacement
   count_ = started;
   for (int k = done; k < count_; ++k) {
     q_start_[k - done] = q_start_[k];
     q_end_[k - done] = q_end_[k];
+    v_lim_[k - done] = v_lim_[k];
+    a_lim_[k - done] = a_lim_[k];
     seg_[k - done] = seg_[k];
-    t_start_[k - done] = t_start_[k] - t;  // (the running ones' are <= 0)
+    t_start_[k - done] = t_start_[k] - t;  // (the running ones' are < 0)
   }
   count_ -= done;
+  VecN v_bound = v_max, a_bound = a_max;
+  if (count_ > 0) {
+    VecN v_run, a_run;
+    limits(v_run, a_run);
+    v_bound = v_bound.cwiseMax(v_run);
+    a_bound = (a_bound + a_run).cwiseMin(a_cap);
+  }
   append(targets, count, v_max, a_max, j_max, blend, v_bound, a_bound);
   return true;
+}
+
+double JointTrajectory::travel_from(double t) const {
+  double travel = 0;
+  for (int k = 0; k < count_; ++k)
+    travel += (q_end_[k] - q_start_[k]).cwiseAbs().maxCoeff() * (1.0 - seg_[k].at(t - t_start_[k]).x);
+  return travel;
+}
+
+void JointTrajectory::limits(VecN& v_max, VecN& a_max) const {
+  v_max.setZero(q0_.size());
+  a_max.setZero(q0_.size());
+  for (int k = 0; k < count_; ++k) {
+    v_max = v_max.cwiseMax(v_lim_[k]);
+    a_max = a_max.cwiseMax(a_lim_[k]);
+  }
 }
 
 void JointTrajectory::append(const VecN* targets, int count, const VecN& v_max, const VecN& a_max,
@@ -109,6 +134,8 @@ void JointTrajectory::append(const VecN* targets, int count, const VecN& v_max, 
     }
     q_start_[k] = from;
     q_end_[k] = targets[i];
+    v_lim_[k] = v_max;
+    a_lim_[k] = a_max;
     seg_[k] = SCurve(0.0, 1.0, vs, as, js);
     // (after extend() re-timed it, the last running segment ends after 0, its new time of "now")
     const double end_prev = k == 0 ? 0.0 : t_start_[k - 1] + seg_[k - 1].duration();

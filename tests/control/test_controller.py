@@ -207,7 +207,7 @@ def test_a_continued_trajectory_keeps_its_state_and_ends_on_the_new_target():
     tr, v, a = _step_trajectory(q0, d)
     t = 0.1                                              # the next step, in this one's deceleration
     before = tr.sample(t)
-    tr.extend(t, np.array([q0 + 2 * d]), v, a, J4, True, v, 2 * a)
+    tr.extend(t, np.array([q0 + 2 * d]), v, a, J4, True)
     for got, want in zip(tr.sample(0.0), before):        # re-timed: t is now 0, and nothing jumps
         np.testing.assert_allclose(got, want, atol=1e-12)
     q, qd, qdd = tr.sample(tr.duration)
@@ -220,7 +220,7 @@ def test_equal_steps_each_given_as_the_last_decelerates_flow_at_one_speed():
     and the second's acceleration overlap wholly, so the speed holds between them (no stop, no 10 Hz)."""
     q0, d = np.zeros(4), np.array([0.03, 0.0, 0.0, 0.0])
     tr, v, a = _step_trajectory(q0, d)
-    tr.extend(0.1, np.array([q0 + 2 * d]), v, a, J4, True, v, 2 * a)
+    tr.extend(0.1, np.array([q0 + 2 * d]), v, a, J4, True)
     assert tr.duration == pytest.approx(0.15, abs=1e-9)  # the second ends 1.5 steps after it began
     cruise = [tr.sample(t)[1][0] for t in np.linspace(0.0, 0.05 - 0.002, 50)]
     assert min(cruise) == pytest.approx(v[0], rel=0.03) and max(cruise) <= v[0] * (1 + 1e-9)
@@ -231,13 +231,18 @@ def test_a_reversing_step_keeps_both_moves_speed_their_summed_acceleration_and_t
     tr, v1, a1 = _step_trajectory(q0, d)
     back = np.array([q0 + d - 1.5 * d])
     v2, a2 = _thirds(1.5 * d)
-    tr.extend(0.1, back, v2, a2, J4, True, np.maximum(v1, v2), a1 + a2)
+    tr.extend(0.1, back, v2, a2, J4, True)
     pv, pa, pj = _peaks(tr)
     assert np.all(pv <= np.maximum(v1, v2) * (1 + 1e-6)) and np.all(pa <= (a1 + a2) * (1 + 1e-6))
     assert np.all(pj <= J4 * (1 + 1e-6))
     np.testing.assert_allclose(tr.sample(tr.duration)[0], back[0], atol=1e-12)
     # it still begins within a jerk ramp or so of the other's deceleration, not after its end
     assert tr.duration < 0.05 + 0.15 - 0.02
+    # the controller caps the sum at its a_max: the overlap shrinks to keep it
+    capped, _, _ = _step_trajectory(q0, d)
+    capped.extend(0.1, back, v2, a2, J4, True, a_cap=np.maximum(a1, a2))
+    assert np.all(_peaks(capped)[1] <= np.maximum(a1, a2) * (1 + 1e-6))
+    assert capped.duration > tr.duration
 
 
 def test_without_blending_a_continued_move_starts_when_the_running_one_arrives():
@@ -259,6 +264,16 @@ def test_a_target_not_begun_yet_is_replaced_by_the_new_move():
     ts = np.linspace(0, tr.duration, 400)
     assert max(tr.sample(t)[0][1] for t in ts) <= 1e-12          # J2 never heads for the dropped 0.3
     np.testing.assert_allclose(tr.sample(tr.duration)[0], [0.2, -0.1, 0, 0], atol=1e-12)
+
+
+def test_extending_checks_its_arguments():
+    tr = wamctl.JointTrajectory(np.zeros(2), np.array([[0.1, 0.0]]), np.ones(2), np.ones(2))
+    with pytest.raises(ValueError, match="one column per joint"):
+        tr.extend(0.0, np.zeros((1, 3)), np.ones(2), np.ones(2))
+    with pytest.raises(ValueError, match="finite and > 0"):
+        tr.extend(0.0, np.zeros((1, 2)), np.zeros(2), np.ones(2))
+    with pytest.raises(ValueError, match="t must be finite"):
+        tr.extend(np.nan, np.zeros((1, 2)), np.ones(2), np.ones(2))
 
 
 def test_a_whole_path_continues_a_running_move_and_seventeen_targets_are_refused():

@@ -77,6 +77,25 @@ def test_a_move_slowed_by_missed_ticks_still_arrives(rig):
     assert rig.wamd.stats[-1]["can_misses"] > 0
 
 
+def test_a_move_given_mid_move_continues_it_through_wamd(rig):
+    """Issue 15, item 7: a joint move (B.4.1 mode 0) given while one cruises continues it, its
+    reference's speed changing at most by the two moves' accelerations per tick, and ends on the
+    new target; before, wamd restarted the plan from its reference at rest (a jump of 1 rad/s)."""
+    start = rig.arm.measure()
+    first, second = start + np.array([0.5, 0.3, 0.0, 0.0]), start + np.array([0.5, 0.6, 0.2, 0.0])
+    rig.arm.move_joints(first[None], V, A)
+    cruising = rig.arm.run(0.5)                         # by wamd's clock: accelerated (1/3 s), cruising
+    assert np.abs(cruising.qd_des[-1]).max() > 0.9 * V[0]
+    rig.arm.move_joints(second[None], V, A)
+    log = rig.arm.run(1.5)
+    qd = np.vstack([cruising.qd_des, log.qd_des])
+    ticks = np.diff(np.concatenate([cruising.block, log.block]))      # (a tick wamd skipped advances no plan)
+    assert np.all(ticks >= 1)
+    assert (np.abs(np.diff(qd, axis=0)).max(1) / ticks).max() <= 2 * A[0] * rig.arm.dt * 1.001
+    assert log.q_des[-1] == pytest.approx(second)
+    assert np.abs(log.q[-1] - second).max() < 0.01
+
+
 def test_a_refused_move_fails_at_once_and_the_arm_holds(rig):
     here = rig.arm.measure()
     beyond = here + np.array([0.0, 0.0, 0.0, 10.0])     # J4 far past its limit: wamd refuses and holds

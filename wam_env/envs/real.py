@@ -656,7 +656,9 @@ class WAMRealEnv(WAMEnv):
 
     def _check_locally(self, q, v, a) -> None:
         """The local controller core's checks of a joint move from where the
-        arm is (the C++ checks wamd runs); raises ``wamctl.CommandRefused``."""
+        arm is (the C++ checks wamd runs, of the step's own line: wamd checks
+        the path it runs, the last step's move continued into this one);
+        raises ``wamctl.CommandRefused``."""
         self._guard.reset(self._q_meas)
         self._guard.move_joints(q, v, a)
 
@@ -669,14 +671,14 @@ class WAMRealEnv(WAMEnv):
             q, v, acc = wamctl.plan_position_joint(self.ik.model, self.ik.data, self._position_joint_action,
                                                    self._q_ref, a)
         self._cart_axis = None
-        self._q_goal = None
         try:
             self._check_locally(q, v, acc)
         except wamctl.CommandRefused as e:
-            return str(e)
+            return str(e)                 # not sent: wamd runs on with the last move (and its goal)
         try:
             self.wamd_arm.move_joints(np.asarray(q, float)[None], v, acc)
         except CommandRefusedError as e:
+            self._q_goal = None           # wamd stopped the arm: the next step adds to where it holds
             return str(e)
         except BridgeError as e:
             raise RealBackendError(f"wamd at {self.backend.wamd}: {e}") from e

@@ -309,7 +309,7 @@ class Controller {
   VecN q_hold_, integral_, tau_user_, tau_prev_;
   // the stop ramp (stop()): q(τ) = q0 + v0 τ − ½ (v0/T) τ², τ = t − t_stop_ ∈ [0, T]
   VecN stop_q0_, stop_v0_;
-  VecN v_move_, a_move_;  // rad/s, rad/s²: the running joint move's limits (the larger of a continued move's)
+  VecN a_move_;  // rad/s²: the running joint move's a_max (per joint, the largest of its segments')
   double t_stop_ = 0, stop_T_ = 0;
   MatN M_;
   Eigen::LDLT<MatN> ldlt_;

@@ -70,20 +70,28 @@ class JointTrajectory {
   // Continue this trajectory at its time t (s) through `count` more targets,
   // re-timed so that t becomes 0: segments finished by t are folded into its
   // start, the running ones kept (so q, q̇ and q̈ are continuous at t), and
-  // those not begun yet are replaced by the new targets. The
-  // first new segment starts as the last running one decelerates: with
-  // `blend`, the largest overlap (at most that deceleration, never before t)
-  // whose superposed peaks keep every joint within v_bound, a_bound and
-  // j_max; without, when it arrives. The new targets' own via points blend
-  // as in start(). False, and nothing changed, when `count` is more than
-  // kMaxViaPoints or the kept and the new segments more than kMaxSegments.
+  // those not begun yet are replaced by the new targets. The first new
+  // segment starts as the last running one decelerates: with `blend`, the
+  // largest overlap (at most that deceleration, never before t) whose
+  // superposed peaks keep every joint within the larger of the running and
+  // the new segments' v_max, the sum of their a_max (a joint that reverses
+  // takes both) but at most a_cap, and j_max; without, when it arrives. The
+  // new targets' own via points blend as in start(). False, and nothing
+  // changed, when `count` is more than kMaxViaPoints or the kept and the new
+  // segments more than kMaxSegments.
   bool extend(double t, const VecN* targets, int count, const VecN& v_max, const VecN& a_max, const VecN& j_max,
-              bool blend, const VecN& v_bound, const VecN& a_bound);
+              bool blend, const VecN& a_cap);
   // q, q̇, q̈ at t (and the jerk q⃛, when asked for)
   void sample(double t, VecN& q, VecN& qd, VecN& qdd, VecN* qddd = nullptr) const;
   double duration() const { return count_ ? t_start_[count_ - 1] + seg_[count_ - 1].duration() : 0.0; }
   const VecN& final_target() const { return q_end_[count_ - 1]; }
   int segments() const { return count_; }
+  int dof() const { return int(q0_.size()); }  // 0 before start()
+  // The largest joint's travel (rad) left from t on: Σ over the segments of
+  // max_j |Δ_j| × the share of the segment still to run.
+  double travel_from(double t) const;
+  // Per joint, the largest v_max and a_max of the segments' moves (rad/s, rad/s²).
+  void limits(VecN& v_max, VecN& a_max) const;
   // The exact peaks over [t0, t1] of |q̇_j|/v_j, |q̈_j|/a_j and |q⃛_j|/j_j,
   // largest over the joints and the three (<= 1 everywhere after start()).
   double peak_ratio(double t0, double t1, const VecN& v_max, const VecN& a_max, const VecN& j_max) const;
@@ -96,6 +104,7 @@ class JointTrajectory {
   int count_ = 0;
   VecN q0_;
   std::array<VecN, kMaxSegments> q_start_{}, q_end_{};
+  std::array<VecN, kMaxSegments> v_lim_{}, a_lim_{};  // each segment's move's v_max, a_max
   std::array<SCurve, kMaxSegments> seg_{};
   std::array<double, kMaxSegments> t_start_{};
 };
