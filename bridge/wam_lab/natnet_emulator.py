@@ -10,7 +10,8 @@ emulator then does what the camera system does:
    ``T_camera^base`` (the pose the calibration has to recover) and into the
    stream's coordinates (left-handed, Y-up or Z-up; :mod:`.frames`);
 2. adds Gaussian marker noise (σ per axis), drops markers (occlusion) with a
-   per-marker probability, and drops whole frames with another;
+   per-marker probability, drops whole frames with another, and swaps two
+   markers' labels in a rigid body with a third (``marker_swap``);
 3. solves each rigid body's pose from its *noisy visible* markers with the
    same rigid fit the client-side code uses (needs 3 markers, else the body
    is sent with tracking-valid cleared), and reports the mean marker error;
@@ -107,6 +108,13 @@ class EmulatorConfig:
     marker_noise_m: float = 0.0  # σ per axis of the marker positions
     marker_dropout: float = 0.0  # probability a marker is occluded in a frame
     frame_drop: float = 0.0  # probability a whole frame is not sent
+    # probability, per rigid body and frame, that its solver swaps the labels of
+    # two visible markers (markers passing close: Motive then solves the body from
+    # the mislabelled markers, a wrong pose with a large mean error, and lists the
+    # two markers under each other's labels). What the safety case expects: the
+    # pipeline rejects the solve (tracking_valid False, the last accepted pose
+    # held), test_a_solve_from_swapped_markers_is_rejected_and_the_last_pose_held
+    marker_swap: float = 0.0
     shuffle_unlabeled: bool = True  # loose markers carry no identity from frame to frame
     clock_offset_s: float = 0.0  # the camera clock reads 0 at this host's monotonic clock_offset_s
     clock_drift_ppm: float = 0.0  # this host's clock runs this much faster than the camera's
@@ -128,7 +136,7 @@ class EmulatorConfig:
                              f"{self.exposure_latency_s}, {self.send_jitter_s}")
         if not abs(self.clock_drift_ppm) < 1e5:
             raise ValueError(f"clock_drift_ppm must be within ±1e5, got {self.clock_drift_ppm}")
-        for name in ("marker_dropout", "frame_drop"):
+        for name in ("marker_dropout", "frame_drop", "marker_swap"):
             p = getattr(self, name)
             if not 0.0 <= p <= 1.0:
                 raise ValueError(f"{name} is a probability in [0, 1], got {p}")
@@ -160,6 +168,7 @@ class NatNetEmulator:
         self.frame_number = 0
         self.frames_sent = 0
         self.frames_dropped = 0
+        self.markers_swapped = 0  # rigid-body solves from two swapped markers (marker_swap)
         self.requests: dict[str, int] = {}
         self.exposures: deque[tuple[int, float]] = deque(maxlen=100_000)   # (frame number, host mid-exposure s)
         self._drop_until = 0.0
@@ -272,6 +281,11 @@ class NatNetEmulator:
             offsets = np.asarray(rb.marker_offsets, float).reshape(-1, 3)
             true_pts = to_stream(apply_transform(np.asarray(rb.T_base_object, float), offsets))
             noisy, visible = self._noisy(true_pts)
+            shown = np.flatnonzero(visible)
+            if c.marker_swap > 0 and len(shown) >= 2 and self._rng.random() < c.marker_swap:
+                i, j = self._rng.choice(shown, 2, replace=False)
+                noisy[[i, j]] = noisy[[j, i]]
+                self.markers_swapped += 1
             model = offsets @ K  # marker base positions in the stream's object frame (K^T m)
             obs = np.where(visible[:, None], noisy, np.nan)
             try:

@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 
 from wam_bridge.tracking import natnet_encoder as E
 from wam_bridge.tracking.errors import NatNetConnectionError, UnknownRigidBodyError
-from wam_bridge.tracking.frames import CameraConvention, invert_transform, make_transform
+from wam_bridge.tracking.frames import CameraConvention, camera_T_object, invert_transform, make_transform
 from wam_bridge.tracking.natnet import NatNetClient, NatNetClientConfig
 from wam_lab.natnet_emulator import EmulatorConfig, NatNetEmulator, Scene, SceneRigidBody
 from wam_bridge.tracking.natnet_types import NatNetVersion
@@ -157,6 +157,37 @@ def test_noise_occlusion_and_dropped_frames(emulator_factory):
     gaps = np.diff(numbers)
     assert np.all(gaps >= 1) and np.any(gaps > 1)  # dropped frames leave holes in the numbering
     assert emu.frames_dropped > 0 and valid > 0 and invalid > 0
+
+
+def test_a_solve_from_swapped_markers_is_rejected_and_the_last_pose_held(emulator_factory):
+    """Issue 15, item 2: two of the cup's markers swap labels in 30 % of frames, and Motive solves
+    the cup from them (tracked, a wrong pose, a large mean error). The pipeline reports such a
+    solve untracked at the last accepted pose; taken at its word, the cup's markers jump centimetres."""
+    emu = emulator_factory(version="4.1", multicast=False, marker_noise_m=0.0003, marker_swap=0.3)
+    y_up = CameraConvention.MOTIVE_Y_UP
+    pipe = TrackingPipeline(np.eye(4), y_up)
+    true_markers = CUP @ T_BASE_CUP[:3, :3].T + T_BASE_CUP[:3, 3]
+
+    def off(T: np.ndarray) -> float:         # the farthest marker's displacement (a swap keeps the centroid)
+        return float(np.linalg.norm(CUP @ T[:3, :3].T + T[:3, 3] - true_markers, axis=1).max())
+
+    worst_held = worst_motive = 0.0
+    rejected = 0
+    with client_for(emu) as client:
+        models = client.wait_for_model_definitions()
+        last = None
+        for _ in range(60):
+            f = client.wait_for_frame(after=last, timeout=2.0)
+            last = f.frame_number
+            rb, cup = f.rigid_body(3), pipe.observe(f, models).trackables["cup"]
+            assert rb.tracking_valid                                # Motive reports it tracked throughout
+            rejected += cup.rejected
+            assert cup.tracking_valid != cup.rejected               # (every marker is in view)
+            worst_held = max(worst_held, off(cup.T_base_object))    # accepted, or the last accepted held
+            worst_motive = max(worst_motive, off(camera_T_object(rb.position, rb.orientation, y_up)))
+    assert emu.markers_swapped > 0 and rejected > 0 and pipe.rejected["cup"] == rejected
+    assert worst_held < 0.002
+    assert worst_motive > 0.01
 
 
 def test_unicast_keepalive_keeps_the_stream_coming(emulator_factory):

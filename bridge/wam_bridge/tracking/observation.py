@@ -6,6 +6,13 @@ convention (eqs. 3.11, 3.14), ``T_camera^object`` (eq. 3.15), the calibration
 (eq. 3.16), the expected markers (eq. 3.17), their correlation with the raw
 markers and the marker error (eq. 3.18).
 
+A solve the markers do not bear out is not trusted: when the tracker's own
+mean marker error is above ``max_marker_error_m``, or fewer than three of the
+expected markers (eq. 3.17) lie within it of a measured one (eq. 3.18), the
+body is reported untracked (``tracking_valid`` False, ``rejected`` True) at its
+last accepted pose. That is what Motive's solver gives when two markers
+passing close swap labels: a wrong pose, tracked, with a large error.
+
 The same pipeline serves the simulated environments without any network:
 :meth:`TrackingPipeline.observe_markers` takes noisy marker positions (as a
 camera would see them), solves each object's pose with the rigid fit the
@@ -46,6 +53,7 @@ class TrackedObject:
     mapos: np.ndarray  # (n, 3) correlated measured markers (NaN: none within the gate)
     merr: np.ndarray  # (n,) eq. 3.18 (NaN where not correlated)
     mean_error: float  # the tracker's own mean marker error, m
+    rejected: bool = False  # solved, but not borne out by the markers: reported untracked at the last pose
 
 
 @dataclass(frozen=True)
@@ -70,22 +78,33 @@ class MarkerObject:
     markers: np.ndarray  # (n, 3)
 
 
+#: m: a solve's mean marker error, and each borne-out marker's (eq. 3.18), at most
+#: this (17 σ of Motive's typical 0.3 mm; a swap of two markers is centimetres off)
+DEFAULT_MAX_MARKER_ERROR_M = 0.005
+
+
 class TrackingPipeline:
     """Converts tracking data to the robot base frame with a fixed calibration."""
 
     def __init__(self, T_base_camera: np.ndarray, convention: CameraConvention | str,
-                 correlation_gate_m: float = DEFAULT_GATE_M):
+                 correlation_gate_m: float = DEFAULT_GATE_M,
+                 max_marker_error_m: float = DEFAULT_MAX_MARKER_ERROR_M):
+        if not max_marker_error_m > 0:
+            raise ValueError(f"max_marker_error_m must be > 0 (m), got {max_marker_error_m!r}")
         self.T_base_camera = check_transform(T_base_camera, "T_base^camera")
         self.convention = CameraConvention.parse(convention)
         self.gate = correlation_gate_m
+        self.max_marker_error = max_marker_error_m
+        self.rejected: dict[str, int] = {}  # per trackable, the solves rejected so far
         self._last_track: dict[int, int] = {}
-        self._last_pose: dict[int, np.ndarray] = {}
+        self._last_pose: dict[int, np.ndarray] = {}  # the last accepted T_camera^object per rigid body
 
     @classmethod
-    def from_calibration(cls, calibration, correlation_gate_m: float = DEFAULT_GATE_M) -> "TrackingPipeline":
+    def from_calibration(cls, calibration, correlation_gate_m: float = DEFAULT_GATE_M,
+                         max_marker_error_m: float = DEFAULT_MAX_MARKER_ERROR_M) -> "TrackingPipeline":
         """From a saved :class:`wam_env.calibration.Calibration` (its
         ``Tcamwam`` and the camera convention it was made with)."""
-        return cls(calibration.Tcamwam, calibration.camera_convention, correlation_gate_m)
+        return cls(calibration.Tcamwam, calibration.camera_convention, correlation_gate_m, max_marker_error_m)
 
     def raw_markers(self, frame: Frame) -> np.ndarray:
         """All marker positions of a frame in the base frame: the labelled
@@ -104,17 +123,32 @@ class TrackingPipeline:
 
     def _tracked(self, name: str, rb_id: int, valid: bool, frame_number: int, T_cam_obj: np.ndarray,
                  mbase_stream: np.ndarray, raw_base: np.ndarray, mean_error: float) -> TrackedObject:
-        T = base_T_object(self.T_base_camera, T_cam_obj)  # eq. 3.16
         mbase = stream_to_camera_points(np.asarray(mbase_stream, dtype=float).reshape(-1, 3), self.convention)
-        me = expected_markers(T, mbase)  # eq. 3.17
-        assign = correlate_markers(me, raw_base, self.gate)
+
+        def at(T_co: np.ndarray):
+            T = base_T_object(self.T_base_camera, T_co)  # eq. 3.16
+            me = expected_markers(T, mbase)  # eq. 3.17
+            assign = correlate_markers(me, raw_base, self.gate)
+            return T, me, assign, marker_errors(me, raw_base, assign)
+
+        T, me, assign, merr = at(T_cam_obj)
+        rejected = False
+        if valid:
+            borne_out = int(np.sum(merr <= self.max_marker_error))  # (NaN: no measured marker within the gate)
+            if mean_error > self.max_marker_error or borne_out < min(3, len(mbase)):
+                rejected, valid = True, False
+                self.rejected[name] = self.rejected.get(name, 0) + 1
+                if rb_id in self._last_pose:  # the last accepted pose, as an untracked body's
+                    T_cam_obj = self._last_pose[rb_id]
+                    T, me, assign, merr = at(T_cam_obj)
         if valid:
             self._last_track[rb_id] = frame_number
+            self._last_pose[rb_id] = T_cam_obj
         return TrackedObject(
             name=name, id=rb_id, tracking_valid=valid, last_track=self._last_track.get(rb_id, -1),
             tpos=T[:3, 3].copy(), tqtr=matrix_to_quaternion(T[:3, :3]), T_base_object=T, mbase=mbase,
-            mepos=me, mapos=matched_markers(raw_base, assign), merr=marker_errors(me, raw_base, assign),
-            mean_error=mean_error)
+            mepos=me, mapos=matched_markers(raw_base, assign), merr=merr, mean_error=mean_error,
+            rejected=rejected)
 
     def observe(self, frame: Frame, models: ModelDefinitions | None, frame_updated: bool = True,
                 only: Sequence[str] | None = None) -> TrackingObservation:
@@ -155,7 +189,6 @@ class TrackingPipeline:
                 fit = fit_rigid_transform(stream_to_camera_points(mb, self.convention),
                                           stream_to_camera_points(o.markers, self.convention))
                 T_co, valid, err = fit.T, True, fit.mean_error
-                self._last_pose[o.id] = T_co
             except FrameConversionError:  # < 3 markers seen: keep the last pose, flagged invalid
                 T_co, valid, err = self._last_pose.get(o.id, np.eye(4)), False, float("nan")
             out[o.name] = self._tracked(o.name, o.id, valid, frame_number, T_co, mb, raw, err)
