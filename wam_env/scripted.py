@@ -47,7 +47,8 @@ class ScriptParameters:
     rotation_gain: float = 0.5        # the same for J3 (4-DOF) / the approach's tilt (7-DOF)
     rotation_deadband: float = 0.002  # rad
     grasp_height: dict | None = None  # per family or object, m relative to the top (default below)
-    position_tolerance: float = 0.008  # m: close enough to move to the next phase
+    position_tolerance: float = 0.008  # m: close enough to the approach point to descend
+    grasp_tolerance: float = 0.003    # m: close enough to the grasp point to close the hand
     align_tolerance: float = 0.002    # m, horizontal alignment required before closing
     stall_steps: int = 3              # steps without progress that end the descent (the hand rests on the object)
     close_time: float = 1.2           # s with the hand closing before lifting (at least)
@@ -224,9 +225,12 @@ class ScriptedGrasp:
             self._best = min(self._best, d)
             stalled = self._stalled >= self.p.stall_steps and d < 0.02
             aligned = d_xy < self.p.align_tolerance
-            if ((d < self.p.position_tolerance or stalled) and aligned) or self.t_phase > self.p.max_approach_time:
+            reached = d < self.p.grasp_tolerance and aligned
+            if reached or (stalled and aligned) or self.t_phase > self.p.max_approach_time:
                 self._next("close")
-                self._hold_at = tool.copy()
+                # hold at the grasp point when the tool reached it; where the hand rests on
+                # the object (stalled) or the descent timed out, where the tool is
+                self._hold_at = grasp_at.copy() if reached else tool.copy()
                 self._fingers_prev = o[2 * n + 9:2 * n + 12].copy()
             return a
         if self.phase == "close":
