@@ -2,9 +2,11 @@
 """Smooth motion (issue 15, item 7): the scripted grasp before and after, over the same seeds.
 
 Before: the scripted grasp corrected the whole measured error each step
-(gain 1, no deadband), and each environment step was a rest-to-rest
-trapezoid within the step (``blend_steps=False``). After: gain 0.5 with a
-deadband (``ScriptParameters``), and steps that blend (a step's move lasts
+(gain 1, no deadband) and closed the hand within 8 mm of the grasp point,
+and each environment step was a rest-to-rest trapezoid within the step
+(``blend_steps=False``). After: gain 0.5 with a deadband, closing within
+3 mm (``ScriptParameters``; both hold at the grasp point once there), and
+steps that blend (a step's move lasts
 1.5 steps, the next starting in its deceleration). The two halves of the
 change are run alone too, so each one's share shows. (Every configuration
 runs today's controller, where a step's move that outlasts its step is
@@ -37,7 +39,8 @@ from wam_env.cli import OneLineParser
 from wam_env.scripted import ScriptedGrasp, ScriptParameters
 from wam_gad.analysis import tracking_error
 
-BEFORE_POLICY = dict(gain=1.0, deadband=0.0, rotation_gain=1.0, rotation_deadband=0.0)
+# the grasp's parameters before issue 15 (it closed the hand 8 mm from the grasp point)
+BEFORE_POLICY = dict(gain=1.0, deadband=0.0, rotation_gain=1.0, rotation_deadband=0.0, grasp_tolerance=0.008)
 
 
 @dataclass(frozen=True)
