@@ -3,10 +3,10 @@
 
 Before: the scripted grasp corrected the whole measured error each step
 (gain 1, no deadband) and closed the hand within 8 mm of the grasp point,
-and each environment step was a rest-to-rest trapezoid within the step
-(``blend_steps=False``). After: gain 0.5 with a deadband, closing within
-3 mm (``ScriptParameters``; both hold at the grasp point once there), and
-steps that blend (a step's move lasts
+holding the tool where it was, and each environment step was a rest-to-rest
+trapezoid within the step (``blend_steps=False``). After: gain 0.5 with a
+deadband, closing within 3 mm and holding the grasp point
+(``ScriptParameters``), and steps that blend (a step's move lasts
 1.5 steps, the next starting in its deceleration). The two halves of the
 change are run alone too, so each one's share shows. (Every configuration
 runs today's controller, where a step's move that outlasts its step is
@@ -18,8 +18,9 @@ Per configuration, over the same seeds of ``WAMGrasp-v0`` (the box, the
 cylinder and the sphere, drawn per episode), interleaved seed by seed:
 success, episode length, and the joint error q − q_des at 500 Hz (its RMS,
 and its RMS in the 4–6 Hz and 9–11 Hz bands, ``wam_gad.analysis.tracking``;
-per episode the largest joint's, then the mean over episodes), and how often
-an action entry changes sign from one step to the next.
+per episode the largest joint's, then the mean over episodes), and the share
+of steps on which an arm action entry reverses its sign (against its last
+non-zero value: a deadband's zeros in between do not hide a reversal).
 
 Run: .venv/bin/python scripts/bench_smooth_motion.py [--seeds 100] [--plot out/smooth_motion.png]
 (last line: one JSON object)
@@ -39,8 +40,9 @@ from wam_env.cli import OneLineParser
 from wam_env.scripted import ScriptedGrasp, ScriptParameters
 from wam_gad.analysis import tracking_error
 
-# the grasp's parameters before issue 15 (it closed the hand 8 mm from the grasp point)
-BEFORE_POLICY = dict(gain=1.0, deadband=0.0, rotation_gain=1.0, rotation_deadband=0.0, grasp_tolerance=0.008)
+# the grasp as it was before issue 15: gain 1, no deadband, the hand closed 8 mm from the grasp point, held where the tool was
+BEFORE_POLICY = dict(gain=1.0, deadband=0.0, rotation_gain=1.0, rotation_deadband=0.0, grasp_tolerance=0.008,
+                     hold_at_grasp_point=False)
 
 
 @dataclass(frozen=True)
@@ -77,7 +79,19 @@ def episode(env, policy, seed: int) -> dict:
     return {"object": info["object"], "success": bool(info["is_success"]), "steps": len(A),
             "rms": float(np.sqrt((e ** 2).mean(0)).max()), "b5": float(err.band(4, 6).max()),
             "b10": float(err.band(9, 11).max()), "b5_joint": err.band(4, 6), "b10_joint": err.band(9, 11),
-            "flips": float((A[1:] * A[:-1] < 0).mean()), "wall": wall, "error": e}
+            "flips": reversals(A), "wall": wall, "error": e}
+
+
+def reversals(A: np.ndarray) -> float:
+    """Share of steps (after the first) on which some entry's sign is the
+    opposite of its last non-zero one."""
+    last = np.zeros(A.shape[1])
+    flips = 0
+    for k, a in enumerate(A):
+        s = np.sign(a)
+        flips += k > 0 and bool(np.any(s * last < 0))
+        last = np.where(s != 0, s, last)
+    return flips / max(len(A) - 1, 1)
 
 
 def spectrum(e: np.ndarray, rate: float = 500.0, top: float = 25.0) -> tuple[np.ndarray, np.ndarray]:

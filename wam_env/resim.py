@@ -59,6 +59,10 @@ def make_env(cmds: ReplayCommands, **overrides: Any):
     if cmds.env_id not in gym.registry:
         raise ReplayError(f"environment {cmds.env_id!r} is not registered with gymnasium")
     kwargs = {**cmds.env_kwargs, **overrides}
+    if cmds.robot_config.get("description") is not None and "blend_steps" not in kwargs:
+        # a WAM environment's episode steps as it was recorded: one from before blended
+        # steps (issue 15) records no blend_steps and ran each step rest to rest
+        kwargs["blend_steps"] = bool(cmds.robot_config.get("blend_steps", False))
     if cmds.max_episode_steps is not None and "max_episode_steps" not in kwargs:
         kwargs["max_episode_steps"] = cmds.max_episode_steps
     return gym.make(cmds.env_id, **kwargs)

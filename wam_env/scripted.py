@@ -49,6 +49,7 @@ class ScriptParameters:
     grasp_height: dict | None = None  # per family or object, m relative to the top (default below)
     position_tolerance: float = 0.008  # m: close enough to the approach point to descend
     grasp_tolerance: float = 0.003    # m: close enough to the grasp point to close the hand
+    hold_at_grasp_point: bool = True  # close the hand holding the grasp point (False: where the tool was, as before issue 15)
     align_tolerance: float = 0.002    # m, horizontal alignment required before closing
     stall_steps: int = 3              # steps without progress that end the descent (the hand rests on the object)
     close_time: float = 1.2           # s with the hand closing before lifting (at least)
@@ -70,7 +71,14 @@ class ScriptParameters:
         self.check()
 
     def check(self) -> None:
-        """Every table's keys are families or objects (a misspelt key would be ignored)."""
+        """Every table's keys are families or objects (a misspelt key would be
+        ignored); the gains are in (0, 1], the deadbands and tolerances >= 0."""
+        for name in ("gain", "rotation_gain"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ValueError(f"ScriptParameters.{name} must be in (0, 1], got {getattr(self, name)!r}")
+        for name in ("deadband", "rotation_deadband", "position_tolerance", "grasp_tolerance"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"ScriptParameters.{name} must be >= 0, got {getattr(self, name)!r}")
         known = set(FAMILIES) | set(OBJECTS)
         for f in fields(self):
             table = getattr(self, f.name)
@@ -230,7 +238,7 @@ class ScriptedGrasp:
                 self._next("close")
                 # hold at the grasp point when the tool reached it; where the hand rests on
                 # the object (stalled) or the descent timed out, where the tool is
-                self._hold_at = grasp_at.copy() if reached else tool.copy()
+                self._hold_at = grasp_at.copy() if reached and self.p.hold_at_grasp_point else tool.copy()
                 self._fingers_prev = o[2 * n + 9:2 * n + 12].copy()
             return a
         if self.phase == "close":

@@ -12,7 +12,7 @@ again is the simulation side's (:mod:`wam_env.resim`, ``wam db resim``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -34,6 +34,7 @@ class ReplayCommands:
     seed: int | None
     reset_options: dict | None
     actions: tuple[Any, ...]
+    robot_config: dict = field(default_factory=dict)   # the recorded robot and step settings
 
     @property
     def replayable(self) -> bool:
@@ -56,7 +57,8 @@ def commands_of(ep: Episode) -> ReplayCommands:
     i = ep.info
     return ReplayCommands(experiment_id=ep.id, env_id=i.env_id, env_module=i.env_module,
                           env_kwargs=dict(i.env_kwargs), max_episode_steps=i.extra.get("max_episode_steps"),
-                          seed=i.seed, reset_options=i.reset_options, actions=ep.steps.action)
+                          seed=i.seed, reset_options=i.reset_options, actions=ep.steps.action,
+                          robot_config=dict(i.robot_config or {}))
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from wam_gad import ControllerTicks, Outcome
 from wam_gad.records import cartesian_width
 from wam_gad.codec import values_equal
 from wam_env.resim import make_env, resimulate
-from wam_gad.replay import commands, trajectory_distance
+from wam_gad.replay import ReplayCommands, commands, trajectory_distance
 
 
 def test_the_test_environment_is_a_valid_gymnasium_env():
@@ -134,6 +134,18 @@ def test_recorded_commands_replay_exactly_and_a_changed_controller_is_measured(u
         assert rep.info.env_kwargs == {"kp": 100.0}
         env = make_env(cmds)
         assert env.spec.id == gad_testenv.ENV_ID and env.spec.max_episode_steps == 40
+        env.close()
+
+
+def test_an_episode_recorded_before_blended_steps_replays_rest_to_rest():
+    """A WAM episode's record says whether its steps blended (robot_config); one recorded before
+    issue 15 says nothing and ran each step rest to rest, so it replays that way."""
+    base = dict(experiment_id=1, env_id="WAMReach-v0", env_module="wam_env", env_kwargs={}, max_episode_steps=None,
+                seed=0, reset_options=None, actions=())
+    for config, blended in (({"description": "wam4"}, False), ({"description": "wam4", "blend_steps": True}, True),
+                            ({"description": "wam4", "blend_steps": False}, False)):
+        env = make_env(ReplayCommands(**base, robot_config=config))
+        assert env.unwrapped.cfg.blend_steps is blended
         env.close()
 
 

@@ -1,5 +1,6 @@
 """What a step does underneath: the action becomes one controller command
-executed at 500 Hz for the step; the hand loop; bad actions; divergence."""
+executed at 500 Hz (blended with the next step's); the hand loop; bad
+actions; divergence."""
 
 from __future__ import annotations
 

@@ -10,7 +10,7 @@ import pytest
 
 import wam_env  # noqa: F401
 from wam_env.errors import EnvConfigError
-from wam_env.scripted import ScriptedGrasp, _dead
+from wam_env.scripted import ScriptedGrasp, ScriptParameters, _dead
 
 
 def _run(env, policy, seed: int):
@@ -99,3 +99,10 @@ def test_the_deadband_shortens_an_error_without_a_jump_at_its_edge():
     np.testing.assert_allclose(_dead(np.array([0.003, 0.004, 0.0]), 0.001), [0.0024, 0.0032, 0.0])
     assert not _dead(np.array([0.0006, -0.0008]), 0.001).any()            # inside the band: nothing
     np.testing.assert_allclose(_dead(np.array([0.001 + 1e-9, 0.0]), 0.001), [1e-9, 0.0], atol=1e-15)
+
+
+@pytest.mark.parametrize("field,value", [("gain", 0.0), ("gain", 1.5), ("rotation_gain", -0.1), ("deadband", -0.001),
+                                         ("grasp_tolerance", -1.0)])
+def test_script_parameters_out_of_range_are_refused_naming_the_field(field, value):
+    with pytest.raises(ValueError, match=f"ScriptParameters.{field} must be"):
+        ScriptParameters(**{field: value})

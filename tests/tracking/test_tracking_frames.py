@@ -13,6 +13,8 @@ from wam_bridge.tracking.frames import (CameraConvention, base_T_object, camera_
                                         camera_to_stream_quaternion, make_transform, matrix_to_quaternion,
                                         quaternion_to_matrix, stream_to_camera_points, stream_to_camera_quaternion)
 from wam_bridge.tracking.markers import (correlate_markers, expected_markers, fit_rigid_transform, marker_errors)
+from wam_bridge.tracking.natnet_types import (Frame, FrameSuffix, ModelDefinitions, NatNetVersion, RigidBody,
+                                              RigidBodyDescription)
 from wam_bridge.tracking.observation import MarkerObject, TrackingPipeline
 
 L, Y, Z = CameraConvention.LEFT_HANDED, CameraConvention.MOTIVE_Y_UP, CameraConvention.Z_UP
@@ -146,3 +148,35 @@ def test_simulation_path_solves_pose_from_noisy_markers():
     hidden[1:] = np.nan
     cup2 = pipe.observe_markers([MarkerObject("cup", 1, camera_to_stream_points(mb, Y), hidden)]).trackables["cup"]
     assert not cup2.tracking_valid and np.allclose(cup2.T_base_object, cup.T_base_object)
+
+
+def test_a_solve_the_markers_do_not_bear_out_is_rejected_at_the_last_accepted_pose():
+    """Two markers swapped (mislabelled): the fit is a wrong pose with centimetres of error; the
+    pipeline reports it untracked, rejected, at the last accepted pose (issue 15, item 2)."""
+    mb = np.array([[0.03, 0, 0], [-0.015, 0.026, 0], [-0.015, -0.026, 0.02], [0, 0, 0.08]])
+    T_bo = make_transform(Rotation.from_euler("z", 0.3).as_matrix(), [0.6, 0.1, 0.05])
+    seen = camera_to_stream_points(expected_markers(T_bo, mb), Y)
+    pipe = TrackingPipeline(np.eye(4), Y)
+    good = pipe.observe_markers([MarkerObject("cup", 1, camera_to_stream_points(mb, Y), seen)]).trackables["cup"]
+    assert good.tracking_valid and not good.rejected
+    swapped = seen[[0, 2, 1, 3]]
+    bad = pipe.observe_markers([MarkerObject("cup", 1, camera_to_stream_points(mb, Y), swapped)]).trackables["cup"]
+    assert bad.rejected and not bad.tracking_valid and pipe.rejected == {"cup": 1}
+    assert bad.mean_error > 0.005
+    np.testing.assert_allclose(bad.T_base_object, good.T_base_object, atol=1e-12)
+    assert bad.last_track == good.last_track
+
+
+def test_a_stream_without_markers_is_judged_by_the_solves_mean_error_alone():
+    v = NatNetVersion(4, 1)
+    desc = RigidBodyDescription("cup", 1, -1, (0, 0, 0), None, ((0.03, 0, 0), (0, 0.03, 0), (0, 0, 0.03)), (1, 2, 3), ())
+    suffix = FrameSuffix(0, 0, 0.0, 0, 0, 0, None, None, 0)
+
+    def frame(mean_error):
+        return Frame(v, 1, (), (), (RigidBody(1, (0.5, 0.1, 0.2), (0, 0, 0, 1), mean_error, 0x01),), (), suffix)
+
+    pipe = TrackingPipeline(np.eye(4), Y)
+    models = ModelDefinitions(v, rigid_bodies=(desc,))
+    assert pipe.observe(frame(0.0003), models).trackables["cup"].tracking_valid
+    assert pipe.observe(frame(0.02), models).trackables["cup"].rejected
+

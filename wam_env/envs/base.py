@@ -162,6 +162,7 @@ class WAMEnv(gym.Env):
                 "rates_hz": {"control": float(cfg.control_hz), "policy": float(cfg.policy_hz),
                              "mocap": float(cfg.mocap_hz)},
                 "action_mode": cfg.action_mode,
+                "blend_steps": bool(cfg.blend_steps),
                 "scene": {"objects": list(cfg.objects), "table_z": float(self.table_z),
                           "obstacles": [dataclasses.asdict(o) for o in self.scene.obstacles]},
                 "object": obj,

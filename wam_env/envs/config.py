@@ -39,8 +39,8 @@ class WAMEnvConfig:
     # it, the policy an integer divisor of the 100 Hz mocap (§3.1.2). Physics
     # at 1 kHz by default; physics_hz=500 (one 2 ms MuJoCo step per control
     # tick, MuJoCo's default timestep, as Gymnasium-Robotics' Fetch) runs
-    # about 1.5x faster and the scripted grasp succeeds about as often (box
-    # 97 vs 99 %, cylinder 99 vs 98 %, sphere 100 %, 100 seeds each).
+    # about 1.5x faster and the scripted grasp succeeds about as often (box,
+    # cylinder, sphere 100/100/100 % against 100/99/100 %, 100 seeds each).
     control_hz: float = 500.0
     physics_hz: float = 1000.0
     policy_hz: float = 10.0

@@ -71,8 +71,9 @@ class ReachTask(WAMEnv):
 class WAMReachEnv(ReachTask, WAMSimEnv):
     """Barrett WAM (4-DOF as in the thesis, or 7-DOF) with a BarrettHand on a
     table: bring the tool to a target position. The compiled controller runs
-    underneath at 500 Hz; an environment step is one controller command
-    executed for the step's duration (0.1 s at the default 10 Hz).
+    underneath at 500 Hz; an environment step is one controller command,
+    run for the step's duration (0.1 s at the default 10 Hz) and, with
+    ``blend_steps``, on into the next step's as they blend.
 
     ## Action space
 

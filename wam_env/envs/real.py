@@ -18,13 +18,15 @@ What one step does
 1. The arm: the same action-to-joint-trapezoid mapping as the simulation
    (DLS IK, App. A.2 limits), checked first by a local copy of the controller
    core (the same C++ checks ``wamd`` runs: joint limits, table plane,
-   velocity limits), then sent to ``wamd`` as the thesis's joint-move packet
+   velocity limits; of the step's own line: wamd checks the path it runs),
+   then sent to ``wamd`` as the thesis's joint-move packet
    (B.4.1) through the one arm contract (:class:`wam_bridge.arm.WamdArm`,
    which owns wamd's session and confirms each command from the feedback);
    ``wamd``'s controller runs the trapezoid at 500 Hz (§3.1), continuing
    the last step's move as the simulation's does (``blend_steps``). A command
-   refused locally is not sent, one refused by wamd is not run: the arm holds
-   where the previous one ended, and ``info["command_refused"]`` says why.
+   refused locally is not sent and wamd is told to hold; one refused by wamd
+   is not run: either way the arm stops along its path, as on a refusal in
+   simulation, and ``info["command_refused"]`` says why.
 2. The step lasts its wall-clock duration (0.1 s at 10 Hz, on absolute
    deadlines) while the arm's receive thread captures every tick's feedback
    (wamd's rich feedback); they become ``info["controller_ticks"]`` with the
@@ -674,7 +676,14 @@ class WAMRealEnv(WAMEnv):
         try:
             self._check_locally(q, v, acc)
         except wamctl.CommandRefused as e:
-            return str(e)                 # not sent: wamd runs on with the last move (and its goal)
+            # not sent; the arm stops, as a refusal does in simulation (the last step's
+            # move would otherwise run on into this one's time)
+            self._q_goal = None
+            try:
+                self.wamd_arm.hold()
+            except BridgeError as b:
+                raise RealBackendError(f"wamd at {self.backend.wamd}: {b}") from b
+            return str(e)
         try:
             self.wamd_arm.move_joints(np.asarray(q, float)[None], v, acc)
         except CommandRefusedError as e:

@@ -234,6 +234,9 @@ class WamdArm:
             raise CommandRefusedError(f"wamd refused the command ({cmds[-1].mode.name}); its log says why")
 
     def move_joints(self, targets, v_max, a_max, blend: bool = True) -> None:
+        """A joint move through ``targets`` (mode-6 via points, then a mode-0
+        final point). The wire has no blend flag: a move given while one runs
+        continues it blended, whatever ``blend`` says (WIRE.md, mode 0)."""
         t = np.atleast_2d(np.asarray(targets, dtype=float))
         if t.ndim != 2 or t.shape[1] != self.dof:
             raise CommandRefusedError(f"targets must be rows of {self.dof} joint angles, got shape {t.shape}")

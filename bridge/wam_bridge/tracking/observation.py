@@ -8,10 +8,12 @@ markers and the marker error (eq. 3.18).
 
 A solve the markers do not bear out is not trusted: when the tracker's own
 mean marker error is above ``max_marker_error_m``, or fewer than three of the
-expected markers (eq. 3.17) lie within it of a measured one (eq. 3.18), the
-body is reported untracked (``tracking_valid`` False, ``rejected`` True) at its
-last accepted pose. That is what Motive's solver gives when two markers
-passing close swap labels: a wrong pose, tracked, with a large error.
+expected markers (eq. 3.17) lie within it of a measured one (eq. 3.18; not
+checked when the stream carries no markers at all), the body is reported
+untracked (``tracking_valid`` False, ``rejected`` True) at its last accepted
+pose (with none yet, at the rejected one). That is what Motive's solver gives
+when two markers passing close swap labels: a wrong pose, tracked, with a
+large error.
 
 The same pipeline serves the simulated environments without any network:
 :meth:`TrackingPipeline.observe_markers` takes noisy marker positions (as a
@@ -135,7 +137,8 @@ class TrackingPipeline:
         rejected = False
         if valid:
             borne_out = int(np.sum(merr <= self.max_marker_error))  # (NaN: no measured marker within the gate)
-            if mean_error > self.max_marker_error or borne_out < min(3, len(mbase)):
+            unsupported = len(raw_base) > 0 and borne_out < min(3, len(mbase))   # (a stream without markers: no check)
+            if mean_error > self.max_marker_error or unsupported:
                 rejected, valid = True, False
                 self.rejected[name] = self.rejected.get(name, 0) + 1
                 if rb_id in self._last_pose:  # the last accepted pose, as an untracked body's

@@ -24,8 +24,9 @@ double ik_position_joint(const ArmModel& m, ArmData& d, const VecN& q0, const Ve
 // The 4-DOF arm's Cartesian environment action (wam_env.envs.base): a tool
 // position change and a change of `joint` (J3, the freedom left once the
 // position is set, §2.3.3), solved by ik_position_joint and sent as one
-// synchronised joint trapezoid covering the step (App. A.2: a third
-// accelerating, a third cruising, a third decelerating).
+// synchronised joint trapezoid lasting step_s (App. A.2: a third
+// accelerating, a third cruising, a third decelerating; the environments'
+// step_s is 1.5 steps, so that consecutive steps blend).
 struct PositionJointAction {
   Vec3 workspace_lo = Vec3::Constant(-1e9), workspace_hi = Vec3::Constant(1e9);  // m, the tool target is clipped
   double max_step = 0.03;      // m per step at action 1
@@ -37,7 +38,7 @@ struct PositionJointAction {
   VecN v_cap;                  // rad/s per joint
   double a_cap = 40;           // rad/s²
   VecN j_cap;                  // rad/s³ per joint: the controller's j_max (the profile's jerk ramps)
-  double step_s = 0.1;         // s, the profile's duration target
+  double step_s = 0.1;         // s, the profile's duration target (the environments: 1.5 steps, blended)
 };
 
 // The period T' for a step's "thirds" profile (v = 1.5 d/T', a = 4.5 d/T'²)
