@@ -127,6 +127,20 @@ def test_consecutive_steps_blend_into_one_motion_and_add_to_the_last_target(blen
         assert between.min() < 0.01 * between.max()        # rest to rest within each step
 
 
+def test_a_step_adds_to_the_last_target_but_never_winds_it_up_ahead_of_a_lagging_arm():
+    """_step_base: on plan, the next step adds to the last step's target (the reference has a
+    quarter of the move left); an arm that fell behind (wamd advancing on fewer ticks than the wall
+    clock's, a capped profile) gets its next step from at most 0.3 of the move ahead of it."""
+    env, _ = _reach(action_mode="joint")
+    u = env.unwrapped
+    base = u._q_ref.copy()
+    delta = np.array([0.03, -0.02, 0.01, 0.0])
+    goal = base + delta
+    np.testing.assert_allclose(u._step_base(goal, base + 0.75 * delta), goal)          # on plan
+    np.testing.assert_allclose(u._step_base(goal, base + 0.2 * delta), base + 0.5 * delta)   # behind
+    np.testing.assert_allclose(u._step_base(goal, base), base + 0.3 * delta)           # not moved at all
+
+
 def test_out_of_range_actions_are_clipped_like_gymnasiums_clipaction():
     a_big = np.array([5.0, -3.0, 2.0, 9.0, 4.0, -7.0])
     runs = []
