@@ -357,13 +357,6 @@ Status Controller::move_joints(const VecN* targets, int count, const VecN& v_max
         return refuse("joint move: target outside the joint limits");
   }
   if (Status m = begin_planned("joint move"); !m.ok) return m;
-  // the planned path (straight in joint space per segment) is checked before
-  // it starts: the tool stays above the table, and neither the elbow nor the
-  // tool reaches the safety module's fault speed VL2 (a plan that would trip
-  // it is no plan). One sample per 5 mrad of the largest joint's travel (the
-  // tool, at most about 1.2 m from the shoulder, moves < 6 mm between
-  // samples; the table margin is 20 mm), at least the end points, at most 64
-  // intervals.
   // A move given while a joint move runs continues it (JointTrajectory::extend):
   // the reference's velocity and acceleration never jump, and the new move
   // starts as the running one decelerates (blend), superposed with it within
@@ -379,7 +372,14 @@ Status Controller::move_joints(const VecN* targets, int count, const VecN& v_max
   }
   VecN v_path, a_path;  // the path's per-joint limits: a continued move's include the running one's
   traj.limits(v_path, a_path);
-  // (along the whole path from here: a continued one still runs its earlier segments)
+  // the planned path (straight in joint space per segment) is checked before
+  // it starts: the tool stays above the table, and neither the elbow nor the
+  // tool reaches the safety module's fault speed VL2 (a plan that would trip
+  // it is no plan). One sample per 5 mrad of the largest joint's travel (the
+  // tool, at most about 1.2 m from the shoulder, moves < 6 mm between
+  // samples; the table margin is 20 mm), at least the end points, at most 64
+  // intervals.
+  // (Travel along the whole path from here: a continued one still runs its earlier segments.)
   const double travel = traj.travel_from(0.0);
   const int samples = std::clamp(int(std::ceil(travel / 0.005)), 1, 64);
   VecN q, qd, qdd;
