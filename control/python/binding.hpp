@@ -32,6 +32,18 @@ inline VecN to_vec(const Arr1& a, const char* name, int n = -1) {
   return v;
 }
 
+// The first n columns of each row of `a` (callers check its width).
+inline std::vector<VecN> to_rows(const Arr2& a, int n) {
+  std::vector<VecN> rows;
+  rows.reserve(a.shape(0));
+  for (size_t k = 0; k < a.shape(0); ++k) {
+    VecN r(n);
+    for (int j = 0; j < n; ++j) r[j] = a(k, j);
+    rows.push_back(r);
+  }
+  return rows;
+}
+
 inline Vec3 to_vec3(const Arr1& a, const char* name) {
   if (a.shape(0) != 3) throw std::invalid_argument(std::string(name) + ": expected 3 entries");
   return Vec3(a(0), a(1), a(2));

@@ -238,12 +238,7 @@ NB_MODULE(_wamctl, m) {
                           std::optional<Arr1> jerk, bool blend) {
         new (self) JointTrajectory();
         const int n = q0.shape(0);
-        std::vector<VecN> tg;
-        for (size_t k = 0; k < targets.shape(0); ++k) {
-          VecN t(n);
-          for (int j = 0; j < n; ++j) t[j] = targets(k, j);
-          tg.push_back(t);
-        }
+        const std::vector<VecN> tg = to_rows(targets, n);
         const VecN jm = jerk ? to_vec(*jerk, "j", n) : VecN(VecN::Constant(n, HUGE_VAL));
         self->start(to_vec(q0, "q0"), tg.data(), int(tg.size()), to_vec(v, "v", n), to_vec(a, "a", n), jm, blend);
       }, "q0"_a, "targets"_a, "v_max"_a, "a_max"_a, "j_max"_a = nb::none(), "blend"_a = true)
@@ -255,13 +250,9 @@ NB_MODULE(_wamctl, m) {
         const VecN vm = to_vec(v, "v", n), am = to_vec(a, "a", n);
         if (!((vm.array() > 0).all() && (am.array() > 0).all() && vm.allFinite() && am.allFinite()))
           throw std::invalid_argument("extend: v and a must be finite and > 0");
-        std::vector<VecN> tg;
-        for (size_t k = 0; k < targets.shape(0); ++k) {
-          if (int(targets.shape(1)) != n) throw std::invalid_argument("extend: targets need one column per joint");
-          VecN x(n);
-          for (int j = 0; j < n; ++j) x[j] = targets(k, j);
-          tg.push_back(x);
-        }
+        if (targets.shape(0) > 0 && int(targets.shape(1)) != n)
+          throw std::invalid_argument("extend: targets need one column per joint");
+        const std::vector<VecN> tg = to_rows(targets, n);
         const VecN jm = jerk ? to_vec(*jerk, "j", n) : VecN(VecN::Constant(n, HUGE_VAL));
         const VecN cap = a_cap ? to_vec(*a_cap, "a_cap", n) : VecN(VecN::Constant(n, HUGE_VAL));
         if (!tr.extend(t, tg.data(), int(tg.size()), vm, am, jm, blend, cap))
@@ -372,12 +363,7 @@ NB_MODULE(_wamctl, m) {
         // refused here, as in the controller: the arm comes to rest
         auto refuse = [&](const char* why) { c.stop(); throw CommandRefused(why); };
         if (targets.shape(1) != size_t(n)) refuse("joint move: targets must be k × dof");
-        std::vector<VecN> tg;
-        for (size_t k = 0; k < targets.shape(0); ++k) {
-          VecN t(n);
-          for (int j = 0; j < n; ++j) t[j] = targets(k, j);
-          tg.push_back(t);
-        }
+        const std::vector<VecN> tg = to_rows(targets, n);
         if (v.shape(0) != size_t(n) || a.shape(0) != size_t(n)) refuse("joint move: v and a need one entry per joint");
         check(c.move_joints(tg.data(), int(tg.size()), to_vec(v, "v"), to_vec(a, "a"), blend));
       }, "targets"_a, "v_max"_a, "a_max"_a, "blend"_a = true,
