@@ -136,9 +136,9 @@ def test_a_step_adds_to_the_last_target_but_never_winds_it_up_ahead_of_a_lagging
     base = u._q_ref.copy()
     delta = np.array([0.03, -0.02, 0.01, 0.0])
     goal = base + delta
-    np.testing.assert_allclose(u._step_base(goal, base + 0.75 * delta), goal)          # on plan
-    np.testing.assert_allclose(u._step_base(goal, base + 0.2 * delta), base + 0.5 * delta)   # behind
-    np.testing.assert_allclose(u._step_base(goal, base), base + 0.3 * delta)           # not moved at all
+    np.testing.assert_allclose(u._step_base(base, goal, base + 0.75 * delta), goal)          # on plan
+    np.testing.assert_allclose(u._step_base(base, goal, base + 0.2 * delta), base + 0.5 * delta)   # behind
+    np.testing.assert_allclose(u._step_base(base, goal, base), base + 0.3 * delta)           # not moved at all
 
 
 def test_out_of_range_actions_are_clipped_like_gymnasiums_clipaction():

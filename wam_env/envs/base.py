@@ -307,8 +307,10 @@ class WAMEnv(gym.Env):
         a = np.minimum(np.maximum(d * (4.5 / T ** 2), 1e-2), a_cap)
         return v, a
 
-    def _step_base(self, goal: np.ndarray, reference: np.ndarray) -> np.ndarray:
-        """Where the next step's move is planned from: the last step's
+    @staticmethod
+    def _step_base(last: np.ndarray, goal: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """Where the next step's move is planned from, given where the last
+        one was planned from (``last``): the last step's
         target ``goal`` (blended steps add to it), but no farther ahead of
         the ``reference`` at the step's end than the step profile's own
         remainder (a quarter of the last step's move; 0.3 with the jerk
@@ -316,7 +318,7 @@ class WAMEnv(gym.Env):
         fewer ticks than the wall clock's, a profile capped by the limits)
         would otherwise have its targets wound up ahead of it, each step's
         action added to the last one's unreached target."""
-        reach = 0.3 * np.abs(goal - self._q_ref) + 1e-9    # (self._q_ref: the base the last step was planned from)
+        reach = 0.3 * np.abs(goal - last) + 1e-9
         return reference + np.clip(goal - reference, -reach, reach)
 
     def _joint_action_move(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -416,7 +416,8 @@ class WAMRealEnv(WAMEnv):
             # the next step adds to the target of the move wamd runs (as the
             # simulation's controller.rest_target): blended steps
             moving = self._q_goal is not None and ticks["mode"][-1] == int(wamctl.Mode.JOINT)
-            self._q_ref = self._step_base(self._q_goal, ticks["qdes"][-1]) if moving else ticks["qdes"][-1].copy()
+            self._q_ref = (self._step_base(self._q_ref, self._q_goal, ticks["qdes"][-1]) if moving
+                          else ticks["qdes"][-1].copy())
 
     # ------------------------------------------------------------------ tracking
     def _take_frames(self) -> list:

@@ -266,7 +266,7 @@ class WAMSimEnv(WAMEnv):
             self._qd_est = ticks["qd"][-1].copy()
             # the next step adds to where this one's move comes to rest (its
             # target), not to where its reference has got to (blend_steps)
-            self._q_ref = self._step_base(np.asarray(self.controller.rest_target), ticks["qdes"][-1])
+            self._q_ref = self._step_base(self._q_ref, np.asarray(self.controller.rest_target), ticks["qdes"][-1])
         t = self._time + (np.arange(done) + 1) / cfg.mocap_hz
         frames = self._track(t, run["object_pose"][:done] if name is not None else None)
         return ticks, run["faults"], frames, diverged
