@@ -77,7 +77,7 @@ def episode(env, policy, seed: int) -> dict:
     A = np.array(actions)
     e = cat["q"] - cat["qdes"]
     return {"object": info["object"], "success": bool(info["is_success"]), "steps": len(A),
-            "rms": float(np.sqrt((e ** 2).mean(0)).max()), "b5": float(err.band(4, 6).max()),
+            "rms": float(err.rms.max()), "b5": float(err.band(4, 6).max()),
             "b10": float(err.band(9, 11).max()), "b5_joint": err.band(4, 6), "b10_joint": err.band(9, 11),
             "flips": reversals(A), "wall": wall, "error": e}
 
