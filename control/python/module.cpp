@@ -218,7 +218,10 @@ NB_MODULE(_wamctl, m) {
   nb::class_<VelocityEstimator>(m, "VelocityEstimator", "Velocity from encoder positions (thesis §2.1.4).")
       .def(nb::init<int, double, const EstimatorConfig&>(), "dof"_a, "dt"_a, "config"_a)
       .def("reset", [](VelocityEstimator& e, const Arr1& q) { e.reset(to_vec(q, "q")); })
-      .def("update", [](VelocityEstimator& e, const Arr1& q) { return to_numpy(e.update(to_vec(q, "q"))); });
+      .def("update", [](VelocityEstimator& e, const Arr1& q) { return to_numpy(e.update(to_vec(q, "q"))); })
+      .def("update_after", [](VelocityEstimator& e, const Arr1& q, double dt_s) {
+        return to_numpy(e.update(to_vec(q, "q"), dt_s));
+      }, "q"_a, "dt_s"_a, "A sample dt_s (s) after the last; outside [dt/4, 25 dt] the last estimate is kept.");
 
   nb::class_<SCurve>(m, "SCurve", "A rest-to-rest move with bounded jerk (double-S; j_max = inf: App. A.2).")
       .def(nb::init<double, double, double, double, double>(), "x0"_a, "xf"_a, "v_max"_a, "a_max"_a, "j_max"_a)
@@ -353,6 +356,10 @@ NB_MODULE(_wamctl, m) {
       .def(nb::init<const ArmModel&, const ControllerConfig&>(), "model"_a, "config"_a, nb::keep_alive<1, 2>())
       .def("tick", [](Controller& c, const Arr1& q) { return to_numpy(c.tick(to_vec(q, "q", c.model().dof))); },
            "q"_a, "One control tick: encoder positions (rad) -> joint torques (N·m).")
+      .def("tick_after_gap", [](Controller& c, const Arr1& q, double elapsed_s) {
+        return to_numpy(c.tick_after_gap(to_vec(q, "q", c.model().dof), elapsed_s));
+      }, "q"_a, "elapsed_s"_a = 0.0, "A tick after missed ticks: the velocity is differenced over elapsed_s (s since "
+         "the last accepted sample); 0 (unknown) keeps the last estimate.")
       .def("reset", [](Controller& c, const Arr1& q) { c.reset(to_vec(q, "q", c.model().dof)); }, "q"_a)
       .def("implausible_joint", [](const Controller& c, const Arr1& q, double elapsed_s) {
         return c.implausible_joint(to_vec(q, "q", c.model().dof), elapsed_s);

@@ -294,6 +294,7 @@ void Controller::clear_faults() {
 void Controller::reset(const VecN& q) {
   est_.reset(q);
   refused_ = false;
+  refused_run_ = 0;
   // a fresh start: the output reads the reset state, and the clock and
   // block count restart (a seeded episode repeats exactly)
   out_.q = out_.q_des = q;
@@ -727,10 +728,12 @@ int Controller::implausible_joint(const VecN& q, double elapsed_s) const {
   return -1;
 }
 
-const VecN& Controller::tick_after_gap(const VecN& q) {
+const VecN& Controller::tick_after_gap(const VecN& q, double elapsed_s) {
   gap_ = true;
+  gap_elapsed_ = std::isfinite(elapsed_s) && elapsed_s > 0 ? elapsed_s : 0.0;
   const VecN& tau = tick(q);
   gap_ = false;
+  gap_elapsed_ = 0;
   return tau;
 }
 
@@ -751,11 +754,20 @@ const VecN& Controller::tick(const VecN& q) {
   const int jumped = good && !gap_ ? implausible_joint(q, cfg_.dt) : -1;
   if (good && jumped < 0) {
     out_.q = q;
-    // after a refused sample the next good one is two ticks on: no difference across it
-    if (gap_ || refused_) est_.rebase(q);
-    else est_.update(q);
+    // differenced over the time since the last accepted sample: the host's
+    // after a gap, (refused + 1) ticks after refused samples; unknown: rebase
+    if (gap_) {
+      if (gap_elapsed_ > 0) est_.update(q, gap_elapsed_);
+      else est_.rebase(q);
+    } else if (refused_) {
+      est_.update(q, (refused_run_ + 1) * cfg_.dt);
+    } else {
+      est_.update(q);
+    }
     refused_ = false;
+    refused_run_ = 0;
   } else {
+    if (refused_) ++refused_run_;
     refused_ = true;
     if (!(out_.faults & kFaultBadMeasurement)) {
       if (jumped >= 0)

@@ -49,20 +49,23 @@ const VecN& VelocityEstimator::rebase(const VecN& q) {
   return v_;
 }
 
-const VecN& VelocityEstimator::update(const VecN& q) {
+const VecN& VelocityEstimator::update(const VecN& q) { return update(q, dt_); }
+
+const VecN& VelocityEstimator::update(const VecN& q, double h) {
   if (!primed_) {
     reset(q);
     return v_;
   }
+  if (!(h >= 0.25 * dt_ && h <= kMaxGapTicks * dt_)) return rebase(q);
   switch (cfg_.kind) {
     case EstimatorKind::kBackwardEuler:
-      v_ = (q - q_prev_) / dt_;
+      v_ = (q - q_prev_) / h;
       break;
     case EstimatorKind::kMovingAverage: {
       // running sum over a ring of backward-Euler samples (eq. 2.20)
       VecN& slot = ring_[ring_pos_];
       sum_ -= slot;
-      slot = (q - q_prev_) / dt_;
+      slot = (q - q_prev_) / h;
       sum_ += slot;
       ring_pos_ = (ring_pos_ + 1) % cfg_.window;
       if (ring_fill_ < cfg_.window) ++ring_fill_;
@@ -70,12 +73,19 @@ const VecN& VelocityEstimator::update(const VecN& q) {
       break;
     }
     case EstimatorKind::kExponential:
-      v_ = cfg_.alpha * ((q - q_prev_) / dt_) + (1.0 - cfg_.alpha) * v_;
+      v_ = cfg_.alpha * ((q - q_prev_) / h) + (1.0 - cfg_.alpha) * v_;
       break;
-    case EstimatorKind::kKalman:
+    case EstimatorKind::kKalman: {
+      // F and Q for this interval (the nominal ones precomputed)
+      Eigen::Matrix3d F = F_, Q = Q_;
+      if (h != dt_) {
+        F << 1, h, h * h / 2, 0, 1, h, 0, 0, 1;
+        const Eigen::Vector3d G(h * h * h / 6, h * h / 2, h);
+        Q = G * G.transpose() * cfg_.jerk_std * cfg_.jerk_std;
+      }
       for (int j = 0; j < dof_; ++j) {
-        Eigen::Vector3d x = F_ * x_[j];
-        Eigen::Matrix3d P = F_ * P_[j] * F_.transpose() + Q_;
+        Eigen::Vector3d x = F * x_[j];
+        Eigen::Matrix3d P = F * P_[j] * F.transpose() + Q;
         const double r = cfg_.meas_std[j];
         const double S = P(0, 0) + r * r;
         const Eigen::Vector3d K = P.col(0) / S;
@@ -87,6 +97,7 @@ const VecN& VelocityEstimator::update(const VecN& q) {
         a_[j] = x[2];
       }
       break;
+    }
   }
   q_prev_ = q;
   return v_;

@@ -590,6 +590,7 @@ int main(int argc, char** argv) {
     int can_miss_run = 0;
     int implausible_run = 0;       // consecutive ticks whose encoder sample was refused
     timespec last_accepted{};      // the deadline of the tick whose sample the controller last took
+    timespec asked_accepted{};     // when that sample's position request went out
     double refused_window = 0;     // s: the window the first refused sample of a run was judged over
     bool told_outside = false;     // said once that a recovery was refused for a position outside the limits
     const int can_timeout_ticks = std::stoi(opt["can-timeout-ticks"]);
@@ -997,7 +998,10 @@ int main(int argc, char** argv) {
       // a few (an owner sends one per step) before the positions are asked for, within a quarter
       // period (the rest after the feedback); the encoders are then sampled after any command
       drain_commands(kCommandsBeforeTick, period_ns / 4);
-      // read
+      // read (the encoders are sampled as the request goes out: the estimator
+      // differences the samples over the time between the requests)
+      timespec asked;
+      clock_gettime(CLOCK_MONOTONIC, &asked);
       host.request_positions();
       // the replies may take until 3/4 of the period after the tick's
       // deadline (not after now: a late tick must not push the next one later)
@@ -1064,7 +1068,7 @@ int main(int argc, char** argv) {
             // the operator re-activates an idled arm: the next sample is the new
             // baseline (the hold starts there: no motion, whatever the encoders say)
             implausible_run = 0;
-            last_accepted = timespec{};
+            last_accepted = asked_accepted = timespec{};
             std::fprintf(stderr, "wamd: pucks re-initialised (VL1, VL2, STAT, MT); press Shift+Activate\n");
           } catch (const std::exception& e) {
             std::fprintf(stderr, "wamd: re-initialising the pucks failed (%s); retrying\n", e.what());
@@ -1106,8 +1110,9 @@ int main(int argc, char** argv) {
         timespec c0;
         clock_gettime(CLOCK_MONOTONIC, &c0);
         const uint32_t faults_before = ctl.faults();
-        if (gap) ctl.tick_after_gap(q);
+        if (gap) ctl.tick_after_gap(q, asked_accepted.tv_sec ? 1e-9 * double(diff_ns(asked, asked_accepted)) : 0.0);
         else ctl.tick(q);
+        asked_accepted = asked;
         gap = false;
         // a fault names its cause where the operator looks (stderr is wamd's log)
         if (ctl.faults() & ~faults_before)

@@ -407,6 +407,31 @@ def test_kalman_filter_beats_backward_euler_on_quantised_encoders():
     assert errs[wamctl.Estimator.KALMAN] < 0.5 * errs[wamctl.Estimator.BACKWARD_EULER]
 
 
+@pytest.mark.parametrize("kind", [wamctl.Estimator.BACKWARD_EULER, wamctl.Estimator.MOVING_AVERAGE,
+                                  wamctl.Estimator.EXPONENTIAL, wamctl.Estimator.KALMAN])
+def test_a_sample_after_an_irregular_interval_is_differenced_over_that_interval(kind):
+    """A ramp at 1 rad/s sampled at 2, 3, 1 and 4 ms: every estimator reads
+    1 rad/s (over the nominal 2 ms it would read 0.5 to 2)."""
+    est = _estimator(kind, window=2, meas_std=np.array([1e-6]))
+    t = 0.0
+    est.reset(np.array([0.0]))
+    for k in range(200):   # the Kalman filter settles on the ramp
+        t += 0.002
+        est.update(np.array([t]))
+    for h in (0.002, 0.003, 0.001, 0.004, 0.003):
+        t += h
+        v = est.update_after(np.array([t]), h)[0]
+    assert v == pytest.approx(1.0, rel=1e-3)
+
+
+def test_an_interval_too_long_to_difference_keeps_the_last_estimate():
+    est = _estimator(wamctl.Estimator.BACKWARD_EULER)
+    est.reset(np.array([0.0]))
+    est.update(np.array([0.002]))                                        # 1 rad/s
+    assert est.update_after(np.array([0.5]), 0.2)[0] == pytest.approx(1.0)  # 100 ticks: kept
+    assert est.update(np.array([0.502]))[0] == pytest.approx(1.0)          # from the new sample on
+
+
 # ---------------------------------------------------------------- the controller on the simulated arm
 
 @pytest.fixture(scope="module")
@@ -698,3 +723,25 @@ def test_the_controller_runs_at_500_hz_1_khz_and_more(control_hz, physics_hz):
     np.testing.assert_allclose(np.diff(log["t"][:10]), 1.0 / control_hz)    # one log row per control tick
     assert log["faults"].max() == 0
     assert np.abs(log["q"][-1] - target).max() < 2e-3
+
+
+def test_a_tick_after_a_gap_differences_the_velocity_over_the_time_the_host_measured(model):
+    """wamd skips ticks whose replies are late and passes the time between the
+    position requests: the damping then acts on the velocity the arm had
+    over the gap, here reversed, not on the one before it (which, kept over
+    the gaps of a loaded host, shook J4 to 3-7 rad/s, issue 15)."""
+    cfg = wamctl.ControllerConfig()
+    cfg.estimator.kind = wamctl.Estimator.BACKWARD_EULER
+    cfg.table_guard = False
+    dt = cfg.dt
+    for elapsed, expected in ((3 * dt, -1.0), (0.0, +1.0)):
+        c = wamctl.Controller(model, cfg)
+        q = Q_BENT.copy()
+        c.reset(q)
+        c.tick(q)
+        q = q + [0.002, 0, 0, 0]            # J1 at +1 rad/s
+        c.tick(q)
+        assert c.output["qd"][0] == pytest.approx(1.0)
+        q = q - [3 * dt, 0, 0, 0]           # two ticks skipped; J1 back at -1 rad/s
+        c.tick_after_gap(q, elapsed)
+        assert c.output["qd"][0] == pytest.approx(expected)   # unknown interval: the last estimate

@@ -223,9 +223,12 @@ class Controller {
   // ---- the control tick: encoder positions in, joint torques out ----
   const VecN& tick(const VecN& q_measured);
   // A tick after a gap (the previous deadline was missed, or its encoder
-  // replies did not arrive): the estimator does not difference across it,
-  // which would read a late sample as a velocity spike.
-  const VecN& tick_after_gap(const VecN& q_measured);
+  // replies did not arrive). elapsed_s: the time (s) since the last accepted
+  // sample was taken, where the host knows it (wamd: between the position
+  // requests); the estimator differences over it. 0 (unknown): it does not
+  // difference across the gap, which over the nominal Δt would read a late
+  // sample as a velocity spike, and keeps its last estimate.
+  const VecN& tick_after_gap(const VecN& q_measured, double elapsed_s = 0);
   // The first joint (0-based) whose sample q_measured moved implausibly far
   // from the last accepted measurement over elapsed_s (s, at least one tick):
   // more than encoder_jump_factor · v_max · elapsed_s; -1 if none (or not yet
@@ -325,7 +328,9 @@ class Controller {
   VecN q_des_, qd_des_, qdd_des_, qd_des_prev_;
   VecN tmp_, tmp2_, tau_ff_, e_, ed_;
   bool gap_ = false;
-  bool refused_ = false;  // the last sample was refused (bad measurement): rebase on the next
+  bool refused_ = false;  // the last sample was refused (bad measurement)
+  int refused_run_ = 0;    // ticks since the last accepted sample, less one
+  double gap_elapsed_ = 0;  // tick_after_gap's elapsed_s, for this tick
   int over_speed_ = 0;
   Vec3 p_, p_d_, v_d_, w_d_;
   Mat3 R_;

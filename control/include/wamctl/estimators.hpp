@@ -24,6 +24,8 @@ struct EstimatorConfig {
 };
 
 inline constexpr int kMaxWindow = 64;
+// The longest interval (in nominal periods) a sample is differenced over.
+inline constexpr int kMaxGapTicks = 25;
 
 class VelocityEstimator {
  public:
@@ -34,6 +36,14 @@ class VelocityEstimator {
   void reset(const VecN& q);
   // One sample; returns the velocity estimate (rad/s). No allocation.
   const VecN& update(const VecN& q);
+  // One sample taken dt_s (s) after the previous one instead of the nominal
+  // Δt (a late tick, missed replies): the difference is over the interval
+  // the arm really moved in. Keeping the old estimate across such ticks
+  // instead (rebase) damps against a velocity the arm may since have
+  // reversed; on a loaded host, with most ticks irregular, that fed J3 an
+  // oscillation to 7 rad/s (issue 15). dt_s outside [Δt/4, kMaxGapTicks·Δt]:
+  // rebase(q). No allocation.
+  const VecN& update(const VecN& q, double dt_s);
   // A sample after a gap of unknown length (a late or missed tick): take q
   // as the new reference without differencing across the gap, keep the
   // previous velocity estimate.
