@@ -62,7 +62,7 @@ def _lab_emulate(args: argparse.Namespace) -> int:
     cfg = LabConfig(objects=tuple(args.objects), natnet_port=args.natnet_port, natnet_multicast=args.multicast,
                     marker_noise_m=args.noise_mm * 1e-3, arm_markers=not args.no_arm_markers,
                     hand_link=args.hand_link, with_wamd=args.wamd,
-                    wamd_listen=args.wamd_listen, seed=args.seed)
+                    wamd_listen=args.wamd_listen, seed=args.seed, host_paced=not args.wall_clock_physics)
     # as the tests' lab process: the emulated hardware answers on time under load
     realtime = schedule_as_emulator(ProcessOptions())
     try:
@@ -229,6 +229,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--no-arm-markers", action="store_true", help="no calibration markers on links 1 and 3")
     p.add_argument("--hand-link", default=None, help="also make this symlink to the hand's pty")
     p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--wall-clock-physics", action="store_true",
+                   help="the arm's physics runs on the wall clock even when its host misses ticks (a real arm "
+                        "under stale torques); default: it waits for the host, at most 1.5 periods")
     p.add_argument("--duration", type=float, default=0.0, help="seconds to run (0: until Ctrl-C)")
     p.add_argument("--json", action="store_true", help="print the addresses as one JSON line")
     p.set_defaults(func=_lab_emulate)
@@ -300,5 +303,8 @@ def add_commands(subparsers) -> None:
     p.add_argument("--dropout", type=float, default=0.0, help="per-marker occlusion probability")
     p.add_argument("--frame-drop", type=float, default=0.0, help="probability a frame is not sent")
     p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--wall-clock-physics", action="store_true",
+                   help="the arm's physics runs on the wall clock even when its host misses ticks (a real arm "
+                        "under stale torques); default: it waits for the host, at most 1.5 periods")
     p.add_argument("--duration", type=float, default=0.0, help="seconds to run (0: until Ctrl-C)")
     p.set_defaults(func=_natnet_emulate)

@@ -87,6 +87,9 @@ class EmulatedWamdConfig:
     wamd: WamdConfig = field(default_factory=lambda: WamdConfig(wait_active_s=10.0, can_timeout_ticks=250,
                                                                 command_timeout_s=0.5))
     start_timeout_s: float = 40.0
+    # the arm's physics waits for a wamd that misses ticks (EmulatorConfig.host_paced_s: 1.5
+    # periods), as the emulated lab's; False leaves the emulator's own setting
+    host_paced: bool = True
     emulator_process: bool = True          # the emulator in a child process (module docstring)
     process: ProcessOptions = field(default_factory=ProcessOptions)
 
@@ -97,8 +100,10 @@ class EmulatedWamd:
     def __init__(self, config: EmulatedWamdConfig | None = None):
         self.config = config or EmulatedWamdConfig()
         # a reply later than wamd's period could be read as the next tick's
-        self.config.emulator = dataclasses.replace(self.config.emulator,
-                                                   reply_deadline_s=0.8 / self.config.wamd.rate_hz)
+        rate = self.config.wamd.rate_hz
+        paced = 1.5 / rate if self.config.host_paced else self.config.emulator.host_paced_s
+        self.config.emulator = dataclasses.replace(self.config.emulator, reply_deadline_s=0.8 / rate,
+                                                   host_paced_s=paced)
         p_emu, p_wamd = free_udp_port(), free_udp_port()
         spec = f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}"
         if self.config.emulator_process:

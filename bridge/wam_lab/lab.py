@@ -105,6 +105,9 @@ class LabConfig:
     # position requests not answered this late (EmulatorConfig.reply_deadline_s):
     # 0.8 of wamd's period at its default 500 Hz (a wamd the lab starts: 0.8 of its own)
     reply_deadline_s: float | None = 0.0016
+    # the arm's physics waits for a host that misses ticks (EmulatorConfig.host_paced_s:
+    # 1.5 periods); False: wall-clock physics, which a stalled host's stale torques shake
+    host_paced: bool = True
     # the hand
     hand_initialized: bool = True            # as if HI had run (HI takes seconds per motor)
     hand_link: str | None = None             # also make this symlink to the pty
@@ -198,6 +201,15 @@ class EmulatedLab:
         rate = self.config.wamd_options.get("rate_hz") if self.config.with_wamd else None
         return 0.8 / float(rate) if rate else self.config.reply_deadline_s
 
+    def _host_pace(self) -> float | None:
+        """How far the physics may run past the host's last answered tick
+        (``EmulatorConfig.host_paced_s``): 1.5 periods of the wamd the lab
+        starts itself or the configured one; None leaves it wall-clock."""
+        if not self.config.host_paced:
+            return None
+        rate = self.config.wamd_options.get("rate_hz") if self.config.with_wamd else None
+        return 1.5 / float(rate or 500.0)
+
     def start(self) -> "EmulatedLab":
         if self._started:
             return self
@@ -210,7 +222,8 @@ class EmulatedLab:
             self._bus = open_bus(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}")
             self.pucks = PuckEmulator(self._bus, PuckConfig(arm=cfg.arm, auto_activate=True, held_until_active=True,
                                                             heartbeat_timeout_s=cfg.heartbeat_timeout_s,
-                                                            reply_deadline_s=self._reply_deadline()),
+                                                            reply_deadline_s=self._reply_deadline(),
+                                                            host_paced_s=self._host_pace()),
                                       physics=self.physics)
             units = HandUnits.from_description(self.robot)
             self.hand_model = MujocoHandModel(self.physics, units)

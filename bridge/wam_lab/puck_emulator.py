@@ -204,6 +204,18 @@ class EmulatorConfig:
     # the lab's arm overshot past its fault speed in loaded test runs, issue 15).
     max_catch_up_s: float = 0.002
     poll_s: float = 0.001  # receive timeout: physics advances at least this often
+    # The physics waits for its host: while the safety module is active it
+    # runs at most this far (s) past the arrival of the last group position
+    # request answered on time, so a host (or this process) that misses
+    # ticks pauses the arm's world instead of leaving it under the stale
+    # torques of the last tick. A real arm does not wait: the pucks hold the
+    # last torque, and a host that stalls ~10 ms at a time destabilises
+    # Table B.3's gains (J4: kp 500, kd 2.5, oscillating to 3-7 rad/s on a
+    # 2-core machine without real-time scheduling, issue 15). The emulated
+    # lab sets 1.5 of wamd's period, so that its tests measure our software,
+    # not the machine's scheduler; the waits are counted (host_pauses, their
+    # time in lag_s). None: wall-clock physics, as the real arm.
+    host_paced_s: float | None = None
     # EEPROM defaults (LB SafetyModule reloads VL/TL from EEPROM; OWD writes MT and TL):
     mt_default: int = 4860  # OWD MT for J1-J3
     vl1_mps: float = 1.8  # warning; LB default 0.9 x fault
@@ -295,7 +307,7 @@ class EmulatorSnapshot:
     frames_rx: int
     frames_tx: int
     malformed: int
-    lag_s: float  # physics time lost to catch-up limits
+    lag_s: float  # physics time lost to catch-up limits (and to waiting for the host: host_paced_s)
     braked: tuple[bool, ...] = ()  # per motor puck: not powered, its motor braking (idle braking)
     brake_torque: np.ndarray | None = None  # joint-side braking torque now, -D·qdot [N·m]
     bus_connected: bool = True  # False while the CAN cable is pulled (unplug_bus)
@@ -303,6 +315,7 @@ class EmulatorSnapshot:
     events: tuple[str, ...] = ()
     faults: tuple[str, ...] = ()  # the injected faults in force (inject), as 'id: fault'
     fault_counts: dict[str, int] | None = None  # frames dropped, delayed, corrupted, stalled; glitched replies
+    host_pauses: int = 0  # times the physics waited for its host (EmulatorConfig.host_paced_s)
 
     def fault(self, name: str) -> bool:
         return bool(pen_field(self.pen, name) & FAULT)
@@ -379,6 +392,9 @@ class PuckEmulator(BackgroundService):
         self._position_requests = 0
         self._late_requests = 0
         self._last_position_request: float | None = None
+        self._answered_at: float | None = None   # arrival of the last position request answered on time
+        self._host_pauses = 0                    # times the physics waited for its host (host_paced_s)
+        self._pausing = False
         self._frames_rx = self._frames_tx = self._malformed = 0
         self._outbox: list | None = None     # replies collected while answering one request
         self._sample: np.ndarray | None = None   # the encoders, sampled once per request
@@ -527,6 +543,7 @@ class PuckEmulator(BackgroundService):
             self._late_requests += 1
             return True
         self._transmit(out)
+        self._answered_at = now
         return True
 
     def _transmit(self, out: list) -> None:
@@ -721,7 +738,7 @@ class PuckEmulator(BackgroundService):
                 brake_torque=-self._brake_D @ self.data.qvel[self._vadr],
                 bus_connected=self._bus_connected, frames_dropped_unplugged=self._frames_dropped_unplugged,
                 events=tuple(self._events), faults=tuple(f"{k}: {f}" for k, f in self._faults.active.items()),
-                fault_counts=dict(self._faults.counts))
+                fault_counts=dict(self._faults.counts), host_pauses=self._host_pauses)
 
     def _motor_pucks(self) -> list[_Puck]:
         return [self.pucks[n] for n in range(1, self.dof + 1)]
@@ -739,6 +756,7 @@ class PuckEmulator(BackgroundService):
         """Step the arm to wall-clock ``now`` under the present torques
         (shared physics: through its owner, which holds the arm if asked).
         True if the physics moved on."""
+        now = self._paced(now)
         if self._physics is not None:
             if self._brake_explicit.any():
                 self._apply_torques()   # the explicit part of the braking, from the present speeds
@@ -764,6 +782,22 @@ class PuckEmulator(BackgroundService):
         self._t_state = self._t0 + (self._steps + self._lag_steps) * dt
         self._wake_pucks(now)
         return True
+
+    def _paced(self, now: float) -> float:
+        """``now``, or the time the physics may run to while it waits for
+        its host (``EmulatorConfig.host_paced_s``)."""
+        lead = self.config.host_paced_s
+        if (lead is None or self._answered_at is None
+                or self.pucks[SAFETY_MODULE].props["MODE"] != SafetyMode.ACTIVE):
+            return now
+        until = self._answered_at + lead
+        if now <= until:
+            self._pausing = False
+            return now
+        if not self._pausing:
+            self._pausing = True
+            self._host_pauses += 1
+        return until
 
     def _powered(self, p: _Puck) -> bool:
         return (self.pucks[SAFETY_MODULE].props["MODE"] == SafetyMode.ACTIVE and p.stat == STATUS_READY
@@ -921,6 +955,7 @@ class PuckEmulator(BackgroundService):
             if position_group:
                 self._position_requests += 1
                 self._last_position_request = now
+                self._answered_at = now
                 if self._armed_auto_activate and all(q.stat == STATUS_READY for q in self._motor_pucks()):
                     self._armed_auto_activate = False
                     self.pendant_activate()

@@ -322,6 +322,45 @@ def test_torque_above_tl2_is_a_torque_fault(rig, gravity):
     assert pen_field(host.get(SAFETY_MODULE, "PEN"), "TORQUE") == FAULT
 
 
+def _hold_then_stop_asking(emu, host, gravity):
+    """Hold the activated arm for 100 cycles, then ask for nothing more."""
+    host.enumerate()
+    host.initialise()
+    t, box = start_loop(host, gravity, cycles=100)
+    time.sleep(0.05)
+    emu.pendant_activate()
+    t.join(timeout=20)
+    assert "error" not in box, box.get("error")
+    snap = emu.snapshot()
+    assert snap.safety_mode == SafetyMode.ACTIVE
+    return snap
+
+
+def test_the_physics_waits_for_a_host_that_stops_asking(rig, gravity):
+    """host_paced_s (the emulated lab's): while the arm is powered its world
+    runs at most that far past the last position request answered on time,
+    so a host that misses ticks pauses it instead of leaving the arm under
+    its last, stale torque. The heartbeat still judges the host on the bus's
+    clock, and once the module has stopped the arm its world runs on."""
+    emu, host = rig(emu=dict(initial_q=MID, zeroed=True, host_paced_s=0.003, heartbeat_timeout_s=0.3))
+    s0 = _hold_then_stop_asking(emu, host, gravity)
+    assert wait_until(lambda: emu.snapshot().host_pauses >= 1)
+    assert emu.snapshot().sim_time - s0.sim_time <= 0.003 + emu.config.timestep + 1e-9
+    assert wait_until(lambda: emu.snapshot().safety_mode == SafetyMode.ESTOP)
+    assert pen_field(host.get(SAFETY_MODULE, "PEN"), "HEARTBEAT") == FAULT
+    stopped = emu.snapshot().sim_time
+    assert wait_until(lambda: emu.snapshot().sim_time > stopped + 0.05)   # braked, on the wall clock
+
+
+def test_by_default_the_physics_runs_on_the_wall_clock_as_a_real_arm(rig, gravity):
+    emu, host = rig(emu=dict(initial_q=MID, zeroed=True))
+    assert emu.config.host_paced_s is None
+    s0 = _hold_then_stop_asking(emu, host, gravity)
+    assert wait_until(lambda: emu.snapshot().sim_time > s0.sim_time + 0.05)
+    snap = emu.snapshot()
+    assert snap.safety_mode == SafetyMode.ACTIVE and snap.host_pauses == 0
+
+
 def test_software_cannot_activate_the_arm(rig):
     emu, host = rig()
     host.enumerate()

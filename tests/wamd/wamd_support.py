@@ -38,6 +38,9 @@ class Rig:
         emu = emu or EmulatorConfig(auto_activate=True, held_until_active=True)
         emu.heartbeat_timeout_s = 0.5
         emu.timestep = 0.001  # 1 kHz physics: half the CPU of the default, still twice the control rate
+        # the arm's world waits for a wamd that misses ticks, as the emulated lab's (EmulatorConfig.host_paced_s)
+        if emu.host_paced_s is None:
+            emu.host_paced_s = 1.5 / float(wamd_kw.get("rate_hz", 500))
         self.emu = puck_emulator_process(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}", emu).start()
         wamd_kw.setdefault("wait_active_s", 10.0)
         wamd_kw.setdefault("can_timeout_ticks", 250)
