@@ -22,7 +22,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = {"wam_description": "control/python/wam_description", "wamctl": "control/python/wamctl",
-            "wam_bridge": "bridge/wam_bridge", "wam_env": "wam_env", "wam_gad": "datasets/wam_gad"}
+            "wam_bridge": "bridge/wam_bridge", "wam_lab": "bridge/wam_lab", "wam_env": "wam_env",
+            "wam_gad": "datasets/wam_gad"}
 MAY_IMPORT = {
     "wam_description": set(),
     "wamctl": {"wam_description"},
