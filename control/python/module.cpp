@@ -221,7 +221,7 @@ NB_MODULE(_wamctl, m) {
       .def("update", [](VelocityEstimator& e, const Arr1& q) { return to_numpy(e.update(to_vec(q, "q"))); })
       .def("update_after", [](VelocityEstimator& e, const Arr1& q, double dt_s) {
         return to_numpy(e.update(to_vec(q, "q"), dt_s));
-      }, "q"_a, "dt_s"_a, "A sample dt_s (s) after the last; outside [dt/4, 25 dt] the last estimate is kept.");
+      }, "q"_a, "dt_s"_a, "A sample dt_s (s) after the last; outside [dt, 25 dt] the last estimate is kept.");
 
   nb::class_<SCurve>(m, "SCurve", "A rest-to-rest move with bounded jerk (double-S; j_max = inf: App. A.2).")
       .def(nb::init<double, double, double, double, double>(), "x0"_a, "xf"_a, "v_max"_a, "a_max"_a, "j_max"_a)

@@ -56,7 +56,7 @@ const VecN& VelocityEstimator::update(const VecN& q, double h) {
     reset(q);
     return v_;
   }
-  if (!(h >= 0.25 * dt_ && h <= kMaxGapTicks * dt_)) return rebase(q);
+  if (!(h >= dt_ && h <= kMaxGapTicks * dt_)) return rebase(q);
   switch (cfg_.kind) {
     case EstimatorKind::kBackwardEuler:
       v_ = (q - q_prev_) / h;

@@ -410,26 +410,29 @@ def test_kalman_filter_beats_backward_euler_on_quantised_encoders():
 @pytest.mark.parametrize("kind", [wamctl.Estimator.BACKWARD_EULER, wamctl.Estimator.MOVING_AVERAGE,
                                   wamctl.Estimator.EXPONENTIAL, wamctl.Estimator.KALMAN])
 def test_a_sample_after_an_irregular_interval_is_differenced_over_that_interval(kind):
-    """A ramp at 1 rad/s sampled at 2, 3, 1 and 4 ms: every estimator reads
-    1 rad/s (over the nominal 2 ms it would read 0.5 to 2)."""
+    """A ramp at 1 rad/s sampled 2, 3, 6 and 4 ms apart: every estimator reads
+    1 rad/s (over the nominal 2 ms it would read 1.5 to 3)."""
     est = _estimator(kind, window=2, meas_std=np.array([1e-6]))
     t = 0.0
     est.reset(np.array([0.0]))
     for k in range(200):   # the Kalman filter settles on the ramp
         t += 0.002
         est.update(np.array([t]))
-    for h in (0.002, 0.003, 0.001, 0.004, 0.003):
+    for h in (0.002, 0.003, 0.006, 0.004, 0.003):
         t += h
         v = est.update_after(np.array([t]), h)[0]
     assert v == pytest.approx(1.0, rel=1e-3)
 
 
-def test_an_interval_too_long_to_difference_keeps_the_last_estimate():
+def test_an_interval_too_long_or_too_short_to_difference_keeps_the_last_estimate():
+    """Over 25 ticks a difference is no speed any more; under one tick an
+    encoder count would read as one (the sample came early)."""
     est = _estimator(wamctl.Estimator.BACKWARD_EULER)
     est.reset(np.array([0.0]))
-    est.update(np.array([0.002]))                                        # 1 rad/s
+    est.update(np.array([0.002]))                                          # 1 rad/s
     assert est.update_after(np.array([0.5]), 0.2)[0] == pytest.approx(1.0)  # 100 ticks: kept
     assert est.update(np.array([0.502]))[0] == pytest.approx(1.0)          # from the new sample on
+    assert est.update_after(np.array([0.5025]), 0.0005)[0] == pytest.approx(1.0)   # a quarter tick: kept
 
 
 # ---------------------------------------------------------------- the controller on the simulated arm

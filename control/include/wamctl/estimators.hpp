@@ -41,8 +41,9 @@ class VelocityEstimator {
   // the arm really moved in. Keeping the old estimate across such ticks
   // instead (rebase) damps against a velocity the arm may since have
   // reversed; on a loaded host, with most ticks irregular, that fed J3 an
-  // oscillation to 7 rad/s (issue 15). dt_s outside [Δt/4, kMaxGapTicks·Δt]:
-  // rebase(q). No allocation.
+  // oscillation to 7 rad/s (issue 15). dt_s outside [Δt, kMaxGapTicks·Δt]:
+  // rebase(q) (a sample that came early: an encoder count over a fraction of
+  // Δt reads as a speed, 0.07 rad/s on J1 at Δt/4). No allocation.
   const VecN& update(const VecN& q, double dt_s);
   // A sample after a gap of unknown length (a late or missed tick): take q
   // as the new reference without differencing across the gap, keep the
