@@ -209,11 +209,22 @@ def test_an_environment_pickles_as_its_arguments():
                                           ({"physics_hz": 1234}, "integer multiple"),
                                           ({"policy_hz": 30}, "integer multiple|divide"),
                                           ({"marker_dropout": 1.0}, r"marker_dropout must be in \[0, 1\)"),
+                                          ({"controller": "fast"}, r"controller must be one of \('full', 'thesis', 'wamd'\)"),
                                           ({"speed": 2}, "unknown environment argument")])
 def test_bad_arguments_name_what_is_wrong(kwargs, match):
     with pytest.raises(EnvConfigError, match=match) as e:
         gym.make("WAMGrasp-v0", **kwargs)
     assert isinstance(e.value, WamEnvError) and isinstance(e.value, ValueError)
+
+
+@pytest.mark.parametrize("controller, expected", [
+    ("full", ("moving_average", True, True, True)), ("thesis", ("backward_euler", False, False, False)),
+    ("wamd", ("backward_euler", True, False, False))])   # wamd's own defaults: a real episode's twin runs as the arm did
+def test_the_controller_presets_set_the_estimator_and_feed_forwards(controller, expected):
+    env = gym.make("WAMGrasp-v0", controller=controller)
+    c = env.unwrapped.sim_config
+    assert (c.estimator, c.inertia_ff, c.friction_comp, c.coriolis_comp) == expected
+    env.close()
 
 
 # --------------------------------------------------------------------------- reset(options=...) (issue 19, item 5)

@@ -38,7 +38,7 @@ from ..errors import EnvConfigError, InvalidAction
 from ..ik import ArmIK
 from ..provenance import software
 from ..sim import Disturbances, SimConfig, controller_config
-from .config import WAMEnvConfig
+from .config import CONTROLLERS, WAMEnvConfig
 
 # The tool's commanded position is kept inside this box (base frame, m); z
 # from the table plane up.
@@ -80,8 +80,7 @@ class WAMEnv(gym.Env):
             self._loaded_calibration, self._calibration_record = load_saved_calibration(cfg.calibration)
         # the controller's settings (its law, estimator and feed-forwards; the
         # simulated plant's rates and disturbances for the simulation backend)
-        preset = dict(estimator="moving_average", inertia_ff=True, friction_comp=True, coriolis_comp=True) \
-            if cfg.controller == "full" else dict(estimator="backward_euler")
+        preset = CONTROLLERS[cfg.controller]
         self.sim_config = SimConfig(arm=cfg.arm, control_hz=cfg.control_hz, physics_hz=cfg.physics_hz,
                                     disturbances=Disturbances() if cfg.disturbances else Disturbances.none(), **preset)
         self.arm_model = wamctl.ArmModel.from_urdf_xml(to_urdf(self.robot))

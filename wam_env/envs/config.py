@@ -13,7 +13,13 @@ from wam_description.scene import BoxObstacle
 ARMS = ("wam4", "wam7")
 ACTION_MODES = ("cartesian", "joint")
 REWARD_TYPES = ("sparse", "dense")
-CONTROLLERS = ("full", "thesis")
+# the controller's settings by name (wam_env.sim.SimConfig fields): "wamd" is wamd's own defaults
+# (`wam wamd`, the emulated lab's), which a real episode's twin needs to run as the arm did
+CONTROLLERS = {
+    "full": dict(estimator="moving_average", inertia_ff=True, friction_comp=True, coriolis_comp=True),
+    "thesis": dict(estimator="backward_euler"),
+    "wamd": dict(estimator="backward_euler", inertia_ff=True),
+}
 
 
 def _ratio(a: float, b: float, what: str) -> int:
@@ -53,7 +59,7 @@ class WAMEnvConfig:
     calibration: str | None = None     # a saved `wam calibrate` JSON: its T_base^camera is the estimate (replaces the drawn error)
     # plant and controller
     disturbances: bool = True          # friction, encoder/torque quantisation, latency (wam_env.sim.Disturbances)
-    controller: str = "full"           # "full": moving-average velocity + inertial/friction/Coriolis feed-forward; "thesis": PID + gravity, backward Euler
+    controller: str = "full"           # "full": moving-average velocity + inertial/friction/Coriolis feed-forward; "thesis": PID + gravity, backward Euler; "wamd": wamd's defaults (backward Euler + inertial feed-forward)
     # action scaling (per step)
     max_step: float = 0.03             # m, tool position change at |a| = 1
     max_rot_step: float = 0.10         # rad, J3 (4-DOF) / tool rotation (7-DOF) change at |a| = 1
@@ -87,7 +93,7 @@ class WAMEnvConfig:
         if self.reward_type not in REWARD_TYPES:
             raise EnvConfigError(f"reward_type must be one of {REWARD_TYPES}, got {self.reward_type!r}")
         if self.controller not in CONTROLLERS:
-            raise EnvConfigError(f"controller must be one of {CONTROLLERS}, got {self.controller!r}")
+            raise EnvConfigError(f"controller must be one of {tuple(CONTROLLERS)}, got {self.controller!r}")
         objs = (self.objects,) if isinstance(self.objects, str) else tuple(self.objects)
         object.__setattr__(self, "objects", objs)
         for o in objs:
