@@ -24,15 +24,16 @@ and a 2 s hold. Per experiment: the joints' RMS and largest difference
 (measured encoder positions, tick by tick) and the tool's largest position
 difference (forward kinematics of those joints). The grasp's agreement of
 WAMGrasp-v0 and WAMGraspReal-v0 is ``wam db resim`` on recorded real-path
-episodes (README); the CAN misses and latency are ``bench_bridge.py`` and
-``bench_latency.py``.
+episodes (README): a twin whose recorded actions run out before its episode
+ends is an abort, counted as not a success. The CAN misses are wamd's own
+count at a hold (its overruns, whose deadlines send no request at all, beside
+them); the latency is ``bench_latency.py``'s.
 
 Run: .venv/bin/python scripts/bench_parity.py [--plot parity.png]   (last line: one JSON object)
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import subprocess
@@ -49,7 +50,7 @@ from wam_bridge.arm import ArmLog, Arrival
 from wam_bridge.arm.wamd_arm import WamdArm, WamdArmConfig
 from wam_description import load
 from wam_description.urdf import to_urdf
-from wam_env.cli import OneLineParser
+from wam_env.cli import HelpFormatter, OneLineParser
 from wam_env.sim import Disturbances, SimArm, SimConfig
 from wam_env.simulated_arm import SimulatedArm
 from wam_lab.emulated_wamd import EmulatedWamd, EmulatedWamdConfig
@@ -90,7 +91,11 @@ def run_experiment(arm, exp: Experiment) -> ArmLog:
     moved = np.flatnonzero(np.abs(log.q_des - log.q_des[0]).max(axis=1) > 1e-9)
     start = int(moved[0]) - 1 if exp.delta.any() and len(moved) else 0
     n = int(round(exp.seconds / arm.dt))
-    return log.select(slice(start, start + n))
+    out = log.select(slice(start, start + n))
+    gaps = int(np.sum(np.diff(out.block) != 1))
+    if gaps:   # a lost feedback packet would shift every later row against the other path's
+        raise RuntimeError(f"{exp.name}: {gaps} gaps in the control-cycle count; run again")
+    return out
 
 
 def compare(a: ArmLog, b: ArmLog, model, data) -> dict[str, float]:
@@ -126,14 +131,17 @@ def can_misses(rate: float, seconds: float, busy: int = 0) -> dict[str, float]:
             p.wait()
     ticks = last["ticks"] - first["ticks"]
     return {"ticks": ticks, "misses": last["can_misses"] - first["can_misses"],
+            "overruns": last["overruns"] - first["overruns"],
             "pct": 100.0 * (last["can_misses"] - first["can_misses"]) / max(ticks, 1)}
 
 
 def _stats(rig) -> dict:
-    """wamd's latest once-a-second stats line, waiting for a new one."""
+    """wamd's next once-a-second stats line."""
     n = len(rig.wamd.stats)
     end = time.monotonic() + 5.0
-    while len(rig.wamd.stats) <= n and time.monotonic() < end:
+    while len(rig.wamd.stats) <= n:
+        if time.monotonic() > end:
+            raise RuntimeError("wamd printed no stats line for 5 s")
         time.sleep(0.05)
     return rig.wamd.stats[-1]
 
@@ -196,7 +204,7 @@ def grasp_agreement(objects: tuple[str, ...], seeds: int, keep_db: str | None = 
 
 
 def main() -> None:
-    ap = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = OneLineParser(description=__doc__, formatter_class=HelpFormatter)
     ap.add_argument("--plot", default=None, metavar="PNG", help="also plot J1 of each path, and their difference")
     ap.add_argument("--objects", nargs="+", default=["box", "cylinder", "sphere"], help="objects of the grasp part")
     ap.add_argument("--grasp-seeds", type=int, default=3, help="scripted grasps per object through the lab (0: none)")
@@ -268,7 +276,7 @@ def main() -> None:
     can = {"500hz": can_misses(500.0, args.can_seconds), "1khz": can_misses(1000.0, args.can_seconds),
            "loaded": can_misses(500.0, args.can_seconds, busy=2)}
     for k, c in can.items():
-        print(f"  {k:7s} {c['misses']:5d} of {c['ticks']:6d} ticks  {c['pct']:.3f} %")
+        print(f"  {k:7s} {c['misses']:5d} of {c['ticks']:6d} ticks  {c['pct']:.3f} %   ({c['overruns']} overruns)")
     from bench_latency import run as latency_run   # the sibling benchmark (scripts/ is on the path)
     rng = np.random.default_rng(0)
     lat = {r: latency_run(r, args.latency_samples, rng) for r in (500.0, 1000.0)}
@@ -301,6 +309,7 @@ def main() -> None:
                                             if grasp["rows"] else None),
                       "can_miss_pct_500hz": round(can["500hz"]["pct"], 4), "can_miss_pct_1khz": round(can["1khz"]["pct"], 4),
                       "can_miss_pct_loaded": round(can["loaded"]["pct"], 4),
+                      "overruns": {k: c["overruns"] for k, c in can.items()},
                       "latency_ms_p99_500hz": round(lat[500.0]["p99_ms"], 3),
                       "latency_ms_p99_1khz": round(lat[1000.0]["p99_ms"], 3),
                       "with_sim_latency": {k: round(v, 6) for k, v in worst_lat.items()},

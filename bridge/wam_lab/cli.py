@@ -109,7 +109,8 @@ def _emulate_pucks(args) -> int:
     cfg = PuckConfig(arm=args.arm, motor_vers=args.motor_firmware, safety_vers=args.safety_firmware,
                          heartbeat_timeout_s=args.heartbeat_ms / 1e3, wake_time_s=args.wake_ms / 1e3,
                          auto_activate=args.auto_activate, zeroed=args.zeroed, held_until_active=args.held,
-                         initial_q=args.initial_q, record=lambda text: say(f"event: {text}"))
+                         initial_q=args.initial_q, record=lambda text: say(f"event: {text}"),
+                         host_paced_s=args.host_paced_ms / 1e3 if args.host_paced_ms > 0 else None)
     try:
         emu = PuckEmulator(bus, cfg)
     except (ValueError, BridgeError) as e:
@@ -258,6 +259,10 @@ def add_commands(subparsers) -> None:
     p.add_argument("--zeroed", action="store_true", help="start with the arm zeroed (safety ZERO = 1)")
     p.add_argument("--held", action="store_true", help="hold the arm still until motor power first comes on")
     p.add_argument("--initial-q", type=float, nargs="+", metavar="RAD", help="start pose (default: home)")
+    p.add_argument("--host-paced-ms", type=float, default=0.0, metavar="MS",
+                   help="the powered arm's physics waits for a host that misses ticks, at most this long past the "
+                        "last answered position request (1.5 of its periods, e.g. 3 at 500 Hz); 0 = the wall "
+                        "clock, as a real arm")
     p.add_argument("--duration", type=float, default=0.0, help="seconds to run; 0 = until stopped")
     p.add_argument("--status", type=float, default=5.0, help="seconds between status lines; 0 = none")
     p.set_defaults(func=_emulate_pucks)
@@ -303,8 +308,5 @@ def add_commands(subparsers) -> None:
     p.add_argument("--dropout", type=float, default=0.0, help="per-marker occlusion probability")
     p.add_argument("--frame-drop", type=float, default=0.0, help="probability a frame is not sent")
     p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--wall-clock-physics", action="store_true",
-                   help="the arm's physics runs on the wall clock even when its host misses ticks (a real arm "
-                        "under stale torques); default: it waits for the host, at most 1.5 periods")
     p.add_argument("--duration", type=float, default=0.0, help="seconds to run (0: until Ctrl-C)")
     p.set_defaults(func=_natnet_emulate)

@@ -204,11 +204,16 @@ class EmulatedLab:
     def _host_pace(self) -> float | None:
         """How far the physics may run past the host's last answered tick
         (``EmulatorConfig.host_paced_s``): 1.5 periods of the wamd the lab
-        starts itself or the configured one; None leaves it wall-clock."""
+        starts itself, or of the period the reply deadline is set for (0.8 of
+        it) for a host started apart; None leaves it wall-clock (also with no
+        deadline: the host's period is then unknown)."""
         if not self.config.host_paced:
             return None
-        rate = self.config.wamd_options.get("rate_hz") if self.config.with_wamd else None
-        return 1.5 / float(rate or 500.0)
+        rate = self.config.wamd_options.get("rate_hz", 500.0) if self.config.with_wamd else None
+        if rate:
+            return 1.5 / float(rate)
+        deadline = self.config.reply_deadline_s
+        return 1.5 * deadline / 0.8 if deadline else None
 
     def start(self) -> "EmulatedLab":
         if self._started:

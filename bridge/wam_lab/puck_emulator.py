@@ -208,8 +208,11 @@ class EmulatorConfig:
     # runs at most this far (s) past the arrival of the last group position
     # request answered on time, so a host (or this process) that misses
     # ticks pauses the arm's world instead of leaving it under the stale
-    # torques of the last tick. A real arm does not wait: the pucks hold the
-    # last torque, and a host that stalls ~10 ms at a time destabilises
+    # torques of the last tick. Not while a fault is injected or the bus is
+    # unplugged (a broken link, not a slow host). wamd differences the first
+    # sample after a wait over the wall time, in which the arm moved only
+    # this far: it reads that tick's velocity low. A real arm does not wait:
+    # the pucks hold the last torque, and a host that stalls ~10 ms at a time destabilises
     # Table B.3's gains (J4: kp 500, kd 2.5, oscillating to 3-7 rad/s on a
     # 2-core machine without real-time scheduling, issue 15). The emulated
     # lab sets 1.5 of wamd's period, so that its tests measure our software,
@@ -338,6 +341,8 @@ class PuckEmulator(BackgroundService):
                  physics: SharedPhysics | None = None):
         self.bus = bus
         self.config = cfg = config or EmulatorConfig()
+        if cfg.host_paced_s is not None and not cfg.host_paced_s > 0:
+            raise ValueError(f"host_paced_s must be positive (s) or None (the wall clock), got {cfg.host_paced_s!r}")
         self.robot = load(cfg.arm)
         self.dof = self.robot.dof
         self.tx = PuckTransmission.from_description(self.robot.transmission)
@@ -787,7 +792,9 @@ class PuckEmulator(BackgroundService):
         """``now``, or the time the physics may run to while it waits for
         its host (``EmulatorConfig.host_paced_s``)."""
         lead = self.config.host_paced_s
-        if (lead is None or self._answered_at is None
+        # a broken link is not a slow host: unplugged, or with a fault injected, the arm
+        # lives on the wall clock under its last torques (what the fault tests promise about)
+        if (lead is None or self._answered_at is None or not self._bus_connected or self._faults.active
                 or self.pucks[SAFETY_MODULE].props["MODE"] != SafetyMode.ACTIVE):
             return now
         until = self._answered_at + lead

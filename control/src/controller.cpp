@@ -759,7 +759,7 @@ const VecN& Controller::tick(const VecN& q) {
     if (gap_) {
       if (gap_elapsed_ > 0) est_.update(q, gap_elapsed_);
       else est_.rebase(q);
-    } else if (refused_) {
+    } else if (refused_run_ > 0) {
       est_.update(q, (refused_run_ + 1) * cfg_.dt);
     } else {
       est_.update(q);
@@ -767,7 +767,7 @@ const VecN& Controller::tick(const VecN& q) {
     refused_ = false;
     refused_run_ = 0;
   } else {
-    if (refused_) ++refused_run_;
+    ++refused_run_;  // samples refused since the last accepted one
     refused_ = true;
     if (!(out_.faults & kFaultBadMeasurement)) {
       if (jumped >= 0)

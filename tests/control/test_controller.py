@@ -748,3 +748,22 @@ def test_a_tick_after_a_gap_differences_the_velocity_over_the_time_the_host_meas
         q = q - [3 * dt, 0, 0, 0]           # two ticks skipped; J1 back at -1 rad/s
         c.tick_after_gap(q, elapsed)
         assert c.output["qd"][0] == pytest.approx(expected)   # unknown interval: the last estimate
+
+
+def test_the_sample_after_a_refused_one_is_differenced_over_both_ticks(model):
+    """A non-finite encoder sample is refused (a latched bad measurement); the
+    next good one is two ticks from the last accepted, and the velocity reads
+    as the arm's, not twice it."""
+    cfg = wamctl.ControllerConfig()
+    cfg.estimator.kind = wamctl.Estimator.BACKWARD_EULER
+    cfg.table_guard = False
+    c = wamctl.Controller(model, cfg)
+    q = Q_BENT.copy()
+    c.reset(q)
+    c.tick(q)
+    q = q + [cfg.dt, 0, 0, 0]                        # J1 at 1 rad/s
+    c.tick(q)
+    c.tick(np.array([np.nan, q[1], q[2], q[3]]))     # refused
+    q = q + [2 * cfg.dt, 0, 0, 0]
+    c.tick(q)
+    assert c.output["qd"][0] == pytest.approx(1.0)

@@ -329,7 +329,7 @@ class Controller {
   VecN tmp_, tmp2_, tau_ff_, e_, ed_;
   bool gap_ = false;
   bool refused_ = false;  // the last sample was refused (bad measurement)
-  int refused_run_ = 0;    // ticks since the last accepted sample, less one
+  int refused_run_ = 0;    // samples refused since the last accepted one
   double gap_elapsed_ = 0;  // tick_after_gap's elapsed_s, for this tick
   int over_speed_ = 0;
   Vec3 p_, p_d_, v_d_, w_d_;
