@@ -86,6 +86,18 @@ def start_loop(host, gravity, cycles, **kw):
     return t, box
 
 
+def hold_activated(emu, host, gravity, cycles, **kw):
+    """Enumerate and initialise, run the host's hold loop for ``cycles``,
+    pressing Shift+Activate as it starts; the loop's result box."""
+    host.enumerate()
+    host.initialise()
+    t, box = start_loop(host, gravity, cycles=cycles, **kw)
+    time.sleep(0.05)
+    emu.pendant_activate()
+    t.join(timeout=20)
+    return box
+
+
 def wait_until(pred, timeout=3.0):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -157,12 +169,7 @@ def test_gravity_compensation_holds_the_arm_still(rig, gravity):
     """Pinocchio's g(q) sent as packed puck torques holds the MuJoCo arm at a
     pose away from the stops; with zero torque the same arm falls."""
     emu, host = rig(emu=dict(initial_q=MID, zeroed=True, held_until_active=True))
-    host.enumerate()
-    host.initialise()
-    t, box = start_loop(host, gravity, cycles=500)
-    time.sleep(0.05)
-    emu.pendant_activate()
-    t.join(timeout=20)
+    box = hold_activated(emu, host, gravity, 500)
     assert "error" not in box, box.get("error")
     log = box["log"]
     snap = emu.snapshot()
@@ -177,12 +184,7 @@ def test_gravity_compensation_holds_the_arm_still(rig, gravity):
 
 def test_without_compensation_the_arm_falls(rig, gravity):
     emu, host = rig(emu=dict(initial_q=MID, zeroed=True, held_until_active=True))
-    host.enumerate()
-    host.initialise()
-    t, box = start_loop(host, gravity, cycles=150, extra_torque=lambda q: -gravity.torque(q))
-    time.sleep(0.05)
-    emu.pendant_activate()
-    t.join(timeout=20)
+    hold_activated(emu, host, gravity, 150, extra_torque=lambda q: -gravity.torque(q))
     moved = np.max(np.abs(emu.snapshot().q - MID))
     assert moved > 0.05
 
@@ -324,12 +326,7 @@ def test_torque_above_tl2_is_a_torque_fault(rig, gravity):
 
 def _hold_then_stop_asking(emu, host, gravity):
     """Hold the activated arm for 100 cycles, then ask for nothing more."""
-    host.enumerate()
-    host.initialise()
-    t, box = start_loop(host, gravity, cycles=100)
-    time.sleep(0.05)
-    emu.pendant_activate()
-    t.join(timeout=20)
+    box = hold_activated(emu, host, gravity, 100)
     assert "error" not in box, box.get("error")
     snap = emu.snapshot()
     assert snap.safety_mode == SafetyMode.ACTIVE
