@@ -293,7 +293,6 @@ void Controller::clear_faults() {
 
 void Controller::reset(const VecN& q) {
   est_.reset(q);
-  refused_ = false;
   refused_run_ = 0;
   // a fresh start: the output reads the reset state, and the clock and
   // block count restart (a seeded episode repeats exactly)
@@ -764,11 +763,9 @@ const VecN& Controller::tick(const VecN& q) {
     } else {
       est_.update(q);
     }
-    refused_ = false;
     refused_run_ = 0;
   } else {
     ++refused_run_;  // samples refused since the last accepted one
-    refused_ = true;
     if (!(out_.faults & kFaultBadMeasurement)) {
       if (jumped >= 0)
         std::snprintf(fault_why_, sizeof fault_why_, "bad measurement: J%d moved %.4f rad in one tick, at most %.4f "

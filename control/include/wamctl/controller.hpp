@@ -328,7 +328,6 @@ class Controller {
   VecN q_des_, qd_des_, qdd_des_, qd_des_prev_;
   VecN tmp_, tmp2_, tau_ff_, e_, ed_;
   bool gap_ = false;
-  bool refused_ = false;  // the last sample was refused (bad measurement)
   int refused_run_ = 0;    // samples refused since the last accepted one
   double gap_elapsed_ = 0;  // tick_after_gap's elapsed_s, for this tick
   int over_speed_ = 0;
