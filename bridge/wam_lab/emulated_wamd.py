@@ -27,7 +27,7 @@ from wam_bridge.can_transport import open_bus
 from wam_bridge.wamd import Wamd, WamdConfig, free_udp_port
 
 from .process_proxy import ProcessOptions, ProcessProxy
-from .puck_emulator import EmulatorConfig, PuckEmulator
+from .puck_emulator import HOST_PACE_PERIODS, EmulatorConfig, PuckEmulator
 
 
 class PuckEmulatorServer:
@@ -101,7 +101,7 @@ class EmulatedWamd:
         self.config = config or EmulatedWamdConfig()
         # a reply later than wamd's period could be read as the next tick's
         rate = self.config.wamd.rate_hz
-        paced = 1.5 / rate if self.config.host_paced else self.config.emulator.host_paced_s
+        paced = HOST_PACE_PERIODS / rate if self.config.host_paced else self.config.emulator.host_paced_s
         self.config.emulator = dataclasses.replace(self.config.emulator, reply_deadline_s=0.8 / rate,
                                                    host_paced_s=paced)
         p_emu, p_wamd = free_udp_port(), free_udp_port()

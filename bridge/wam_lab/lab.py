@@ -67,7 +67,7 @@ from .hand.mujoco_model import MujocoHandModel
 from .natnet_emulator import EmulatorConfig as NatNetConfig
 from .natnet_emulator import NatNetEmulator, Scene, SceneRigidBody
 from .physics import ScenePhysics
-from .puck_emulator import EmulatorConfig as PuckConfig
+from .puck_emulator import HOST_PACE_PERIODS, EmulatorConfig as PuckConfig
 from .puck_emulator import PuckEmulator
 from .scene_index import SceneIndex
 
@@ -203,17 +203,11 @@ class EmulatedLab:
 
     def _host_pace(self) -> float | None:
         """How far the physics may run past the host's last answered tick
-        (``EmulatorConfig.host_paced_s``): 1.5 periods of the wamd the lab
-        starts itself, or of the period the reply deadline is set for (0.8 of
-        it) for a host started apart; None leaves it wall-clock (also with no
-        deadline: the host's period is then unknown)."""
-        if not self.config.host_paced:
-            return None
-        rate = self.config.wamd_options.get("rate_hz", 500.0) if self.config.with_wamd else None
-        if rate:
-            return 1.5 / float(rate)
-        deadline = self.config.reply_deadline_s
-        return 1.5 * deadline / 0.8 if deadline else None
+        (``EmulatorConfig.host_paced_s``): ``HOST_PACE_PERIODS`` of the
+        host's period, which the reply deadline is 0.8 of; None leaves it
+        wall-clock (also with no deadline: the host's period is then unknown)."""
+        deadline = self._reply_deadline()
+        return HOST_PACE_PERIODS * deadline / 0.8 if self.config.host_paced and deadline else None
 
     def start(self) -> "EmulatedLab":
         if self._started:

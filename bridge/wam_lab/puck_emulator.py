@@ -176,6 +176,11 @@ class SharedPhysics(Protocol):
         """Advance the scene to wall-clock ``now`` (under its lock)."""
 
 
+#: How many of the host's periods the physics runs past its last answered
+#: request before it waits (``EmulatorConfig.host_paced_s`` = this / rate).
+HOST_PACE_PERIODS = 1.5
+
+
 @dataclass
 class EmulatorConfig:
     """The emulated arm. Times are wall-clock seconds."""
@@ -215,7 +220,7 @@ class EmulatorConfig:
     # the pucks hold the last torque, and a host that stalls ~10 ms at a time destabilises
     # Table B.3's gains (J4: kp 500, kd 2.5, oscillating to 3-7 rad/s on a
     # 2-core machine without real-time scheduling, issue 15). The emulated
-    # lab sets 1.5 of wamd's period, so that its tests measure our software,
+    # lab sets HOST_PACE_PERIODS of wamd's period, so that its tests measure our software,
     # not the machine's scheduler; the waits are counted (host_pauses, their
     # time in lag_s). None: wall-clock physics, as the real arm.
     host_paced_s: float | None = None

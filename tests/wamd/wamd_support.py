@@ -9,7 +9,7 @@ import numpy as np
 from wam_bridge import udp_protocol as up
 from wam_bridge.client import ClientConfig, WamUdpClient
 from wam_lab.emulated_wamd import puck_emulator_process
-from wam_lab.puck_emulator import EmulatorConfig
+from wam_lab.puck_emulator import HOST_PACE_PERIODS, EmulatorConfig
 from wam_bridge.wamd import Wamd, WamdConfig, free_udp_port
 
 HOME = np.array([0.0, -2.0, 0.0, 3.13])
@@ -40,7 +40,7 @@ class Rig:
         emu.timestep = 0.001  # 1 kHz physics: half the CPU of the default, still twice the control rate
         # the arm's world waits for a wamd that misses ticks, as the emulated lab's (EmulatorConfig.host_paced_s)
         if emu.host_paced_s is None:
-            emu.host_paced_s = 1.5 / float(wamd_kw.get("rate_hz", 500))
+            emu.host_paced_s = HOST_PACE_PERIODS / float(wamd_kw.get("rate_hz", 500))
         self.emu = puck_emulator_process(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}", emu).start()
         wamd_kw.setdefault("wait_active_s", 10.0)
         wamd_kw.setdefault("can_timeout_ticks", 250)
