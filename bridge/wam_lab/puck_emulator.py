@@ -546,12 +546,13 @@ class PuckEmulator(BackgroundService):
             self.pendant_activate()
         counts = self._counts(now)
         stalled = self._faults.stalled() if self._faults.active else ()
-        out = [can.Message(arbitration_id=self._reply_ids[i], is_extended_id=False, check=False,
-                           data=encode_packed_position(position_mod22(int(counts[i]))))
-               for i in range(len(pucks)) if i + 1 not in stalled]
         if self._too_late(msg):   # checked again: this thread may lose the processor in between
             self._late_requests += 1
             return True
+        counts = self._read_out(counts)   # only a reply that goes out carries a glitch
+        out = [can.Message(arbitration_id=self._reply_ids[i], is_extended_id=False, check=False,
+                           data=encode_packed_position(position_mod22(int(counts[i]))))
+               for i in range(len(pucks)) if i + 1 not in stalled]
         self._transmit(out)
         self._answered_at = now
         return True
@@ -891,7 +892,11 @@ class PuckEmulator(BackgroundService):
         if now is not None and self._t_state is not None and not self._held:
             ahead = min(max(now - self._t_state, 0.0), self.config.max_catch_up_s)
             q = q + self.data.qvel[self._vadr] * ahead
-        counts = np.floor(self._j2pp @ q + self._offset)
+        return np.floor(self._j2pp @ q + self._offset)
+
+    def _read_out(self, counts: np.ndarray) -> np.ndarray:
+        """``counts`` as one position reply reads them out: through an injected
+        :class:`EncoderGlitch`, which each call spends one reply of."""
         return self._faults.glitch(counts) if self._faults.active else counts
 
     # ------------------------------------------------------------------
@@ -972,7 +977,7 @@ class PuckEmulator(BackgroundService):
                     self._armed_auto_activate = False
                     self.pendant_activate()
             if self._sample is None:
-                self._sample = self._counts(now)
+                self._sample = self._read_out(self._counts(now))
             counts = int(self._sample[p.node - 1])
             self._send(Frame(reply_id(p.node, Group.POSITION_REPLY), encode_packed_position(position_mod22(counts))))
             return
@@ -992,7 +997,7 @@ class PuckEmulator(BackgroundService):
         if p.is_safety and name == "PEN":
             return self._pen()
         if not p.is_safety and name == "P":
-            return int(self._counts(now)[p.node - 1])
+            return int(self._read_out(self._counts(now))[p.node - 1])
         return int(p.props.get(name, 0))
 
     def _reset_puck(self, p: _Puck, why: str) -> None:

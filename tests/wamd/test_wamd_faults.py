@@ -116,8 +116,12 @@ def test_an_encoder_glitch_is_refused_and_the_arm_does_not_move(rig):
     """One reply 30000 counts off on puck 2 (J2/J3's differential: tenths of a
     radian): refused, the tick skipped. Without the check the glitched sample
     passed the limit or speed check, latched a hold there, and the hold drove
-    the arm towards it."""
-    d = _holds_through(rig, F.EncoderGlitch(puck=2, counts=30000, replies=1))
+    the arm towards it. A glitched reply that reaches wamd after its tick is a
+    missed tick, not a sample: then the next reply is glitched, up to three."""
+    for _ in range(3):
+        d = _holds_through(rig, F.EncoderGlitch(puck=2, counts=30000, replies=1))
+        if d["implausible_samples"] or not d["can_misses"]:
+            break
     assert d["implausible_samples"] == 1, d
     assert any("refused an encoder sample: J" in ln for ln in rig.wamd.stderr_lines), rig.wamd.stderr_lines[-5:]
 
