@@ -213,6 +213,25 @@ def test_gains_over_udp_are_confirmed_and_refused_above_the_maxima(arm):
     arm.set_gains(kp, ki, kd)
 
 
+def test_a_read_after_a_command_is_that_long_of_wamds_time_under_it_whenever_the_host_comes(arm):
+    """ticks(after_command_s): the ticks since the last read, up to 0.1 s of
+    wamd's time after the first tick under the last command, however long the
+    host took to come back (the real environment's step); the later ones are
+    the next read's, none lost, none twice."""
+    arm.ticks()
+    arm.hold()
+    time.sleep(0.25)                                            # the host busy past the step
+    log = arm.ticks(0.1)
+    # the hold's first 0.1 s (50 ticks at 500 Hz), after the few ticks before its first one
+    assert 45 <= len(log) <= 60 and log.t[-1] - log.t[0] < 0.12, (len(log), log.t[-1] - log.t[0])
+    rest = arm.ticks()
+    assert rest.t[0] - log.t[-1] == pytest.approx(arm.dt, abs=0.5 * arm.dt)   # continues at the next tick
+    assert rest.t[-1] - log.t[-1] > 0.1                                   # the 0.25 s the host slept
+    assert np.all(np.diff(np.concatenate([log.block, rest.block])) >= 1)
+    with pytest.raises(CommandRefusedError, match="after_command_s must be finite and positive"):
+        arm.ticks(0.0)
+
+
 def test_a_refused_command_raises_and_the_arm_holds(arm):
     q = arm.measure()
     with pytest.raises(CommandRefusedError, match="refused"):

@@ -99,6 +99,7 @@ class WamdArm:
         self.clock = ClockMap(1e9, ClockMapConfig(block=50))
         self._latest: RichFeedback | None = None
         self._cursor: int | None = None       # wamd time (ns) from which the next run() returns
+        self._commanded: int | None = None    # wamd time (ns) of the first tick under the last command
         self._torque: np.ndarray | None = None
         self._sent = 0                        # arm commands sent by this interface
         try:
@@ -128,6 +129,7 @@ class WamdArm:
             self.client.close()
             raise
         self._cursor = self._latest.time_ns + self._tick_ns // 2
+        self._commanded = self._cursor
         # wamd counts every arm command it took or refused; ours are the
         # ones counted from here on
         self._count0 = self._latest.commands_accepted + self._latest.commands_rejected
@@ -229,7 +231,7 @@ class WamdArm:
         # the first packet counting them is the first tick under the commands
         first = next((p for p in self._rich if p.block > base.block and self._counted(p) >= want), self._latest)
         refused = first.commands_rejected - base.commands_rejected
-        self._cursor = first.time_ns - self._tick_ns // 2
+        self._cursor = self._commanded = first.time_ns - self._tick_ns // 2
         if refused:
             raise CommandRefusedError(f"wamd refused the command ({cmds[-1].mode.name}); its log says why")
 
@@ -403,13 +405,28 @@ class WamdArm:
         (:func:`~.motion.move_to`)."""
         return move_to(self, q, v_max, a_max, arrival)
 
-    def ticks(self) -> ArmLog:
+    def ticks(self, after_command_s: float | None = None) -> ArmLog:
         """Every tick received since the last :meth:`ticks` or :meth:`run`
         (none skipped, none twice), waiting for one if none has come; the
-        next :meth:`run` starts after them."""
-        self._wait_ticks(lambda: bool(self._rich))
-        pkts, self._rich = self._rich, []
-        self._cursor = max(self._cursor, pkts[-1].time_ns + self._tick_ns // 2)
+        next :meth:`run` starts after them.
+
+        With ``after_command_s``: those up to that much of wamd's time after
+        the first tick under the last command, waiting for them (the later
+        ones are the next read's). A step of the arm's own time, as a
+        simulation's step is, however long the host took to send the command
+        or to come back for its feedback."""
+        if after_command_s is None:
+            self._wait_ticks(lambda: bool(self._rich))
+            pkts, self._rich = self._rich, []
+            self._cursor = max(self._cursor, pkts[-1].time_ns + self._tick_ns // 2)
+            return self._log(pkts)
+        if not np.isfinite(after_command_s) or after_command_s <= 0:
+            raise CommandRefusedError(f"ticks: after_command_s must be finite and positive, got {after_command_s!r}")
+        end = self._commanded + int(round(after_command_s / self._dt)) * self._tick_ns
+        self._wait_ticks(lambda: self._latest.time_ns >= end, extra=after_command_s)
+        pkts = [p for p in self._rich if p.time_ns < end]
+        self._rich = [p for p in self._rich if p.time_ns >= end]
+        self._cursor = max(self._cursor, end)
         return self._log(pkts)
 
     # ---- lifecycle
