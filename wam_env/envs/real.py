@@ -27,9 +27,12 @@ What one step does
    refused locally is not sent and wamd is told to hold; one refused by wamd
    is not run: either way the arm stops along its path, as on a refusal in
    simulation, and ``info["command_refused"]`` says why.
-2. The step lasts its wall-clock duration (0.1 s at 10 Hz, on absolute
-   deadlines) while the arm's receive thread captures every tick's feedback
-   (wamd's rich feedback); they become ``info["controller_ticks"]`` with the
+2. The step lasts 0.1 s (at 10 Hz) of the arm's time: it returns once wamd
+   has run that long under the step's command, by wamd's clock, as a
+   simulated step runs its ticks; the host's own time between steps (the
+   policy, the observation) is the last move running on. Meanwhile the arm's
+   receive thread captures every tick's feedback (wamd's rich feedback);
+   they become ``info["controller_ticks"]`` with the
    sim's keys (``t`` is (block − block at reset) × wamd's measured period;
    ``mode`` is wamd's mode of each tick as ``wamctl.Mode``), and
    ``info["faults"]`` is the step's fault bits (the controller's as in the
@@ -344,8 +347,10 @@ class WAMRealEnv(WAMEnv):
     def _connect_natnet(self) -> None:
         b = self.backend
         host, port = parse_address(b.natnet)
+        # (host time, frame, its observation or None, the error observing it raised or None)
         self._frames: collections.deque = collections.deque(maxlen=10000)
         self._frames_lock = threading.Lock()
+        self._observing: str | None = None    # the trackable each frame is observed for as it comes
         try:
             self._natnet = NatNetClient(NatNetClientConfig(server_address=host, command_port=port,
                                                            local_address=b.natnet_local, multicast=b.natnet_multicast,
@@ -358,11 +363,18 @@ class WAMRealEnv(WAMEnv):
     def _on_frame(self, frame) -> None:
         # stamped when the cameras exposed it (Motive's clock mapped to ours), or else on arrival;
         # frames come on the client's thread from inside connect(), before self._natnet is set,
-        # and until close() has stopped it
+        # and until close() has stopped it. Observed here, as they come (eqs. 3.14-3.18, ~3 ms a
+        # frame): while the step waits for its ticks, not after them, in the host's time between steps
         client = self._natnet
         seen = client.seen_at(frame) if client is not None else None
         with self._frames_lock:
-            self._frames.append((time.monotonic() if seen is None else seen, frame))
+            name, obs, err = self._observing, None, None
+            if name is not None and client is not None:
+                try:
+                    obs = self.pipeline.observe(frame, client.model_definitions, only=[name])
+                except Exception as e:       # raised by the step that takes the frame, as if observed there
+                    err = e
+            self._frames.append((time.monotonic() if seen is None else seen, frame, obs, err))
 
     def close(self):
         if self.wamd_arm is not None:
@@ -390,11 +402,13 @@ class WAMRealEnv(WAMEnv):
             raise RealBackendError(f"the BarrettHand stopped answering: {type(e).__name__}: {e}") from e
 
     # ------------------------------------------------------------------ feedback
-    def _read_ticks(self) -> dict[str, np.ndarray]:
-        """Every tick since the last read (waiting for one if none came) as
-        the sim's controller record; their fault bits go to :attr:`_step_faults`."""
+    def _read_ticks(self, after_command_s: float | None = None) -> dict[str, np.ndarray]:
+        """Every tick since the last read (waiting for one if none came; with
+        ``after_command_s``, up to that long after the last command's first
+        tick, by wamd's clock) as the sim's controller record; their fault
+        bits go to :attr:`_step_faults`."""
         try:
-            log = self.wamd_arm.ticks()
+            log = self.wamd_arm.ticks(after_command_s)
         except BridgeError as e:
             raise RealBackendError(f"wamd at {self.backend.wamd} stopped sending feedback: {e}") from e
         return self._ticks(log)
@@ -440,7 +454,11 @@ class WAMRealEnv(WAMEnv):
                                   marker_error=tr.marker_error[-1:])
             return TrackingFrames(t=np.array([self._now()]), frame_updated=np.zeros(1, bool),
                                   raw_markers=last.raw_markers[-1:], trackables=(held,))
-        obs = [(t, self.pipeline.observe(f, models, only=[name])) for t, f in frames]
+        obs = []
+        for t, f, o, err in frames:
+            if err is not None:
+                raise err
+            obs.append((t, o if o is not None else self.pipeline.observe(f, models, only=[name])))
         F = len(obs)
         k = len(self.marker_base[name])
         pos, quat = np.full((F, 3), np.nan), np.full((F, 4), np.nan)
@@ -575,6 +593,8 @@ class WAMRealEnv(WAMEnv):
         name = self._object
         self._held_pose = None
         self._last_frames = None
+        with self._frames_lock:
+            self._observing = name
         self._take_frames()
         self._hand_worker.take_samples()
         ticks = self._read_ticks()
@@ -612,7 +632,6 @@ class WAMRealEnv(WAMEnv):
         self._reset_info(info)
         info["experiment"] = self._experiment_info()
         self._last_obs = obs
-        self._deadline = time.monotonic()
         return obs, info
 
     def _put_object(self, name: str | None, rng: np.random.Generator, pose: tuple | None = None, *,
@@ -704,11 +723,12 @@ class WAMRealEnv(WAMEnv):
         cfg = self.cfg
         self._hand_worker.set_target(0.5 * (a[-2] + 1.0) * self._closed, 0.5 * (a[-1] + 1.0) * self._spread_max)
         refused = self._command_arm(a)
-        # the step's wall-clock duration, on absolute deadlines (a late step does not shorten the next)
-        self._deadline = max(self._deadline + cfg.dt, time.monotonic())
-        time.sleep(max(0.0, self._deadline - time.monotonic()))
+        # the step is cfg.dt of the arm's time under its command, as in simulation: the move's
+        # reference ends the step where the simulation's does, and the next step's base with it
+        # (_step_base; on wall-clock deadlines the host's own time per step, 5-15 ms, came out of
+        # the move's, and the base's bound cut in on nearly every step)
         self._step_faults = 0
-        ticks = self._read_ticks()
+        ticks = self._read_ticks(cfg.dt)
         self._absorb(ticks)
         frames = self._frames_record(self._take_frames())
         self._time += cfg.dt
