@@ -106,3 +106,25 @@ def test_the_deadband_shortens_an_error_without_a_jump_at_its_edge():
 def test_script_parameters_out_of_range_are_refused_naming_the_field(field, value):
     with pytest.raises(ValueError, match=f"ScriptParameters.{field} must be"):
         ScriptParameters(**{field: value})
+
+
+def test_the_squeeze_is_judged_from_two_readings_of_the_hand_not_from_a_step_without_one():
+    """The real hand's moves block until they end and are read back then
+    (WAMGraspReal-v0: a step without a new reading has no ``info["hand"]``).
+    Fingers that read the same because nothing was read are not stopped on
+    the object: only a second reading that agrees sets the squeeze (before,
+    the cylinder's grasp set its squeeze from the open hand's stale reading
+    and opened the hand)."""
+    env = gym.make("WAMGrasp-v0", objects="cylinder")
+    policy = ScriptedGrasp(env.unwrapped)
+    obs, info = env.reset(seed=0)
+    policy.reset(info)
+    while policy.phase != "close":
+        obs, _, _, _, info = env.step(policy(obs, info))
+    unread = {k: v for k, v in info.items() if k != "hand"}
+    for _ in range(6):                                   # the hand closing, nothing read back
+        policy(obs, unread)
+    assert policy.grasp == 1.0
+    policy(obs, info)                                    # a reading, as still as the last one: stopped
+    assert policy.grasp < 1.0
+    env.close()
