@@ -8,7 +8,9 @@ An episode of the real test bed (``WAMGraspReal-v0``) is re-simulated in its
 simulation twin (``WAMGrasp-v0``, the same task and settings): started where
 the real one began (the arm's first recorded joints, ``arm_q``; the object
 where the cameras saw it at the start, its nominal mass and friction) and
-stepped with the same actions. What differs is the divergence of the two
+stepped with the same actions, each step as long as the real one ran (from
+its command to the next: the host's time between steps, when the last move
+runs on and the hand goes on closing, included). What differs is the divergence of the two
 paths (issue 15, item 5): per joint over time, and of the object's pose (the
 recorded tracked pose against the simulation's) — a table, and with
 ``--rerun FILE`` both overlaid in one Rerun recording.
@@ -120,6 +122,15 @@ def _tracked_object(tracking: TrackingFrames, name: str) -> tuple[np.ndarray, np
     return tracking.t[keep], tr.position[keep], matrix_from_quat(wxyz_to_xyzw(tr.quaternion[keep]))
 
 
+def real_step_frames(step_t: np.ndarray, mocap_hz: float) -> np.ndarray:
+    """How many mocap frames each step of a real episode lasted, but its last:
+    from its command to the next one's (its record's time, the last tick of
+    its window, is that long after the last step's, whatever its window),
+    rounded on the episode's clock so that the rounding does not add up."""
+    frames = np.round(np.asarray(step_t, float) * mocap_hz)
+    return np.maximum(np.diff(frames), 1).astype(int)
+
+
 def _first_move(ticks: ControllerTicks, threshold: float = 1e-4) -> float | None:
     """The time (s) of the first tick whose reference has left the first one's (rad); None: it never moves."""
     moved = np.flatnonzero(np.abs(ticks.qdes - ticks.qdes[0]).max(axis=1) > threshold)
@@ -150,7 +161,7 @@ def sim_twin(cmds: ReplayCommands, ep) -> tuple[ReplayCommands, str]:
     yaw = float(np.arctan2(R[0, 1, 0], R[0, 0, 0]))
     options = {"object": name, "object_pose": (float(p[0, 0]), float(p[0, 1]), yaw),
                "object_mass": spec.nominal_mass, "object_friction": spec.nominal_friction,
-               "arm_q": ep.ticks.q[0].tolist()}
+               "arm_q": ep.ticks.qdes[0].tolist()}
     kwargs = {k: v for k, v in cmds.env_kwargs.items() if k not in REAL_ONLY_KWARGS}
     return replace(cmds, env_id=SIM_TWIN[cmds.env_id], env_module="wam_env", env_kwargs=kwargs,
                    reset_options=options), name
@@ -217,7 +228,10 @@ def resimulate(experiment_id: int | str, db: Any = None, *, record: bool = False
         object_pose(info)
         steps = 0
         done = False
-        for a in cmds.actions:
+        lasting = real_step_frames(episode.steps.t, env.unwrapped.cfg.mocap_hz) if real is not None else None
+        for k, a in enumerate(cmds.actions):
+            if lasting is not None and k < len(lasting):
+                env.unwrapped.set_next_step_duration(lasting[k] / env.unwrapped.cfg.mocap_hz)
             _obs, _r, term, trunc, info = env.step(a)
             steps += 1
             if (tk := _ticks_of(info)) is not None:

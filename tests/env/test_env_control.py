@@ -141,6 +141,23 @@ def test_a_step_adds_to_the_last_target_but_never_winds_it_up_ahead_of_a_lagging
     np.testing.assert_allclose(u._step_base(base, goal, base), base + 0.3 * delta)           # not moved at all
 
 
+def test_a_step_can_be_told_to_last_as_long_as_a_real_one_did():
+    """set_next_step_duration (a real episode's twin, wam db resim): the next
+    step runs that long (whole mocap frames), the one after it dt again; the
+    task's clock counts a step either way."""
+    env, _ = _reach()
+    u = env.unwrapped
+    a = np.zeros(env.action_space.shape)
+    u.set_next_step_duration(0.234)
+    _, _, _, _, info = env.step(a)
+    assert len(info["controller_ticks"]["t"]) == 115             # 23 frames of 5 ticks at 500 Hz
+    assert len(info["tracking"].t) == 23
+    _, _, _, _, info = env.step(a)
+    assert len(info["controller_ticks"]["t"]) == u.cfg.ticks_per_step
+    with pytest.raises(ValueError, match="seconds must be finite and positive"):
+        u.set_next_step_duration(0.0)
+
+
 def test_out_of_range_actions_are_clipped_like_gymnasiums_clipaction():
     a_big = np.array([5.0, -3.0, 2.0, 9.0, 4.0, -7.0])
     runs = []

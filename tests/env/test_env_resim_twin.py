@@ -110,3 +110,16 @@ def _record_real_like_episode(db, info) -> int:
         rec.write(EnvSteps.single(0.15 + 0.1 * s, a, 0.0, False, False, {"observation": np.zeros(3)}))
     rec.end(wam_gad.Outcome.ABORTED)
     return rec.experiment_id
+
+
+def test_each_twin_step_lasts_as_long_as_the_real_one_ran_rounded_without_adding_up():
+    """A real step's record is stamped at the last tick of its window, one
+    step's time after its command: the differences are the times from each
+    command to the next (the host's time between steps included), in mocap
+    frames, rounded on the episode's clock."""
+    from wam_env.resim import real_step_frames
+    t = np.array([0.198, 0.316, 0.434, 0.552, 0.90])
+    frames = real_step_frames(t, 100.0)
+    np.testing.assert_array_equal(frames, [12, 11, 12, 35])
+    assert frames.sum() == round(0.90 * 100) - round(0.198 * 100)    # no rounding error accumulates
+    np.testing.assert_array_equal(real_step_frames(np.array([0.1, 0.1, 0.2]), 100.0), [1, 10])   # at least a frame

@@ -163,6 +163,7 @@ class WAMSimEnv(WAMEnv):
         self._q_ref = q_meas.copy()
         self._q_meas, self._qd_est = q_meas, np.zeros(self.n)
         self._time = 0.0
+        self._next_frames: int | None = None
         self._needs_reset = False
         self._cart_axis: int | None = None
         frames = self._track(np.array([0.0]), None)
@@ -224,8 +225,10 @@ class WAMSimEnv(WAMEnv):
         # hand: absolute targets (finger inner joints; spread), reached at the hand's speed
         self.hand_servo.command(0.5 * (a[-2] + 1.0) * self._closed, 0.5 * (a[-1] + 1.0) * self._spread_max)
         refused = self._command_arm(a)
-        ticks, faults, frames, diverged = self._run_step()
-        self._time += cfg.dt
+        F = self._next_frames or cfg.ticks_per_step // cfg.ticks_per_frame
+        self._next_frames = None
+        ticks, faults, frames, diverged = self._run_step(F)
+        self._time += F / cfg.mocap_hz
         info: dict[str, Any] = {"controller_ticks": ControllerTicks(**ticks), "tracking": frames,
                                 "command_refused": refused,
                                 "faults": int(np.bitwise_or.reduce(faults)) if len(faults) else 0,
@@ -247,14 +250,24 @@ class WAMSimEnv(WAMEnv):
             self.render()
         return obs, reward, terminated, bool(diverged), info
 
-    def _run_step(self) -> tuple[dict, np.ndarray, TrackingFrames, bool]:
-        """The step's control ticks, cut at the mocap frames so that the
-        object's pose is taken at 100 Hz, with the hand's set-point loop
-        between frames: one call into C++ (measure, control, command,
-        physics; wamctl.sim.run_frames)."""
+    def set_next_step_duration(self, seconds: float) -> None:
+        """The next step runs ``seconds`` of simulated time (whole mocap
+        frames, at least one) instead of ``dt``; the task's own clock (the
+        hold time) still counts it as one step. For a real episode's twin
+        (:func:`wam_env.resim.resimulate`): a real step's move runs from its
+        command until the next one comes, the host's time between steps
+        included, and the hand closes over all of it."""
+        if not np.isfinite(seconds) or seconds <= 0:
+            raise ValueError(f"set_next_step_duration: seconds must be finite and positive, got {seconds!r}")
+        self._next_frames = max(1, int(round(seconds * self.cfg.mocap_hz)))
+
+    def _run_step(self, F: int) -> tuple[dict, np.ndarray, TrackingFrames, bool]:
+        """The step's control ticks, ``F`` mocap frames of them, cut at the
+        frames so that the object's pose is taken at 100 Hz, with the hand's
+        set-point loop between frames: one call into C++ (measure, control,
+        command, physics; wamctl.sim.run_frames)."""
         cfg = self.cfg
         tpf = cfg.ticks_per_frame
-        F = cfg.ticks_per_step // tpf
         name = self._object
         qa = self.index.object_qpos[name] if name else -1
         run = wamctl.sim.run_frames(self.controller, self.arm.plant, tpf, F, 1.0 / cfg.mocap_hz, self.hand_servo, qa)
