@@ -192,7 +192,8 @@ def grasp_agreement(objects: tuple[str, ...], seeds: int, keep_db: str | None = 
         with wam_gad.Database(db) as d:
             for r in rows:
                 # the real step's length, command to command (dt and the host's time between steps)
-                r["step_s"] = float(np.median(np.diff(d.load_episode(r["experiment"]).steps.t)))
+                gaps = np.diff(d.load_episode(r["experiment"]).steps.t)
+                r["step_s"] = float(np.median(gaps)) if len(gaps) else float("nan")
                 for twin, overrides in (("twin", {}), ("twin_wamd", {"controller": "wamd"})):
                     res = resimulate(r["experiment"], d, record=True, env_overrides=overrides)
                     outcome = d.experiment(res.replay_experiment_id).outcome

@@ -6,7 +6,7 @@ and its new joint trajectory compared with the stored one. ``wam db resim``.
 
 An episode of the real test bed (``WAMGraspReal-v0``) is re-simulated in its
 simulation twin (``WAMGrasp-v0``, the same task and settings): started where
-the real one began (the arm's first recorded joints, ``arm_q``; the object
+the real one began (the reference its arm held at its first tick, ``arm_q``; the object
 where the cameras saw it at the start, its nominal mass and friction) and
 stepped with the same actions, each step as long as the real one ran (from
 its command to the next: the host's time between steps, when the last move
@@ -126,7 +126,8 @@ def real_step_frames(step_t: np.ndarray, mocap_hz: float) -> np.ndarray:
     """How many mocap frames each step of a real episode lasted, but its last:
     from its command to the next one's (its record's time, the last tick of
     its window, is that long after the last step's, whatever its window),
-    rounded on the episode's clock so that the rounding does not add up."""
+    rounded on the episode's clock so that the rounding does not add up
+    (but for a step shorter than half a frame, which runs one)."""
     frames = np.round(np.asarray(step_t, float) * mocap_hz)
     return np.maximum(np.diff(frames), 1).astype(int)
 

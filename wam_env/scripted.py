@@ -240,7 +240,7 @@ class ScriptedGrasp:
                 # the object (stalled) or the descent timed out, where the tool is
                 self._hold_at = grasp_at.copy() if reached and self.p.hold_at_grasp_point else tool.copy()
                 self._fingers_prev = o[2 * n + 9:2 * n + 12].copy()
-                self._read_at = 0.0
+                self._unread = 0
             return a
         if self.phase == "close":
             # close: the hand stops each finger on the object (the env's
@@ -250,13 +250,14 @@ class ScriptedGrasp:
             margin = self.p.squeeze_margin(self.name)
             # judged from two readings of the hand: a step that brought none (the real hand's
             # blocking moves, read back when they end; info without "hand") says nothing of its motion
+            self._unread += 1
             if "hand" in info:
-                since = self.t_phase - self._read_at
+                since = self._unread * self.dt          # steps since the last reading (in simulation: one)
                 if margin is not None and self.grasp == 1.0 and self.t_phase > 3 * self.dt:
                     if np.all(np.abs(fingers - self._fingers_prev) / since < self.p.stall_rate):
                         target = float(np.mean(fingers)) + margin
                         self.grasp = float(np.clip(2.0 * target / self.closed - 1.0, -1.0, 1.0))
-                self._fingers_prev, self._read_at = fingers.copy(), self.t_phase
+                self._fingers_prev, self._unread = fingers.copy(), 0
             a = self._move(tool, self._hold_at, self.grasp)
             if self.t_phase >= self.p.close_time:
                 self._next("lift")

@@ -152,8 +152,10 @@ def test_a_step_can_be_told_to_last_as_long_as_a_real_one_did():
     _, _, _, _, info = env.step(a)
     assert len(info["controller_ticks"]["t"]) == 115             # 23 frames of 5 ticks at 500 Hz
     assert len(info["tracking"].t) == 23
+    assert info["ground_truth"]["time"] == pytest.approx(0.23)
     _, _, _, _, info = env.step(a)
     assert len(info["controller_ticks"]["t"]) == u.cfg.ticks_per_step
+    assert info["tracking"].t[0] == pytest.approx(0.24)              # the camera's clock carries on
     with pytest.raises(ValueError, match="seconds must be finite and positive"):
         u.set_next_step_duration(0.0)
 

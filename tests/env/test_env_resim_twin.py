@@ -31,7 +31,7 @@ YAW = 0.7                               # rad, the box as the cameras saw it
 
 def test_a_real_episode_is_re_simulated_in_its_twin_and_its_divergence_reported(tmp_path, capsys):
     """``wam db resim`` on a real-path episode (issue 15, item 5): re-run in
-    ``WAMGrasp-v0`` from where it began (the arm's first recorded joints, the
+    ``WAMGrasp-v0`` from where it began (the arm's first recorded reference, the
     object where the cameras saw it) with the same actions; the joints'
     divergence and the object's, as a table, JSON and a Rerun overlay."""
     path = tmp_path / "gad.sqlite"

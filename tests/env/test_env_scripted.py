@@ -121,10 +121,17 @@ def test_the_squeeze_is_judged_from_two_readings_of_the_hand_not_from_a_step_wit
     policy.reset(info)
     while policy.phase != "close":
         obs, _, _, _, info = env.step(policy(obs, info))
+    for _ in range(3):                                   # closing: the fingers on their way
+        obs, _, _, _, info = env.step(policy(obs, info))
+    fingers = obs["observation"][17:20]
+    assert 0.2 < fingers.min() and policy.grasp == 1.0, fingers
     unread = {k: v for k, v in info.items() if k != "hand"}
-    for _ in range(6):                                   # the hand closing, nothing read back
+    for _ in range(6):                                   # the hand still closing, nothing read back
         policy(obs, unread)
     assert policy.grasp == 1.0
-    policy(obs, info)                                    # a reading, as still as the last one: stopped
-    assert policy.grasp < 1.0
+    policy(obs, info)                                    # a reading: they moved since the last one
+    assert policy.grasp == 1.0
+    policy(obs, info)                                    # another, the same: stopped there
+    assert policy.grasp == pytest.approx(2 * (fingers.mean() + policy.p.squeeze_margin("cylinder"))
+                                         / policy.closed - 1)
     env.close()

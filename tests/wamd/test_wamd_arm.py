@@ -222,12 +222,13 @@ def test_a_read_after_a_command_is_that_long_of_wamds_time_under_it_whenever_the
     arm.hold()
     time.sleep(0.25)                                            # the host busy past the step
     log = arm.ticks(0.1)
-    # the hold's first 0.1 s (50 ticks at 500 Hz), after the few ticks before its first one
-    assert 45 <= len(log) <= 60 and log.t[-1] - log.t[0] < 0.12, (len(log), log.t[-1] - log.t[0])
+    first = (arm._commanded - arm._t0_ns) * 1e-9 + arm.dt / 2   # the hold's first tick, on the log's clock
+    under = log.t >= first - 1e-6
+    assert 0.1 - 3 * arm.dt <= log.t[-1] - first < 0.1, log.t[-1] - first   # its first 0.1 s (a tick may be missed)
+    assert 45 <= under.sum() <= 50
     rest = arm.ticks()
-    assert rest.t[0] - log.t[-1] == pytest.approx(arm.dt, abs=0.5 * arm.dt)   # continues at the next tick
-    assert rest.t[-1] - log.t[-1] > 0.1                                   # the 0.25 s the host slept
-    assert np.all(np.diff(np.concatenate([log.block, rest.block])) >= 1)
+    assert rest.t[0] >= first + 0.1 - 1e-6 and rest.t[-1] - first > 0.2    # the rest of the 0.25 s the host slept
+    assert np.all(np.diff(np.concatenate([log.block, rest.block])) >= 1)   # none twice, in order
     with pytest.raises(CommandRefusedError, match="after_command_s must be finite and positive"):
         arm.ticks(0.0)
 

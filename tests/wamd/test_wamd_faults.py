@@ -117,7 +117,8 @@ def test_an_encoder_glitch_is_refused_and_the_arm_does_not_move(rig):
     radian): refused, the tick skipped. Without the check the glitched sample
     passed the limit or speed check, latched a hold there, and the hold drove
     the arm towards it. A glitched reply that reaches wamd after its tick is a
-    missed tick, not a sample: then the next reply is glitched, up to three."""
+    missed tick, not a sample: then the hold is watched again with a new
+    glitch, up to three times."""
     for _ in range(3):
         d = _holds_through(rig, F.EncoderGlitch(puck=2, counts=30000, replies=1))
         if d["implausible_samples"] or not d["can_misses"]:

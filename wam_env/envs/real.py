@@ -33,7 +33,7 @@ What one step does
    policy, the observation) is the last move running on. Meanwhile the arm's
    receive thread captures every tick's feedback (wamd's rich feedback);
    they become ``info["controller_ticks"]`` with the
-   sim's keys (``t`` is (block − block at reset) × wamd's measured period;
+   sim's keys (``t`` is wamd's clock from the episode's start;
    ``mode`` is wamd's mode of each tick as ``wamctl.Mode``), and
    ``info["faults"]`` is the step's fault bits (the controller's as in the
    simulation, wamd's and the safety module's from bit 8).
@@ -364,7 +364,8 @@ class WAMRealEnv(WAMEnv):
         # stamped when the cameras exposed it (Motive's clock mapped to ours), or else on arrival;
         # frames come on the client's thread from inside connect(), before self._natnet is set,
         # and until close() has stopped it. Observed here, as they come (eqs. 3.14-3.18, ~3 ms a
-        # frame): while the step waits for its ticks, not after them, in the host's time between steps
+        # frame), for the object an episode tracks: those that come while a step waits for its
+        # ticks cost the host nothing after them
         client = self._natnet
         seen = client.seen_at(frame) if client is not None else None
         with self._frames_lock:
@@ -443,8 +444,13 @@ class WAMRealEnv(WAMEnv):
     def _frames_record(self, frames: list) -> TrackingFrames:
         """The step's camera frames as the sim's record (eqs. 3.14–3.18 by the pipeline)."""
         name = self._object
-        models = self._natnet.model_definitions
-        if not frames:
+        for _, _, _, err in frames:
+            if err is not None:
+                raise err
+        # (observed on arrival for the object being tracked; one that came before an object was
+        # named has no observation, and reset takes those away before it looks)
+        obs = [(t, o) for t, _, o, _ in frames if o is not None]
+        if not obs:
             if self._last_frames is None:
                 raise MotionCaptureError("no camera frame yet")
             last, tr = self._last_frames, self._last_frames.track(name)
@@ -454,11 +460,6 @@ class WAMRealEnv(WAMEnv):
                                   marker_error=tr.marker_error[-1:])
             return TrackingFrames(t=np.array([self._now()]), frame_updated=np.zeros(1, bool),
                                   raw_markers=last.raw_markers[-1:], trackables=(held,))
-        obs = []
-        for t, f, o, err in frames:
-            if err is not None:
-                raise err
-            obs.append((t, o if o is not None else self.pipeline.observe(f, models, only=[name])))
         F = len(obs)
         k = len(self.marker_base[name])
         pos, quat = np.full((F, 3), np.nan), np.full((F, 4), np.nan)
@@ -556,6 +557,8 @@ class WAMRealEnv(WAMEnv):
                                  "experimenter puts the object down and the cameras measure where")
         gym.Env.reset(self, seed=seed)
         self._check_devices()
+        with self._frames_lock:
+            self._observing = None          # no frame is observed until this episode's object is named
         rng, cfg, b = self.np_random, self.cfg, self.backend
         # the hand opens (the last episode's object is let go)
         self._hand_worker.set_target(0.0, 0.0)
@@ -707,7 +710,14 @@ class WAMRealEnv(WAMEnv):
         try:
             self.wamd_arm.move_joints(np.asarray(q, float)[None], v, acc)
         except CommandRefusedError as e:
-            self._q_goal = None           # wamd stopped the arm: the next step adds to where it holds
+            # wamd stopped the arm, or the move was refused before it was sent (then the last
+            # move would run on): hold, which wamd takes at once either way; the next step adds
+            # to where it holds
+            self._q_goal = None
+            try:
+                self.wamd_arm.hold()
+            except BridgeError as b:
+                raise RealBackendError(f"wamd at {self.backend.wamd}: {b}") from b
             return str(e)
         except BridgeError as e:
             raise RealBackendError(f"wamd at {self.backend.wamd}: {e}") from e

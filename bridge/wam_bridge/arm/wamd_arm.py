@@ -414,7 +414,8 @@ class WamdArm:
         the first tick under the last command, waiting for them (the later
         ones are the next read's). A step of the arm's own time, as a
         simulation's step is, however long the host took to send the command
-        or to come back for its feedback."""
+        or to come back for its feedback. With no command since the last
+        read, the window runs from where that read ended."""
         if after_command_s is None:
             self._wait_ticks(lambda: bool(self._rich))
             pkts, self._rich = self._rich, []
@@ -422,7 +423,7 @@ class WamdArm:
             return self._log(pkts)
         if not np.isfinite(after_command_s) or after_command_s <= 0:
             raise CommandRefusedError(f"ticks: after_command_s must be finite and positive, got {after_command_s!r}")
-        end = self._commanded + int(round(after_command_s / self._dt)) * self._tick_ns
+        end = max(self._commanded, self._cursor) + int(round(after_command_s / self._dt)) * self._tick_ns
         self._wait_ticks(lambda: self._latest.time_ns >= end, extra=after_command_s)
         pkts = [p for p in self._rich if p.time_ns < end]
         self._rich = [p for p in self._rich if p.time_ns >= end]

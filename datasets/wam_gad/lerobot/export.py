@@ -224,8 +224,9 @@ def _write_dataset(db, recs: list[ExperimentRecord], root: Path, level: str, fps
             layout = layout or PolicyLayout.of(ep)
             features = features or {**layout.features(), **DEFAULT_FEATURES}
             cols = policy_frames(ep, layout)
+            # (a real episode's twin, wam db resim, replays its steps' real lengths)
             _check_grid(ep.steps.t, fps, f"experiment {rec.id}'s environment steps",
-                        real=rec.info.source == Source.REAL)
+                        real=rec.info.source == Source.REAL or rec.info.replay_of is not None)
             t = np.arange(len(ep.steps)) / fps
             if ep.ticks is not None and len(ep.ticks):
                 streams["controller_ticks"].write(_frames_table(
