@@ -192,8 +192,14 @@ def grasp_agreement(objects: tuple[str, ...], seeds: int, keep_db: str | None = 
         with wam_gad.Database(db) as d:
             for r in rows:
                 # the real step's length, command to command (dt and the host's time between steps)
-                gaps = np.diff(d.load_episode(r["experiment"]).steps.t)
+                ep = d.load_episode(r["experiment"])
+                gaps = np.diff(ep.steps.t)
                 r["step_s"] = float(np.median(gaps)) if len(gaps) else float("nan")
+                # the ticks wamd skipped (late CAN replies): a skipped tick does not advance its
+                # reference, so the real move runs slower than its twin's by as many
+                tick = float(np.median(np.diff(ep.ticks.t)))          # wamd's period
+                span = float(ep.ticks.t[-1] - ep.ticks.t[0])
+                r["ticks_missing_pct"] = 100.0 * (1.0 - len(ep.ticks) / (span / tick + 1.0))
                 for twin, overrides in (("twin", {}), ("twin_wamd", {"controller": "wamd"})):
                     res = resimulate(r["experiment"], d, record=True, env_overrides=overrides)
                     outcome = d.experiment(res.replay_experiment_id).outcome
@@ -291,13 +297,13 @@ def main() -> None:
         print("\nthe scripted grasp through the real path, re-simulated in its twin:")
         grasp = grasp_agreement(tuple(args.objects), args.grasp_seeds, args.db)
         mark = lambda ok: "ok" if ok else "--"   # noqa: E731
-        print(f"  {'':32s} {'real':>4s}   {'twin as recorded (full)':>36s}   {'twin with wamd settings':>36s}")
+        print(f"  {'':53s} {'real':>4s}   {'twin as recorded (full)':>36s}   {'twin with wamd settings':>36s}")
         for r in grasp["rows"]:
             cells = [f"{mark(r[t]['success'])} joints {r[t]['joint_rms_rad']:.4f} rad, object "
                      f"{'-' if r[t]['object_rms_mm'] is None else round(r[t]['object_rms_mm'], 1)} mm"
                      for t in ("twin", "twin_wamd")]
-            print(f"  {r['object']:8s} seed {r['seed']} ({r['steps']:3d} st, {1e3 * r['step_s']:3.0f} ms) "
-                  f"{mark(r['real']):>4s}   {cells[0]:>36s}   {cells[1]:>36s}")
+            print(f"  {r['object']:8s} seed {r['seed']} ({r['steps']:3d} st, {1e3 * r['step_s']:3.0f} ms, "
+                  f"{r['ticks_missing_pct']:4.1f} % ticks missed) {mark(r['real']):>4s}   {cells[0]:>36s}   {cells[1]:>36s}")
         print(f"  outcome agreement: as recorded {grasp['agreement']['twin']:.2f}, with wamd's settings "
               f"{grasp['agreement']['twin_wamd']:.2f}")
 
@@ -312,6 +318,8 @@ def main() -> None:
                                             if grasp["rows"] else None),
                       "real_step_s_median": (round(float(np.median([r["step_s"] for r in grasp["rows"]])), 3)
                                              if grasp["rows"] else None),
+                      "real_ticks_missing_pct": ([round(r["ticks_missing_pct"], 2) for r in grasp["rows"]]
+                                                 if grasp["rows"] else None),
                       "can_miss_pct_500hz": round(can["500hz"]["pct"], 4), "can_miss_pct_1khz": round(can["1khz"]["pct"], 4),
                       "can_miss_pct_loaded": round(can["loaded"]["pct"], 4),
                       "overruns": {k: c["overruns"] for k, c in can.items()},
