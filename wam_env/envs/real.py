@@ -735,8 +735,8 @@ class WAMRealEnv(WAMEnv):
         refused = self._command_arm(a)
         # the step is cfg.dt of the arm's time under its command, as in simulation: the move's
         # reference ends the step where the simulation's does, and the next step's base with it
-        # (_step_base; on wall-clock deadlines the host's own time per step, 5-15 ms, came out of
-        # the move's, and the base's bound cut in on nearly every step)
+        # (_step_base; on wall-clock deadlines the host's own time per step, tens of ms, came out
+        # of the move's, and the base's bound cut in on nearly every step)
         self._step_faults = 0
         ticks = self._read_ticks(cfg.dt)
         self._absorb(ticks)
