@@ -322,10 +322,11 @@ class WamdArm:
         self._rich = [p for p in self._rich if p.block > last]
         return out
 
-    def _take_time(self, start_ns: int, end_ns: int) -> list[RichFeedback]:
-        """The packets of the ticks in [start_ns, end_ns) of wamd's clock."""
+    def _take_time(self, start_ns: int, end_ns: int, earlier: bool = False) -> list[RichFeedback]:
+        """The packets of the ticks in [start_ns, end_ns) of wamd's clock
+        (``earlier``: and the unreturned ones before it)."""
         self._wait_ticks(lambda: self._latest.time_ns >= end_ns, extra=(end_ns - start_ns) * 1e-9)
-        out = [p for p in self._rich if start_ns <= p.time_ns < end_ns]
+        out = [p for p in self._rich if (earlier or start_ns <= p.time_ns) and p.time_ns < end_ns]
         self._rich = [p for p in self._rich if p.time_ns >= end_ns]
         return out
 
@@ -423,11 +424,10 @@ class WamdArm:
             return self._log(pkts)
         if not np.isfinite(after_command_s) or after_command_s <= 0:
             raise CommandRefusedError(f"ticks: after_command_s must be finite and positive, got {after_command_s!r}")
-        end = max(self._commanded, self._cursor) + int(round(after_command_s / self._dt)) * self._tick_ns
-        self._wait_ticks(lambda: self._latest.time_ns >= end, extra=after_command_s)
-        pkts = [p for p in self._rich if p.time_ns < end]
-        self._rich = [p for p in self._rich if p.time_ns >= end]
-        self._cursor = max(self._cursor, end)
+        start = max(self._commanded, self._cursor)
+        end = start + int(round(after_command_s / self._dt)) * self._tick_ns
+        pkts = self._take_time(start, end, earlier=True)
+        self._cursor = end
         return self._log(pkts)
 
     # ---- lifecycle
