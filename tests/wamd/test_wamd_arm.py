@@ -222,12 +222,13 @@ def test_a_read_after_a_command_is_that_long_of_wamds_time_under_it_whenever_the
     arm.hold()
     time.sleep(0.25)                                            # the host busy past the step
     log = arm.ticks(0.1)
-    first = (arm._commanded - arm._t0_ns) * 1e-9 + arm.dt / 2   # the hold's first tick, on the log's clock
-    under = log.t >= first - 1e-6
-    assert 0.1 - 3 * arm.dt <= log.t[-1] - first < 0.1, log.t[-1] - first   # its first 0.1 s (a tick may be missed)
+    start = (arm._commanded - arm._t0_ns) * 1e-9                # half a tick before the hold's first, on the log's clock
+    end = start + 0.1                                            # the window (ticks jitter about their grid)
+    under = log.t >= start
+    assert log.t[-1] < end and log.t[-1] - start >= 0.1 - 2.5 * arm.dt, log.t[-1] - start   # a tick may be missed
     assert 45 <= under.sum() <= 50
     rest = arm.ticks()
-    assert rest.t[0] >= first + 0.1 - 1e-6 and rest.t[-1] - first > 0.2    # the rest of the 0.25 s the host slept
+    assert rest.t[0] >= end and rest.t[-1] - start > 0.2       # the rest of the 0.25 s the host slept
     assert np.all(np.diff(np.concatenate([log.block, rest.block])) >= 1)   # none twice, in order
     with pytest.raises(CommandRefusedError, match="after_command_s must be finite and positive"):
         arm.ticks(0.0)
