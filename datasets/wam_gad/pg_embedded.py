@@ -36,6 +36,12 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+# ``durable=False``: no fsync, and a WAL kept small (minimal level, no full-page images, 32-64 MB
+# of segments instead of 1 GB): a test session's server writes hundreds of databases' worth of rows.
+THROWAWAY_SETTINGS = (" -c fsync=off -c full_page_writes=off -c wal_level=minimal -c max_wal_senders=0"
+                      " -c max_wal_size=64MB -c min_wal_size=32MB")
+
+
 class EmbeddedPostgres:
     """Start a PostgreSQL server in ``root`` (a new temporary directory if
     None) on a free port of 127.0.0.1; :attr:`url` is its ``postgresql://``
@@ -105,7 +111,7 @@ class EmbeddedPostgres:
         last = ""
         for _attempt in range(3):  # a port picked free can be taken before the server binds it
             self.port = free_port()
-            opts = f"-h 127.0.0.1 -p {self.port} -k {self.root}" + ("" if self.durable else " -c fsync=off")
+            opts = f"-h 127.0.0.1 -p {self.port} -k {self.root}" + ("" if self.durable else THROWAWAY_SETTINGS)
             r = self._run("pg_ctl", "-D", str(self.data), "-l", str(self.log), "-o", opts, "-w",
                           "-t", str(int(self.start_timeout_s)), "start", timeout=self.start_timeout_s + 10)
             if r.returncode == 0:
@@ -127,12 +133,20 @@ class EmbeddedPostgres:
     def create_database(self, name: str) -> str:
         """Create database ``name`` and return its URL (one per test module
         keeps tests independent on one server)."""
+        # a throw-away server copies the template's files rather than writing them through the WAL
+        self._admin(f'CREATE DATABASE "{name}"' + ("" if self.durable else " STRATEGY FILE_COPY"))
+        return f"postgresql://postgres@127.0.0.1:{self.port}/{name}"
+
+    def drop_database(self, name: str) -> None:
+        """Drop database ``name`` (its open connections are ended first)."""
+        self._admin(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+    def _admin(self, sql: str) -> None:
         import psycopg
 
         with psycopg.connect(f"host=127.0.0.1 port={self.port} user=postgres dbname=postgres",
                              autocommit=True) as c:
-            c.execute(f'CREATE DATABASE "{name}"')
-        return f"postgresql://postgres@127.0.0.1:{self.port}/{name}"
+            c.execute(sql)
 
     def __enter__(self) -> EmbeddedPostgres:
         return self.start()

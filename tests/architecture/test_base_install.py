@@ -10,6 +10,7 @@ import json
 import shutil
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -28,7 +29,7 @@ def _run(*argv, **kw) -> subprocess.CompletedProcess:
 
 
 @pytest.fixture(scope="module")
-def venv(tmp_path_factory) -> Path:
+def venv(tmp_path_factory) -> Iterator[Path]:
     d = tmp_path_factory.mktemp("base-install")
     # the wheel from this tree (the C++ core's build directory is reused: seconds)
     _run(sys.executable, "-m", "pip", "wheel", "-q", "--disable-pip-version-check", "--no-build-isolation",
@@ -36,7 +37,8 @@ def venv(tmp_path_factory) -> Path:
     (wheel,) = (d / "dist").glob("wam_testbed-*.whl")
     _run(sys.executable, "-m", "venv", d / "venv", timeout=120)
     _run(d / "venv/bin/python", "-m", "pip", "install", "-q", "--disable-pip-version-check", wheel, timeout=600)
-    return d / "venv"
+    yield d / "venv"
+    shutil.rmtree(d, ignore_errors=True)   # its 0.6 GB: pytest keeps its temporary directories for three runs
 
 
 def test_every_driver_module_imports_without_the_extras(venv):

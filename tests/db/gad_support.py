@@ -43,6 +43,13 @@ def new_url(kind: str, tmp_path: Path) -> str:
     return postgres().create_database("gad_" + uuid.uuid4().hex[:12])
 
 
+def drop_url(url: str) -> None:
+    """Drop a PostgreSQL database of :func:`new_url` once its test is done
+    (hundreds of them fill gigabytes); a SQLite file goes with tmp_path."""
+    if url.startswith("postgresql://"):
+        postgres().drop_database(url.rsplit("/", 1)[1])
+
+
 CALIBRATION = wam_gad.Calibration(
     T_cam_base=np.array([[0.0, -1.0, 0.0, 0.5], [1.0, 0.0, 0.0, -0.2], [0.0, 0.0, 1.0, 0.1], [0, 0, 0, 1.0]]),
     err_mean=4.2e-4, err_max=1.3e-3, residual=np.linspace(-1e-3, 1e-3, 12), q=np.arange(12.0).reshape(6, 2) / 10,
