@@ -86,3 +86,11 @@ target_link_libraries(wamd PRIVATE wamctl_core)
 target_compile_options(wamd PRIVATE -Wall -Wextra -O2)
 set_target_properties(wamd PROPERTIES INSTALL_RPATH "$ORIGIN/../../cmeel.prefix/lib")
 install(TARGETS wamd RUNTIME DESTINATION wamctl/bin)
+
+# wamemu: the compiled puck emulator (issue 15): the arm's pucks and safety
+# module over the MuJoCo arm, on the same CAN transports as wamd.
+add_executable(wamemu emulator/main.cpp emulator/arm_emulator.cpp wamd/can_bus.cpp)
+target_link_libraries(wamemu PRIVATE wamctl_core mujoco_wheel)
+target_compile_options(wamemu PRIVATE -Wall -Wextra -O2)
+set_target_properties(wamemu PROPERTIES INSTALL_RPATH "$ORIGIN/../../cmeel.prefix/lib;$ORIGIN/../../mujoco")
+install(TARGETS wamemu RUNTIME DESTINATION wamctl/bin)

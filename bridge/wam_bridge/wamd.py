@@ -38,13 +38,18 @@ class WamdError(BridgeError):
     """wamd refused to start or exited with an error (its message is included)."""
 
 
-def wamd_path() -> Path:
-    """The installed wamd executable."""
+def installed_executable(name: str) -> Path:
+    """A program built with the controller core (``wamd``, ``wamemu``) where it was installed."""
     for base in (Path(wamctl.__file__).parent, Path(sysconfig.get_paths()["purelib"]) / "wamctl"):
-        exe = base / "bin" / "wamd"
+        exe = base / "bin" / name
         if exe.exists():
             return exe
-    raise WamdError("wamd is not installed (pip install . builds it with the controller core)")
+    raise WamdError(f"{name} is not installed (pip install . builds it with the controller core)")
+
+
+def wamd_path() -> Path:
+    """The installed wamd executable."""
+    return installed_executable("wamd")
 
 
 def properties_csv() -> Path:

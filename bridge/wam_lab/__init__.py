@@ -3,8 +3,10 @@ hardware, each device behind its real protocol and transport, so the whole
 real-robot path (``wamd``, the drivers, the real-robot environment, the
 calibration) runs on this machine.
 
-* :mod:`.puck_emulator` - the WAM's pucks and safety module on CAN, on MuJoCo;
-  :mod:`.emulated_wamd` - wamd on it, the emulator in a process of its own.
+* :mod:`.puck_emulator` - the WAM's pucks and safety module on CAN, on MuJoCo
+  (Python: the emulated lab's, which shares its scene with the hand and the objects);
+  :mod:`.compiled_emulator` - the same in C++ (``wamemu``), a process of its own;
+  :mod:`.emulated_wamd` - wamd on the compiled emulator (or the Python one).
 * :mod:`.faults` - faults injected at the emulated arm (frames dropped, delayed
   or cut short, a stalled or reset puck, an encoder glitch, a stuck brake, a
   lost heartbeat),

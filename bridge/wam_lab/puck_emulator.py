@@ -1,6 +1,12 @@
 """An emulator of the WAM's pucks and safety module on any python-can bus,
 backed by the MuJoCo arm stepping in real time.
 
+This docstring specifies two emulators: this Python one, which the emulated
+lab runs on its shared scene (``physics=``, below), and its compiled twin
+``wamemu`` (``control/emulator/``, :mod:`wam_lab.compiled_emulator`), which
+``EmulatedWamd`` and the wamd tests run: same behaviour, from the same
+configuration and property tables, without an interpreter in the tick.
+
 It is the hardware's stand-in, not a mock of the host: it speaks the Barrett
 puck protocol (``can_protocol``) over a real transport (the cannelloni UDP
 tunnel here; SocketCAN or python-can's ``virtual`` bus work the same), so the
@@ -271,6 +277,30 @@ class EmulatorConfig:
     torque_log_samples: int = 200_000   # per-puck torque frames kept (torque_frames(); 50 s of the wam4 at 1 kHz)
 
 
+def puck_properties(cfg: EmulatorConfig, tx: PuckTransmission) -> dict[int, dict[str, int]]:
+    """Each node's properties at power-on (motor pucks 1..dof, the safety
+    module 10): the firmware's identity, groups and slots (OWD), the
+    transmission's CTS and IPNM, and the EEPROM defaults of ``cfg``. One
+    source for both emulators (the compiled one is given these)."""
+    out: dict[int, dict[str, int]] = {}
+    for n in range(1, tx.dof + 1):
+        group, pidx = torque_group_slot(n)
+        out[n] = {
+            "VERS": cfg.motor_vers, "ROLE": ROLE_TATER, "SN": 1000 + n, "ID": n, "ERROR": 0, "ADDR": 0,
+            "VALUE": 0, "MODE": PuckMode.IDLE, "TEMP": 30, "PTEMP": 30, "VBUS": 48,
+            "GRPA": Group.ALL_MOTORS, "GRPB": group, "GRPC": Group.WAM, "PIDX": pidx,
+            "CTS": int(tx.cts[n - 1]), "IPNM": int(tx.ipnm[n - 1]),
+            "MT": cfg.mt_default, "TORQ": 0, "POLES": 12 if n <= 4 else 6, "ZERO": 0,
+        }
+    out[SAFETY_MODULE] = {
+        "VERS": cfg.safety_vers, "ROLE": ROLE_SAFETY, "SN": 2000, "ID": SAFETY_MODULE, "ERROR": 0,
+        "ADDR": 0, "VALUE": 0, "MODE": SafetyMode.IDLE, "ZERO": 1 if cfg.zeroed else 0,
+        "VL1": round(cfg.vl1_mps * 4096), "VL2": round(cfg.vl2_mps * 4096), "TL1": cfg.tl1, "TL2": cfg.tl2,
+        "IFAULT": 0, "VBUS": 48, "TEMP": 30,
+    }
+    return out
+
+
 @dataclass
 class _Puck:
     node: int
@@ -440,26 +470,14 @@ class PuckEmulator(BackgroundService):
         motor = table_for(PuckKind.MOTOR, cfg.motor_vers)
         safety = table_for(PuckKind.SAFETY, cfg.safety_vers)
         monitor = table_for(PuckKind.MONITOR, cfg.monitor_vers)
-        self.pucks: dict[int, _Puck] = {}
         counts0 = self.tx.joint_to_counts(q0)
         self._offset = np.zeros(self.dof) if cfg.zeroed else -counts0  # P = counts + offset
-        for n in range(1, self.dof + 1):
-            group, pidx = torque_group_slot(n)
-            props = {
-                "VERS": cfg.motor_vers, "ROLE": ROLE_TATER, "SN": 1000 + n, "ID": n, "ERROR": 0, "ADDR": 0,
-                "VALUE": 0, "MODE": PuckMode.IDLE, "TEMP": 30, "PTEMP": 30, "VBUS": 48,
-                "GRPA": Group.ALL_MOTORS, "GRPB": group, "GRPC": Group.WAM, "PIDX": pidx,
-                "CTS": int(self.tx.cts[n - 1]), "IPNM": int(self.tx.ipnm[n - 1]),
-                "MT": cfg.mt_default, "TORQ": 0, "POLES": 12 if n <= 4 else 6, "ZERO": 0,
-            }
-            self.pucks[n] = _Puck(n, motor, monitor, props,
-                                  STATUS_READY if cfg.start_awake else STATUS_RESET)
-        self.pucks[SAFETY_MODULE] = _Puck(SAFETY_MODULE, safety, monitor, {
-            "VERS": cfg.safety_vers, "ROLE": ROLE_SAFETY, "SN": 2000, "ID": SAFETY_MODULE, "ERROR": 0,
-            "ADDR": 0, "VALUE": 0, "MODE": SafetyMode.IDLE, "ZERO": 1 if cfg.zeroed else 0,
-            "VL1": round(cfg.vl1_mps * 4096), "VL2": round(cfg.vl2_mps * 4096), "TL1": cfg.tl1, "TL2": cfg.tl2,
-            "IFAULT": 0, "VBUS": 48, "TEMP": 30,
-        }, STATUS_READY, is_safety=True)
+        props = puck_properties(cfg, self.tx)
+        self.pucks: dict[int, _Puck] = {
+            n: _Puck(n, motor, monitor, props[n], STATUS_READY if cfg.start_awake else STATUS_RESET)
+            for n in range(1, self.dof + 1)}
+        self.pucks[SAFETY_MODULE] = _Puck(SAFETY_MODULE, safety, monitor, props[SAFETY_MODULE], STATUS_READY,
+                                          is_safety=True)
         self._monitor_vers = cfg.monitor_vers
         self._armed_auto_activate = cfg.auto_activate
         self._held = cfg.held_until_active

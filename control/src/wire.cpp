@@ -276,6 +276,18 @@ CanFrame encode_packed_torques(uint32_t to_id, int torq_property, const int32_t*
   return f;
 }
 
+bool decode_packed_torques(const CanFrame& f, int& torq_property, int32_t (&slots)[4]) {
+  if (f.len != 8 || !(f.data[0] & 0x80)) return false;
+  torq_property = f.data[0] & 0x7F;
+  uint64_t bits = 0;
+  for (int b = 0; b < 7; ++b) bits = (bits << 8) | f.data[1 + b];
+  for (int i = 0; i < 4; ++i) {
+    const uint32_t raw = uint32_t(bits >> (42 - 14 * i)) & 0x3FFF;
+    slots[i] = (raw & 0x2000) ? int32_t(raw) - 0x4000 : int32_t(raw);
+  }
+  return true;
+}
+
 size_t encode_cannelloni(uint8_t seq, const CanFrame* frames, int count, uint8_t* out, size_t cap) {
   if (count < 0 || count > 0xFFFF || cap < 5) return 0;
   size_t n = 0;

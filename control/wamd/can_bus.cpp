@@ -62,7 +62,8 @@ class SocketCan final : public CanBus {
     std::memcpy(c.data, f.data.data(), f.len);
     return ::write(fd_, &c, sizeof c) == sizeof c;
   }
-  bool recv(CanFrame& f, int timeout_us) override {
+  bool recv(CanFrame& f, int timeout_us, double* waited_s) override {
+    if (waited_s) *waited_s = 0.0;
     can_frame c{};
     if (::read(fd_, &c, sizeof c) != sizeof c) {
       if (!wait_readable(fd_, timeout_us) || ::read(fd_, &c, sizeof c) != sizeof c) return false;
@@ -87,6 +88,12 @@ class Cannelloni final : public CanBus {
     if (fd_ < 0) throw std::runtime_error("cannelloni: cannot open a UDP socket");
     if (::bind(fd_, reinterpret_cast<const sockaddr*>(&local), sizeof local) < 0)
       throw std::runtime_error("cannelloni: cannot bind " + spec_ + ": " + std::strerror(errno));
+    const int on = 1;  // kernel receive timestamps (CLOCK_REALTIME), for recv's waited_s
+    ::setsockopt(fd_, SOL_SOCKET, SO_TIMESTAMPNS, &on, sizeof on);
+    // 1 MiB, as the Python tunnel's: the default 208 KiB holds ~0.2 s of a 500 Hz bus's datagrams,
+    // and a process stopped longer would lose the rest (a CAN bus loses nothing to a slow reader)
+    const int rcvbuf = 1 << 20;
+    ::setsockopt(fd_, SOL_SOCKET, SO_RCVBUF, &rcvbuf, sizeof rcvbuf);
   }
   ~Cannelloni() override { ::close(fd_); }
   bool send(const CanFrame& f) override {
@@ -94,16 +101,32 @@ class Cannelloni final : public CanBus {
     const size_t n = wamctl::wire::encode_cannelloni(seq_++, &f, 1, buf, sizeof buf);
     return n && ::sendto(fd_, buf, n, 0, reinterpret_cast<const sockaddr*>(&peer_), sizeof peer_) == ssize_t(n);
   }
-  bool recv(CanFrame& f, int timeout_us) override {
+  bool send_batch(const CanFrame* f, int count) override {
+    uint8_t buf[16 * 13 + 5];
+    if (count <= 0) return true;
+    if (count > 16) return CanBus::send_batch(f, count);
+    const size_t n = wamctl::wire::encode_cannelloni(seq_++, f, count, buf, sizeof buf);
+    return n && ::sendto(fd_, buf, n, 0, reinterpret_cast<const sockaddr*>(&peer_), sizeof peer_) == ssize_t(n);
+  }
+  bool recv(CanFrame& f, int timeout_us, double* waited_s) override {
     if (pending_ < count_) {
       f = frames_[pending_++];
+      if (waited_s) *waited_s = waited();
       return true;
     }
     for (int attempt = 0; attempt < 2; ++attempt) {
       uint8_t buf[2048];
       sockaddr_in from{};
-      socklen_t fl = sizeof from;
-      const ssize_t n = ::recvfrom(fd_, buf, sizeof buf, 0, reinterpret_cast<sockaddr*>(&from), &fl);
+      alignas(cmsghdr) char control[CMSG_SPACE(sizeof(timespec))];
+      iovec iov{buf, sizeof buf};
+      msghdr m{};
+      m.msg_name = &from;
+      m.msg_namelen = sizeof from;
+      m.msg_iov = &iov;
+      m.msg_iovlen = 1;
+      m.msg_control = control;
+      m.msg_controllen = sizeof control;
+      const ssize_t n = ::recvmsg(fd_, &m, 0);
       if (n < 0) {
         if (attempt == 0 && wait_readable(fd_, timeout_us)) continue;
         return false;
@@ -111,9 +134,13 @@ class Cannelloni final : public CanBus {
       if (from.sin_addr.s_addr != peer_.sin_addr.s_addr || from.sin_port != peer_.sin_port) return false;
       const int got = wamctl::wire::decode_cannelloni(buf, size_t(n), frames_, int(wamctl::wire::kCannelloniMaxFrames));
       if (got <= 0) return false;
+      stamp_ = timespec{};
+      for (cmsghdr* c = CMSG_FIRSTHDR(&m); c; c = CMSG_NXTHDR(&m, c))
+        if (c->cmsg_level == SOL_SOCKET && c->cmsg_type == SCM_TIMESTAMPNS) std::memcpy(&stamp_, CMSG_DATA(c), sizeof stamp_);
       count_ = got;
       pending_ = 1;
       f = frames_[0];
+      if (waited_s) *waited_s = waited();
       return true;
     }
     return false;
@@ -121,7 +148,16 @@ class Cannelloni final : public CanBus {
   std::string describe() const override { return spec_; }
 
  private:
+  // how long the datagram being read has been in the socket (its kernel stamp is CLOCK_REALTIME)
+  double waited() const {
+    if (!stamp_.tv_sec) return 0.0;
+    timespec now;
+    clock_gettime(CLOCK_REALTIME, &now);
+    const double w = double(now.tv_sec - stamp_.tv_sec) + 1e-9 * double(now.tv_nsec - stamp_.tv_nsec);
+    return w > 0 ? w : 0.0;
+  }
   int fd_ = -1;
+  timespec stamp_{};
   sockaddr_in peer_;
   std::string spec_;
   uint8_t seq_ = 0;

@@ -17,8 +17,17 @@ class CanBus {
  public:
   virtual ~CanBus() = default;
   virtual bool send(const CanFrame& f) = 0;
-  // Receive one frame, waiting at most timeout_us (0: do not wait).
-  virtual bool recv(CanFrame& f, int timeout_us) = 0;
+  // Frames that leave together (the pucks' replies to one request): one
+  // datagram over cannelloni, one write each on SocketCAN.
+  virtual bool send_batch(const CanFrame* f, int count) {
+    bool ok = true;
+    for (int i = 0; i < count; ++i) ok = send(f[i]) && ok;
+    return ok;
+  }
+  // Receive one frame, waiting at most timeout_us (0: do not wait). With
+  // `waited_s`, how long (s) the frame had been in the socket when read (the
+  // kernel's receive timestamp; 0 where the transport has none).
+  virtual bool recv(CanFrame& f, int timeout_us, double* waited_s = nullptr) = 0;
   virtual std::string describe() const = 0;
 };
 

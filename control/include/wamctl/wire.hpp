@@ -145,6 +145,9 @@ bool decode_packed_position(const CanFrame& f, int32_t& counts);
 CanFrame encode_packed_position(int property, int32_t counts);
 // Packed torques for up to four pucks (values clamped to ±8191).
 CanFrame encode_packed_torques(uint32_t to_id, int torq_property, const int32_t* values, int count);
+// The four signed 14-bit slots of a packed torque frame (8 bytes, SET bit set): true with
+// the TORQ property id and the slots when `f` is one (the puck's side of the above).
+bool decode_packed_torques(const CanFrame& f, int& torq_property, int32_t (&slots)[4]);
 
 // ---------------------------------------------------------------- cannelloni
 inline constexpr size_t kCannelloniMaxFrames = 32;
