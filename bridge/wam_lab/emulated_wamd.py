@@ -9,12 +9,14 @@ against wamd before the lab, and for end-to-end tests::
 
 Every socket is on 127.0.0.1 with ports picked free at start.
 
-By default the emulator runs in a child process of its own
-(:mod:`wam_lab.process_proxy`; ``EmulatedWamdConfig.emulator_process``),
-so no thread of the caller's process competes with it for the GIL while it
-answers wamd's position requests; ``rig.emulator`` is then a proxy with the
-emulator's methods (``snapshot()``, ``pendant_estop()``, ``reply_timing()``).
-With ``emulator_process=False`` it is a thread here (what a debugger wants).
+By default the emulator is the compiled one, ``wamemu``
+(:mod:`wam_lab.compiled_emulator`, ``EmulatedWamdConfig.emulator="compiled"``):
+a process of its own with the emulator's methods (``snapshot()``,
+``pendant_estop()``, ``inject()``, ``reply_timing()``) on ``rig.emulator``.
+``emulator="python"`` runs the Python emulator instead, in a child process
+(:mod:`wam_lab.process_proxy`; ``emulator_process``) so no thread of the
+caller's competes with it for the GIL, or with ``emulator_process=False`` as a
+thread here (what a debugger wants).
 """
 
 from __future__ import annotations
@@ -22,10 +24,12 @@ from __future__ import annotations
 import dataclasses
 import functools
 from dataclasses import dataclass, field
+from typing import Literal
 
 from wam_bridge.can_transport import open_bus
 from wam_bridge.wamd import Wamd, WamdConfig, free_udp_port
 
+from .compiled_emulator import CompiledPuckEmulator
 from .process_proxy import ProcessOptions, ProcessProxy
 from .puck_emulator import HOST_PACE_PERIODS, EmulatorConfig, PuckEmulator
 
@@ -76,10 +80,10 @@ def puck_emulator_process(can_spec: str, config: EmulatorConfig,
 class EmulatedWamdConfig:
     """The emulated arm and how wamd is told to run it.
 
-    The emulator is Python physics that may stall for tens of ms on a busy
-    machine; the heartbeat, CAN-lost and command (watchdog) timeouts are
-    therefore 0.5 s here (wamd's defaults are 25 ticks and 0.1 s) so only a
-    real loss trips them.
+    The emulator shares a busy machine with its host and the tests (the Python
+    one stalls for tens of ms there); the heartbeat, CAN-lost and command
+    (watchdog) timeouts are therefore 0.5 s here (wamd's defaults are 25
+    ticks and 0.1 s) so only a real loss trips them.
     """
 
     emulator: EmulatorConfig = field(default_factory=lambda: EmulatorConfig(
@@ -90,7 +94,9 @@ class EmulatedWamdConfig:
     # the arm's physics waits for a wamd that misses ticks (EmulatorConfig.host_paced_s: 1.5
     # periods), as the emulated lab's; False leaves the emulator's own setting
     host_paced: bool = True
-    emulator_process: bool = True          # the emulator in a child process (module docstring)
+    # the compiled emulator (wamemu) or the Python one (module docstring)
+    emulator_kind: Literal["compiled", "python"] = "compiled"
+    emulator_process: bool = True          # the Python emulator in a child process (module docstring)
     process: ProcessOptions = field(default_factory=ProcessOptions)
 
 
@@ -106,7 +112,14 @@ class EmulatedWamd:
                                                    host_paced_s=paced)
         p_emu, p_wamd = free_udp_port(), free_udp_port()
         spec = f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}"
-        if self.config.emulator_process:
+        if self.config.emulator_kind not in ("compiled", "python"):
+            raise ValueError(f"emulator_kind must be 'compiled' or 'python', got {self.config.emulator_kind!r}")
+        if self.config.emulator_kind == "compiled":
+            self.bus = None
+            prio = self.config.process.realtime_priority
+            self.emulator = CompiledPuckEmulator(spec, self.config.emulator, realtime=prio is not None,
+                                                 priority=prio or 0)
+        elif self.config.emulator_process:
             self.bus = None
             self.emulator = puck_emulator_process(spec, self.config.emulator, self.config.process)
         else:

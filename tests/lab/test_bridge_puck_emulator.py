@@ -25,6 +25,7 @@ import pytest
 from wam_bridge.can_protocol import SAFETY_MODULE, Frame, Group, PuckMode, SafetyMode, encode_set, host_to_group
 from wam_bridge.can_transport import open_bus
 from wam_bridge.cannelloni import open_pair
+from wam_lab.compiled_emulator import CompiledPuckEmulator
 from wam_lab.emulated_wamd import puck_emulator_process
 from wam_bridge.errors import FirmwareError, PuckTimeoutError
 from wam_bridge.property_table import PuckKind, table_for
@@ -41,20 +42,30 @@ def gravity():
     return GravityModel("wam4")
 
 
-@pytest.fixture
-def rig():
-    """rig(emulator config kwargs, host config kwargs) -> (emulator, host)."""
+@pytest.fixture(params=["python", "compiled"])
+def rig(request):
+    """rig(emulator config kwargs, host config kwargs) -> (emulator, host): each
+    test runs on the Python emulator (a thread here) and on the compiled one
+    (wamemu, a process), which behave alike; a test on what only one has asks
+    for it (``@pytest.mark.parametrize("rig", ["python"], indirect=True)``)."""
     made = []
 
     def make(emu: dict | None = None, host: dict | None = None, bus: str = "cannelloni"):
-        if bus == "cannelloni":
-            a, b = open_pair()
-        else:  # python-can's in-process virtual bus: the emulator is not tied to cannelloni
-            name = f"wam-{time.monotonic_ns()}"
-            a, b = can.Bus(interface="virtual", channel=name), can.Bus(interface="virtual", channel=name)
         cfg = dict(wake_time_s=0.05, heartbeat_timeout_s=1.0)
         cfg.update(emu or {})
-        e = PuckEmulator(a, EmulatorConfig(**cfg)).start()
+        if request.param == "compiled":
+            assert bus == "cannelloni", "the compiled emulator speaks cannelloni (or SocketCAN)"
+            p_emu, p_host = free_udp_port(), free_udp_port()
+            e = CompiledPuckEmulator(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_host}", EmulatorConfig(**cfg))
+            a, b = None, open_bus(f"cannelloni:127.0.0.1:{p_host}:127.0.0.1:{p_emu}")
+            e.start()
+        else:
+            if bus == "cannelloni":
+                a, b = open_pair()
+            else:  # python-can's in-process virtual bus: the emulator is not tied to cannelloni
+                name = f"wam-{time.monotonic_ns()}"
+                a, b = can.Bus(interface="virtual", channel=name), can.Bus(interface="virtual", channel=name)
+            e = PuckEmulator(a, EmulatorConfig(**cfg)).start()
         # Reply timeouts are waits, not assertions: generous, so a loaded machine cannot fail a test.
         hc = dict(wake_time_s=0.15, arm=cfg.get("arm", "wam4"), reply_timeout_s=0.5, position_timeout_s=0.5,
                   enumerate_timeout_s=0.2)
@@ -66,8 +77,9 @@ def rig():
     yield make
     for e, a, b in made:
         e.stop()
-        a.shutdown()
-        b.shutdown()
+        for bus in (a, b):
+            if bus is not None:
+                bus.shutdown()
 
 
 def start_loop(host, gravity, cycles, **kw):
@@ -124,8 +136,7 @@ def test_enumerate_wake_and_initialise_in_the_thesis_order(rig):
         (1024, [171, 0, 160, 15]),  # MT = 4000, all motors (B.2.2)
     ]
     assert all(host.pucks[n].stat == 2 and host.pucks[n].vers == 162 for n in range(1, 5))
-    s = emu.pucks[SAFETY_MODULE].props
-    assert (s["VL1"], s["VL2"]) == (6144, 8192)
+    assert (host.get(SAFETY_MODULE, "VL1"), host.get(SAFETY_MODULE, "VL2")) == (6144, 8192)
     assert [host.get(n, "MT") for n in range(1, 5)] == [4000] * 4
     assert np.allclose(host.transmission.cts, 4096) and np.allclose(host.transmission.ipnm, 2472)
 
@@ -371,6 +382,7 @@ def test_software_cannot_activate_the_arm(rig):
 
 # --- firmware --------------------------------------------------------------------------------
 
+@pytest.mark.parametrize("rig", ["python"], indirect=True)   # reads the pucks' stored properties
 def test_unexpected_motor_firmware_is_refused(rig):
     emu, host = rig(emu=dict(motor_vers=40))
     host.enumerate()
@@ -381,6 +393,7 @@ def test_unexpected_motor_firmware_is_refused(rig):
     assert all(p.props.get("MT") == emu.config.mt_default for n, p in emu.pucks.items() if n != SAFETY_MODULE)
 
 
+@pytest.mark.parametrize("rig", ["python"], indirect=True)   # reads the pucks' states
 def test_unexpected_safety_firmware_is_refused_before_any_set(rig):
     emu, host = rig(emu=dict(safety_vers=50))
     host.enumerate()
@@ -391,6 +404,7 @@ def test_unexpected_safety_firmware_is_refused_before_any_set(rig):
 
 # --- other arms and transports ----------------------------------------------------------
 
+@pytest.mark.parametrize("rig", ["python"], indirect=True)   # python-can's virtual bus: in this process
 def test_wam7_on_the_virtual_bus(rig):
     """Seven pucks, two torque groups, and a transport that is not cannelloni."""
     emu, host = rig(emu=dict(arm="wam7", zeroed=True, held_until_active=True), bus="virtual")

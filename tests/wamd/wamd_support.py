@@ -8,6 +8,7 @@ import numpy as np
 
 from wam_bridge import udp_protocol as up
 from wam_bridge.client import ClientConfig, WamUdpClient
+from wam_lab.compiled_emulator import CompiledPuckEmulator
 from wam_lab.emulated_wamd import puck_emulator_process
 from wam_lab.puck_emulator import HOST_PACE_PERIODS, EmulatorConfig
 from wam_bridge.wamd import Wamd, WamdConfig, free_udp_port
@@ -26,14 +27,18 @@ def wait(pred, timeout: float) -> bool:
     return pred()
 
 
+#: The emulator these tests drive wamd against: the compiled one (wamemu, issue 15), or "python"
+#: (the Python emulator in a child process; tests/lab test it in the emulated lab, which needs it).
+EMULATOR = "compiled"
+
+
 class Rig:
     """wamd + puck emulator over cannelloni on loopback + a UDP client."""
 
-    def __init__(self, emu: EmulatorConfig | None = None, **wamd_kw):
+    def __init__(self, emu: EmulatorConfig | None = None, *, kind: str = EMULATOR, **wamd_kw):
         p_emu, p_wamd = free_udp_port(), free_udp_port()
-        # The emulator is Python physics sharing 2 cores with the suite: it runs
-        # in a process of its own (no GIL shared with this one's threads), and
-        # the CAN-lost fault and the heartbeat are given 0.5 s here (wamd's
+        # The emulator shares 2 cores with the suite in a process of its own,
+        # and the CAN-lost fault and the heartbeat are given 0.5 s here (wamd's
         # default is 25 ticks = 50 ms) so only a real loss trips them.
         emu = emu or EmulatorConfig(auto_activate=True, held_until_active=True)
         emu.heartbeat_timeout_s = 0.5
@@ -41,7 +46,8 @@ class Rig:
         # the arm's world waits for a wamd that misses ticks, as the emulated lab's (EmulatorConfig.host_paced_s)
         if emu.host_paced_s is None:
             emu.host_paced_s = HOST_PACE_PERIODS / float(wamd_kw.get("rate_hz", 500))
-        self.emu = puck_emulator_process(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}", emu).start()
+        spec = f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}"
+        self.emu = (CompiledPuckEmulator(spec, emu) if kind == "compiled" else puck_emulator_process(spec, emu)).start()
         wamd_kw.setdefault("wait_active_s", 10.0)
         wamd_kw.setdefault("can_timeout_ticks", 250)
         wamd_kw.setdefault("command_timeout_s", 0.5)
