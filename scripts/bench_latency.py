@@ -9,6 +9,10 @@ value (``PuckEmulator.torque_frames``). Both are CLOCK_MONOTONIC on this
 machine, so nothing is polled and no clock is mapped: it is what a
 logic analyser on the CAN bus would see, on loopback's cannelloni.
 
+Both emulators, side by side in one run (interleaved rate by rate): ours,
+the compiled one (``wamemu``, issue 15 item 1), and the Python one it
+replaces in wamd's rig (the peer).
+
 The floor, beside it: the command waits for wamd's next tick (uniform over
 a period: p50 half a period, p99 0.99 of one); on a real 1 Mbit/s bus the
 tick's CAN traffic before the torque frame adds to it (the group position
@@ -48,10 +52,11 @@ def can_time_before_torque(pucks: int = 4) -> float:
     return (frame_bits(1) + pucks * frame_bits(6) + frame_bits(8)) / BITRATE
 
 
-def run(rate: float, samples: int, rng: np.random.Generator) -> dict:
+def run(rate: float, samples: int, rng: np.random.Generator, emulator: str = "compiled") -> dict:
     rig = EmulatedWamd(EmulatedWamdConfig(
         emulator=EmulatorConfig(auto_activate=True, held_until_active=True, heartbeat_timeout_s=0.5, timestep=0.001),
-        wamd=WamdConfig(rate_hz=rate, wait_active_s=15, can_timeout_ticks=int(0.5 * rate)))).start()
+        wamd=WamdConfig(rate_hz=rate, wait_active_s=15, can_timeout_ticks=int(0.5 * rate)),
+        emulator_kind=emulator)).start()
     sent = []
     try:
         c = WamUdpClient(ClientConfig(controller=rig.address)).start()
@@ -86,23 +91,28 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="of the send phases")
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
-    res = {r: run(r, args.samples, rng) for r in (500.0, 1000.0)}
+    rates, kinds = (500.0, 1000.0), ("compiled", "python")
+    res = {(r, k): run(r, args.samples, rng, k) for r in rates for k in kinds}   # interleaved
     rows = (("measured", "commands measured", "d"), ("p50_ms", "latency p50 (ms)", ".3f"),
             ("tick_p50_ms", "  tick wait p50 (ms)", ".3f"), ("p99_ms", "latency p99 (ms)", ".3f"),
             ("tick_p99_ms", "  tick wait p99 (ms)", ".3f"), ("bus_p99_ms", "  + a 1 Mbit/s bus (ms)", ".3f"),
             ("goal_p99_ms", "  goal p99 (ms)", ".3f"), ("max_ms", "latency max (ms)", ".3f"))
-    print(f"{'':24s}{'500 Hz':>10s}{'1 kHz':>10s}")
+    print(f"{'':24s}" + "".join(f"{f'{r:.0f} Hz {k}':>18s}" for r in rates for k in kinds))
     for key, label, fmt in rows:
-        print(f"{label:24s}" + "".join(f"{res[r][key]:>10{fmt}}" for r in (500.0, 1000.0)))
-    print(f"(CAN before the torque frame on a 1 Mbit/s bus: {res[500.0]['can_ms']:.3f} ms)")
+        print(f"{label:24s}" + "".join(f"{res[r, k][key]:>18{fmt}}" for r in rates for k in kinds))
+    print(f"(CAN before the torque frame on a 1 Mbit/s bus: {res[500.0, 'compiled']['can_ms']:.3f} ms)")
+    fig = lambda key, r: {"ours": round(res[r, "compiled"][key], 3), "peer": round(res[r, "python"][key], 3)}  # noqa: E731
     print(json.dumps({
-        "latency_ms_p50_500hz": round(res[500.0]["p50_ms"], 3), "latency_ms_p99_500hz": round(res[500.0]["p99_ms"], 3),
-        "latency_ms_max_500hz": round(res[500.0]["max_ms"], 3),
-        "latency_ms_p50_1khz": round(res[1000.0]["p50_ms"], 3), "latency_ms_p99_1khz": round(res[1000.0]["p99_ms"], 3),
-        "latency_ms_max_1khz": round(res[1000.0]["max_ms"], 3),
-        "tick_wait_ms_p99_500hz": round(res[500.0]["tick_p99_ms"], 3),
-        "tick_wait_ms_p99_1khz": round(res[1000.0]["tick_p99_ms"], 3),
-        "measured": {"500hz": res[500.0]["measured"], "1khz": res[1000.0]["measured"]}}))
+        "latency_ms_p50_500hz": fig("p50_ms", 500.0), "latency_ms_p99_500hz": fig("p99_ms", 500.0),
+        "latency_ms_max_500hz": fig("max_ms", 500.0),
+        "latency_ms_p50_1khz": fig("p50_ms", 1000.0), "latency_ms_p99_1khz": fig("p99_ms", 1000.0),
+        "latency_ms_max_1khz": fig("max_ms", 1000.0),
+        "goal_ms_p99_500hz": round(res[500.0, "compiled"]["goal_p99_ms"], 3),
+        "goal_ms_p99_1khz": round(res[1000.0, "compiled"]["goal_p99_ms"], 3),
+        "tick_wait_ms_p99_500hz": round(res[500.0, "compiled"]["tick_p99_ms"], 3),
+        "tick_wait_ms_p99_1khz": round(res[1000.0, "compiled"]["tick_p99_ms"], 3),
+        "ours": "compiled emulator (wamemu)", "peer": "Python emulator",
+        "measured": {f"{r:.0f}hz_{k}": res[r, k]["measured"] for r in rates for k in kinds}}))
 
 
 if __name__ == "__main__":

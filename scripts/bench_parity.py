@@ -8,7 +8,8 @@ Each experiment is run on both arms of the one arm contract:
   controller and MuJoCo in one call per tick (``wam_env.sim.SimArm``);
 - ``wamd``: :class:`wam_bridge.arm.WamdArm` — UDP to ``wamd``, which runs the
   same controller on CAN (cannelloni on loopback) to the puck emulator's
-  MuJoCo arm (``wam_lab.emulated_wamd.EmulatedWamd``, Python, host-paced).
+  MuJoCo arm (``wam_lab.emulated_wamd.EmulatedWamd``: the compiled emulator,
+  ``wamemu``, host-paced; ``--emulator python`` for the Python one).
 
 Same description, gains (Table B.3), estimator (backward Euler), inertial
 feed-forward (wamd's default), 500 Hz control and 2 kHz physics on both. What differs by design, and is measured
@@ -27,7 +28,8 @@ WAMGrasp-v0 and WAMGraspReal-v0 is ``wam db resim`` on recorded real-path
 episodes (README): a twin whose recorded actions run out before its episode
 ends is an abort, counted as not a success. The CAN misses are wamd's own
 count at a hold (its overruns, whose deadlines send no request at all, beside
-them); the latency is ``bench_latency.py``'s.
+them); the latency is ``bench_latency.py``'s. Both are measured for the compiled
+emulator (ours) and the Python one (the peer) side by side.
 
 Run: .venv/bin/python scripts/bench_parity.py [--plot parity.png]   (last line: one JSON object)
 """
@@ -54,7 +56,7 @@ from wam_env.cli import HelpFormatter, OneLineParser
 from wam_env.sim import Disturbances, SimArm, SimConfig
 from wam_env.simulated_arm import SimulatedArm
 from wam_lab.emulated_wamd import EmulatedWamd, EmulatedWamdConfig
-from wam_bridge.wamd import WamdConfig
+from wam_bridge.wamd import WamdConfig, installed_executable
 
 Q_START = np.array([0.0, 0.4, 0.0, 1.6])   # bench_tracking's bent, non-singular pose
 GOALS = {"joint_rms_rad": 0.001, "tool_max_mm": 2.0}
@@ -112,11 +114,11 @@ def sim_arm(latency: bool) -> SimulatedArm:
     return SimulatedArm(SimArm(SimConfig(physics_hz=2000.0, inertia_ff=True, disturbances=Disturbances(latency=latency))))
 
 
-def can_misses(rate: float, seconds: float, busy: int = 0) -> dict[str, float]:
+def can_misses(rate: float, seconds: float, busy: int = 0, emulator: str = "compiled") -> dict[str, float]:
     """wamd holding the emulated arm for ``seconds`` at ``rate``, with ``busy``
     processes spinning beside it: the share of ticks with a position reply
     missing (wamd's own count)."""
-    cfg = EmulatedWamdConfig()
+    cfg = EmulatedWamdConfig(emulator_kind=emulator)
     cfg.wamd = dataclasses.replace(cfg.wamd, rate_hz=rate, can_timeout_ticks=int(0.5 * rate))
     spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(busy)]
     try:
@@ -133,6 +135,15 @@ def can_misses(rate: float, seconds: float, busy: int = 0) -> dict[str, float]:
     return {"ticks": ticks, "misses": last["can_misses"] - first["can_misses"],
             "overruns": last["overruns"] - first["overruns"],
             "pct": 100.0 * (last["can_misses"] - first["can_misses"]) / max(ticks, 1)}
+
+
+def machine_floor(rate: float, seconds: float) -> dict:
+    """``wamemu --probe``: how late this machine wakes a real-time thread at
+    ``rate``, and the share of ticks later than wamd's reply budget (3/4 of a
+    period): a tick it misses whatever answers its request."""
+    out = subprocess.run([str(installed_executable("wamemu")), "--probe", str(seconds), "--rate", str(rate)],
+                         capture_output=True, text=True, check=True, timeout=seconds + 30)
+    return json.loads(out.stdout)
 
 
 def _stats(rig) -> dict:
@@ -220,11 +231,13 @@ def main() -> None:
     ap.add_argument("--can-seconds", type=float, default=10.0, help="hold per CAN-miss measurement")
     ap.add_argument("--latency-samples", type=int, default=100, help="torque commands per rate (bench_latency)")
     ap.add_argument("--db", default=None, help="keep the grasp episodes in this SQLite file (default: a temporary one)")
+    ap.add_argument("--emulator", choices=("compiled", "python"), default="compiled",
+                    help="the puck emulator behind wamd for the moves (CAN misses and latency: both)")
     args = ap.parse_args()
     robot = load("wam4")
     model = wamctl.ArmModel.from_urdf_xml(to_urdf(robot))
     data = wamctl.ArmData(model)
-    cfg = EmulatedWamdConfig()
+    cfg = EmulatedWamdConfig(emulator_kind=args.emulator)
     cfg.emulator = dataclasses.replace(cfg.emulator, timestep=0.0005)   # 2 kHz, as the in-process plant
     logs: dict[str, dict[str, ArmLog]] = {e.name: {} for e in EXPERIMENTS}
     with EmulatedWamd(cfg) as rig, WamdArm(WamdArmConfig(address=rig.address)) as wamd_arm:
@@ -281,16 +294,26 @@ def main() -> None:
         fig.savefig(args.plot, dpi=110)
         print(f"plot: {args.plot}")
 
-    print("\nCAN position replies missing (wamd's count, a hold):")
-    can = {"500hz": can_misses(500.0, args.can_seconds), "1khz": can_misses(1000.0, args.can_seconds),
-           "loaded": can_misses(500.0, args.can_seconds, busy=2)}
-    for k, c in can.items():
-        print(f"  {k:7s} {c['misses']:5d} of {c['ticks']:6d} ticks  {c['pct']:.3f} %   ({c['overruns']} overruns)")
+    print("\nCAN position replies missing (wamd's count, a hold), the compiled emulator beside the Python one:")
+    kinds = ("compiled", "python")
+    cases = {"500hz": (500.0, 0), "1khz": (1000.0, 0), "loaded": (500.0, 2)}
+    can = {(case, k): can_misses(rate, args.can_seconds, busy, k) for case, (rate, busy) in cases.items() for k in kinds}
+    for (case, k), c in can.items():
+        print(f"  {case:7s} {k:8s} {c['misses']:5d} of {c['ticks']:6d} ticks  {c['pct']:.3f} %   "
+              f"({c['overruns']} overruns)")
     from bench_latency import run as latency_run   # the sibling benchmark (scripts/ is on the path)
     rng = np.random.default_rng(0)
-    lat = {r: latency_run(r, args.latency_samples, rng) for r in (500.0, 1000.0)}
-    for r, v in lat.items():
-        print(f"  latency at {r:.0f} Hz: p50 {v['p50_ms']:.3f} ms, p99 {v['p99_ms']:.3f} ms (goal {v['goal_p99_ms']:.3f})")
+    lat = {(r, k): latency_run(r, args.latency_samples, rng, k) for r in (500.0, 1000.0) for k in kinds}
+    for (r, k), v in lat.items():
+        print(f"  latency at {r:.0f} Hz, {k:8s}: p50 {v['p50_ms']:.3f} ms, p99 {v['p99_ms']:.3f} ms "
+              f"(goal {v['goal_p99_ms']:.3f})")
+    floor = {r: machine_floor(r, args.can_seconds) for r in (500.0, 1000.0)}
+    for r, f in floor.items():
+        print(f"  this machine at {r:.0f} Hz: a bare SCHED_FIFO thread woke past wamd's reply budget "
+              f"({f['budget_ms']:.2f} ms) on {f['over_budget_pct']:.3f} % of its ticks (late p99 {f['late_ms_p99']:.3f}, "
+              f"max {f['late_ms_max']:.3f} ms): the misses no emulator can avoid here")
+    side = lambda d, key, field: {"ours": round(d[key, "compiled"][field], 4),   # noqa: E731
+                                  "peer": round(d[key, "python"][field], 4)}
 
     grasp = {"rows": [], "agreement": None}
     if args.grasp_seeds > 0:
@@ -320,13 +343,15 @@ def main() -> None:
                                              if grasp["rows"] else None),
                       "real_ticks_missing_pct": ([round(r["ticks_missing_pct"], 2) for r in grasp["rows"]]
                                                  if grasp["rows"] else None),
-                      "can_miss_pct_500hz": round(can["500hz"]["pct"], 4), "can_miss_pct_1khz": round(can["1khz"]["pct"], 4),
-                      "can_miss_pct_loaded": round(can["loaded"]["pct"], 4),
-                      "overruns": {k: c["overruns"] for k, c in can.items()},
-                      "latency_ms_p99_500hz": round(lat[500.0]["p99_ms"], 3),
-                      "latency_ms_p99_1khz": round(lat[1000.0]["p99_ms"], 3),
+                      "can_miss_pct_500hz": side(can, "500hz", "pct"), "can_miss_pct_1khz": side(can, "1khz", "pct"),
+                      "can_miss_pct_loaded": side(can, "loaded", "pct"),
+                      "overruns": {f"{case}_{k}": c["overruns"] for (case, k), c in can.items()},
+                      "machine_floor_pct": {f"{r:.0f}hz": round(f["over_budget_pct"], 4) for r, f in floor.items()},
+                      "latency_ms_p99_500hz": side(lat, 500.0, "p99_ms"),
+                      "latency_ms_p99_1khz": side(lat, 1000.0, "p99_ms"),
                       "with_sim_latency": {k: round(v, 6) for k, v in worst_lat.items()},
-                      "emulator": "python", "late_requests": snap.late_requests, "host_pauses": snap.host_pauses,
+                      "emulator": args.emulator, "peer": "python emulator (CAN misses, latency)",
+                      "late_requests": snap.late_requests, "host_pauses": snap.host_pauses,
                       "grasps": len(grasp["rows"]),
                       "experiments": {f"{n}|{o}": {k: round(v, 6) for k, v in c.items()} for n, o, c in rows}}))
 

@@ -8,7 +8,10 @@
 #include <sched.h>
 #include <sys/mman.h>
 
+#include <algorithm>
 #include <atomic>
+#include <cstdlib>
+#include <ctime>
 #include <cstdio>
 #include <cstring>
 #include <fstream>
@@ -33,6 +36,7 @@ namespace {
 
 const char* kHelp =
     "usage: wamemu --config FILE\n"
+    "       wamemu --probe SECONDS [--rate HZ]   (how late this machine wakes a SCHED_FIFO thread, as JSON)\n"
     "  The compiled puck emulator of the Barrett WAM (issue 15). FILE is key = value lines\n"
     "  (bridge/wam_lab/compiled_emulator.py writes it): can (cannelloni:LOCAL_HOST:LOCAL_PORT:PEER_HOST:PEER_PORT\n"
     "  or socketcan:IFACE), mjcf (the arm's model), the transmission, the property tables and the\n"
@@ -204,10 +208,45 @@ size_t dump(const std::vector<std::array<double, N>>& rows, size_t head, bool fu
   return n;
 }
 
+// The machine's own part of the CAN misses (issue 15, item 4): a bare SCHED_FIFO thread (the
+// emulator's and wamd's scheduling) woken at each tick of `rate` for `seconds`; how late it woke.
+// A tick woken later than 3/4 of a period is one wamd misses whatever the emulator does (its
+// replies may take until then), so that share is the floor under any emulator's misses here.
+int probe(double seconds, double rate) {
+  sched_param sp{};
+  sp.sched_priority = 40;
+  const bool rt = sched_setscheduler(0, SCHED_FIFO, &sp) == 0 && mlockall(MCL_CURRENT | MCL_FUTURE) == 0;
+  const long period_ns = long(1e9 / rate);
+  const long ticks = long(seconds * rate);
+  std::vector<double> late_ms(size_t(std::max(ticks, 1L)));
+  timespec next;
+  clock_gettime(CLOCK_MONOTONIC, &next);
+  for (long k = 0; k < ticks; ++k) {
+    next.tv_nsec += period_ns;
+    while (next.tv_nsec >= 1000000000L) next.tv_nsec -= 1000000000L, ++next.tv_sec;
+    clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &next, nullptr);
+    timespec now;
+    clock_gettime(CLOCK_MONOTONIC, &now);
+    late_ms[size_t(k)] = 1e3 * double(now.tv_sec - next.tv_sec) + 1e-6 * double(now.tv_nsec - next.tv_nsec);
+  }
+  std::vector<double> sorted = late_ms;
+  std::sort(sorted.begin(), sorted.end());
+  const double budget_ms = 0.75e3 / rate;
+  long over = 0;
+  for (double l : late_ms) over += l > budget_ms;
+  auto pct = [&](double q) { return sorted[size_t(q * double(sorted.size() - 1))]; };
+  std::printf("{\"rate_hz\": %.0f, \"ticks\": %ld, \"realtime\": %s, \"late_ms_p50\": %.3f, \"late_ms_p99\": %.3f, "
+              "\"late_ms_max\": %.3f, \"budget_ms\": %.3f, \"over_budget\": %ld, \"over_budget_pct\": %.4f}\n",
+              rate, ticks, rt ? "true" : "false", pct(0.5), pct(0.99), sorted.back(), budget_ms, over,
+              100.0 * double(over) / double(std::max(ticks, 1L)));
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
   std::string config_path;
+  double probe_s = 0, probe_rate = 500;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     if (a == "--help" || a == "-h") {
@@ -215,10 +254,19 @@ int main(int argc, char** argv) {
       return 0;
     }
     if (a == "--config" && i + 1 < argc) config_path = argv[++i];
+    else if (a == "--probe" && i + 1 < argc) probe_s = std::atof(argv[++i]);
+    else if (a == "--rate" && i + 1 < argc) probe_rate = std::atof(argv[++i]);
     else {
       std::fprintf(stderr, "wamemu: unknown argument '%s'; expected --config FILE (see --help)\n", a.c_str());
       return 2;
     }
+  }
+  if (probe_s > 0) {
+    if (!(probe_rate > 0 && probe_rate <= 10000)) {
+      std::fprintf(stderr, "wamemu: --rate must be in (0, 10000] Hz, got %g\n", probe_rate);
+      return 2;
+    }
+    return probe(probe_s, probe_rate);
   }
   if (config_path.empty()) {
     std::fprintf(stderr, "wamemu: --config FILE is required (see --help)\n");
