@@ -13,6 +13,7 @@ Examples::
 
     wam lab-emulate --objects box cylinder --place box --wamd
     wam emulate-pucks --can cannelloni:127.0.0.1:20000:127.0.0.1:20001 --auto-activate
+    wam emulate-pucks --compiled --can cannelloni:127.0.0.1:20000:127.0.0.1:20001   # wamemu
     wam hand-emulator --time-scale 1 --obstacle 1:60        # prints the pty path
     wam hand-can-emulator --bus cannelloni:127.0.0.1:20001 --obstacle 2:45
     wam natnet-emulate --unicast --port 1510 --duration 10
@@ -38,6 +39,7 @@ from wam_description.dh import DHChain
 from wam_description.objects import OBJECTS
 from wam_description.markers import THESIS_MARKER_LINKS, default_marker_offsets
 
+from .compiled_emulator import CompiledPuckEmulator
 from .errors import LabError
 from .hand.can_emulator import CanHandEmulator, CanHandEmulatorConfig
 from .hand.emulator import EmulatorConfig as HandEmulatorConfig
@@ -101,6 +103,8 @@ def _lab_emulate(args: argparse.Namespace) -> int:
 
 
 def _emulate_pucks(args) -> int:
+    if args.compiled:
+        return _emulate_pucks_compiled(args)
     try:
         bus = open_bus(args.can)
     except BridgeError as e:
@@ -134,6 +138,43 @@ def _emulate_pucks(args) -> int:
                     next_status = now + args.status
     finally:
         bus.shutdown()
+    return 0
+
+
+def _emulate_pucks_compiled(args) -> int:
+    """``--compiled``: the same arm served by wamemu (its events on stderr as "wamemu: ...")."""
+    parts = args.can.split(":")
+    if not ((parts[0] == "cannelloni" and len(parts) == 5) or (parts[0] == "socketcan" and len(parts) == 2)):
+        print(f"wam emulate-pucks: --compiled needs --can cannelloni:BIND_HOST:BIND_PORT:PEER_HOST:PEER_PORT or "
+              f"socketcan:IFACE, got {args.can!r}", file=sys.stderr)
+        return 2
+    cfg = PuckConfig(arm=args.arm, motor_vers=args.motor_firmware, safety_vers=args.safety_firmware,
+                     heartbeat_timeout_s=args.heartbeat_ms / 1e3, wake_time_s=args.wake_ms / 1e3,
+                     auto_activate=args.auto_activate, zeroed=args.zeroed, held_until_active=args.held,
+                     initial_q=args.initial_q,
+                     host_paced_s=args.host_paced_ms / 1e3 if args.host_paced_ms > 0 else None)
+    try:
+        emu = CompiledPuckEmulator(args.can, cfg, events_to_stderr=True).start()
+    except (ValueError, LabError, BridgeError) as e:
+        print(f"wam emulate-pucks: {e}", file=sys.stderr)
+        return 2
+    say(f"emulating {args.arm} pucks 1-{emu.dof} and safety module 10 on {args.can} (compiled, "
+        f"{'real-time' if emu.realtime_granted else 'best-effort'} scheduling)")
+    t0 = time.monotonic()
+    next_status = t0 + args.status if args.status > 0 else float("inf")
+    try:
+        with StopSignal() as stop:
+            while not stop.wait(0.05):
+                now = time.monotonic()
+                if args.duration > 0 and now - t0 >= args.duration:
+                    break
+                if now >= next_status:
+                    s = emu.snapshot()
+                    say(f"status: t={s.sim_time:.1f}s safety={s.safety_mode.name} q={s.q.round(3).tolist()} "
+                        f"position requests={s.position_requests} frames rx/tx={s.frames_rx}/{s.frames_tx}")
+                    next_status = now + args.status
+    finally:
+        emu.stop()
     return 0
 
 
@@ -265,6 +306,9 @@ def add_commands(subparsers) -> None:
                         "clock, as a real arm")
     p.add_argument("--duration", type=float, default=0.0, help="seconds to run; 0 = until stopped")
     p.add_argument("--status", type=float, default=5.0, help="seconds between status lines; 0 = none")
+    p.add_argument("--compiled", action="store_true",
+                   help="serve with the compiled emulator (wamemu: real-time where permitted; --can must then be "
+                        "cannelloni with its peer, or socketcan:IFACE)")
     p.set_defaults(func=_emulate_pucks)
 
     e = subparsers.add_parser(

@@ -122,13 +122,15 @@ class CompiledPuckEmulator:
     """
 
     def __init__(self, can_spec: str, config: EmulatorConfig | None = None, *, realtime: bool = True,
-                 priority: int = 40, start_timeout_s: float = 20.0, call_timeout_s: float = 10.0):
+                 priority: int = 40, start_timeout_s: float = 20.0, call_timeout_s: float = 10.0,
+                 events_to_stderr: bool = False):
         self.can_spec = can_spec
         self.config = config or EmulatorConfig()
         self.robot = load(self.config.arm)
         self.dof = self.robot.dof
         self.tx = PuckTransmission.from_description(self.robot.transmission)
         self._realtime, self._priority = realtime, priority
+        self._events_to_stderr = events_to_stderr   # its log lines ("wamemu: ...") on ours, not in a file
         self._start_timeout_s, self._call_timeout_s = start_timeout_s, call_timeout_s
         self._dir: Path | None = None
         self._proc: subprocess.Popen | None = None
@@ -148,7 +150,7 @@ class CompiledPuckEmulator:
         mjcf.write_text(to_mjcf(self.robot, timestep=self.config.timestep))
         cfg = self._dir / "wamemu.conf"
         cfg.write_text(config_text(self.can_spec, self.config, mjcf, realtime=self._realtime, priority=self._priority))
-        self._log = open(self._dir / "wamemu.log", "w+")
+        self._log = None if self._events_to_stderr else open(self._dir / "wamemu.log", "w+")
         self._proc = subprocess.Popen([str(installed_executable("wamemu")), "--config", str(cfg)],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log, text=True,
                                       bufsize=1)
@@ -182,6 +184,8 @@ class CompiledPuckEmulator:
         return line
 
     def _stderr_tail(self) -> str:
+        if self._log is None:
+            return "its message is on stderr above"
         try:
             self._log.flush()
             text = (self._dir / "wamemu.log").read_text().strip().splitlines()

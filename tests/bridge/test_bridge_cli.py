@@ -16,6 +16,7 @@ import pytest
 from wam_bridge.cannelloni import CannelloniBus
 from wam_bridge.puck_host import HostConfig, PuckHost
 from wam_bridge.udp_protocol import ArmFeedback, encode_arm_feedback
+from wam_bridge.wamd import free_udp_port
 
 WAM = [sys.executable, "-m", "wam_env.cli"]
 
@@ -54,6 +55,39 @@ def test_emulate_pucks_process_answers_a_host():
         out, err = proc.communicate(timeout=20)
     assert proc.returncode == 0, err
     assert "event: puck 1 awake (VERS 162)" in out
+
+
+def test_emulate_pucks_compiled_answers_a_host():
+    """--compiled: wamemu serves the same pucks; its events come on stderr."""
+    p_emu, p_host = free_udp_port(), free_udp_port()
+    proc = subprocess.Popen([*WAM, "emulate-pucks", "--compiled", "--can",
+                             f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_host}", "--wake-ms", "50",
+                             "--duration", "20", "--status", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=_env())
+    bus = None
+    try:
+        line = proc.stdout.readline()
+        assert "(compiled, " in line, line
+        bus = CannelloniBus(f"127.0.0.1:{p_host}", peer=f"127.0.0.1:{p_emu}")
+        host = PuckHost(bus, HostConfig(wake_time_s=0.2))
+        assert sorted(host.enumerate(timeout=0.5)) == [1, 2, 3, 4, 10]
+        host.initialise()
+        _, q = host.read_positions()
+        assert len(q) == 4 and host.get(1, "MT") == 4000
+    finally:
+        if bus is not None:
+            bus.shutdown()
+        proc.terminate()
+        out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
+    assert "wamemu: puck 1 awake (VERS 162)" in err
+
+
+def test_emulate_pucks_compiled_names_the_buses_it_takes():
+    out = subprocess.run([*WAM, "emulate-pucks", "--compiled", "--can", "cannelloni:127.0.0.1:0"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and out.stderr.count("\n") == 1
+    assert "PEER_HOST:PEER_PORT or socketcan:IFACE" in out.stderr
 
 
 def test_emulate_pucks_refuses_a_bad_bus_spec():
