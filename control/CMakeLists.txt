@@ -89,8 +89,18 @@ install(TARGETS wamd RUNTIME DESTINATION wamctl/bin)
 
 # wamemu: the compiled puck emulator (issue 15): the arm's pucks and safety
 # module over the MuJoCo arm, on the same CAN transports as wamd.
-add_executable(wamemu emulator/main.cpp emulator/arm_emulator.cpp wamd/can_bus.cpp)
+add_executable(wamemu emulator/main.cpp emulator/service.cpp emulator/arm_emulator.cpp wamd/can_bus.cpp)
 target_link_libraries(wamemu PRIVATE wamctl_core mujoco_wheel)
 target_compile_options(wamemu PRIVATE -Wall -Wextra -O2)
 set_target_properties(wamemu PROPERTIES INSTALL_RPATH "$ORIGIN/../../cmeel.prefix/lib;$ORIGIN/../../mujoco")
 install(TARGETS wamemu RUNTIME DESTINATION wamctl/bin)
+
+# The same emulator as a thread of the emulated lab's process, on its shared scene.
+nanobind_add_module(_wamemu NB_STATIC python/module_emulator.cpp emulator/service.cpp emulator/arm_emulator.cpp
+                    wamd/can_bus.cpp)
+target_link_libraries(_wamemu PRIVATE wamctl_core mujoco_wheel)
+target_compile_options(_wamemu PRIVATE -Wall -Wextra -O2)
+set_target_properties(_wamemu PROPERTIES
+  INSTALL_RPATH "$ORIGIN/../cmeel.prefix/lib;$ORIGIN/../mujoco"
+  BUILD_WITH_INSTALL_RPATH OFF)
+install(TARGETS _wamemu LIBRARY DESTINATION wamctl)

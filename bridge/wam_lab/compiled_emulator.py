@@ -13,9 +13,13 @@ the pendant, the CAN cable, ``inject`` / ``clear_fault`` (:mod:`wam_lab.faults`)
 ``torque_frames()`` and ``reply_timing()``. Each call is one line on the
 process's stdin answered by one line on its stdout.
 
-What it does not do (the Python emulator still does): share a scene with the
-hand and the tracked objects (the emulated lab, ``physics=``), call a
-``record`` hook, or the old step-then-answer order (``reply_first=False``).
+:class:`SceneCompiledEmulator` is the same emulator as a thread of this
+process (the binding ``wamctl.emulator``) on a scene this process owns: the
+emulated lab's, whose hand and objects it steps with the arm; every other
+user of the scene takes its :attr:`~SceneCompiledEmulator.lock`.
+
+What neither does (the Python emulator does): call a ``record`` hook, or the
+old step-then-answer order (``reply_first=False``).
 """
 
 from __future__ import annotations
@@ -34,9 +38,10 @@ from wam_bridge.can_protocol import PuckTransmission, SafetyMode
 from wam_bridge.property_table import SYNONYMS, WIDE_PROPERTIES, PuckKind, table_for
 from wam_bridge.wamd import installed_executable
 from wam_description import load
+from wamctl.emulator import SceneEmulator
 from wam_description.mjcf import to_mjcf
 
-from .errors import EmulatorProcessError
+from .errors import EmulatorProcessError, LabError
 from .faults import (CorruptFrames, DelayFrames, DropFrames, EncoderGlitch, Fault, HeartbeatLoss, ResetPuck,
                      StallPuck, StuckBrake)
 from .puck_emulator import EmulatorConfig, EmulatorSnapshot, puck_properties
@@ -72,8 +77,11 @@ def fault_command(fault: Fault) -> str:
     return f"inject {args} text={f!r}"
 
 
-def config_text(can_spec: str, cfg: EmulatorConfig, mjcf_path: Path, *, realtime: bool, priority: int) -> str:
-    """wamemu's configuration (key = value lines) for the arm of ``cfg``."""
+def config_text(can_spec: str, cfg: EmulatorConfig, mjcf_path: Path | None, *, realtime: bool, priority: int,
+                lock_memory: bool = True) -> str:
+    """wamemu's configuration (key = value lines) for the arm of ``cfg``: on its
+    own model at ``mjcf_path``, or (None) on a shared scene whose owner placed
+    the arm (``shared_scene``: the emulated lab's)."""
     if cfg.record is not None:
         raise ValueError("the compiled emulator has no record hook: read its events from snapshot()")
     if not cfg.reply_first:
@@ -84,8 +92,10 @@ def config_text(can_spec: str, cfg: EmulatorConfig, mjcf_path: Path, *, realtime
               "monitor": table_for(PuckKind.MONITOR, cfg.monitor_vers)}
     props = puck_properties(cfg, tx)
     names = sorted({n for t in tables.values() for n in t.names.values()} | {n for p in props.values() for n in p})
-    q0 = np.asarray(cfg.initial_q if cfg.initial_q is not None else robot.home, dtype=float)
-    if q0.shape != (robot.dof,):
+    shared = mjcf_path is None
+    q0 = None if shared and cfg.initial_q is None else \
+        np.asarray(cfg.initial_q if cfg.initial_q is not None else robot.home, dtype=float)
+    if q0 is not None and q0.shape != (robot.dof,):
         raise ValueError(f"initial_q must have {robot.dof} entries, got {q0.shape}")
     brake = np.asarray(cfg.idle_brake, dtype=float)
     if brake.ndim != 1 or len(brake) < robot.dof or not np.all(np.isfinite(brake[:robot.dof])) \
@@ -94,8 +104,9 @@ def config_text(can_spec: str, cfg: EmulatorConfig, mjcf_path: Path, *, realtime
     if cfg.host_paced_s is not None and not cfg.host_paced_s > 0:
         raise ValueError(f"host_paced_s must be positive (s) or None (the wall clock), got {cfg.host_paced_s!r}")
     lines = {
-        "can": can_spec, "mjcf": str(mjcf_path), "dof": robot.dof, "timestep": repr(cfg.timestep),
-        "initial_q": _numbers(q0), "j2mp": _numbers(tx.j2mp), "cts": _numbers(tx.cts), "ipnm": _numbers(tx.ipnm),
+        "can": can_spec, **({"shared_scene": 1} if shared else {"mjcf": str(mjcf_path)}), "dof": robot.dof,
+        **({} if q0 is None else {"initial_q": _numbers(q0)}),
+        "j2mp": _numbers(tx.j2mp), "cts": _numbers(tx.cts), "ipnm": _numbers(tx.ipnm),
         "names": ",".join(names),
         "wide": ",".join(n for n in names if SYNONYMS.get(n, n) in WIDE_PROPERTIES),
         **{f"{k}_table": ",".join(f"{i}:{n}" for i, n in sorted(t.names.items())) for k, t in tables.items()},
@@ -108,13 +119,118 @@ def config_text(can_spec: str, cfg: EmulatorConfig, mjcf_path: Path, *, realtime
         # the 4-DOF endpoint beyond frame 4: the hand base 0.35 m (wam4, OWD), the wrist centre d5 (wam7)
         "end_offset": repr(0.35 if robot.dof == 4 else float(robot.links[4].d)),
         "timing_samples": cfg.timing_samples, "torque_log_samples": cfg.torque_log_samples,
-        "realtime": "try" if realtime else "off", "priority": priority,
+        "realtime": "try" if realtime else "off", "priority": priority, "lock_memory": int(lock_memory),
         **{f"props_{node}": ",".join(f"{k}:{int(v)}" for k, v in p.items()) for node, p in props.items()},
     }
     return "".join(f"{k} = {v}\n" for k, v in lines.items())
 
 
-class CompiledPuckEmulator:
+class _Operator:
+    """The emulator's calls (the Python emulator's names), over whichever line
+    reaches it: ``_call(line)`` sends one and returns its answer; ``_dir`` is
+    where dumps are written."""
+
+    dof: int
+    _dir: Path | None
+
+    def __init__(self) -> None:
+        self._faults: dict[int, Fault] = {}
+        self._bus_connected = True
+
+    def _call(self, line: str) -> str:
+        raise NotImplementedError
+
+    @staticmethod
+    def _answer(reply: str) -> str:
+        if reply.startswith("ok"):
+            return reply[3:]
+        kind, _, message = reply.partition(": ")
+        if kind == "error KeyError":
+            raise KeyError(message)
+        raise ValueError(message if kind.startswith("error") else reply)
+
+    def pendant_idle(self) -> None:
+        """Shift+Idle: E-STOP -> IDLE, clears latched faults."""
+        self._call("pendant idle")
+
+    def pendant_activate(self) -> None:
+        """Shift+Activate: IDLE -> ACTIVE, motor power on, awake pucks MODE 2."""
+        self._call("pendant activate")
+
+    def pendant_estop(self) -> None:
+        self._call("pendant estop")
+
+    def unplug_bus(self) -> None:
+        """Pull the CAN cable between the PC and the arm (PuckEmulator.unplug_bus)."""
+        self._call("bus unplug")
+        self._bus_connected = False
+
+    def plug_bus(self) -> None:
+        self._call("bus plug")
+        self._bus_connected = True
+
+    @property
+    def bus_connected(self) -> bool:
+        return self._bus_connected
+
+    def inject(self, fault: Fault) -> int:
+        """Start ``fault`` (:mod:`wam_lab.faults`); its id for :meth:`clear_fault`
+        (0 for a :class:`ResetPuck`: it happens once)."""
+        if getattr(fault, "puck", 1) > self.dof:
+            raise ValueError(f"puck {fault.puck}: this arm has motor pucks 1..{self.dof}")
+        fid = int(self._call(fault_command(fault)))
+        if fid:
+            self._faults[fid] = fault
+        return fid
+
+    def clear_fault(self, fid: int) -> None:
+        """End the injected fault ``fid`` (a latched safety fault stays, as on the arm)."""
+        self._call(f"clear {int(fid)}")
+        self._faults.pop(fid, None)
+
+    def clear_faults(self) -> None:
+        self._call("clear_all")
+        self._faults.clear()
+
+    # ------------------------------------------------------------------ state
+
+    def snapshot(self) -> EmulatorSnapshot:
+        s = json.loads(self._call("snapshot"))
+        arr = lambda k: np.array(s[k], dtype=float)  # noqa: E731
+        return EmulatorSnapshot(
+            sim_time=s["sim_time"], q=arr("q"), qd=arr("qd"), joint_torque=arr("joint_torque"),
+            puck_torque=arr("puck_torque"), commanded_puck_torque=arr("commanded_puck_torque"),
+            safety_mode=SafetyMode(s["safety_mode"]), pen=s["pen"],
+            puck_stat={int(k): v for k, v in s["puck_stat"].items()},
+            puck_mode={int(k): v for k, v in s["puck_mode"].items()},
+            elbow_speed=s["elbow_speed"], endpoint_speed=s["endpoint_speed"],
+            position_requests=s["position_requests"], late_requests=s["late_requests"],
+            frames_rx=s["frames_rx"], frames_tx=s["frames_tx"], malformed=s["malformed"], lag_s=s["lag_s"],
+            braked=tuple(s["braked"]), brake_torque=arr("brake_torque"), bus_connected=s["bus_connected"],
+            frames_dropped_unplugged=s["frames_dropped_unplugged"], events=tuple(s["events"]),
+            faults=tuple(f"{k}: {self._faults[k]}" for k in s["fault_ids"] if k in self._faults),
+            fault_counts=dict(s["fault_counts"]), host_pauses=s["host_pauses"])
+
+    def _dump(self, command: str, columns: int) -> np.ndarray:
+        assert self._dir is not None
+        path = self._dir / f"{command}.bin"
+        self._call(f"{command} {path}")
+        return np.fromfile(path, dtype=np.float64).reshape(-1, columns)
+
+    def torque_frames(self) -> np.ndarray:
+        """(N, 3) per packed torque slot: its arrival at the socket (CLOCK_MONOTONIC, the
+        kernel's timestamp), the puck's node, the value (as PuckEmulator.torque_frames)."""
+        return self._dump("dump_torques", 3)
+
+    def reply_timing(self) -> np.ndarray:
+        """(N, 5) per group position request, CLOCK_MONOTONIC seconds: arrival at the
+        socket, read, last reply sent, physics stepped, and when the loop last went back to
+        waiting on the bus (as PuckEmulator.reply_timing). Latency = replied - arrival."""
+        return self._dump("dump_timing", 5)
+
+
+
+class CompiledPuckEmulator(_Operator):
     """``wamemu`` serving ``can_spec`` (a context manager; see the module docstring).
 
     ``realtime``: ask for SCHED_FIFO at ``priority`` (below wamd's 50, as the
@@ -124,6 +240,7 @@ class CompiledPuckEmulator:
     def __init__(self, can_spec: str, config: EmulatorConfig | None = None, *, realtime: bool = True,
                  priority: int = 40, start_timeout_s: float = 20.0, call_timeout_s: float = 10.0,
                  events_to_stderr: bool = False):
+        super().__init__()
         self.can_spec = can_spec
         self.config = config or EmulatorConfig()
         self.robot = load(self.config.arm)
@@ -136,8 +253,6 @@ class CompiledPuckEmulator:
         self._proc: subprocess.Popen | None = None
         self._lines: queue.Queue[str | None] = queue.Queue()
         self._lock = threading.Lock()
-        self._faults: dict[int, Fault] = {}
-        self._bus_connected = True
         self.realtime_granted = False
 
     # ------------------------------------------------------------------ process
@@ -205,12 +320,7 @@ class CompiledPuckEmulator:
             except BrokenPipeError:
                 raise EmulatorProcessError(f"wamemu exited: {self._stderr_tail()}") from None
             reply = self._line(self._call_timeout_s, line.split()[0])
-        if reply.startswith("ok"):
-            return reply[3:]
-        kind, _, message = reply.partition(": ")
-        if kind == "error KeyError":
-            raise KeyError(message)
-        raise ValueError(message if kind.startswith("error") else reply)
+        return self._answer(reply)
 
     def stop(self) -> None:
         proc, self._proc = self._proc, None
@@ -243,32 +353,6 @@ class CompiledPuckEmulator:
     def __exit__(self, *exc) -> None:
         self.stop()
 
-    # ------------------------------------------------------------------ the operator
-
-    def pendant_idle(self) -> None:
-        """Shift+Idle: E-STOP -> IDLE, clears latched faults."""
-        self._call("pendant idle")
-
-    def pendant_activate(self) -> None:
-        """Shift+Activate: IDLE -> ACTIVE, motor power on, awake pucks MODE 2."""
-        self._call("pendant activate")
-
-    def pendant_estop(self) -> None:
-        self._call("pendant estop")
-
-    def unplug_bus(self) -> None:
-        """Pull the CAN cable between the PC and the arm (PuckEmulator.unplug_bus)."""
-        self._call("bus unplug")
-        self._bus_connected = False
-
-    def plug_bus(self) -> None:
-        self._call("bus plug")
-        self._bus_connected = True
-
-    @property
-    def bus_connected(self) -> bool:
-        return self._bus_connected
-
     @property
     def pid(self) -> int:
         """The process id (a test stops and continues it to stall the arm's hardware)."""
@@ -276,60 +360,87 @@ class CompiledPuckEmulator:
             raise EmulatorProcessError("the compiled emulator is not running")
         return self._proc.pid
 
-    def inject(self, fault: Fault) -> int:
-        """Start ``fault`` (:mod:`wam_lab.faults`); its id for :meth:`clear_fault`
-        (0 for a :class:`ResetPuck`: it happens once)."""
-        if getattr(fault, "puck", 1) > self.dof:
-            raise ValueError(f"puck {fault.puck}: this arm has motor pucks 1..{self.dof}")
-        fid = int(self._call(fault_command(fault)))
-        if fid:
-            self._faults[fid] = fault
-        return fid
 
-    def clear_fault(self, fid: int) -> None:
-        """End the injected fault ``fid`` (a latched safety fault stays, as on the arm)."""
-        self._call(f"clear {int(fid)}")
-        self._faults.pop(fid, None)
+class SceneLock:
+    """The shared scene's lock, held by the compiled emulator's thread while it
+    handles a frame and steps the scene, and by every Python reader or writer
+    of the scene (recursive per thread; it waits without the GIL)."""
 
-    def clear_faults(self) -> None:
-        self._call("clear_all")
-        self._faults.clear()
+    def __init__(self, emulator) -> None:
+        self._emu = emulator
 
-    # ------------------------------------------------------------------ state
+    def acquire(self) -> bool:
+        self._emu.acquire()
+        return True
 
-    def snapshot(self) -> EmulatorSnapshot:
-        s = json.loads(self._call("snapshot"))
-        arr = lambda k: np.array(s[k], dtype=float)  # noqa: E731
-        return EmulatorSnapshot(
-            sim_time=s["sim_time"], q=arr("q"), qd=arr("qd"), joint_torque=arr("joint_torque"),
-            puck_torque=arr("puck_torque"), commanded_puck_torque=arr("commanded_puck_torque"),
-            safety_mode=SafetyMode(s["safety_mode"]), pen=s["pen"],
-            puck_stat={int(k): v for k, v in s["puck_stat"].items()},
-            puck_mode={int(k): v for k, v in s["puck_mode"].items()},
-            elbow_speed=s["elbow_speed"], endpoint_speed=s["endpoint_speed"],
-            position_requests=s["position_requests"], late_requests=s["late_requests"],
-            frames_rx=s["frames_rx"], frames_tx=s["frames_tx"], malformed=s["malformed"], lag_s=s["lag_s"],
-            braked=tuple(s["braked"]), brake_torque=arr("brake_torque"), bus_connected=s["bus_connected"],
-            frames_dropped_unplugged=s["frames_dropped_unplugged"], events=tuple(s["events"]),
-            faults=tuple(f"{k}: {self._faults[k]}" for k in s["fault_ids"] if k in self._faults),
-            fault_counts=dict(s["fault_counts"]), host_pauses=s["host_pauses"])
+    def release(self) -> None:
+        self._emu.release()
 
-    def _dump(self, command: str, columns: int) -> np.ndarray:
-        assert self._dir is not None
-        path = self._dir / f"{command}.bin"
-        self._call(f"{command} {path}")
-        return np.fromfile(path, dtype=np.float64).reshape(-1, columns)
+    def __enter__(self) -> "SceneLock":
+        self._emu.acquire()
+        return self
 
-    def torque_frames(self) -> np.ndarray:
-        """(N, 3) per packed torque slot: its arrival at the socket (CLOCK_MONOTONIC, the
-        kernel's timestamp), the puck's node, the value (as PuckEmulator.torque_frames)."""
-        return self._dump("dump_torques", 3)
-
-    def reply_timing(self) -> np.ndarray:
-        """(N, 5) per group position request, CLOCK_MONOTONIC seconds: arrival at the
-        socket, read, last reply sent, physics stepped, and when the loop last went back to
-        waiting on the bus (as PuckEmulator.reply_timing). Latency = replied - arrival."""
-        return self._dump("dump_timing", 5)
+    def __exit__(self, *exc) -> None:
+        self._emu.release()
 
 
-__all__ = ["CompiledPuckEmulator", "config_text", "fault_command"]
+class SceneCompiledEmulator(_Operator):
+    """The compiled emulator on a scene someone else owns (the emulated lab's:
+    the arm's joints j1.. and motors m1.. first, the hand and the objects
+    after), as a thread of this process: it answers wamd and steps the whole
+    scene, the arm held until motor power first comes on if asked; the
+    scene's other users take :attr:`lock`. ``priority``: its SCHED_FIFO
+    priority where permitted (above the lab's Python threads at 40, below
+    wamd's 50)."""
+
+    def __init__(self, model, data, can_spec: str, config: EmulatorConfig | None = None, *,
+                 realtime: bool = True, priority: int = 45):
+        super().__init__()
+        self.model, self.data = model, data
+        self.can_spec = can_spec
+        self.config = config or EmulatorConfig()
+        self.robot = load(self.config.arm)
+        self.dof = self.robot.dof
+        self.tx = PuckTransmission.from_description(self.robot.transmission)
+        names = [model.actuator(a).name for a in range(self.dof)]
+        if names != [f"m{i}" for i in range(1, self.dof + 1)]:
+            raise ValueError(f"shared scene: the arm's motors m1..m{self.dof} must be the first actuators, got {names}")
+        text = config_text(can_spec, self.config, None, realtime=realtime, priority=priority, lock_memory=False)
+        self._emu = SceneEmulator(model._address, data._address, text)
+        self.lock = SceneLock(self._emu)
+        self._dir = None
+        self.realtime_granted = False
+        self._serving = False
+
+    def start(self) -> "SceneCompiledEmulator":
+        if not self._serving:
+            self._dir = Path(tempfile.mkdtemp(prefix="wamemu-"))
+            self.realtime_granted = bool(self._emu.start())
+            self._serving = True
+        return self
+
+    def stop(self) -> None:
+        if self._serving:
+            self._emu.stop()
+            self._serving = False
+        if self._dir is not None:
+            shutil.rmtree(self._dir, ignore_errors=True)
+            self._dir = None
+
+    def __enter__(self) -> "SceneCompiledEmulator":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def _call(self, line: str) -> str:
+        return self._answer(self._emu.call(line))
+
+    @property
+    def error(self) -> LabError | None:
+        """Why the scene's physics stopped (it diverged), or None (as ScenePhysics.error)."""
+        text = json.loads(self._call("snapshot"))["error"]
+        return LabError(text) if text else None
+
+
+__all__ = ["CompiledPuckEmulator", "SceneCompiledEmulator", "SceneLock", "config_text", "fault_command"]

@@ -66,6 +66,7 @@ from .hand.firmware import FirmwareConfig
 from .hand.mujoco_model import MujocoHandModel
 from .natnet_emulator import EmulatorConfig as NatNetConfig
 from .natnet_emulator import NatNetEmulator, Scene, SceneRigidBody
+from .compiled_emulator import SceneCompiledEmulator
 from .physics import ScenePhysics
 from .puck_emulator import HOST_PACE_PERIODS, EmulatorConfig as PuckConfig
 from .puck_emulator import PuckEmulator
@@ -108,6 +109,9 @@ class LabConfig:
     # the arm's physics waits for a host that misses ticks (EmulatorConfig.host_paced_s:
     # 1.5 periods); False: wall-clock physics, which a stalled host's stale torques shake
     host_paced: bool = True
+    # the pucks: the compiled emulator, a thread of this process that steps the scene without the
+    # interpreter (wam_lab.compiled_emulator), or the Python one (wam_lab.puck_emulator)
+    compiled_pucks: bool = True
     # the hand
     hand_initialized: bool = True            # as if HI had run (HI takes seconds per motor)
     hand_link: str | None = None             # also make this symlink to the pty
@@ -214,16 +218,21 @@ class EmulatedLab:
             return self
         cfg = self.config
         try:
-            self.physics = ScenePhysics(self.model, self.data, self.dof)
             p_emu = cfg.can_port or free_udp_port()
             p_wamd = cfg.wamd_can_port or free_udp_port()
             self.wamd_can = f"cannelloni:127.0.0.1:{p_wamd}:127.0.0.1:{p_emu}"
-            self._bus = open_bus(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}")
-            self.pucks = PuckEmulator(self._bus, PuckConfig(arm=cfg.arm, auto_activate=True, held_until_active=True,
-                                                            heartbeat_timeout_s=cfg.heartbeat_timeout_s,
-                                                            reply_deadline_s=self._reply_deadline(),
-                                                            host_paced_s=self._host_pace()),
-                                      physics=self.physics)
+            pucks = PuckConfig(arm=cfg.arm, auto_activate=True, held_until_active=True,
+                               heartbeat_timeout_s=cfg.heartbeat_timeout_s, reply_deadline_s=self._reply_deadline(),
+                               host_paced_s=self._host_pace(), timestep=float(self.model.opt.timestep))
+            if cfg.compiled_pucks:
+                # the compiled emulator steps the scene and holds its lock: it is the scene's physics too
+                self.pucks = SceneCompiledEmulator(self.model, self.data,
+                                                   f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}", pucks)
+                self.physics = self.pucks
+            else:
+                self.physics = ScenePhysics(self.model, self.data, self.dof)
+                self._bus = open_bus(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_wamd}")
+                self.pucks = PuckEmulator(self._bus, pucks, physics=self.physics)
             units = HandUnits.from_description(self.robot)
             self.hand_model = MujocoHandModel(self.physics, units)
             self.hand = HandEmulator(HandEmulatorConfig(firmware=FirmwareConfig(initialized=cfg.hand_initialized),

@@ -47,6 +47,7 @@ int ArmEmulator::name_index(const char* name) const {
 ArmEmulator::ArmEmulator(const EmulatorConfig& cfg, mjModel* model, mjData* data, Transmit transmit)
     : cfg_(cfg), m_(model), d_(data), transmit_(std::move(transmit)), dof_(cfg.dof) {
   if (dof_ < 1 || dof_ > kMaxDof) throw std::invalid_argument("dof must be 1..7");
+  cfg_.timestep = m_->opt.timestep;  // the model's: the physics steps by it
   for (int j = 0; j < dof_; ++j) {
     const std::string jn = "j" + std::to_string(j + 1), an = "m" + std::to_string(j + 1);
     const int id = mj_name2id(m_, mjOBJ_JOINT, jn.c_str());
@@ -396,11 +397,31 @@ bool ArmEmulator::advance(double now) {
     lag_steps_ += n - limit;
     n = limit;
   }
-  if (n <= 0) return false;
+  if (n <= 0 || !error_.empty()) return false;
   apply_torques();
-  if (held_) d_->time += double(n) * dt;  // supported: the clock runs, the arm does not move
-  else
+  if (held_ && !cfg_.shared_scene) {
+    d_->time += double(n) * dt;  // supported: the clock runs, the arm does not move
+  } else if (held_) {
+    // the arm resting on its stops while the hand and the objects move: one step at a time, the arm
+    // put back after each, so it never drifts (as the lab's ScenePhysics holds it)
+    std::array<double, kMaxDof> q{};
+    for (int j = 0; j < dof_; ++j) q[size_t(j)] = d_->qpos[qadr_[size_t(j)]];
+    for (int64_t k = 0; k < n; ++k) {
+      mj_step(m_, d_);
+      for (int j = 0; j < dof_; ++j) {
+        d_->qpos[qadr_[size_t(j)]] = q[size_t(j)];
+        d_->qvel[vadr_[size_t(j)]] = 0.0;
+      }
+    }
+    mj_forward(m_, d_);
+  } else {
     for (int64_t k = 0; k < n; ++k) mj_step(m_, d_);
+  }
+  for (int i = 0; i < m_->nq && error_.empty(); ++i)
+    if (!std::isfinite(d_->qpos[i])) error_ = fmt("the MuJoCo scene diverged at t = %.3f s", d_->time);
+  for (int i = 0; i < m_->nv && error_.empty(); ++i)
+    if (!std::isfinite(d_->qvel[i])) error_ = fmt("the MuJoCo scene diverged at t = %.3f s", d_->time);
+  if (!error_.empty()) event(error_ + ": the physics is stopped");
   steps_ += n;
   t_state_ = t0_ + double(steps_ + lag_steps_) * dt;
   wake_pucks(now);
@@ -444,7 +465,8 @@ void ArmEmulator::apply_torques() {
     joint_torque_[j] = t;
   }
   update_brakes();
-  for (int a = 0; a < m_->nu; ++a) d_->ctrl[a] = 0.0;
+  if (!cfg_.shared_scene)
+    for (int a = 0; a < m_->nu; ++a) d_->ctrl[a] = 0.0;  // a shared scene's other actuators are the hand's
   for (size_t j = 0; j < n; ++j) {
     double c = joint_torque_[j];
     if (brake_explicit_any_)
@@ -898,7 +920,9 @@ std::string ArmEmulator::snapshot_json() const {
                 (unsigned long long)fault_counts_.glitched);
   s += b;
   for (size_t i = 0; i < faults_.size(); ++i) s += (i ? "," : "") + std::to_string(faults_[i].id);
-  s += "],\"events\":[";
+  s += "],\"error\":";
+  json_string(s, error_);
+  s += ",\"events\":[";
   for (size_t i = 0; i < events_.size(); ++i) {
     if (i) s += ',';
     json_string(s, events_[i]);

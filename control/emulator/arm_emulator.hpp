@@ -54,6 +54,9 @@ struct EmulatorConfig {
   int tl1 = 3402, tl2 = 4860;
   std::array<double, kMaxDof> idle_brake{0.060, 0.060, 0.060, 0.060, 0.0090, 0.0090, 0.00086};
   double end_offset = 0.35;  // the 4-DOF endpoint beyond frame 4 along its z [m]
+  // The emulated lab's whole scene (the hand, the objects) rather than the arm alone: only the arm's
+  // actuators are written, and a held arm is held joint by joint while the rest of the scene moves.
+  bool shared_scene = false;
   size_t timing_samples = 20000, torque_log_samples = 200000;
 };
 
@@ -102,6 +105,8 @@ class ArmEmulator {
   void clear_faults();
 
   std::string snapshot_json() const;
+  // Why the physics stopped (a diverged scene: it is then frozen), or empty.
+  const std::string& error() const { return error_; }
   // (arrival, node, value) per packed torque slot; (arrival, read, replied, stepped, idle) per request
   const std::vector<std::array<double, 3>>& torque_log() const { return torque_log_; }
   size_t torque_log_head() const { return torque_head_; }
@@ -219,6 +224,7 @@ class ArmEmulator {
   int next_fault_id_ = 1;
   FaultCounts fault_counts_;
   std::vector<std::string> events_;
+  std::string error_;
   std::vector<std::array<double, 3>> torque_log_;
   size_t torque_head_ = 0;
   bool torque_full_ = false;
