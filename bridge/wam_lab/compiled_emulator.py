@@ -253,6 +253,7 @@ class CompiledPuckEmulator(_Operator):
         self._proc: subprocess.Popen | None = None
         self._lines: queue.Queue[str | None] = queue.Queue()
         self._lock = threading.Lock()
+        self._out_of_step = False
         self.realtime_granted = False
 
     # ------------------------------------------------------------------ process
@@ -311,6 +312,8 @@ class CompiledPuckEmulator(_Operator):
     def _call(self, line: str) -> str:
         with self._lock:
             proc = self._proc
+            if self._out_of_step:
+                raise EmulatorProcessError("wamemu missed an answer earlier; its replies are out of step: restart it")
             if proc is None or proc.poll() is not None:
                 raise EmulatorProcessError(f"wamemu is not running ({line.split()[0]}): {self._stderr_tail()}")
             assert proc.stdin is not None
@@ -319,7 +322,11 @@ class CompiledPuckEmulator(_Operator):
                 proc.stdin.flush()
             except BrokenPipeError:
                 raise EmulatorProcessError(f"wamemu exited: {self._stderr_tail()}") from None
-            reply = self._line(self._call_timeout_s, line.split()[0])
+            try:
+                reply = self._line(self._call_timeout_s, line.split()[0])
+            except EmulatorProcessError:
+                self._out_of_step = True   # a late answer would be taken for the next call's
+                raise
         return self._answer(reply)
 
     def stop(self) -> None:

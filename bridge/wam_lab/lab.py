@@ -1,15 +1,17 @@
 """The emulated lab: the whole real test bed without hardware (thesis Fig. 3.1).
 
 ONE MuJoCo scene — the simulated environments' own (arm + BarrettHand +
-table + objects, :func:`wam_description.scene.build_mjcf`) — steps in real time
-(:class:`~.physics.ScenePhysics`, driven by the puck emulator's CAN thread;
-everyone else reads and writes it under its lock), and each device of the test bed answers
+table + objects, :func:`wam_description.scene.build_mjcf`) — steps in real time,
+driven by the puck emulator's CAN thread (the compiled one's, a C++ thread of
+this process, :class:`~wam_lab.compiled_emulator.SceneCompiledEmulator`; or the
+Python one's through :class:`~.physics.ScenePhysics`, ``compiled_pucks=False``);
+everyone else reads and writes it under its lock, and each device of the test bed answers
 for its part of it over its real protocol and transport:
 
 ============  ==========================================  =====================================
 device        emulator                                    transport (what a client opens)
 ============  ==========================================  =====================================
-WAM pucks     :class:`~wam_lab.puck_emulator.PuckEmulator`  cannelloni CAN-over-UDP (``wamd --can``)
+WAM pucks     :class:`~wam_lab.compiled_emulator.SceneCompiledEmulator`  cannelloni CAN-over-UDP (``wamd --can``)
               on the scene's arm joints and motors
 BarrettHand   :class:`~wam_lab.hand.emulator.HandEmulator`  a pseudo-terminal (pyserial)
               over :class:`~.hand_model.MujocoHandModel`

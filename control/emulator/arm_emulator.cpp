@@ -112,7 +112,7 @@ ArmEmulator::ArmEmulator(const EmulatorConfig& cfg, mjModel* model, mjData* data
   armed_auto_activate_ = cfg_.auto_activate;
   pen_state_.fill(kSafe);
   outbox_.reserve(16);
-  delayed_.reserve(256);
+  delayed_.reserve(4096);  // 1 s of delayed reply datagrams at 1 kHz, twice over
   torque_log_.resize(std::max<size_t>(1, cfg_.torque_log_samples));
   timing_.resize(std::max<size_t>(1, cfg_.timing_samples));
   update_brakes();  // every puck starts unpowered: braked
@@ -397,7 +397,10 @@ bool ArmEmulator::advance(double now) {
     lag_steps_ += n - limit;
     n = limit;
   }
-  if (n <= 0 || !error_.empty()) return false;
+  if (n <= 0 || !error_.empty()) {
+    wake_pucks(now);  // a puck's firmware starts on the wall clock, stepped or not
+    return false;
+  }
   apply_torques();
   if (held_ && !cfg_.shared_scene) {
     d_->time += double(n) * dt;  // supported: the clock runs, the arm does not move
@@ -417,10 +420,12 @@ bool ArmEmulator::advance(double now) {
   } else {
     for (int64_t k = 0; k < n; ++k) mj_step(m_, d_);
   }
-  for (int i = 0; i < m_->nq && error_.empty(); ++i)
-    if (!std::isfinite(d_->qpos[i])) error_ = fmt("the MuJoCo scene diverged at t = %.3f s", d_->time);
-  for (int i = 0; i < m_->nv && error_.empty(); ++i)
-    if (!std::isfinite(d_->qvel[i])) error_ = fmt("the MuJoCo scene diverged at t = %.3f s", d_->time);
+  // MuJoCo resets a diverged state to the model's reference (its auto-reset) and counts a warning:
+  // the counts tell, as a NaN no longer would
+  const int bad = d_->warning[mjWARN_BADQPOS].number + d_->warning[mjWARN_BADQVEL].number +
+                  d_->warning[mjWARN_BADQACC].number;
+  if (bad > bad_warnings_) error_ = fmt("the MuJoCo scene diverged (and was reset) at t = %.3f s", d_->time);
+  bad_warnings_ = bad;
   if (!error_.empty()) event(error_ + ": the physics is stopped");
   steps_ += n;
   t_state_ = t0_ + double(steps_ + lag_steps_) * dt;
@@ -481,14 +486,13 @@ void ArmEmulator::update_brakes() {
   const size_t n = size_t(dof_);
   std::array<double, kMaxDof> stuck;
   stuck.fill(1.0);
-  bool any_stuck = false;
   for (const auto& f : faults_)
-    if (f.kind == Fault::kStuckBrake) {
-      stuck[size_t(f.puck - 1)] = std::max(stuck[size_t(f.puck - 1)], f.factor);
-      any_stuck = true;
-    }
+    if (f.kind == Fault::kStuckBrake) stuck[size_t(f.puck - 1)] = std::max(stuck[size_t(f.puck - 1)], f.factor);
+  std::array<bool, kMaxDof> has_stuck{};
+  for (const auto& f : faults_)
+    if (f.kind == Fault::kStuckBrake) has_stuck[size_t(f.puck - 1)] = true;
   std::array<int8_t, kMaxDof> braked{};
-  for (size_t i = 0; i < n; ++i) braked[i] = int8_t(!powered(pucks_[i]) || (any_stuck && stuck[i] > 1.0));
+  for (size_t i = 0; i < n; ++i) braked[i] = int8_t(!powered(pucks_[i]) || has_stuck[i]);
   if (braked_known_ && braked == braked_ && stuck == stuck_) return;
   stuck_ = stuck;
   std::array<double, kMaxDof> b{};
@@ -657,9 +661,20 @@ bool ArmEmulator::heartbeat_lost() const {
 }
 
 int ArmEmulator::inject(Fault f) {
-  if (f.puck > dof_)
+  // as faults.py's checks: the line on stdin may come from anyone
+  const bool on_puck = f.kind == Fault::kStall || f.kind == Fault::kReset || f.kind == Fault::kGlitch ||
+                       f.kind == Fault::kStuckBrake;
+  if (on_puck && (f.puck < 1 || f.puck > dof_))
     throw std::invalid_argument("puck " + std::to_string(f.puck) + ": this arm has motor pucks 1.." +
                                 std::to_string(dof_));
+  if (!(f.rate >= 0.0 && f.rate <= 1.0)) throw std::invalid_argument("rate must be in [0, 1]");
+  if (f.kind == Fault::kDrop && (f.burst < 1 || f.direction < 0 || f.direction > 2))
+    throw std::invalid_argument("burst must be >= 1 and direction 0 (replies), 1 (commands) or 2 (both)");
+  if (f.kind == Fault::kDelay && !(f.delay_s > 0.0 && f.delay_s <= 1.0))
+    throw std::invalid_argument("delay_s must be in (0, 1] s");
+  if (f.kind == Fault::kGlitch && f.replies < 1) throw std::invalid_argument("replies must be >= 1");
+  if (f.kind == Fault::kStuckBrake && !(f.factor >= 1.0))
+    throw std::invalid_argument("factor must be >= 1 (times the idle braking)");
   if (f.kind == Fault::kReset) {
     reset_puck(pucks_[size_t(f.puck - 1)], "fault: puck " + std::to_string(f.puck) + " reset (brown-out)");
     return 0;
@@ -832,6 +847,7 @@ void ArmEmulator::supervise(double now, bool moved, double bus_now) {
 void ArmEmulator::event(const std::string& text) {
   char b[32];
   std::snprintf(b, sizeof b, "%9.4f ", d_->time);
+  if (events_.size() >= 2000) events_.erase(events_.begin(), events_.begin() + 1000);  // the latest 1000-2000
   events_.push_back(b + text);
   std::fprintf(stderr, "wamemu: %s\n", text.c_str());
 }
@@ -843,7 +859,8 @@ void json_array(std::string& s, const double* v, int n) {
   s += '[';
   char b[32];
   for (int i = 0; i < n; ++i) {
-    std::snprintf(b, sizeof b, "%s%.17g", i ? "," : "", v[i]);
+    if (std::isfinite(v[i])) std::snprintf(b, sizeof b, "%s%.17g", i ? "," : "", v[i]);
+    else std::snprintf(b, sizeof b, "%snull", i ? "," : "");  // JSON has no NaN
     s += b;
   }
   s += ']';

@@ -225,6 +225,7 @@ class ArmEmulator {
   FaultCounts fault_counts_;
   std::vector<std::string> events_;
   std::string error_;
+  int bad_warnings_ = 0;  // MuJoCo's bad qpos/qvel/qacc warnings seen
   std::vector<std::array<double, 3>> torque_log_;
   size_t torque_head_ = 0;
   bool torque_full_ = false;

@@ -40,7 +40,7 @@ const char* kHelp =
     "  (bridge/wam_lab/compiled_emulator.py writes it): can (cannelloni:LOCAL_HOST:LOCAL_PORT:PEER_HOST:PEER_PORT\n"
     "  or socketcan:IFACE), mjcf (the arm's model), the transmission, the property tables and the\n"
     "  emulator's settings (puck_emulator.EmulatorConfig), realtime (try [default] or off), priority\n"
-    "  (SCHED_FIFO, default 60: above wamd's 50, as the pucks answer before the host computes).\n"
+    "  (SCHED_FIFO, default 40: below wamd's 50, as the Python emulator's process).\n"
     "  stdin takes one command per line, each answered by one line on stdout (ok ... | error ...):\n"
     "    snapshot | pendant idle|activate|estop | bus unplug|plug | inject KIND key=value... text=TEXT\n"
     "    | clear ID | clear_all | dump_torques PATH | dump_timing PATH | stop\n";

@@ -203,7 +203,8 @@ void EmulatorService::run(const std::atomic<bool>& stop, const std::function<voi
     const bool sched = pthread_setschedparam(pthread_self(), SCHED_FIFO, &sp) == 0;
     const bool locked = !opt_.flag("lock_memory", true) || mlockall(MCL_CURRENT | MCL_FUTURE) == 0;
     realtime_ = sched && locked;
-    if (!realtime_) std::fprintf(stderr, "wamemu: real-time scheduling unavailable; running best-effort\n");
+    if (!sched) std::fprintf(stderr, "wamemu: real-time scheduling unavailable; running best-effort\n");
+    else if (!locked) std::fprintf(stderr, "wamemu: SCHED_FIFO, but memory could not be locked (page faults may stall it)\n");
   }
   {
     std::lock_guard<std::recursive_mutex> lock(mu_);
@@ -235,6 +236,22 @@ std::string EmulatorService::call(const std::string& raw) {
   const auto words = split(line, ' ');
   const std::string cmd = words.empty() ? "" : words[0];
   try {
+    // the logs are copied under the lock and written after it: a file write must not stall the bus
+    if ((cmd == "dump_torques" || cmd == "dump_timing") && words.size() == 2) {
+      std::unique_lock<std::recursive_mutex> lock(mu_);
+      if (cmd == "dump_torques") {
+        const auto rows = emu_->torque_log();
+        const size_t head = emu_->torque_log_head();
+        const bool full = emu_->torque_log_full();
+        lock.unlock();
+        return "ok " + std::to_string(dump(rows, head, full, words[1]));
+      }
+      const auto rows = emu_->timing_log();
+      const size_t head = emu_->timing_head();
+      const bool full = emu_->timing_full();
+      lock.unlock();
+      return "ok " + std::to_string(dump(rows, head, full, words[1]));
+    }
     std::lock_guard<std::recursive_mutex> lock(mu_);
     if (cmd == "snapshot") return "ok " + emu_->snapshot_json();
     if (cmd == "pendant" && words.size() == 2 && words[1] == "idle") emu_->pendant_idle();
@@ -248,10 +265,6 @@ std::string EmulatorService::call(const std::string& raw) {
       return "ok " + std::to_string(emu_->inject(parse_fault(args, t == std::string::npos ? "" : line.substr(t + 6))));
     } else if (cmd == "clear" && words.size() == 2) emu_->clear_fault(std::stoi(words[1]));
     else if (cmd == "clear_all") emu_->clear_faults();
-    else if (cmd == "dump_torques" && words.size() == 2)
-      return "ok " + std::to_string(dump(emu_->torque_log(), emu_->torque_log_head(), emu_->torque_log_full(), words[1]));
-    else if (cmd == "dump_timing" && words.size() == 2)
-      return "ok " + std::to_string(dump(emu_->timing_log(), emu_->timing_head(), emu_->timing_full(), words[1]));
     else return "error ValueError: unknown command '" + line + "' (see wamemu --help)";
   } catch (const std::out_of_range& e) {
     return std::string("error KeyError: ") + e.what();

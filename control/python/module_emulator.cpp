@@ -9,6 +9,8 @@
 #include <nanobind/stl/string.h>
 
 #include <atomic>
+#include <cstdio>
+#include <memory>
 #include <exception>
 #include <future>
 #include <stdexcept>
@@ -31,18 +33,19 @@ class SceneEmulator {
 
   bool start() {
     if (thread_.joinable()) throw std::runtime_error("the emulator is already serving");
-    std::promise<bool> ready;
-    std::future<bool> started = ready.get_future();
+    auto ready = std::make_shared<std::promise<bool>>();  // shared: the thread may outlive start()'s frame
+    std::future<bool> started = ready->get_future();
     stop_ = false;
-    thread_ = std::thread([this, &ready] {
+    thread_ = std::thread([this, ready] {
       bool told = false;
       try {
         service_.run(stop_, [&](bool rt) {
           told = true;
-          ready.set_value(rt);
+          ready->set_value(rt);
         });
       } catch (...) {
-        if (!told) ready.set_exception(std::current_exception());
+        if (!told) ready->set_exception(std::current_exception());
+        else std::fprintf(stderr, "wamemu: the bus loop stopped on an error\n");
       }
     });
     try {

@@ -14,6 +14,7 @@ is tested on simulated time (``SteppingClock``), independent of the load.
 
 from __future__ import annotations
 
+import re
 import threading
 import time
 from typing import Sequence
@@ -692,3 +693,22 @@ def test_the_bus_is_unplugged_through_the_process_proxy():
             assert wait_until(answered, timeout=10.0)
     finally:
         host.shutdown()
+
+
+def test_the_compiled_emulator_refuses_a_malformed_operator_line_and_names_why():
+    """wamemu's stdin takes the operator's calls as text lines; one that names no puck, or a
+    value faults.py would refuse, is refused with the reason (it once indexed puck 0), and
+    the emulator goes on answering."""
+    p_emu, p_host = free_udp_port(), free_udp_port()
+    with CompiledPuckEmulator(f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_host}", EmulatorConfig()) as emu:
+        for line, why in (("inject brake factor=2", "puck 0: this arm has motor pucks 1..4"),
+                          ("inject glitch puck=9 counts=5", "puck 9: this arm has motor pucks 1..4"),
+                          ("inject drop rate=2", "rate must be in [0, 1]"),
+                          ("inject delay delay_s=5", "delay_s must be in (0, 1] s"),
+                          ("inject sideways", "one of drop, delay, corrupt"),
+                          ("hello", "unknown command 'hello'")):
+            with pytest.raises(ValueError, match=re.escape(why)):
+                emu._call(line)                  # the protocol itself, as another program would write it
+        with pytest.raises(KeyError, match="no fault 7 in force"):
+            emu.clear_fault(7)
+        assert emu.snapshot().faults == () and emu.snapshot().safety_mode == SafetyMode.IDLE
