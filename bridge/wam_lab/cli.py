@@ -123,19 +123,9 @@ def _emulate_pucks(args) -> int:
         return 2
     where = getattr(bus, "channel_info", args.can)
     say(f"emulating {args.arm} pucks 1-{emu.dof} and safety module 10 on {where}")
-    t0 = time.monotonic()
-    next_status = t0 + args.status if args.status > 0 else float("inf")
     try:
-        with StopSignal() as stop, emu:
-            while not stop.wait(0.05):
-                now = time.monotonic()
-                if args.duration > 0 and now - t0 >= args.duration:
-                    break
-                if now >= next_status:
-                    s = emu.snapshot()
-                    say(f"status: t={s.sim_time:.1f}s safety={s.safety_mode.name} q={s.q.round(3).tolist()} "
-                          f"position requests={s.position_requests} frames rx/tx={s.frames_rx}/{s.frames_tx}")
-                    next_status = now + args.status
+        with emu:
+            _serve_with_status(emu, args)
     finally:
         bus.shutdown()
     return 0
@@ -160,22 +150,27 @@ def _emulate_pucks_compiled(args) -> int:
         return 2
     say(f"emulating {args.arm} pucks 1-{emu.dof} and safety module 10 on {args.can} (compiled, "
         f"{'real-time' if emu.realtime_granted else 'best-effort'} scheduling)")
-    t0 = time.monotonic()
-    next_status = t0 + args.status if args.status > 0 else float("inf")
     try:
-        with StopSignal() as stop:
-            while not stop.wait(0.05):
-                now = time.monotonic()
-                if args.duration > 0 and now - t0 >= args.duration:
-                    break
-                if now >= next_status:
-                    s = emu.snapshot()
-                    say(f"status: t={s.sim_time:.1f}s safety={s.safety_mode.name} q={s.q.round(3).tolist()} "
-                        f"position requests={s.position_requests} frames rx/tx={s.frames_rx}/{s.frames_tx}")
-                    next_status = now + args.status
+        _serve_with_status(emu, args)
     finally:
         emu.stop()
     return 0
+
+
+def _serve_with_status(emu, args) -> None:
+    """Until Ctrl-C, SIGTERM or ``--duration``: a status line every ``--status`` seconds."""
+    t0 = time.monotonic()
+    next_status = t0 + args.status if args.status > 0 else float("inf")
+    with StopSignal() as stop:
+        while not stop.wait(0.05):
+            now = time.monotonic()
+            if args.duration > 0 and now - t0 >= args.duration:
+                break
+            if now >= next_status:
+                s = emu.snapshot()
+                say(f"status: t={s.sim_time:.1f}s safety={s.safety_mode.name} q={s.q.round(3).tolist()} "
+                    f"position requests={s.position_requests} frames rx/tx={s.frames_rx}/{s.frames_tx}")
+                next_status = now + args.status
 
 
 def _hand_emulator(args: argparse.Namespace) -> int:

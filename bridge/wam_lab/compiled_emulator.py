@@ -140,6 +140,23 @@ class _Operator:
     def _call(self, line: str) -> str:
         raise NotImplementedError
 
+    def start(self):
+        raise NotImplementedError
+
+    def stop(self) -> None:
+        raise NotImplementedError
+
+    def _remove_dir(self) -> None:
+        if self._dir is not None:
+            shutil.rmtree(self._dir, ignore_errors=True)
+            self._dir = None
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
     @staticmethod
     def _answer(reply: str) -> str:
         if reply.startswith("ok"):
@@ -350,15 +367,8 @@ class CompiledPuckEmulator(_Operator):
         if getattr(self, "_log", None) is not None:
             self._log.close()
             self._log = None
-        if self._dir is not None:
-            shutil.rmtree(self._dir, ignore_errors=True)
-            self._dir = None
+        self._remove_dir()
 
-    def __enter__(self) -> "CompiledPuckEmulator":
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
 
     @property
     def pid(self) -> int:
@@ -430,15 +440,8 @@ class SceneCompiledEmulator(_Operator):
         if self._serving:
             self._emu.stop()
             self._serving = False
-        if self._dir is not None:
-            shutil.rmtree(self._dir, ignore_errors=True)
-            self._dir = None
+        self._remove_dir()
 
-    def __enter__(self) -> "SceneCompiledEmulator":
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
 
     def _call(self, line: str) -> str:
         return self._answer(self._emu.call(line))

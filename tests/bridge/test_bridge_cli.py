@@ -33,16 +33,25 @@ def test_help(command):
         assert "--duration" in out.stdout
 
 
-def test_emulate_pucks_process_answers_a_host():
-    proc = subprocess.Popen([*WAM, "emulate-pucks", "--can", "cannelloni:127.0.0.1:0", "--wake-ms", "50",
-                             "--duration", "20", "--status", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=_env())
+@pytest.mark.parametrize("compiled", [False, True], ids=["python", "compiled"])
+def test_emulate_pucks_process_answers_a_host(compiled):
+    """The Python emulator (answering whoever talks first; its events on stdout) and, with
+    --compiled, wamemu (told its peer; its events on stderr) serve the same pucks."""
+    p_emu, p_host = free_udp_port(), free_udp_port()
+    can = f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_host}" if compiled else "cannelloni:127.0.0.1:0"
+    proc = subprocess.Popen([*WAM, "emulate-pucks", *(["--compiled"] if compiled else []), "--can", can,
+                             "--wake-ms", "50", "--duration", "20", "--status", "0"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=_env())
     bus = None
     try:
         line = proc.stdout.readline()
-        m = re.search(r"on cannelloni 127\.0\.0\.1:(\d+)", line)
-        assert m, line
-        bus = CannelloniBus("127.0.0.1:0", peer=f"127.0.0.1:{m.group(1)}")
+        if compiled:
+            assert "(compiled, " in line, line
+            bus = CannelloniBus(f"127.0.0.1:{p_host}", peer=f"127.0.0.1:{p_emu}")
+        else:
+            m = re.search(r"on cannelloni 127\.0\.0\.1:(\d+)", line)
+            assert m, line
+            bus = CannelloniBus("127.0.0.1:0", peer=f"127.0.0.1:{m.group(1)}")
         host = PuckHost(bus, HostConfig(wake_time_s=0.2))
         assert sorted(host.enumerate(timeout=0.5)) == [1, 2, 3, 4, 10]
         host.initialise()
@@ -54,33 +63,7 @@ def test_emulate_pucks_process_answers_a_host():
         proc.terminate()  # SIGTERM: the emulator stops cleanly
         out, err = proc.communicate(timeout=20)
     assert proc.returncode == 0, err
-    assert "event: puck 1 awake (VERS 162)" in out
-
-
-def test_emulate_pucks_compiled_answers_a_host():
-    """--compiled: wamemu serves the same pucks; its events come on stderr."""
-    p_emu, p_host = free_udp_port(), free_udp_port()
-    proc = subprocess.Popen([*WAM, "emulate-pucks", "--compiled", "--can",
-                             f"cannelloni:127.0.0.1:{p_emu}:127.0.0.1:{p_host}", "--wake-ms", "50",
-                             "--duration", "20", "--status", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=_env())
-    bus = None
-    try:
-        line = proc.stdout.readline()
-        assert "(compiled, " in line, line
-        bus = CannelloniBus(f"127.0.0.1:{p_host}", peer=f"127.0.0.1:{p_emu}")
-        host = PuckHost(bus, HostConfig(wake_time_s=0.2))
-        assert sorted(host.enumerate(timeout=0.5)) == [1, 2, 3, 4, 10]
-        host.initialise()
-        _, q = host.read_positions()
-        assert len(q) == 4 and host.get(1, "MT") == 4000
-    finally:
-        if bus is not None:
-            bus.shutdown()
-        proc.terminate()
-        out, err = proc.communicate(timeout=20)
-    assert proc.returncode == 0, err
-    assert "wamemu: puck 1 awake (VERS 162)" in err
+    assert ("wamemu: puck 1 awake (VERS 162)" in err) if compiled else ("event: puck 1 awake (VERS 162)" in out)
 
 
 def test_emulate_pucks_compiled_names_the_buses_it_takes():
