@@ -44,7 +44,7 @@ from wam_description.mjcf import to_mjcf
 from .errors import EmulatorProcessError, LabError
 from .faults import (CorruptFrames, DelayFrames, DropFrames, EncoderGlitch, Fault, HeartbeatLoss, ResetPuck,
                      StallPuck, StuckBrake)
-from .puck_emulator import EmulatorConfig, EmulatorSnapshot, puck_properties
+from .puck_emulator import EmulatorConfig, EmulatorSnapshot, check_config, idle_brake, puck_properties
 
 _DIRECTION = {"replies": 0, "commands": 1, "both": 2}
 
@@ -97,12 +97,7 @@ def config_text(can_spec: str, cfg: EmulatorConfig, mjcf_path: Path | None, *, r
         np.asarray(cfg.initial_q if cfg.initial_q is not None else robot.home, dtype=float)
     if q0 is not None and q0.shape != (robot.dof,):
         raise ValueError(f"initial_q must have {robot.dof} entries, got {q0.shape}")
-    brake = np.asarray(cfg.idle_brake, dtype=float)
-    if brake.ndim != 1 or len(brake) < robot.dof or not np.all(np.isfinite(brake[:robot.dof])) \
-            or np.any(brake[:robot.dof] < 0):
-        raise ValueError(f"idle_brake must have {robot.dof} non-negative entries, got {cfg.idle_brake!r}")
-    if cfg.host_paced_s is not None and not cfg.host_paced_s > 0:
-        raise ValueError(f"host_paced_s must be positive (s) or None (the wall clock), got {cfg.host_paced_s!r}")
+    check_config(cfg, robot.dof)
     lines = {
         "can": can_spec, **({"shared_scene": 1} if shared else {"mjcf": str(mjcf_path)}), "dof": robot.dof,
         **({} if q0 is None else {"initial_q": _numbers(q0)}),
@@ -115,7 +110,7 @@ def config_text(can_spec: str, cfg: EmulatorConfig, mjcf_path: Path | None, *, r
         "start_awake": int(cfg.start_awake), "auto_activate": int(cfg.auto_activate),
         "held_until_active": int(cfg.held_until_active), "max_catch_up_s": repr(cfg.max_catch_up_s),
         "poll_s": repr(cfg.poll_s), "host_paced_s": repr(cfg.host_paced_s or 0.0),
-        "reply_deadline_s": repr(cfg.reply_deadline_s or 0.0), "idle_brake": _numbers(brake[:robot.dof]),
+        "reply_deadline_s": repr(cfg.reply_deadline_s or 0.0), "idle_brake": _numbers(idle_brake(cfg, robot.dof)),
         # the 4-DOF endpoint beyond frame 4: the hand base 0.35 m (wam4, OWD), the wrist centre d5 (wam7)
         "end_offset": repr(0.35 if robot.dof == 4 else float(robot.links[4].d)),
         "timing_samples": cfg.timing_samples, "torque_log_samples": cfg.torque_log_samples,

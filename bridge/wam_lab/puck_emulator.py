@@ -277,6 +277,23 @@ class EmulatorConfig:
     torque_log_samples: int = 200_000   # per-puck torque frames kept (torque_frames(); 50 s of the wam4 at 1 kHz)
 
 
+def check_config(cfg: EmulatorConfig, dof: int) -> None:
+    """ValueError naming what of ``cfg`` an emulator of ``dof`` motor pucks cannot take
+    (both emulators check with this)."""
+    if cfg.host_paced_s is not None and not cfg.host_paced_s > 0:
+        raise ValueError(f"host_paced_s must be positive (s) or None (the wall clock), got {cfg.host_paced_s!r}")
+    idle_brake(cfg, dof)
+
+
+def idle_brake(cfg: EmulatorConfig, dof: int) -> np.ndarray:
+    """The motors' idle braking b (motor side, N·m·s/rad) of pucks 1..dof; ValueError if not that many
+    finite non-negative figures."""
+    brake = np.asarray(cfg.idle_brake, dtype=float)
+    if brake.ndim != 1 or len(brake) < dof or not np.all(np.isfinite(brake[:dof])) or np.any(brake[:dof] < 0):
+        raise ValueError(f"idle_brake must have {dof} non-negative entries, got {cfg.idle_brake!r}")
+    return brake[:dof].copy()
+
+
 def puck_properties(cfg: EmulatorConfig, tx: PuckTransmission) -> dict[int, dict[str, int]]:
     """Each node's properties at power-on (motor pucks 1..dof, the safety
     module 10): the firmware's identity, groups and slots (OWD), the
@@ -376,10 +393,9 @@ class PuckEmulator(BackgroundService):
                  physics: SharedPhysics | None = None):
         self.bus = bus
         self.config = cfg = config or EmulatorConfig()
-        if cfg.host_paced_s is not None and not cfg.host_paced_s > 0:
-            raise ValueError(f"host_paced_s must be positive (s) or None (the wall clock), got {cfg.host_paced_s!r}")
         self.robot = load(cfg.arm)
         self.dof = self.robot.dof
+        check_config(cfg, self.dof)
         self.tx = PuckTransmission.from_description(self.robot.transmission)
         self._physics = physics
         if physics is None:
@@ -456,11 +472,7 @@ class PuckEmulator(BackgroundService):
         self._faults = FrameFaults()
         self._delayed: deque[tuple[float, list]] = deque()   # (due, reply datagram) held back by DelayFrames
         self._heartbeat_heard: float | None = None   # the last request the safety module heard before HeartbeatLoss
-        brake = np.asarray(cfg.idle_brake, dtype=float)
-        if brake.ndim != 1 or len(brake) < self.dof or not np.all(np.isfinite(brake[:self.dof])) \
-                or np.any(brake[:self.dof] < 0):
-            raise ValueError(f"idle_brake must have {self.dof} non-negative entries, got {cfg.idle_brake!r}")
-        self._brake_b = brake[:self.dof].copy()
+        self._brake_b = idle_brake(cfg, self.dof)
         self._base_damping = self.model.dof_damping[self._vadr].copy()   # the arm's own (friction) damping
         self._braked: tuple[bool, ...] | None = None   # per motor, as last applied
         self._stuck: dict[int, float] = {}                # StuckBrake faults, as last applied
