@@ -69,6 +69,24 @@ def page(served):
             browser.close()
 
 
+def _keep(target, name: str, **options) -> None:
+    """A screenshot of the page (or of one element) under out/, for a person to
+    look at. Headless Chromium's compositor now and then refuses a capture under
+    load (CDP's "Unable to capture screenshot", puppeteer#5341): it is tried
+    again after the next two animation frames, three times in all."""
+    from playwright.sync_api import Error
+
+    page = getattr(target, "page", target)
+    for attempt in range(3):
+        try:
+            target.screenshot(path=str(OUT / name), **options)
+            return
+        except Error as e:
+            if "Unable to capture screenshot" not in str(e) or attempt == 2:
+                raise
+            page.evaluate("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
+
+
 def test_the_site_listens_on_loopback_only(served):
     proc, url = served
     port = int(url.rsplit(":", 1)[1])
@@ -81,7 +99,7 @@ def test_list_filter_and_open_an_experiment_with_its_plots(served, page):
     _, url = served
     page.goto(f"{url}/experiments")
     assert page.locator("#rows tr").count() == 1
-    page.screenshot(path=str(OUT / "web_experiments.png"), full_page=True)
+    _keep(page, "web_experiments.png", full_page=True)
     outcome = page.locator("#rows td.outcome").first.inner_text()
     page.select_option("select[name=outcome]", outcome)
     page.click("#filters button[type=submit]")
@@ -96,7 +114,7 @@ def test_list_filter_and_open_an_experiment_with_its_plots(served, page):
     page.wait_for_url("**/experiments/1")
     assert page.locator("img.plot").count() >= 5                       # joints, velocity, torque, tool, object, ...
     _plots_loaded(page)
-    page.screenshot(path=str(OUT / "web_experiment.png"), full_page=True)
+    _keep(page, "web_experiment.png", full_page=True)
     svg = page.request.get(f"{url}/experiments/1/plots/joints.svg").text()
     assert svg.count('class="series"') >= 8                            # q and qdes of the four joints
 
@@ -135,7 +153,7 @@ def test_the_rerun_viewer_replays_the_experiment_in_the_page(served, page):
         "return s.includes('about:recording') || s.includes('panicked') ? s : false; }",
         timeout=max(1.0, deadline - time.monotonic()) * 1000, polling=500).json_value()
     assert "about:recording" in opened, f"the viewer did not open the recording: {opened[:300]!r}"
-    viewer.screenshot(path=str(OUT / "web_rerun.png"), timeout=60_000)
+    _keep(viewer, "web_rerun.png", timeout=60_000)
 
 
 def test_download_the_lerobot_export(served, page):
@@ -162,7 +180,7 @@ def test_post_a_note_without_and_with_the_token(served, page):
     with page.expect_navigation():
         page.click("#note-form button[type=submit]")
     assert "token" in page.locator("#error-message").inner_text()
-    page.screenshot(path=str(OUT / "web_refused.png"))
+    _keep(page, "web_refused.png")
     page.goto(f"{url}/experiments/1")
     assert "no token here" not in page.locator("#notes").inner_text()
     page.fill("#note-form textarea[name=text]", "the box slipped at the lift")
@@ -181,4 +199,4 @@ def test_statistics_page(served, page):
     _, url = served
     page.goto(f"{url}/stats")
     assert page.locator("svg rect.bar").count() >= 3
-    page.screenshot(path=str(OUT / "web_stats.png"), full_page=True)
+    _keep(page, "web_stats.png", full_page=True)
