@@ -21,6 +21,7 @@ execute_process(
 list(APPEND CMAKE_PREFIX_PATH "${CMEEL_PREFIX}")
 find_package(pinocchio REQUIRED)
 find_package(nanobind CONFIG REQUIRED)
+find_package(Threads REQUIRED)
 
 # The wheel ships libmujoco.so.<version> and headers but no CMake config.
 add_library(mujoco_wheel SHARED IMPORTED)
@@ -44,9 +45,10 @@ add_library(wamctl_core STATIC
   src/clearance.cpp
   src/ik.cpp
   src/mocap_sim.cpp
-  src/wire.cpp)
+  src/wire.cpp
+  src/worker_pool.cpp)
 target_include_directories(wamctl_core PUBLIC include)
-target_link_libraries(wamctl_core PUBLIC pinocchio::pinocchio_default pinocchio::pinocchio_parsers)
+target_link_libraries(wamctl_core PUBLIC pinocchio::pinocchio_default pinocchio::pinocchio_parsers Threads::Threads)
 target_compile_options(wamctl_core PRIVATE -Wall -Wextra -O2)
 
 # The simulated arm: the MuJoCo plant under the controller. Apart from the

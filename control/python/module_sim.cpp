@@ -10,6 +10,8 @@
 
 #include <array>
 #include <cmath>
+#include <memory>
+#include <set>
 #include <stdexcept>
 #include <vector>
 
@@ -17,6 +19,7 @@
 #include "wamctl/controller.hpp"
 #include "wamctl/sim_plant.hpp"
 #include "wamctl/sim_step.hpp"
+#include "wamctl/worker_pool.hpp"
 
 namespace nb = nanobind;
 using namespace nb::literals;
@@ -82,6 +85,95 @@ nb::dict run_to_dict(RunBuffers& b, int rows) {
   d["block"] = b.block.release(r);
   return d;
 }
+
+// What run_frames needs of its arguments, checked before the GIL is released.
+void check_frames(SimPlant& p, int ticks_per_frame, int frames, const HandServo* hand, int object_qpos) {
+  if (ticks_per_frame < 1 || frames < 0) throw std::invalid_argument("ticks_per_frame must be >= 1, frames >= 0");
+  if (object_qpos >= 0 && object_qpos + 7 > p.model()->nq)
+    throw std::invalid_argument("object_qpos: not a free joint's qpos address in this model");
+  if (hand) {
+    const int nu = p.model()->nu;
+    if (hand->act0 + 4 > nu) throw std::invalid_argument("HandServo.act0: the model has too few actuators");
+    for (int a : hand->finger_qpos)
+      if (a < 0 || a >= p.model()->nq) throw std::invalid_argument("HandServo.finger_qpos out of range");
+  }
+}
+
+// One world's step on a WorkerPool: its parts (referenced from Python until
+// the step's result is taken), its log and poses (allocated before it is
+// queued), its result.
+struct WorldRun : PoolTask {
+  nb::object refs;                     // the controller, plant and hand: alive while the run may use them
+  Controller* controller;
+  SimPlant* plant;
+  HandServo* hand;
+  int ticks_per_frame, frames, object_qpos;
+  double frame_dt;
+  RunBuffers log;
+  nb::ndarray<nb::numpy, double> poses;
+  int done = 0, ticks = 0;
+  bool taken = false;
+
+  WorldRun(Controller& c, SimPlant& p, HandServo& h, int tpf, int frames_, double dt, int object_qpos_)
+      : controller(&c), plant(&p), hand(&h), ticks_per_frame(tpf), frames(frames_), object_qpos(object_qpos_),
+        frame_dt(dt), log(tpf * frames_, p.dof()), poses(owned<double>({size_t(frames_), 12})) {
+    run = [](PoolTask* t) {
+      auto& w = *static_cast<WorldRun*>(t);
+      w.done = run_frames(*w.controller, *w.plant, w.ticks_per_frame, w.frames, w.frame_dt, w.hand, w.object_qpos,
+                          &w.log.log, w.poses.data(), &w.ticks);
+    };
+  }
+};
+
+// The pool and the parts its queued runs use: two runs at once on one
+// controller, plant or hand would race, so a part is busy from start() to
+// its result.
+struct StepPool {
+  WorkerPool pool;
+  std::set<const void*> busy;
+  explicit StepPool(int workers) : pool(workers) {}
+};
+
+class PendingRun {
+ public:
+  PendingRun(StepPool& owner, std::unique_ptr<WorldRun> run, std::array<const void*, 3> parts)
+      : owner_(&owner), run_(std::move(run)), parts_(parts) {}
+  PendingRun(PendingRun&&) = default;
+  ~PendingRun() {
+    // dropped unread: the run still must not outlive its parts (its error, if any, is dropped with it)
+    if (run_ && !run_->taken) try {
+        finish();
+      } catch (...) {
+      }
+  }
+  nb::dict result() {
+    if (!run_ || run_->taken) throw std::runtime_error("PendingRun.result: the result was taken already");
+    finish();
+    nb::dict d = run_to_dict(run_->log, run_->ticks);
+    d["frames"] = run_->done;
+    d["object_pose"] = run_->poses;
+    return d;
+  }
+
+ private:
+  void finish() {
+    run_->taken = true;
+    std::exception_ptr error;
+    {
+      nb::gil_scoped_release release;
+      try {
+        owner_->pool.wait(run_.get());
+      } catch (...) {
+        error = std::current_exception();
+      }
+    }
+    for (const void* part : parts_) owner_->busy.erase(part);
+    if (error) std::rethrow_exception(error);
+  }
+  StepPool* owner_;
+  std::unique_ptr<WorldRun> run_;
+  std::array<const void*, 3> parts_;
+};
 
 }  // namespace
 
@@ -163,15 +255,7 @@ NB_MODULE(_wamctl_sim, m) {
 
   m.def("run_frames", [](Controller& c, SimPlant& p, int ticks_per_frame, int frames, double frame_dt,
                          HandServo* hand, int object_qpos) {
-        if (ticks_per_frame < 1 || frames < 0) throw std::invalid_argument("ticks_per_frame must be >= 1, frames >= 0");
-        if (object_qpos >= 0 && object_qpos + 7 > p.model()->nq)
-          throw std::invalid_argument("object_qpos: not a free joint's qpos address in this model");
-        if (hand) {
-          const int nu = p.model()->nu;
-          if (hand->act0 + 4 > nu) throw std::invalid_argument("HandServo.act0: the model has too few actuators");
-          for (int a : hand->finger_qpos)
-            if (a < 0 || a >= p.model()->nq) throw std::invalid_argument("HandServo.finger_qpos out of range");
-        }
+        check_frames(p, ticks_per_frame, frames, hand, object_qpos);
         RunBuffers buf(ticks_per_frame * frames, p.dof());
         auto poses = owned<double>({size_t(frames), 12});
         int done, ticks;
@@ -187,6 +271,34 @@ NB_MODULE(_wamctl_sim, m) {
       "One environment step in C++: `frames` × `ticks_per_frame` control ticks, the hand servo advanced by "
       "`frame_dt` before each frame, the object's pose (frames × 12: position, R row-major; rows past `frames` "
       "unset) after each. Returns the run log plus 'frames' and 'object_pose'.");
+
+  nb::class_<PendingRun>(m, "PendingRun", "One world's step queued on a StepPool (StepPool.start).")
+      .def("result", &PendingRun::result,
+           "Wait for the run (the GIL released; this thread runs queued runs meanwhile) and return what "
+           "run_frames returns. Once.");
+
+  nb::class_<StepPool>(m, "StepPool",
+                       "Worker threads for the batched environment: start() queues one world's run_frames and "
+                       "returns at once, so that Python prepares the next world (or reads the last) while they run.")
+      .def(nb::init<int>(), "workers"_a)
+      .def_prop_ro("workers", [](const StepPool& p) { return p.pool.workers(); })
+      .def("start", [](nb::handle self, Controller& c, SimPlant& p, int ticks_per_frame, int frames, double frame_dt,
+                       HandServo& hand, int object_qpos) {
+        StepPool& pool = nb::cast<StepPool&>(self);
+        check_frames(p, ticks_per_frame, frames, &hand, object_qpos);
+        const std::array<const void*, 3> parts{&c, p.data(), &hand};
+        for (const void* part : parts)
+          if (pool.busy.count(part))
+            throw std::invalid_argument("StepPool.start: this world's controller, plant or hand is still running "
+                                        "(take its PendingRun's result first); each world needs its own");
+        auto run = std::make_unique<WorldRun>(c, p, hand, ticks_per_frame, frames, frame_dt, object_qpos);
+        run->refs = nb::make_tuple(nb::find(&c), nb::find(&p), nb::find(&hand), self);
+        for (const void* part : parts) pool.busy.insert(part);
+        pool.pool.submit(run.get());
+        return PendingRun(pool, std::move(run), parts);
+      }, "controller"_a, "plant"_a, "ticks_per_frame"_a, "frames"_a, "frame_dt"_a, "hand"_a, "object_qpos"_a,
+      "Queue run_frames(controller, plant, ticks_per_frame, frames, frame_dt, hand, object_qpos) on the pool's "
+      "threads, without the GIL; returns a PendingRun at once.");
 
   m.def("run_nolog", [](Controller& c, SimPlant& p, int ticks) {
         nb::gil_scoped_release release;
