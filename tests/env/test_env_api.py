@@ -30,7 +30,7 @@ def test_importing_wam_env_registers_every_environment():
     for env_id in ENVS:
         assert env_id in gym.registry
         spec = gym.spec(env_id)
-        assert spec.max_episode_steps == ENVS[env_id][1]
+        assert spec.max_episode_steps == ENVS[env_id][2]
 
 
 @pytest.mark.parametrize("env_id,kwargs", CONFIGS)

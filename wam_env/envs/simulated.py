@@ -34,6 +34,16 @@ from .base import WAMEnv
 RESET_TRACKING_ATTEMPTS = 1000
 
 
+@dataclasses.dataclass(frozen=True)
+class PendingStep:
+    """A step between its command and its physics (:meth:`WAMSimEnv._begin_step`):
+    what ``wamctl.sim.run_frames`` is to run and what the step's info carries."""
+    frames: int                 # motion-capture frames to run (ticks_per_frame control ticks each)
+    object_qpos: int            # the object in play's free-joint qpos address, -1 for none
+    command_refused: str | None
+    faults_cleared: int
+
+
 class WAMSimEnv(WAMEnv):
     """A task in simulation (module docstring)."""
 
@@ -214,6 +224,18 @@ class WAMSimEnv(WAMEnv):
         return None
 
     def step(self, action):
+        pending = self._begin_step(action)
+        run = wamctl.sim.run_frames(self.controller, self.arm.plant, self.cfg.ticks_per_frame, pending.frames,
+                                    1.0 / self.cfg.mocap_hz, self.hand_servo, pending.object_qpos)
+        return self._end_step(pending, run)
+
+    def _begin_step(self, action) -> PendingStep:
+        """The step up to its physics: the action checked, faults cleared,
+        the hand's targets and the arm's move handed to the controller. The
+        physics (``wamctl.sim.run_frames`` with :attr:`PendingStep`'s
+        arguments) then runs, alone (:meth:`step`) or beside other worlds'
+        (:class:`~wam_env.envs.vector.WAMVectorEnv`), and :meth:`_end_step`
+        ends the step."""
         if self._needs_reset:
             raise ResetNeeded("call reset() before step() (first use, or the simulation diverged)")
         a = self._check_action(action)
@@ -227,16 +249,23 @@ class WAMSimEnv(WAMEnv):
         refused = self._command_arm(a)
         F = self._next_frames or cfg.ticks_per_step // cfg.ticks_per_frame
         self._next_frames = None
-        ticks, faults, frames, diverged = self._run_step(F)
-        self._time += F / cfg.mocap_hz
+        qa = self.index.object_qpos[self._object] if self._object else -1
+        return PendingStep(frames=F, object_qpos=qa, command_refused=refused, faults_cleared=cleared)
+
+    def _end_step(self, pending: PendingStep, run: dict) -> tuple[dict, float, bool, bool, dict]:
+        """The step after its physics (``run``: what ``run_frames`` returned):
+        tracking, observation, reward, info."""
+        ticks, faults, frames, diverged = self._step_log(pending.frames, run)
+        self._time += pending.frames / self.cfg.mocap_hz
         info: dict[str, Any] = {"controller_ticks": ControllerTicks(**ticks), "tracking": frames,
-                                "command_refused": refused,
+                                "command_refused": pending.command_refused,
                                 "faults": int(np.bitwise_or.reduce(faults)) if len(faults) else 0,
-                                "faults_cleared": cleared, "diverged": diverged, "hand": self._hand_sample()}
+                                "faults_cleared": pending.faults_cleared, "diverged": diverged,
+                                "hand": self._hand_sample()}
         if diverged:
             warnings.warn(f"{type(self).__name__}: the MuJoCo simulation diverged at t = {self._time:.3f} s "
                           "(bad qpos/qvel/qacc); the episode is truncated, call reset()", RuntimeWarning,
-                          stacklevel=2)
+                          stacklevel=3)
             self._needs_reset = True
             obs = {k: v.copy() for k, v in self._last_obs.items()}
         else:
@@ -261,16 +290,13 @@ class WAMSimEnv(WAMEnv):
             raise ValueError(f"set_next_step_duration: seconds must be finite and positive, got {seconds!r}")
         self._next_frames = max(1, int(round(seconds * self.cfg.mocap_hz)))
 
-    def _run_step(self, F: int) -> tuple[dict, np.ndarray, TrackingFrames, bool]:
-        """The step's control ticks, ``F`` mocap frames of them, cut at the
-        frames so that the object's pose is taken at 100 Hz, with the hand's
-        set-point loop between frames: one call into C++ (measure, control,
-        command, physics; wamctl.sim.run_frames)."""
+    def _step_log(self, F: int, run: dict) -> tuple[dict, np.ndarray, TrackingFrames, bool]:
+        """The step's control ticks, ``F`` mocap frames of them, as the C++
+        step ran them (``run``: wamctl.sim.run_frames: measure, control,
+        command, physics, cut at the frames so that the object's pose is taken
+        at 100 Hz, with the hand's set-point loop between frames), under the
+        thesis's names, and the motion capture of the object's poses."""
         cfg = self.cfg
-        tpf = cfg.ticks_per_frame
-        name = self._object
-        qa = self.index.object_qpos[name] if name else -1
-        run = wamctl.sim.run_frames(self.controller, self.arm.plant, tpf, F, 1.0 / cfg.mocap_hz, self.hand_servo, qa)
         done = run["frames"]
         diverged = done < F
         ticks = self._merge_logs(run)
@@ -281,7 +307,7 @@ class WAMSimEnv(WAMEnv):
             # target), not to where its reference has got to (blend_steps)
             self._q_ref = self._step_base(self._q_ref, np.asarray(self.controller.rest_target), ticks["qdes"][-1])
         t = self._time + (np.arange(done) + 1) / cfg.mocap_hz
-        frames = self._track(t, run["object_pose"][:done] if name is not None else None)
+        frames = self._track(t, run["object_pose"][:done] if self._object is not None else None)
         return ticks, run["faults"], frames, diverged
 
     def _merge_logs(self, log: dict) -> dict[str, np.ndarray]:
