@@ -2,7 +2,7 @@
 
     .venv/bin/python scripts/train.py --env WAMReach-v0                 # SAC + HER (default for reach)
     .venv/bin/python scripts/train.py --env WAMGrasp-v0 --algo sac --env-kwargs '{"reward_type": "dense"}'
-    .venv/bin/python scripts/train.py --env WAMGrasp-v0 --algo ppo --n-envs 2
+    .venv/bin/python scripts/train.py --env WAMGrasp-v0 --algo ppo --num-envs 4   # 4 worlds, batched
     .venv/bin/python scripts/train.py --env WAMGrasp-v0 --her --demos 100   # SAC + HER from scripted demonstrations
 
 Writes into --out (default runs/<env>-<algo>-<seed>): checkpoints
@@ -61,8 +61,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--env-kwargs", type=json_object, default={}, help="JSON object of gym.make kwargs (default: {})")
     ap.add_argument("--timesteps", type=int, default=100_000, help="(default: 100000)")
     ap.add_argument("--max-minutes", type=float, default=40.0, help="stop after this much wall time (default: 40)")
-    ap.add_argument("--n-envs", type=int, default=1,
-                    help="parallel environments (SubprocVecEnv when > 1) (default: 1)")
+    ap.add_argument("--num-envs", type=int, default=1,
+                    help="worlds collected in parallel (default: 1)")
+    ap.add_argument("--vec", choices=["batched", "subproc"], default="batched",
+                    help="how --num-envs > 1 worlds run: batched (one process, their physics on C++ threads: "
+                         "wam_env.envs.vector) or subproc (SB3's SubprocVecEnv, a process each) (default: batched)")
     ap.add_argument("--seed", type=int, default=0, help="(default: 0)")
     ap.add_argument("--eval-every", type=int, default=2_000,
                     help="environment steps between evaluations (default: 2000)")
@@ -85,7 +88,9 @@ def main(argv: list[str] | None = None) -> int:
         from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
         from stable_baselines3.common.env_util import make_vec_env
         from stable_baselines3.common.logger import configure
-        from stable_baselines3.common.vec_env import SubprocVecEnv
+        from stable_baselines3.common.vec_env import SubprocVecEnv, VecMonitor
+
+        from wam_env.sb3 import BatchedVecEnv
     except ModuleNotFoundError as e:
         raise missing_extra(e) from None
 
@@ -99,11 +104,16 @@ def main(argv: list[str] | None = None) -> int:
     (out / "config.json").write_text(json.dumps({**vars(args), "out": str(out), "her": her,
                                                  "env_kwargs": env_kwargs}, indent=2))
 
-    vec_cls = SubprocVecEnv if args.n_envs > 1 else None
-    # "wam_env:<id>": SubprocVecEnv workers are fresh interpreters; the module
-    # prefix makes gym.make import (and so register) wam_env there
-    env_id = args.env if ":" in args.env else f"wam_env:{args.env}"
-    venv = make_vec_env(env_id, n_envs=args.n_envs, seed=args.seed, env_kwargs=env_kwargs, vec_env_cls=vec_cls)
+    if args.num_envs < 1:
+        ap.error(f"argument --num-envs: must be >= 1, got {args.num_envs}")
+    if args.vec == "batched" and gym.spec(args.env.split(":")[-1]).vector_entry_point is not None:
+        venv = VecMonitor(BatchedVecEnv.make(args.env, args.num_envs, seed=args.seed, env_kwargs=env_kwargs))
+    else:
+        vec_cls = SubprocVecEnv if args.num_envs > 1 else None
+        # "wam_env:<id>": SubprocVecEnv workers are fresh interpreters; the module
+        # prefix makes gym.make import (and so register) wam_env there
+        env_id = args.env if ":" in args.env else f"wam_env:{args.env}"
+        venv = make_vec_env(env_id, n_envs=args.num_envs, seed=args.seed, env_kwargs=env_kwargs, vec_env_cls=vec_cls)
     eval_env = gym.make(args.env, **env_kwargs)
 
     if args.algo == "sac":
@@ -119,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
                                                 and "Grasp" in args.env))
         model = SAC("MultiInputPolicy", venv, seed=args.seed, verbose=0, device="cpu", **kw)
     else:
-        model = PPO("MultiInputPolicy", venv, seed=args.seed, verbose=0, device="cpu", n_steps=1024 // args.n_envs,
+        model = PPO("MultiInputPolicy", venv, seed=args.seed, verbose=0, device="cpu", n_steps=1024 // args.num_envs,
                     batch_size=256, gae_lambda=0.95, gamma=0.98, ent_coef=0.0, learning_rate=3e-4)
     model.set_logger(configure(str(out), ["csv"]))
     demo_stats = None
@@ -173,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         def _on_training_end(self) -> None:
             self.bar.close()
 
-    ckpt = CheckpointCallback(save_freq=max(1, args.checkpoint_every // args.n_envs),
+    ckpt = CheckpointCallback(save_freq=max(1, args.checkpoint_every // args.num_envs),
                               save_path=str(out / "checkpoints"), name_prefix="model")
     model.learn(total_timesteps=args.timesteps, callback=CallbackList([ckpt, Progress()]))
     model.save(out / "model")

@@ -35,7 +35,7 @@ def add_scripted_demonstrations(model, env: gym.Env, episodes: int, seed: int = 
     failed episodes are run but not added. Seeds ``seed``, ``seed + 1``, ...
     stay clear of the training and evaluation seeds."""
     if getattr(model, "n_envs", 1) != 1:
-        raise ValueError("demonstrations go into a single-environment replay buffer (use --n-envs 1)")
+        raise ValueError("demonstrations go into a single-environment replay buffer (use --num-envs 1)")
     buf = model.replay_buffer
     policy = ScriptedGrasp(env)
     stats = DemoStats()
