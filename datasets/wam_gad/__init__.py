@@ -37,7 +37,8 @@ _LAZY = {"Database": "db", "Episode": "db", "ExperimentFilter": "db", "StudyReco
          "resolve_url": "db",
          "Recorder": "recorder", "DatabaseSink": "recorder", "FlushReport": "recorder",
          "ExperimentRecord": "store",
-         "RecordEpisodes": "gym_wrapper", "StreamEpisodes": "gym_wrapper", "RerunLogger": "rerun_log"}
+         "RecordEpisodes": "gym_wrapper", "StreamEpisodes": "gym_wrapper", "RerunLogger": "rerun_log",
+         "RecordVectorEpisodes": "vector_recording"}
 
 
 def __getattr__(name: str) -> Any:

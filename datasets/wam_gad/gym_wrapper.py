@@ -134,6 +134,87 @@ def _env_identity(env: gym.Env) -> dict[str, Any]:
     return ident
 
 
+class EpisodeStream:
+    """One environment's episodes as the record stream, from what its
+    ``reset`` and ``step`` returned: the part of :class:`StreamEpisodes`
+    that wraps no environment, so that a vector environment's recorder
+    (:class:`~wam_gad.vector_recording.RecordVectorEpisodes`) keeps one
+    per world."""
+
+    def __init__(self, sinks: Iterable[EpisodeSink], *, overrides: Mapping[str, Any],
+                 outcome_fn: OutcomeFn = default_outcome, dt: float | None = None):
+        self.sinks = list(sinks)
+        self.overrides = overrides
+        self.outcome_fn = outcome_fn
+        self.dt = dt
+        self.open = False
+        self._t0 = 0.0
+        self._n_steps = 0
+
+    def begin(self, obs: Any, info: Mapping[str, Any], *, seed: int | None, options: Mapping[str, Any] | None,
+              identity: Mapping[str, Any], policy: str | None, env_name: str) -> None:
+        """A reset's results open an episode (the previous one must be ended)."""
+        env_info = dict(info.get("experiment") or {})
+        unknown = set(env_info) - _INFO_FIELDS
+        if unknown:
+            raise RecordError(f'info["experiment"]: unknown field(s) {sorted(unknown)}')
+        ident = dict(identity)
+        extra = {**ident.pop("extra", {}), **env_info.pop("extra", {}), **self.overrides.get("extra", {})}
+        fields = {**ident, **env_info, **{k: v for k, v in self.overrides.items() if k != "extra"}}
+        if "source" not in fields:
+            fields["source"] = Source.SIM
+        if fields.get("policy") is None:
+            fields["policy"] = policy
+        exp = ExperimentInfo(seed=seed, reset_options=None if options is None else dict(options), extra=extra,
+                             **fields)
+        missing = exp.missing(REQUIRED_EPISODE_FIELDS)
+        if missing:
+            raise RecordError(_missing_message(missing, env_name))
+        for s in self.sinks:
+            s.begin(exp)
+        self.open = True
+        self._t0 = time.monotonic()
+        self._n_steps = 0
+        for s in self.sinks:
+            s.set_initial_observation(obs)
+        self._forward(records_from_info(info))
+
+    def step(self, action: Any, obs: Any, reward: float, terminated: bool, truncated: bool,
+             info: Mapping[str, Any]) -> None:
+        """A step's results (``action`` as it was before the step: a copy);
+        the episode ends with it when it terminated or was truncated."""
+        batches = records_from_info(info)
+        self._n_steps += 1
+        ticks = [b for b in batches if isinstance(b, ControllerTicks) and len(b)]
+        if ticks:
+            t = float(ticks[-1].t[-1])
+        elif self.dt is not None:
+            t = self._n_steps * float(self.dt)
+        else:
+            t = time.monotonic() - self._t0
+        batches.append(EnvSteps.single(t, action, float(reward), bool(terminated), bool(truncated), obs))
+        self._forward(batches)
+        if terminated or truncated:
+            self.end(Outcome.parse(self.outcome_fn(bool(terminated), bool(truncated), info)))
+
+    def end(self, outcome: Outcome) -> None:
+        """End the episode in every sink, then report the first sink's failure."""
+        self.open = False
+        errors = []
+        for s in self.sinks:
+            try:
+                s.end(outcome)
+            except Exception as e:
+                errors.append(e)
+        if errors:
+            raise errors[0]
+
+    def _forward(self, batches: list) -> None:
+        for b in batches:
+            for s in self.sinks:
+                s.write(b)
+
+
 class StreamEpisodes(gym.Wrapper):
     """Feed every episode of ``env`` to ``sinks`` as the record stream
     (module docstring gives the contract). ``info`` overrides the
@@ -146,95 +227,48 @@ class StreamEpisodes(gym.Wrapper):
     def __init__(self, env: gym.Env, sinks: Iterable[EpisodeSink], *, info: Mapping[str, Any] | None = None,
                  outcome_fn: OutcomeFn = default_outcome, auto_seed: bool = True):
         super().__init__(env)
-        self.sinks = list(sinks)
-        self._overrides = {k: v for k, v in (info or {}).items() if v is not None}
-        unknown = set(self._overrides) - {f for f in ExperimentInfo.__dataclass_fields__}
-        if unknown:
-            raise RecordError(f"unknown ExperimentInfo field(s) {sorted(unknown)}")
-        self.outcome_fn = outcome_fn
+        self._overrides = check_overrides(info)
+        self.stream = EpisodeStream(sinks, overrides=self._overrides, outcome_fn=outcome_fn,
+                                    dt=getattr(env.unwrapped, "dt", None))
         self.auto_seed = auto_seed
-        self._open = False
-        self._t0 = 0.0
-        self._last_t = 0.0
-        self._dt = getattr(env.unwrapped, "dt", None)
-        self._n_steps = 0
+
+    @property
+    def sinks(self) -> list[EpisodeSink]:
+        return self.stream.sinks
 
     def set_episode_info(self, **fields: Any) -> None:
         """:class:`ExperimentInfo` fields for the episodes from the next reset
         on (a grasp study's cell); None removes one."""
-        known = set(ExperimentInfo.__dataclass_fields__)
-        unknown = set(fields) - known
-        if unknown:
-            raise RecordError(f"unknown ExperimentInfo field(s) {sorted(unknown)}; its fields: {', '.join(sorted(known))}")
-        for k, v in fields.items():
-            if v is None:
-                self._overrides.pop(k, None)
-            else:
-                self._overrides[k] = v
+        set_overrides(self._overrides, fields)
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        if self._open:
-            self._end(Outcome.ABORTED)
+        if self.stream.open:
+            self.stream.end(Outcome.ABORTED)
         if seed is None and self.auto_seed:
             seed = secrets.randbits(31)
         obs, info = self.env.reset(seed=seed, options=options)
-        env_info = dict(info.get("experiment") or {})
-        unknown = set(env_info) - _INFO_FIELDS
-        if unknown:
-            raise RecordError(f'info["experiment"]: unknown field(s) {sorted(unknown)}')
-        ident = _env_identity(self.env)
-        extra = {**ident.pop("extra"), **env_info.pop("extra", {}), **self._overrides.get("extra", {})}
-        fields = {**ident, **env_info, **{k: v for k, v in self._overrides.items() if k != "extra"}}
-        if "source" not in fields:
-            fields["source"] = Source.SIM
-        if fields.get("policy") is None:
-            fields["policy"] = self._policy_name()
-        exp = ExperimentInfo(seed=seed, reset_options=None if options is None else dict(options), extra=extra,
-                             **fields)
-        missing = exp.missing(REQUIRED_EPISODE_FIELDS)
-        if missing:
-            raise RecordError(_missing_message(missing, type(self.env.unwrapped).__name__))
-        for s in self.sinks:
-            s.begin(exp)
-        self._open = True
-        self._t0 = time.monotonic()
-        self._last_t = 0.0
-        self._n_steps = 0
-        for s in self.sinks:
-            s.set_initial_observation(obs)
-        self._forward(records_from_info(info))
+        self.stream.begin(obs, info, seed=seed, options=options, identity=_env_identity(self.env),
+                          policy=self._policy_name(), env_name=type(self.env.unwrapped).__name__)
         return obs, info
 
     def step(self, action):
-        if not self._open:
+        if not self.stream.open:
             # gymnasium's OrderEnforcing will complain too; we must not record a stepless episode
             return self.env.step(action)
         action_copy = _own(action)  # before step: an env that clips in place must not change the record
         try:
             obs, reward, terminated, truncated, info = self.env.step(action)
         except BaseException:
-            self._end(Outcome.ABORTED)
+            self.stream.end(Outcome.ABORTED)
             raise
-        batches = records_from_info(info)
-        self._n_steps += 1
-        ticks = [b for b in batches if isinstance(b, ControllerTicks) and len(b)]
-        if ticks:
-            t = float(ticks[-1].t[-1])
-        elif self._dt is not None:
-            t = self._n_steps * float(self._dt)
-        else:
-            t = time.monotonic() - self._t0
-        batches.append(EnvSteps.single(t, action_copy, float(reward), bool(terminated), bool(truncated), obs))
-        self._forward(batches)
-        if terminated or truncated:
-            self._end(Outcome.parse(self.outcome_fn(bool(terminated), bool(truncated), info)))
+        self.stream.step(action_copy, obs, reward, terminated, truncated, info)
         return obs, reward, terminated, truncated, info
 
     def close(self) -> None:
         try:
-            if self._open:
-                self._end(Outcome.ABORTED)
+            if self.stream.open:
+                self.stream.end(Outcome.ABORTED)
         finally:
             super().close()
 
@@ -247,21 +281,26 @@ class StreamEpisodes(gym.Wrapper):
             return self.env.get_wrapper_attr("policy_name")
         return None
 
-    def _forward(self, batches: list) -> None:
-        for b in batches:
-            for s in self.sinks:
-                s.write(b)
 
-    def _end(self, outcome: Outcome) -> None:
-        self._open = False
-        errors = []
-        for s in self.sinks:
-            try:
-                s.end(outcome)
-            except Exception as e:  # end every sink, then report the first failure
-                errors.append(e)
-        if errors:
-            raise errors[0]
+def check_overrides(info: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The :class:`ExperimentInfo` fields a recorder's keywords set (None: unset)."""
+    overrides = {k: v for k, v in (info or {}).items() if v is not None}
+    unknown = set(overrides) - {f for f in ExperimentInfo.__dataclass_fields__}
+    if unknown:
+        raise RecordError(f"unknown ExperimentInfo field(s) {sorted(unknown)}")
+    return overrides
+
+
+def set_overrides(overrides: dict[str, Any], fields: Mapping[str, Any]) -> None:
+    known = set(ExperimentInfo.__dataclass_fields__)
+    unknown = set(fields) - known
+    if unknown:
+        raise RecordError(f"unknown ExperimentInfo field(s) {sorted(unknown)}; its fields: {', '.join(sorted(known))}")
+    for k, v in fields.items():
+        if v is None:
+            overrides.pop(k, None)
+        else:
+            overrides[k] = v
 
 
 def _missing_message(missing: list[str], env_name: str) -> str:
@@ -317,4 +356,4 @@ class RecordEpisodes(StreamEpisodes):
                 self.db.close()
 
 
-__all__ = ["RecordEpisodes", "StreamEpisodes", "default_outcome", "records_from_info"]
+__all__ = ["EpisodeStream", "RecordEpisodes", "StreamEpisodes", "default_outcome", "records_from_info"]
