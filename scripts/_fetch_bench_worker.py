@@ -8,6 +8,12 @@ steps per second, simulated seconds per wall second, and the share of
 ``env.step`` wall time spent inside MuJoCo's stepping: MuJoCo's profiler
 (``data.timer[mjTIMER_STEP]``, as for ours), and timed around the
 ``mj_step(nstep=n_substeps)`` call (``physics_share_around_call``) as a check.
+
+With ``--async-envs N`` (scripts/bench_vector.py) it measures instead
+Gymnasium's ``AsyncVectorEnv`` of N FetchPickAndPlace-v4 (a subprocess
+each, NEXT_STEP autoreset) under random actions: simulated seconds per wall
+second over the whole loop, resets included, counting only worlds that
+stepped.
 """
 
 from __future__ import annotations
@@ -64,13 +70,41 @@ def measure(env_id: str, seconds: float, seed: int) -> dict:
             "timestep": float(u.model.opt.timestep)}
 
 
+def measure_async(n: int, seconds: float, seed: int) -> dict:
+    venv = gym.vector.AsyncVectorEnv([lambda: gym.make("FetchPickAndPlace-v4")] * n)
+    dt = venv.get_attr("dt")[0]
+    venv.action_space.seed(seed)
+    venv.reset(seed=seed)
+    for _ in range(20):  # warm up
+        venv.step(venv.action_space.sample())
+    ended = np.zeros(n, bool)
+    worlds, steps = 0, 0
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        worlds += int(n - ended.sum())       # a world that ended last step resets in this one (NEXT_STEP)
+        _, _, term, trunc, _ = venv.step(venv.action_space.sample())
+        ended = term | trunc
+        steps += 1
+    wall = time.perf_counter() - t0
+    venv.close()
+    return {"sim_s_per_wall_s": worlds * dt / wall, "steps_per_s": steps / wall, "dt": dt, "envs": n}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0, help="seed of the first repeat")
+    ap.add_argument("--async-envs", type=int, default=0,
+                    help="measure AsyncVectorEnv of this many FetchPickAndPlace-v4 instead (default: 0, off)")
     args = ap.parse_args()
     gym.register_envs(gymnasium_robotics)
+    if args.async_envs:
+        runs = [measure_async(args.async_envs, args.seconds, seed=args.seed + r) for r in range(args.repeats)]
+        print(json.dumps({"versions": {"gymnasium_robotics": gymnasium_robotics.__version__,
+                                       "mujoco": mujoco.__version__},
+                          **{k: float(np.median([r[k] for r in runs])) for k in runs[0]}}))
+        return
     out = {"versions": {"gymnasium_robotics": gymnasium_robotics.__version__, "mujoco": mujoco.__version__,
                         "numpy": np.__version__}}
     for env_id in ("FetchPickAndPlace-v4", "FetchReach-v4"):

@@ -66,7 +66,8 @@ class WAMVectorEnv(gym.vector.VectorEnv):
         except ValueError:
             raise EnvConfigError(f"autoreset_mode must be one of {[m.value for m in AutoresetMode]}, got "
                                  f"{autoreset_mode!r}") from None
-        threads = min(int(num_envs), os.cpu_count() or 1) if threads is None else threads
+        # one world: no hand-off to a worker, the caller runs its physics (result() helps)
+        threads = (min(int(num_envs), os.cpu_count() or 1) if num_envs > 1 else 0) if threads is None else threads
         if not isinstance(threads, (int, np.integer)) or threads < 0:
             raise EnvConfigError(f"threads must be a whole number >= 0 (0: the physics on the calling thread), "
                                  f"got {threads!r}")
