@@ -137,7 +137,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.algo != "sac" or "Grasp" not in args.env:
             ap.error("--demos needs --algo sac on a grasp task (the demonstrations are scripted grasps)")
         from wam_env.demonstrations import add_scripted_demonstrations
-        demo_env = gym.make(args.env, **env_kwargs)
+        # as many worlds as the model has environments, with the training environment's arguments
+        demo_env = gym.make(args.env, **env_kwargs) if args.num_envs == 1 else \
+            BatchedVecEnv.make(args.env, args.num_envs, env_kwargs=env_kwargs)
         demo_stats = add_scripted_demonstrations(model, demo_env, args.demos)
         demo_env.close()
 

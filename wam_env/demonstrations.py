@@ -12,6 +12,9 @@ from the tracked object pose only, as the policy itself will see it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
+
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -24,6 +27,7 @@ class DemoStats:
     episodes: int = 0
     successes: int = 0
     transitions: int = 0
+    failures_kept: int = 0      # failed episodes in the buffer (several worlds at once keep every episode)
 
 
 def add_scripted_demonstrations(model, env: gym.Env, episodes: int, seed: int = 1_000_000,
@@ -33,9 +37,13 @@ def add_scripted_demonstrations(model, env: gym.Env, episodes: int, seed: int = 
     their transitions to ``model.replay_buffer`` (an SB3 off-policy model
     with one environment; plain or HER buffer). With ``successful_only``,
     failed episodes are run but not added. Seeds ``seed``, ``seed + 1``, ...
-    stay clear of the training and evaluation seeds."""
+    stay clear of the training and evaluation seeds.
+
+    A model of N environments takes ``env`` as N worlds
+    (:class:`wam_env.sb3.BatchedVecEnv`, with the training environment's
+    arguments): :func:`add_parallel_demonstrations`."""
     if getattr(model, "n_envs", 1) != 1:
-        raise ValueError("demonstrations go into a single-environment replay buffer (use --num-envs 1)")
+        return add_parallel_demonstrations(model, env, episodes, seed=seed, progress=progress)
     buf = model.replay_buffer
     policy = ScriptedGrasp(env)
     stats = DemoStats()
@@ -67,6 +75,67 @@ def add_scripted_demonstrations(model, env: gym.Env, episodes: int, seed: int = 
             buf.add({key: v[None] for key, v in o.items()}, {key: v[None] for key, v in no.items()}, a[None],
                     np.array([r], dtype=np.float32), np.array([done]), infos)
             stats.transitions += 1
+    return stats
+
+
+def add_parallel_demonstrations(model, venv: Any, episodes: int, seed: int = 1_000_000,
+                                progress: bool = True) -> DemoStats:
+    """Scripted grasps in the N worlds of ``venv`` (an SB3 ``VecEnv`` of
+    grasp worlds, as many as ``model`` has environments) into the model's
+    replay buffer, one column per world, as SB3 itself stores its
+    transitions (a world that ended restarts at once; its stored next
+    observation is the terminal one), until ``episodes`` have ended; a
+    world's episode still running then is cut there as a time-out (HER's
+    ``truncate_last_trajectory``), so that none runs into the agent's first.
+    Every episode is kept, failed ones too: the columns advance together, so
+    one cannot be taken out (the scripted grasp fails about 1 in 100)."""
+    n = venv.num_envs
+    if n != model.n_envs:
+        raise ValueError(f"demonstrations: {n} worlds for a model of {model.n_envs} environments")
+    buf = model.replay_buffer
+    worlds = getattr(getattr(venv, "venv", None), "envs", None)
+    if worlds is None:
+        raise ValueError("parallel demonstrations need the batched environment (wam_env.sb3.BatchedVecEnv)")
+    policies = [ScriptedGrasp(w) for w in worlds]
+    venv.seed(seed)
+    obs = venv.reset()
+    infos = list(venv.reset_infos)
+    for p, info in zip(policies, infos):
+        p.reset(info)
+    stats = DemoStats()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=episodes, desc="scripted demonstrations", unit="episode")
+    while stats.episodes < episodes:
+        actions = np.stack([np.asarray(p({k: v[i] for k, v in obs.items()}, infos[i]), dtype=np.float32)
+                            for i, p in enumerate(policies)])
+        next_obs, rewards, dones, step_infos = venv.step(actions)
+        stored_next = {k: v.copy() for k, v in next_obs.items()}
+        for i in np.flatnonzero(dones):
+            for k in stored_next:
+                stored_next[k][i] = step_infos[i]["terminal_observation"][k]
+        buf.add(obs, stored_next, actions, rewards, dones,
+                [{"TimeLimit.truncated": bool(inf.get("TimeLimit.truncated", False)), **_light(inf)}
+                 for inf in step_infos])
+        stats.transitions += n
+        infos = list(step_infos)
+        for i in np.flatnonzero(dones):
+            ok = bool(step_infos[i].get("is_success", False))
+            stats.episodes += 1
+            stats.successes += ok
+            stats.failures_kept += not ok
+            infos[i] = venv.reset_infos[i]
+            policies[i].reset(infos[i])
+            if bar is not None:
+                bar.update(1)
+        obs = next_obs
+    if hasattr(buf, "truncate_last_trajectory"):
+        with warnings.catch_warnings():     # its warning is for a buffer loaded mid-episode: not this
+            warnings.simplefilter("ignore", UserWarning)
+            buf.truncate_last_trajectory()
+    if bar is not None:
+        bar.close()
     return stats
 
 

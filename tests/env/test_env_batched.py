@@ -226,3 +226,27 @@ def test_sac_with_her_learns_on_the_batched_environment(tmp_path):
     action, _ = model.predict(venv.reset(), deterministic=True)
     assert action.shape == (4, 6) and np.all(np.abs(action) <= 1)
     venv.close()
+
+
+def test_scripted_demonstrations_fill_a_two_world_her_buffer_episode_by_episode():
+    from stable_baselines3 import SAC, HerReplayBuffer
+
+    from wam_env.demonstrations import add_scripted_demonstrations
+    from wam_env.sb3 import BatchedVecEnv
+    venv = BatchedVecEnv.make("WAMGrasp-v0", 2, seed=0, env_kwargs={"objects": "box"})
+    model = SAC("MultiInputPolicy", venv, replay_buffer_class=HerReplayBuffer,
+                replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future"),
+                learning_starts=10, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0, device="cpu")
+    demos = BatchedVecEnv.make("WAMGrasp-v0", 2, env_kwargs={"objects": "box"})
+    stats = add_scripted_demonstrations(model, demos, 3, seed=0, progress=False)
+    buf = model.replay_buffer
+    assert stats.episodes >= 3 and stats.successes == stats.episodes and stats.transitions == 2 * buf.pos
+    # every stored transition belongs to a closed episode (the one still running was cut as a time-out)
+    assert (buf.ep_length[:buf.pos] > 0).all() and buf.dones[buf.pos - 1].all()
+    # each world's column holds its own successes: the sparse reward 0 ends them
+    ends = np.argwhere(buf.dones[:buf.pos].astype(bool) & ~buf.timeouts[:buf.pos].astype(bool))
+    assert len(ends) >= 3 and (buf.rewards[ends[:, 0], ends[:, 1]] == 0.0).all()
+    model.learn(total_timesteps=40)
+    assert model.num_timesteps >= 40
+    demos.close()
+    venv.close()
