@@ -17,7 +17,9 @@ itself: it wraps a vector environment made with ``autoreset_mode``
 DISABLED and resets a world that ended in the same step, with a fresh
 seed, as Gymnasium's SAME_STEP mode does (the wrapper's metadata says
 SAME_STEP; the ended world's last observation and info are
-``info["final_obs"]``, ``info["final_info"]``).
+``info["final_obs"]``, ``info["final_info"]``). Such a world's next episode
+is opened in the database at its first step, so that closing the recorder
+right after episodes ended leaves no empty one.
 """
 
 from __future__ import annotations
@@ -70,6 +72,9 @@ class RecordVectorEpisodes(gym.vector.VectorWrapper):
         self.streams = [EpisodeStream([sink], overrides=overrides, outcome_fn=outcome_fn, dt=_world_dt(env))
                         for sink in self.database_sinks]
         self._identity = _world_identity(env)
+        # a world reset after its episode ended opens its next episode at its first step:
+        # closing the recorder between the two records no empty episode
+        self._pending: list[tuple | None] = [None] * self.num_envs
 
     @property
     def experiment_ids(self) -> list[int]:
@@ -92,6 +97,7 @@ class RecordVectorEpisodes(gym.vector.VectorWrapper):
             np.asarray(options["reset_mask"], dtype=bool)
         seeds = [secrets.randbits(31) if s is None and m else s for s, m in zip(seeds, mask)]
         for i in np.flatnonzero(mask):
+            self._pending[i] = None
             if self.streams[i].open:
                 self.streams[i].end(Outcome.ABORTED)
         obs, infos = self.env.reset(seed=seeds, options=options)
@@ -102,6 +108,10 @@ class RecordVectorEpisodes(gym.vector.VectorWrapper):
 
     def step(self, actions):
         actions_copy = _own(np.asarray(actions))
+        for i, pending in enumerate(self._pending):
+            if pending is not None:
+                self._pending[i] = None
+                self._begin(i, *pending)
         try:
             obs, rewards, terminated, truncated, infos = self.env.step(actions)
         except BaseException:
@@ -123,7 +133,7 @@ class RecordVectorEpisodes(gym.vector.VectorWrapper):
                     out_infos = _add_info(self.env, out_infos, {"final_obs": world_obs(obs, i),
                                                                "final_info": world_info(infos, i)}, i)
                     out_infos = _add_info(self.env, out_infos, world_info(reset_infos, i), i)
-                    self._begin(i, new_obs, reset_infos, seeds[i], None)
+                    self._pending[i] = (new_obs, reset_infos, seeds[i], None)
                 else:
                     out_infos = _add_info(self.env, out_infos, world_info(infos, i), i)
             obs = _merge_obs(obs, new_obs, ended)
