@@ -28,6 +28,7 @@ COMMAND_MODULES = {
     "wam_env.commands": ("sim,db,viz", ("demo", "model", "objects", "tracking-demo")),
     "wam_env.identification.cli": ("sim", ("identify",)),
     "wam_env.studies.cli": ("sim,db", ("experiment",)),
+    "wam_env.collect": ("sim,db", ("collect",)),
     "wam_gad.cli": ("db", ("db", "view")),
     "wam_bridge.cli": ("", ("udp-monitor",)),
     "wam_bridge.wamd": ("", ("wamd",)),

@@ -1,12 +1,15 @@
 """A policy by name, for evaluation and grasp experiments: ``scripted`` (the
 scripted grasp, optionally with its parameters), a behaviour-cloned ``.pt``
-(:mod:`wam_env.bc`) or a stable-baselines3 ``.zip`` (SAC or PPO)."""
+(:mod:`wam_env.bc`), a stable-baselines3 ``.zip`` (SAC or PPO), or
+``module:factory``, a user's own (``factory(env)`` returns a :class:`Policy`)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
+
+import importlib
 
 import gymnasium as gym
 
@@ -34,6 +37,17 @@ def load_policy(which: str, env: gym.Env, *, algo: str | None = None,
         return Policy("scripted", p, p.reset)
     if params is not None:
         raise EnvConfigError(f"script parameters are for the scripted grasp, not for the model {which}")
+    if ":" in which and not which.endswith((".pt", ".zip")):
+        module, _, name = which.partition(":")
+        try:
+            factory = getattr(importlib.import_module(module), name)
+        except (ImportError, AttributeError) as e:
+            raise EnvConfigError(f"policy {which!r}: no factory {name!r} in module {module!r} ({e})") from None
+        policy = factory(env)
+        if not isinstance(policy, Policy):
+            raise EnvConfigError(f"policy {which!r}: {name}(env) returned {type(policy).__name__}, not a "
+                                 "wam_env.policies.Policy")
+        return policy
     if which.endswith(".pt"):
         try:
             from .bc import BCPolicy

@@ -39,7 +39,8 @@ MAY_IMPORT_MODULES = {
     "wam_env": {"wam_gad.records", "wam_gad.analysis", "wam_gad.analysis.quality"},
 }
 # the command line and what its commands run against the database: the demo, re-simulation, grasp studies
-APPLICATION = {"wam_env.cli", "wam_env.commands", "wam_env.resim", "wam_env.studies.cli", "wam_env.studies.runner"}
+APPLICATION = {"wam_env.cli", "wam_env.commands", "wam_env.resim", "wam_env.studies.cli", "wam_env.studies.runner",
+               "wam_env.collect"}
 # third-party packages a layer must not need (a lab PC runs the drivers without them)
 MAY_NOT_USE = {
     "wam_description": {"mujoco", "pinocchio", "gymnasium", "rerun", "scipy"},

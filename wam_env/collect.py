@@ -1,0 +1,270 @@
+"""`wam collect`: recorded episodes of a policy, on this machine or as Ray
+tasks across a cluster (issue 17, item 2)::
+
+    wam collect --episodes 200 --policy scripted --db postgresql://lab-db/gad          # here, one after another
+    wam collect --ray --workers 2 --episodes 200 --db postgresql://lab-db/gad          # a local Ray instance
+    wam collect --ray ray://head:10001 --episodes 2000 --db postgresql://lab-db/gad    # a cluster
+
+A collection is a named row of the grasp database, like a grasp study
+(``wam experiment list`` shows it): its spec (environment, kwargs, policy,
+episode count, first seed) and, per episode k, one recorded episode with
+seed ``seed + k`` whose study cell is ``{"episode": k}``. Episode k is
+idempotent: its task first asks the database whether a finished episode k
+is there, and does nothing if it is. So a worker killed mid-episode, whose
+task Ray runs again, leaves one finished record of that episode and the
+killed one's incomplete record (marked ``interrupted`` and excluded from
+analyses, as a study marks it), never two finished ones; and running the
+same collection again resumes it. Every worker records into the one
+database named by ``--db``: across machines, a PostgreSQL URL they all
+reach.
+
+Ray's own servers (Ray 2.60) listen on every interface of the machine,
+whatever node address is given; its token authentication, on by default,
+guards them. A local instance is started with ``--workers`` CPUs and no
+dashboard, and stopped at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import socket
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import gymnasium as gym
+from tqdm import tqdm
+
+from wam_gad import Database, RecordEpisodes, StudyNotFoundError, StudyRecord
+from wam_gad.db import resolve_url
+
+from .cli_args import json_object
+from .errors import EnvConfigError
+from .policies import load_policy
+from .studies.runner import finished_cells, mark_interrupted
+from .studies.spec import cell_key
+
+say = logging.getLogger("wam").info
+EXPERIMENT_TYPE = "collect"
+
+
+@dataclass(frozen=True)
+class CollectSpec:
+    """What a collection runs: ``episodes`` episodes of ``policy`` on
+    ``env`` (made with ``env_kwargs``), episode k with seed ``seed + k``."""
+
+    env: str = "WAMGrasp-v0"
+    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    policy: str = "scripted"
+    episodes: int = 10
+    seed: int = 0
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise EnvConfigError(f"episodes must be >= 1, got {self.episodes}")
+        if not self.name:
+            object.__setattr__(self, "name", f"collect-{self.env}-{os.path.basename(self.policy)}-{self.seed}")
+
+    def to_json(self) -> dict[str, Any]:
+        return {"kind": "collection", **asdict(self), "env_kwargs": dict(self.env_kwargs)}
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    episode: int
+    skipped: bool                     # a finished episode k was in the database already
+    success: bool = False
+    experiment_id: int | None = None
+    host: str = ""
+    pid: int = 0
+    wall_s: float = 0.0
+
+
+@dataclass
+class CollectSummary:
+    collection: StudyRecord
+    episodes: int
+    already: int                      # finished before this run
+    run: int
+    successes: int
+    interrupted_marked: int           # incomplete records of killed attempts, marked
+    wall_s: float
+    results: list[EpisodeResult]
+
+    @property
+    def episodes_per_minute(self) -> float:
+        return 60.0 * self.run / self.wall_s if self.wall_s > 0 else 0.0
+
+
+def open_collection(db: Database, spec: CollectSpec) -> StudyRecord:
+    """The collection of ``spec``'s name (checked to be the same spec), or a new one."""
+    try:
+        found = db.study(spec.name)
+    except StudyNotFoundError:
+        found = None
+    mine = spec.to_json()
+    if found is None or found.name != spec.name:
+        return db.add_study(spec.name, mine, json.dumps(mine, indent=2))
+    if found.spec != mine:
+        changed = sorted(k for k in set(found.spec) | set(mine) if found.spec.get(k) != mine.get(k))
+        raise EnvConfigError(f"collection {spec.name!r} (id {found.id}) exists with another spec (differs in "
+                             f"{', '.join(changed)}): give this one another --name")
+    return found
+
+
+def episode_cell(k: int) -> dict[str, int]:
+    return {"episode": int(k)}
+
+
+def run_episode(db_url: str, spec_json: Mapping[str, Any], k: int) -> EpisodeResult:
+    """Collection episode ``k``, recorded into ``db_url``; nothing when the
+    database holds a finished episode k already (a retried task). What a Ray
+    task runs, and the local loop."""
+    spec = CollectSpec(**{key: v for key, v in spec_json.items() if key != "kind"})
+    t0 = time.monotonic()
+    with Database(db_url) as db:
+        study = open_collection(db, spec)
+        done, _ = finished_cells(db, study)
+        if cell_key(episode_cell(k)) in done:
+            return EpisodeResult(k, skipped=True)
+        try:
+            env = gym.make(spec.env, **spec.env_kwargs)
+        except (gym.error.Error, TypeError) as e:
+            raise EnvConfigError(f"env {spec.env!r} with env_kwargs {dict(spec.env_kwargs)}: {e}") from None
+        host, pid = socket.gethostname(), os.getpid()
+        rec = RecordEpisodes(env, db, experiment_type=EXPERIMENT_TYPE, description=f"collection {spec.name}",
+                             info={"extra": {"collector": {"host": host, "pid": pid}}})
+        try:
+            policy = load_policy(spec.policy, rec)
+            rec.set_episode_info(study=study.uuid, study_cell=episode_cell(k), policy=policy.name)
+            obs, info = rec.reset(seed=spec.seed + k)
+            policy.start(info)
+            while True:
+                obs, _, terminated, truncated, info = rec.step(policy.act(obs, info))
+                if terminated or truncated:
+                    break
+            eid = rec.experiment_id
+        finally:
+            rec.close()
+    return EpisodeResult(k, skipped=False, success=bool(info.get("is_success")), experiment_id=eid, host=host,
+                         pid=pid, wall_s=time.monotonic() - t0)
+
+
+def collect(spec: CollectSpec, db_url: str | None = None, *, ray_address: str | None = None, use_ray: bool = False,
+            workers: int = 2, max_retries: int = 3, runtime_env: Mapping[str, Any] | None = None,
+            progress: bool = True, on_result: Callable[[EpisodeResult], None] | None = None) -> CollectSummary:
+    """Run ``spec``'s episodes not yet recorded as finished: here one after
+    another, or (``use_ray``) as Ray tasks of one CPU each, retried up to
+    ``max_retries`` times when their worker dies; on the cluster at
+    ``ray_address``, or a local instance of ``workers`` CPUs. The killed
+    attempts' incomplete records are marked at the start and at the end."""
+    url = resolve_url(db_url)
+    if use_ray and ray_address and url.startswith("sqlite"):
+        raise EnvConfigError("a cluster's workers record into one database they all reach: give --db a "
+                             "postgresql:// URL (SQLite is a file on this machine)")
+    with Database(url) as db:
+        study = open_collection(db, spec)
+        done, stale = finished_cells(db, study)
+        mark_interrupted(db, stale)
+    todo = [k for k in range(spec.episodes) if cell_key(episode_cell(k)) not in done]
+    say(f"collection {spec.name!r} (id {study.id}): {spec.episodes} episodes, {spec.episodes - len(todo)} done; "
+        f"running {len(todo)}" + (" on Ray" if use_ray else ""))
+    results: list[EpisodeResult] = []
+    bar = tqdm(total=len(todo), desc=f"collect {spec.name}", unit="episode", disable=not progress, mininterval=1.0)
+
+    def took(r: EpisodeResult) -> None:
+        results.append(r)
+        bar.update(1)
+        if on_result is not None:
+            on_result(r)
+
+    t0 = time.monotonic()
+    try:
+        if not use_ray:
+            for k in todo:
+                took(run_episode(url, spec.to_json(), k))
+        else:
+            _run_on_ray(url, spec, todo, ray_address, workers, max_retries, runtime_env, took)
+    finally:
+        bar.close()
+        wall = time.monotonic() - t0
+        with Database(url) as db:
+            _, stale_after = finished_cells(db, study)
+            mark_interrupted(db, stale_after)
+    return CollectSummary(study, spec.episodes, spec.episodes - len(todo), sum(not r.skipped for r in results),
+                          sum(r.success for r in results), len(stale) + len(stale_after), wall, results)
+
+
+def _run_on_ray(url: str, spec: CollectSpec, todo: list[int], address: str | None, workers: int, max_retries: int,
+                runtime_env: Mapping[str, Any] | None, took: Callable[[EpisodeResult], None]) -> None:
+    try:
+        import ray
+    except ModuleNotFoundError as e:
+        raise SystemExit(f"wam collect: {e.name} is not installed here; run make install "
+                         "(or pip install 'wam-testbed[ray]')") from None
+    started = not ray.is_initialized()
+    if started:
+        kw: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False,
+                                  runtime_env=dict(runtime_env) if runtime_env else None)
+        if address:
+            ray.init(address=address, **kw)
+        else:
+            ray.init(num_cpus=workers, _node_ip_address="127.0.0.1", **kw)
+    try:
+        task = ray.remote(num_cpus=1, max_retries=max_retries)(run_episode)
+        pending = [task.remote(url, spec.to_json(), k) for k in todo]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            took(ray.get(ready[0]))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# ---------------------------------------------------------------------- command line
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("collect", help="recorded episodes of a policy, here or as Ray tasks across a cluster",
+                       description="Episodes of a policy, each recorded to the grasp database with the "
+                                   "collection and its index; episode k runs with seed + k. Idempotent per "
+                                   "episode: a killed worker's task, run again by Ray, records the episode once "
+                                   "(the killed attempt stays, marked interrupted), and running the same "
+                                   "collection again resumes it. Across machines, --db is a PostgreSQL URL every "
+                                   "worker reaches.")
+    p.add_argument("--episodes", type=int, default=10, help="episodes in the collection")
+    p.add_argument("--policy", default="scripted",
+                   help="scripted, a .zip (SB3) or .pt (behaviour cloning) model, or module:factory "
+                        "(factory(env) gives the policy)")
+    p.add_argument("--env", default="WAMGrasp-v0", help="environment id")
+    p.add_argument("--env-kwargs", type=json_object, default={}, help="JSON object of gym.make kwargs")
+    p.add_argument("--seed", type=int, default=0, help="episode k runs with seed + k")
+    p.add_argument("--name", default="", help="the collection's name (default: collect-ENV-POLICY-SEED); "
+                                              "running a name again resumes it")
+    p.add_argument("--db", default=None, help="database URL or path (default: WAM_GAD_URL or the embedded SQLite)")
+    p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                   help="run the episodes as Ray tasks: on the cluster at ADDRESS, or without one on a local "
+                        "instance of --workers CPUs")
+    p.add_argument("--workers", type=int, default=2, help="CPUs of a local Ray instance")
+    p.add_argument("--retries", type=int, default=3, help="times Ray runs a task again when its worker dies")
+    p.set_defaults(func=run_command)
+
+
+def run_command(args: argparse.Namespace) -> int:
+    if args.workers < 1:
+        raise SystemExit(f"wam collect: error: --workers must be >= 1, got {args.workers}")
+    try:
+        spec = CollectSpec(env=args.env, env_kwargs=args.env_kwargs, policy=args.policy, episodes=args.episodes,
+                           seed=args.seed, name=args.name)
+        summary = collect(spec, args.db, ray_address=args.ray or None, use_ray=args.ray is not None,
+                          workers=args.workers, max_retries=args.retries, progress=not args.quiet)
+    except EnvConfigError as e:
+        raise SystemExit(f"wam collect: error: {e}") from None
+    print(json.dumps({"collection": summary.collection.name, "id": summary.collection.id,
+                      "episodes": summary.episodes, "already": summary.already, "run": summary.run,
+                      "successes": summary.successes, "interrupted_marked": summary.interrupted_marked,
+                      "episodes_per_minute": round(summary.episodes_per_minute, 1)}))
+    return 0
