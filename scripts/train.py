@@ -4,6 +4,7 @@
     .venv/bin/python scripts/train.py --env WAMGrasp-v0 --algo sac --env-kwargs '{"reward_type": "dense"}'
     .venv/bin/python scripts/train.py --env WAMGrasp-v0 --algo ppo --num-envs 4   # 4 worlds, batched
     .venv/bin/python scripts/train.py --env WAMGrasp-v0 --her --demos 100   # SAC + HER from scripted demonstrations
+    .venv/bin/python scripts/train.py --env WAMReach-v0 --ray-tune 8        # a Ray Tune sweep of 8 trainings
 
 Writes into --out (default runs/<env>-<algo>-<seed>): checkpoints
 (``checkpoints/model_<steps>.zip``), the final ``model.zip`` and
@@ -77,10 +78,30 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--demos", type=int, default=0,
                     help="SAC: scripted-grasp episodes put into the replay buffer before learning (grasp task) "
                          "(default: 0)")
+    ap.add_argument("--learning-rate", type=float, default=None,
+                    help="(default: 1e-3 for SAC, 3e-4 for PPO)")
+    ap.add_argument("--gamma", type=float, default=None, help="discount (default: 0.95 for SAC, 0.98 for PPO)")
     ap.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<env>-<algo>[-her]-<seed>)")
+    ap.add_argument("--ray-tune", type=int, default=0, metavar="TRIALS",
+                    help="a Ray Tune sweep of TRIALS trainings instead of one: learning rate (log-uniform 1e-4 to "
+                         "3e-3) and gamma (0.95 or 0.98) drawn per trial, each trial's curve and best model in its "
+                         "own directory under --out, the sweep's summary in --out/sweep.json (default: 0, no sweep)")
+    ap.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                    help="the sweep's Ray cluster (default: a local instance of --tune-workers CPUs)")
+    ap.add_argument("--tune-workers", type=int, default=2, help="trials at once on a local Ray instance (default: 2)")
     args = quick(ap.parse_args(argv), timesteps=400, learning_starts=100, eval_every=200, eval_episodes=2,
                  checkpoint_every=200, demos=2)
     make_env(ap, args.env, args.env_kwargs).close()     # a bad id or keyword: one line, before any work
+    if args.ray_tune:
+        return tune_sweep(ap, args)
+    print(json.dumps(train(ap, args)))
+    return 0
+
+
+def train(ap: argparse.ArgumentParser, args: argparse.Namespace, on_evaluation=None) -> dict:
+    """One training run of the parsed ``args``; ``on_evaluation(record)``
+    after each evaluation (a sweep's trial reports it to Tune). Returns the
+    run's outcome (the JSON line main prints)."""
 
     try:
         import torch
@@ -120,8 +141,10 @@ def main(argv: list[str] | None = None) -> int:
         # reach: rl-baselines3-zoo's FetchReach SAC+HER settings ([64, 64]);
         # grasp: the larger networks of its pick-and-place settings
         net = [64, 64] if "Reach" in args.env else [256, 256, 256]
-        kw = dict(learning_starts=args.learning_starts, batch_size=256, buffer_size=1_000_000, gamma=0.95,
-                  learning_rate=1e-3, tau=0.05, policy_kwargs=dict(net_arch=net))
+        kw = dict(learning_starts=args.learning_starts, batch_size=256, buffer_size=1_000_000,
+                  gamma=0.95 if args.gamma is None else args.gamma,
+                  learning_rate=1e-3 if args.learning_rate is None else args.learning_rate, tau=0.05,
+                  policy_kwargs=dict(net_arch=net))
         if her:
             kw.update(replay_buffer_class=HerReplayBuffer,
                       replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future",
@@ -130,7 +153,8 @@ def main(argv: list[str] | None = None) -> int:
         model = SAC("MultiInputPolicy", venv, seed=args.seed, verbose=0, device="cpu", **kw)
     else:
         model = PPO("MultiInputPolicy", venv, seed=args.seed, verbose=0, device="cpu", n_steps=1024 // args.num_envs,
-                    batch_size=256, gae_lambda=0.95, gamma=0.98, ent_coef=0.0, learning_rate=3e-4)
+                    batch_size=256, gae_lambda=0.95, gamma=0.98 if args.gamma is None else args.gamma, ent_coef=0.0,
+                    learning_rate=3e-4 if args.learning_rate is None else args.learning_rate)
     model.set_logger(configure(str(out), ["csv"]))
     demo_stats = None
     if args.demos:
@@ -167,6 +191,8 @@ def main(argv: list[str] | None = None) -> int:
                 with log_path.open("a") as f:
                     f.write(json.dumps(rec) + "\n")
                 state["last"] = rec
+                if on_evaluation is not None:
+                    on_evaluation(rec)
                 if sr > state["best"] or state["best_rec"] is None:
                     # the best evaluation's policy (off-policy learning on this task oscillates)
                     self.model.save(out / "best_model")
@@ -196,8 +222,60 @@ def main(argv: list[str] | None = None) -> int:
               "best_evaluation": state["best_rec"], "best_model": str(out / "best_model.zip"),
               "last_evaluation": state["last"], "first_at_or_above_0.9": state["first_90"], "model": str(out / "model.zip"),
               "demonstrations": None if demo_stats is None else vars(demo_stats)}
-    print(json.dumps(result))
-    return 0
+    return result
+
+
+def tune_sweep(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    """``--ray-tune TRIALS``: the training of ``args`` as Ray Tune trials of
+    one CPU each, reporting every evaluation; the best trial by its best
+    success rate."""
+    try:
+        import ray
+        from ray import tune
+    except ModuleNotFoundError as e:
+        raise missing_extra(e, "ray") from None
+    if args.tune_workers < 1:
+        ap.error(f"argument --tune-workers: must be >= 1, got {args.tune_workers}")
+    root = (args.out or Path("runs") / f"{args.env}-{args.algo}-tune-{args.seed}").resolve()
+    root.mkdir(parents=True, exist_ok=True)
+    base = {**vars(args), "ray_tune": 0}
+
+    def trial(config: dict) -> None:
+        out = root / f"trial-{tune.get_context().get_trial_id()}"
+        trial_args = argparse.Namespace(**{**base, **config, "out": out})
+        result = train(ap, trial_args, on_evaluation=lambda rec: tune.report({**rec, "out": str(out)}))
+        (out / "result.json").write_text(json.dumps(result, indent=2))
+
+    started = not ray.is_initialized()
+    if started:
+        kw = dict(include_dashboard=False, log_to_driver=False)
+        ray.init(address=args.ray, **kw) if args.ray else ray.init(num_cpus=args.tune_workers,
+                                                                    _node_ip_address="127.0.0.1", **kw)
+    try:
+        tuner = tune.Tuner(
+            tune.with_resources(trial, {"cpu": 1}),
+            param_space={"learning_rate": tune.loguniform(1e-4, 3e-3), "gamma": tune.choice([0.95, 0.98])},
+            tune_config=tune.TuneConfig(num_samples=args.ray_tune, metric="success_rate", mode="max"),
+            run_config=tune.RunConfig(name="sweep", storage_path=str(root / "tune"), verbose=0))
+        grid = tuner.fit()
+    finally:
+        if started:
+            ray.shutdown()
+    trials = []
+    for r in grid:
+        curve = r.metrics_dataframe
+        error = None if r.error is None else [ln for ln in str(r.error).splitlines() if ln.strip()][-1]
+        trials.append({"config": r.config, "error": error,
+                       "best_success_rate": None if curve is None or curve.empty else float(curve["success_rate"].max()),
+                       "evaluations": 0 if curve is None else int(len(curve)),
+                       "out": None if not r.metrics else r.metrics.get("out")})
+    ok = [t for t in trials if t["best_success_rate"] is not None]
+    best = max(ok, key=lambda t: t["best_success_rate"]) if ok else None
+    summary = {"env": args.env, "algo": args.algo, "trials": trials, "best": best,
+               "best_model": None if best is None else str(Path(best["out"]) / "best_model.zip")}
+    (root / "sweep.json").write_text(json.dumps(summary, indent=2))
+    print(json.dumps(summary))
+    return 0 if best is not None else 1
 
 
 if __name__ == "__main__":

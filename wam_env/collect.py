@@ -9,12 +9,15 @@ A collection is a named row of the grasp database, like a grasp study
 (``wam experiment list`` shows it): its spec (environment, kwargs, policy,
 episode count, first seed) and, per episode k, one recorded episode with
 seed ``seed + k`` whose study cell is ``{"episode": k}``. Episode k is
-idempotent: its task first asks the database whether a finished episode k
-is there, and does nothing if it is. So a worker killed mid-episode, whose
+idempotent: its attempt takes episode k's lock (a PostgreSQL advisory lock,
+or a file lock beside a SQLite database; it dies with its process), then
+asks the database whether a finished episode k is there, and does nothing
+if it is. So a worker killed mid-episode, whose
 task Ray runs again, leaves one finished record of that episode and the
 killed one's incomplete record (marked ``interrupted`` and excluded from
-analyses, as a study marks it), never two finished ones; and running the
-same collection again resumes it. Every worker records into the one
+analyses, as a study marks it, once no live attempt holds its lock), never
+two finished ones, even with two collectors on the same collection; and
+running the same collection again resumes it. Every worker records into the one
 database named by ``--db``: across machines, a PostgreSQL URL they all
 reach.
 
@@ -27,19 +30,24 @@ dashboard, and stopped at the end.
 from __future__ import annotations
 
 import argparse
+import fcntl
+import hashlib
 import json
 import logging
 import os
 import socket
+import tempfile
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import sqlalchemy as sa
 from tqdm import tqdm
 
-from wam_gad import Database, RecordEpisodes, StudyNotFoundError, StudyRecord
+from wam_gad import Database, ExperimentFilter, Outcome, RecordEpisodes, StudyNotFoundError, StudyRecord
 from wam_gad.db import resolve_url
 
 from .cli_args import json_object
@@ -92,7 +100,7 @@ class CollectSummary:
     already: int                      # finished before this run
     run: int
     successes: int
-    interrupted_marked: int           # incomplete records of killed attempts, marked
+    interrupted_marked: int           # unfinished records of dead attempts, marked
     wall_s: float
     results: list[EpisodeResult]
 
@@ -121,6 +129,84 @@ def episode_cell(k: int) -> dict[str, int]:
     return {"episode": int(k)}
 
 
+class EpisodeLock:
+    """The one attempt at collection episode k at a time, across processes
+    and machines: a PostgreSQL advisory lock held on a connection of its own
+    (or, on SQLite, an flock on a file beside the database). Either dies
+    with its process, so a killed worker's episode is free again at once,
+    and a live one's is never taken over."""
+
+    def __init__(self, db: Database, study_uuid: str, k: int):
+        self.db, self.k = db, int(k)
+        self.key = int.from_bytes(hashlib.blake2b(f"{study_uuid}/{k}".encode(), digest_size=8).digest(), "big",
+                                  signed=True)
+        self._conn = None
+        self._fd: int | None = None
+        if db.dialect == "sqlite":
+            base = db.path if db.path is not None else Path(tempfile.gettempdir()) / "wam-collect-memory"
+            self._file = base.with_name(f"{base.name}.collect-locks") / f"{study_uuid}-{self.k}"
+
+    def acquire(self, *, wait: bool = True) -> bool:
+        """Take the lock (waiting for it with ``wait``); whether it was taken."""
+        if self.db.dialect == "sqlite":
+            self._file.parent.mkdir(exist_ok=True)
+            self._fd = os.open(self._file, os.O_CREAT | os.O_RDWR)
+            try:
+                fcntl.flock(self._fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+            except BlockingIOError:
+                os.close(self._fd)
+                self._fd = None
+                return False
+            return True
+        self._conn = self.db.engine.connect()
+        sql = "SELECT pg_advisory_lock(:k)" if wait else "SELECT pg_try_advisory_lock(:k)"
+        taken = self._conn.execute(sa.text(sql), {"k": self.key}).scalar()
+        self._conn.commit()
+        if wait or taken:
+            return True
+        self._conn.close()
+        self._conn = None
+        return False
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)               # closing the file releases its flock
+            self._fd = None
+        if self._conn is not None:
+            try:                             # a pooled connection's session outlives close(): unlock first
+                self._conn.execute(sa.text("SELECT pg_advisory_unlock(:k)"), {"k": self.key})
+                self._conn.commit()
+            finally:
+                self._conn.close()
+                self._conn = None
+
+    def __enter__(self) -> "EpisodeLock":
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def mark_abandoned(db: Database, study: StudyRecord, ids: list[int]) -> int:
+    """Mark the unfinished records ``ids`` interrupted, those of episodes no
+    live attempt holds (a record still being written elsewhere is left
+    alone); how many were marked."""
+    marked = []
+    for eid in ids:
+        cell = db.experiment(eid).info.study_cell or {}
+        if "episode" not in cell:
+            continue
+        lock = EpisodeLock(db, study.uuid, cell["episode"])
+        if lock.acquire(wait=False):
+            try:
+                marked.append(eid)
+                mark_interrupted(db, [eid])
+            finally:
+                lock.release()
+    return len(marked)
+
+
 def run_episode(db_url: str, spec_json: Mapping[str, Any], k: int) -> EpisodeResult:
     """Collection episode ``k``, recorded into ``db_url``; nothing when the
     database holds a finished episode k already (a retried task). What a Ray
@@ -129,28 +215,47 @@ def run_episode(db_url: str, spec_json: Mapping[str, Any], k: int) -> EpisodeRes
     t0 = time.monotonic()
     with Database(db_url) as db:
         study = open_collection(db, spec)
-        done, _ = finished_cells(db, study)
-        if cell_key(episode_cell(k)) in done:
-            return EpisodeResult(k, skipped=True)
-        try:
-            env = gym.make(spec.env, **spec.env_kwargs)
-        except (gym.error.Error, TypeError) as e:
-            raise EnvConfigError(f"env {spec.env!r} with env_kwargs {dict(spec.env_kwargs)}: {e}") from None
-        host, pid = socket.gethostname(), os.getpid()
+        # the lock first, then the question: an attempt that finished while this one waited is seen
+        with EpisodeLock(db, study.uuid, k):
+            done = finished_episode(db, study, k)
+            if done is not None:
+                return EpisodeResult(k, skipped=True, success=done.outcome == Outcome.SUCCESS,
+                                     experiment_id=done.id)
+            return _record_episode(db, study, spec, k, t0)
+
+
+def finished_episode(db: Database, study: StudyRecord, k: int):
+    """The finished record of collection episode ``k``, or None."""
+    for r in db.experiments(ExperimentFilter(study=study.uuid)):
+        if r.outcome in (Outcome.SUCCESS, Outcome.FAILURE) and (r.info.study_cell or {}).get("episode") == k:
+            return r
+    return None
+
+
+def _record_episode(db: Database, study: StudyRecord, spec: CollectSpec, k: int, t0: float) -> EpisodeResult:
+    try:
+        env = gym.make(spec.env, **spec.env_kwargs)
+    except (gym.error.Error, TypeError) as e:
+        raise EnvConfigError(f"env {spec.env!r} with env_kwargs {dict(spec.env_kwargs)}: {e}") from None
+    host, pid = socket.gethostname(), os.getpid()
+    try:
         rec = RecordEpisodes(env, db, experiment_type=EXPERIMENT_TYPE, description=f"collection {spec.name}",
                              info={"extra": {"collector": {"host": host, "pid": pid}}})
-        try:
-            policy = load_policy(spec.policy, rec)
-            rec.set_episode_info(study=study.uuid, study_cell=episode_cell(k), policy=policy.name)
-            obs, info = rec.reset(seed=spec.seed + k)
-            policy.start(info)
-            while True:
-                obs, _, terminated, truncated, info = rec.step(policy.act(obs, info))
-                if terminated or truncated:
-                    break
-            eid = rec.experiment_id
-        finally:
-            rec.close()
+    except BaseException:
+        env.close()
+        raise
+    try:
+        policy = load_policy(spec.policy, rec)
+        rec.set_episode_info(study=study.uuid, study_cell=episode_cell(k), policy=policy.name)
+        obs, info = rec.reset(seed=spec.seed + k)
+        policy.start(info)
+        while True:
+            obs, _, terminated, truncated, info = rec.step(policy.act(obs, info))
+            if terminated or truncated:
+                break
+        eid = rec.experiment_id
+    finally:
+        rec.close()
     return EpisodeResult(k, skipped=False, success=bool(info.get("is_success")), experiment_id=eid, host=host,
                          pid=pid, wall_s=time.monotonic() - t0)
 
@@ -163,6 +268,8 @@ def collect(spec: CollectSpec, db_url: str | None = None, *, ray_address: str | 
     ``max_retries`` times when their worker dies; on the cluster at
     ``ray_address``, or a local instance of ``workers`` CPUs. The killed
     attempts' incomplete records are marked at the start and at the end."""
+    if workers < 1:
+        raise EnvConfigError(f"workers must be >= 1, got {workers}")
     url = resolve_url(db_url)
     if use_ray and ray_address and url.startswith("sqlite"):
         raise EnvConfigError("a cluster's workers record into one database they all reach: give --db a "
@@ -170,7 +277,7 @@ def collect(spec: CollectSpec, db_url: str | None = None, *, ray_address: str | 
     with Database(url) as db:
         study = open_collection(db, spec)
         done, stale = finished_cells(db, study)
-        mark_interrupted(db, stale)
+        marked = mark_abandoned(db, study, stale)
     todo = [k for k in range(spec.episodes) if cell_key(episode_cell(k)) not in done]
     say(f"collection {spec.name!r} (id {study.id}): {spec.episodes} episodes, {spec.episodes - len(todo)} done; "
         f"running {len(todo)}" + (" on Ray" if use_ray else ""))
@@ -195,9 +302,9 @@ def collect(spec: CollectSpec, db_url: str | None = None, *, ray_address: str | 
         wall = time.monotonic() - t0
         with Database(url) as db:
             _, stale_after = finished_cells(db, study)
-            mark_interrupted(db, stale_after)
+            marked += mark_abandoned(db, study, stale_after)
     return CollectSummary(study, spec.episodes, spec.episodes - len(todo), sum(not r.skipped for r in results),
-                          sum(r.success for r in results), len(stale) + len(stale_after), wall, results)
+                          sum(r.success for r in results), marked, wall, results)
 
 
 def _run_on_ray(url: str, spec: CollectSpec, todo: list[int], address: str | None, workers: int, max_retries: int,
@@ -215,6 +322,7 @@ def _run_on_ray(url: str, spec: CollectSpec, todo: list[int], address: str | Non
             ray.init(address=address, **kw)
         else:
             ray.init(num_cpus=workers, _node_ip_address="127.0.0.1", **kw)
+    pending: list = []
     try:
         task = ray.remote(num_cpus=1, max_retries=max_retries)(run_episode)
         pending = [task.remote(url, spec.to_json(), k) for k in todo]
@@ -222,6 +330,11 @@ def _run_on_ray(url: str, spec: CollectSpec, todo: list[int], address: str | Non
             ready, pending = ray.wait(pending, num_returns=1)
             took(ray.get(ready[0]))
     finally:
+        # an error or Ctrl-C: no task of this collection goes on writing after it returns
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        if pending:
+            ray.wait(pending, num_returns=len(pending), timeout=60)
         if started:
             ray.shutdown()
 

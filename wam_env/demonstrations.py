@@ -41,8 +41,9 @@ def add_scripted_demonstrations(model, env: gym.Env, episodes: int, seed: int = 
 
     A model of N environments takes ``env`` as N worlds
     (:class:`wam_env.sb3.BatchedVecEnv`, with the training environment's
-    arguments): :func:`add_parallel_demonstrations`."""
-    if getattr(model, "n_envs", 1) != 1:
+    arguments): :func:`add_parallel_demonstrations`, which keeps failed
+    episodes too (``successful_only`` does not apply)."""
+    if getattr(model, "n_envs", 1) != 1:     # every episode kept: stats.failures_kept counts the failed ones
         return add_parallel_demonstrations(model, env, episodes, seed=seed, progress=progress)
     buf = model.replay_buffer
     policy = ScriptedGrasp(env)
@@ -89,13 +90,14 @@ def add_parallel_demonstrations(model, venv: Any, episodes: int, seed: int = 1_0
     ``truncate_last_trajectory``), so that none runs into the agent's first.
     Every episode is kept, failed ones too: the columns advance together, so
     one cannot be taken out (the scripted grasp fails about 1 in 100)."""
+    worlds = getattr(getattr(venv, "venv", None), "envs", None)
+    if worlds is None:
+        raise ValueError("demonstrations for a model of several environments need as many worlds of the batched "
+                         "environment (wam_env.sb3.BatchedVecEnv)")
     n = venv.num_envs
     if n != model.n_envs:
         raise ValueError(f"demonstrations: {n} worlds for a model of {model.n_envs} environments")
     buf = model.replay_buffer
-    worlds = getattr(getattr(venv, "venv", None), "envs", None)
-    if worlds is None:
-        raise ValueError("parallel demonstrations need the batched environment (wam_env.sb3.BatchedVecEnv)")
     policies = [ScriptedGrasp(w) for w in worlds]
     venv.seed(seed)
     obs = venv.reset()

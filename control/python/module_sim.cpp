@@ -103,7 +103,7 @@ void check_frames(SimPlant& p, int ticks_per_frame, int frames, const HandServo*
 // the step's result is taken), its log and poses (allocated before it is
 // queued), its result.
 struct WorldRun : PoolTask {
-  nb::object refs;                     // the controller, plant and hand: alive while the run may use them
+  nb::object refs;                     // the controller, plant, hand and `keep`: alive while the run may use them
   Controller* controller;
   SimPlant* plant;
   HandServo* hand;
@@ -111,7 +111,7 @@ struct WorldRun : PoolTask {
   double frame_dt;
   RunBuffers log;
   nb::ndarray<nb::numpy, double> poses;
-  int done = 0, ticks = 0;
+  int frames_done = 0, ticks = 0;
   bool taken = false;
 
   WorldRun(Controller& c, SimPlant& p, HandServo& h, int tpf, int frames_, double dt, int object_qpos_)
@@ -119,7 +119,7 @@ struct WorldRun : PoolTask {
         frame_dt(dt), log(tpf * frames_, p.dof()), poses(owned<double>({size_t(frames_), 12})) {
     run = [](PoolTask* t) {
       auto& w = *static_cast<WorldRun*>(t);
-      w.done = run_frames(*w.controller, *w.plant, w.ticks_per_frame, w.frames, w.frame_dt, w.hand, w.object_qpos,
+      w.frames_done = run_frames(*w.controller, *w.plant, w.ticks_per_frame, w.frames, w.frame_dt, w.hand, w.object_qpos,
                           &w.log.log, w.poses.data(), &w.ticks);
     };
   }
@@ -130,8 +130,9 @@ struct WorldRun : PoolTask {
 // its result.
 struct StepPool {
   WorkerPool pool;
+  bool help;                      // a waiting result() runs queued worlds itself
   std::set<const void*> busy;
-  explicit StepPool(int workers) : pool(workers) {}
+  StepPool(int workers, bool help_) : pool(workers), help(help_) {}
 };
 
 class PendingRun {
@@ -146,11 +147,13 @@ class PendingRun {
       } catch (...) {
       }
   }
+  PoolTask* task() { return run_.get(); }
+  void submitted() { submitted_ = true; }
   nb::dict result() {
     if (!run_ || run_->taken) throw std::runtime_error("PendingRun.result: the result was taken already");
     finish();
     nb::dict d = run_to_dict(run_->log, run_->ticks);
-    d["frames"] = run_->done;
+    d["frames"] = run_->frames_done;
     d["object_pose"] = run_->poses;
     return d;
   }
@@ -159,10 +162,10 @@ class PendingRun {
   void finish() {
     run_->taken = true;
     std::exception_ptr error;
-    {
+    if (submitted_) {
       nb::gil_scoped_release release;
       try {
-        owner_->pool.wait(run_.get());
+        owner_->pool.wait(run_.get(), owner_->help);
       } catch (...) {
         error = std::current_exception();
       }
@@ -173,6 +176,7 @@ class PendingRun {
   StepPool* owner_;
   std::unique_ptr<WorldRun> run_;
   std::array<const void*, 3> parts_;
+  bool submitted_ = false;
 };
 
 }  // namespace
@@ -274,16 +278,19 @@ NB_MODULE(_wamctl_sim, m) {
 
   nb::class_<PendingRun>(m, "PendingRun", "One world's step queued on a StepPool (StepPool.start).")
       .def("result", &PendingRun::result,
-           "Wait for the run (the GIL released; this thread runs queued runs meanwhile) and return what "
+           "Wait for the run (the GIL released; with the pool's help, this thread runs queued runs meanwhile) and return what "
            "run_frames returns. Once.");
 
   nb::class_<StepPool>(m, "StepPool",
                        "Worker threads for the batched environment: start() queues one world's run_frames and "
                        "returns at once, so that Python prepares the next world (or reads the last) while they run.")
-      .def(nb::init<int>(), "workers"_a)
+      .def(nb::init<int, bool>(), "workers"_a, "help"_a = true,
+           "help: a result() that waits runs queued worlds on its own thread meanwhile (always with no workers); "
+           "off, it sleeps and leaves the cores to the workers")
       .def_prop_ro("workers", [](const StepPool& p) { return p.pool.workers(); })
+      .def_prop_ro("help", [](const StepPool& p) { return p.help; })
       .def("start", [](nb::handle self, Controller& c, SimPlant& p, int ticks_per_frame, int frames, double frame_dt,
-                       HandServo& hand, int object_qpos) {
+                       HandServo& hand, int object_qpos, nb::object keep) {
         StepPool& pool = nb::cast<StepPool&>(self);
         check_frames(p, ticks_per_frame, frames, &hand, object_qpos);
         const std::array<const void*, 3> parts{&c, p.data(), &hand};
@@ -292,13 +299,17 @@ NB_MODULE(_wamctl_sim, m) {
             throw std::invalid_argument("StepPool.start: this world's controller, plant or hand is still running "
                                         "(take its PendingRun's result first); each world needs its own");
         auto run = std::make_unique<WorldRun>(c, p, hand, ticks_per_frame, frames, frame_dt, object_qpos);
-        run->refs = nb::make_tuple(nb::find(&c), nb::find(&p), nb::find(&hand), self);
+        run->refs = nb::make_tuple(nb::find(&c), nb::find(&p), nb::find(&hand), self, keep);
+        PendingRun pending(pool, std::move(run), parts);   // from here on, its destructor waits for the run
         for (const void* part : parts) pool.busy.insert(part);
-        pool.pool.submit(run.get());
-        return PendingRun(pool, std::move(run), parts);
+        pool.pool.submit(pending.task());
+        pending.submitted();
+        return pending;
       }, "controller"_a, "plant"_a, "ticks_per_frame"_a, "frames"_a, "frame_dt"_a, "hand"_a, "object_qpos"_a,
+      "keep"_a = nb::none(),
       "Queue run_frames(controller, plant, ticks_per_frame, frames, frame_dt, hand, object_qpos) on the pool's "
-      "threads, without the GIL; returns a PendingRun at once.");
+      "threads, without the GIL; returns a PendingRun at once. `keep` (the environment, which owns the plant's "
+      "MjModel and MjData) is kept alive with the parts until the run's result is taken.");
 
   m.def("run_nolog", [](Controller& c, SimPlant& p, int ticks) {
         nb::gil_scoped_release release;

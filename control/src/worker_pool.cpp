@@ -66,11 +66,12 @@ void WorkerPool::submit(PoolTask* task) {
   queued_.notify_one();
 }
 
-void WorkerPool::wait(PoolTask* task) {
+void WorkerPool::wait(PoolTask* task, bool help) {
+  help = help || workers_.empty();   // no one else would run it
   std::unique_lock lock(mutex_);
   while (!task->done) {
-    if (PoolTask* t = take_locked()) run_one(t, lock);   // help rather than sleep
-    else finished_.wait(lock, [&] { return task->done || head_ != queue_.size(); });
+    if (PoolTask* t = help ? take_locked() : nullptr) run_one(t, lock);
+    else finished_.wait(lock, [&] { return task->done || (help && head_ != queue_.size()); });
   }
   if (task->error) std::rethrow_exception(task->error);
 }

@@ -103,15 +103,11 @@ class RecordVectorEpisodes(gym.vector.VectorWrapper):
         obs, infos = self.env.reset(seed=seeds, options=options)
         world_options = None if options is None else {k: v for k, v in options.items() if k != "reset_mask"} or None
         for i in np.flatnonzero(mask):
-            self._begin(int(i), obs, infos, seeds[i], world_options)
+            self._begin(int(i), _own(world_obs(obs, int(i))), world_info(infos, int(i)), seeds[i], world_options)
         return obs, infos
 
     def step(self, actions):
         actions_copy = _own(np.asarray(actions))
-        for i, pending in enumerate(self._pending):
-            if pending is not None:
-                self._pending[i] = None
-                self._begin(i, *pending)
         try:
             obs, rewards, terminated, truncated, infos = self.env.step(actions)
         except BaseException:
@@ -119,10 +115,16 @@ class RecordVectorEpisodes(gym.vector.VectorWrapper):
                 if stream.open:
                     stream.end(Outcome.ABORTED)
             raise
+        # a world reset after its last step opens its episode now that a step of it exists
+        for i, pending in enumerate(self._pending):
+            if pending is not None:
+                self._pending[i] = None
+                self._begin(i, *pending)
         ended = np.logical_or(terminated, truncated)
         for i, stream in enumerate(self.streams):
             if stream.open:
-                stream.step(actions_copy[i], world_obs(obs, i), rewards[i], terminated[i], truncated[i],
+                # a copy: the sinks write later, and a vector env may reuse its batch's buffers
+                stream.step(actions_copy[i], _own(world_obs(obs, i)), rewards[i], terminated[i], truncated[i],
                             world_info(infos, i))
         if ended.any():
             seeds = [secrets.randbits(31) if e else None for e in ended]
@@ -133,7 +135,7 @@ class RecordVectorEpisodes(gym.vector.VectorWrapper):
                     out_infos = _add_info(self.env, out_infos, {"final_obs": world_obs(obs, i),
                                                                "final_info": world_info(infos, i)}, i)
                     out_infos = _add_info(self.env, out_infos, world_info(reset_infos, i), i)
-                    self._pending[i] = (new_obs, reset_infos, seeds[i], None)
+                    self._pending[i] = (_own(world_obs(new_obs, i)), world_info(reset_infos, i), seeds[i], None)
                 else:
                     out_infos = _add_info(self.env, out_infos, world_info(infos, i), i)
             obs = _merge_obs(obs, new_obs, ended)
@@ -153,8 +155,9 @@ class RecordVectorEpisodes(gym.vector.VectorWrapper):
                     self.db.close()
 
     # ------------------------------------------------------------------ internals
-    def _begin(self, i: int, obs: Any, infos: dict, seed: int | None, options: dict | None) -> None:
-        self.streams[i].begin(world_obs(obs, i), world_info(infos, i), seed=seed, options=options,
+    def _begin(self, i: int, obs: Any, info: dict, seed: int | None, options: dict | None) -> None:
+        """World ``i``'s episode opened with its reset's observation and info (its own, owned)."""
+        self.streams[i].begin(obs, info, seed=seed, options=options,
                               identity=self._identity, policy=self.policy_name,
                               env_name=type(self.env.unwrapped).__name__)
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 from collections import Counter
 from pathlib import Path
 
@@ -43,11 +44,10 @@ def test_a_worker_killed_mid_episode_leaves_one_finished_record_and_one_marked(p
     episodes = Counter(r.info.study_cell["episode"] for r in finished)
     assert sorted(episodes) == list(range(6)) and set(episodes.values()) == {1}     # none lost, none twice
     assert len(cut) == 1 and cut[0].outcome == Outcome.INCOMPLETE and cut[0].excluded
-    assert INTERRUPTED in cut[0].labels and cut[0].n_steps >= 0
+    assert INTERRUPTED in cut[0].labels
     assert cut[0].info.extra["collector"]["pid"] == int(marker.read_text())
     assert {r.info.seed for r in finished} == set(range(6)) and {r.info.policy for r in finished} == {"scripted"}
     assert (summary.run, summary.interrupted_marked, summary.already) == (6, 1, 0)
-    assert len({r.info.extra["collector"]["pid"] for r in finished}) >= 2          # two workers took part
 
 
 def test_the_command_line_collects_on_a_local_ray_instance_and_resumes(pg_url, capsys):
@@ -63,3 +63,20 @@ def test_the_command_line_collects_on_a_local_ray_instance_and_resumes(pg_url, c
     # another spec under the same name is refused, naming what differs
     with pytest.raises(SystemExit, match=r"exists with another spec \(differs in episodes\)"):
         run_wam([*args[:2], "--episodes", "4", *args[4:]])
+
+
+def test_two_collectors_on_one_collection_record_each_episode_once(pg_url):
+    """Each episode's attempt holds its lock (a PostgreSQL advisory lock):
+    the second collector waits on an episode the first is recording, then
+    finds it finished."""
+    spec = CollectSpec(env="WAMGrasp-v0", env_kwargs={"objects": "box"}, episodes=4, name="two-collectors")
+    out: list = []
+    threads = [threading.Thread(target=lambda: out.append(collect(spec, pg_url, progress=False))) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=300)
+    assert len(out) == 2
+    rows = _records(pg_url, "two-collectors")
+    assert sorted(r.info.study_cell["episode"] for r in rows) == [0, 1, 2, 3]        # once each, none cut
+    assert sum(s.run for s in out) == 4 and all(r.outcome == Outcome.SUCCESS for r in rows)

@@ -50,3 +50,15 @@ def test_a_vector_env_that_resets_its_worlds_itself_is_refused_with_the_way_out(
     with pytest.raises(wam_gad.RecordError, match=r"autoreset_mode DISABLED \(it has 'NextStep'\).*'Disabled'"):
         RecordVectorEpisodes(venv, db="sqlite://")
     venv.close()
+
+
+def test_closing_right_after_episodes_ended_records_no_empty_episode(tmp_path):
+    with wam_gad.Database(tmp_path / "gad.sqlite") as db:
+        venv = RecordVectorEpisodes(gym.make_vec("WAMReach-v0", num_envs=2, max_episode_steps=5,
+                                                 autoreset_mode="Disabled"), db=db, policy="zeros")
+        venv.reset(seed=7)
+        for _ in range(10):                                    # two whole episodes per world, then close
+            venv.step(np.zeros(venv.action_space.shape))
+        venv.close()
+        rows = [db.experiment(i) for i in venv.experiment_ids]
+        assert len(rows) == 4 and all(r.outcome != Outcome.ABORTED and r.n_steps == 5 for r in rows)

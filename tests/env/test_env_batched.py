@@ -212,7 +212,7 @@ def test_the_sb3_adapter_steps_as_dummy_vec_env_over_single_environments():
     peer.close()
 
 
-def test_sac_with_her_learns_on_the_batched_environment(tmp_path):
+def test_sac_with_her_trains_on_four_worlds_filling_one_buffer_column_each():
     from stable_baselines3 import SAC, HerReplayBuffer
     from stable_baselines3.common.vec_env import VecMonitor
 
@@ -222,9 +222,12 @@ def test_sac_with_her_learns_on_the_batched_environment(tmp_path):
                 replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future"),
                 learning_starts=240, batch_size=64, policy_kwargs=dict(net_arch=[32, 32]), seed=0, device="cpu")
     model.learn(total_timesteps=480)          # the first episodes end at 4 × 50 steps: HER samples from then on
-    assert model.num_timesteps >= 480 and len(model.ep_info_buffer) >= 8
-    action, _ = model.predict(venv.reset(), deterministic=True)
-    assert action.shape == (4, 6) and np.all(np.abs(action) <= 1)
+    buf = model.replay_buffer
+    assert model.num_timesteps >= 480 and buf.pos == 120 and len(model.ep_info_buffer) >= 8
+    # four worlds, four different trajectories: each column's goals are its own world's
+    goals = buf.observations["desired_goal"][:50, :, :]
+    assert len({tuple(np.round(goals[0, j], 6)) for j in range(4)}) == 4
+    assert (buf.ep_length[:100] == 50).all()                    # whole 50-step episodes, column by column
     venv.close()
 
 
@@ -249,4 +252,37 @@ def test_scripted_demonstrations_fill_a_two_world_her_buffer_episode_by_episode(
     model.learn(total_timesteps=40)
     assert model.num_timesteps >= 40
     demos.close()
+    venv.close()
+
+
+def test_a_world_that_needs_a_reset_refuses_the_batch_before_any_arm_moves():
+    venv = WAMVectorEnv(WAMGraspEnv, 2, objects="box")
+    venv.reset(seed=2)
+    venv.envs[1]._needs_reset = True                            # as after a divergence
+    q0 = venv.envs[0].data.qpos.copy()
+    with pytest.raises(ResetNeeded, match=r"world 1 needs reset\(\).*no world was stepped"):
+        venv.step(np.full(venv.action_space.shape, 0.5))
+    np.testing.assert_array_equal(venv.envs[0].data.qpos, q0)
+    venv.close()
+
+
+def test_an_error_mid_step_waits_for_every_world_and_each_then_needs_a_reset(monkeypatch):
+    venv = WAMVectorEnv(WAMGraspEnv, 3, objects="box")
+    venv.reset(seed=3)
+    world1 = venv.envs[1]
+
+    def broken(pending, run):
+        raise RuntimeError("observation failed")
+
+    monkeypatch.setattr(world1, "_end_step", broken)
+    with pytest.raises(RuntimeError, match="observation failed"):
+        venv.step(np.full(venv.action_space.shape, 0.5))
+    # the step failed as a whole: every world ran its physics (waited for), none may go on unreset
+    assert [e._needs_reset for e in venv.envs] == [True, True, True]
+    monkeypatch.undo()
+    with pytest.raises(ResetNeeded, match="world 0"):
+        venv.step(np.zeros(venv.action_space.shape))
+    venv.reset(seed=4)                                          # no world is still busy on the pool
+    obs, *_ = venv.step(np.zeros(venv.action_space.shape))
+    assert np.isfinite(obs["observation"]).all()
     venv.close()

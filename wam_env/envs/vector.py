@@ -83,7 +83,9 @@ class WAMVectorEnv(gym.vector.VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.max_episode_steps = max_episode_steps
-        self.pool = wamctl.sim.StepPool(int(threads))
+        # the caller helps run queued worlds only where the workers leave a core free: on a full pool
+        # it had better read the worlds already done (their Python) while the workers run the rest
+        self.pool = wamctl.sim.StepPool(int(threads), help=int(threads) < (os.cpu_count() or 1))
         self._ticks_per_frame = first.cfg.ticks_per_frame
         self._frame_dt = 1.0 / first.cfg.mocap_hz
         self._elapsed = np.zeros(self.num_envs, dtype=np.int64)
@@ -127,17 +129,17 @@ class WAMVectorEnv(gym.vector.VectorEnv):
         actions = self._check_actions(actions)
         results: list[StepResult | None] = [None] * self.num_envs
         infos: dict[str, Any] = {}
-        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
-            active = [i for i in range(self.num_envs) if not self._autoreset[i]]
+        if self.autoreset_mode == AutoresetMode.DISABLED and self._autoreset.any():
+            done = np.flatnonzero(self._autoreset).tolist()
+            raise ResetNeeded(f"worlds {done} ended their episodes: reset them first "
+                              "(reset(options={'reset_mask': mask}); autoreset_mode is DISABLED)")
+        autoreset = self.autoreset_mode == AutoresetMode.NEXT_STEP
+        active = [i for i in range(self.num_envs) if not (autoreset and self._autoreset[i])]
+        self._check_worlds(actions, active)    # a refused batch resets no world either
+        if autoreset:
             for i in np.flatnonzero(self._autoreset):
                 obs, info = self.reset_world(int(i))
                 results[i] = (obs, 0.0, False, False, info)
-        else:
-            if self.autoreset_mode == AutoresetMode.DISABLED and self._autoreset.any():
-                done = np.flatnonzero(self._autoreset).tolist()
-                raise ResetNeeded(f"worlds {done} ended their episodes: reset them first "
-                                       "(reset(options={'reset_mask': mask}); autoreset_mode is DISABLED)")
-            active = list(range(self.num_envs))
         for i, result in zip(active, self.step_worlds(actions, active)):
             results[i] = result
         rewards = np.zeros(self.num_envs)
@@ -179,26 +181,50 @@ class WAMVectorEnv(gym.vector.VectorEnv):
             worlds = range(self.num_envs)
         if not worlds:
             return []
-        for i in worlds:                       # every action checked before any arm is commanded
-            try:
-                self.envs[i]._check_action(actions[i])
-            except InvalidAction as e:
-                raise InvalidAction(f"world {i}: {e}; no world was stepped") from None
+        self._check_worlds(actions, worlds)
         # world k's physics runs while Python commands world k + 1 and reads world k - 1
-        started = []
+        started, out = [], []
+        try:
+            for i in worlds:
+                env = self.envs[i]
+                entry: list[Any] = [i, env, None, None]      # world, env, its PendingStep, its PendingRun
+                started.append(entry)
+                entry[2] = p = env._begin_step(actions[i])
+                entry[3] = self.pool.start(env.controller, env.arm.plant, self._ticks_per_frame, p.frames,
+                                           self._frame_dt, env.hand_servo, p.object_qpos, keep=env)
+            for entry in started:
+                i, env, p, run = entry
+                entry[3] = None                           # its result is taken (or its wait raised)
+                obs, reward, term, trunc, info = env._end_step(p, run.result())
+                self._elapsed[i] += 1
+                if self.max_episode_steps is not None and self._elapsed[i] >= self.max_episode_steps:
+                    trunc = True
+                out.append((obs, float(reward), bool(term), bool(trunc), info))
+        except BaseException:
+            # no world's physics may outlive the step; and the batch's step failed as a whole (the
+            # caller has no observation of it), so every world it touched needs a reset
+            for _, env, _, run in started:
+                if run is not None:                        # started, its result not taken: wait for it
+                    try:
+                        run.result()
+                    except Exception:  # noqa: BLE001 - the first error is the one raised
+                        pass
+                env._needs_reset = True
+            raise
+        return out
+
+    def _check_worlds(self, actions: np.ndarray, worlds: Sequence[int]) -> None:
+        """Every world to step can (no reset pending) and its action is valid,
+        before any arm is commanded: a refused batch moves no arm."""
         for i in worlds:
             env = self.envs[i]
-            p = env._begin_step(actions[i])
-            started.append((i, env, p, self.pool.start(env.controller, env.arm.plant, self._ticks_per_frame, p.frames,
-                                                       self._frame_dt, env.hand_servo, p.object_qpos)))
-        out = []
-        for i, env, p, run in started:
-            obs, reward, term, trunc, info = env._end_step(p, run.result())
-            self._elapsed[i] += 1
-            if self.max_episode_steps is not None and self._elapsed[i] >= self.max_episode_steps:
-                trunc = True
-            out.append((obs, float(reward), bool(term), bool(trunc), info))
-        return out
+            if env._needs_reset:
+                raise ResetNeeded(f"world {i} needs reset() (first use, or its simulation diverged); "
+                                  "no world was stepped")
+            try:
+                env._check_action(actions[i])
+            except InvalidAction as e:
+                raise InvalidAction(f"world {i}: {e}; no world was stepped") from None
 
     # ------------------------------------------------------------------ the rest of the API
     def render(self) -> tuple[Any, ...] | None:

@@ -2,8 +2,8 @@
 // environment's step (wam_env.envs.vector), where a task is one world's
 // control ticks and physics (run_frames). The submitter goes on with other
 // work (the next world's command, the last world's observation) while the
-// workers run; a thread waiting on a task runs queued tasks itself meanwhile,
-// so a pool of no workers is the caller alone, in order.
+// workers run; a thread waiting on a task may run queued tasks itself
+// meanwhile, and a pool of no workers is the caller alone, in order.
 //
 // Tasks are plain data owned by the caller, who keeps a task alive until it
 // has waited on it. The queue's storage grows to the largest batch once;
@@ -36,9 +36,11 @@ class WorkerPool {
 
   // Queue a task; returns at once. The task must not be queued already.
   void submit(PoolTask* task);
-  // Return once `task` has run, running queued tasks on this thread until
-  // then; rethrows what the task threw.
-  void wait(PoolTask* task);
+  // Return once `task` has run; rethrows what the task threw. With `help`
+  // (and always in a pool of no workers) this thread runs queued tasks
+  // meanwhile; without, it sleeps, which leaves the cores to the workers
+  // while the caller has its own work to come back to.
+  void wait(PoolTask* task, bool help = true);
 
  private:
   void work();
