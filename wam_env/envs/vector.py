@@ -9,8 +9,9 @@ random generator). A step runs in three parts:
 
 1. every world's command, in Python (:meth:`WAMSimEnv._begin_step`: the
    action checked, the hand's targets and the arm's move handed to its
-   controller; every action is checked before any world is commanded, so a
-   refused batch moves no arm);
+   controller; every action, and that no world awaits a reset, is checked
+   before any world is commanded or autoreset, so a refused batch moves no
+   arm);
 2. its physics, queued as soon as it is commanded on a pool of ``threads``
    C++ worker threads (``wamctl.sim.StepPool``: the control ticks, MuJoCo
    and the hand loop of ``run_frames``, without the GIL), so that world k's
@@ -26,7 +27,10 @@ Semantics are Gymnasium 1.x's: ``autoreset_mode`` NEXT_STEP (default),
 SAME_STEP (``final_obs``/``final_info``) or DISABLED (``reset_mask``); an
 ``int`` seed seeds world i with seed + i; ``info`` is batched as
 ``SyncVectorEnv`` batches it (a value array and its ``_key`` mask);
-``max_episode_steps`` truncates as ``TimeLimit`` does.
+``max_episode_steps`` truncates as ``TimeLimit`` does. An error in the
+middle of a step (an observation that fails, Ctrl-C) waits for every world's
+physics and leaves each world of the step to be reset. Its episodes are
+recorded by :class:`wam_gad.vector_recording.RecordVectorEpisodes`.
 """
 
 from __future__ import annotations
