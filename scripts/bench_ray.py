@@ -27,12 +27,10 @@ import time
 from collections import Counter
 from pathlib import Path
 
-import ray
-
 import wam_env  # noqa: F401
 import wam_gad
 from wam_env.cli import OneLineParser
-from wam_env.collect import CollectSpec, collect
+from wam_env.collect import CollectSpec, collect, ray_session
 from wam_gad import ExperimentFilter, Outcome
 from wam_gad.pg_embedded import EmbeddedPostgres
 
@@ -41,16 +39,13 @@ KILL_POLICY_DIR = ROOT / "tests" / "db"          # collect_policies.scripted_kil
 
 
 def timed_collection(url: str, workers: int, episodes: int, tag: str) -> float:
-    ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
-    try:
+    with ray_session(cpus=workers):         # one instance for the warm-up and the timed collection
         collect(CollectSpec(env_kwargs={"objects": "box"}, episodes=2 * workers, name=f"warm-{tag}"), url,
                 use_ray=True, progress=False)
         t0 = time.monotonic()
         s = collect(CollectSpec(env_kwargs={"objects": "box"}, episodes=episodes, name=f"timed-{tag}"), url,
                     use_ray=True, progress=False)
         wall = time.monotonic() - t0
-    finally:
-        ray.shutdown()
     assert s.run == episodes, s
     return 60.0 * episodes / wall
 

@@ -230,10 +230,10 @@ def tune_sweep(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     one CPU each, reporting every evaluation; the best trial by its best
     success rate."""
     try:
-        import ray
         from ray import tune
     except ModuleNotFoundError as e:
         raise missing_extra(e, "ray") from None
+    from wam_env.collect import ray_session
     if args.tune_workers < 1:
         ap.error(f"argument --tune-workers: must be >= 1, got {args.tune_workers}")
     root = (args.out or Path("runs") / f"{args.env}-{args.algo}-tune-{args.seed}").resolve()
@@ -246,21 +246,13 @@ def tune_sweep(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         result = train(ap, trial_args, on_evaluation=lambda rec: tune.report({**rec, "out": str(out)}))
         (out / "result.json").write_text(json.dumps(result, indent=2))
 
-    started = not ray.is_initialized()
-    if started:
-        kw = dict(include_dashboard=False, log_to_driver=False)
-        ray.init(address=args.ray, **kw) if args.ray else ray.init(num_cpus=args.tune_workers,
-                                                                    _node_ip_address="127.0.0.1", **kw)
-    try:
+    with ray_session(args.ray or None, cpus=args.tune_workers):
         tuner = tune.Tuner(
             tune.with_resources(trial, {"cpu": 1}),
             param_space={"learning_rate": tune.loguniform(1e-4, 3e-3), "gamma": tune.choice([0.95, 0.98])},
             tune_config=tune.TuneConfig(num_samples=args.ray_tune, metric="success_rate", mode="max"),
             run_config=tune.RunConfig(name="sweep", storage_path=str(root / "tune"), verbose=0))
         grid = tuner.fit()
-    finally:
-        if started:
-            ray.shutdown()
     trials = []
     for r in grid:
         curve = r.metrics_dataframe

@@ -39,6 +39,7 @@ import socket
 import tempfile
 import time
 from collections.abc import Callable, Mapping
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,13 +48,13 @@ import gymnasium as gym
 import sqlalchemy as sa
 from tqdm import tqdm
 
-from wam_gad import Database, ExperimentFilter, Outcome, RecordEpisodes, StudyNotFoundError, StudyRecord
+from wam_gad import Database, ExperimentFilter, Outcome, RecordEpisodes, StudyRecord
 from wam_gad.db import resolve_url
 
-from .cli_args import json_object
+from .cli_args import json_object, missing_extra
 from .errors import EnvConfigError
 from .policies import load_policy
-from .studies.runner import finished_cells, mark_interrupted
+from .studies.runner import finished_cells, mark_interrupted, open_study
 from .studies.spec import cell_key
 
 say = logging.getLogger("wam").info
@@ -80,6 +81,11 @@ class CollectSpec:
 
     def to_json(self) -> dict[str, Any]:
         return {"kind": "collection", **asdict(self), "env_kwargs": dict(self.env_kwargs)}
+
+    @property
+    def text(self) -> str:
+        """The spec as the database keeps it written."""
+        return json.dumps(self.to_json(), indent=2)
 
 
 @dataclass(frozen=True)
@@ -111,18 +117,7 @@ class CollectSummary:
 
 def open_collection(db: Database, spec: CollectSpec) -> StudyRecord:
     """The collection of ``spec``'s name (checked to be the same spec), or a new one."""
-    try:
-        found = db.study(spec.name)
-    except StudyNotFoundError:
-        found = None
-    mine = spec.to_json()
-    if found is None or found.name != spec.name:
-        return db.add_study(spec.name, mine, json.dumps(mine, indent=2))
-    if found.spec != mine:
-        changed = sorted(k for k in set(found.spec) | set(mine) if found.spec.get(k) != mine.get(k))
-        raise EnvConfigError(f"collection {spec.name!r} (id {found.id}) exists with another spec (differs in "
-                             f"{', '.join(changed)}): give this one another --name")
-    return found
+    return open_study(db, spec, kind="collection")
 
 
 def episode_cell(k: int) -> dict[str, int]:
@@ -192,7 +187,7 @@ def mark_abandoned(db: Database, study: StudyRecord, ids: list[int]) -> int:
     """Mark the unfinished records ``ids`` interrupted, those of episodes no
     live attempt holds (a record still being written elsewhere is left
     alone); how many were marked."""
-    marked = []
+    marked = 0
     for eid in ids:
         cell = db.experiment(eid).info.study_cell or {}
         if "episode" not in cell:
@@ -200,11 +195,11 @@ def mark_abandoned(db: Database, study: StudyRecord, ids: list[int]) -> int:
         lock = EpisodeLock(db, study.uuid, cell["episode"])
         if lock.acquire(wait=False):
             try:
-                marked.append(eid)
                 mark_interrupted(db, [eid])
+                marked += 1
             finally:
                 lock.release()
-    return len(marked)
+    return marked
 
 
 def run_episode(db_url: str, spec_json: Mapping[str, Any], k: int) -> EpisodeResult:
@@ -269,7 +264,7 @@ def collect(spec: CollectSpec, db_url: str | None = None, *, ray_address: str | 
     ``ray_address``, or a local instance of ``workers`` CPUs. The killed
     attempts' incomplete records are marked at the start and at the end."""
     if workers < 1:
-        raise EnvConfigError(f"workers must be >= 1, got {workers}")
+        raise EnvConfigError(f"workers (--workers) must be >= 1, got {workers}")
     url = resolve_url(db_url)
     if use_ray and ray_address and url.startswith("sqlite"):
         raise EnvConfigError("a cluster's workers record into one database they all reach: give --db a "
@@ -307,36 +302,48 @@ def collect(spec: CollectSpec, db_url: str | None = None, *, ray_address: str | 
                           sum(r.success for r in results), marked, wall, results)
 
 
-def _run_on_ray(url: str, spec: CollectSpec, todo: list[int], address: str | None, workers: int, max_retries: int,
-                runtime_env: Mapping[str, Any] | None, took: Callable[[EpisodeResult], None]) -> None:
+@contextmanager
+def ray_session(address: str | None = None, *, cpus: int = 2, runtime_env: Mapping[str, Any] | None = None):
+    """Ray for the block: the cluster at ``address``, or a local instance of
+    ``cpus`` CPUs (no dashboard, the workers' logs not on this terminal),
+    stopped after it; a Ray already initialised by the caller is used as it
+    is. ``wam collect --ray``, ``scripts/train.py --ray-tune`` and
+    ``scripts/bench_ray.py`` start theirs here."""
     try:
         import ray
     except ModuleNotFoundError as e:
-        raise SystemExit(f"wam collect: {e.name} is not installed here; run make install "
-                         "(or pip install 'wam-testbed[ray]')") from None
-    started = not ray.is_initialized()
-    if started:
-        kw: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False,
-                                  runtime_env=dict(runtime_env) if runtime_env else None)
-        if address:
-            ray.init(address=address, **kw)
-        else:
-            ray.init(num_cpus=workers, _node_ip_address="127.0.0.1", **kw)
-    pending: list = []
+        raise missing_extra(e, "ray") from None
+    if ray.is_initialized():
+        yield ray
+        return
+    kw: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False,
+                              runtime_env=dict(runtime_env) if runtime_env else None)
+    if address:
+        ray.init(address=address, **kw)
+    else:
+        ray.init(num_cpus=cpus, _node_ip_address="127.0.0.1", **kw)
     try:
-        task = ray.remote(num_cpus=1, max_retries=max_retries)(run_episode)
-        pending = [task.remote(url, spec.to_json(), k) for k in todo]
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            took(ray.get(ready[0]))
+        yield ray
     finally:
-        # an error or Ctrl-C: no task of this collection goes on writing after it returns
-        for ref in pending:
-            ray.cancel(ref, force=True)
-        if pending:
-            ray.wait(pending, num_returns=len(pending), timeout=60)
-        if started:
-            ray.shutdown()
+        ray.shutdown()
+
+
+def _run_on_ray(url: str, spec: CollectSpec, todo: list[int], address: str | None, workers: int, max_retries: int,
+                runtime_env: Mapping[str, Any] | None, took: Callable[[EpisodeResult], None]) -> None:
+    with ray_session(address, cpus=workers, runtime_env=runtime_env) as ray:
+        pending: list = []
+        try:
+            task = ray.remote(num_cpus=1, max_retries=max_retries)(run_episode)
+            pending = [task.remote(url, spec.to_json(), k) for k in todo]
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                took(ray.get(ready[0]))
+        finally:
+            # an error or Ctrl-C: no task of this collection goes on writing after it returns
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            if pending:
+                ray.wait(pending, num_returns=len(pending), timeout=60)
 
 
 # ---------------------------------------------------------------------- command line
@@ -367,8 +374,6 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
 
 def run_command(args: argparse.Namespace) -> int:
-    if args.workers < 1:
-        raise SystemExit(f"wam collect: error: --workers must be >= 1, got {args.workers}")
     try:
         spec = CollectSpec(env=args.env, env_kwargs=args.env_kwargs, policy=args.policy, episodes=args.episodes,
                            seed=args.seed, name=args.name)

@@ -68,8 +68,10 @@ class RunSummary:
     interrupted_marked: int
 
 
-def open_study(db: Database, spec: StudySpec) -> StudyRecord:
-    """The study of ``spec``'s name (checked to be the same grid), or a new one."""
+def open_study(db: Database, spec: StudySpec, *, kind: str = "study") -> StudyRecord:
+    """The study of ``spec``'s name (checked to be the same grid), or a new
+    one. ``spec`` is anything with a ``name``, ``to_json()`` and ``text``
+    (a collection's spec too: :mod:`wam_env.collect`, ``kind="collection"``)."""
     try:
         found = db.study(spec.name)
     except StudyNotFoundError:
@@ -79,8 +81,8 @@ def open_study(db: Database, spec: StudySpec) -> StudyRecord:
     mine = spec.to_json()
     if found.spec != mine:
         changed = sorted(k for k in set(found.spec) | set(mine) if found.spec.get(k) != mine.get(k))
-        raise EnvConfigError(f"study {spec.name!r} (id {found.id}) exists with another spec (differs in "
-                             f"{', '.join(changed)}): give this spec a new name to start a new study")
+        raise EnvConfigError(f"{kind} {spec.name!r} (id {found.id}) exists with another spec (differs in "
+                             f"{', '.join(changed)}): give this spec a new name to start a new {kind}")
     return found
 
 
