@@ -56,21 +56,20 @@ def collect(run, seconds: float, rng: np.random.Generator) -> tuple[float, float
     """Step ``run`` for ``seconds``: (simulated seconds of the worlds that
     stepped, wall seconds). One call steps ``run.n`` worlds; with NEXT_STEP
     autoreset a world that ended last call resets in this one instead."""
-    same_step = isinstance(run, (Single, Subproc))
     worlds = 0
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < seconds:
-        worlds += run.n if same_step else int(run.n - run.ended.sum())
+        worlds += int(run.n - run.ended.sum())
         run.ended = run.step(rng.uniform(-1, 1, run.shape))
     return worlds * run.dt, time.perf_counter() - t0
 
 
 class Single:
-    ended = np.zeros(1, bool)
     def __init__(self, env_id: str):
         self.env = gym.make(env_id)
         self.env.reset(seed=0)
         self.n, self.dt, self.shape = 1, self.env.unwrapped.cfg.dt, self.env.action_space.shape
+        self.ended = np.zeros(1, bool)
 
     def step(self, a):
         _, _, te, tr, _ = self.env.step(a)
@@ -80,7 +79,6 @@ class Single:
 
 
 class Batched:
-    ended = np.zeros(1, bool)
     def __init__(self, env_id: str, n: int):
         self.env = gym.make_vec(env_id, num_envs=n)
         self.env.reset(seed=0)
@@ -93,7 +91,6 @@ class Batched:
 
 
 class Subproc:
-    ended = np.zeros(1, bool)
     def __init__(self, env_id: str, n: int):
         from stable_baselines3.common.env_util import make_vec_env
         from stable_baselines3.common.vec_env import SubprocVecEnv
@@ -101,6 +98,7 @@ class Subproc:
         self.env.reset()
         self.n, self.dt = n, self.env.get_attr("cfg")[0].dt
         self.shape = (n, *self.env.action_space.shape)
+        self.ended = np.zeros(n, bool)
 
     def step(self, a):
         self.env.step(a.astype(np.float32))
@@ -137,8 +135,8 @@ def physics_ceiling(env_id: str, steps: int = 150) -> float:
         for name, pool in pools.items():          # alternating, so both see the same load
             pending = [e._begin_step(rng.uniform(-1, 1, e.action_space.shape)) for e in envs]
             t0 = time.perf_counter()
-            runs = [pool.start(e.controller, e.arm.plant, e.cfg.ticks_per_frame, p.frames, 1.0 / e.cfg.mocap_hz,
-                               e.hand_servo, p.object_qpos) for e, p in zip(envs, pending)]
+            runs = [pool.start(e.controller, e.arm.plant, p.ticks_per_frame, p.frames, p.frame_dt, e.hand_servo,
+                               p.object_qpos) for e, p in zip(envs, pending)]
             results = [r.result() for r in runs]
             spent[name] += time.perf_counter() - t0
             for e, p, r in zip(envs, pending, results):

@@ -11,10 +11,9 @@ from the tracked object pose only, as the policy itself will see it.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Any
-
-import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -117,9 +116,8 @@ def add_parallel_demonstrations(model, venv: Any, episodes: int, seed: int = 1_0
         for i in np.flatnonzero(dones):
             for k in stored_next:
                 stored_next[k][i] = step_infos[i]["terminal_observation"][k]
-        buf.add(obs, stored_next, actions, rewards, dones,
-                [{"TimeLimit.truncated": bool(inf.get("TimeLimit.truncated", False)), **_light(inf)}
-                 for inf in step_infos])
+        # SB3's own step info: TimeLimit.truncated is in it, for the buffer to bootstrap a time-out
+        buf.add(obs, stored_next, actions, rewards, dones, [_light(inf) for inf in step_infos])
         stats.transitions += n
         infos = list(step_infos)
         for i in np.flatnonzero(dones):

@@ -5,11 +5,10 @@ scripted grasp, optionally with its parameters), a behaviour-cloned ``.pt``
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
-
-import importlib
 
 import gymnasium as gym
 

@@ -239,7 +239,15 @@ class StreamEpisodes(gym.Wrapper):
     def set_episode_info(self, **fields: Any) -> None:
         """:class:`ExperimentInfo` fields for the episodes from the next reset
         on (a grasp study's cell); None removes one."""
-        set_overrides(self._overrides, fields)
+        known = set(ExperimentInfo.__dataclass_fields__)
+        unknown = set(fields) - known
+        if unknown:
+            raise RecordError(f"unknown ExperimentInfo field(s) {sorted(unknown)}; its fields: {', '.join(sorted(known))}")
+        for k, v in fields.items():
+            if v is None:
+                self._overrides.pop(k, None)
+            else:
+                self._overrides[k] = v
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -291,16 +299,12 @@ def check_overrides(info: Mapping[str, Any] | None) -> dict[str, Any]:
     return overrides
 
 
-def set_overrides(overrides: dict[str, Any], fields: Mapping[str, Any]) -> None:
-    known = set(ExperimentInfo.__dataclass_fields__)
-    unknown = set(fields) - known
-    if unknown:
-        raise RecordError(f"unknown ExperimentInfo field(s) {sorted(unknown)}; its fields: {', '.join(sorted(known))}")
-    for k, v in fields.items():
-        if v is None:
-            overrides.pop(k, None)
-        else:
-            overrides[k] = v
+def recorder_fields(*, experiment_type: str, description: str, source: str | Source | None, policy: str | None,
+                    object: str | None, info: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The :class:`ExperimentInfo` fields a database recorder's keywords
+    give (RecordEpisodes, and RecordVectorEpisodes per world)."""
+    return {"experiment_type": experiment_type, "description": description or None, "source": source,
+            "policy": policy, "object": object, **(info or {})}
 
 
 def _missing_message(missing: list[str], env_name: str) -> str:
@@ -336,8 +340,8 @@ class RecordEpisodes(StreamEpisodes):
         self.db = Database(db) if self._own_db else db
         self.database_sink = DatabaseSink(self.db, flush_interval=flush_interval, on_flush=on_flush)
         sinks: list[EpisodeSink] = [self.database_sink] + ([rerun] if rerun is not None else [])
-        overrides = {"experiment_type": experiment_type, "description": description or None,
-                     "source": source, "policy": policy, "object": object, **(info or {})}
+        overrides = recorder_fields(experiment_type=experiment_type, description=description, source=source,
+                                    policy=policy, object=object, info=info)
         super().__init__(env, sinks, info=overrides, outcome_fn=outcome_fn, auto_seed=auto_seed)
 
     @property

@@ -34,7 +34,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 
 from .db import Database
 from .errors import RecordError
-from .gym_wrapper import EpisodeStream, OutcomeFn, _env_identity, check_overrides, default_outcome
+from .gym_wrapper import (EpisodeStream, OutcomeFn, _env_identity, check_overrides, default_outcome,
+                          recorder_fields)
 from .recorder import DatabaseSink
 from .records import Outcome, Source, _own
 
@@ -65,8 +66,8 @@ class RecordVectorEpisodes(gym.vector.VectorWrapper):
         self.metadata = {**env.metadata, "autoreset_mode": AutoresetMode.SAME_STEP}
         self._own_db = not isinstance(db, Database)
         self.db = Database(db) if self._own_db else db
-        overrides = check_overrides({"experiment_type": experiment_type, "description": description or None,
-                                     "source": source, "policy": policy, "object": object, **(info or {})})
+        overrides = check_overrides(recorder_fields(experiment_type=experiment_type, description=description,
+                                                     source=source, policy=policy, object=object, info=info))
         self.database_sinks = [DatabaseSink(self.db, flush_interval=flush_interval, on_flush=on_flush)
                                for _ in range(self.num_envs)]
         self.streams = [EpisodeStream([sink], overrides=overrides, outcome_fn=outcome_fn, dt=_world_dt(env))

@@ -38,7 +38,9 @@ RESET_TRACKING_ATTEMPTS = 1000
 class PendingStep:
     """A step between its command and its physics (:meth:`WAMSimEnv._begin_step`):
     what ``wamctl.sim.run_frames`` is to run and what the step's info carries."""
-    frames: int                 # motion-capture frames to run (ticks_per_frame control ticks each)
+    frames: int                 # motion-capture frames to run
+    ticks_per_frame: int        # control ticks per frame
+    frame_dt: float             # s, one frame (the hand loop's period)
     object_qpos: int            # the object in play's free-joint qpos address, -1 for none
     command_refused: str | None
     faults_cleared: int
@@ -225,8 +227,9 @@ class WAMSimEnv(WAMEnv):
 
     def step(self, action):
         pending = self._begin_step(action)
-        run = wamctl.sim.run_frames(self.controller, self.arm.plant, self.cfg.ticks_per_frame, pending.frames,
-                                    1.0 / self.cfg.mocap_hz, self.hand_servo, pending.object_qpos)
+        p = pending
+        run = wamctl.sim.run_frames(self.controller, self.arm.plant, p.ticks_per_frame, p.frames, p.frame_dt,
+                                    self.hand_servo, p.object_qpos)
         return self._end_step(pending, run)
 
     def _begin_step(self, action) -> PendingStep:
@@ -250,7 +253,8 @@ class WAMSimEnv(WAMEnv):
         F = self._next_frames or cfg.ticks_per_step // cfg.ticks_per_frame
         self._next_frames = None
         qa = self.index.object_qpos[self._object] if self._object else -1
-        return PendingStep(frames=F, object_qpos=qa, command_refused=refused, faults_cleared=cleared)
+        return PendingStep(frames=F, ticks_per_frame=cfg.ticks_per_frame, frame_dt=1.0 / cfg.mocap_hz, object_qpos=qa,
+                           command_refused=refused, faults_cleared=cleared)
 
     def _end_step(self, pending: PendingStep, run: dict) -> tuple[dict, float, bool, bool, dict]:
         """The step after its physics (``run``: what ``run_frames`` returned):

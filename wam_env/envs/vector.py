@@ -90,8 +90,6 @@ class WAMVectorEnv(gym.vector.VectorEnv):
         # the caller helps run queued worlds only where the workers leave a core free: on a full pool
         # it had better read the worlds already done (their Python) while the workers run the rest
         self.pool = wamctl.sim.StepPool(int(threads), help=int(threads) < (os.cpu_count() or 1))
-        self._ticks_per_frame = first.cfg.ticks_per_frame
-        self._frame_dt = 1.0 / first.cfg.mocap_hz
         self._elapsed = np.zeros(self.num_envs, dtype=np.int64)
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._observations = create_empty_array(self.single_observation_space, self.num_envs)
@@ -144,7 +142,7 @@ class WAMVectorEnv(gym.vector.VectorEnv):
             for i in np.flatnonzero(self._autoreset):
                 obs, info = self.reset_world(int(i))
                 results[i] = (obs, 0.0, False, False, info)
-        for i, result in zip(active, self.step_worlds(actions, active)):
+        for i, result in zip(active, self._step_checked(actions, active)):
             results[i] = result
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)
@@ -183,9 +181,11 @@ class WAMVectorEnv(gym.vector.VectorEnv):
         if worlds is None:
             actions = self._check_actions(actions)
             worlds = range(self.num_envs)
-        if not worlds:
-            return []
         self._check_worlds(actions, worlds)
+        return self._step_checked(actions, worlds)
+
+    def _step_checked(self, actions: np.ndarray, worlds: Sequence[int]) -> list[StepResult]:
+        """:meth:`step_worlds` after its checks (:meth:`_check_worlds`)."""
         # world k's physics runs while Python commands world k + 1 and reads world k - 1
         started, out = [], []
         try:
@@ -194,8 +194,8 @@ class WAMVectorEnv(gym.vector.VectorEnv):
                 entry: list[Any] = [i, env, None, None]      # world, env, its PendingStep, its PendingRun
                 started.append(entry)
                 entry[2] = p = env._begin_step(actions[i])
-                entry[3] = self.pool.start(env.controller, env.arm.plant, self._ticks_per_frame, p.frames,
-                                           self._frame_dt, env.hand_servo, p.object_qpos, keep=env)
+                entry[3] = self.pool.start(env.controller, env.arm.plant, p.ticks_per_frame, p.frames, p.frame_dt,
+                                           env.hand_servo, p.object_qpos, keep=env)
             for entry in started:
                 i, env, p, run = entry
                 entry[3] = None                           # its result is taken (or its wait raised)
