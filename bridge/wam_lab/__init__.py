@@ -3,6 +3,9 @@ hardware, each device behind its real protocol and transport, so the whole
 real-robot path (``wamd``, the drivers, the real-robot environment, the
 calibration) runs on this machine.
 
+* :mod:`.puck_firmware` - what every puck does alike (addressing, wake-up,
+  properties, packed positions and torques), without I/O: both CAN
+  emulators' pucks run it and plug their plant into it.
 * :mod:`.puck_emulator` - the WAM's pucks and safety module on CAN, on MuJoCo
   (Python: the emulated lab's, which shares its scene with the hand and the objects);
   :mod:`.compiled_emulator` - the same in C++ (``wamemu``), a process of its own;

@@ -11,7 +11,9 @@ It is the hardware's stand-in, not a mock of the host: it speaks the Barrett
 puck protocol (``can_protocol``) over a real transport (the cannelloni UDP
 tunnel here; SocketCAN or python-can's ``virtual`` bus work the same), so the
 host code under test (``puck_host.PuckHost``, and later ``wamd``) is the code
-that will drive the real arm.
+that will drive the real arm. Its pucks run :mod:`wam_lab.puck_firmware`, as
+the hand's CAN pucks do; this module is what they drive (the arm, the safety
+module) and the I/O: the faults, the batched replies, the tick's fast path.
 
 What it emulates
 ================
@@ -138,16 +140,15 @@ import can
 import mujoco
 import numpy as np
 
-from wam_bridge.can_protocol import (HOST, SAFETY_MODULE, STATUS_READY, STATUS_RESET, Frame, Group, PropertyGet,
-                                     PuckMode, PuckTransmission, SafetyMode, decode_packed_torques,
-                                     decode_property, encode_packed_position, encode_set, position_mod22, reply_id,
-                                     host_frame_targets, torque_group_slot)
-from wam_bridge.errors import ProtocolError
-from wam_bridge.property_table import ROLE_SAFETY, ROLE_TATER, PropertyTable, PuckKind, table_for
+from wam_bridge.can_protocol import (HOST, MAX_PUCK_TORQUE, SAFETY_MODULE, STATUS_READY, STATUS_RESET, Group,
+                                     PuckMode, PuckTransmission, SafetyMode, encode_packed_position, position_mod22,
+                                     reply_id, torque_group_slot)
+from wam_bridge.property_table import ROLE_SAFETY, ROLE_TATER, PuckKind, table_for
 from wam_description import load
 from wam_description.mjcf import to_mjcf
 
 from .faults import Fault, FrameFaults, HeartbeatLoss, ResetPuck, StuckBrake
+from .puck_firmware import Puck, PuckFirmware
 from .service import BackgroundService
 
 log = logging.getLogger(__name__)
@@ -318,29 +319,6 @@ def puck_properties(cfg: EmulatorConfig, tx: PuckTransmission) -> dict[int, dict
     return out
 
 
-@dataclass
-class _Puck:
-    node: int
-    awake_table: PropertyTable
-    monitor_table: PropertyTable
-    props: dict[str, int]
-    stat: int
-    wake_at: float | None = None
-    torque_cmd: int = 0
-    is_safety: bool = False
-
-    @property
-    def table(self) -> PropertyTable:
-        return self.awake_table if self.stat == STATUS_READY else self.monitor_table
-
-    def groups(self) -> set[int]:
-        if self.is_safety:
-            return set()
-        if self.stat != STATUS_READY:
-            return {Group.ALL_MOTORS}
-        return {self.props.get("GRPA", 0), self.props.get("GRPB", 0), self.props.get("GRPC", 0)}
-
-
 @dataclass(frozen=True)
 class EmulatorSnapshot:
     """A consistent copy of the emulated hardware's state."""
@@ -445,14 +423,12 @@ class PuckEmulator(BackgroundService):
         self._joint_torque = np.zeros(self.dof)
         self._applied_units = np.zeros(self.dof)
         self._events: list[str] = []
-        self._position_requests = 0
         self._late_requests = 0
         self._last_position_request: float | None = None
         self._answered_at: float | None = None   # arrival of the last position request answered on time
         self._host_pauses = 0                    # times the physics waited for its host (host_paced_s)
         self._pausing = False
-        self._frames_rx = self._frames_tx = self._malformed = 0
-        self._outbox: list | None = None     # replies collected while answering one request
+        self._frames_tx = 0
         self._sample: np.ndarray | None = None   # the encoders, sampled once per request
         self._j2pp = self.tx.j2pp
         self._reply_ids = [reply_id(n, Group.POSITION_REPLY) for n in range(1, self.dof + 1)]
@@ -485,12 +461,15 @@ class PuckEmulator(BackgroundService):
         counts0 = self.tx.joint_to_counts(q0)
         self._offset = np.zeros(self.dof) if cfg.zeroed else -counts0  # P = counts + offset
         props = puck_properties(cfg, self.tx)
-        self.pucks: dict[int, _Puck] = {
-            n: _Puck(n, motor, monitor, props[n], STATUS_READY if cfg.start_awake else STATUS_RESET)
+        self.pucks: dict[int, Puck] = {
+            n: Puck(n, motor, monitor, props[n], STATUS_READY if cfg.start_awake else STATUS_RESET)
             for n in range(1, self.dof + 1)}
-        self.pucks[SAFETY_MODULE] = _Puck(SAFETY_MODULE, safety, monitor, props[SAFETY_MODULE], STATUS_READY,
-                                          is_safety=True)
-        self._monitor_vers = cfg.monitor_vers
+        self.pucks[SAFETY_MODULE] = Puck(SAFETY_MODULE, safety, monitor, props[SAFETY_MODULE], STATUS_READY,
+                                         is_safety=True)
+        self.firmware = PuckFirmware(self.pucks, self, monitor_vers=cfg.monitor_vers, wake_time_s=cfg.wake_time_s,
+                                     position_group=Group.WAM,
+                                     torque_groups=(Group.TORQUE_LOWER, Group.TORQUE_UPPER),
+                                     read_only=("VERS", "ROLE", "SN", "PEN"), max_torque=MAX_PUCK_TORQUE)
         self._armed_auto_activate = cfg.auto_activate
         self._held = cfg.held_until_active
         if physics is not None:
@@ -568,8 +547,8 @@ class PuckEmulator(BackgroundService):
             if (p.stat != STATUS_READY or p.wake_at is not None or p.awake_table.names.get(prop) != "P"
                     or Group.WAM not in (p.props.get("GRPA"), p.props.get("GRPB"), p.props.get("GRPC"))):
                 return False
-        self._frames_rx += 1
-        self._position_requests += len(pucks)
+        self.firmware.frames_rx += 1
+        self.firmware.position_requests += len(pucks)
         self._last_position_request = now
         if self._armed_auto_activate:
             self._armed_auto_activate = False
@@ -630,7 +609,7 @@ class PuckEmulator(BackgroundService):
             raise ValueError(f"puck {fault.puck}: this arm has motor pucks 1..{self.dof}")
         with self._lock:
             if isinstance(fault, ResetPuck):
-                self._reset_puck(self.pucks[fault.puck], f"fault: puck {fault.puck} reset (brown-out)")
+                self.firmware.reset(self.pucks[fault.puck], f"fault: puck {fault.puck} reset (brown-out)")
                 return 0
             fid = self._faults.add(fault)
             if isinstance(fault, StuckBrake):
@@ -639,7 +618,7 @@ class PuckEmulator(BackgroundService):
                 # the safety module heard its last request now: its timeout runs from here
                 last = self._last_position_request
                 self._heartbeat_heard = last if last is not None else self._clock()
-            self._event(f"fault {fid} injected: {fault}")
+            self.event(f"fault {fid} injected: {fault}")
             return fid
 
     def clear_fault(self, fid: int) -> None:
@@ -648,7 +627,7 @@ class PuckEmulator(BackgroundService):
             fault = self._faults.remove(fid)
             if isinstance(fault, StuckBrake):
                 self._update_brakes()
-            self._event(f"fault {fid} cleared: {fault}")
+            self.event(f"fault {fid} cleared: {fault}")
 
     def clear_faults(self) -> None:
         """End every injected fault."""
@@ -714,7 +693,7 @@ class PuckEmulator(BackgroundService):
         """Shift+Activate: IDLE -> ACTIVE, motor power on, awake pucks MODE 2."""
         with self._lock:
             if self.pucks[SAFETY_MODULE].props["MODE"] != SafetyMode.IDLE:
-                self._event("pendant Shift+Activate ignored: safety module not IDLE")
+                self.event("pendant Shift+Activate ignored: safety module not IDLE")
                 return
             self._set_safety_mode(SafetyMode.ACTIVE, "pendant Shift+Activate")
             self._held = False
@@ -742,7 +721,7 @@ class PuckEmulator(BackgroundService):
         with self._lock:
             if self._bus_connected:
                 self._bus_connected = False
-                self._event("CAN bus unplugged")
+                self.event("CAN bus unplugged")
 
     def plug_bus(self) -> None:
         """Plug the CAN cable back in: frames are received and sent again. A
@@ -751,7 +730,7 @@ class PuckEmulator(BackgroundService):
         with self._lock:
             if not self._bus_connected:
                 self._bus_connected = True
-                self._event("CAN bus plugged in")
+                self.event("CAN bus plugged in")
 
     @property
     def bus_connected(self) -> bool:
@@ -772,8 +751,8 @@ class PuckEmulator(BackgroundService):
                 puck_stat={n: p.stat for n, p in self.pucks.items()},
                 puck_mode={n: p.props.get("MODE", 0) for n, p in self.pucks.items()},
                 elbow_speed=self._elbow_speed, endpoint_speed=self._end_speed,
-                position_requests=self._position_requests, late_requests=self._late_requests, frames_rx=self._frames_rx,
-                frames_tx=self._frames_tx, malformed=self._malformed,
+                position_requests=self.firmware.position_requests, late_requests=self._late_requests,
+                frames_rx=self.firmware.frames_rx, frames_tx=self._frames_tx, malformed=self.firmware.malformed,
                 lag_s=self._lag_steps * self.config.timestep if self._physics is None else self._physics.lag_s,
                 braked=self._braked,
                 brake_torque=-self._brake_D @ self.data.qvel[self._vadr],
@@ -781,10 +760,10 @@ class PuckEmulator(BackgroundService):
                 events=tuple(self._events), faults=tuple(f"{k}: {f}" for k, f in self._faults.active.items()),
                 fault_counts=dict(self._faults.counts), host_pauses=self._host_pauses)
 
-    def _motor_pucks(self) -> list[_Puck]:
+    def _motor_pucks(self) -> list[Puck]:
         return [self.pucks[n] for n in range(1, self.dof + 1)]
 
-    def _event(self, text: str) -> None:
+    def event(self, text: str) -> None:
         self._events.append(f"{self.data.time:9.4f} {text}")
         log.info("puck emulator: %s", text)
         if self.config.record is not None:
@@ -803,7 +782,7 @@ class PuckEmulator(BackgroundService):
                 self._apply_torques()   # the explicit part of the braking, from the present speeds
             n = self._physics.step_to(now)
             self._t_state = self._physics.state_wall_time()
-            self._wake_pucks(now)
+            self.firmware.wake(now)
             return n > 0
         dt = self.config.timestep
         target = int((now - self._t0) / dt) - self._lag_steps
@@ -821,7 +800,7 @@ class PuckEmulator(BackgroundService):
             self._mj.mj_step(self.model, self.data, nstep=n)
         self._steps += n
         self._t_state = self._t0 + (self._steps + self._lag_steps) * dt
-        self._wake_pucks(now)
+        self.firmware.wake(now)
         return True
 
     def _paced(self, now: float) -> float:
@@ -842,7 +821,7 @@ class PuckEmulator(BackgroundService):
             self._host_pauses += 1
         return until
 
-    def _powered(self, p: _Puck) -> bool:
+    def _powered(self, p: Puck) -> bool:
         return (self.pucks[SAFETY_MODULE].props["MODE"] == SafetyMode.ACTIVE and p.stat == STATUS_READY
                 and p.props.get("MODE") == PuckMode.TORQUE)
 
@@ -900,18 +879,10 @@ class PuckEmulator(BackgroundService):
             on = [i + 1 for i in range(self.dof) if braked[i] and not self._braked[i]]
             off_ = [i + 1 for i in range(self.dof) if self._braked[i] and not braked[i]]
             if on:
-                self._event(f"motor brakes on: pucks {on}")
+                self.event(f"motor brakes on: pucks {on}")
             if off_:
-                self._event(f"motor brakes off: pucks {off_}")
+                self.event(f"motor brakes off: pucks {off_}")
         self._braked = braked
-
-    def _wake_pucks(self, now: float) -> None:
-        for p in self._motor_pucks():
-            if p.wake_at is not None and now >= p.wake_at:
-                p.wake_at = None
-                p.stat = STATUS_READY
-                p.props["MODE"] = PuckMode.IDLE
-                self._event(f"puck {p.node} awake (VERS {p.props['VERS']})")
 
     def _counts(self, now: float | None = None) -> np.ndarray:
         """The motor encoders at wall-clock ``now``: the physics state moved on
@@ -932,141 +903,71 @@ class PuckEmulator(BackgroundService):
     # ------------------------------------------------------------------
     # CAN
 
-    def _send(self, frame: Frame) -> None:
-        if not self._bus_connected:
-            return
-        if self._outbox is not None:
-            self._outbox.append(frame.to_message())
-        else:
-            self._transmit([frame.to_message()])
-
     def _on_message(self, msg, now: float) -> None:
-        self._frames_rx += 1
-        try:
-            frame, targets = host_frame_targets(msg, self.pucks, lambda p: p.wake_at is None, _Puck.groups)
-        except ProtocolError:
-            self._malformed += 1
-            return
-        if self._faults.active and targets:
-            stalled = self._faults.stalled()
-            self._faults.counts["stalled"] += sum(p.node in stalled for p in targets)
-            targets = [p for p in targets if p.node not in stalled]   # a hung puck hears nothing
-        if not targets:
-            return
-        addr = frame.address
-        if addr.is_group and addr.to in (Group.TORQUE_LOWER, Group.TORQUE_UPPER) and len(frame.data) == 8:
-            self._on_packed_torques(addr.to, frame.data, targets)
-            return
-        try:
-            op = decode_property(frame.data)
-        except ProtocolError:
-            self._malformed += 1
-            return
-        batch = self._send_batch is not None and addr.is_group and isinstance(op, PropertyGet)
-        if batch:
-            self._outbox = []   # the pucks' answers to one group request leave together
+        """One frame through the pucks' firmware; their replies to one group
+        request leave together (one datagram where the bus batches)."""
+        stalled = self._faults.stalled() if self._faults.active else ()
+        unheard = self.firmware.unheard
         self._sample = None     # every puck answering this request reads the same instant
         try:
-            for p in targets:
-                name = p.table.name(op.prop)
-                if name is None:
-                    continue  # this firmware has no such property: no answer
-                if isinstance(op, PropertyGet):
-                    self._on_get(p, name, addr.is_group and addr.to == Group.WAM, now)
-                else:
-                    self._on_set(p, name, op.value, now)
+            replies = self.firmware.receive(msg, now, deaf=stalled)
         finally:
             self._sample = None
-            if batch:
-                out, self._outbox = self._outbox, None
-                self._transmit(out)
-
-    def _on_packed_torques(self, group: int, data: bytes, targets: list[_Puck]) -> None:
-        try:
-            prop, slots = decode_packed_torques(data)
-        except ProtocolError:
-            self._malformed += 1
+        self._faults.counts["stalled"] += self.firmware.unheard - unheard
+        if not replies or not self._bus_connected:
             return
-        for p in targets:
-            if p.is_safety or p.stat != STATUS_READY or p.table.name(prop) != "TORQ":
-                continue
-            pidx = p.props.get("PIDX", 0)
-            if 1 <= pidx <= 4:
-                self._torque_frames.append((self._rx_wire, p.node, slots[pidx - 1]))
-                p.torque_cmd = slots[pidx - 1]
-                p.props["TORQ"] = p.torque_cmd
-        self._apply_torques()
+        out = [f.to_message() for f in replies]
+        if self._send_batch is not None:
+            self._transmit(out)
+        else:
+            for m in out:
+                self._transmit([m])
 
-    def _on_get(self, p: _Puck, name: str, position_group: bool, now: float) -> None:
-        if name == "P" and not p.is_safety and p.stat == STATUS_READY:
-            if position_group:
-                self._position_requests += 1
-                self._last_position_request = now
-                self._answered_at = now
-                if self._armed_auto_activate and all(q.stat == STATUS_READY for q in self._motor_pucks()):
-                    self._armed_auto_activate = False
-                    self.pendant_activate()
-            if self._sample is None:
-                self._sample = self._read_out(self._counts(now))
-            counts = int(self._sample[p.node - 1])
-            self._send(Frame(reply_id(p.node, Group.POSITION_REPLY), encode_packed_position(position_mod22(counts))))
-            return
-        value = self._value(p, name, now)
-        wide = p.table.wide(name) or not -(1 << 15) <= value < (1 << 15)
-        try:
-            data = encode_set(p.table.id(name), value, width=32 if wide else 16)
-        except ProtocolError:
-            data = encode_set(p.table.id(name), value & 0xFFFFFFFF, width=32)
-        self._send(Frame(reply_id(p.node, Group.PROPERTY_REPLY), data))
+    # ------------------------------------------------------------------
+    # The pucks' plant (wam_lab.puck_firmware.PuckPlant)
 
-    def _value(self, p: _Puck, name: str, now: float | None = None) -> int:
-        if p.stat != STATUS_READY:  # the monitor firmware
-            return {"VERS": self._monitor_vers, "STAT": STATUS_RESET}.get(name, p.props.get(name, 0))
-        if name == "STAT":
-            return p.stat
+    def position(self, p: Puck, now: float) -> tuple[int, None]:
+        if self._sample is None:
+            self._sample = self._read_out(self._counts(now))
+        return int(self._sample[p.node - 1]), None
+
+    def live_value(self, p: Puck, name: str, now: float) -> int | None:
         if p.is_safety and name == "PEN":
             return self._pen()
         if not p.is_safety and name == "P":
             return int(self._read_out(self._counts(now))[p.node - 1])
-        return int(p.props.get(name, 0))
+        return None
 
-    def _reset_puck(self, p: _Puck, why: str) -> None:
-        """Back in its monitor firmware: silent to position requests, unpowered
-        (no torque, its motor brakes) until woken with STAT = 2."""
-        p.stat, p.torque_cmd, p.wake_at = STATUS_RESET, 0, None
-        self._event(why)
+    def position_requested(self, now: float) -> None:
+        self._last_position_request = now
+        self._answered_at = now
+        if self._armed_auto_activate and all(q.ready for q in self._motor_pucks()):
+            self._armed_auto_activate = False
+            self.pendant_activate()
+
+    def torques_commanded(self, pucks: list[Puck]) -> None:
+        for p in pucks:
+            self._torque_frames.append((self._rx_wire, p.node, p.torque_cmd))
         self._apply_torques()
 
-    def _on_set(self, p: _Puck, name: str, value: int, now: float) -> None:
-        if name in ("VERS", "ROLE", "SN", "PEN"):
-            return  # read-only here
-        if name == "STAT":
-            if value == STATUS_READY and p.stat == STATUS_RESET and not p.is_safety:
-                p.wake_at = now + self.config.wake_time_s  # silent while its firmware starts
-                self._event(f"puck {p.node} waking")
-            elif value == STATUS_RESET and p.stat == STATUS_READY and not p.is_safety:
-                self._reset_puck(p, f"puck {p.node} reset")
-            return
+    def puck_reset(self, p: Puck) -> None:
+        self._apply_torques()
+
+    def set_property(self, p: Puck, name: str, value: int, now: float) -> bool:
         if p.is_safety:
             if name == "MODE":
                 self._software_safety_mode(value)
-                return
-            p.props[name] = value
-            return
-        if p.stat != STATUS_READY:
-            p.props[name] = value  # the monitor keeps LOCK/SAVE/LOAD etc.
-            return
+                return True
+            return False
         if name == "P":
             i = p.node - 1
             self._offset[i] = value - self.tx.joint_to_counts(self.data.qpos[self._qadr])[i]
-            return
-        if name == "TORQ":
-            p.torque_cmd = value
-        if name == "MT":
-            value = max(0, min(8191, value))
-        p.props[name] = value
+            return True
         if name in ("MODE", "MT", "TORQ"):
+            p.props[name] = value
             self._apply_torques()
+            return True
+        return False
 
     # ------------------------------------------------------------------
     # Safety module
@@ -1078,7 +979,7 @@ class PuckEmulator(BackgroundService):
         except ValueError:
             return
         if mode >= cur:
-            self._event(f"software request safety MODE {mode.name} ignored (pendant only)")
+            self.event(f"software request safety MODE {mode.name} ignored (pendant only)")
             return
         if mode == SafetyMode.ESTOP:
             self._fault("OTHER", "software E-stop")
@@ -1088,7 +989,7 @@ class PuckEmulator(BackgroundService):
     def _set_safety_mode(self, mode: SafetyMode, why: str) -> None:
         s = self.pucks[SAFETY_MODULE]
         if s.props["MODE"] != mode:
-            self._event(f"safety MODE {SafetyMode(s.props['MODE']).name} -> {mode.name} ({why})")
+            self.event(f"safety MODE {SafetyMode(s.props['MODE']).name} -> {mode.name} ({why})")
         s.props["MODE"] = int(mode)
         if mode != SafetyMode.ACTIVE:
             for p in self._motor_pucks():

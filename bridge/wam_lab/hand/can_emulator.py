@@ -1,9 +1,9 @@
 """An emulator of the BH8-280's four hand pucks (11-14) on any python-can bus,
 backed by a :class:`~wam_lab.hand.model.HandModel` (barrett_protocol.md §10).
 
-It is the hand's stand-in, not a mock of the host: it speaks the puck protocol
-(:mod:`wam_bridge.can_protocol` encoders, :mod:`wam_bridge.property_table`
-ids) over a real transport (the cannelloni UDP tunnel in the tests), so the
+It is the hand's stand-in, not a mock of the host: its pucks run the firmware
+the arm's do (:mod:`wam_lab.puck_firmware`: addressing, wake-up, properties,
+packing), with the hand's motors as their plant, over a real transport (the cannelloni UDP tunnel in the tests), so the
 driver under test (:class:`~wam_bridge.hand.can_driver.CanBarrettHand`) is the
 code that drives a real hand. It can share a bus with the arm's
 :class:`~wam_lab.puck_emulator.PuckEmulator` (on python-can's ``virtual``
@@ -54,16 +54,14 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
-from wam_bridge.can_protocol import (STATUS_READY, STATUS_RESET, Frame, Group, PropertyGet, PuckMode,
-                                     decode_packed_torques, decode_property, encode_packed_position, encode_set,
-                                     host_frame_targets, position_mod22, reply_id)
-from wam_bridge.errors import ProtocolError
+from wam_bridge.can_protocol import STATUS_READY, STATUS_RESET, PuckMode
 from wam_bridge.property_table import ROLE_BHAND, PropertyTable, PuckKind, table_for
 from wam_bridge.hand.bh280 import (ACCEL_ONE, CMD_CLOSE, CMD_HI, CMD_IC, CMD_IO, CMD_MOVE, CMD_NAMES, CMD_OPEN, CMD_TC, CMD_TO,
                                    HAND_GROUPS, HAND_PUCK_IDS, STRAIN_MAX, BH280Transmission)
 from wam_bridge.hand.protocol import SPREAD
 
 from ..errors import EmulatorError
+from ..puck_firmware import Puck, PuckFirmware
 from ..service import BackgroundService
 from .model import HandModel, KinematicHandConfig, KinematicHandModel
 
@@ -186,16 +184,22 @@ class _Torque(_Motion):
 
 @dataclass
 class _Digit:
-    node: int
+    """A hand puck: its firmware state, and the motor it drives."""
+
+    puck: Puck
     motor: int                  # 1..4
-    props: dict[str, int]
-    stat: int
     offset: float               # reported P = model counts + offset
     joint_offset: float
-    wake_at: float | None = None
     motion: _Motion = field(default_factory=_Idle)
-    torque_cmd: int = 0
     last_end: str = ""
+
+    @property
+    def node(self) -> int:
+        return self.puck.node
+
+    @property
+    def props(self) -> dict[str, int]:
+        return self.puck.props
 
     @property
     def m(self) -> int:
@@ -244,8 +248,7 @@ class CanHandEmulator(BackgroundService):
         self._last_wall: float | None = None
         self.sim_time = 0.0
         self._events: list[str] = []
-        self._frames_rx = self._frames_tx = self._malformed = 0
-        self._position_requests = 0
+        self._frames_tx = 0
         self.motor_table: PropertyTable = table_for(PuckKind.MOTOR, cfg.vers)
         self.monitor_table: PropertyTable = table_for(PuckKind.MONITOR, cfg.monitor_vers)
         self.digits: dict[int, _Digit] = {}
@@ -257,7 +260,7 @@ class CanHandEmulator(BackgroundService):
                 "VERS": cfg.versions.get(node, cfg.vers), "ROLE": cfg.roles.get(node, ROLE_BHAND | 0x800),
                 "SN": 3000 + node, "ID": node, "ERROR": 0, "ADDR": 0, "VALUE": 0, "MODE": PuckMode.IDLE,
                 "TEMP": 30, "OTEMP": 65, "GRPA": HAND_GROUPS[0], "GRPB": HAND_GROUPS[1], "GRPC": HAND_GROUPS[2],
-                "PIDX": motor, "CTS": self.tx.cts, "IPNM": 2700, "MT": cfg.mt[k], "T": 0, "V": 0,
+                "PIDX": motor, "CTS": self.tx.cts, "IPNM": 2700, "MT": cfg.mt[k], "TORQ": 0, "V": 0,
                 "MV": cfg.mv[k], "MCV": cfg.mv[k], "MOV": cfg.mv[k], "IVEL": cfg.ivel[k], "ACCEL": cfg.accel,
                 "TSTOP": cfg.tstop_ms, "HOLD": cfg.hold[k], "HSG": 0, "LSG": 0, "CMD": 0,
                 "E": 0, "M": 0, "DP": hi // 2, "DS": hi // 10, "OT": 0, "CT": hi, "IOFF": 0,
@@ -266,8 +269,14 @@ class CanHandEmulator(BackgroundService):
             if spread:
                 props["ROLE"] = cfg.roles.get(node, ROLE_BHAND)   # the spread has no strain gauge
             offset = 0.0 if cfg.initialized else float(cfg.power_on_offset[k])
-            self.digits[node] = _Digit(node, motor, props, STATUS_READY if cfg.start_awake else STATUS_RESET,
-                                       offset, offset / 3.0)
+            puck = Puck(node, self.motor_table, self.monitor_table, props,
+                        STATUS_READY if cfg.start_awake else STATUS_RESET)
+            self.digits[node] = _Digit(puck, motor, offset, offset / 3.0)
+        self.firmware = PuckFirmware({n: d.puck for n, d in self.digits.items()}, self,
+                                     monitor_vers=cfg.monitor_vers, wake_time_s=cfg.wake_time_s,
+                                     position_group=HAND_GROUPS[1], torque_groups=None,
+                                     read_only=("VERS", "ROLE", "SN", "SG", "JP", "ID"),
+                                     max_torque=cfg.full_torque_units, stuck_in_reset=cfg.stuck_in_reset)
 
     # ------------------------------------------------------------------ running
 
@@ -307,15 +316,15 @@ class CanHandEmulator(BackgroundService):
                 joint_counts=tuple(self._joint(d) for d in self.digits.values() if d.motor != SPREAD),
                 strain=tuple(self._strain(d) for d in self.digits.values()),
                 mode={n: d.props["MODE"] for n, d in self.digits.items()},
-                stat={n: d.stat for n, d in self.digits.items()},
+                stat={n: d.puck.stat for n, d in self.digits.items()},
                 motion={n: d.motion.kind for n, d in self.digits.items()},
                 last_end={n: d.last_end for n, d in self.digits.items()},
                 inner_rad=tuple(st.inner_rad), outer_rad=tuple(st.outer_rad),
-                breakaway_counts=tuple(st.breakaway_counts), position_requests=self._position_requests,
-                frames_rx=self._frames_rx, frames_tx=self._frames_tx, malformed=self._malformed,
+                breakaway_counts=tuple(st.breakaway_counts), position_requests=self.firmware.position_requests,
+                frames_rx=self.firmware.frames_rx, frames_tx=self._frames_tx, malformed=self.firmware.malformed,
                 events=tuple(self._events))
 
-    def _event(self, text: str) -> None:
+    def event(self, text: str) -> None:
         self._events.append(f"{self.sim_time:9.4f} {text}")
         log.info("can hand emulator: %s", text)
         if self.config.record is not None:
@@ -341,12 +350,7 @@ class CanHandEmulator(BackgroundService):
             return
         dt = (wall - self._last_wall) * self.config.time_scale
         self._last_wall = wall
-        for d in self.digits.values():
-            if d.wake_at is not None and wall >= d.wake_at:
-                d.wake_at = None
-                d.stat = STATUS_READY
-                d.props["MODE"] = PuckMode.IDLE
-                self._event(f"puck {d.node} awake (VERS {d.props['VERS']})")
+        self.firmware.wake(wall)
         if dt <= 0:
             return
         dt = min(dt, self.config.max_step_s)
@@ -380,7 +384,7 @@ class CanHandEmulator(BackgroundService):
             mo.v += max(-a * dt, min(a * dt, target - mo.v))
             return mo.v, self._mt(d)
         if isinstance(mo, _Torque):
-            t = d.torque_cmd
+            t = d.puck.torque_cmd
             if t == 0:
                 return 0.0, self._mt(d)
             limit = min(abs(t) / cfg.full_torque_units, self._mt(d))
@@ -425,7 +429,7 @@ class CanHandEmulator(BackgroundService):
             d.joint_offset = -st.inner_rad[d.m] * self.tx.joint_counts_per_rad() if d.motor != SPREAD else 0.0
             how = "initialized"
         d.last_end = how
-        self._event(f"puck {d.node} {getattr(mo, 'why', mo.kind)} ended: {how}")
+        self.event(f"puck {d.node} {getattr(mo, 'why', mo.kind)} ended: {how}")
         self._rest(d, mo.target if how == "reached" else None)
 
     def _rest(self, d: _Digit, target: float | None = None) -> None:
@@ -439,120 +443,58 @@ class CanHandEmulator(BackgroundService):
             d.props["MODE"] = PuckMode.IDLE
 
     # ------------------------------------------------------------------ CAN
-    def _send(self, frame: Frame) -> None:
-        self.bus.send(frame.to_message())
-        self._frames_tx += 1
-
     def on_message(self, msg) -> None:
         """Handle one frame from the bus (public so another emulator's loop may feed it)."""
-        self._frames_rx += 1
-        silent = self.config.silent
-        try:
-            frame, targets = host_frame_targets(msg, self.digits,
-                                                lambda d: d.wake_at is None and d.node not in silent, self._groups)
-        except ProtocolError:
-            self._malformed += 1
-            return
-        if not targets:
-            return
-        addr = frame.address
-        if addr.is_group and len(frame.data) == 8:
-            self._on_packed_torques(frame.data, targets)
-            return
-        try:
-            op = decode_property(frame.data)
-        except ProtocolError:
-            self._malformed += 1
-            return
-        for d in targets:
-            table = self.motor_table if d.stat == STATUS_READY else self.monitor_table
-            name = table.name(op.prop)
-            if name is None:
-                continue  # no such property in this firmware: no answer
-            if isinstance(op, PropertyGet):
-                self._on_get(d, table, name, addr.is_group and addr.to == HAND_GROUPS[1])
-            else:
-                self._on_set(d, name, op.value)
+        for frame in self.firmware.receive(msg, self._clock(), deaf=self.config.silent):
+            self.bus.send(frame.to_message())
+            self._frames_tx += 1
 
-    def _groups(self, d: _Digit) -> set[int]:
-        if d.stat != STATUS_READY:
-            return {Group.ALL_MOTORS}
-        return {d.props["GRPA"], d.props["GRPB"], d.props["GRPC"]}
+    # ------------------------------------------------------------------ the pucks' plant (PuckPlant)
+    def position(self, p: Puck, now: float) -> tuple[int, int | None]:
+        d = self.digits[p.node]
+        joint = self._joint(d) if self.config.joint_encoders and d.motor != SPREAD else None
+        return self._reported(d), joint
 
-    def _on_packed_torques(self, data: bytes, targets: list[_Digit]) -> None:
-        try:
-            prop, slots = decode_packed_torques(data)
-        except ProtocolError:
-            self._malformed += 1
-            return
-        for d in targets:
-            if d.stat == STATUS_READY and self.motor_table.name(prop) == "TORQ" and 1 <= d.props["PIDX"] <= 4:
-                d.torque_cmd = d.props["T"] = slots[d.props["PIDX"] - 1]
-
-    def _on_get(self, d: _Digit, table: PropertyTable, name: str, hand_group: bool) -> None:
-        if name == "P" and d.stat == STATUS_READY:
-            if hand_group:
-                self._position_requests += 1
-            secondary = self._joint(d) if self.config.joint_encoders and d.motor != SPREAD else None
-            self._send(Frame(reply_id(d.node, Group.POSITION_REPLY), encode_packed_position(
-                position_mod22(self._reported(d)), None if secondary is None else position_mod22(secondary))))
-            return
-        value = self._value(d, name)
-        wide = table.wide(name) or not -(1 << 15) <= value < (1 << 15)
-        self._send(Frame(reply_id(d.node, Group.PROPERTY_REPLY),
-                         encode_set(table.id(name), value & 0xFFFFFFFF if value < -(1 << 31) else value,
-                                    width=32 if wide else 16)))
-
-    def _value(self, d: _Digit, name: str) -> int:
-        if d.stat != STATUS_READY:
-            return {"VERS": self.config.monitor_vers, "STAT": STATUS_RESET}.get(name, d.props.get(name, 0))
-        if name == "STAT":
-            return d.stat
+    def live_value(self, p: Puck, name: str, now: float) -> int | None:
+        d = self.digits[p.node]
         if name == "SG":
             return self._strain(d)
         if name == "JP":
             return self._joint(d) if d.motor != SPREAD and self.config.joint_encoders else 0
-        return int(d.props.get(name, 0))
+        return None
 
-    def _on_set(self, d: _Digit, name: str, value: int) -> None:
-        if name in ("VERS", "ROLE", "SN", "SG", "JP", "ID"):
-            return  # read-only
-        if name == "STAT":
-            if value == STATUS_READY and d.stat == STATUS_RESET and d.node not in self.config.stuck_in_reset:
-                d.wake_at = self._clock() + self.config.wake_time_s
-                self._event(f"puck {d.node} waking")
-            elif value == STATUS_RESET and d.stat == STATUS_READY:
-                d.stat, d.motion, d.torque_cmd = STATUS_RESET, _Idle(), 0
-                d.props["MODE"] = PuckMode.IDLE
-                self._event(f"puck {d.node} reset")
-            return
-        if d.stat != STATUS_READY:
-            d.props[name] = value  # the monitor keeps LOCK/SAVE/LOAD etc.
-            return
+    def position_requested(self, now: float) -> None:
+        pass
+
+    def torques_commanded(self, pucks: list[Puck]) -> None:
+        pass   # a digit in TORQUE mode drives by its torque_cmd
+
+    def puck_reset(self, p: Puck) -> None:
+        d = self.digits[p.node]
+        d.motion = _Idle()
+        d.props["MODE"] = PuckMode.IDLE
+
+    def set_property(self, p: Puck, name: str, value: int, now: float) -> bool:
+        d = self.digits[p.node]
         if name == "MODE":
             self._set_mode(d, value)
-            return
+            return True
         if name == "CMD":
             self._command(d, value)
-            return
+            return True
         if name == "P":
             if isinstance(d.motion, _Hold):
                 d.motion.target = value - d.offset            # PID: the streamed position command
             else:
                 d.offset = value - self.model.state().counts[d.m]   # otherwise: define the position
-            return
+            return True
         if name == "M":
             d.props["M"] = value
             self._trap(d, value, d.props["MV"], "M")
-            return
-        if name in ("T", "TORQ"):
-            d.torque_cmd = d.props["T"] = value
-            return
-        if name == "MT":
-            value = max(0, min(self.config.full_torque_units, value))
+            return True
         if name in ("MCV", "MOV"):
             d.props["MV"] = value     # BHAPI: writes of MCV or MOV also write MV
-        d.props[name] = value
+        return False
 
     def _set_mode(self, d: _Digit, value: int) -> None:
         p = self.model.state().counts[d.m]
@@ -587,7 +529,7 @@ class CanHandEmulator(BackgroundService):
     def _command(self, d: _Digit, cmd: int) -> None:
         pr = d.props
         now = self._reported(d)
-        self._event(f"puck {d.node} CMD {CMD_NAMES.get(cmd, cmd)}")
+        self.event(f"puck {d.node} CMD {CMD_NAMES.get(cmd, cmd)}")
         if cmd == CMD_HI:
             self._seek(d, -1.0, pr["IVEL"], "HI")
         elif cmd == CMD_CLOSE:
@@ -605,7 +547,7 @@ class CanHandEmulator(BackgroundService):
         elif cmd == CMD_TO:
             self._seek(d, -1.0, pr["MOV"], "TO")
         else:
-            self._event(f"puck {d.node}: CMD {cmd} not emulated, ignored")
+            self.event(f"puck {d.node}: CMD {cmd} not emulated, ignored")
 
 
 __all__ = ["CanHandEmulator", "CanHandEmulatorConfig", "CanHandSnapshot", "bh280_model_config"]
