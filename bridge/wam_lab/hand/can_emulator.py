@@ -64,6 +64,7 @@ from ..errors import EmulatorError
 from ..puck_firmware import Puck, PuckFirmware
 from ..service import BackgroundService
 from .model import HandModel, KinematicHandConfig, KinematicHandModel
+from .motion import Seek, Trapezoid, outcome
 
 log = logging.getLogger(__name__)
 
@@ -140,38 +141,6 @@ class _Hold(_Motion):
 
 
 @dataclass
-class _Trap(_Motion):
-    target: float
-    vmax: float        # counts/s
-    accel: float       # counts/s²
-    why: str = "E"
-    kind: str = "trap"
-    v: float = 0.0
-    stall_t: float = 0.0
-
-    @property
-    def closing(self) -> bool:  # type: ignore[override]
-        return self.v > 0 or self.why in ("CLOSE", "IC")
-
-
-@dataclass
-class _Seek(_Motion):
-    """Move at a velocity until stalled (TC, TO, HI)."""
-
-    direction: float
-    vmax: float
-    accel: float
-    why: str
-    kind: str = "seek"
-    v: float = 0.0
-    stall_t: float = 0.0
-
-    @property
-    def closing(self) -> bool:  # type: ignore[override]
-        return self.direction > 0
-
-
-@dataclass
 class _Velocity(_Motion):
     kind: str = "velocity"
     v: float = 0.0
@@ -190,7 +159,7 @@ class _Digit:
     motor: int                  # 1..4
     offset: float               # reported P = model counts + offset
     joint_offset: float
-    motion: _Motion = field(default_factory=_Idle)
+    motion: _Motion | Trapezoid | Seek = field(default_factory=_Idle)
     last_end: str = ""
 
     @property
@@ -389,47 +358,33 @@ class CanHandEmulator(BackgroundService):
                 return 0.0, self._mt(d)
             limit = min(abs(t) / cfg.full_torque_units, self._mt(d))
             return math.copysign(cfg.torque_mode_counts_per_s, t), limit
-        if isinstance(mo, _Seek):
-            mo.v = min(mo.vmax, mo.v + mo.accel * dt)
-            return mo.direction * mo.v, self._mt(d)
-        if isinstance(mo, _Trap):
-            err = mo.target - p
-            # Trapezoid: accelerate at ACCEL to MV, brake at ACCEL to arrive;
-            # a proportional tail (position_time_constant_s) settles the last counts.
-            vdes = math.copysign(min(mo.vmax, math.sqrt(2 * mo.accel * abs(err)),
-                                     abs(err) / cfg.position_time_constant_s), err)
-            mo.v += max(-mo.accel * dt, min(mo.accel * dt, vdes - mo.v))
-            if abs(vdes) < abs(mo.v) and vdes * mo.v >= 0:
-                mo.v = vdes
-            return mo.v, self._mt(d)
+        if isinstance(mo, Seek):
+            return mo.velocity(dt), self._mt(d)
+        if isinstance(mo, Trapezoid):
+            return mo.velocity(dt, p), self._mt(d)
         raise AssertionError(mo)
 
     def _check_end(self, d: _Digit, dt: float, st) -> None:
         mo = d.motion
-        if not isinstance(mo, (_Trap, _Seek)):
+        if not isinstance(mo, (Trapezoid, Seek)):
             return
-        p = st.counts[d.m]
-        stalled = st.stalled[d.m]
-        mo.stall_t = mo.stall_t + dt if stalled else 0.0
         hsg = d.props["HSG"]
-        if mo.closing and d.motor != SPREAD and hsg > 0 and self._strain(d) >= hsg:
-            self._end(d, "strain")
-        elif mo.stall_t * 1000.0 >= max(1, d.props["TSTOP"]):
-            self._end(d, "stalled")
-        elif isinstance(mo, _Trap) and abs(mo.target - p) <= self.config.position_tolerance_counts \
-                and abs(st.velocity[d.m]) < 1000.0:
-            self._end(d, "reached")
+        end = outcome(mo, dt=dt, p=st.counts[d.m], stalled=st.stalled[d.m], strain=self._strain(d),
+                      strain_limit=hsg if hsg > 0 else None, tstop_s=max(1, d.props["TSTOP"]) / 1000.0,
+                      tolerance=self.config.position_tolerance_counts, spread=d.motor == SPREAD)
+        if end is not None:
+            self._end(d, end)
 
     def _end(self, d: _Digit, how: str) -> None:
         mo = d.motion
-        if isinstance(mo, _Seek) and mo.why == "HI":
+        if isinstance(mo, Seek) and mo.why == "HI":
             # HI: the open stop is the origin of both encoders.
             st = self.model.state()
             d.offset = -st.counts[d.m]
             d.joint_offset = -st.inner_rad[d.m] * self.tx.joint_counts_per_rad() if d.motor != SPREAD else 0.0
             how = "initialized"
         d.last_end = how
-        self.event(f"puck {d.node} {getattr(mo, 'why', mo.kind)} ended: {how}")
+        self.event(f"puck {d.node} {mo.why} ended: {how}")
         self._rest(d, mo.target if how == "reached" else None)
 
     def _rest(self, d: _Digit, target: float | None = None) -> None:
@@ -517,13 +472,13 @@ class CanHandEmulator(BackgroundService):
         return max(1, d.props["ACCEL"]) / ACCEL_ONE * 1e6   # Q8.8 counts/ms² -> counts/s²
 
     def _trap(self, d: _Digit, target_reported: float, mv: int, why: str) -> None:
-        target = target_reported - d.offset
-        d.motion = _Trap(target, max(1, mv) * 1000.0, self._accel(d), why,
-                         v=self.model.state().velocity[d.m])
+        st = self.model.state()
+        d.motion = Trapezoid(st.counts[d.m], target_reported - d.offset, max(1, mv) * 1000.0, self._accel(d),
+                             gain=1.0 / self.config.position_time_constant_s, v0=st.velocity[d.m], why=why)
         d.props["MODE"] = PuckMode.TRAPEZOIDAL
 
     def _seek(self, d: _Digit, direction: float, v: int, why: str) -> None:
-        d.motion = _Seek(direction, max(1, v) * 1000.0, self._accel(d), why)
+        d.motion = Seek(direction, max(1, v) * 1000.0, self._accel(d), why=why)
         d.props["MODE"] = PuckMode.TRAPEZOIDAL
 
     def _command(self, d: _Digit, cmd: int) -> None:

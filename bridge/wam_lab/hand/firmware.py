@@ -47,6 +47,7 @@ from wam_bridge.hand.protocol import (
 )
 
 from .model import HandModel, PlantState
+from .motion import Seek, Trapezoid, outcome
 
 E = HandErrorFlag
 MT_FULL = 1023
@@ -144,93 +145,30 @@ class _Hold(_Controller):
     """Motor idle: the fingers are not back-drivable, so position stays."""
 
 
-class _Trapezoid(_Controller):
-    """Trapezoidal position move (thesis §2.6: the hand's own trapezoidal profile)."""
+class _Move(_Controller):
+    """A position move (:class:`~.motion.Trapezoid`) or a move until stalled
+    (:class:`~.motion.Seek`) of motor ``m`` (0-based), ended by the motor's
+    HSG and TSTOP (:func:`~.motion.outcome`)."""
 
-    def __init__(self, p0: float, target: float, vmax: float, accel: float, fw: "HandFirmware", m: int) -> None:
-        self.p0, self.target, self.fw, self.m = p0, float(target), fw, m
-        d = self.target - p0
-        self.sign = 1.0 if d >= 0 else -1.0
-        dist = abs(d)
-        t_acc = vmax / accel
-        if accel * t_acc * t_acc > dist:        # triangular profile
-            t_acc = math.sqrt(dist / accel)
-            vpeak = accel * t_acc
-            t_flat = 0.0
-        else:
-            vpeak = vmax
-            t_flat = (dist - accel * t_acc * t_acc) / vmax
-        self.accel, self.vpeak, self.t_acc, self.t_flat = accel, vpeak, t_acc, t_flat
-        self.T = 2 * t_acc + t_flat
-        self.t = 0.0
-        self.stall_t = 0.0
+    def __init__(self, move: Trapezoid | Seek, fw: "HandFirmware", m: int) -> None:
+        self.move, self.fw, self.m = move, fw, m
+        self.closing = move.closing
         self.done = False
         self.outcome = "moving"
-        self.closing = self.sign > 0
-
-    def _ref(self, t: float) -> tuple[float, float]:
-        a, ta, tf, vp = self.accel, self.t_acc, self.t_flat, self.vpeak
-        if t <= 0:
-            return self.p0, 0.0
-        if t < ta:
-            s, v = 0.5 * a * t * t, a * t
-        elif t < ta + tf:
-            s, v = 0.5 * a * ta * ta + vp * (t - ta), vp
-        elif t < self.T:
-            td = self.T - t
-            s, v = abs(self.target - self.p0) - 0.5 * a * td * td, a * td
-        else:
-            s, v = abs(self.target - self.p0), 0.0
-        return self.p0 + self.sign * s, self.sign * v
 
     def velocity(self, dt: float, p: float, stalled: bool, strain: int) -> float:
         if self.done:
             return 0.0
-        self.t += dt
-        fw = self.fw
-        self.stall_t = self.stall_t + dt if stalled else 0.0
-        if self.closing and self.m != SPREAD - 1 and strain >= fw.motor_props[self.m]["HSG"]:
-            self.done, self.outcome = True, "strain"
+        mv, fw = self.move, self.fw
+        v = mv.velocity(dt, p) if isinstance(mv, Trapezoid) else mv.velocity(dt)
+        props = fw.motor_props[self.m]
+        end = outcome(mv, dt=dt, p=p, stalled=stalled, strain=strain, strain_limit=props["HSG"],
+                      tstop_s=props["TSTOP"] / 1000.0, tolerance=fw.config.position_tolerance_counts,
+                      spread=self.m == SPREAD - 1, settle_timeout_s=fw.config.settle_timeout_s)
+        if end is not None:
+            self.done, self.outcome = True, end
             return 0.0
-        if self.stall_t >= fw.motor_props[self.m]["TSTOP"] / 1000.0:
-            self.done, self.outcome = True, "stalled"
-            return 0.0
-        if self.t >= self.T and abs(p - self.target) <= fw.config.position_tolerance_counts:
-            self.done, self.outcome = True, "reached"
-            return 0.0
-        if self.t >= self.T + fw.config.settle_timeout_s:
-            self.done, self.outcome = True, "timeout"
-            return 0.0
-        pr, vr = self._ref(self.t)
-        v = vr + fw.config.position_gain_per_s * (pr - p)
-        lim = 1.5 * max(self.vpeak, 1.0)
-        return max(-lim, min(lim, v))
-
-
-class _VelocityMove(_Controller):
-    """Move at a velocity until the motor stalls (TC/TO, and HI's search for the stops)."""
-
-    def __init__(self, direction: float, vmax: float, accel: float, fw: "HandFirmware", m: int) -> None:
-        self.direction, self.vmax, self.accel, self.fw, self.m = direction, vmax, accel, fw, m
-        self.v = 0.0
-        self.stall_t = 0.0
-        self.done = False
-        self.outcome = "moving"
-        self.closing = direction > 0
-
-    def velocity(self, dt: float, p: float, stalled: bool, strain: int) -> float:
-        if self.done:
-            return 0.0
-        fw = self.fw
-        self.stall_t = self.stall_t + dt if stalled else 0.0
-        if self.closing and self.m != SPREAD - 1 and strain >= fw.motor_props[self.m]["HSG"]:
-            self.done, self.outcome = True, "strain"
-            return 0.0
-        if self.stall_t >= max(fw.motor_props[self.m]["TSTOP"] / 1000.0, dt):
-            self.done, self.outcome = True, "stalled"
-            return 0.0
-        self.v = min(self.vmax, self.v + self.accel * dt)
-        return self.direction * self.v
+        return v
 
 
 class _Realtime(_Controller):
@@ -496,12 +434,14 @@ class HandFirmware:
         def make() -> _Controller:
             p0 = self._counts(m)
             speed_prop = prop or ("MCV" if target >= p0 else "MOV")
-            return _Trapezoid(p0, target, self._speed(m, speed_prop), self.config.accel_counts_per_s2, self, m - 1)
+            move = Trapezoid(p0, target, self._speed(m, speed_prop), self.config.accel_counts_per_s2,
+                             gain=self.config.position_gain_per_s)
+            return _Move(move, self, m - 1)
         return make
 
     def _vel(self, m: int, direction: float) -> Callable[[], _Controller]:
         prop = "MCV" if direction > 0 else "MOV"
-        return lambda: _VelocityMove(direction, self._speed(m, prop), self.config.accel_counts_per_s2, self, m - 1)
+        return lambda: _Move(Seek(direction, self._speed(m, prop), self.config.accel_counts_per_s2), self, m - 1)
 
     def _cmd_HI(self, text, motors, args) -> None:
         self._no_args(args)
