@@ -11,9 +11,6 @@ namespace wamemu {
 namespace w = wamctl::wire;
 
 namespace {
-constexpr int kHost = 0;
-constexpr int kGroupAll = 0, kGroupTorqueLower = 1, kGroupTorqueUpper = 2, kGroupPositionReply = 3, kGroupWam = 4;
-constexpr int kGroupPropertyReply = 6;
 constexpr int kSafe = 1, kWarn = 2, kFaultBits = 4;
 constexpr int32_t kPenIdleLight = 1 << 24, kPenActiveLight = 1 << 25, kPenNoButton = 0b11 << 26;
 const char* kFieldNames[] = {"VELOCITY", "TORQUE", "VOLTAGE", "HEARTBEAT", "OTHER"};
@@ -104,9 +101,9 @@ ArmEmulator::ArmEmulator(const EmulatorConfig& cfg, mjModel* model, mjData* data
     Puck& p = pucks_[i];
     p.props.assign(cfg_.names.size(), 0);
     p.safety = i == n;
-    p.node = p.safety ? kSafetyNode : int(i) + 1;
+    p.node = p.safety ? w::kNodeSafety : int(i) + 1;
     p.awake = p.safety ? &cfg_.safety_table : &cfg_.motor_table;
-    p.stat = p.safety || cfg_.start_awake ? kReady : kReset;
+    p.stat = p.safety || cfg_.start_awake ? w::kStatReady : w::kStatReset;
   }
   held_ = cfg_.held_until_active;
   armed_auto_activate_ = cfg_.auto_activate;
@@ -132,7 +129,7 @@ void ArmEmulator::start(double now) {
 // ------------------------------------------------------------------ frames
 
 bool ArmEmulator::is_position_request(const CanFrame& f) const {
-  return f.id == (0x400u | (kHost << 5) | kGroupWam) && f.len == 1 && !(f.data[0] & 0x80);
+  return f.id == (0x400u | (w::kNodeHost << 5) | w::kGroupWam) && f.len == 1 && !(f.data[0] & 0x80);
 }
 
 bool ArmEmulator::too_late(double socket_t) const {
@@ -186,7 +183,7 @@ void ArmEmulator::on_idle(double now) {
 
 bool ArmEmulator::in_group(const Puck& p, int group) const {
   if (p.safety) return false;
-  if (p.stat != kReady) return group == kGroupAll;
+  if (p.stat != w::kStatReady) return group == w::kGroupAllMotors;
   return group == prop(p, iGRPA_) || group == prop(p, iGRPB_) || group == prop(p, iGRPC_);
 }
 
@@ -195,7 +192,7 @@ bool ArmEmulator::answer_position_request(const CanFrame& f, double now, double 
   const int id = f.data[0] & 0x7F;
   for (int i = 0; i < dof_; ++i) {
     const Puck& p = pucks_[size_t(i)];
-    if (p.stat != kReady || p.wake_at >= 0 || (*p.awake)[size_t(id)] != iP_ || !in_group(p, kGroupWam)) return false;
+    if (p.stat != w::kStatReady || p.wake_at >= 0 || (*p.awake)[size_t(id)] != iP_ || !in_group(p, w::kGroupWam)) return false;
   }
   ++frames_rx_;
   position_requests_ += uint64_t(dof_);
@@ -216,7 +213,7 @@ bool ArmEmulator::answer_position_request(const CanFrame& f, double now, double 
   for (int i = 0; i < dof_; ++i) {
     if (faults_active() && stalled(i + 1)) continue;
     out[size_t(k)] = w::encode_packed_position(id, int32_t(c[size_t(i)]));
-    out[size_t(k)].id = w::reply_id(i + 1, kGroupPositionReply);
+    out[size_t(k)].id = w::reply_id(i + 1, w::kGroupPositionReply);
     ++k;
   }
   transmit(out.data(), k);
@@ -226,7 +223,7 @@ bool ArmEmulator::answer_position_request(const CanFrame& f, double now, double 
 
 void ArmEmulator::on_message(const CanFrame& f, double now) {
   ++frames_rx_;
-  if (w::id_from(f.id) != kHost) return;  // other nodes' traffic is their replies
+  if (w::id_from(f.id) != w::kNodeHost) return;  // other nodes' traffic is their replies
   const bool group = w::id_is_group(f.id);
   const int to = w::id_to(f.id);
   std::array<Puck*, kMaxDof + 1> targets{};
@@ -244,7 +241,7 @@ void ArmEmulator::on_message(const CanFrame& f, double now) {
     nt = k;
   }
   if (!nt) return;
-  if (group && (to == kGroupTorqueLower || to == kGroupTorqueUpper) && f.len == 8) {
+  if (group && (to == w::kGroupTorqueLower || to == w::kGroupTorqueUpper) && f.len == 8) {
     int prop_id;
     int32_t slots[4];
     if (!w::decode_packed_torques(f, prop_id, slots)) {
@@ -253,7 +250,7 @@ void ArmEmulator::on_message(const CanFrame& f, double now) {
     }
     for (int i = 0; i < nt; ++i) {
       Puck& p = *targets[size_t(i)];
-      if (p.safety || p.stat != kReady || table(p)[size_t(prop_id)] != iTORQ_) continue;
+      if (p.safety || p.stat != w::kStatReady || table(p)[size_t(prop_id)] != iTORQ_) continue;
       const int pidx = prop(p, iPIDX_);
       if (pidx >= 1 && pidx <= 4) {
         torque_log_[torque_head_] = {rx_wire_, double(p.node), double(slots[pidx - 1])};
@@ -286,7 +283,7 @@ void ArmEmulator::on_message(const CanFrame& f, double now) {
     Puck& p = *targets[size_t(i)];
     const int name = table(p)[size_t(prop_id)];
     if (name < 0) continue;  // this firmware has no such property: no answer
-    if (get) on_get(p, prop_id, name, group && to == kGroupWam, now);
+    if (get) on_get(p, prop_id, name, group && to == w::kGroupWam, now);
     else on_set(p, name, value, now);
   }
   sample_taken_ = false;
@@ -297,13 +294,13 @@ void ArmEmulator::on_message(const CanFrame& f, double now) {
 }
 
 void ArmEmulator::on_get(Puck& p, int prop_id, int name, bool position_group, double now) {
-  if (name == iP_ && !p.safety && p.stat == kReady) {
+  if (name == iP_ && !p.safety && p.stat == w::kStatReady) {
     if (position_group) {
       ++position_requests_;
       last_position_request_ = now;
       answered_at_ = now;
       bool all = true;
-      for (int i = 0; i < dof_; ++i) all = all && pucks_[size_t(i)].stat == kReady;
+      for (int i = 0; i < dof_; ++i) all = all && pucks_[size_t(i)].stat == w::kStatReady;
       if (armed_auto_activate_ && all) {
         armed_auto_activate_ = false;
         pendant_activate();
@@ -315,19 +312,19 @@ void ArmEmulator::on_get(Puck& p, int prop_id, int name, bool position_group, do
       sample_taken_ = true;
     }
     CanFrame f = w::encode_packed_position(prop_id, int32_t(sample_[size_t(p.node - 1)]));
-    f.id = w::reply_id(p.node, kGroupPositionReply);
+    f.id = w::reply_id(p.node, w::kGroupPositionReply);
     send(f);
     return;
   }
   const int32_t v = value(p, name, now);
   const bool wide = cfg_.wide[size_t(name)] || v < -(1 << 15) || v >= (1 << 15);
-  send(w::encode_set(w::reply_id(p.node, kGroupPropertyReply), prop_id, v, wide ? 32 : 16));
+  send(w::encode_set(w::reply_id(p.node, w::kGroupPropertyReply), prop_id, v, wide ? 32 : 16));
 }
 
 int32_t ArmEmulator::value(Puck& p, int name, double now) {
-  if (p.stat != kReady) {  // the monitor firmware
+  if (p.stat != w::kStatReady) {  // the monitor firmware
     if (name == iVERS_) return cfg_.monitor_vers;
-    if (name == iSTAT_) return kReset;
+    if (name == iSTAT_) return w::kStatReset;
     return prop(p, name);
   }
   if (name == iSTAT_) return p.stat;
@@ -343,7 +340,7 @@ int32_t ArmEmulator::value(Puck& p, int name, double now) {
 
 void ArmEmulator::reset_puck(Puck& p, const std::string& why) {
   // back in its monitor firmware: silent to position requests, unpowered (braking) until woken
-  p.stat = kReset;
+  p.stat = w::kStatReset;
   p.torque_cmd = 0;
   p.wake_at = -1;
   event(why);
@@ -354,10 +351,10 @@ void ArmEmulator::on_set(Puck& p, int name, int32_t v, double now) {
   const std::string& nm = cfg_.names[size_t(name)];
   if (nm == "VERS" || nm == "ROLE" || nm == "SN" || nm == "PEN") return;  // read-only here
   if (name == iSTAT_) {
-    if (v == kReady && p.stat == kReset && !p.safety) {
+    if (v == w::kStatReady && p.stat == w::kStatReset && !p.safety) {
       p.wake_at = now + cfg_.wake_time_s;  // silent while its firmware starts
       event("puck " + std::to_string(p.node) + " waking");
-    } else if (v == kReset && p.stat == kReady && !p.safety) {
+    } else if (v == w::kStatReset && p.stat == w::kStatReady && !p.safety) {
       reset_puck(p, "puck " + std::to_string(p.node) + " reset");
     }
     return;
@@ -367,7 +364,7 @@ void ArmEmulator::on_set(Puck& p, int name, int32_t v, double now) {
     else prop(p, name) = v;
     return;
   }
-  if (p.stat != kReady) {
+  if (p.stat != w::kStatReady) {
     prop(p, name) = v;  // the monitor keeps LOCK/SAVE/LOAD etc.
     return;
   }
@@ -436,7 +433,7 @@ bool ArmEmulator::advance(double now) {
 double ArmEmulator::paced(double now) {
   // a broken link is not a slow host: unplugged, or with a fault injected, the arm lives on the wall clock
   const double lead = cfg_.host_paced_s;
-  if (lead <= 0 || answered_at_ < 0 || !bus_connected_ || faults_active() || prop(safety(), iMODE_) != kActive)
+  if (lead <= 0 || answered_at_ < 0 || !bus_connected_ || faults_active() || prop(safety(), iMODE_) != w::kSafetyActive)
     return now;
   const double until = answered_at_ + lead;
   if (now <= until) {
@@ -451,7 +448,7 @@ double ArmEmulator::paced(double now) {
 }
 
 bool ArmEmulator::powered(const Puck& p) const {
-  return prop(safety(), iMODE_) == kActive && p.stat == kReady && prop(p, iMODE_) == kPuckTorque;
+  return prop(safety(), iMODE_) == w::kSafetyActive && p.stat == w::kStatReady && prop(p, iMODE_) == w::kPuckModeTorque;
 }
 
 void ArmEmulator::apply_torques() {
@@ -539,8 +536,8 @@ void ArmEmulator::wake_pucks(double now) {
     Puck& p = pucks_[size_t(i)];
     if (p.wake_at >= 0 && now >= p.wake_at) {
       p.wake_at = -1;
-      p.stat = kReady;
-      prop(p, iMODE_) = kPuckIdle;
+      p.stat = w::kStatReady;
+      prop(p, iMODE_) = w::kPuckModeIdle;
       event("puck " + std::to_string(p.node) + " awake (VERS " + std::to_string(prop(p, iVERS_)) + ")");
     }
   }
@@ -713,22 +710,22 @@ void ArmEmulator::clear_faults() {
 // ------------------------------------------------------------------ the pendant, the cable
 
 void ArmEmulator::pendant_idle() {
-  if (prop(safety(), iMODE_) == kEstop) {  // Shift+Idle clears latched faults
+  if (prop(safety(), iMODE_) == w::kSafetyEstop) {  // Shift+Idle clears latched faults
     latched_.fill(false);
     pen_state_.fill(kSafe);
   }
-  set_safety_mode(kIdle, "pendant Shift+Idle");
+  set_safety_mode(w::kSafetyIdle, "pendant Shift+Idle");
 }
 
 void ArmEmulator::pendant_activate() {
-  if (prop(safety(), iMODE_) != kIdle) {
+  if (prop(safety(), iMODE_) != w::kSafetyIdle) {
     event("pendant Shift+Activate ignored: safety module not IDLE");
     return;
   }
-  set_safety_mode(kActive, "pendant Shift+Activate");
+  set_safety_mode(w::kSafetyActive, "pendant Shift+Activate");
   held_ = false;
   for (int i = 0; i < dof_; ++i)  // LB: after Shift-activate they are in MODE=2
-    if (pucks_[size_t(i)].stat == kReady) prop(pucks_[size_t(i)], iMODE_) = kPuckTorque;
+    if (pucks_[size_t(i)].stat == w::kStatReady) prop(pucks_[size_t(i)], iMODE_) = w::kPuckModeTorque;
   apply_torques();  // powered: the brakes come off
   last_position_request_ = clock();  // the heartbeat watch starts now
 }
@@ -753,12 +750,12 @@ void ArmEmulator::plug_bus() {
 
 void ArmEmulator::software_safety_mode(int32_t v) {
   const int cur = prop(safety(), iMODE_);
-  if (v < kEstop || v > kActive) return;
+  if (v < w::kSafetyEstop || v > w::kSafetyActive) return;
   if (v >= cur) {  // software may lower the mode, never raise it (LB)
     event(std::string("software request safety MODE ") + kModeNames[v] + " ignored (pendant only)");
     return;
   }
-  if (v == kEstop) fault(kOther, "software E-stop");
+  if (v == w::kSafetyEstop) fault(kOther, "software E-stop");
   else set_safety_mode(v, "software request");
 }
 
@@ -766,9 +763,9 @@ void ArmEmulator::set_safety_mode(int mode, const std::string& why) {
   const int cur = prop(safety(), iMODE_);
   if (cur != mode) event(std::string("safety MODE ") + kModeNames[cur] + " -> " + kModeNames[mode] + " (" + why + ")");
   prop(safety(), iMODE_) = mode;
-  if (mode != kActive)
+  if (mode != w::kSafetyActive)
     for (int i = 0; i < dof_; ++i) {
-      prop(pucks_[size_t(i)], iMODE_) = kPuckIdle;
+      prop(pucks_[size_t(i)], iMODE_) = w::kPuckModeIdle;
       pucks_[size_t(i)].torque_cmd = 0;
     }
   apply_torques();
@@ -777,15 +774,15 @@ void ArmEmulator::set_safety_mode(int mode, const std::string& why) {
 void ArmEmulator::fault(int field, const std::string& why) {
   latched_[size_t(field)] = true;
   pen_state_[size_t(field)] = kFaultBits;
-  set_safety_mode(kEstop, std::string(kFieldNames[field]) + " fault: " + why);
+  set_safety_mode(w::kSafetyEstop, std::string(kFieldNames[field]) + " fault: " + why);
 }
 
 int32_t ArmEmulator::pen() const {
   int32_t pen = 0;
   for (int k = 0; k < kFields; ++k) pen |= pen_state_[size_t(k)] << (3 * k);
   const int mode = prop(safety(), iMODE_);
-  if (mode == kIdle) pen |= kPenIdleLight;
-  if (mode == kActive) pen |= kPenActiveLight;
+  if (mode == w::kSafetyIdle) pen |= kPenIdleLight;
+  if (mode == w::kSafetyActive) pen |= kPenActiveLight;
   return pen | kPenNoButton;
 }
 
@@ -813,7 +810,7 @@ void ArmEmulator::supervise(double now, bool moved, double bus_now) {
     speeds_known_ = true;
   }
   Puck& s = safety();
-  if (prop(s, iMODE_) != kActive) return;
+  if (prop(s, iMODE_) != w::kSafetyActive) return;
   const double speed = std::max(elbow_speed_, end_speed_);
   const double vl1 = prop(s, iVL1_) / 4096.0, vl2 = prop(s, iVL2_) / 4096.0;
   if (vl2 > 0 && speed > vl2) {

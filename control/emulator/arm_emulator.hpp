@@ -26,7 +26,6 @@ namespace wamemu {
 
 using wamctl::wire::CanFrame;
 inline constexpr int kMaxDof = 7;
-inline constexpr int kSafetyNode = 10;
 
 // Property id -> index into EmulatorConfig::names, per firmware (-1: no such property).
 using PropertyTable = std::array<int16_t, 128>;
@@ -126,7 +125,7 @@ class ArmEmulator {
     bool safety = false;
     const PropertyTable* awake = nullptr;
   };
-  const PropertyTable& table(const Puck& p) const { return p.stat == kReady ? *p.awake : cfg_.monitor_table; }
+  const PropertyTable& table(const Puck& p) const { return p.stat == wamctl::wire::kStatReady ? *p.awake : cfg_.monitor_table; }
   bool in_group(const Puck& p, int group) const;
   int name_index(const char* name) const;
   int32_t& prop(Puck& p, int name) { return p.props[size_t(name)]; }
@@ -172,9 +171,6 @@ class ArmEmulator {
   int32_t pen() const;
   void event(const std::string& text);
 
-  static constexpr int kReset = 0, kReady = 2;
-  static constexpr int kEstop = 0, kIdle = 1, kActive = 2;
-  static constexpr int kPuckIdle = 0, kPuckTorque = 2;
   enum Field { kVelocity, kTorque, kVoltage, kHeartbeatField, kOther, kFields };
 
   EmulatorConfig cfg_;

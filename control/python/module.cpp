@@ -506,9 +506,24 @@ NB_MODULE(_wamctl, m) {
         return nb::make_tuple(is_prop, prop, value, is_pos, counts);
       }, "can_id"_a, "data"_a, "Property-reply and packed-position decoding of one CAN frame as wamd does it.");
   m.def("wire_encode_torques", [](int torq, std::vector<int32_t> v) {
-        const auto f = wire::encode_packed_torques(wire::host_to_group(1), torq, v.data(), int(std::min<size_t>(v.size(), 4)));
+        const auto f = wire::encode_packed_torques(wire::host_to_group(wire::kGroupTorqueLower), torq, v.data(),
+                                                   int(std::min<size_t>(v.size(), 4)));
         return nb::bytes(reinterpret_cast<const char*>(f.data.data()), f.len);
       }, "torq_property"_a, "values"_a);
+  m.def("wire_puck_numbers", [] {
+        nb::dict d;
+        d["HOST"] = wire::kNodeHost, d["SAFETY_MODULE"] = wire::kNodeSafety;
+        d["ALL_MOTORS"] = int(wire::kGroupAllMotors), d["TORQUE_LOWER"] = int(wire::kGroupTorqueLower);
+        d["TORQUE_UPPER"] = int(wire::kGroupTorqueUpper), d["POSITION_REPLY"] = int(wire::kGroupPositionReply);
+        d["WAM"] = int(wire::kGroupWam), d["HAND"] = int(wire::kGroupHand);
+        d["PROPERTY_REPLY"] = int(wire::kGroupPropertyReply);
+        d["STATUS_RESET"] = wire::kStatReset, d["STATUS_READY"] = wire::kStatReady;
+        d["SAFETY_ESTOP"] = wire::kSafetyEstop, d["SAFETY_IDLE"] = wire::kSafetyIdle;
+        d["SAFETY_ACTIVE"] = wire::kSafetyActive;
+        d["PUCK_IDLE"] = wire::kPuckModeIdle, d["PUCK_TORQUE"] = wire::kPuckModeTorque;
+        return d;
+      }, "The puck protocol's node, group, STAT and MODE numbers as wire.hpp defines them (for the test that "
+         "checks them against wam_bridge.can_protocol).");
   nb::class_<MocapCamera>(m, "MocapCamera", "T_base^camera, true and calibrated (§3.2.3), and the eq. 3.18 match radius.")
       .def("__init__", [](MocapCamera* c, const Arr2& T_true, const Arr2& T_est, double match_radius) {
         new (c) MocapCamera();

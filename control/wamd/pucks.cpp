@@ -14,11 +14,6 @@ using wamctl::wire::CanFrame;
 namespace w = wamctl::wire;
 
 namespace {
-constexpr int kSafety = 10;
-constexpr int kGroupAllMotors = 0, kGroupTorques14 = 1, kGroupTorques57 = 2, kGroupPositionReq = 4;
-constexpr int kReplyPosition = 3, kReplyProperty = 6;
-constexpr int kStatReady = 2;
-
 double now_s() {
   return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
 }
@@ -86,7 +81,7 @@ int PuckHost::get(int node, int prop, double timeout_s) {
     if (!bus_.recv(f, 2000)) continue;
     int p;
     int32_t v;
-    if (w::id_is_group(f.id) && w::id_from(f.id) == node && w::id_to(f.id) == kReplyProperty &&
+    if (w::id_is_group(f.id) && w::id_from(f.id) == node && w::id_to(f.id) == w::kGroupPropertyReply &&
         w::decode_property(f, p, v) && p == prop)
       return v;
   }
@@ -97,24 +92,24 @@ int PuckHost::get(int node, int prop, double timeout_s) {
 void PuckHost::start(bool zero_if_needed) {
   const int STAT = 5, VERS = 0;
   // enumerate the safety module and the arm's pucks
-  safety_vers_ = get(kSafety, VERS, cfg_.reply_timeout_s);
+  safety_vers_ = get(w::kNodeSafety, VERS, cfg_.reply_timeout_s);
   if (safety_vers_ < cfg_.safety_vers_min)
     throw std::runtime_error("safety module firmware VERS " + std::to_string(safety_vers_) + " unexpected (need >= " +
                              std::to_string(cfg_.safety_vers_min) + "); --override-firmware to run anyway");
   bool awake = true;
-  for (int n = 1; n <= n_; ++n) awake = get(n, STAT, cfg_.reply_timeout_s) == kStatReady && awake;
+  for (int n = 1; n <= n_; ++n) awake = get(n, STAT, cfg_.reply_timeout_s) == w::kStatReady && awake;
   const int vl1 = tables_.id("safety", safety_vers_, "VL1"), vl2 = tables_.id("safety", safety_vers_, "VL2");
   if (vl1 < 0 || vl2 < 0) throw std::runtime_error("safety firmware has no VL1/VL2");
   // the thesis's order (B.2.2): VL1, VL2, STAT, MT
-  set(w::host_to_node(kSafety), vl1, int32_t(std::lround(cfg_.vl1_mps * 4096)), 16);
-  set(w::host_to_node(kSafety), vl2, int32_t(std::lround(cfg_.vl2_mps * 4096)), 16);
+  set(w::host_to_node(w::kNodeSafety), vl1, int32_t(std::lround(cfg_.vl1_mps * 4096)), 16);
+  set(w::host_to_node(w::kNodeSafety), vl2, int32_t(std::lround(cfg_.vl2_mps * 4096)), 16);
   if (!awake) {
-    set(w::host_to_group(kGroupAllMotors), STAT, kStatReady, 16);
+    set(w::host_to_group(w::kGroupAllMotors), STAT, w::kStatReady, 16);
     std::this_thread::sleep_for(std::chrono::duration<double>(cfg_.wake_time_s));
   }
   for (int n = 1; n <= n_; ++n) {
     const int stat = get(n, STAT, cfg_.reply_timeout_s);
-    if (stat != kStatReady) throw std::runtime_error("puck " + std::to_string(n) + ": STAT " + std::to_string(stat) +
+    if (stat != w::kStatReady) throw std::runtime_error("puck " + std::to_string(n) + ": STAT " + std::to_string(stat) +
                                                      " after wake-up, expected 2 (READY)");
     const int vers = get(n, VERS, cfg_.reply_timeout_s);
     if (vers < cfg_.motor_vers_min)
@@ -131,7 +126,7 @@ void PuckHost::start(bool zero_if_needed) {
             ipnm = tables_.id("motor", motor_vers_, "IPNM");
   mode_id_ = tables_.id("safety", safety_vers_, "MODE");
   if (p_id_ < 0 || torq_id_ < 0 || mt < 0 || cts < 0 || ipnm < 0) throw std::runtime_error("motor firmware lacks P/TORQ/MT/CTS/IPNM");
-  set(w::host_to_group(kGroupAllMotors), mt, cfg_.max_torque, 16);
+  set(w::host_to_group(w::kGroupAllMotors), mt, cfg_.max_torque, 16);
   // transmission from the pucks' own CTS and IPNM (LB LowLevelWam)
   VecN c(n_), ip(n_);
   for (int n = 1; n <= n_; ++n) {
@@ -144,16 +139,16 @@ void PuckHost::start(bool zero_if_needed) {
   j2pt_ = ip.asDiagonal() * MatN(cfg_.j2mp.inverse().transpose());
   // zero at home unless the safety module says the arm is zeroed
   const int zero_id = tables_.id("safety", safety_vers_, "ZERO"), ifault = tables_.id("safety", safety_vers_, "IFAULT");
-  const int zero = zero_id >= 0 ? get(kSafety, zero_id, cfg_.reply_timeout_s) : 0;
+  const int zero = zero_id >= 0 ? get(w::kNodeSafety, zero_id, cfg_.reply_timeout_s) : 0;
   if (zero != 1) {
     if (!zero_if_needed) throw std::runtime_error("the arm is not zeroed and zeroing is disabled");
-    if (ifault >= 0) set(w::host_to_node(kSafety), ifault, 5);
+    if (ifault >= 0) set(w::host_to_node(w::kNodeSafety), ifault, 5);
     const VecN counts = j2pp * cfg_.home;
     for (int n = 1; n <= n_; ++n) set(w::host_to_node(n), p_id_, int32_t(std::floor(counts[n - 1])));
-    if (zero_id >= 0) set(w::host_to_node(kSafety), zero_id, 1);
+    if (zero_id >= 0) set(w::host_to_node(w::kNodeSafety), zero_id, 1);
     zeroed_now_ = true;
   }
-  safety_mode_ = mode_id_ >= 0 ? get(kSafety, mode_id_, cfg_.reply_timeout_s) : -1;
+  safety_mode_ = mode_id_ >= 0 ? get(w::kNodeSafety, mode_id_, cfg_.reply_timeout_s) : -1;
 }
 
 void PuckHost::request_positions() {
@@ -162,13 +157,13 @@ void PuckHost::request_positions() {
   CanFrame f;
   for (int k = 0; k < 64 && bus_.recv(f, 0); ++k) handle_async(f);
   got_mask_ = 0;
-  bus_.send(w::encode_get(w::host_to_group(kGroupPositionReq), p_id_));
+  bus_.send(w::encode_get(w::host_to_group(w::kGroupWam), p_id_));
 }
 
 void PuckHost::handle_async(const CanFrame& f) {
   int p;
   int32_t v;
-  if (w::id_is_group(f.id) && w::id_from(f.id) == kSafety && w::id_to(f.id) == kReplyProperty &&
+  if (w::id_is_group(f.id) && w::id_from(f.id) == w::kNodeSafety && w::id_to(f.id) == w::kGroupPropertyReply &&
       w::decode_property(f, p, v) && p == mode_id_)
     safety_mode_ = v;
 }
@@ -183,7 +178,7 @@ bool PuckHost::collect_positions(int budget_us, VecN& q) {
     if (!bus_.recv(f, int(left))) continue;
     const int from = w::id_from(f.id);
     int32_t counts;
-    if (w::id_is_group(f.id) && w::id_to(f.id) == kReplyPosition && from >= 1 && from <= n_ &&
+    if (w::id_is_group(f.id) && w::id_to(f.id) == w::kGroupPositionReply && from >= 1 && from <= n_ &&
         w::decode_packed_position(f, counts)) {
       counts_[from - 1] = counts;
       got_mask_ |= 1 << (from - 1);
@@ -200,17 +195,17 @@ void PuckHost::send_torques(const VecN& tau) {
   VecN puck = j2pt_ * tau;
   int32_t v[7];
   for (int i = 0; i < n_; ++i) v[i] = int32_t(std::floor(std::clamp(puck[i], -8191.0, 8191.0)));
-  bus_.send(w::encode_packed_torques(w::host_to_group(kGroupTorques14), torq_id_, v, std::min(n_, 4)));
-  if (n_ > 4) bus_.send(w::encode_packed_torques(w::host_to_group(kGroupTorques57), torq_id_, v + 4, n_ - 4));
+  bus_.send(w::encode_packed_torques(w::host_to_group(w::kGroupTorqueLower), torq_id_, v, std::min(n_, 4)));
+  if (n_ > 4) bus_.send(w::encode_packed_torques(w::host_to_group(w::kGroupTorqueUpper), torq_id_, v + 4, n_ - 4));
 }
 
 void PuckHost::send_zero_torques() { send_torques(VecN::Zero(n_)); }
 
 void PuckHost::request_idle() {
-  if (mode_id_ >= 0) set(w::host_to_node(kSafety), mode_id_, 1, 16);
+  if (mode_id_ >= 0) set(w::host_to_node(w::kNodeSafety), mode_id_, 1, 16);
 }
 void PuckHost::poll_safety_mode() {
-  if (mode_id_ >= 0) bus_.send(w::encode_get(w::host_to_node(kSafety), mode_id_));
+  if (mode_id_ >= 0) bus_.send(w::encode_get(w::host_to_node(w::kNodeSafety), mode_id_));
 }
 
 }  // namespace wamd

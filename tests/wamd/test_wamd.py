@@ -64,6 +64,18 @@ def test_cxx_torque_packing_matches_the_python_codec():
         assert wamctl.wire_encode_torques(42, v) == cp.encode_packed_torques(42, v)
 
 
+def test_cxx_puck_numbers_are_the_python_codecs():
+    """wire.hpp's nodes, groups, STAT and MODE values (wamd's and the compiled
+    emulator's one copy) are can_protocol's."""
+    n = wamctl.wire_puck_numbers()
+    assert (n["HOST"], n["SAFETY_MODULE"]) == (cp.HOST, cp.SAFETY_MODULE)
+    for name in ("ALL_MOTORS", "TORQUE_LOWER", "TORQUE_UPPER", "POSITION_REPLY", "WAM", "HAND", "PROPERTY_REPLY"):
+        assert n[name] == cp.Group[name], name
+    assert (n["STATUS_RESET"], n["STATUS_READY"]) == (cp.STATUS_RESET, cp.STATUS_READY)
+    assert (n["SAFETY_ESTOP"], n["SAFETY_IDLE"], n["SAFETY_ACTIVE"]) == tuple(cp.SafetyMode)
+    assert (n["PUCK_IDLE"], n["PUCK_TORQUE"]) == (cp.PuckMode.IDLE, cp.PuckMode.TORQUE)
+
+
 def test_cxx_cannelloni_decoder_matches_the_python_encoder():
     frames = [cn.TunnelFrame(0x400, bytes([171, 0, 160, 15])), cn.TunnelFrame(0x463, bytes([0x80, 1, 2]))]
     data = cn.encode_packet(frames, 7)

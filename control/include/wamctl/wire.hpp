@@ -127,6 +127,24 @@ struct CanFrame {
   std::array<uint8_t, 8> data{};
 };
 
+// The puck protocol's numbers (barrett_protocol.md §2-7; libbarrett's
+// puck.h, puck_group.h, safety_module.h), once for wamd and the emulator.
+// Their Python side is wam_bridge.can_protocol; tests/wamd/test_wamd.py
+// checks that the two agree.
+inline constexpr int kNodeHost = 0, kNodeSafety = 10;
+enum PuckGroup : int {
+  kGroupAllMotors = 0,
+  kGroupTorqueLower = 1,  // packed torques, pucks 1-4
+  kGroupTorqueUpper = 2,  // packed torques, pucks 5-7
+  kGroupPositionReply = 3,
+  kGroupWam = 4,  // the per-tick position request
+  kGroupHand = 5,
+  kGroupPropertyReply = 6,
+};
+inline constexpr int kStatReset = 0, kStatReady = 2;                        // STAT
+inline constexpr int kSafetyEstop = 0, kSafetyIdle = 1, kSafetyActive = 2;  // the safety module's MODE
+inline constexpr int kPuckModeIdle = 0, kPuckModeTorque = 2;                // a motor puck's MODE
+
 inline constexpr uint32_t kGroupFlag = 0x400;
 inline uint32_t host_to_node(int node) { return static_cast<uint32_t>(node) & 0x1F; }
 inline uint32_t host_to_group(int group) { return kGroupFlag | (static_cast<uint32_t>(group) & 0x1F); }
