@@ -250,12 +250,14 @@ class EmulatedLab:
             self.natnet.start()
             if cfg.with_wamd:
                 # wamd's defaults (backward-Euler velocity, no friction compensation), with the
-                # Rig's allowances for a Python emulator on a loaded machine (tests/wamd/test_wamd.py)
-                # and its physics, starved, runs slower than the wall clock: the arm then lags its
-                # reference further than a real one, so the tracking tolerance is wider here
+                # Rig's allowances for an emulator on a loaded machine (tests/wamd/test_wamd.py).
+                # The Python emulator's physics, starved, runs slower than the wall clock: the arm
+                # then lags its reference further than a real one, so its tracking tolerance is
+                # wider; the compiled one keeps the description's
                 opts = dict(wait_active_s=10.0, can_timeout_ticks=250, command_timeout_s=0.5)
                 opts.update(cfg.wamd_options)
-                opts["extra"] = {"tracking-tolerance": "0.5", **opts.get("extra", {})}
+                if not cfg.compiled_pucks:
+                    opts["extra"] = {"tracking-tolerance": "0.5", **opts.get("extra", {})}
                 self.wamd = Wamd(WamdConfig(arm=cfg.arm, can=self.wamd_can, listen=cfg.wamd_listen, **opts)).start()
                 self.wamd.wait_running(40)
         except BaseException:
