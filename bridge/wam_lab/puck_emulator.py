@@ -148,7 +148,7 @@ from wam_description import load
 from wam_description.mjcf import to_mjcf
 
 from .faults import Fault, FrameFaults, HeartbeatLoss, ResetPuck, StuckBrake
-from .puck_firmware import Puck, PuckFirmware
+from .puck_firmware import Puck, PuckFirmware, PuckPlant
 from .service import BackgroundService
 
 log = logging.getLogger(__name__)
@@ -466,7 +466,10 @@ class PuckEmulator(BackgroundService):
             for n in range(1, self.dof + 1)}
         self.pucks[SAFETY_MODULE] = Puck(SAFETY_MODULE, safety, monitor, props[SAFETY_MODULE], STATUS_READY,
                                          is_safety=True)
-        self.firmware = PuckFirmware(self.pucks, self, monitor_vers=cfg.monitor_vers, wake_time_s=cfg.wake_time_s,
+        plant = PuckPlant(position=self._position, live_value=self._live_value, set_property=self._set_property,
+                          position_requested=self._position_requested, torques_commanded=self._torques_commanded,
+                          puck_reset=self._puck_reset, event=self._event)
+        self.firmware = PuckFirmware(self.pucks, plant, monitor_vers=cfg.monitor_vers, wake_time_s=cfg.wake_time_s,
                                      position_group=Group.WAM,
                                      torque_groups=(Group.TORQUE_LOWER, Group.TORQUE_UPPER),
                                      read_only=("VERS", "ROLE", "SN", "PEN"), max_torque=MAX_PUCK_TORQUE)
@@ -504,7 +507,7 @@ class PuckEmulator(BackgroundService):
             with self._lock:
                 if msg is not None and not self._bus_connected:
                     self._frames_dropped_unplugged += 1   # the cable is pulled: it never reached the arm
-                    msg = None                            # (and _send sends nothing meanwhile)
+                    msg = None                            # (and _on_message, _flush_delayed send nothing)
                 if self._faults.active or self._delayed:
                     if msg is not None and self._faults.drops("commands"):
                         msg = None
@@ -540,21 +543,29 @@ class PuckEmulator(BackgroundService):
         dispatch (a quarter of its Python time: one encoder sample, one
         datagram). Only in the common case — every motor puck awake, in group
         4, on firmware whose P is this id; False leaves anything else to
-        :meth:`_on_message`, which answers exactly the same way."""
+        :meth:`_on_message`, which answers and counts exactly the same way
+        (a stalled puck hears nothing: counted in ``fault_counts``, not in
+        ``position_requests``)."""
         prop = msg.data[0]
         pucks = self._motor_pucks()
         for p in pucks:
             if (p.stat != STATUS_READY or p.wake_at is not None or p.awake_table.names.get(prop) != "P"
                     or Group.WAM not in (p.props.get("GRPA"), p.props.get("GRPB"), p.props.get("GRPC"))):
                 return False
+        stalled = self._faults.stalled() if self._faults.active else ()
+        heard = sum(p.node not in stalled for p in pucks)
         self.firmware.frames_rx += 1
-        self.firmware.position_requests += len(pucks)
+        self.firmware.position_requests += heard
+        if stalled:
+            self.firmware.unheard += len(pucks) - heard
+            self._faults.counts["stalled"] += len(pucks) - heard
+        if not heard:
+            return True
         self._last_position_request = now
         if self._armed_auto_activate:
             self._armed_auto_activate = False
             self.pendant_activate()
         counts = self._counts(now)
-        stalled = self._faults.stalled() if self._faults.active else ()
         if self._too_late(msg):   # checked again: this thread may lose the processor in between
             self._late_requests += 1
             return True
@@ -618,7 +629,7 @@ class PuckEmulator(BackgroundService):
                 # the safety module heard its last request now: its timeout runs from here
                 last = self._last_position_request
                 self._heartbeat_heard = last if last is not None else self._clock()
-            self.event(f"fault {fid} injected: {fault}")
+            self._event(f"fault {fid} injected: {fault}")
             return fid
 
     def clear_fault(self, fid: int) -> None:
@@ -627,7 +638,7 @@ class PuckEmulator(BackgroundService):
             fault = self._faults.remove(fid)
             if isinstance(fault, StuckBrake):
                 self._update_brakes()
-            self.event(f"fault {fid} cleared: {fault}")
+            self._event(f"fault {fid} cleared: {fault}")
 
     def clear_faults(self) -> None:
         """End every injected fault."""
@@ -693,7 +704,7 @@ class PuckEmulator(BackgroundService):
         """Shift+Activate: IDLE -> ACTIVE, motor power on, awake pucks MODE 2."""
         with self._lock:
             if self.pucks[SAFETY_MODULE].props["MODE"] != SafetyMode.IDLE:
-                self.event("pendant Shift+Activate ignored: safety module not IDLE")
+                self._event("pendant Shift+Activate ignored: safety module not IDLE")
                 return
             self._set_safety_mode(SafetyMode.ACTIVE, "pendant Shift+Activate")
             self._held = False
@@ -721,7 +732,7 @@ class PuckEmulator(BackgroundService):
         with self._lock:
             if self._bus_connected:
                 self._bus_connected = False
-                self.event("CAN bus unplugged")
+                self._event("CAN bus unplugged")
 
     def plug_bus(self) -> None:
         """Plug the CAN cable back in: frames are received and sent again. A
@@ -730,7 +741,7 @@ class PuckEmulator(BackgroundService):
         with self._lock:
             if not self._bus_connected:
                 self._bus_connected = True
-                self.event("CAN bus plugged in")
+                self._event("CAN bus plugged in")
 
     @property
     def bus_connected(self) -> bool:
@@ -763,7 +774,7 @@ class PuckEmulator(BackgroundService):
     def _motor_pucks(self) -> list[Puck]:
         return [self.pucks[n] for n in range(1, self.dof + 1)]
 
-    def event(self, text: str) -> None:
+    def _event(self, text: str) -> None:
         self._events.append(f"{self.data.time:9.4f} {text}")
         log.info("puck emulator: %s", text)
         if self.config.record is not None:
@@ -879,9 +890,9 @@ class PuckEmulator(BackgroundService):
             on = [i + 1 for i in range(self.dof) if braked[i] and not self._braked[i]]
             off_ = [i + 1 for i in range(self.dof) if self._braked[i] and not braked[i]]
             if on:
-                self.event(f"motor brakes on: pucks {on}")
+                self._event(f"motor brakes on: pucks {on}")
             if off_:
-                self.event(f"motor brakes off: pucks {off_}")
+                self._event(f"motor brakes off: pucks {off_}")
         self._braked = braked
 
     def _counts(self, now: float | None = None) -> np.ndarray:
@@ -926,34 +937,34 @@ class PuckEmulator(BackgroundService):
     # ------------------------------------------------------------------
     # The pucks' plant (wam_lab.puck_firmware.PuckPlant)
 
-    def position(self, p: Puck, now: float) -> tuple[int, None]:
+    def _position(self, p: Puck, now: float) -> tuple[int, None]:
         if self._sample is None:
             self._sample = self._read_out(self._counts(now))
         return int(self._sample[p.node - 1]), None
 
-    def live_value(self, p: Puck, name: str, now: float) -> int | None:
+    def _live_value(self, p: Puck, name: str, now: float) -> int | None:
         if p.is_safety and name == "PEN":
             return self._pen()
         if not p.is_safety and name == "P":
             return int(self._read_out(self._counts(now))[p.node - 1])
         return None
 
-    def position_requested(self, now: float) -> None:
+    def _position_requested(self, now: float) -> None:
         self._last_position_request = now
         self._answered_at = now
         if self._armed_auto_activate and all(q.ready for q in self._motor_pucks()):
             self._armed_auto_activate = False
             self.pendant_activate()
 
-    def torques_commanded(self, pucks: list[Puck]) -> None:
+    def _torques_commanded(self, pucks: list[Puck]) -> None:
         for p in pucks:
             self._torque_frames.append((self._rx_wire, p.node, p.torque_cmd))
         self._apply_torques()
 
-    def puck_reset(self, p: Puck) -> None:
+    def _puck_reset(self, p: Puck) -> None:
         self._apply_torques()
 
-    def set_property(self, p: Puck, name: str, value: int, now: float) -> bool:
+    def _set_property(self, p: Puck, name: str, value: int, now: float) -> bool:
         if p.is_safety:
             if name == "MODE":
                 self._software_safety_mode(value)
@@ -979,7 +990,7 @@ class PuckEmulator(BackgroundService):
         except ValueError:
             return
         if mode >= cur:
-            self.event(f"software request safety MODE {mode.name} ignored (pendant only)")
+            self._event(f"software request safety MODE {mode.name} ignored (pendant only)")
             return
         if mode == SafetyMode.ESTOP:
             self._fault("OTHER", "software E-stop")
@@ -989,7 +1000,7 @@ class PuckEmulator(BackgroundService):
     def _set_safety_mode(self, mode: SafetyMode, why: str) -> None:
         s = self.pucks[SAFETY_MODULE]
         if s.props["MODE"] != mode:
-            self.event(f"safety MODE {SafetyMode(s.props['MODE']).name} -> {mode.name} ({why})")
+            self._event(f"safety MODE {SafetyMode(s.props['MODE']).name} -> {mode.name} ({why})")
         s.props["MODE"] = int(mode)
         if mode != SafetyMode.ACTIVE:
             for p in self._motor_pucks():

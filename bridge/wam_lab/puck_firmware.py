@@ -21,7 +21,7 @@ power-on properties.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Collection, Iterable, Protocol
+from typing import Callable, Collection, Iterable
 
 from wam_bridge.can_protocol import (STATUS_READY, STATUS_RESET, Frame, Group, PropertyGet, PuckMode,
                                      decode_packed_torques, decode_property, encode_packed_position, encode_set,
@@ -61,30 +61,26 @@ class Puck:
         return {self.props.get("GRPA", 0), self.props.get("GRPB", 0), self.props.get("GRPC", 0)}
 
 
-class PuckPlant(Protocol):
-    """What a puck drives; :class:`PuckFirmware` calls it."""
+@dataclass(frozen=True)
+class PuckPlant:
+    """What a puck drives: the hooks :class:`PuckFirmware` calls, each under
+    the emulator's lock (it calls the firmware under it)."""
 
-    def position(self, puck: Puck, now: float) -> tuple[int, int | None]:
-        """The encoder counts a GET P answers: the motor's, and the joint
-        encoder's where the puck has one (else None)."""
-
-    def live_value(self, puck: Puck, name: str, now: float) -> int | None:
-        """An awake puck's property the plant computes (None: the stored value)."""
-
-    def set_property(self, puck: Puck, name: str, value: int, now: float) -> bool:
-        """A SET to an awake puck; True when the plant took it (nothing is stored)."""
-
-    def position_requested(self, now: float) -> None:
-        """A GET P to the position group reached the awake pucks (the tick's request)."""
-
-    def torques_commanded(self, pucks: list[Puck]) -> None:
-        """A packed torque frame set these pucks' ``torque_cmd``."""
-
-    def puck_reset(self, puck: Puck) -> None:
-        """``puck`` went back to its monitor firmware (unpowered)."""
-
-    def event(self, text: str) -> None:
-        """Something a person debugging the emulator wants to read."""
+    position: Callable[[Puck, float], tuple[int, int | None]]
+    """(puck, now) -> the encoder counts a GET P answers: the motor's, and the
+    joint encoder's where the puck has one (else None)."""
+    live_value: Callable[[Puck, str, float], int | None]
+    """(puck, name, now) -> an awake puck's property the plant computes (None: the stored value)."""
+    set_property: Callable[[Puck, str, int, float], bool]
+    """(puck, name, value, now) -> a SET to an awake puck: True when the plant took it (nothing is stored)."""
+    position_requested: Callable[[float], None]
+    """(now): a puck is answering a GET P to the position group (the tick's request; once per puck)."""
+    torques_commanded: Callable[[list[Puck]], None]
+    """(pucks): a packed torque frame set these pucks' ``torque_cmd``."""
+    puck_reset: Callable[[Puck], None]
+    """(puck): it went back to its monitor firmware (unpowered)."""
+    event: Callable[[str], None]
+    """(text): something a person debugging the emulator wants to read."""
 
 
 class PuckFirmware:

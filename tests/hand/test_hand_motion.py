@@ -101,3 +101,16 @@ def test_a_trapezoid_is_reached_only_once_its_profile_is_over_and_else_times_out
     move.t += 1.0
     assert _end(move, p=50.0, settle_timeout_s=1.0) == "timeout"
     assert _end(move, p=50.0) is None                                   # no timeout: it keeps trying
+
+
+def test_the_bh280s_move_is_reached_only_once_the_finger_is_nearly_still():
+    move = Trapezoid(0.0, 100.0, VMAX, ACCEL, gain=30.0)
+    move.t = move.profile.duration
+    assert _end(move, p=100.0, speed=2000.0, still_speed=1000.0) is None
+    assert _end(move, p=100.0, speed=500.0, still_speed=1000.0) == "reached"
+
+
+def test_a_close_is_closing_whichever_way_it_has_to_go():
+    assert not Trapezoid(100.0, 50.0, VMAX, ACCEL, gain=30.0).closing
+    close = Trapezoid(100.0, 50.0, VMAX, ACCEL, gain=30.0, closing=True)
+    assert _end(close, strain=200, strain_limit=150) == "strain"

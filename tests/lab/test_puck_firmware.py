@@ -10,14 +10,15 @@ from wam_bridge.can_protocol import (STATUS_READY, STATUS_RESET, Frame, Group, P
                                      decode_property, encode_get, encode_packed_torques, encode_set, host_to_group,
                                      host_to_node, reply_id)
 from wam_bridge.property_table import PuckKind, table_for
-from wam_lab.puck_firmware import Puck, PuckFirmware
+from wam_lab.puck_firmware import Puck, PuckFirmware, PuckPlant
 
 MOTOR = table_for(PuckKind.MOTOR, 175)
 MONITOR = table_for(PuckKind.MONITOR, 175)
 
 
 class Plant:
-    """Two motors whose encoders read 1000·node; records what the firmware tells it."""
+    """Two motors whose encoders read 1000·node; records what the firmware
+    tells it. :meth:`hooks` is its PuckPlant."""
 
     def __init__(self) -> None:
         self.events: list[str] = []
@@ -48,6 +49,11 @@ class Plant:
     def event(self, text):
         self.events.append(text)
 
+    def hooks(self) -> PuckPlant:
+        return PuckPlant(position=self.position, live_value=self.live_value, set_property=self.set_property,
+                         position_requested=self.position_requested, torques_commanded=self.torques_commanded,
+                         puck_reset=self.puck_reset, event=self.event)
+
 
 def _pucks(stat=STATUS_READY):
     props = {n: {"VERS": 175, "GRPA": 0, "GRPB": 1, "GRPC": 4, "PIDX": n, "MODE": PuckMode.IDLE, "MT": 100}
@@ -62,7 +68,7 @@ def plant():
 
 @pytest.fixture
 def firmware(plant):
-    return PuckFirmware(_pucks(), plant, monitor_vers=20, wake_time_s=0.5, position_group=Group.WAM,
+    return PuckFirmware(_pucks(), plant.hooks(), monitor_vers=20, wake_time_s=0.5, position_group=Group.WAM,
                         torque_groups=(Group.TORQUE_LOWER,), read_only=("VERS",), max_torque=8191,
                         stuck_in_reset=())
 
@@ -108,7 +114,7 @@ def test_a_set_is_stored_unless_the_plant_takes_it_and_read_only_ones_are_left(f
 
 
 def test_a_puck_wakes_silently_then_answers_its_motor_firmware(plant):
-    fw = PuckFirmware(_pucks(STATUS_RESET), plant, monitor_vers=20, wake_time_s=0.5, position_group=Group.WAM,
+    fw = PuckFirmware(_pucks(STATUS_RESET), plant.hooks(), monitor_vers=20, wake_time_s=0.5, position_group=Group.WAM,
                       torque_groups=None, read_only=(), max_torque=8191, stuck_in_reset=(2,))
     (r,) = fw.receive(msg(host_to_node(1), encode_get(MONITOR.id("VERS"))), 0.0)
     assert decode_property(r.data).value == 20                          # the monitor firmware's version

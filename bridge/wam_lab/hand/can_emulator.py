@@ -28,9 +28,11 @@ What it emulates
   IC/IO (by DS), 16/17 TC/TO (at MCV / MOV until stalled), 18 CLOSE (to CT at
   MCV), 19 M (to DP at MV), 20 OPEN (to OT at MOV). SET M moves to M.
 - **Done test** (§10): while a trapezoidal move or a CMD runs MODE reads 5;
-  when it ends (reached within ``position_tolerance_counts``, stalled for TSTOP
-  ms on an object or a stop, or strain ≥ HSG when HSG ≠ 0 while closing) the
-  puck goes to PID holding the position if HOLD ≠ 0, else IDLE.
+  when it ends (reached: its trapezoid over, within ``position_tolerance_counts``
+  and slower than 1000 counts/s; stalled for TSTOP ms on an object or a stop;
+  or strain ≥ HSG when HSG ≠ 0 while closing: a CLOSE, an IC, or a move to a
+  larger count) the puck goes to PID holding the position if HOLD ≠ 0, else
+  IDLE. The moves are :mod:`wam_lab.hand.motion`'s, which the BH8-262 runs too.
 - **Blocked fingers**: the model winds the drive up against an obstacle; at
   its breakaway torque the TorqueSwitch slips, the inner link (and its
   encoder, JP) stops and the outer link closes on; the strain gauge rises with
@@ -61,7 +63,7 @@ from wam_bridge.hand.bh280 import (ACCEL_ONE, CMD_CLOSE, CMD_HI, CMD_IC, CMD_IO,
 from wam_bridge.hand.protocol import SPREAD
 
 from ..errors import EmulatorError
-from ..puck_firmware import Puck, PuckFirmware
+from ..puck_firmware import Puck, PuckFirmware, PuckPlant
 from ..service import BackgroundService
 from .model import HandModel, KinematicHandConfig, KinematicHandModel
 from .motion import Seek, Trapezoid, outcome
@@ -241,7 +243,10 @@ class CanHandEmulator(BackgroundService):
             puck = Puck(node, self.motor_table, self.monitor_table, props,
                         STATUS_READY if cfg.start_awake else STATUS_RESET)
             self.digits[node] = _Digit(puck, motor, offset, offset / 3.0)
-        self.firmware = PuckFirmware({n: d.puck for n, d in self.digits.items()}, self,
+        plant = PuckPlant(position=self._position, live_value=self._live_value, set_property=self._set_property,
+                          position_requested=lambda now: None, torques_commanded=lambda pucks: None,
+                          puck_reset=self._puck_reset, event=self._event)
+        self.firmware = PuckFirmware({n: d.puck for n, d in self.digits.items()}, plant,
                                      monitor_vers=cfg.monitor_vers, wake_time_s=cfg.wake_time_s,
                                      position_group=HAND_GROUPS[1], torque_groups=None,
                                      read_only=("VERS", "ROLE", "SN", "SG", "JP", "ID"),
@@ -293,7 +298,7 @@ class CanHandEmulator(BackgroundService):
                 frames_rx=self.firmware.frames_rx, frames_tx=self._frames_tx, malformed=self.firmware.malformed,
                 events=tuple(self._events))
 
-    def event(self, text: str) -> None:
+    def _event(self, text: str) -> None:
         self._events.append(f"{self.sim_time:9.4f} {text}")
         log.info("can hand emulator: %s", text)
         if self.config.record is not None:
@@ -371,7 +376,8 @@ class CanHandEmulator(BackgroundService):
         hsg = d.props["HSG"]
         end = outcome(mo, dt=dt, p=st.counts[d.m], stalled=st.stalled[d.m], strain=self._strain(d),
                       strain_limit=hsg if hsg > 0 else None, tstop_s=max(1, d.props["TSTOP"]) / 1000.0,
-                      tolerance=self.config.position_tolerance_counts, spread=d.motor == SPREAD)
+                      tolerance=self.config.position_tolerance_counts, spread=d.motor == SPREAD,
+                      speed=st.velocity[d.m], still_speed=1000.0)
         if end is not None:
             self._end(d, end)
 
@@ -384,7 +390,7 @@ class CanHandEmulator(BackgroundService):
             d.joint_offset = -st.inner_rad[d.m] * self.tx.joint_counts_per_rad() if d.motor != SPREAD else 0.0
             how = "initialized"
         d.last_end = how
-        self.event(f"puck {d.node} {mo.why} ended: {how}")
+        self._event(f"puck {d.node} {mo.why} ended: {how}")
         self._rest(d, mo.target if how == "reached" else None)
 
     def _rest(self, d: _Digit, target: float | None = None) -> None:
@@ -405,12 +411,12 @@ class CanHandEmulator(BackgroundService):
             self._frames_tx += 1
 
     # ------------------------------------------------------------------ the pucks' plant (PuckPlant)
-    def position(self, p: Puck, now: float) -> tuple[int, int | None]:
+    def _position(self, p: Puck, now: float) -> tuple[int, int | None]:
         d = self.digits[p.node]
         joint = self._joint(d) if self.config.joint_encoders and d.motor != SPREAD else None
         return self._reported(d), joint
 
-    def live_value(self, p: Puck, name: str, now: float) -> int | None:
+    def _live_value(self, p: Puck, name: str, now: float) -> int | None:
         d = self.digits[p.node]
         if name == "SG":
             return self._strain(d)
@@ -418,18 +424,12 @@ class CanHandEmulator(BackgroundService):
             return self._joint(d) if d.motor != SPREAD and self.config.joint_encoders else 0
         return None
 
-    def position_requested(self, now: float) -> None:
-        pass
-
-    def torques_commanded(self, pucks: list[Puck]) -> None:
-        pass   # a digit in TORQUE mode drives by its torque_cmd
-
-    def puck_reset(self, p: Puck) -> None:
+    def _puck_reset(self, p: Puck) -> None:
         d = self.digits[p.node]
         d.motion = _Idle()
         d.props["MODE"] = PuckMode.IDLE
 
-    def set_property(self, p: Puck, name: str, value: int, now: float) -> bool:
+    def _set_property(self, p: Puck, name: str, value: int, now: float) -> bool:
         d = self.digits[p.node]
         if name == "MODE":
             self._set_mode(d, value)
@@ -474,7 +474,8 @@ class CanHandEmulator(BackgroundService):
     def _trap(self, d: _Digit, target_reported: float, mv: int, why: str) -> None:
         st = self.model.state()
         d.motion = Trapezoid(st.counts[d.m], target_reported - d.offset, max(1, mv) * 1000.0, self._accel(d),
-                             gain=1.0 / self.config.position_time_constant_s, v0=st.velocity[d.m], why=why)
+                             gain=1.0 / self.config.position_time_constant_s, v0=st.velocity[d.m], why=why,
+                             closing=None if why not in ("CLOSE", "IC") else True)
         d.props["MODE"] = PuckMode.TRAPEZOIDAL
 
     def _seek(self, d: _Digit, direction: float, v: int, why: str) -> None:
@@ -484,7 +485,7 @@ class CanHandEmulator(BackgroundService):
     def _command(self, d: _Digit, cmd: int) -> None:
         pr = d.props
         now = self._reported(d)
-        self.event(f"puck {d.node} CMD {CMD_NAMES.get(cmd, cmd)}")
+        self._event(f"puck {d.node} CMD {CMD_NAMES.get(cmd, cmd)}")
         if cmd == CMD_HI:
             self._seek(d, -1.0, pr["IVEL"], "HI")
         elif cmd == CMD_CLOSE:
@@ -502,7 +503,7 @@ class CanHandEmulator(BackgroundService):
         elif cmd == CMD_TO:
             self._seek(d, -1.0, pr["MOV"], "TO")
         else:
-            self.event(f"puck {d.node}: CMD {cmd} not emulated, ignored")
+            self._event(f"puck {d.node}: CMD {cmd} not emulated, ignored")
 
 
 __all__ = ["CanHandEmulator", "CanHandEmulatorConfig", "CanHandSnapshot", "bh280_model_config"]

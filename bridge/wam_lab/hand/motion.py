@@ -13,8 +13,9 @@ serial firmware (:mod:`.firmware`) and the BH8-280's pucks
 - :class:`Seek`: move at a velocity (ramped at ``accel``) until stalled
   (close/open until stopped, and the search for the stops).
 - :func:`outcome`: how a move ends: on strain while closing, stalled for
-  ``tstop_s``, arrived within ``tolerance`` once the profile is over, or given
-  up ``settle_timeout_s`` after it.
+  ``tstop_s`` (a stall of at least one step), arrived within ``tolerance``
+  once the profile is over (and, for the BH8-280, slower than its
+  ``still_speed``), or given up ``settle_timeout_s`` after it.
 """
 
 from __future__ import annotations
@@ -90,11 +91,11 @@ class Trapezoid:
     kind = "trap"
 
     def __init__(self, p0: float, target: float, vmax: float, accel: float, *, gain: float, v0: float = 0.0,
-                 why: str = "", limit: float = 1.5) -> None:
+                 why: str = "", limit: float = 1.5, closing: bool | None = None) -> None:
         self.profile = TrapezoidProfile(p0, target, vmax, accel, v0)
         self.target = float(target)
         self.gain, self.why = gain, why
-        self.closing = target > p0
+        self.closing = target > p0 if closing is None else closing   # what a strain limit stops
         self._vlim = limit * max(self.profile.vpeak, 1.0)
         self.t = 0.0
         self.stall_t = 0.0
@@ -124,17 +125,20 @@ class Seek:
 
 def outcome(move: Trapezoid | Seek, *, dt: float, p: float, stalled: bool, strain: float,
             strain_limit: float | None, tstop_s: float, tolerance: float, spread: bool,
-            settle_timeout_s: float | None = None) -> str | None:
+            settle_timeout_s: float | None = None, speed: float = 0.0,
+            still_speed: float | None = None) -> str | None:
     """How ``move`` ends after a step of ``dt`` s that left its motor at ``p``
-    (``stalled``, at ``strain``): "strain", "stalled", "reached", "timeout",
-    or None while it goes on. ``strain_limit`` None: no strain stop."""
+    (``stalled``, at ``strain``, moving at ``speed`` counts/s): "strain",
+    "stalled", "reached", "timeout", or None while it goes on.
+    ``strain_limit`` None: no strain stop; ``still_speed``: "reached" also
+    needs the motor slower than this (None: any speed)."""
     move.stall_t = move.stall_t + dt if stalled else 0.0
     if move.closing and not spread and strain_limit is not None and strain >= strain_limit:
         return "strain"
     if stalled and move.stall_t >= max(tstop_s, dt):
         return "stalled"
     if isinstance(move, Trapezoid) and move.t >= move.profile.duration:
-        if abs(p - move.target) <= tolerance:
+        if abs(p - move.target) <= tolerance and (still_speed is None or abs(speed) < still_speed):
             return "reached"
         if settle_timeout_s is not None and move.t >= move.profile.duration + settle_timeout_s:
             return "timeout"
