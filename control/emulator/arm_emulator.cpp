@@ -129,7 +129,7 @@ void ArmEmulator::start(double now) {
 // ------------------------------------------------------------------ frames
 
 bool ArmEmulator::is_position_request(const CanFrame& f) const {
-  return f.id == (0x400u | (w::kNodeHost << 5) | w::kGroupWam) && f.len == 1 && !(f.data[0] & 0x80);
+  return f.id == w::host_to_group(w::kGroupWam) && f.len == 1 && !(f.data[0] & 0x80);
 }
 
 bool ArmEmulator::too_late(double socket_t) const {
@@ -377,7 +377,7 @@ void ArmEmulator::on_set(Puck& p, int name, int32_t v, double now) {
     return;
   }
   if (name == iTORQ_) p.torque_cmd = v;
-  if (name == iMT_) v = std::clamp(v, 0, 8191);
+  if (name == iMT_) v = std::clamp(v, 0, w::kMaxPuckTorque);
   prop(p, name) = v;
   if (name == iMODE_ || name == iMT_ || name == iTORQ_) apply_torques();
 }

@@ -521,6 +521,7 @@ NB_MODULE(_wamctl, m) {
         d["SAFETY_ESTOP"] = wire::kSafetyEstop, d["SAFETY_IDLE"] = wire::kSafetyIdle;
         d["SAFETY_ACTIVE"] = wire::kSafetyActive;
         d["PUCK_IDLE"] = wire::kPuckModeIdle, d["PUCK_TORQUE"] = wire::kPuckModeTorque;
+        d["MAX_PUCK_TORQUE"] = wire::kMaxPuckTorque;
         return d;
       }, "The puck protocol's node, group, STAT and MODE numbers as wire.hpp defines them (for the test that "
          "checks them against wam_bridge.can_protocol).");

@@ -268,8 +268,8 @@ CanFrame encode_packed_torques(uint32_t to_id, int torq_property, const int32_t*
   uint64_t bits = 0;
   for (int i = 0; i < 4; ++i) {
     int32_t v = i < count ? values[i] : 0;
-    if (v > 8191) v = 8191;
-    if (v < -8191) v = -8191;
+    if (v > kMaxPuckTorque) v = kMaxPuckTorque;
+    if (v < -kMaxPuckTorque) v = -kMaxPuckTorque;
     bits |= uint64_t(static_cast<uint32_t>(v) & 0x3FFF) << (42 - 14 * i);
   }
   for (int b = 0; b < 7; ++b) f.data[1 + b] = uint8_t((bits >> (8 * (6 - b))) & 0xFF);

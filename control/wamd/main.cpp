@@ -551,7 +551,7 @@ int main(int argc, char** argv) {
       std::fprintf(stderr, "wamd: WARNING starting away from home (--override-home)\n");
     }
     const double wait_active = std::stod(opt["wait-active"]);
-    for (double waited = 0; host.safety_mode() != 2; waited += 0.02) {
+    for (double waited = 0; host.safety_mode() != w::kSafetyActive; waited += 0.02) {
       if (g_stop) return 0;
       if (waited > wait_active) throw std::runtime_error("the safety module did not become ACTIVE (press Shift+Activate)");
       host.poll_safety_mode();
@@ -667,7 +667,7 @@ int main(int argc, char** argv) {
       rf.dof = uint8_t(n);
       rf.mode = uint8_t(wire_mode(o.mode));
       const bool cart = (o.mode == Mode::kCartesian || o.mode == Mode::kImpedance) && !std::isnan(o.w_des[0]);
-      rf.flags = uint8_t((cart ? 1 : 0) | (host.safety_mode() == 2 ? 4 : 0) | (dfaults & kDfCommandTimeout ? 8 : 0) |
+      rf.flags = uint8_t((cart ? 1 : 0) | (host.safety_mode() == w::kSafetyActive ? 4 : 0) | (dfaults & kDfCommandTimeout ? 8 : 0) |
                          (stale ? 16 : 0));
       rf.block = o.block;
       rf.faults = wire_faults(o.faults, o.warnings, dfaults, overrun_now);
@@ -868,7 +868,7 @@ int main(int argc, char** argv) {
                 rich_on = pr.arg == 1;
                 rich_to = from;
               } else if (kind == w::ParamKind::kClearFaults) {
-                if (host.safety_mode() != 2) ps = {false, "the safety module is not ACTIVE"};
+                if (host.safety_mode() != w::kSafetyActive) ps = {false, "the safety module is not ACTIVE"};
                 else if (can_miss_run > 0) ps = {false, "CAN position replies are missing"};
                 else if (need_reinit) ps = {false, "the pucks need re-initialising: press Shift+Idle"};
                 // a lost bus or an E-stop is the recovery's to end (it checks the encoders against the
@@ -1048,7 +1048,7 @@ int main(int argc, char** argv) {
         last_accepted = next;
       }
       if ((cnt.ticks % 50) == 0) host.poll_safety_mode();  // as OWD: poll the safety module every 50 cycles
-      if (host.safety_mode() == 0 && !(dfaults & kDfEstop)) {
+      if (host.safety_mode() == w::kSafetyEstop && !(dfaults & kDfEstop)) {
         dfaults |= kDfEstop;
         need_reinit = true;
         std::fprintf(stderr, "wamd: FAULT safety module in E-STOP: torque output stopped\n");
@@ -1058,8 +1058,8 @@ int main(int argc, char** argv) {
       // operator's Shift+Idle lets wamd re-initialise the pucks, Shift+Activate
       // resumes from where the arm is
       if (dfaults & (kDfCanLost | kDfEstop)) {
-        if ((cnt.ticks % 50) == 25 && host.safety_mode() == 2) host.request_idle();
-        if (need_reinit && host.safety_mode() == 1 && diff_ns(now, last_reinit) > 500000000L) {
+        if ((cnt.ticks % 50) == 25 && host.safety_mode() == w::kSafetyActive) host.request_idle();
+        if (need_reinit && host.safety_mode() == w::kSafetyIdle && diff_ns(now, last_reinit) > 500000000L) {
           last_reinit = now;
           try {
             host.start(opt["zero"] == "1");
@@ -1078,7 +1078,7 @@ int main(int argc, char** argv) {
           gap = true;
           continue;  // the bus was busy with the start-up: a fresh tick
         }
-        if (!need_reinit && complete && host.safety_mode() == 2) {
+        if (!need_reinit && complete && host.safety_mode() == w::kSafetyActive) {
           // a hold is clamped into the limits: at a position the encoders put
           // outside them it would drive the arm by the difference
           int outside = -1;

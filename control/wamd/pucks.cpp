@@ -194,7 +194,7 @@ bool PuckHost::collect_positions(int budget_us, VecN& q) {
 void PuckHost::send_torques(const VecN& tau) {
   VecN puck = j2pt_ * tau;
   int32_t v[7];
-  for (int i = 0; i < n_; ++i) v[i] = int32_t(std::floor(std::clamp(puck[i], -8191.0, 8191.0)));
+  for (int i = 0; i < n_; ++i) v[i] = int32_t(std::floor(std::clamp(puck[i], -double(w::kMaxPuckTorque), double(w::kMaxPuckTorque))));
   bus_.send(w::encode_packed_torques(w::host_to_group(w::kGroupTorqueLower), torq_id_, v, std::min(n_, 4)));
   if (n_ > 4) bus_.send(w::encode_packed_torques(w::host_to_group(w::kGroupTorqueUpper), torq_id_, v + 4, n_ - 4));
 }
@@ -202,7 +202,7 @@ void PuckHost::send_torques(const VecN& tau) {
 void PuckHost::send_zero_torques() { send_torques(VecN::Zero(n_)); }
 
 void PuckHost::request_idle() {
-  if (mode_id_ >= 0) set(w::host_to_node(w::kNodeSafety), mode_id_, 1, 16);
+  if (mode_id_ >= 0) set(w::host_to_node(w::kNodeSafety), mode_id_, w::kSafetyIdle, 16);
 }
 void PuckHost::poll_safety_mode() {
   if (mode_id_ >= 0) bus_.send(w::encode_get(w::host_to_node(w::kNodeSafety), mode_id_));

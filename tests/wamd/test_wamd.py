@@ -74,6 +74,7 @@ def test_cxx_puck_numbers_are_the_python_codecs():
     assert (n["STATUS_RESET"], n["STATUS_READY"]) == (cp.STATUS_RESET, cp.STATUS_READY)
     assert (n["SAFETY_ESTOP"], n["SAFETY_IDLE"], n["SAFETY_ACTIVE"]) == tuple(cp.SafetyMode)
     assert (n["PUCK_IDLE"], n["PUCK_TORQUE"]) == (cp.PuckMode.IDLE, cp.PuckMode.TORQUE)
+    assert n["MAX_PUCK_TORQUE"] == cp.MAX_PUCK_TORQUE
 
 
 def test_cxx_cannelloni_decoder_matches_the_python_encoder():

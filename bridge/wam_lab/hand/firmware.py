@@ -1,5 +1,6 @@
-"""Emulated BH8-262 firmware: the supervisory command interpreter, the
-trapezoidal move generator and the real-time LOOP, over a :class:`HandModel`.
+"""Emulated BH8-262 firmware: the supervisory command interpreter, its moves
+(:mod:`.motion`'s, which the BH8-280's pucks run too) and the real-time LOOP,
+over a :class:`HandModel`.
 
 This is a byte-in / byte-out state machine with its own simulated clock and no
 I/O: :class:`~wam_lab.hand.emulator.HandEmulator` puts it on a

@@ -144,6 +144,7 @@ enum PuckGroup : int {
 inline constexpr int kStatReset = 0, kStatReady = 2;                        // STAT
 inline constexpr int kSafetyEstop = 0, kSafetyIdle = 1, kSafetyActive = 2;  // the safety module's MODE
 inline constexpr int kPuckModeIdle = 0, kPuckModeTorque = 2;                // a motor puck's MODE
+inline constexpr int kMaxPuckTorque = 8191;  // a packed torque slot's (14-bit) and MT's limit [puck units]
 
 inline constexpr uint32_t kGroupFlag = 0x400;
 inline uint32_t host_to_node(int node) { return static_cast<uint32_t>(node) & 0x1F; }
@@ -161,7 +162,7 @@ bool decode_property(const CanFrame& f, int& property, int32_t& value);
 // A packed 22-bit position reply (first value).
 bool decode_packed_position(const CanFrame& f, int32_t& counts);
 CanFrame encode_packed_position(int property, int32_t counts);
-// Packed torques for up to four pucks (values clamped to ±8191).
+// Packed torques for up to four pucks (values clamped to ±kMaxPuckTorque).
 CanFrame encode_packed_torques(uint32_t to_id, int torq_property, const int32_t* values, int count);
 // The four signed 14-bit slots of a packed torque frame (8 bytes, SET bit set): true with
 // the TORQ property id and the slots when `f` is one (the puck's side of the above).
