@@ -1,11 +1,16 @@
 """An emulator of the WAM's pucks and safety module on any python-can bus,
 backed by the MuJoCo arm stepping in real time.
 
-This docstring specifies two emulators: this Python one, which the emulated
-lab runs on its shared scene (``physics=``, below), and its compiled twin
-``wamemu`` (``control/emulator/``, :mod:`wam_lab.compiled_emulator`), which
-``EmulatedWamd`` and the wamd tests run: same behaviour, from the same
-configuration and property tables, without an interpreter in the tick.
+This docstring specifies two emulators: this Python one and its compiled
+twin ``wamemu`` (``control/emulator/``, :mod:`wam_lab.compiled_emulator`),
+which ``EmulatedWamd``, the emulated lab and the wamd tests run by default:
+same behaviour, from the same configuration and property tables, without an
+interpreter in the tick. This one stays for what the compiled one does not
+do: any python-can bus (``wam emulate-pucks`` without ``--compiled``; one bus
+shared with the CAN hand's emulator, as ``tests/hand/test_hand_can.py``
+does), a ``record`` hook, a test's own clock (``clock=``), and the
+emulated lab on ``compiled_pucks=False`` (its scene shared through
+``physics=``, below).
 
 It is the hardware's stand-in, not a mock of the host: it speaks the Barrett
 puck protocol (``can_protocol``) over a real transport (the cannelloni UDP
