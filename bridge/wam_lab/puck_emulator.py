@@ -924,8 +924,7 @@ class PuckEmulator(BackgroundService):
         request leave together (one datagram where the bus batches)."""
         stalled = self._faults.stalled() if self._faults.active else ()
         unheard = self.firmware.unheard
-        self._sample = None     # every puck answering this request reads the same instant
-        try:
+        try:   # every puck answering this request reads the same instant (_position's sample)
             replies = self.firmware.receive(msg, now, deaf=stalled)
         finally:
             self._sample = None
@@ -950,8 +949,6 @@ class PuckEmulator(BackgroundService):
     def _live_value(self, p: Puck, name: str, now: float) -> int | None:
         if p.is_safety and name == "PEN":
             return self._pen()
-        if not p.is_safety and name == "P":
-            return int(self._read_out(self._counts(now))[p.node - 1])
         return None
 
     def _position_requested(self, now: float) -> None:

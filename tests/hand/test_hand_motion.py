@@ -66,7 +66,7 @@ def test_a_blocked_follower_is_limited_to_one_and_a_half_times_its_peak():
 
 def test_a_seek_ramps_to_its_speed():
     s = Seek(-1.0, 1000.0, 1e5)
-    assert [s.velocity(0.004) for _ in range(3)] == [-400.0, -800.0, -1000.0] and not s.closing
+    assert [s.velocity(0.004, 0.0) for _ in range(3)] == [-400.0, -800.0, -1000.0] and not s.closing
 
 
 def _end(move, **kw):

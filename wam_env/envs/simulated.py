@@ -226,11 +226,10 @@ class WAMSimEnv(WAMEnv):
         return None
 
     def step(self, action):
-        pending = self._begin_step(action)
-        p = pending
+        p = self._begin_step(action)
         run = wamctl.sim.run_frames(self.controller, self.arm.plant, p.ticks_per_frame, p.frames, p.frame_dt,
                                     self.hand_servo, p.object_qpos)
-        return self._end_step(pending, run)
+        return self._end_step(p, run)
 
     def _begin_step(self, action) -> PendingStep:
         """The step up to its physics: the action checked, faults cleared,

@@ -363,9 +363,7 @@ class CanHandEmulator(BackgroundService):
                 return 0.0, self._mt(d)
             limit = min(abs(t) / cfg.full_torque_units, self._mt(d))
             return math.copysign(cfg.torque_mode_counts_per_s, t), limit
-        if isinstance(mo, Seek):
-            return mo.velocity(dt), self._mt(d)
-        if isinstance(mo, Trapezoid):
+        if isinstance(mo, (Trapezoid, Seek)):
             return mo.velocity(dt, p), self._mt(d)
         raise AssertionError(mo)
 

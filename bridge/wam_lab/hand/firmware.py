@@ -161,7 +161,7 @@ class _Move(_Controller):
         if self.done:
             return 0.0
         mv, fw = self.move, self.fw
-        v = mv.velocity(dt, p) if isinstance(mv, Trapezoid) else mv.velocity(dt)
+        v = mv.velocity(dt, p)
         props = fw.motor_props[self.m]
         end = outcome(mv, dt=dt, p=p, stalled=stalled, strain=strain, strain_limit=props["HSG"],
                       tstop_s=props["TSTOP"] / 1000.0, tolerance=fw.config.position_tolerance_counts,

@@ -118,7 +118,8 @@ class Seek:
         self.v = 0.0
         self.stall_t = 0.0
 
-    def velocity(self, dt: float) -> float:
+    def velocity(self, dt: float, p: float) -> float:
+        """The velocity (counts/s) for the next ``dt`` s (``p``, the position, does not matter)."""
         self.v = min(self.vmax, self.v + self.accel * dt)
         return self.direction * self.v
 
