@@ -4,6 +4,7 @@
     .venv/bin/python scripts/train.py --env WAMGrasp-v0 --algo sac --env-kwargs '{"reward_type": "dense"}'
     .venv/bin/python scripts/train.py --env WAMGrasp-v0 --algo ppo --num-envs 4   # 4 worlds, batched
     .venv/bin/python scripts/train.py --env WAMGrasp-v0 --her --demos 100   # SAC + HER from scripted demonstrations
+    .venv/bin/python scripts/train.py --env WAMGrasp-v0 --her --demos 100 --bc-weight 1   # and Q-filtered cloning
     .venv/bin/python scripts/train.py --env WAMReach-v0 --ray-tune 8        # a Ray Tune sweep of 8 trainings
 
 Writes into --out (default runs/<env>-<algo>-<seed>): checkpoints
@@ -78,6 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--demos", type=int, default=0,
                     help="SAC: scripted-grasp episodes put into the replay buffer before learning (grasp task) "
                          "(default: 0)")
+    ap.add_argument("--bc-weight", type=float, default=0.0,
+                    help="SAC with --demos: the weight of a Q-filtered behaviour-cloning loss on the successful "
+                         "demonstrations beside the actor's own (wam_env.demo_bc; Nair et al. 2018) "
+                         "(default: 0, none)")
     ap.add_argument("--learning-rate", type=float, default=None,
                     help="(default: 1e-3 for SAC, 3e-4 for PPO)")
     ap.add_argument("--gamma", type=float, default=None, help="discount (default: 0.95 for SAC, 0.98 for PPO)")
@@ -156,16 +161,23 @@ def train(ap: argparse.ArgumentParser, args: argparse.Namespace, on_evaluation=N
                     batch_size=256, gae_lambda=0.95, gamma=0.98 if args.gamma is None else args.gamma, ent_coef=0.0,
                     learning_rate=3e-4 if args.learning_rate is None else args.learning_rate)
     model.set_logger(configure(str(out), ["csv"]))
-    demo_stats = None
+    demo_stats, callbacks = None, []
+    if args.bc_weight < 0 or (args.bc_weight and not args.demos):
+        ap.error(f"argument --bc-weight: a weight >= 0, with --demos N > 0; got {args.bc_weight}"
+                 f"{'' if args.demos else ' and no --demos'}")
     if args.demos:
         if args.algo != "sac" or "Grasp" not in args.env:
             ap.error("--demos needs --algo sac on a grasp task (the demonstrations are scripted grasps)")
-        from wam_env.demonstrations import add_scripted_demonstrations
+        from wam_env.demonstrations import DemoSet, add_scripted_demonstrations
         # as many worlds as the model has environments, with the training environment's arguments
         demo_env = gym.make(args.env, **env_kwargs) if args.num_envs == 1 else \
             BatchedVecEnv.make(args.env, args.num_envs, env_kwargs=env_kwargs)
-        demo_stats = add_scripted_demonstrations(model, demo_env, args.demos)
+        kept = DemoSet()
+        demo_stats = add_scripted_demonstrations(model, demo_env, args.demos, keep=kept)
         demo_env.close()
+        if args.bc_weight:
+            from wam_env.demo_bc import QFilteredBC
+            callbacks.append(QFilteredBC(kept, weight=args.bc_weight, seed=args.seed))
 
     start = time.monotonic()
     log_path = out / "evaluations.jsonl"
@@ -213,7 +225,7 @@ def train(ap: argparse.ArgumentParser, args: argparse.Namespace, on_evaluation=N
 
     ckpt = CheckpointCallback(save_freq=max(1, args.checkpoint_every // args.num_envs),
                               save_path=str(out / "checkpoints"), name_prefix="model")
-    model.learn(total_timesteps=args.timesteps, callback=CallbackList([ckpt, Progress()]))
+    model.learn(total_timesteps=args.timesteps, callback=CallbackList([ckpt, *callbacks, Progress()]))
     model.save(out / "model")
     venv.close()
     eval_env.close()
