@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -97,6 +98,13 @@ def main(argv: list[str] | None = None) -> int:
     args = quick(ap.parse_args(argv), timesteps=400, learning_starts=100, eval_every=200, eval_episodes=2,
                  checkpoint_every=200, demos=2)
     make_env(ap, args.env, args.env_kwargs).close()     # a bad id or keyword: one line, before any work
+    if args.demos and (args.algo != "sac" or "Grasp" not in args.env):
+        ap.error("--demos needs --algo sac on a grasp task (the demonstrations are scripted grasps)")
+    if not (math.isfinite(args.bc_weight) and args.bc_weight >= 0):
+        ap.error(f"argument --bc-weight: must be a finite number >= 0, got {args.bc_weight}")
+    if args.bc_weight and not args.demos:
+        ap.error(f"argument --bc-weight: a weight > 0 ({args.bc_weight}) needs --demos N > 0, the demonstrations "
+                 "it clones")
     if args.ray_tune:
         return tune_sweep(ap, args)
     print(json.dumps(train(ap, args)))
@@ -162,12 +170,7 @@ def train(ap: argparse.ArgumentParser, args: argparse.Namespace, on_evaluation=N
                     learning_rate=3e-4 if args.learning_rate is None else args.learning_rate)
     model.set_logger(configure(str(out), ["csv"]))
     demo_stats, callbacks = None, []
-    if args.bc_weight < 0 or (args.bc_weight and not args.demos):
-        ap.error(f"argument --bc-weight: a weight >= 0, with --demos N > 0; got {args.bc_weight}"
-                 f"{'' if args.demos else ' and no --demos'}")
     if args.demos:
-        if args.algo != "sac" or "Grasp" not in args.env:
-            ap.error("--demos needs --algo sac on a grasp task (the demonstrations are scripted grasps)")
         from wam_env.demonstrations import DemoSet, add_scripted_demonstrations
         # as many worlds as the model has environments, with the training environment's arguments
         demo_env = gym.make(args.env, **env_kwargs) if args.num_envs == 1 else \
@@ -175,6 +178,9 @@ def train(ap: argparse.ArgumentParser, args: argparse.Namespace, on_evaluation=N
         kept = DemoSet()
         demo_stats = add_scripted_demonstrations(model, demo_env, args.demos, keep=kept)
         demo_env.close()
+        if args.bc_weight and not len(kept):
+            ap.error(f"argument --bc-weight: none of the {args.demos} scripted demonstrations succeeded; "
+                     "nothing to clone (run more with --demos)")
         if args.bc_weight:
             from wam_env.demo_bc import QFilteredBC
             callbacks.append(QFilteredBC(kept, weight=args.bc_weight, seed=args.seed))

@@ -16,10 +16,15 @@ evaluation runs; Q is the smaller of SAC's two critics.
 
 :class:`QFilteredBC` adds it as a callback: after each rollout, once learning
 has started, as many actor steps on a batch of demonstrations as SAC takes
-gradient steps. The model stays a plain SAC (saved and loaded as one).
+gradient steps. Each is a step of its own on the actor's optimizer (the
+paper takes one step on the summed loss): SAC's ``train`` stays untouched,
+and the model stays a plain SAC (saved and loaded as one). Adam scales each
+step, so λ weighs the two pulls only roughly.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import torch as th
@@ -46,14 +51,15 @@ class QFilteredBC(BaseCallback):
     def __init__(self, demos: DemoSet, weight: float = 1.0, batch_size: int = 128, seed: int = 0,
                  verbose: int = 0) -> None:
         super().__init__(verbose)
-        if weight <= 0:
-            raise ValueError(f"QFilteredBC: weight must be > 0, got {weight}")
+        if not (math.isfinite(weight) and weight > 0):
+            raise ValueError(f"QFilteredBC: weight must be a finite number > 0, got {weight}")
         self.demos = demos
         self.weight = weight
         self.batch_size = batch_size
         self.rng = np.random.default_rng(seed)
         self.steps = 0
         self.kept_fraction: float | None = None      # the last step's filter, for the log and the tests
+        self._collected = 0                           # transitions of the rollout now ending
 
     def _on_training_start(self) -> None:
         obs, actions = self.demos.arrays()
@@ -62,14 +68,19 @@ class QFilteredBC(BaseCallback):
         # the actor's scale: SB3 squashes to [-1, 1] and rescales to the action space
         self._actions = th.as_tensor(self.model.policy.scale_action(actions), dtype=th.float32, device=device)
 
+    def _on_rollout_start(self) -> None:
+        self._collected = 0
+
     def _on_step(self) -> bool:
+        self._collected += self.model.n_envs
         return True
 
     def _on_rollout_end(self) -> None:
         model = self.model
         if model.num_timesteps <= model.learning_starts:
             return
-        for _ in range(max(1, model.gradient_steps)):
+        # SAC's own count (OffPolicyAlgorithm.learn): -1 is one step per transition collected
+        for _ in range(self._collected if model.gradient_steps < 0 else model.gradient_steps):
             self.step()
 
     def step(self) -> float:

@@ -42,8 +42,9 @@ def model_and_demos():
                 learning_starts=10, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0, device="cpu")
     model.set_logger(configure(None, []))       # what learn() sets up; the cloning step logs its loss there
     kept = DemoSet()
-    stats = add_scripted_demonstrations(model, gym.make("WAMGrasp-v0", objects="box"), 2, seed=0, progress=False,
-                                        keep=kept)
+    demo_env = gym.make("WAMGrasp-v0", objects="box")
+    stats = add_scripted_demonstrations(model, demo_env, 2, seed=0, progress=False, keep=kept)
+    demo_env.close()
     yield model, kept, stats
     env.close()
 
@@ -59,11 +60,44 @@ def test_the_demo_set_keeps_the_successful_episodes_pairs_as_the_buffer_holds_th
     np.testing.assert_allclose(buf.observations["observation"][:len(kept), 0], obs["observation"], atol=1e-5)
 
 
-def test_an_empty_demo_set_says_so():
+def test_several_worlds_keep_their_successful_episodes_pairs_column_by_column():
+    from stable_baselines3 import SAC, HerReplayBuffer
+
+    from wam_env.sb3 import BatchedVecEnv
+    venv = BatchedVecEnv.make("WAMGrasp-v0", 2, seed=0, env_kwargs={"objects": "box"})
+    model = SAC("MultiInputPolicy", venv, replay_buffer_class=HerReplayBuffer,
+                replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future"),
+                learning_starts=10, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0, device="cpu")
+    demos = BatchedVecEnv.make("WAMGrasp-v0", 2, env_kwargs={"objects": "box"})
+    kept = DemoSet()
+    stats = add_scripted_demonstrations(model, demos, 3, seed=0, progress=False, keep=kept)
+    demos.close()
+    venv.close()
+    buf = model.replay_buffer
+    # the kept pairs are the buffer's ended successful episodes, world by world, each step's own observation
+    ends = np.argwhere(buf.dones[:buf.pos].astype(bool) & ~buf.timeouts[:buf.pos].astype(bool))
+    rows = []
+    for col in (0, 1):
+        start = 0
+        for end in sorted(e for e, c in ends if c == col):
+            if buf.rewards[end, col] == 0.0:                        # the sparse reward's success
+                rows += [(t, col) for t in range(start, end + 1)]
+            start = end + 1
+    assert stats.successes >= 3 and len(kept) == len(rows)
+    obs, actions = kept.arrays()
+    want_actions = np.array([buf.actions[t, c] for t, c in rows])
+    want_obs = np.array([buf.observations["observation"][t, c] for t, c in rows])
+    order = lambda a: np.lexsort(np.round(a, 5).T)                  # noqa: E731  (worlds end in any order)
+    np.testing.assert_allclose(actions[order(actions)], want_actions[order(want_actions)], atol=1e-6)
+    np.testing.assert_allclose(obs["observation"][order(obs["observation"])], want_obs[order(want_obs)], atol=1e-5)
+
+
+def test_an_empty_demo_set_or_a_weight_that_is_no_number_says_so():
     with pytest.raises(ValueError, match="no demonstration succeeded"):
         DemoSet().arrays()
-    with pytest.raises(ValueError, match="weight must be > 0"):
-        QFilteredBC(DemoSet(), weight=0.0)
+    for w in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="weight must be a finite number > 0"):
+            QFilteredBC(DemoSet(), weight=w)
 
 
 def test_cloning_steps_pull_the_mean_action_towards_the_demonstrations(model_and_demos):
@@ -79,15 +113,32 @@ def test_cloning_steps_pull_the_mean_action_towards_the_demonstrations(model_and
 
     before = mse()
     losses = [bc.step() for _ in range(300)]
-    assert bc.steps == 300 and 0.0 <= bc.kept_fraction <= 1.0
+    assert bc.steps == 300 and 0.0 < bc.kept_fraction < 1.0
     # the critic (untrained, fixed here) keeps some rows and drops others; the kept ones are cloned
     assert mse() < 0.8 * before
     assert np.mean(losses[-20:]) < np.mean(losses[:20])
 
 
-def test_train_refuses_a_cloning_weight_without_demonstrations():
-    r = subprocess.run([sys.executable, str(ROOT / "scripts/train.py"), "--env", "WAMGrasp-v0", "--bc-weight", "1"],
-                       capture_output=True, text=True, timeout=120)
+def test_sac_and_the_cloning_take_as_many_steps_per_rollout(model_and_demos):
+    _, kept, _ = model_and_demos
+    from stable_baselines3 import SAC
+    env = gym.make("WAMGrasp-v0", objects="box")
+    for gradient_steps in (-1, 2):                                  # -1: one per transition collected
+        model = SAC("MultiInputPolicy", env, learning_starts=8, batch_size=16, train_freq=4,
+                    gradient_steps=gradient_steps, policy_kwargs=dict(net_arch=[16]), seed=0, device="cpu")
+        bc = QFilteredBC(kept, batch_size=16)
+        model.learn(total_timesteps=24, callback=bc)
+        assert model._n_updates > 0 and bc.steps == model._n_updates
+    env.close()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--bc-weight", "1"], "argument --bc-weight: a weight > 0 (1.0) needs --demos N > 0, the demonstrations it clones"),
+    (["--demos", "2", "--bc-weight", "nan"], "argument --bc-weight: must be a finite number >= 0, got nan"),
+])
+def test_train_refuses_a_cloning_weight_it_cannot_use_before_any_work(tmp_path, args, message):
+    r = subprocess.run([sys.executable, str(ROOT / "scripts/train.py"), "--env", "WAMGrasp-v0", "--her",
+                        "--out", str(tmp_path / "run"), *args], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2
-    assert r.stderr.strip().splitlines()[-1].endswith(
-        "argument --bc-weight: a weight >= 0, with --demos N > 0; got 1.0 and no --demos (see train.py --help)")
+    assert r.stderr.strip().splitlines()[-1].endswith(f"{message} (see train.py --help)")
+    assert not (tmp_path / "run").exists()                          # refused before the run directory
