@@ -234,14 +234,15 @@ def test_sac_with_her_trains_on_four_worlds_filling_one_buffer_column_each():
 def test_scripted_demonstrations_fill_a_two_world_her_buffer_episode_by_episode():
     from stable_baselines3 import SAC, HerReplayBuffer
 
-    from wam_env.demonstrations import add_scripted_demonstrations
+    from wam_env.demonstrations import DemoSet, add_scripted_demonstrations
     from wam_env.sb3 import BatchedVecEnv
     venv = BatchedVecEnv.make("WAMGrasp-v0", 2, seed=0, env_kwargs={"objects": "box"})
     model = SAC("MultiInputPolicy", venv, replay_buffer_class=HerReplayBuffer,
                 replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future"),
                 learning_starts=10, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0, device="cpu")
     demos = BatchedVecEnv.make("WAMGrasp-v0", 2, env_kwargs={"objects": "box"})
-    stats = add_scripted_demonstrations(model, demos, 3, seed=0, progress=False)
+    kept = DemoSet()
+    stats = add_scripted_demonstrations(model, demos, 3, seed=0, progress=False, keep=kept)
     buf = model.replay_buffer
     assert stats.episodes >= 3 and stats.successes == stats.episodes and stats.transitions == 2 * buf.pos
     # every stored transition belongs to a closed episode (the one still running was cut as a time-out)
@@ -249,6 +250,16 @@ def test_scripted_demonstrations_fill_a_two_world_her_buffer_episode_by_episode(
     # each world's column holds its own successes: the sparse reward 0 ends them
     ends = np.argwhere(buf.dones[:buf.pos].astype(bool) & ~buf.timeouts[:buf.pos].astype(bool))
     assert len(ends) >= 3 and (buf.rewards[ends[:, 0], ends[:, 1]] == 0.0).all()
+    # the pairs kept for cloning are those ended episodes' steps, each with its own observation
+    rows = [(t, c) for c in (0, 1) for t in range(int(ends[ends[:, 1] == c, 0].max()) + 1)
+            if (ends[:, 1] == c).any()]
+    obs, actions = kept.arrays()
+    assert len(kept) == len(rows)
+    order = lambda a: np.lexsort(np.round(a, 5).T)                  # noqa: E731  (the worlds end in any order)
+    want_a = np.array([buf.actions[t, c] for t, c in rows])
+    want_o = np.array([buf.observations["observation"][t, c] for t, c in rows])
+    np.testing.assert_allclose(actions[order(actions)], want_a[order(want_a)], atol=1e-6)
+    np.testing.assert_allclose(obs["observation"][order(obs["observation"])], want_o[order(want_o)], atol=1e-5)
     model.learn(total_timesteps=40)
     assert model.num_timesteps >= 40
     demos.close()

@@ -60,38 +60,6 @@ def test_the_demo_set_keeps_the_successful_episodes_pairs_as_the_buffer_holds_th
     np.testing.assert_allclose(buf.observations["observation"][:len(kept), 0], obs["observation"], atol=1e-5)
 
 
-def test_several_worlds_keep_their_successful_episodes_pairs_column_by_column():
-    from stable_baselines3 import SAC, HerReplayBuffer
-
-    from wam_env.sb3 import BatchedVecEnv
-    venv = BatchedVecEnv.make("WAMGrasp-v0", 2, seed=0, env_kwargs={"objects": "box"})
-    model = SAC("MultiInputPolicy", venv, replay_buffer_class=HerReplayBuffer,
-                replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future"),
-                learning_starts=10, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0, device="cpu")
-    demos = BatchedVecEnv.make("WAMGrasp-v0", 2, env_kwargs={"objects": "box"})
-    kept = DemoSet()
-    stats = add_scripted_demonstrations(model, demos, 3, seed=0, progress=False, keep=kept)
-    demos.close()
-    venv.close()
-    buf = model.replay_buffer
-    # the kept pairs are the buffer's ended successful episodes, world by world, each step's own observation
-    ends = np.argwhere(buf.dones[:buf.pos].astype(bool) & ~buf.timeouts[:buf.pos].astype(bool))
-    rows = []
-    for col in (0, 1):
-        start = 0
-        for end in sorted(e for e, c in ends if c == col):
-            if buf.rewards[end, col] == 0.0:                        # the sparse reward's success
-                rows += [(t, col) for t in range(start, end + 1)]
-            start = end + 1
-    assert stats.successes >= 3 and len(kept) == len(rows)
-    obs, actions = kept.arrays()
-    want_actions = np.array([buf.actions[t, c] for t, c in rows])
-    want_obs = np.array([buf.observations["observation"][t, c] for t, c in rows])
-    order = lambda a: np.lexsort(np.round(a, 5).T)                  # noqa: E731  (worlds end in any order)
-    np.testing.assert_allclose(actions[order(actions)], want_actions[order(want_actions)], atol=1e-6)
-    np.testing.assert_allclose(obs["observation"][order(obs["observation"])], want_obs[order(want_obs)], atol=1e-5)
-
-
 def test_an_empty_demo_set_or_a_weight_that_is_no_number_says_so():
     with pytest.raises(ValueError, match="no demonstration succeeded"):
         DemoSet().arrays()
