@@ -178,10 +178,10 @@ def train(ap: argparse.ArgumentParser, args: argparse.Namespace, on_evaluation=N
         kept = DemoSet()
         demo_stats = add_scripted_demonstrations(model, demo_env, args.demos, keep=kept)
         demo_env.close()
-        if args.bc_weight and not len(kept):
-            ap.error(f"argument --bc-weight: none of the {args.demos} scripted demonstrations succeeded; "
-                     "nothing to clone (run more with --demos)")
         if args.bc_weight:
+            if not len(kept):
+                ap.error(f"argument --bc-weight: none of the {args.demos} scripted demonstrations succeeded; "
+                         "nothing to clone (run more with --demos)")
             from wam_env.demo_bc import QFilteredBC
             callbacks.append(QFilteredBC(kept, weight=args.bc_weight, seed=args.seed))
 

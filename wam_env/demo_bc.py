@@ -98,7 +98,7 @@ class QFilteredBC(BaseCallback):
         loss.backward()
         actor.optimizer.step()
         self.steps += 1
-        self.kept_fraction = keep.mean().item()
-        self.logger.record("train/bc_loss", loss.item())
+        self.kept_fraction, value = keep.mean().item(), loss.item()
+        self.logger.record("train/bc_loss", value)
         self.logger.record("train/bc_kept", self.kept_fraction)
-        return loss.item()
+        return value

@@ -136,7 +136,7 @@ def add_parallel_demonstrations(model, venv: Any, episodes: int, seed: int = 1_0
     for p, info in zip(policies, infos):
         p.reset(info)
     stats = DemoStats()
-    running: list[list] = [[] for _ in range(n)]     # each world's episode so far, for keep
+    running: list[list] = [[] for _ in range(n)]     # each world's episode so far, if keep is given
     bar = None
     if progress:
         from tqdm import tqdm
@@ -152,8 +152,9 @@ def add_parallel_demonstrations(model, venv: Any, episodes: int, seed: int = 1_0
         # SB3's own step info: TimeLimit.truncated is in it, for the buffer to bootstrap a time-out
         buf.add(obs, stored_next, actions, rewards, dones, [_light(inf) for inf in step_infos])
         stats.transitions += n
-        for i in range(n):
-            running[i].append(({k: np.array(v[i]) for k, v in obs.items()}, actions[i].copy()))  # the env reuses obs
+        if keep is not None:      # copies, not views into the batch: a vector env may reuse its arrays
+            for i in range(n):
+                running[i].append(({k: np.array(v[i]) for k, v in obs.items()}, actions[i].copy()))
         infos = list(step_infos)
         for i in np.flatnonzero(dones):
             ok = bool(step_infos[i].get("is_success", False))
