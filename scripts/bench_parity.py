@@ -27,8 +27,8 @@ difference (forward kinematics of those joints). The grasp's agreement of
 WAMGrasp-v0 and WAMGraspReal-v0 is ``wam db resim`` on recorded real-path
 episodes (README): a twin whose recorded actions run out before its episode
 ends is an abort, counted as not a success. The CAN misses are wamd's own
-count at a hold (its overruns, whose deadlines send no request at all, beside
-them); the latency is ``bench_latency.py``'s. Both are measured for the compiled
+count at a hold (its overruns, whose deadlines send no request at all, and
+the misses at ticks wamd itself asked late, beside them); the latency is ``bench_latency.py``'s. Both are measured for the compiled
 emulator (ours) and the Python one (the peer) side by side.
 
 Run: .venv/bin/python scripts/bench_parity.py [--plot parity.png]   (last line: one JSON object)
@@ -117,7 +117,9 @@ def sim_arm(latency: bool) -> SimulatedArm:
 def can_misses(rate: float, seconds: float, busy: int = 0, emulator: str = "compiled") -> dict[str, float]:
     """wamd holding the emulated arm for ``seconds`` at ``rate``, with ``busy``
     processes spinning beside it: the share of ticks with a position reply
-    missing (wamd's own count)."""
+    missing (wamd's own count), and the share of them at ticks where wamd
+    itself asked with under a quarter period left for the replies (it woke
+    or ran late: the host's, whatever answers)."""
     cfg = EmulatedWamdConfig(emulator_kind=emulator)
     cfg.wamd = dataclasses.replace(cfg.wamd, rate_hz=rate, can_timeout_ticks=int(0.5 * rate))
     spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(busy)]
@@ -132,9 +134,11 @@ def can_misses(rate: float, seconds: float, busy: int = 0, emulator: str = "comp
             p.kill()
             p.wait()
     ticks = last["ticks"] - first["ticks"]
-    return {"ticks": ticks, "misses": last["can_misses"] - first["can_misses"],
+    late = last["can_misses_late_ask"] - first["can_misses_late_ask"]
+    return {"ticks": ticks, "misses": last["can_misses"] - first["can_misses"], "late_ask": late,
             "overruns": last["overruns"] - first["overruns"],
-            "pct": 100.0 * (last["can_misses"] - first["can_misses"]) / max(ticks, 1)}
+            "pct": 100.0 * (last["can_misses"] - first["can_misses"]) / max(ticks, 1),
+            "late_ask_pct": 100.0 * late / max(ticks, 1)}
 
 
 def machine_floor(rate: float, seconds: float) -> dict:
@@ -300,7 +304,7 @@ def main() -> None:
     can = {(case, k): can_misses(rate, args.can_seconds, busy, k) for case, (rate, busy) in cases.items() for k in kinds}
     for (case, k), c in can.items():
         print(f"  {case:7s} {k:8s} {c['misses']:5d} of {c['ticks']:6d} ticks  {c['pct']:.3f} %   "
-              f"({c['overruns']} overruns)")
+              f"({c['late_ask']} of them asked late by wamd itself; {c['overruns']} overruns)")
     from bench_latency import run as latency_run   # the sibling benchmark (scripts/ is on the path)
     rng = np.random.default_rng(0)
     lat = {(r, k): latency_run(r, args.latency_samples, rng, k) for r in (500.0, 1000.0) for k in kinds}
@@ -345,6 +349,7 @@ def main() -> None:
                                                  if grasp["rows"] else None),
                       "can_miss_pct_500hz": side(can, "500hz", "pct"), "can_miss_pct_1khz": side(can, "1khz", "pct"),
                       "can_miss_pct_loaded": side(can, "loaded", "pct"),
+                      "can_miss_late_ask_pct": {case: side(can, case, "late_ask_pct") for case in cases},
                       "overruns": {f"{case}_{k}": c["overruns"] for (case, k), c in can.items()},
                       "machine_floor_pct": {f"{r:.0f}hz": round(f["over_budget_pct"], 4) for r, f in floor.items()},
                       "latency_ms_p99_500hz": side(lat, 500.0, "p99_ms"),

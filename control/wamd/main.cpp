@@ -312,6 +312,9 @@ struct Histogram {
 
 struct Counters {
   uint64_t ticks = 0, overruns = 0, can_misses = 0, irregular = 0;
+  // misses at ticks that asked for the positions with under a quarter period left for the
+  // replies (wamd woke or ran late: the host's share, whatever answers)
+  uint64_t can_misses_late_ask = 0;
   uint64_t cmd_accepted = 0, cmd_refused = 0, feedback_sent = 0, hand_forwarded = 0;
   uint64_t drop_size = 0, drop_nonfinite = 0, drop_id = 0, drop_mode = 0, drop_mask = 0, drop_peer = 0, drop_hand = 0;
   uint64_t drop_param = 0, param_accepted = 0, param_refused = 0, rich_sent = 0;
@@ -631,7 +634,7 @@ int main(int argc, char** argv) {
       std::printf(
           "{\"wamd\": \"%s\", \"ticks\": %llu, \"rate_hz\": %.1f, \"realtime\": %s, \"jitter_us\": {\"p50\": %ld, "
           "\"p99\": %ld, \"max\": %ld}, \"compute_us\": {\"p50\": %ld, \"p99\": %ld, \"max\": %ld}, \"overruns\": %llu, "
-          "\"can_misses\": %llu, \"irregular_ticks\": %llu, \"commands\": {\"accepted\": %llu, \"refused\": %llu}, \"dropped\": {\"size\": %llu, "
+          "\"can_misses\": %llu, \"can_misses_late_ask\": %llu, \"irregular_ticks\": %llu, \"commands\": {\"accepted\": %llu, \"refused\": %llu}, \"dropped\": {\"size\": %llu, "
           "\"nonfinite\": %llu, \"id\": %llu, \"mode\": %llu, \"mask\": %llu, \"peer\": %llu, \"hand\": %llu, "
           "\"not_owner\": %llu, \"rate\": %llu, \"auth\": %llu}, "
           "\"feedback_sent\": %llu, \"hand_forwarded\": %llu, \"controller_faults\": %u, \"daemon_faults\": %u, "
@@ -642,7 +645,7 @@ int main(int argc, char** argv) {
           final ? "exit" : "stats", (unsigned long long)cnt.ticks, rate, rt_ok ? "true" : "false",
           jitter.percentile(0.5), jitter.percentile(0.99), jitter.max_us, compute.percentile(0.5),
           compute.percentile(0.99), compute.max_us, (unsigned long long)cnt.overruns,
-          (unsigned long long)cnt.can_misses, (unsigned long long)cnt.irregular, (unsigned long long)cnt.cmd_accepted,
+          (unsigned long long)cnt.can_misses, (unsigned long long)cnt.can_misses_late_ask, (unsigned long long)cnt.irregular, (unsigned long long)cnt.cmd_accepted,
           (unsigned long long)cnt.cmd_refused, (unsigned long long)cnt.drop_size,
           (unsigned long long)cnt.drop_nonfinite, (unsigned long long)cnt.drop_id, (unsigned long long)cnt.drop_mode,
           (unsigned long long)cnt.drop_mask, (unsigned long long)cnt.drop_peer, (unsigned long long)cnt.drop_hand,
@@ -1031,6 +1034,7 @@ int main(int argc, char** argv) {
       if (!complete) {
         gap = true;
         ++cnt.can_misses;
+        if (budget_ns < period_ns / 4) ++cnt.can_misses_late_ask;
         if (++can_miss_run >= can_timeout_ticks && !(dfaults & kDfCanLost)) {
           dfaults |= kDfCanLost;
           need_reinit = true;

@@ -172,10 +172,17 @@ bool PuckHost::collect_positions(int budget_us, VecN& q) {
   const int all = (1 << n_) - 1;
   const auto deadline = std::chrono::steady_clock::now() + std::chrono::microseconds(budget_us);
   CanFrame f;
+  // Past the budget the replies already queued are still taken (a bounded number, no wait):
+  // wamd may have lost the processor while they came, and they answer this tick's request
+  // (older ones were dropped when it was sent).
+  int late_frames = 0;
   while (got_mask_ != all) {
     const auto left = std::chrono::duration_cast<std::chrono::microseconds>(deadline - std::chrono::steady_clock::now()).count();
-    if (left <= 0) break;
-    if (!bus_.recv(f, int(left))) continue;
+    if (left <= 0 && ++late_frames > 64) break;
+    if (!bus_.recv(f, int(std::max<long>(left, 0)))) {
+      if (left <= 0) break;
+      continue;
+    }
     const int from = w::id_from(f.id);
     int32_t counts;
     if (w::id_is_group(f.id) && w::id_to(f.id) == w::kGroupPositionReply && from >= 1 && from <= n_ &&

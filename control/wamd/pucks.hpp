@@ -54,7 +54,8 @@ class PuckHost {
   // ---- per tick (no allocation) ----
   void request_positions();
   // Collects replies until all pucks answered or the deadline (µs from now)
-  // passes; also picks up safety-module MODE replies. True when complete.
+  // passes, then those already queued; also picks up safety-module MODE
+  // replies. True when complete.
   bool collect_positions(int budget_us, wamctl::VecN& q);
   void send_torques(const wamctl::VecN& tau);
   void send_zero_torques();

@@ -65,7 +65,7 @@ def _holds_through(rig, fault, seconds: float = 2.0) -> dict:
     assert moved < HOLD_MOVED_RAD, moved
     assert speed < 0.05, speed                                   # no spike: nothing stale read as a jump
     assert after["controller_faults"] == 0 and after["daemon_faults"] == 0, rig.wamd.stderr_lines[-5:]
-    return {k: after[k] - before[k] for k in ("can_misses", "ticks", "implausible_samples")}
+    return {k: after[k] - before[k] for k in ("can_misses", "can_misses_late_ask", "ticks", "implausible_samples")}
 
 
 def _idled(rig, why: str) -> None:
@@ -104,6 +104,8 @@ def test_late_replies_skip_ticks_and_the_arm_holds(rig):
     # 1.5 periods late: each misses its tick (at a hold; see DelayFrames.expect for what is not promised)
     d = _holds_through(rig, F.DelayFrames(delay_s=0.003, rate=0.2, seed=2))
     assert d["can_misses"] > 20, d
+    # asked in time, answered late: the emulator's misses, not counted as the host's
+    assert d["can_misses"] - d["can_misses_late_ask"] > 20, d
 
 
 def test_corrupt_replies_are_refused_and_the_arm_holds(rig):
