@@ -129,6 +129,7 @@ def can_misses(rate: float, seconds: float, busy: int = 0, emulator: str = "comp
             first = _stats(rig)
             arm.run(seconds)
             last = _stats(rig)
+            timing = rig.emulator.reply_timing()   # the last requests' (its log is a ring)
     finally:
         for p in spinners:
             p.kill()
@@ -138,7 +139,18 @@ def can_misses(rate: float, seconds: float, busy: int = 0, emulator: str = "comp
     return {"ticks": ticks, "misses": last["can_misses"] - first["can_misses"], "late_ask": late,
             "overruns": last["overruns"] - first["overruns"],
             "pct": 100.0 * (last["can_misses"] - first["can_misses"]) / max(ticks, 1),
-            "late_ask_pct": 100.0 * late / max(ticks, 1)}
+            "late_ask_pct": 100.0 * late / max(ticks, 1), **_reply_tail(timing, rate)}
+
+
+def _reply_tail(timing: np.ndarray, rate: float) -> dict:
+    """The emulator's side of the misses, from its reply-timing log (arrival at
+    its socket, read, replied, ...): its answer's p99 and largest time from
+    arrival, and the share of requests answered more than half a period after
+    they arrived (late for a request wamd sent on time)."""
+    t = timing[timing[:, 0] > 0]
+    lat = t[:, 2] - t[:, 0]
+    return {"reply_ms_p99": 1e3 * float(np.percentile(lat, 99)), "reply_ms_max": 1e3 * float(lat.max()),
+            "reply_slow_pct": 100.0 * float(np.mean(lat > 0.5 / rate))}
 
 
 def machine_floor(rate: float, seconds: float) -> dict:
@@ -304,7 +316,9 @@ def main() -> None:
     can = {(case, k): can_misses(rate, args.can_seconds, busy, k) for case, (rate, busy) in cases.items() for k in kinds}
     for (case, k), c in can.items():
         print(f"  {case:7s} {k:8s} {c['misses']:5d} of {c['ticks']:6d} ticks  {c['pct']:.3f} %   "
-              f"({c['late_ask']} of them asked late by wamd itself; {c['overruns']} overruns)")
+              f"({c['late_ask']} of them asked late by wamd itself; {c['overruns']} overruns); the emulator answered "
+              f"in {c['reply_ms_p99']:.3f} ms p99, {c['reply_ms_max']:.3f} max, {c['reply_slow_pct']:.3f} % of "
+              f"requests after half a period")
     from bench_latency import run as latency_run   # the sibling benchmark (scripts/ is on the path)
     rng = np.random.default_rng(0)
     lat = {(r, k): latency_run(r, args.latency_samples, rng, k) for r in (500.0, 1000.0) for k in kinds}
@@ -350,6 +364,8 @@ def main() -> None:
                       "can_miss_pct_500hz": side(can, "500hz", "pct"), "can_miss_pct_1khz": side(can, "1khz", "pct"),
                       "can_miss_pct_loaded": side(can, "loaded", "pct"),
                       "can_miss_late_ask_pct": {case: side(can, case, "late_ask_pct") for case in cases},
+                      "reply_slow_pct": {case: side(can, case, "reply_slow_pct") for case in cases},
+                      "reply_ms_max": {case: side(can, case, "reply_ms_max") for case in cases},
                       "overruns": {f"{case}_{k}": c["overruns"] for (case, k), c in can.items()},
                       "machine_floor_pct": {f"{r:.0f}hz": round(f["over_budget_pct"], 4) for r, f in floor.items()},
                       "latency_ms_p99_500hz": side(lat, 500.0, "p99_ms"),

@@ -5,9 +5,11 @@
 
 Episodes use seeds --seed, --seed+1, ...; an episode succeeds when
 ``info["is_success"]`` holds at its last step (the simulator's ground truth:
-reach within 1 cm; grasp lifted 0.1 m above the table for 1 s). Prints one
-line per episode with --verbose, a summary table, then, last, one JSON line
-{"success_rate": x, "episodes": n, ...}.
+reach within 1 cm; grasp lifted 0.1 m above the table for 1 s); a grasp's
+failure is told by the furthest it got (knocked off, dropped, held too
+briefly, touched but not lifted, never touched: wam_env.grasp_outcome), per
+object. Prints one line per episode with --verbose, a summary table, then,
+last, one JSON line {"success_rate": x, "episodes": n, "outcomes": {...}, ...}.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from wam_env.cli import OneLineParser
 from wam_env.cli_args import json_object, make_env, merge_objects, object_list, quick
 from wam_env.envs.grasp import GraspTask
 from wam_env.errors import EnvConfigError
+from wam_env.grasp_outcome import GraspEpisodeTrace
 from wam_env.policies import load_policy
 
 
@@ -65,20 +68,28 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--scripted: {e}" if args.scripted else f"--model: {e}")
     act, start_episode = policy.act, policy.start
 
+    grasp = isinstance(env.unwrapped, GraspTask)
     results = []
     t0 = time.monotonic()
     for k in tqdm(range(args.episodes), desc="episodes", file=sys.stderr, mininterval=2.0):
         obs, info = env.reset(seed=args.seed + k)
         start_episode(info)
+        trace = GraspEpisodeTrace()
+        trace.observe(info)
         steps, ret = 0, 0.0
         while True:
             obs, r, term, trunc, info = env.step(act(obs, info))
+            trace.observe(info)
             steps += 1
             ret += float(r)
             if term or trunc:
                 break
-        rec = {"seed": args.seed + k, "success": bool(info.get("is_success", False)), "steps": steps, "return": ret,
-               "object": info.get("object"), "diverged": bool(info.get("diverged", False))}
+        success = bool(info.get("is_success", False))
+        rec = {"seed": args.seed + k, "success": success, "steps": steps, "return": ret,
+               "object": info.get("object"), "diverged": bool(info.get("diverged", False)),
+               "outcome": trace.outcome(info).value if grasp else ("success" if success else "fail")}
+        if grasp:
+            rec["closest_mm"] = round(1e3 * trace.closest_m, 1)
         results.append(rec)
         if args.verbose:
             print(json.dumps(rec))
@@ -88,14 +99,22 @@ def main(argv: list[str] | None = None) -> int:
     ok = [r["success"] for r in results]
     by_obj: dict = {}
     for name in sorted({r["object"] for r in results if r["object"]}):
-        sub = [r["success"] for r in results if r["object"] == name]
-        by_obj[name] = {"success_rate": float(np.mean(sub)), "episodes": len(sub)}
+        sub = [r for r in results if r["object"] == name]
+        by_obj[name] = {"success_rate": float(np.mean([r["success"] for r in sub])), "episodes": len(sub),
+                        "outcomes": dict(Counter(r["outcome"] for r in sub))}
+    outcomes = Counter(r["outcome"] for r in results)
     print(f"{'env':14s} {args.env}")
     print(f"{'policy':14s} {'scripted' if args.scripted else args.model}")
     print(f"{'episodes':14s} {len(results)}")
     print(f"{'success rate':14s} {np.mean(ok):.3f}")
     for name, v in by_obj.items():
         print(f"{'  ' + name:14s} {v['success_rate']:.3f} of {v['episodes']}")
+    if grasp:   # how the failures ended, the furthest each got (wam_env.grasp_outcome)
+        names = sorted(by_obj)
+        print(f"{'outcome':22s}" + "".join(f"{n:>10s}" for n in names) + f"{'all':>8s}")
+        for o in sorted(outcomes, key=lambda o: -outcomes[o]):
+            print(f"  {o:20s}" + "".join(f"{by_obj[n]['outcomes'].get(o, 0):10d}" for n in names)
+                  + f"{outcomes[o]:8d}")
     print(f"{'mean steps':14s} {np.mean([r['steps'] for r in results]):.1f}")
     print(f"{'diverged':14s} {sum(r['diverged'] for r in results)}")
     print(f"{'wall time':14s} {wall:.1f} s")
@@ -103,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
                "policy": "scripted" if args.scripted else args.model, "env_kwargs": {k: v for k, v in kwargs.items()},
                "by_object": by_obj, "failed_seeds": [r["seed"] for r in results if not r["success"]],
                "mean_steps": float(np.mean([r["steps"] for r in results])), "wall_s": round(wall, 1),
-               "outcomes": dict(Counter("success" if r["success"] else "fail" for r in results))}
+               "outcomes": dict(outcomes)}
     print(json.dumps(summary, default=list))
     return 0
 

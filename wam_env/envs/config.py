@@ -79,6 +79,10 @@ class WAMEnvConfig:
     start_noise: float = 0.05          # rad, uniform per joint around the ready pose
     # episode ends
     terminate_on_success: bool = False
+    # the grasp: end the episode when the object falls off the table. Off: a fall
+    # then costs the rest of the episode, as a slow failure does; ended there, it
+    # costs nothing more, and a learner pushes the object off rather than fail
+    terminate_on_fall: bool = False
     auto_clear_faults: bool = True     # clear a latched controller fault at the next step
     # rendering
     width: int = 480

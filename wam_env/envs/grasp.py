@@ -158,7 +158,7 @@ class GraspTask(WAMEnv):
                                 "lift_shortfall": -DENSE_LIFT_WEIGHT * shortfall,
                                 "lifted": float(shortfall <= 0.0)}
         reward = self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
-        terminated = fell or (self.cfg.terminate_on_success and info["is_success"])
+        terminated = (fell and self.cfg.terminate_on_fall) or (self.cfg.terminate_on_success and info["is_success"])
         return reward, bool(terminated), low
 
     def _table_extent(self) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -237,8 +237,11 @@ class WAMGraspEnv(GraspTask, WAMSimEnv):
 
     ## Episode end
 
-    * Termination: success (``terminate_on_success``, default True here), or
-      the object fell off the table.
+    * Termination: success (``terminate_on_success``, default True here), or,
+      with ``terminate_on_fall`` (off by default), the object fell off the
+      table (``info["object_fell"]``). Off, a fallen object's episode runs on at
+      −1 a step, as a failing one does: ended at the fall, it would cost less
+      than trying, and a learner would learn to push the object off (issue 17).
     * Truncation: 100 steps (10 s; ``max_episode_steps``), or the simulation
       diverged (warning; reset before stepping again).
 
