@@ -110,9 +110,8 @@ def test_evaluate_counts_the_outcomes_per_object():
 
 @pytest.mark.parametrize("terminate_on_fall", [False, True])
 def test_a_fallen_object_ends_the_episode_only_when_asked(terminate_on_fall):
-    """Off (the default), a fall costs the rest of the episode at −1 a step,
-    as a failing grasp does: ended at the fall, it would cost a learner less
-    than trying (issue 17)."""
+    """On (the default), the fall ends the episode; off, it costs the rest of
+    the episode at −1 a step, as a failing grasp does (issue 17)."""
     env = gym.make("WAMGrasp-v0", objects="sphere", terminate_on_fall=terminate_on_fall)
     env.reset(seed=0)
     u = env.unwrapped

@@ -79,10 +79,11 @@ class WAMEnvConfig:
     start_noise: float = 0.05          # rad, uniform per joint around the ready pose
     # episode ends
     terminate_on_success: bool = False
-    # the grasp: end the episode when the object falls off the table. Off: a fall
-    # then costs the rest of the episode, as a slow failure does; ended there, it
-    # costs nothing more, and a learner pushes the object off rather than fail
-    terminate_on_fall: bool = False
+    # the grasp: end the episode when the object falls off the table. Ended there, a
+    # fall costs a learner less than a slow failure (the learned grasp's sphere
+    # failures are falls); off, it costs the rest of the episode, but SAC + HER
+    # then learned nothing in 100 000 steps (README, issue 17)
+    terminate_on_fall: bool = True
     auto_clear_faults: bool = True     # clear a latched controller fault at the next step
     # rendering
     width: int = 480

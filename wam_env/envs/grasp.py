@@ -237,11 +237,11 @@ class WAMGraspEnv(GraspTask, WAMSimEnv):
 
     ## Episode end
 
-    * Termination: success (``terminate_on_success``, default True here), or,
-      with ``terminate_on_fall`` (off by default), the object fell off the
-      table (``info["object_fell"]``). Off, a fallen object's episode runs on at
-      −1 a step, as a failing one does: ended at the fall, it would cost less
-      than trying, and a learner would learn to push the object off (issue 17).
+    * Termination: success (``terminate_on_success``, default True here), or
+      the object fell off the table (``info["object_fell"]``;
+      ``terminate_on_fall``, default True). Ended at the fall, a failure costs
+      less than trying on; with ``terminate_on_fall=False`` the episode runs
+      on at −1 a step, as a failing one does (README, issue 17).
     * Truncation: 100 steps (10 s; ``max_episode_steps``), or the simulation
       diverged (warning; reset before stepping again).
 
