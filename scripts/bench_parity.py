@@ -117,9 +117,9 @@ def sim_arm(latency: bool) -> SimulatedArm:
 def can_misses(rate: float, seconds: float, busy: int = 0, emulator: str = "compiled") -> dict[str, float]:
     """wamd holding the emulated arm for ``seconds`` at ``rate``, with ``busy``
     processes spinning beside it: the share of ticks with a position reply
-    missing (wamd's own count), and the share of them at ticks where wamd
+    missing (wamd's own count), and the share of ticks missed where wamd
     itself asked with under a quarter period left for the replies (it woke
-    or ran late: the host's, whatever answers)."""
+    or ran late: the host's, whatever answers), both per tick."""
     cfg = EmulatedWamdConfig(emulator_kind=emulator)
     cfg.wamd = dataclasses.replace(cfg.wamd, rate_hz=rate, can_timeout_ticks=int(0.5 * rate))
     spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(busy)]
@@ -127,9 +127,12 @@ def can_misses(rate: float, seconds: float, busy: int = 0, emulator: str = "comp
         with EmulatedWamd(cfg) as rig, WamdArm(WamdArmConfig(address=rig.address)) as arm:
             arm.hold()
             first = _stats(rig)
+            before = rig.emulator.reply_timing()   # its log is a ring: the hold's rows come after these
             arm.run(seconds)
             last = _stats(rig)
-            timing = rig.emulator.reply_timing()   # the last requests' (its log is a ring)
+            timing = rig.emulator.reply_timing()
+            if len(before):
+                timing = timing[timing[:, 0] > before[:, 0].max()]
     finally:
         for p in spinners:
             p.kill()
@@ -148,6 +151,8 @@ def _reply_tail(timing: np.ndarray, rate: float) -> dict:
     arrival, and the share of requests answered more than half a period after
     they arrived (late for a request wamd sent on time)."""
     t = timing[timing[:, 0] > 0]
+    if not len(t):
+        raise RuntimeError("the emulator logged no position request during the hold")
     lat = t[:, 2] - t[:, 0]
     return {"reply_ms_p99": 1e3 * float(np.percentile(lat, 99)), "reply_ms_max": 1e3 * float(lat.max()),
             "reply_slow_pct": 100.0 * float(np.mean(lat > 0.5 / rate))}

@@ -4,10 +4,11 @@ what keeps a learned grasp below the scripted one).
 A success is ``info["is_success"]`` at the last step (the object lifted
 ``LIFT_HEIGHT`` for ``HOLD_TIME``). A failure is the furthest the episode got:
 
-- ``knocked off``: the object fell off the table (``object_fell``);
-- ``dropped``: lifted at some step, down again at the end;
 - ``held too briefly``: lifted at the end, for less than ``HOLD_TIME`` (the
-  episode ran out first);
+  episode ended first);
+- ``dropped``: lifted at some step, down again at the end (on the table or
+  off it);
+- ``knocked off``: never lifted, and off the table at the end (``object_fell``);
 - ``touched, not lifted``: the hand touched the object (``info["contacts"]``)
   but never lifted it;
 - ``never touched``: no contact at any step.
@@ -22,9 +23,9 @@ from enum import Enum
 
 class GraspOutcome(str, Enum):
     SUCCESS = "success"
-    KNOCKED_OFF = "knocked off"
-    DROPPED = "dropped"
     HELD_TOO_BRIEFLY = "held too briefly"
+    DROPPED = "dropped"
+    KNOCKED_OFF = "knocked off"
     TOUCHED_NOT_LIFTED = "touched, not lifted"
     NEVER_TOUCHED = "never touched"
 
@@ -48,12 +49,12 @@ class GraspEpisodeTrace:
     def outcome(self, last_info: dict) -> GraspOutcome:
         if last_info.get("is_success", False):
             return GraspOutcome.SUCCESS
-        if last_info.get("object_fell", False):
-            return GraspOutcome.KNOCKED_OFF
         if last_info.get("lifted", False):
             return GraspOutcome.HELD_TOO_BRIEFLY
         if self.lifted:
             return GraspOutcome.DROPPED
+        if last_info.get("object_fell", False):
+            return GraspOutcome.KNOCKED_OFF
         return GraspOutcome.TOUCHED_NOT_LIFTED if self.touched else GraspOutcome.NEVER_TOUCHED
 
 

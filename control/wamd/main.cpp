@@ -1011,6 +1011,7 @@ int main(int argc, char** argv) {
       clock_gettime(CLOCK_MONOTONIC, &now);
       const long budget_ns = std::max(0L, period_ns * 3 / 4 - diff_ns(now, next));
       bool complete = host.collect_positions(int(budget_ns / 1000), q);
+      const bool replies_missing = !complete;
       // A sample no joint could have reached since the last accepted one (a
       // glitched or bit-flipped encoder) is refused like a missing reply: the
       // tick is skipped, never acted on (a hold latched at a glitched pose
@@ -1034,7 +1035,7 @@ int main(int argc, char** argv) {
       if (!complete) {
         gap = true;
         ++cnt.can_misses;
-        if (budget_ns < period_ns / 4) ++cnt.can_misses_late_ask;
+        if (replies_missing && budget_ns < period_ns / 4) ++cnt.can_misses_late_ask;
         if (++can_miss_run >= can_timeout_ticks && !(dfaults & kDfCanLost)) {
           dfaults |= kDfCanLost;
           need_reinit = true;

@@ -39,6 +39,7 @@ NONE, TOUCH = _Contacts(()), _Contacts(("finger1_tip",))
     (({"contacts": NONE}, {"contacts": TOUCH, "lifted": True, "is_success": True}), GraspOutcome.SUCCESS),
     (({"contacts": TOUCH}, {"contacts": NONE, "object_fell": True}), GraspOutcome.KNOCKED_OFF),
     (({"contacts": TOUCH, "lifted": True}, {"contacts": NONE, "lifted": False}), GraspOutcome.DROPPED),
+    (({"contacts": TOUCH, "lifted": True}, {"contacts": NONE, "object_fell": True}), GraspOutcome.DROPPED),
     (({"contacts": TOUCH, "lifted": True}, {"contacts": TOUCH, "lifted": True}), GraspOutcome.HELD_TOO_BRIEFLY),
     (({"contacts": TOUCH}, {"contacts": NONE}), GraspOutcome.TOUCHED_NOT_LIFTED),
     (({"contacts": NONE}, {"contacts": NONE}), GraspOutcome.NEVER_TOUCHED),
@@ -105,7 +106,8 @@ def test_evaluate_counts_the_outcomes_per_object():
     assert all(e["closest_mm"] < 100 for e in episodes)        # the tool point is ~65 mm from a held box's centre
     assert summary["outcomes"] == {"success": 2}
     assert summary["by_object"]["box"]["outcomes"] == {"success": 2}
-    assert "outcome" in out.stdout and "success" in out.stdout
+    table = [ln.split() for ln in lines if not ln.startswith("{")]
+    assert ["outcome", "box", "all"] in table and ["success", "2", "2"] in table
 
 
 @pytest.mark.parametrize("terminate_on_fall", [False, True])
