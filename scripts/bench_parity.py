@@ -119,7 +119,8 @@ def can_misses(rate: float, seconds: float, busy: int = 0, emulator: str = "comp
     processes spinning beside it: the share of ticks with a position reply
     missing (wamd's own count), and the share of ticks missed where wamd
     itself asked with under a quarter period left for the replies (it woke
-    or ran late: the host's, whatever answers), both per tick."""
+    or ran late: the host's, whatever answers), both per tick; and the
+    machine's floor in the same seconds (``wamemu --probe`` beside them)."""
     cfg = EmulatedWamdConfig(emulator_kind=emulator)
     cfg.wamd = dataclasses.replace(cfg.wamd, rate_hz=rate, can_timeout_ticks=int(0.5 * rate))
     spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(busy)]
@@ -128,8 +129,12 @@ def can_misses(rate: float, seconds: float, busy: int = 0, emulator: str = "comp
             arm.hold()
             first = _stats(rig)
             before = rig.emulator.reply_timing()   # its log is a ring: the hold's rows come after these
+            # the machine's floor in the same seconds: a bare real-time thread below both (priority 30)
+            probe = subprocess.Popen([str(installed_executable("wamemu")), "--probe", str(seconds), "--rate",
+                                      str(rate), "--priority", "30"], stdout=subprocess.PIPE, text=True)
             arm.run(seconds)
             last = _stats(rig)
+            floor = json.loads(probe.communicate(timeout=seconds + 30)[0])
             timing = rig.emulator.reply_timing()
             if len(before):
                 timing = timing[timing[:, 0] > before[:, 0].max()]
@@ -142,7 +147,8 @@ def can_misses(rate: float, seconds: float, busy: int = 0, emulator: str = "comp
     return {"ticks": ticks, "misses": last["can_misses"] - first["can_misses"], "late_ask": late,
             "overruns": last["overruns"] - first["overruns"],
             "pct": 100.0 * (last["can_misses"] - first["can_misses"]) / max(ticks, 1),
-            "late_ask_pct": 100.0 * late / max(ticks, 1), **_reply_tail(timing, rate)}
+            "late_ask_pct": 100.0 * late / max(ticks, 1), "floor_pct": floor["over_budget_pct"],
+            **_reply_tail(timing, rate)}
 
 
 def _reply_tail(timing: np.ndarray, rate: float) -> dict:
@@ -323,7 +329,8 @@ def main() -> None:
         print(f"  {case:7s} {k:8s} {c['misses']:5d} of {c['ticks']:6d} ticks  {c['pct']:.3f} %   "
               f"({c['late_ask']} of them asked late by wamd itself; {c['overruns']} overruns); the emulator answered "
               f"in {c['reply_ms_p99']:.3f} ms p99, {c['reply_ms_max']:.3f} max, {c['reply_slow_pct']:.3f} % of "
-              f"requests after half a period")
+              f"requests after half a period; a bare real-time thread beside them woke past the budget on "
+              f"{c['floor_pct']:.3f} % of its ticks")
     from bench_latency import run as latency_run   # the sibling benchmark (scripts/ is on the path)
     rng = np.random.default_rng(0)
     lat = {(r, k): latency_run(r, args.latency_samples, rng, k) for r in (500.0, 1000.0) for k in kinds}
@@ -370,6 +377,7 @@ def main() -> None:
                       "can_miss_pct_loaded": side(can, "loaded", "pct"),
                       "can_miss_late_ask_pct": {case: side(can, case, "late_ask_pct") for case in cases},
                       "reply_slow_pct": {case: side(can, case, "reply_slow_pct") for case in cases},
+                      "machine_floor_beside_pct": {case: side(can, case, "floor_pct") for case in cases},
                       "reply_ms_max": {case: side(can, case, "reply_ms_max") for case in cases},
                       "overruns": {f"{case}_{k}": c["overruns"] for (case, k), c in can.items()},
                       "machine_floor_pct": {f"{r:.0f}hz": round(f["over_budget_pct"], 4) for r, f in floor.items()},

@@ -35,7 +35,8 @@ namespace {
 
 const char* kHelp =
     "usage: wamemu --config FILE\n"
-    "       wamemu --probe SECONDS [--rate HZ]   (how late this machine wakes a SCHED_FIFO thread, as JSON)\n"
+    "       wamemu --probe SECONDS [--rate HZ] [--priority P]   (how late this machine wakes a SCHED_FIFO thread,\n"
+    "                                              as JSON; defaults 500 Hz, priority 40: the emulator's)\n"
     "  The compiled puck emulator of the Barrett WAM (issue 15). FILE is key = value lines\n"
     "  (bridge/wam_lab/compiled_emulator.py writes it): can (cannelloni:LOCAL_HOST:LOCAL_PORT:PEER_HOST:PEER_PORT\n"
     "  or socketcan:IFACE), mjcf (the arm's model), the transmission, the property tables and the\n"
@@ -49,9 +50,9 @@ const char* kHelp =
 // emulator's and wamd's scheduling) woken at each tick of `rate` for `seconds`; how late it woke.
 // A tick woken later than 3/4 of a period is one wamd misses whatever the emulator does (its
 // replies may take until then), so that share is the floor under any emulator's misses here.
-int probe(double seconds, double rate) {
+int probe(double seconds, double rate, int priority) {
   sched_param sp{};
-  sp.sched_priority = 40;
+  sp.sched_priority = priority;
   const bool rt = sched_setscheduler(0, SCHED_FIFO, &sp) == 0 && mlockall(MCL_CURRENT | MCL_FUTURE) == 0;
   const long period_ns = long(1e9 / rate);
   const long ticks = long(seconds * rate);
@@ -92,6 +93,7 @@ std::string read_file(const std::string& path) {
 int main(int argc, char** argv) {
   std::string config_path;
   double probe_s = 0, probe_rate = 500;
+  int probe_priority = 40;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     if (a == "--help" || a == "-h") {
@@ -101,8 +103,10 @@ int main(int argc, char** argv) {
     if (a == "--config" && i + 1 < argc) config_path = argv[++i];
     else if (a == "--probe" && i + 1 < argc) probe_s = std::atof(argv[++i]);
     else if (a == "--rate" && i + 1 < argc) probe_rate = std::atof(argv[++i]);
+    else if (a == "--priority" && i + 1 < argc) probe_priority = std::atoi(argv[++i]);
     else {
-      std::fprintf(stderr, "wamemu: unknown argument '%s'; expected --config FILE or --probe SECONDS (see --help)\n",
+      std::fprintf(stderr, "wamemu: unknown argument '%s'; expected --config FILE or --probe SECONDS [--rate HZ] "
+                           "[--priority P] (see --help)\n",
                    a.c_str());
       return 2;
     }
@@ -112,7 +116,11 @@ int main(int argc, char** argv) {
       std::fprintf(stderr, "wamemu: --rate must be in (0, 10000] Hz, got %g\n", probe_rate);
       return 2;
     }
-    return probe(probe_s, probe_rate);
+    if (!(probe_priority >= 1 && probe_priority <= 99)) {
+      std::fprintf(stderr, "wamemu: --priority must be in [1, 99] (SCHED_FIFO), got %d\n", probe_priority);
+      return 2;
+    }
+    return probe(probe_s, probe_rate, probe_priority);
   }
   if (config_path.empty()) {
     std::fprintf(stderr, "wamemu: --config FILE is required (see --help)\n");

@@ -3,6 +3,7 @@ real loopback sockets, bounded durations."""
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import re
@@ -103,3 +104,16 @@ def test_udp_monitor_counts_what_arrives():
     assert proc.returncode == 0, err
     assert "198 of 200 captured (99.00 %)" in out
     assert '"missing": 2' in out and '"gaps": 1' in out
+
+
+def test_wamemu_probe_says_how_late_a_realtime_thread_woke():
+    """The machine's own part of the CAN misses (bench_parity runs it beside each hold)."""
+    from wam_bridge.wamd import installed_executable
+    exe = str(installed_executable("wamemu"))
+    out = subprocess.run([exe, "--probe", "0.2", "--rate", "1000", "--priority", "30"], capture_output=True,
+                         text=True, timeout=30, check=True)
+    r = json.loads(out.stdout)
+    assert r["ticks"] == 200 and r["budget_ms"] == pytest.approx(0.75)
+    assert 0 <= r["over_budget"] <= 200 and 0 <= r["late_ms_p50"] <= r["late_ms_p99"] <= r["late_ms_max"]
+    bad = subprocess.run([exe, "--probe", "0.2", "--priority", "0"], capture_output=True, text=True, timeout=30)
+    assert bad.returncode == 2 and "--priority must be in [1, 99] (SCHED_FIFO), got 0" in bad.stderr
