@@ -27,9 +27,11 @@ difference (forward kinematics of those joints). The grasp's agreement of
 WAMGrasp-v0 and WAMGraspReal-v0 is ``wam db resim`` on recorded real-path
 episodes (README): a twin whose recorded actions run out before its episode
 ends is an abort, counted as not a success. The CAN misses are wamd's own
-count at a hold (its overruns, whose deadlines send no request at all, and
-the misses at ticks wamd itself asked late, beside them); the latency is ``bench_latency.py``'s. Both are measured for the compiled
-emulator (ours) and the Python one (the peer) side by side.
+count at a hold (its overruns, whose deadlines send no request at all, the
+misses at ticks wamd itself asked late, the emulator's reply tail and the
+machine's floor in the same seconds beside them); the latency is
+``bench_latency.py``'s. Both are measured for the compiled emulator (ours) and
+the Python one (the peer) side by side.
 
 Run: .venv/bin/python scripts/bench_parity.py [--plot parity.png]   (last line: one JSON object)
 """
@@ -130,11 +132,10 @@ def can_misses(rate: float, seconds: float, busy: int = 0, emulator: str = "comp
             first = _stats(rig)
             before = rig.emulator.reply_timing()   # its log is a ring: the hold's rows come after these
             # the machine's floor in the same seconds: a bare real-time thread below both (priority 30)
-            probe = subprocess.Popen([str(installed_executable("wamemu")), "--probe", str(seconds), "--rate",
-                                      str(rate), "--priority", "30"], stdout=subprocess.PIPE, text=True)
+            probe = _start_probe(rate, seconds, priority=30)
             arm.run(seconds)
             last = _stats(rig)
-            floor = json.loads(probe.communicate(timeout=seconds + 30)[0])
+            floor = _probe_result(probe, seconds)
             timing = rig.emulator.reply_timing()
             if len(before):
                 timing = timing[timing[:, 0] > before[:, 0].max()]
@@ -168,9 +169,20 @@ def machine_floor(rate: float, seconds: float) -> dict:
     """``wamemu --probe``: how late this machine wakes a real-time thread at
     ``rate``, and the share of ticks later than wamd's reply budget (3/4 of a
     period): a tick it misses whatever answers its request."""
-    out = subprocess.run([str(installed_executable("wamemu")), "--probe", str(seconds), "--rate", str(rate)],
-                         capture_output=True, text=True, check=True, timeout=seconds + 30)
-    return json.loads(out.stdout)
+    return _probe_result(_start_probe(rate, seconds), seconds)
+
+
+def _start_probe(rate: float, seconds: float, priority: int = 40) -> subprocess.Popen:
+    """``wamemu --probe`` running (priority 40: the emulator's)."""
+    return subprocess.Popen([str(installed_executable("wamemu")), "--probe", str(seconds), "--rate", str(rate),
+                             "--priority", str(priority)], stdout=subprocess.PIPE, text=True)
+
+
+def _probe_result(probe: subprocess.Popen, seconds: float) -> dict:
+    out = probe.communicate(timeout=seconds + 30)[0]
+    if probe.returncode != 0:
+        raise RuntimeError(f"wamemu --probe exited with {probe.returncode}")
+    return json.loads(out)
 
 
 def _stats(rig) -> dict:
