@@ -161,8 +161,9 @@ def train(ap: argparse.ArgumentParser, args: argparse.Namespace, on_evaluation=N
         if her:
             kw.update(replay_buffer_class=HerReplayBuffer,
                       replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future",
-                                                copy_info_dict=env_kwargs.get("reward_type") == "dense"
-                                                and "Grasp" in args.env))
+                                                copy_info_dict="Grasp" in args.env and (
+                                                    env_kwargs.get("reward_type") == "dense"
+                                                    or env_kwargs.get("fall_penalty", 0) > 0)))
         model = SAC("MultiInputPolicy", venv, seed=args.seed, verbose=0, device="cpu", **kw)
     else:
         model = PPO("MultiInputPolicy", venv, seed=args.seed, verbose=0, device="cpu", n_steps=1024 // args.num_envs,

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import wam_env  # noqa: F401
+from wam_env.errors import EnvConfigError
 from wam_env.grasp_outcome import GraspEpisodeTrace, GraspOutcome
 from wam_env.scripted import ScriptedGrasp
 
@@ -127,3 +128,33 @@ def test_a_fallen_object_ends_the_episode_only_when_asked(terminate_on_fall):
     env.close()
     assert info["object_fell"] and r == -1.0 and not trunc
     assert term is terminate_on_fall
+
+
+def test_a_fall_penalty_is_paid_once_at_the_fall_whatever_the_goal():
+    """``fall_penalty`` is paid at the fall, which still ends the episode, and
+    HER's relabelled goals keep it: the fall belongs to the transition."""
+    env = gym.make("WAMGrasp-v0", objects="sphere", fall_penalty=20.0)
+    obs, _ = env.reset(seed=0)
+    u = env.unwrapped
+    zero = np.zeros(env.action_space.shape, dtype=np.float32)
+    _, r_before, term_before, _, _ = env.step(zero)
+    a = u.index.object_qpos["sphere"]
+    u.data.qpos[a:a + 2] += (1.5, 0.0)
+    for _ in range(5):
+        obs, r, term, _, info = env.step(zero)
+        if term:
+            break
+    assert (r_before, term_before) == (-1.0, False)
+    assert info["object_fell"] and term and r == -21.0
+    goals = np.stack([obs["achieved_goal"], obs["achieved_goal"]])         # relabelled: reached, as HER's "future"
+    batch = u.compute_reward(goals, goals, [{"object_fell": True}, {"object_fell": False}])
+    env.close()
+    assert batch.tolist() == [-20.0, 0.0]
+    with pytest.raises(KeyError, match="copy_info_dict"):
+        u.compute_reward(goals, goals, [{}, {}])
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf")])
+def test_a_fall_penalty_must_be_a_finite_cost(bad):
+    with pytest.raises(EnvConfigError, match="fall_penalty must be a finite number ≥ 0"):
+        gym.make("WAMGrasp-v0", fall_penalty=bad)

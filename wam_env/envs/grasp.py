@@ -117,6 +117,14 @@ class GraspTask(WAMEnv):
                 raise KeyError("the dense grasp reward needs info['tool_to_object'] (with SB3's HER, pass "
                                "replay_buffer_kwargs=dict(copy_info_dict=True)), or use reward_type='sparse'") from e
             r = -d - DENSE_LIFT_WEIGHT * shortfall + lifted
+        if self.cfg.fall_penalty > 0.0:     # the fall is the transition's, whatever goal HER gives it
+            n = None if ag.ndim == 1 else ag.shape[0]
+            try:
+                fell = _info_values(info, "object_fell", n)
+            except (KeyError, TypeError) as e:
+                raise KeyError("fall_penalty needs info['object_fell'] (with SB3's HER, pass "
+                               "replay_buffer_kwargs=dict(copy_info_dict=True))") from e
+            r = r - self.cfg.fall_penalty * fell
         return float(r) if np.ndim(r) == 0 else r
 
     def _evaluate(self, obs: dict, info: dict) -> tuple[float, bool]:
@@ -241,7 +249,9 @@ class WAMGraspEnv(GraspTask, WAMSimEnv):
       the object fell off the table (``info["object_fell"]``;
       ``terminate_on_fall``, default True). Ended at the fall, a failure costs
       less than trying on; with ``terminate_on_fall=False`` the episode runs
-      on at −1 a step, as a failing one does (README, issue 17).
+      on at −1 a step, as a failing one does (README, issue 17). ``fall_penalty``
+      (default 0) is also paid once at the fall: at 1/(1 − γ) an ended fall
+      costs what failing on does, and the episode still ends there.
     * Truncation: 100 steps (10 s; ``max_episode_steps``), or the simulation
       diverged (warning; reset before stepping again).
 
