@@ -31,7 +31,9 @@ count at a hold (its overruns, whose deadlines send no request at all, the
 misses at ticks wamd itself asked late, the emulator's reply tail and the
 machine's floor in the same seconds beside them); the latency is
 ``bench_latency.py``'s. Both are measured for the compiled emulator (ours) and
-the Python one (the peer) side by side.
+the Python one (the peer) side by side; the CAN misses also for the compiled
+emulator polling for requests instead of asleep between them (``ours_polling``,
+``EmulatorConfig.busy_poll``: as a real puck answers at once).
 
 Run: .venv/bin/python scripts/bench_parity.py [--plot parity.png]   (last line: one JSON object)
 """
@@ -116,7 +118,14 @@ def sim_arm(latency: bool) -> SimulatedArm:
     return SimulatedArm(SimArm(SimConfig(physics_hz=2000.0, inertia_ff=True, disturbances=Disturbances(latency=latency))))
 
 
-def can_misses(rate: float, seconds: float, busy: int = 0, emulator: str = "compiled") -> dict[str, float]:
+# the CAN-miss holds' emulators: (EmulatedWamdConfig.emulator_kind, EmulatorConfig.busy_poll). Beside
+# the compiled one asleep between requests, the same polling for them in 1 µs waits (a real puck
+# answers at once): whether the misses left are its thread's wake-ups or the machine's stops
+CAN_KINDS = {"compiled": ("compiled", False), "compiled_polling": ("compiled", True), "python": ("python", False)}
+
+
+def can_misses(rate: float, seconds: float, busy: int = 0, emulator: str = "compiled",
+               busy_poll: bool = False) -> dict[str, float]:
     """wamd holding the emulated arm for ``seconds`` at ``rate``, with ``busy``
     processes spinning beside it: the share of ticks with a position reply
     missing (wamd's own count), and the share of ticks missed where wamd
@@ -124,6 +133,7 @@ def can_misses(rate: float, seconds: float, busy: int = 0, emulator: str = "comp
     or ran late: the host's, whatever answers), both per tick; and the
     machine's floor in the same seconds (``wamemu --probe`` beside them)."""
     cfg = EmulatedWamdConfig(emulator_kind=emulator)
+    cfg.emulator = dataclasses.replace(cfg.emulator, busy_poll=busy_poll)
     cfg.wamd = dataclasses.replace(cfg.wamd, rate_hz=rate, can_timeout_ticks=int(0.5 * rate))
     spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(busy)]
     try:
@@ -333,19 +343,20 @@ def main() -> None:
         fig.savefig(args.plot, dpi=110)
         print(f"plot: {args.plot}")
 
-    print("\nCAN position replies missing (wamd's count, a hold), the compiled emulator beside the Python one:")
-    kinds = ("compiled", "python")
+    print("\nCAN position replies missing (wamd's count, a hold): the compiled emulator asleep between requests "
+          "and polling for them (as a real puck answers at once), beside the Python one:")
     cases = {"500hz": (500.0, 0), "1khz": (1000.0, 0), "loaded": (500.0, 2)}
-    can = {(case, k): can_misses(rate, args.can_seconds, busy, k) for case, (rate, busy) in cases.items() for k in kinds}
+    can = {(case, k): can_misses(rate, args.can_seconds, busy, *CAN_KINDS[k])
+           for case, (rate, busy) in cases.items() for k in CAN_KINDS}
     for (case, k), c in can.items():
-        print(f"  {case:7s} {k:8s} {c['misses']:5d} of {c['ticks']:6d} ticks  {c['pct']:.3f} %   "
+        print(f"  {case:7s} {k:15s} {c['misses']:5d} of {c['ticks']:6d} ticks  {c['pct']:.3f} %   "
               f"({c['late_ask']} of them asked late by wamd itself; {c['overruns']} overruns); the emulator answered "
               f"in {c['reply_ms_p99']:.3f} ms p99, {c['reply_ms_max']:.3f} max, {c['reply_slow_pct']:.3f} % of "
               f"requests after half a period; a bare real-time thread beside them woke past the budget on "
               f"{c['floor_pct']:.3f} % of its ticks")
     from bench_latency import run as latency_run   # the sibling benchmark (scripts/ is on the path)
     rng = np.random.default_rng(0)
-    lat = {(r, k): latency_run(r, args.latency_samples, rng, k) for r in (500.0, 1000.0) for k in kinds}
+    lat = {(r, k): latency_run(r, args.latency_samples, rng, k) for r in (500.0, 1000.0) for k in ("compiled", "python")}
     for (r, k), v in lat.items():
         print(f"  latency at {r:.0f} Hz, {k:8s}: p50 {v['p50_ms']:.3f} ms, p99 {v['p99_ms']:.3f} ms "
               f"(goal {v['goal_p99_ms']:.3f})")
@@ -355,6 +366,8 @@ def main() -> None:
               f"({f['budget_ms']:.2f} ms) on {f['over_budget_pct']:.3f} % of its ticks (late p99 {f['late_ms_p99']:.3f}, "
               f"max {f['late_ms_max']:.3f} ms): the misses no emulator can avoid here")
     side = lambda d, key, field: {"ours": round(d[key, "compiled"][field], 4),   # noqa: E731
+                                  **({"ours_polling": round(d[key, "compiled_polling"][field], 4)}
+                                     if (key, "compiled_polling") in d else {}),
                                   "peer": round(d[key, "python"][field], 4)}
 
     grasp = {"rows": [], "agreement": None}

@@ -109,7 +109,7 @@ def config_text(can_spec: str, cfg: EmulatorConfig, mjcf_path: Path | None, *, r
         "heartbeat_timeout_s": repr(cfg.heartbeat_timeout_s), "zeroed": int(cfg.zeroed),
         "start_awake": int(cfg.start_awake), "auto_activate": int(cfg.auto_activate),
         "held_until_active": int(cfg.held_until_active), "max_catch_up_s": repr(cfg.max_catch_up_s),
-        "poll_s": repr(cfg.poll_s), "host_paced_s": repr(cfg.host_paced_s or 0.0),
+        "poll_s": repr(cfg.poll_s), "busy_poll": int(cfg.busy_poll), "host_paced_s": repr(cfg.host_paced_s or 0.0),
         "reply_deadline_s": repr(cfg.reply_deadline_s or 0.0), "idle_brake": _numbers(idle_brake(cfg, robot.dof)),
         # the 4-DOF endpoint beyond frame 4: the hand base 0.35 m (wam4, OWD), the wrist centre d5 (wam7)
         "end_offset": repr(0.35 if robot.dof == 4 else float(robot.links[4].d)),

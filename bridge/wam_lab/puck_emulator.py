@@ -221,6 +221,10 @@ class EmulatorConfig:
     # the lab's arm overshot past its fault speed in loaded test runs, issue 15).
     max_catch_up_s: float = 0.002
     poll_s: float = 0.001  # receive timeout: physics advances at least this often
+    # the compiled emulator only: wait for the next frame in 1 µs polls, not asleep. A real puck
+    # answers at once; a thread asleep on a VM's halted vCPU wakes up to ~1.5 ms late, which
+    # wamd counts as a missed reply (README, issue 15). Costs most of one processor.
+    busy_poll: bool = False
     # The physics waits for its host: while the safety module is active it
     # runs at most this far (s) past the arrival of the last group position
     # request answered on time, so a host (or this process) that misses
@@ -379,6 +383,8 @@ class PuckEmulator(BackgroundService):
         self.robot = load(cfg.arm)
         self.dof = self.robot.dof
         check_config(cfg, self.dof)
+        if cfg.busy_poll:
+            raise ValueError("busy_poll is the compiled emulator's (wamemu); the Python one waits in bus.recv")
         self.tx = PuckTransmission.from_description(self.robot.transmission)
         self._physics = physics
         if physics is None:

@@ -41,7 +41,8 @@ const char* kHelp =
     "  (bridge/wam_lab/compiled_emulator.py writes it): can (cannelloni:LOCAL_HOST:LOCAL_PORT:PEER_HOST:PEER_PORT\n"
     "  or socketcan:IFACE), mjcf (the arm's model), the transmission, the property tables and the\n"
     "  emulator's settings (puck_emulator.EmulatorConfig), realtime (try [default] or off), priority\n"
-    "  (SCHED_FIFO, default 40: below wamd's 50, as the Python emulator's process).\n"
+    "  (SCHED_FIFO, default 40: below wamd's 50, as the Python emulator's process), busy_poll (0\n"
+    "  [default]: wait asleep; 1: in 1 µs polls, as a real puck answers at once, costing a processor).\n"
     "  stdin takes one command per line, each answered by one line on stdout (ok ... | error ...):\n"
     "    snapshot | pendant idle|activate|estop | bus unplug|plug | inject KIND key=value... text=TEXT\n"
     "    | clear ID | clear_all | dump_torques PATH | dump_timing PATH | stop\n";

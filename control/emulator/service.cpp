@@ -181,6 +181,7 @@ bool Options::flag(const std::string& k, bool dflt) const {
 EmulatorService::EmulatorService(const Options& opt, mjModel* model, mjData* data) : opt_(opt) {
   EmulatorConfig cfg = config_from(opt_);
   poll_s_ = opt_.num("poll_s", poll_s_);
+  busy_poll_ = opt_.flag("busy_poll", false);
   bus_.reset(wamd::open_can(opt_.need("can")));
   wamd::CanBus* b = bus_.get();
   emu_ = std::make_unique<ArmEmulator>(cfg, model, data, [b](const CanFrame* f, int n) { b->send_batch(f, n); });
@@ -215,7 +216,16 @@ void EmulatorService::run(const std::atomic<bool>& stop, const std::function<voi
   CanFrame f;
   while (!stop) {
     double waited = 0;
-    bool got = bus_->recv(f, poll_us, &waited);
+    bool got = false;
+    if (busy_poll_) {
+      // 1 µs waits, never a long sleep: a thread asleep wakes late (a halted vCPU), a real puck does
+      // not; each wait still lets the kernel's own threads on this processor run
+      const double until = emu_->clock() + poll_s_;
+      while (!stop && !(got = bus_->recv(f, 1, &waited)) && emu_->clock() < until) {
+      }
+    } else {
+      got = bus_->recv(f, poll_us, &waited);
+    }
     double now = emu_->clock();
     if (!got) {
       // Silent until `now`, unless this thread lost the processor (or the process was stopped)

@@ -47,7 +47,8 @@ class EmulatorService {
   std::unique_ptr<wamd::CanBus> bus_;
   std::unique_ptr<ArmEmulator> emu_;
   std::recursive_mutex mu_;
-  double poll_s_ = 0.001;
+  double poll_s_ = 0.001;   // physics advances at least this often (s)
+  bool busy_poll_ = false;  // wait for frames in 1 µs polls (config busy_poll; Python's EmulatorConfig)
   bool realtime_ = false;
 };
 

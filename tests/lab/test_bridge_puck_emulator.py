@@ -215,6 +215,33 @@ def test_hold_at_home(rig, gravity):
     assert np.max(np.abs(np.array(box["log"].q) - home)) < 0.01
 
 
+@pytest.mark.parametrize("rig", ["compiled"], indirect=True)
+def test_the_compiled_emulator_polling_for_frames_holds_the_arm_as_asleep(rig, gravity):
+    """``busy_poll``: wamemu waits for the next frame in 1 µs polls (a real puck
+    answers at once); the arm, its replies and its reply log are the same."""
+    emu, host = rig(emu=dict(busy_poll=True))
+    host.enumerate()
+    host.initialise()
+    host.zero()
+    t, box = start_loop(host, gravity, cycles=250)
+    time.sleep(0.05)
+    emu.pendant_activate()
+    t.join(timeout=20)
+    assert "error" not in box
+    assert np.max(np.abs(np.array(box["log"].q) - load("wam4").home)) < 0.01
+    assert len(emu.reply_timing()) > 0
+
+
+def test_busy_poll_is_the_compiled_emulators_only():
+    a, b = open_pair()
+    try:
+        with pytest.raises(ValueError, match="busy_poll is the compiled emulator's"):
+            PuckEmulator(a, EmulatorConfig(busy_poll=True))
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
 # --- safety module ----------------------------------------------------------------------
 
 def test_lost_position_traffic_is_a_heartbeat_fault(rig, gravity):
