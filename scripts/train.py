@@ -22,6 +22,7 @@ outcome (the time to the first evaluation at or above 0.9 included).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -135,8 +136,14 @@ def train(ap: argparse.ArgumentParser, args: argparse.Namespace, on_evaluation=N
         ap.error("HER needs an off-policy algorithm: use --algo sac")
     out = args.out or Path("runs") / f"{args.env}-{args.algo}{'-her' if her else ''}-{args.seed}"
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    # the run's environment in full, its defaults too: a default may change after the run
+    probe = gym.make(args.env, **env_kwargs)
+    cfg = getattr(probe.unwrapped, "cfg", None)
+    probe.close()
     (out / "config.json").write_text(json.dumps({**vars(args), "out": str(out), "her": her,
-                                                 "env_kwargs": env_kwargs}, indent=2))
+                                                 "env_kwargs": env_kwargs,
+                                                 "env_config": dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg)
+                                                 else None}, indent=2, default=str))
 
     if args.num_envs < 1:
         ap.error(f"argument --num-envs: must be >= 1, got {args.num_envs}")

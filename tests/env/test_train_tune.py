@@ -32,5 +32,7 @@ def test_a_two_trial_sweep_keeps_each_trial_s_curve_and_best_model(tmp_path):
         curve = [json.loads(line) for line in (d / "evaluations.jsonl").read_text().splitlines()]
         assert [c["timesteps"] for c in curve] == [200, 400] and t["evaluations"] == 2
         assert (d / "best_model.zip").exists() and json.loads((d / "result.json").read_text())["timesteps"] >= 400
+        recorded = json.loads((d / "config.json").read_text())
+        assert recorded["env_kwargs"] == {} and recorded["env_config"]["control_hz"] == 500.0     # the defaults too
     assert summary["best"]["best_success_rate"] == max(t["best_success_rate"] for t in trials)
     assert Path(summary["best_model"]).exists()
