@@ -154,7 +154,23 @@ def test_a_fall_penalty_is_paid_once_at_the_fall_whatever_the_goal():
         u.compute_reward(goals, goals, [{}, {}])
 
 
-@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf")])
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf"), "20", None, True])
 def test_a_fall_penalty_must_be_a_finite_cost(bad):
     with pytest.raises(EnvConfigError, match="fall_penalty must be a finite number ≥ 0"):
         gym.make("WAMGrasp-v0", fall_penalty=bad)
+
+
+def test_a_fall_penalty_needs_the_fall_to_end_the_episode():
+    """Off, the object would lie fallen for the rest of the episode and the
+    penalty be paid at each step: refused, with the reason."""
+    with pytest.raises(EnvConfigError, match="needs terminate_on_fall=True"):
+        gym.make("WAMGrasp-v0", fall_penalty=5.0, terminate_on_fall=False)
+
+
+@pytest.mark.parametrize("kwargs, reads", [({}, False), ({"reward_type": "dense"}, True),
+                                           ({"fall_penalty": 19.0}, True)])
+def test_the_task_says_when_its_reward_reads_the_step_info(kwargs, reads):
+    """train.py asks HER to keep the step infos (their scalars) exactly then."""
+    env = gym.make("WAMGrasp-v0", **kwargs)
+    assert env.unwrapped.reward_reads_info is reads
+    env.close()

@@ -85,8 +85,8 @@ class WAMEnvConfig:
     # failures are falls); off, it costs the rest of the episode, but SAC + HER
     # then learned nothing in 100 000 steps (README, issue 17)
     terminate_on_fall: bool = True
-    # the grasp: a fall also costs this once (≥ 0; reward −1 − fall_penalty at the fall). At
-    # 1/(1 − γ) (20 at γ 0.95) an ended fall costs what failing on would: no cheap exit
+    # the grasp: the fall that ends the episode also costs this (≥ 0; reward −1 − fall_penalty
+    # there). At γ/(1 − γ) (19 at γ 0.95) it costs what failing on would: no cheap exit
     fall_penalty: float = 0.0
     auto_clear_faults: bool = True     # clear a latched controller fault at the next step
     # rendering
@@ -99,8 +99,12 @@ class WAMEnvConfig:
             raise EnvConfigError(f"arm must be one of {ARMS}, got {self.arm!r}")
         if self.action_mode not in ACTION_MODES:
             raise EnvConfigError(f"action_mode must be one of {ACTION_MODES}, got {self.action_mode!r}")
-        if not (self.fall_penalty >= 0.0 and math.isfinite(self.fall_penalty)):
+        if isinstance(self.fall_penalty, bool) or not isinstance(self.fall_penalty, (int, float)) \
+                or not (self.fall_penalty >= 0.0 and math.isfinite(self.fall_penalty)):
             raise EnvConfigError(f"fall_penalty must be a finite number ≥ 0, got {self.fall_penalty!r}")
+        if self.fall_penalty > 0.0 and not self.terminate_on_fall:
+            raise EnvConfigError("fall_penalty is paid at the fall that ends the episode: it needs "
+                                 "terminate_on_fall=True (off, a fallen object costs −1 a step already)")
         if self.reward_type not in REWARD_TYPES:
             raise EnvConfigError(f"reward_type must be one of {REWARD_TYPES}, got {self.reward_type!r}")
         if self.controller not in CONTROLLERS:
