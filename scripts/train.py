@@ -119,13 +119,13 @@ def train(ap: argparse.ArgumentParser, args: argparse.Namespace, on_evaluation=N
 
     try:
         import torch
-        from stable_baselines3 import PPO, SAC, HerReplayBuffer
+        from stable_baselines3 import PPO, SAC
         from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
         from stable_baselines3.common.env_util import make_vec_env
         from stable_baselines3.common.logger import configure
         from stable_baselines3.common.vec_env import SubprocVecEnv, VecMonitor
 
-        from wam_env.sb3 import BatchedVecEnv
+        from wam_env.sb3 import BatchedVecEnv, LightInfoHerReplayBuffer
     except ModuleNotFoundError as e:
         raise missing_extra(e) from None
 
@@ -136,10 +136,9 @@ def train(ap: argparse.ArgumentParser, args: argparse.Namespace, on_evaluation=N
         ap.error("HER needs an off-policy algorithm: use --algo sac")
     out = args.out or Path("runs") / f"{args.env}-{args.algo}{'-her' if her else ''}-{args.seed}"
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    eval_env = gym.make(args.env, **env_kwargs)
     # the run's environment in full, its defaults too: a default may change after the run
-    probe = gym.make(args.env, **env_kwargs)
-    cfg = getattr(probe.unwrapped, "cfg", None)
-    probe.close()
+    cfg = getattr(eval_env.unwrapped, "cfg", None)
     (out / "config.json").write_text(json.dumps({**vars(args), "out": str(out), "her": her,
                                                  "env_kwargs": env_kwargs,
                                                  "env_config": dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg)
@@ -155,7 +154,6 @@ def train(ap: argparse.ArgumentParser, args: argparse.Namespace, on_evaluation=N
         # prefix makes gym.make import (and so register) wam_env there
         env_id = args.env if ":" in args.env else f"wam_env:{args.env}"
         venv = make_vec_env(env_id, n_envs=args.num_envs, seed=args.seed, env_kwargs=env_kwargs, vec_env_cls=vec_cls)
-    eval_env = gym.make(args.env, **env_kwargs)
 
     if args.algo == "sac":
         # reach: rl-baselines3-zoo's FetchReach SAC+HER settings ([64, 64]);
@@ -166,11 +164,11 @@ def train(ap: argparse.ArgumentParser, args: argparse.Namespace, on_evaluation=N
                   learning_rate=1e-3 if args.learning_rate is None else args.learning_rate, tau=0.05,
                   policy_kwargs=dict(net_arch=net))
         if her:
-            kw.update(replay_buffer_class=HerReplayBuffer,
+            # the infos, their scalars only, where the task's reward reads them (the dense grasp, a fall penalty)
+            kw.update(replay_buffer_class=LightInfoHerReplayBuffer,
                       replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future",
-                                                copy_info_dict="Grasp" in args.env and (
-                                                    env_kwargs.get("reward_type") == "dense"
-                                                    or env_kwargs.get("fall_penalty", 0) > 0)))
+                                                copy_info_dict=bool(getattr(eval_env.unwrapped, "reward_reads_info",
+                                                                            False))))
         model = SAC("MultiInputPolicy", venv, seed=args.seed, verbose=0, device="cpu", **kw)
     else:
         model = PPO("MultiInputPolicy", venv, seed=args.seed, verbose=0, device="cpu", n_steps=1024 // args.num_envs,

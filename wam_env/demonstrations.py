@@ -21,6 +21,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from .sb3 import light_info
 from .scripted import ScriptedGrasp
 
 
@@ -102,7 +103,7 @@ def add_scripted_demonstrations(model, env: gym.Env, episodes: int, seed: int = 
             done = term or trunc
             # SB3's buffers take a batch of one environment; a truncation is
             # flagged so that the buffer bootstraps it (handle_timeout_termination)
-            infos = [{"TimeLimit.truncated": bool(trunc and not term), **_light(inf)}]
+            infos = [{"TimeLimit.truncated": bool(trunc and not term), **light_info(inf)}]
             buf.add({key: v[None] for key, v in o.items()}, {key: v[None] for key, v in no.items()}, a[None],
                     np.array([r], dtype=np.float32), np.array([done]), infos)
             stats.transitions += 1
@@ -150,7 +151,7 @@ def add_parallel_demonstrations(model, venv: Any, episodes: int, seed: int = 1_0
             for k in stored_next:
                 stored_next[k][i] = step_infos[i]["terminal_observation"][k]
         # SB3's own step info: TimeLimit.truncated is in it, for the buffer to bootstrap a time-out
-        buf.add(obs, stored_next, actions, rewards, dones, [_light(inf) for inf in step_infos])
+        buf.add(obs, stored_next, actions, rewards, dones, [light_info(inf) for inf in step_infos])
         stats.transitions += n
         if keep is not None:      # copies, not views into the batch: a vector env may reuse its arrays
             for i in range(n):
@@ -176,9 +177,3 @@ def add_parallel_demonstrations(model, venv: Any, episodes: int, seed: int = 1_0
     if bar is not None:
         bar.close()
     return stats
-
-
-def _light(info: dict) -> dict:
-    """The scalar entries of a step's info (what a HER buffer may copy for
-    the dense reward), without the per-tick records."""
-    return {k: v for k, v in info.items() if isinstance(v, (bool, int, float, np.floating, np.integer, str))}

@@ -19,9 +19,29 @@ from typing import Any, Sequence
 
 import gymnasium as gym
 import numpy as np
+from stable_baselines3 import HerReplayBuffer
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from .envs.vector import WAMVectorEnv
+
+
+def light_info(info: dict) -> dict:
+    """The scalar entries of a step's info (all the grasp's reward needs from
+    it: ``tool_to_object``, ``object_fell``; and ``TimeLimit.truncated``),
+    without the per-tick records and camera frames."""
+    return {k: v for k, v in info.items() if isinstance(v, (bool, int, float, np.floating, np.integer, str))}
+
+
+class LightInfoHerReplayBuffer(HerReplayBuffer):
+    """SB3's ``HerReplayBuffer`` that, when it keeps the step infos
+    (``copy_info_dict``, for a reward that reads them), keeps only their
+    scalar entries (:func:`light_info`): a grasp step's info carries its
+    ticks and camera frames (about 12 KB), which the buffer would hold for
+    every transition and deep-copy at every sampled batch."""
+
+    def add(self, obs, next_obs, action, reward, done, infos) -> None:  # noqa: D102 (HerReplayBuffer's)
+        super().add(obs, next_obs, action, reward, done,
+                    [light_info(i) for i in infos] if self.copy_info_dict else infos)
 
 
 class BatchedVecEnv(VecEnv):

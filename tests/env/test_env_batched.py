@@ -231,6 +231,26 @@ def test_sac_with_her_trains_on_four_worlds_filling_one_buffer_column_each():
     venv.close()
 
 
+def test_her_keeps_only_the_scalar_step_infos_a_fall_penalty_reads():
+    """``LightInfoHerReplayBuffer``: the infos a grasp reward reads, kept and
+    relabelled, without each step's ticks and camera frames."""
+    from stable_baselines3 import SAC
+
+    from wam_env.sb3 import BatchedVecEnv, LightInfoHerReplayBuffer
+    venv = BatchedVecEnv.make("WAMGrasp-v0", 2, seed=0, env_kwargs=dict(objects="box", fall_penalty=19.0))
+    model = SAC("MultiInputPolicy", venv, replay_buffer_class=LightInfoHerReplayBuffer,
+                replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future", copy_info_dict=True),
+                learning_starts=210, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0, device="cpu")
+    model.learn(total_timesteps=220)          # the first episodes end at 2 × 100 steps
+    buf = model.replay_buffer
+    kept = [info for row in buf.infos[:buf.pos] for info in row]
+    assert len(kept) == 2 * buf.pos and all({"object_fell", "tool_to_object"} <= info.keys() for info in kept)
+    assert all(isinstance(v, (bool, int, float, str, np.floating, np.integer)) for info in kept for v in info.values())
+    batch = buf.sample(64)                    # relabelled goals, rewards recomputed from the kept infos
+    assert batch.rewards.shape == (64, 1) and set(np.unique(batch.rewards)) <= {-20.0, -19.0, -1.0, 0.0}   # −19: fell, goal relabelled reached
+    venv.close()
+
+
 def test_scripted_demonstrations_fill_a_two_world_her_buffer_episode_by_episode():
     from stable_baselines3 import SAC, HerReplayBuffer
 

@@ -263,6 +263,12 @@ class WAMEnv(gym.Env):
     def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
         raise NotImplementedError
 
+    @property
+    def reward_reads_info(self) -> bool:
+        """Whether :meth:`compute_reward` reads ``info`` (a HER buffer must then
+        keep the step infos: SB3's ``copy_info_dict``)."""
+        return False
+
     def compute_terminated(self, achieved_goal, desired_goal, info) -> bool:
         return False
 

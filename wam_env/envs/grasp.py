@@ -103,6 +103,10 @@ class GraspTask(WAMEnv):
     def _goals(self, tool_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self._obj_p.copy(), self.goal.copy()
 
+    @property
+    def reward_reads_info(self) -> bool:
+        return self.cfg.reward_type == "dense" or self.cfg.fall_penalty > 0.0
+
     def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
         ag, dg = np.asarray(achieved_goal, float), np.asarray(desired_goal, float)
         shortfall = np.maximum(0.0, dg[..., 2] - ag[..., 2])
@@ -250,8 +254,8 @@ class WAMGraspEnv(GraspTask, WAMSimEnv):
       ``terminate_on_fall``, default True). Ended at the fall, a failure costs
       less than trying on; with ``terminate_on_fall=False`` the episode runs
       on at −1 a step, as a failing one does (README, issue 17). ``fall_penalty``
-      (default 0) is also paid once at the fall: at 1/(1 − γ) an ended fall
-      costs what failing on does, and the episode still ends there.
+      (default 0) is also paid at the fall that ends the episode: at
+      γ/(1 − γ) an ended fall costs what failing on does.
     * Truncation: 100 steps (10 s; ``max_episode_steps``), or the simulation
       diverged (warning; reset before stepping again).
 
