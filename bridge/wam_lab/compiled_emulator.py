@@ -246,7 +246,8 @@ class CompiledPuckEmulator(_Operator):
     """``wamemu`` serving ``can_spec`` (a context manager; see the module docstring).
 
     ``realtime``: ask for SCHED_FIFO at ``priority`` (below wamd's 50, as the
-    Python emulator's process); ``realtime_granted`` says whether it took.
+    Python emulator's process); ``realtime_granted`` says whether it took,
+    ``busy_polling`` whether it waits for frames polling (``EmulatorConfig.busy_poll``).
     """
 
     def __init__(self, can_spec: str, config: EmulatorConfig | None = None, *, realtime: bool = True,
@@ -266,7 +267,7 @@ class CompiledPuckEmulator(_Operator):
         self._lines: queue.Queue[str | None] = queue.Queue()
         self._lock = threading.Lock()
         self._out_of_step = False
-        self.realtime_granted = False
+        self.realtime_granted = self.busy_polling = False
 
     # ------------------------------------------------------------------ process
 
@@ -292,7 +293,8 @@ class CompiledPuckEmulator(_Operator):
         if not ready.startswith("ready "):
             self.stop()
             raise EmulatorProcessError(f"wamemu did not start: {ready!r}")
-        self.realtime_granted = bool(json.loads(ready[6:])["realtime"])
+        said = json.loads(ready[6:])
+        self.realtime_granted, self.busy_polling = bool(said["realtime"]), bool(said["busy_poll"])
         return self
 
     def _read(self) -> None:

@@ -158,7 +158,8 @@ int main(int argc, char** argv) {
     stop = true;  // asked to, or stdin closed: the owner is gone
   });
   service->run(stop, [&](bool rt) {
-    std::printf("ready {\"realtime\":%s}\n", rt ? "true" : "false");
+    std::printf("ready {\"realtime\":%s,\"busy_poll\":%s}\n", rt ? "true" : "false",
+                service->busy_poll() ? "true" : "false");
     std::fflush(stdout);
   });
   control.join();

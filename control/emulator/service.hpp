@@ -41,6 +41,7 @@ class EmulatorService {
   // handles a frame and steps the physics).
   std::recursive_mutex& mutex() { return mu_; }
   bool realtime() const { return realtime_; }
+  bool busy_poll() const { return busy_poll_; }
 
  private:
   Options opt_;

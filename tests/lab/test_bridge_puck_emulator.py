@@ -220,6 +220,7 @@ def test_the_compiled_emulator_polling_for_frames_holds_the_arm_as_asleep(rig, g
     """``busy_poll``: wamemu waits for the next frame in 1 µs polls (a real puck
     answers at once); the arm, its replies and its reply log are the same."""
     emu, host = rig(emu=dict(busy_poll=True))
+    assert emu.busy_polling                      # wamemu says how it waits, as it says its scheduling
     host.enumerate()
     host.initialise()
     host.zero()
@@ -230,6 +231,12 @@ def test_the_compiled_emulator_polling_for_frames_holds_the_arm_as_asleep(rig, g
     assert "error" not in box
     assert np.max(np.abs(np.array(box["log"].q) - load("wam4").home)) < 0.01
     assert len(emu.reply_timing()) > 0
+
+
+@pytest.mark.parametrize("rig", ["compiled"], indirect=True)
+def test_the_compiled_emulator_waits_asleep_by_default(rig):
+    emu, _ = rig()
+    assert not emu.busy_polling
 
 
 def test_busy_poll_is_the_compiled_emulators_only():
