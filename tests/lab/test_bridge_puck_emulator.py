@@ -201,8 +201,7 @@ def test_without_compensation_the_arm_falls(rig, gravity):
     assert moved > 0.05
 
 
-def test_hold_at_home(rig, gravity):
-    emu, host = rig()
+def _hold_at_home(emu, host, gravity) -> None:
     host.enumerate()
     host.initialise()
     host.zero()
@@ -215,21 +214,17 @@ def test_hold_at_home(rig, gravity):
     assert np.max(np.abs(np.array(box["log"].q) - home)) < 0.01
 
 
+def test_hold_at_home(rig, gravity):
+    _hold_at_home(*rig(), gravity)
+
+
 @pytest.mark.parametrize("rig", ["compiled"], indirect=True)
 def test_the_compiled_emulator_polling_for_frames_holds_the_arm_as_asleep(rig, gravity):
     """``busy_poll``: wamemu waits for the next frame in 1 µs polls (a real puck
     answers at once); the arm, its replies and its reply log are the same."""
     emu, host = rig(emu=dict(busy_poll=True))
     assert emu.busy_polling                      # wamemu says how it waits, as it says its scheduling
-    host.enumerate()
-    host.initialise()
-    host.zero()
-    t, box = start_loop(host, gravity, cycles=250)
-    time.sleep(0.05)
-    emu.pendant_activate()
-    t.join(timeout=20)
-    assert "error" not in box
-    assert np.max(np.abs(np.array(box["log"].q) - load("wam4").home)) < 0.01
+    _hold_at_home(emu, host, gravity)
     assert len(emu.reply_timing()) > 0
 
 

@@ -29,6 +29,15 @@ def _info_values(info, key: str, n: int | None) -> np.ndarray:
     return np.array([i[key] for i in info], dtype=np.float64)
 
 
+def _reward_info(info, key: str, n: int | None, reader: str, otherwise: str = "") -> np.ndarray:
+    """:func:`_info_values` for a reward term; a missing entry names what reads it."""
+    try:
+        return _info_values(info, key, n)
+    except (KeyError, TypeError) as e:
+        raise KeyError(f"{reader} needs info[{key!r}] (with SB3's HER, pass "
+                       f"replay_buffer_kwargs=dict(copy_info_dict=True)){otherwise}") from e
+
+
 class GraspTask(WAMEnv):
     """The grasp task's rules over any backend: the object is chosen and
     put on the table (the backend's :meth:`_put_object`), observed only
@@ -111,24 +120,14 @@ class GraspTask(WAMEnv):
         ag, dg = np.asarray(achieved_goal, float), np.asarray(desired_goal, float)
         shortfall = np.maximum(0.0, dg[..., 2] - ag[..., 2])
         lifted = (shortfall <= 0.0).astype(np.float64)
+        n = None if ag.ndim == 1 else ag.shape[0]
         if self.cfg.reward_type == "sparse":
             r = lifted - 1.0
         else:
-            n = None if ag.ndim == 1 else ag.shape[0]
-            try:
-                d = _info_values(info, "tool_to_object", n)
-            except (KeyError, TypeError) as e:
-                raise KeyError("the dense grasp reward needs info['tool_to_object'] (with SB3's HER, pass "
-                               "replay_buffer_kwargs=dict(copy_info_dict=True)), or use reward_type='sparse'") from e
+            d = _reward_info(info, "tool_to_object", n, "the dense grasp reward", ", or use reward_type='sparse'")
             r = -d - DENSE_LIFT_WEIGHT * shortfall + lifted
         if self.cfg.fall_penalty > 0.0:     # the fall is the transition's, whatever goal HER gives it
-            n = None if ag.ndim == 1 else ag.shape[0]
-            try:
-                fell = _info_values(info, "object_fell", n)
-            except (KeyError, TypeError) as e:
-                raise KeyError("fall_penalty needs info['object_fell'] (with SB3's HER, pass "
-                               "replay_buffer_kwargs=dict(copy_info_dict=True))") from e
-            r = r - self.cfg.fall_penalty * fell
+            r = r - self.cfg.fall_penalty * _reward_info(info, "object_fell", n, "fall_penalty")
         return float(r) if np.ndim(r) == 0 else r
 
     def _evaluate(self, obs: dict, info: dict) -> tuple[float, bool]:
