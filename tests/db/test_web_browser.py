@@ -64,6 +64,11 @@ def page(served):
                                     args=["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"])
         try:
             ctx = browser.new_context(viewport={"width": 1280, "height": 900}, accept_downloads=True)
+            # Rerun's viewer logs its shader compiler's debug lines to the console (about 12 000 in
+            # its first 20 s); each one crosses to the Playwright driver and to this process, and
+            # on a loaded machine that backlog stalled every call, the suite's timeout thread too
+            # (starved of the interpreter). Dropped in every frame before any script runs.
+            ctx.add_init_script("console.debug = () => {};")
             yield ctx.new_page()
         finally:
             browser.close()
