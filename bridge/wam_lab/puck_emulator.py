@@ -222,8 +222,9 @@ class EmulatorConfig:
     max_catch_up_s: float = 0.002
     poll_s: float = 0.001  # receive timeout: physics advances at least this often
     # the compiled emulator only: wait for the next frame in 1 µs polls, not asleep. A real puck
-    # answers at once; a thread asleep on a VM's halted vCPU wakes up to ~1.5 ms late, which
-    # wamd counts as a missed reply (README, issue 15). Costs most of one processor.
+    # answers at once; a thread asleep here woke up to ~1.6 ms late (measured; the VM's halt
+    # polling made no difference), which wamd counts as a missed reply (README, issue 15).
+    # Costs most of one processor.
     busy_poll: bool = False
     # The physics waits for its host: while the safety module is active it
     # runs at most this far (s) past the arrival of the last group position

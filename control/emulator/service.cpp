@@ -218,8 +218,8 @@ void EmulatorService::run(const std::atomic<bool>& stop, const std::function<voi
     double waited = 0;
     bool got = false;
     if (busy_poll_) {
-      // 1 µs waits, never a long sleep: a thread asleep wakes late (a halted vCPU), a real puck does
-      // not; each wait still lets the kernel's own threads on this processor run
+      // 1 µs waits, never a long sleep: a thread asleep may wake late (up to ~1.6 ms measured on a
+      // VM), a real puck does not; each wait still lets the kernel's own threads here run
       const double until = emu_->clock() + poll_s_;
       while (!stop && !(got = bus_->recv(f, 1, &waited)) && emu_->clock() < until) {
       }
